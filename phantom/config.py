@@ -1,0 +1,247 @@
+"""Frozen, validated configuration dataclasses loaded from TOML presets.
+
+Every component of veinstereo (phantom, rig, renderer, model, training) has one frozen dataclass. Its fields
+carry their allowed range in the field metadata (see :func:`param`); :func:`from_table` builds one from a
+TOML table, rejecting unknown keys, wrong types and values out of range with a single line that names the
+file, the key, the value and what is allowed. :func:`to_dict` gives the resolved configuration back as plain
+JSON/TOML types so that it can be written beside every output.
+
+Example:
+    >>> from dataclasses import dataclass
+    >>> @dataclass(frozen=True)
+    ... class Tube:
+    ...     diameter_mm: float = param(3.5, gt=0.0, help="tube diameter")
+    >>> from_table(Tube, {"diameter_mm": 2.0}, source="demo.toml").diameter_mm
+    2.0
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+_META = "veinstereo"
+
+
+class UserError(Exception):
+    """Bad input from the user: the command line prints its one-line message and exits non-zero."""
+
+
+class ConfigError(UserError, ValueError):
+    """A configuration problem, worded as one line for the user (file, key, value, allowed range)."""
+
+
+def param(
+    default: Any = dataclasses.MISSING,
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    choices: tuple[Any, ...] | None = None,
+    help: str = "",
+    default_factory: Any = dataclasses.MISSING,
+) -> Any:
+    """A dataclass field with an allowed range or set of choices, checked by :func:`validate`.
+
+    For tuple-valued fields the bounds apply to every element.
+    """
+    meta = {_META: {"ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices, "help": help}}
+    if default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=default_factory, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def allowed_text(field: dataclasses.Field) -> str:
+    """Human-readable allowed range of a field, e.g. ``> 0 and <= 10`` or ``one of 'a', 'b'``."""
+    rule = field.metadata.get(_META, {})
+    if rule.get("choices") is not None:
+        return "one of " + ", ".join(repr(c) for c in rule["choices"])
+    parts = [
+        f"{op} {rule[key]}"
+        for key, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+        if rule.get(key) is not None
+    ]
+    return " and ".join(parts) if parts else "any value of the declared type"
+
+
+def _in_range(value: Any, rule: Mapping[str, Any]) -> bool:
+    if rule.get("choices") is not None:
+        return value in rule["choices"]
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return True
+    checks = (
+        ("gt", lambda v, b: v > b),
+        ("ge", lambda v, b: v >= b),
+        ("lt", lambda v, b: v < b),
+        ("le", lambda v, b: v <= b),
+    )
+    return all(rule.get(key) is None or ok(value, rule[key]) for key, ok in checks)
+
+
+def validate(instance: Any, prefix: str = "") -> None:
+    """Check every field of a config dataclass against its declared range; raise :class:`ConfigError`.
+
+    Call it from ``__post_init__``; nested dataclasses validate themselves when they are constructed.
+    """
+    for field in dataclasses.fields(instance):
+        rule = field.metadata.get(_META)
+        if not rule:
+            continue
+        value = getattr(instance, field.name)
+        values = value if isinstance(value, tuple) and rule.get("choices") is None else (value,)
+        for item in values:
+            if item is not None and not _in_range(item, rule):
+                raise ConfigError(
+                    f"key '{prefix}{field.name}' = {value!r} is out of range; allowed: {allowed_text(field)}"
+                )
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(tp: Any, value: Any, key: str, source: str) -> Any:
+    """Convert a TOML value to the annotated type ``tp`` or raise a one-line :class:`ConfigError`."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{source}: key '{key}' must be a table, got {value!r}")
+        return from_table(tp, value, source=source, section=key)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(arg, value, key, source)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if errors else f"{source}: key '{key}' has a bad value {value!r}")
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must be a list ({_type_name(tp)})")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, key, source) for v in value)
+        if len(value) != len(args):
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must have {len(args)} elements")
+        return tuple(_coerce(a, v, key, source) for a, v in zip(args, value, strict=True))
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must be a number")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must be an integer")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must be true or false")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must be a string")
+        return value
+    if tp is Any:
+        return value
+    raise TypeError(f"unsupported config field type {tp!r} for key '{key}'")
+
+
+def from_table(cls: type[T], table: Mapping[str, Any], *, source: str = "<config>", section: str = "") -> T:
+    """Build the frozen dataclass ``cls`` from a TOML table.
+
+    Args:
+        cls: a dataclass type whose ``__post_init__`` calls :func:`validate`.
+        table: the parsed TOML table; missing keys take the dataclass defaults.
+        source: the file name used in error messages.
+        section: the dotted path of ``table`` inside the file, used in error messages.
+
+    Raises:
+        ConfigError: on an unknown key, a wrong type or a value out of range, naming file, key and value.
+    """
+    prefix = f"{section}." if section else ""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{source}: unknown key '{prefix}{unknown[0]}'; allowed keys in "
+            f"[{section or 'top level'}]: {', '.join(sorted(fields))}"
+        )
+    kwargs = {name: _coerce(hints[name], table[name], prefix + name, source) for name in table}
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        text = str(exc)
+        if text.startswith("key '"):
+            text = "key '" + prefix + text[len("key '") :]
+        raise ConfigError(f"{source}: {text}") from None
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """Read a TOML file, turning a missing file or a syntax error into a one-line :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+
+
+def load_section(cls: type[T], path: str | Path, section: str, *, required: bool = False) -> T:
+    """Load ``[section]`` of a TOML file as ``cls`` (defaults if the section is absent and not required)."""
+    data = load_toml(path)
+    if section not in data:
+        if required:
+            raise ConfigError(f"{path}: missing table [{section}]")
+        return cls()
+    return from_table(cls, data[section], source=str(path), section=section)
+
+
+def to_dict(instance: Any) -> dict[str, Any]:
+    """The resolved configuration as plain dicts, lists, numbers and strings (JSON and TOML safe)."""
+
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, tuple | list):
+            return [plain(v) for v in value]
+        if isinstance(value, Mapping):
+            return {k: plain(v) for k, v in value.items()}
+        return value
+
+    return plain(instance)
+
+
+def replace(instance: T, **changes: Any) -> T:
+    """``dataclasses.replace`` that re-validates, for command-line overrides."""
+    return dataclasses.replace(instance, **changes)
+
+
+def repo_root() -> Path:
+    """The project's root directory (where ``scenes/`` lives) for an editable or source checkout."""
+    return Path(__file__).resolve().parents[1]
+
+
+def resolve_preset(name_or_path: str | Path, default_dir: str = "scenes") -> Path:
+    """Find a preset given as a path, or as a bare name looked up in the project's ``scenes/`` folder."""
+    path = Path(name_or_path)
+    if path.exists():
+        return path
+    candidate = repo_root() / default_dir / (path.name if path.suffix else f"{path.name}.toml")
+    if candidate.exists():
+        return candidate
+    raise ConfigError(f"{name_or_path}: preset not found (looked in the current directory and {candidate.parent})")

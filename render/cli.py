@@ -1,0 +1,30 @@
+"""``vein-factory``: the data factory's command line (phantom, render, dataset, preview, validate, bench)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from phantom.cli import HelpFormatter, register_phantom, run_main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``vein-factory`` parser with every subcommand registered (heavy imports happen when one runs)."""
+    parser = argparse.ArgumentParser(
+        prog="vein-factory",
+        description="Simulated NIR stereo datasets of vein phantoms with exact disparity labels.",
+        epilog="example:\n  vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/phantom7",
+        formatter_class=HelpFormatter,
+    )
+    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
+    register_phantom(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``vein-factory`` console script."""
+    return run_main(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# One command on a fresh machine: make the environment, install everything, run the main job on a small default.
+set -euo pipefail
+cd "$(dirname "$0")"
+PYTHON=${PYTHON:-python3}
+
+# Mitsuba's fast LLVM variant needs libLLVM 16 or newer (LLVM 15 aborts the process).
+have_llvm() { ls /usr/lib/*-linux-gnu/ /usr/lib64 /usr/local/lib 2>/dev/null | grep -Eq '^libLLVM(-|\.so\.)(1[6-9]|[2-9][0-9])'; }
+if ! have_llvm; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "setup: installing Debian's libllvm19 for Mitsuba's llvm_ad_mono variant"
+    apt-get update -qq && apt-get install -y -qq libllvm19 >/dev/null || echo "setup: warning: could not install libllvm19"
+  elif command -v sudo >/dev/null && sudo -n true 2>/dev/null && command -v apt-get >/dev/null; then
+    sudo apt-get update -qq && sudo apt-get install -y -qq libllvm19 >/dev/null || echo "setup: warning: could not install libllvm19"
+  fi
+  have_llvm || echo "setup: warning: no libLLVM 16+ found; rendering falls back to Mitsuba's slower scalar variant." \
+    "Install it with: apt-get install libllvm19 (or set DRJIT_LIBLLVM_PATH)"
+fi
+
+[ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
+.venv/bin/python -m pip install --quiet -e ".[test]"
+
+echo "setup: environment ready in $(pwd)/.venv; running the main job"
+.venv/bin/vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/quickstart/phantom
