@@ -18,6 +18,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
     register_phantom(subparsers)
+    bench = subparsers.add_parser(
+        "bench",
+        help="benchmarks that print figures (render, dataset)",
+        description="benchmarks that print figures (render, dataset)",
+        epilog="example:\n  vein-factory bench render --scene scenes/acrylic.toml --rig paper",
+        formatter_class=HelpFormatter,
+    )
+    bench_targets = bench.add_subparsers(title="targets", metavar="TARGET")
+    # Each module adds its subcommands and bench targets here, e.g.:
+    #   from render import render_cli; render_cli.register(subparsers, bench_targets)
+    del bench_targets
     return parser
 
 

@@ -1,0 +1,32 @@
+"""``sdmnet``: train, benchmark, evaluate and measure with the self-supervised stereo network."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from phantom.cli import HelpFormatter, run_main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sdmnet`` parser with every subcommand registered (torch is imported when one runs)."""
+    parser = argparse.ArgumentParser(
+        prog="sdmnet",
+        description="Self-supervised stereo matching (SDMNet): train, bench, eval, compare, predict, measure.",
+        epilog="example:\n  sdmnet train --data data/acrylic --preset cpu --out runs/sdmnet-cpu",
+        formatter_class=HelpFormatter,
+    )
+    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
+    # Each module adds its own subcommands here, e.g.:
+    #   from sdmnet import train_cli; train_cli.register(subparsers)
+    del subparsers
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``sdmnet`` console script."""
+    return run_main(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
