@@ -1,0 +1,526 @@
+"""The dataset factory: many stereo samples from one scene preset, reproducible, resumable, on one core or many.
+
+Layout of a dataset folder::
+
+    DIR/manifest.json            format version, resolved scene/rig/quality, dataset seed, software versions,
+                                 and every sample with its split, seed, status and the sha256 of each file
+    DIR/{train,val,test}/NNNNN/  one Middlebury-layout sample each (see :mod:`render.formats`)
+    DIR/kitti/...                the KITTI 2015 layout of the same samples, with ``--format kitti``
+    DIR/shards/I-of-N.json       progress of each ``--shard I/N`` job (merged into manifest.json when complete)
+
+Sample ``k`` gets the seed ``SeedSequence([dataset_seed, k])`` and the folder ``{split}/{k:05d}``, fixed before
+any work starts, so the files of a sample never depend on the worker that rendered it nor on the order in
+which samples finish: any subset (a shard, a rerun of one sample) reproduces the same files.
+
+Never losing work: a sample is rendered into ``DIR/.work/NNNNN.TOKEN`` and renamed into place when complete;
+the manifest is rewritten atomically after each sample, and a sample counts as done only when its manifest
+entry says so with checksums. Running the same command again after a crash or ``kill -9`` verifies the
+checksums of finished samples, keeps them and redoes the rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import platform
+import resource
+import secrets
+import shutil
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phantom.config import ConfigError, UserError, load_toml, param, repo_root, resolve_preset, validate
+from phantom.files import atomic_write_json
+from render import kitti, parallel
+
+log = logging.getLogger("veinstereo.dataset")
+
+FORMAT_NAME = "veinstereo-dataset"
+FORMAT_VERSION = 1
+SPLITS = ("train", "val", "test")
+FORMATS = ("middlebury", "kitti")
+SampleFn = Callable[..., dict]
+
+
+class DatasetError(UserError, ValueError):
+    """A dataset request or folder that cannot be used, worded as one line."""
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """What a dataset is made of; two runs with equal specs make byte-identical labels."""
+
+    scene: str = param("acrylic", help="scene preset: a TOML file or a name in scenes/")
+    rig: str = param("paper", help="rig preset in scenes/rigs.toml (or a TOML file)")
+    quality: str = param("final", help="render quality preset in scenes/quality.toml")
+    n: int = param(48, ge=1, le=10_000_000, help="number of stereo pairs")
+    split: tuple[int, int, int] = param((40, 4, 4), ge=0, help="train/val/test counts, summing to n")
+    seed: int = param(1, ge=0, help="dataset seed; sample k is seeded with SeedSequence([seed, k])")
+    formats: tuple[str, ...] = param(("middlebury",), choices=None, help="middlebury, plus kitti if asked")
+    kitti_grey: bool = param(False, help="KITTI export as grey image_0/image_1 instead of image_2/image_3")
+    keep_meshes: bool = param(False, help="also write each sample's PLY meshes")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if sum(self.split) != self.n:
+            raise DatasetError(
+                f"--split {'/'.join(map(str, self.split))} adds up to {sum(self.split)}, but --n is {self.n}"
+            )
+        for name in self.formats:
+            if name not in FORMATS:
+                raise DatasetError(f"--format {name!r} is not known; allowed: {', '.join(FORMATS)}")
+
+
+def parse_split(text: str) -> tuple[int, int, int]:
+    """``"40/4/4"`` as ``(40, 4, 4)``; anything else is a one-line :class:`DatasetError`."""
+    parts = text.split("/")
+    try:
+        values = tuple(int(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or min(values) < 0:
+        raise DatasetError(f"--split {text!r} must be three counts TRAIN/VAL/TEST, e.g. 40/4/4")
+    return values  # type: ignore[return-value]
+
+
+def parse_shard(text: str | None) -> tuple[int, int] | None:
+    """``"i/N"`` (0 <= i < N) as ``(i, N)``: this job renders the samples whose index is ``i`` modulo ``N``."""
+    if text is None:
+        return None
+    try:
+        i, n = (int(p) for p in text.split("/"))
+    except ValueError:
+        raise DatasetError(f"--shard {text!r} must be I/N with 0 <= I < N, e.g. 0/4") from None
+    if not 0 <= i < n:
+        raise DatasetError(f"--shard {text!r} is out of range; allowed: I/N with 0 <= I < N")
+    return i, n
+
+
+def sample_seed(dataset_seed: int, index: int) -> int:
+    """The seed of sample ``index``: the first 32-bit word of ``SeedSequence([dataset_seed, index])``."""
+    return int(np.random.SeedSequence([dataset_seed, index]).generate_state(1, dtype=np.uint32)[0])
+
+
+def plan_samples(spec: DatasetSpec) -> list[dict[str, Any]]:
+    """Every sample's index, split, index inside its split, folder (relative to the dataset) and seed."""
+    digits = max(5, len(str(spec.n - 1)))
+    entries = []
+    index = 0
+    for split, count in zip(SPLITS, spec.split, strict=True):
+        for local in range(count):
+            entries.append(
+                {
+                    "index": index,
+                    "split": split,
+                    "split_index": local,
+                    "path": f"{split}/{index:0{digits}d}",
+                    "seed": sample_seed(spec.seed, index),
+                    "status": "pending",
+                }
+            )
+            index += 1
+    return entries
+
+
+# ------------------------------------------------------------------------------------------ configuration
+def _resolve_quality(name: str) -> dict[str, Any]:
+    path = repo_root() / "scenes" / "quality.toml"
+    tables = {k: v for k, v in load_toml(path).items() if isinstance(v, dict)}
+    if name not in tables:
+        raise ConfigError(f"unknown quality '{name}'; allowed: {', '.join(sorted(tables))} (in {path})")
+    return tables[name]
+
+
+def resolve_spec(spec: DatasetSpec) -> dict[str, Any]:
+    """The dataset's resolved configuration as written into the manifest (raises on a bad preset)."""
+    from phantom.config import to_dict
+    from render.rig import load_rig
+
+    scene_path = resolve_preset(spec.scene).resolve()
+    rig = load_rig(spec.rig)
+    return {
+        "scene": {"path": str(scene_path), "resolved": load_toml(scene_path)},
+        "rig": {"name": spec.rig, "resolved": to_dict(rig)},
+        "quality": {"name": spec.quality, "resolved": _resolve_quality(spec.quality)},
+        "n": spec.n,
+        "split": dict(zip(SPLITS, spec.split, strict=True)),
+        "seed": spec.seed,
+        "formats": list(spec.formats),
+        "kitti_grey": spec.kitti_grey,
+        "keep_meshes": spec.keep_meshes,
+    }
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of Python and of every package that shapes the files (read without importing them)."""
+    versions = {"python": platform.python_version()}
+    for package in ("veinstereo", "mitsuba", "drjit", "numpy", "trimesh", "opencv-python-headless"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return versions
+
+
+def _config_identity(config: dict[str, Any]) -> dict[str, Any]:
+    """The parts of the config that decide the files (the scene's content, not where the file lies)."""
+    ident = dict(config)
+    ident["scene"] = config["scene"]["resolved"]
+    return ident
+
+
+def _first_difference(old: Any, new: Any, key: str = "") -> str | None:
+    if isinstance(old, dict) and isinstance(new, dict):
+        for name in sorted(set(old) | set(new)):
+            found = _first_difference(old.get(name), new.get(name), f"{key}.{name}" if key else name)
+            if found:
+                return found
+        return None
+    return None if old == new else f"{key}: {old!r} there, {new!r} now"
+
+
+# ------------------------------------------------------------------------------------------------ manifest
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def checksum_tree(folder: Path) -> dict[str, str]:
+    """sha256 of every file below ``folder``, keyed by its relative POSIX path, sorted."""
+    files = sorted(p for p in folder.rglob("*") if p.is_file())
+    return {p.relative_to(folder).as_posix(): sha256_file(p) for p in files}
+
+
+def read_manifest(path: Path) -> dict[str, Any]:
+    """Read a manifest (or shard manifest); an unreadable one is a one-line :class:`DatasetError`."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: cannot read the manifest ({exc})") from None
+    if data.get("format") != FORMAT_NAME or not isinstance(data.get("samples"), list):
+        raise DatasetError(f"{path}: not a {FORMAT_NAME} manifest")
+    if data.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(
+            f"{path}: format_version {data.get('format_version')!r} is not supported; allowed: {FORMAT_VERSION}"
+        )
+    return data
+
+
+def verify_entry(root: Path, entry: dict[str, Any]) -> str | None:
+    """``None`` if every file a done entry lists is there with its checksum, else why not (one line)."""
+    folder = root / entry["path"]
+    for name, digest in entry.get("files", {}).items():
+        file = folder / name
+        if not file.is_file():
+            return f"{entry['path']}/{name} is missing"
+        if sha256_file(file) != digest:
+            return f"{entry['path']}/{name} does not match its checksum"
+    for name, digest in entry.get("kitti", {}).items():
+        file = root / name
+        if not file.is_file():
+            return f"{name} is missing"
+        if sha256_file(file) != digest:
+            return f"{name} does not match its checksum"
+    return None
+
+
+def _shard_manifest_path(root: Path, shard: tuple[int, int]) -> Path:
+    return root / "shards" / f"{shard[0]}-of-{shard[1]}.json"
+
+
+def _existing_manifests(root: Path) -> list[Path]:
+    paths = [root / "manifest.json"] if (root / "manifest.json").exists() else []
+    return paths + sorted((root / "shards").glob("*-of-*.json"))
+
+
+# ------------------------------------------------------------------------------------------------- one job
+@dataclass(frozen=True)
+class SampleJob:
+    """Everything a worker needs to render one sample into place (picklable)."""
+
+    root: str
+    entry: dict[str, Any]
+    scene: str
+    rig: str
+    quality: str
+    threads: int
+    keep_meshes: bool
+    kitti: bool
+    kitti_grey: bool
+    sample_fn: SampleFn | None = None
+
+
+def _default_sample_fn() -> SampleFn:
+    from render.sample import render_sample
+
+    return render_sample
+
+
+def run_job(job: SampleJob) -> dict[str, Any]:
+    """Render one sample into a temporary folder, checksum it, rename it into place and export it.
+
+    Returns:
+        the sample's files and KITTI files with their sha256, the render and job times in s, and this
+        process's peak resident memory in MiB and its pid.
+    """
+    start = time.perf_counter()
+    root = Path(job.root)
+    entry = job.entry
+    sample_fn = job.sample_fn or _default_sample_fn()
+    work = root / ".work"
+    work.mkdir(parents=True, exist_ok=True)
+    tmp = work / f"{entry['index']:05d}.{secrets.token_hex(4)}"
+    try:
+        t0 = time.perf_counter()
+        sample_fn(job.scene, job.rig, job.quality, entry["seed"], tmp, threads=job.threads, keep_meshes=job.keep_meshes)
+        render_s = time.perf_counter() - t0
+        files = checksum_tree(tmp)
+        final = root / entry["path"]
+        final.parent.mkdir(parents=True, exist_ok=True)
+        if final.exists():
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    kitti_files: dict[str, str] = {}
+    if job.kitti:
+        written = kitti.export_sample(final, root / "kitti" / entry["split"], entry["split_index"], grey=job.kitti_grey)
+        kitti_files = {p.relative_to(root).as_posix(): sha256_file(p) for p in written}
+    maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {
+        "index": entry["index"],
+        "files": files,
+        "kitti": kitti_files,
+        "render_s": render_s,
+        "job_s": time.perf_counter() - start,
+        "maxrss_mib": maxrss,
+        "pid": os.getpid(),
+    }
+
+
+# ---------------------------------------------------------------------------------------------- generation
+@dataclass
+class GenerateReport:
+    """What one ``generate`` call did (for logs and the benchmark; not part of the dataset)."""
+
+    root: Path
+    planned: int
+    kept: int
+    rendered: int
+    wall_s: float
+    results: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    complete: bool = False
+
+
+def _prepare_root(root: Path, config: dict[str, Any], overwrite: bool) -> list[dict[str, Any]]:
+    """Check an existing dataset folder against ``config``; return its done entries (not yet verified)."""
+    manifests = _existing_manifests(root) if root.exists() else []
+    if root.exists() and not root.is_dir():
+        raise DatasetError(f"{root}: exists and is not a folder")
+    if not manifests:
+        if root.exists() and any(root.iterdir()):
+            raise DatasetError(f"{root}: folder is not empty and holds no manifest.json; choose a new --out")
+        return []
+    if overwrite:
+        for name in ("manifest.json", "shards", ".work", "kitti", *SPLITS):
+            target = root / name
+            if target.is_dir():
+                shutil.rmtree(target)
+            elif target.exists():
+                target.unlink()
+        log.info("%s: --overwrite: removed the previous dataset", root)
+        return []
+    done: dict[int, dict[str, Any]] = {}
+    for path in manifests:
+        data = read_manifest(path)
+        diff = _first_difference(_config_identity(data["config"]), _config_identity(config))
+        if diff:
+            raise DatasetError(
+                f"{path}: this folder holds a dataset made with another configuration ({diff}); "
+                "use another --out, or --overwrite to replace it"
+            )
+        for entry in data["samples"]:
+            if entry.get("status") == "done":
+                done.setdefault(entry["index"], entry)
+    return list(done.values())
+
+
+def _manifest(config: dict[str, Any], entries: Iterable[dict[str, Any]], shard: tuple[int, int] | None) -> dict:
+    return {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "config": config,
+        "software": software_versions(),
+        "shard": None if shard is None else {"index": shard[0], "count": shard[1]},
+        "samples": sorted(entries, key=lambda e: e["index"]),
+    }
+
+
+def generate(
+    spec: DatasetSpec,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    threads: int | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    shard: tuple[int, int] | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    sample_fn: SampleFn | None = None,
+) -> GenerateReport:
+    """Render (or finish) the dataset ``spec`` into ``out``.
+
+    Args:
+        spec: the dataset to make.
+        out: the dataset folder; an existing one with the same configuration is resumed.
+        workers: local worker processes, each rendering whole samples (``backend="local"``).
+        threads: renderer threads per sample; default ``cores // workers`` locally, 1 per Ray task.
+        backend: ``"local"`` or ``"ray"`` (an existing cluster; ``address`` to join it).
+        shard: ``(i, N)`` renders only the samples whose index is ``i`` modulo ``N``.
+        overwrite: replace an existing dataset made with another configuration.
+        progress: show a tqdm bar (samples done, rate, time left).
+        sample_fn: the per-sample renderer, ``render.sample.render_sample`` unless given (tests inject cheap
+            ones); it must be an importable module-level function so worker processes can load it.
+
+    Returns:
+        a :class:`GenerateReport`.
+
+    Raises:
+        UserError: a bad preset, a config that differs from the existing dataset, a bad backend.
+        OSError: an unwritable or full output folder (finished samples stay recorded).
+    """
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    root = Path(out).absolute()
+    config = resolve_spec(spec)
+    if threads is None:
+        threads = parallel.threads_per_worker(workers) if backend == "local" else 1
+    if backend not in parallel.BACKENDS:
+        raise parallel.BackendError(f"--backend {backend!r} is not known; allowed: {', '.join(parallel.BACKENDS)}")
+    if backend == "ray":
+        parallel.import_ray()
+    done = {e["index"]: e for e in _prepare_root(root, config, overwrite)}
+    planned = plan_samples(spec)
+    mine = [e for e in planned if shard is None or e["index"] % shard[1] == shard[0]]
+    entries = {e["index"]: dict(e) for e in planned}
+    kept = 0
+    for entry in mine:
+        old = done.get(entry["index"])
+        if old is None:
+            continue
+        problem = verify_entry(root, old)
+        if problem is None:
+            entries[entry["index"]] = old
+            kept += 1
+        else:
+            log.warning("%s; rendering sample %d again", problem, entry["index"])
+    for index, old in done.items():  # other shards' finished samples: recorded, verified by their own jobs
+        if shard is not None and index % shard[1] != shard[0]:
+            entries[index] = old
+    manifest_path = root / "manifest.json" if shard is None else _shard_manifest_path(root, shard)
+
+    def write_manifest() -> None:
+        recorded = entries.values() if shard is None else [entries[e["index"]] for e in mine]
+        atomic_write_json(manifest_path, _manifest(config, recorded, shard))
+
+    root.mkdir(parents=True, exist_ok=True)
+    write_manifest()
+    todo = [entries[e["index"]] for e in mine if entries[e["index"]]["status"] != "done"]
+    for entry in todo:  # leftovers of a killed run of this sample, and its unfinished folder
+        for stale in (root / ".work").glob(f"{entry['index']:05d}.*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        if (root / entry["path"]).exists():
+            shutil.rmtree(root / entry["path"])
+    jobs = [
+        SampleJob(
+            root=str(root),
+            entry=entry,
+            scene=config["scene"]["path"],
+            rig=spec.rig,
+            quality=spec.quality,
+            threads=threads,
+            keep_meshes=spec.keep_meshes,
+            kitti="kitti" in spec.formats,
+            kitti_grey=spec.kitti_grey,
+            sample_fn=sample_fn,
+        )
+        for entry in todo
+    ]
+    if kept:
+        log.info("%s: %d finished samples verified and kept, %d to render", root, kept, len(jobs))
+    report = GenerateReport(root=root, planned=len(mine), kept=kept, rendered=0, wall_s=0.0)
+    bar = tqdm(total=len(mine), initial=kept, unit="pair", desc="dataset", disable=not progress, smoothing=0.1)
+    try:
+        results = parallel.run_jobs(run_job, jobs, backend=backend, workers=workers, threads=threads, address=address)
+        for result in results:
+            entry = entries[result["index"]]
+            entry.update(status="done", files=result["files"])
+            if result["kitti"]:
+                entry["kitti"] = result["kitti"]
+            write_manifest()
+            report.results.append(result)
+            report.rendered += 1
+            bar.update(1)
+    finally:
+        bar.close()
+        report.wall_s = time.perf_counter() - start
+    if shard is not None:
+        _merge_shards(root, config)
+    elif (root / ".work").is_dir() and not any((root / ".work").iterdir()):
+        (root / ".work").rmdir()
+    report.complete = all(e["status"] == "done" for e in entries.values())
+    return report
+
+
+def _merge_shards(root: Path, config: dict[str, Any]) -> bool:
+    """Write manifest.json once the shard manifests together hold every sample as done."""
+    done: dict[int, dict[str, Any]] = {}
+    for path in _existing_manifests(root):
+        for entry in read_manifest(path)["samples"]:
+            if entry.get("status") == "done":
+                done.setdefault(entry["index"], entry)
+    if len(done) < config["n"]:
+        log.info("%s: %d of %d samples done over all shards", root, len(done), config["n"])
+        return False
+    atomic_write_json(root / "manifest.json", _manifest(config, done.values(), None))
+    log.info("%s: every shard is done; manifest.json written", root)
+    return True
+
+
+__all__ = [
+    "FORMATS",
+    "FORMAT_VERSION",
+    "SPLITS",
+    "DatasetError",
+    "DatasetSpec",
+    "GenerateReport",
+    "SampleJob",
+    "checksum_tree",
+    "generate",
+    "parse_shard",
+    "parse_split",
+    "plan_samples",
+    "read_manifest",
+    "resolve_spec",
+    "run_job",
+    "sample_seed",
+    "sha256_file",
+    "software_versions",
+    "verify_entry",
+]

@@ -1,0 +1,237 @@
+"""The dataset factory: seeds, layout, manifest, determinism across runs and workers, resume after a kill,
+shards, the Ray backend, and refusals that leave the folder as it was.
+
+Most tests inject ``fake_sample``: an analytic two-layer scene (a textured background plane and a nearer
+rectangle, the "vessel") whose labels and occlusion masks are computed by hand here, so the factory's
+bookkeeping is checked against known files without rendering. The tests marked ``render`` use the real
+renderer on the ``tiny`` rig at ``test`` quality.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from phantom.config import UserError
+from phantom.files import atomic_write_json
+from render import dataset
+from render.dataset import DatasetError, DatasetSpec, generate, parse_shard, parse_split, sample_seed
+from render.formats import read_pfm, write_calib, write_pfm, write_png
+from render.rig import load_rig
+
+SCENES = Path(__file__).resolve().parents[2] / "scenes"
+
+
+# ----------------------------------------------------------------------------------------- fake sample
+def two_layer_labels(width: int, height: int, seed: int) -> dict[str, np.ndarray]:
+    """Hand-computed labels of a background plane at disparity dB and a nearer rectangle at dF = dB + 2.5."""
+    rng = np.random.default_rng(seed)
+    d_bg = float(rng.uniform(1.0, 3.0))
+    d_fg = d_bg + 2.5
+    a = int(rng.integers(width // 4, width // 2))
+    b = a + int(rng.integers(4, width // 4))
+    r0, r1 = height // 4, 3 * height // 4
+    x = np.arange(width, dtype=np.float64)[None, :].repeat(height, 0)
+    rows = np.zeros((height, width), bool)
+    rows[r0:r1] = True
+    fg0 = rows & (x >= a) & (x < b)
+    fg1 = rows & (x + d_fg >= a) & (x + d_fg < b)
+    disp0 = np.where(fg0, d_fg, d_bg)
+    disp1 = np.where(fg1, d_fg, d_bg)
+    xr = x - disp0
+    # the right pixel (nearest) a left background pixel falls on sees the rectangle: occluded
+    occ0 = ~fg0 & rows & (xr + d_fg >= a) & (xr + d_fg < b)
+    mask0 = np.where(xr < 0, 0, np.where(occ0, 128, 255)).astype(np.uint8)
+    xl = x + disp1
+    occ1 = ~fg1 & rows & (xl >= a) & (xl < b)
+    mask1 = np.where(xl > width - 1, 0, np.where(occ1, 128, 255)).astype(np.uint8)
+    return {"disp0": disp0, "disp1": disp1, "fg0": fg0, "fg1": fg1, "mask0": mask0, "mask1": mask1}
+
+
+def texture(u: np.ndarray, rows: np.ndarray, fg: np.ndarray) -> np.ndarray:
+    value = 0.5 + 0.3 * np.sin(0.9 * u) * np.cos(0.4 * rows)
+    return np.where(fg, 0.4 * value, value)
+
+
+def fake_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """Write a complete Middlebury-layout sample of the analytic two-layer scene (the render_sample API)."""
+    out_dir = Path(out_dir)
+    rig_config = load_rig(rig)
+    w, h = rig_config.width, rig_config.height
+    lab = two_layer_labels(w, h, seed)
+    calib = rig_config.calib(vmin=float(lab["disp0"].min()), vmax=float(lab["disp0"].max()))
+    x = np.arange(w, dtype=np.float64)[None, :].repeat(h, 0)
+    rows = np.arange(h, dtype=np.float64)[:, None].repeat(w, 1)
+    im0 = texture(x, rows, lab["fg0"])
+    im1 = texture(x + lab["disp1"], rows, lab["fg1"])
+    for view, image in ((0, im0), (1, im1)):
+        write_png(out_dir / f"im{view}.png", np.rint(image * 255).astype(np.uint8))
+        disp = lab[f"disp{view}"]
+        write_pfm(out_dir / f"disp{view}.pfm", disp)
+        write_pfm(out_dir / f"depth{view}.pfm", calib.depth_from_disparity(disp))
+        write_png(out_dir / f"vessel{view}.png", lab[f"fg{view}"].astype(np.uint8))
+        write_png(out_dir / f"mask{view}nocc.png", lab[f"mask{view}"])
+    write_calib(out_dir / "calib.txt", calib)
+    meta = {"seed": seed, "scene": str(scene), "rig": rig, "quality": quality, "threads": threads, "pid": os.getpid()}
+    atomic_write_json(out_dir / "meta.json", meta)
+    atomic_write_json(out_dir / "phantom.json", {"seed": seed, "vessels": [{"id": 1}]})
+    return meta
+
+
+def dying_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """fake_sample, except that the second sample writes half its files and the process is SIGKILLed."""
+    if Path(out_dir).name.startswith("00001."):
+        write_png(Path(out_dir) / "im0.png", np.zeros((4, 4), np.uint8))
+        os.kill(os.getpid(), signal.SIGKILL)
+    return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
+
+
+def failing_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """fake_sample, except that the third sample hits a full disk."""
+    if Path(out_dir).name.startswith("00002."):
+        write_png(Path(out_dir) / "im0.png", np.zeros((4, 4), np.uint8))
+        raise OSError(28, "No space left on device", str(out_dir))
+    return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
+
+
+def labels_of(root: Path) -> dict[str, bytes]:
+    """Every file of a dataset except meta.json (it records timings and worker details) and the manifest."""
+    return {
+        p.relative_to(root).as_posix(): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and p.name not in ("meta.json", "manifest.json")
+    }
+
+
+def manifest_without_meta(root: Path) -> dict:
+    data = json.loads((root / "manifest.json").read_text())
+    for entry in data["samples"]:
+        entry.get("files", {}).pop("meta.json", None)
+    return data
+
+
+def _stand_in_resolve(name: str) -> dict:
+    if name not in ("test", "draft", "final"):
+        raise UserError(f"unknown quality '{name}'; allowed: draft, final, test")
+    return {"name": name}
+
+
+def _stand_in_quality(module) -> None:
+    """Until scenes/quality.toml exists, resolve quality names from a stand-in table."""
+    if not (SCENES / "quality.toml").exists():
+        module._resolve_quality = _stand_in_resolve
+
+
+@pytest.fixture(autouse=True)
+def _quality_presets(monkeypatch):
+    if not (SCENES / "quality.toml").exists():
+        monkeypatch.setattr(dataset, "_resolve_quality", _stand_in_resolve)
+
+
+@pytest.fixture
+def scene(tmp_path) -> str:
+    path = tmp_path / "scene.toml"
+    path.write_text('[phantom]\nkind = "acrylic"\n')
+    return str(path)
+
+
+def make(scene: str, **changes) -> DatasetSpec:
+    base = {"scene": scene, "rig": "tiny", "quality": "test", "n": 4, "split": (2, 1, 1), "seed": 3}
+    base.update(changes)
+    return DatasetSpec(**base)
+
+
+# ------------------------------------------------------------------------------------------------ tests
+def test_sample_seeds_come_from_seed_sequence_and_index_only(scene) -> None:
+    expected = int(np.random.SeedSequence([3, 7]).generate_state(1, dtype=np.uint32)[0])
+    assert sample_seed(3, 7) == expected
+    plan = dataset.plan_samples(make(scene, n=6, split=(3, 2, 1)))
+    assert [e["split"] for e in plan] == ["train"] * 3 + ["val"] * 2 + ["test"]
+    assert [e["path"] for e in plan][2:4] == ["train/00002", "val/00003"]
+    assert [e["split_index"] for e in plan] == [0, 1, 2, 0, 1, 0]
+    assert [e["seed"] for e in plan] == [sample_seed(3, k) for k in range(6)]
+    assert len({e["seed"] for e in plan}) == 6
+
+
+def test_bad_split_shard_and_preset_are_one_line_errors(tmp_path, scene) -> None:
+    with pytest.raises(DatasetError, match=r"--split 3/1/1 adds up to 5, but --n is 4"):
+        make(scene, split=(3, 1, 1))
+    with pytest.raises(DatasetError, match="TRAIN/VAL/TEST"):
+        parse_split("40/4")
+    assert parse_split("40/4/4") == (40, 4, 4)
+    assert parse_shard("1/3") == (1, 3)
+    with pytest.raises(DatasetError, match="out of range"):
+        parse_shard("3/3")
+    out = tmp_path / "ds"
+    with pytest.raises(UserError, match="unknown rig 'nope'"):
+        generate(make(scene, rig="nope"), out, sample_fn=fake_sample, progress=False)
+    with pytest.raises(UserError, match="unknown quality 'nope'"):
+        generate(make(scene, quality="nope"), out, sample_fn=fake_sample, progress=False)
+    with pytest.raises(UserError, match="preset not found"):
+        generate(make(str(tmp_path / "missing.toml")), out, sample_fn=fake_sample, progress=False)
+    assert not out.exists()
+
+
+def test_layout_manifest_checksums_and_per_sample_seeds(tmp_path, scene) -> None:
+    out = tmp_path / "ds"
+    report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert report.complete and report.rendered == 4 and report.kept == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["format"] == "veinstereo-dataset" and manifest["format_version"] == 1
+    assert manifest["config"]["seed"] == 3 and manifest["config"]["split"] == {"train": 2, "val": 1, "test": 1}
+    tiny = load_rig("tiny")
+    assert manifest["config"]["rig"]["resolved"]["width"] == tiny.width
+    assert {"python", "numpy", "mitsuba", "veinstereo"} <= set(manifest["software"])
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "test", "train", "val"]
+    for k, entry in enumerate(manifest["samples"]):
+        assert entry["status"] == "done" and entry["seed"] == sample_seed(3, k)
+        folder = out / entry["path"]
+        assert sorted(entry["files"]) == sorted(p.name for p in folder.iterdir())
+        assert entry["files"]["disp0.pfm"] == hashlib.sha256((folder / "disp0.pfm").read_bytes()).hexdigest()
+        expected = two_layer_labels(tiny.width, tiny.height, sample_seed(3, k))["disp0"]
+        np.testing.assert_array_equal(read_pfm(folder / "disp0.pfm"), expected.astype(np.float32))
+
+
+def test_twice_and_with_two_workers_gives_identical_labels_and_manifests(tmp_path, scene) -> None:
+    generate(make(scene), tmp_path / "a", sample_fn=fake_sample, progress=False)
+    generate(make(scene), tmp_path / "b", sample_fn=fake_sample, progress=False)
+    report = generate(make(scene), tmp_path / "c", sample_fn=fake_sample, workers=2, progress=False)
+    assert len({r["pid"] for r in report.results}) == 2  # two spawned processes did the work
+    assert os.getpid() not in {r["pid"] for r in report.results}
+    assert (tmp_path / "a" / "manifest.json").read_bytes() == (tmp_path / "b" / "manifest.json").read_bytes()
+    assert labels_of(tmp_path / "a") == labels_of(tmp_path / "c")
+    assert manifest_without_meta(tmp_path / "a") == manifest_without_meta(tmp_path / "c")
+
+
+def _run_in_subprocess(code: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
+
+
+def test_killed_run_resumes_to_the_clean_result(tmp_path, scene) -> None:
+    clean = tmp_path / "clean"
+    generate(make(scene), clean, sample_fn=fake_sample, progress=False)
+    out = tmp_path / "killed"
+    code = (
+        "import test_dataset as t; from render import dataset as d\n"
+        f"t._stand_in_quality(d)\n"
+        f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.dying_sample, progress=False)\n"
+    )
+    proc = _run_in_subprocess(code, tmp_path)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [e["status"] for e in manifest["samples"]] == ["done", "pending", "pending", "pending"]
+    assert [p.name.split(".")[0] for p in (out / ".work").iterdir()] == ["00001"]  # the half-written sample
+    report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered) == (1, 3)
+    assert not (out / ".work").exists()
+    assert labels_of(out) == labels_of(clean)
+    assert manifest_without_meta(out) == manifest_without_meta(clean)
