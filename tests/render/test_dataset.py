@@ -235,3 +235,94 @@ def test_killed_run_resumes_to_the_clean_result(tmp_path, scene) -> None:
     assert not (out / ".work").exists()
     assert labels_of(out) == labels_of(clean)
     assert manifest_without_meta(out) == manifest_without_meta(clean)
+
+
+def test_full_disk_stops_with_finished_samples_recorded_then_resumes(tmp_path, scene) -> None:
+    out = tmp_path / "ds"
+    with pytest.raises(OSError, match="No space left on device"):
+        generate(make(scene), out, sample_fn=failing_sample, progress=False)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [e["status"] for e in manifest["samples"]] == ["done", "done", "pending", "pending"]
+    assert not any((out / ".work").iterdir())  # the half-written sample was cleaned up
+    before = labels_of(out)
+    report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered) == (2, 2)
+    after = labels_of(out)
+    assert {k: v for k, v in after.items() if k in before} == before  # nothing written before was touched
+    clean = tmp_path / "clean"
+    generate(make(scene), clean, sample_fn=fake_sample, progress=False)
+    assert after == labels_of(clean)
+
+
+def test_changed_config_is_refused_unless_overwrite(tmp_path, scene) -> None:
+    out = tmp_path / "ds"
+    generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    before = labels_of(out), (out / "manifest.json").read_bytes()
+    with pytest.raises(DatasetError, match=r"another configuration \(seed: 3 there, 4 now\).*--overwrite"):
+        generate(make(scene, seed=4), out, sample_fn=fake_sample, progress=False)
+    with pytest.raises(DatasetError, match=r"rig.name: 'tiny' there, 'cpu' now"):
+        generate(make(scene, rig="cpu"), out, sample_fn=fake_sample, progress=False)
+    assert (labels_of(out), (out / "manifest.json").read_bytes()) == before
+    report = generate(
+        make(scene, seed=4, n=2, split=(2, 0, 0)), out, sample_fn=fake_sample, overwrite=True, progress=False
+    )
+    assert report.rendered == 2
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "train"]
+    assert json.loads((out / "manifest.json").read_text())["config"]["seed"] == 4
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(DatasetError, match="not empty and holds no manifest.json"):
+        generate(make(scene), foreign, sample_fn=fake_sample, overwrite=True, progress=False)
+    assert [p.name for p in foreign.iterdir()] == ["notes.txt"]
+
+
+def test_resume_redoes_a_finished_sample_whose_files_changed(tmp_path, scene, caplog) -> None:
+    out = tmp_path / "ds"
+    generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    clean = labels_of(out)
+    disp = out / "val" / "00002" / "disp0.pfm"
+    disp.write_bytes(disp.read_bytes()[:-4] + b"\0\0\0\0")
+    (out / "train" / "00001" / "im1.png").unlink()
+    report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered) == (2, 2)
+    assert "val/00002/disp0.pfm does not match its checksum" in caplog.text
+    assert "train/00001/im1.png is missing" in caplog.text
+    assert labels_of(out) == clean
+
+
+def test_shards_together_make_the_same_dataset_as_one_run(tmp_path, scene) -> None:
+    local = tmp_path / "local"
+    generate(make(scene, n=5, split=(3, 1, 1)), local, sample_fn=fake_sample, progress=False)
+    out = tmp_path / "sharded"
+    first = generate(make(scene, n=5, split=(3, 1, 1)), out, sample_fn=fake_sample, shard=(1, 2), progress=False)
+    assert sorted(r["index"] for r in first.results) == [1, 3]
+    assert not (out / "manifest.json").exists()  # incomplete: only the shard's own manifest
+    shard_manifest = json.loads((out / "shards" / "1-of-2.json").read_text())
+    assert [e["index"] for e in shard_manifest["samples"]] == [1, 3]
+    second = generate(make(scene, n=5, split=(3, 1, 1)), out, sample_fn=fake_sample, shard=(0, 2), progress=False)
+    assert sorted(r["index"] for r in second.results) == [0, 2, 4]
+    assert second.complete
+    assert {k: v for k, v in labels_of(out).items() if not k.startswith("shards/")} == labels_of(local)
+    assert manifest_without_meta(out) == manifest_without_meta(local)
+
+
+def test_ray_backend_makes_the_same_samples_as_local(tmp_path, scene) -> None:
+    ray = pytest.importorskip("ray")
+    local = tmp_path / "local"
+    generate(make(scene, n=3, split=(3, 0, 0)), local, sample_fn=fake_sample, progress=False)
+    ray.init(
+        num_cpus=1,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}},
+    )
+    try:
+        report = generate(
+            make(scene, n=3, split=(3, 0, 0)), tmp_path / "ray", sample_fn=fake_sample, backend="ray", progress=False
+        )
+    finally:
+        ray.shutdown()
+    assert report.complete and os.getpid() not in {r["pid"] for r in report.results}
+    assert labels_of(tmp_path / "ray") == labels_of(local)
+    assert manifest_without_meta(tmp_path / "ray") == manifest_without_meta(local)
