@@ -343,3 +343,73 @@ def compute_labels(
         timings["hidden"] = time.perf_counter() - start
     timings["total"] = sum(timings.values())
     return labels
+
+
+def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
+    """The phantom's slab as a :class:`PlatePlanes` (None without a slab).
+
+    The index comes from ``ior`` if given, else ``phantom.slab.ior``, else ``phantom.config.slab.ior``, else
+    :data:`DEFAULT_SLAB_IOR` (PMMA at 850 nm).
+    """
+    slab = getattr(phantom, "slab", None)
+    if slab is None:
+        return None
+    if ior is None:
+        ior = getattr(slab, "ior", None)
+    if ior is None:
+        ior = getattr(getattr(getattr(phantom, "config", None), "slab", None), "ior", None)
+    return PlatePlanes(
+        z_near_mm=float(slab.z_near_mm),
+        z_far_mm=float(slab.z_far_mm),
+        ior=float(DEFAULT_SLAB_IOR if ior is None else ior),
+    )
+
+
+def labels_for_phantom(phantom: Any, rig: RigConfig, ior: float | None = None) -> Labels:
+    """Exact labels of a phantom (:class:`phantom.model.Phantom`) seen by ``rig``.
+
+    ``acrylic``: the opaque surfaces are the background (id 0) and each vessel mesh (its id), behind the slab,
+    which refracts (see :func:`plate_of` for its index).
+
+    ``hand``: the first opaque surface is the skin (the tissue mesh, id 0, plus the background if there is one),
+    so ``disp*``/``depth*`` label the skin. The vessels are cast on their own for ``disp0_vessel`` /
+    ``disp1_vessel`` (the disparity of the top of the vessel under each pixel, inf elsewhere), and ``vessel0`` /
+    ``vessel1`` then say which vessel lies under each pixel (0 none). Refraction at the skin is NOT modelled for
+    the vessel labels: they are straight-ray labels of the vessel surface. (For a tissue index of 1.4 and a
+    vessel 2 mm under the skin that is a shift of up to ~0.2 px in the paper rig: the apparent depth is
+    ~0.6 mm shallower; under scattering skin the matcher's target is a blurred shadow anyway.)
+
+    Args:
+        phantom: the phantom (meshes in mm, left camera frame).
+        rig: the stereo rig.
+        ior: override of the slab's refractive index.
+    """
+    vessels = [(v.mesh, int(v.id)) for v in phantom.vessels]
+    background = [(phantom.background.mesh, 0)] if getattr(phantom, "background", None) is not None else []
+    tissue = getattr(phantom, "tissue", None)
+    plate = plate_of(phantom, ior)
+    if tissue is None:
+        return compute_labels(rig, background + vessels, plate=plate)
+    labels = compute_labels(rig, [(tissue.mesh, 0), *background], plate=plate, hidden=vessels)
+    labels.vessel0, labels.vessel1 = labels.hidden0, labels.hidden1
+    return labels
+
+
+def bench_labels(rig: RigConfig, phantom: Any, repeats: int = 1) -> dict[str, float]:
+    """Time :func:`labels_for_phantom` and print one line per run; returns the fastest run's timings (s)."""
+    best: dict[str, float] | None = None
+    for run in range(repeats):
+        labels = labels_for_phantom(phantom, rig)
+        timings = labels.timings_s
+        faces = sum(len(v.mesh.faces) for v in phantom.vessels)
+        for part in ("background", "tissue"):
+            if getattr(phantom, part, None) is not None:
+                faces += len(getattr(phantom, part).mesh.faces)
+        print(
+            f"labels {rig.name} {rig.width}x{rig.height} scene={phantom.scene} faces={faces} run {run + 1}: "
+            + ", ".join(f"{k} {v:.3f} s" for k, v in timings.items())
+        )
+        if best is None or timings["total"] < best["total"]:
+            best = dict(timings)
+    assert best is not None
+    return best
