@@ -1,0 +1,334 @@
+"""Read stereo samples with labels for scoring: our datasets, KITTI 2012/2015 and Middlebury 2014 folders.
+
+Each benchmark keeps its own validity rules, turned here into one common form (:class:`EvalSample`): grey
+images in [0, 1], a disparity label with inf where there is none, and the evaluation masks of
+:func:`sdmnet.metrics.label_masks`.
+
+- ``veinstereo`` (ours): ``DIR/{train,val,test}/NNNNN/`` Middlebury-layout samples read with
+  :func:`render.formats.load_sample`; masks all (finite label), nocc (``mask0nocc == 255``), vessel
+  (``vessel0 > 0``).
+- ``kitti2015``: ``image_2``/``image_3`` (or ``image_0``/``image_1``), ``disp_occ_0``/``disp_noc_0`` uint16 PNG
+  of disparity * 256, 0 = no label; all = ``disp_occ > 0``, nocc = ``disp_noc > 0``. Frames ``*_10.png``.
+- ``kitti2012``: ``colored_0``/``colored_1`` (or ``image_0``/``image_1``), ``disp_occ``/``disp_noc``, same rules.
+- ``middlebury2014``: one folder per scene with ``im0.png``, ``im1.png``, ``calib.txt``, ``disp0GT.pfm`` (MiddEval3)
+  or ``disp0.pfm`` (inf = no label) and optionally ``mask0nocc.png`` (255 = not occluded).
+
+KITTI calibration comes from ``calib_cam_to_cam/NNNNNN.txt`` (``P_rect_02/03``) when present (the scene-flow
+calib download, and our KITTI export), else a ``calib.txt`` beside the image folders; without either, depth
+figures are skipped.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from phantom.config import UserError
+from render.formats import Calib, FormatError, image_to_float, load_sample, read_calib, read_pfm, read_png
+from sdmnet.metrics import label_masks
+
+log = logging.getLogger(__name__)
+
+FORMATS = ("veinstereo", "kitti2015", "kitti2012", "middlebury2014")
+KITTI_LAYOUTS = {
+    # format: (left image folders in order of preference, right, all-labels folder, non-occluded folder)
+    "kitti2015": (("image_2", "image_0"), ("image_3", "image_1"), "disp_occ_0", "disp_noc_0"),
+    "kitti2012": (("colored_0", "image_0"), ("colored_1", "image_1"), "disp_occ", "disp_noc"),
+}
+SPLIT_ALIASES = {"train": ("train", "training"), "test": ("test", "testing"), "val": ("val", "validation")}
+
+
+class ReaderError(UserError, ValueError):
+    """A dataset folder that cannot be read, worded as one line naming the folder."""
+
+
+@dataclass
+class EvalSample:
+    """One stereo sample in the common evaluation form.
+
+    Attributes:
+        name: sample name (folder or KITTI frame name).
+        left, right: (H, W) float32 grey images in [0, 1].
+        calib: the Middlebury calibration, or None (KITTI).
+        disp: (H, W) float32 left-view label in px, inf where there is none; None without labels.
+        masks: evaluation masks (``all``, ``nocc``, ``vessel`` where the format has them), (H, W) bool.
+        vessel: (H, W) vessel ids (0 = background) or None.
+        path: the sample folder (or the left image for KITTI).
+        fmt: the format name.
+    """
+
+    name: str
+    left: np.ndarray
+    right: np.ndarray
+    calib: Calib | None
+    disp: np.ndarray | None
+    masks: dict[str, np.ndarray] = field(default_factory=dict)
+    vessel: np.ndarray | None = None
+    path: Path = Path(".")
+    fmt: str = "veinstereo"
+
+
+@dataclass(frozen=True)
+class SampleRef:
+    """A sample found on disk but not read yet (``load()`` reads it)."""
+
+    name: str
+    fmt: str
+    loader: Callable[[], EvalSample]
+
+    def load(self) -> EvalSample:
+        """Read the sample."""
+        return self.loader()
+
+
+# ------------------------------------------------------------------------------------------- images
+def read_grey(path: Path) -> np.ndarray:
+    """An 8/16-bit grey or colour PNG as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
+    import cv2
+
+    image = read_png(path)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image[..., :3], cv2.COLOR_RGB2GRAY)
+    return image_to_float(image)
+
+
+def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
+    """Raise a one-line :class:`FormatError` if the two views differ in size."""
+    if left.shape != right.shape:
+        raise FormatError(f"{where}: left image {left.shape[::-1]} and right image {right.shape[::-1]} differ in size")
+
+
+def read_kitti_disparity(path: Path) -> np.ndarray:
+    """KITTI disparity PNG (uint16, disparity * 256, 0 = no label) as float32 px with inf for no label."""
+    raw = read_png(path)
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise FormatError(f"{path}: KITTI disparity must be a 16-bit grey PNG, got {raw.dtype} {raw.shape}")
+    disp = raw.astype(np.float32) / 256.0
+    disp[raw == 0] = np.inf
+    return disp
+
+
+# ---------------------------------------------------------------------------------------- detection
+def _kitti_format(folder: Path) -> str | None:
+    for fmt, (_lefts, _rights, occ, noc) in KITTI_LAYOUTS.items():
+        if (folder / occ).is_dir() or (folder / noc).is_dir():
+            return fmt
+    if any((folder / name).is_dir() for name in ("image_2", "colored_0")):
+        return "kitti2015" if (folder / "image_2").is_dir() else "kitti2012"
+    return None
+
+
+def _sample_dirs(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.is_dir() and (p / "im0.png").exists())
+
+
+def detect_format(root: str | Path) -> str:
+    """Name the format of a dataset folder (see the module docstring); a one-line error if none fits."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ReaderError(f"{root}: dataset folder not found")
+    if (root / "manifest.json").exists():
+        return "veinstereo"
+    candidates = [root, *sorted(p for p in root.iterdir() if p.is_dir())]
+    for folder in candidates:
+        fmt = _kitti_format(folder)
+        if fmt is not None:
+            return fmt
+    for folder in candidates:
+        samples = ([folder] if (folder / "im0.png").exists() else []) + _sample_dirs(folder)
+        for sample in samples:
+            if (sample / "meta.json").exists() or (sample / "vessel0.png").exists():
+                return "veinstereo"
+            if (sample / "calib.txt").exists():
+                return "middlebury2014"
+    raise ReaderError(
+        f"{root}: no known dataset layout (looked for manifest.json, KITTI image_2/colored_0 folders, "
+        "Middlebury im0.png + calib.txt folders); pass --format"
+    )
+
+
+def split_dir(root: Path, split: str) -> Path:
+    """The folder of ``split`` under ``root`` (``test`` also finds KITTI's ``testing``); ``root`` if none."""
+    for name in SPLIT_ALIASES.get(split, (split,)):
+        if (root / name).is_dir():
+            return root / name
+    return root
+
+
+# -------------------------------------------------------------------------------------------- lists
+def list_samples(root: str | Path, split: str = "test", fmt: str | None = None) -> list[SampleRef]:
+    """The samples of one split, in name order, not read yet.
+
+    Args:
+        root: the dataset folder.
+        split: ``train``, ``val``, ``test`` (or a folder name under ``root``); for folders without splits
+            (a single KITTI ``training`` folder, a folder of Middlebury scenes) the whole folder.
+        fmt: one of :data:`FORMATS`, or None to detect it.
+
+    Raises:
+        ReaderError: unknown format, or no sample found (one line naming the folder).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise ReaderError(f"{root}: dataset folder not found")
+    fmt = fmt or detect_format(root)
+    if fmt not in FORMATS:
+        raise ReaderError(f"{root}: unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
+    folder = split_dir(root, split)
+    if folder == root and split not in ("", "."):
+        log.info("%s has no '%s' folder: reading the whole folder", root, split)
+    if fmt.startswith("kitti"):
+        refs = _kitti_refs(folder, fmt)
+    else:
+        dirs = [folder] if (folder / "im0.png").exists() else _sample_dirs(folder)
+        reader = read_ours if fmt == "veinstereo" else read_middlebury
+        refs = [SampleRef(d.name, fmt, lambda d=d, r=reader: r(d)) for d in dirs]
+    if not refs:
+        raise ReaderError(f"{folder}: no {fmt} samples found for split '{split}'")
+    return refs
+
+
+def _kitti_refs(folder: Path, fmt: str) -> list[SampleRef]:
+    lefts, rights, occ, noc = KITTI_LAYOUTS[fmt]
+    pairs = [(folder / a, folder / b) for a, b in zip(lefts, rights, strict=True)]
+    found = [(a, b) for a, b in pairs if a.is_dir() and b.is_dir()]
+    if not found:
+        raise ReaderError(
+            f"{folder}: {fmt} needs image folders {' or '.join(f'{a}/{b}' for a, b in zip(lefts, rights, strict=True))}"
+        )
+    left_dir, right_dir = found[0]
+    files = sorted(left_dir.glob("*_10.png")) or sorted(left_dir.glob("*.png"))
+    return [
+        SampleRef(
+            f.stem,
+            fmt,
+            lambda f=f: read_kitti(
+                f, right_dir / f.name, folder / occ / f.name, folder / noc / f.name, fmt, _kitti_calib_file(folder, f)
+            ),
+        )
+        for f in files
+    ]
+
+
+def _kitti_calib_file(folder: Path, image: Path) -> Path:
+    """``calib_cam_to_cam/NNNNNN.txt`` of a frame ``NNNNNN_10.png`` (KITTI's scene-flow calib), else calib.txt."""
+    own = folder / "calib_cam_to_cam" / f"{image.stem.split('_')[0]}.txt"
+    return own if own.exists() else folder / "calib.txt"
+
+
+def read_kitti_calib(path: Path, width: int, height: int) -> Calib:
+    """A Middlebury :class:`Calib` from KITTI's ``calib_cam_to_cam`` (``P_rect_02/03`` or ``00/01``, metres).
+
+    ``P_rect_0i = K_i [I | -t_i]``: the baseline is ``(P_left[0, 3] - P_right[0, 3]) / f`` and
+    ``doffs = cx_right - cx_left``. KITTI gives no search range, so ``ndisp`` is 0 (the matcher's default).
+    """
+    values: dict[str, np.ndarray] = {}
+    for line in path.read_text().splitlines():
+        key, _, rest = line.partition(":")
+        try:
+            values[key.strip()] = np.array([float(v) for v in rest.split()])
+        except ValueError:
+            continue
+    for left_key, right_key in (("P_rect_02", "P_rect_03"), ("P_rect_00", "P_rect_01")):
+        if values.get(left_key, np.empty(0)).size == 12 and values.get(right_key, np.empty(0)).size == 12:
+            p0, p1 = values[left_key].reshape(3, 4), values[right_key].reshape(3, 4)
+            break
+    else:
+        raise FormatError(f"{path}: KITTI calib needs P_rect_02 and P_rect_03 (or P_rect_00 and P_rect_01)")
+    focal = p0[0, 0]
+    return Calib(
+        cam0=p0[:, :3].copy(),
+        cam1=p1[:, :3].copy(),
+        doffs=float(p1[0, 2] - p0[0, 2]),
+        baseline_mm=float((p0[0, 3] - p1[0, 3]) / focal * 1000.0),
+        width=width,
+        height=height,
+        ndisp=0,
+    )
+
+
+# ------------------------------------------------------------------------------------------ readers
+def read_ours(folder: Path) -> EvalSample:
+    """One of our samples (``render.formats`` layout) in the common form."""
+    sample = load_sample(folder)
+    disp = None if sample.disp0 is None else np.where(np.isfinite(sample.disp0), sample.disp0, np.inf)
+    masks = {} if disp is None else label_masks(disp, mask_nocc=sample.mask0nocc, vessel=sample.vessel0)
+    return EvalSample(
+        name=folder.name,
+        left=sample.im0,
+        right=sample.im1,
+        calib=sample.calib,
+        disp=None if disp is None else disp.astype(np.float32),
+        masks=masks,
+        vessel=sample.vessel0,
+        path=folder,
+        fmt="veinstereo",
+    )
+
+
+def read_middlebury(folder: Path) -> EvalSample:
+    """A Middlebury 2014 scene folder (MiddEval3 ``disp0GT.pfm`` or full-size ``disp0.pfm``)."""
+    left, right = read_grey(folder / "im0.png"), read_grey(folder / "im1.png")
+    check_pair(left, right, folder)
+    calib = read_calib(folder / "calib.txt")
+    disp = None
+    for name in ("disp0GT.pfm", "disp0.pfm"):
+        if (folder / name).exists():
+            disp = read_pfm(folder / name)
+            break
+    masks: dict[str, np.ndarray] = {}
+    if disp is not None:
+        if disp.shape != left.shape:
+            raise FormatError(f"{folder}: disparity {disp.shape[::-1]} and im0.png {left.shape[::-1]} differ in size")
+        disp = np.where(np.isfinite(disp), disp, np.inf).astype(np.float32)
+        mask_file = folder / "mask0nocc.png"
+        masks = label_masks(disp, mask_nocc=read_png(mask_file) if mask_file.exists() else None)
+    return EvalSample(folder.name, left, right, calib, disp, masks, None, folder, "middlebury2014")
+
+
+def read_kitti(left: Path, right: Path, occ: Path, noc: Path, fmt: str, calib: Path) -> EvalSample:
+    """One KITTI frame: images, ``disp_occ`` (all labels) and ``disp_noc`` (non-occluded) if present."""
+    im0, im1 = read_grey(left), read_grey(right)
+    check_pair(im0, im1, left)
+    disp = read_kitti_disparity(occ) if occ.exists() else None
+    masks: dict[str, np.ndarray] = {}
+    if disp is not None:
+        if disp.shape != im0.shape:
+            raise FormatError(f"{occ}: disparity {disp.shape[::-1]} and image {im0.shape[::-1]} differ in size")
+        nocc = np.isfinite(read_kitti_disparity(noc)) if noc.exists() else None
+        masks = label_masks(disp, nocc_bool=nocc)
+    if not calib.exists():
+        cal = None
+    elif calib.name == "calib.txt":
+        cal = read_calib(calib)
+    else:
+        cal = read_kitti_calib(calib, im0.shape[1], im0.shape[0])
+    return EvalSample(left.stem, im0, im1, cal, disp, masks, None, left, fmt)
+
+
+def read_split(root: str | Path, split: str = "test", fmt: str | None = None) -> list[EvalSample]:
+    """Read every sample of one split (see :func:`list_samples`)."""
+    return [ref.load() for ref in list_samples(root, split, fmt)]
+
+
+__all__ = [
+    "FORMATS",
+    "EvalSample",
+    "ReaderError",
+    "SampleRef",
+    "check_pair",
+    "detect_format",
+    "list_samples",
+    "read_grey",
+    "read_kitti",
+    "read_kitti_calib",
+    "read_kitti_disparity",
+    "read_middlebury",
+    "read_ours",
+    "read_split",
+    "split_dir",
+]
