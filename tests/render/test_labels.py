@@ -9,7 +9,8 @@ import trimesh
 from scipy.optimize import brentq
 
 from phantom.config import ConfigError
-from render.labels import BruteIntersector, SurfaceSet, compute_labels
+from render.labels import compute_labels
+from render.raycast import BruteIntersector, SurfaceSet
 from render.refraction import PlatePlanes
 from render.rig import RigConfig, load_rig
 
