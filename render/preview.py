@@ -1,0 +1,158 @@
+"""A contact sheet of a dataset: a few samples side by side, to look at before training on them.
+
+One row per sample: left image, right image, left disparity in colour (turbo colormap over one range shared
+by the whole sheet, black = no label), vessel mask (each vessel id its own colour), occlusion mask (white
+visible in both views, grey occluded in the right view, black no label). A colour scale bar with its
+disparity values in px runs along the bottom. OpenCV draws everything (no matplotlib).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from render.formats import image_to_float, load_sample, write_png
+
+COLUMNS = ("left", "right", "disparity", "vessels", "occlusion")
+HEADER_PX = 22
+LABEL_PX = 90
+BAR_PX = 44
+GAP_PX = 4
+MIN_TILE_WIDTH = 192
+
+
+@dataclass
+class SheetLayout:
+    """Where each tile lies on the sheet: ``tiles[(row, column)] = (top, left)`` in px, tile size, range."""
+
+    tile_height: int
+    tile_width: int
+    scale: int
+    disparity_range: tuple[float, float]
+    samples: list[str]
+    tiles: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)
+    bar: tuple[int, int, int] = (0, 0, 0)  # top, left, width of the colour bar
+
+
+def colorize_disparity(disp: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """(H, W) disparity in px as (H, W, 3) RGB uint8 with OpenCV's turbo colormap over [lo, hi]; inf is black."""
+    import cv2
+
+    finite = np.isfinite(disp)
+    scaled = np.zeros(disp.shape, np.uint8)
+    span = max(hi - lo, 1e-6)
+    scaled[finite] = np.clip(np.rint((disp[finite] - lo) / span * 255.0), 0, 255).astype(np.uint8)
+    rgb = cv2.cvtColor(cv2.applyColorMap(scaled, cv2.COLORMAP_TURBO), cv2.COLOR_BGR2RGB)
+    rgb[~finite] = 0
+    return rgb
+
+
+def colorize_ids(ids: np.ndarray) -> np.ndarray:
+    """(H, W) integer ids as RGB uint8: 0 black, each id > 0 a bright colour of its own (golden-angle hues)."""
+    import cv2
+
+    ids = np.asarray(ids).astype(np.int64)
+    hue = ((ids * 0.618034) % 1.0 * 179).astype(np.uint8)
+    hsv = np.stack([hue, np.full_like(hue, 200), np.where(ids > 0, 255, 0).astype(np.uint8)], axis=-1)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+
+
+def _grey(image: np.ndarray) -> np.ndarray:
+    grey = (
+        np.clip(np.rint(image_to_float(image) * 255.0), 0, 255).astype(np.uint8) if image.dtype != np.uint8 else image
+    )
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def _text(sheet: np.ndarray, text: str, origin: tuple[int, int], scale: float = 0.42) -> None:
+    import cv2
+
+    cv2.putText(sheet, text, origin, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def pick_samples(root: Path, count: int) -> list[Path]:
+    """Up to ``count`` finished samples spread evenly over the dataset (manifest order)."""
+    from render.dataset import read_manifest
+
+    done = [e["path"] for e in read_manifest(root / "manifest.json")["samples"] if e.get("status") == "done"]
+    if not done:
+        return []
+    picks = np.unique(np.linspace(0, len(done) - 1, min(count, len(done))).round().astype(int))
+    return [root / done[i] for i in picks]
+
+
+def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
+    """Draw the contact sheet of the given sample folders.
+
+    Returns:
+        the sheet as (H, W, 3) RGB uint8, and its :class:`SheetLayout`.
+    """
+    import cv2
+
+    samples = [load_sample(f) for f in folders]
+    height, width = samples[0].im0.shape
+    scale = max(1, -(-MIN_TILE_WIDTH // width))
+    th, tw = height * scale, width * scale
+    finite = [s.disp0[np.isfinite(s.disp0)] for s in samples if s.disp0 is not None]
+    finite = [f for f in finite if f.size]
+    lo = float(min(f.min() for f in finite)) if finite else 0.0
+    hi = float(max(f.max() for f in finite)) if finite else 1.0
+    sheet_w = LABEL_PX + len(COLUMNS) * (tw + GAP_PX)
+    sheet_h = HEADER_PX + len(samples) * (th + GAP_PX) + BAR_PX
+    sheet = np.zeros((sheet_h, sheet_w, 3), np.uint8)
+    layout = SheetLayout(th, tw, scale, (lo, hi), [str(f) for f in folders])
+    for c, title in enumerate(COLUMNS):
+        _text(sheet, title, (LABEL_PX + c * (tw + GAP_PX) + 4, HEADER_PX - 7))
+    for r, sample in enumerate(samples):
+        top = HEADER_PX + r * (th + GAP_PX)
+        _text(sheet, Path(sample.path).parent.name + "/" + Path(sample.path).name, (4, top + 14), 0.38)
+        blank = np.zeros((height, width), np.uint8)
+        tiles = (
+            _grey(sample.im0),
+            _grey(sample.im1),
+            colorize_disparity(sample.disp0, lo, hi) if sample.disp0 is not None else _grey(blank),
+            colorize_ids(sample.vessel0) if sample.vessel0 is not None else _grey(blank),
+            _grey(sample.mask0nocc) if sample.mask0nocc is not None else _grey(blank),
+        )
+        for c, tile in enumerate(tiles):
+            left = LABEL_PX + c * (tw + GAP_PX)
+            sheet[top : top + th, left : left + tw] = cv2.resize(tile, (tw, th), interpolation=cv2.INTER_NEAREST)
+            layout.tiles[(r, c)] = (top, left)
+    bar_top = HEADER_PX + len(samples) * (th + GAP_PX) + 4
+    bar_left, bar_w = LABEL_PX, len(COLUMNS) * (tw + GAP_PX) - GAP_PX
+    ramp = np.linspace(lo, hi, bar_w)[None, :].repeat(12, axis=0)
+    sheet[bar_top : bar_top + 12, bar_left : bar_left + bar_w] = colorize_disparity(ramp, lo, hi)
+    layout.bar = (bar_top, bar_left, bar_w)
+    _text(sheet, "disparity px", (4, bar_top + 10), 0.38)
+    for frac in (0.0, 0.25, 0.5, 0.75, 1.0):
+        x = bar_left + round(frac * (bar_w - 1))
+        sheet[bar_top + 12 : bar_top + 17, x] = 255
+        label = f"{lo + frac * (hi - lo):.2f}"
+        _text(sheet, label, (min(max(x - 14, 0), sheet_w - 40), bar_top + 30), 0.38)
+    return sheet, layout
+
+
+def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLayout:
+    """Write the contact sheet of up to ``count`` samples of the dataset ``root`` as a PNG at ``out``."""
+    from render.dataset import DatasetError
+
+    root = Path(root)
+    folders = pick_samples(root, count)
+    if not folders:
+        raise DatasetError(f"{root}: no finished sample to preview")
+    sheet, layout = contact_sheet(folders)
+    write_png(out, sheet)
+    return layout
+
+
+__all__ = [
+    "COLUMNS",
+    "SheetLayout",
+    "colorize_disparity",
+    "colorize_ids",
+    "contact_sheet",
+    "pick_samples",
+    "write_preview",
+]

@@ -1,0 +1,49 @@
+"""preview: the contact sheet holds each sample's tiles where its layout says, in the colours the labels give."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from test_dataset import _quality_presets, fake_sample, make, scene  # noqa: F401
+
+from render.dataset import generate
+from render.formats import read_pfm, read_png
+from render.preview import COLUMNS, MIN_TILE_WIDTH, write_preview
+
+
+def turbo(values: np.ndarray) -> np.ndarray:
+    """OpenCV's turbo colormap of uint8 values, RGB (the reference the sheet must match)."""
+    return cv2.applyColorMap(values.astype(np.uint8)[None, :], cv2.COLORMAP_TURBO)[0, :, ::-1]
+
+
+def test_contact_sheet_tiles_and_scale_bar(tmp_path, scene) -> None:  # noqa: F811
+    root = tmp_path / "ds"
+    generate(make(scene, n=6, split=(4, 1, 1)), root, sample_fn=fake_sample, progress=False)
+    layout = write_preview(root, tmp_path / "sheet.png", count=3)
+    sheet = read_png(tmp_path / "sheet.png")
+    assert [p.split("/")[-1] for p in layout.samples] == ["00000", "00002", "00005"]  # spread over the dataset
+    first = read_pfm(root / "train/00000/disp0.pfm")
+    h, w = first.shape
+    assert layout.scale == -(-MIN_TILE_WIDTH // w) and layout.tile_width == w * layout.scale
+    paths = ("train/00000", "train/00002", "test/00005")
+    disps = [read_pfm(root / p / "disp0.pfm") for p in paths]
+    lo, hi = min(d.min() for d in disps), max(d.max() for d in disps)
+    assert layout.disparity_range == (lo, hi)
+    s = layout.scale
+    for row, (path, disp) in enumerate(zip(paths, disps, strict=True)):
+        top, left = layout.tiles[(row, COLUMNS.index("left"))]
+        im0 = read_png(root / path / "im0.png")
+        np.testing.assert_array_equal(sheet[top : top + h * s : s, left : left + w * s : s, 0], im0)
+        top, left = layout.tiles[(row, COLUMNS.index("disparity"))]
+        expected = turbo(np.rint((disp.ravel() - lo) / (hi - lo) * 255)).reshape(h, w, 3)
+        np.testing.assert_array_equal(sheet[top : top + h * s : s, left : left + w * s : s], expected)
+        top, left = layout.tiles[(row, COLUMNS.index("vessels"))]
+        vessel = read_png(root / path / "vessel0.png") > 0
+        lit = sheet[top : top + h * s : s, left : left + w * s : s].max(axis=2) > 0
+        np.testing.assert_array_equal(lit, vessel)
+        top, left = layout.tiles[(row, COLUMNS.index("occlusion"))]
+        mask = read_png(root / path / "mask0nocc.png")
+        np.testing.assert_array_equal(sheet[top : top + h * s : s, left : left + w * s : s, 1], mask)
+    top, left, width = layout.bar
+    np.testing.assert_array_equal(sheet[top + 5, left], turbo(np.array([0]))[0])
+    np.testing.assert_array_equal(sheet[top + 5, left + width - 1], turbo(np.array([255]))[0])
