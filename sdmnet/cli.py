@@ -19,7 +19,9 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
     # Each module adds its own subcommands here, e.g.:
     #   from sdmnet import train_cli; train_cli.register(subparsers)
-    del subparsers
+    from sdmnet import evaluate
+
+    evaluate.register(subparsers)
     return parser
 
 
