@@ -28,7 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench_targets = bench.add_subparsers(title="targets", metavar="TARGET")
     # Each module adds its subcommands and bench targets here, e.g.:
     #   from render import render_cli; render_cli.register(subparsers, bench_targets)
-    del bench_targets
+    from render import dataset_cli
+
+    dataset_cli.register(subparsers, bench_targets)
     return parser
 
 
