@@ -326,3 +326,24 @@ def test_ray_backend_makes_the_same_samples_as_local(tmp_path, scene) -> None:
     assert report.complete and os.getpid() not in {r["pid"] for r in report.results}
     assert labels_of(tmp_path / "ray") == labels_of(local)
     assert manifest_without_meta(tmp_path / "ray") == manifest_without_meta(local)
+
+
+def test_cli_bad_input_and_unwritable_output_are_one_line_errors(tmp_path, scene, capsys) -> None:
+    from render.cli import main
+
+    assert main(["dataset", "--scene", scene, "--rig", "tiny", "--n", "5", "--split", "1/2/1", "--out", "x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "vein-factory: error: --split 1/2/1 adds up to 5, but --n is 5".replace("adds up to 5", "adds up to 4")
+    ]
+    blocker = tmp_path / "file"
+    blocker.write_text("keep me")
+    code = main(
+        ["dataset", "--scene", scene, "--rig", "tiny", "--quality", "test", "--n", "2", "--out", str(blocker / "ds")]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1 and err[0].startswith("vein-factory: error:") and "file/ds" in err[0]
+    assert blocker.read_text() == "keep me"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["dataset", "--scene", scene, "--rig", "tiny", "--backend", "spark", "--out", "y"])
+    assert exit_info.value.code == 2 and "invalid choice: 'spark'" in capsys.readouterr().err

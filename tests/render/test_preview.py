@@ -47,3 +47,15 @@ def test_contact_sheet_tiles_and_scale_bar(tmp_path, scene) -> None:  # noqa: F8
     top, left, width = layout.bar
     np.testing.assert_array_equal(sheet[top + 5, left], turbo(np.array([0]))[0])
     np.testing.assert_array_equal(sheet[top + 5, left + width - 1], turbo(np.array([255]))[0])
+
+
+def test_preview_command_writes_the_sheet(tmp_path, scene, capsys) -> None:  # noqa: F811
+    from render.cli import main
+
+    root = tmp_path / "ds"
+    generate(make(scene, n=2, split=(2, 0, 0)), root, sample_fn=fake_sample, progress=False)
+    assert main(["preview", str(root), "--out", str(tmp_path / "sheet.png"), "--count", "5"]) == 0
+    sheet = read_png(tmp_path / "sheet.png")
+    assert sheet.ndim == 3 and "2 samples" in capsys.readouterr().out
+    assert main(["preview", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.png")]) == 2
+    assert not (tmp_path / "x.png").exists()

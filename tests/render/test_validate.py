@@ -68,3 +68,18 @@ def test_lr_errors_by_hand() -> None:
     d0_half = np.array([[2.5, 2.5, 2.5, 2.5, 2.5]])
     # left col 4 with d 2.5 -> right col 1.5: interpolation of 2.0 and 2.0 gives 2.0, error 0.5
     np.testing.assert_allclose(lr_errors(d0_half, d1, np.array([[0, 0, 0, 0, 1]], bool), -1.0), [0.5])
+
+
+def test_validate_command_prints_problems_and_exits_non_zero(tmp_path, scene, capsys) -> None:  # noqa: F811
+    from render.cli import main
+
+    out = tmp_path / "ds"
+    generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert main(["validate", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "4 samples (2 train, 1 val, 1 test)" in text and text.strip().endswith("OK")
+    (out / "test/00003/phantom.json").unlink()
+    assert main(["validate", str(out)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "problem: test/00003/phantom.json: missing file"
+    assert lines[-1] == "1 problem(s)"
