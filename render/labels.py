@@ -32,6 +32,7 @@ import trimesh
 from render.raycast import SurfaceSet
 from render.refraction import PlatePlanes, path_to_point, plate_ray_segments
 from render.rig import RigConfig
+from render.skin_refraction import locate_through_interface, trace_through_interface
 
 log = logging.getLogger(__name__)
 
@@ -149,15 +150,29 @@ def _id_image(ids: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 def _view_labels(
-    rig: RigConfig, view: int, surfaces: SurfaceSet, plate: PlatePlanes | None, with_masks: bool
+    rig: RigConfig,
+    view: int,
+    surfaces: SurfaceSet,
+    plate: PlatePlanes | None,
+    with_masks: bool,
+    interface: tuple[SurfaceSet, float] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Disparity, depth, ids, dy and (optionally) the occlusion mask of one view."""
+    """Disparity, depth, ids, dy and (optionally) the occlusion mask of one view.
+
+    ``interface``: (surface, index) at which rays refract before reaching ``surfaces`` (the skin), or None.
+    """
     shape = (rig.height, rig.width)
-    origins, directions = rig.pixel_rays(view)
-    points, face = trace_camera_rays(origins.reshape(-1, 3), directions.reshape(-1, 3), surfaces, plate)
-    hit = np.flatnonzero(face >= 0)
+    origins, directions = (a.reshape(-1, 3) for a in rig.pixel_rays(view))
     other = 1 - view
-    col_row, vertices = locate_in_view(rig, points[hit], other, plate)
+    if interface is None:
+        points, face = trace_camera_rays(origins, directions, surfaces, plate)
+        hit = np.flatnonzero(face >= 0)
+        col_row, vertices = locate_in_view(rig, points[hit], other, plate)
+    else:
+        points, face = trace_through_interface(origins, directions, interface[0], surfaces, interface[1])
+        hit = np.flatnonzero(face >= 0)
+        col_row, converged = locate_through_interface(rig, points[hit], other, interface[0], interface[1])
+        hit, col_row = hit[converged], col_row[converged]
     cols, rows = np.meshgrid(np.arange(rig.width, dtype=np.float64), np.arange(rig.height, dtype=np.float64))
     cols, rows = cols.ravel()[hit], rows.ravel()[hit]
     disp = np.full(rig.width * rig.height, np.inf)
@@ -195,6 +210,7 @@ def compute_labels(
     surfaces: Sequence[tuple[trimesh.Trimesh, int]],
     plate: PlatePlanes | None = None,
     hidden: Sequence[tuple[trimesh.Trimesh, int]] | None = None,
+    hidden_ior: float | None = None,
 ) -> Labels:
     """Exact labels of both views of ``rig`` for opaque meshes, optionally behind a refracting plate.
 
@@ -204,7 +220,10 @@ def compute_labels(
         plate: plane-parallel refracting plate between the cameras and the surfaces, or None.
         hidden: optional extra (mesh, id) surfaces, cast on their own (the opaque ``surfaces`` are ignored for
             them), giving ``disp0_vessel`` / ``disp1_vessel``: the disparity of the first hidden surface
-            under each pixel (refraction by ``plate`` included, none at any other surface).
+            under each pixel (refraction by ``plate`` included).
+        hidden_ior: if given, the rays to the hidden surfaces refract at the first opaque surface (the skin,
+            smooth-shaded with its vertex normals) into a medium of this index (see
+            :mod:`render.skin_refraction`); otherwise they go straight through it. Needs ``plate`` None.
 
     Returns:
         :class:`Labels` (H, W) maps of both views, with ``timings_s`` of each stage.
@@ -234,7 +253,12 @@ def compute_labels(
     if hidden:
         start = time.perf_counter()
         hidden_set = SurfaceSet(hidden)
-        hidden_views = [_view_labels(rig, view, hidden_set, plate, with_masks=False) for view in (0, 1)]
+        if hidden_ior is not None and plate is not None:
+            raise ValueError("hidden_ior (refraction at the skin) cannot be combined with a plate")
+        interface = None if hidden_ior is None else (surface_set, float(hidden_ior))
+        hidden_views = [
+            _view_labels(rig, view, hidden_set, plate, with_masks=False, interface=interface) for view in (0, 1)
+        ]
         labels.disp0_vessel, labels.disp1_vessel = hidden_views[0]["disp"], hidden_views[1]["disp"]
         labels.hidden0, labels.hidden1 = hidden_views[0]["ids"], hidden_views[1]["ids"]
         timings["hidden"] = time.perf_counter() - start
@@ -262,7 +286,9 @@ def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
     )
 
 
-def labels_for_phantom(phantom: Any, rig: RigConfig, ior: float | None = None) -> Labels:
+def labels_for_phantom(
+    phantom: Any, rig: RigConfig, ior: float | None = None, tissue_ior: float | None = None
+) -> Labels:
     """Exact labels of a phantom (:class:`phantom.model.Phantom`) seen by ``rig``.
 
     ``acrylic``: the opaque surfaces are the background (id 0) and each vessel mesh (its id), behind the slab,
@@ -271,15 +297,16 @@ def labels_for_phantom(phantom: Any, rig: RigConfig, ior: float | None = None) -
     ``hand``: the first opaque surface is the skin (the tissue mesh, id 0, plus the background if there is one),
     so ``disp*``/``depth*`` label the skin. The vessels are cast on their own for ``disp0_vessel`` /
     ``disp1_vessel`` (the disparity of the top of the vessel under each pixel, inf elsewhere), and ``vessel0`` /
-    ``vessel1`` then say which vessel lies under each pixel (0 none). Refraction at the skin is NOT modelled for
-    the vessel labels: they are straight-ray labels of the vessel surface. (For a tissue index of 1.4 and a
-    vessel 2 mm under the skin that is a shift of up to ~0.2 px in the paper rig: the apparent depth is
-    ~0.6 mm shallower; under scattering skin the matcher's target is a blurred shadow anyway.)
+    ``vessel1`` then say which vessel lies under each pixel (0 none). With ``tissue_ior`` the paths to the
+    vessels refract at the smooth-shaded skin (pass the renderer's tissue index when its skin is a dielectric);
+    with None they go straight through it (for n = 1.4 and a vessel 2 mm deep that moves the label by up to
+    ~0.2 px in the paper rig: the vessel looks ~0.6 mm shallower).
 
     Args:
         phantom: the phantom (meshes in mm, left camera frame).
         rig: the stereo rig.
         ior: override of the slab's refractive index.
+        tissue_ior: index of the tissue behind the skin for the vessel labels, or None (straight rays).
     """
     vessels = [(v.mesh, int(v.id)) for v in phantom.vessels]
     background = [(phantom.background.mesh, 0)] if getattr(phantom, "background", None) is not None else []
@@ -287,16 +314,16 @@ def labels_for_phantom(phantom: Any, rig: RigConfig, ior: float | None = None) -
     plate = plate_of(phantom, ior)
     if tissue is None:
         return compute_labels(rig, background + vessels, plate=plate)
-    labels = compute_labels(rig, [(tissue.mesh, 0), *background], plate=plate, hidden=vessels)
+    labels = compute_labels(rig, [(tissue.mesh, 0), *background], plate=plate, hidden=vessels, hidden_ior=tissue_ior)
     labels.vessel0, labels.vessel1 = labels.hidden0, labels.hidden1
     return labels
 
 
-def bench_labels(rig: RigConfig, phantom: Any, repeats: int = 1) -> dict[str, float]:
+def bench_labels(rig: RigConfig, phantom: Any, repeats: int = 1, tissue_ior: float | None = None) -> dict[str, float]:
     """Time :func:`labels_for_phantom` and print one line per run; returns the fastest run's timings (s)."""
     best: dict[str, float] | None = None
     for run in range(repeats):
-        labels = labels_for_phantom(phantom, rig)
+        labels = labels_for_phantom(phantom, rig, tissue_ior=tissue_ior)
         timings = labels.timings_s
         faces = sum(len(v.mesh.faces) for v in phantom.vessels)
         for part in ("background", "tissue"):

@@ -277,3 +277,59 @@ def test_bad_plate_is_one_line() -> None:
         PlatePlanes(z_near_mm=-1.0, z_far_mm=2.0)
     with pytest.raises(ValueError, match="greater than"):
         PlatePlanes(z_near_mm=5.0, z_far_mm=4.0)
+
+
+def test_vessel_under_flat_skin_refracts_like_the_closed_form() -> None:
+    rig = RigConfig(name="t", width=48, height=24, focal_px=300.0, cx=23.5, cy=11.5, baseline_mm=50.0, doffs=20.0)
+    skin = plane_mesh(400.0)
+    vessel = box_mesh((0.0, 0.0, 404.0), (40.0, 20.0, 4.0))  # top 2 mm under the skin
+    labels = compute_labels(rig, [(skin, 0)], hidden=[(vessel, 2)], hidden_ior=1.4)
+    # A flat interface with the point 2 mm inside is the plate case with the point on the plate's far face.
+    equivalent = PlatePlanes(z_near_mm=400.0, z_far_mm=402.0, ior=1.4)
+    checked = 0
+    for col, row in [(23, 11), (12, 6), (35, 17), (30, 9)]:
+        if np.isfinite(labels.disp0_vessel[row, col]):
+            by_hand = plate_disparity_by_hand(rig, col, row, 402.0, equivalent)
+            assert labels.disp0_vessel[row, col] == pytest.approx(by_hand, abs=1e-4)
+            checked += 1
+    assert checked == 4
+    # Near the axis the vessel looks shallower by 2 mm (1 - 1 / n), as through a plate.
+    fb = rig.focal_px * rig.baseline_mm
+    assert labels.disp0_vessel[11, 23] + rig.doffs - fb / 402.0 == pytest.approx(
+        fb / (402.0 - 2.0 * (1 - 1 / 1.4)) - fb / 402.0, rel=0.1
+    )
+
+
+def test_vessel_under_curved_skin_is_left_right_consistent() -> None:
+    rig = RigConfig(name="t", width=64, height=32, focal_px=250.0, cx=31.5, cy=15.5, baseline_mm=50.0, doffs=20.0)
+    xs, ys = np.linspace(-120, 170, 59), np.linspace(-70, 70, 29)
+    grid_x, grid_y = np.meshgrid(xs, ys)
+    grid_z = 400.0 + 0.5 * (0.002 * (grid_x - 25.0) ** 2 + 0.004 * grid_y**2)
+    skin = trimesh.Trimesh(
+        np.column_stack([grid_x.ravel(), grid_y.ravel(), grid_z.ravel()]),
+        [
+            face
+            for j in range(len(ys) - 1)
+            for i in range(len(xs) - 1)
+            for face in (
+                [j * len(xs) + i, (j + 1) * len(xs) + i + 1, j * len(xs) + i + 1],
+                [j * len(xs) + i, (j + 1) * len(xs) + i, (j + 1) * len(xs) + i + 1],
+            )
+        ],
+        process=False,
+    )
+    vessel = box_mesh((25.0, 5.0, 404.0), (80.0, 30.0, 4.0))  # flat top ~2 mm under the skin
+    labels = compute_labels(rig, [(skin, 0)], hidden=[(vessel, 1)], hidden_ior=1.4)
+    d0, d1 = labels.disp0_vessel.astype(np.float64), labels.disp1_vessel.astype(np.float64)
+    rows, cols = np.nonzero(np.isfinite(d0))
+    x_r = cols - d0[rows, cols]
+    inside = (x_r >= 1) & (x_r <= rig.width - 2)
+    rows, cols, x_r = rows[inside], cols[inside], x_r[inside]
+    x0 = np.floor(x_r).astype(int)
+    ok = np.isfinite(d1[rows, x0]) & np.isfinite(d1[rows, x0 + 1])
+    # The curved skin bends rows a little (dy != 0): compare only where disparity hardly changes along y.
+    up, down = d0[np.maximum(rows - 1, 0), cols], d0[np.minimum(rows + 1, rig.height - 1), cols]
+    ok &= (np.abs(up - d0[rows, cols]) < 0.01) & (np.abs(down - d0[rows, cols]) < 0.01)
+    assert ok.sum() > 100
+    back = d1[rows, x0] * (x0 + 1 - x_r) + d1[rows, x0 + 1] * (x_r - x0)
+    np.testing.assert_allclose(back[ok], d0[rows, cols][ok], atol=0.01)
