@@ -347,3 +347,53 @@ def test_cli_bad_input_and_unwritable_output_are_one_line_errors(tmp_path, scene
     with pytest.raises(SystemExit) as exit_info:
         main(["dataset", "--scene", scene, "--rig", "tiny", "--backend", "spark", "--out", "y"])
     assert exit_info.value.code == 2 and "invalid choice: 'spark'" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------- with the real renderer
+def real_spec(**changes) -> DatasetSpec:
+    base = {"scene": str(SCENES / "acrylic.toml"), "rig": "tiny", "quality": "test", "n": 3, "split": (1, 1, 1)}
+    base.update(changes)
+    return DatasetSpec(seed=5, **base)
+
+
+def dying_real_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """render_sample, except that the process is SIGKILLed once the second sample's files are written."""
+    from render.sample import render_sample
+
+    meta = render_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
+    if Path(out_dir).name.startswith("00001."):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return meta
+
+
+def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates(tmp_path) -> None:
+    pytest.importorskip("render.sample")
+    from render.validate import validate_dataset
+
+    generate(real_spec(), tmp_path / "a", progress=False)
+    generate(real_spec(), tmp_path / "b", progress=False)
+    generate(real_spec(), tmp_path / "c", workers=2, progress=False)
+    assert labels_of(tmp_path / "a") == labels_of(tmp_path / "b") == labels_of(tmp_path / "c")
+    assert manifest_without_meta(tmp_path / "a") == manifest_without_meta(tmp_path / "b")
+    assert manifest_without_meta(tmp_path / "a") == manifest_without_meta(tmp_path / "c")
+    report = validate_dataset(tmp_path / "a")
+    assert report.ok, report.problems
+    assert report.vessel_fraction > 0 and 0 <= report.disparity_range[0] < report.disparity_range[1]
+
+
+def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_path) -> None:
+    pytest.importorskip("render.sample")
+    out = tmp_path / "killed"
+    code = (
+        "import test_dataset as t; from render import dataset as d\n"
+        f"d.generate(t.real_spec(), {str(out)!r}, sample_fn=t.dying_real_sample, progress=False)\n"
+    )
+    proc = _run_in_subprocess(code, tmp_path)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    statuses = [e["status"] for e in json.loads((out / "manifest.json").read_text())["samples"]]
+    assert statuses == ["done", "pending", "pending"]
+    report = generate(real_spec(), out, progress=False)
+    assert (report.kept, report.rendered) == (1, 2)
+    generate(real_spec(), tmp_path / "clean", progress=False)
+    assert labels_of(out) == labels_of(tmp_path / "clean")
+    assert manifest_without_meta(out) == manifest_without_meta(tmp_path / "clean")
