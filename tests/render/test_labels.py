@@ -9,7 +9,7 @@ import trimesh
 from scipy.optimize import brentq
 
 from phantom.config import ConfigError
-from render.labels import compute_labels
+from render.labels import compute_labels, labels_for_phantom
 from render.raycast import BruteIntersector, SurfaceSet
 from render.refraction import PlatePlanes
 from render.rig import RigConfig, load_rig
@@ -333,3 +333,46 @@ def test_vessel_under_curved_skin_is_left_right_consistent() -> None:
     assert ok.sum() > 100
     back = d1[rows, x0] * (x0 + 1 - x_r) + d1[rows, x0 + 1] * (x_r - x0)
     np.testing.assert_allclose(back[ok], d0[rows, cols][ok], atol=0.01)
+
+
+def _first_phantom(scene: str):
+    """The real phantom generator's first seed (of 0..19) that places every vessel of the scene preset."""
+    generate = pytest.importorskip("phantom.generate")
+    config = generate.load_phantom_config(scene)
+    for seed in range(20):
+        try:
+            return generate.make_phantom(config, seed)
+        except ConfigError:
+            continue
+    pytest.skip(f"no seed in 0..19 builds the {scene} phantom")
+
+
+def test_real_acrylic_phantom_labels_on_the_tiny_rig() -> None:
+    phantom = _first_phantom("acrylic")
+    rig = load_rig("tiny")
+    labels = labels_for_phantom(phantom, rig)
+    finite = np.isfinite(labels.disp0)
+    assert finite.all()  # the background fills the view
+    assert np.all((labels.disp0 > 0) & (labels.disp0 < rig.ndisp))
+    assert set(np.unique(labels.vessel0)) <= {0} | {v.id for v in phantom.vessels}
+    assert (labels.vessel0 > 0).sum() > 20
+    # The 0.5 mm slab makes every point look closer by t (1 - 1/n): a small positive excess over f b / Z - doffs.
+    slab = phantom.slab
+    excess = labels.disp0 - rig.calib().disparity_from_depth(labels.depth0)
+    predicted = rig.focal_px * rig.baseline_mm * slab.thickness_mm * (1 - 1 / slab.ior) / labels.depth0**2
+    np.testing.assert_allclose(excess, predicted, rtol=0.1, atol=5e-4)
+
+
+def test_real_hand_phantom_labels_the_skin_and_the_vessels_under_it() -> None:
+    phantom = _first_phantom("hand")
+    rig = load_rig("tiny")
+    labels = labels_for_phantom(phantom, rig, tissue_ior=1.4)
+    cols, rows = pixel_grid(rig)
+    rays = np.stack([(cols - rig.cx) / rig.focal_px, (rows - rig.cy) / rig.focal_px, np.ones_like(cols)], -1)
+    points = rays * labels.depth0[..., None].astype(np.float64)
+    skin_z = phantom.tissue.skin_z_mm(points[..., 0], points[..., 1])
+    np.testing.assert_allclose(labels.depth0, skin_z, atol=0.02)  # the mesh is a fine tessellation of skin_z
+    under = np.isfinite(labels.disp0_vessel)
+    assert under.sum() > 10
+    assert np.all(labels.disp0_vessel[under] < labels.disp0[under])  # vessels lie deeper than the skin
+    assert np.all(labels.vessel0[under] > 0) and np.all(labels.vessel0[~under] == 0)
