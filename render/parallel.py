@@ -133,8 +133,9 @@ def run_ray(fn: Callable[[J], Any], jobs: Sequence[J], *, threads: int, address:
                 try:
                     result = ray.get(ref)
                 except ray.exceptions.RayTaskError as exc:
-                    cause = exc.as_instanceof_cause()
-                    raise (cause.cause if getattr(cause, "cause", None) is not None else cause) from None
+                    # the task's own exception (a UserError, a full disk) so the command prints its one line
+                    cause = getattr(exc, "cause", None)
+                    raise (cause if isinstance(cause, BaseException) else exc) from None
                 yield result
     finally:
         for ref in remaining:

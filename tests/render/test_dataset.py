@@ -321,8 +321,13 @@ def test_ray_backend_makes_the_same_samples_as_local(tmp_path, scene) -> None:
         report = generate(
             make(scene, n=3, split=(3, 0, 0)), tmp_path / "ray", sample_fn=fake_sample, backend="ray", progress=False
         )
+        with pytest.raises(OSError, match="No space left on device"):
+            generate(make(scene, n=3, split=(3, 0, 0)), tmp_path / "full", sample_fn=failing_sample, backend="ray")
     finally:
         ray.shutdown()
+    statuses = [e["status"] for e in json.loads((tmp_path / "full" / "manifest.json").read_text())["samples"]]
+    assert statuses[2] == "pending" and not (tmp_path / "full" / "train" / "00002").exists()
+    assert not any((tmp_path / "full" / ".work").iterdir())
     assert report.complete and os.getpid() not in {r["pid"] for r in report.results}
     assert labels_of(tmp_path / "ray") == labels_of(local)
     assert manifest_without_meta(tmp_path / "ray") == manifest_without_meta(local)
