@@ -247,7 +247,7 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
     )
 
 
-def _fmt(value: Any, digits: int = 3) -> str:
+def fmt_figure(value: Any, digits: int = 3) -> str:
     if value is None:
         return "-"
     if isinstance(value, int):
@@ -281,14 +281,15 @@ def summary_markdown(doc: dict) -> str:
         "|---" * (len(MASK_COLUMNS) + 1) + "|",
     ]
     for mask, figures in mean["masks"].items():
-        cells = [_fmt(figures.get(key), 0 if key == "pixels" else 3) for key, _ in MASK_COLUMNS]
+        cells = [fmt_figure(figures.get(key), 0 if key == "pixels" else 3) for key, _ in MASK_COLUMNS]
         lines.append(f"| {mask} | " + " | ".join(cells) + " |")
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
     lines += [
         "",
-        f"KITTI 2012: Out-Noc (3 px) {_fmt(k12.get('out_noc_3px_pct'))} %, Out-All (3 px) "
-        f"{_fmt(k12.get('out_all_3px_pct'))} %. Reconstruction (section 5.4): SSIM {_fmt(rec.get('ssim'))}, "
-        f"L1 {_fmt(rec.get('l1'))} (0-255). Mean time per pair (both views) {_fmt(mean.get('seconds'))} s.",
+        f"KITTI 2012: Out-Noc (3 px) {fmt_figure(k12.get('out_noc_3px_pct'))} %, "
+        f"Out-All (3 px) {fmt_figure(k12.get('out_all_3px_pct'))} %. "
+        f"Reconstruction (section 5.4): SSIM {fmt_figure(rec.get('ssim'))}, L1 {fmt_figure(rec.get('l1'))} (0-255). "
+        f"Mean time per pair (both views) {fmt_figure(mean.get('seconds'))} s.",
         "",
         "## Per sample",
         "",
@@ -301,14 +302,14 @@ def summary_markdown(doc: dict) -> str:
             f"| {s['name']} | "
             + " | ".join(
                 [
-                    _fmt(m.get("all", {}).get("mae_px")),
-                    _fmt(m.get("nocc", {}).get("mae_px")),
-                    _fmt(m.get("vessel", {}).get("mae_px")),
-                    _fmt(m.get("all", {}).get("bad_1_pct")),
-                    _fmt(m.get("all", {}).get("d1_pct")),
-                    _fmt(m.get("all", {}).get("depth_mae_mm")),
-                    _fmt(s["reconstruction"].get("ssim")),
-                    _fmt(s["reconstruction"].get("l1")),
+                    fmt_figure(m.get("all", {}).get("mae_px")),
+                    fmt_figure(m.get("nocc", {}).get("mae_px")),
+                    fmt_figure(m.get("vessel", {}).get("mae_px")),
+                    fmt_figure(m.get("all", {}).get("bad_1_pct")),
+                    fmt_figure(m.get("all", {}).get("d1_pct")),
+                    fmt_figure(m.get("all", {}).get("depth_mae_mm")),
+                    fmt_figure(s["reconstruction"].get("ssim")),
+                    fmt_figure(s["reconstruction"].get("l1")),
                 ]
             )
             + " |"
@@ -347,12 +348,19 @@ def evaluate(
 
     if error_max <= 0:
         raise EvalError(f"--error-max {error_max} must be > 0 px")
-    out = Path(out)
     fmt = fmt or detect_format(data)
     refs = list_samples(data, split, fmt)[:limit]
     results = score_split(refs, method)
     scale = shared_scale(results, error_max)
-    doc = metrics_document(results, method=method, data=str(data), split=split, fmt=fmt, scale=scale)
+    return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale)
+
+
+def write_evaluation(
+    results: Sequence[Scored], method: Any, out: str | Path, *, data: str, split: str, fmt: str, scale: dict
+) -> dict:
+    """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document."""
+    out = Path(out)
+    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale)
     for result, entry in zip(results, doc["samples"], strict=True):
         entry["files"] = {
             k: f"samples/{result.sample.name}/{v}"
@@ -394,9 +402,9 @@ def eval_command(args: argparse.Namespace) -> int:
             "%s %s: MAE %s px, bad-1 %s %%, D1 %s %%",
             doc["method"],
             mask,
-            _fmt(figures.get("mae_px")),
-            _fmt(figures.get("bad_1_pct")),
-            _fmt(figures.get("d1_pct")),
+            fmt_figure(figures.get("mae_px")),
+            fmt_figure(figures.get("bad_1_pct")),
+            fmt_figure(figures.get("d1_pct")),
         )
     print(Path(args.out) / "summary.md")
     return 0
@@ -438,4 +446,5 @@ __all__ = [
     "score_split",
     "shared_scale",
     "summary_markdown",
+    "write_evaluation",
 ]

@@ -72,7 +72,10 @@ def _caption(text: str, width: int) -> np.ndarray:
     import cv2
 
     strip = np.full((16, width, 3), 255, np.uint8)
-    cv2.putText(strip, text, (2, 12), cv2.FONT_HERSHEY_PLAIN, 0.9, (0, 0, 0), 1, cv2.LINE_AA)
+    scale = 0.9
+    while scale > 0.6 and cv2.getTextSize(text, cv2.FONT_HERSHEY_PLAIN, scale, 1)[0][0] > width - 2:
+        scale -= 0.05
+    cv2.putText(strip, text, (2, 12), cv2.FONT_HERSHEY_PLAIN, scale, (0, 0, 0), 1, cv2.LINE_AA)
     return strip
 
 

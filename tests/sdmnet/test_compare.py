@@ -1,0 +1,52 @@
+"""``sdmnet compare``: one table and one figure for several methods on the same split."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stereo_fixtures import write_ours_dataset
+
+from render.formats import read_png
+from sdmnet.cli import main
+from sdmnet.compare import compare, unique_names
+
+
+class Oracle:
+    def __init__(self, offset: float, name: str) -> None:
+        self.offset, self.name, self.config = offset, name, {"offset": offset}
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: object = None) -> np.ndarray:
+        yy = np.mgrid[0 : left.shape[0], 0 : left.shape[1]][0]
+        return (6.0 + 0.05 * yy + self.offset).astype(np.float32)
+
+
+def test_table_and_figure(tmp_path: Path) -> None:
+    write_ours_dataset(tmp_path / "data", (0, 1, 3))
+    docs = compare(tmp_path / "data", "test", [Oracle(0.0, "exact"), Oracle(2.0, "exact")], tmp_path / "cmp")
+    assert list(docs) == ["exact", "exact-2"]
+    saved = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert saved["methods"]["exact"]["mean"]["masks"]["vessel"]["mae_px"] == pytest.approx(0.0, abs=1e-5)
+    assert saved["methods"]["exact-2"]["mean"]["masks"]["nocc"]["mae_px"] == pytest.approx(2.0, abs=1e-5)
+    table = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "| exact | 0.000 |" in table and "| exact-2 | 2.000 |" in table
+    figure = read_png(tmp_path / "cmp" / "comparison.png")
+    # Columns: left, label, 2 x (disparity, error) of 96 px with 4 px gaps; rows: 3 samples of 48 px.
+    assert figure.shape[1] == 6 * 96 + 7 * 4
+    assert figure.shape[0] > 3 * 48
+    assert (tmp_path / "cmp" / "methods" / "exact-2" / "metrics.json").exists()
+
+
+def test_cli_with_sgbm(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    write_ours_dataset(tmp_path / "data", (0, 1, 1))
+    assert main(["compare", "--data", str(tmp_path / "data"), "--sgbm", "--out", str(tmp_path / "cmp")]) == 0
+    doc = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert doc["methods"]["sgbm"]["mean"]["masks"]["nocc"]["mae_px"] < 0.5
+    assert main(["compare", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "none")]) == 2
+    assert "nothing to compare" in capsys.readouterr().err
+
+
+def test_unique_names() -> None:
+    assert unique_names(["a", "b", "a", "a"]) == ["a", "b", "a-2", "a-3"]
