@@ -130,7 +130,9 @@ class Calib:
     """Middlebury 2014 calibration of a rectified pair (intrinsics in px, baseline in mm).
 
     ``cam0`` and ``cam1`` are the 3x3 intrinsic matrices; pixel (i, j) has its centre at (i, j).
-    ``doffs = cx1 - cx0``, so ``Z = focal_px * baseline_mm / (d + doffs)``.
+    ``doffs = cx1 - cx0``, so ``Z = focal_px * baseline_mm / (d + doffs)``. ``dyavg`` and ``dymax`` are the mean
+    and largest vertical offset in px between corresponding points (non-zero only where a refracting plate bends
+    the rays slightly out of the epipolar plane).
     """
 
     cam0: np.ndarray
@@ -143,6 +145,8 @@ class Calib:
     vmin: float = 0.0
     vmax: float = 0.0
     isint: int = 0
+    dyavg: float = 0.0
+    dymax: float = 0.0
     extra: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -188,8 +192,8 @@ def write_calib(path: str | Path, calib: Calib) -> Path:
         f"isint={calib.isint}",
         f"vmin={calib.vmin:.6f}",
         f"vmax={calib.vmax:.6f}",
-        "dyavg=0",
-        "dymax=0",
+        f"dyavg={calib.dyavg:.6f}",
+        f"dymax={calib.dymax:.6f}",
     ]
     lines += [f"{key}={value}" for key, value in calib.extra.items()]
     return atomic_write_text(path, "\n".join(lines) + "\n")
@@ -239,6 +243,8 @@ def read_calib(path: str | Path) -> Calib:
         vmin=number("vmin"),
         vmax=number("vmax"),
         isint=int(number("isint", 0)),
+        dyavg=number("dyavg"),
+        dymax=number("dymax"),
         extra={k: v for k, v in values.items() if k not in known},
     )
 
