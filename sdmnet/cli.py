@@ -19,11 +19,12 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
     # Each module adds its own subcommands here, e.g.:
     #   from sdmnet import train_cli; train_cli.register(subparsers)
-    from sdmnet import compare, evaluate, predict
+    from sdmnet import compare, evaluate, measure, predict
 
     evaluate.register(subparsers)
     compare.register(subparsers)
     predict.register(subparsers)
+    measure.register(subparsers)
     return parser
 
 

@@ -1,0 +1,93 @@
+"""``sdmnet measure`` against a straight tube whose top surface is solved in closed form (ray-cylinder)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, calib_for
+
+from render.formats import write_calib, write_pfm, write_png
+from sdmnet.cli import main
+from sdmnet.measure import measure_vessels, true_top_depth
+
+H, W = 48, 96
+# A tube along x at y = 5 mm, z = 500 mm, radius 3 mm, x in [-200, 200] mm (wider than the view).
+Y0, Z0, R = 5.0, 500.0, 3.0
+
+
+def cylinder_depth() -> np.ndarray:
+    """Z of the first hit of each pixel's ray on the infinite cylinder (y - Y0)^2 + (z - Z0)^2 = R^2 (inf: miss)."""
+    calib = calib_for(W, H)
+    rows = np.mgrid[0:H, 0:W][0].astype(np.float64)
+    vy, vz = (rows - calib.cam0[1, 2]) / FOCAL_PX, np.ones((H, W))
+    # Along the unscaled ray p = t (vx, vy, 1): (t vy - Y0)^2 + (t - Z0)^2 = R^2, z = t.
+    a = vy**2 + vz**2
+    b = -2.0 * (vy * Y0 + vz * Z0)
+    c = Y0**2 + Z0**2 - R**2
+    disc = b**2 - 4 * a * c
+    with np.errstate(invalid="ignore"):
+        t = (-b - np.sqrt(disc)) / (2 * a)
+    z = np.where(disc >= 0, t * vz, np.inf)
+    return z
+
+
+def write_sample(folder: Path, disp: np.ndarray, vessel: np.ndarray) -> None:
+    write_png(folder / "im0.png", np.full((H, W), 128, np.uint8))
+    write_png(folder / "im1.png", np.full((H, W), 128, np.uint8))
+    write_calib(folder / "calib.txt", calib_for(W, H))
+    write_png(folder / "vessel0.png", vessel)
+    write_pfm(folder / "disp0.pfm", disp)
+    tube = {"id": 1, "diameter_mm": 2 * R, "centerline_mm": [[-200.0, Y0, Z0], [0.0, Y0, Z0], [200.0, Y0, Z0]]}
+    (folder / "phantom.json").write_text(json.dumps({"units": "mm", "vessels": [tube]}))
+
+
+def test_union_of_balls_matches_the_cylinder() -> None:
+    z = cylinder_depth()
+    hit = np.isfinite(z)
+    assert 100 < hit.sum() < H * W
+    calib = calib_for(W, H)
+    rows, cols = np.nonzero(hit)
+    k = calib.cam0
+    rays = np.stack([(cols - k[0, 2]) / k[0, 0], (rows - k[1, 2]) / k[1, 1], np.ones(rows.size)], axis=1)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    ours = true_top_depth(rays, [(np.array([[-200.0, Y0, Z0], [200.0, Y0, Z0]]), R)])
+    np.testing.assert_allclose(ours, z[hit], atol=3e-3)
+    # Nothing lies in front of the top of the tube, the centreline depth minus the radius.
+    assert ours.min() >= Z0 - R - 0.05
+
+
+def test_exact_and_offset_disparity(tmp_path: Path) -> None:
+    z = cylinder_depth()
+    vessel = np.isfinite(z).astype(np.uint8)
+    fb = FOCAL_PX * BASELINE_MM
+    disp = np.where(np.isfinite(z), fb / z - DOFFS, 1.0)
+    exact = measure_vessels(disp, vessel, calib_for(W, H), json.loads(json.dumps(phantom())))
+    assert exact["vessels"][0]["mean_abs_mm"] < 3e-3
+    assert exact["vessels"][0]["pixels_missing_tube"] == 0
+    # +0.5 px everywhere: the depth error by hand is fb / (d + 0.5 + doffs) - Z on each vessel pixel.
+    write_sample(tmp_path / "s", (disp + 0.5).astype(np.float32), vessel)
+    assert main(["measure", "--sample", str(tmp_path / "s"), "--label", "--out", str(tmp_path / "m")]) == 0
+    doc = json.loads((tmp_path / "m" / "measure.json").read_text())
+    by_hand = fb / (disp[vessel > 0] + 0.5 + DOFFS) - z[vessel > 0]
+    v = doc["vessels"][0]
+    assert v["mean_signed_mm"] == pytest.approx(by_hand.mean(), abs=5e-3)
+    assert v["mean_abs_mm"] == pytest.approx(np.abs(by_hand).mean(), abs=5e-3)
+    assert v["p95_abs_mm"] == pytest.approx(np.percentile(np.abs(by_hand), 95), abs=5e-3)
+    assert (tmp_path / "m" / "measure_error.png").exists()
+
+
+def phantom() -> dict:
+    return {"vessels": [{"id": 1, "diameter_mm": 2 * R, "centerline_mm": [[-200.0, Y0, Z0], [200.0, Y0, Z0]]}]}
+
+
+def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    z = cylinder_depth()
+    write_sample(tmp_path, np.ones((H, W), np.float32), np.isfinite(z).astype(np.uint8))
+    (tmp_path / "phantom.json").unlink()
+    assert main(["measure", "--sample", str(tmp_path), "--label", "--out", str(tmp_path / "m")]) == 2
+    assert "phantom.json: not found" in capsys.readouterr().err
+    assert main(["measure", "--sample", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
+    assert "exactly one of" in capsys.readouterr().err
