@@ -26,9 +26,9 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     bench_targets = bench.add_subparsers(title="targets", metavar="TARGET")
-    # Each module adds its subcommands and bench targets here, e.g.:
-    #   from render import render_cli; render_cli.register(subparsers, bench_targets)
-    from render import dataset_cli
+    from render import dataset_cli, render_cli
+
+    render_cli.register(subparsers, bench_targets)
 
     dataset_cli.register(subparsers, bench_targets)
     return parser

@@ -50,9 +50,9 @@ class MaterialsConfig:
     """Optical properties at 850 nm of the slab, vessels, background and tissue (per mm)."""
 
     # acrylic plate
+    # (the plate's refractive index is the phantom's [phantom.slab] ior, shared with the labels)
     slab_model: str = param("rough", choices=SLAB_MODELS, help="rough: frosted faces; volume: opal medium; clear")
-    slab_ior: float = param(1.484, gt=1.0, le=3.0, help="refractive index of the plate")
-    slab_roughness: float = param(0.1, ge=0.0, le=1.0, help="GGX alpha of both faces for slab_model 'rough'")
+    slab_roughness: float = param(0.3, ge=0.0, le=1.0, help="GGX alpha of both faces for slab_model 'rough'")
     slab_sigma_t: float = param(5.0, ge=0.0, help="extinction of the opal plate (volume model), 1/mm")
     slab_albedo: float = param(0.9998, ge=0.0, le=1.0, help="single-scattering albedo of the opal plate")
     slab_g: float = param(0.6, gt=-1.0, lt=1.0, help="Henyey-Greenstein anisotropy of the opal plate")

@@ -42,13 +42,25 @@ def _constant(value: float, is_mono: bool) -> dict[str, Any]:
     return {"type": "uniform", "value": float(value)}
 
 
-def sensor_dict(rig: RigConfig, view: int, *, spp: int = 16, rfilter: str = "box") -> dict[str, Any]:
+def sensor_dict(
+    rig: RigConfig,
+    view: int,
+    *,
+    spp: int = 16,
+    rfilter: str = "box",
+    crop: tuple[int, int, int, int] | None = None,
+) -> dict[str, Any]:
     """The Mitsuba ``perspective`` sensor of ``view`` (0 left, 1 right), conventions converted here only.
 
     Mitsuba's ``look_at`` with ``up = -y`` gives a camera whose image columns grow along +x and rows along +y, as
     OpenCV's do. Mitsuba puts pixel (i, j)'s centre at film coordinates (i + 0.5, j + 0.5) and the principal point
     at ``(W / 2 - off_x W, H / 2 - off_y H)``; the rig puts it at (cx, cy) in the pixel-centre convention, i.e. at
     film coordinate cx + 0.5. Hence ``off_x = (W / 2 - cx - 0.5) / W`` (and alike for y).
+
+    Args:
+        rig: the stereo rig; view: 0 (left) or 1 (right).
+        spp: samples per pixel; rfilter: reconstruction filter (``box`` keeps the noise independent per pixel).
+        crop: optional (col0, row0, width, height) window of the full image to render.
     """
     width, height = rig.width, rig.height
     cx, cy = rig.cx_of(view), rig.cy
@@ -58,6 +70,17 @@ def sensor_dict(rig: RigConfig, view: int, *, spp: int = 16, rfilter: str = "box
     to_world = mi.ScalarTransform4f().look_at(
         origin=center, target=[center[0], center[1], center[2] + 1.0], up=[0.0, -1.0, 0.0]
     )
+    film: dict[str, Any] = {
+        "type": "hdrfilm",
+        "width": int(width),
+        "height": int(height),
+        "rfilter": {"type": rfilter},
+        "pixel_format": "luminance" if set_variant().is_mono else "rgb",
+    }
+    if crop is not None:
+        film.update(
+            crop_offset_x=int(crop[0]), crop_offset_y=int(crop[1]), crop_width=int(crop[2]), crop_height=int(crop[3])
+        )
     return {
         "type": "perspective",
         "fov_axis": "x",
@@ -68,13 +91,7 @@ def sensor_dict(rig: RigConfig, view: int, *, spp: int = 16, rfilter: str = "box
         "far_clip": 1.0e5,
         "to_world": to_world,
         "sampler": {"type": "independent", "sample_count": int(spp)},
-        "film": {
-            "type": "hdrfilm",
-            "width": int(width),
-            "height": int(height),
-            "rfilter": {"type": rfilter},
-            "pixel_format": "luminance" if set_variant().is_mono else "rgb",
-        },
+        "film": film,
     }
 
 
@@ -139,26 +156,23 @@ def _medium(sigma_t: float, albedo: float, g: float, is_mono: bool, *, sample_em
     )
 
 
-def slab_bsdf_and_media(materials: MaterialsConfig, is_mono: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+def slab_bsdf_and_media(materials: MaterialsConfig, ior: float, is_mono: bool) -> tuple[dict[str, Any], dict[str, Any]]:
     """The plate's BSDF dict and its media (``interior`` for the volume model), per ``slab_model``."""
-    import mitsuba as mi
-
     if materials.slab_model == "rough" and materials.slab_roughness > 0.0:
         bsdf = {
             "type": "roughdielectric",
             "distribution": "ggx",
             "alpha": float(materials.slab_roughness),
-            "int_ior": float(materials.slab_ior),
+            "int_ior": float(ior),
             "ext_ior": 1.0,
         }
         return bsdf, {}
-    bsdf = {"type": "dielectric", "int_ior": float(materials.slab_ior), "ext_ior": 1.0}
+    bsdf = {"type": "dielectric", "int_ior": float(ior), "ext_ior": 1.0}
     if materials.slab_model == "volume":
         medium = _medium(
             materials.slab_sigma_t, materials.slab_albedo, materials.slab_g, is_mono, sample_emitters=False
         )
         return bsdf, {"interior": medium}
-    del mi
     return bsdf, {}
 
 
@@ -242,15 +256,12 @@ def scene_dict(
         visual = getattr(background.mesh, "visual", None)
         uv = getattr(visual, "uv", None)
         albedo = np.clip(np.asarray(background.albedo, dtype=np.float32) * materials.background_scale, 0.0, 1.0)
-        if uv is not None:
-            reflectance = _bitmap(albedo, is_mono)
-        else:
-            reflectance = _constant(float(albedo.mean()), is_mono)
+        reflectance = _bitmap(albedo, is_mono) if uv is not None else _constant(float(albedo.mean()), is_mono)
         bsdf = mi.load_dict({"type": "diffuse", "reflectance": reflectance})
         scene["background"] = mitsuba_mesh("background", background.mesh, {"bsdf": bsdf}, uv=uv)
 
     if phantom.slab is not None:
-        bsdf, media = slab_bsdf_and_media(materials, is_mono)
+        bsdf, media = slab_bsdf_and_media(materials, float(getattr(phantom.slab, "ior", 1.484)), is_mono)
         scene["slab"] = mitsuba_mesh("slab", phantom.slab.mesh, {"bsdf": mi.load_dict(bsdf), **media})
 
     if phantom.tissue is not None:

@@ -1,0 +1,178 @@
+"""``vein-factory render`` (one sample) and ``vein-factory bench render`` (speed and quality figures)."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from phantom.cli import add_command
+from phantom.config import ConfigError, load_toml, resolve_preset, to_dict
+
+log = logging.getLogger("veinstereo.render")
+
+CACHE_DIR = Path.home() / ".cache" / "veinstereo"
+
+
+def render_command(args: argparse.Namespace) -> int:
+    """``vein-factory render``: one Middlebury sample into ``--out``."""
+    from render.sample import render_sample
+
+    meta = render_sample(
+        args.scene,
+        args.rig,
+        args.quality,
+        args.seed,
+        Path(args.out),
+        threads=args.threads,
+        keep_meshes=args.keep_meshes,
+    )
+    t = meta["timings_s"]
+    log.info("render %.1f s, labels %.2f s, total %.1f s", t["render0"] + t["render1"], t["labels"], t["total"])
+    print(args.out)
+    return 0
+
+
+def _parse_crop(text: str, width: int, height: int) -> tuple[int, int, int, int]:
+    """``WxH`` -> a central (col0, row0, w, h) crop of a width x height image."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--crop {text!r} must look like 128x64") from None
+    if not (0 < w <= width and 0 < h <= height):
+        raise ConfigError(f"--crop {text!r} must fit the {width}x{height} image")
+    return (width - w) // 2, (height - h) // 2, w, h
+
+
+def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict) -> np.ndarray:
+    """A converged left-view crop (``spp`` samples in passes of 1024, max_depth 64), cached on disk."""
+    import mitsuba as mi
+    from tqdm import tqdm
+
+    from render.scene import IntegratorSettings, scene_dict, sensor_dict
+
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    path = CACHE_DIR / f"render_reference_{digest}.npy"
+    if path.exists():
+        log.info("reference crop from cache %s", path)
+        return np.load(path)
+    settings = IntegratorSettings(max_depth=64, rr_depth=16, rfilter="box")
+    spec = scene_dict(phantom, rig, scene_cfg.materials, scene_cfg.lights, settings)
+    spec["sensor0"] = sensor_dict(rig, 0, spp=1024, rfilter="box", crop=crop)
+    del spec["sensor1"]
+    scene = mi.load_dict(spec)
+    passes = max(1, spp // 1024)
+    total = np.zeros((crop[3], crop[2]), np.float64)
+    for k in tqdm(range(passes), desc="reference", unit="pass"):
+        image = np.asarray(mi.render(scene, sensor=0, spp=1024, seed=(1 << 30) + seed * 4096 + k), np.float64)
+        total += image.mean(axis=2) if image.ndim == 3 else image
+    reference = (total / passes).astype(np.float32)
+    from phantom.files import atomic_path
+
+    with atomic_path(path) as tmp, tmp.open("wb") as handle:
+        np.save(handle, reference)
+    return reference
+
+
+def bench_render_command(args: argparse.Namespace) -> int:
+    """``vein-factory bench render``: seconds per pair, spp, PSNR/SSIM against a cached reference, label cost."""
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+    from phantom.generate import load_phantom_config, make_phantom
+    from render.labels import labels_for_phantom
+    from render.materials import load_scene_render_config
+    from render.quality import load_quality
+    from render.rig import load_rig
+    from render.sample import check_field_of_view, render_pair
+    from render.variant import set_variant
+
+    choice = set_variant()
+    if args.threads is not None:
+        import drjit as dr
+
+        dr.set_thread_count(args.threads)
+    scene_path = resolve_preset(args.scene)
+    rig = load_rig(args.rig)
+    scene_cfg = load_scene_render_config(scene_path)
+    phantom = make_phantom(load_phantom_config(scene_path), args.seed)
+    check_field_of_view(phantom, rig)
+    crop = _parse_crop(args.crop, rig.width, rig.height)
+    key = {
+        "scene": load_toml(scene_path),
+        "rig": to_dict(rig),
+        "seed": args.seed,
+        "crop": crop,
+        "spp": args.ref_spp,
+        "variant": choice.variant,
+        "version": 1,
+    }
+    reference = reference_crop(phantom, rig, scene_cfg, crop, args.ref_spp, args.seed, key)
+    c0, r0, cw, ch = crop
+    peak = float(reference.max())
+    print(
+        f"bench render: scene {phantom.scene} rig {rig.name} {rig.width}x{rig.height} variant {choice.variant}, "
+        f"reference {args.ref_spp} spp on a central {cw}x{ch} crop of the left view"
+    )
+    for name in args.quality:
+        quality = load_quality(name, spp=args.spp)
+        pair = render_pair(phantom, rig, scene_cfg, quality, args.seed)  # warm: kernels compiled once per process
+        start = time.perf_counter()
+        pair = render_pair(phantom, rig, scene_cfg, quality, args.seed + 1) if args.repeat else pair
+        pair_s = (time.perf_counter() - start) if args.repeat else sum(pair.timings_s.values())
+        start = time.perf_counter()
+        labels_for_phantom(phantom, rig)
+        labels_s = time.perf_counter() - start
+        for label, image in (("denoised", pair.views[0]), ("raw", pair.raw[0])):
+            if label == "raw" and quality.denoise == "none":
+                continue
+            view = image[r0 : r0 + ch, c0 : c0 + cw]
+            psnr = peak_signal_noise_ratio(reference, view, data_range=peak)
+            ssim = structural_similarity(reference, view, data_range=peak)
+            denoiser = quality.denoise if label == "denoised" else "none"
+            slab = quality.slab_model or scene_cfg.materials.slab_model
+            print(
+                f"  quality {name:6s} spp {quality.spp:5d} filter {quality.rfilter} denoise {denoiser:8s} "
+                f"slab {slab:6s} | {pair_s:6.1f} s/pair | PSNR {psnr:5.2f} dB | SSIM {ssim:.3f} | "
+                f"labels {labels_s:.2f} s = {100.0 * labels_s / pair_s:.1f} % of render"
+            )
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._SubParsersAction) -> None:
+    """Register ``render`` and ``bench render``."""
+    parser = add_command(
+        subparsers,
+        "render",
+        render_command,
+        help="render one stereo sample (images, exact labels, calib, meta) in the Middlebury 2014 layout",
+        example="vein-factory render --scene scenes/acrylic.toml --rig paper --seed 7 --quality draft --out runs/s7",
+    )
+    parser.add_argument("--scene", required=True, help="scene preset (a TOML file or a name in scenes/)")
+    parser.add_argument("--rig", default="paper", help="rig preset in scenes/rigs.toml (paper, cpu, tiny)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the phantom, render and sensor noise")
+    parser.add_argument("--quality", default="draft", help="quality preset in scenes/quality.toml")
+    parser.add_argument("--out", required=True, help="output sample folder")
+    parser.add_argument("--threads", type=int, default=None, help="render threads (default: all cores)")
+    parser.add_argument("--keep-meshes", action="store_true", help="also write the phantom's PLY meshes")
+
+    bench = add_command(
+        bench_targets,
+        "render",
+        bench_render_command,
+        help="time a stereo pair and score it (PSNR, SSIM) against a cached converged reference crop",
+        example="vein-factory bench render --scene scenes/acrylic.toml --rig paper",
+    )
+    bench.add_argument("--scene", required=True, help="scene preset")
+    bench.add_argument("--rig", default="paper", help="rig preset")
+    bench.add_argument("--seed", type=int, default=0, help="phantom seed")
+    bench.add_argument("--quality", nargs="+", default=["draft"], help="quality presets to measure")
+    bench.add_argument("--spp", type=int, default=None, help="override the presets' spp")
+    bench.add_argument("--ref-spp", type=int, default=16384, help="samples per pixel of the reference crop")
+    bench.add_argument("--crop", default="128x64", help="size of the central reference crop, WxH")
+    bench.add_argument("--repeat", action="store_true", help="time a second pair (kernels already compiled)")
+    bench.add_argument("--threads", type=int, default=None, help="render threads (default: all cores)")

@@ -1,0 +1,246 @@
+"""One stereo sample end to end: phantom, Mitsuba pair, exact labels, camera model, Middlebury folder.
+
+Reads top to bottom: resolve the presets, build the phantom, render both views (sharing one loaded scene and
+its compiled kernels), denoise, compute the labels from the same meshes, apply the camera model, write every
+file atomically. :func:`render_sample` is what ``vein-factory render`` and the dataset factory call.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import platform
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phantom.config import UserError, resolve_preset, to_dict
+from phantom.files import atomic_write_json
+from render.camera_model import apply_camera
+from render.denoise import denoise_view, resolve_method
+from render.formats import write_calib, write_pfm, write_png
+from render.materials import SceneRenderConfig, load_scene_render_config
+from render.quality import QualityConfig, load_quality
+from render.rig import RigConfig, load_rig
+from render.scene import scene_dict
+from render.variant import set_variant, variant_versions
+
+log = logging.getLogger("veinstereo.render")
+
+
+class RenderError(UserError, ValueError):
+    """A sample that cannot be rendered as asked (e.g. a phantom outside the field of view), as one line."""
+
+
+@dataclass
+class RenderedPair:
+    """Both views' radiance (float32 (H, W)) and the render timings (s)."""
+
+    views: list[np.ndarray]
+    raw: list[np.ndarray]
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def render_seed(seed: int, view: int, half: int) -> int:
+    """Mitsuba's sampler seed of one half render of one view (distinct for every view and half)."""
+    return (int(seed) * 4 + 2 * view + half) % (1 << 31)
+
+
+def check_field_of_view(phantom: Any, rig: RigConfig) -> None:
+    """Raise :class:`RenderError` unless some vessel of ``phantom`` projects into both views of ``rig``."""
+    points = np.concatenate([np.asarray(v.mesh.vertices) for v in phantom.vessels]) if phantom.vessels else None
+    if points is None:
+        raise RenderError(f"phantom '{phantom.scene}' seed {phantom.seed} has no vessels to render")
+    for view in (0, 1):
+        in_front = points[:, 2] > 0.0
+        col_row = rig.project(points[in_front], view)
+        inside = (
+            (col_row[:, 0] >= -0.5)
+            & (col_row[:, 0] <= rig.width - 0.5)
+            & (col_row[:, 1] >= -0.5)
+            & (col_row[:, 1] <= rig.height - 0.5)
+        )
+        if not inside.any():
+            lo, hi = points.min(axis=0), points.max(axis=0)
+            raise RenderError(
+                f"phantom '{phantom.scene}' seed {phantom.seed} is outside the field of view of rig '{rig.name}' "
+                f"view {view}: its vessels span x [{lo[0]:.1f}, {hi[0]:.1f}] y [{lo[1]:.1f}, {hi[1]:.1f}] "
+                f"z [{lo[2]:.1f}, {hi[2]:.1f}] mm"
+            )
+
+
+def materials_for(scene_cfg: SceneRenderConfig, quality: QualityConfig) -> SceneRenderConfig:
+    """The scene's render config with the quality preset's overrides (slab model) applied."""
+    if not quality.slab_model:
+        return scene_cfg
+    materials = dataclasses.replace(scene_cfg.materials, slab_model=quality.slab_model)
+    return dataclasses.replace(scene_cfg, materials=materials)
+
+
+def render_pair(
+    phantom: Any, rig: RigConfig, scene_cfg: SceneRenderConfig, quality: QualityConfig, seed: int
+) -> RenderedPair:
+    """Render both views of ``phantom`` (two independent halves each) and denoise them.
+
+    Returns:
+        :class:`RenderedPair`: ``views`` denoised radiance, ``raw`` the undenoised mean, per view.
+    """
+    import mitsuba as mi
+
+    set_variant()
+    cfg = materials_for(scene_cfg, quality)
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+    scene = mi.load_dict(scene_dict(phantom, rig, cfg.materials, cfg.lights, quality.integrator(), spp=quality.spp))
+    timings["load"] = time.perf_counter() - start
+    method = resolve_method(quality.denoise)
+    views, raw = [], []
+    for view in (0, 1):
+        start = time.perf_counter()
+        halves = [
+            _as_grey(mi.render(scene, sensor=view, spp=quality.spp // 2, seed=render_seed(seed, view, half)))
+            for half in (0, 1)
+        ]
+        timings[f"render{view}"] = time.perf_counter() - start
+        start = time.perf_counter()
+        views.append(denoise_view(halves[0], halves[1], method, oidn_quality=quality.oidn_quality))
+        raw.append(0.5 * (halves[0] + halves[1]))
+        timings[f"denoise{view}"] = time.perf_counter() - start
+    return RenderedPair(views=views, raw=raw, timings_s=timings)
+
+
+def _as_grey(image: Any) -> np.ndarray:
+    """A Mitsuba film image as float32 (H, W): the luminance channel, or the mean of equal RGB channels."""
+    data = np.asarray(image, dtype=np.float32)
+    return data.mean(axis=2) if data.ndim == 3 else data
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of Python, the renderer and the packages that shape the files."""
+    versions = {"python": platform.python_version(), **variant_versions()}
+    for package in ("veinstereo", "numpy", "trimesh", "opencv-python-headless", "pyoidn"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return versions
+
+
+def render_sample(
+    scene: str | Path,
+    rig: str,
+    quality: str,
+    seed: int,
+    out_dir: Path,
+    *,
+    threads: int | None = None,
+    keep_meshes: bool = False,
+) -> dict:
+    """Render one Middlebury-layout sample of ``scene`` with ``rig`` into ``out_dir``.
+
+    Args:
+        scene: scene preset (path or name in scenes/), holding [phantom], [materials], [lights], [camera_model].
+        rig: rig preset name (scenes/rigs.toml) or a rig TOML file.
+        quality: quality preset name (scenes/quality.toml).
+        seed: the sample's seed (phantom, render and sensor noise all derive from it).
+        out_dir: the sample folder (created).
+        threads: Dr.Jit worker threads (None: all cores).
+        keep_meshes: also write the phantom's PLY meshes, albedo texture and resolved config.
+
+    Returns:
+        the meta dict written to meta.json.
+
+    Raises:
+        UserError: a bad preset, or a phantom outside the field of view (one line).
+    """
+    from phantom.generate import load_phantom_config, make_phantom, write_phantom_files
+    from render.labels import labels_for_phantom
+
+    t_start = time.perf_counter()
+    scene_path = resolve_preset(scene)
+    rig_cfg = load_rig(rig)
+    quality_cfg = load_quality(quality)
+    scene_cfg = load_scene_render_config(scene_path)
+    choice = set_variant()
+    if threads is not None:
+        import drjit as dr
+
+        dr.set_thread_count(int(threads))
+    timings: dict[str, float] = {}
+
+    start = time.perf_counter()
+    phantom = make_phantom(load_phantom_config(scene_path), int(seed))
+    check_field_of_view(phantom, rig_cfg)
+    timings["phantom"] = time.perf_counter() - start
+
+    pair = render_pair(phantom, rig_cfg, scene_cfg, quality_cfg, int(seed))
+    timings.update(pair.timings_s)
+    render_s = sum(v for k, v in pair.timings_s.items() if k.startswith(("load", "render")))
+
+    start = time.perf_counter()
+    tissue_ior = None
+    if phantom.tissue is not None and scene_cfg.materials.skin_boundary == "roughdielectric":
+        tissue_ior = scene_cfg.materials.tissue_ior
+    labels = labels_for_phantom(phantom, rig_cfg, tissue_ior=tissue_ior)
+    timings["labels"] = time.perf_counter() - start
+
+    camera = apply_camera(pair.views, scene_cfg.camera_model, np.random.default_rng([int(seed), 850]))
+
+    start = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for view in (0, 1):
+        write_png(out / f"im{view}.png", camera.images[view])
+        if scene_cfg.camera_model.keep_float:
+            write_pfm(out / f"im{view}_clean.pfm", camera.clean[view])
+    for name in ("disp0", "disp1", "depth0", "depth1"):
+        write_pfm(out / f"{name}.pfm", getattr(labels, name))
+    if labels.disp0_vessel is not None:
+        write_pfm(out / "disp0_vessel.pfm", labels.disp0_vessel)
+    for name in ("vessel0", "vessel1", "mask0nocc", "mask1nocc"):
+        write_png(out / f"{name}.png", getattr(labels, name))
+    vmin, vmax = labels.disparity_range()
+    write_calib(out / "calib.txt", rig_cfg.calib(vmin=vmin, vmax=vmax))
+    if keep_meshes:
+        write_phantom_files(phantom, out)
+    else:
+        atomic_write_json(out / "phantom.json", phantom.to_json())
+    timings["write"] = time.perf_counter() - start
+    timings["total"] = time.perf_counter() - t_start
+
+    meta = {
+        "seed": int(seed),
+        "scene": {
+            "path": str(scene_path),
+            "name": phantom.scene,
+            "render": to_dict(materials_for(scene_cfg, quality_cfg)),
+        },
+        "rig": to_dict(rig_cfg),
+        "quality": to_dict(quality_cfg),
+        "render": {
+            "variant": choice.variant,
+            "variant_reason": choice.reason,
+            "denoise": resolve_method(quality_cfg.denoise),
+            "render_seeds": [render_seed(seed, v, h) for v in (0, 1) for h in (0, 1)],
+            "threads": threads,
+            "exposure_scale": camera.exposure_scale,
+            "bit_depth": scene_cfg.camera_model.bit_depth,
+            "image_dtype": str(camera.images[0].dtype),
+            "labels_tissue_ior": tissue_ior,
+        },
+        "labels": {
+            "vmin": vmin,
+            "vmax": vmax,
+            "dy_mean_max_px": list(labels.dy_stats()),
+            "percent_of_render_time": 100.0 * timings["labels"] / max(render_s, 1e-9),
+        },
+        "timings_s": timings,
+        "software": software_versions(),
+    }
+    atomic_write_json(out / "meta.json", meta)
+    log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
+    return meta
