@@ -19,10 +19,11 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
     # Each module adds its own subcommands here, e.g.:
     #   from sdmnet import train_cli; train_cli.register(subparsers)
-    from sdmnet import compare, evaluate, measure, predict
+    from sdmnet import ablation, compare, evaluate, measure, predict
 
     evaluate.register(subparsers)
     compare.register(subparsers)
+    ablation.register(subparsers)
     predict.register(subparsers)
     measure.register(subparsers)
     return parser
