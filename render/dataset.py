@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import ConfigError, UserError, load_toml, param, repo_root, resolve_preset, validate
+from phantom.config import UserError, load_toml, param, resolve_preset, to_dict, validate
 from phantom.files import atomic_write_json
 from render import kitti, parallel
 
@@ -133,16 +133,13 @@ def plan_samples(spec: DatasetSpec) -> list[dict[str, Any]]:
 
 # ------------------------------------------------------------------------------------------ configuration
 def _resolve_quality(name: str) -> dict[str, Any]:
-    path = repo_root() / "scenes" / "quality.toml"
-    tables = {k: v for k, v in load_toml(path).items() if isinstance(v, dict)}
-    if name not in tables:
-        raise ConfigError(f"unknown quality '{name}'; allowed: {', '.join(sorted(tables))} (in {path})")
-    return tables[name]
+    from render.quality import load_quality
+
+    return to_dict(load_quality(name))
 
 
 def resolve_spec(spec: DatasetSpec) -> dict[str, Any]:
     """The dataset's resolved configuration as written into the manifest (raises on a bad preset)."""
-    from phantom.config import to_dict
     from render.rig import load_rig
 
     scene_path = resolve_preset(spec.scene).resolve()

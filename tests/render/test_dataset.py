@@ -118,24 +118,6 @@ def manifest_without_meta(root: Path) -> dict:
     return data
 
 
-def _stand_in_resolve(name: str) -> dict:
-    if name not in ("test", "draft", "final"):
-        raise UserError(f"unknown quality '{name}'; allowed: draft, final, test")
-    return {"name": name}
-
-
-def _stand_in_quality(module) -> None:
-    """Until scenes/quality.toml exists, resolve quality names from a stand-in table."""
-    if not (SCENES / "quality.toml").exists():
-        module._resolve_quality = _stand_in_resolve
-
-
-@pytest.fixture(autouse=True)
-def _quality_presets(monkeypatch):
-    if not (SCENES / "quality.toml").exists():
-        monkeypatch.setattr(dataset, "_resolve_quality", _stand_in_resolve)
-
-
 @pytest.fixture
 def scene(tmp_path) -> str:
     path = tmp_path / "scene.toml"
@@ -222,7 +204,6 @@ def test_killed_run_resumes_to_the_clean_result(tmp_path, scene) -> None:
     out = tmp_path / "killed"
     code = (
         "import test_dataset as t; from render import dataset as d\n"
-        f"t._stand_in_quality(d)\n"
         f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.dying_sample, progress=False)\n"
     )
     proc = _run_in_subprocess(code, tmp_path)
@@ -358,7 +339,7 @@ def test_cli_bad_input_and_unwritable_output_are_one_line_errors(tmp_path, scene
 def real_spec(**changes) -> DatasetSpec:
     base = {"scene": str(SCENES / "acrylic.toml"), "rig": "tiny", "quality": "test", "n": 3, "split": (1, 1, 1)}
     base.update(changes)
-    return DatasetSpec(seed=5, **base)
+    return DatasetSpec(seed=67, **base)
 
 
 def dying_real_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:

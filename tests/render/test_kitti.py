@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_dataset import _quality_presets, fake_sample, make, scene  # noqa: F401
+from test_dataset import fake_sample, make, scene  # noqa: F401
 
 from render.dataset import generate
 from render.formats import FormatError, read_pfm, read_png

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from test_dataset import _quality_presets, fake_sample, make, scene  # noqa: F401
+from test_dataset import fake_sample, make, scene  # noqa: F401
 
 from render.dataset import generate
 from render.formats import read_pfm, read_png

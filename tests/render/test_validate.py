@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from test_dataset import _quality_presets, fake_sample, make, scene, two_layer_labels  # noqa: F401
+from test_dataset import fake_sample, make, scene, two_layer_labels  # noqa: F401
 
 from render.dataset import generate, sample_seed
 from render.formats import read_pfm, write_pfm
