@@ -95,8 +95,13 @@ def sensor_dict(
     }
 
 
-def mitsuba_mesh(name: str, mesh: Any, props: dict[str, Any], uv: np.ndarray | None = None) -> Any:
+def mitsuba_mesh(
+    name: str, mesh: Any, props: dict[str, Any], uv: np.ndarray | None = None, *, smooth: bool = True
+) -> Any:
     """An ``mi.Mesh`` with the trimesh's own vertices, faces and vertex normals (and UVs, Mitsuba's v down).
+
+    ``smooth=False`` leaves the vertex normals out, so Mitsuba shades with the face normals: needed for boxes such
+    as the slab, whose 8 shared corners would average to normals tilted by 55 degrees across each face.
 
     Args:
         name: the shape's id in the scene.
@@ -117,13 +122,14 @@ def mitsuba_mesh(name: str, mesh: Any, props: dict[str, Any], uv: np.ndarray | N
         len(vertices),
         len(faces),
         props=properties,
-        has_vertex_normals=True,
+        has_vertex_normals=smooth,
         has_vertex_texcoords=uv is not None,
     )
     params = mi.traverse(result)
     params["vertex_positions"] = dr.ravel(mi.TensorXf(vertices))
     params["faces"] = dr.ravel(mi.TensorXu(faces))
-    params["vertex_normals"] = dr.ravel(mi.TensorXf(np.asarray(mesh.vertex_normals, dtype=np.float32)))
+    if smooth:
+        params["vertex_normals"] = dr.ravel(mi.TensorXf(np.asarray(mesh.vertex_normals, dtype=np.float32)))
     if uv is not None:
         flipped = np.asarray(uv, dtype=np.float32).copy()
         flipped[:, 1] = 1.0 - flipped[:, 1]
@@ -262,7 +268,7 @@ def scene_dict(
 
     if phantom.slab is not None:
         bsdf, media = slab_bsdf_and_media(materials, float(getattr(phantom.slab, "ior", 1.484)), is_mono)
-        scene["slab"] = mitsuba_mesh("slab", phantom.slab.mesh, {"bsdf": mi.load_dict(bsdf), **media})
+        scene["slab"] = mitsuba_mesh("slab", phantom.slab.mesh, {"bsdf": mi.load_dict(bsdf), **media}, smooth=False)
 
     if phantom.tissue is not None:
         tissue = _medium(

@@ -1,0 +1,166 @@
+"""Camera convention, variant choice, camera model, denoisers and quality presets of the renderer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phantom.config import ConfigError
+from render.camera_model import apply_camera, quantise
+from render.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_denoise
+from render.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance
+from render.quality import load_quality, quality_names
+from render.rig import RigConfig
+from render.variant import find_libllvm, llvm_major_version, set_variant
+
+# An off-centre rig with a principal-point offset between the views, so that every term of the conversion matters.
+RIG = RigConfig(name="check", width=40, height=24, focal_px=55.0, cx=17.25, cy=9.75, baseline_mm=30.0, doffs=6.5)
+
+
+def test_sensor_rays_equal_rig_pixel_rays():
+    """Mitsuba's ray through each pixel centre is the rig's OpenCV ray, in both views."""
+    import mitsuba as mi
+
+    from render.scene import sensor_dict
+
+    set_variant()
+    cols, rows = np.meshgrid(np.arange(RIG.width), np.arange(RIG.height))
+    for view in (0, 1):
+        sensor = mi.load_dict(sensor_dict(RIG, view))
+        film = mi.Point2f((cols.ravel() + 0.5) / RIG.width, (rows.ravel() + 0.5) / RIG.height)
+        ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5, 0.5))
+        directions = np.array(ray.d).T.reshape(RIG.height, RIG.width, 3)
+        origins = np.array(ray.o).T
+        expected_o, expected_d = RIG.pixel_rays(view)
+        np.testing.assert_allclose(directions, expected_d, atol=2e-6)
+        # Mitsuba starts the ray on the near clip plane: the origin lies on the pixel's ray from the centre.
+        offset = origins - expected_o.reshape(-1, 3)
+        np.testing.assert_allclose(np.cross(offset, expected_d.reshape(-1, 3)), 0.0, atol=1e-5)
+
+
+def test_projected_point_lands_on_its_pixel_in_a_render():
+    """A small emitting square at P renders with its light centroid where rig.project puts P (both views)."""
+    import mitsuba as mi
+
+    from render.scene import sensor_dict
+
+    set_variant()
+    point = np.array([3.1, -1.7, 120.0])
+    half = 0.5 * 1.2 * point[2] / RIG.focal_px  # a square 1.2 px wide
+    scene = mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "direct"},
+            "s0": sensor_dict(RIG, 0, spp=64),
+            "s1": sensor_dict(RIG, 1, spp=64),
+            "dot": {
+                "type": "rectangle",
+                "flip_normals": True,  # face the cameras (-z)
+                "to_world": mi.ScalarTransform4f().translate(point.tolist()).scale([half, half, 1.0]),
+                "emitter": {"type": "area", "radiance": {"type": "uniform", "value": 1.0}},
+            },
+        }
+    )
+    cols, rows = np.meshgrid(np.arange(RIG.width), np.arange(RIG.height))
+    for view in (0, 1):
+        image = np.asarray(mi.render(scene, sensor=view, spp=4096, seed=view), np.float64)
+        image = image.mean(axis=2) if image.ndim == 3 else image
+        total = image.sum()
+        centroid = np.array([(image * cols).sum() / total, (image * rows).sum() / total])
+        expected = RIG.project(point[None], view)[0]
+        np.testing.assert_allclose(centroid, expected, atol=0.03)
+
+
+def test_llvm_version_from_file_names():
+    assert llvm_major_version("/usr/lib/x86_64-linux-gnu/libLLVM-15.so") == 15
+    assert llvm_major_version("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
+    assert llvm_major_version("/usr/lib/x86_64-linux-gnu/libLLVM-14.0.6.so.1") == 14
+    assert llvm_major_version("/usr/lib/llvm-17/lib/libLLVM.so") == 17
+
+
+def test_llvm_15_is_refused_before_mitsuba_sees_it(tmp_path, monkeypatch):
+    """DRJIT_LIBLLVM_PATH at an LLVM 15 library: no library is chosen, and the reason names it."""
+    fake = tmp_path / "libLLVM-15.so"
+    fake.write_bytes(b"\x7fELF")
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(fake))
+    path, major, reason = find_libllvm()
+    assert path is None and major is None
+    assert "LLVM 15" in reason
+
+
+def test_dipole_reflectance_known_values():
+    """Jensen et al. 2001: a non-absorbing medium reflects all (R_d -> 1 as mu_a -> 0 at eta = 1 ... ~1)."""
+    assert diffuse_reflectance(1e-9, 1.0, 1.0) == pytest.approx(1.0, abs=1e-3)
+    # Hand calculation for venous blood (mu_a 0.51, mu_s' 1.1, n 1.38): a' = 0.6832, F_dr = 0.5141, A = 3.116,
+    # R_d = a'/2 (1 + exp(-4/3 A sqrt(3 (1 - a')))) exp(-sqrt(3 (1 - a'))) = 0.1311.
+    assert MaterialsConfig().vessel_reflectance() == pytest.approx(0.1311, abs=5e-4)
+
+
+def test_ring_light_panels_tile_the_ring():
+    """The four panels cover exactly the ring's area, outer minus inner rectangle."""
+    lights = LightsConfig(inner_half_mm=(100.0, 50.0), outer_half_mm=(300.0, 200.0))
+    area = sum(w * h for _, (w, h) in lights.panels())
+    assert area == pytest.approx(4 * 300 * 200 - 4 * 100 * 50)
+    with pytest.raises(ConfigError, match="outer_half_mm"):
+        LightsConfig(inner_half_mm=(100.0, 50.0), outer_half_mm=(90.0, 200.0))
+
+
+def test_camera_model_exposure_quantisation_and_noise_level():
+    rng = np.random.default_rng(0)
+    left = np.full((200, 200), 2.0, np.float32)
+    left[0, 0] = 4.0
+    cfg = CameraModelConfig(exposure="fixed", exposure_scale=0.25, bit_depth=8)
+    out = apply_camera([left, left], cfg, rng)
+    assert out.images[0].dtype == np.uint8 and out.images[0][5, 5] == round(0.5 * 255) and out.images[0][0, 0] == 255
+    assert quantise(np.array([0.5]), 16)[0] == 32768
+    noisy = CameraModelConfig(
+        exposure="fixed", exposure_scale=0.25, noise=True, full_well_electrons=1000.0, read_noise_electrons=10.0
+    )
+    grey = apply_camera([left, left], noisy, np.random.default_rng(1)).images[1].astype(np.float64) / 65535.0
+    # Poisson variance 0.5 * 1000 e- plus read variance 100 e-^2, in grey levels.
+    expected_std = np.sqrt(0.5 * 1000.0 + 10.0**2) / 1000.0
+    assert grey.std() == pytest.approx(expected_std, rel=0.05)
+    again = apply_camera([left, left], noisy, np.random.default_rng(1)).images[1]
+    np.testing.assert_array_equal(again, (grey * 65535.0).round().astype(np.uint16))
+
+
+def test_noise_sigma_of_two_halves():
+    """The mean of two halves with N(0, s) noise each has noise s / sqrt(2)."""
+    rng = np.random.default_rng(3)
+    clean = rng.random((128, 128))
+    a, b = clean + rng.normal(0, 0.1, clean.shape), clean + rng.normal(0, 0.1, clean.shape)
+    assert noise_sigma(a, b) == pytest.approx(0.1 / np.sqrt(2.0), rel=0.05)
+
+
+def _noisy_pair(seed: int = 4):
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(seed)
+    clean = gaussian_filter(rng.random((96, 96)), 3.0)
+    clean = 0.2 + (clean - clean.min()) / (clean.max() - clean.min()) * 0.6
+    return clean, clean + rng.normal(0, 0.05, clean.shape), clean + rng.normal(0, 0.05, clean.shape)
+
+
+def test_nlmeans_lowers_the_error():
+    clean, a, b = _noisy_pair()
+    mean = 0.5 * (a + b)
+    out = nlmeans_denoise(mean, noise_sigma(a, b))
+    assert np.sqrt(np.mean((out - clean) ** 2)) < 0.5 * np.sqrt(np.mean((mean - clean) ** 2))
+
+
+@pytest.mark.skipif(not oidn_available(), reason="optional pyoidn not installed")
+def test_oidn_lowers_the_error():
+    clean, a, b = _noisy_pair()
+    mean = (0.5 * (a + b)).astype(np.float32)
+    out = oidn_denoise(mean)
+    assert out.shape == mean.shape
+    assert np.sqrt(np.mean((out - clean) ** 2)) < 0.5 * np.sqrt(np.mean((mean - clean) ** 2))
+
+
+def test_quality_presets_and_bad_spp():
+    assert {"test", "draft", "final"} <= set(quality_names())
+    assert load_quality("test").spp >= 2
+    with pytest.raises(ConfigError, match="spp"):
+        load_quality("test", spp=0)
+    with pytest.raises(ConfigError, match="unknown quality 'best'"):
+        load_quality("best")
