@@ -1,0 +1,118 @@
+"""3D cost aggregation over the concatenation volume: PSMNet's stacked hourglass and its lighter basic variant.
+
+Both map a volume (B, 2C, D, h, w) to a matching score (B, 1, D, h, w) at the same size. The transposed
+convolutions are given the size of their skip connection, so any number of disparity levels and any feature
+size works (no padding of the disparity axis).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def conv_bn_3d(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:
+    """A bias-free 3x3x3 convolution followed by batch normalisation."""
+    return nn.Sequential(nn.Conv3d(in_ch, out_ch, 3, stride, 1, bias=False), nn.BatchNorm3d(out_ch))
+
+
+class Deconv3d(nn.Module):
+    """A stride-2 transposed 3x3x3 convolution with batch normalisation that outputs a requested size."""
+
+    def __init__(self, in_ch: int, out_ch: int) -> None:
+        super().__init__()
+        self.conv = nn.ConvTranspose3d(in_ch, out_ch, 3, stride=2, padding=1, bias=False)
+        self.bn = nn.BatchNorm3d(out_ch)
+
+    def forward(self, x: torch.Tensor, size: torch.Size) -> torch.Tensor:
+        """Upsample (B, in_ch, d, h, w) to (B, out_ch, *size)."""
+        return self.bn(self.conv(x, output_size=list(size)))
+
+
+class Hourglass(nn.Module):
+    """PSMNet's 3D encoder-decoder with the skip connections of its stacked hourglass."""
+
+    def __init__(self, ch: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Sequential(conv_bn_3d(ch, 2 * ch, 2), nn.ReLU(inplace=True))
+        self.conv2 = conv_bn_3d(2 * ch, 2 * ch)
+        self.conv3 = nn.Sequential(conv_bn_3d(2 * ch, 2 * ch, 2), nn.ReLU(inplace=True))
+        self.conv4 = nn.Sequential(conv_bn_3d(2 * ch, 2 * ch), nn.ReLU(inplace=True))
+        self.conv5 = Deconv3d(2 * ch, 2 * ch)
+        self.conv6 = Deconv3d(2 * ch, ch)
+        self.relu = nn.ReLU(inplace=False)
+
+    def forward(
+        self, x: torch.Tensor, presqu: torch.Tensor | None, postsqu: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Returns the refined volume (like ``x``) and the two skip tensors PSMNet passes on."""
+        out = self.conv1(x)
+        pre = self.conv2(out)
+        pre = self.relu(pre + postsqu) if postsqu is not None else self.relu(pre)
+        out = self.conv4(self.conv3(pre))
+        up = self.conv5(out, pre.shape[2:])
+        post = self.relu(up + presqu) if presqu is not None else self.relu(up + pre)
+        return self.conv6(post, x.shape[2:]), pre, post
+
+
+def classifier(ch: int) -> nn.Sequential:
+    """conv-bn-relu then a 1-channel 3D convolution: the matching score of every level."""
+    return nn.Sequential(conv_bn_3d(ch, ch), nn.ReLU(inplace=True), nn.Conv3d(ch, 1, 3, 1, 1, bias=False))
+
+
+class StackedHourglass(nn.Module):
+    """PSMNet's stacked hourglass; the score is the sum of the three classifiers (as in PSMNet).
+
+    Args:
+        in_ch: channels of the cost volume (2 x feature channels).
+        ch: channels of the 3D CNN (PSMNet: 32).
+    """
+
+    def __init__(self, in_ch: int, ch: int = 32) -> None:
+        super().__init__()
+        self.dres0 = nn.Sequential(conv_bn_3d(in_ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch), nn.ReLU())
+        self.dres1 = nn.Sequential(conv_bn_3d(ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch))
+        self.hourglasses = nn.ModuleList(Hourglass(ch) for _ in range(3))
+        self.classifiers = nn.ModuleList(classifier(ch) for _ in range(3))
+
+    def forward(self, volume: torch.Tensor) -> torch.Tensor:
+        """(B, in_ch, D, h, w) -> (B, 1, D, h, w)."""
+        cost0 = self.dres0(volume)
+        cost0 = self.dres1(cost0) + cost0
+        out1, pre1, post1 = self.hourglasses[0](cost0, None, None)
+        out1 = out1 + cost0
+        out2, _, post2 = self.hourglasses[1](out1, pre1, post1)
+        out2 = out2 + cost0
+        out3, _, _ = self.hourglasses[2](out2, pre1, post2)
+        out3 = out3 + cost0
+        score = self.classifiers[0](out1)
+        score = self.classifiers[1](out2) + score
+        return self.classifiers[2](out3) + score
+
+
+class BasicAggregation(nn.Module):
+    """PSMNet's 'basic' 3D CNN: two convolutions, ``blocks`` residual pairs, a classifier."""
+
+    def __init__(self, in_ch: int, ch: int = 32, blocks: int = 4) -> None:
+        super().__init__()
+        self.dres0 = nn.Sequential(conv_bn_3d(in_ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch), nn.ReLU())
+        self.blocks = nn.ModuleList(
+            nn.Sequential(conv_bn_3d(ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch)) for _ in range(blocks)
+        )
+        self.classifier = classifier(ch)
+
+    def forward(self, volume: torch.Tensor) -> torch.Tensor:
+        """(B, in_ch, D, h, w) -> (B, 1, D, h, w)."""
+        cost = self.dres0(volume)
+        for block in self.blocks:
+            cost = block(cost) + cost
+        return self.classifier(cost)
+
+
+def build_aggregation(kind: str, in_ch: int, ch: int, basic_blocks: int = 4) -> nn.Module:
+    """The 3D CNN named in the model config ('hourglass' or 'basic')."""
+    if kind == "hourglass":
+        return StackedHourglass(in_ch, ch)
+    if kind == "basic":
+        return BasicAggregation(in_ch, ch, basic_blocks)
+    raise ValueError(f"unknown aggregation '{kind}' (allowed: 'hourglass', 'basic')")

@@ -1,0 +1,153 @@
+"""Configuration of SDMNet: the network, its losses and its training, as frozen validated dataclasses.
+
+A preset (``scenes/sdmnet_paper.toml``, ``scenes/sdmnet_cpu.toml``) has three tables, ``[model]``, ``[loss]``
+and ``[train]``; missing keys take the defaults below, which follow the paper (section 5.1): Adam (0.9, 0.999),
+lr 1e-3 dropping to 1e-4 after 4000 iterations, batch 1, 256x512 crops, D = 160, w_a 1, w_s 0.1, w_c 1.5,
+w_p 0.3.
+
+Example:
+    >>> cfg = load_run_config("paper")
+    >>> cfg.model.max_disp, cfg.train.crop_height, cfg.train.crop_width
+    (160, 256, 512)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from phantom.config import ConfigError, from_table, load_toml, param, resolve_preset, to_dict, validate
+
+PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The network: 2D features, cost volume over a disparity window, 3D aggregation, soft-argmin."""
+
+    max_disp: int = param(160, gt=0, help="D: width of the disparity search window in px (multiple of 4)")
+    min_disp: int = param(0, help="d_min: the window is [min_disp, min_disp + max_disp] px (multiple of 4)")
+    feature_channels: int = param(32, gt=0, help="channels of the 2D feature map (32 in the paper)")
+    feature_blocks: tuple[int, ...] = param((3, 16, 3, 3), gt=0, help="residual blocks of the four 2D stages")
+    aggregation: str = param("hourglass", choices=("hourglass", "basic"), help="3D CNN over the cost volume")
+    volume_channels: int = param(32, gt=0, help="channels of the 3D CNN (PSMNet: 32)")
+    basic_blocks: int = param(4, ge=0, help="residual 3D blocks of the 'basic' aggregation")
+    precision: str = param(
+        "float32", choices=("float32", "bfloat16"), help="autocast dtype of the convolutions (regression in fp32)"
+    )
+    prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of the inputs (paper 5.4); 0 = off")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        for key in ("max_disp", "min_disp"):
+            if getattr(self, key) % 4:
+                raise ConfigError(f"key '{key}' = {getattr(self, key)} must be a multiple of 4 (quarter-res volume)")
+        if len(self.feature_blocks) != 4:
+            raise ConfigError(f"key 'feature_blocks' = {list(self.feature_blocks)} must have 4 elements")
+
+    @property
+    def margin_px(self) -> int:
+        """Columns the warp cannot fill at the largest disparity of the window: ``min_disp + max_disp``."""
+        return max(self.min_disp + self.max_disp, 0)
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights and switches of the self-supervised loss (paper equations 1 to 6 and section 3.3)."""
+
+    w_a: float = param(1.0, ge=0.0, help="weight of the appearance term (eq. 3)")
+    w_s: float = param(0.1, ge=0.0, help="weight of the edge-aware second-order smoothness (eq. 4)")
+    w_c: float = param(1.5, ge=0.0, help="weight of the left-right cycle consistency (eq. 5)")
+    w_p: float = param(0.3, ge=0.0, help="weight of the VGG16 conv5_3 perceptual term (eq. 6)")
+    alpha_ssim: float = param(0.85, ge=0.0, help="SSIM share of the appearance term")
+    alpha_l1: float = param(0.15, ge=0.0, help="L1 share of the appearance term")
+    alpha_grad: float = param(0.15, ge=0.0, help="gradient-L1 share of the appearance term")
+    region: bool = param(True, help="region strategy: ignore the margins the warp cannot fill")
+    perceptual: str = param("imagenet", choices=PERCEPTUAL_CHOICES, help="VGG16 weights: ImageNet, seeded random, off")
+    vgg_path: str = param("", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, else the torch hub cache)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The optimisation schedule and the data sampling."""
+
+    iterations: int = param(8000, gt=0, help="training iterations")
+    lr: float = param(1e-3, gt=0.0, help="initial learning rate")
+    lr_after_drop: float = param(1e-4, gt=0.0, help="learning rate after the drop")
+    lr_drop_at: int = param(4000, ge=0, help="iteration at which the learning rate drops")
+    beta1: float = param(0.9, ge=0.0, lt=1.0, help="Adam beta1")
+    beta2: float = param(0.999, ge=0.0, lt=1.0, help="Adam beta2")
+    batch_size: int = param(1, gt=0, help="pairs per iteration (per process under DDP)")
+    crop_height: int = param(256, gt=0, help="random crop height in px (the full image if smaller)")
+    crop_width: int = param(512, gt=0, help="random crop width in px (the full image if smaller)")
+    seed: int = param(0, ge=0, help="seed of the weights and of the crops")
+    log_every: int = param(10, gt=0, help="rewrite log.jsonl every N iterations")
+    curve_every: int = param(50, gt=0, help="redraw loss_curve.png every N iterations")
+    checkpoint_every: int = param(250, gt=0, help="write ckpt.pt every N iterations")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a training run needs; written into every checkpoint."""
+
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    loss: LossConfig = dataclasses.field(default_factory=LossConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def load_run_config(preset: str | Path) -> RunConfig:
+    """Load a preset by name (``paper``, ``cpu``: ``scenes/sdmnet_NAME.toml``) or by path.
+
+    Raises:
+        ConfigError: an unknown preset, an unknown key or a value out of range, in one line.
+    """
+    text = str(preset)
+    path = Path(text)
+    if not path.exists() and not path.suffix:
+        try:
+            path = resolve_preset(f"sdmnet_{text}")
+        except ConfigError:
+            raise ConfigError(
+                f"unknown preset '{text}': use 'paper', 'cpu' or a TOML file (looked for scenes/sdmnet_{text}.toml)"
+            ) from None
+    elif not path.exists():
+        raise ConfigError(f"{path}: preset file not found")
+    data = load_toml(path)
+    return from_table(RunConfig, data, source=str(path))
+
+
+def run_config_from_dict(data: dict[str, Any], source: str = "<checkpoint>") -> RunConfig:
+    """Rebuild a :class:`RunConfig` from :func:`to_dict` output (a checkpoint's stored config)."""
+    return from_table(RunConfig, data, source=source)
+
+
+def with_overrides(config: RunConfig, **sections: dict[str, Any]) -> RunConfig:
+    """A copy of ``config`` with some fields of ``model``, ``loss`` or ``train`` replaced (and re-validated)."""
+    parts = {}
+    for name, changes in sections.items():
+        parts[name] = dataclasses.replace(getattr(config, name), **changes) if changes else getattr(config, name)
+    return dataclasses.replace(config, **parts)
+
+
+__all__ = [
+    "PERCEPTUAL_CHOICES",
+    "LossConfig",
+    "ModelConfig",
+    "RunConfig",
+    "TrainConfig",
+    "load_run_config",
+    "run_config_from_dict",
+    "to_dict",
+    "with_overrides",
+]

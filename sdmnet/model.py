@@ -1,0 +1,116 @@
+"""SDMNet: shared 2D features, a concatenation cost volume, 3D aggregation and soft-argmin regression.
+
+``d_l = f(I_l, I_r)`` and ``d_r = f(I_r, I_l)`` use the same weights through mirroring: flipping a pair
+left-right turns the right view into a left view with positive disparity, because a right pixel x matches the
+left pixel ``x + d_r`` and, in flipped columns ``x' = W - 1 - x``, that is ``x' - d_r``. So
+``d_r = flip(f(flip(I_r), flip(I_l)))``. Both views go through the network as one batch.
+
+Shapes: images (B, 1, H, W) float in [0, 1]; disparity (B, 1, H, W) in px inside
+``[min_disp, min_disp + max_disp]``. Any H, W work: the inputs are padded (replicated bottom and right rows and
+columns) to a multiple of 16 and the output is cropped back.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sdmnet.aggregation import build_aggregation
+from sdmnet.config import ModelConfig
+from sdmnet.cost_volume import concat_volume, disparity_levels
+from sdmnet.features import FeatureExtractor
+
+PAD_MULTIPLE = 16
+
+
+def prefilter(images: torch.Tensor, sigma_px: float) -> torch.Tensor:
+    """Gaussian pre-filter of (B, 1, H, W) images (paper 5.4, against skin texture); identity for sigma 0."""
+    if sigma_px <= 0:
+        return images
+    radius = max(1, math.ceil(3 * sigma_px))
+    x = torch.arange(-radius, radius + 1, dtype=images.dtype, device=images.device)
+    kernel = torch.exp(-0.5 * (x / sigma_px) ** 2)
+    kernel = kernel / kernel.sum()
+    padded = F.pad(images, (radius, radius, radius, radius), mode="replicate")
+    out = F.conv2d(padded, kernel.view(1, 1, 1, -1))
+    return F.conv2d(out, kernel.view(1, 1, -1, 1))
+
+
+def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, max_disp: int) -> torch.Tensor:
+    """Regress sub-pixel disparity from quarter-resolution scores (B, 1, K, h, w), K = max_disp / 4 + 1.
+
+    The scores are interpolated to the D + 1 full-resolution levels ``min_disp .. min_disp + max_disp`` (level k
+    lands exactly on 4k) and to the image size, and ``sum_d d * softmax(score)_d`` is returned as (B, 1, H, W).
+    """
+    score = score.float()
+    h, w = score.shape[-2:]
+    levels = max_disp + 1
+    score = F.interpolate(score, size=(levels, h, w), mode="trilinear", align_corners=True)[:, 0]
+    score = F.interpolate(score, size=out_size, mode="bilinear", align_corners=False)
+    prob = torch.softmax(score, dim=1)
+    values = torch.arange(levels, dtype=prob.dtype, device=prob.device) + float(min_disp)
+    return (prob * values.view(1, -1, 1, 1)).sum(dim=1, keepdim=True)
+
+
+class SDMNet(nn.Module):
+    """The self-supervised disparity network of the paper (PSMNet backbone, both views, one set of weights)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.features = FeatureExtractor(config.feature_channels, config.feature_blocks)
+        self.aggregation = build_aggregation(
+            config.aggregation, 2 * config.feature_channels, config.volume_channels, config.basic_blocks
+        )
+
+    def _autocast(self, device_type: str) -> torch.autocast:
+        enabled = self.config.precision == "bfloat16"
+        return torch.autocast(device_type, dtype=torch.bfloat16, enabled=enabled)
+
+    def _match(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp)."""
+        cfg = self.config
+        k_lo, k_hi = disparity_levels(cfg.min_disp, cfg.max_disp)
+        b = left.shape[0]
+        with self._autocast(left.device.type):
+            feats = self.features(torch.cat([left, right], dim=0))
+            volume = concat_volume(feats[:b], feats[b:], k_lo, k_hi)
+            if left.device.type == "cpu":
+                volume = volume.contiguous(memory_format=torch.channels_last_3d)
+            score = self.aggregation(volume)
+        return soft_argmin(score, left.shape[-2:], cfg.min_disp, cfg.max_disp)
+
+    @staticmethod
+    def _pad(images: torch.Tensor) -> torch.Tensor:
+        h, w = images.shape[-2:]
+        ph, pw = (-h) % PAD_MULTIPLE, (-w) % PAD_MULTIPLE
+        return F.pad(images, (0, pw, 0, ph), mode="replicate") if (ph or pw) else images
+
+    def forward(
+        self, left: torch.Tensor, right: torch.Tensor, both: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Left-view disparity (B, 1, H, W) px of the pair (B, 1, H, W) x 2; ``(d_l, d_r)`` when ``both``.
+
+        Training calls ``model(left, right, both=True)`` so that DistributedDataParallel sees the forward.
+        """
+        if both:
+            return self.both_views(left, right)
+        h, w = left.shape[-2:]
+        return self._match(self._pad(left), self._pad(right))[..., :h, :w]
+
+    def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair."""
+        h, w = left.shape[-2:]
+        b = left.shape[0]
+        refs = self._pad(torch.cat([left, right.flip(-1)], dim=0))
+        others = self._pad(torch.cat([right, left.flip(-1)], dim=0))
+        disp = self._match(refs, others)[..., :h, :w]
+        return disp[:b], disp[b:].flip(-1)
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

@@ -1,0 +1,338 @@
+"""Self-supervised training of SDMNet (paper section 5.1), resumable bit for bit, on CPU, CUDA or DDP.
+
+A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config),
+``config.json`` (the resolved config and what the perceptual network was), ``log.jsonl`` (every loss term and
+the learning rate of every iteration) and ``loss_curve.png``. Under ``torchrun`` every process trains on its
+own batches (DistributedDataParallel averages the gradients; gloo on CPU, NCCL on CUDA) and rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from phantom.config import ConfigError, UserError
+from phantom.files import atomic_path, atomic_write_json, atomic_write_text
+from sdmnet.config import RunConfig, run_config_from_dict, to_dict
+from sdmnet.curves import draw_loss_curves
+from sdmnet.data import BATCH_KEYS, StereoPairs
+from sdmnet.losses import TERMS, SelfSupervisedLoss
+from sdmnet.model import SDMNet, prefilter
+from sdmnet.vgg import build_perceptual_network
+
+log = logging.getLogger("veinstereo.sdmnet")
+
+CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
+
+
+class TrainingDivergedError(UserError):
+    """A loss term became NaN or infinite."""
+
+
+class CheckpointError(UserError):
+    """A checkpoint that is missing, unreadable or of another configuration."""
+
+
+def resolve_device(name: str) -> torch.device:
+    """``cpu``, ``cuda`` or ``cuda:N``; CUDA that is not there is a one-line error."""
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise UserError(f"--device {name}: CUDA is not available on this machine (use --device cpu)")
+    if not (name == "cpu" or name.startswith("cuda")):
+        raise UserError(f"--device {name}: allowed: cpu, cuda, cuda:N")
+    return torch.device(name)
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load an SDMNet checkpoint on the CPU; one-line :class:`CheckpointError` for anything else."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: one line, not a traceback
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not an SDMNet checkpoint (expected format '{CHECKPOINT_FORMAT}')")
+    return ckpt
+
+
+def first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
+    """The dotted key of the first difference between two nested config dicts, or None."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for key in sorted(set(a) | set(b)):
+            found = first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
+            if found:
+                return found
+        return None
+    return None if a == b else f"{prefix[:-1]} ({a!r} vs {b!r})"
+
+
+@dataclass
+class DistInfo:
+    """Process group facts: world size, this process's rank and local rank."""
+
+    world_size: int = 1
+    rank: int = 0
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+class Trainer:
+    """Trains SDMNet on the image pairs of a dataset; methods are named by stage.
+
+    Args:
+        config: the resolved run configuration.
+        data_dir: dataset folder (``DIR/train/*`` or a folder of samples).
+        out_dir: run folder for checkpoint, logs and curve.
+        device: ``cpu``, ``cuda`` or ``cuda:N`` (under torchrun each process takes ``cuda:LOCAL_RANK``).
+        resume: continue from ``out_dir/ckpt.pt``.
+        progress: show a tqdm bar (rank 0 only).
+    """
+
+    def __init__(
+        self,
+        config: RunConfig,
+        data_dir: str | Path,
+        out_dir: str | Path,
+        device: str = "cpu",
+        resume: bool = False,
+        progress: bool = True,
+    ) -> None:
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.ckpt_path = self.out_dir / "ckpt.pt"
+        if self.ckpt_path.exists() and not resume:
+            raise UserError(f"{self.ckpt_path} exists: pass --resume to continue that run or choose another --out")
+        if resume and not self.ckpt_path.exists():
+            raise CheckpointError(f"{self.ckpt_path}: nothing to resume (no checkpoint in {self.out_dir})")
+        self.dist = self.setup_distributed(device)
+        self.device = self.pick_device(device)
+        self.progress = progress and self.dist.is_main
+        self.data = StereoPairs(data_dir, "train")
+        self.crop = self.data.crop_size(config.train.crop_height, config.train.crop_width)
+        if config.loss.region and config.model.margin_px >= self.crop[1]:
+            raise ConfigError(
+                f"crop width {self.crop[1]} px leaves nothing after the region margin of "
+                f"{config.model.margin_px} px (min_disp + max_disp); use wider images or a smaller max_disp"
+            )
+        self.iteration = 0
+        self.records: list[dict[str, float]] = []
+        self.build_model()
+        self.build_loss()
+        self.build_optimizer()
+        if resume:
+            self.load_checkpoint()
+
+    # ------------------------------------------------------------------------------------------ setup
+    @staticmethod
+    def setup_distributed(device: str) -> DistInfo:
+        """Join the torchrun process group when WORLD_SIZE > 1 (gloo on CPU, NCCL on CUDA)."""
+        world = int(os.environ.get("WORLD_SIZE", "1"))
+        if world <= 1:
+            return DistInfo()
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
+        return DistInfo(world, dist.get_rank(), int(os.environ.get("LOCAL_RANK", "0")))
+
+    def pick_device(self, device: str) -> torch.device:
+        """The device of this process (``cuda:LOCAL_RANK`` under torchrun with CUDA)."""
+        dev = resolve_device(device)
+        if dev.type == "cuda" and self.dist.world_size > 1:
+            dev = torch.device(f"cuda:{self.dist.local_rank}")
+            torch.cuda.set_device(dev)
+        return dev
+
+    def build_model(self) -> None:
+        """Seeded weights (identical on every process), then DDP when distributed."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.config.train.seed)
+            self.model = SDMNet(self.config.model)
+        self.model.to(self.device)
+        if self.device.type == "cpu":
+            self.model.aggregation.to(memory_format=torch.channels_last_3d)
+        self.net = self.model
+        if self.dist.world_size > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = DistributedDataParallel(self.model, device_ids=ids)
+
+    def build_loss(self) -> None:
+        """The loss with its perceptual network (ImageNet, seeded random or none)."""
+        cfg = self.config
+        vgg, self.perceptual_note = build_perceptual_network(cfg.loss.perceptual, cfg.loss.vgg_path, cfg.train.seed)
+        if vgg is not None:
+            vgg.to(self.device)
+        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg)
+
+    def build_optimizer(self) -> None:
+        """Adam (beta1, beta2) and the one-step learning-rate drop of section 5.1."""
+        t = self.config.train
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=t.lr, betas=(t.beta1, t.beta2))
+        self.scheduler = torch.optim.lr_scheduler.MultiStepLR(
+            self.optimizer, milestones=[t.lr_drop_at], gamma=t.lr_after_drop / t.lr
+        )
+
+    # -------------------------------------------------------------------------------------- iteration
+    def get_batch(self, iteration: int, rank: int | None = None) -> dict[str, torch.Tensor]:
+        """The image-only batch of ``iteration`` for this process (or for ``rank``), on the device."""
+        t = self.config.train
+        batch = self.data.batch(
+            iteration,
+            seed=t.seed,
+            batch_size=t.batch_size,
+            crop=self.crop,
+            rank=self.dist.rank if rank is None else rank,
+        )
+        if set(batch) != set(BATCH_KEYS):
+            raise RuntimeError(f"training batch must hold only {BATCH_KEYS}, got {sorted(batch)}")
+        return {key: value.to(self.device) for key, value in batch.items()}
+
+    def process_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Pre-filter, predict both views, and compute every loss term (``'total'`` included)."""
+        sigma = self.config.model.prefilter_sigma_px
+        left, right = prefilter(batch["left"], sigma), prefilter(batch["right"], sigma)
+        disp_left, disp_right = self.net(left, right, both=True)
+        return self.loss(left, right, disp_left, disp_right)
+
+    def check_finite(self, terms: dict[str, torch.Tensor], iteration: int) -> None:
+        """Stop with the iteration and the term when a loss is NaN or infinite."""
+        for name in (*TERMS, "total"):
+            value = float(terms[name].detach())
+            if not math.isfinite(value):
+                raise TrainingDivergedError(
+                    f"iteration {iteration}: loss term '{name}' is {value}; training stopped "
+                    f"(last checkpoint: {self.ckpt_path if self.ckpt_path.exists() else 'none'})"
+                )
+
+    def step(self) -> dict[str, float]:
+        """One optimisation step; returns the logged values of this iteration."""
+        self.net.train()
+        lr = self.optimizer.param_groups[0]["lr"]
+        terms = self.process_batch(self.get_batch(self.iteration))
+        self.check_finite(terms, self.iteration)
+        self.optimizer.zero_grad(set_to_none=True)
+        terms["total"].backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        record = {"iteration": self.iteration, "lr": lr}
+        record.update({name: float(terms[name].detach()) for name in (*TERMS, "total")})
+        self.iteration += 1
+        return record
+
+    # ------------------------------------------------------------------------------------ persistence
+    def state(self) -> dict[str, Any]:
+        """Everything a bit-for-bit resume needs."""
+        rng = {"torch": torch.get_rng_state()}
+        if torch.cuda.is_available():
+            rng["cuda"] = torch.cuda.get_rng_state_all()
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "iteration": self.iteration,
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "rng": rng,
+            "config": to_dict(self.config),
+            "perceptual": self.perceptual_note,
+            "crop": list(self.crop),
+            "world_size": self.dist.world_size,
+        }
+
+    def save_checkpoint(self) -> Path:
+        """Write ``ckpt.pt`` atomically (rank 0)."""
+        if self.dist.is_main:
+            with atomic_path(self.ckpt_path) as tmp:
+                torch.save(self.state(), tmp)
+        return self.ckpt_path
+
+    def load_checkpoint(self) -> None:
+        """Restore model, optimiser, scheduler, iteration and RNG from ``ckpt.pt`` of the same config."""
+        ckpt = read_checkpoint(self.ckpt_path)
+        mine, theirs = to_dict(self.config), dict(ckpt["config"])
+        mine_train = {k: v for k, v in mine["train"].items() if k != "iterations"}
+        theirs_train = {k: v for k, v in theirs.get("train", {}).items() if k != "iterations"}
+        diff = first_difference({**mine, "train": mine_train}, {**theirs, "train": theirs_train})
+        if diff:
+            raise CheckpointError(f"{self.ckpt_path}: written with another config, key {diff}; resume needs the same")
+        self.model.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.scheduler.load_state_dict(ckpt["scheduler"])
+        torch.set_rng_state(ckpt["rng"]["torch"])
+        if "cuda" in ckpt["rng"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(ckpt["rng"]["cuda"])
+        self.iteration = int(ckpt["iteration"])
+        log_path = self.out_dir / "log.jsonl"
+        if log_path.exists():
+            lines = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
+            self.records = [r for r in lines if r["iteration"] < self.iteration]
+        log.info("resumed %s at iteration %d", self.ckpt_path, self.iteration)
+
+    def write_logs(self, curve: bool) -> None:
+        """Rewrite ``log.jsonl`` (and ``loss_curve.png`` when ``curve``) atomically (rank 0)."""
+        if not self.dist.is_main:
+            return
+        text = "".join(json.dumps(r) + "\n" for r in self.records)
+        atomic_write_text(self.out_dir / "log.jsonl", text)
+        if curve:
+            draw_loss_curves(self.records, self.out_dir / "loss_curve.png")
+
+    def write_config(self) -> None:
+        """``config.json``: the resolved config, the perceptual network used, device and world size."""
+        if self.dist.is_main:
+            payload = {
+                "config": to_dict(self.config),
+                "perceptual": self.perceptual_note,
+                "crop": list(self.crop),
+                "device": str(self.device),
+                "world_size": self.dist.world_size,
+                "samples": len(self.data),
+            }
+            atomic_write_json(self.out_dir / "config.json", payload)
+
+    # ------------------------------------------------------------------------------------------- loop
+    def train(self, stop_at: int | None = None) -> Path:
+        """Train to ``config.train.iterations`` (or stop early at ``stop_at``); returns the checkpoint path."""
+        t = self.config.train
+        end = t.iterations if stop_at is None else min(stop_at, t.iterations)
+        self.write_config()
+        bar = tqdm(total=t.iterations, initial=self.iteration, disable=not self.progress, desc="sdmnet train")
+        start = time.perf_counter()
+        try:
+            while self.iteration < end:
+                record = self.step()
+                record["time_s"] = round(time.perf_counter() - start, 3)
+                self.records.append(record)
+                bar.update(1)
+                bar.set_postfix(loss=f"{record['total']:.4f}", lr=f"{record['lr']:.0e}")
+                done = self.iteration
+                if done % t.checkpoint_every == 0 or done == end:
+                    self.save_checkpoint()
+                if done % t.log_every == 0 or done % t.checkpoint_every == 0 or done == end:
+                    self.write_logs(curve=done % t.curve_every == 0 or done == end)
+        finally:
+            bar.close()
+        return self.ckpt_path
+
+
+def load_checkpoint_config(path: str | Path) -> RunConfig:
+    """The resolved :class:`RunConfig` stored in a checkpoint (one line if it no longer validates)."""
+    ckpt = read_checkpoint(path)
+    try:
+        return run_config_from_dict(ckpt["config"], source=str(path))
+    except ConfigError as exc:
+        raise CheckpointError(f"{path}: checkpoint of another SDMNet configuration ({exc})") from None
