@@ -71,7 +71,12 @@ def validate_command(args: argparse.Namespace) -> int:
     """Check a dataset; print each problem on its own line, then the summary; non-zero exit on any problem."""
     from render.validate import validate_dataset
 
-    report = validate_dataset(args.dir, lr_tol_px=args.lr_tol, lr_max_fraction=args.lr_max_fraction / 100.0)
+    report = validate_dataset(
+        args.dir,
+        lr_tol_px=args.lr_tol,
+        lr_max_fraction=args.lr_max_fraction / 100.0,
+        depth_rtol=args.depth_tol / 100.0,
+    )
     for problem in report.problems:
         print(f"problem: {problem}")
     print(report.summary())
@@ -179,6 +184,10 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     parser.add_argument("--lr-tol", type=float, default=0.1, help="left-right consistency tolerance, px")
     parser.add_argument(
         "--lr-max-fraction", type=float, default=1.0, help="percent of visible pixels allowed beyond --lr-tol"
+    )
+
+    parser.add_argument(
+        "--depth-tol", type=float, default=5.0, help="percent depth may differ from f*b/(disp+doffs) (refraction)"
     )
 
     parser = add_command(

@@ -103,6 +103,31 @@ def check_calib(calib: Calib, shape: tuple[int, int]) -> list[str]:
     return problems
 
 
+def _check_depth(depth: np.ndarray, disp: np.ndarray, finite: np.ndarray, calib: Calib, name: str, rtol: float) -> list:
+    """Depth must be labelled where disparity is, positive, and near ``f b / (d + doffs)``.
+
+    Refraction through the plate makes the true depth differ from the one the apparent disparity implies
+    (0.04 % for the 0.5 mm acrylic plate at 400 mm, a few % for a plate several mm thick), so only a larger
+    disagreement is a problem.
+    """
+    problems = []
+    mismatch = np.isfinite(depth) != finite
+    if mismatch.any():
+        problems.append(f"{name}: {mismatch.sum()} pixels have a depth but no disparity label, or the reverse")
+    both = np.isfinite(depth) & finite
+    if (depth[both] <= 0).any():
+        problems.append(f"{name}: {(depth[both] <= 0).sum()} pixels with depth <= 0 mm")
+    expected = calib.depth_from_disparity(disp[both])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bad = ~(np.abs(depth[both] / expected - 1.0) <= rtol)
+    if bad.any():
+        problems.append(
+            f"{name}: {bad.sum()} pixels disagree with f*b/(disp + doffs) by more than {100 * rtol:g} % "
+            "(more than refraction explains)"
+        )
+    return problems
+
+
 def _read(path: Path, problems: list[str], name: str) -> Any:
     try:
         if path.suffix == ".pfm":
@@ -121,7 +146,7 @@ def _read(path: Path, problems: list[str], name: str) -> Any:
 
 
 def check_sample(
-    folder: Path, name: str, *, lr_tol_px: float = 0.1, lr_max_fraction: float = 0.01
+    folder: Path, name: str, *, lr_tol_px: float = 0.1, lr_max_fraction: float = 0.01, depth_rtol: float = 0.05
 ) -> tuple[list[str], dict]:
     """Problems of one sample folder's contents (labels, ranges, consistency, calib) and its figures."""
     problems: list[str] = []
@@ -152,13 +177,8 @@ def check_sample(
             if view == 0:
                 figures["disparity_range"] = (lo, hi)
         depth = data.get(f"depth{view}.pfm")
-        if depth is not None and finite.any():
-            expected = calib.depth_from_disparity(disp[finite])
-            bad = ~np.isclose(depth[finite], expected, rtol=1e-4)
-            if bad.any():
-                problems.append(
-                    f"{name}/depth{view}.pfm: {bad.sum()} pixels disagree with f*b/(disp + doffs) by more than 0.01 %"
-                )
+        if depth is not None:
+            problems += _check_depth(depth, disp, finite, calib, f"{name}/depth{view}.pfm", depth_rtol)
         mask = data.get(f"mask{view}nocc.png")
         if mask is not None:
             odd = np.setdiff1d(np.unique(mask), MASK_VALUES)
@@ -198,7 +218,7 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
 
     Args:
         root: the dataset folder (with manifest.json).
-        checks: ``lr_tol_px`` and ``lr_max_fraction`` of :func:`check_sample`.
+        checks: ``lr_tol_px``, ``lr_max_fraction`` and ``depth_rtol`` of :func:`check_sample`.
 
     Returns:
         a :class:`ValidationReport`; ``report.ok`` is True when nothing is wrong.

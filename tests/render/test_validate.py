@@ -37,7 +37,7 @@ def test_each_kind_of_damage_has_its_own_message(tmp_path, scene) -> None:  # no
     manifest["samples"][2]["files"]["calib.txt"] = "0" * 64
     (out / "manifest.json").write_text(json.dumps(manifest))
     disp = read_pfm(out / "train/00003/disp0.pfm")
-    write_pfm(out / "train/00003/disp0.pfm", disp + 1.0)  # no longer matches disp1 (nor depth)
+    write_pfm(out / "train/00003/disp0.pfm", disp + 3.0)  # no longer matches disp1 (nor depth)
     disp = read_pfm(out / "train/00004/disp1.pfm")
     disp[0, 0] = 60.0  # tiny rig's search range is smaller
     write_pfm(out / "train/00004/disp1.pfm", disp)
@@ -48,7 +48,7 @@ def test_each_kind_of_damage_has_its_own_message(tmp_path, scene) -> None:  # no
     assert "train/00001/mask0nocc.png: missing file" in text
     assert "train/00002/calib.txt: wrong checksum (differs from manifest.json)" in text
     assert "train/00003: left-right inconsistent" in text and "view 0" in text
-    assert "train/00003/depth0.pfm:" in text and "disagree with f*b/(disp + doffs)" in text
+    assert "train/00003/depth0.pfm:" in text and "disagree with f*b/(disp + doffs) by more than 5 %" in text
     ndisp = load_rig("tiny").ndisp
     assert "train/00004/disp1.pfm: disparity range [" in text and f"is outside [0, {ndisp})" in text
     # nothing else is reported: every problem is one of the damages made above
