@@ -17,8 +17,10 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    # Each module adds its own subcommands here, e.g.:
-    #   from sdmnet import train_cli; train_cli.register(subparsers)
+    from sdmnet import bench, train_cli
+
+    train_cli.register(subparsers)
+    bench.register(subparsers)
     from sdmnet import ablation, compare, evaluate, measure, predict
 
     evaluate.register(subparsers)
