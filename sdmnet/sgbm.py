@@ -28,8 +28,8 @@ log = logging.getLogger(__name__)
 
 MODES = {"sgbm": 0, "hh": 1, "sgbm_3way": 2, "hh4": 3}
 DEFAULT_GRID: dict[str, tuple] = {
-    "block_size": (3, 5, 7, 9),
-    "p2_factor": (32, 96),
+    "block_size": (3, 5, 7, 9, 11, 15),
+    "p2_factor": (32, 96, 192),
     "uniqueness": (0, 10),
 }
 TUNE_CRITERION = "mean over the validation samples of MAE (px) on all labelled pixels"
