@@ -243,6 +243,21 @@ def _existing_manifests(root: Path) -> list[Path]:
     return paths + sorted((root / "shards").glob("*-of-*.json"))
 
 
+def peak_memory_mib() -> float:
+    """Peak resident memory of this process in MiB.
+
+    Linux's ``VmHWM`` of the process's own address space; ``ru_maxrss`` is not used where ``VmHWM`` exists
+    because it survives ``exec``, so a spawned worker would report the RSS its parent had when it forked.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 # ------------------------------------------------------------------------------------------------- one job
 @dataclass(frozen=True)
 class SampleJob:
@@ -297,7 +312,7 @@ def run_job(job: SampleJob) -> dict[str, Any]:
     if job.kitti:
         written = kitti.export_sample(final, root / "kitti" / entry["split"], entry["split_index"], grey=job.kitti_grey)
         kitti_files = {p.relative_to(root).as_posix(): sha256_file(p) for p in written}
-    maxrss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    maxrss = peak_memory_mib()
     return {
         "index": entry["index"],
         "files": files,
@@ -512,6 +527,7 @@ __all__ = [
     "generate",
     "parse_shard",
     "parse_split",
+    "peak_memory_mib",
     "plan_samples",
     "read_manifest",
     "resolve_spec",

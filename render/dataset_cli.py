@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import resource
 import shutil
 import tempfile
 import time
@@ -89,48 +88,44 @@ def bench_dataset_command(args: argparse.Namespace) -> int:
     from render.parallel import available_cores
     from render.sample import render_sample
 
-    pairs, cores = args.pairs, available_cores()
-    spec = DatasetSpec(scene=args.scene, rig=args.rig, quality=args.quality, n=pairs, split=(pairs, 0, 0), seed=1)
+    pairs, cores, seed = args.pairs, available_cores(), args.seed
+    spec = DatasetSpec(scene=args.scene, rig=args.rig, quality=args.quality, n=pairs, split=(pairs, 0, 0), seed=seed)
     scene = resolve_spec(spec)["scene"]["path"]
     work = Path(tempfile.mkdtemp(prefix="vein-bench-dataset-"))
     try:
         # One pair first, not counted: loads the variant and compiles the kernels, as any long run does once.
-        render_sample(scene, spec.rig, spec.quality, sample_seed(1, pairs), work / "warm", threads=cores)
+        render_sample(scene, spec.rig, spec.quality, sample_seed(seed, pairs), work / "warm", threads=cores)
         start = time.perf_counter()
         for k in range(pairs):
-            render_sample(scene, spec.rig, spec.quality, sample_seed(1, k), work / f"bare{k}", threads=cores)
+            render_sample(scene, spec.rig, spec.quality, sample_seed(seed, k), work / f"bare{k}", threads=cores)
         bare_s = time.perf_counter() - start
         one = generate(spec, work / "w1", workers=1, progress=False)
-        before_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
         two = generate(spec, work / "w2", workers=2, progress=False)
-        children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
     finally:
         shutil.rmtree(work, ignore_errors=True)
     render_one = sum(r["render_s"] for r in one.results)
-    per_pid: dict[int, float] = {}
+    peak_two: dict[int, float] = {}
     for r in two.results:
-        per_pid[r["pid"]] = max(per_pid.get(r["pid"], 0.0), r["maxrss_mib"])
-    print(
-        f"bench dataset: scene {Path(scene).name}, rig {spec.rig}, quality {spec.quality}, {pairs} pairs, {cores} cores"
-    )
-    print(f"  bare render_sample loop : {bare_s:7.1f} s  {60 * pairs / bare_s:6.2f} pairs/min  ({cores} threads)")
-    print(
+        peak_two[r["pid"]] = max(peak_two.get(r["pid"], 0.0), r["maxrss_mib"])
+    # what the two workers spent outside their jobs: process start-up (imports, variant, kernels) and waiting
+    idle_two = 2 * two.wall_s - sum(r["job_s"] for r in two.results)
+    lines = [
+        f"bench dataset: scene {Path(scene).name}, rig {spec.rig}, quality {spec.quality}, "
+        f"{pairs} pairs, {cores} cores",
+        f"  bare render_sample loop : {bare_s:7.1f} s  {60 * pairs / bare_s:6.2f} pairs/min  ({cores} threads)",
         f"  --workers 1             : {one.wall_s:7.1f} s  {60 * pairs / one.wall_s:6.2f} pairs/min  "
-        f"({cores} threads, in this process)"
-    )
-    print(
+        f"({cores} threads, in this process)",
         f"  --workers 2             : {two.wall_s:7.1f} s  {60 * pairs / two.wall_s:6.2f} pairs/min  "
-        f"({max(1, cores // 2)} threads each, spawned processes incl. their start-up)"
-    )
-    print(
-        f"  factory overhead, --workers 1 vs bare loop: {100 * (one.wall_s - bare_s) / bare_s:+.1f} % of wall time; "
-        f"outside render_sample inside the factory: {100 * (one.wall_s - render_one) / render_one:.2f} % (target < 5 %)"
-    )
-    print(
-        f"  peak memory per worker  : --workers 1 {one.results[-1]['maxrss_mib']:.0f} MiB (this process); "
-        f"--workers 2 " + ", ".join(f"{m:.0f}" for m in per_pid.values()) + " MiB"
-        f" (largest child by RUSAGE_CHILDREN: {max(children, before_children):.0f} MiB)"
-    )
+        f"({max(1, cores // 2)} threads each, spawned processes, start-up included)",
+        f"  factory overhead (--workers 1): {100 * (one.wall_s - render_one) / render_one:.2f} % of the run spent "
+        f"outside render_sample (target < 5 %); wall time vs the bare loop "
+        f"{100 * (one.wall_s - bare_s) / bare_s:+.1f} %",
+        f"  --workers 2: {idle_two:.1f} s of worker time outside jobs (start-up, waiting); "
+        f"mean render_sample {sum(r['render_s'] for r in two.results) / len(two.results):.1f} s per pair",
+        f"  peak memory per worker (VmHWM): --workers 1 {one.results[-1]['maxrss_mib']:.0f} MiB (this process, "
+        "which also ran the bare loop); --workers 2 " + ", ".join(f"{m:.0f}" for m in peak_two.values()) + " MiB",
+    ]
+    print("\n".join(lines))
     return 0
 
 
@@ -200,7 +195,8 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     parser.add_argument("--scene", default="acrylic", help="scene preset")
     parser.add_argument("--rig", default="cpu", help="rig preset")
     parser.add_argument("--quality", default="draft", help="quality preset")
-    parser.add_argument("--pairs", type=int, default=4, help="pairs per measurement (keep it small)")
+    parser.add_argument("--pairs", type=int, default=4, help="pairs per measurement (keep it small and even)")
+    parser.add_argument("--seed", type=int, default=1, help="dataset seed of the measured pairs")
 
 
 __all__ = ["bench_dataset_command", "dataset_command", "default_split", "preview_command", "register"]
