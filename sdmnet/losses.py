@@ -28,6 +28,7 @@ from sdmnet.warp import sample_x, warp_left_to_right, warp_right_to_left
 
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
+VGG_STRIDE = 16  # conv5_3 lies after four 2x2 poolings
 TERMS = ("appearance", "smoothness", "consistency", "perceptual")
 
 
@@ -106,16 +107,19 @@ def perceptual_loss(
 ) -> torch.Tensor:
     """Eq. 6: MSE of the network's features of ``image`` (a fixed target) and ``recon``; (B, 1, H, W) each.
 
-    ``mask`` is reduced to the feature grid by a 16x16 minimum: a feature column counts only when every
-    pixel under it is valid.
+    Where ``mask`` is 0 the reconstruction is replaced by the image itself before the features are taken (VGG's
+    receptive field would otherwise carry the black margin into valid cells), and ``mask`` is reduced to the
+    feature grid by a 16x16 minimum: a feature column counts only when every
+    pixel under it is valid (conv5_3 features have a stride of 16 px).
     """
     with torch.no_grad():
         target = network(image)
+    if mask is not None:
+        recon = recon * mask + image * (1 - mask)  # the unfillable margin must not leak into valid features
     feats = network(recon)
     feat_mask = None
     if mask is not None:
-        scale = image.shape[-1] // feats.shape[-1]
-        feat_mask = -F.max_pool2d(-mask, scale, scale)[..., : feats.shape[-2], : feats.shape[-1]]
+        feat_mask = -F.max_pool2d(-mask, VGG_STRIDE, VGG_STRIDE)[..., : feats.shape[-2], : feats.shape[-1]]
     return masked_mean((feats - target) ** 2, feat_mask)
 
 
@@ -171,8 +175,8 @@ class SelfSupervisedLoss(nn.Module):
         }
         dl, dr = disp_left / self.disp_scale, disp_right / self.disp_scale
         terms["smoothness"] = smoothness_loss(dl, left) + smoothness_loss(dr, right)
-        cyc_l, cyc_r = cycle_consistency_loss(dl, dr, mask_l, mask_r)
-        terms["consistency"] = cyc_l + cyc_r
+        cyc_l, cyc_r = cycle_consistency_loss(disp_left, disp_right, mask_l, mask_r)  # warps need px
+        terms["consistency"] = (cyc_l + cyc_r) / self.disp_scale
         if self.perceptual_network is not None and cfg.w_p > 0:
             net = self.perceptual_network
             terms["perceptual"] = perceptual_loss(net, left, recon_l, mask_l) + perceptual_loss(

@@ -96,13 +96,20 @@ def find_vgg_weights(config_path: str = "") -> Path:
 
 
 def load_vgg16(path: str | Path) -> VGG16Features:
-    """VGG16 features with the weights of a torchvision-format checkpoint (``features.N.weight/bias``)."""
+    """VGG16 features with the weights of a torchvision-format checkpoint (``features.N.weight/bias``).
+
+    Keys other than those of the convolutions up to conv5_3 (the classifier) are ignored.
+    """
     path = Path(path)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # a corrupt file or another format: one line, not a traceback
         raise VGGWeightsError(f"{path}: not a readable VGG16 checkpoint ({type(exc).__name__}: {exc})") from None
-    model = VGG16Features()
+    first = state.get("features.0.weight") if isinstance(state, dict) else None
+    if first is None:
+        raise VGGWeightsError(f"{path}: not a torchvision VGG16 checkpoint (missing key 'features.0.weight')")
+    # A narrow copy (tests) has the same layout with every width divided by the same factor.
+    model = VGG16Features(width_div=max(1, 64 // int(first.shape[0])))
     wanted = model.state_dict()
     missing = [key for key in wanted if key not in state]
     if missing:
