@@ -158,12 +158,14 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
 
 
 def shared_scale(results: Sequence[Scored], error_max: float) -> dict[str, list[float]]:
-    """One disparity scale for every map: the 1st-99th percentile of all labels (else of all predictions)."""
+    """One disparity scale for every map: the range of all labels (else the 1st-99th percentile of predictions)."""
     labels = [r.sample.disp[np.isfinite(r.sample.disp)] for r in results if r.sample.disp is not None]
     values = np.concatenate(labels) if labels and sum(v.size for v in labels) else np.array([])
-    if values.size == 0:
+    if values.size:
+        lo, hi = float(values.min()), float(values.max())  # labels are exact: no outliers to clip
+    else:
         values = np.concatenate([r.disp[np.isfinite(r.disp)].ravel() for r in results] + [np.zeros(1)])
-    lo, hi = np.percentile(values, [1, 99])
+        lo, hi = np.percentile(values, [1, 99])
     if hi - lo < 1.0:
         lo, hi = lo - 0.5, hi + 0.5
     return {"disparity_px": [float(np.floor(lo)), float(np.ceil(hi))], "error_px": [0.0, float(error_max)]}

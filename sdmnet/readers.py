@@ -178,6 +178,8 @@ def list_samples(root: str | Path, split: str = "test", fmt: str | None = None) 
     fmt = fmt or detect_format(root)
     if fmt not in FORMATS:
         raise ReaderError(f"{root}: unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
+    if fmt.startswith("kitti") and (root / "manifest.json").exists() and (root / "kitti").is_dir():
+        root = root / "kitti"  # our factory's KITTI export of the same dataset
     folder = split_dir(root, split)
     if folder == root and split not in ("", "."):
         log.info("%s has no '%s' folder: reading the whole folder", root, split)

@@ -102,3 +102,11 @@ def test_bad_folders(tmp_path: Path) -> None:
         list_samples(tmp_path / "ours", "test")
     with pytest.raises(ReaderError, match="not found"):
         list_samples(tmp_path / "missing", "test")
+
+
+def test_our_kitti_export_by_format(tmp_path: Path) -> None:
+    write_ours_dataset(tmp_path, (0, 1, 1))
+    write_kitti(tmp_path / "kitti" / "test", 2015, frames=1)
+    assert detect_format(tmp_path) == "veinstereo"
+    refs = list_samples(tmp_path, "test", "kitti2015")
+    assert [r.name for r in refs] == ["000000_10"] and refs[0].load().fmt == "kitti2015"
