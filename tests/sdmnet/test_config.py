@@ -1,0 +1,39 @@
+"""SDMNet presets: the paper's values, the cpu preset's window, one-line errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from phantom.config import ConfigError
+from sdmnet.config import ModelConfig, load_run_config
+
+
+def test_paper_preset_has_the_values_of_section_5_1() -> None:
+    cfg = load_run_config("paper")
+    assert (cfg.model.max_disp, cfg.train.crop_height, cfg.train.crop_width, cfg.train.batch_size) == (160, 256, 512, 1)
+    assert (cfg.train.lr, cfg.train.lr_after_drop, cfg.train.lr_drop_at) == (1e-3, 1e-4, 4000)
+    assert (cfg.train.beta1, cfg.train.beta2) == (0.9, 0.999)
+    assert (cfg.loss.w_a, cfg.loss.w_s, cfg.loss.w_c, cfg.loss.w_p) == (1.0, 0.1, 1.5, 0.3)
+    assert cfg.model.margin_px == 160
+
+
+def test_cpu_preset_searches_the_cpu_rig_window() -> None:
+    cfg = load_run_config("cpu")
+    assert (cfg.model.min_disp, cfg.model.max_disp) == (0, 48)
+    assert (cfg.train.crop_height, cfg.train.crop_width) == (128, 256)
+
+
+def test_bad_preset_and_bad_values_are_one_line(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="unknown preset 'nope'"):
+        load_run_config("nope")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[model]\nmax_disp = -4\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: key 'model.max_disp' = -4 is out of range"):
+        load_run_config(bad)
+    bad.write_text("[train]\nlearning_rate = 1.0\n")
+    with pytest.raises(ConfigError, match="unknown key 'train.learning_rate'"):
+        load_run_config(bad)
+    with pytest.raises(ConfigError, match="multiple of 4"):
+        ModelConfig(max_disp=50)
