@@ -1,0 +1,193 @@
+"""Rendered images against physics: vessel contrast, refraction by a thick plate, determinism.
+
+The phantoms here are built by hand (trimesh boxes, planes, cylinders) in the phantom's data model, so each
+prediction can be computed independently of phantom/.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import trimesh
+
+from render.labels import labels_for_phantom
+from render.materials import LightsConfig, MaterialsConfig, load_scene_render_config
+from render.quality import load_quality
+from render.rig import RigConfig
+from render.sample import render_pair
+
+
+def plane(z_mm: float, albedo: np.ndarray, half: tuple[float, float] = (200.0, 120.0)) -> SimpleNamespace:
+    """A background plane at z facing the cameras, its texture mapped as phantom.model.Background says."""
+    (hx, hy), n = half, 4
+    xs, ys = np.linspace(-hx, hx, n), np.linspace(-hy, hy, n)
+    gx, gy = np.meshgrid(xs, ys)
+    vertices = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z_mm)], axis=1)
+    faces = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a = j * n + i
+            faces += [[a, a + n, a + 1], [a + 1, a + n, a + n + 1]]
+    mesh = trimesh.Trimesh(vertices, np.array(faces), process=False)
+    if mesh.face_normals[0, 2] > 0:
+        mesh.invert()
+    uv = np.stack([(vertices[:, 0] + hx) / (2 * hx), 1.0 - (vertices[:, 1] + hy) / (2 * hy)], axis=1)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=uv)
+    return SimpleNamespace(mesh=mesh, albedo=albedo.astype(np.float32), extent_mm=(-hx, hx, -hy, hy))
+
+
+def tube(diameter_mm: float, z_axis_mm: float, x_mm: float = 0.0) -> trimesh.Trimesh:
+    """A cylinder along y at (x, z) of the given diameter."""
+    mesh = trimesh.creation.cylinder(radius=0.5 * diameter_mm, height=400.0, sections=64)
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
+    mesh.apply_translation([x_mm, 0.0, z_axis_mm])
+    return mesh
+
+
+def slab(z_near: float, thickness: float, ior: float) -> SimpleNamespace:
+    box = trimesh.creation.box(extents=[600.0, 400.0, thickness])
+    box.apply_translation([25.0, 0.0, z_near + 0.5 * thickness])
+    return SimpleNamespace(thickness_mm=thickness, z_near_mm=z_near, z_far_mm=z_near + thickness, mesh=box, ior=ior)
+
+
+def phantom_ns(scene, vessels=(), background=None, slab_=None, tissue=None, seed=0) -> SimpleNamespace:
+    vs = [SimpleNamespace(id=k + 1, mesh=m) for k, m in enumerate(vessels)]
+    return SimpleNamespace(scene=scene, seed=seed, vessels=vs, background=background, slab=slab_, tissue=tissue)
+
+
+# A zoomed rig: 0.14 mm per pixel at 400 mm, so a 3.5 mm tube spans ~25 px.
+ZOOM = RigConfig(name="zoom", width=64, height=16, focal_px=2800.0, cx=31.5, cy=7.5, baseline_mm=50.0, doffs=330.0)
+# 0.57 mm per pixel at 400 mm: 37 mm of background across, the tube ~6 px wide.
+WIDE = RigConfig(name="wide", width=64, height=8, focal_px=700.0, cx=31.5, cy=3.5, baseline_mm=50.0, doffs=76.0)
+
+
+def test_acrylic_vessel_contrast_matches_reflectance_ratio():
+    """Through a frosted plate, a vessel's top is darker than the background by about 1 - R_vessel / albedo.
+
+    Both surfaces face the cameras under the same distant ring light, so their radiance ratio is the ratio of
+    their diffuse reflectances (the plate's transmission cancels). R_vessel is the dipole reflectance of blood.
+    """
+    cfg = load_scene_render_config("acrylic")
+    albedo = 0.6
+    ph = phantom_ns(
+        "acrylic",
+        vessels=[tube(3.5, 404.0)],
+        background=plane(410.0, np.full((8, 8), albedo)),
+        slab_=slab(400.0, 0.5, 1.484),
+    )
+    pair = render_pair(ph, WIDE, cfg, load_quality("test", spp=1024), seed=1)
+    predicted = 1.0 - cfg.materials.vessel_reflectance() / albedo
+    labels = labels_for_phantom(ph, WIDE)
+    for view, image in enumerate(pair.views):
+        depth = getattr(labels, f"depth{view}")
+        ids = getattr(labels, f"vessel{view}")
+        cols = np.flatnonzero(ids[4] > 0)
+        vessel = image[:, cols[len(cols) // 2 - 1 : len(cols) // 2 + 1]].mean()
+        # Background far enough (> 12 mm) from the tube that it hides little of the ring light.
+        x_mm = (np.arange(WIDE.width) - WIDE.cx_of(view)) * depth[4] / WIDE.focal_px + WIDE.camera_center_mm(view)[0]
+        background = image[:, np.abs(x_mm) > 12.0].mean()
+        # Light the plate and the background send back onto the tube, and the little the tube still hides of
+        # the ring, can only lower the contrast: allow that (8 points) below and noise (2 points) above.
+        contrast = 1.0 - vessel / background
+        assert predicted - 0.08 <= contrast <= predicted + 0.02
+
+
+@pytest.mark.parametrize(("depth_mm", "expected"), [(1.0, 0.28), (2.0, 0.11)])
+def test_hand_vessel_contrast_follows_the_reference_table(depth_mm, expected):
+    """A 3.5 mm vein under tissue (mu_s' 2, mu_a 0.02 /mm) at 1 / 2 mm: contrast 0.28 / 0.11 (reference MC table)."""
+    cfg = load_scene_render_config("hand")
+    materials = MaterialsConfig(**{**cfg.materials.__dict__, "skin_bump_mm": 0.0})
+    cfg = type(cfg)(materials=materials, lights=cfg.lights, camera_model=cfg.camera_model)
+    block = trimesh.creation.box(extents=[600.0, 400.0, 30.0])
+    block.apply_translation([25.0, 0.0, 415.0])
+    tissue = SimpleNamespace(mesh=block, skin_z_mm=lambda x, y: np.full_like(x, 400.0))
+    ph = phantom_ns("hand", vessels=[tube(3.5, 400.0 + depth_mm + 1.75)], tissue=tissue)
+    wide = RigConfig(name="w", width=48, height=8, focal_px=700.0, cx=23.5, cy=3.5, baseline_mm=50.0, doffs=87.5)
+    pair = render_pair(ph, wide, cfg, load_quality("test", spp=512, max_depth=512, rr_depth=64), seed=2)
+    for image in pair.views:
+        profile = image.mean(axis=0)
+        centre = profile[np.argmin(np.convolve(profile, np.ones(3) / 3, "same")[2:-2]) + 2]
+        background = 0.5 * (profile[:4].mean() + profile[-4:].mean())
+        assert 1.0 - centre / background == pytest.approx(expected, abs=0.6 * expected)
+
+
+def test_same_seed_same_images_and_labels(tmp_path):
+    """Two processes rendering the same scene, seed and quality write byte-identical images and labels.
+
+    (Within one process a second ``mi.load_dict`` of the same scene has been seen to draw other samples, so the
+    guarantee is per process, which is how the dataset factory's workers start each sample's scene.)
+    """
+    import subprocess
+    import sys
+
+    outs = []
+    for k, seed in enumerate((2, 2, 3)):
+        out = tmp_path / f"s{k}"
+        args = ["render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test", "--seed", str(seed)]
+        code = f"from render.cli import main; raise SystemExit(main({[*args, '--out', str(out)]!r}))"
+        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+        outs.append(out)
+    for name in ("im0.png", "im1.png", "disp0.pfm", "disp1.pfm", "vessel0.png", "mask0nocc.png"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    assert (outs[0] / "im0.png").read_bytes() != (outs[2] / "im0.png").read_bytes()
+
+
+def _patch_disparities(left, right, labels_disp, half=8, step=8, iterations=4):
+    """Sub-pixel disparity of square patches, measured from the images alone.
+
+    Starting from the nearest integer disparity, the right patch is resampled (cubic spline) at the current
+    estimate and phase correlation measures the residual shift, which is added; a few rounds converge so the
+    known bias of phase correlation towards whole pixels vanishes with the residual.
+    """
+    from scipy.ndimage import map_coordinates
+    from skimage.registration import phase_cross_correlation
+
+    measured, expected = [], []
+    h, w = left.shape
+    yy, xx = np.mgrid[-half:half, -half:half].astype(np.float64)
+    for r in range(half + 2, h - half - 2, step):
+        for c in range(half + 2, w - half - 2, step):
+            d_label = labels_disp[r - half : r + half, c - half : c + half]
+            if not np.isfinite(d_label).all():
+                continue
+            d, dy = float(round(float(d_label.mean()))), 0.0
+            if c - d - half - 3 < 0:
+                continue
+            a = left[r - half : r + half, c - half : c + half]
+            for _ in range(iterations):
+                b = map_coordinates(right, [r + dy + yy, c - d + xx], order=3, mode="nearest")
+                shift, _, _ = phase_cross_correlation(a, b, upsample_factor=1000, normalization=None)
+                d, dy = d + shift[1], dy - shift[0]
+            measured.append(d)
+            expected.append(float(d_label.mean()))
+    return np.array(measured), np.array(expected)
+
+
+def test_thick_clear_plate_disparity_measured_from_images_matches_labels():
+    """6 mm of clear PMMA before a sharp texture: image disparity = labels (0.05 px), not the straight rays."""
+    rng = np.random.default_rng(11)
+    texture = rng.random((200, 200))  # 1 mm texels on 200 x 200 mm: 2 px at 160 mm
+    back = plane(160.0, 0.1 + 0.8 * texture, half=(100.0, 100.0))
+    ph = phantom_ns("acrylic", background=back, slab_=slab(120.0, 6.0, 1.484))
+    rig = RigConfig(name="plate", width=128, height=64, focal_px=320.0, cx=63.5, cy=31.5, baseline_mm=50.0, doffs=80.0)
+    cfg = load_scene_render_config("acrylic")
+    cfg = type(cfg)(
+        materials=MaterialsConfig(slab_model="clear"),
+        lights=LightsConfig(radiance=1e-6, ambient=1.0),
+        camera_model=cfg.camera_model,
+    )
+    pair = render_pair(ph, rig, cfg, load_quality("test", spp=256, max_depth=8), seed=3)
+    labels = labels_for_phantom(ph, rig)
+    measured, expected = _patch_disparities(pair.views[0], pair.views[1], labels.disp0)
+    assert len(measured) >= 20
+    errors = measured - expected
+    assert abs(np.median(errors)) < 0.02  # no bias between images and labels
+    assert np.median(np.abs(errors)) < 0.05  # per 16 x 16 patch, render noise included
+    straight = rig.focal_px * rig.baseline_mm / 160.0 - rig.doffs
+    refraction_shift = float(np.median(expected - straight))
+    # Paraxial estimate of the shift: the plate brings the plane t (1 - 1/n) closer, d grows by f b dZ / Z^2.
+    paraxial = rig.focal_px * rig.baseline_mm * 6.0 * (1.0 - 1.0 / 1.484) / 160.0**2
+    assert refraction_shift == pytest.approx(paraxial, rel=0.25)
+    assert np.median(np.abs(measured - straight)) > 10 * 0.05

@@ -1,0 +1,115 @@
+"""``vein-factory render`` writes a complete Middlebury sample; bad input fails with one line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from render.cli import main
+from render.formats import load_sample, read_pfm
+from render.rig import load_rig
+from render.sample import RenderError, check_field_of_view
+
+SEED = 2
+
+
+def test_render_cli_writes_a_complete_sample(tmp_path, capsys):
+    import cv2
+
+    out = tmp_path / "s"
+    code = main(
+        [
+            "render",
+            "--scene",
+            "acrylic",
+            "--rig",
+            "tiny",
+            "--quality",
+            "test",
+            "--seed",
+            str(SEED),
+            "--out",
+            str(out),
+            "--keep-meshes",
+        ]
+    )
+    assert code == 0
+    names = {
+        "im0.png",
+        "im1.png",
+        "disp0.pfm",
+        "disp1.pfm",
+        "depth0.pfm",
+        "depth1.pfm",
+        "vessel0.png",
+        "vessel1.png",
+        "mask0nocc.png",
+        "mask1nocc.png",
+        "calib.txt",
+        "meta.json",
+        "phantom.json",
+        "vessels.ply",
+        "background.ply",
+        "slab.ply",
+    }
+    assert names <= {p.name for p in out.iterdir()}
+    sample = load_sample(out)
+    rig = load_rig("tiny")
+    assert sample.im0.shape == (rig.height, rig.width) and sample.disp0.shape == (rig.height, rig.width)
+    assert cv2.imread(str(out / "im0.png"), cv2.IMREAD_UNCHANGED).dtype == np.uint16
+    # OpenCV reads the PFM as we do (Middlebury: bottom-to-top rows).
+    np.testing.assert_array_equal(cv2.imread(str(out / "disp0.pfm"), cv2.IMREAD_UNCHANGED), read_pfm(out / "disp0.pfm"))
+    finite = np.concatenate([d[np.isfinite(d)] for d in (sample.disp0, sample.disp1)])
+    assert sample.calib.vmin == pytest.approx(finite.min(), abs=1e-5)
+    assert sample.calib.vmax == pytest.approx(finite.max(), abs=1e-5)
+    # Behind the 0.5 mm plate the disparity is that of the true depth plus a refraction shift of ~0.006 px here.
+    finite0 = np.isfinite(sample.disp0)
+    straight = sample.calib.disparity_from_depth(sample.depth0)[finite0]
+    np.testing.assert_allclose(sample.disp0[finite0], straight, atol=0.02)
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["seed"] == SEED and meta["render"]["bit_depth"] == 16 and meta["quality"]["name"] == "test"
+    assert json.loads((out / "phantom.json").read_text())["slab"]["ior"] == pytest.approx(1.484)
+    # vessels darker than the background in both rendered views
+    for im, ids in ((sample.im0, sample.vessel0), (sample.im1, sample.vessel1)):
+        assert im[ids > 0].mean() < 0.8 * im[ids == 0].mean()
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--rig", "nosuchrig"], "unknown rig 'nosuchrig'"),
+        (["--quality", "ultra"], "unknown quality 'ultra'"),
+    ],
+)
+def test_bad_input_is_one_line(tmp_path, capsys, args, needle):
+    base = [
+        "render",
+        "--scene",
+        "acrylic",
+        "--rig",
+        "tiny",
+        "--quality",
+        "test",
+        "--seed",
+        str(SEED),
+        "--out",
+        str(tmp_path / "x"),
+    ]
+    for flag_at in range(0, len(args), 2):
+        base[base.index(args[flag_at]) + 1] = args[flag_at + 1]
+    assert main(base) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1
+
+
+def test_phantom_outside_the_field_of_view_is_refused():
+    from phantom.generate import load_phantom_config, make_phantom
+
+    phantom = make_phantom(load_phantom_config("acrylic"), SEED)
+    for vessel in phantom.vessels:
+        vessel.mesh = vessel.mesh.copy()
+        vessel.mesh.apply_translation([0.0, 500.0, 0.0])
+    with pytest.raises(RenderError, match="outside the field of view"):
+        check_field_of_view(phantom, load_rig("tiny"))
