@@ -65,7 +65,7 @@ def fibre_map(rng: np.random.Generator, shape: tuple[int, int], cfg: TextureConf
     start = rng.random((count, 2)) * np.array([width, height])
     heading = rng.uniform(0.0, 2.0 * np.pi, count)
     turn = rng.uniform(-cfg.fibre_bend, cfg.fibre_bend, count)
-    strength = rng.uniform(0.5, 1.0, count) * np.where(rng.random(count) < 0.6, -1.0, 1.0)
+    strength = rng.uniform(*cfg.fibre_strength, count) * np.where(rng.random(count) < cfg.fibre_dark_fraction, -1, 1)
 
     s = np.linspace(0.0, 1.0, samples)
     angle = heading[:, None] + turn[:, None] * s[None, :]

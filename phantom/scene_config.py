@@ -132,6 +132,8 @@ class TextureConfig:
     fibre_length_mm: tuple[float, float] = param((1.5, 6.0), gt=0.0, le=1000.0, help="fibre length")
     fibre_width_mm: float = param(0.15, gt=0.0, le=10.0, help="fibre width (Gaussian sigma)")
     fibre_bend: float = param(0.5, ge=0.0, le=3.0, help="largest turn of a fibre along its length, radians")
+    fibre_strength: tuple[float, float] = param((0.5, 1.0), ge=0.0, le=1.0, help="a fibre's peak, before contrast")
+    fibre_dark_fraction: float = param(0.6, ge=0.0, le=1.0, help="share of fibres darker than the paper")
     fibre_contrast: float = param(0.45, ge=0.0, le=1.0, help="how much a fibre darkens or lightens the paper")
     albedo_range: tuple[float, float] = param(
         (0.2, 0.8), ge=0.0, le=1.0, help="albedo of the darkest and brightest texel"
@@ -139,7 +141,7 @@ class TextureConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "fibre_length_mm", "albedo_range")
+        _check_ranges(self, "fibre_length_mm", "fibre_strength", "albedo_range")
 
 
 @dataclass(frozen=True)
