@@ -365,6 +365,9 @@ def _prepare_root(root: Path, config: dict[str, Any], overwrite: bool) -> list[d
                 f"{path}: this folder holds a dataset made with another configuration ({diff}); "
                 "use another --out, or --overwrite to replace it"
             )
+        changed = _first_difference(data.get("software", {}), software_versions())
+        if changed:
+            log.warning("%s: software changed since these samples were made (%s); new ones may differ", path, changed)
         for entry in data["samples"]:
             if entry.get("status") == "done":
                 done.setdefault(entry["index"], entry)
@@ -423,6 +426,10 @@ def generate(
     config = resolve_spec(spec)
     if threads is None:
         threads = parallel.threads_per_worker(workers) if backend == "local" else 1
+    if backend == "local" and workers * threads > parallel.available_cores():
+        log.warning(
+            "%d workers x %d threads oversubscribe the %d cores here", workers, threads, parallel.available_cores()
+        )
     if backend not in parallel.BACKENDS:
         raise parallel.BackendError(f"--backend {backend!r} is not known; allowed: {', '.join(parallel.BACKENDS)}")
     if backend == "ray":
