@@ -32,6 +32,8 @@ from sdmnet.vgg import build_perceptual_network
 log = logging.getLogger("veinstereo.sdmnet")
 
 CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
+# A resumed run may extend its budget and change how often it writes; everything else must match.
+RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every")
 
 
 class TrainingDivergedError(UserError):
@@ -264,8 +266,8 @@ class Trainer:
         """Restore model, optimiser, scheduler, iteration and RNG from ``ckpt.pt`` of the same config."""
         ckpt = read_checkpoint(self.ckpt_path)
         mine, theirs = to_dict(self.config), dict(ckpt["config"])
-        mine_train = {k: v for k, v in mine["train"].items() if k != "iterations"}
-        theirs_train = {k: v for k, v in theirs.get("train", {}).items() if k != "iterations"}
+        mine_train = {k: v for k, v in mine["train"].items() if k not in RESUME_MAY_CHANGE}
+        theirs_train = {k: v for k, v in theirs.get("train", {}).items() if k not in RESUME_MAY_CHANGE}
         diff = first_difference({**mine, "train": mine_train}, {**theirs, "train": theirs_train})
         if diff:
             raise CheckpointError(f"{self.ckpt_path}: written with another config, key {diff}; resume needs the same")
