@@ -21,7 +21,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from phantom.cli import add_command
+from phantom.cli import HelpFormatter, add_command
 from phantom.files import atomic_write_json, atomic_write_text
 from sdmnet.evaluate import evaluate, fmt_figure, load_checkpoint_method
 
@@ -33,7 +33,13 @@ PAPER_TABLE3 = {
 }
 
 
-def variant_configs(preset: str, iterations: int | None = None, perceptual: str | None = None, seed: int | None = None):
+def variant_configs(
+    preset: str,
+    iterations: int | None = None,
+    perceptual: str | None = None,
+    seed: int | None = None,
+    vgg_path: str = "",
+):
     """The ``full`` and ``baseline`` run configs: the same preset, seed and budget; only the two switches differ."""
     from sdmnet.config import load_run_config, with_overrides
 
@@ -48,6 +54,8 @@ def variant_configs(preset: str, iterations: int | None = None, perceptual: str 
         full_loss["perceptual"] = perceptual
     if (perceptual or base.loss.perceptual) == "off":
         full_loss["perceptual"] = "imagenet"
+    if vgg_path:
+        full_loss["vgg_path"] = vgg_path
     full = with_overrides(base, loss=full_loss, train=train)
     baseline = with_overrides(base, loss={"perceptual": "off", "region": False}, train=train)
     return {"full": full, "baseline": baseline}
@@ -94,6 +102,14 @@ def table3_markdown(doc: dict) -> str:
             f"{fmt_figure(row['mae_vessel_px'])} | {fmt_figure(row['bad_1_all_pct'])} | {fmt_figure(row['ssim'])} | "
             f"{fmt_figure(row['l1'])} | {paper['mae_px']} | {paper['ssim']} | {paper['l1']} |"
         )
+    flat = doc.get("reference_flat") or {}
+    if flat:
+        lines += [
+            "",
+            "Oracle reference, not a method: a flat map at each sample's label median scores MAE "
+            + ", ".join(f"{fmt_figure(v.get('mae_px'))} px ({k})" for k, v in flat.items())
+            + "; a method below that has resolved the scene's relief.",
+        ]
     full, base = doc["variants"]["full"], doc["variants"]["baseline"]
     if full["mae_all_px"] is not None and base["mae_all_px"] is not None:
         verdict = "beats" if full["mae_all_px"] < base["mae_all_px"] else "does NOT beat"
@@ -110,11 +126,12 @@ def run_ablation(
     iterations: int | None = None,
     perceptual: str | None = None,
     seed: int | None = None,
+    vgg_path: str = "",
     device: str = "cpu",
 ) -> dict:
     """Train both variants, evaluate them, write ``table3.md`` and ``ablation.json``; return the document."""
     data, out = Path(data), Path(out)
-    configs = variant_configs(preset, iterations, perceptual, seed)
+    configs = variant_configs(preset, iterations, perceptual, seed, vgg_path)
     doc: dict[str, Any] = {
         "data": str(data),
         "hand": None if hand is None else str(hand),
@@ -141,6 +158,7 @@ def run_ablation(
             "l1": ev["mean"]["reconstruction"].get("l1"),
         }
         doc["samples"] = len(ev["samples"])
+        doc["reference_flat"] = ev["mean"].get("reference_flat")
         if hand is not None:
             ev_hand = evaluate(hand, "test", method, out / "eval" / f"{name}-hand")
             row.update(
@@ -164,6 +182,7 @@ def ablation_command(args: argparse.Namespace) -> int:
         iterations=args.iterations,
         perceptual=args.perceptual,
         seed=args.seed,
+        vgg_path=args.vgg,
         device=args.device,
     )
     print(Path(args.out) / "table3.md")
@@ -172,7 +191,13 @@ def ablation_command(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Register ``sdmnet experiment`` with its ``ablation`` subcommand."""
-    group = subparsers.add_parser("experiment", help="experiments of the paper (ablation)")
+    group = subparsers.add_parser(
+        "experiment",
+        help="experiments of the paper (ablation)",
+        description="experiments of the paper (ablation)",
+        epilog="example:\n  sdmnet experiment ablation --data data/acrylic-cpu --preset cpu --out runs/ablation",
+        formatter_class=HelpFormatter,
+    )
     inner = group.add_subparsers(title="experiments", metavar="EXPERIMENT")
     parser = add_command(
         inner,
@@ -189,6 +214,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--perceptual", choices=("imagenet", "random"), help="perceptual weights of the full run (default: preset's)"
     )
     parser.add_argument("--seed", type=int, help="override the preset's seed (the same for both runs)")
+    parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth for the full run's perceptual term")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     parser.add_argument("--out", required=True, help="output folder")
 

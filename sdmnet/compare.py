@@ -106,6 +106,15 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str) -> str:
         rec = doc["mean"].get("reconstruction", {})
         cells += [fmt_figure(rec.get("ssim")), fmt_figure(rec.get("l1")), fmt_figure(doc["mean"].get("seconds"))]
         lines.append("| " + " | ".join(cells) + " |")
+    flat = next(iter(docs.values()))["mean"].get("reference_flat")
+    if flat:
+        cells = ["flat map at the label median (oracle reference)"]
+        for mask in masks:
+            figures = flat.get(mask, {})
+            cells += [fmt_figure(figures.get("mae_px")), fmt_figure(figures.get("bad_1_pct"))]
+            cells += ["-"] * (len(TABLE_COLUMNS) - 2)
+        cells += ["-", "-", "-"]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -285,6 +285,12 @@ def summary_markdown(doc: dict) -> str:
     for mask, figures in mean["masks"].items():
         cells = [fmt_figure(figures.get(key), 0 if key == "pixels" else 3) for key, _ in MASK_COLUMNS]
         lines.append(f"| {mask} | " + " | ".join(cells) + " |")
+    flat = mean.get("reference_flat", {})
+    for mask, figures in flat.items():
+        cells = ["-"] * len(MASK_COLUMNS)
+        cells[1] = fmt_figure(figures.get("mae_px"))
+        cells[4] = fmt_figure(figures.get("bad_1_pct"))
+        lines.append(f"| {mask}: flat map at the label median (oracle reference) | " + " | ".join(cells) + " |")
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
     lines += [
         "",

@@ -59,6 +59,10 @@ DEFINITIONS = {
         "reconstruction L1 (paper section 5.4): mean |I - I'| on the 0-255 grey scale over the pixels whose "
         "warp samples inside the other image, averaged over both views (lower is better)"
     ),
+    "reference_flat": (
+        "MAE and bad-1 of a flat map d = median of the sample's labels, per mask (an oracle reference, not a "
+        "method: a method that does not beat it has not resolved the scene's relief)"
+    ),
     "mean": "mean over samples of each per-sample figure; samples where a mask is empty are left out (count n)",
 }
 
@@ -288,7 +292,7 @@ def score_sample(
         disp_right_pred: (H, W) predicted right-view disparity for the right view's reconstruction.
 
     Returns:
-        ``{"masks": {name: figures}, "kitti2012": {...}, "reconstruction": {...}}``.
+        ``{"masks": {name: figures}, "kitti2012": {...}, "reconstruction": {...}, "reference_flat": {...}}``.
     """
     result: dict = {"masks": {}, "kitti2012": {}, "reconstruction": {}}
     if disp_gt is not None:
@@ -300,6 +304,14 @@ def score_sample(
             result["masks"][name] = disparity_metrics(
                 disp_pred, disp_gt, mask, focal_baseline=focal_baseline, doffs=doffs
             )
+        # What a flat map scores: the relief a method must resolve to beat it (oracle: it reads the labels).
+        labelled = np.isfinite(disp_gt)
+        if labelled.any():
+            flat = np.full(disp_gt.shape, float(np.median(disp_gt[labelled])))
+            result["reference_flat"] = {
+                name: {k: disparity_metrics(flat, disp_gt, mask)[k] for k in ("mae_px", "bad_1_pct")}
+                for name, mask in masks.items()
+            }
         result["kitti2012"]["out_all_3px_pct"] = result["masks"]["all"]["bad_3_pct"]
         if "nocc" in result["masks"]:
             result["kitti2012"]["out_noc_3px_pct"] = result["masks"]["nocc"]["bad_3_pct"]

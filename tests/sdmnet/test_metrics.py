@@ -51,6 +51,9 @@ def test_masks_nocc_and_vessel() -> None:
     assert result["masks"]["vessel"]["bad_3_pct"] == pytest.approx(50.0)
     assert result["kitti2012"]["out_noc_3px_pct"] == pytest.approx(100.0 / 3)
     assert result["kitti2012"]["out_all_3px_pct"] == pytest.approx(40.0)
+    # Flat map at the label median (4): errors 3, 2, 0, 96, 6 on all; 3, 2, 96 on nocc.
+    assert result["reference_flat"]["all"]["mae_px"] == pytest.approx(107 / 5)
+    assert result["reference_flat"]["nocc"]["mae_px"] == pytest.approx(101 / 3)
 
 
 def test_perfect_prediction_scores_zero_and_offset_scores_k() -> None:
