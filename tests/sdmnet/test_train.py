@@ -102,8 +102,6 @@ def test_training_reads_only_the_images(tmp_path: Path) -> None:
     assert set(batch) == {"left", "right"} and batch["left"].shape == (2, 1, 16, 40)
     # the crop is the same window of both views, taken from the images on disk
     full = read_png(sample / "im0.png").astype(np.float32) / 65535
-    rows = [np.nonzero(np.all(np.isclose(full[:, None, :40], b[0, 0][None]), axis=(1, 2)))[0] for b in []]
-    assert rows == []
     crop = batch["left"][0, 0].numpy()
     match = [(y, x) for y in range(17) for x in range(25) if np.array_equal(full[y : y + 16, x : x + 40], crop)]
     assert len(match) == 1
@@ -135,7 +133,7 @@ def test_dataset_without_images_and_bad_preset_are_one_line(tmp_path: Path, caps
     with pytest.raises(DatasetError, match="missing im1.png"):
         StereoPairs(data)
     with pytest.raises(DatasetError, match="no stereo samples"):
-        StereoPairs(tmp_path / "data" / "train" / "00000" / "..." if False else tmp_path)
+        StereoPairs(tmp_path)
     code = main(["train", "--data", str(data), "--preset", "nope", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "unknown preset 'nope'" in err

@@ -1,0 +1,62 @@
+"""The inference API used by eval/predict: values equal the network's, bad checkpoints are one line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from sdm_synthetic import shifted_pair, write_dataset
+from test_train import tiny_config
+
+from render.formats import Calib
+from sdmnet.inference import InputError, load_predictor
+from sdmnet.train import CheckpointError, Trainer
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> Trainer:
+    tmp = tmp_path_factory.mktemp("inference")
+    data = write_dataset(tmp / "data", n=1, height=32, width=64)
+    trainer = Trainer(tiny_config(iterations=2), data, tmp / "run", progress=False)
+    trainer.train()
+    return trainer
+
+
+def test_predictor_returns_the_left_view_disparity_of_the_network(run: Trainer) -> None:
+    predictor = load_predictor(run.ckpt_path)
+    left, right, _ = shifted_pair(27, 45, 6.0, 0.0, seed=2)
+    disp = predictor(left, right)
+    run.model.eval()
+    with torch.no_grad():
+        expected = run.model(torch.from_numpy(left[None, None]).float(), torch.from_numpy(right[None, None]).float())
+    assert disp.shape == (27, 45) and disp.dtype == np.float32
+    np.testing.assert_allclose(disp, expected[0, 0].numpy(), atol=1e-4)
+    assert predictor.config["train"]["iterations"] == 2 and predictor.config["loss"]["perceptual"] == "off"
+
+
+def test_bad_inputs_are_one_line(run: Trainer) -> None:
+    predictor = load_predictor(run.ckpt_path)
+    with pytest.raises(InputError, match="one size"):
+        predictor(np.zeros((8, 8), np.float32), np.zeros((8, 9), np.float32))
+    calib = Calib(cam0=np.eye(3), cam1=np.eye(3), doffs=0.0, baseline_mm=1.0, width=10, height=8, ndisp=16)
+    with pytest.raises(InputError, match="calib says 10x8 px but the images are 9x8 px"):
+        predictor(np.zeros((8, 9), np.float32), np.zeros((8, 9), np.float32), calib)
+
+
+def test_checkpoints_of_another_config_or_format_are_one_line(run: Trainer, tmp_path: Path) -> None:
+    ckpt = torch.load(run.ckpt_path, weights_only=False)
+    ckpt["config"]["model"]["volume_channels"] = 8
+    torch.save(ckpt, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="weights do not fit the stored config"):
+        load_predictor(tmp_path / "other.pt")
+    ckpt["config"]["model"]["old_key"] = 1
+    torch.save(ckpt, tmp_path / "older.pt")
+    with pytest.raises(CheckpointError, match="another SDMNet configuration.*unknown key 'model.old_key'"):
+        load_predictor(tmp_path / "older.pt")
+    torch.save({"state_dict": {}}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not an SDMNet checkpoint"):
+        load_predictor(tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="checkpoint not found"):
+        load_predictor(tmp_path / "missing.pt")
