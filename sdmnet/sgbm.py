@@ -31,6 +31,7 @@ DEFAULT_GRID: dict[str, tuple] = {
     "block_size": (3, 5, 7, 9, 11, 15),
     "p2_factor": (32, 96, 192),
     "uniqueness": (0, 10),
+    "prefilter_sigma_px": (0.0, 1.0, 2.0, 3.0),
 }
 TUNE_CRITERION = "mean over the validation samples of MAE (px) on all labelled pixels"
 
@@ -51,6 +52,7 @@ class SGBMParams:
     min_disparity: int = param(0, help="d_min: start of the search window in px")
     ndisp_default: int = param(128, ge=16, help="search width in px where the calib gives none (KITTI)")
     fill: bool = param(True, help="fill invalid pixels (KITTI background interpolation) instead of inf")
+    prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of both images (paper 5.4); 0 = off")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -97,6 +99,10 @@ class SGBMMatcher:
         p = self.params
         d_min, num = search_window(p, calib)
         pad = max(num + max(d_min, 0), 0)
+        if p.prefilter_sigma_px > 0:
+            left, right = (
+                cv2.GaussianBlur(np.asarray(im, np.float32), (0, 0), p.prefilter_sigma_px) for im in (left, right)
+            )
         a = cv2.copyMakeBorder(to_uint8(left), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
         b = cv2.copyMakeBorder(to_uint8(right), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
         matcher = cv2.StereoSGBM_create(

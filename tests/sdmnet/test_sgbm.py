@@ -65,3 +65,13 @@ def test_bad_parameters() -> None:
         SGBMParams(p1_factor=32, p2_factor=8)
     with pytest.raises(ConfigError, match="unknown key 'blocksize'"):
         tune_sgbm([], {"blocksize": (3,)})
+
+
+def test_gaussian_prefilter_helps_on_noisy_images() -> None:
+    left, right, disp = textured_pair(48, 96, d0=6.0, slope=0.0, seed=6)
+    rng = np.random.default_rng(7)
+    noisy = [np.clip(im + rng.normal(0, 0.12, im.shape), 0, 1) for im in (left, right)]
+    calib = calib_for(96, 48)
+    raw = SGBMMatcher(SGBMParams(block_size=5))(*noisy, calib)
+    smooth = SGBMMatcher(SGBMParams(block_size=5, prefilter_sigma_px=1.5))(*noisy, calib)
+    assert np.abs(smooth - disp)[:, 10:].mean() < 0.8 * np.abs(raw - disp)[:, 10:].mean()
