@@ -500,8 +500,9 @@ def generate(
         bar.close()
         report.wall_s = time.perf_counter() - start
     if shard is not None:
-        _merge_shards(root, config)
-    elif (root / ".work").is_dir() and not any((root / ".work").iterdir()):
+        report.complete = _merge_shards(root, config)
+        return report
+    if (root / ".work").is_dir() and not any((root / ".work").iterdir()):
         (root / ".work").rmdir()
     report.complete = all(e["status"] == "done" for e in entries.values())
     return report

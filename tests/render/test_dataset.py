@@ -279,7 +279,7 @@ def test_shards_together_make_the_same_dataset_as_one_run(tmp_path, scene) -> No
     generate(make(scene, n=5, split=(3, 1, 1)), local, sample_fn=fake_sample, progress=False)
     out = tmp_path / "sharded"
     first = generate(make(scene, n=5, split=(3, 1, 1)), out, sample_fn=fake_sample, shard=(1, 2), progress=False)
-    assert sorted(r["index"] for r in first.results) == [1, 3]
+    assert sorted(r["index"] for r in first.results) == [1, 3] and not first.complete
     assert not (out / "manifest.json").exists()  # incomplete: only the shard's own manifest
     shard_manifest = json.loads((out / "shards" / "1-of-2.json").read_text())
     assert [e["index"] for e in shard_manifest["samples"]] == [1, 3]
