@@ -399,3 +399,13 @@ def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_
     generate(real_spec(), tmp_path / "clean", progress=False)
     assert labels_of(out, images=False) == labels_of(tmp_path / "clean", images=False)
     assert manifest_without_meta(out, images=False) == manifest_without_meta(tmp_path / "clean", images=False)
+
+
+def test_ray_missing_is_one_line_that_says_how_to_install(tmp_path, scene, monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    with pytest.raises(
+        UserError, match=r"needs Ray, which is not installed; install it with: pip install -e '.\[cluster\]'"
+    ):
+        generate(make(scene), tmp_path / "ds", sample_fn=fake_sample, backend="ray", progress=False)
+    assert not (tmp_path / "ds").exists()
+    assert dataset.parallel.threads_per_worker(3, cores=8) == 2 and dataset.parallel.threads_per_worker(4, cores=2) == 1
