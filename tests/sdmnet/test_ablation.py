@@ -61,7 +61,10 @@ def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:
 def test_end_to_end_tiny(tmp_path: Path, one_thread: None) -> None:
     (tmp_path / "tiny.toml").write_text(TINY)
     write_ours_dataset(tmp_path / "data", (2, 0, 1))
-    doc = run_ablation(tmp_path / "data", tmp_path / "abl", preset=str(tmp_path / "tiny.toml"), iterations=1)
+    write_ours_dataset(tmp_path / "hand", (0, 0, 1))
+    doc = run_ablation(
+        tmp_path / "data", tmp_path / "abl", preset=str(tmp_path / "tiny.toml"), iterations=1, hand=tmp_path / "hand"
+    )
     assert doc["perceptual"] == "random VGG16, seed 3"
     for name in ("full", "baseline"):
         run_config = json.loads((tmp_path / "abl" / name / "config.json").read_text())
@@ -69,25 +72,13 @@ def test_end_to_end_tiny(tmp_path: Path, one_thread: None) -> None:
         ev = json.loads((tmp_path / "abl" / "eval" / name / "metrics.json").read_text())
         assert doc["variants"][name]["mae_all_px"] == ev["mean"]["masks"]["all"]["mae_px"]
         assert doc["variants"][name]["mae_vessel_px"] == ev["mean"]["masks"]["vessel"]["mae_px"]
-        assert doc["variants"][name]["ssim"] == ev["mean"]["reconstruction"]["ssim"]
+        # SSIM and L1 come from the hand split when one is given (the paper's "true vascular" columns).
+        ev_hand = json.loads((tmp_path / "abl" / "eval" / f"{name}-hand" / "metrics.json").read_text())
+        assert doc["variants"][name]["ssim"] == ev_hand["mean"]["reconstruction"]["ssim"]
+        assert doc["variants"][name]["l1"] == ev_hand["mean"]["reconstruction"]["l1"]
     table = (tmp_path / "abl" / "table3.md").read_text()
     assert "| Yes | " in table and "| No | " in table and "random VGG16, seed 3" in table
     # A second call reuses the finished runs (no 'checkpoint exists' refusal) and rewrites the same table.
-    assert (
-        main(
-            [
-                "experiment",
-                "ablation",
-                "--data",
-                str(tmp_path / "data"),
-                "--preset",
-                str(tmp_path / "tiny.toml"),
-                "--iterations",
-                "1",
-                "--out",
-                str(tmp_path / "abl"),
-            ]
-        )
-        == 0
-    )
+    args = ["--data", str(tmp_path / "data"), "--preset", str(tmp_path / "tiny.toml"), "--hand", str(tmp_path / "hand")]
+    assert main(["experiment", "ablation", *args, "--iterations", "1", "--out", str(tmp_path / "abl")]) == 0
     assert (tmp_path / "abl" / "table3.md").read_text() == table
