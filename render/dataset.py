@@ -20,6 +20,7 @@ checksums of finished samples, keeps them and redoes the rest.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -420,6 +421,7 @@ def generate(
         OSError: an unwritable or full output folder (finished samples stay recorded).
     """
     from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
 
     start = time.perf_counter()
     root = Path(out).absolute()
@@ -485,20 +487,24 @@ def generate(
         log.info("%s: %d finished samples verified and kept, %d to render", root, kept, len(jobs))
     report = GenerateReport(root=root, planned=len(mine), kept=kept, rendered=0, wall_s=0.0)
     bar = tqdm(total=len(mine), initial=kept, unit="pair", desc="dataset", disable=not progress, smoothing=0.1)
-    try:
-        results = parallel.run_jobs(run_job, jobs, backend=backend, workers=workers, threads=threads, address=address)
-        for result in results:
-            entry = entries[result["index"]]
-            entry.update(status="done", files=result["files"])
-            if result["kitti"]:
-                entry["kitti"] = result["kitti"]
-            write_manifest()
-            report.results.append(result)
-            report.rendered += 1
-            bar.update(1)
-    finally:
-        bar.close()
-        report.wall_s = time.perf_counter() - start
+    redirect = logging_redirect_tqdm() if progress else contextlib.nullcontext()
+    with redirect:
+        try:
+            results = parallel.run_jobs(
+                run_job, jobs, backend=backend, workers=workers, threads=threads, address=address
+            )
+            for result in results:
+                entry = entries[result["index"]]
+                entry.update(status="done", files=result["files"])
+                if result["kitti"]:
+                    entry["kitti"] = result["kitti"]
+                write_manifest()
+                report.results.append(result)
+                report.rendered += 1
+                bar.update(1)
+        finally:
+            bar.close()
+            report.wall_s = time.perf_counter() - start
     if shard is not None:
         report.complete = _merge_shards(root, config)
         return report
