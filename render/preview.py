@@ -130,7 +130,8 @@ def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
         x = bar_left + round(frac * (bar_w - 1))
         sheet[bar_top + 12 : bar_top + 17, x] = 255
         label = f"{lo + frac * (hi - lo):.2f}"
-        _text(sheet, label, (min(max(x - 14, 0), sheet_w - 40), bar_top + 30), 0.38)
+        (text_w, _), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.38, 1)
+        _text(sheet, label, (min(max(x - text_w // 2, 0), sheet_w - text_w - 2), bar_top + 30), 0.38)
     return sheet, layout
 
 
