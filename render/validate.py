@@ -103,6 +103,17 @@ def check_calib(calib: Calib, shape: tuple[int, int]) -> list[str]:
     return problems
 
 
+def _check_range(disp: np.ndarray, ndisp: int, name: str) -> list[str]:
+    """Disparity labels must be +inf (no label) or finite inside [0, ndisp)."""
+    problems = []
+    if np.isnan(disp).any() or np.isneginf(disp).any():
+        problems.append(f"{name}: nan or -inf values (no label must be +inf)")
+    finite = disp[np.isfinite(disp)]
+    if finite.size and (finite.min() < 0 or finite.max() >= ndisp):
+        problems.append(f"{name}: disparity range [{finite.min():.3f}, {finite.max():.3f}] is outside [0, {ndisp})")
+    return problems
+
+
 def _check_depth(depth: np.ndarray, disp: np.ndarray, finite: np.ndarray, calib: Calib, name: str, rtol: float) -> list:
     """Depth must be labelled where disparity is, positive, and near ``f b / (d + doffs)``.
 
@@ -166,16 +177,9 @@ def check_sample(
         if disp is None:
             continue
         finite = np.isfinite(disp)
-        if np.isnan(disp).any() or np.isneginf(disp).any():
-            problems.append(f"{name}/disp{view}.pfm: nan or -inf values (no label must be +inf)")
-        if finite.any():
-            lo, hi = float(disp[finite].min()), float(disp[finite].max())
-            if lo < 0 or hi >= calib.ndisp:
-                problems.append(
-                    f"{name}/disp{view}.pfm: disparity range [{lo:.3f}, {hi:.3f}] is outside [0, {calib.ndisp})"
-                )
-            if view == 0:
-                figures["disparity_range"] = (lo, hi)
+        problems += _check_range(disp, calib.ndisp, f"{name}/disp{view}.pfm")
+        if finite.any() and view == 0:
+            figures["disparity_range"] = (float(disp[finite].min()), float(disp[finite].max()))
         depth = data.get(f"depth{view}.pfm")
         if depth is not None:
             problems += _check_depth(depth, disp, finite, calib, f"{name}/depth{view}.pfm", depth_rtol)
@@ -197,6 +201,10 @@ def check_sample(
             unknown = sorted(set(np.unique(vessel).tolist()) - ids)
             if unknown and None not in ids:
                 problems.append(f"{name}/vessel{view}.png: vessel ids {unknown} are not in phantom.json")
+    if (folder / "disp0_vessel.pfm").is_file():  # the hand scene's vessel-top labels
+        vessel_top = _read(folder / "disp0_vessel.pfm", problems, f"{name}/disp0_vessel.pfm")
+        if vessel_top is not None:
+            problems += _check_range(vessel_top, calib.ndisp, f"{name}/disp0_vessel.pfm")
     d0, d1 = data.get("disp0.pfm"), data.get("disp1.pfm")
     for view, (dfrom, dto, sign) in enumerate(((d0, d1, -1.0), (d1, d0, 1.0))):
         mask = data.get(f"mask{view}nocc.png")
