@@ -55,6 +55,26 @@ def threads_per_worker(workers: int, cores: int | None = None) -> int:
     return max(1, (cores or available_cores()) // workers)
 
 
+def die_with_parent() -> None:
+    """Ask Linux to SIGKILL this worker when the process that started it dies (a ``kill -9`` of the run).
+
+    Otherwise an orphaned worker finishes its sample and renames it into place while the resumed run renders
+    the same sample again. A no-op where ``prctl`` does not exist.
+    """
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL)
+        parent = multiprocessing.parent_process()
+        if parent is not None and os.getppid() != parent.pid:  # the parent died before prctl took effect
+            os._exit(1)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+
+
 def run_local(fn: Callable[[J], Any], jobs: Sequence[J], workers: int) -> Iterator[Any]:
     """Run ``fn(job)`` for every job, yielding each result as soon as it is done.
 
@@ -70,7 +90,9 @@ def run_local(fn: Callable[[J], Any], jobs: Sequence[J], workers: int) -> Iterat
             yield fn(job)
         return
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(jobs)), mp_context=context, initializer=die_with_parent
+    ) as pool:
         pending: set[Future] = {pool.submit(fn, job) for job in jobs}
         error: BaseException | None = None
         try:
@@ -163,6 +185,7 @@ __all__ = [
     "BACKENDS",
     "BackendError",
     "available_cores",
+    "die_with_parent",
     "import_ray",
     "run_jobs",
     "run_local",

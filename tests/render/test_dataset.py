@@ -409,3 +409,45 @@ def test_ray_missing_is_one_line_that_says_how_to_install(tmp_path, scene, monke
         generate(make(scene), tmp_path / "ds", sample_fn=fake_sample, backend="ray", progress=False)
     assert not (tmp_path / "ds").exists()
     assert dataset.parallel.threads_per_worker(3, cores=8) == 2 and dataset.parallel.threads_per_worker(4, cores=2) == 1
+
+
+def sleeping_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """Writes this worker's pid next to the dataset, then sleeps far longer than the test waits."""
+    import time
+
+    (Path(out_dir).parents[1] / f"worker-{os.getpid()}.pid").write_text("")
+    time.sleep(60)
+    return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
+
+
+def test_workers_die_with_a_killed_run(tmp_path, scene) -> None:
+    import time
+
+    out = tmp_path / "ds"
+    code = (
+        "import test_dataset as t; from render import dataset as d\n"
+        f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.sleeping_sample, workers=2, progress=False)\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path, env=env)
+    try:
+        deadline = time.time() + 60
+        while len(list(out.glob("worker-*.pid"))) < 2 and time.time() < deadline:
+            time.sleep(0.1)
+        pids = [int(p.stem.split("-")[1]) for p in out.glob("worker-*.pid")]
+        assert len(pids) == 2
+    finally:
+        proc.kill()
+        proc.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return Path(f"/proc/{pid}/stat").exists() and Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+
+    deadline = time.time() + 10
+    while any(alive(pid) for pid in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(pid) for pid in pids)  # no orphan goes on rendering into the dataset
