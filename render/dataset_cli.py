@@ -143,14 +143,18 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     parser.add_argument("--rig", default="paper", help="rig preset in scenes/rigs.toml: paper, cpu, tiny")
     parser.add_argument("--quality", default="final", help="quality preset in scenes/quality.toml: test, draft, final")
     parser.add_argument("--n", type=int, default=48, help="number of stereo pairs")
-    parser.add_argument("--split", default=None, help="TRAIN/VAL/TEST counts summing to --n (default: 40/4/4 shares)")
+    parser.add_argument(
+        "--split", default=None, help="TRAIN/VAL/TEST counts summing to --n; None: the paper's 40/4/4 shares of --n"
+    )
     parser.add_argument("--seed", type=int, default=1, help="dataset seed (sample k gets SeedSequence([seed, k]))")
     parser.add_argument("--out", required=True, help="dataset folder (an existing one is resumed)")
     parser.add_argument("--format", choices=("middlebury", "kitti"), default="middlebury", help="kitti adds KITTI 2015")
     parser.add_argument("--kitti-grey", action="store_true", help="KITTI images as grey image_0/image_1")
     parser.add_argument("--keep-meshes", action="store_true", help="also write each sample's PLY meshes")
     parser.add_argument("--workers", type=int, default=1, help="local worker processes, each rendering whole samples")
-    parser.add_argument("--threads", type=int, default=None, help="renderer threads per sample (default cores/workers)")
+    parser.add_argument(
+        "--threads", type=int, default=None, help="renderer threads per sample; None: cores // workers (1 per Ray task)"
+    )
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where samples render")
     parser.add_argument("--address", default=None, help="Ray cluster to join (auto, HOST:PORT, ray://HOST:PORT)")
     parser.add_argument("--shard", default=None, help="I/N: render only samples with index = I mod N (job arrays)")
