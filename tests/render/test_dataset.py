@@ -451,3 +451,11 @@ def test_workers_die_with_a_killed_run(tmp_path, scene) -> None:
     while any(alive(pid) for pid in pids) and time.time() < deadline:
         time.sleep(0.1)
     assert not any(alive(pid) for pid in pids)  # no orphan goes on rendering into the dataset
+
+
+def test_default_split_keeps_the_papers_shares() -> None:
+    from render.dataset_cli import default_split
+
+    assert default_split(48) == (40, 4, 4)  # the paper's simulated set
+    assert default_split(1200) == (1000, 100, 100)
+    assert default_split(4) == (4, 0, 0) and sum(default_split(7)) == 7
