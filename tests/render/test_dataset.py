@@ -1,10 +1,9 @@
 """The dataset factory: seeds, layout, manifest, determinism across runs and workers, resume after a kill,
 shards, the Ray backend, and refusals that leave the folder as it was.
 
-Most tests inject ``fake_sample``: an analytic two-layer scene (a textured background plane and a nearer
-rectangle, the "vessel") whose labels and occlusion masks are computed by hand here, so the factory's
-bookkeeping is checked against known files without rendering. The tests marked ``render`` use the real
-renderer on the ``tiny`` rig at ``test`` quality.
+Most tests inject ``dataset_fakes.fake_sample``: an analytic two-layer scene whose labels and occlusion masks
+are computed by hand, so the factory's bookkeeping is checked against known files without rendering. The
+``test_real_*`` tests use the real renderer on the ``tiny`` rig at ``test`` quality.
 """
 
 from __future__ import annotations
@@ -19,121 +18,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dataset_fakes import (
+    failing_sample,
+    fake_sample,
+    labels_of,
+    make,
+    manifest_without_meta,
+    real_spec,
+    two_layer_labels,
+    write_scene,
+)
 
 from phantom.config import UserError
-from phantom.files import atomic_write_json
 from render import dataset
-from render.dataset import DatasetError, DatasetSpec, generate, parse_shard, parse_split, sample_seed
-from render.formats import read_pfm, write_calib, write_pfm, write_png
+from render.dataset import DatasetError, generate, parse_shard, parse_split, sample_seed
+from render.formats import read_pfm
 from render.rig import load_rig
-
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
-
-
-# ----------------------------------------------------------------------------------------- fake sample
-def two_layer_labels(width: int, height: int, seed: int) -> dict[str, np.ndarray]:
-    """Hand-computed labels of a background plane at disparity dB and a nearer rectangle at dF = dB + 2.5."""
-    rng = np.random.default_rng(seed)
-    d_bg = float(rng.uniform(1.0, 3.0))
-    d_fg = d_bg + 2.5
-    a = int(rng.integers(width // 4, width // 2))
-    b = a + int(rng.integers(4, width // 4))
-    r0, r1 = height // 4, 3 * height // 4
-    x = np.arange(width, dtype=np.float64)[None, :].repeat(height, 0)
-    rows = np.zeros((height, width), bool)
-    rows[r0:r1] = True
-    fg0 = rows & (x >= a) & (x < b)
-    fg1 = rows & (x + d_fg >= a) & (x + d_fg < b)
-    disp0 = np.where(fg0, d_fg, d_bg)
-    disp1 = np.where(fg1, d_fg, d_bg)
-    xr = x - disp0
-    # the right pixel (nearest) a left background pixel falls on sees the rectangle: occluded
-    occ0 = ~fg0 & rows & (xr + d_fg >= a) & (xr + d_fg < b)
-    mask0 = np.where(xr < 0, 0, np.where(occ0, 128, 255)).astype(np.uint8)
-    xl = x + disp1
-    occ1 = ~fg1 & rows & (xl >= a) & (xl < b)
-    mask1 = np.where(xl > width - 1, 0, np.where(occ1, 128, 255)).astype(np.uint8)
-    return {"disp0": disp0, "disp1": disp1, "fg0": fg0, "fg1": fg1, "mask0": mask0, "mask1": mask1}
-
-
-def texture(u: np.ndarray, rows: np.ndarray, fg: np.ndarray) -> np.ndarray:
-    value = 0.5 + 0.3 * np.sin(0.9 * u) * np.cos(0.4 * rows)
-    return np.where(fg, 0.4 * value, value)
-
-
-def fake_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
-    """Write a complete Middlebury-layout sample of the analytic two-layer scene (the render_sample API)."""
-    out_dir = Path(out_dir)
-    rig_config = load_rig(rig)
-    w, h = rig_config.width, rig_config.height
-    lab = two_layer_labels(w, h, seed)
-    calib = rig_config.calib(vmin=float(lab["disp0"].min()), vmax=float(lab["disp0"].max()))
-    x = np.arange(w, dtype=np.float64)[None, :].repeat(h, 0)
-    rows = np.arange(h, dtype=np.float64)[:, None].repeat(w, 1)
-    im0 = texture(x, rows, lab["fg0"])
-    im1 = texture(x + lab["disp1"], rows, lab["fg1"])
-    for view, image in ((0, im0), (1, im1)):
-        write_png(out_dir / f"im{view}.png", np.rint(image * 255).astype(np.uint8))
-        disp = lab[f"disp{view}"]
-        write_pfm(out_dir / f"disp{view}.pfm", disp)
-        write_pfm(out_dir / f"depth{view}.pfm", calib.depth_from_disparity(disp))
-        write_png(out_dir / f"vessel{view}.png", lab[f"fg{view}"].astype(np.uint8))
-        write_png(out_dir / f"mask{view}nocc.png", lab[f"mask{view}"])
-    write_calib(out_dir / "calib.txt", calib)
-    meta = {"seed": seed, "scene": str(scene), "rig": rig, "quality": quality, "threads": threads, "pid": os.getpid()}
-    atomic_write_json(out_dir / "meta.json", meta)
-    atomic_write_json(out_dir / "phantom.json", {"seed": seed, "vessels": [{"id": 1}]})
-    return meta
-
-
-def dying_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
-    """fake_sample, except that the second sample writes half its files and the process is SIGKILLed."""
-    if Path(out_dir).name.startswith("00001."):
-        write_png(Path(out_dir) / "im0.png", np.zeros((4, 4), np.uint8))
-        os.kill(os.getpid(), signal.SIGKILL)
-    return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
-
-
-def failing_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
-    """fake_sample, except that the third sample hits a full disk."""
-    if Path(out_dir).name.startswith("00002."):
-        write_png(Path(out_dir) / "im0.png", np.zeros((4, 4), np.uint8))
-        raise OSError(28, "No space left on device", str(out_dir))
-    return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
-
-
-def labels_of(root: Path, *, images: bool = True) -> dict[str, bytes]:
-    """Every file of a dataset except meta.json (timings, threads), the manifest and, if asked, the images."""
-    skip = {"meta.json", "manifest.json"} | (set() if images else {"im0.png", "im1.png"})
-    return {
-        p.relative_to(root).as_posix(): p.read_bytes()
-        for p in sorted(root.rglob("*"))
-        if p.is_file() and p.name not in skip
-    }
-
-
-def manifest_without_meta(root: Path, *, images: bool = True) -> dict:
-    data = json.loads((root / "manifest.json").read_text())
-    for entry in data["samples"]:
-        for name in ("meta.json", *(() if images else ("im0.png", "im1.png"))):
-            entry.get("files", {}).pop(name, None)
-    return data
 
 
 @pytest.fixture
 def scene(tmp_path) -> str:
-    path = tmp_path / "scene.toml"
-    path.write_text('[phantom]\nkind = "acrylic"\n')
-    return str(path)
+    return write_scene(tmp_path)
 
 
-def make(scene: str, **changes) -> DatasetSpec:
-    base = {"scene": scene, "rig": "tiny", "quality": "test", "n": 4, "split": (2, 1, 1), "seed": 3}
-    base.update(changes)
-    return DatasetSpec(**base)
-
-
-# ------------------------------------------------------------------------------------------------ tests
 def test_sample_seeds_come_from_seed_sequence_and_index_only(scene) -> None:
     expected = int(np.random.SeedSequence([3, 7]).generate_state(1, dtype=np.uint32)[0])
     assert sample_seed(3, 7) == expected
@@ -205,7 +112,7 @@ def test_killed_run_resumes_to_the_clean_result(tmp_path, scene) -> None:
     generate(make(scene), clean, sample_fn=fake_sample, progress=False)
     out = tmp_path / "killed"
     code = (
-        "import test_dataset as t; from render import dataset as d\n"
+        "import dataset_fakes as t; from render import dataset as d\n"
         f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.dying_sample, progress=False)\n"
     )
     proc = _run_in_subprocess(code, tmp_path)
@@ -347,26 +254,6 @@ def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
 
 
 # ------------------------------------------------------------------------------- with the real renderer
-def real_spec(**changes) -> DatasetSpec:
-    base = {"scene": str(SCENES / "acrylic.toml"), "rig": "tiny", "quality": "test", "n": 3, "split": (1, 1, 1)}
-    base.update(changes)
-    return DatasetSpec(seed=5, **base)
-
-
-def dying_real_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
-    """render_sample, except that the process is SIGKILLed once the second sample's files are written."""
-    from render.sample import render_sample
-
-    meta = render_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
-    if Path(out_dir).name.startswith("00001."):
-        os.kill(os.getpid(), signal.SIGKILL)
-    return meta
-
-
-# The renderer's images are not yet bit-reproducible: the same seed rendered repeatedly in one process gives one
-# of two images (exposure 1.937 or 1.918 in 1 of ~6 runs), a race inside render_sample, not the factory. So these
-# tests hold the labels and the manifest without the image checksums to byte identity; the fake-sample tests above
-# check that the factory itself reproduces every byte, images included.
 def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates(tmp_path) -> None:
     pytest.importorskip("render.sample")
     from render.validate import validate_dataset
@@ -387,7 +274,7 @@ def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_
     pytest.importorskip("render.sample")
     out = tmp_path / "killed"
     code = (
-        "import test_dataset as t; from render import dataset as d\n"
+        "import dataset_fakes as t; from render import dataset as d\n"
         f"d.generate(t.real_spec(), {str(out)!r}, sample_fn=t.dying_real_sample, progress=False)\n"
     )
     proc = _run_in_subprocess(code, tmp_path)
@@ -411,21 +298,12 @@ def test_ray_missing_is_one_line_that_says_how_to_install(tmp_path, scene, monke
     assert dataset.parallel.threads_per_worker(3, cores=8) == 2 and dataset.parallel.threads_per_worker(4, cores=2) == 1
 
 
-def sleeping_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
-    """Writes this worker's pid next to the dataset, then sleeps far longer than the test waits."""
-    import time
-
-    (Path(out_dir).parents[1] / f"worker-{os.getpid()}.pid").write_text("")
-    time.sleep(60)
-    return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
-
-
 def test_workers_die_with_a_killed_run(tmp_path, scene) -> None:
     import time
 
     out = tmp_path / "ds"
     code = (
-        "import test_dataset as t; from render import dataset as d\n"
+        "import dataset_fakes as t; from render import dataset as d\n"
         f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.sleeping_sample, workers=2, progress=False)\n"
     )
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))

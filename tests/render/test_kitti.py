@@ -7,13 +7,18 @@ import json
 import cv2
 import numpy as np
 import pytest
+from dataset_fakes import fake_sample, make, write_scene
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_dataset import fake_sample, make, scene  # noqa: F401
 
 from render.dataset import generate
 from render.formats import FormatError, read_pfm, read_png
 from render.kitti import disparity_from_kitti, disparity_to_kitti, export_dataset
+
+
+@pytest.fixture
+def scene(tmp_path) -> str:
+    return write_scene(tmp_path)
 
 
 @settings(max_examples=50, deadline=None)
@@ -36,7 +41,7 @@ def test_no_label_is_zero_and_out_of_range_is_refused() -> None:
 
 
 @pytest.mark.parametrize("grey", [False, True])
-def test_dataset_export_in_the_kitti_layout(tmp_path, scene, grey) -> None:  # noqa: F811
+def test_dataset_export_in_the_kitti_layout(tmp_path, scene, grey) -> None:
     root = tmp_path / "ds"
     formats = ("middlebury", "kitti")
     generate(make(scene, formats=formats, kitti_grey=grey), root, sample_fn=fake_sample, progress=False)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from test_dataset import fake_sample, make, scene  # noqa: F401
+import pytest
+from dataset_fakes import fake_sample, make, write_scene
 
 from render.dataset import generate
 from render.formats import read_pfm, read_png
@@ -16,7 +17,12 @@ def turbo(values: np.ndarray) -> np.ndarray:
     return cv2.applyColorMap(values.astype(np.uint8)[None, :], cv2.COLORMAP_TURBO)[0, :, ::-1]
 
 
-def test_contact_sheet_tiles_and_scale_bar(tmp_path, scene) -> None:  # noqa: F811
+@pytest.fixture
+def scene(tmp_path) -> str:
+    return write_scene(tmp_path)
+
+
+def test_contact_sheet_tiles_and_scale_bar(tmp_path, scene) -> None:
     root = tmp_path / "ds"
     generate(make(scene, n=6, split=(4, 1, 1)), root, sample_fn=fake_sample, progress=False)
     layout = write_preview(root, tmp_path / "sheet.png", count=3)
@@ -49,7 +55,7 @@ def test_contact_sheet_tiles_and_scale_bar(tmp_path, scene) -> None:  # noqa: F8
     np.testing.assert_array_equal(sheet[top + 5, left + width - 1], turbo(np.array([255]))[0])
 
 
-def test_preview_command_writes_the_sheet(tmp_path, scene, capsys) -> None:  # noqa: F811
+def test_preview_command_writes_the_sheet(tmp_path, scene, capsys) -> None:
     from render.cli import main
 
     root = tmp_path / "ds"

@@ -5,7 +5,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from test_dataset import fake_sample, make, scene, two_layer_labels  # noqa: F401
+import pytest
+from dataset_fakes import fake_sample, make, two_layer_labels, write_scene
 
 from render.dataset import generate, sample_seed
 from render.formats import read_pfm, write_pfm
@@ -13,7 +14,12 @@ from render.rig import load_rig
 from render.validate import lr_errors, validate_dataset
 
 
-def test_clean_dataset_passes_with_hand_computed_summary(tmp_path, scene) -> None:  # noqa: F811
+@pytest.fixture
+def scene(tmp_path) -> str:
+    return write_scene(tmp_path)
+
+
+def test_clean_dataset_passes_with_hand_computed_summary(tmp_path, scene) -> None:
     out = tmp_path / "ds"
     generate(make(scene), out, sample_fn=fake_sample, progress=False)
     report = validate_dataset(out)
@@ -28,7 +34,7 @@ def test_clean_dataset_passes_with_hand_computed_summary(tmp_path, scene) -> Non
     assert "4 samples (2 train, 1 val, 1 test)" in report.summary()
 
 
-def test_each_kind_of_damage_has_its_own_message(tmp_path, scene) -> None:  # noqa: F811
+def test_each_kind_of_damage_has_its_own_message(tmp_path, scene) -> None:
     out = tmp_path / "ds"
     generate(make(scene, n=5, split=(5, 0, 0)), out, sample_fn=fake_sample, progress=False)
     (out / "train/00000/disp1.pfm").write_bytes((out / "train/00000/disp1.pfm").read_bytes()[:40])
@@ -70,7 +76,7 @@ def test_lr_errors_by_hand() -> None:
     np.testing.assert_allclose(lr_errors(d0_half, d1, np.array([[0, 0, 0, 0, 1]], bool), -1.0), [0.5])
 
 
-def test_validate_command_prints_problems_and_exits_non_zero(tmp_path, scene, capsys) -> None:  # noqa: F811
+def test_validate_command_prints_problems_and_exits_non_zero(tmp_path, scene, capsys) -> None:
     from render.cli import main
 
     out = tmp_path / "ds"
