@@ -78,3 +78,15 @@ def test_dataset_export_in_the_kitti_layout(tmp_path, scene, grey) -> None:
     before = {p: p.read_bytes() for p in (root / "kitti").rglob("*.png")}
     export_dataset(root, grey=grey)
     assert {p: p.read_bytes() for p in (root / "kitti").rglob("*.png")} == before
+
+
+def test_a_lost_kitti_file_makes_resume_redo_that_sample(tmp_path, scene) -> None:
+    root = tmp_path / "ds"
+    spec = make(scene, formats=("middlebury", "kitti"))
+    generate(spec, root, sample_fn=fake_sample, progress=False)
+    lost = root / "kitti" / "train" / "disp_noc_0" / "000001_10.png"
+    before = lost.read_bytes()
+    lost.unlink()
+    report = generate(spec, root, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered) == (3, 1) and report.results[0]["index"] == 1
+    assert lost.read_bytes() == before
