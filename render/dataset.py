@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import hashlib
 import json
 import logging
@@ -282,6 +283,19 @@ def _default_sample_fn() -> SampleFn:
     return render_sample
 
 
+def _rename_into_place(tmp: Path, final: Path) -> None:
+    """Rename a finished sample folder onto its place, replacing an unfinished one left there."""
+    for attempt in range(3):
+        if final.exists():
+            shutil.rmtree(final, ignore_errors=True)
+        try:
+            os.rename(tmp, final)
+            return
+        except OSError as exc:  # another process put a folder there in between: replace it again
+            if attempt == 2 or exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                raise
+
+
 def run_job(job: SampleJob) -> dict[str, Any]:
     """Render one sample into a temporary folder, checksum it, rename it into place and export it.
 
@@ -303,9 +317,7 @@ def run_job(job: SampleJob) -> dict[str, Any]:
         files = checksum_tree(tmp)
         final = root / entry["path"]
         final.parent.mkdir(parents=True, exist_ok=True)
-        if final.exists():
-            shutil.rmtree(final)
-        os.rename(tmp, final)
+        _rename_into_place(tmp, final)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
