@@ -47,7 +47,8 @@ def worker(preset: str, mode: str, precision: str, steps: int, perceptual: str, 
     left, right = torch.rand(1, 1, h, w, generator=gen), torch.rand(1, 1, h, w, generator=gen)
     if mode == "train":
         vgg, _ = build_perceptual_network(perceptual, seed=0)
-        loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg)
+        bf16 = precision == "bfloat16"
+        loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg, bf16)
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
         model.train()
 

@@ -120,7 +120,7 @@ def perceptual_loss(
     feat_mask = None
     if mask is not None:
         feat_mask = -F.max_pool2d(-mask, VGG_STRIDE, VGG_STRIDE)[..., : feats.shape[-2], : feats.shape[-1]]
-    return masked_mean((feats - target) ** 2, feat_mask)
+    return masked_mean((feats.float() - target.float()) ** 2, feat_mask)
 
 
 def region_masks(shape: torch.Size, margin: int, device: torch.device, dtype: torch.dtype):
@@ -140,16 +140,23 @@ class SelfSupervisedLoss(nn.Module):
         margin_px: the region strategy's margin (``min_disp + max_disp``).
         disp_scale: disparities are divided by this for smoothness and consistency (the window D).
         perceptual_network: frozen VGG16 features, or None for no perceptual term.
+        bf16: run the perceptual network under bfloat16 autocast (the loss itself stays float32).
     """
 
     def __init__(
-        self, config: LossConfig, margin_px: int, disp_scale: float, perceptual_network: nn.Module | None = None
+        self,
+        config: LossConfig,
+        margin_px: int,
+        disp_scale: float,
+        perceptual_network: nn.Module | None = None,
+        bf16: bool = False,
     ):
         super().__init__()
         self.config = config
         self.margin_px = margin_px
         self.disp_scale = float(disp_scale)
         self.perceptual_network = perceptual_network
+        self.bf16 = bf16
 
     def forward(
         self, left: torch.Tensor, right: torch.Tensor, disp_left: torch.Tensor, disp_right: torch.Tensor
@@ -178,10 +185,14 @@ class SelfSupervisedLoss(nn.Module):
         cyc_l, cyc_r = cycle_consistency_loss(disp_left, disp_right, mask_l, mask_r)  # warps need px
         terms["consistency"] = (cyc_l + cyc_r) / self.disp_scale
         if self.perceptual_network is not None and cfg.w_p > 0:
-            net = self.perceptual_network
-            terms["perceptual"] = perceptual_loss(net, left, recon_l, mask_l) + perceptual_loss(
-                net, right, recon_r, mask_r
-            )
+            # both views in one VGG pass; the two masks hold equally many pixels, so twice the joint mean is
+            # the sum of the two views' means
+            masks = None if mask_l is None else torch.cat([mask_l, mask_r])
+            with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+                joint = perceptual_loss(
+                    self.perceptual_network, torch.cat([left, right]), torch.cat([recon_l, recon_r]), masks
+                )
+            terms["perceptual"] = 2 * joint.float()
         else:
             terms["perceptual"] = torch.zeros((), dtype=left.dtype, device=left.device)
         weights = {"appearance": cfg.w_a, "smoothness": cfg.w_s, "consistency": cfg.w_c, "perceptual": cfg.w_p}

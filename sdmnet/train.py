@@ -179,7 +179,8 @@ class Trainer:
         vgg, self.perceptual_note = build_perceptual_network(cfg.loss.perceptual, cfg.loss.vgg_path, cfg.train.seed)
         if vgg is not None:
             vgg.to(self.device)
-        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg)
+        bf16 = cfg.model.precision == "bfloat16"
+        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg, bf16)
 
     def build_optimizer(self) -> None:
         """Adam (beta1, beta2) and the one-step learning-rate drop of section 5.1."""
