@@ -54,7 +54,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-perceptual", action="store_true", help="ablation: drop the perceptual term")
     parser.add_argument("--no-region", action="store_true", help="ablation: constrain all pixels (no region strategy)")
     parser.add_argument(
-        "--perceptual", choices=["imagenet", "random", "off"], default=None, help="VGG16 weights of the perceptual term"
+        "--perceptual",
+        choices=["imagenet", "random", "off"],
+        default=None,
+        help="VGG16 of the perceptual term (default: the preset's). 'imagenet' reads vgg16-397923af.pth from --vgg, "
+        "else $VEINSTEREO_VGG16, else torch.hub.get_dir()/checkpoints/; 'random' is a seeded random VGG16",
     )
     parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, hub cache)")
     parser.add_argument("--iterations", type=int, default=None, help="override the preset's iteration budget")
