@@ -54,7 +54,7 @@ def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict
     import mitsuba as mi
     from tqdm import tqdm
 
-    from render.scene import IntegratorSettings, scene_dict, sensor_dict
+    from render.scene import IntegratorSettings, load_scene, scene_dict, sensor_dict
 
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
     path = CACHE_DIR / f"render_reference_{digest}.npy"
@@ -65,11 +65,11 @@ def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict
     spec = scene_dict(phantom, rig, scene_cfg.materials, scene_cfg.lights, settings)
     spec["sensor0"] = sensor_dict(rig, 0, spp=1024, rfilter="box", crop=crop)
     del spec["sensor1"]
-    scene = mi.load_dict(spec)
+    scene, sensors = load_scene(spec)
     passes = max(1, spp // 1024)
     total = np.zeros((crop[3], crop[2]), np.float64)
     for k in tqdm(range(passes), desc="reference", unit="pass"):
-        image = np.asarray(mi.render(scene, sensor=0, spp=1024, seed=(1 << 30) + seed * 4096 + k), np.float64)
+        image = np.asarray(mi.render(scene, sensor=sensors[0], spp=1024, seed=(1 << 30) + seed * 4096 + k), np.float64)
         total += image.mean(axis=2) if image.ndim == 3 else image
     reference = (total / passes).astype(np.float32)
     from phantom.files import atomic_path

@@ -26,7 +26,7 @@ from render.formats import write_calib, write_pfm, write_png
 from render.materials import SceneRenderConfig, load_scene_render_config
 from render.quality import QualityConfig, load_quality
 from render.rig import RigConfig, load_rig
-from render.scene import scene_dict
+from render.scene import load_scene, scene_dict
 from render.variant import set_variant, variant_versions
 
 log = logging.getLogger("veinstereo.render")
@@ -95,14 +95,16 @@ def render_pair(
     cfg = materials_for(scene_cfg, quality)
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    scene = mi.load_dict(scene_dict(phantom, rig, cfg.materials, cfg.lights, quality.integrator(), spp=quality.spp))
+    scene, sensors = load_scene(
+        scene_dict(phantom, rig, cfg.materials, cfg.lights, quality.integrator(), spp=quality.spp)
+    )
     timings["load"] = time.perf_counter() - start
     method = resolve_method(quality.denoise)
     views, raw = [], []
     for view in (0, 1):
         start = time.perf_counter()
         halves = [
-            _as_grey(mi.render(scene, sensor=view, spp=quality.spp // 2, seed=render_seed(seed, view, half)))
+            _as_grey(mi.render(scene, sensor=sensors[view], spp=quality.spp // 2, seed=render_seed(seed, view, half)))
             for half in (0, 1)
         ]
         timings[f"render{view}"] = time.perf_counter() - start

@@ -12,6 +12,12 @@ Slab models (``[materials] slab_model``):
 - ``volume``: an opal plate, a smooth dielectric box filled with a homogeneous scattering medium (the
   reference's placeholder mu_s 5/mm, g 0.6). Random walks inside a dielectric-bounded medium make it slow.
 - ``clear``: a smooth dielectric box with no scattering (for refraction checks).
+
+Load scenes with :func:`load_scene`, never ``mi.load_dict`` on the scene dict: Mitsuba puts child objects given
+as dicts (the LED panels, the sensors) into the scene's shape and emitter lists in an order that changes from one
+load to the next within a process (measured: 8 of 30 loads of the acrylic scene permuted the four panels, with
+``parallel=False`` too). The emitter sampler maps a random number to an emitter by its index, so a permuted list
+draws other samples for the same seed: a different image of the same expectation.
 """
 
 from __future__ import annotations
@@ -34,6 +40,40 @@ class IntegratorSettings:
     max_depth: int = 32
     rr_depth: int = 8
     rfilter: str = "box"
+
+
+class SceneOrderError(RuntimeError):
+    """Mitsuba built a scene whose shapes are not in the order of its dict (the render would not be reproducible)."""
+
+
+def load_scene(spec: dict[str, Any]) -> tuple[Any, list[Any]]:
+    """Load a scene dict with its shapes, emitters and sensors in the dict's order, every load alike.
+
+    Each child dict is instantiated on its own first; Mitsuba keeps already-instantiated children in the dict's
+    order (it does not for child dicts, see the module docstring), and the order is checked after loading.
+
+    Args:
+        spec: a Mitsuba scene dict (e.g. from :func:`scene_dict`); sensors under keys starting with ``sensor``.
+
+    Returns:
+        (the mi.Scene, its sensors in the dict's order): pass the sensor objects, not indices, to ``mi.render``.
+
+    Raises:
+        SceneOrderError: Mitsuba's shape order differs from the dict's anyway.
+    """
+    import mitsuba as mi
+
+    children = {
+        key: mi.load_dict(value) if isinstance(value, dict) and key != "integrator" else value
+        for key, value in spec.items()
+    }
+    scene = mi.load_dict(children)
+    expected = [key for key, value in children.items() if isinstance(value, mi.Shape)]
+    found = [shape.id() for shape in scene.shapes()]
+    if found != expected:
+        raise SceneOrderError(f"Mitsuba loaded the shapes in the order {found}, not {expected}")
+    sensors = [value for key, value in children.items() if key.startswith("sensor")]
+    return scene, sensors
 
 
 def _constant(value: float, is_mono: bool) -> dict[str, Any]:

@@ -113,24 +113,56 @@ def test_hand_vessel_contrast_follows_the_reference_table(depth_mm, expected):
         assert 1.0 - centre / background == pytest.approx(expected, abs=0.6 * expected)
 
 
-def test_same_seed_same_images_and_labels(tmp_path):
-    """Two processes rendering the same scene, seed and quality write byte-identical images and labels.
+def test_scene_order_is_the_same_on_every_load():
+    """Every load of a scene lists its shapes and emitters in the dict's order (no permuted emitter sampling).
 
-    (Within one process a second ``mi.load_dict`` of the same scene has been seen to draw other samples, so the
-    guarantee is per process, which is how the dataset factory's workers start each sample's scene.)
+    With ``mi.load_dict`` on the raw dict, 8 of 30 loads of this scene permuted the four LED panels, and each
+    permutation rendered other samples for the same seed.
+    """
+
+    from phantom.generate import load_phantom_config, make_phantom
+    from render.rig import load_rig
+    from render.scene import load_scene, scene_dict
+    from render.variant import set_variant
+
+    set_variant()
+    cfg = load_scene_render_config("acrylic")
+    phantom = make_phantom(load_phantom_config("acrylic"), 2)
+    settings = load_quality("test").integrator()
+    panels = [f"led{k}" for k in range(len(cfg.lights.panels()))]
+    for _ in range(12):
+        spec = scene_dict(phantom, load_rig("tiny"), cfg.materials, cfg.lights, settings)
+        scene, sensors = load_scene(spec)
+        assert [e.get_shape().id() for e in scene.emitters()] == panels
+        assert [s.id() for s in scene.shapes()] == [
+            k for k in spec if k not in ("type", "integrator", "sensor0", "sensor1")
+        ]
+        # the left sensor first: its camera centre is the origin, the right one's at x = baseline
+        assert [float(s.world_transform().translation()[0][0]) for s in sensors] == [0.0, 50.0]
+
+
+def test_same_seed_same_images_and_labels(tmp_path):
+    """The same scene, seed and quality give byte-identical images and labels: twice in one process, and in another.
+
+    The second process runs with one Dr.Jit thread, so the images do not depend on the thread count either.
     """
     import subprocess
     import sys
 
-    outs = []
-    for k, seed in enumerate((2, 2, 3)):
-        out = tmp_path / f"s{k}"
-        args = ["render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test", "--seed", str(seed)]
-        code = f"from render.cli import main; raise SystemExit(main({[*args, '--out', str(out)]!r}))"
-        subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
-        outs.append(out)
+    def job(runs, threads):
+        calls = []
+        for out, seed in runs:
+            args = ["render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test", "--seed", str(seed)]
+            calls.append([*args, "--out", str(out), "--threads", str(threads)])
+        return f"from render.cli import main\nfor a in {calls!r}:\n    assert main(a) == 0\n"
+
+    outs = [tmp_path / f"s{k}" for k in range(4)]
+    subprocess.run([sys.executable, "-c", job([(outs[0], 2), (outs[1], 2), (outs[2], 3)], 2)], check=True)
+    subprocess.run([sys.executable, "-c", job([(outs[3], 2)], 1)], check=True)
     for name in ("im0.png", "im1.png", "disp0.pfm", "disp1.pfm", "vessel0.png", "mask0nocc.png"):
-        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+        reference = (outs[0] / name).read_bytes()
+        assert (outs[1] / name).read_bytes() == reference, f"{name}: second render in the same process"
+        assert (outs[3] / name).read_bytes() == reference, f"{name}: another process, one thread"
     assert (outs[0] / "im0.png").read_bytes() != (outs[2] / "im0.png").read_bytes()
 
 
