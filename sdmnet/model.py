@@ -52,7 +52,7 @@ def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, m
     score = F.interpolate(score, size=out_size, mode="bilinear", align_corners=False)
     prob = torch.softmax(score, dim=1)
     values = torch.arange(levels, dtype=prob.dtype, device=prob.device) + float(min_disp)
-    return (prob * values.view(1, -1, 1, 1)).sum(dim=1, keepdim=True)
+    return torch.einsum("bdhw,d->bhw", prob, values)[:, None]  # no (B, D + 1, H, W) product in memory
 
 
 class SDMNet(nn.Module):
