@@ -21,4 +21,4 @@ fi
 .venv/bin/python -m pip install --quiet -e ".[test]"
 
 echo "setup: environment ready in $(pwd)/.venv; running the main job"
-.venv/bin/vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/quickstart/phantom
+bash main_job.sh

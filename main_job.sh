@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The main job on a small default (about 15 minutes on 2 cores): make a small `cpu`-rig acrylic dataset, train
+# SDMNet at the `cpu` preset, score it beside OpenCV SGBM on the test split, and say where the results are.
+# Every step resumes: run it again after an interruption and finished work is kept.
+# Knobs (environment): OUT (runs/quickstart), PAIRS (12), SPLIT (8/2/2), ITERATIONS (300), QUALITY (draft).
+set -euo pipefail
+cd "$(dirname "$0")"
+OUT=${OUT:-runs/quickstart}
+PAIRS=${PAIRS:-12}
+SPLIT=${SPLIT:-8/2/2}
+ITERATIONS=${ITERATIONS:-300}
+QUALITY=${QUALITY:-draft}
+BIN=.venv/bin
+
+"$BIN/vein-factory" dataset --scene scenes/acrylic.toml --rig cpu --quality "$QUALITY" \
+  --n "$PAIRS" --split "$SPLIT" --seed 1 --out "$OUT/data"
+"$BIN/vein-factory" validate "$OUT/data"
+"$BIN/vein-factory" preview "$OUT/data" --out "$OUT/preview.png"
+
+# No ImageNet VGG16 file on a fresh machine: the perceptual term uses the seeded random VGG (announced).
+resume=()
+[ -f "$OUT/sdmnet/ckpt.pt" ] && resume=(--resume)
+"$BIN/sdmnet" train --data "$OUT/data" --preset cpu --perceptual random --iterations "$ITERATIONS" \
+  --out "$OUT/sdmnet" "${resume[@]}"
+
+"$BIN/sdmnet" compare --data "$OUT/data" --split test --runs "$OUT/sdmnet" --sgbm --out "$OUT/compare"
+
+echo
+echo "main job done:"
+echo "  dataset        $OUT/data (contact sheet $OUT/preview.png)"
+echo "  SDMNet run     $OUT/sdmnet (ckpt.pt, log.jsonl, loss_curve.png)"
+echo "  comparison     $OUT/compare (table and figure beside SGBM)"
+ls "$OUT/compare"
