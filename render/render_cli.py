@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import logging
+import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from phantom.cli import add_command
 from phantom.config import ConfigError, load_toml, resolve_preset, to_dict
+from render.scene import IntegratorSettings
 
 log = logging.getLogger("veinstereo.render")
 
@@ -49,34 +53,75 @@ def _parse_crop(text: str, width: int, height: int) -> tuple[int, int, int, int]
     return (width - w) // 2, (height - h) // 2, w, h
 
 
-def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict) -> np.ndarray:
-    """A converged left-view crop (``spp`` samples in passes of 1024, max_depth 64), cached on disk."""
+REFERENCE_PASS_SPP = 1024
+REFERENCE_DEPTH = IntegratorSettings(max_depth=64, rr_depth=32, rfilter="box")
+
+
+@dataclass
+class Reference:
+    """A converged left-view crop and its two independent halves (float32 (h, w) each)."""
+
+    image: np.ndarray
+    half_a: np.ndarray
+    half_b: np.ndarray
+    spp: int
+
+    def noise_floor_db(self, peak: float) -> tuple[float, float]:
+        """(PSNR of half A against half B, the estimated PSNR of the reference against the truth), dB.
+
+        Each half has twice the noise variance of the reference, so A - B has four times it: the reference's own
+        PSNR against the noise-free image is the half-vs-half PSNR + 10 log10(4) = + 6.02 dB.
+        """
+        mse = float(np.mean((self.half_a.astype(np.float64) - self.half_b) ** 2))
+        halves = 10.0 * np.log10(peak**2 / mse) if mse > 0.0 else float("inf")
+        return halves, halves + 10.0 * np.log10(4.0)
+
+
+def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict) -> Reference:
+    """A converged left-view crop: ``spp`` samples in passes of 1024 (max_depth 64), cached on disk by ``key``.
+
+    Even passes sum into half A, odd passes into half B, so the cache also holds the reference's own noise level.
+    """
     import mitsuba as mi
     from tqdm import tqdm
 
-    from render.scene import IntegratorSettings, load_scene, scene_dict, sensor_dict
+    from phantom.files import atomic_path
+    from render.scene import load_scene, scene_dict, sensor_dict
 
+    key = {**key, "pass_spp": REFERENCE_PASS_SPP, "settings": dataclasses.asdict(REFERENCE_DEPTH)}
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
-    path = CACHE_DIR / f"render_reference_{digest}.npy"
+    path = CACHE_DIR / f"render_reference_{digest}.npz"
     if path.exists():
         log.info("reference crop from cache %s", path)
-        return np.load(path)
-    settings = IntegratorSettings(max_depth=64, rr_depth=16, rfilter="box")
-    spec = scene_dict(phantom, rig, scene_cfg.materials, scene_cfg.lights, settings)
-    spec["sensor0"] = sensor_dict(rig, 0, spp=1024, rfilter="box", crop=crop)
+        with np.load(path) as data:
+            return Reference(data["image"], data["half_a"], data["half_b"], int(data["spp"]))
+    spec = scene_dict(phantom, rig, scene_cfg.materials, scene_cfg.lights, REFERENCE_DEPTH)
+    spec["sensor0"] = sensor_dict(rig, 0, spp=REFERENCE_PASS_SPP, rfilter="box", crop=crop)
     del spec["sensor1"]
     scene, sensors = load_scene(spec)
-    passes = max(1, spp // 1024)
-    total = np.zeros((crop[3], crop[2]), np.float64)
+    passes = max(2, spp // REFERENCE_PASS_SPP + (spp // REFERENCE_PASS_SPP) % 2)
+    halves = [np.zeros((crop[3], crop[2]), np.float64) for _ in range(2)]
     for k in tqdm(range(passes), desc="reference", unit="pass"):
-        image = np.asarray(mi.render(scene, sensor=sensors[0], spp=1024, seed=(1 << 30) + seed * 4096 + k), np.float64)
-        total += image.mean(axis=2) if image.ndim == 3 else image
-    reference = (total / passes).astype(np.float32)
-    from phantom.files import atomic_path
-
+        image = mi.render(scene, sensor=sensors[0], spp=REFERENCE_PASS_SPP, seed=(1 << 30) + seed * 4096 + k)
+        halves[k % 2] += np.asarray(image, np.float64).reshape(crop[3], crop[2], -1).mean(axis=2)
+    half_a, half_b = (2.0 * h / passes for h in halves)
+    reference = Reference(
+        (0.5 * (half_a + half_b)).astype(np.float32),
+        half_a.astype(np.float32),
+        half_b.astype(np.float32),
+        passes * REFERENCE_PASS_SPP,
+    )
+    CACHE_DIR.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp, tmp.open("wb") as handle:
-        np.save(handle, reference)
+        np.savez(handle, image=reference.image, half_a=reference.half_a, half_b=reference.half_b, spp=reference.spp)
     return reference
+
+
+def dr_threads() -> int:
+    """Dr.Jit's worker thread count."""
+    import drjit as dr
+
+    return int(dr.thread_count())
 
 
 def bench_render_command(args: argparse.Namespace) -> int:
@@ -109,17 +154,23 @@ def bench_render_command(args: argparse.Namespace) -> int:
         "crop": crop,
         "spp": args.ref_spp,
         "variant": choice.variant,
-        "version": 1,
+        "version": 2,
     }
-    reference = reference_crop(phantom, rig, scene_cfg, crop, args.ref_spp, args.seed, key)
+    ref = reference_crop(phantom, rig, scene_cfg, crop, args.ref_spp, args.seed, key)
+    reference = ref.image
     c0, r0, cw, ch = crop
     peak = float(reference.max())
+    halves_db, floor_db = ref.noise_floor_db(peak)
     print(
         f"bench render: scene {phantom.scene} rig {rig.name} {rig.width}x{rig.height} variant {choice.variant}, "
-        f"reference {args.ref_spp} spp on a central {cw}x{ch} crop of the left view"
+        f"{dr_threads()} threads, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+    print(
+        f"  reference: {ref.spp} spp, max_depth {REFERENCE_DEPTH.max_depth}, central {cw}x{ch} crop of the left view; "
+        f"half vs half {halves_db:.2f} dB, so its own PSNR against the truth is about {floor_db:.1f} dB"
     )
     for name in args.quality:
-        quality = load_quality(name, spp=args.spp)
+        quality = load_quality(name, spp=args.spp, max_depth=args.max_depth)
         pair = render_pair(phantom, rig, scene_cfg, quality, args.seed)  # warm: kernels compiled once per process
         start = time.perf_counter()
         pair = render_pair(phantom, rig, scene_cfg, quality, args.seed + 1) if args.repeat else pair
@@ -136,7 +187,8 @@ def bench_render_command(args: argparse.Namespace) -> int:
             denoiser = quality.denoise if label == "denoised" else "none"
             slab = quality.slab_model or scene_cfg.materials.slab_model
             print(
-                f"  quality {name:6s} spp {quality.spp:5d} filter {quality.rfilter} denoise {denoiser:8s} "
+                f"  quality {name:6s} spp {quality.spp:5d} depth {quality.max_depth:3d} filter {quality.rfilter} "
+                f"denoise {denoiser:8s} "
                 f"slab {slab:6s} | {pair_s:6.1f} s/pair | PSNR {psnr:5.2f} dB | SSIM {ssim:.3f} | "
                 f"labels {labels_s:.2f} s = {100.0 * labels_s / pair_s:.1f} % of render"
             )
@@ -172,7 +224,8 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     bench.add_argument("--seed", type=int, default=0, help="phantom seed")
     bench.add_argument("--quality", nargs="+", default=["draft"], help="quality presets to measure")
     bench.add_argument("--spp", type=int, default=None, help="override the presets' spp")
-    bench.add_argument("--ref-spp", type=int, default=16384, help="samples per pixel of the reference crop")
-    bench.add_argument("--crop", default="128x64", help="size of the central reference crop, WxH")
+    bench.add_argument("--max-depth", type=int, default=None, help="override the presets' max_depth")
+    bench.add_argument("--ref-spp", type=int, default=65536, help="samples per pixel of the reference crop")
+    bench.add_argument("--crop", default="64x32", help="size of the central reference crop, WxH")
     bench.add_argument("--repeat", action="store_true", help="time a second pair (kernels already compiled)")
     bench.add_argument("--threads", type=int, default=None, help="render threads (default: all cores)")

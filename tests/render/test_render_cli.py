@@ -1,0 +1,48 @@
+"""``vein-factory bench render``: the reference's noise floor, the cache, and reproducible figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from render import render_cli
+from render.cli import main
+
+
+def test_noise_floor_is_the_reference_psnr_against_the_truth():
+    """Half-vs-half PSNR + 6.02 dB equals the PSNR of the halves' mean against the noise-free image."""
+    rng = np.random.default_rng(4)
+    truth = rng.uniform(0.1, 0.9, size=(256, 512))
+    sigma = 0.01  # per half
+    half_a = truth + rng.normal(0.0, sigma, truth.shape)
+    half_b = truth + rng.normal(0.0, sigma, truth.shape)
+    ref = render_cli.Reference(0.5 * (half_a + half_b), half_a, half_b, spp=2)
+    halves_db, floor_db = ref.noise_floor_db(peak=1.0)
+    measured = 10.0 * np.log10(1.0 / np.mean((ref.image - truth) ** 2))
+    assert floor_db == pytest.approx(measured, abs=0.1)
+    assert floor_db - halves_db == pytest.approx(10.0 * np.log10(4.0))
+    # by hand: the mean of two halves has noise sigma / sqrt(2)
+    assert floor_db == pytest.approx(-10.0 * np.log10(sigma**2 / 2.0), abs=0.1)
+
+
+def test_bench_caches_its_reference_and_prints_the_same_figures(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(render_cli, "CACHE_DIR", tmp_path)
+    args = ["bench", "render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test"]
+    args += ["--ref-spp", "2048", "--crop", "16x8", "--threads", "2"]
+    printed = []
+    for _ in range(2):
+        assert main(args) == 0
+        printed.append([line for line in capsys.readouterr().out.splitlines() if "reference" in line or "PSNR" in line])
+    assert len(list(tmp_path.glob("render_reference_*.npz"))) == 1
+    reference_line, figures = printed[0]
+    assert "2048 spp" in reference_line and "16x8 crop" in reference_line
+    # the second run reads the cached reference and renders the same pair: same PSNR and SSIM
+    assert printed[1][0] == reference_line
+    assert figures.split("|")[2:4] == printed[1][1].split("|")[2:4]
+    # Monte Carlo noise variance goes as 1 / spp: a 1024-spp half is half-vs-half + 3 dB from the truth, so the
+    # test preset's 64 raw spp should score 10 log10(16) dB less, plus the reference's own noise.
+    halves_db = float(reference_line.split("half vs half")[1].split("dB")[0])
+    raw_mse = 10.0 ** (-(halves_db + 10.0 * np.log10(2.0) - 10.0 * np.log10(1024 / 64)) / 10.0)
+    ref_mse = 10.0 ** (-(halves_db + 10.0 * np.log10(4.0)) / 10.0)
+    psnr = float(figures.split("PSNR")[1].split("dB")[0])
+    assert psnr == pytest.approx(-10.0 * np.log10(raw_mse + ref_mse), abs=1.5)
