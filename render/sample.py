@@ -150,7 +150,7 @@ def render_sample(
         quality: quality preset name (scenes/quality.toml).
         seed: the sample's seed (phantom, render and sensor noise all derive from it).
         out_dir: the sample folder (created).
-        threads: Dr.Jit worker threads (None: all cores).
+        threads: Dr.Jit worker threads (None: all cores); the images do not depend on it (measured and tested).
         keep_meshes: also write the phantom's PLY meshes, albedo texture and resolved config.
 
     Returns:
