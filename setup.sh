@@ -5,7 +5,10 @@ cd "$(dirname "$0")"
 PYTHON=${PYTHON:-python3}
 
 # Mitsuba's fast LLVM variant needs libLLVM 16 or newer (LLVM 15 aborts the process).
-have_llvm() { ls /usr/lib/*-linux-gnu/ /usr/lib64 /usr/local/lib 2>/dev/null | grep -Eq '^libLLVM(-|\.so\.)(1[6-9]|[2-9][0-9])'; }
+have_llvm() {
+  ls /usr/lib/*-linux-gnu/ /usr/lib/llvm-*/lib/ /usr/lib64 /usr/local/lib 2>/dev/null |
+    grep -Eq '^libLLVM(-|\.so\.)(1[6-9]|[2-9][0-9])'
+}
 if ! have_llvm; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     echo "setup: installing Debian's libllvm19 for Mitsuba's llvm_ad_mono variant"
@@ -18,7 +21,8 @@ if ! have_llvm; then
 fi
 
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
-.venv/bin/python -m pip install --quiet -e ".[test]"
+# test: pytest, hypothesis, ruff; denoise: Intel OIDN for the draft/final presets; cluster: Ray for --backend ray.
+.venv/bin/python -m pip install --quiet -e ".[test,denoise,cluster]"
 
 echo "setup: environment ready in $(pwd)/.venv; running the main job"
 bash main_job.sh

@@ -29,6 +29,8 @@ def add_command(
         name, help=help, description=help, epilog=f"example:\n  {example}", formatter_class=HelpFormatter
     )
     parser.set_defaults(func=func)
+    # Also accepted after the subcommand; SUPPRESS keeps the top-level value when it is not given here.
+    parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     return parser
 
 

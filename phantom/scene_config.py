@@ -1,8 +1,8 @@
 """The phantom's configuration: frozen, validated dataclasses read from the ``[phantom]`` table of a scene TOML.
 
-Every number of the phantom lives in ``scenes/acrylic.toml`` or ``scenes/hand.toml``; the defaults here are the
-acrylic scene's, so that ``PhantomConfig()`` is a valid phantom. Ranges are written ``(low, high)`` and sampled
-uniformly per phantom (or per vessel); ``low == high`` fixes the value.
+Every number of the phantom lives in ``scenes/acrylic.toml`` or ``scenes/hand.toml``; the defaults here make
+``PhantomConfig()`` a valid acrylic-type phantom, but the presets set their own values (read the TOML files).
+Ranges are written ``(low, high)`` and sampled uniformly per phantom (or per vessel); ``low == high`` fixes the value.
 
 Frame and units: millimetres, the left camera's OpenCV frame (x right, y down, z forward).
 """

@@ -206,7 +206,9 @@ def render_sample(
     for name in ("vessel0", "vessel1", "mask0nocc", "mask1nocc"):
         write_png(out / f"{name}.png", getattr(labels, name))
     vmin, vmax = labels.disparity_range()
-    write_calib(out / "calib.txt", rig_cfg.calib(vmin=vmin, vmax=vmax))
+    dyavg, dymax = labels.dy_stats()
+    calib = dataclasses.replace(rig_cfg.calib(vmin=vmin, vmax=vmax), dyavg=dyavg, dymax=dymax)
+    write_calib(out / "calib.txt", calib)
     if keep_meshes:
         write_phantom_files(phantom, out)
     else:

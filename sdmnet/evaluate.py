@@ -387,7 +387,9 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
     group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
     parser.add_argument(
-        "--sgbm-params", help="SGBM parameter JSON (default DATA/sgbm_params.json, tuned on DATA/val if missing)"
+        "--sgbm-params",
+        help="SGBM parameter JSON (eval: default DATA/sgbm_params.json, tuned on DATA/val if missing; "
+        "predict: OpenCV-style defaults unless given)",
     )
     parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
 

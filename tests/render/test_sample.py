@@ -64,6 +64,10 @@ def test_render_cli_writes_a_complete_sample(tmp_path, capsys):
     finite = np.concatenate([d[np.isfinite(d)] for d in (sample.disp0, sample.disp1)])
     assert sample.calib.vmin == pytest.approx(finite.min(), abs=1e-5)
     assert sample.calib.vmax == pytest.approx(finite.max(), abs=1e-5)
+    # The plate bends rays slightly out of the epipolar plane: calib's dyavg/dymax carry that offset.
+    dyavg, dymax = sample.meta["labels"]["dy_mean_max_px"]
+    assert 0 < sample.calib.dyavg <= sample.calib.dymax < 0.01
+    assert (sample.calib.dyavg, sample.calib.dymax) == pytest.approx((dyavg, dymax), abs=1e-6)
     # Behind the 0.5 mm plate the disparity is that of the true depth plus a refraction shift of ~0.006 px here.
     finite0 = np.isfinite(sample.disp0)
     straight = sample.calib.disparity_from_depth(sample.depth0)[finite0]
