@@ -3,12 +3,62 @@
 Both map a volume (B, 2C, D, h, w) to a matching score (B, 1, D, h, w) at the same size. The transposed
 convolutions are given the size of their skip connection, so any number of disparity levels and any feature
 size works (no padding of the disparity axis).
+
+Activation checkpointing (:func:`checkpointed`, ``recompute=True``) keeps only the tensors between stages
+during the forward pass and recomputes each stage's activations in the backward pass: the same loss and
+gradients for about one more forward pass, and far less memory. Batch normalisation runs again when a stage
+is recomputed; its running statistics are restored afterwards, so they too match a run without it.
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Callable, Iterator
+
 import torch
 from torch import nn
+from torch.utils.checkpoint import checkpoint
+
+
+@contextlib.contextmanager
+def kept_batch_norm_stats(module: nn.Module) -> Iterator[None]:
+    """Restore the running statistics of every batch norm in ``module`` when the block exits (even early)."""
+    norms = [m for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm) and m.track_running_stats]
+    saved = [[b.clone() for b in (m.running_mean, m.running_var, m.num_batches_tracked)] for m in norms]
+    try:
+        yield
+    finally:
+        with torch.no_grad():
+            for m, values in zip(norms, saved, strict=True):
+                for buffer, value in zip((m.running_mean, m.running_var, m.num_batches_tracked), values, strict=True):
+                    buffer.copy_(value)
+
+
+def checkpointed(fn: Callable[..., torch.Tensor], module: nn.Module | None, *args: torch.Tensor):
+    """``fn(*args)`` under non-reentrant activation checkpointing; plain ``fn(*args)`` when grad is off.
+
+    Args:
+        fn: the stage; it must not depend on anything but ``args`` and the weights of ``module``.
+        module: the modules ``fn`` runs, whose batch-norm running statistics the recomputation must not update
+            (None: ``fn`` runs no batch norm).
+        args: the stage's input tensors (kept alive until the backward pass; everything inside is recomputed).
+
+    Returns:
+        What ``fn`` returns (a tensor or a tuple of tensors).
+    """
+    if not torch.is_grad_enabled():
+        return fn(*args)
+    calls = 0
+
+    def run(*inner: torch.Tensor):
+        nonlocal calls
+        calls += 1
+        if calls == 1 or module is None:
+            return fn(*inner)
+        with kept_batch_norm_stats(module):  # the backward pass's recomputation: same output, no second update
+            return fn(*inner)
+
+    return checkpoint(run, *args, use_reentrant=False)
 
 
 def conv_bn_3d(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:
@@ -75,19 +125,44 @@ class StackedHourglass(nn.Module):
         self.hourglasses = nn.ModuleList(Hourglass(ch) for _ in range(3))
         self.classifiers = nn.ModuleList(classifier(ch) for _ in range(3))
 
+    def stem(self, volume: torch.Tensor) -> torch.Tensor:
+        """The first four 3D convolutions: (B, in_ch, D, h, w) -> (B, ch, D, h, w)."""
+        cost0 = self.dres0(volume)
+        return self.dres1(cost0) + cost0
+
+    def head(self, cost0: torch.Tensor, recompute: bool = False) -> torch.Tensor:
+        """The three hourglasses and classifiers: (B, ch, D, h, w) -> (B, 1, D, h, w).
+
+        Args:
+            cost0: the stem's output.
+            recompute: checkpoint every hourglass and every classifier (see :func:`checkpointed`).
+        """
+
+        def stage(module: nn.Module, *args: torch.Tensor | None):
+            if not recompute:
+                return module(*args)
+            tensors = [a for a in args if a is not None]  # checkpoint takes tensors; the first hourglass has None
+            slots = [a is not None for a in args]
+
+            def fn(*inner: torch.Tensor):
+                it = iter(inner)
+                return module(*(next(it) if used else None for used in slots))
+
+            return checkpointed(fn, module, *tensors)
+
+        out1, pre1, post1 = stage(self.hourglasses[0], cost0, None, None)
+        out1 = out1 + cost0
+        out2, _, post2 = stage(self.hourglasses[1], out1, pre1, post1)
+        out2 = out2 + cost0
+        out3, _, _ = stage(self.hourglasses[2], out2, pre1, post2)
+        out3 = out3 + cost0
+        score = stage(self.classifiers[0], out1)
+        score = stage(self.classifiers[1], out2) + score
+        return stage(self.classifiers[2], out3) + score
+
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         """(B, in_ch, D, h, w) -> (B, 1, D, h, w)."""
-        cost0 = self.dres0(volume)
-        cost0 = self.dres1(cost0) + cost0
-        out1, pre1, post1 = self.hourglasses[0](cost0, None, None)
-        out1 = out1 + cost0
-        out2, _, post2 = self.hourglasses[1](out1, pre1, post1)
-        out2 = out2 + cost0
-        out3, _, _ = self.hourglasses[2](out2, pre1, post2)
-        out3 = out3 + cost0
-        score = self.classifiers[0](out1)
-        score = self.classifiers[1](out2) + score
-        return self.classifiers[2](out3) + score
+        return self.head(self.stem(volume))
 
 
 class BasicAggregation(nn.Module):
@@ -101,12 +176,19 @@ class BasicAggregation(nn.Module):
         )
         self.classifier = classifier(ch)
 
+    def stem(self, volume: torch.Tensor) -> torch.Tensor:
+        """The first two 3D convolutions: (B, in_ch, D, h, w) -> (B, ch, D, h, w)."""
+        return self.dres0(volume)
+
+    def head(self, cost: torch.Tensor, recompute: bool = False) -> torch.Tensor:
+        """The residual blocks and the classifier, each checkpointed when ``recompute``; -> (B, 1, D, h, w)."""
+        for block in self.blocks:
+            cost = (checkpointed(block, block, cost) if recompute else block(cost)) + cost
+        return checkpointed(self.classifier, self.classifier, cost) if recompute else self.classifier(cost)
+
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         """(B, in_ch, D, h, w) -> (B, 1, D, h, w)."""
-        cost = self.dres0(volume)
-        for block in self.blocks:
-            cost = block(cost) + cost
-        return self.classifier(cost)
+        return self.head(self.stem(volume))
 
 
 def build_aggregation(kind: str, in_ch: int, ch: int, basic_blocks: int = 4) -> nn.Module:

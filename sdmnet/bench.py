@@ -20,13 +20,19 @@ import time
 from typing import Any
 
 from phantom.cli import add_command
+from sdmnet.config import RECOMPUTE_CHOICES
 
 PSMNET_REFERENCE = {"train_s": 24.0, "infer_s": 4.9, "peak_mb": 3300.0, "params_m": 5.2}
 SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
 
 
-def worker(preset: str, mode: str, precision: str, steps: int, perceptual: str, threads: int) -> dict[str, Any]:
-    """Measure one (preset, mode) in this process; returns seconds per step, peak RSS and parameters."""
+def worker(
+    preset: str, mode: str, precision: str, steps: int, perceptual: str, threads: int, recompute: str = "preset"
+) -> dict[str, Any]:
+    """Measure one (preset, mode) in this process; returns seconds per step, peak RSS and parameters.
+
+    ``recompute`` overrides the preset's activation checkpointing (``'preset'`` keeps it).
+    """
     import resource
 
     import torch
@@ -38,7 +44,9 @@ def worker(preset: str, mode: str, precision: str, steps: int, perceptual: str, 
 
     if threads > 0:
         torch.set_num_threads(threads)
-    cfg = with_overrides(load_run_config(preset), model={"precision": precision})
+    cfg = load_run_config(preset)
+    recompute = cfg.model.recompute if recompute == "preset" else recompute
+    cfg = with_overrides(cfg, model={"precision": precision, "recompute": recompute})
     h, w = SHAPES[preset]
     torch.manual_seed(0)
     model = SDMNet(cfg.model)
@@ -78,6 +86,7 @@ def worker(preset: str, mode: str, precision: str, steps: int, perceptual: str, 
         "preset": preset,
         "mode": mode,
         "precision": precision,
+        "recompute": recompute,
         "shape": [1, 1, h, w],
         "max_disp": cfg.model.max_disp,
         "seconds": min(times),
@@ -90,10 +99,12 @@ def worker(preset: str, mode: str, precision: str, steps: int, perceptual: str, 
     }
 
 
-def measure(preset: str, mode: str, precision: str, steps: int, perceptual: str, threads: int) -> dict[str, Any]:
+def measure(
+    preset: str, mode: str, precision: str, steps: int, perceptual: str, threads: int, recompute: str = "preset"
+) -> dict[str, Any]:
     """Run :func:`worker` in a fresh Python process and return its JSON result."""
     cmd = [sys.executable, "-m", "sdmnet.bench", "--worker", preset, mode, precision, str(steps), perceptual]
-    cmd.append(str(threads))
+    cmd += [str(threads), recompute]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -104,8 +115,8 @@ def measure(preset: str, mode: str, precision: str, steps: int, perceptual: str,
 def format_table(rows: list[dict[str, Any]]) -> str:
     """The bench table, with PSMNet's reference figures and the speed-up against them for the paper shapes."""
     head = (
-        "| preset | shape, D | precision | train step s (CPU s) | inference s (CPU s) | peak MB (train / infer) "
-        "| params M |"
+        "| preset | shape, D | precision, recompute | train step s (CPU s) | inference s (CPU s) "
+        "| peak MB (train / infer) | params M |"
     )
     lines = [head, "|---|---|---|---|---|---|---|"]
     ref = PSMNET_REFERENCE
@@ -116,7 +127,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
         if row["preset"] == "paper":
             note = f" ({ref['train_s'] / train['seconds']:.1f}x / {ref['infer_s'] / infer['seconds']:.1f}x vs PSMNet)"
         lines.append(
-            f"| {row['preset']} | 1x1x{h}x{w}, {train['max_disp']} | {row['precision']} | {train['seconds']:.2f} "
+            f"| {row['preset']} | 1x1x{h}x{w}, {train['max_disp']} | {row['precision']}, {train['recompute']} | "
+            f"{train['seconds']:.2f} "
             f"({train['cpu_seconds']:.1f}) | {infer['seconds']:.2f} ({infer['cpu_seconds']:.1f}){note} | "
             f"{train['peak_mb']:.0f} / {infer['peak_mb']:.0f} | "
             f"{train['params'] / 1e6:.2f} |"
@@ -132,12 +144,12 @@ def bench_command(args: argparse.Namespace) -> int:
     """``sdmnet bench``: measure and print the table (and write it as JSON with ``--out``)."""
     from tqdm import tqdm
 
-    jobs = [(p, prec) for p in args.presets for prec in args.precision]
+    jobs = [(p, prec, rc) for p in args.presets for prec in args.precision for rc in args.recompute]
     rows = []
-    for preset, precision in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
+    for preset, precision, recompute in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
         steps = args.steps if args.steps else (1 if preset == "paper" else 2)
-        train = measure(preset, "train", precision, steps, args.perceptual, args.threads)
-        infer = measure(preset, "infer", precision, max(steps, 2), args.perceptual, args.threads)
+        train = measure(preset, "train", precision, steps, args.perceptual, args.threads, recompute)
+        infer = measure(preset, "infer", precision, max(steps, 2), args.perceptual, args.threads, recompute)
         rows.append({"preset": preset, "precision": precision, "shape": train["shape"], "train": train, "infer": infer})
     table = format_table(rows)
     print(
@@ -166,6 +178,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--precision", nargs="+", default=["bfloat16"], choices=["float32", "bfloat16"], help="autocast dtype"
     )
+    parser.add_argument(
+        "--recompute",
+        nargs="+",
+        default=["preset"],
+        choices=["preset", *RECOMPUTE_CHOICES],
+        help="activation checkpointing in training ('preset': the preset's own setting)",
+    )
     parser.add_argument("--steps", type=int, default=0, help="timed steps (0: 1 at paper shape, 2 at cpu shape)")
     parser.add_argument("--perceptual", default="random", choices=["random", "off"], help="perceptual network")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -173,9 +192,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 8 and sys.argv[1] == "--worker":
-        _, _, p, m, prec, n, perc, thr = sys.argv
-        print(json.dumps(worker(p, m, prec, int(n), perc, int(thr))))
+    if len(sys.argv) == 9 and sys.argv[1] == "--worker":
+        _, _, p, m, prec, n, perc, thr, rc = sys.argv
+        print(json.dumps(worker(p, m, prec, int(n), perc, int(thr), rc)))
     else:
-        print("usage: python -m sdmnet.bench --worker PRESET MODE PRECISION STEPS PERCEPTUAL THREADS", file=sys.stderr)
+        usage = "usage: python -m sdmnet.bench --worker PRESET MODE PRECISION STEPS PERCEPTUAL THREADS RECOMPUTE"
+        print(usage, file=sys.stderr)
         raise SystemExit(2)

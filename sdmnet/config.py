@@ -21,6 +21,7 @@ from typing import Any
 from phantom.config import ConfigError, from_table, load_toml, param, resolve_preset, to_dict, validate
 
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
+RECOMPUTE_CHOICES = ("off", "volume", "all")
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,12 @@ class ModelConfig:
         "float32", choices=("float32", "bfloat16"), help="autocast dtype of the convolutions (regression in fp32)"
     )
     prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of the inputs (paper 5.4); 0 = off")
+    recompute: str = param(
+        "off",
+        choices=RECOMPUTE_CHOICES,
+        help="activation checkpointing in training: 'volume' recomputes the cost volume and the 3D stages in the "
+        "backward pass, 'all' also the 2D feature stages and the soft-argmin (same gradients, less memory)",
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -142,6 +149,7 @@ def with_overrides(config: RunConfig, **sections: dict[str, Any]) -> RunConfig:
 
 __all__ = [
     "PERCEPTUAL_CHOICES",
+    "RECOMPUTE_CHOICES",
     "LossConfig",
     "ModelConfig",
     "RunConfig",

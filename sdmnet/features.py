@@ -14,6 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sdmnet.aggregation import checkpointed
+
 POOL_WINDOWS = (64, 32, 16, 8)
 
 
@@ -78,11 +80,26 @@ class FeatureExtractor(nn.Module):
             nn.Conv2d(128, out_channels, 1, bias=False),
         )
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """Extract quarter-resolution features; see the class docstring for shapes."""
-        x = self.stage1(self.first(images - 0.5))
-        raw = self.stage2(x)
-        skip = self.stage4(self.stage3(raw))
+    def forward(self, images: torch.Tensor, recompute: bool = False) -> torch.Tensor:
+        """Extract quarter-resolution features; see the class docstring for shapes.
+
+        ``recompute`` checkpoints the stages (:func:`sdmnet.aggregation.checkpointed`): the same output and
+        gradients, with only the maps between stages kept for the backward pass.
+        """
+        if not recompute:
+            return self.pool_and_fuse(*self.backbone(images))
+        x = checkpointed(lambda t: self.stage1(self.first(t - 0.5)), self, images)
+        raw = checkpointed(self.stage2, self, x)
+        skip = checkpointed(lambda t: self.stage4(self.stage3(t)), self, raw)
+        return checkpointed(self.pool_and_fuse, self, raw, skip)
+
+    def backbone(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The residual stages: the quarter-resolution maps after stage 2 (64 ch) and stage 4 (128 ch)."""
+        raw = self.stage2(self.stage1(self.first(images - 0.5)))
+        return raw, self.stage4(self.stage3(raw))
+
+    def pool_and_fuse(self, raw: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        """Spatial pyramid pooling of ``skip`` and the fusion with ``raw`` into the output features."""
         h, w = skip.shape[-2:]
         pooled = []
         for window, branch in zip(POOL_WINDOWS, self.branches, strict=True):

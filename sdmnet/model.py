@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sdmnet.aggregation import build_aggregation
+from sdmnet.aggregation import build_aggregation, checkpointed
 from sdmnet.config import ModelConfig
 from sdmnet.cost_volume import concat_volume, disparity_levels
 from sdmnet.features import FeatureExtractor
@@ -70,18 +70,32 @@ class SDMNet(nn.Module):
         enabled = self.config.precision == "bfloat16"
         return torch.autocast(device_type, dtype=torch.bfloat16, enabled=enabled)
 
+    def _volume(self, feats: torch.Tensor) -> torch.Tensor:
+        """The concatenation volume of the left half of a (2B, C, h, w) feature batch against the right half."""
+        k_lo, k_hi = disparity_levels(self.config.min_disp, self.config.max_disp)
+        b = feats.shape[0] // 2
+        volume = concat_volume(feats[:b], feats[b:], k_lo, k_hi)
+        if feats.device.type == "cpu":
+            volume = volume.contiguous(memory_format=torch.channels_last_3d)
+        return volume
+
     def _match(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp)."""
+        """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp).
+
+        With ``recompute`` on, the volume and the 3D stem form one checkpointed stage, so the (B, 2C, D/4 + 1,
+        h, w) volume is never kept for the backward pass (see :func:`sdmnet.aggregation.checkpointed`).
+        """
         cfg = self.config
-        k_lo, k_hi = disparity_levels(cfg.min_disp, cfg.max_disp)
-        b = left.shape[0]
+        agg = self.aggregation
         with self._autocast(left.device.type):
-            feats = self.features(torch.cat([left, right], dim=0))
-            volume = concat_volume(feats[:b], feats[b:], k_lo, k_hi)
-            if left.device.type == "cpu":
-                volume = volume.contiguous(memory_format=torch.channels_last_3d)
-            score = self.aggregation(volume)
-        return soft_argmin(score, left.shape[-2:], cfg.min_disp, cfg.max_disp)
+            feats = self.features(torch.cat([left, right], dim=0), recompute=cfg.recompute == "all")
+            if cfg.recompute == "off":
+                score = agg(self._volume(feats))
+            else:
+                cost = checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats)
+                score = agg.head(cost, recompute=True)
+        regress = lambda s: soft_argmin(s, left.shape[-2:], cfg.min_disp, cfg.max_disp)  # noqa: E731
+        return checkpointed(regress, None, score) if cfg.recompute == "all" else regress(score)
 
     @staticmethod
     def _pad(images: torch.Tensor) -> torch.Tensor:

@@ -34,6 +34,8 @@ log = logging.getLogger("veinstereo.sdmnet")
 CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
 # A resumed run may extend its budget and change how often it writes; everything else must match.
 RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every")
+# Activation checkpointing changes memory and time only (the gradients are the same), so it may change too.
+RESUME_MAY_CHANGE_MODEL = ("recompute",)
 
 
 class TrainingDivergedError(UserError):
@@ -269,7 +271,11 @@ class Trainer:
         mine, theirs = to_dict(self.config), dict(ckpt["config"])
         mine_train = {k: v for k, v in mine["train"].items() if k not in RESUME_MAY_CHANGE}
         theirs_train = {k: v for k, v in theirs.get("train", {}).items() if k not in RESUME_MAY_CHANGE}
-        diff = first_difference({**mine, "train": mine_train}, {**theirs, "train": theirs_train})
+        mine_model = {k: v for k, v in mine["model"].items() if k not in RESUME_MAY_CHANGE_MODEL}
+        theirs_model = {k: v for k, v in theirs.get("model", {}).items() if k not in RESUME_MAY_CHANGE_MODEL}
+        diff = first_difference(
+            {**mine, "train": mine_train, "model": mine_model}, {**theirs, "train": theirs_train, "model": theirs_model}
+        )
         if diff:
             raise CheckpointError(f"{self.ckpt_path}: written with another config, key {diff}; resume needs the same")
         self.model.load_state_dict(ckpt["model"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from scipy.ndimage import gaussian_filter
@@ -75,3 +77,41 @@ def test_features_work_below_psmnet_pooling_size_and_paper_model_has_psmnet_size
     feats = FeatureExtractor(32, (1, 1, 1, 1))(torch.rand(1, 1, 12, 20))
     assert feats.shape == (1, 32, 3, 5)
     assert count_parameters(SDMNet(ModelConfig())) == pytest.approx(5.22e6, rel=0.01)  # PSMNet: 5.2 M
+
+
+def loss_and_gradients(config: ModelConfig, left: torch.Tensor, right: torch.Tensor):
+    """One training forward/backward of both views: loss, parameter gradients, batch-norm buffers after."""
+    from sdmnet.config import LossConfig
+    from sdmnet.losses import SelfSupervisedLoss
+
+    model = tiny_model(config).train()
+    loss = SelfSupervisedLoss(LossConfig(perceptual="off"), config.margin_px, float(config.max_disp))
+    disp_l, disp_r = model(left, right, both=True)
+    total = loss(left, right, disp_l, disp_r)["total"]
+    total.backward()
+    grads = {name: p.grad.clone() for name, p in model.named_parameters()}
+    return total.detach(), grads, {name: b.clone() for name, b in model.named_buffers()}
+
+
+@pytest.mark.parametrize("aggregation", ["hourglass", "basic"])
+def test_recompute_gives_the_same_loss_gradients_and_running_stats(aggregation: str) -> None:
+    cfg = ModelConfig(
+        max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation=aggregation, volume_channels=4
+    )
+    gen = torch.Generator().manual_seed(4)
+    left, right = torch.rand(1, 1, 20, 40, generator=gen), torch.rand(1, 1, 20, 40, generator=gen)
+    ref_loss, ref_grads, ref_buffers = loss_and_gradients(cfg, left, right)
+    assert all(g.abs().max() > 0 for g in ref_grads.values())
+    assert any(b.ne(0).any() and "running_mean" in n for n, b in ref_buffers.items())
+    for recompute in ("volume", "all"):
+        changed = dataclasses.replace(cfg, recompute=recompute)
+        loss, grads, buffers = loss_and_gradients(changed, left, right)
+        torch.testing.assert_close(loss, ref_loss, rtol=1e-5, atol=1e-7)
+        assert grads.keys() == ref_grads.keys()
+        for name, grad in grads.items():
+            torch.testing.assert_close(grad, ref_grads[name], rtol=1e-4, atol=1e-6, msg=name)
+        # the recomputation in the backward pass must not update the batch-norm running statistics a second time
+        for name, buffer in buffers.items():
+            torch.testing.assert_close(buffer, ref_buffers[name], rtol=1e-5, atol=1e-7, msg=name)
+        with torch.no_grad():  # inference skips checkpointing altogether
+            torch.testing.assert_close(tiny_model(changed)(left, right), tiny_model(cfg)(left, right), rtol=0, atol=0)

@@ -13,7 +13,7 @@ from sdm_synthetic import shifted_pair, write_dataset, write_sample
 from phantom.config import ConfigError, UserError
 from render.formats import read_png
 from sdmnet.cli import main
-from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
+from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig, with_overrides
 from sdmnet.data import DatasetError, StereoPairs
 from sdmnet.inference import load_predictor
 from sdmnet.train import Trainer, TrainingDivergedError
@@ -91,6 +91,9 @@ def test_resume_after_a_kill_reproduces_the_uninterrupted_run(tmp_path: Path, mo
     other = tiny_config(iterations=6, seed=5, log_every=3)  # bookkeeping keys may change, the seed may not
     with pytest.raises(UserError, match=r"another config, key train.seed \(5 vs 0\)"):
         Trainer(other, data, tmp_path / "clean", resume=True, progress=False)
+    # activation checkpointing only trades memory for time, so a run may resume with it switched
+    lighter = with_overrides(tiny_config(iterations=6), model={"recompute": "all"})
+    assert Trainer(lighter, data, tmp_path / "clean", resume=True, progress=False).iteration == 4
 
 
 def test_training_reads_only_the_images(tmp_path: Path) -> None:
