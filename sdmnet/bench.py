@@ -5,7 +5,9 @@ memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, which sees torch's alloca
 belongs to that measurement alone. A training step is the full SDMNet step: both views through the network,
 every loss term (perceptual on a seeded random VGG16, which costs the same as ImageNet weights), backward and
 Adam. Inference is one left-view disparity. One untimed warm-up step precedes the timed ones (oneDNN builds
-its kernels on the first call). The reference figures are the original PSMNet code (stacked hourglass,
+its kernels on the first call). ``--recompute`` overrides the preset's activation checkpointing
+(``ModelConfig.recompute``), so the memory it saves and the time it costs can be read side by side. The
+reference figures are the original PSMNet code (stacked hourglass,
 maxdisp 160) run on the CPU of the 2-core development machine.
 """
 

@@ -88,8 +88,7 @@ class FeatureExtractor(nn.Module):
         """
         if not recompute:
             return self.pool_and_fuse(*self.backbone(images))
-        x = checkpointed(lambda t: self.stage1(self.first(t - 0.5)), self, images)
-        raw = checkpointed(self.stage2, self, x)
+        raw = checkpointed(self.stage2, self, checkpointed(lambda t: self.stage1(self.first(t - 0.5)), self, images))
         skip = checkpointed(lambda t: self.stage4(self.stage3(t)), self, raw)
         return checkpointed(self.pool_and_fuse, self, raw, skip)
 

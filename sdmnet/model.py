@@ -92,8 +92,7 @@ class SDMNet(nn.Module):
             if cfg.recompute == "off":
                 score = agg(self._volume(feats))
             else:
-                cost = checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats)
-                score = agg.head(cost, recompute=True)
+                score = agg.head(checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats), recompute=True)
         regress = lambda s: soft_argmin(s, left.shape[-2:], cfg.min_disp, cfg.max_disp)  # noqa: E731
         return checkpointed(regress, None, score) if cfg.recompute == "all" else regress(score)
 
