@@ -6,8 +6,11 @@ PYTHON=${PYTHON:-python3}
 
 # Mitsuba's fast LLVM variant needs libLLVM 16 or newer (LLVM 15 aborts the process).
 have_llvm() {
-  ls /usr/lib/*-linux-gnu/ /usr/lib/llvm-*/lib/ /usr/lib64 /usr/local/lib 2>/dev/null |
-    grep -Eq '^libLLVM(-|\.so\.)(1[6-9]|[2-9][0-9])'
+  local lib
+  for lib in /usr/lib/*-linux-gnu/libLLVM* /usr/lib/llvm-*/lib/libLLVM* /usr/lib64/libLLVM* /usr/local/lib/libLLVM*; do
+    [[ $(basename "$lib") =~ ^libLLVM(-|\.so\.)(1[6-9]|[2-9][0-9]) ]] && return 0
+  done
+  return 1
 }
 if ! have_llvm; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
