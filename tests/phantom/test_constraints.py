@@ -113,7 +113,10 @@ def assert_constraints(phantom: Phantom, stride: int = 1) -> None:
         if phantom.tissue is not None:
             skin = phantom.tissue.skin_z_mm
             assert np.all(phantom.tissue.mesh.contains(v[::7]))
-            depth = v[:, 2] - skin(v[:, 0], v[:, 1])
+            # Every vertex here: a strided subset can miss a ring's top (with 21 segments and stride 3 the nearest
+            # sampled vertex is 26 degrees off the top, 0.15 mm deeper for a 3 mm tube).
+            every = np.asarray(mesh.vertices)
+            depth = every[:, 2] - skin(every[:, 0], every[:, 1])
             low, high = cfg.vessels.depth_mm
             assert depth.min() >= low - 0.05, depth.min()
             assert depth.min() <= high + 0.05
