@@ -251,12 +251,10 @@ def peak_memory_mib() -> float:
     Linux's ``VmHWM`` of the process's own address space; ``ru_maxrss`` is not used where ``VmHWM`` exists
     because it survives ``exec``, so a spawned worker would report the RSS its parent had when it forked.
     """
-    try:
+    with contextlib.suppress(OSError):  # no /proc (not Linux): fall back to ru_maxrss below
         for line in Path("/proc/self/status").read_text().splitlines():
             if line.startswith("VmHWM:"):
                 return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

@@ -13,6 +13,7 @@ asks the scheduler for as many CPUs as it runs threads.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -61,7 +62,7 @@ def die_with_parent() -> None:
     Otherwise an orphaned worker finishes its sample and renames it into place while the resumed run renders
     the same sample again. A no-op where ``prctl`` does not exist.
     """
-    try:
+    with contextlib.suppress(OSError, AttributeError):  # pragma: no cover - no prctl (not Linux): a no-op
         import ctypes
         import signal
 
@@ -71,8 +72,6 @@ def die_with_parent() -> None:
         parent = multiprocessing.parent_process()
         if parent is not None and os.getppid() != parent.pid:  # the parent died before prctl took effect
             os._exit(1)
-    except (OSError, AttributeError):  # pragma: no cover - not Linux
-        pass
 
 
 def run_local(fn: Callable[[J], Any], jobs: Sequence[J], workers: int) -> Iterator[Any]:
