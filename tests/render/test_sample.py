@@ -15,26 +15,28 @@ from render.sample import RenderError, check_field_of_view
 SEED = 2
 
 
+def render_args(out) -> list[str]:
+    """``vein-factory render`` of the tiny acrylic sample at test quality into ``out``."""
+    return [
+        "render",
+        "--scene",
+        "acrylic",
+        "--rig",
+        "tiny",
+        "--quality",
+        "test",
+        "--seed",
+        str(SEED),
+        "--out",
+        str(out),
+    ]
+
+
 def test_render_cli_writes_a_complete_sample(tmp_path, capsys):
     import cv2
 
     out = tmp_path / "s"
-    code = main(
-        [
-            "render",
-            "--scene",
-            "acrylic",
-            "--rig",
-            "tiny",
-            "--quality",
-            "test",
-            "--seed",
-            str(SEED),
-            "--out",
-            str(out),
-            "--keep-meshes",
-        ]
-    )
+    code = main([*render_args(out), "--keep-meshes"])
     assert code == 0
     names = {
         "im0.png",
@@ -88,19 +90,7 @@ def test_render_cli_writes_a_complete_sample(tmp_path, capsys):
     ],
 )
 def test_bad_input_is_one_line(tmp_path, capsys, args, needle):
-    base = [
-        "render",
-        "--scene",
-        "acrylic",
-        "--rig",
-        "tiny",
-        "--quality",
-        "test",
-        "--seed",
-        str(SEED),
-        "--out",
-        str(tmp_path / "x"),
-    ]
+    base = render_args(tmp_path / "x")
     for flag_at in range(0, len(args), 2):
         base[base.index(args[flag_at]) + 1] = args[flag_at + 1]
     assert main(base) == 2
