@@ -16,8 +16,8 @@ import numpy as np
 import trimesh
 
 from phantom.background import make_background
-from phantom.config import ConfigError, from_table, load_toml, resolve_preset
-from phantom.files import atomic_write_bytes, atomic_write_json, atomic_write_text, atomic_write_with
+from phantom.common.config import ConfigError, from_table, load_toml, resolve_preset
+from phantom.common.files import atomic_write_bytes, atomic_write_json, atomic_write_text, atomic_write_with
 from phantom.hand import back_surface, make_tissue
 from phantom.heightfield import HeightField
 from phantom.layout import Bounds, place_vessels
@@ -196,7 +196,7 @@ def write_phantom_files(phantom: Phantom, out_dir: str | Path) -> Path:
         _write_ply(out / "slab.ply", phantom.slab.mesh)
     if phantom.tissue is not None:
         _write_ply(out / "tissue.ply", phantom.tissue.mesh)
-    atomic_write_text(out / "phantom_config.toml", config_toml(phantom.config))
+    atomic_write_text(out / "phantom_config.toml", config_toml(phantom.common.config))
     atomic_write_json(out / "phantom.json", phantom.to_json())
     return out
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from phantom.config import ConfigError
+from phantom.common.config import ConfigError
 from phantom.heightfield import HeightField
 from phantom.scene_config import PhantomConfig
 from phantom.vessels import radius_of_curvature, smooth_path

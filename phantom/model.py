@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from phantom.config import to_dict
+from phantom.common.config import to_dict
 from phantom.scene_config import PhantomConfig
 
 

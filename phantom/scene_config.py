@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from phantom.config import ConfigError, param, validate
+from phantom.common.config import ConfigError, param, validate
 
 Range = tuple[float, float]
 

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.cli import HelpFormatter, register_phantom, run_main
+from phantom.common.cli import HelpFormatter, run_main
+from phantom.phantom_cli import register_phantom
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -40,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import UserError, load_toml, param, resolve_preset, to_dict, validate
-from phantom.files import atomic_write_json
+from phantom.common.config import UserError, load_toml, param, resolve_preset, to_dict, validate
+from phantom.common.files import atomic_write_json
 from render import kitti, parallel
 
 log = logging.getLogger("veinstereo.dataset")

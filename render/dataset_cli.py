@@ -9,7 +9,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from phantom.cli import add_command
+from phantom.common.cli import add_command
 
 log = logging.getLogger("veinstereo.dataset")
 

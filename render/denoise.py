@@ -19,7 +19,7 @@ from functools import cache
 
 import numpy as np
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 
 log = logging.getLogger("veinstereo.render")
 

@@ -28,8 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import UserError
-from phantom.files import atomic_path, atomic_write_bytes, atomic_write_text
+from phantom.common.config import UserError
+from phantom.common.files import atomic_path, atomic_write_bytes, atomic_write_text
 
 
 class FormatError(UserError, ValueError):

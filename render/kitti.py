@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.files import atomic_write_text
+from phantom.common.files import atomic_write_text
 from render.formats import FormatError, read_calib, read_pfm, read_png, write_png
 
 DISP_SCALE = 256.0

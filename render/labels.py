@@ -269,7 +269,7 @@ def compute_labels(
 def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
     """The phantom's slab as a :class:`PlatePlanes` (None without a slab).
 
-    The index comes from ``ior`` if given, else ``phantom.slab.ior``, else ``phantom.config.slab.ior``, else
+    The index comes from ``ior`` if given, else ``phantom.slab.ior``, else ``phantom.common.config.slab.ior``, else
     :data:`DEFAULT_SLAB_IOR` (PMMA at 850 nm).
     """
     slab = getattr(phantom, "slab", None)

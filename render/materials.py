@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from phantom.config import ConfigError, from_table, load_toml, param, resolve_preset, validate
+from phantom.common.config import ConfigError, from_table, load_toml, param, resolve_preset, validate
 
 SLAB_MODELS = ("rough", "volume", "clear")
 SKIN_BOUNDARIES = ("roughdielectric", "null")

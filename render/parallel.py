@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from typing import Any, TypeVar
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 
 log = logging.getLogger("veinstereo.dataset")
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from phantom.config import ConfigError, from_table, load_toml, param, repo_root, validate
+from phantom.common.config import ConfigError, from_table, load_toml, param, repo_root, validate
 from render.denoise import METHODS
 from render.scene import IntegratorSettings
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phantom.config import param, validate
+from phantom.common.config import param, validate
 
 NEWTON_TOL_MM = 1e-12
 NEWTON_MAX_ITER = 50

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.cli import add_command
-from phantom.config import ConfigError, load_toml, resolve_preset, to_dict
+from phantom.common.cli import add_command
+from phantom.common.config import ConfigError, load_toml, resolve_preset, to_dict
 from render.scene import IntegratorSettings
 
 log = logging.getLogger("veinstereo.render")
@@ -85,7 +85,7 @@ def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict
     import mitsuba as mi
     from tqdm import tqdm
 
-    from phantom.files import atomic_path
+    from phantom.common.files import atomic_path
     from render.scene import load_scene, scene_dict, sensor_dict
 
     key = {**key, "pass_spp": REFERENCE_PASS_SPP, "settings": dataclasses.asdict(REFERENCE_DEPTH)}

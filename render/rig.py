@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.config import ConfigError, UserError, from_table, load_toml, param, repo_root, validate
+from phantom.common.config import ConfigError, UserError, from_table, load_toml, param, repo_root, validate
 from render.formats import Calib
 
 RIGS_FILE = "rigs.toml"

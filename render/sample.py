@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import UserError, resolve_preset, to_dict
-from phantom.files import atomic_write_json
+from phantom.common.config import UserError, resolve_preset, to_dict
+from phantom.common.files import atomic_write_json
 from render.camera_model import apply_camera
 from render.denoise import denoise_view, resolve_method
 from render.formats import write_calib, write_pfm, write_png

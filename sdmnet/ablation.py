@@ -21,8 +21,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from phantom.cli import HelpFormatter, add_command
-from phantom.files import atomic_write_json, atomic_write_text
+from phantom.common.cli import HelpFormatter, add_command
+from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.evaluate import evaluate, fmt_figure, load_checkpoint_method
 
 log = logging.getLogger(__name__)

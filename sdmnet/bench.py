@@ -21,7 +21,7 @@ import sys
 import time
 from typing import Any
 
-from phantom.cli import add_command
+from phantom.common.cli import add_command
 from sdmnet.config import RECOMPUTE_CHOICES
 
 PSMNET_REFERENCE = {"train_s": 24.0, "infer_s": 4.9, "peak_mb": 3300.0, "params_m": 5.2}
@@ -161,7 +161,7 @@ def bench_command(args: argparse.Namespace) -> int:
     )
     print(table)
     if args.out:
-        from phantom.files import atomic_write_json
+        from phantom.common.files import atomic_write_json
 
         atomic_write_json(args.out, {"rows": rows, "psmnet_reference": PSMNET_REFERENCE, "table": table})
     return 0

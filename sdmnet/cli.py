@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.cli import HelpFormatter, run_main
+from phantom.common.cli import HelpFormatter, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.cli import add_command
-from phantom.files import atomic_write_json, atomic_write_text
+from phantom.common.cli import add_command
+from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.evaluate import (
     EvalError,
     Scored,

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from phantom.config import ConfigError, from_table, load_toml, param, resolve_preset, to_dict, validate
+from phantom.common.config import ConfigError, from_table, load_toml, param, resolve_preset, to_dict, validate
 
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
 RECOMPUTE_CHOICES = ("off", "volume", "all")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 from render.formats import SAMPLE_IMAGES, SAMPLE_LABELS, load_sample
 
 BATCH_KEYS = ("left", "right")

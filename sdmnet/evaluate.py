@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from phantom.cli import add_command
-from phantom.config import UserError
-from phantom.files import atomic_write_json, atomic_write_text
+from phantom.common.cli import add_command
+from phantom.common.config import UserError
+from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import Calib, write_pfm
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores, score_sample

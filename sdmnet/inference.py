@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import to_dict
 from sdmnet.model import SDMNet, prefilter

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.cli import add_command
-from phantom.config import UserError
-from phantom.files import atomic_write_json, atomic_write_text
+from phantom.common.cli import add_command
+from phantom.common.config import UserError
+from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import Calib, load_sample, read_pfm
 from sdmnet.figures import colorize_error, colour_bar, grid, write_rgb
 

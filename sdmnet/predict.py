@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.cli import add_command
-from phantom.files import atomic_path, atomic_write_json
+from phantom.common.cli import add_command
+from phantom.common.files import atomic_path, atomic_write_json
 from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, write_png
 from sdmnet.figures import colorize_disparity, write_rgb
 from sdmnet.readers import check_pair, read_grey

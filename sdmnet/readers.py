@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 from render.formats import Calib, FormatError, image_to_float, load_sample, read_calib, read_pfm, read_png
 from sdmnet.metrics import label_masks
 

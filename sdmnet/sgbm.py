@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from phantom.config import ConfigError, from_table, param, to_dict, validate
-from phantom.files import atomic_write_json
+from phantom.common.config import ConfigError, from_table, param, to_dict, validate
+from phantom.common.files import atomic_write_json
 from render.formats import Calib
 from sdmnet.metrics import disparity_metrics, fill_invalid
 

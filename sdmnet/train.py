@@ -20,8 +20,8 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from phantom.config import ConfigError, UserError
-from phantom.files import atomic_path, atomic_write_json, atomic_write_text
+from phantom.common.config import ConfigError, UserError
+from phantom.common.files import atomic_path, atomic_write_json, atomic_write_text
 from sdmnet.config import RunConfig, run_config_from_dict, to_dict
 from sdmnet.curves import draw_loss_curves
 from sdmnet.data import BATCH_KEYS, StereoPairs

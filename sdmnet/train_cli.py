@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from phantom.cli import add_command
+from phantom.common.cli import add_command
 
 log = logging.getLogger("veinstereo.sdmnet")
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 
 log = logging.getLogger("veinstereo.sdmnet")
 

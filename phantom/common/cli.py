@@ -1,4 +1,4 @@
-"""Command-line plumbing shared by ``vein-factory`` and ``sdmnet``, and the ``phantom`` subcommand."""
+"""Command-line plumbing shared by ``vein-factory`` and ``sdmnet``: sub-commands with examples, ``--debug``, exit codes."""
 
 from __future__ import annotations
 
@@ -6,9 +6,8 @@ import argparse
 import logging
 import sys
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 
 log = logging.getLogger("veinstereo")
 
@@ -59,28 +58,3 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, UserError) else 1
     return int(code or 0)
-
-
-def phantom_command(args: argparse.Namespace) -> int:
-    """``vein-factory phantom``: generate a phantom and write its metadata and meshes."""
-    from phantom.generate import load_phantom_config, write_phantom
-
-    config = load_phantom_config(args.scene)
-    out = write_phantom(config, seed=args.seed, out_dir=Path(args.out))
-    log.info("phantom written to %s", out)
-    print(out)
-    return 0
-
-
-def register_phantom(subparsers: argparse._SubParsersAction) -> None:
-    """Register the ``phantom`` subcommand."""
-    parser = add_command(
-        subparsers,
-        "phantom",
-        phantom_command,
-        help="build a vein phantom (vessels, background, slab or tissue) and write phantom.json and PLY meshes",
-        example="vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/phantom7",
-    )
-    parser.add_argument("--scene", required=True, help="scene preset (a TOML file or a name in scenes/)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed of the phantom")
-    parser.add_argument("--out", required=True, help="output folder")

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from phantom.config import ConfigError, from_table, load_section, param, to_dict, validate
+from phantom.common.config import ConfigError, from_table, load_section, param, to_dict, validate
 
 
 @dataclass(frozen=True)

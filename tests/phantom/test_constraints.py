@@ -15,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from phantom.config import ConfigError
+from phantom.common.config import ConfigError
 from phantom.generate import load_phantom_config, make_phantom
 from phantom.model import Phantom
 
@@ -91,7 +91,7 @@ def test_point_triangle_distance_against_a_box() -> None:
 
 def assert_constraints(phantom: Phantom, stride: int = 1) -> None:
     """Check the promised constraints on the meshes of a phantom (distances from every ``stride``-th vertex)."""
-    cfg = phantom.config
+    cfg = phantom.common.config
     assert phantom.vessels, "no vessels"
     assert [v.id for v in phantom.vessels] == list(range(1, len(phantom.vessels) + 1))
     for vessel in phantom.vessels:

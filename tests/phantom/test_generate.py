@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from phantom.config import ConfigError, repo_root
+from phantom.common.config import ConfigError, repo_root
 from phantom.generate import load_phantom_config, make_phantom
 from phantom.model import config_dict
 from render.cli import main

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.files import atomic_write_json
+from phantom.common.files import atomic_write_json
 from render.dataset import DatasetSpec
 from render.formats import write_calib, write_pfm, write_png
 from render.rig import load_rig

@@ -29,7 +29,7 @@ from dataset_fakes import (
     write_scene,
 )
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 from render import dataset
 from render.dataset import DatasetError, generate, parse_shard, parse_split, sample_seed
 from render.formats import read_pfm

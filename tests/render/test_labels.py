@@ -8,7 +8,7 @@ import pytest
 import trimesh
 from scipy.optimize import brentq
 
-from phantom.config import ConfigError
+from phantom.common.config import ConfigError
 from render.labels import compute_labels, labels_for_phantom
 from render.raycast import BruteIntersector, SurfaceSet
 from render.refraction import PlatePlanes

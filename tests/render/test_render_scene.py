@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from phantom.config import ConfigError
+from phantom.common.config import ConfigError
 from render.camera_model import apply_camera, quantise
 from render.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_denoise
 from render.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance

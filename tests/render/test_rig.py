@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from phantom.config import ConfigError, UserError
+from phantom.common.config import ConfigError, UserError
 from render.formats import read_calib, write_calib
 from render.rig import RigConfig, RigError, load_rig, rig_names
 

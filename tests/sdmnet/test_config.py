@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from phantom.config import ConfigError
+from phantom.common.config import ConfigError
 from sdmnet.config import ModelConfig, load_run_config
 
 

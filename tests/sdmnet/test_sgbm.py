@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from stereo_fixtures import calib_for, textured_pair, write_ours_dataset
 
-from phantom.config import ConfigError
+from phantom.common.config import ConfigError
 from sdmnet.readers import read_split
 from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, search_window, tune_sgbm, tuned_params
 

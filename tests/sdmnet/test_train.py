@@ -10,7 +10,7 @@ import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset, write_sample
 
-from phantom.config import ConfigError, UserError
+from phantom.common.config import ConfigError, UserError
 from render.formats import read_png
 from sdmnet.cli import main
 from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig, with_overrides
