@@ -196,7 +196,7 @@ def write_phantom_files(phantom: Phantom, out_dir: str | Path) -> Path:
         _write_ply(out / "slab.ply", phantom.slab.mesh)
     if phantom.tissue is not None:
         _write_ply(out / "tissue.ply", phantom.tissue.mesh)
-    atomic_write_text(out / "phantom_config.toml", config_toml(phantom.common.config))
+    atomic_write_text(out / "phantom_config.toml", config_toml(phantom.config))
     atomic_write_json(out / "phantom.json", phantom.to_json())
     return out
 

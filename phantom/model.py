@@ -18,7 +18,7 @@ import numpy as np
 import trimesh
 
 from phantom.common.config import to_dict
-from phantom.scene_config import PhantomConfig
+from phantom.scene_config import PMMA_IOR, PhantomConfig
 
 
 @dataclass
@@ -99,7 +99,7 @@ class Slab:
     z_near_mm: float  # face towards the cameras
     z_far_mm: float
     mesh: trimesh.Trimesh
-    ior: float = 1.484
+    ior: float = PMMA_IOR
 
     def to_json(self) -> dict:
         """JSON-ready description (no mesh)."""

@@ -14,6 +14,11 @@ from dataclasses import dataclass
 
 from phantom.common.config import ConfigError, param, validate
 
+# PMMA at 850 nm: n = 1.4837 from the Kasarova 2007 dispersion formula
+# (shared/reference/nir-optics-850nm.md, "Acrylic (PMMA) and phantom materials"). The one place the value is
+# written: the slab's config default; the renderer and the labels read it from here or from the scene.
+PMMA_IOR = 1.484
+
 Range = tuple[float, float]
 
 
@@ -106,9 +111,7 @@ class SlabConfig:
     z_near_mm: float = param(400.0, gt=0.0, le=10000.0, help="z of the face towards the cameras")
     x_mm: tuple[float, float] = param((-140.0, 190.0), ge=-10000.0, le=10000.0, help="x extent (covers both views)")
     y_mm: tuple[float, float] = param((-80.0, 80.0), ge=-10000.0, le=10000.0, help="y extent (covers both views)")
-    # PMMA at 850 nm: n = 1.4837 from the Kasarova 2007 dispersion formula
-    # (shared/reference/nir-optics-850nm.md, "Acrylic (PMMA) and phantom materials").
-    ior: float = param(1.484, ge=1.0, le=3.0, help="refractive index of the plate (PMMA, 850 nm)")
+    ior: float = param(PMMA_IOR, ge=1.0, le=3.0, help="refractive index of the plate (PMMA, 850 nm)")
 
     def __post_init__(self) -> None:
         validate(self)

@@ -23,38 +23,47 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import errno
-import hashlib
-import json
 import logging
 import os
-import platform
 import resource
 import secrets
 import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from phantom.common.config import UserError, load_toml, param, resolve_preset, to_dict, validate
+from phantom.common.config import (
+    DatasetError,
+    first_difference,
+    load_toml,
+    param,
+    resolve_preset,
+    to_dict,
+    validate,
+)
 from phantom.common.files import atomic_write_json
+from phantom.common.versions import software_versions
 from render import kitti, parallel
+from render.formats.manifest import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    checksum_tree,
+    read_manifest,
+    sha256_file,
+    verify_entry,
+)
 
 log = logging.getLogger("veinstereo.dataset")
 
-FORMAT_NAME = "veinstereo-dataset"
-FORMAT_VERSION = 1
 SPLITS = ("train", "val", "test")
 FORMATS = ("middlebury", "kitti")
 SampleFn = Callable[..., dict]
-
-
-class DatasetError(UserError, ValueError):
-    """A dataset request or folder that cannot be used, worded as one line."""
+# The packages whose versions shape a dataset's files (read without importing them).
+DATASET_PACKAGES = ("veinstereo", "mitsuba", "drjit", "numpy", "trimesh", "opencv-python-headless")
 
 
 @dataclass(frozen=True)
@@ -159,17 +168,6 @@ def resolve_spec(spec: DatasetSpec) -> dict[str, Any]:
     }
 
 
-def software_versions() -> dict[str, str]:
-    """Versions of Python and of every package that shapes the files (read without importing them)."""
-    versions = {"python": platform.python_version()}
-    for package in ("veinstereo", "mitsuba", "drjit", "numpy", "trimesh", "opencv-python-headless"):
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = "not installed"
-    return versions
-
-
 def _config_identity(config: dict[str, Any]) -> dict[str, Any]:
     """The parts of the config that decide the files (the scene's content, not where the file lies)."""
     ident = dict(config)
@@ -177,63 +175,9 @@ def _config_identity(config: dict[str, Any]) -> dict[str, Any]:
     return ident
 
 
-def _first_difference(old: Any, new: Any, key: str = "") -> str | None:
-    if isinstance(old, dict) and isinstance(new, dict):
-        for name in sorted(set(old) | set(new)):
-            found = _first_difference(old.get(name), new.get(name), f"{key}.{name}" if key else name)
-            if found:
-                return found
-        return None
-    return None if old == new else f"{key}: {old!r} there, {new!r} now"
-
-
-# ------------------------------------------------------------------------------------------------ manifest
-def sha256_file(path: Path) -> str:
-    """Hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
-def checksum_tree(folder: Path) -> dict[str, str]:
-    """sha256 of every file below ``folder``, keyed by its relative POSIX path, sorted."""
-    files = sorted(p for p in folder.rglob("*") if p.is_file())
-    return {p.relative_to(folder).as_posix(): sha256_file(p) for p in files}
-
-
-def read_manifest(path: Path) -> dict[str, Any]:
-    """Read a manifest (or shard manifest); an unreadable one is a one-line :class:`DatasetError`."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: cannot read the manifest ({exc})") from None
-    if data.get("format") != FORMAT_NAME or not isinstance(data.get("samples"), list):
-        raise DatasetError(f"{path}: not a {FORMAT_NAME} manifest")
-    if data.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(
-            f"{path}: format_version {data.get('format_version')!r} is not supported; allowed: {FORMAT_VERSION}"
-        )
-    return data
-
-
-def verify_entry(root: Path, entry: dict[str, Any]) -> str | None:
-    """``None`` if every file a done entry lists is there with its checksum, else why not (one line)."""
-    folder = root / entry["path"]
-    for name, digest in entry.get("files", {}).items():
-        file = folder / name
-        if not file.is_file():
-            return f"{entry['path']}/{name} is missing"
-        if sha256_file(file) != digest:
-            return f"{entry['path']}/{name} does not match its checksum"
-    for name, digest in entry.get("kitti", {}).items():
-        file = root / name
-        if not file.is_file():
-            return f"{name} is missing"
-        if sha256_file(file) != digest:
-            return f"{name} does not match its checksum"
-    return None
+def _there_now(diff: tuple[str, Any, Any]) -> str:
+    key, old, new = diff
+    return f"{key}: {old!r} there, {new!r} now"
 
 
 def _shard_manifest_path(root: Path, shard: tuple[int, int]) -> Path:
@@ -370,15 +314,19 @@ def _prepare_root(root: Path, config: dict[str, Any], overwrite: bool) -> list[d
     done: dict[int, dict[str, Any]] = {}
     for path in manifests:
         data = read_manifest(path)
-        diff = _first_difference(_config_identity(data["config"]), _config_identity(config))
+        diff = first_difference(_config_identity(data["config"]), _config_identity(config))
         if diff:
             raise DatasetError(
-                f"{path}: this folder holds a dataset made with another configuration ({diff}); "
+                f"{path}: this folder holds a dataset made with another configuration ({_there_now(diff)}); "
                 "use another --out, or --overwrite to replace it"
             )
-        changed = _first_difference(data.get("software", {}), software_versions())
+        changed = first_difference(data.get("software", {}), software_versions(DATASET_PACKAGES))
         if changed:
-            log.warning("%s: software changed since these samples were made (%s); new ones may differ", path, changed)
+            log.warning(
+                "%s: software changed since these samples were made (%s); new ones may differ",
+                path,
+                _there_now(changed),
+            )
         for entry in data["samples"]:
             if entry.get("status") == "done":
                 done.setdefault(entry["index"], entry)
@@ -390,7 +338,7 @@ def _manifest(config: dict[str, Any], entries: Iterable[dict[str, Any]], shard: 
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
         "config": config,
-        "software": software_versions(),
+        "software": software_versions(DATASET_PACKAGES),
         "shard": None if shard is None else {"index": shard[0], "count": shard[1]},
         "samples": sorted(entries, key=lambda e: e["index"]),
     }
@@ -541,23 +489,17 @@ def _merge_shards(root: Path, config: dict[str, Any]) -> bool:
 
 __all__ = [
     "FORMATS",
-    "FORMAT_VERSION",
     "SPLITS",
     "DatasetError",
     "DatasetSpec",
     "GenerateReport",
     "SampleJob",
-    "checksum_tree",
     "generate",
     "parse_shard",
     "parse_split",
     "peak_memory_mib",
     "plan_samples",
-    "read_manifest",
     "resolve_spec",
     "run_job",
     "sample_seed",
-    "sha256_file",
-    "software_versions",
-    "verify_entry",
 ]

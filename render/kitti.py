@@ -1,5 +1,7 @@
 """Export samples in the KITTI 2015 stereo layout, so code written for KITTI reads them unchanged.
 
+The disparity PNG codec itself is :mod:`render.formats.kitti`; this module lays the files out.
+
 For a split folder ``ROOT`` and sample number ``k``::
 
     ROOT/image_2/{k:06d}_10.png      left image (8-bit, grey replicated to RGB, as KITTI's colour cameras)
@@ -21,43 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.files import atomic_write_text
-from render.formats import FormatError, read_calib, read_pfm, read_png, write_png
-
-DISP_SCALE = 256.0
-MAX_DISPARITY = 65535 / DISP_SCALE
-
-
-def disparity_to_kitti(disparity: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
-    """Float disparity in px as KITTI's uint16 PNG values ``round(d * 256)``, 0 where there is no label.
-
-    Args:
-        disparity: (H, W) float px; inf or nan = no label.
-        valid: optional (H, W) bool; False pixels get 0 too.
-
-    Returns:
-        (H, W) uint16. Labels outside [0, 65535 / 256] are refused (KITTI cannot store them).
-    """
-    disparity = np.asarray(disparity, dtype=np.float64)
-    labelled = np.isfinite(disparity)
-    if valid is not None:
-        labelled &= np.asarray(valid, dtype=bool)
-    values = disparity[labelled]
-    if values.size and (values.min() < 0 or values.max() > MAX_DISPARITY):
-        raise FormatError(
-            f"disparity range [{values.min():.3f}, {values.max():.3f}] px does not fit KITTI's uint16 "
-            f"format; allowed: [0, {MAX_DISPARITY:.3f}]"
-        )
-    out = np.zeros(disparity.shape, dtype=np.uint16)
-    out[labelled] = np.clip(np.rint(values * DISP_SCALE), 1, 65535).astype(np.uint16)
-    return out
-
-
-def disparity_from_kitti(png: np.ndarray) -> np.ndarray:
-    """KITTI's uint16 disparity PNG values as float32 px, inf where the value is 0 (no label)."""
-    png = np.asarray(png)
-    if png.dtype != np.uint16:
-        raise FormatError(f"KITTI disparity PNG must be uint16, got {png.dtype}")
-    return np.where(png > 0, png.astype(np.float32) / DISP_SCALE, np.float32(np.inf)).astype(np.float32)
+from render.formats import read_calib, read_manifest, read_pfm, read_png, write_png
+from render.formats.kitti import DISP_SCALE, disparity_from_kitti, disparity_to_kitti
 
 
 def _to_8bit(image: np.ndarray) -> np.ndarray:
@@ -118,8 +85,6 @@ def export_sample(sample_dir: str | Path, root: str | Path, number: int, *, grey
 
 def export_dataset(dataset_dir: str | Path, *, grey: bool = False) -> list[Path]:
     """Export every finished sample of a dataset folder into ``DIR/kitti/{train,val,test}/``."""
-    from render.dataset import read_manifest
-
     dataset_dir = Path(dataset_dir)
     manifest = read_manifest(dataset_dir / "manifest.json")
     written: list[Path] = []

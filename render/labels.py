@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from phantom.scene_config import PMMA_IOR
 from render.raycast import SurfaceSet
 from render.refraction import PlatePlanes, path_to_point, plate_ray_segments
 from render.rig import RigConfig
@@ -36,7 +37,6 @@ from render.skin_refraction import locate_through_interface, trace_through_inter
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SLAB_IOR = 1.484  # PMMA at 850 nm, shared/reference/nir-optics-850nm.md
 OCCLUSION_TOL_MM = 1e-3
 
 
@@ -269,8 +269,8 @@ def compute_labels(
 def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
     """The phantom's slab as a :class:`PlatePlanes` (None without a slab).
 
-    The index comes from ``ior`` if given, else ``phantom.slab.ior``, else ``phantom.common.config.slab.ior``, else
-    :data:`DEFAULT_SLAB_IOR` (PMMA at 850 nm).
+    The index comes from ``ior`` if given, else ``phantom.slab.ior``, else ``phantom.config.slab.ior``, else
+    :data:`phantom.scene_config.PMMA_IOR` (PMMA at 850 nm).
     """
     slab = getattr(phantom, "slab", None)
     if slab is None:
@@ -282,7 +282,7 @@ def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
     return PlatePlanes(
         z_near_mm=float(slab.z_near_mm),
         z_far_mm=float(slab.z_far_mm),
-        ior=float(DEFAULT_SLAB_IOR if ior is None else ior),
+        ior=float(PMMA_IOR if ior is None else ior),
     )
 
 

@@ -13,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from render.formats import image_to_float, load_sample, write_png
+from phantom.common.config import DatasetError
+from render.formats import image_to_float, load_sample, read_manifest, write_png
+from render.formats.colour import colorize_disparity
 
 COLUMNS = ("left", "right", "disparity", "vessels", "occlusion")
 HEADER_PX = 22
@@ -34,19 +36,6 @@ class SheetLayout:
     samples: list[str]
     tiles: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)
     bar: tuple[int, int, int] = (0, 0, 0)  # top, left, width of the colour bar
-
-
-def colorize_disparity(disp: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """(H, W) disparity in px as (H, W, 3) RGB uint8 with OpenCV's turbo colormap over [lo, hi]; inf is black."""
-    import cv2
-
-    finite = np.isfinite(disp)
-    scaled = np.zeros(disp.shape, np.uint8)
-    span = max(hi - lo, 1e-6)
-    scaled[finite] = np.clip(np.rint((disp[finite] - lo) / span * 255.0), 0, 255).astype(np.uint8)
-    rgb = cv2.cvtColor(cv2.applyColorMap(scaled, cv2.COLORMAP_TURBO), cv2.COLOR_BGR2RGB)
-    rgb[~finite] = 0
-    return rgb
 
 
 def colorize_ids(ids: np.ndarray) -> np.ndarray:
@@ -74,8 +63,6 @@ def _text(sheet: np.ndarray, text: str, origin: tuple[int, int], scale: float = 
 
 def pick_samples(root: Path, count: int) -> list[Path]:
     """Up to ``count`` finished samples spread evenly over the dataset (manifest order)."""
-    from render.dataset import read_manifest
-
     done = [e["path"] for e in read_manifest(root / "manifest.json")["samples"] if e.get("status") == "done"]
     if not done:
         return []
@@ -137,8 +124,6 @@ def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
 
 def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLayout:
     """Write the contact sheet of up to ``count`` samples of the dataset ``root`` as a PNG at ``out``."""
-    from render.dataset import DatasetError
-
     root = Path(root)
     folders = pick_samples(root, count)
     if not folders:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from phantom.common.config import param, validate
+from phantom.scene_config import PMMA_IOR
 
 NEWTON_TOL_MM = 1e-12
 NEWTON_MAX_ITER = 50
@@ -36,7 +37,7 @@ class PlatePlanes:
 
     z_near_mm: float = param(400.0, gt=0.0, help="face towards the cameras, mm (cameras sit at z = 0)")
     z_far_mm: float = param(400.5, gt=0.0, help="face away from the cameras, mm")
-    ior: float = param(1.484, ge=1.0, le=4.0, help="refractive index of the plate (air outside)")
+    ior: float = param(PMMA_IOR, ge=1.0, le=4.0, help="refractive index of the plate (air outside)")
 
     def __post_init__(self) -> None:
         validate(self)

@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import platform
 import time
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +18,10 @@ import numpy as np
 
 from phantom.common.config import UserError, resolve_preset, to_dict
 from phantom.common.files import atomic_write_json
+from phantom.common.versions import software_versions
 from render.camera_model import apply_camera
 from render.denoise import denoise_view, resolve_method
-from render.formats import write_calib, write_pfm, write_png
+from render.formats import Calib, write_sample
 from render.materials import SceneRenderConfig, load_scene_render_config
 from render.quality import QualityConfig, load_quality
 from render.rig import RigConfig, load_rig
@@ -30,6 +29,9 @@ from render.scene import load_scene, scene_dict
 from render.variant import set_variant, variant_versions
 
 log = logging.getLogger("veinstereo.render")
+
+# The packages whose versions shape a sample's files (with the Mitsuba variant's own versions).
+SAMPLE_PACKAGES = ("veinstereo", "numpy", "trimesh", "opencv-python-headless", "pyoidn")
 
 
 class RenderError(UserError, ValueError):
@@ -121,17 +123,6 @@ def _as_grey(image: Any) -> np.ndarray:
     return data.mean(axis=2) if data.ndim == 3 else data
 
 
-def software_versions() -> dict[str, str]:
-    """Versions of Python, the renderer and the packages that shape the files."""
-    versions = {"python": platform.python_version(), **variant_versions()}
-    for package in ("veinstereo", "numpy", "trimesh", "opencv-python-headless", "pyoidn"):
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = "not installed"
-    return versions
-
-
 def render_sample(
     scene: str | Path,
     rig: str,
@@ -184,9 +175,7 @@ def render_sample(
     render_s = sum(v for k, v in pair.timings_s.items() if k.startswith(("load", "render")))
 
     start = time.perf_counter()
-    tissue_ior = None
-    if phantom.tissue is not None and scene_cfg.materials.skin_boundary == "roughdielectric":
-        tissue_ior = scene_cfg.materials.tissue_ior
+    tissue_ior = _labels_tissue_ior(phantom, scene_cfg)
     labels = labels_for_phantom(phantom, rig_cfg, tissue_ior=tissue_ior)
     timings["labels"] = time.perf_counter() - start
 
@@ -194,21 +183,9 @@ def render_sample(
 
     start = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for view in (0, 1):
-        write_png(out / f"im{view}.png", camera.images[view])
-        if scene_cfg.camera_model.keep_float:
-            write_pfm(out / f"im{view}_clean.pfm", camera.clean[view])
-    for name in ("disp0", "disp1", "depth0", "depth1"):
-        write_pfm(out / f"{name}.pfm", getattr(labels, name))
-    if labels.disp0_vessel is not None:
-        write_pfm(out / "disp0_vessel.pfm", labels.disp0_vessel)
-    for name in ("vessel0", "vessel1", "mask0nocc", "mask1nocc"):
-        write_png(out / f"{name}.png", getattr(labels, name))
-    vmin, vmax = labels.disparity_range()
-    dyavg, dymax = labels.dy_stats()
-    calib = dataclasses.replace(rig_cfg.calib(vmin=vmin, vmax=vmax), dyavg=dyavg, dymax=dymax)
-    write_calib(out / "calib.txt", calib)
+    calib = _sample_calib(rig_cfg, labels)
+    clean = camera.clean if scene_cfg.camera_model.keep_float else None
+    write_sample(out, camera.images, vars(labels), calib, clean=clean)
     if keep_meshes:
         write_phantom_files(phantom, out)
     else:
@@ -216,8 +193,54 @@ def render_sample(
     timings["write"] = time.perf_counter() - start
     timings["total"] = time.perf_counter() - t_start
 
-    meta = {
-        "seed": int(seed),
+    meta = _meta(
+        seed=int(seed),
+        scene_path=scene_path,
+        phantom=phantom,
+        configs=(scene_cfg, rig_cfg, quality_cfg),
+        choice=choice,
+        camera=camera,
+        labels=labels,
+        extra={"threads": threads, "labels_tissue_ior": tissue_ior, "render_s": render_s},
+        timings=timings,
+    )
+    atomic_write_json(out / "meta.json", meta)
+    log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
+    return meta
+
+
+def _labels_tissue_ior(phantom: Any, scene_cfg: SceneRenderConfig) -> float | None:
+    """The skin's index the labels refract through: only a tissue phantom rendered with a refracting skin."""
+    if phantom.tissue is not None and scene_cfg.materials.skin_boundary == "roughdielectric":
+        return scene_cfg.materials.tissue_ior
+    return None
+
+
+def _sample_calib(rig_cfg: RigConfig, labels: Any) -> Calib:
+    """The rig's calibration with the labels' disparity range and vertical offsets filled in."""
+    vmin, vmax = labels.disparity_range()
+    dyavg, dymax = labels.dy_stats()
+    return dataclasses.replace(rig_cfg.calib(vmin=vmin, vmax=vmax), dyavg=dyavg, dymax=dymax)
+
+
+def _meta(
+    *,
+    seed: int,
+    scene_path: Path,
+    phantom: Any,
+    configs: tuple[SceneRenderConfig, RigConfig, QualityConfig],
+    choice: Any,
+    camera: Any,
+    labels: Any,
+    extra: dict[str, Any],
+    timings: dict[str, float],
+) -> dict[str, Any]:
+    """The meta.json of a sample: seed, resolved configs, render choices, label facts, timings, versions."""
+    scene_cfg, rig_cfg, quality_cfg = configs
+    threads, tissue_ior, render_s = extra["threads"], extra["labels_tissue_ior"], extra["render_s"]
+    vmin, vmax = labels.disparity_range()
+    return {
+        "seed": seed,
         "scene": {
             "path": str(scene_path),
             "name": phantom.scene,
@@ -243,8 +266,5 @@ def render_sample(
             "percent_of_render_time": 100.0 * timings["labels"] / max(render_s, 1e-9),
         },
         "timings_s": timings,
-        "software": software_versions(),
+        "software": software_versions(SAMPLE_PACKAGES, extra=variant_versions()),
     }
-    atomic_write_json(out / "meta.json", meta)
-    log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
-    return meta

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from phantom.scene_config import PMMA_IOR
 from render.materials import LightsConfig, MaterialsConfig
 from render.rig import RigConfig
 from render.variant import set_variant
@@ -307,7 +308,7 @@ def scene_dict(
         scene["background"] = mitsuba_mesh("background", background.mesh, {"bsdf": bsdf}, uv=uv)
 
     if phantom.slab is not None:
-        bsdf, media = slab_bsdf_and_media(materials, float(getattr(phantom.slab, "ior", 1.484)), is_mono)
+        bsdf, media = slab_bsdf_and_media(materials, float(getattr(phantom.slab, "ior", PMMA_IOR)), is_mono)
         scene["slab"] = mitsuba_mesh("slab", phantom.slab.mesh, {"bsdf": mi.load_dict(bsdf), **media}, smooth=False)
 
     if phantom.tissue is not None:

@@ -16,7 +16,18 @@ from typing import Any
 
 import numpy as np
 
-from render.formats import SAMPLE_IMAGES, SAMPLE_LABELS, Calib, FormatError, read_calib, read_pfm, read_png
+from phantom.common.config import DatasetError
+from render.formats import (
+    SAMPLE_IMAGES,
+    SAMPLE_LABELS,
+    Calib,
+    FormatError,
+    read_calib,
+    read_manifest,
+    read_pfm,
+    read_png,
+    sha256_file,
+)
 
 REQUIRED_FILES = (*SAMPLE_IMAGES, *SAMPLE_LABELS, "calib.txt", "meta.json", "phantom.json")
 MASK_VALUES = (0, 128, 255)
@@ -231,8 +242,6 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
     Returns:
         a :class:`ValidationReport`; ``report.ok`` is True when nothing is wrong.
     """
-    from render.dataset import DatasetError, read_manifest, sha256_file
-
     root = Path(root)
     report = ValidationReport(root=root)
     try:

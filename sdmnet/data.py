@@ -16,14 +16,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from phantom.common.config import UserError
+from phantom.common.config import DatasetError
 from render.formats import SAMPLE_IMAGES, SAMPLE_LABELS, load_sample
 
 BATCH_KEYS = ("left", "right")
-
-
-class DatasetError(UserError):
-    """A dataset folder without usable stereo samples."""
 
 
 def find_samples(root: str | Path, split: str = "train") -> list[Path]:

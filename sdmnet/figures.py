@@ -13,27 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from render.formats import write_png
+from render.formats.colour import colorize_disparity, colormap
 
 NO_LABEL_RGB = (96, 96, 96)
-
-
-def _colormap(values01: np.ndarray, cmap: int) -> np.ndarray:
-    import cv2
-
-    index = np.clip(np.rint(values01 * 255.0), 0, 255).astype(np.uint8)
-    return cv2.cvtColor(cv2.applyColorMap(index, cmap), cv2.COLOR_BGR2RGB)
-
-
-def colorize_disparity(disp: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """(H, W) disparity in px as (H, W, 3) uint8 RGB on the scale ``[lo, hi]``; non-finite pixels black."""
-    import cv2
-
-    disp = np.asarray(disp, dtype=np.float64)
-    finite = np.isfinite(disp)
-    scaled = np.where(finite, (disp - lo) / max(hi - lo, 1e-9), 0.0)
-    rgb = _colormap(scaled, cv2.COLORMAP_TURBO)
-    rgb[~finite] = 0
-    return rgb
 
 
 def colorize_error(error: np.ndarray, error_max: float) -> np.ndarray:
@@ -42,7 +24,7 @@ def colorize_error(error: np.ndarray, error_max: float) -> np.ndarray:
 
     error = np.asarray(error, dtype=np.float64)
     finite = np.isfinite(error)
-    rgb = _colormap(np.where(finite, error / max(error_max, 1e-9), 0.0), cv2.COLORMAP_INFERNO)
+    rgb = colormap(np.where(finite, error / max(error_max, 1e-9), 0.0), cv2.COLORMAP_INFERNO)
     rgb[~finite] = NO_LABEL_RGB
     return rgb
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from phantom.common.config import UserError
 from render.formats import Calib, FormatError, image_to_float, load_sample, read_calib, read_pfm, read_png
+from render.formats.kitti import read_kitti_disparity
 from sdmnet.metrics import label_masks
 
 log = logging.getLogger(__name__)
@@ -100,16 +101,6 @@ def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
     """Raise a one-line :class:`FormatError` if the two views differ in size."""
     if left.shape != right.shape:
         raise FormatError(f"{where}: left image {left.shape[::-1]} and right image {right.shape[::-1]} differ in size")
-
-
-def read_kitti_disparity(path: Path) -> np.ndarray:
-    """KITTI disparity PNG (uint16, disparity * 256, 0 = no label) as float32 px with inf for no label."""
-    raw = read_png(path)
-    if raw.dtype != np.uint16 or raw.ndim != 2:
-        raise FormatError(f"{path}: KITTI disparity must be a 16-bit grey PNG, got {raw.dtype} {raw.shape}")
-    disp = raw.astype(np.float32) / 256.0
-    disp[raw == 0] = np.inf
-    return disp
 
 
 # ---------------------------------------------------------------------------------------- detection

@@ -20,7 +20,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from phantom.common.config import ConfigError, UserError
+from phantom.common.config import ConfigError, UserError, first_difference
 from phantom.common.files import atomic_path, atomic_write_json, atomic_write_text
 from sdmnet.config import RunConfig, run_config_from_dict, to_dict
 from sdmnet.curves import draw_loss_curves
@@ -67,17 +67,6 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not an SDMNet checkpoint (expected format '{CHECKPOINT_FORMAT}')")
     return ckpt
-
-
-def first_difference(a: Any, b: Any, prefix: str = "") -> str | None:
-    """The dotted key of the first difference between two nested config dicts, or None."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        for key in sorted(set(a) | set(b)):
-            found = first_difference(a.get(key), b.get(key), f"{prefix}{key}.")
-            if found:
-                return found
-        return None
-    return None if a == b else f"{prefix[:-1]} ({a!r} vs {b!r})"
 
 
 @dataclass
@@ -277,7 +266,10 @@ class Trainer:
             {**mine, "train": mine_train, "model": mine_model}, {**theirs, "train": theirs_train, "model": theirs_model}
         )
         if diff:
-            raise CheckpointError(f"{self.ckpt_path}: written with another config, key {diff}; resume needs the same")
+            key, a, b = diff
+            raise CheckpointError(
+                f"{self.ckpt_path}: written with another config, key {key} ({a!r} vs {b!r}); resume needs the same"
+            )
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])

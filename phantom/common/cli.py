@@ -1,4 +1,4 @@
-"""Command-line plumbing shared by ``vein-factory`` and ``sdmnet``: sub-commands with examples, ``--debug``, exit codes."""
+"""Command-line plumbing shared by ``vein-factory`` and ``sdmnet``: sub-commands, ``--debug``, exit codes."""
 
 from __future__ import annotations
 

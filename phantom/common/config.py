@@ -38,6 +38,29 @@ class ConfigError(UserError, ValueError):
     """A configuration problem, worded as one line for the user (file, key, value, allowed range)."""
 
 
+class DatasetError(UserError, ValueError):
+    """A dataset request or folder that cannot be used, worded as one line."""
+
+
+def first_difference(old: Any, new: Any, key: str = "") -> tuple[str, Any, Any] | None:
+    """The first place, in sorted key order, where two nested dicts differ.
+
+    Args:
+        old, new: nested dicts (or plain values) to compare.
+        key: the dotted key of ``old`` and ``new`` themselves ("" at the top).
+
+    Returns:
+        ``(dotted key, old value, new value)`` of the first difference, or None where they are equal.
+    """
+    if isinstance(old, dict) and isinstance(new, dict):
+        for name in sorted(set(old) | set(new)):
+            found = first_difference(old.get(name), new.get(name), f"{key}.{name}" if key else name)
+            if found:
+                return found
+        return None
+    return None if old == new else (key, old, new)
+
+
 def param(
     default: Any = dataclasses.MISSING,
     *,
@@ -233,7 +256,7 @@ def replace(instance: T, **changes: Any) -> T:
 
 def repo_root() -> Path:
     """The project's root directory (where ``scenes/`` lives) for an editable or source checkout."""
-    return Path(__file__).resolve().parents[1]
+    return Path(__file__).resolve().parents[2]
 
 
 def resolve_preset(name_or_path: str | Path, default_dir: str = "scenes") -> Path:

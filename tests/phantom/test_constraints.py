@@ -91,7 +91,7 @@ def test_point_triangle_distance_against_a_box() -> None:
 
 def assert_constraints(phantom: Phantom, stride: int = 1) -> None:
     """Check the promised constraints on the meshes of a phantom (distances from every ``stride``-th vertex)."""
-    cfg = phantom.common.config
+    cfg = phantom.config
     assert phantom.vessels, "no vessels"
     assert [v.id for v in phantom.vessels] == list(range(1, len(phantom.vessels) + 1))
     for vessel in phantom.vessels:

@@ -1,0 +1,106 @@
+"""Image files of the dataset format: PFM (float labels, Middlebury byte layout) and 8/16-bit PNG.
+
+numpy only at import time; OpenCV is imported inside the PNG helpers.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from phantom.common.config import UserError
+from phantom.common.files import atomic_write_bytes
+
+
+class FormatError(UserError, ValueError):
+    """A file that does not follow the dataset format, worded as one line naming the file."""
+
+
+# ----------------------------------------------------------------------------------------------- PFM
+def write_pfm(path: str | Path, image: np.ndarray) -> Path:
+    """Write a float image as PFM the way Middlebury does: little-endian, rows from bottom to top.
+
+    Args:
+        path: output file (written atomically).
+        image: (H, W) grey or (H, W, 3) colour; converted to float32. inf marks pixels with no label.
+    """
+    data = np.asarray(image, dtype=np.float32)
+    if data.ndim == 2:
+        kind = "Pf"
+    elif data.ndim == 3 and data.shape[2] == 3:
+        kind = "PF"
+    else:
+        raise FormatError(f"{path}: PFM needs an (H, W) or (H, W, 3) array, got shape {data.shape}")
+    height, width = data.shape[:2]
+    header = f"{kind}\n{width} {height}\n-1.0\n".encode("ascii")
+    body = np.ascontiguousarray(np.flipud(data)).astype("<f4").tobytes()
+    return atomic_write_bytes(path, header + body)
+
+
+def read_pfm(path: str | Path) -> np.ndarray:
+    """Read a PFM file (either byte order) as float32, rows from top to bottom."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    match = re.match(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", raw)
+    if match is None:
+        raise FormatError(f"{path}: not a PFM file (bad header)")
+    kind, width, height, scale = (
+        match.group(1),
+        int(match.group(2)),
+        int(match.group(3)),
+        float(match.group(4)),
+    )
+    channels = 3 if kind == b"PF" else 1
+    count = width * height * channels
+    body = raw[match.end() :]
+    if len(body) != 4 * count:
+        raise FormatError(f"{path}: PFM body has {len(body)} bytes, header promises {4 * count}")
+    dtype = "<f4" if scale < 0 else ">f4"
+    data = np.frombuffer(body, dtype=dtype, count=count).astype(np.float32)
+    shape = (height, width, 3) if channels == 3 else (height, width)
+    return np.flipud(data.reshape(shape)).copy()
+
+
+# ----------------------------------------------------------------------------------------------- PNG
+def write_png(path: str | Path, image: np.ndarray) -> Path:
+    """Write a uint8 or uint16 image as PNG atomically (grey (H, W) or colour (H, W, 3) in RGB order)."""
+    import cv2
+
+    data = np.asarray(image)
+    if data.dtype not in (np.uint8, np.uint16):
+        raise FormatError(f"{path}: PNG needs uint8 or uint16 data, got {data.dtype}")
+    if data.ndim == 3:
+        data = cv2.cvtColor(data, cv2.COLOR_RGB2BGR)
+    ok, encoded = cv2.imencode(".png", data)
+    if not ok:
+        raise FormatError(f"{path}: OpenCV could not encode the image")
+    return atomic_write_bytes(path, encoded.tobytes())
+
+
+def read_png(path: str | Path) -> np.ndarray:
+    """Read a PNG unchanged (uint8 or uint16; colour comes back in RGB order)."""
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: file not found")
+    data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if data is None:
+        raise FormatError(f"{path}: not a readable image")
+    if data.ndim == 3:
+        data = cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
+    return data
+
+
+def image_to_float(image: np.ndarray) -> np.ndarray:
+    """An 8- or 16-bit image as float32 in [0, 1]."""
+    if image.dtype == np.uint8:
+        return image.astype(np.float32) / 255.0
+    if image.dtype == np.uint16:
+        return image.astype(np.float32) / 65535.0
+    return image.astype(np.float32)
