@@ -23,7 +23,9 @@ from typing import Any
 
 from phantom.common.cli import HelpFormatter, add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
-from sdmnet.evaluate import evaluate, fmt_figure, load_checkpoint_method
+from sdmnet.evaluate import evaluate
+from sdmnet.methods import load_checkpoint_method
+from sdmnet.report import fmt_figure
 
 log = logging.getLogger(__name__)
 

@@ -21,9 +21,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     train_cli.register(subparsers)
     bench.register(subparsers)
-    from sdmnet import ablation, compare, evaluate, measure, predict
+    from sdmnet import ablation, compare, eval_cli, measure, predict
 
-    evaluate.register(subparsers)
+    eval_cli.register(subparsers)
     compare.register(subparsers)
     ablation.register(subparsers)
     predict.register(subparsers)

@@ -17,20 +17,12 @@ import numpy as np
 
 from phantom.common.cli import add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
-from sdmnet.evaluate import (
-    EvalError,
-    Scored,
-    add_data_arguments,
-    error_map,
-    fmt_figure,
-    load_checkpoint_method,
-    score_split,
-    shared_scale,
-    thumb,
-    write_evaluation,
-)
+from sdmnet.eval_cli import add_data_arguments
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.methods import EvalError, load_checkpoint_method
 from sdmnet.readers import detect_format, list_samples
+from sdmnet.report import fmt_figure, thumb, write_evaluation
+from sdmnet.scoring import Scored, error_map, score_split, shared_scale
 
 log = logging.getLogger(__name__)
 

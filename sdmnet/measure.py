@@ -203,7 +203,7 @@ def measure_command(args: argparse.Namespace) -> int:
     elif args.disparity is not None:
         disp, method = read_pfm(args.disparity), str(args.disparity)
     else:
-        from sdmnet.evaluate import load_method
+        from sdmnet.methods import load_method
 
         params = args.sgbm_params
         if params is None and args.method == "sgbm" and (sample_dir.parent.parent / "sgbm_params.json").exists():

@@ -135,7 +135,7 @@ def predict_pair(
     """Predict one pair and write every output file of the module docstring into ``out``.
 
     Args:
-        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`sdmnet.evaluate.load_method`).
+        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`sdmnet.methods.load_method`).
         left, right: (H, W) float images in [0, 1].
         calib: the pair's calibration.
         out: output folder.
@@ -201,7 +201,7 @@ def pair_folders(folder: Path) -> list[Path]:
 # ----------------------------------------------------------------------------------------------- CLI
 def predict_command(args: argparse.Namespace) -> int:
     """``sdmnet predict``."""
-    from sdmnet.evaluate import EvalError, load_method
+    from sdmnet.methods import EvalError, load_method
 
     out = Path(args.out)
     if args.input is None and not (args.left and args.right and args.calib):
@@ -251,7 +251,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--calib", help="Middlebury calib.txt of the pair")
     parser.add_argument("--input", help="a sample folder, or a folder of them, instead of --left/--right/--calib")
     parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
-    from sdmnet.evaluate import add_method_arguments
+    from sdmnet.eval_cli import add_method_arguments
 
     add_method_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from render import render_cli
+from render import bench_render
 from render.cli import main
 
 
@@ -16,7 +16,7 @@ def test_noise_floor_is_the_reference_psnr_against_the_truth():
     sigma = 0.01  # per half
     half_a = truth + rng.normal(0.0, sigma, truth.shape)
     half_b = truth + rng.normal(0.0, sigma, truth.shape)
-    ref = render_cli.Reference(0.5 * (half_a + half_b), half_a, half_b, spp=2)
+    ref = bench_render.Reference(0.5 * (half_a + half_b), half_a, half_b, spp=2)
     halves_db, floor_db = ref.noise_floor_db(peak=1.0)
     measured = 10.0 * np.log10(1.0 / np.mean((ref.image - truth) ** 2))
     assert floor_db == pytest.approx(measured, abs=0.1)
@@ -26,7 +26,7 @@ def test_noise_floor_is_the_reference_psnr_against_the_truth():
 
 
 def test_bench_caches_its_reference_and_prints_the_same_figures(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(render_cli, "CACHE_DIR", tmp_path)
+    monkeypatch.setattr(bench_render, "CACHE_DIR", tmp_path)
     args = ["bench", "render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test"]
     args += ["--ref-spp", "2048", "--crop", "16x8", "--threads", "2"]
     printed = []

@@ -1,0 +1,81 @@
+"""``sdmnet eval``: declares the command's arguments and calls :func:`sdmnet.evaluate.evaluate`.
+
+Also holds the argument groups that ``compare`` and ``predict`` share: the method (``--checkpoint`` |
+``--method sgbm``) and the data (``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from phantom.common.cli import add_command
+from sdmnet.evaluate import evaluate
+from sdmnet.methods import load_method
+from sdmnet.readers import FORMATS
+from sdmnet.report import fmt_figure
+
+log = logging.getLogger("sdmnet.evaluate")
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--checkpoint`` | ``--method sgbm``, ``--sgbm-params``, ``--device``."""
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
+    group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
+    parser.add_argument(
+        "--sgbm-params",
+        help="SGBM parameter JSON (eval: default DATA/sgbm_params.json, tuned on DATA/val if missing; "
+        "predict: OpenCV-style defaults unless given)",
+    )
+    parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
+
+
+def eval_command(args: argparse.Namespace) -> int:
+    """``sdmnet eval``."""
+    method = load_method(
+        checkpoint=args.checkpoint,
+        method=args.method,
+        data=args.data,
+        fmt=args.format,
+        sgbm_params=args.sgbm_params,
+        out=args.out,
+        device=args.device,
+    )
+    doc = evaluate(args.data, args.split, method, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
+    mean = doc["mean"]["masks"]
+    for mask, figures in mean.items():
+        log.info(
+            "%s %s: MAE %s px, bad-1 %s %%, D1 %s %%",
+            doc["method"],
+            mask,
+            fmt_figure(figures.get("mae_px")),
+            fmt_figure(figures.get("bad_1_pct")),
+            fmt_figure(figures.get("d1_pct")),
+        )
+    print(Path(args.out) / "summary.md")
+    return 0
+
+
+def add_data_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``."""
+    parser.add_argument("--data", required=True, help="dataset folder (ours, KITTI 2012/2015, Middlebury 2014)")
+    parser.add_argument("--split", default="test", help="split to score (train, val, test)")
+    parser.add_argument("--format", choices=FORMATS, help="dataset format (default: detected)")
+    parser.add_argument("--error-max", type=float, default=3.0, help="top of the error colour scale in px")
+    parser.add_argument("--limit", type=int, help="score only the first N samples")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet eval``."""
+    parser = add_command(
+        subparsers,
+        "eval",
+        eval_command,
+        help="score a checkpoint or SGBM against the labels of a split (metrics.json, summary.md, maps)",
+        example="sdmnet eval --data data/acrylic-cpu --split test --checkpoint runs/sdmnet-cpu/ckpt.pt --out runs/eval",
+    )
+    add_data_arguments(parser)
+    add_method_arguments(parser)
+    parser.add_argument("--out", required=True, help="output folder")
