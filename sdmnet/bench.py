@@ -1,6 +1,8 @@
-"""``sdmnet bench``: training-step time, inference time, peak memory and parameter count of SDMNet.
+"""The ``sdmnet bench`` measurements: training-step time, inference time, peak memory and parameters of SDMNet.
 
-Each figure is measured in a fresh subprocess (``python -m sdmnet.bench --worker ...``), so its peak resident
+The command is :mod:`sdmnet.bench_cli`.
+
+Each figure is measured in a fresh subprocess (``python -m sdmnet.bench --preset ... --mode ...``), so its peak resident
 memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, which sees torch's allocations, unlike tracemalloc)
 belongs to that measurement alone. A training step is the full SDMNet step: both views through the network,
 every loss term (perceptual on a seeded random VGG16, which costs the same as ImageNet weights), backward and
@@ -19,9 +21,13 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
-from phantom.common.cli import add_command
+from tqdm import tqdm
+
+from phantom.common.files import atomic_write_json
 from sdmnet.config import RECOMPUTE_CHOICES
 
 PSMNET_REFERENCE = {"train_s": 24.0, "infer_s": 4.9, "peak_mb": 3300.0, "params_m": 5.2}
@@ -105,8 +111,8 @@ def measure(
     preset: str, mode: str, precision: str, steps: int, perceptual: str, threads: int, recompute: str = "preset"
 ) -> dict[str, Any]:
     """Run :func:`worker` in a fresh Python process and return its JSON result."""
-    cmd = [sys.executable, "-m", "sdmnet.bench", "--worker", preset, mode, precision, str(steps), perceptual]
-    cmd += [str(threads), recompute]
+    cmd = [sys.executable, "-m", "sdmnet.bench", "--preset", preset, "--mode", mode, "--precision", precision]
+    cmd += ["--steps", str(steps), "--perceptual", perceptual, "--threads", str(threads), "--recompute", recompute]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -142,62 +148,64 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def bench_command(args: argparse.Namespace) -> int:
-    """``sdmnet bench``: measure and print the table (and write it as JSON with ``--out``)."""
-    from tqdm import tqdm
+def run_bench(
+    presets: Sequence[str],
+    precisions: Sequence[str],
+    recomputes: Sequence[str],
+    *,
+    steps: int = 0,
+    perceptual: str = "random",
+    threads: int = 0,
+) -> list[dict[str, Any]]:
+    """Measure every (preset, precision, recompute): one training-step and one inference subprocess each.
 
-    jobs = [(p, prec, rc) for p in args.presets for prec in args.precision for rc in args.recompute]
+    Args:
+        presets, precisions, recomputes: the combinations to measure (see :func:`worker`).
+        steps: timed steps (0: 1 at the paper shape, 2 at the cpu shape); inference times at least 2.
+        perceptual: ``random`` or ``off``.
+        threads: torch threads (0: torch's default).
+
+    Returns:
+        one row per combination with its ``train`` and ``infer`` figures.
+    """
+    jobs = [(p, prec, rc) for p in presets for prec in precisions for rc in recomputes]
     rows = []
     for preset, precision, recompute in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
-        steps = args.steps if args.steps else (1 if preset == "paper" else 2)
-        train = measure(preset, "train", precision, steps, args.perceptual, args.threads, recompute)
-        infer = measure(preset, "infer", precision, max(steps, 2), args.perceptual, args.threads, recompute)
+        n = steps if steps else (1 if preset == "paper" else 2)
+        train = measure(preset, "train", precision, n, perceptual, threads, recompute)
+        infer = measure(preset, "infer", precision, max(n, 2), perceptual, threads, recompute)
         rows.append({"preset": preset, "precision": precision, "shape": train["shape"], "train": train, "infer": infer})
+    return rows
+
+
+def report(rows: list[dict[str, Any]], perceptual: str, out: str | Path | None = None) -> str:
+    """Print the header line and the table of ``rows`` (and write them as JSON to ``out``); returns the table."""
     table = format_table(rows)
     print(
-        f"SDMNet bench: full training step (both views, all losses, perceptual={args.perceptual}), "
+        f"SDMNet bench: full training step (both views, all losses, perceptual={perceptual}), "
         f"{rows[0]['train']['threads']} threads; best timed step after one warm-up (wall s, process CPU s); "
         f"peak = max RSS of a fresh process; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     print(table)
-    if args.out:
-        from phantom.common.files import atomic_write_json
+    if out:
+        atomic_write_json(out, {"rows": rows, "psmnet_reference": PSMNET_REFERENCE, "table": table})
+    return table
 
-        atomic_write_json(args.out, {"rows": rows, "psmnet_reference": PSMNET_REFERENCE, "table": table})
+
+def worker_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sdmnet.bench --preset P --mode M ...``: run :func:`worker` and print its JSON line."""
+    parser = argparse.ArgumentParser(prog="python -m sdmnet.bench", description="one sdmnet bench measurement")
+    parser.add_argument("--preset", required=True, choices=sorted(SHAPES))
+    parser.add_argument("--mode", required=True, choices=["train", "infer"])
+    parser.add_argument("--precision", required=True, choices=["float32", "bfloat16"])
+    parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--perceptual", required=True, choices=["random", "off"])
+    parser.add_argument("--threads", type=int, required=True)
+    parser.add_argument("--recompute", default="preset", choices=["preset", *RECOMPUTE_CHOICES])
+    a = parser.parse_args(argv)
+    print(json.dumps(worker(a.preset, a.mode, a.precision, a.steps, a.perceptual, a.threads, a.recompute)))
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet bench``."""
-    parser = add_command(
-        subparsers,
-        "bench",
-        bench_command,
-        help="time a training step and an inference, and measure peak memory and parameters, at paper and cpu shapes",
-        example="sdmnet bench --presets paper cpu --precision float32 bfloat16",
-    )
-    parser.add_argument("--presets", nargs="+", default=["paper", "cpu"], choices=sorted(SHAPES))
-    parser.add_argument(
-        "--precision", nargs="+", default=["bfloat16"], choices=["float32", "bfloat16"], help="autocast dtype"
-    )
-    parser.add_argument(
-        "--recompute",
-        nargs="+",
-        default=["preset"],
-        choices=["preset", *RECOMPUTE_CHOICES],
-        help="activation checkpointing in training ('preset': the preset's own setting)",
-    )
-    parser.add_argument("--steps", type=int, default=0, help="timed steps (0: 1 at paper shape, 2 at cpu shape)")
-    parser.add_argument("--perceptual", default="random", choices=["random", "off"], help="perceptual network")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    parser.add_argument("--out", default="", help="also write the figures as JSON here")
-
-
 if __name__ == "__main__":
-    if len(sys.argv) == 9 and sys.argv[1] == "--worker":
-        _, _, p, m, prec, n, perc, thr, rc = sys.argv
-        print(json.dumps(worker(p, m, prec, int(n), perc, int(thr), rc)))
-    else:
-        usage = "usage: python -m sdmnet.bench --worker PRESET MODE PRECISION STEPS PERCEPTUAL THREADS RECOMPUTE"
-        print(usage, file=sys.stderr)
-        raise SystemExit(2)
+    raise SystemExit(worker_main())
