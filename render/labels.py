@@ -317,23 +317,3 @@ def labels_for_phantom(
     labels = compute_labels(rig, [(tissue.mesh, 0), *background], plate=plate, hidden=vessels, hidden_ior=tissue_ior)
     labels.vessel0, labels.vessel1 = labels.hidden0, labels.hidden1
     return labels
-
-
-def bench_labels(rig: RigConfig, phantom: Any, repeats: int = 1, tissue_ior: float | None = None) -> dict[str, float]:
-    """Time :func:`labels_for_phantom` and print one line per run; returns the fastest run's timings (s)."""
-    best: dict[str, float] | None = None
-    for run in range(repeats):
-        labels = labels_for_phantom(phantom, rig, tissue_ior=tissue_ior)
-        timings = labels.timings_s
-        faces = sum(len(v.mesh.faces) for v in phantom.vessels)
-        for part in ("background", "tissue"):
-            if getattr(phantom, part, None) is not None:
-                faces += len(getattr(phantom, part).mesh.faces)
-        print(
-            f"labels {rig.name} {rig.width}x{rig.height} scene={phantom.scene} faces={faces} run {run + 1}: "
-            + ", ".join(f"{k} {v:.3f} s" for k, v in timings.items())
-        )
-        if best is None or timings["total"] < best["total"]:
-            best = dict(timings)
-    assert best is not None
-    return best
