@@ -4,10 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import shutil
-import tempfile
-import time
-from pathlib import Path
 
 from phantom.common.cli import add_command
 
@@ -84,53 +80,20 @@ def validate_command(args: argparse.Namespace) -> int:
 
 def bench_dataset_command(args: argparse.Namespace) -> int:
     """Pairs per minute with 1 and 2 workers, the factory's overhead over bare render_sample, peak memory."""
-    from render.dataset import DatasetSpec, generate, resolve_spec, sample_seed
-    from render.parallel import available_cores
-    from render.sample import render_sample
+    from render.bench_dataset import bench_dataset
 
-    pairs, cores, seed = args.pairs, available_cores(), args.seed
-    spec = DatasetSpec(scene=args.scene, rig=args.rig, quality=args.quality, n=pairs, split=(pairs, 0, 0), seed=seed)
-    scene = resolve_spec(spec)["scene"]["path"]
-    work = Path(tempfile.mkdtemp(prefix="vein-bench-dataset-"))
-    try:
-        # One pair first, not counted: loads the variant and compiles the kernels, as any long run does once.
-        render_sample(scene, spec.rig, spec.quality, sample_seed(seed, pairs), work / "warm", threads=cores)
-        start = time.perf_counter()
-        for k in range(pairs):
-            render_sample(scene, spec.rig, spec.quality, sample_seed(seed, k), work / f"bare{k}", threads=cores)
-        bare_s = time.perf_counter() - start
-        one = generate(spec, work / "w1", workers=1, progress=False)
-        two = generate(spec, work / "w2", workers=2, progress=False)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
-    render_one = sum(r["render_s"] for r in one.results)
-    peak_two: dict[int, float] = {}
-    for r in two.results:
-        peak_two[r["pid"]] = max(peak_two.get(r["pid"], 0.0), r["maxrss_mib"])
-    # what the two workers spent outside their jobs: process start-up (imports, variant, kernels) and waiting
-    idle_two = 2 * two.wall_s - sum(r["job_s"] for r in two.results)
-    lines = [
-        f"bench dataset: scene {Path(scene).name}, rig {spec.rig}, quality {spec.quality}, "
-        f"{pairs} pairs, {cores} cores",
-        f"  bare render_sample loop : {bare_s:7.1f} s  {60 * pairs / bare_s:6.2f} pairs/min  ({cores} threads)",
-        f"  --workers 1             : {one.wall_s:7.1f} s  {60 * pairs / one.wall_s:6.2f} pairs/min  "
-        f"({cores} threads, in this process)",
-        f"  --workers 2             : {two.wall_s:7.1f} s  {60 * pairs / two.wall_s:6.2f} pairs/min  "
-        f"({max(1, cores // 2)} threads each, spawned processes, start-up included)",
-        f"  factory overhead (--workers 1): {100 * (one.wall_s - render_one) / render_one:.2f} % of the run spent "
-        f"outside render_sample (target < 5 %); wall time vs the bare loop "
-        f"{100 * (one.wall_s - bare_s) / bare_s:+.1f} %",
-        f"  --workers 2: {idle_two:.1f} s of worker time outside jobs (start-up, waiting); "
-        f"mean render_sample {sum(r['render_s'] for r in two.results) / len(two.results):.1f} s per pair",
-        f"  peak memory per worker (VmHWM): --workers 1 {one.results[-1]['maxrss_mib']:.0f} MiB (this process, "
-        "which also ran the bare loop); --workers 2 " + ", ".join(f"{m:.0f}" for m in peak_two.values()) + " MiB",
-    ]
-    print("\n".join(lines))
-    return 0
+    return bench_dataset(args.scene, args.rig, args.quality, pairs=args.pairs, seed=args.seed)
 
 
 def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._SubParsersAction) -> None:
     """Add ``dataset``, ``preview`` and ``validate`` to ``vein-factory`` and ``dataset`` to its bench group."""
+    _register_dataset(subparsers)
+    _register_preview(subparsers)
+    _register_validate(subparsers)
+    _register_bench_dataset(bench_targets)
+
+
+def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(
         subparsers,
         "dataset",
@@ -161,6 +124,8 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     parser.add_argument("--overwrite", action="store_true", help="replace a dataset made with another configuration")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
+
+def _register_preview(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(
         subparsers,
         "preview",
@@ -172,6 +137,8 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     parser.add_argument("--out", required=True, help="PNG to write")
     parser.add_argument("--count", type=int, default=4, help="number of samples shown")
 
+
+def _register_validate(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(
         subparsers,
         "validate",
@@ -184,11 +151,12 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     parser.add_argument(
         "--lr-max-fraction", type=float, default=1.0, help="percent of visible pixels allowed beyond --lr-tol"
     )
-
     parser.add_argument(
         "--depth-tol", type=float, default=5.0, help="percent depth may differ from f*b/(disp+doffs) (refraction)"
     )
 
+
+def _register_bench_dataset(bench_targets: argparse._SubParsersAction) -> None:
     parser = add_command(
         bench_targets,
         "dataset",
