@@ -22,11 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import errno
 import logging
-import os
-import resource
-import secrets
 import shutil
 import time
 from collections.abc import Callable, Iterable
@@ -47,13 +43,12 @@ from phantom.common.config import (
 )
 from phantom.common.files import atomic_write_json
 from phantom.common.versions import software_versions
-from render import kitti, parallel
+from render import parallel
+from render.dataset_job import SampleFn, SampleJob, run_job
 from render.formats.manifest import (
     FORMAT_NAME,
     FORMAT_VERSION,
-    checksum_tree,
     read_manifest,
-    sha256_file,
     verify_entry,
 )
 
@@ -61,7 +56,6 @@ log = logging.getLogger("veinstereo.dataset")
 
 SPLITS = ("train", "val", "test")
 FORMATS = ("middlebury", "kitti")
-SampleFn = Callable[..., dict]
 # The packages whose versions shape a dataset's files (read without importing them).
 DATASET_PACKAGES = ("veinstereo", "mitsuba", "drjit", "numpy", "trimesh", "opencv-python-headless")
 
@@ -189,96 +183,6 @@ def _existing_manifests(root: Path) -> list[Path]:
     return paths + sorted((root / "shards").glob("*-of-*.json"))
 
 
-def peak_memory_mib() -> float:
-    """Peak resident memory of this process in MiB.
-
-    Linux's ``VmHWM`` of the process's own address space; ``ru_maxrss`` is not used where ``VmHWM`` exists
-    because it survives ``exec``, so a spawned worker would report the RSS its parent had when it forked.
-    """
-    with contextlib.suppress(OSError):  # no /proc (not Linux): fall back to ru_maxrss below
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-# ------------------------------------------------------------------------------------------------- one job
-@dataclass(frozen=True)
-class SampleJob:
-    """Everything a worker needs to render one sample into place (picklable)."""
-
-    root: str
-    entry: dict[str, Any]
-    scene: str
-    rig: str
-    quality: str
-    threads: int
-    keep_meshes: bool
-    kitti: bool
-    kitti_grey: bool
-    sample_fn: SampleFn | None = None
-
-
-def _default_sample_fn() -> SampleFn:
-    from render.sample import render_sample
-
-    return render_sample
-
-
-def _rename_into_place(tmp: Path, final: Path) -> None:
-    """Rename a finished sample folder onto its place, replacing an unfinished one left there."""
-    for attempt in range(3):
-        if final.exists():
-            shutil.rmtree(final, ignore_errors=True)
-        try:
-            os.rename(tmp, final)
-            return
-        except OSError as exc:  # another process put a folder there in between: replace it again
-            if attempt == 2 or exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
-                raise
-
-
-def run_job(job: SampleJob) -> dict[str, Any]:
-    """Render one sample into a temporary folder, checksum it, rename it into place and export it.
-
-    Returns:
-        the sample's files and KITTI files with their sha256, the render and job times in s, and this
-        process's peak resident memory in MiB and its pid.
-    """
-    start = time.perf_counter()
-    root = Path(job.root)
-    entry = job.entry
-    sample_fn = job.sample_fn or _default_sample_fn()
-    work = root / ".work"
-    work.mkdir(parents=True, exist_ok=True)
-    tmp = work / f"{entry['index']:05d}.{secrets.token_hex(4)}"
-    try:
-        t0 = time.perf_counter()
-        sample_fn(job.scene, job.rig, job.quality, entry["seed"], tmp, threads=job.threads, keep_meshes=job.keep_meshes)
-        render_s = time.perf_counter() - t0
-        files = checksum_tree(tmp)
-        final = root / entry["path"]
-        final.parent.mkdir(parents=True, exist_ok=True)
-        _rename_into_place(tmp, final)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    kitti_files: dict[str, str] = {}
-    if job.kitti:
-        written = kitti.export_sample(final, root / "kitti" / entry["split"], entry["split_index"], grey=job.kitti_grey)
-        kitti_files = {p.relative_to(root).as_posix(): sha256_file(p) for p in written}
-    maxrss = peak_memory_mib()
-    return {
-        "index": entry["index"],
-        "files": files,
-        "kitti": kitti_files,
-        "render_s": render_s,
-        "job_s": time.perf_counter() - start,
-        "maxrss_mib": maxrss,
-        "pid": os.getpid(),
-    }
-
-
 # ---------------------------------------------------------------------------------------------- generation
 @dataclass
 class GenerateReport:
@@ -378,40 +282,12 @@ def generate(
         UserError: a bad preset, a config that differs from the existing dataset, a bad backend.
         OSError: an unwritable or full output folder (finished samples stay recorded).
     """
-    from tqdm import tqdm
-    from tqdm.contrib.logging import logging_redirect_tqdm
-
     start = time.perf_counter()
     root = Path(out).absolute()
     config = resolve_spec(spec)
-    if threads is None:
-        threads = parallel.threads_per_worker(workers) if backend == "local" else 1
-    if backend == "local" and workers * threads > parallel.available_cores():
-        log.warning(
-            "%d workers x %d threads oversubscribe the %d cores here", workers, threads, parallel.available_cores()
-        )
-    if backend not in parallel.BACKENDS:
-        raise parallel.BackendError(f"--backend {backend!r} is not known; allowed: {', '.join(parallel.BACKENDS)}")
-    if backend == "ray":
-        parallel.import_ray()
+    threads = _check_backend(backend, workers, threads)
     done = {e["index"]: e for e in _prepare_root(root, config, overwrite)}
-    planned = plan_samples(spec)
-    mine = [e for e in planned if shard is None or e["index"] % shard[1] == shard[0]]
-    entries = {e["index"]: dict(e) for e in planned}
-    kept = 0
-    for entry in mine:
-        old = done.get(entry["index"])
-        if old is None:
-            continue
-        problem = verify_entry(root, old)
-        if problem is None:
-            entries[entry["index"]] = old
-            kept += 1
-        else:
-            log.warning("%s; rendering sample %d again", problem, entry["index"])
-    for index, old in done.items():  # other shards' finished samples: recorded, verified by their own jobs
-        if shard is not None and index % shard[1] != shard[0]:
-            entries[index] = old
+    mine, entries, kept = _plan_entries(root, spec, done, shard)
     manifest_path = root / "manifest.json" if shard is None else _shard_manifest_path(root, shard)
 
     def write_manifest() -> None:
@@ -421,11 +297,7 @@ def generate(
     root.mkdir(parents=True, exist_ok=True)
     write_manifest()
     todo = [entries[e["index"]] for e in mine if entries[e["index"]]["status"] != "done"]
-    for entry in todo:  # leftovers of a killed run of this sample, and its unfinished folder
-        for stale in (root / ".work").glob(f"{entry['index']:05d}.*"):
-            shutil.rmtree(stale, ignore_errors=True)
-        if (root / entry["path"]).exists():
-            shutil.rmtree(root / entry["path"])
+    _clear_unfinished(root, todo)
     jobs = [
         SampleJob(
             root=str(root),
@@ -444,25 +316,21 @@ def generate(
     if kept:
         log.info("%s: %d finished samples verified and kept, %d to render", root, kept, len(jobs))
     report = GenerateReport(root=root, planned=len(mine), kept=kept, rendered=0, wall_s=0.0)
-    bar = tqdm(total=len(mine), initial=kept, unit="pair", desc="dataset", disable=not progress, smoothing=0.1)
-    redirect = logging_redirect_tqdm() if progress else contextlib.nullcontext()
-    with redirect:
-        try:
-            results = parallel.run_jobs(
-                run_job, jobs, backend=backend, workers=workers, threads=threads, address=address
-            )
-            for result in results:
-                entry = entries[result["index"]]
-                entry.update(status="done", files=result["files"])
-                if result["kitti"]:
-                    entry["kitti"] = result["kitti"]
-                write_manifest()
-                report.results.append(result)
-                report.rendered += 1
-                bar.update(1)
-        finally:
-            bar.close()
-            report.wall_s = time.perf_counter() - start
+
+    def record(result: dict[str, Any]) -> None:
+        entry = entries[result["index"]]
+        entry.update(status="done", files=result["files"])
+        if result["kitti"]:
+            entry["kitti"] = result["kitti"]
+        write_manifest()
+        report.results.append(result)
+        report.rendered += 1
+
+    try:
+        options = {"backend": backend, "workers": workers, "threads": threads, "address": address}
+        _run_with_progress(jobs, record, total=len(mine), kept=kept, progress=progress, options=options)
+    finally:
+        report.wall_s = time.perf_counter() - start
     if shard is not None:
         report.complete = _merge_shards(root, config)
         return report
@@ -470,6 +338,78 @@ def generate(
         (root / ".work").rmdir()
     report.complete = all(e["status"] == "done" for e in entries.values())
     return report
+
+
+def _check_backend(backend: str, workers: int, threads: int | None) -> int:
+    """The renderer threads per sample (``threads`` or the backend's default); a bad backend is one line."""
+    if threads is None:
+        threads = parallel.threads_per_worker(workers) if backend == "local" else 1
+    if backend == "local" and workers * threads > parallel.available_cores():
+        log.warning(
+            "%d workers x %d threads oversubscribe the %d cores here", workers, threads, parallel.available_cores()
+        )
+    if backend not in parallel.BACKENDS:
+        raise parallel.BackendError(f"--backend {backend!r} is not known; allowed: {', '.join(parallel.BACKENDS)}")
+    if backend == "ray":
+        parallel.import_ray()
+    return threads
+
+
+def _plan_entries(
+    root: Path, spec: DatasetSpec, done: dict[int, dict[str, Any]], shard: tuple[int, int] | None
+) -> tuple[list[dict[str, Any]], dict[int, dict[str, Any]], int]:
+    """This job's planned samples, every sample's entry (finished ones verified and kept) and the kept count."""
+    planned = plan_samples(spec)
+    mine = [e for e in planned if shard is None or e["index"] % shard[1] == shard[0]]
+    entries = {e["index"]: dict(e) for e in planned}
+    kept = 0
+    for entry in mine:
+        old = done.get(entry["index"])
+        if old is None:
+            continue
+        problem = verify_entry(root, old)
+        if problem is None:
+            entries[entry["index"]] = old
+            kept += 1
+        else:
+            log.warning("%s; rendering sample %d again", problem, entry["index"])
+    for index, old in done.items():  # other shards' finished samples: recorded, verified by their own jobs
+        if shard is not None and index % shard[1] != shard[0]:
+            entries[index] = old
+    return mine, entries, kept
+
+
+def _clear_unfinished(root: Path, todo: Iterable[dict[str, Any]]) -> None:
+    """Remove what a killed run left of each sample to render: its work folders and its unfinished folder."""
+    for entry in todo:
+        for stale in (root / ".work").glob(f"{entry['index']:05d}.*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        if (root / entry["path"]).exists():
+            shutil.rmtree(root / entry["path"])
+
+
+def _run_with_progress(
+    jobs: list[SampleJob],
+    record: Callable[[dict[str, Any]], None],
+    *,
+    total: int,
+    kept: int,
+    progress: bool,
+    options: dict[str, Any],
+) -> None:
+    """Run the jobs (``options``: backend, workers, threads, address of ``parallel.run_jobs``); ``record`` each."""
+    from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    bar = tqdm(total=total, initial=kept, unit="pair", desc="dataset", disable=not progress, smoothing=0.1)
+    redirect = logging_redirect_tqdm() if progress else contextlib.nullcontext()
+    with redirect:
+        try:
+            for result in parallel.run_jobs(run_job, jobs, **options):
+                record(result)
+                bar.update(1)
+        finally:
+            bar.close()
 
 
 def _merge_shards(root: Path, config: dict[str, Any]) -> bool:
@@ -493,13 +433,10 @@ __all__ = [
     "DatasetError",
     "DatasetSpec",
     "GenerateReport",
-    "SampleJob",
     "generate",
     "parse_shard",
     "parse_split",
-    "peak_memory_mib",
     "plan_samples",
     "resolve_spec",
-    "run_job",
     "sample_seed",
 ]

@@ -246,7 +246,7 @@ def test_cli_bad_input_and_unwritable_output_are_one_line_errors(tmp_path, scene
 
 def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
     code = (
-        "import numpy as np; from render.dataset import peak_memory_mib as p\n"
+        "import numpy as np; from render.dataset_job import peak_memory_mib as p\n"
         "a = p(); block = np.ones(400 * 2**20 // 8); print(a, p())\n"
     )
     before, after = map(float, _run_in_subprocess(code, tmp_path).stdout.split())
