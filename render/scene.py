@@ -298,61 +298,13 @@ def scene_dict(
     }
     scene.update(emitter_dicts(lights, is_mono))
 
-    background = phantom.background
-    if background is not None:
-        visual = getattr(background.mesh, "visual", None)
-        uv = getattr(visual, "uv", None)
-        albedo = np.clip(np.asarray(background.albedo, dtype=np.float32) * materials.background_scale, 0.0, 1.0)
-        reflectance = _bitmap(albedo, is_mono) if uv is not None else _constant(float(albedo.mean()), is_mono)
-        bsdf = mi.load_dict({"type": "diffuse", "reflectance": reflectance})
-        scene["background"] = mitsuba_mesh("background", background.mesh, {"bsdf": bsdf}, uv=uv)
-
+    if phantom.background is not None:
+        scene["background"] = _background_mesh(phantom.background, materials, is_mono)
     if phantom.slab is not None:
         bsdf, media = slab_bsdf_and_media(materials, float(getattr(phantom.slab, "ior", PMMA_IOR)), is_mono)
         scene["slab"] = mitsuba_mesh("slab", phantom.slab.mesh, {"bsdf": mi.load_dict(bsdf), **media}, smooth=False)
-
     if phantom.tissue is not None:
-        tissue = _medium(
-            materials.tissue_sigma_t,
-            materials.tissue_albedo,
-            materials.tissue_g,
-            is_mono,
-            sample_emitters=materials.skin_boundary == "null",
-        )
-        blood = _medium(
-            materials.blood_sigma_t,
-            materials.blood_albedo,
-            materials.blood_g,
-            is_mono,
-            sample_emitters=materials.skin_boundary == "null",
-        )
-        skin_props: dict[str, Any] = {"interior": tissue}
-        uv = None
-        if materials.skin_boundary == "null":
-            skin_bsdf: dict[str, Any] = {"type": "null"}
-        else:
-            skin_bsdf = {
-                "type": "roughdielectric",
-                "distribution": "ggx",
-                "alpha": float(materials.skin_roughness),
-                "int_ior": float(materials.tissue_ior),
-                "ext_ior": 1.0,
-            }
-            if materials.skin_bump_mm > 0.0:
-                vertices = np.asarray(phantom.tissue.mesh.vertices)
-                uv, extent = planar_uv(vertices)
-                height = skin_bump_texture(extent, materials, seed=int(phantom.seed))
-                skin_bsdf = {
-                    "type": "bumpmap",
-                    "arbitrary": _bitmap(height, is_mono),
-                    "scale": float(materials.skin_bump_mm),
-                    "nested": skin_bsdf,
-                }
-        skin_props["bsdf"] = mi.load_dict(skin_bsdf)
-        scene["tissue"] = mitsuba_mesh("tissue", phantom.tissue.mesh, skin_props, uv=uv)
-        for vessel in phantom.vessels:
-            props = {"bsdf": mi.load_dict({"type": "null"}), "interior": blood, "exterior": tissue}
-            scene[f"vessel{vessel.id}"] = mitsuba_mesh(f"vessel{vessel.id}", vessel.mesh, props)
+        scene.update(_tissue_meshes(phantom, materials, is_mono))
     else:
         vessel_bsdf = mi.load_dict(
             {"type": "diffuse", "reflectance": _constant(materials.vessel_reflectance(), is_mono)}
@@ -360,3 +312,58 @@ def scene_dict(
         for vessel in phantom.vessels:
             scene[f"vessel{vessel.id}"] = mitsuba_mesh(f"vessel{vessel.id}", vessel.mesh, {"bsdf": vessel_bsdf})
     return scene
+
+
+def _background_mesh(background: Any, materials: MaterialsConfig, is_mono: bool) -> Any:
+    """The diffuse background sheet: its albedo texture where it has UVs, else its mean albedo."""
+    import mitsuba as mi
+
+    visual = getattr(background.mesh, "visual", None)
+    uv = getattr(visual, "uv", None)
+    albedo = np.clip(np.asarray(background.albedo, dtype=np.float32) * materials.background_scale, 0.0, 1.0)
+    reflectance = _bitmap(albedo, is_mono) if uv is not None else _constant(float(albedo.mean()), is_mono)
+    bsdf = mi.load_dict({"type": "diffuse", "reflectance": reflectance})
+    return mitsuba_mesh("background", background.mesh, {"bsdf": bsdf}, uv=uv)
+
+
+def _skin_bsdf(phantom: Any, materials: MaterialsConfig, is_mono: bool) -> tuple[dict[str, Any], Any]:
+    """The skin boundary's BSDF dict (null, or rough dielectric with an optional bump map) and the UVs it needs."""
+    if materials.skin_boundary == "null":
+        return {"type": "null"}, None
+    skin_bsdf: dict[str, Any] = {
+        "type": "roughdielectric",
+        "distribution": "ggx",
+        "alpha": float(materials.skin_roughness),
+        "int_ior": float(materials.tissue_ior),
+        "ext_ior": 1.0,
+    }
+    if materials.skin_bump_mm <= 0.0:
+        return skin_bsdf, None
+    vertices = np.asarray(phantom.tissue.mesh.vertices)
+    uv, extent = planar_uv(vertices)
+    height = skin_bump_texture(extent, materials, seed=int(phantom.seed))
+    bump = {"type": "bumpmap", "arbitrary": _bitmap(height, is_mono), "scale": float(materials.skin_bump_mm)}
+    return {**bump, "nested": skin_bsdf}, uv
+
+
+def _tissue_meshes(phantom: Any, materials: MaterialsConfig, is_mono: bool) -> dict[str, Any]:
+    """The tissue block (scattering interior behind the skin boundary) and the blood-filled vessels inside it."""
+    import mitsuba as mi
+
+    sample_emitters = materials.skin_boundary == "null"
+    tissue = _medium(
+        materials.tissue_sigma_t, materials.tissue_albedo, materials.tissue_g, is_mono, sample_emitters=sample_emitters
+    )
+    blood = _medium(
+        materials.blood_sigma_t, materials.blood_albedo, materials.blood_g, is_mono, sample_emitters=sample_emitters
+    )
+    skin_bsdf, uv = _skin_bsdf(phantom, materials, is_mono)
+    meshes = {
+        "tissue": mitsuba_mesh(
+            "tissue", phantom.tissue.mesh, {"interior": tissue, "bsdf": mi.load_dict(skin_bsdf)}, uv=uv
+        )
+    }
+    for vessel in phantom.vessels:
+        props = {"bsdf": mi.load_dict({"type": "null"}), "interior": blood, "exterior": tissue}
+        meshes[f"vessel{vessel.id}"] = mitsuba_mesh(f"vessel{vessel.id}", vessel.mesh, props)
+    return meshes
