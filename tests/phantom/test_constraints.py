@@ -11,7 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 import trimesh
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
@@ -204,10 +204,16 @@ def scene_configs(scene: str):
     return draw()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scene", ["acrylic", "hand"])
 def test_property_every_phantom_meets_its_constraints(scene: str) -> None:
+    placed: list[int] = []
+
+    # The scene's own preset at seed 0 is always among the cases, so a run in which every drawn layout fails
+    # still checks one placed phantom; the count below makes sure of it.
     @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
     @given(scene_configs(scene))
+    @example((load_phantom_config(scene), 0))
     def check(case) -> None:
         config, seed = case
         try:
@@ -217,5 +223,7 @@ def test_property_every_phantom_meets_its_constraints(scene: str) -> None:
             assert "cannot place" in str(exc) and "\n" not in str(exc)
             return
         assert_constraints(phantom, stride=3)
+        placed.append(seed)
 
     check()
+    assert placed, "no drawn layout could be placed: the constraints were never checked"
