@@ -51,14 +51,9 @@ def read_manifest(path: Path) -> dict[str, Any]:
 
 def verify_entry(root: Path, entry: dict[str, Any]) -> str | None:
     """``None`` if every file a done entry lists is there with its checksum, else why not (one line)."""
-    folder = root / entry["path"]
-    for name, digest in entry.get("files", {}).items():
-        file = folder / name
-        if not file.is_file():
-            return f"{entry['path']}/{name} is missing"
-        if sha256_file(file) != digest:
-            return f"{entry['path']}/{name} does not match its checksum"
-    for name, digest in entry.get("kitti", {}).items():
+    listed = [(f"{entry['path']}/{name}", digest) for name, digest in entry.get("files", {}).items()]
+    listed += list(entry.get("kitti", {}).items())  # KITTI copies are listed relative to the dataset root
+    for name, digest in listed:
         file = root / name
         if not file.is_file():
             return f"{name} is missing"

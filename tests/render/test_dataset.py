@@ -107,16 +107,21 @@ def _run_in_subprocess(code: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
 
 
+def _generate_until_killed(spec: str, out: Path, sample_fn: str, cwd: Path) -> None:
+    """Run ``generate`` of the spec expression ``spec`` in a subprocess whose ``sample_fn`` kills it (SIGKILL)."""
+    code = (
+        "import dataset_fakes as t; from render import dataset as d\n"
+        f"d.generate({spec}, {str(out)!r}, sample_fn=t.{sample_fn}, progress=False)\n"
+    )
+    proc = _run_in_subprocess(code, cwd)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+
+
 def test_killed_run_resumes_to_the_clean_result(tmp_path, scene) -> None:
     clean = tmp_path / "clean"
     generate(make(scene), clean, sample_fn=fake_sample, progress=False)
     out = tmp_path / "killed"
-    code = (
-        "import dataset_fakes as t; from render import dataset as d\n"
-        f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.dying_sample, progress=False)\n"
-    )
-    proc = _run_in_subprocess(code, tmp_path)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    _generate_until_killed(f"t.make({scene!r})", out, "dying_sample", tmp_path)
     manifest = json.loads((out / "manifest.json").read_text())
     assert [e["status"] for e in manifest["samples"]] == ["done", "pending", "pending", "pending"]
     assert [p.name.split(".")[0] for p in (out / ".work").iterdir()] == ["00001"]  # the half-written sample
@@ -273,12 +278,7 @@ def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates
 def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_path) -> None:
     pytest.importorskip("render.sample")
     out = tmp_path / "killed"
-    code = (
-        "import dataset_fakes as t; from render import dataset as d\n"
-        f"d.generate(t.real_spec(), {str(out)!r}, sample_fn=t.dying_real_sample, progress=False)\n"
-    )
-    proc = _run_in_subprocess(code, tmp_path)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    _generate_until_killed("t.real_spec()", out, "dying_real_sample", tmp_path)
     statuses = [e["status"] for e in json.loads((out / "manifest.json").read_text())["samples"]]
     assert statuses == ["done", "pending", "pending"]
     report = generate(real_spec(), out, progress=False)

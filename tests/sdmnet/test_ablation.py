@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
 from stereo_fixtures import write_ours_dataset
 
 from sdmnet.ablation import run_ablation, variant_configs
@@ -34,17 +32,6 @@ log_every = 1
 curve_every = 1
 checkpoint_every = 1
 """
-
-
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """Tiny convolutions run fastest on one thread (and do not fight other jobs for the cores)."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:
