@@ -31,6 +31,7 @@ from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import Calib, load_sample, read_pfm
 from sdmnet.figures import colorize_error, colour_bar, grid, write_rgb
+from sdmnet.methods import load_method
 
 log = logging.getLogger(__name__)
 
@@ -191,26 +192,49 @@ def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, me
     return doc
 
 
+def sample_disparity(
+    sample_dir: Path,
+    *,
+    checkpoint: str | None = None,
+    method: str | None = None,
+    disparity: str | Path | None = None,
+    label: bool = False,
+    sgbm_params: str | Path | None = None,
+    device: str = "cpu",
+) -> tuple[np.ndarray, str]:
+    """The left-view disparity (H, W) px to measure and its name: the label, a PFM, or a method's prediction.
+
+    Raises:
+        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``.
+    """
+    chosen = [x is not None for x in (checkpoint, method, disparity)] + [label]
+    if sum(chosen) != 1:
+        raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
+    if label:
+        name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
+        return read_pfm(sample_dir / name), f"label ({name})"
+    if disparity is not None:
+        return read_pfm(disparity), str(disparity)
+    params = sgbm_params
+    if params is None and method == "sgbm" and (sample_dir.parent.parent / "sgbm_params.json").exists():
+        params = sample_dir.parent.parent / "sgbm_params.json"
+    matcher = load_method(checkpoint=checkpoint, method=method, sgbm_params=params, device=device)
+    sample = load_sample(sample_dir, labels=False)
+    return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method")
+
+
 def measure_command(args: argparse.Namespace) -> int:
     """``sdmnet measure``."""
     sample_dir = Path(args.sample)
-    chosen = [x is not None for x in (args.checkpoint, args.method, args.disparity)] + [args.label]
-    if sum(chosen) != 1:
-        raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
-    if args.label:
-        name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
-        disp, method = read_pfm(sample_dir / name), f"label ({name})"
-    elif args.disparity is not None:
-        disp, method = read_pfm(args.disparity), str(args.disparity)
-    else:
-        from sdmnet.methods import load_method
-
-        params = args.sgbm_params
-        if params is None and args.method == "sgbm" and (sample_dir.parent.parent / "sgbm_params.json").exists():
-            params = sample_dir.parent.parent / "sgbm_params.json"
-        matcher = load_method(checkpoint=args.checkpoint, method=args.method, sgbm_params=params, device=args.device)
-        sample = load_sample(sample_dir, labels=False)
-        disp, method = matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method")
+    disp, method = sample_disparity(
+        sample_dir,
+        checkpoint=args.checkpoint,
+        method=args.method,
+        disparity=args.disparity,
+        label=args.label,
+        sgbm_params=args.sgbm_params,
+        device=args.device,
+    )
     doc = measure_sample(sample_dir, np.asarray(disp, dtype=np.float64), args.out, method)
     for v in doc["vessels"]:
         log.info(

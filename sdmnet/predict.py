@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,9 @@ import numpy as np
 from phantom.common.cli import add_command
 from phantom.common.files import atomic_path, atomic_write_json
 from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, write_png
+from sdmnet.eval_cli import add_method_arguments
 from sdmnet.figures import colorize_disparity, write_rgb
+from sdmnet.methods import EvalError, load_method
 from sdmnet.readers import check_pair, read_grey
 
 log = logging.getLogger(__name__)
@@ -198,40 +201,57 @@ def pair_folders(folder: Path) -> list[Path]:
     return [p.parent for p in found]
 
 
-# ----------------------------------------------------------------------------------------------- CLI
-def predict_command(args: argparse.Namespace) -> int:
-    """``sdmnet predict``."""
-    from sdmnet.methods import EvalError, load_method
+def prediction_jobs(
+    out: Path, *, input: str | Path | None = None, left=None, right=None, calib=None
+) -> list[tuple[Path, Path, Path, Path, Path | None]]:
+    """(left, right, calib, output folder, vessel label or None) of each pair: ``input``'s pairs, else the one given.
 
-    out = Path(args.out)
-    if args.input is None and not (args.left and args.right and args.calib):
+    Raises:
+        EvalError: neither ``input`` nor all three of ``left``, ``right`` and ``calib``.
+    """
+    if input is None and not (left and right and calib):
         raise EvalError("give --left, --right and --calib, or --input FOLDER")
-    method = load_method(
-        checkpoint=args.checkpoint, method=args.method, sgbm_params=args.sgbm_params, device=args.device
-    )
+    if input is None:
+        return [(Path(left), Path(right), Path(calib), out, None)]
+    root = Path(input)
     jobs: list[tuple[Path, Path, Path, Path, Path | None]] = []
-    if args.input is not None:
-        root = Path(args.input)
-        for folder in pair_folders(root):
-            vessel = folder / "vessel0.png"
-            target = out if folder == root else out / folder.relative_to(root)
-            jobs.append(
-                (
-                    folder / "im0.png",
-                    folder / "im1.png",
-                    folder / "calib.txt",
-                    target,
-                    vessel if vessel.exists() else None,
-                )
-            )
-    else:
-        jobs.append((Path(args.left), Path(args.right), Path(args.calib), out, None))
+    for folder in pair_folders(root):
+        vessel = folder / "vessel0.png"
+        target = out if folder == root else out / folder.relative_to(root)
+        jobs.append(
+            (folder / "im0.png", folder / "im1.png", folder / "calib.txt", target, vessel if vessel.exists() else None)
+        )
+    return jobs
+
+
+def predict_all(method: Callable, jobs: list, vessel_mask: str | Path | None = None) -> list[Path]:
+    """Run :func:`predict_pair` on each job of :func:`prediction_jobs`; returns the output folders.
+
+    Args:
+        method: a callable ``(left, right, calib) -> (H, W) disparity``.
+        jobs: the pairs.
+        vessel_mask: one vessel mask PNG for every pair (None: each pair's vessel label, else segmented).
+    """
+    written = []
     for left_path, right_path, calib_path, target, vessel_path in jobs:
         left, right, calib = read_pair(left_path, right_path, calib_path)
-        mask_file = Path(args.vessel_mask) if args.vessel_mask else vessel_path
+        mask_file = Path(vessel_mask) if vessel_mask else vessel_path
         mask = read_png(mask_file) if mask_file is not None else None
         doc = predict_pair(method, left, right, calib, target, mask)
         log.info("%s: %d points, %d on vessels -> %s", left_path, doc["points"], doc["vessel_points"], target)
+        written.append(target)
+    return written
+
+
+# ----------------------------------------------------------------------------------------------- CLI
+def predict_command(args: argparse.Namespace) -> int:
+    """``sdmnet predict``."""
+    out = Path(args.out)
+    jobs = prediction_jobs(out, input=args.input, left=args.left, right=args.right, calib=args.calib)
+    method = load_method(
+        checkpoint=args.checkpoint, method=args.method, sgbm_params=args.sgbm_params, device=args.device
+    )
+    for target in predict_all(method, jobs, args.vessel_mask):
         print(target)
     return 0
 
@@ -251,8 +271,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--calib", help="Middlebury calib.txt of the pair")
     parser.add_argument("--input", help="a sample folder, or a folder of them, instead of --left/--right/--calib")
     parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
-    from sdmnet.eval_cli import add_method_arguments
-
     add_method_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
 
@@ -262,7 +280,9 @@ __all__ = [
     "depth_from_disparity",
     "pair_folders",
     "points_from_disparity",
+    "predict_all",
     "predict_pair",
+    "prediction_jobs",
     "read_pair",
     "register",
     "segment_vessels",
