@@ -16,6 +16,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -140,8 +141,6 @@ def bench_render(
         repeat: time a second pair (kernels already compiled) instead of the first.
         threads: Dr.Jit threads (None: all cores).
     """
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
-
     choice = set_variant()
     if threads is not None:
         import drjit as dr
@@ -163,10 +162,8 @@ def bench_render(
         "version": 2,
     }
     ref = reference_crop(phantom, rig, scene_cfg, crop, ref_spp, seed, key)
-    reference = ref.image
-    c0, r0, cw, ch = crop
-    peak = float(reference.max())
-    halves_db, floor_db = ref.noise_floor_db(peak)
+    cw, ch = crop[2:]
+    halves_db, floor_db = ref.noise_floor_db(float(ref.image.max()))
     print(
         f"bench render: scene {phantom.scene} rig {rig.name} {rig.width}x{rig.height} variant {choice.variant}, "
         f"{dr_threads()} threads, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
@@ -177,25 +174,45 @@ def bench_render(
     )
     for name in qualities:
         quality = load_quality(name, spp=spp, max_depth=max_depth)
-        pair = render_pair(phantom, rig, scene_cfg, quality, seed)  # warm: kernels compiled once per process
-        start = time.perf_counter()
-        pair = render_pair(phantom, rig, scene_cfg, quality, seed + 1) if repeat else pair
-        pair_s = (time.perf_counter() - start) if repeat else sum(pair.timings_s.values())
-        start = time.perf_counter()
-        labels_for_phantom(phantom, rig)
-        labels_s = time.perf_counter() - start
-        for label, image in (("denoised", pair.views[0]), ("raw", pair.raw[0])):
-            if label == "raw" and quality.denoise == "none":
-                continue
-            view = image[r0 : r0 + ch, c0 : c0 + cw]
-            psnr = peak_signal_noise_ratio(reference, view, data_range=peak)
-            ssim = structural_similarity(reference, view, data_range=peak)
-            denoiser = quality.denoise if label == "denoised" else "none"
-            slab = quality.slab_model or scene_cfg.materials.slab_model
-            print(
-                f"  quality {name:6s} spp {quality.spp:5d} depth {quality.max_depth:3d} filter {quality.rfilter} "
-                f"denoise {denoiser:8s} "
-                f"slab {slab:6s} | {pair_s:6.1f} s/pair | PSNR {psnr:5.2f} dB | SSIM {ssim:.3f} | "
-                f"labels {labels_s:.2f} s = {100.0 * labels_s / pair_s:.1f} % of render"
-            )
+        _print_quality(name, quality, phantom, rig, scene_cfg, ref, crop, seed=seed, repeat=repeat)
     return 0
+
+
+def _print_quality(
+    name: str,
+    quality: Any,
+    phantom: Any,
+    rig: Any,
+    scene_cfg: Any,
+    ref: Reference,
+    crop: tuple,
+    *,
+    seed: int,
+    repeat: bool,
+) -> None:
+    """Render a pair with one quality preset and print its time, PSNR and SSIM (denoised and raw) and label cost."""
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+    reference, peak = ref.image, float(ref.image.max())
+    c0, r0, cw, ch = crop
+    pair = render_pair(phantom, rig, scene_cfg, quality, seed)  # warm: kernels compiled once per process
+    start = time.perf_counter()
+    pair = render_pair(phantom, rig, scene_cfg, quality, seed + 1) if repeat else pair
+    pair_s = (time.perf_counter() - start) if repeat else sum(pair.timings_s.values())
+    start = time.perf_counter()
+    labels_for_phantom(phantom, rig)
+    labels_s = time.perf_counter() - start
+    for label, image in (("denoised", pair.views[0]), ("raw", pair.raw[0])):
+        if label == "raw" and quality.denoise == "none":
+            continue
+        view = image[r0 : r0 + ch, c0 : c0 + cw]
+        psnr = peak_signal_noise_ratio(reference, view, data_range=peak)
+        ssim = structural_similarity(reference, view, data_range=peak)
+        denoiser = quality.denoise if label == "denoised" else "none"
+        slab = quality.slab_model or scene_cfg.materials.slab_model
+        print(
+            f"  quality {name:6s} spp {quality.spp:5d} depth {quality.max_depth:3d} filter {quality.rfilter} "
+            f"denoise {denoiser:8s} "
+            f"slab {slab:6s} | {pair_s:6.1f} s/pair | PSNR {psnr:5.2f} dB | SSIM {ssim:.3f} | "
+            f"labels {labels_s:.2f} s = {100.0 * labels_s / pair_s:.1f} % of render"
+        )
