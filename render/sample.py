@@ -155,14 +155,8 @@ def render_sample(
 
     t_start = time.perf_counter()
     scene_path = resolve_preset(scene)
-    rig_cfg = load_rig(rig)
-    quality_cfg = load_quality(quality)
-    scene_cfg = load_scene_render_config(scene_path)
-    choice = set_variant()
-    if threads is not None:
-        import drjit as dr
-
-        dr.set_thread_count(int(threads))
+    rig_cfg, quality_cfg, scene_cfg = load_rig(rig), load_quality(quality), load_scene_render_config(scene_path)
+    choice = _start_renderer(threads)
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
@@ -207,6 +201,16 @@ def render_sample(
     atomic_write_json(out / "meta.json", meta)
     log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
     return meta
+
+
+def _start_renderer(threads: int | None) -> Any:
+    """Choose the Mitsuba variant (returned with the reason) and set Dr.Jit's thread count (None: all cores)."""
+    choice = set_variant()
+    if threads is not None:
+        import drjit as dr
+
+        dr.set_thread_count(int(threads))
+    return choice
 
 
 def _labels_tissue_ior(phantom: Any, scene_cfg: SceneRenderConfig) -> float | None:
