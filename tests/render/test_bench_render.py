@@ -25,6 +25,7 @@ def test_noise_floor_is_the_reference_psnr_against_the_truth():
     assert floor_db == pytest.approx(-10.0 * np.log10(sigma**2 / 2.0), abs=0.1)
 
 
+@pytest.mark.slow
 def test_bench_caches_its_reference_and_prints_the_same_figures(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(bench_render, "CACHE_DIR", tmp_path)
     args = ["bench", "render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test"]

@@ -202,6 +202,7 @@ def test_shards_together_make_the_same_dataset_as_one_run(tmp_path, scene) -> No
     assert manifest_without_meta(out) == manifest_without_meta(local)
 
 
+@pytest.mark.slow
 def test_ray_backend_makes_the_same_samples_as_local(tmp_path, scene) -> None:
     ray = pytest.importorskip("ray")
     local = tmp_path / "local"
@@ -259,6 +260,7 @@ def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
 
 
 # ------------------------------------------------------------------------------- with the real renderer
+@pytest.mark.slow
 def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates(tmp_path) -> None:
     pytest.importorskip("render.sample")
     from render.validate import validate_dataset
@@ -275,6 +277,7 @@ def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates
     assert report.vessel_fraction > 0 and 0 <= report.disparity_range[0] < report.disparity_range[1]
 
 
+@pytest.mark.slow
 def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_path) -> None:
     pytest.importorskip("render.sample")
     out = tmp_path / "killed"

@@ -141,6 +141,7 @@ def test_scene_order_is_the_same_on_every_load():
         assert [float(s.world_transform().translation()[0][0]) for s in sensors] == [0.0, 50.0]
 
 
+@pytest.mark.slow
 def test_same_seed_same_images_and_labels(tmp_path):
     """The same scene, seed and quality give byte-identical images and labels: twice in one process, and in another.
 
@@ -197,6 +198,7 @@ def _patch_disparities(left, right, labels_disp, half=8, step=8, iterations=4):
     return np.array(measured), np.array(expected)
 
 
+@pytest.mark.slow
 def test_thick_clear_plate_disparity_measured_from_images_matches_labels():
     """6 mm of clear PMMA before a sharp texture: image disparity = labels (0.05 px), not the straight rays."""
     rng = np.random.default_rng(11)

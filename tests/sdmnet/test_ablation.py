@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from stereo_fixtures import write_ours_dataset
 
 from sdmnet.ablation import run_ablation, variant_configs
@@ -45,6 +46,7 @@ def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:
     assert full.loss.w_a == base.loss.w_a and full.loss.w_c == base.loss.w_c and full.loss.w_s == base.loss.w_s
 
 
+@pytest.mark.slow
 def test_end_to_end_tiny(tmp_path: Path, one_thread: None) -> None:
     (tmp_path / "tiny.toml").write_text(TINY)
     write_ours_dataset(tmp_path / "data", (2, 0, 1))

@@ -6,6 +6,7 @@ import os
 import socket
 from pathlib import Path
 
+import pytest
 import torch
 import torch.multiprocessing as mp
 from sdm_synthetic import write_dataset
@@ -35,6 +36,7 @@ def ddp_worker(rank: int, world: int, port: int, data: str, out: str) -> None:
     dist.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_two_gloo_processes_average_their_gradients(tmp_path: Path) -> None:
     data = write_dataset(tmp_path / "data", n=3, height=40, width=80)  # 32x64 crops: the batches differ
     out = tmp_path / "ddp"

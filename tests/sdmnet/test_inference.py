@@ -24,6 +24,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Trainer:
     return trainer
 
 
+@pytest.mark.slow
 def test_predictor_returns_the_left_view_disparity_of_the_network(run: Trainer) -> None:
     predictor = load_predictor(run.ckpt_path)
     left, right, _ = shifted_pair(27, 45, 6.0, 0.0, seed=2)

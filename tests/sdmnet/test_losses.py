@@ -94,6 +94,7 @@ def test_region_masks_drop_the_margins() -> None:
     assert mask_r.flatten().tolist() == [1, 1, 1, 1, 1, 1, 1, 0, 0, 0]
 
 
+@pytest.mark.slow
 def test_gradcheck_every_term() -> None:
     image = rand((1, 1, 6, 9), 6)
     recon = rand((1, 1, 6, 9), 7).requires_grad_(True)

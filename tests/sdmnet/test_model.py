@@ -93,6 +93,7 @@ def loss_and_gradients(config: ModelConfig, left: torch.Tensor, right: torch.Ten
     return total.detach(), grads, {name: b.clone() for name, b in model.named_buffers()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("aggregation", ["hourglass", "basic"])
 def test_recompute_gives_the_same_loss_gradients_and_running_stats(aggregation: str) -> None:
     cfg = ModelConfig(

@@ -29,6 +29,7 @@ def tiny_config(**train) -> RunConfig:
     return RunConfig(model=TINY_MODEL, loss=LossConfig(perceptual="off"), train=TrainConfig(**base))
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_a_pair_with_a_known_disparity(tmp_path: Path) -> None:
     left, right, disp = shifted_pair(32, 64, d0=11.0, slope=0.05, seed=3)  # d in [11, 12.6] px
     write_sample(tmp_path / "data" / "train" / "00000", left, right, disp)
@@ -56,6 +57,7 @@ def test_tiny_model_overfits_a_pair_with_a_known_disparity(tmp_path: Path) -> No
     assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_reproduces_the_uninterrupted_run(tmp_path: Path, monkeypatch) -> None:
     data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
     config = tiny_config(iterations=4, checkpoint_every=2)
@@ -148,6 +150,7 @@ def test_dataset_without_images_and_bad_preset_are_one_line(tmp_path: Path, caps
         Trainer(tiny_config(), tmp_path / "narrow", tmp_path / "run2", progress=False)
 
 
+@pytest.mark.slow
 def test_cli_train_writes_checkpoint_logs_curve_and_the_predictor_loads_it(tmp_path: Path) -> None:
     data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
     preset = tmp_path / "tiny.toml"
