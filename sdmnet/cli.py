@@ -17,10 +17,11 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    from sdmnet import bench_cli, train_cli
+    from sdmnet import bench_cli, loader_bench, train_cli
 
     train_cli.register(subparsers)
     bench_cli.register(subparsers)
+    loader_bench.register(subparsers)
     from sdmnet import ablation, compare, eval_cli, measure, predict
 
     eval_cli.register(subparsers)

@@ -20,7 +20,7 @@ from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.eval_cli import add_data_arguments
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.methods import EvalError, load_checkpoint_method
-from sdmnet.readers import detect_format, list_samples
+from sdmnet.pairs import find_pairs
 from sdmnet.report import fmt_figure, thumb, write_evaluation
 from sdmnet.scoring import Scored, error_map, score_split, shared_scale
 
@@ -119,6 +119,7 @@ def compare(
     fmt: str | None = None,
     error_max: float = 3.0,
     limit: int | None = None,
+    skip_bad: bool = False,
 ) -> dict[str, dict]:
     """Score every method on the same samples and write the table, the figure and each method's evaluation.
 
@@ -130,6 +131,7 @@ def compare(
         fmt: the dataset format, or None to detect it.
         error_max: top of the shared error colour scale in px.
         limit: score only the first ``limit`` samples.
+        skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.pairs.find_pairs`).
 
     Returns:
         ``{method name: its metrics.json document}``.
@@ -137,8 +139,8 @@ def compare(
     if not methods:
         raise EvalError("nothing to compare: give --runs RUN ... and/or --sgbm")
     out = Path(out)
-    fmt = fmt or detect_format(data)
-    refs = list_samples(data, split, fmt)[:limit]
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    fmt, refs = found.fmt, found.pairs[:limit]
     names = unique_names([getattr(m, "name", "method") for m in methods])
     per_method = {name: score_split(refs, m) for name, m in zip(names, methods, strict=True)}
     scale = shared_scale(next(iter(per_method.values())), error_max)
@@ -171,7 +173,16 @@ def compare_command(args: argparse.Namespace) -> int:
     methods: list[Callable] = [load_checkpoint_method(run, args.device) for run in args.runs]
     if args.sgbm:
         methods.append(SGBMMatcher(tuned_params(args.data, args.format, args.sgbm_params, args.out)))
-    compare(args.data, args.split, methods, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
+    compare(
+        args.data,
+        args.split,
+        methods,
+        args.out,
+        fmt=args.format,
+        error_max=args.error_max,
+        limit=args.limit,
+        skip_bad=args.skip_bad,
+    )
     print(Path(args.out) / "comparison.md")
     print(Path(args.out) / "comparison.png")
     return 0

@@ -96,6 +96,27 @@ class TrainConfig:
     log_every: int = param(10, gt=0, help="rewrite log.jsonl every N iterations")
     curve_every: int = param(50, gt=0, help="redraw loss_curve.png every N iterations")
     checkpoint_every: int = param(250, gt=0, help="write ckpt.pt every N iterations")
+    val_every: int = param(250, ge=0, help="validate every N iterations (and at the end); 0 = never")
+    val_fraction: float = param(0.1, ge=0.0, lt=1.0, help="share of the pairs held out when the data has no val split")
+    val_pairs: int = param(8, gt=0, help="at most this many validation pairs (held out, or read from the val split)")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Photometric augmentation of the training crops (for real images; off for our simulated data).
+
+    Both views get the same brightness, contrast and gamma (the geometry is never touched); the noise is drawn
+    for each view. Each factor is drawn uniformly in ``[1 - x, 1 + x]``.
+    """
+
+    enabled: bool = param(False, help="apply the augmentation below to every training crop")
+    brightness: float = param(0.2, ge=0.0, lt=1.0, help="gain on the image: I * U(1 - x, 1 + x)")
+    contrast: float = param(0.2, ge=0.0, lt=1.0, help="around the crop's mean: m + (I - m) * U(1 - x, 1 + x)")
+    gamma: float = param(0.2, ge=0.0, lt=1.0, help="I ** U(1 - x, 1 + x)")
+    noise_std: float = param(0.01, ge=0.0, le=0.5, help="Gaussian noise, std drawn in U(0, x) (image in [0, 1])")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -108,6 +129,7 @@ class RunConfig:
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     loss: LossConfig = dataclasses.field(default_factory=LossConfig)
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -150,6 +172,7 @@ def with_overrides(config: RunConfig, **sections: dict[str, Any]) -> RunConfig:
 __all__ = [
     "PERCEPTUAL_CHOICES",
     "RECOMPUTE_CHOICES",
+    "AugmentConfig",
     "LossConfig",
     "ModelConfig",
     "RunConfig",

@@ -16,7 +16,10 @@ COLOURS = {
     "smoothness": (44, 160, 44),
     "consistency": (214, 39, 40),
     "perceptual": (148, 103, 189),
+    "val_total": (255, 127, 14),
+    "val_mae_px": (140, 86, 75),
 }
+LABELS = {"val_total": "val loss", "val_mae_px": "val MAE px"}
 
 
 def running_mean(values: np.ndarray, window: int) -> np.ndarray:
@@ -32,7 +35,9 @@ def draw_loss_curves(
 ) -> Path:
     """Plot every positive term of ``records`` (dicts with 'iteration' and the terms) on a log10 axis.
 
-    Thin lines are the raw values, thick ones a running mean over ~2 % of the run. Returns ``path``.
+    Thin lines are the raw values, thick ones a running mean over ~2 % of the run. A term missing from some
+    records (the validation figures, logged every ``val_every`` iterations) is drawn through the records that
+    have it, raw, with a dot at each value. Returns ``path``.
     """
     import cv2
 
@@ -42,14 +47,15 @@ def draw_loss_curves(
     its = np.array([r["iteration"] for r in records], dtype=float)
     series = {}
     for name in terms:
-        vals = np.array([r.get(name, 0.0) for r in records], dtype=float)
+        have = [r for r in records if name in r]
+        vals = np.array([r[name] for r in have], dtype=float)
         if len(vals) and np.all(np.isfinite(vals)) and np.all(vals > 0):
-            series[name] = np.log10(vals)
+            series[name] = (np.array([r["iteration"] for r in have], dtype=float), np.log10(vals))
     if len(its) == 0 or not series:
         cv2.putText(img, "no loss values yet", (left, height // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1)
         return write_png(path, img)
-    lo = math.floor(min(v.min() for v in series.values()) * 2) / 2
-    hi = math.ceil(max(v.max() for v in series.values()) * 2) / 2
+    lo = math.floor(min(v.min() for _, v in series.values()) * 2) / 2
+    hi = math.ceil(max(v.max() for _, v in series.values()) * 2) / 2
     hi = hi if hi > lo else lo + 0.5
     x_max = max(its.max(), 1.0)
     x_min = min(its.min(), x_max - 1)
@@ -72,12 +78,17 @@ def draw_loss_curves(
     cv2.putText(img, "iteration", (width // 2 - 60, height - 10), font, 0.5, (0, 0, 0), 1)
     cv2.putText(img, "loss (log scale)", (left, 20), font, 0.5, (0, 0, 0), 1)
     window = max(1, len(its) // 50)
-    for row, (name, vals) in enumerate(series.items()):
+    for row, (name, (xs, vals)) in enumerate(series.items()):
         colour = COLOURS.get(name, (100, 100, 100))
-        light = tuple(int(c + (255 - c) * 0.6) for c in colour)
-        cv2.polylines(img, [to_px(its, vals)], False, light, 1, cv2.LINE_AA)
-        cv2.polylines(img, [to_px(its, running_mean(vals, window))], False, colour, 2, cv2.LINE_AA)
+        if len(xs) < len(its):  # sparse: the validation figures
+            cv2.polylines(img, [to_px(xs, vals)], False, colour, 2, cv2.LINE_AA)
+            for point in to_px(xs, vals):
+                cv2.circle(img, (int(point[0]), int(point[1])), 3, colour, -1, cv2.LINE_AA)
+        else:
+            light = tuple(int(c + (255 - c) * 0.6) for c in colour)
+            cv2.polylines(img, [to_px(xs, vals)], False, light, 1, cv2.LINE_AA)
+            cv2.polylines(img, [to_px(xs, running_mean(vals, window))], False, colour, 2, cv2.LINE_AA)
         y = top + 20 + 22 * row
         cv2.line(img, (width - right + 10, y), (width - right + 35, y), colour, 2)
-        cv2.putText(img, name, (width - right + 40, y + 4), font, 0.45, (0, 0, 0), 1)
+        cv2.putText(img, LABELS.get(name, name), (width - right + 40, y + 4), font, 0.45, (0, 0, 0), 1)
     return write_png(path, img)

@@ -1,7 +1,7 @@
 """``sdmnet eval``: declares the command's arguments and calls :func:`sdmnet.evaluate.evaluate`.
 
 Also holds the argument groups that ``compare`` and ``predict`` share: the method (``--checkpoint`` |
-``--method sgbm``) and the data (``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``).
+``--method sgbm``) and the data (``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``, ``--skip-bad``).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 from phantom.common.cli import add_command
 from sdmnet.evaluate import evaluate
 from sdmnet.methods import load_method
-from sdmnet.readers import FORMATS
+from sdmnet.pairs import FORMATS
 from sdmnet.report import fmt_figure
 
 log = logging.getLogger("sdmnet.evaluate")
@@ -43,7 +43,16 @@ def eval_command(args: argparse.Namespace) -> int:
         out=args.out,
         device=args.device,
     )
-    doc = evaluate(args.data, args.split, method, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
+    doc = evaluate(
+        args.data,
+        args.split,
+        method,
+        args.out,
+        fmt=args.format,
+        error_max=args.error_max,
+        limit=args.limit,
+        skip_bad=args.skip_bad,
+    )
     mean = doc["mean"]["masks"]
     for mask, figures in mean.items():
         log.info(
@@ -60,11 +69,14 @@ def eval_command(args: argparse.Namespace) -> int:
 
 def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     """``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``."""
-    parser.add_argument("--data", required=True, help="dataset folder (ours, KITTI 2012/2015, Middlebury 2014)")
+    parser.add_argument(
+        "--data", required=True, help="dataset folder (ours, left/ + right/, KITTI 2012/2015/raw, Middlebury 2014)"
+    )
     parser.add_argument("--split", default="test", help="split to score (train, val, test)")
     parser.add_argument("--format", choices=FORMATS, help="dataset format (default: detected)")
     parser.add_argument("--error-max", type=float, default=3.0, help="top of the error colour scale in px")
     parser.add_argument("--limit", type=int, help="score only the first N samples")
+    parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sdmnet.methods import EvalError
-from sdmnet.readers import detect_format, list_samples
+from sdmnet.pairs import find_pairs
 from sdmnet.report import write_evaluation
 from sdmnet.scoring import score_split, shared_scale
 
@@ -29,25 +29,27 @@ def evaluate(
     fmt: str | None = None,
     error_max: float = 3.0,
     limit: int | None = None,
+    skip_bad: bool = False,
 ) -> dict:
     """Score ``method`` on one split and write every output into ``out``.
 
     Args:
-        data: the dataset folder (ours, KITTI 2012/2015 or Middlebury 2014).
+        data: the dataset folder (any layout of :mod:`sdmnet.pairs`).
         split: ``train``, ``val`` or ``test``.
         method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`load_method`).
         out: output folder.
         fmt: the format, or None to detect it.
         error_max: top of the error colour scale in px.
         limit: score only the first ``limit`` samples.
+        skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.pairs.find_pairs`).
 
     Returns:
         The ``metrics.json`` document.
     """
     if error_max <= 0:
         raise EvalError(f"--error-max {error_max} must be > 0 px")
-    fmt = fmt or detect_format(data)
-    refs = list_samples(data, split, fmt)[:limit]
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    fmt, refs = found.fmt, found.pairs[:limit]
     results = score_split(refs, method)
     scale = shared_scale(results, error_max)
     return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale)

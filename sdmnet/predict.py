@@ -6,6 +6,11 @@ For each pair the output folder gets ``disp0.pfm`` (left-view disparity, px), ``
 same, only on vessel pixels), ``vessel_mask.png`` (the mask used) and ``predict.json`` (method, calib, how the
 mask was made).
 
+``--input DIR`` predicts every pair of a folder in any layout of :mod:`sdmnet.pairs` (ours, ``left/`` +
+``right/``, KITTI, KITTI raw, Middlebury), and ``--left DIR --right DIR`` two folders matched by file name: one
+output folder per pair, ``OUT/NAME``. A pair without a calibration (no ``calib.txt`` in its layout and no
+``--calib``) gets the disparity and the vessel mask only: depth and points need the focal length and baseline.
+
 The vessel mask is given (``--vessel-mask``, or a sample folder's ``vessel0.png``) or segmented from the left
 NIR image, where veins are dark ridges: the Sato tubeness filter (``skimage.filters.sato``, ``black_ridges=True``,
 sigmas 1-3 px) of the image, thresholded by Otsu's method (``skimage.filters.threshold_otsu``) on the response,
@@ -27,7 +32,8 @@ from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, 
 from sdmnet.eval_cli import add_method_arguments
 from sdmnet.figures import colorize_disparity, write_rgb
 from sdmnet.methods import EvalError, load_method
-from sdmnet.readers import check_pair, read_grey
+from sdmnet.pairs import PairRef, find_pairs
+from sdmnet.readers import check_pair, read_any_calib, read_grey
 
 log = logging.getLogger(__name__)
 
@@ -124,23 +130,33 @@ def read_pair(left: str | Path, right: str | Path, calib: str | Path) -> tuple[n
     left_im, right_im = read_grey(Path(left)), read_grey(Path(right))
     check_pair(left_im, right_im, f"{left} / {right}")
     cal = read_calib(calib)
-    if (cal.width, cal.height) != (left_im.shape[1], left_im.shape[0]):
-        raise FormatError(
-            f"{calib}: width x height = {cal.width} x {cal.height} but the images are "
-            f"{left_im.shape[1]} x {left_im.shape[0]} (rescaled images need a rescaled calib)"
-        )
+    check_calib_size(cal, left_im.shape, calib)
     return left_im, right_im, cal
 
 
+def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | Path | None) -> None:
+    """A one-line :class:`FormatError` when the calib's width x height is not the images' (H, W)."""
+    if calib is not None and (calib.width, calib.height) != (shape[1], shape[0]):
+        raise FormatError(
+            f"{where}: width x height = {calib.width} x {calib.height} but the images are "
+            f"{shape[1]} x {shape[0]} (rescaled images need a rescaled calib)"
+        )
+
+
 def predict_pair(
-    method, left: np.ndarray, right: np.ndarray, calib: Calib, out: str | Path, vessel_mask: np.ndarray | None = None
+    method,
+    left: np.ndarray,
+    right: np.ndarray,
+    calib: Calib | None,
+    out: str | Path,
+    vessel_mask: np.ndarray | None = None,
 ) -> dict:
     """Predict one pair and write every output file of the module docstring into ``out``.
 
     Args:
         method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`sdmnet.methods.load_method`).
         left, right: (H, W) float images in [0, 1].
-        calib: the pair's calibration.
+        calib: the pair's calibration, or None (then no depth and no points are written).
         out: output folder.
         vessel_mask: (H, W) mask of vessel pixels (nonzero), or None to segment it from ``left``.
 
@@ -149,7 +165,6 @@ def predict_pair(
     """
     out = Path(out)
     disp = np.asarray(method(left, right, calib), dtype=np.float32)
-    depth = depth_from_disparity(disp, calib)
     if vessel_mask is None:
         mask, source = segment_vessels(left), SEGMENTATION
     else:
@@ -158,22 +173,30 @@ def predict_pair(
             raise FormatError(f"vessel mask {mask.shape[::-1]} and image {left.shape[::-1]} differ in size")
     # Colour scale: the calib's label range where it has one (Middlebury vmin/vmax), else the prediction's.
     finite = disp[np.isfinite(disp)]
-    if calib.vmax > calib.vmin:
+    if calib is not None and calib.vmax > calib.vmin:
         lo, hi = calib.vmin, calib.vmax
     else:
         lo, hi = np.percentile(finite, [1, 99]) if finite.size else (0.0, 1.0)
     write_pfm(out / "disp0.pfm", disp)
     write_rgb(out / "disp0.png", colorize_disparity(disp, float(lo), float(max(hi, lo + 1.0))))
-    write_pfm(out / "depth0.pfm", depth)
-    points, pixels = points_from_disparity(disp, calib)
-    write_ply(out / "points.ply", points, left[pixels[:, 0], pixels[:, 1]])
-    vessel_points, vessel_pixels = points_from_disparity(disp, calib, mask)
-    write_ply(out / "vessels.ply", vessel_points, left[vessel_pixels[:, 0], vessel_pixels[:, 1]])
     write_png(out / "vessel_mask.png", (mask * 255).astype(np.uint8))
     doc = {
         "method": getattr(method, "name", "method"),
         "method_config": getattr(method, "config", {}),
-        "calib": {
+        "calib": None,
+        "vessel_mask": source,
+        "files": ["disp0.pfm", "disp0.png", "vessel_mask.png"],
+    }
+    if calib is None:
+        atomic_write_json(out / "predict.json", doc)
+        return doc
+    write_pfm(out / "depth0.pfm", depth_from_disparity(disp, calib))
+    points, pixels = points_from_disparity(disp, calib)
+    write_ply(out / "points.ply", points, left[pixels[:, 0], pixels[:, 1]])
+    vessel_points, vessel_pixels = points_from_disparity(disp, calib, mask)
+    write_ply(out / "vessels.ply", vessel_points, left[vessel_pixels[:, 0], vessel_pixels[:, 1]])
+    doc.update(
+        calib={
             "focal_px": calib.focal_px,
             "cx_px": float(calib.cam0[0, 2]),
             "cy_px": float(calib.cam0[1, 2]),
@@ -181,47 +204,49 @@ def predict_pair(
             "doffs": calib.doffs,
             "ndisp": calib.ndisp,
         },
-        "vessel_mask": source,
-        "points": int(points.shape[0]),
-        "vessel_points": int(vessel_points.shape[0]),
-        "depth_mm_range": [float(points[:, 2].min()), float(points[:, 2].max())] if points.size else None,
-        "files": ["disp0.pfm", "disp0.png", "depth0.pfm", "points.ply", "vessels.ply", "vessel_mask.png"],
-    }
+        points=int(points.shape[0]),
+        vessel_points=int(vessel_points.shape[0]),
+        depth_mm_range=[float(points[:, 2].min()), float(points[:, 2].max())] if points.size else None,
+        files=["disp0.pfm", "disp0.png", "depth0.pfm", "points.ply", "vessels.ply", "vessel_mask.png"],
+    )
     atomic_write_json(out / "predict.json", doc)
     return doc
 
 
-def pair_folders(folder: Path) -> list[Path]:
-    """A sample folder itself (``im0.png``, ``im1.png``, ``calib.txt``), or its sample subfolders."""
-    if (folder / "im0.png").exists():
-        return [folder]
-    found = sorted(p for p in folder.rglob("im0.png") if (p.parent / "im1.png").exists())
-    if not found:
-        raise FormatError(f"{folder}: no pair found (a folder with im0.png, im1.png and calib.txt)")
-    return [p.parent for p in found]
-
-
 def prediction_jobs(
-    out: Path, *, input: str | Path | None = None, left=None, right=None, calib=None
-) -> list[tuple[Path, Path, Path, Path, Path | None]]:
-    """(left, right, calib, output folder, vessel label or None) of each pair: ``input``'s pairs, else the one given.
+    out: Path,
+    *,
+    input: str | Path | None = None,
+    left=None,
+    right=None,
+    calib=None,
+    split: str = "",
+    skip_bad: bool = False,
+) -> list[tuple[PairRef, Path | None, Path]]:
+    """(pair, calib file or None, output folder) of each pair to predict.
+
+    ``input`` is a folder in any layout of :mod:`sdmnet.pairs` (only ``split`` of it if given); ``left`` and
+    ``right`` are two images, or two folders of images matched by file name. ``calib`` applies to every pair
+    (else each pair's own, if its layout has one). Each pair writes into ``out/NAME``; a single pair given by
+    its files, or a sample folder given itself, writes straight into ``out``.
 
     Raises:
-        EvalError: neither ``input`` nor all three of ``left``, ``right`` and ``calib``.
+        EvalError: neither ``input`` nor both ``left`` and ``right``.
     """
-    if input is None and not (left and right and calib):
-        raise EvalError("give --left, --right and --calib, or --input FOLDER")
+    calib = Path(calib) if calib else None
+    if input is None and not (left and right):
+        raise EvalError("give --left and --right (two images, or two folders of images), or --input FOLDER")
+    if input is None and not Path(left).is_dir():
+        return [(PairRef(Path(left).stem, "folders", Path(left), Path(right)), calib, out)]
     if input is None:
-        return [(Path(left), Path(right), Path(calib), out, None)]
-    root = Path(input)
-    jobs: list[tuple[Path, Path, Path, Path, Path | None]] = []
-    for folder in pair_folders(root):
-        vessel = folder / "vessel0.png"
-        target = out if folder == root else out / folder.relative_to(root)
-        jobs.append(
-            (folder / "im0.png", folder / "im1.png", folder / "calib.txt", target, vessel if vessel.exists() else None)
-        )
-    return jobs
+        pairs = find_pairs(left=left, right=right, skip_bad=skip_bad).pairs
+    else:
+        pairs = find_pairs(input, split, skip_bad=skip_bad).pairs
+    if len(pairs) == 1 and input is not None and pairs[0].folder == Path(input):
+        return [(pairs[0], calib or pairs[0].calib, out)]
+    if calib is None and any(ref.calib is None for ref in pairs):
+        log.warning("pairs without a calibration get the disparity only (give --calib for depth and points)")
+    return [(ref, calib or ref.calib, out / ref.name) for ref in pairs]
 
 
 def predict_all(method: Callable, jobs: list, vessel_mask: str | Path | None = None) -> list[Path]:
@@ -233,12 +258,17 @@ def predict_all(method: Callable, jobs: list, vessel_mask: str | Path | None = N
         vessel_mask: one vessel mask PNG for every pair (None: each pair's vessel label, else segmented).
     """
     written = []
-    for left_path, right_path, calib_path, target, vessel_path in jobs:
-        left, right, calib = read_pair(left_path, right_path, calib_path)
-        mask_file = Path(vessel_mask) if vessel_mask else vessel_path
-        mask = read_png(mask_file) if mask_file is not None else None
+    for ref, calib_path, target in jobs:
+        left, right = ref.load_images()
+        calib = None if calib_path is None else read_any_calib(calib_path, left.shape)
+        check_calib_size(calib, left.shape, calib_path)
+        label = ref.folder / "vessel0.png" if ref.folder is not None else None
+        mask_file = Path(vessel_mask) if vessel_mask else label
+        mask = read_png(mask_file) if mask_file is not None and mask_file.exists() else None
         doc = predict_pair(method, left, right, calib, target, mask)
-        log.info("%s: %d points, %d on vessels -> %s", left_path, doc["points"], doc["vessel_points"], target)
+        log.info(
+            "%s: %d points, %d on vessels -> %s", ref.name, doc.get("points", 0), doc.get("vessel_points", 0), target
+        )
         written.append(target)
     return written
 
@@ -247,7 +277,15 @@ def predict_all(method: Callable, jobs: list, vessel_mask: str | Path | None = N
 def predict_command(args: argparse.Namespace) -> int:
     """``sdmnet predict``."""
     out = Path(args.out)
-    jobs = prediction_jobs(out, input=args.input, left=args.left, right=args.right, calib=args.calib)
+    jobs = prediction_jobs(
+        out,
+        input=args.input,
+        left=args.left,
+        right=args.right,
+        calib=args.calib,
+        split=args.split,
+        skip_bad=args.skip_bad,
+    )
     method = load_method(
         checkpoint=args.checkpoint, method=args.method, sgbm_params=args.sgbm_params, device=args.device
     )
@@ -264,12 +302,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         predict_command,
         help="disparity, depth (mm) and PLY point clouds of a pair or a folder of pairs, and of its veins",
         example="sdmnet predict --left im0.png --right im1.png --calib calib.txt --checkpoint runs/sdmnet-cpu/ckpt.pt "
-        "--out runs/predict",
+        "--out runs/predict\n  sdmnet predict --input rig --checkpoint runs/rig/best.pt --out runs/rig-predict",
     )
-    parser.add_argument("--left", help="left image (PNG)")
-    parser.add_argument("--right", help="right image (PNG)")
-    parser.add_argument("--calib", help="Middlebury calib.txt of the pair")
-    parser.add_argument("--input", help="a sample folder, or a folder of them, instead of --left/--right/--calib")
+    parser.add_argument("--left", help="left image, or a folder of left images matched by name with --right")
+    parser.add_argument("--right", help="right image, or a folder of right images")
+    parser.add_argument(
+        "--calib", help="calib.txt (Middlebury) of the pair, or of every pair; without one: disparity only"
+    )
+    parser.add_argument(
+        "--input", help="a folder of pairs in any layout (ours, left/ + right/, KITTI, KITTI raw, Middlebury)"
+    )
+    parser.add_argument("--split", default="", help="with --input: only this split (train, val, test); default all")
+    parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
     parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
     add_method_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
@@ -277,8 +321,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 __all__ = [
     "SEGMENTATION",
+    "check_calib_size",
     "depth_from_disparity",
-    "pair_folders",
     "points_from_disparity",
     "predict_all",
     "predict_pair",

@@ -1,4 +1,6 @@
-"""Read stereo samples with labels for scoring: our datasets, KITTI 2012/2015 and Middlebury 2014 folders.
+"""Read stereo samples with labels for scoring: our datasets, KITTI 2012/2015, Middlebury 2014, plain pairs.
+
+:mod:`sdmnet.pairs` finds the pairs of a folder (every layout); this module reads one.
 
 Each benchmark keeps its own validity rules, turned here into one common form (:class:`EvalSample`): grey
 images in [0, 1], a disparity label with inf where there is none, and the evaluation masks of
@@ -21,7 +23,6 @@ figures are skipped.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,14 +34,6 @@ from render.formats.kitti import read_kitti_disparity
 from sdmnet.metrics import label_masks
 
 log = logging.getLogger(__name__)
-
-FORMATS = ("veinstereo", "kitti2015", "kitti2012", "middlebury2014")
-KITTI_LAYOUTS = {
-    # format: (left image folders in order of preference, right, all-labels folder, non-occluded folder)
-    "kitti2015": (("image_2", "image_0"), ("image_3", "image_1"), "disp_occ_0", "disp_noc_0"),
-    "kitti2012": (("colored_0", "image_0"), ("colored_1", "image_1"), "disp_occ", "disp_noc"),
-}
-SPLIT_ALIASES = {"train": ("train", "training"), "test": ("test", "testing"), "val": ("val", "validation")}
 
 
 class ReaderError(UserError, ValueError):
@@ -73,19 +66,6 @@ class EvalSample:
     fmt: str = "veinstereo"
 
 
-@dataclass(frozen=True)
-class SampleRef:
-    """A sample found on disk but not read yet (``load()`` reads it)."""
-
-    name: str
-    fmt: str
-    loader: Callable[[], EvalSample]
-
-    def load(self) -> EvalSample:
-        """Read the sample."""
-        return self.loader()
-
-
 # ------------------------------------------------------------------------------------------- images
 def read_grey(path: Path) -> np.ndarray:
     """An 8/16-bit grey or colour PNG as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
@@ -101,116 +81,6 @@ def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
     """Raise a one-line :class:`FormatError` if the two views differ in size."""
     if left.shape != right.shape:
         raise FormatError(f"{where}: left image {left.shape[::-1]} and right image {right.shape[::-1]} differ in size")
-
-
-# ---------------------------------------------------------------------------------------- detection
-def _kitti_format(folder: Path) -> str | None:
-    for fmt, (_lefts, _rights, occ, noc) in KITTI_LAYOUTS.items():
-        if (folder / occ).is_dir() or (folder / noc).is_dir():
-            return fmt
-    if any((folder / name).is_dir() for name in ("image_2", "colored_0")):
-        return "kitti2015" if (folder / "image_2").is_dir() else "kitti2012"
-    return None
-
-
-def _sample_dirs(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_dir() and (p / "im0.png").exists())
-
-
-def detect_format(root: str | Path) -> str:
-    """Name the format of a dataset folder (see the module docstring); a one-line error if none fits."""
-    root = Path(root)
-    if not root.is_dir():
-        raise ReaderError(f"{root}: dataset folder not found")
-    if (root / "manifest.json").exists():
-        return "veinstereo"
-    candidates = [root, *sorted(p for p in root.iterdir() if p.is_dir())]
-    for folder in candidates:
-        fmt = _kitti_format(folder)
-        if fmt is not None:
-            return fmt
-    for folder in candidates:
-        samples = ([folder] if (folder / "im0.png").exists() else []) + _sample_dirs(folder)
-        for sample in samples:
-            if (sample / "meta.json").exists() or (sample / "vessel0.png").exists():
-                return "veinstereo"
-            if (sample / "calib.txt").exists():
-                return "middlebury2014"
-    raise ReaderError(
-        f"{root}: no known dataset layout (looked for manifest.json, KITTI image_2/colored_0 folders, "
-        "Middlebury im0.png + calib.txt folders); pass --format"
-    )
-
-
-def split_dir(root: Path, split: str) -> Path:
-    """The folder of ``split`` under ``root`` (``test`` also finds KITTI's ``testing``); ``root`` if none."""
-    for name in SPLIT_ALIASES.get(split, (split,)):
-        if (root / name).is_dir():
-            return root / name
-    return root
-
-
-# -------------------------------------------------------------------------------------------- lists
-def list_samples(root: str | Path, split: str = "test", fmt: str | None = None) -> list[SampleRef]:
-    """The samples of one split, in name order, not read yet.
-
-    Args:
-        root: the dataset folder.
-        split: ``train``, ``val``, ``test`` (or a folder name under ``root``); for folders without splits
-            (a single KITTI ``training`` folder, a folder of Middlebury scenes) the whole folder.
-        fmt: one of :data:`FORMATS`, or None to detect it.
-
-    Raises:
-        ReaderError: unknown format, or no sample found (one line naming the folder).
-    """
-    root = Path(root)
-    if not root.is_dir():
-        raise ReaderError(f"{root}: dataset folder not found")
-    fmt = fmt or detect_format(root)
-    if fmt not in FORMATS:
-        raise ReaderError(f"{root}: unknown format '{fmt}'; allowed: {', '.join(FORMATS)}")
-    if fmt.startswith("kitti") and (root / "manifest.json").exists() and (root / "kitti").is_dir():
-        root = root / "kitti"  # our factory's KITTI export of the same dataset
-    folder = split_dir(root, split)
-    if folder == root and split not in ("", "."):
-        log.info("%s has no '%s' folder: reading the whole folder", root, split)
-    if fmt.startswith("kitti"):
-        refs = _kitti_refs(folder, fmt)
-    else:
-        dirs = [folder] if (folder / "im0.png").exists() else _sample_dirs(folder)
-        reader = read_ours if fmt == "veinstereo" else read_middlebury
-        refs = [SampleRef(d.name, fmt, lambda d=d, r=reader: r(d)) for d in dirs]
-    if not refs:
-        raise ReaderError(f"{folder}: no {fmt} samples found for split '{split}'")
-    return refs
-
-
-def _kitti_refs(folder: Path, fmt: str) -> list[SampleRef]:
-    lefts, rights, occ, noc = KITTI_LAYOUTS[fmt]
-    pairs = [(folder / a, folder / b) for a, b in zip(lefts, rights, strict=True)]
-    found = [(a, b) for a, b in pairs if a.is_dir() and b.is_dir()]
-    if not found:
-        raise ReaderError(
-            f"{folder}: {fmt} needs image folders {' or '.join(f'{a}/{b}' for a, b in zip(lefts, rights, strict=True))}"
-        )
-    left_dir, right_dir = found[0]
-    files = sorted(left_dir.glob("*_10.png")) or sorted(left_dir.glob("*.png"))
-    return [
-        SampleRef(
-            f.stem,
-            fmt,
-            lambda f=f: read_kitti(
-                f, right_dir / f.name, folder / occ / f.name, folder / noc / f.name, fmt, _kitti_calib_file(folder, f)
-            ),
-        )
-        for f in files
-    ]
-
-
-def _kitti_calib_file(folder: Path, image: Path) -> Path:
-    """``calib_cam_to_cam/NNNNNN.txt`` of a frame ``NNNNNN_10.png`` (KITTI's scene-flow calib), else calib.txt."""
-    own = folder / "calib_cam_to_cam" / f"{image.stem.split('_')[0]}.txt"
-    return own if own.exists() else folder / "calib.txt"
 
 
 def read_kitti_calib(path: Path, width: int, height: int) -> Calib:
@@ -244,7 +114,6 @@ def read_kitti_calib(path: Path, width: int, height: int) -> Calib:
     )
 
 
-# ------------------------------------------------------------------------------------------ readers
 def read_ours(folder: Path) -> EvalSample:
     """One of our samples (``render.formats`` layout) in the common form."""
     sample = load_sample(folder)
@@ -294,34 +163,51 @@ def read_kitti(left: Path, right: Path, occ: Path, noc: Path, fmt: str, calib: P
             raise FormatError(f"{occ}: disparity {disp.shape[::-1]} and image {im0.shape[::-1]} differ in size")
         nocc = np.isfinite(read_kitti_disparity(noc)) if noc.exists() else None
         masks = label_masks(disp, nocc_bool=nocc)
-    if not calib.exists():
-        cal = None
-    elif calib.name == "calib.txt":
-        cal = read_calib(calib)
-    else:
-        cal = read_kitti_calib(calib, im0.shape[1], im0.shape[0])
+    cal = read_any_calib(calib, im0.shape) if calib.exists() else None
     return EvalSample(left.stem, im0, im1, cal, disp, masks, None, left, fmt)
 
 
-def read_split(root: str | Path, split: str = "test", fmt: str | None = None) -> list[EvalSample]:
-    """Read every sample of one split (see :func:`list_samples`)."""
-    return [ref.load() for ref in list_samples(root, split, fmt)]
+def read_any_calib(path: Path, shape: tuple[int, int]) -> Calib:
+    """A KITTI ``calib_cam_to_cam`` file (one with ``P_rect_`` lines) or else a Middlebury ``calib.txt``.
+
+    Args:
+        path: the calibration file.
+        shape: (H, W) of the images (KITTI files do not hold it).
+    """
+    if "P_rect_" not in Path(path).read_text(errors="replace"):
+        return read_calib(path)
+    return read_kitti_calib(Path(path), shape[1], shape[0])
+
+
+def read_plain_pair(left: Path, right: Path, calib: Path | None, label: Path | None) -> EvalSample:
+    """Two image files, with a Middlebury ``calib.txt`` or KITTI ``calib_cam_to_cam.txt`` and a label if given.
+
+    The label is a PFM in px (inf = none) or a KITTI uint16 PNG (disparity * 256, 0 = none).
+    """
+    im0, im1 = read_grey(left), read_grey(right)
+    check_pair(im0, im1, left)
+    disp = None
+    masks: dict[str, np.ndarray] = {}
+    if label is not None:
+        disp = read_pfm(label) if label.suffix == ".pfm" else read_kitti_disparity(label)
+        if disp.shape != im0.shape:
+            raise FormatError(f"{label}: disparity {disp.shape[::-1]} and image {im0.shape[::-1]} differ in size")
+        disp = np.where(np.isfinite(disp), disp, np.inf).astype(np.float32)
+        masks = label_masks(disp)
+    cal = read_any_calib(calib, im0.shape) if calib is not None else None
+    return EvalSample(left.stem, im0, im1, cal, disp, masks, None, left, "folders")
 
 
 __all__ = [
-    "FORMATS",
     "EvalSample",
     "ReaderError",
-    "SampleRef",
     "check_pair",
-    "detect_format",
-    "list_samples",
+    "read_any_calib",
     "read_grey",
     "read_kitti",
     "read_kitti_calib",
     "read_kitti_disparity",
     "read_middlebury",
     "read_ours",
-    "read_split",
-    "split_dir",
+    "read_plain_pair",
 ]

@@ -41,7 +41,7 @@ class Scored:
 
 
 def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = True) -> list[Scored]:
-    """Run ``method`` on every sample (``SampleRef`` or ``EvalSample``) and score it; a progress bar."""
+    """Run ``method`` on every sample (``PairRef`` or ``EvalSample``) and score it; a progress bar."""
     results = []
     for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair"):
         sample = item.load() if hasattr(item, "load") else item

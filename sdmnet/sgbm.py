@@ -183,14 +183,14 @@ def tuned_params(data: str | Path, fmt: str | None, path: str | Path | None, out
 
     The tuned file goes to ``path``; if that folder is not writable, into ``out_dir``.
     """
-    from sdmnet.readers import list_samples
+    from sdmnet.pairs import find_pairs
 
     data = Path(data)
     target = Path(path) if path is not None else data / "sgbm_params.json"
     if target.exists():
         log.info("SGBM parameters from %s", target)
         return load_params(target)
-    samples = [ref.load() for ref in list_samples(data, "val", fmt)]
+    samples = [ref.load() for ref in find_pairs(data, "val", fmt).pairs]
     log.info("tuning SGBM on %d validation samples of %s (%d settings)", len(samples), data, _grid_size())
     params, rows = tune_sgbm(samples)
     provenance = {

@@ -1,8 +1,10 @@
 """Self-supervised training of SDMNet (paper section 5.1), resumable bit for bit, on CPU, CUDA or DDP.
 
 A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config),
-``config.json`` (the resolved config and what the perceptual network was), ``log.jsonl`` (every loss term and
-the learning rate of every iteration) and ``loss_curve.png``. Under ``torchrun`` every process trains on its
+``config.json`` (the resolved config, what the perceptual network was, the pairs used and left out),
+``log.jsonl`` (every loss term and the learning rate of every iteration, and the validation figures every
+``val_every`` iterations), ``loss_curve.png`` and ``best.pt`` (the checkpoint of the lowest validation loss so
+far, in the same format as ``ckpt.pt``; see :mod:`sdmnet.validation`). Under ``torchrun`` every process trains on its
 own batches (DistributedDataParallel averages the gradients; gloo on CPU, NCCL on CUDA) and rank 0 writes.
 """
 
@@ -24,16 +26,20 @@ from phantom.common.config import ConfigError, UserError, first_difference
 from phantom.common.files import atomic_path, atomic_write_json, atomic_write_text
 from sdmnet.config import RunConfig, run_config_from_dict, to_dict
 from sdmnet.curves import draw_loss_curves
-from sdmnet.data import BATCH_KEYS, StereoPairs
+from sdmnet.data import BATCH_KEYS, StereoPairs, crop_size
+from sdmnet.loader import BatchPlan, StreamingPairs
 from sdmnet.losses import TERMS, SelfSupervisedLoss
 from sdmnet.model import SDMNet, prefilter
+from sdmnet.pairs import find_pairs
+from sdmnet.validation import load_validation, split_validation, validate
 from sdmnet.vgg import build_perceptual_network
 
 log = logging.getLogger("veinstereo.sdmnet")
 
 CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
+LOADERS = ("stream", "memory")
 # A resumed run may extend its budget and change how often it writes; everything else must match.
-RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every")
+RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every", "val_every")
 # Activation checkpointing changes memory and time only (the gradients are the same), so it may change too.
 RESUME_MAY_CHANGE_MODEL = ("recompute",)
 
@@ -87,21 +93,36 @@ class Trainer:
 
     Args:
         config: the resolved run configuration.
-        data_dir: dataset folder (``DIR/train/*`` or a folder of samples).
-        out_dir: run folder for checkpoint, logs and curve.
+        data_dir: dataset folder, any layout of :mod:`sdmnet.pairs` (its ``train`` split, else all of it); may
+            be None with ``left`` and ``right``.
+        out_dir: run folder for checkpoints, logs and curve.
         device: ``cpu``, ``cuda`` or ``cuda:N`` (under torchrun each process takes ``cuda:LOCAL_RANK``).
         resume: continue from ``out_dir/ckpt.pt``.
         progress: show a tqdm bar (rank 0 only).
+        val_dir: a folder of validation pairs (default: the data's ``val`` split, else a held-out share).
+        left, right: two image folders matched by file name, instead of (or inside) ``data_dir``.
+        skip_bad: leave out unreadable, unmatched or unequal pairs (logged and counted) instead of stopping.
+        loader: ``stream`` (read on demand, bounded memory) or ``memory`` (every pair decoded once).
+        workers: worker processes of the streaming loader (0 = read in the training process).
+        cache_pairs: decoded pairs the streaming loader keeps per process.
     """
 
     def __init__(
         self,
         config: RunConfig,
-        data_dir: str | Path,
+        data_dir: str | Path | None,
         out_dir: str | Path,
         device: str = "cpu",
         resume: bool = False,
         progress: bool = True,
+        *,
+        val_dir: str | Path | None = None,
+        left: str | Path | None = None,
+        right: str | Path | None = None,
+        skip_bad: bool = False,
+        loader: str = "stream",
+        workers: int = 0,
+        cache_pairs: int = 4,
     ) -> None:
         self.config = config
         self.out_dir = Path(out_dir)
@@ -113,8 +134,31 @@ class Trainer:
         self.dist = self.setup_distributed(device)
         self.device = self.pick_device(device)
         self.progress = progress and self.dist.is_main
-        self.data = StereoPairs(data_dir, "train")
-        self.crop = self.data.crop_size(config.train.crop_height, config.train.crop_width)
+        if loader not in LOADERS:
+            raise UserError(f"--loader {loader}: allowed: {', '.join(LOADERS)}")
+        t = config.train
+        found = find_pairs(data_dir, "train", left=left, right=right, skip_bad=skip_bad)
+        self.skipped = found.skipped
+        self.split = split_validation(
+            found,
+            data=data_dir,
+            val_dir=val_dir,
+            seed=t.seed,
+            fraction=t.val_fraction,
+            max_pairs=t.val_pairs,
+            skip_bad=skip_bad,
+        )
+        self.loader = loader
+        if loader == "stream":
+            self.data = StreamingPairs(self.split.train, cache_pairs=cache_pairs, workers=workers)
+        else:
+            self.data = StereoPairs(self.split.train)
+        self.crop = crop_size(self.data.min_shape, t.crop_height, t.crop_width)
+        self.val_pairs = load_validation(self.split.val, self.crop) if self.dist.is_main else []
+        self.best: dict[str, float] | None = None
+        self.best_path = self.out_dir / "best.pt"
+        self._stream = None
+        self._stream_at = -1
         if config.loss.region and config.model.margin_px >= self.crop[1]:
             raise ConfigError(
                 f"crop width {self.crop[1]} px leaves nothing after the region margin of "
@@ -182,26 +226,47 @@ class Trainer:
         )
 
     # -------------------------------------------------------------------------------------- iteration
+    def batch_plan(self, rank: int | None = None) -> BatchPlan:
+        """How the batches of this process (or of ``rank``) are drawn."""
+        t, aug = self.config.train, self.config.augment
+        rank = self.dist.rank if rank is None else rank
+        return BatchPlan(t.seed, t.batch_size, self.crop, rank, aug if aug.enabled else None)
+
     def get_batch(self, iteration: int, rank: int | None = None) -> dict[str, torch.Tensor]:
-        """The image-only batch of ``iteration`` for this process (or for ``rank``), on the device."""
-        t = self.config.train
-        batch = self.data.batch(
-            iteration,
-            seed=t.seed,
-            batch_size=t.batch_size,
-            crop=self.crop,
-            rank=self.dist.rank if rank is None else rank,
-        )
+        """The image-only batch of ``iteration`` for this process (or for ``rank``), on the device.
+
+        Inside :meth:`train` the batches come from the loader's workers, prepared ahead; the same batch is
+        computed here directly otherwise.
+        """
+        if rank is None and self._stream is not None and iteration == self._stream_at:
+            batch = next(self._stream)
+            self._stream_at += 1
+        else:
+            batch = self.data.batch(iteration, self.batch_plan(rank))
         if set(batch) != set(BATCH_KEYS):
             raise RuntimeError(f"training batch must hold only {BATCH_KEYS}, got {sorted(batch)}")
         return {key: value.to(self.device) for key, value in batch.items()}
 
     def process_batch(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Pre-filter, predict both views, and compute every loss term (``'total'`` included)."""
+        return self.forward_terms(batch, self.net)[0]
+
+    def forward_terms(self, batch: dict[str, torch.Tensor], net: torch.nn.Module) -> tuple[dict, torch.Tensor]:
+        """The loss terms of a batch through ``net`` and the left view's disparity (B, 1, H, W) px."""
         sigma = self.config.model.prefilter_sigma_px
         left, right = prefilter(batch["left"], sigma), prefilter(batch["right"], sigma)
-        disp_left, disp_right = self.net(left, right, both=True)
-        return self.loss(left, right, disp_left, disp_right)
+        disp_left, disp_right = net(left, right, both=True)
+        return self.loss(left, right, disp_left, disp_right), disp_left
+
+    def run_validation(self) -> dict[str, float]:
+        """Validate (rank 0), keep ``best.pt`` when the validation loss is the lowest so far; the figures."""
+        if not self.dist.is_main or not self.val_pairs:
+            return {}
+        figures = validate(self.val_pairs, self.forward_terms, self.model, self.device)
+        if self.best is None or figures["val_total"] < self.best["val_total"]:
+            self.best = {"iteration": self.iteration, **figures}
+            self.save_checkpoint(self.best_path)
+        return figures
 
     def check_finite(self, terms: dict[str, torch.Tensor], iteration: int) -> None:
         """Stop with the iteration and the term when a loss is NaN or infinite."""
@@ -245,19 +310,22 @@ class Trainer:
             "perceptual": self.perceptual_note,
             "crop": list(self.crop),
             "world_size": self.dist.world_size,
+            "best": self.best,
+            "validation": {"source": self.split.source, "pairs": [ref.name for ref in self.split.val]},
         }
 
-    def save_checkpoint(self) -> Path:
-        """Write ``ckpt.pt`` atomically (rank 0)."""
+    def save_checkpoint(self, path: Path | None = None) -> Path:
+        """Write ``ckpt.pt`` (or ``path``) atomically (rank 0)."""
+        path = self.ckpt_path if path is None else path
         if self.dist.is_main:
-            with atomic_path(self.ckpt_path) as tmp:
+            with atomic_path(path) as tmp:
                 torch.save(self.state(), tmp)
-        return self.ckpt_path
+        return path
 
     def load_checkpoint(self) -> None:
         """Restore model, optimiser, scheduler, iteration and RNG from ``ckpt.pt`` of the same config."""
         ckpt = read_checkpoint(self.ckpt_path)
-        mine, theirs = to_dict(self.config), dict(ckpt["config"])
+        mine, theirs = to_dict(self.config), to_dict(run_config_from_dict(ckpt["config"], str(self.ckpt_path)))
         mine_train = {k: v for k, v in mine["train"].items() if k not in RESUME_MAY_CHANGE}
         theirs_train = {k: v for k, v in theirs.get("train", {}).items() if k not in RESUME_MAY_CHANGE}
         mine_model = {k: v for k, v in mine["model"].items() if k not in RESUME_MAY_CHANGE_MODEL}
@@ -277,6 +345,7 @@ class Trainer:
         if "cuda" in ckpt["rng"] and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(ckpt["rng"]["cuda"])
         self.iteration = int(ckpt["iteration"])
+        self.best = ckpt.get("best")
         log_path = self.out_dir / "log.jsonl"
         if log_path.exists():
             lines = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
@@ -302,6 +371,9 @@ class Trainer:
                 "device": str(self.device),
                 "world_size": self.dist.world_size,
                 "samples": len(self.data),
+                "loader": self.loader,
+                "skipped": self.skipped,
+                "validation": {"source": self.split.source, "pairs": [ref.name for ref in self.split.val]},
             }
             atomic_write_json(self.out_dir / "config.json", payload)
 
@@ -313,6 +385,7 @@ class Trainer:
         self.write_config()
         bar = tqdm(total=t.iterations, initial=self.iteration, disable=not self.progress, desc="sdmnet train")
         start = time.perf_counter()
+        self._stream, self._stream_at = self.data.batches(self.iteration, end, self.batch_plan()), self.iteration
         try:
             while self.iteration < end:
                 record = self.step()
@@ -321,12 +394,15 @@ class Trainer:
                 bar.update(1)
                 bar.set_postfix(loss=f"{record['total']:.4f}", lr=f"{record['lr']:.0e}")
                 done = self.iteration
+                if t.val_every and (done % t.val_every == 0 or done == t.iterations):
+                    record.update(self.run_validation())
                 if done % t.checkpoint_every == 0 or done == end:
                     self.save_checkpoint()
                 if done % t.log_every == 0 or done % t.checkpoint_every == 0 or done == end:
                     self.write_logs(curve=done % t.curve_every == 0 or done == end)
         finally:
             bar.close()
+            self._stream = None  # stops the loader's workers
         return self.ckpt_path
 
 

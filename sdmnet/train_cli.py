@@ -18,6 +18,12 @@ def train_command(args: argparse.Namespace) -> int:
     config = load_run_config(args.preset)
     loss: dict = {}
     train: dict = {}
+    model: dict = {}
+    augment: dict = {"enabled": True} if args.augment else {}
+    if args.prefilter_sigma is not None:
+        model["prefilter_sigma_px"] = args.prefilter_sigma
+    if args.val_every is not None:
+        train["val_every"] = args.val_every
     if args.perceptual:
         loss["perceptual"] = args.perceptual
     if args.no_perceptual:
@@ -30,11 +36,38 @@ def train_command(args: argparse.Namespace) -> int:
         train["iterations"] = args.iterations
     if args.seed is not None:
         train["seed"] = args.seed
-    config = with_overrides(config, loss=loss, train=train)
-    trainer = Trainer(config, args.data, args.out, device=args.device, resume=args.resume, progress=True)
+    config = with_overrides(config, loss=loss, train=train, model=model, augment=augment)
+    trainer = Trainer(
+        config,
+        args.data,
+        args.out,
+        device=args.device,
+        resume=args.resume,
+        progress=True,
+        val_dir=args.val,
+        left=args.left,
+        right=args.right,
+        skip_bad=args.skip_bad,
+        loader=args.loader,
+        workers=args.workers,
+        cache_pairs=args.cache_pairs,
+    )
+    log.info(
+        "%d training pairs (%d left out), validation: %s",
+        len(trainer.data),
+        len(trainer.skipped),
+        trainer.split.source,
+    )
     ckpt = trainer.train()
     last = trainer.records[-1] if trainer.records else {}
     log.info("trained to iteration %d, last loss %.4f", trainer.iteration, last.get("total", float("nan")))
+    if trainer.best is not None:
+        log.info(
+            "best validation loss %.4f at iteration %d: %s",
+            trainer.best["val_total"],
+            trainer.best["iteration"],
+            trainer.best_path,
+        )
     print(ckpt)
     return 0
 
@@ -46,9 +79,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "train",
         train_command,
         help="train SDMNet self-supervised on the left/right images of a dataset (labels are never read)",
-        example="sdmnet train --data data/acrylic-cpu --preset cpu --out runs/sdmnet-cpu",
+        example="sdmnet train --data data/acrylic-cpu --preset cpu --out runs/sdmnet-cpu\n"
+        "  sdmnet train --left rig/left --right rig/right --preset cpu --augment --out runs/rig",
     )
-    parser.add_argument("--data", required=True, help="dataset folder (DIR/train/NNNNN/ or a folder of samples)")
+    parser.add_argument(
+        "--data",
+        help="dataset folder, any layout: ours (DIR/train/NNNNN/), DIR/left + DIR/right, KITTI 2012/2015, "
+        "KITTI raw (DATE/DRIVE_sync/image_02/data), Middlebury 2014 scene folders",
+    )
+    parser.add_argument("--left", help="folder of left images, matched by file name with --right")
+    parser.add_argument("--right", help="folder of right images")
+    parser.add_argument(
+        "--val", help="folder of validation pairs (any layout); default: the data's val split, else held-out pairs"
+    )
+    parser.add_argument("--val-every", type=int, default=None, help="validate every N iterations (0 = never)")
+    parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable/unmatched pairs (logged)")
+    parser.add_argument("--augment", action="store_true", help="photometric augmentation (the preset's [augment])")
+    parser.add_argument(
+        "--prefilter-sigma", type=float, default=None, help="Gaussian pre-filter of the inputs in px (paper 5.4)"
+    )
+    parser.add_argument(
+        "--loader", choices=["stream", "memory"], default="stream", help="read pairs on demand, or all up front"
+    )
+    parser.add_argument("--workers", type=int, default=2, help="worker processes of the streaming loader")
+    parser.add_argument("--cache-pairs", type=int, default=4, help="decoded pairs each loader process keeps")
     parser.add_argument("--preset", default="cpu", help="'paper', 'cpu' or a TOML file with [model] [loss] [train]")
     parser.add_argument("--out", required=True, help="run folder: ckpt.pt, config.json, log.jsonl, loss_curve.png")
     parser.add_argument("--no-perceptual", action="store_true", help="ablation: drop the perceptual term")

@@ -17,7 +17,16 @@ from stereo_fixtures import (
 )
 
 from render.formats import FormatError, write_png
-from sdmnet.readers import ReaderError, detect_format, list_samples, read_kitti_calib, read_split
+from sdmnet.pairs import detect_format, find_pairs
+from sdmnet.readers import ReaderError, read_kitti_calib
+
+
+def read_split(root: Path, split: str, fmt: str | None = None) -> list:
+    return [ref.load() for ref in find_pairs(root, split, fmt).pairs]
+
+
+def list_samples(root: Path, split: str, fmt: str | None = None) -> list:
+    return find_pairs(root, split, fmt).pairs
 
 
 def test_detect_formats(tmp_path: Path) -> None:
@@ -30,7 +39,7 @@ def test_detect_formats(tmp_path: Path) -> None:
     assert detect_format(tmp_path / "mb") == "middlebury2014"
     assert detect_format(tmp_path / "ours") == "veinstereo"
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ReaderError, match="no known dataset layout"):
+    with pytest.raises(ReaderError, match="no known stereo layout"):
         detect_format(tmp_path / "empty")
 
 
@@ -98,7 +107,7 @@ def test_bad_folders(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="differ in size"):
         read_split(tmp_path, "test")
     write_ours_dataset(tmp_path / "ours", (0, 1, 0))
-    with pytest.raises(ReaderError, match="no veinstereo samples"):
+    with pytest.raises(ReaderError, match="no .test. split .it has val"):
         list_samples(tmp_path / "ours", "test")
     with pytest.raises(ReaderError, match="not found"):
         list_samples(tmp_path / "missing", "test")

@@ -10,7 +10,7 @@ import pytest
 from stereo_fixtures import calib_for, textured_pair, write_ours_dataset
 
 from phantom.common.config import ConfigError
-from sdmnet.readers import read_split
+from sdmnet.pairs import find_pairs
 from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, search_window, tune_sgbm, tuned_params
 
 
@@ -44,7 +44,7 @@ def test_unfilled_marks_invalid_as_inf() -> None:
 
 def test_tuning_picks_the_grid_minimum_and_stores_it(tmp_path: Path) -> None:
     write_ours_dataset(tmp_path, (0, 2, 1))
-    samples = read_split(tmp_path, "val")
+    samples = [ref.load() for ref in find_pairs(tmp_path, "val").pairs]
     best, rows = tune_sgbm(samples, {"block_size": (3, 7), "uniqueness": (0, 10)})
     assert len(rows) == 4
     low = min(rows, key=lambda r: r["mae_px"])

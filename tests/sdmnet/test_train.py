@@ -11,11 +11,13 @@ import torch
 from sdm_synthetic import shifted_pair, write_dataset, write_sample
 
 from phantom.common.config import ConfigError, UserError
-from render.formats import read_png
+from render.formats import FormatError, read_png
 from sdmnet.cli import main
 from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig, with_overrides
-from sdmnet.data import DatasetError, StereoPairs
+from sdmnet.data import StereoPairs
 from sdmnet.inference import load_predictor
+from sdmnet.loader import BatchPlan
+from sdmnet.readers import ReaderError
 from sdmnet.train import Trainer, TrainingDivergedError
 
 TINY_MODEL = ModelConfig(
@@ -103,7 +105,7 @@ def test_training_reads_only_the_images(tmp_path: Path) -> None:
     sample = data / "train" / "00000"
     (sample / "disp0.pfm").write_bytes(b"corrupt label: reading it would fail")
     pairs = StereoPairs(data)
-    batch = pairs.batch(0, seed=0, batch_size=2, crop=(16, 40))
+    batch = pairs.batch(0, BatchPlan(seed=0, batch_size=2, crop=(16, 40)))
     assert set(batch) == {"left", "right"} and batch["left"].shape == (2, 1, 16, 40)
     # the crop is the same window of both views, taken from the images on disk
     full = read_png(sample / "im0.png").astype(np.float32) / 65535
@@ -135,16 +137,17 @@ def test_nan_loss_stops_with_iteration_and_term(tmp_path: Path, monkeypatch) -> 
 def test_dataset_without_images_and_bad_preset_are_one_line(tmp_path: Path, capsys) -> None:
     data = write_dataset(tmp_path / "data", n=1, height=32, width=64)
     (data / "train" / "00000" / "im1.png").unlink()
-    with pytest.raises(DatasetError, match="missing im1.png"):
+    with pytest.raises(FormatError, match="im0 has no partner im1"):
         StereoPairs(data)
-    with pytest.raises(DatasetError, match="no stereo samples"):
-        StereoPairs(tmp_path)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ReaderError, match="no known stereo layout"):
+        StereoPairs(tmp_path / "empty")
     code = main(["train", "--data", str(data), "--preset", "nope", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "unknown preset 'nope'" in err
     code = main(["train", "--data", str(data), "--preset", "cpu", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and len(err.splitlines()) == 1 and "missing im1.png" in err
+    assert code == 2 and len(err.splitlines()) == 1 and "00000: im0 has no partner im1" in err
     with pytest.raises(ConfigError, match="leaves nothing after the region margin"):
         write_dataset(tmp_path / "narrow", n=1, height=32, width=16)
         Trainer(tiny_config(), tmp_path / "narrow", tmp_path / "run2", progress=False)

@@ -1,0 +1,75 @@
+"""The streaming loader gives the in-memory loader's batches bit for bit, with workers, within its cache bound."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from sdm_synthetic import write_dataset
+from test_train import tiny_config
+
+from sdmnet.augment import augment_pair
+from sdmnet.config import AugmentConfig, with_overrides
+from sdmnet.data import StereoPairs
+from sdmnet.loader import BatchPlan, StreamingPairs
+from sdmnet.pairs import find_pairs
+from sdmnet.train import Trainer
+
+
+def test_streaming_batches_equal_in_memory_batches_with_and_without_workers(tmp_path: Path) -> None:
+    refs = find_pairs(write_dataset(tmp_path / "data", n=5, height=32, width=64)).pairs
+    plan = BatchPlan(seed=3, batch_size=3, crop=(16, 40), rank=1)
+    memory = StereoPairs(refs)
+    stream = StreamingPairs(refs, cache_pairs=2, workers=0)
+    expected = [memory.batch(i, plan) for i in range(4, 12)]
+    for got, want in zip(stream.batches(4, 12, plan), expected, strict=True):
+        assert torch.equal(got["left"], want["left"]) and torch.equal(got["right"], want["right"])
+    assert len(stream.cache.items) <= 2 and stream.cache.reads > 2  # bounded: pairs were read again
+    workers = StreamingPairs(refs, cache_pairs=1, workers=2)
+    for got, want in zip(workers.batches(4, 12, plan), expected, strict=True):
+        assert torch.equal(got["left"], want["left"]) and torch.equal(got["right"], want["right"])
+    other = memory.batch(4, BatchPlan(seed=3, batch_size=3, crop=(16, 40), rank=0))
+    assert not torch.equal(other["left"], expected[0]["left"])  # each DDP rank has its own batches
+
+
+def test_trainers_with_either_loader_learn_the_same_weights(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "data", n=3, height=32, width=64)
+    config = tiny_config(iterations=3, val_every=0)
+    memory = Trainer(config, data, tmp_path / "memory", progress=False, loader="memory")
+    memory.train()
+    stream = Trainer(config, data, tmp_path / "stream", progress=False, loader="stream", workers=0, cache_pairs=1)
+    stream.train()
+    for key, value in memory.model.state_dict().items():
+        assert torch.equal(value, stream.model.state_dict()[key]), key
+
+
+def test_augmentation_keeps_the_pair_relation_and_is_reproducible(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    left = rng.uniform(0.2, 0.7, (16, 24)).astype(np.float32)
+    right = np.roll(left, -3, axis=1)
+    gain_only = AugmentConfig(enabled=True, brightness=0.2, contrast=0.0, gamma=0.0, noise_std=0.0)
+    a, b = augment_pair(left, right, gain_only, np.random.default_rng(5))
+    ratio_left, ratio_right = a / left, b / right
+    # One gain on both views, inside [0.8, 1.2] (no pixel reaches 1 from at most 0.7 * 1.2).
+    assert np.ptp(ratio_left) < 1e-5 and np.ptp(ratio_right) < 1e-5
+    assert abs(ratio_left.mean() - ratio_right.mean()) < 1e-5 and 0.8 <= ratio_left.mean() <= 1.2
+    # Contrast and gamma too: one monotone map of the intensities for both views, so no pixel moves and the
+    # intensity order over both views is kept.
+    full = AugmentConfig(enabled=True, noise_std=0.0)
+    a, b = augment_pair(left, right, full, np.random.default_rng(6))
+    before, after = np.concatenate([left.ravel(), right.ravel()]), np.concatenate([a.ravel(), b.ravel()])
+    order = np.argsort(before, kind="stable")
+    assert np.all(np.diff(after[order]) >= -1e-7) and not np.allclose(after, before)
+    np.testing.assert_array_equal(b, np.roll(a, -3, axis=1))  # the same geometry in both views
+    noisy = AugmentConfig(enabled=True, noise_std=0.05)
+    a, b = augment_pair(left, right, noisy, np.random.default_rng(7))
+    assert not np.array_equal(b, np.roll(a, -3, axis=1))  # noise is per view
+    # Through the loader: off by default, reproducible, and only the photometry changes.
+    refs = find_pairs(write_dataset(tmp_path / "data", n=2, height=32, width=64)).pairs
+    plain = StreamingPairs(refs).batch(2, BatchPlan(0, 2, (16, 40)))
+    aug = StreamingPairs(refs).batch(2, BatchPlan(0, 2, (16, 40), augment=AugmentConfig(enabled=True)))
+    again = StereoPairs(refs).batch(2, BatchPlan(0, 2, (16, 40), augment=AugmentConfig(enabled=True)))
+    assert torch.equal(aug["left"], again["left"]) and not torch.equal(aug["left"], plain["left"])
+    assert float((aug["left"] - plain["left"]).abs().mean()) < 0.15
+    assert with_overrides(tiny_config(), augment={"enabled": True}).augment.enabled

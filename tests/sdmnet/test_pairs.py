@@ -1,0 +1,183 @@
+"""Pair discovery over every layout, from small trees written here; bad pairs are one line or skipped and counted."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from stereo_fixtures import calib_for, textured_pair, to16, write_kitti, write_middlebury, write_ours_dataset
+
+from render.formats import FormatError, write_calib, write_pfm, write_png
+from sdmnet.cli import main
+from sdmnet.pairs import detect_format, find_pairs, image_header
+from sdmnet.readers import ReaderError
+
+
+def rgb8(image: np.ndarray, tint: tuple[float, float, float] = (1.0, 0.8, 0.6)) -> np.ndarray:
+    """An (H, W, 3) uint8 colour image whose channels are the grey image times ``tint``."""
+    return np.stack([np.rint(image * 255 * t) for t in tint], axis=2).astype(np.uint8)
+
+
+def write_jpeg(path: Path, rgb: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 98])
+
+
+def write_folders(root: Path) -> dict[str, np.ndarray]:
+    """``root/left`` and ``root/right``: an 8-bit colour PNG pair, a 16-bit grey PNG pair, a JPEG pair."""
+    views = {}
+    for k, name in enumerate(("a_png8", "b_png16", "c_jpeg")):
+        left, right, disp = textured_pair(40, 72, d0=4.0 + k, slope=0.0, seed=30 + k)
+        views[name] = left
+        if name == "a_png8":
+            write_png(root / "left" / f"{name}.png", rgb8(left))
+            write_png(root / "right" / f"{name}.png", rgb8(right))
+        elif name == "b_png16":
+            write_png(root / "left" / f"{name}.png", to16(left))
+            write_png(root / "right" / f"{name}.png", to16(right))
+        else:
+            write_jpeg(root / "left" / f"{name}.jpg", rgb8(left))
+            write_jpeg(root / "right" / f"{name}.jpeg", rgb8(right))
+        write_pfm(root / "disp" / f"{name}.pfm", disp)
+    write_calib(root / "calib.txt", calib_for(72, 40))
+    return views
+
+
+def test_plain_folders_png_jpeg_8_16_bit_colour_to_grey(tmp_path: Path) -> None:
+    views = write_folders(tmp_path)
+    assert detect_format(tmp_path) == "folders"
+    found = find_pairs(tmp_path, "train")
+    assert [p.name for p in found.pairs] == ["a_png8", "b_png16", "c_jpeg"] and found.skipped == []
+    assert all(p.shape == (40, 72) for p in found.pairs)
+    png8, png16, jpeg = (p.load() for p in found.pairs)
+    # Colour to grey with the ITU-R 601 luma weights, by hand from the channels written.
+    rgb = rgb8(views["a_png8"]).astype(np.float64)
+    luma = (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]) / 255
+    assert np.abs(png8.left - luma).max() <= 0.5 / 255 + 1e-6
+    np.testing.assert_allclose(png16.left, np.rint(views["b_png16"] * 65535) / 65535, atol=1e-6)
+    assert np.abs(jpeg.left - luma_of(views["c_jpeg"])).mean() < 0.01  # JPEG is lossy
+    assert png8.calib.focal_px == 200.0 and png8.disp.shape == (40, 72) and png8.masks["all"].all()
+    assert jpeg.fmt == "folders" and jpeg.disp[0, 0] == pytest.approx(6.0)
+    # The same pairs from two folders given by name, anywhere.
+    other = find_pairs(left=tmp_path / "left", right=tmp_path / "right")
+    assert [p.left for p in other.pairs] == [p.left for p in found.pairs]
+
+
+def luma_of(grey: np.ndarray) -> np.ndarray:
+    rgb = rgb8(grey).astype(np.float64)
+    return (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]) / 255
+
+
+def test_image_header_sizes_match_the_decoded_images(tmp_path: Path) -> None:
+    write_folders(tmp_path)
+    for path in sorted((tmp_path / "left").iterdir()) + sorted((tmp_path / "right").iterdir()):
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        assert image_header(path) == image.shape[:2], path
+    progressive = tmp_path / "p.jpg"
+    cv2.imwrite(str(progressive), np.zeros((33, 57, 3), np.uint8), [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
+    assert image_header(progressive) == (33, 57)
+
+
+@pytest.mark.parametrize("problem", ["unmatched", "size", "unreadable"])
+def test_bad_pairs_are_one_line_or_skipped_and_counted(tmp_path: Path, problem: str) -> None:
+    write_folders(tmp_path)
+    bad = tmp_path / "left" / "d_bad.png"
+    if problem == "unmatched":
+        write_png(bad, np.zeros((40, 72), np.uint8))
+        message = "d_bad.png: no image named 'd_bad' in"
+    elif problem == "size":
+        write_png(bad, np.zeros((40, 72), np.uint8))
+        write_png(tmp_path / "right" / "d_bad.png", np.zeros((40, 70), np.uint8))
+        message = "d_bad.png: left image 72 x 40 and right image d_bad.png 70 x 40 differ in size"
+    else:
+        bad.write_text("not an image")
+        write_png(tmp_path / "right" / "d_bad.png", np.zeros((40, 72), np.uint8))
+        message = "d_bad.png: not a readable PNG image"
+    with pytest.raises(FormatError, match=message):
+        find_pairs(tmp_path)
+    found = find_pairs(tmp_path, skip_bad=True)
+    assert len(found.pairs) == 3 and len(found.skipped) == 1 and message in found.skipped[0]
+
+
+def test_kitti_raw_matches_left_and_right_by_frame(tmp_path: Path) -> None:
+    date = tmp_path / "raw" / "2011_09_26"
+    frames = {"0000000000": 0, "0000000001": 1, "0000000002": 2}
+    for drive in ("2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync"):
+        for frame, k in frames.items():
+            left, right, _ = textured_pair(24, 48, seed=100 + k)
+            # The frame number is written into the first pixel of both views, to check the matching.
+            marks = [np.clip(np.rint(view * 255), 0, 255).astype(np.uint8) for view in (left, right)]
+            for mark in marks:
+                mark[0, 0] = 10 * k + 7
+            write_png(date / drive / "image_02" / "data" / f"{frame}.png", marks[0])
+            if not (drive.endswith("0002_sync") and frame == "0000000002"):
+                write_png(date / drive / "image_03" / "data" / f"{frame}.png", marks[1])
+    p2 = [721.5, 0, 609.5, 44.9, 0, 721.5, 172.8, 0.2, 0, 0, 1, 0.003]
+    p3 = [721.5, 0, 609.5, 44.9 - 721.5 * 0.54, 0, 721.5, 172.8, 0.2, 0, 0, 1, 0.003]
+    (date / "calib_cam_to_cam.txt").write_text(
+        f"P_rect_02: {' '.join(map(str, p2))}\nP_rect_03: {' '.join(map(str, p3))}\n"
+    )
+    assert detect_format(tmp_path / "raw") == "kitti_raw"
+    with pytest.raises(FormatError, match=r"0002_sync/image_02/data/0000000002.png: no image named '0000000002'"):
+        find_pairs(tmp_path / "raw")
+    found = find_pairs(tmp_path / "raw", skip_bad=True)
+    assert len(found.pairs) == 5 and len(found.skipped) == 1
+    assert found.pairs[0].name == "2011_09_26_drive_0001_sync/0000000000"
+    for ref in found.pairs:
+        sample = ref.load()
+        k = frames[ref.name.split("/")[1]]
+        assert round(sample.left[0, 0] * 255) == round(sample.right[0, 0] * 255) == 10 * k + 7
+        assert sample.calib.baseline_mm == pytest.approx(540.0) and sample.disp is None
+    # A drive folder or a date folder works too.
+    assert len(find_pairs(date / "2011_09_26_drive_0001_sync").pairs) == 3
+    assert len(find_pairs(date, skip_bad=True).pairs) == 5
+
+
+def test_every_layout_is_detected_and_listed(tmp_path: Path) -> None:
+    write_kitti(tmp_path / "k15" / "training", 2015, frames=2)
+    write_kitti(tmp_path / "k12" / "training", 2012, frames=2)
+    write_middlebury(tmp_path / "mb" / "trainingQ", scenes=2)
+    write_ours_dataset(tmp_path / "ours", (2, 1, 1))
+    write_folders(tmp_path / "rig" / "train")
+    write_folders(tmp_path / "rig" / "val")
+    expected = {
+        "k15": ("kitti2015", ["000000_10", "000001_10"]),
+        "k12": ("kitti2012", ["000000_10", "000001_10"]),
+        "mb": ("middlebury2014", ["Scene0", "Scene1"]),
+        "ours": ("veinstereo", ["00000", "00001"]),
+        "rig": ("folders", ["a_png8", "b_png16", "c_jpeg"]),
+    }
+    for folder, (fmt, names) in expected.items():
+        found = find_pairs(tmp_path / folder, "train")
+        assert (found.fmt, [p.name for p in found.pairs]) == (fmt, names), folder
+    assert [p.name for p in find_pairs(tmp_path / "ours", "").pairs] == [
+        "test/00003",
+        "train/00000",
+        "train/00001",
+        "val/00002",
+    ]
+    with pytest.raises(ReaderError, match="no 'test' split"):
+        find_pairs(tmp_path / "rig", "test")
+
+
+def test_cli_train_on_a_bad_folder_is_one_line_and_skip_bad_counts(tmp_path: Path, capsys) -> None:
+    write_folders(tmp_path / "rig")
+    write_png(tmp_path / "rig" / "right" / "zz.png", np.zeros((40, 72), np.uint8))
+    preset = tmp_path / "tiny.toml"
+    preset.write_text(
+        "[model]\nmax_disp = 16\nfeature_channels = 4\nfeature_blocks = [1, 1, 1, 1]\naggregation = 'basic'\n"
+        "basic_blocks = 1\nvolume_channels = 4\n[loss]\nperceptual = 'off'\n"
+        "[train]\niterations = 1\ncrop_height = 32\ncrop_width = 64\n"
+    )
+    args = ["train", "--left", str(tmp_path / "rig" / "left"), "--right", str(tmp_path / "rig" / "right")]
+    args += ["--preset", str(preset), "--workers", "0", "--out", str(tmp_path / "run")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "right/zz.png: no image named 'zz' in" in err
+    assert main([*args, "--skip-bad"]) == 0
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert len(stored["skipped"]) == 1 and stored["samples"] == 2  # 3 pairs, one held out for validation
+    assert stored["validation"]["source"].startswith("1 of 3 training pairs held out")
