@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from phantom.common.config import UserError
 from sdmnet.augment import augment_pair
 from sdmnet.config import AugmentConfig
 from sdmnet.pairs import PairRef
@@ -124,8 +125,11 @@ class _Iterations(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return max(self.end - self.start, 0)
 
-    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
-        return self.loader.batch(self.start + k, self.plan)
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor] | UserError:
+        try:
+            return self.loader.batch(self.start + k, self.plan)
+        except UserError as exc:  # handed back as a value: DataLoader would re-raise it with the worker's traceback
+            return exc
 
 
 def _quiet_worker(_: int) -> None:
@@ -175,6 +179,10 @@ class StreamingPairs:
         """The batches of iterations ``start .. end - 1`` in order, prepared ahead by the worker processes."""
         if self.workers <= 0:
             return (self.batch(i, plan) for i in range(start, end))
+        return self._from_workers(start, end, plan)
+
+    def _from_workers(self, start: int, end: int, plan: BatchPlan) -> Iterator[dict[str, torch.Tensor]]:
+        """The worker processes' batches; a bad file found by a worker is raised here as its one-line error."""
         loader = torch.utils.data.DataLoader(
             _Iterations(self, plan, start, end),
             batch_size=None,
@@ -184,7 +192,10 @@ class StreamingPairs:
             worker_init_fn=_quiet_worker,
             multiprocessing_context="spawn",
         )
-        return iter(loader)
+        for batch in loader:
+            if isinstance(batch, UserError):
+                raise batch
+            yield batch
 
 
 __all__ = ["AUGMENT_STREAM", "BatchPlan", "PairCache", "StreamingPairs", "crop_plan", "make_batch"]

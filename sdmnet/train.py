@@ -3,9 +3,9 @@
 A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config),
 ``config.json`` (the resolved config, what the perceptual network was, the pairs used and left out),
 ``log.jsonl`` (every loss term and the learning rate of every iteration, and the validation figures every
-``val_every`` iterations), ``loss_curve.png`` and ``best.pt`` (the checkpoint of the lowest validation loss so
-far, in the same format as ``ckpt.pt``; see :mod:`sdmnet.validation`). Under ``torchrun`` every process trains on its
-own batches (DistributedDataParallel averages the gradients; gloo on CPU, NCCL on CUDA) and rank 0 writes.
+``val_every`` iterations), ``loss_curve.png`` and ``best.pt`` (the checkpoint of the lowest validation loss
+so far, in the same format as ``ckpt.pt``; see :mod:`sdmnet.validation`). Under ``torchrun`` every process
+trains on its own batches (DistributedDataParallel averages the gradients; gloo on CPU, NCCL on CUDA) and rank 0 writes.
 """
 
 from __future__ import annotations

@@ -5,10 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from sdm_synthetic import write_dataset
 from test_train import tiny_config
 
+from render.formats import FormatError
 from sdmnet.augment import augment_pair
 from sdmnet.config import AugmentConfig, with_overrides
 from sdmnet.data import StereoPairs
@@ -31,6 +33,11 @@ def test_streaming_batches_equal_in_memory_batches_with_and_without_workers(tmp_
         assert torch.equal(got["left"], want["left"]) and torch.equal(got["right"], want["right"])
     other = memory.batch(4, BatchPlan(seed=3, batch_size=3, crop=(16, 40), rank=0))
     assert not torch.equal(other["left"], expected[0]["left"])  # each DDP rank has its own batches
+    # A file that breaks after discovery (header intact, body cut) is one line naming it, from a worker too.
+    for ref in refs:
+        ref.left.write_bytes(ref.left.read_bytes()[:60])
+    with pytest.raises(FormatError, match=r"im0.png: not a readable image$"):
+        list(StreamingPairs(refs, cache_pairs=0, workers=1).batches(0, 2, plan))
 
 
 def test_trainers_with_either_loader_learn_the_same_weights(tmp_path: Path) -> None:
