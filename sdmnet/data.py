@@ -13,19 +13,18 @@ process its own batches).
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from sdmnet.loader import BatchPlan, make_batch
+from sdmnet.loader import PairSource
 from sdmnet.pairs import PairRef, find_pairs
 
 BATCH_KEYS = ("left", "right")
 
 
-class StereoPairs:
+class StereoPairs(PairSource):
     """The image pairs of a dataset split, as float32 (H, W) arrays in [0, 1], all in memory.
 
     Args:
@@ -38,21 +37,9 @@ class StereoPairs:
         self.pairs: list[tuple[np.ndarray, np.ndarray]] = [ref.load_images() for ref in self.refs]
         self.shapes = [left.shape for left, _ in self.pairs]
 
-    def __len__(self) -> int:
-        return len(self.pairs)
-
-    @property
-    def min_shape(self) -> tuple[int, int]:
-        """The smallest (H, W) of the split."""
-        return min(s[0] for s in self.shapes), min(s[1] for s in self.shapes)
-
-    def batch(self, iteration: int, plan: BatchPlan) -> dict[str, torch.Tensor]:
-        """The training batch of one iteration (see :func:`sdmnet.loader.make_batch`)."""
-        return make_batch(iteration, plan, self.shapes, self.pairs.__getitem__)
-
-    def batches(self, start: int, end: int, plan: BatchPlan) -> Iterator[dict[str, torch.Tensor]]:
-        """The batches of iterations ``start .. end - 1`` in order."""
-        return (self.batch(i, plan) for i in range(start, end))
+    def pair(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Pair ``index``, decoded at construction."""
+        return self.pairs[index]
 
 
 def crop_size(shape: tuple[int, int], crop_height: int, crop_width: int) -> tuple[int, int]:

@@ -144,7 +144,33 @@ def _quiet_worker(_: int) -> None:
     torch.set_num_threads(1)
 
 
-class StreamingPairs:
+class PairSource:
+    """What both loaders share: the pairs' (H, W), the batch of an iteration, the batches of a range."""
+
+    shapes: list[tuple[int, int]]
+
+    def pair(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The (left, right) (H, W) float32 views of pair ``index``."""
+        raise NotImplementedError
+
+    def __len__(self) -> int:
+        return len(self.shapes)
+
+    @property
+    def min_shape(self) -> tuple[int, int]:
+        """The smallest (H, W) of the split."""
+        return min(s[0] for s in self.shapes), min(s[1] for s in self.shapes)
+
+    def batch(self, iteration: int, plan: BatchPlan) -> dict[str, torch.Tensor]:
+        """The batch of one iteration, read in this process (see :func:`make_batch`)."""
+        return make_batch(iteration, plan, self.shapes, self.pair)
+
+    def batches(self, start: int, end: int, plan: BatchPlan) -> Iterator[dict[str, torch.Tensor]]:
+        """The batches of iterations ``start .. end - 1`` in order."""
+        return (self.batch(i, plan) for i in range(start, end))
+
+
+class StreamingPairs(PairSource):
     """The pairs of a split, read on demand (see the module docstring).
 
     Args:
@@ -163,17 +189,9 @@ class StreamingPairs:
         self.workers = workers
         self.prefetch = prefetch
 
-    def __len__(self) -> int:
-        return len(self.pairs)
-
-    @property
-    def min_shape(self) -> tuple[int, int]:
-        """The smallest (H, W) of the split."""
-        return min(s[0] for s in self.shapes), min(s[1] for s in self.shapes)
-
-    def batch(self, iteration: int, plan: BatchPlan) -> dict[str, torch.Tensor]:
-        """The batch of one iteration, read in this process."""
-        return make_batch(iteration, plan, self.shapes, self.cache)
+    def pair(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Pair ``index`` from the cache, decoded on a miss."""
+        return self.cache(index)
 
     def batches(self, start: int, end: int, plan: BatchPlan) -> Iterator[dict[str, torch.Tensor]]:
         """The batches of iterations ``start .. end - 1`` in order, prepared ahead by the worker processes."""
@@ -198,4 +216,4 @@ class StreamingPairs:
             yield batch
 
 
-__all__ = ["AUGMENT_STREAM", "BatchPlan", "PairCache", "StreamingPairs", "crop_plan", "make_batch"]
+__all__ = ["AUGMENT_STREAM", "BatchPlan", "PairCache", "PairSource", "StreamingPairs", "crop_plan", "make_batch"]

@@ -40,6 +40,7 @@ def test_streaming_batches_equal_in_memory_batches_with_and_without_workers(tmp_
         list(StreamingPairs(refs, cache_pairs=0, workers=1).batches(0, 2, plan))
 
 
+@pytest.mark.slow
 def test_trainers_with_either_loader_learn_the_same_weights(tmp_path: Path) -> None:
     data = write_dataset(tmp_path / "data", n=3, height=32, width=64)
     config = tiny_config(iterations=3, val_every=0)

@@ -163,6 +163,7 @@ def test_every_layout_is_detected_and_listed(tmp_path: Path) -> None:
         find_pairs(tmp_path / "rig", "test")
 
 
+@pytest.mark.slow
 def test_cli_train_on_a_bad_folder_is_one_line_and_skip_bad_counts(tmp_path: Path, capsys) -> None:
     write_folders(tmp_path / "rig")
     write_png(tmp_path / "rig" / "right" / "zz.png", np.zeros((40, 72), np.uint8))

@@ -28,6 +28,7 @@ def config(**train):
     return tiny_config(**{"iterations": 6, "val_every": 1, "checkpoint_every": 2, "lr": 2e-2, **train})
 
 
+@pytest.mark.slow
 def test_best_checkpoint_is_the_lowest_validation_loss(tmp_path: Path) -> None:
     data = dataset_with_val(tmp_path / "data")
     trainer = Trainer(config(), data, tmp_path / "run", progress=False)
@@ -56,6 +57,7 @@ def test_best_checkpoint_is_the_lowest_validation_loss(tmp_path: Path) -> None:
         assert any(not torch.equal(v, last["model"][k]) for k, v in best["model"].items())
 
 
+@pytest.mark.slow
 def test_resume_keeps_the_best_so_far(tmp_path: Path, monkeypatch) -> None:
     data = dataset_with_val(tmp_path / "data")
     clean = Trainer(config(), data, tmp_path / "clean", progress=False)
