@@ -1,4 +1,7 @@
-"""``sdmnet compare``: several methods (SDMNet runs and SGBM) on the same split and masks, one table, one figure.
+"""``sdmnet compare``: several methods on the same split and masks, one table, one figure.
+
+A method is an SDMNet run, SGBM, a folder of a user's predictions (:mod:`sdmnet.prediction_folder`) or, from
+Python, any callable (:mod:`sdmnet.api`); each is one named entry (``--method NAME=KIND:VALUE``).
 
 Writes ``CMP/comparison.md`` and ``CMP/comparison.json`` (the mean figures of every method, rows = methods),
 ``CMP/comparison.png`` (rows = samples; columns = left image, label, then each method's disparity and error, all
@@ -22,7 +25,7 @@ from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_
 from sdmnet.methods import EvalError, load_checkpoint_method
 from sdmnet.readers import detect_format, list_samples
 from sdmnet.report import fmt_figure, thumb, write_evaluation
-from sdmnet.scoring import Scored, error_map, score_split, shared_scale
+from sdmnet.scoring import Scored, check_methods, error_map, score_split, shared_scale
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +83,11 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str) -> str:
     header = ["method"]
     for mask in masks:
         header += [f"{title} ({mask})" for _, title in TABLE_COLUMNS]
-    header += ["SSIM", "L1 (0-255)", "s / pair"]
+    # A prediction folder has the left view only: then every method's reconstruction is shown for the left view.
+    both = all(d["mean"].get("reconstruction", {}).get("ssim_right") is not None for d in docs.values())
+    rec_keys = ("ssim", "l1") if both else ("ssim_left", "l1_left")
+    header += ["SSIM", "L1 (0-255)"] if both else ["SSIM (left view)", "L1 (left view, 0-255)"]
+    header += ["s / pair"]
     n = len(next(iter(docs.values()))["samples"])
     lines = [
         f"# Comparison on {data} (split {split}, {n} samples)",
@@ -96,7 +103,7 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str) -> str:
             figures = doc["mean"]["masks"].get(mask, {})
             cells += [fmt_figure(figures.get(key)) for key, _ in TABLE_COLUMNS]
         rec = doc["mean"].get("reconstruction", {})
-        cells += [fmt_figure(rec.get("ssim")), fmt_figure(rec.get("l1")), fmt_figure(doc["mean"].get("seconds"))]
+        cells += [fmt_figure(rec.get(k)) for k in rec_keys] + [fmt_figure(doc["mean"].get("seconds"))]
         lines.append("| " + " | ".join(cells) + " |")
     flat = next(iter(docs.values()))["mean"].get("reference_flat")
     if flat:
@@ -125,7 +132,8 @@ def compare(
     Args:
         data: the dataset folder.
         split: the split to score.
-        methods: callables ``(left, right, calib) -> (H, W) disparity`` with a ``name``.
+        methods: callables ``(left, right, calib) -> (H, W) disparity`` with a ``name``, or prediction folders
+            (:func:`sdmnet.api.as_method` makes one of anything).
         out: output folder.
         fmt: the dataset format, or None to detect it.
         error_max: top of the shared error colour scale in px.
@@ -135,10 +143,12 @@ def compare(
         ``{method name: its metrics.json document}``.
     """
     if not methods:
-        raise EvalError("nothing to compare: give --runs RUN ... and/or --sgbm")
+        raise EvalError("nothing to compare: give --method NAME=KIND:VALUE ..., --predictions, --runs and/or --sgbm")
     out = Path(out)
     fmt = fmt or detect_format(data)
-    refs = list_samples(data, split, fmt)[:limit]
+    every = list_samples(data, split, fmt)
+    refs = every[:limit]
+    check_methods(methods, every, refs)
     names = unique_names([getattr(m, "name", "method") for m in methods])
     per_method = {name: score_split(refs, m) for name, m in zip(names, methods, strict=True)}
     scale = shared_scale(next(iter(per_method.values())), error_max)
@@ -166,15 +176,33 @@ def compare(
 
 def compare_command(args: argparse.Namespace) -> int:
     """``sdmnet compare``."""
+    from sdmnet.api import method_from_spec
     from sdmnet.sgbm import SGBMMatcher, tuned_params
 
     methods: list[Callable] = [load_checkpoint_method(run, args.device) for run in args.runs]
     if args.sgbm:
         methods.append(SGBMMatcher(tuned_params(args.data, args.format, args.sgbm_params, args.out)))
+    for spec in args.method_specs:
+        methods.append(
+            method_from_spec(
+                spec,
+                data=args.data,
+                fmt=args.format,
+                out=args.out,
+                device=args.device,
+                sgbm_params=args.sgbm_params,
+            )
+        )
     compare(args.data, args.split, methods, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
     print(Path(args.out) / "comparison.md")
     print(Path(args.out) / "comparison.png")
     return 0
+
+
+def predictions_spec(value: str) -> str:
+    """``--predictions NAME=DIR`` (or ``DIR``, named after the folder) as the method spec ``NAME=predictions:DIR``."""
+    name, sep, folder = value.partition("=")
+    return f"{name}=predictions:{folder}" if sep else f"predictions:{value}"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -183,12 +211,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         subparsers,
         "compare",
         compare_command,
-        help="score several SDMNet runs and SGBM on one split: one table (comparison.md) and one figure",
-        example="sdmnet compare --data data/acrylic-cpu --runs runs/full runs/baseline --sgbm --out runs/compare",
+        help="score SDMNet runs, SGBM and prediction folders on one split: one table (comparison.md), one figure",
+        example="sdmnet compare --data data/acrylic-cpu --method sdmnet=ckpt:runs/full --method sgbm "
+        "--method bm=predictions:runs/bm-preds --out runs/compare",
     )
     add_data_arguments(parser)
-    parser.add_argument("--runs", nargs="*", default=[], help="run folders (RUN/ckpt.pt) or checkpoint files")
-    parser.add_argument("--sgbm", action="store_true", help="add OpenCV SGBM (tuned once on DATA/val)")
+    parser.add_argument(
+        "--method",
+        dest="method_specs",
+        action="append",
+        default=[],
+        metavar="[NAME=]KIND[:VALUE]",
+        help="a named method, repeatable, shown in the order given: NAME=ckpt:RUN, NAME=sgbm (tuned on DATA/val), "
+        "NAME=sgbm:PARAMS.json, NAME=predictions:DIR (a folder of disparities, see sdmnet eval --predictions)",
+    )
+    parser.add_argument(
+        "--predictions",
+        dest="method_specs",
+        action="append",
+        type=lambda value: predictions_spec(value),
+        metavar="NAME=DIR",
+        help="a folder of predictions as a method, repeatable (same as --method NAME=predictions:DIR)",
+    )
+    parser.add_argument(
+        "--runs", nargs="*", default=[], help="run folders (RUN/ckpt.pt) or checkpoint files, listed first"
+    )
+    parser.add_argument("--sgbm", action="store_true", help="add OpenCV SGBM (tuned once on DATA/val), after --runs")
     parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default DATA/sgbm_params.json)")
     parser.add_argument("--device", default="cpu", help="torch device of the checkpoints")
     parser.add_argument("--out", required=True, help="output folder")

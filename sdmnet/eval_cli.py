@@ -12,15 +12,16 @@ from pathlib import Path
 
 from phantom.common.cli import add_command
 from sdmnet.evaluate import evaluate
-from sdmnet.methods import load_method
+from sdmnet.methods import EvalError, load_method
+from sdmnet.prediction_folder import PredictionFolder
 from sdmnet.readers import FORMATS
 from sdmnet.report import fmt_figure
 
 log = logging.getLogger("sdmnet.evaluate")
 
 
-def add_method_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--checkpoint`` | ``--method sgbm``, ``--sgbm-params``, ``--device``."""
+def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyExclusiveGroup:
+    """``--checkpoint`` | ``--method sgbm``, ``--sgbm-params``, ``--device``; returns the exclusive group."""
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
     group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
@@ -30,19 +31,27 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
         "predict: OpenCV-style defaults unless given)",
     )
     parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
+    return group
 
 
 def eval_command(args: argparse.Namespace) -> int:
     """``sdmnet eval``."""
-    method = load_method(
-        checkpoint=args.checkpoint,
-        method=args.method,
-        data=args.data,
-        fmt=args.format,
-        sgbm_params=args.sgbm_params,
-        out=args.out,
-        device=args.device,
-    )
+    if args.predictions is not None:
+        method = PredictionFolder(args.predictions, args.name, args.timings)
+    elif args.timings is not None:
+        raise EvalError("--timings only goes with --predictions DIR")
+    else:
+        method = load_method(
+            checkpoint=args.checkpoint,
+            method=args.method,
+            data=args.data,
+            fmt=args.format,
+            sgbm_params=args.sgbm_params,
+            out=args.out,
+            device=args.device,
+        )
+        if args.name:
+            method.name = args.name
     doc = evaluate(args.data, args.split, method, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
     mean = doc["mean"]["masks"]
     for mask, figures in mean.items():
@@ -73,9 +82,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         subparsers,
         "eval",
         eval_command,
-        help="score a checkpoint or SGBM against the labels of a split (metrics.json, summary.md, maps)",
+        help="score a checkpoint, SGBM or a folder of predictions against the labels of a split "
+        "(metrics.json, summary.md, maps)",
         example="sdmnet eval --data data/acrylic-cpu --split test --checkpoint runs/sdmnet-cpu/ckpt.pt --out runs/eval",
     )
     add_data_arguments(parser)
-    add_method_arguments(parser)
+    group = add_method_arguments(parser)
+    group.add_argument(
+        "--predictions",
+        metavar="DIR",
+        help="score a folder of your own left-view disparities, one per sample of the split, by name: "
+        "DIR/NAME/disp0.pfm, DIR/NAME.pfm, DIR/NAME.png (KITTI uint16 / 256, 0 = none) or DIR/NAME.npy",
+    )
+    parser.add_argument(
+        "--timings",
+        metavar="FILE",
+        help='with --predictions: JSON {"NAME": seconds} (default DIR/timings.json, or Middlebury DIR/NAME/time*.txt)',
+    )
+    parser.add_argument("--name", help="the method's name in the outputs (default: run folder, sgbm, DIR's name)")
     parser.add_argument("--out", required=True, help="output folder")

@@ -1,4 +1,6 @@
-"""Evaluate a method (an SDMNet checkpoint or SGBM) against the labels of one split (``sdmnet eval`` calls this).
+"""Evaluate a method against the labels of one split (``sdmnet eval`` and :func:`sdmnet.api.evaluate` call this).
+
+A method is an SDMNet checkpoint, SGBM, a prediction folder or, through :mod:`sdmnet.api`, any callable.
 
 Writes ``EVAL/metrics.json`` (every figure per sample and mean, the definitions and the masks used),
 ``EVAL/summary.md`` (tables), per sample ``EVAL/samples/NAME/{disp0.pfm, disp0.png, error0.png}`` with every
@@ -17,7 +19,7 @@ from pathlib import Path
 from sdmnet.methods import EvalError
 from sdmnet.readers import detect_format, list_samples
 from sdmnet.report import write_evaluation
-from sdmnet.scoring import score_split, shared_scale
+from sdmnet.scoring import check_methods, score_split, shared_scale
 
 
 def evaluate(
@@ -35,7 +37,8 @@ def evaluate(
     Args:
         data: the dataset folder (ours, KITTI 2012/2015 or Middlebury 2014).
         split: ``train``, ``val`` or ``test``.
-        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`load_method`).
+        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`load_method`), or a
+            :class:`sdmnet.prediction_folder.PredictionFolder` (see :mod:`sdmnet.api` for any callable).
         out: output folder.
         fmt: the format, or None to detect it.
         error_max: top of the error colour scale in px.
@@ -47,7 +50,9 @@ def evaluate(
     if error_max <= 0:
         raise EvalError(f"--error-max {error_max} must be > 0 px")
     fmt = fmt or detect_format(data)
-    refs = list_samples(data, split, fmt)[:limit]
+    every = list_samples(data, split, fmt)
+    refs = every[:limit]
+    check_methods([method], every, refs)
     results = score_split(refs, method)
     scale = shared_scale(results, error_max)
     return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale)

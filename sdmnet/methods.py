@@ -80,10 +80,17 @@ def load_method(
     return SGBMMatcher(load_params(sgbm_params) if sgbm_params else SGBMParams())
 
 
-def predict_both(method: Callable, left: np.ndarray, right: np.ndarray, calib: Calib | None) -> tuple:
-    """Left- and right-view disparities of one pair (the right one from the mirrored pair), (H, W) px each."""
+def predict_both(
+    method: Callable, left: np.ndarray, right: np.ndarray, calib: Calib | None, *, right_view: bool = True
+) -> tuple:
+    """Left- and right-view disparities of one pair (the right one from the mirrored pair), (H, W) px each.
+
+    With ``right_view=False`` the method runs once and the right view's disparity is None.
+    """
     d_left = np.asarray(method(left, right, calib), dtype=np.float32)
-    d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
     if d_left.shape != left.shape:
         raise EvalError(f"{getattr(method, 'name', 'method')} returned shape {d_left.shape} for images {left.shape}")
+    if not right_view:
+        return d_left, None
+    d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
     return d_left, np.ascontiguousarray(d_right)

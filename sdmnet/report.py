@@ -69,6 +69,12 @@ def fig9(results: Sequence[Scored], scale: dict, title: str) -> np.ndarray:
     )
 
 
+def mean_seconds(results: Sequence[Scored]) -> float | None:
+    """Mean seconds per pair, None when no sample was timed (a prediction folder without a timing file)."""
+    times = [r.seconds for r in results if r.seconds is not None]
+    return float(np.mean(times)) if times else None
+
+
 def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split: str, fmt: str, scale: dict) -> dict:
     """The content of ``metrics.json``."""
     samples = [{"name": r.sample.name, "path": str(r.sample.path), "seconds": r.seconds, **r.scores} for r in results]
@@ -86,7 +92,7 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
             "samples": samples,
             "mean": {
                 **mean_scores([r.scores for r in results]),
-                "seconds": float(np.mean([r.seconds for r in results])),
+                "seconds": mean_seconds(results),
             },
         }
     )
@@ -135,12 +141,14 @@ def summary_markdown(doc: dict) -> str:
         cells[4] = fmt_figure(figures.get("bad_1_pct"))
         lines.append(f"| {mask}: flat map at the label median (oracle reference) | " + " | ".join(cells) + " |")
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
+    views = "both views" if doc["method_config"].get("right_view", True) else "left view only"
     lines += [
         "",
         f"KITTI 2012: Out-Noc (3 px) {fmt_figure(k12.get('out_noc_3px_pct'))} %, "
         f"Out-All (3 px) {fmt_figure(k12.get('out_all_3px_pct'))} %. "
-        f"Reconstruction (section 5.4): SSIM {fmt_figure(rec.get('ssim'))}, L1 {fmt_figure(rec.get('l1'))} (0-255). "
-        f"Mean time per pair (both views) {fmt_figure(mean.get('seconds'))} s.",
+        f"Reconstruction (section 5.4, {views}): SSIM {fmt_figure(rec.get('ssim'))}, "
+        f"L1 {fmt_figure(rec.get('l1'))} (0-255). "
+        f"Mean time per pair ({views}) {fmt_figure(mean.get('seconds'))} s.",
         "",
         "## Per sample",
         "",

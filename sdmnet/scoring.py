@@ -36,18 +36,25 @@ class Scored:
     sample: EvalSample
     disp: np.ndarray
     disp_right: np.ndarray
-    seconds: float
+    seconds: float | None
     scores: dict
 
 
 def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = True) -> list[Scored]:
-    """Run ``method`` on every sample (``SampleRef`` or ``EvalSample``) and score it; a progress bar."""
+    """Run ``method`` on every sample (``SampleRef`` or ``EvalSample``) and score it; a progress bar.
+
+    A method with ``predict_sample(sample) -> (d_left, d_right or None, seconds or None)`` is asked per sample
+    (:class:`sdmnet.prediction_folder.PredictionFolder`); any other is called on the pair (and the mirrored pair).
+    """
     results = []
     for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair"):
         sample = item.load() if hasattr(item, "load") else item
-        start = time.perf_counter()
-        d_left, d_right = predict_both(method, sample.left, sample.right, sample.calib)
-        seconds = time.perf_counter() - start
+        if hasattr(method, "predict_sample"):  # a method that reads or computes per sample, e.g. a prediction folder
+            d_left, d_right, seconds = method.predict_sample(sample)
+        else:
+            start = time.perf_counter()
+            d_left, d_right = predict_both(method, sample.left, sample.right, sample.calib)
+            seconds = time.perf_counter() - start
         calib = sample.calib
         scores = score_sample(
             d_left,
@@ -61,6 +68,19 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
         )
         results.append(Scored(sample, d_left, d_right, seconds, scores))
     return results
+
+
+def check_methods(methods: Sequence[Callable], split: Sequence, scored: Sequence) -> None:
+    """Before anything runs: every method with ``check(names, scored_names)`` (a prediction folder) checks its files.
+
+    Args:
+        methods: the methods to score.
+        split: every sample (``SampleRef``) of the split.
+        scored: the samples that will be scored (``--limit`` keeps the first ones).
+    """
+    for method in methods:
+        if hasattr(method, "check"):
+            method.check([r.name for r in split], [r.name for r in scored])
 
 
 def shared_scale(results: Sequence[Scored], error_max: float) -> dict[str, list[float]]:

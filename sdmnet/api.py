@@ -1,0 +1,209 @@
+"""Score any model from Python: ``evaluate(dataset, predict)`` and ``compare(dataset, {name: method})``.
+
+A notebook or a training loop hands over its own function; the outputs are those of ``sdmnet eval`` and
+``sdmnet compare`` (``metrics.json``, ``summary.md``, the per-sample maps and figures)::
+
+    from sdmnet.api import compare, evaluate
+
+    def predict(left, right, calib):          # (H, W) float32 images in [0, 1], a render.formats.Calib or None
+        return my_net(left, right)            # -> (H, W) left-view disparity in px (inf/nan = no prediction)
+
+    doc = evaluate("data/acrylic-cpu", predict, "runs/eval-mine")
+    print(doc["mean"]["masks"]["vessel"]["mae_px"])
+    compare("data/acrylic-cpu", {"mine": predict, "bm": "predictions:runs/bm", "sgbm": "sgbm"}, "runs/cmp")
+
+A *method* here is any of: a callable ``(left, right, calib) -> disparity``; a method spec string as
+``sdmnet compare --method`` takes it (``ckpt:RUN``, ``sgbm``, ``sgbm:PARAMS.json``, ``predictions:DIR``, each
+optionally ``NAME=...``); a :class:`pathlib.Path` of a prediction folder; or a ready method object
+(:class:`~sdmnet.prediction_folder.PredictionFolder`, :class:`~sdmnet.sgbm.SGBMMatcher`, a checkpoint method).
+
+A plain callable runs twice per pair, on the pair and on the mirrored pair, for the right view's reconstruction
+score (like our methods); ``right_view=False`` runs it once and scores the left view's reconstruction only,
+which is what a prediction folder gets.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sdmnet.methods import EvalError, load_checkpoint_method, predict_both
+from sdmnet.prediction_folder import PredictionFolder
+from sdmnet.readers import EvalSample
+
+KINDS = ("ckpt", "sgbm", "predictions")
+SPEC_FORMS = "[NAME=]ckpt:RUN, [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
+
+
+class CallableMethod:
+    """A user's ``predict(left, right, calib) -> disparity`` as a method, timed per sample.
+
+    Attributes:
+        name: the method's name in the outputs.
+        predict: the user's callable.
+        right_view: also run it on the mirrored pair for the right view's reconstruction score.
+        config: what ``metrics.json`` records as ``method_config``.
+    """
+
+    def __init__(self, predict: Callable, name: str | None = None, *, right_view: bool = True) -> None:
+        if not callable(predict):
+            kind = type(predict).__name__
+            raise EvalError(f"predict must be a callable (left, right, calib) -> disparity, got {kind}")
+        self.predict = predict
+        self.name = name or getattr(predict, "name", None) or getattr(predict, "__name__", None) or "callable"
+        self.right_view = right_view
+        where = f"{getattr(predict, '__module__', '?')}.{getattr(predict, '__qualname__', type(predict).__name__)}"
+        self.config = {"callable": where, **dict(getattr(predict, "config", {}) or {}), "right_view": right_view}
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: Any = None) -> np.ndarray:
+        return np.asarray(self.predict(left, right, calib), dtype=np.float32)
+
+    def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, np.ndarray | None, float]:
+        """Both views' disparities (the right one None with ``right_view=False``) and the seconds they took."""
+        start = time.perf_counter()
+        d_left, d_right = predict_both(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
+        return d_left, d_right, time.perf_counter() - start
+
+
+def parse_spec(spec: str) -> tuple[str | None, str, str | None]:
+    """``[NAME=]KIND[:VALUE]`` as ``(name or None, kind, value or None)``; one line for a bad spec."""
+    name, sep, rest = spec.partition("=")
+    if not sep:
+        name, rest = None, spec
+    kind, _, value = rest.partition(":")
+    kind = {"checkpoint": "ckpt", "pred": "predictions"}.get(kind, kind)
+    if kind not in KINDS or (name is not None and not name) or (kind != "sgbm" and not value):
+        raise EvalError(f"--method {spec!r}: expected {SPEC_FORMS}")
+    return name, kind, value or None
+
+
+def method_from_spec(
+    spec: str,
+    *,
+    data: str | Path,
+    fmt: str | None = None,
+    out: str | Path = ".",
+    device: str = "cpu",
+    sgbm_params: str | Path | None = None,
+    name: str | None = None,
+) -> Callable:
+    """The method a ``--method`` spec names (see :data:`SPEC_FORMS`).
+
+    Args:
+        spec: ``[NAME=]ckpt:RUN``, ``[NAME=]sgbm``, ``[NAME=]sgbm:PARAMS.json`` or ``[NAME=]predictions:DIR``.
+        data: the dataset (plain ``sgbm`` is tuned once on ``DATA/val``, stored as ``DATA/sgbm_params.json``).
+        fmt: the dataset format, or None to detect it.
+        out: where the tuned SGBM parameters go if ``DATA`` is not writable.
+        device: torch device of a checkpoint.
+        sgbm_params: parameter JSON for plain ``sgbm`` (default ``DATA/sgbm_params.json``).
+        name: a name that overrides the spec's.
+    """
+    spec_name, kind, value = parse_spec(spec)
+    name = name or spec_name
+    if kind == "ckpt":
+        return load_checkpoint_method(value, device, name)
+    if kind == "predictions":
+        return PredictionFolder(value, name)
+    from sdmnet.sgbm import SGBMMatcher, load_params, tuned_params
+
+    matcher = SGBMMatcher(load_params(value) if value else tuned_params(data, fmt, sgbm_params, out))
+    if name:
+        matcher.name = name
+    return matcher
+
+
+def as_method(
+    method: Any,
+    name: str | None = None,
+    *,
+    data: str | Path,
+    fmt: str | None = None,
+    out: str | Path = ".",
+    device: str = "cpu",
+    right_view: bool = True,
+) -> Callable:
+    """Any method-like value (see the module docstring) as a method with a ``name`` and a ``config``."""
+    if isinstance(method, Path):
+        return PredictionFolder(method, name)
+    if isinstance(method, str):
+        return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name)
+    if hasattr(method, "predict_sample") or (hasattr(method, "name") and hasattr(method, "config")):
+        if name:
+            method.name = name
+        return method
+    return CallableMethod(method, name, right_view=right_view)
+
+
+def evaluate(
+    dataset: str | Path,
+    predict: Any,
+    out: str | Path | None = None,
+    *,
+    split: str = "test",
+    name: str | None = None,
+    fmt: str | None = None,
+    error_max: float = 3.0,
+    limit: int | None = None,
+    right_view: bool = True,
+    device: str = "cpu",
+) -> dict:
+    """Score one method on a split and write what ``sdmnet eval`` writes.
+
+    Args:
+        dataset: the dataset folder (ours, KITTI 2012/2015 or Middlebury 2014).
+        predict: ``predict(left, right, calib) -> disparity`` taking (H, W) float32 images in [0, 1] and
+            returning the (H, W) left-view disparity in px; or any method-like value (module docstring).
+        out: output folder; default ``runs/eval-NAME``.
+        split: ``train``, ``val`` or ``test``.
+        name: the method's name in the outputs (default: the callable's ``__name__`` or the folder's name).
+        fmt: the dataset format, or None to detect it.
+        error_max: top of the error colour scale in px.
+        limit: score only the first ``limit`` samples.
+        right_view: run a callable on the mirrored pair too (the right view's reconstruction score).
+        device: torch device of a checkpoint spec.
+
+    Returns:
+        The ``metrics.json`` document (``doc["mean"]["masks"][mask]["mae_px"]`` ...).
+    """
+    from sdmnet.evaluate import evaluate as evaluate_method
+
+    method = as_method(predict, name, data=dataset, fmt=fmt, out=out or ".", device=device, right_view=right_view)
+    out = Path(out) if out is not None else Path("runs") / f"eval-{method.name}"
+    return evaluate_method(dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit)
+
+
+def compare(
+    dataset: str | Path,
+    methods: Mapping[str, Any] | Sequence[Any],
+    out: str | Path,
+    *,
+    split: str = "test",
+    fmt: str | None = None,
+    error_max: float = 3.0,
+    limit: int | None = None,
+    right_view: bool = True,
+    device: str = "cpu",
+) -> dict[str, dict]:
+    """Score several methods side by side and write what ``sdmnet compare`` writes.
+
+    Args:
+        dataset: the dataset folder.
+        methods: ``{name: method-like}`` (or a list of them, named by themselves), see the module docstring.
+        out: output folder (``comparison.md``, ``comparison.json``, ``comparison.png``, ``methods/NAME/``).
+        split, fmt, error_max, limit, right_view, device: as for :func:`evaluate`.
+
+    Returns:
+        ``{method name: its metrics.json document}``.
+    """
+    from sdmnet.compare import compare as compare_methods
+
+    items = list(methods.items()) if isinstance(methods, Mapping) else [(None, m) for m in methods]
+    made = [as_method(m, n, data=dataset, fmt=fmt, out=out, device=device, right_view=right_view) for n, m in items]
+    return compare_methods(dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit)
+
+
+__all__ = ["SPEC_FORMS", "CallableMethod", "as_method", "compare", "evaluate", "method_from_spec", "parse_spec"]
