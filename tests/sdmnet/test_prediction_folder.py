@@ -1,0 +1,218 @@
+"""Scoring a user's predictions: prediction folders (``eval --predictions``), ``sdmnet.api`` and ``compare --method``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, write_kitti, write_ours_dataset
+
+from render.formats import read_pfm, write_pfm, write_png
+from sdmnet.api import compare, evaluate, parse_spec
+from sdmnet.cli import main
+from sdmnet.methods import EvalError
+from sdmnet.prediction_folder import PredictionFolder, read_prediction
+from sdmnet.sgbm import SGBMParams, save_params
+
+TEST_NAMES = ("00001", "00002")  # write_ours_dataset(root, (0, 1, 2)): val 00000, test 00001 and 00002
+
+
+def analytic(shape: tuple[int, int], offset: float) -> np.ndarray:
+    """The fixtures' true disparity ``6 + 0.05 y`` plus ``offset`` (finite everywhere, also where no label is)."""
+    yy = np.mgrid[0 : shape[0], 0 : shape[1]][0]
+    return (6.0 + 0.05 * yy + offset).astype(np.float32)
+
+
+def label_plus(data: Path, name: str, offset: float) -> np.ndarray:
+    """The stored label of test sample ``name`` plus ``offset``, 0 where there is no label (never scored)."""
+    label = read_pfm(data / "test" / name / "disp0.pfm")
+    return np.where(np.isfinite(label), label + np.float32(offset), 0.0).astype(np.float32)
+
+
+def error_lines(capsys: pytest.CaptureFixture) -> list[str]:
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return [line for line in err.replace("\r", "\n").splitlines() if line.startswith("sdmnet: error")]
+
+
+@pytest.fixture
+def data(tmp_path: Path) -> Path:
+    write_ours_dataset(tmp_path / "data", (0, 1, 2))
+    return tmp_path / "data"
+
+
+def test_label_plus_offset_scores_that_mae_on_every_mask(data: Path, tmp_path: Path) -> None:
+    preds = tmp_path / "preds"
+    # Two forms in one folder: a Middlebury-style sample folder and a .npy (float64, cast like any input).
+    write_pfm(preds / "00001" / "disp0.pfm", label_plus(data, "00001", 0.75))
+    np.save(preds / "00002.npy", label_plus(data, "00002", 0.75).astype(np.float64))
+    doc = evaluate(data, preds, tmp_path / "eval")
+    assert doc["method"] == "preds" and doc["method_config"]["right_view"] is False
+    for sample in doc["samples"]:
+        assert set(sample["masks"]) == {"all", "nocc", "vessel"}
+        for figures in sample["masks"].values():
+            assert figures["mae_px"] == pytest.approx(0.75, abs=1e-6)
+            assert figures["rmse_px"] == pytest.approx(0.75, abs=1e-6)
+            assert figures["bad_0.5_pct"] == 100.0 and figures["bad_1_pct"] == 0.0
+        assert sample["seconds"] is None and sample["reconstruction"]["ssim_right"] is None
+    # Depth MAE by hand on the vessel stripe (rows 20-27 of the fixture): Z = f b / (d + doffs).
+    d = 6.0 + 0.05 * np.arange(20, 28, dtype=np.float64)
+    expected = np.mean(np.abs(FOCAL_PX * BASELINE_MM * (1 / (d + 0.75 + DOFFS) - 1 / (d + DOFFS))))
+    assert doc["samples"][0]["masks"]["vessel"]["depth_mae_mm"] == pytest.approx(expected, rel=1e-5)
+    assert doc["mean"]["seconds"] is None
+    summary = (tmp_path / "eval" / "summary.md").read_text()
+    assert "left view only" in summary and "| all | " in summary
+    assert (tmp_path / "eval" / "samples" / "00002" / "error0.png").exists()
+
+
+def test_kitti_png_predictions_round_trip_within_a_256th(tmp_path: Path) -> None:
+    labels = write_kitti(tmp_path / "kitti", 2015)
+    preds = tmp_path / "kitti-preds"
+    truth = []
+    for k, label in enumerate(labels):
+        pred = analytic(label.shape, 0.3).astype(np.float64)
+        truth.append(pred)
+        # Written with plain rounding here, decoded by the folder's reader: the codec is not checked against itself.
+        write_png(preds / f"{k:06d}_10.png", np.rint(pred * 256.0).astype(np.uint16))
+    for k, pred in enumerate(truth):
+        back = read_prediction(preds / f"{k:06d}_10.png")
+        assert np.abs(back - pred).max() <= 1 / 512 + 1e-6
+    doc = evaluate(tmp_path / "kitti", preds, tmp_path / "eval", split="training")
+    assert [s["name"] for s in doc["samples"]] == ["000000_10", "000001_10"]
+    for sample in doc["samples"]:
+        for figures in sample["masks"].values():
+            assert abs(figures["mae_px"] - 0.3) <= 1 / 256
+
+
+def test_timing_files(data: Path, tmp_path: Path) -> None:
+    preds = tmp_path / "preds"
+    for name in TEST_NAMES:
+        write_pfm(preds / name / "disp0MINE.pfm", label_plus(data, name, 0.0))
+        (preds / name / "timeMINE.txt").write_text("0.25\n" if name == "00001" else "0.75\n")
+    folder = PredictionFolder(preds)
+    assert folder.timings == {"00001": 0.25, "00002": 0.75}
+    doc = evaluate(data, folder, tmp_path / "eval")
+    assert doc["mean"]["seconds"] == pytest.approx(0.5)
+    assert doc["mean"]["masks"]["all"]["mae_px"] == pytest.approx(0.0, abs=1e-6)
+    (preds / "timings.json").write_text(json.dumps({"00001": 1.0, "00002": 3.0}))
+    assert PredictionFolder(preds).timings == {"00001": 1.0, "00002": 3.0}
+
+
+def bad_folders(data: Path, root: Path) -> dict[str, tuple[Path, str]]:
+    """One broken prediction folder per problem, with the words its error line must hold."""
+    cases: dict[str, tuple[Path, str]] = {}
+
+    def good(name: str) -> Path:
+        folder = root / name
+        for sample in TEST_NAMES:
+            write_pfm(folder / f"{sample}.pfm", label_plus(data, sample, 0.0))
+        return folder
+
+    folder = good("missing")
+    (folder / "00002.pfm").unlink()
+    cases["missing"] = (folder, "no prediction for sample 00002")
+    folder = good("extra")
+    write_pfm(folder / "00000.pfm", label_plus(data, "00001", 0.0))  # the val sample, not in the test split
+    cases["extra"] = (folder, "00000.pfm: extra prediction, '00000' is not a sample of the split")
+    folder = good("unreadable")
+    (folder / "00002.pfm").write_bytes(b"PF\nnot a pfm at all")
+    cases["unreadable"] = (folder, "00002.pfm: not a PFM file")
+    folder = good("truncated-npy")
+    (folder / "00002.pfm").unlink()
+    (folder / "00002.npy").write_bytes(b"\x93NUMPY garbage")
+    cases["truncated-npy"] = (folder, "00002.npy: unreadable prediction")
+    folder = good("size")
+    (folder / "00002.pfm").unlink()
+    np.save(folder / "00002.npy", np.zeros((40, 96), np.float32))
+    cases["size"] = (folder, "00002.npy: prediction is 96x40 px but sample 00002's images are 96x48")
+    folder = good("colour-png")
+    (folder / "00002.pfm").unlink()
+    write_png(folder / "00002.png", np.zeros((48, 96, 3), np.uint8))
+    cases["colour-png"] = (folder, "KITTI disparity must be a 16-bit grey PNG")
+    folder = good("two-forms")
+    np.save(folder / "00001.npy", np.zeros((48, 96), np.float32))
+    cases["two-forms"] = (folder, "sample 00001 has two predictions")
+    folder = good("timings")
+    (folder / "timings.json").write_text(json.dumps({"00001": 0.1}))
+    cases["timings"] = (folder, "timings.json: no time for sample 00002")
+    cases["no-folder"] = (root / "nope", "nope: prediction folder not found")
+    return cases
+
+
+def test_each_bad_folder_gives_one_line(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    for case, (folder, words) in bad_folders(data, tmp_path / "bad").items():
+        out = tmp_path / "out" / case
+        assert main(["eval", "--data", str(data), "--predictions", str(folder), "--out", str(out)]) == 2, case
+        lines = error_lines(capsys)
+        assert len(lines) == 1 and words in lines[0], (case, lines)
+        assert not out.exists(), case  # nothing half-written
+
+
+def test_api_and_command_write_identical_metrics(data: Path, tmp_path: Path) -> None:
+    preds = tmp_path / "preds"
+    for name in TEST_NAMES:
+        write_pfm(preds / f"{name}.pfm", analytic((48, 96), 0.4))
+    assert main(["eval", "--data", str(data), "--predictions", str(preds), "--out", str(tmp_path / "cli")]) == 0
+    evaluate(data, preds, tmp_path / "api")
+    cli = json.loads((tmp_path / "cli" / "metrics.json").read_text())
+    api = json.loads((tmp_path / "api" / "metrics.json").read_text())
+    assert api == cli
+    for name in ("summary.md",):
+        assert (tmp_path / "api" / name).read_text() == (tmp_path / "cli" / name).read_text()
+
+    # A Python callable giving the same maps, run once per pair, scores the same (timings and its name aside).
+    def shifted(left: np.ndarray, right: np.ndarray, calib: object) -> np.ndarray:
+        return analytic(left.shape, 0.4)
+
+    doc = evaluate(data, shifted, tmp_path / "callable", right_view=False)
+    assert doc["method"] == "shifted" and doc["mean"]["seconds"] > 0
+
+    def strip(d: dict) -> dict:
+        d = {k: v for k, v in d.items() if k not in ("method", "method_config")}
+        d["mean"] = {k: v for k, v in d["mean"].items() if k != "seconds"}
+        d["samples"] = [{k: v for k, v in s.items() if k != "seconds"} for s in d["samples"]]
+        return d
+
+    assert strip(json.loads((tmp_path / "callable" / "metrics.json").read_text())) == strip(cli)
+
+
+def test_compare_mixes_named_methods(data: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    (tmp_path / "b").mkdir()
+    for name in TEST_NAMES:
+        write_pfm(tmp_path / "a" / name / "disp0.pfm", analytic((48, 96), 0.5))
+        np.save(tmp_path / "b" / f"{name}.npy", analytic((48, 96), -1.25))
+    save_params(tmp_path / "sgbm.json", SGBMParams())
+    args = ["compare", "--data", str(data), "--out", str(tmp_path / "cmp")]
+    args += ["--method", f"mine=predictions:{tmp_path / 'a'}", "--predictions", f"theirs={tmp_path / 'b'}"]
+    args += ["--method", f"sgbm-default=sgbm:{tmp_path / 'sgbm.json'}"]
+    assert main(args) == 0
+    doc = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    assert list(doc["methods"]) == ["mine", "theirs", "sgbm-default"]
+    assert doc["methods"]["mine"]["mean"]["masks"]["vessel"]["mae_px"] == pytest.approx(0.5, abs=1e-6)
+    assert doc["methods"]["theirs"]["mean"]["masks"]["nocc"]["mae_px"] == pytest.approx(1.25, abs=1e-6)
+    assert doc["methods"]["sgbm-default"]["mean"]["masks"]["nocc"]["mae_px"] < 1.0
+    table = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "SSIM (left view)" in table and "| mine | 0.500 |" in table and "| theirs | 1.250 |" in table
+    # The same from Python, a callable among them; the folder's and the callable's figures agree.
+    docs = compare(
+        data,
+        {"mine": tmp_path / "a", "fn": lambda left, right, calib: analytic(left.shape, 0.5)},
+        tmp_path / "cmp-api",
+    )
+    assert docs["fn"]["mean"]["masks"] == docs["mine"]["mean"]["masks"]
+    assert docs["fn"]["mean"]["reconstruction"]["ssim_right"] is not None
+    # A bad spec is one line.
+    assert main(["compare", "--data", str(data), "--out", str(tmp_path / "x"), "--method", "mine=nope:1"]) == 2
+    lines = error_lines(capsys)
+    assert len(lines) == 1 and "expected [NAME=]ckpt:RUN" in lines[0]
+
+
+def test_parse_spec() -> None:
+    assert parse_spec("a=ckpt:runs/x") == ("a", "ckpt", "runs/x")
+    assert parse_spec("sgbm") == (None, "sgbm", None)
+    assert parse_spec("predictions:p") == (None, "predictions", "p")
+    for bad in ("=sgbm", "a=ckpt", "tool:x", "a=predictions:"):
+        with pytest.raises(EvalError):
+            parse_spec(bad)
