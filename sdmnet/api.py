@@ -31,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from sdmnet.methods import EvalError, load_checkpoint_method, predict_both
+from sdmnet.compare import compare as compare_methods
+from sdmnet.evaluate import evaluate as evaluate_method
+from sdmnet.method_specs import SPEC_FORMS, method_from_spec, parse_spec
+from sdmnet.methods import EvalError, predict_both
 from sdmnet.prediction_folder import PredictionFolder
 from sdmnet.readers import EvalSample
-
-KINDS = ("ckpt", "sgbm", "predictions")
-SPEC_FORMS = "[NAME=]ckpt:RUN, [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
 
 
 class CallableMethod:
@@ -67,53 +67,6 @@ class CallableMethod:
         start = time.perf_counter()
         d_left, d_right = predict_both(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
         return d_left, d_right, time.perf_counter() - start
-
-
-def parse_spec(spec: str) -> tuple[str | None, str, str | None]:
-    """``[NAME=]KIND[:VALUE]`` as ``(name or None, kind, value or None)``; one line for a bad spec."""
-    name, sep, rest = spec.partition("=")
-    if not sep:
-        name, rest = None, spec
-    kind, _, value = rest.partition(":")
-    kind = {"checkpoint": "ckpt", "pred": "predictions"}.get(kind, kind)
-    if kind not in KINDS or (name is not None and not name) or (kind != "sgbm" and not value):
-        raise EvalError(f"--method {spec!r}: expected {SPEC_FORMS}")
-    return name, kind, value or None
-
-
-def method_from_spec(
-    spec: str,
-    *,
-    data: str | Path,
-    fmt: str | None = None,
-    out: str | Path = ".",
-    device: str = "cpu",
-    sgbm_params: str | Path | None = None,
-    name: str | None = None,
-) -> Callable:
-    """The method a ``--method`` spec names (see :data:`SPEC_FORMS`).
-
-    Args:
-        spec: ``[NAME=]ckpt:RUN``, ``[NAME=]sgbm``, ``[NAME=]sgbm:PARAMS.json`` or ``[NAME=]predictions:DIR``.
-        data: the dataset (plain ``sgbm`` is tuned once on ``DATA/val``, stored as ``DATA/sgbm_params.json``).
-        fmt: the dataset format, or None to detect it.
-        out: where the tuned SGBM parameters go if ``DATA`` is not writable.
-        device: torch device of a checkpoint.
-        sgbm_params: parameter JSON for plain ``sgbm`` (default ``DATA/sgbm_params.json``).
-        name: a name that overrides the spec's.
-    """
-    spec_name, kind, value = parse_spec(spec)
-    name = name or spec_name
-    if kind == "ckpt":
-        return load_checkpoint_method(value, device, name)
-    if kind == "predictions":
-        return PredictionFolder(value, name)
-    from sdmnet.sgbm import SGBMMatcher, load_params, tuned_params
-
-    matcher = SGBMMatcher(load_params(value) if value else tuned_params(data, fmt, sgbm_params, out))
-    if name:
-        matcher.name = name
-    return matcher
 
 
 def as_method(
@@ -169,8 +122,6 @@ def evaluate(
     Returns:
         The ``metrics.json`` document (``doc["mean"]["masks"][mask]["mae_px"]`` ...).
     """
-    from sdmnet.evaluate import evaluate as evaluate_method
-
     method = as_method(predict, name, data=dataset, fmt=fmt, out=out or ".", device=device, right_view=right_view)
     out = Path(out) if out is not None else Path("runs") / f"eval-{method.name}"
     return evaluate_method(dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit)
@@ -199,8 +150,6 @@ def compare(
     Returns:
         ``{method name: its metrics.json document}``.
     """
-    from sdmnet.compare import compare as compare_methods
-
     items = list(methods.items()) if isinstance(methods, Mapping) else [(None, m) for m in methods]
     made = [as_method(m, n, data=dataset, fmt=fmt, out=out, device=device, right_view=right_view) for n, m in items]
     return compare_methods(dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit)

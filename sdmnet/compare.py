@@ -22,6 +22,7 @@ from phantom.common.cli import add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.eval_cli import add_data_arguments
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.method_specs import method_from_spec, predictions_spec
 from sdmnet.methods import EvalError, load_checkpoint_method
 from sdmnet.readers import detect_format, list_samples
 from sdmnet.report import fmt_figure, thumb, write_evaluation
@@ -176,7 +177,6 @@ def compare(
 
 def compare_command(args: argparse.Namespace) -> int:
     """``sdmnet compare``."""
-    from sdmnet.api import method_from_spec
     from sdmnet.sgbm import SGBMMatcher, tuned_params
 
     methods: list[Callable] = [load_checkpoint_method(run, args.device) for run in args.runs]
@@ -197,12 +197,6 @@ def compare_command(args: argparse.Namespace) -> int:
     print(Path(args.out) / "comparison.md")
     print(Path(args.out) / "comparison.png")
     return 0
-
-
-def predictions_spec(value: str) -> str:
-    """``--predictions NAME=DIR`` (or ``DIR``, named after the folder) as the method spec ``NAME=predictions:DIR``."""
-    name, sep, folder = value.partition("=")
-    return f"{name}=predictions:{folder}" if sep else f"predictions:{value}"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -229,7 +223,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--predictions",
         dest="method_specs",
         action="append",
-        type=lambda value: predictions_spec(value),
+        type=predictions_spec,
         metavar="NAME=DIR",
         help="a folder of predictions as a method, repeatable (same as --method NAME=predictions:DIR)",
     )

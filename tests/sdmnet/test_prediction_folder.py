@@ -1,4 +1,4 @@
-"""Scoring a user's predictions: prediction folders (``eval --predictions``), ``sdmnet.api`` and ``compare --method``."""
+"""A user's predictions scored: prediction folders (``eval --predictions``), ``sdmnet.api``, ``compare --method``."""
 
 from __future__ import annotations
 
