@@ -14,8 +14,9 @@ A notebook or a training loop hands over its own function; the outputs are those
 
 A *method* here is any of: a callable ``(left, right, calib) -> disparity``; a method spec string as
 ``sdmnet compare --method`` takes it (``ckpt:RUN``, ``sgbm``, ``sgbm:PARAMS.json``, ``predictions:DIR``, each
-optionally ``NAME=...``); a :class:`pathlib.Path` of a prediction folder; or a ready method object
-(:class:`~sdmnet.prediction_folder.PredictionFolder`, :class:`~sdmnet.sgbm.SGBMMatcher`, a checkpoint method).
+optionally ``NAME=...``); a :class:`pathlib.Path` (or a string that is no spec) of a prediction folder; or a
+ready method object (:class:`~sdmnet.prediction_folder.PredictionFolder`, :class:`~sdmnet.sgbm.SGBMMatcher`, a
+checkpoint method).
 
 A plain callable runs twice per pair, on the pair and on the mirrored pair, for the right view's reconstruction
 score (like our methods); ``right_view=False`` runs it once and scores the left view's reconstruction only,
@@ -54,7 +55,8 @@ class CallableMethod:
             kind = type(predict).__name__
             raise EvalError(f"predict must be a callable (left, right, calib) -> disparity, got {kind}")
         self.predict = predict
-        self.name = name or getattr(predict, "name", None) or getattr(predict, "__name__", None) or "callable"
+        own = getattr(predict, "name", None) or getattr(predict, "__name__", None) or ""
+        self.name = name or (own if own and not own.startswith("<") else "callable")  # "<lambda>" is no name
         self.right_view = right_view
         where = f"{getattr(predict, '__module__', '?')}.{getattr(predict, '__qualname__', type(predict).__name__)}"
         self.config = {"callable": where, **dict(getattr(predict, "config", {}) or {}), "right_view": right_view}
@@ -83,6 +85,12 @@ def as_method(
     if isinstance(method, Path):
         return PredictionFolder(method, name)
     if isinstance(method, str):
+        try:
+            parse_spec(method)
+        except EvalError:
+            if Path(method).is_dir():  # a plain folder name: a prediction folder
+                return PredictionFolder(method, name)
+            raise
         return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name)
     if hasattr(method, "predict_sample") or (hasattr(method, "name") and hasattr(method, "config")):
         if name:

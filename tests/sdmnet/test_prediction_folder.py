@@ -10,7 +10,7 @@ import pytest
 from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, write_kitti, write_ours_dataset
 
 from render.formats import read_pfm, write_pfm, write_png
-from sdmnet.api import compare, evaluate, parse_spec
+from sdmnet.api import CallableMethod, compare, evaluate, parse_spec
 from sdmnet.cli import main
 from sdmnet.methods import EvalError
 from sdmnet.prediction_folder import PredictionFolder, read_prediction
@@ -198,7 +198,7 @@ def test_compare_mixes_named_methods(data: Path, tmp_path: Path, capsys: pytest.
     # The same from Python, a callable among them; the folder's and the callable's figures agree.
     docs = compare(
         data,
-        {"mine": tmp_path / "a", "fn": lambda left, right, calib: analytic(left.shape, 0.5)},
+        {"mine": str(tmp_path / "a"), "fn": lambda left, right, calib: analytic(left.shape, 0.5)},
         tmp_path / "cmp-api",
     )
     assert docs["fn"]["mean"]["masks"] == docs["mine"]["mean"]["masks"]
@@ -210,6 +210,7 @@ def test_compare_mixes_named_methods(data: Path, tmp_path: Path, capsys: pytest.
 
 
 def test_parse_spec() -> None:
+    assert CallableMethod(lambda left, right, calib: left).name == "callable"  # not "<lambda>"
     assert parse_spec("a=ckpt:runs/x") == ("a", "ckpt", "runs/x")
     assert parse_spec("sgbm") == (None, "sgbm", None)
     assert parse_spec("predictions:p") == (None, "predictions", "p")
