@@ -1,5 +1,9 @@
 """``sdmnet compare``: several methods (SDMNet runs and SGBM) on the same split and masks, one table, one figure.
 
+The table also holds both oracle references (flat map, least-squares plane), the 95 % bootstrap interval of every
+mean, and the paired differences of every method against the first one and against the oracles
+(:mod:`sdmnet.intervals`); ``comparison.json`` holds the same under ``intervals`` and ``paired``.
+
 Writes ``CMP/comparison.md`` and ``CMP/comparison.json`` (the mean figures of every method, rows = methods),
 ``CMP/comparison.png`` (rows = samples; columns = left image, label, then each method's disparity and error, all
 on one disparity scale and one error scale) and, per method, the full evaluation of :mod:`sdmnet.evaluate` in
@@ -19,10 +23,19 @@ from phantom.common.cli import add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.eval_cli import add_data_arguments
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.intervals import (
+    Bootstrap,
+    add_bootstrap_arguments,
+    bootstrap_from_args,
+    fmt_interval,
+    paired_differences,
+    paired_markdown,
+)
 from sdmnet.methods import EvalError, load_checkpoint_method
+from sdmnet.metrics import MASK_NAMES
 from sdmnet.readers import detect_format, list_samples
 from sdmnet.report import fmt_figure, thumb, write_evaluation
-from sdmnet.scoring import Scored, error_map, score_split, shared_scale
+from sdmnet.scoring import Scored, clean, error_map, score_split, shared_scale
 
 log = logging.getLogger(__name__)
 
@@ -74,8 +87,11 @@ def comparison_figure(per_method: dict[str, list[Scored]], scale: dict) -> np.nd
     )
 
 
-def comparison_markdown(docs: dict[str, dict], data: str, split: str) -> str:
-    """One table: rows = methods, columns = the key figures on each mask, then reconstruction SSIM and L1."""
+def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: dict | None = None) -> str:
+    """One table: rows = methods, columns = the key figures on each mask, then reconstruction SSIM and L1.
+
+    With ``paired`` (:func:`paired_rows`), then the intervals of the means and the paired differences.
+    """
     masks = [m for m in ("all", "nocc", "vessel") if any(m in d["mean"]["masks"] for d in docs.values())]
     header = ["method"]
     for mask in masks:
@@ -98,16 +114,72 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str) -> str:
         rec = doc["mean"].get("reconstruction", {})
         cells += [fmt_figure(rec.get("ssim")), fmt_figure(rec.get("l1")), fmt_figure(doc["mean"].get("seconds"))]
         lines.append("| " + " | ".join(cells) + " |")
-    flat = next(iter(docs.values()))["mean"].get("reference_flat")
-    if flat:
-        cells = ["flat map at the label median (oracle reference)"]
+    oracles = (
+        ("reference_flat", "flat map at the label median"),
+        ("reference_plane", "least-squares plane of the labels"),
+    )
+    for group, title in oracles:
+        figures_of = next(iter(docs.values()))["mean"].get(group)
+        if not figures_of:
+            continue
+        cells = [f"{title} (oracle reference)"]
         for mask in masks:
-            figures = flat.get(mask, {})
+            figures = figures_of.get(mask, {})
             cells += [fmt_figure(figures.get("mae_px")), fmt_figure(figures.get("bad_1_pct"))]
             cells += ["-"] * (len(TABLE_COLUMNS) - 2)
         cells += ["-", "-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
+    if paired:
+        lines += comparison_interval_markdown(docs, paired, masks)
     return "\n".join(lines) + "\n"
+
+
+def comparison_interval_markdown(docs: dict[str, dict], paired: dict, masks: Sequence[str]) -> list[str]:
+    """The intervals of every method's means, then the paired differences (vs the first method, vs the plane)."""
+    boot = paired["bootstrap"]
+    first = next(iter(docs.values()))["intervals"]
+    rows = {name: doc["intervals"].get("masks", {}) for name, doc in docs.items()}
+    rows["flat map (oracle)"] = first.get("reference_flat", {})
+    rows["LSQ plane (oracle)"] = first.get("reference_plane", {})
+    header = ["method"] + [f"{title} ({mask})" for mask in masks for title in ("MAE px", "bad-1 %")]
+    lines = [
+        "",
+        f"## Means with {boot['level']:.0%} bootstrap intervals over the samples",
+        "",
+        f"Percentile bootstrap, {boot['resamples']} resamples of the samples, seed {boot['seed']}.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|---" * len(header) + "|",
+    ]
+    for name, per_mask in rows.items():
+        cells = [name]
+        for mask in masks:
+            figures = per_mask.get(mask) or {}
+            cells += [fmt_interval(figures.get("mae_px")), fmt_interval(figures.get("bad_1_pct"))]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "## Paired differences on the same samples",
+        "",
+        "A - B of the mean figure, with its interval from resampling the per-sample differences; negative: A has "
+        "the smaller error; `*`: the interval excludes 0 (a real difference).",
+        "",
+        *paired_markdown(paired["rows"], masks),
+    ]
+    return lines
+
+
+def paired_rows(per_method: dict[str, list[Scored]], boot: Bootstrap, masks: Sequence[str]) -> dict:
+    """Paired differences of every method against the first method and against both oracles."""
+    scores = {name: [[r.scores for r in results]] for name, results in per_method.items()}
+    names = list(scores)
+    rows = {}
+    for name in names[1:]:
+        rows[f"{name} - {names[0]}"] = paired_differences(scores[name], scores[names[0]], boot, masks)
+    for name in names:
+        for group, title in (("reference_plane", "LSQ plane"), ("reference_flat", "flat map")):
+            rows[f"{name} - {title}"] = paired_differences(scores[name], scores[name], boot, masks, group_b=group)
+    return {"bootstrap": boot.describe(), "reference": names[0], "rows": rows}
 
 
 def compare(
@@ -119,6 +191,7 @@ def compare(
     fmt: str | None = None,
     error_max: float = 3.0,
     limit: int | None = None,
+    boot: Bootstrap | None = None,
 ) -> dict[str, dict]:
     """Score every method on the same samples and write the table, the figure and each method's evaluation.
 
@@ -130,6 +203,7 @@ def compare(
         fmt: the dataset format, or None to detect it.
         error_max: top of the shared error colour scale in px.
         limit: score only the first ``limit`` samples.
+        boot: bootstrap settings of the intervals (default :class:`Bootstrap`).
 
     Returns:
         ``{method name: its metrics.json document}``.
@@ -142,14 +216,17 @@ def compare(
     names = unique_names([getattr(m, "name", "method") for m in methods])
     per_method = {name: score_split(refs, m) for name, m in zip(names, methods, strict=True)}
     scale = shared_scale(next(iter(per_method.values())), error_max)
+    boot = boot or Bootstrap()
     docs = {}
     for (name, results), method in zip(per_method.items(), methods, strict=True):
         docs[name] = write_evaluation(
-            results, method, out / "methods" / name, data=str(data), split=split, fmt=fmt, scale=scale
+            results, method, out / "methods" / name, data=str(data), split=split, fmt=fmt, scale=scale, boot=boot
         )
         docs[name]["method"] = name
+    masks = [m for m in MASK_NAMES if any(m in d["mean"]["masks"] for d in docs.values())]
+    paired = clean(paired_rows(per_method, boot, masks))
     write_rgb(out / "comparison.png", comparison_figure(per_method, scale))
-    atomic_write_text(out / "comparison.md", comparison_markdown(docs, str(data), split))
+    atomic_write_text(out / "comparison.md", comparison_markdown(docs, str(data), split, paired))
     atomic_write_json(
         out / "comparison.json",
         {
@@ -157,7 +234,11 @@ def compare(
             "split": split,
             "format": fmt,
             "scales": scale,
-            "methods": {name: {"config": d["method_config"], "mean": d["mean"]} for name, d in docs.items()},
+            "methods": {
+                name: {"config": d["method_config"], "mean": d["mean"], "intervals": d["intervals"]}
+                for name, d in docs.items()
+            },
+            "paired": paired,
             "definitions": next(iter(docs.values()))["definitions"],
         },
     )
@@ -171,7 +252,16 @@ def compare_command(args: argparse.Namespace) -> int:
     methods: list[Callable] = [load_checkpoint_method(run, args.device) for run in args.runs]
     if args.sgbm:
         methods.append(SGBMMatcher(tuned_params(args.data, args.format, args.sgbm_params, args.out)))
-    compare(args.data, args.split, methods, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
+    compare(
+        args.data,
+        args.split,
+        methods,
+        args.out,
+        fmt=args.format,
+        error_max=args.error_max,
+        limit=args.limit,
+        boot=bootstrap_from_args(args),
+    )
     print(Path(args.out) / "comparison.md")
     print(Path(args.out) / "comparison.png")
     return 0
@@ -187,6 +277,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         example="sdmnet compare --data data/acrylic-cpu --runs runs/full runs/baseline --sgbm --out runs/compare",
     )
     add_data_arguments(parser)
+    add_bootstrap_arguments(parser)
     parser.add_argument("--runs", nargs="*", default=[], help="run folders (RUN/ckpt.pt) or checkpoint files")
     parser.add_argument("--sgbm", action="store_true", help="add OpenCV SGBM (tuned once on DATA/val)")
     parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default DATA/sgbm_params.json)")

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from phantom.common.cli import add_command
 from sdmnet.evaluate import evaluate
+from sdmnet.intervals import add_bootstrap_arguments, bootstrap_from_args
 from sdmnet.methods import load_method
 from sdmnet.readers import FORMATS
 from sdmnet.report import fmt_figure
@@ -34,6 +35,7 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
 
 def eval_command(args: argparse.Namespace) -> int:
     """``sdmnet eval``."""
+    boot = bootstrap_from_args(args)
     method = load_method(
         checkpoint=args.checkpoint,
         method=args.method,
@@ -43,7 +45,16 @@ def eval_command(args: argparse.Namespace) -> int:
         out=args.out,
         device=args.device,
     )
-    doc = evaluate(args.data, args.split, method, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
+    doc = evaluate(
+        args.data,
+        args.split,
+        method,
+        args.out,
+        fmt=args.format,
+        error_max=args.error_max,
+        limit=args.limit,
+        boot=boot,
+    )
     mean = doc["mean"]["masks"]
     for mask, figures in mean.items():
         log.info(
@@ -78,4 +89,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_data_arguments(parser)
     add_method_arguments(parser)
+    add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")

@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from sdmnet.intervals import Bootstrap
 from sdmnet.methods import EvalError
 from sdmnet.readers import detect_format, list_samples
 from sdmnet.report import write_evaluation
@@ -29,6 +30,7 @@ def evaluate(
     fmt: str | None = None,
     error_max: float = 3.0,
     limit: int | None = None,
+    boot: Bootstrap | None = None,
 ) -> dict:
     """Score ``method`` on one split and write every output into ``out``.
 
@@ -40,6 +42,7 @@ def evaluate(
         fmt: the format, or None to detect it.
         error_max: top of the error colour scale in px.
         limit: score only the first ``limit`` samples.
+        boot: bootstrap settings of the confidence intervals (default :class:`Bootstrap`).
 
     Returns:
         The ``metrics.json`` document.
@@ -50,4 +53,4 @@ def evaluate(
     refs = list_samples(data, split, fmt)[:limit]
     results = score_split(refs, method)
     scale = shared_scale(results, error_max)
-    return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale)
+    return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale, boot=boot)

@@ -14,6 +14,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from sdmnet.oracles import REFERENCE_DEFINITIONS, reference_maps
+
 BAD_THRESHOLDS_PX = (0.5, 1.0, 2.0, 3.0)
 KITTI_ABS_PX = 3.0
 KITTI_REL = 0.05
@@ -59,10 +61,7 @@ DEFINITIONS = {
         "reconstruction L1 (paper section 5.4): mean |I - I'| on the 0-255 grey scale over the pixels whose "
         "warp samples inside the other image, averaged over both views (lower is better)"
     ),
-    "reference_flat": (
-        "MAE and bad-1 of a flat map d = median of the sample's labels, per mask (an oracle reference, not a "
-        "method: a method that does not beat it has not resolved the scene's relief)"
-    ),
+    **REFERENCE_DEFINITIONS,
     "mean": "mean over samples of each per-sample figure; samples where a mask is empty are left out (count n)",
 }
 
@@ -292,7 +291,8 @@ def score_sample(
         disp_right_pred: (H, W) predicted right-view disparity for the right view's reconstruction.
 
     Returns:
-        ``{"masks": {name: figures}, "kitti2012": {...}, "reconstruction": {...}, "reference_flat": {...}}``.
+        ``{"masks": {name: figures}, "kitti2012": {...}, "reconstruction": {...}, "reference_flat": {...},
+        "reference_plane": {...}}``.
     """
     result: dict = {"masks": {}, "kitti2012": {}, "reconstruction": {}}
     if disp_gt is not None:
@@ -304,12 +304,10 @@ def score_sample(
             result["masks"][name] = disparity_metrics(
                 disp_pred, disp_gt, mask, focal_baseline=focal_baseline, doffs=doffs
             )
-        # What a flat map scores: the relief a method must resolve to beat it (oracle: it reads the labels).
-        labelled = np.isfinite(disp_gt)
-        if labelled.any():
-            flat = np.full(disp_gt.shape, float(np.median(disp_gt[labelled])))
-            result["reference_flat"] = {
-                name: {k: disparity_metrics(flat, disp_gt, mask)[k] for k in ("mae_px", "bad_1_pct")}
+        # What the oracles score (flat map, plane): the relief a method must resolve to beat them.
+        for ref, ref_map in reference_maps(disp_gt).items():
+            result[f"reference_{ref}"] = {
+                name: {k: disparity_metrics(ref_map, disp_gt, mask)[k] for k in ("mae_px", "bad_1_pct")}
                 for name, mask in masks.items()
             }
         result["kitti2012"]["out_all_3px_pct"] = result["masks"]["all"]["bad_3_pct"]

@@ -15,6 +15,7 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_pfm
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.intervals import INTERVAL_DEFINITIONS, Bootstrap, interval_markdown, score_intervals
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
 from sdmnet.scoring import Scored, clean, error_map
 
@@ -69,8 +70,17 @@ def fig9(results: Sequence[Scored], scale: dict, title: str) -> np.ndarray:
     )
 
 
-def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split: str, fmt: str, scale: dict) -> dict:
-    """The content of ``metrics.json``."""
+def metrics_document(
+    results: Sequence[Scored],
+    *,
+    method: Any,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
+) -> dict:
+    """The content of ``metrics.json``, with the bootstrap intervals of ``boot`` (default settings if None)."""
     samples = [{"name": r.sample.name, "path": str(r.sample.path), "seconds": r.seconds, **r.scores} for r in results]
     used = sorted({m for r in results for m in r.scores["masks"]}, key=MASK_NAMES.index)
     return clean(
@@ -80,7 +90,7 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
             "data": data,
             "split": split,
             "format": fmt,
-            "definitions": DEFINITIONS,
+            "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS},
             "masks": {m: MASK_DEFINITIONS[m] for m in used},
             "scales": scale,
             "samples": samples,
@@ -88,6 +98,7 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
                 **mean_scores([r.scores for r in results]),
                 "seconds": float(np.mean([r.seconds for r in results])),
             },
+            "intervals": score_intervals([r.scores for r in results], boot or Bootstrap(), used),
         }
     )
 
@@ -134,6 +145,18 @@ def summary_markdown(doc: dict) -> str:
         cells[1] = fmt_figure(figures.get("mae_px"))
         cells[4] = fmt_figure(figures.get("bad_1_pct"))
         lines.append(f"| {mask}: flat map at the label median (oracle reference) | " + " | ".join(cells) + " |")
+    for mask, figures in mean.get("reference_plane", {}).items():
+        cells = ["-"] * len(MASK_COLUMNS)
+        cells[1] = fmt_figure(figures.get("mae_px"))
+        cells[4] = fmt_figure(figures.get("bad_1_pct"))
+        lines.append(f"| {mask}: least-squares plane of the labels (oracle reference) | " + " | ".join(cells) + " |")
+    if doc.get("intervals"):
+        lines += [
+            "",
+            "## Confidence intervals over the samples",
+            "",
+            *interval_markdown(doc["intervals"], doc["method"]),
+        ]
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
     lines += [
         "",
@@ -172,11 +195,19 @@ def summary_markdown(doc: dict) -> str:
 
 
 def write_evaluation(
-    results: Sequence[Scored], method: Any, out: str | Path, *, data: str, split: str, fmt: str, scale: dict
+    results: Sequence[Scored],
+    method: Any,
+    out: str | Path,
+    *,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
 ) -> dict:
     """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document."""
     out = Path(out)
-    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale)
+    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale, boot=boot)
     for result, entry in zip(results, doc["samples"], strict=True):
         entry["files"] = {
             k: f"samples/{result.sample.name}/{v}"
