@@ -1,15 +1,18 @@
-"""``sdmnet experiment ablation``: the two variants differ only in the two switches; the table holds their scores."""
+"""``sdmnet experiment ablation``: four variants differing only in the two switches, several seeds, intervals."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from stereo_fixtures import write_ours_dataset
 
-from sdmnet.ablation import run_ablation, variant_configs
+from render.formats import read_pfm, read_png
+from sdmnet.ablation import VARIANTS, region_masks, run_ablation, variant_configs
 from sdmnet.cli import main
+from sdmnet.readers import list_samples
 
 TINY = """
 [model]
@@ -38,36 +41,89 @@ checkpoint_every = 1
 def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:
     (tmp_path / "tiny.toml").write_text(TINY)
     configs = variant_configs(str(tmp_path / "tiny.toml"), iterations=2, seed=9)
-    full, base = configs["full"], configs["baseline"]
-    assert full.model == base.model and full.train == base.train
-    assert full.train.iterations == 2 and full.train.seed == 9
-    assert (full.loss.perceptual, full.loss.region) == ("random", True)
-    assert (base.loss.perceptual, base.loss.region) == ("off", False)
-    assert full.loss.w_a == base.loss.w_a and full.loss.w_c == base.loss.w_c and full.loss.w_s == base.loss.w_s
+    assert list(configs) == ["full", "no-region", "no-perceptual", "baseline"]
+    for name, (p_on, r_on) in VARIANTS.items():
+        config = configs[name]
+        assert config.model == configs["full"].model and config.train == configs["full"].train
+        assert (config.loss.perceptual, config.loss.region) == ("random" if p_on else "off", r_on)
+        assert (config.loss.w_a, config.loss.w_c, config.loss.w_s) == (
+            configs["full"].loss.w_a,
+            configs["full"].loss.w_c,
+            configs["full"].loss.w_s,
+        )
+    assert configs["full"].train.iterations == 2 and configs["full"].train.seed == 9
+
+
+def test_region_masks_split_the_labels() -> None:
+    disp = np.full((4, 10), 5.0)
+    disp[0, 0] = np.inf
+    vessel = np.zeros((4, 10), dtype=np.uint8)
+    vessel[2, 1:8] = 1
+    regions = region_masks(disp, vessel, margin_px=3)
+    assert regions["vessel"].sum() == 7
+    # Columns 0-2 outside the vessel, less the unlabelled corner: 12 - 2 (vessel) - 1 (no label).
+    assert regions["border"].sum() == 9 and not regions["border"][:, 3:].any()
+    total = regions["vessel"].astype(int) + regions["border"] + regions["rest"]
+    assert np.array_equal(total, np.isfinite(disp).astype(int))
 
 
 @pytest.mark.slow
-def test_end_to_end_tiny(tmp_path: Path, one_thread: None) -> None:
+def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
     (tmp_path / "tiny.toml").write_text(TINY)
-    write_ours_dataset(tmp_path / "data", (2, 0, 1))
+    write_ours_dataset(tmp_path / "data", (2, 0, 2))
     write_ours_dataset(tmp_path / "hand", (0, 0, 1))
+    abl = tmp_path / "abl"
     doc = run_ablation(
-        tmp_path / "data", tmp_path / "abl", preset=str(tmp_path / "tiny.toml"), iterations=1, hand=tmp_path / "hand"
+        tmp_path / "data", abl, preset=str(tmp_path / "tiny.toml"), iterations=1, hand=tmp_path / "hand", seeds=[3, 4]
     )
-    assert doc["perceptual"] == "random VGG16, seed 3"
-    for name in ("full", "baseline"):
-        run_config = json.loads((tmp_path / "abl" / name / "config.json").read_text())
-        assert run_config["config"]["train"]["iterations"] == 1 and run_config["config"]["train"]["seed"] == 3
-        ev = json.loads((tmp_path / "abl" / "eval" / name / "metrics.json").read_text())
-        assert doc["variants"][name]["mae_all_px"] == ev["mean"]["masks"]["all"]["mae_px"]
-        assert doc["variants"][name]["mae_vessel_px"] == ev["mean"]["masks"]["vessel"]["mae_px"]
-        # SSIM and L1 come from the hand split when one is given (the paper's "true vascular" columns).
-        ev_hand = json.loads((tmp_path / "abl" / "eval" / f"{name}-hand" / "metrics.json").read_text())
-        assert doc["variants"][name]["ssim"] == ev_hand["mean"]["reconstruction"]["ssim"]
-        assert doc["variants"][name]["l1"] == ev_hand["mean"]["reconstruction"]["l1"]
-    table = (tmp_path / "abl" / "table3.md").read_text()
-    assert "| Yes | " in table and "| No | " in table and "random VGG16, seed 3" in table
-    # A second call reuses the finished runs (no 'checkpoint exists' refusal) and rewrites the same table.
+    assert doc["perceptual"] == "random VGG16, seed 3" and doc["seeds"] == [3, 4]
+    samples = [ref.load() for ref in list_samples(tmp_path / "data", "test")]
+    for name, (p_on, r_on) in VARIANTS.items():
+        per_seed = []
+        for seed in (3, 4):
+            run_config = json.loads((abl / "runs" / name / f"seed-{seed}" / "config.json").read_text())["config"]
+            assert run_config["train"]["iterations"] == 1 and run_config["train"]["seed"] == seed
+            assert run_config["loss"]["region"] is r_on and (run_config["loss"]["perceptual"] != "off") is p_on
+            ev = json.loads((abl / "eval" / name / f"seed-{seed}" / "metrics.json").read_text())
+            per_seed.append(ev["mean"]["masks"]["all"]["mae_px"])
+        figure = doc["variants"][name]["summary"]["masks"]["all"]["mae_px"]
+        # Mean and spread over the seeds are those of the seeds' own evaluations.
+        assert figure["per_seed"] == pytest.approx(per_seed)
+        assert figure["mean"] == pytest.approx(np.mean(per_seed))
+        assert figure["sd"] == pytest.approx(np.std(per_seed, ddof=1))
+        assert figure["interval"]["lo"] <= figure["mean"] <= figure["interval"]["hi"]
+        assert figure["interval"]["n"] == 2 and figure["interval"]["seeds"] == 2
+        # The vessel region's MAE, recomputed from the written predictions, is the vessel mask's.
+        vessel = doc["variants"][name]["summary"]["regions"]["vessel"]["mae_px"]["mean"]
+        errs = []
+        for seed in (3, 4):
+            for sample in samples:
+                pred = read_pfm(abl / "eval" / name / f"seed-{seed}" / "samples" / sample.name / "disp0.pfm")
+                on = np.isfinite(sample.disp) & (sample.vessel > 0)
+                errs.append(np.abs(pred[on] - sample.disp[on]).mean())
+        assert vessel == pytest.approx(np.mean(errs), rel=1e-5)
+    paired = doc["paired"]
+    assert set(paired) >= {"full - baseline", "perceptual on - off (main effect)", "region on - off (main effect)"}
+    diff = paired["full - baseline"]["all"]["mae_px"]
+    full_m = doc["variants"]["full"]["summary"]["masks"]["all"]["mae_px"]["mean"]
+    base_m = doc["variants"]["baseline"]["summary"]["masks"]["all"]["mae_px"]["mean"]
+    assert diff["mean"] == pytest.approx(full_m - base_m) and diff["lo"] <= diff["mean"] <= diff["hi"]
+    table = (abl / "ablation.md").read_text()
+    assert "| perceptual loss \\ region strategy | region on | region off |" in table
+    assert "| on | " in table and "| off | " in table and "full - baseline" in table and " ± " in table
+    assert "| Yes | " in (abl / "table3.md").read_text()
+    saved = json.loads((abl / "ablation.json").read_text())
+    assert saved["paired"]["full - baseline"]["all"]["mae_px"]["mean"] == pytest.approx(diff["mean"])
+    image = read_png(abl / "error_regions" / f"{samples[0].name}.png")
+    assert image.ndim == 3 and image.shape[0] > 4 * 48
+    # A second call reuses the finished runs and rewrites the same tables.
     args = ["--data", str(tmp_path / "data"), "--preset", str(tmp_path / "tiny.toml"), "--hand", str(tmp_path / "hand")]
-    assert main(["experiment", "ablation", *args, "--iterations", "1", "--out", str(tmp_path / "abl")]) == 0
-    assert (tmp_path / "abl" / "table3.md").read_text() == table
+    assert main(["experiment", "ablation", *args, "--iterations", "1", "--seeds", "3", "4", "--out", str(abl)]) == 0
+    assert (abl / "ablation.md").read_text() == table
+
+
+def test_bad_variant_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    write_ours_dataset(tmp_path / "data", (1, 0, 1))
+    args = ["experiment", "ablation", "--data", str(tmp_path / "data"), "--variants", "nope", "--out", str(tmp_path)]
+    assert main(args) == 2
+    assert "--variants nope: allowed are full, no-region, no-perceptual, baseline" in capsys.readouterr().err
