@@ -49,6 +49,7 @@ from sdmnet.intervals import (
     bootstrap_interval,
     figure_matrix,
     fmt_difference,
+    fmt_interval,
     paired_interval,
     paired_markdown,
 )
@@ -305,12 +306,9 @@ def ablation_markdown(doc: dict) -> str:
     lines += grid_markdown(doc, "masks", "all", "bad_1_pct", "bad-1 %")
     oracles = doc.get("oracles") or {}
     if oracles:
-        lines += ["Oracle references on the same samples (they read the labels): "]
+        lines += ["Oracle references on the same samples (they read the labels), mean MAE with its interval:", ""]
         for name, per_mask in oracles.items():
-            lines.append(
-                f"- {name}: MAE "
-                + ", ".join(f"{fmt_difference(v).lstrip('+')} px ({m})" for m, v in per_mask.items() if v)
-            )
+            lines.append(f"- {name}: MAE " + ", ".join(f"{fmt_interval(v)} px ({m})" for m, v in per_mask.items() if v))
         lines.append("")
     lines += [
         "## Paired differences (seed i and sample j of A against seed i and sample j of B)",

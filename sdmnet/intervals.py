@@ -206,9 +206,12 @@ def fmt_difference(interval: Mapping | None, digits: int = 3) -> str:
     """``-0.120 [-0.200, -0.050] *`` with ``*`` when the paired interval excludes 0 (``-`` for None)."""
     if interval is None:
         return "-"
-    return f"{interval['mean']:+.{digits}f} [{interval['lo']:+.{digits}f}, {interval['hi']:+.{digits}f}]" + (
-        " *" if interval.get("real") else ""
-    )
+    values = (interval["mean"], interval["lo"], interval["hi"])
+    # A real difference too small for the fixed digits is written in exponent form rather than as "+0.000".
+    tiny = interval.get("real") and max(abs(v) for v in values) < 0.5 * 10**-digits
+    spec = "+.1e" if tiny else f"+.{digits}f"
+    mean, lo, hi = (format(v, spec) for v in values)
+    return f"{mean} [{lo}, {hi}]" + (" *" if interval.get("real") else "")
 
 
 def paired_markdown(rows: Mapping[str, Mapping], masks: Sequence[str]) -> list[str]:

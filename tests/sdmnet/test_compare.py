@@ -12,6 +12,7 @@ from stereo_fixtures import write_ours_dataset
 from render.formats import read_png
 from sdmnet.cli import main
 from sdmnet.compare import compare, unique_names
+from sdmnet.intervals import Bootstrap
 
 
 class Oracle:
@@ -50,3 +51,53 @@ def test_cli_with_sgbm(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
 
 def test_unique_names() -> None:
     assert unique_names(["a", "b", "a", "a"]) == ["a", "b", "a-2", "a-3"]
+
+
+class Noisy:
+    """The exact label plus a per-sample offset (the sample's index times ``step``)."""
+
+    def __init__(self, step: float, name: str) -> None:
+        self.step, self.name, self.config, self.calls = step, name, {}, 0
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: object = None) -> np.ndarray:
+        yy = np.mgrid[0 : left.shape[0], 0 : left.shape[1]][0]
+        offset = self.step * (self.calls // 2)  # both views of a pair share the offset
+        self.calls += 1
+        return (6.0 + 0.05 * yy + offset).astype(np.float32)
+
+
+def test_intervals_and_paired_differences(tmp_path: Path) -> None:
+    write_ours_dataset(tmp_path / "data", (0, 1, 4))
+    methods = [Oracle(0.0, "exact"), Oracle(0.5, "shifted"), Noisy(0.2, "noisy")]
+    compare(tmp_path / "data", "test", methods, tmp_path / "cmp", boot=Bootstrap(resamples=300, seed=4))
+    saved = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
+    rows = saved["paired"]["rows"]
+    assert saved["paired"]["reference"] == "exact"
+    # A constant offset is an exact, real difference; the vessel mask pairs like the others.
+    shifted = rows["shifted - exact"]["vessel"]["mae_px"]
+    assert (shifted["mean"], shifted["lo"], shifted["hi"]) == pytest.approx((0.5, 0.5, 0.5), abs=1e-5)
+    assert shifted["real"]
+    # Offsets 0, 0.2, 0.4, 0.6 over the 4 samples: mean 0.3, the interval inside their range and around it.
+    noisy = rows["noisy - exact"]["all"]["mae_px"]
+    assert noisy["mean"] == pytest.approx(0.3, abs=1e-5) and 0.0 <= noisy["lo"] < 0.3 < noisy["hi"] <= 0.6 + 1e-5
+    # The fixture's labels are a plane: the plane oracle is exact, so "exact - LSQ plane" is not a real difference.
+    assert not rows["exact - LSQ plane"]["all"]["mae_px"]["real"]
+    plane = saved["methods"]["exact"]["intervals"]["reference_plane"]["all"]["mae_px"]
+    assert plane["hi"] == pytest.approx(0.0, abs=1e-5)  # float32 labels
+    interval = saved["methods"]["noisy"]["intervals"]["masks"]["all"]["mae_px"]
+    assert (
+        interval
+        == json.loads((tmp_path / "cmp" / "methods" / "noisy" / "metrics.json").read_text())["intervals"]["masks"][
+            "all"
+        ]["mae_px"]
+    )
+    table = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "| shifted - exact | +0.500 [+0.500, +0.500] * |" in table
+    assert "least-squares plane of the labels (oracle reference)" in table and "LSQ plane (oracle)" in table
+
+
+def test_bad_bootstrap_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    write_ours_dataset(tmp_path / "data", (0, 1, 1))
+    args = ["compare", "--data", str(tmp_path / "data"), "--sgbm", "--bootstrap", "0", "--out", str(tmp_path / "c")]
+    assert main(args) == 2
+    assert "--bootstrap 0: the number of resamples must be >= 1" in capsys.readouterr().err
