@@ -27,12 +27,13 @@ from sdmnet.intervals import (
     Bootstrap,
     add_bootstrap_arguments,
     bootstrap_from_args,
-    fmt_interval,
+    interval_table,
     paired_differences,
     paired_markdown,
 )
 from sdmnet.methods import EvalError, load_checkpoint_method
 from sdmnet.metrics import MASK_NAMES
+from sdmnet.oracles import ORACLE_TITLES
 from sdmnet.readers import detect_format, list_samples
 from sdmnet.report import fmt_figure, thumb, write_evaluation
 from sdmnet.scoring import Scored, clean, error_map, score_split, shared_scale
@@ -114,11 +115,7 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
         rec = doc["mean"].get("reconstruction", {})
         cells += [fmt_figure(rec.get("ssim")), fmt_figure(rec.get("l1")), fmt_figure(doc["mean"].get("seconds"))]
         lines.append("| " + " | ".join(cells) + " |")
-    oracles = (
-        ("reference_flat", "flat map at the label median"),
-        ("reference_plane", "least-squares plane of the labels"),
-    )
-    for group, title in oracles:
+    for group, title in ORACLE_TITLES.items():
         figures_of = next(iter(docs.values()))["mean"].get(group)
         if not figures_of:
             continue
@@ -141,22 +138,14 @@ def comparison_interval_markdown(docs: dict[str, dict], paired: dict, masks: Seq
     rows = {name: doc["intervals"].get("masks", {}) for name, doc in docs.items()}
     rows["flat map (oracle)"] = first.get("reference_flat", {})
     rows["LSQ plane (oracle)"] = first.get("reference_plane", {})
-    header = ["method"] + [f"{title} ({mask})" for mask in masks for title in ("MAE px", "bad-1 %")]
     lines = [
         "",
         f"## Means with {boot['level']:.0%} bootstrap intervals over the samples",
         "",
         f"Percentile bootstrap, {boot['resamples']} resamples of the samples, seed {boot['seed']}.",
         "",
-        "| " + " | ".join(header) + " |",
-        "|---" * len(header) + "|",
+        *interval_table(rows, masks),
     ]
-    for name, per_mask in rows.items():
-        cells = [name]
-        for mask in masks:
-            figures = per_mask.get(mask) or {}
-            cells += [fmt_interval(figures.get("mae_px")), fmt_interval(figures.get("bad_1_pct"))]
-        lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
         "## Paired differences on the same samples",

@@ -14,7 +14,7 @@ seed and number of resamples give the same interval on any machine.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -214,17 +214,24 @@ def fmt_difference(interval: Mapping | None, digits: int = 3) -> str:
     return f"{mean} [{lo}, {hi}]" + (" *" if interval.get("real") else "")
 
 
-def paired_markdown(rows: Mapping[str, Mapping], masks: Sequence[str]) -> list[str]:
-    """Markdown lines of a paired-difference table: one row per ``"A - B"``, MAE and bad-1 per mask."""
-    header = ["difference"] + [f"{title} ({mask})" for mask in masks for title in ("MAE px", "bad-1 %")]
+def interval_table(
+    rows: Mapping[str, Mapping], masks: Sequence[str], first: str = "method", fmt: Callable = fmt_interval
+) -> list[str]:
+    """Markdown lines of a table of intervals: one row per name, MAE and bad-1 per mask (``fmt`` writes a cell)."""
+    header = [first] + [f"{title} ({mask})" for mask in masks for title in ("MAE px", "bad-1 %")]
     lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for label, per_mask in rows.items():
         cells = [label]
         for mask in masks:
             figures = per_mask.get(mask) or {}
-            cells += [fmt_difference(figures.get("mae_px")), fmt_difference(figures.get("bad_1_pct"))]
+            cells += [fmt(figures.get(key)) for key in INTERVAL_KEYS]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def paired_markdown(rows: Mapping[str, Mapping], masks: Sequence[str]) -> list[str]:
+    """Markdown lines of a paired-difference table: one row per ``"A - B"``, MAE and bad-1 per mask."""
+    return interval_table(rows, masks, "difference", fmt_difference)
 
 
 def interval_markdown(intervals: Mapping, title: str = "method") -> list[str]:
@@ -255,6 +262,7 @@ __all__ = [
     "fmt_difference",
     "fmt_interval",
     "interval_markdown",
+    "interval_table",
     "paired_differences",
     "paired_interval",
     "paired_markdown",

@@ -11,6 +11,11 @@ from __future__ import annotations
 import numpy as np
 
 REFERENCES = ("flat", "plane")
+# The score group of each oracle in metrics.json and its title in the tables.
+ORACLE_TITLES = {
+    "reference_flat": "flat map at the label median",
+    "reference_plane": "least-squares plane of the labels",
+}
 
 REFERENCE_DEFINITIONS = {
     "reference_flat": (
@@ -76,4 +81,12 @@ def reference_maps(disp_gt: np.ndarray) -> dict[str, np.ndarray]:
     return {"flat": flat_map(disp_gt), "plane": plane_map(disp_gt)}
 
 
-__all__ = ["REFERENCES", "REFERENCE_DEFINITIONS", "fit_plane", "flat_map", "plane_map", "reference_maps"]
+__all__ = [
+    "ORACLE_TITLES",
+    "REFERENCES",
+    "REFERENCE_DEFINITIONS",
+    "fit_plane",
+    "flat_map",
+    "plane_map",
+    "reference_maps",
+]

@@ -17,6 +17,7 @@ from render.formats import write_pfm
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.intervals import INTERVAL_DEFINITIONS, Bootstrap, interval_markdown, score_intervals
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
+from sdmnet.oracles import ORACLE_TITLES
 from sdmnet.scoring import Scored, clean, error_map
 
 FIGURE_SAMPLES = 6
@@ -139,17 +140,12 @@ def summary_markdown(doc: dict) -> str:
     for mask, figures in mean["masks"].items():
         cells = [fmt_figure(figures.get(key), 0 if key == "pixels" else 3) for key, _ in MASK_COLUMNS]
         lines.append(f"| {mask} | " + " | ".join(cells) + " |")
-    flat = mean.get("reference_flat", {})
-    for mask, figures in flat.items():
-        cells = ["-"] * len(MASK_COLUMNS)
-        cells[1] = fmt_figure(figures.get("mae_px"))
-        cells[4] = fmt_figure(figures.get("bad_1_pct"))
-        lines.append(f"| {mask}: flat map at the label median (oracle reference) | " + " | ".join(cells) + " |")
-    for mask, figures in mean.get("reference_plane", {}).items():
-        cells = ["-"] * len(MASK_COLUMNS)
-        cells[1] = fmt_figure(figures.get("mae_px"))
-        cells[4] = fmt_figure(figures.get("bad_1_pct"))
-        lines.append(f"| {mask}: least-squares plane of the labels (oracle reference) | " + " | ".join(cells) + " |")
+    for group, title in ORACLE_TITLES.items():
+        for mask, figures in mean.get(group, {}).items():
+            cells = ["-"] * len(MASK_COLUMNS)
+            cells[1] = fmt_figure(figures.get("mae_px"))
+            cells[4] = fmt_figure(figures.get("bad_1_pct"))
+            lines.append(f"| {mask}: {title} (oracle reference) | " + " | ".join(cells) + " |")
     if doc.get("intervals"):
         lines += [
             "",
