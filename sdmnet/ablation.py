@@ -17,7 +17,7 @@ Errors by region: ``vessel`` (labelled vessel pixels), ``border`` (the other lab
 ``rest``; their MAE and bad-1 are scored per sample like the masks, and ``ABL/error_regions/SAMPLE.png`` shows, per
 variant, the |error| (mean over seeds) on each region.
 
-Writes ``ABL/runs/VARIANT/seed-S/`` (the runs), ``ABL/eval/VARIANT/seed-S[-hand]/`` (the evaluations),
+Writes ``ABL/runs/VARIANT-seedS/`` (the runs), ``ABL/eval/VARIANT-seedS[-hand]/`` (the evaluations),
 ``ABL/ablation.md`` (the 2x2 tables, the paired differences), ``ABL/table3.md`` (full against baseline beside the
 paper's figures), ``ABL/ablation.json`` and ``ABL/error_regions/``. A second call resumes unfinished runs and
 reuses finished ones.
@@ -442,9 +442,9 @@ def run_ablation(
         errors = [np.zeros(s.disp.shape) for s in samples]
         for seed, configs in zip(seed_list, configs_by_seed, strict=True):
             config = configs[name]
-            run_dir = out / "runs" / name / f"seed-{seed}"
+            run_dir = out / "runs" / f"{name}-seed{seed}"
             method = load_checkpoint_method(train_variant(config, data, run_dir, device), device, name=name)
-            eval_dir = out / "eval" / name / f"seed-{seed}"
+            eval_dir = out / "eval" / f"{name}-seed{seed}"
             ev = evaluate(data, "test", method, eval_dir, boot=boot)
             margin = config.model.margin_px
             for sample, entry, err in zip(samples, ev["samples"], errors, strict=True):
@@ -455,14 +455,14 @@ def run_ablation(
             scores[name].append(ev["samples"])
             evals.append({"seed": seed, "run": str(run_dir), "eval": str(eval_dir), "mean": ev["mean"]})
             if hand is not None:
-                ev_hand = evaluate(hand, "test", method, out / "eval" / name / f"seed-{seed}-hand", boot=boot)
+                ev_hand = evaluate(hand, "test", method, out / "eval" / f"{name}-seed{seed}-hand", boot=boot)
                 hand_evals.append(ev_hand["mean"]["reconstruction"])
         mean_errors[name] = errors
         doc["masks"] = [m for m in MASK_NAMES if m in evals[0]["mean"]["masks"]]
         summary = variant_summary(scores[name], boot, doc["masks"])
         recon = hand_evals or [e["mean"]["reconstruction"] for e in evals]
         p_on, r_on = VARIANTS[name]
-        run0 = out / "runs" / name / f"seed-{seed_list[0]}"
+        run0 = out / "runs" / f"{name}-seed{seed_list[0]}"
         doc["variants"][name] = {
             "switches": {"perceptual": p_on, "region": r_on},
             "loss": {

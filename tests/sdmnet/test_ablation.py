@@ -81,10 +81,10 @@ def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
     for name, (p_on, r_on) in VARIANTS.items():
         per_seed = []
         for seed in (3, 4):
-            run_config = json.loads((abl / "runs" / name / f"seed-{seed}" / "config.json").read_text())["config"]
+            run_config = json.loads((abl / "runs" / f"{name}-seed{seed}" / "config.json").read_text())["config"]
             assert run_config["train"]["iterations"] == 1 and run_config["train"]["seed"] == seed
             assert run_config["loss"]["region"] is r_on and (run_config["loss"]["perceptual"] != "off") is p_on
-            ev = json.loads((abl / "eval" / name / f"seed-{seed}" / "metrics.json").read_text())
+            ev = json.loads((abl / "eval" / f"{name}-seed{seed}" / "metrics.json").read_text())
             per_seed.append(ev["mean"]["masks"]["all"]["mae_px"])
         figure = doc["variants"][name]["summary"]["masks"]["all"]["mae_px"]
         # Mean and spread over the seeds are those of the seeds' own evaluations.
@@ -98,7 +98,7 @@ def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
         errs = []
         for seed in (3, 4):
             for sample in samples:
-                pred = read_pfm(abl / "eval" / name / f"seed-{seed}" / "samples" / sample.name / "disp0.pfm")
+                pred = read_pfm(abl / "eval" / f"{name}-seed{seed}" / "samples" / sample.name / "disp0.pfm")
                 on = np.isfinite(sample.disp) & (sample.vessel > 0)
                 errs.append(np.abs(pred[on] - sample.disp[on]).mean())
         assert vessel == pytest.approx(np.mean(errs), rel=1e-5)
