@@ -12,6 +12,7 @@ from pathlib import Path
 
 from phantom.common.cli import add_command
 from sdmnet.evaluate import evaluate
+from sdmnet.intervals import add_bootstrap_arguments, bootstrap_from_args
 from sdmnet.methods import EvalError, load_method
 from sdmnet.prediction_folder import PredictionFolder
 from sdmnet.readers import FORMATS
@@ -36,6 +37,7 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyE
 
 def eval_command(args: argparse.Namespace) -> int:
     """``sdmnet eval``."""
+    boot = bootstrap_from_args(args)
     if args.predictions is not None:
         method = PredictionFolder(args.predictions, args.name, args.timings)
     elif args.timings is not None:
@@ -52,7 +54,16 @@ def eval_command(args: argparse.Namespace) -> int:
         )
         if args.name:
             method.name = args.name
-    doc = evaluate(args.data, args.split, method, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
+    doc = evaluate(
+        args.data,
+        args.split,
+        method,
+        args.out,
+        fmt=args.format,
+        error_max=args.error_max,
+        limit=args.limit,
+        boot=boot,
+    )
     mean = doc["mean"]["masks"]
     for mask, figures in mean.items():
         log.info(
@@ -100,4 +111,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='with --predictions: JSON {"NAME": seconds} (default DIR/timings.json, or Middlebury DIR/NAME/time*.txt)',
     )
     parser.add_argument("--name", help="the method's name in the outputs (default: run folder, sgbm, DIR's name)")
+    add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")

@@ -15,7 +15,9 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_pfm
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.intervals import INTERVAL_DEFINITIONS, Bootstrap, interval_markdown, score_intervals
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
+from sdmnet.oracles import ORACLE_TITLES
 from sdmnet.scoring import Scored, clean, error_map
 
 FIGURE_SAMPLES = 6
@@ -75,8 +77,17 @@ def mean_seconds(results: Sequence[Scored]) -> float | None:
     return float(np.mean(times)) if times else None
 
 
-def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split: str, fmt: str, scale: dict) -> dict:
-    """The content of ``metrics.json``."""
+def metrics_document(
+    results: Sequence[Scored],
+    *,
+    method: Any,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
+) -> dict:
+    """The content of ``metrics.json``, with the bootstrap intervals of ``boot`` (default settings if None)."""
     samples = [{"name": r.sample.name, "path": str(r.sample.path), "seconds": r.seconds, **r.scores} for r in results]
     used = sorted({m for r in results for m in r.scores["masks"]}, key=MASK_NAMES.index)
     return clean(
@@ -86,7 +97,7 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
             "data": data,
             "split": split,
             "format": fmt,
-            "definitions": DEFINITIONS,
+            "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS},
             "masks": {m: MASK_DEFINITIONS[m] for m in used},
             "scales": scale,
             "samples": samples,
@@ -94,6 +105,7 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
                 **mean_scores([r.scores for r in results]),
                 "seconds": mean_seconds(results),
             },
+            "intervals": score_intervals([r.scores for r in results], boot or Bootstrap(), used),
         }
     )
 
@@ -134,12 +146,19 @@ def summary_markdown(doc: dict) -> str:
     for mask, figures in mean["masks"].items():
         cells = [fmt_figure(figures.get(key), 0 if key == "pixels" else 3) for key, _ in MASK_COLUMNS]
         lines.append(f"| {mask} | " + " | ".join(cells) + " |")
-    flat = mean.get("reference_flat", {})
-    for mask, figures in flat.items():
-        cells = ["-"] * len(MASK_COLUMNS)
-        cells[1] = fmt_figure(figures.get("mae_px"))
-        cells[4] = fmt_figure(figures.get("bad_1_pct"))
-        lines.append(f"| {mask}: flat map at the label median (oracle reference) | " + " | ".join(cells) + " |")
+    for group, title in ORACLE_TITLES.items():
+        for mask, figures in mean.get(group, {}).items():
+            cells = ["-"] * len(MASK_COLUMNS)
+            cells[1] = fmt_figure(figures.get("mae_px"))
+            cells[4] = fmt_figure(figures.get("bad_1_pct"))
+            lines.append(f"| {mask}: {title} (oracle reference) | " + " | ".join(cells) + " |")
+    if doc.get("intervals"):
+        lines += [
+            "",
+            "## Confidence intervals over the samples",
+            "",
+            *interval_markdown(doc["intervals"], doc["method"]),
+        ]
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
     views = "both views" if doc["method_config"].get("right_view", True) else "left view only"
     lines += [
@@ -180,11 +199,19 @@ def summary_markdown(doc: dict) -> str:
 
 
 def write_evaluation(
-    results: Sequence[Scored], method: Any, out: str | Path, *, data: str, split: str, fmt: str, scale: dict
+    results: Sequence[Scored],
+    method: Any,
+    out: str | Path,
+    *,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
 ) -> dict:
     """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document."""
     out = Path(out)
-    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale)
+    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale, boot=boot)
     for result, entry in zip(results, doc["samples"], strict=True):
         entry["files"] = {
             k: f"samples/{result.sample.name}/{v}"
