@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import SEED, add_command
 
 log = logging.getLogger("veinstereo")
 
@@ -32,5 +32,5 @@ def register_phantom(subparsers: argparse._SubParsersAction) -> None:
         example="vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/phantom7",
     )
     parser.add_argument("--scene", required=True, help="scene preset (a TOML file or a name in scenes/)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed of the phantom")
+    parser.add_argument("--seed", type=SEED, default=0, help="random seed of the phantom")
     parser.add_argument("--out", required=True, help="output folder")

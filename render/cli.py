@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.common.cli import HelpFormatter, run_main
+from phantom.common.cli import CommandParser, HelpFormatter, run_main
 from phantom.phantom_cli import register_phantom
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``vein-factory`` parser with every subcommand registered (heavy imports happen when one runs)."""
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="vein-factory",
         description="Simulated NIR stereo datasets of vein phantoms with exact disparity labels.",
         epilog="example:\n  vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/phantom7",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from phantom.common.cli import add_command
+from phantom.common.cli import SEED, add_command, float_range, int_range
 
 log = logging.getLogger("veinstereo.dataset")
 
@@ -101,22 +101,28 @@ def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
         help="render a dataset of stereo pairs (resumable; local workers, Ray or shards)",
         example="vein-factory dataset --scene scenes/acrylic.toml --rig paper --quality final --n 48 "
         "--split 40/4/4 --seed 1 --out data/acrylic",
+        keeps_partial_output=True,
     )
     parser.add_argument("--scene", default="acrylic", help="scene preset (a TOML file or a name in scenes/)")
     parser.add_argument("--rig", default="paper", help="rig preset in scenes/rigs.toml: paper, cpu, tiny")
     parser.add_argument("--quality", default="final", help="quality preset in scenes/quality.toml: test, draft, final")
-    parser.add_argument("--n", type=int, default=48, help="number of stereo pairs")
+    parser.add_argument("--n", type=int_range(1, 10_000_000), default=48, help="number of stereo pairs")
     parser.add_argument(
         "--split", default=None, help="TRAIN/VAL/TEST counts summing to --n; None: the paper's 40/4/4 shares of --n"
     )
-    parser.add_argument("--seed", type=int, default=1, help="dataset seed (sample k gets SeedSequence([seed, k]))")
+    parser.add_argument("--seed", type=SEED, default=1, help="dataset seed (sample k gets SeedSequence([seed, k]))")
     parser.add_argument("--out", required=True, help="dataset folder (an existing one is resumed)")
     parser.add_argument("--format", choices=("middlebury", "kitti"), default="middlebury", help="kitti adds KITTI 2015")
     parser.add_argument("--kitti-grey", action="store_true", help="KITTI images as grey image_0/image_1")
     parser.add_argument("--keep-meshes", action="store_true", help="also write each sample's PLY meshes")
-    parser.add_argument("--workers", type=int, default=1, help="local worker processes, each rendering whole samples")
     parser.add_argument(
-        "--threads", type=int, default=None, help="renderer threads per sample; None: cores // workers (1 per Ray task)"
+        "--workers", type=int_range(1, 1024), default=1, help="local worker processes, each rendering whole samples"
+    )
+    parser.add_argument(
+        "--threads",
+        type=int_range(1, 4096),
+        default=None,
+        help="renderer threads per sample; None: cores // workers (1 per Ray task)",
     )
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where samples render")
     parser.add_argument("--address", default=None, help="Ray cluster to join (auto, HOST:PORT, ray://HOST:PORT)")
@@ -135,7 +141,7 @@ def _register_preview(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("dir", help="dataset folder")
     parser.add_argument("--out", required=True, help="PNG to write")
-    parser.add_argument("--count", type=int, default=4, help="number of samples shown")
+    parser.add_argument("--count", type=int_range(1, 1000), default=4, help="number of samples shown")
 
 
 def _register_validate(subparsers: argparse._SubParsersAction) -> None:
@@ -147,12 +153,18 @@ def _register_validate(subparsers: argparse._SubParsersAction) -> None:
         example="vein-factory validate data/acrylic",
     )
     parser.add_argument("dir", help="dataset folder")
-    parser.add_argument("--lr-tol", type=float, default=0.1, help="left-right consistency tolerance, px")
+    parser.add_argument("--lr-tol", type=float_range(0.0), default=0.1, help="left-right consistency tolerance, px")
     parser.add_argument(
-        "--lr-max-fraction", type=float, default=1.0, help="percent of visible pixels allowed beyond --lr-tol"
+        "--lr-max-fraction",
+        type=float_range(0.0, 100.0),
+        default=1.0,
+        help="percent of visible pixels allowed beyond --lr-tol",
     )
     parser.add_argument(
-        "--depth-tol", type=float, default=5.0, help="percent depth may differ from f*b/(disp+doffs) (refraction)"
+        "--depth-tol",
+        type=float_range(0.0),
+        default=5.0,
+        help="percent depth may differ from f*b/(disp+doffs) (refraction)",
     )
 
 
@@ -167,8 +179,10 @@ def _register_bench_dataset(bench_targets: argparse._SubParsersAction) -> None:
     parser.add_argument("--scene", default="acrylic", help="scene preset")
     parser.add_argument("--rig", default="cpu", help="rig preset")
     parser.add_argument("--quality", default="draft", help="quality preset")
-    parser.add_argument("--pairs", type=int, default=4, help="pairs per measurement (keep it small and even)")
-    parser.add_argument("--seed", type=int, default=1, help="dataset seed of the measured pairs")
+    parser.add_argument(
+        "--pairs", type=int_range(1, 10_000), default=4, help="pairs per measurement (keep it small and even)"
+    )
+    parser.add_argument("--seed", type=SEED, default=1, help="dataset seed of the measured pairs")
 
 
 __all__ = ["bench_dataset_command", "dataset_command", "default_split", "preview_command", "register"]

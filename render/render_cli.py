@@ -9,7 +9,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import SEED, add_command, int_range
 
 log = logging.getLogger("veinstereo.render")
 
@@ -62,10 +62,10 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     )
     parser.add_argument("--scene", required=True, help="scene preset (a TOML file or a name in scenes/)")
     parser.add_argument("--rig", default="paper", help="rig preset in scenes/rigs.toml (paper, cpu, tiny)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the phantom, render and sensor noise")
+    parser.add_argument("--seed", type=SEED, default=0, help="seed of the phantom, render and sensor noise")
     parser.add_argument("--quality", default="draft", help="quality preset in scenes/quality.toml")
     parser.add_argument("--out", required=True, help="output sample folder")
-    parser.add_argument("--threads", type=int, default=None, help="render threads (default: all cores)")
+    parser.add_argument("--threads", type=int_range(1, 4096), default=None, help="render threads (default: all cores)")
     parser.add_argument("--keep-meshes", action="store_true", help="also write the phantom's PLY meshes")
 
     bench = add_command(
@@ -77,11 +77,13 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     )
     bench.add_argument("--scene", required=True, help="scene preset")
     bench.add_argument("--rig", default="paper", help="rig preset")
-    bench.add_argument("--seed", type=int, default=0, help="phantom seed")
+    bench.add_argument("--seed", type=SEED, default=0, help="phantom seed")
     bench.add_argument("--quality", nargs="+", default=["draft"], help="quality presets to measure")
-    bench.add_argument("--spp", type=int, default=None, help="override the presets' spp")
-    bench.add_argument("--max-depth", type=int, default=None, help="override the presets' max_depth")
-    bench.add_argument("--ref-spp", type=int, default=65536, help="samples per pixel of the reference crop")
+    bench.add_argument("--spp", type=int_range(2, 1_048_576), default=None, help="override the presets' spp")
+    bench.add_argument("--max-depth", type=int_range(2, 1024), default=None, help="override the presets' max_depth")
+    bench.add_argument(
+        "--ref-spp", type=int_range(2, 1 << 24), default=65536, help="samples per pixel of the reference crop"
+    )
     bench.add_argument("--crop", default="64x32", help="size of the central reference crop, WxH")
     bench.add_argument("--repeat", action="store_true", help="time a second pair (kernels already compiled)")
-    bench.add_argument("--threads", type=int, default=None, help="render threads (default: all cores)")
+    bench.add_argument("--threads", type=int_range(1, 4096), default=None, help="render threads (default: all cores)")

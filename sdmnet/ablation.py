@@ -21,7 +21,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from phantom.common.cli import HelpFormatter, add_command
+from phantom.common.cli import SEED, HelpFormatter, add_command, int_range
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.evaluate import evaluate
 from sdmnet.methods import load_checkpoint_method
@@ -207,15 +207,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ablation_command,
         help="Table 3: train with and without perceptual loss + region strategy (same seed and budget), evaluate",
         example="sdmnet experiment ablation --data data/acrylic-cpu --preset cpu --out runs/ablation",
+        keeps_partial_output=True,
     )
     parser.add_argument("--data", required=True, help="simulated dataset (train split to train, test to score)")
     parser.add_argument("--preset", default="cpu", help="training preset (paper, cpu or a TOML file)")
     parser.add_argument("--hand", help="a hand dataset whose test split gives the SSIM and L1 columns")
-    parser.add_argument("--iterations", type=int, help="override the preset's budget (the same for both runs)")
+    parser.add_argument(
+        "--iterations", type=int_range(1, 100_000_000), help="override the preset's budget (the same for both runs)"
+    )
     parser.add_argument(
         "--perceptual", choices=("imagenet", "random"), help="perceptual weights of the full run (default: preset's)"
     )
-    parser.add_argument("--seed", type=int, help="override the preset's seed (the same for both runs)")
+    parser.add_argument("--seed", type=SEED, help="override the preset's seed (the same for both runs)")
     parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth for the full run's perceptual term")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     parser.add_argument("--out", required=True, help="output folder")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, int_range
 from sdmnet.bench import SHAPES, report, run_bench
 from sdmnet.config import RECOMPUTE_CHOICES
 
@@ -43,7 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=["preset", *RECOMPUTE_CHOICES],
         help="activation checkpointing in training ('preset': the preset's own setting)",
     )
-    parser.add_argument("--steps", type=int, default=0, help="timed steps (0: 1 at paper shape, 2 at cpu shape)")
+    parser.add_argument(
+        "--steps", type=int_range(0, 100_000), default=0, help="timed steps (0: 1 at paper shape, 2 at cpu shape)"
+    )
     parser.add_argument("--perceptual", default="random", choices=["random", "off"], help="perceptual network")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument("--threads", type=int_range(0, 4096), default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--out", default="", help="also write the figures as JSON here")

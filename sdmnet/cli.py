@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.common.cli import HelpFormatter, run_main
+from phantom.common.cli import CommandParser, HelpFormatter, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``sdmnet`` parser with every subcommand registered (torch is imported when one runs)."""
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="sdmnet",
         description="Self-supervised stereo matching (SDMNet): train, bench, eval, compare, predict, measure.",
         epilog="example:\n  sdmnet train --data data/acrylic --preset cpu --out runs/sdmnet-cpu",

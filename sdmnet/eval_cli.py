@@ -10,7 +10,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, float_range, int_range
 from sdmnet.evaluate import evaluate
 from sdmnet.methods import load_method
 from sdmnet.readers import FORMATS
@@ -63,8 +63,10 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder (ours, KITTI 2012/2015, Middlebury 2014)")
     parser.add_argument("--split", default="test", help="split to score (train, val, test)")
     parser.add_argument("--format", choices=FORMATS, help="dataset format (default: detected)")
-    parser.add_argument("--error-max", type=float, default=3.0, help="top of the error colour scale in px")
-    parser.add_argument("--limit", type=int, help="score only the first N samples")
+    parser.add_argument(
+        "--error-max", type=float_range(0.0, low_open=True), default=3.0, help="top of the error colour scale in px"
+    )
+    parser.add_argument("--limit", type=int_range(1), help="score only the first N samples")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from phantom.common.cli import add_command
+from phantom.common.cli import SEED, add_command, int_range
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -47,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         train_command,
         help="train SDMNet self-supervised on the left/right images of a dataset (labels are never read)",
         example="sdmnet train --data data/acrylic-cpu --preset cpu --out runs/sdmnet-cpu",
+        keeps_partial_output=True,
     )
     parser.add_argument("--data", required=True, help="dataset folder (DIR/train/NNNNN/ or a folder of samples)")
     parser.add_argument("--preset", default="cpu", help="'paper', 'cpu' or a TOML file with [model] [loss] [train]")
@@ -61,7 +62,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "else $VEINSTEREO_VGG16, else torch.hub.get_dir()/checkpoints/; 'random' is a seeded random VGG16",
     )
     parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, hub cache)")
-    parser.add_argument("--iterations", type=int, default=None, help="override the preset's iteration budget")
-    parser.add_argument("--seed", type=int, default=None, help="override the preset's seed")
+    parser.add_argument(
+        "--iterations", type=int_range(1, 100_000_000), default=None, help="override the preset's iteration budget"
+    )
+    parser.add_argument("--seed", type=SEED, default=None, help="override the preset's seed")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its ckpt.pt")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")

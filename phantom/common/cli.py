@@ -1,19 +1,108 @@
-"""Command-line plumbing shared by ``vein-factory`` and ``sdmnet``: sub-commands, ``--debug``, exit codes."""
+"""Command-line plumbing shared by ``vein-factory`` and ``sdmnet``: sub-commands, ``--debug``, exit codes.
+
+Every expected failure ends the same way, whatever the command: one line on stderr,
+``PROG: error: WHAT`` naming the file, key or value and what is allowed, and exit code 2. The expected failures
+are :class:`UserError` (bad input, worded where the input enters), :class:`OSError` (a missing or unreadable
+file, an output path under a regular file, a full disk) and a bad command line (argparse). ``--debug`` shows the
+traceback instead. An output folder (``--out``) that the failed command created itself is removed again, so a
+refused command leaves nothing behind; commands that keep resumable work (``dataset``, ``train``) opt out.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
+import shutil
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from phantom.common.config import UserError
 
 log = logging.getLogger("veinstereo")
 
+EXIT_OK = 0
+EXIT_USAGE = 2  # bad input of any kind: command line, files, configuration, disk
+EXIT_INTERRUPTED = 130
+# The signed 64-bit range: seeds and counts beyond it cannot reach numpy or torch.
+INT_MAX = 2**63 - 1
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (``PROG: error: ...; see PROG --help``) and exit 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Print one line naming the problem and exit 2 (argparse prints the whole usage block)."""
+        print(f"{self.prog}: error: {message}; see {self.prog} --help", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     """Keeps the example block of the epilog as written and shows defaults."""
+
+
+def int_range(low: int | None = None, high: int | None = INT_MAX) -> Callable[[str], int]:
+    """An argparse ``type`` for integers in ``[low, high]``; anything else is refused naming the range.
+
+    Args:
+        low: the least allowed value (None: no bound below).
+        high: the largest allowed value (default the signed 64-bit limit).
+
+    Returns:
+        a converter ``str -> int`` that raises ``argparse.ArgumentTypeError``.
+    """
+    allowed = _range_text(low, high)
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer; allowed: {allowed}") from None
+        if (low is not None and value < low) or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"{value} is out of range; allowed: {allowed}")
+        return value
+
+    convert.__name__ = "integer"
+    return convert
+
+
+def float_range(
+    low: float | None = None, high: float | None = None, *, low_open: bool = False, high_open: bool = False
+) -> Callable[[str], float]:
+    """An argparse ``type`` for finite floats in a range (nan and inf are always refused).
+
+    Args:
+        low, high: the bounds (None: none on that side).
+        low_open, high_open: exclude the bound itself.
+
+    Returns:
+        a converter ``str -> float`` that raises ``argparse.ArgumentTypeError``.
+    """
+    allowed = _range_text(low, high, low_open=low_open, high_open=high_open)
+
+    def convert(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number; allowed: {allowed}") from None
+        too_low = low is not None and (value <= low if low_open else value < low)
+        too_high = high is not None and (value >= high if high_open else value > high)
+        if not math.isfinite(value) or too_low or too_high:
+            raise argparse.ArgumentTypeError(f"{value} is out of range; allowed: {allowed}")
+        return value
+
+    convert.__name__ = "number"
+    return convert
+
+
+def _range_text(low: float | None, high: float | None, *, low_open: bool = False, high_open: bool = False) -> str:
+    parts = []
+    if low is not None:
+        parts.append(f"{'>' if low_open else '>='} {low}")
+    if high is not None:
+        parts.append(f"{'<' if high_open else '<='} {high}")
+    return " and ".join(parts) if parts else "a finite number"
 
 
 def add_command(
@@ -22,39 +111,91 @@ def add_command(
     func: Callable[[argparse.Namespace], int | None],
     help: str,
     example: str,
+    *,
+    keeps_partial_output: bool = False,
 ) -> argparse.ArgumentParser:
-    """Add a subcommand whose ``--help`` ends with a real example and which runs ``func(args)``."""
+    """Add a subcommand whose ``--help`` ends with a real example and which runs ``func(args)``.
+
+    ``keeps_partial_output``: the command's ``--out`` holds resumable work (finished samples, checkpoints),
+    so a failure must not remove it.
+    """
     parser = subparsers.add_parser(
         name, help=help, description=help, epilog=f"example:\n  {example}", formatter_class=HelpFormatter
     )
-    parser.set_defaults(func=func)
+    parser.set_defaults(func=func, keeps_partial_output=keeps_partial_output)
     # Also accepted after the subcommand; SUPPRESS keeps the top-level value when it is not given here.
     parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     return parser
 
 
-def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> int:
-    """Parse ``argv`` and run the chosen subcommand.
+def error_text(exc: BaseException) -> str:
+    """The one-line message of an expected failure (an OSError names its file and what went wrong)."""
+    if isinstance(exc, OSError) and not isinstance(exc, UserError):
+        where = exc.filename if exc.filename is not None else ""
+        what = exc.strerror or str(exc)
+        if exc.filename2 is not None:
+            where = f"{where} -> {exc.filename2}"
+        text = f"{where}: {what}" if where else what
+        if exc.errno == 28:  # ENOSPC
+            text += "; free some space and run the same command again"
+        return text
+    return " ".join(str(exc).split()) or type(exc).__name__
 
-    Bad input (:class:`UserError`), a missing file or a full disk prints one line and exits non-zero; the
-    traceback is shown only with ``--debug``.
+
+def _new_outputs(args: argparse.Namespace) -> list[Path]:
+    """The ``--out`` path of a command if it does not exist yet (so a failed run may remove it again)."""
+    out = getattr(args, "out", None)
+    if not isinstance(out, str) or getattr(args, "keeps_partial_output", False):
+        return []
+    path = Path(out)
+    try:
+        return [] if path.exists() or path.is_symlink() else [path]
+    except OSError:
+        return []
+
+
+def _remove_new_outputs(paths: list[Path]) -> None:
+    for path in paths:
+        try:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+        except OSError as exc:  # nothing more to do than say so
+            log.warning("%s: could not remove the partial output (%s)", path, exc)
+
+
+def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen subcommand; returns the exit code.
+
+    Bad input (:class:`UserError`, a bad command line), a missing or unreadable file or a full disk
+    (:class:`OSError`) prints one line and returns 2; the traceback is shown only with ``--debug``.
     """
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a bad command line (2, one line already printed)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     logging.basicConfig(
         level=logging.DEBUG if args.debug else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
     if getattr(args, "func", None) is None:
         parser.print_help()
-        return 2
+        return EXIT_USAGE
+    new_outputs = _new_outputs(args)
     try:
         code = args.func(args)
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except (UserError, OSError) as exc:
+        _remove_new_outputs(new_outputs)
         if args.debug:
             raise
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 2 if isinstance(exc, UserError) else 1
+        print(f"{parser.prog}: error: {error_text(exc)}", file=sys.stderr)
+        return EXIT_USAGE
     return int(code or 0)
+
+
+SEED = int_range(0, INT_MAX)
+"""The argparse ``type`` of every ``--seed``: an integer in [0, 2**63 - 1]."""

@@ -243,11 +243,11 @@ def test_cli_bad_input_and_unwritable_output_are_one_line_errors(tmp_path, scene
         ["dataset", "--scene", scene, "--rig", "tiny", "--quality", "test", "--n", "2", "--out", str(blocker / "ds")]
     )
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 1 and len(err) == 1 and err[0].startswith("vein-factory: error:") and "file/ds" in err[0]
+    assert code == 2 and len(err) == 1 and err[0].startswith("vein-factory: error:") and "file/ds" in err[0]
     assert blocker.read_text() == "keep me"
-    with pytest.raises(SystemExit) as exit_info:
-        main(["dataset", "--scene", scene, "--rig", "tiny", "--backend", "spark", "--out", "y"])
-    assert exit_info.value.code == 2 and "invalid choice: 'spark'" in capsys.readouterr().err
+    assert main(["dataset", "--scene", scene, "--rig", "tiny", "--backend", "spark", "--out", "y"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "invalid choice: 'spark'" in err[0]
 
 
 def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
