@@ -17,7 +17,7 @@ import numpy as np
 
 from phantom.common.cli import add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
-from sdmnet.eval_cli import add_data_arguments
+from sdmnet.eval_cli import add_data_arguments, add_tuning_arguments
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.methods import EvalError, load_checkpoint_method
 from sdmnet.readers import detect_format, list_samples
@@ -166,11 +166,12 @@ def compare(
 
 def compare_command(args: argparse.Namespace) -> int:
     """``sdmnet compare``."""
-    from sdmnet.sgbm import SGBMMatcher, tuned_params
+    from sdmnet.sgbm import sgbm_for_split
 
     methods: list[Callable] = [load_checkpoint_method(run, args.device) for run in args.runs]
     if args.sgbm:
-        methods.append(SGBMMatcher(tuned_params(args.data, args.format, args.sgbm_params, args.out)))
+        options = {"params_file": args.sgbm_params, "tune_data": args.tune_data, "store_with_data": args.store_tuning}
+        methods.append(sgbm_for_split(args.data, args.split, args.format, out=args.out, **options))
     compare(args.data, args.split, methods, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
     print(Path(args.out) / "comparison.md")
     print(Path(args.out) / "comparison.png")
@@ -188,8 +189,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_data_arguments(parser)
     parser.add_argument("--runs", nargs="*", default=[], help="run folders (RUN/ckpt.pt) or checkpoint files")
-    parser.add_argument("--sgbm", action="store_true", help="add OpenCV SGBM (tuned once on DATA/val)")
-    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default DATA/sgbm_params.json)")
+    parser.add_argument("--sgbm", action="store_true", help="add OpenCV SGBM (tuned on DATA/val, never on --split)")
+    add_tuning_arguments(parser)
     parser.add_argument("--device", default="cpu", help="torch device of the checkpoints")
     parser.add_argument("--out", required=True, help="output folder")
 

@@ -24,12 +24,20 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
     group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
+    parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
+
+
+def add_tuning_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--sgbm-params``, ``--tune-data``, ``--store-tuning``: where SGBM's parameters come from."""
     parser.add_argument(
         "--sgbm-params",
-        help="SGBM parameter JSON (eval: default DATA/sgbm_params.json, tuned on DATA/val if missing; "
-        "predict: OpenCV-style defaults unless given)",
+        help="SGBM parameter JSON to use as it is (refused if it was tuned on a scored sample); default: tuned on "
+        "DATA/val, or the defaults where DATA has no val split",
     )
-    parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
+    parser.add_argument("--tune-data", help="tune SGBM on this folder (its val split, else all of it) instead")
+    parser.add_argument(
+        "--store-tuning", action="store_true", help="store tuned parameters as DATA/sgbm_params.json (default: --out)"
+    )
 
 
 def eval_command(args: argparse.Namespace) -> int:
@@ -42,6 +50,9 @@ def eval_command(args: argparse.Namespace) -> int:
         sgbm_params=args.sgbm_params,
         out=args.out,
         device=args.device,
+        split=args.split,
+        tune_data=args.tune_data,
+        store_with_data=args.store_tuning,
     )
     doc = evaluate(args.data, args.split, method, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
     mean = doc["mean"]["masks"]
@@ -80,4 +91,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_data_arguments(parser)
     add_method_arguments(parser)
+    add_tuning_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")

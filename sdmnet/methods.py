@@ -65,18 +65,32 @@ def load_method(
     sgbm_params: str | Path | None = None,
     out: str | Path = ".",
     device: str = "cpu",
+    split: str = "test",
+    tune_data: str | Path | None = None,
+    store_with_data: bool = False,
 ) -> Callable:
-    """The method a command line asks for: ``--checkpoint`` or ``--method sgbm`` (tuned on ``DATA/val``)."""
+    """The method a command line asks for: ``--checkpoint`` or ``--method sgbm``.
+
+    With ``data``, SGBM is tuned on samples that ``split`` does not hold (:func:`sdmnet.sgbm.sgbm_for_split`).
+    """
     if (checkpoint is None) == (method is None):
         raise EvalError("give exactly one of --checkpoint RUN/ckpt.pt and --method sgbm")
     if checkpoint is not None:
         return load_checkpoint_method(checkpoint, device)
     if method != "sgbm":
         raise EvalError(f"--method {method!r} is unknown; allowed: sgbm")
-    from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, tuned_params
+    from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, sgbm_for_split
 
     if data is not None:
-        return SGBMMatcher(tuned_params(data, fmt, sgbm_params, out))
+        return sgbm_for_split(
+            data,
+            split,
+            fmt,
+            out=out,
+            params_file=sgbm_params,
+            tune_data=tune_data,
+            store_with_data=store_with_data,
+        )
     return SGBMMatcher(load_params(sgbm_params) if sgbm_params else SGBMParams())
 
 

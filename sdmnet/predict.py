@@ -272,6 +272,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--input", help="a sample folder, or a folder of them, instead of --left/--right/--calib")
     parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
     add_method_arguments(parser)
+    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: SGBMParams defaults)")
     parser.add_argument("--out", required=True, help="output folder")
 
 

@@ -80,6 +80,7 @@ class SampleRef:
     name: str
     fmt: str
     loader: Callable[[], EvalSample]
+    path: Path | None = None  # the sample folder (KITTI: the left image), to tell samples apart unread
 
     def load(self) -> EvalSample:
         """Read the sample."""
@@ -179,7 +180,7 @@ def list_samples(root: str | Path, split: str = "test", fmt: str | None = None) 
     else:
         dirs = [folder] if (folder / "im0.png").exists() else _sample_dirs(folder)
         reader = read_ours if fmt == "veinstereo" else read_middlebury
-        refs = [SampleRef(d.name, fmt, lambda d=d, r=reader: r(d)) for d in dirs]
+        refs = [SampleRef(d.name, fmt, lambda d=d, r=reader: r(d), d) for d in dirs]
     if not refs:
         raise ReaderError(f"{folder}: no {fmt} samples found for split '{split}'")
     return refs
@@ -202,6 +203,7 @@ def _kitti_refs(folder: Path, fmt: str) -> list[SampleRef]:
             lambda f=f: read_kitti(
                 f, right_dir / f.name, folder / occ / f.name, folder / noc / f.name, fmt, _kitti_calib_file(folder, f)
             ),
+            f,
         )
         for f in files
     ]

@@ -1,4 +1,4 @@
-"""OpenCV's StereoSGBM as a baseline matcher, with parameters tuned once on a validation split and stored as JSON.
+"""OpenCV's StereoSGBM as a baseline matcher, with parameters tuned on samples that are never scored, stored as JSON.
 
 The search window is ``[d_min, d_min + ndisp)`` px: ``d_min`` is ``SGBMParams.min_disparity`` (OpenCV's
 ``minDisparity``; 0 for our rigs, whose doffs already moves every label into ``[0, ndisp)``), ``ndisp`` is the
@@ -178,33 +178,134 @@ def load_params(path: str | Path) -> SGBMParams:
     return from_table(SGBMParams, table.get("params", table), source=str(path), section="params")
 
 
-def tuned_params(data: str | Path, fmt: str | None, path: str | Path | None, out_dir: str | Path) -> SGBMParams:
-    """The stored parameters at ``path`` (default ``DATA/sgbm_params.json``), tuning on ``val`` if none exist.
+class TuningError(ConfigError):
+    """A tuning request that would tune on the scored samples, worded as one line."""
 
-    The tuned file goes to ``path``; if that folder is not writable, into ``out_dir``.
-    """
-    from sdmnet.readers import list_samples
 
-    data = Path(data)
-    target = Path(path) if path is not None else data / "sgbm_params.json"
-    if target.exists():
-        log.info("SGBM parameters from %s", target)
-        return load_params(target)
-    samples = [ref.load() for ref in list_samples(data, "val", fmt)]
-    log.info("tuning SGBM on %d validation samples of %s (%d settings)", len(samples), data, _grid_size())
-    params, rows = tune_sgbm(samples)
-    provenance = {
-        "tuned_on": {"data": str(data), "split": "val", "samples": len(samples), "criterion": TUNE_CRITERION},
-        "grid": {k: list(v) for k, v in DEFAULT_GRID.items()},
-        "results": rows,
+def _tuning_record(data: Path, split: str, refs: Sequence) -> dict:
+    """Where a tuning set lies and which samples it holds (written into sgbm_params.json and metrics.json)."""
+    return {
+        "data": str(data),
+        "split": split,
+        "samples": [ref.name for ref in refs],
+        "sample_paths": [str(Path(ref.path).resolve()) for ref in refs if ref.path is not None],
+        "criterion": TUNE_CRITERION,
     }
+
+
+def _overlap(tuning_paths: Sequence[str], scored: set[str]) -> list[str]:
+    return sorted(set(tuning_paths) & scored)
+
+
+def _stored_matches(path: Path, record: dict) -> bool:
+    """True when a stored parameter file says it was tuned on exactly the samples of ``record``."""
     try:
-        save_params(target, params, **provenance)
-    except OSError:
-        target = Path(out_dir) / "sgbm_params.json"
-        save_params(target, params, **provenance)
+        stored = json.loads(path.read_text()).get("tuned_on", {})
+    except (OSError, ValueError, AttributeError):
+        return False
+    return isinstance(stored, dict) and sorted(stored.get("sample_paths", [])) == sorted(record["sample_paths"])
+
+
+def _tune_and_store(refs: Sequence, record: dict, target: Path) -> SGBMParams:
+    log.info("tuning SGBM on %d samples of %s (%d settings)", len(refs), record["data"], _grid_size())
+    params, rows = tune_sgbm([ref.load() for ref in refs])
+    grid = {k: list(v) for k, v in DEFAULT_GRID.items()}
+    save_params(target, params, tuned_on=record, grid=grid, results=rows)
     log.info("SGBM parameters tuned and stored in %s", target)
     return params
+
+
+def sgbm_for_split(
+    data: str | Path,
+    split: str,
+    fmt: str | None = None,
+    *,
+    out: str | Path,
+    params_file: str | Path | None = None,
+    tune_data: str | Path | None = None,
+    store_with_data: bool = False,
+) -> SGBMMatcher:
+    """The SGBM matcher that scores ``split`` of ``data``, tuned on samples that are never scored.
+
+    The rule, in order: ``params_file`` is used as given (refused if its record names a scored sample);
+    ``tune_data`` is a folder to tune on (its ``val`` split, else the whole folder; refused if it shares a
+    sample with the scored split); else ``data``'s own ``val`` split when it has one and it is not the scored
+    split (tuned once, the result reused while the val samples are the same); else no tuning at all: the
+    documented defaults of :class:`SGBMParams`, with a warning that says so. Tuned parameters go to
+    ``out/sgbm_params.json`` (``data/sgbm_params.json`` with ``store_with_data``).
+
+    Args:
+        data: the dataset folder to score.
+        split: the split to score.
+        fmt: the dataset format, or None to detect it.
+        out: the command's output folder.
+        params_file: stored parameters (``--sgbm-params``).
+        tune_data: a folder to tune on (``--tune-data``).
+        store_with_data: store tuned parameters in ``data`` instead of ``out``.
+
+    Returns:
+        the matcher; ``matcher.config["tuning"]`` records the tuning set (``samples``: names) or why none.
+
+    Raises:
+        TuningError: the named parameters or tuning folder hold a scored sample.
+    """
+    from sdmnet.readers import list_samples, split_dir
+
+    data = Path(data)
+    scored_refs = list_samples(data, split, fmt)
+    scored = {str(Path(ref.path).resolve()) for ref in scored_refs if ref.path is not None}
+    target = (data if store_with_data else Path(out)) / "sgbm_params.json"
+    if params_file is not None:
+        params = load_params(params_file)
+        try:
+            record = json.loads(Path(params_file).read_text()).get("tuned_on") or {}
+        except AttributeError:
+            record = {}
+        shared = _overlap(record.get("sample_paths", []) if isinstance(record, dict) else [], scored)
+        if shared:
+            raise TuningError(
+                f"{params_file}: these SGBM parameters were tuned on {len(shared)} of the scored samples "
+                f"(e.g. {shared[0]}); tune on samples that are not scored (--tune-data DIR)"
+            )
+        tuning = {"tuned": bool(record), "params_file": str(params_file), **(record or {})}
+        return _with_tuning(SGBMMatcher(params), tuning)
+    if tune_data is not None:
+        tune_root = Path(tune_data)
+        refs = list_samples(tune_root, "val")
+        shared = _overlap([str(Path(r.path).resolve()) for r in refs if r.path is not None], scored)
+        if shared:
+            raise TuningError(
+                f"--tune-data {tune_root}: {len(shared)} of its {len(refs)} samples are scored too (e.g. {shared[0]}); "
+                "allowed: a folder whose samples are not in the scored split"
+            )
+        record = _tuning_record(tune_root, "val" if split_dir(tune_root, "val") != tune_root else "", refs)
+        return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), {"tuned": True, **record})
+    val_dir = split_dir(data, "val")
+    if val_dir == data or val_dir == split_dir(data, split):
+        reason = f"{data} has no 'val' split" if val_dir == data else f"the scored split '{split}' is the tuning split"
+        log.warning(
+            "%s: SGBM is not tuned and uses its documented defaults (SGBMParams); give --tune-data DIR "
+            "(samples that are not scored) or --sgbm-params FILE to tune",
+            reason,
+        )
+        return _with_tuning(SGBMMatcher(SGBMParams()), {"tuned": False, "reason": reason, "samples": []})
+    refs = list_samples(data, "val", fmt)
+    shared = _overlap([str(Path(r.path).resolve()) for r in refs if r.path is not None], scored)
+    if shared:  # the scored "split" fell back to the whole folder, val included
+        reason = f"the scored samples include the val split of {data}"
+        log.warning("%s: SGBM is not tuned and uses its documented defaults (SGBMParams)", reason)
+        return _with_tuning(SGBMMatcher(SGBMParams()), {"tuned": False, "reason": reason, "samples": []})
+    record = _tuning_record(data, "val", refs)
+    for stored in (data / "sgbm_params.json", Path(out) / "sgbm_params.json"):
+        if stored.is_file() and _stored_matches(stored, record):
+            log.info("SGBM parameters from %s (tuned on the same %d val samples)", stored, len(refs))
+            return _with_tuning(SGBMMatcher(load_params(stored)), {"tuned": True, "params_file": str(stored), **record})
+    return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), {"tuned": True, **record})
+
+
+def _with_tuning(matcher: SGBMMatcher, tuning: dict) -> SGBMMatcher:
+    matcher.config["tuning"] = tuning
+    return matcher
 
 
 def _grid_size() -> int:
@@ -218,6 +319,6 @@ __all__ = [
     "load_params",
     "save_params",
     "search_window",
+    "sgbm_for_split",
     "tune_sgbm",
-    "tuned_params",
 ]

@@ -84,7 +84,8 @@ def test_middlebury_folder_through_the_cli(tmp_path: Path, capsys: pytest.Captur
     doc = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert doc["format"] == "middlebury2014" and doc["method"] == "sgbm"
     assert doc["mean"]["masks"]["nocc"]["mae_px"] < 0.5
-    assert (tmp_path / "mb" / "sgbm_params.json").exists()  # tuned once, stored
+    # No val split: SGBM keeps its defaults (it never tunes on the scored scenes) and the data folder is untouched.
+    assert doc["method_config"]["tuning"]["tuned"] is False and not (tmp_path / "mb" / "sgbm_params.json").exists()
     assert str(tmp_path / "eval" / "summary.md") in capsys.readouterr().out
 
 

@@ -7,11 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from stereo_fixtures import calib_for, textured_pair, write_ours_dataset
+from stereo_fixtures import calib_for, textured_pair, write_middlebury, write_ours_dataset
 
 from phantom.common.config import ConfigError
+from sdmnet import sgbm
+from sdmnet.cli import main
 from sdmnet.readers import read_split
-from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, search_window, tune_sgbm, tuned_params
+from sdmnet.sgbm import SGBMMatcher, SGBMParams, search_window, tune_sgbm
 
 
 def test_known_slanted_shift() -> None:
@@ -49,13 +51,6 @@ def test_tuning_picks_the_grid_minimum_and_stores_it(tmp_path: Path) -> None:
     assert len(rows) == 4
     low = min(rows, key=lambda r: r["mae_px"])
     assert (best.block_size, best.uniqueness) == (low["block_size"], low["uniqueness"])
-    params = tuned_params(tmp_path, None, None, tmp_path / "out")
-    stored = json.loads((tmp_path / "sgbm_params.json").read_text())
-    assert stored["tuned_on"]["split"] == "val" and stored["tuned_on"]["samples"] == 2
-    assert load_params(tmp_path / "sgbm_params.json") == params
-    # Once stored, the file is used as it is (no re-tuning).
-    (tmp_path / "sgbm_params.json").write_text(json.dumps({"params": {"block_size": 9}}))
-    assert tuned_params(tmp_path, None, None, tmp_path / "out").block_size == 9
 
 
 def test_bad_parameters() -> None:
@@ -75,3 +70,108 @@ def test_gaussian_prefilter_helps_on_noisy_images() -> None:
     raw = SGBMMatcher(SGBMParams(block_size=5))(*noisy, calib)
     smooth = SGBMMatcher(SGBMParams(block_size=5, prefilter_sigma_px=1.5))(*noisy, calib)
     assert np.abs(smooth - disp)[:, 10:].mean() < 0.8 * np.abs(raw - disp)[:, 10:].mean()
+
+
+@pytest.fixture
+def tuner_log(monkeypatch: pytest.MonkeyPatch) -> list[list[Path]]:
+    """Records the sample folders each SGBM tuning saw (and tunes on a 2-point grid to stay fast)."""
+    seen: list[list[Path]] = []
+    original = sgbm.tune_sgbm
+
+    def spy(samples, grid=None):
+        seen.append([Path(s.path).resolve() for s in samples])
+        return original(samples, {"block_size": (3, 5)})
+
+    monkeypatch.setattr(sgbm, "tune_sgbm", spy)
+    return seen
+
+
+def method_config(out: Path) -> dict:
+    return json.loads((out / "metrics.json").read_text())["method_config"]
+
+
+def test_eval_without_val_never_tunes_on_the_scored_samples(tmp_path, tuner_log, caplog) -> None:
+    data = tmp_path / "midd"
+    write_middlebury(data, scenes=2)  # no val split: the scored samples are the whole folder
+    out = tmp_path / "eval"
+    assert main(["eval", "--data", str(data), "--method", "sgbm", "--out", str(out)]) == 0
+    assert tuner_log == []  # nothing tuned at all
+    tuning = method_config(out)["tuning"]
+    assert tuning["tuned"] is False and "no 'val' split" in tuning["reason"] and tuning["samples"] == []
+    assert method_config(out)["block_size"] == SGBMParams().block_size  # the documented defaults
+    assert "SGBM is not tuned" in caplog.text
+    assert not (data / "sgbm_params.json").exists()
+    # Tuning on a folder the user names: exactly its samples, recorded by name in metrics.json.
+    other = tmp_path / "tune"
+    write_middlebury(other, scenes=3)
+    out2 = tmp_path / "eval2"
+    argv = ["eval", "--data", str(data), "--method", "sgbm", "--tune-data", str(other), "--out", str(out2)]
+    assert main(argv) == 0
+    assert tuner_log == [sorted((other / f"Scene{k}").resolve() for k in range(3))]
+    assert method_config(out2)["tuning"]["samples"] == ["Scene0", "Scene1", "Scene2"]
+    assert (out2 / "sgbm_params.json").is_file() and not (other / "sgbm_params.json").exists()
+
+
+def test_tune_data_or_params_that_hold_a_scored_sample_are_refused(tmp_path, tuner_log, capsys) -> None:
+    data = tmp_path / "midd"
+    write_middlebury(data, scenes=2)
+    out = tmp_path / "eval"
+    assert main(["eval", "--data", str(data), "--method", "sgbm", "--tune-data", str(data), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tune-data" in err[0] and "2 of its 2 samples are scored too" in err[0]
+    assert tuner_log == [] and not out.exists()
+    # A parameter file tuned on the test split of a dataset cannot score that split.
+    ours = tmp_path / "ours"
+    write_ours_dataset(ours, (0, 1, 2))
+    assert main(["eval", "--data", str(ours), "--split", "val", "--method", "sgbm", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--data",
+                str(ours),
+                "--split",
+                "test",
+                "--method",
+                "sgbm",
+                "--tune-data",
+                str(ours / "test"),
+                "--out",
+                str(tmp_path / "t"),
+            ]
+        )
+        == 2
+    )
+    capsys.readouterr()
+    tuned_on_test = tmp_path / "t2"
+    argv = ["eval", "--data", str(ours), "--split", "val", "--method", "sgbm", "--tune-data", str(ours / "test")]
+    assert main([*argv, "--out", str(tuned_on_test)]) == 0
+    capsys.readouterr()
+    argv = ["eval", "--data", str(ours), "--method", "sgbm", "--sgbm-params", str(tuned_on_test / "sgbm_params.json")]
+    assert main([*argv, "--out", str(tmp_path / "e3")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "tuned on 2 of the scored samples" in err[0]
+
+
+def test_eval_and_compare_tune_on_val_only_and_store_in_out(tmp_path, tuner_log) -> None:
+    data = tmp_path / "ours"
+    write_ours_dataset(data, (0, 2, 2))
+    val = sorted((data / "val").iterdir())
+    out = tmp_path / "eval"
+    assert main(["eval", "--data", str(data), "--split", "test", "--method", "sgbm", "--out", str(out)]) == 0
+    assert tuner_log == [[p.resolve() for p in val]]
+    stored = json.loads((out / "sgbm_params.json").read_text())
+    assert stored["tuned_on"]["samples"] == [p.name for p in val] and stored["tuned_on"]["split"] == "val"
+    assert method_config(out)["tuning"]["samples"] == [p.name for p in val]
+    assert not (data / "sgbm_params.json").exists()  # the data folder is left alone
+    # Scoring val itself: val cannot tune; the defaults are used and nothing is tuned.
+    assert main(["eval", "--data", str(data), "--split", "val", "--method", "sgbm", "--out", str(tmp_path / "v")]) == 0
+    assert len(tuner_log) == 1 and method_config(tmp_path / "v")["tuning"]["tuned"] is False
+    # --store-tuning keeps the result with the data; a later compare reuses it (same val samples, no new tuning).
+    argv = ["eval", "--data", str(data), "--method", "sgbm", "--store-tuning", "--out", str(tmp_path / "e2")]
+    assert main(argv) == 0 and (data / "sgbm_params.json").is_file() and len(tuner_log) == 2
+    cmp_out = tmp_path / "cmp"
+    assert main(["compare", "--data", str(data), "--sgbm", "--out", str(cmp_out)]) == 0
+    assert len(tuner_log) == 2
+    doc = json.loads((cmp_out / "comparison.json").read_text())
+    assert doc["methods"]["sgbm"]["config"]["tuning"]["samples"] == [p.name for p in val]
