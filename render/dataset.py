@@ -16,6 +16,11 @@ Never losing work: a sample is rendered into ``DIR/.work/NNNNN.TOKEN`` and renam
 the manifest is rewritten atomically after each sample, and a sample counts as done only when its manifest
 entry says so with checksums. Running the same command again after a crash or ``kill -9`` verifies the
 checksums of finished samples, keeps them and redoes the rest.
+
+A manifest that cannot be read (cut short, garbage) or is gone is rebuilt from the sample folders: each one
+carries its own ``checksums.json`` (its index, seed, the digest of the dataset configuration and the sha256 of
+its files). Samples that verify against it are kept, the others are rendered again; the unreadable manifest is
+kept as ``manifest.json.damaged`` and ``DIR/recovery.json`` says what was rebuilt.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import os
 import shutil
 import time
 from collections.abc import Callable, Iterable
@@ -44,17 +50,25 @@ from phantom.common.config import (
 from phantom.common.files import atomic_write_json
 from phantom.common.versions import software_versions
 from render import parallel
-from render.dataset_job import SampleFn, SampleJob, run_job
+from render.dataset_job import SampleFn, SampleJob, export_kitti, run_job
 from render.formats.manifest import (
     FORMAT_NAME,
     FORMAT_VERSION,
+    ManifestUnreadableError,
+    config_digest,
     read_manifest,
+    read_sample_checksums,
+    sha256_file,
     verify_entry,
 )
 
 log = logging.getLogger("veinstereo.dataset")
 
 SPLITS = ("train", "val", "test")
+RECOVERY_FILE = "recovery.json"
+DAMAGED_SUFFIX = ".damaged"
+# What a dataset folder may hold besides its manifest (a folder holding only these can be recovered).
+DATASET_ENTRIES = (*SPLITS, ".work", "kitti", "shards", RECOVERY_FILE, "manifest.json" + DAMAGED_SUFFIX)
 FORMATS = ("middlebury", "kitti")
 # The packages whose versions shape a dataset's files (read without importing them).
 DATASET_PACKAGES = ("veinstereo", "mitsuba", "drjit", "numpy", "trimesh", "opencv-python-headless")
@@ -195,29 +209,45 @@ class GenerateReport:
     wall_s: float
     results: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     complete: bool = False
+    recovery: dict[str, Any] | None = None  # what was rebuilt from the sample folders (recovery.json)
 
 
-def _prepare_root(root: Path, config: dict[str, Any], overwrite: bool) -> list[dict[str, Any]]:
-    """Check an existing dataset folder against ``config``; return its done entries (not yet verified)."""
+def _prepare_root(
+    root: Path, config: dict[str, Any], spec: DatasetSpec, overwrite: bool
+) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """Check an existing dataset folder against ``config``.
+
+    Returns:
+        its done entries (not yet verified), and what was recovered (None when the manifests were readable).
+    """
     manifests = _existing_manifests(root) if root.exists() else []
     if root.exists() and not root.is_dir():
         raise DatasetError(f"{root}: exists and is not a folder")
     if not manifests:
         if root.exists() and any(root.iterdir()):
-            raise DatasetError(f"{root}: folder is not empty and holds no manifest.json; choose a new --out")
-        return []
+            if not overwrite and _looks_like_dataset(root):
+                return _recover(root, config, spec, [], f"{root / 'manifest.json'} is missing")
+            if not overwrite or not _looks_like_dataset(root):
+                raise DatasetError(f"{root}: folder is not empty and holds no manifest.json; choose a new --out")
+        else:
+            return [], None
     if overwrite:
-        for name in ("manifest.json", "shards", ".work", "kitti", *SPLITS):
+        for name in ("manifest.json", *DATASET_ENTRIES):
             target = root / name
             if target.is_dir():
                 shutil.rmtree(target)
             elif target.exists():
                 target.unlink()
         log.info("%s: --overwrite: removed the previous dataset", root)
-        return []
+        return [], None
     done: dict[int, dict[str, Any]] = {}
+    unreadable: list[tuple[Path, str]] = []
     for path in manifests:
-        data = read_manifest(path)
+        try:
+            data = read_manifest(path)
+        except ManifestUnreadableError as exc:
+            unreadable.append((path, str(exc)))
+            continue
         diff = first_difference(_config_identity(data["config"]), _config_identity(config))
         if diff:
             raise DatasetError(
@@ -234,7 +264,86 @@ def _prepare_root(root: Path, config: dict[str, Any], overwrite: bool) -> list[d
         for entry in data["samples"]:
             if entry.get("status") == "done":
                 done.setdefault(entry["index"], entry)
-    return list(done.values())
+    if unreadable:
+        return _recover(root, config, spec, [p for p, _ in unreadable], "; ".join(why for _, why in unreadable))
+    return list(done.values()), None
+
+
+def _looks_like_dataset(root: Path) -> bool:
+    """True when a folder holds nothing but what the factory writes, with at least one sample record."""
+    names = {p.name for p in root.iterdir()}
+    if not names <= set(DATASET_ENTRIES):
+        return False
+    return any((root / split).is_dir() and any((root / split).glob("*/checksums.json")) for split in SPLITS)
+
+
+def _recover(
+    root: Path, config: dict[str, Any], spec: DatasetSpec, damaged: list[Path], reason: str
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Rebuild the done entries from the sample folders' own ``checksums.json``; set the damaged manifests aside.
+
+    A sample counts as done when its record names this dataset's configuration, its index and seed, and every
+    file it lists has its checksum; others are rendered again. A record of another configuration stops the
+    command (nothing is thrown away).
+    """
+    digest = config_digest(_config_identity(config))
+    kept: list[dict[str, Any]] = []
+    again: list[str] = []
+    for entry in plan_samples(spec):
+        folder = root / entry["path"]
+        if not folder.is_dir():
+            continue
+        record = read_sample_checksums(folder)
+        if record is not None and record.get("config_sha256") != digest:
+            raise DatasetError(
+                f"{folder / 'checksums.json'}: this sample was made with another configuration (config sha256 "
+                f"{str(record.get('config_sha256'))[:12]}... there, {digest[:12]}... now); use another --out, "
+                "or --overwrite to replace it"
+            )
+        problem = _sample_problem(folder, entry, record)
+        if problem:
+            again.append(f"{entry['path']}: {problem}")
+            continue
+        done = {**entry, "status": "done", "files": record["files"]}
+        if "kitti" in spec.formats:
+            done["kitti"] = export_kitti(root, done, spec.kitti_grey)
+        kept.append(done)
+    copies = []
+    for path in damaged:
+        copy = path.with_name(path.name + DAMAGED_SUFFIX)
+        os.replace(path, copy)
+        copies.append(str(copy.relative_to(root)))
+    recovery = {
+        "reason": reason,
+        "damaged_copies": copies,
+        "kept": [e["path"] for e in kept],
+        "rendered_again": again,
+    }
+    atomic_write_json(root / RECOVERY_FILE, recovery)
+    log.warning(
+        "%s; manifest rebuilt from the sample folders: %d samples verified by their checksums.json and kept, "
+        "%d to render again%s",
+        reason,
+        len(kept),
+        len(again),
+        f" ({'; '.join(again)})" if again else "",
+    )
+    return kept, recovery
+
+
+def _sample_problem(folder: Path, entry: dict[str, Any], record: dict[str, Any] | None) -> str | None:
+    """Why a sample folder cannot be verified by its own record (None when it can)."""
+    if record is None:
+        return "no readable checksums.json"
+    if record.get("index") != entry["index"] or record.get("seed") != entry["seed"]:
+        return f"checksums.json is of sample {record.get('index')} seed {record.get('seed')}"
+    for name, expected in record["files"].items():
+        file = folder / name
+        if not file.is_file():
+            return f"{name} is missing"
+        if sha256_file(file) != expected:
+            return f"{name} does not match its checksum"
+    return None
 
 
 def _manifest(config: dict[str, Any], entries: Iterable[dict[str, Any]], shard: tuple[int, int] | None) -> dict:
@@ -286,7 +395,8 @@ def generate(
     root = Path(out).absolute()
     config = resolve_spec(spec)
     threads = _check_backend(backend, workers, threads)
-    done = {e["index"]: e for e in _prepare_root(root, config, overwrite)}
+    done_entries, recovery = _prepare_root(root, config, spec, overwrite)
+    done = {e["index"]: e for e in done_entries}
     mine, entries, kept = _plan_entries(root, spec, done, shard)
     manifest_path = root / "manifest.json" if shard is None else _shard_manifest_path(root, shard)
 
@@ -310,12 +420,13 @@ def generate(
             kitti="kitti" in spec.formats,
             kitti_grey=spec.kitti_grey,
             sample_fn=sample_fn,
+            config_sha256=config_digest(_config_identity(config)),
         )
         for entry in todo
     ]
     if kept:
         log.info("%s: %d finished samples verified and kept, %d to render", root, kept, len(jobs))
-    report = GenerateReport(root=root, planned=len(mine), kept=kept, rendered=0, wall_s=0.0)
+    report = GenerateReport(root=root, planned=len(mine), kept=kept, rendered=0, wall_s=0.0, recovery=recovery)
 
     def record(result: dict[str, Any]) -> None:
         entry = entries[result["index"]]
@@ -429,6 +540,7 @@ def _merge_shards(root: Path, config: dict[str, Any]) -> bool:
 
 __all__ = [
     "FORMATS",
+    "RECOVERY_FILE",
     "SPLITS",
     "DatasetError",
     "DatasetSpec",

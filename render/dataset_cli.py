@@ -44,6 +44,13 @@ def dataset_command(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         progress=not args.no_progress,
     )
+    if report.recovery is not None:
+        rec = report.recovery
+        print(
+            f"{report.root}: manifest rebuilt from the sample folders ({rec['reason']}): {len(rec['kept'])} samples "
+            f"verified by their checksums.json and kept, {len(rec['rendered_again'])} rendered again; details in "
+            "recovery.json"
+        )
     state = "complete" if report.complete else "not complete yet (other shards pending)"
     print(
         f"{report.root}: {report.planned} samples in this job ({report.rendered} rendered, {report.kept} kept) "

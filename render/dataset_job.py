@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from render import kitti
-from render.formats.manifest import checksum_tree, sha256_file
+from render.formats.manifest import checksum_tree, sha256_file, write_sample_checksums
 
 SampleFn = Callable[..., dict]
 
@@ -51,6 +51,7 @@ class SampleJob:
     kitti: bool
     kitti_grey: bool
     sample_fn: SampleFn | None = None
+    config_sha256: str = ""  # render.formats.config_digest of the dataset, recorded in the sample's checksums.json
 
 
 def _default_sample_fn() -> SampleFn:
@@ -72,6 +73,14 @@ def _rename_into_place(tmp: Path, final: Path) -> None:
                 raise
 
 
+def export_kitti(root: Path, entry: dict[str, Any], grey: bool) -> dict[str, str]:
+    """Write the KITTI copy of a finished sample; its files' sha256 keyed by path relative to ``root``."""
+    written = kitti.export_sample(
+        root / entry["path"], root / "kitti" / entry["split"], entry["split_index"], grey=grey
+    )
+    return {p.relative_to(root).as_posix(): sha256_file(p) for p in written}
+
+
 def run_job(job: SampleJob) -> dict[str, Any]:
     """Render one sample into a temporary folder, checksum it, rename it into place and export it.
 
@@ -91,16 +100,14 @@ def run_job(job: SampleJob) -> dict[str, Any]:
         sample_fn(job.scene, job.rig, job.quality, entry["seed"], tmp, threads=job.threads, keep_meshes=job.keep_meshes)
         render_s = time.perf_counter() - t0
         files = checksum_tree(tmp)
+        write_sample_checksums(tmp, entry, files, job.config_sha256)  # the last file: the sample is complete
         final = root / entry["path"]
         final.parent.mkdir(parents=True, exist_ok=True)
         _rename_into_place(tmp, final)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-    kitti_files: dict[str, str] = {}
-    if job.kitti:
-        written = kitti.export_sample(final, root / "kitti" / entry["split"], entry["split_index"], grey=job.kitti_grey)
-        kitti_files = {p.relative_to(root).as_posix(): sha256_file(p) for p in written}
+    kitti_files = export_kitti(root, entry, job.kitti_grey) if job.kitti else {}
     maxrss = peak_memory_mib()
     return {
         "index": entry["index"],

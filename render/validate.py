@@ -18,6 +18,7 @@ import numpy as np
 
 from phantom.common.config import DatasetError
 from render.formats import (
+    SAMPLE_CHECKSUMS,
     SAMPLE_IMAGES,
     SAMPLE_LABELS,
     Calib,
@@ -26,6 +27,7 @@ from render.formats import (
     read_manifest,
     read_pfm,
     read_png,
+    read_sample_checksums,
     sha256_file,
 )
 
@@ -39,6 +41,7 @@ class ValidationReport:
 
     root: Path
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # facts that are not problems (a rebuilt manifest)
     samples: dict[str, int] = field(default_factory=dict)
     disparity_range: tuple[float, float] | None = None
     vessel_fraction: float | None = None
@@ -52,7 +55,7 @@ class ValidationReport:
     def summary(self) -> str:
         """A few lines for a person: sample counts, disparity range, vessel and visible pixel fractions."""
         counts = ", ".join(f"{n} {split}" for split, n in self.samples.items())
-        lines = [f"{self.root}: {sum(self.samples.values())} samples ({counts})"]
+        lines = [f"{self.root}: {sum(self.samples.values())} samples ({counts})", *self.notes]
         if self.disparity_range is not None:
             lines.append(f"disparity range: {self.disparity_range[0]:.3f} .. {self.disparity_range[1]:.3f} px")
         if self.vessel_fraction is not None:
@@ -232,6 +235,32 @@ def check_sample(
     return problems, figures
 
 
+def _self_verified_samples(root: Path) -> int:
+    """How many sample folders under ``root`` match every checksum of their own ``checksums.json``."""
+    count = 0
+    for folder in sorted(p.parent for p in root.glob(f"*/*/{SAMPLE_CHECKSUMS}")):
+        record = read_sample_checksums(folder)
+        if record is not None and all(
+            (folder / f).is_file() and sha256_file(folder / f) == digest for f, digest in record["files"].items()
+        ):
+            count += 1
+    return count
+
+
+def _recovery_notes(root: Path) -> list[str]:
+    """One line on a manifest that ``vein-factory dataset`` rebuilt from the sample folders (``recovery.json``)."""
+    try:
+        rec = json.loads((root / "recovery.json").read_text())
+        return [
+            f"recovered: manifest.json was rebuilt from the sample folders ({rec['reason']}): "
+            f"{len(rec['kept'])} samples kept, {len(rec['rendered_again'])} rendered again"
+        ]
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return [f"recovery.json: unreadable ({exc})"]
+
+
 def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
     """Re-read every sample of a dataset folder and report each problem in its own line.
 
@@ -248,7 +277,14 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
         manifest = read_manifest(root / "manifest.json")
     except DatasetError as exc:
         report.problems.append(str(exc))
+        verified = _self_verified_samples(root)
+        if verified:
+            report.problems.append(
+                f"{root}: {verified} sample folders verify against their own {SAMPLE_CHECKSUMS}; run the same "
+                "`vein-factory dataset` command again to rebuild manifest.json from them (they are kept)"
+            )
         return report
+    report.notes += _recovery_notes(root)
     ranges, vessel, nocc = [], [], []
     for entry in manifest["samples"]:
         name = entry.get("path", f"sample {entry.get('index')}")
@@ -269,6 +305,10 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
             elif f not in listed:
                 report.problems.append(f"{name}/{f}: not listed in manifest.json")
         on_disk = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()}
+        if SAMPLE_CHECKSUMS in on_disk:
+            on_disk.discard(SAMPLE_CHECKSUMS)
+            if read_sample_checksums(folder) is None:  # the files themselves are checked against the manifest
+                report.problems.append(f"{name}/{SAMPLE_CHECKSUMS}: unreadable (the sample's own record)")
         for f in sorted(on_disk - set(listed) - set(REQUIRED_FILES)):
             report.problems.append(f"{name}/{f}: not listed in manifest.json")
         for f, digest in entry.get("kitti", {}).items():

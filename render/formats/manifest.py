@@ -4,6 +4,11 @@ A manifest holds ``format`` (:data:`FORMAT_NAME`), ``format_version``, the resol
 versions and one entry per sample (``path``, ``split``, ``seed``, ``status``, ``files`` with the sha256 of each
 file, and ``kitti`` with those of its KITTI copies). :mod:`render.dataset` writes it; :mod:`render.validate`,
 :mod:`render.preview`, :mod:`render.kitti` and ``sdmnet`` read it.
+
+Every finished sample folder also carries its own record, ``checksums.json`` (:data:`SAMPLE_CHECKSUMS`): the
+sample's index, split, seed, the sha256 of the dataset configuration it belongs to and the sha256 of each of its
+other files. It is written atomically as the sample's last file, so a sample can be verified without the
+manifest, and a dataset whose manifest is lost or unreadable can be rebuilt from its sample folders.
 """
 
 from __future__ import annotations
@@ -17,6 +22,12 @@ from phantom.common.config import DatasetError
 
 FORMAT_NAME = "veinstereo-dataset"
 FORMAT_VERSION = 1
+SAMPLE_CHECKSUMS = "checksums.json"
+SAMPLE_CHECKSUMS_FORMAT = "veinstereo-sample-checksums"
+
+
+class ManifestUnreadableError(DatasetError):
+    """A manifest that cannot be parsed at all (truncated, garbage, not a manifest): recoverable from samples."""
 
 
 def sha256_file(path: Path) -> str:
@@ -39,14 +50,53 @@ def read_manifest(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path}: cannot read the manifest ({exc})") from None
-    if data.get("format") != FORMAT_NAME or not isinstance(data.get("samples"), list):
-        raise DatasetError(f"{path}: not a {FORMAT_NAME} manifest")
+        raise ManifestUnreadableError(f"{path}: cannot read the manifest ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME or not isinstance(data.get("samples"), list):
+        raise ManifestUnreadableError(f"{path}: not a {FORMAT_NAME} manifest")
     if data.get("format_version") != FORMAT_VERSION:
         raise DatasetError(
             f"{path}: format_version {data.get('format_version')!r} is not supported; allowed: {FORMAT_VERSION}"
         )
     return data
+
+
+def config_digest(identity: dict[str, Any]) -> str:
+    """sha256 of a dataset configuration (canonical JSON), the tie between a sample folder and its dataset."""
+    return hashlib.sha256(json.dumps(identity, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def write_sample_checksums(folder: Path, entry: dict[str, Any], files: dict[str, str], config_sha256: str) -> Path:
+    """Write a sample folder's own record (:data:`SAMPLE_CHECKSUMS`) atomically; call it after every other file.
+
+    Args:
+        folder: the sample folder.
+        entry: its manifest entry (``index``, ``split``, ``split_index``, ``path``, ``seed``).
+        files: sha256 of each of its files, by name relative to ``folder``.
+        config_sha256: :func:`config_digest` of the dataset configuration.
+    """
+    from phantom.common.files import atomic_write_json
+
+    record = {
+        "format": SAMPLE_CHECKSUMS_FORMAT,
+        "format_version": FORMAT_VERSION,
+        **{key: entry[key] for key in ("index", "split", "split_index", "path", "seed")},
+        "config_sha256": config_sha256,
+        "files": files,
+    }
+    return atomic_write_json(folder / SAMPLE_CHECKSUMS, record)
+
+
+def read_sample_checksums(folder: Path) -> dict[str, Any] | None:
+    """A sample folder's own record, or None where it is missing or unreadable (the sample cannot be verified)."""
+    try:
+        record = json.loads((folder / SAMPLE_CHECKSUMS).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("format") != SAMPLE_CHECKSUMS_FORMAT:
+        return None
+    if not isinstance(record.get("files"), dict) or not isinstance(record.get("index"), int):
+        return None
+    return record
 
 
 def verify_entry(root: Path, entry: dict[str, Any]) -> str | None:

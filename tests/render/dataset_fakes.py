@@ -97,8 +97,10 @@ def failing_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_mes
 
 
 def labels_of(root: Path, *, images: bool = True) -> dict[str, bytes]:
-    """Every file of a dataset except meta.json (timings, threads), the manifest and, if asked, the images."""
-    skip = {"meta.json", "manifest.json"} | (set() if images else {"im0.png", "im1.png"})
+    """Every file of a dataset except meta.json (timings, threads) and its checksums, the manifest, and if asked the
+    images."""
+    # checksums.json lists meta.json's sha256, so it differs wherever meta.json does
+    skip = {"meta.json", "manifest.json", "checksums.json"} | (set() if images else {"im0.png", "im1.png"})
     return {
         p.relative_to(root).as_posix(): p.read_bytes()
         for p in sorted(root.rglob("*"))

@@ -85,8 +85,10 @@ def test_layout_manifest_checksums_and_per_sample_seeds(tmp_path, scene) -> None
     for k, entry in enumerate(manifest["samples"]):
         assert entry["status"] == "done" and entry["seed"] == sample_seed(3, k)
         folder = out / entry["path"]
-        assert sorted(entry["files"]) == sorted(p.name for p in folder.iterdir())
+        assert sorted([*entry["files"], "checksums.json"]) == sorted(p.name for p in folder.iterdir())
         assert entry["files"]["disp0.pfm"] == hashlib.sha256((folder / "disp0.pfm").read_bytes()).hexdigest()
+        own = json.loads((folder / "checksums.json").read_text())  # the sample's own record, the same checksums
+        assert own["files"] == entry["files"] and (own["index"], own["seed"]) == (k, entry["seed"])
         expected = two_layer_labels(tiny.width, tiny.height, sample_seed(3, k))["disp0"]
         np.testing.assert_array_equal(read_pfm(folder / "disp0.pfm"), expected.astype(np.float32))
 
@@ -184,6 +186,72 @@ def test_resume_redoes_a_finished_sample_whose_files_changed(tmp_path, scene, ca
     assert "val/00002/disp0.pfm does not match its checksum" in caplog.text
     assert "train/00001/im1.png is missing" in caplog.text
     assert labels_of(out) == clean
+
+
+def _sample_files(root: Path) -> dict[str, tuple[int, str]]:
+    """(mtime in ns, sha256) of every file inside the sample folders."""
+    return {
+        p.relative_to(root).as_posix(): (p.stat().st_mtime_ns, hashlib.sha256(p.read_bytes()).hexdigest())
+        for split in ("train", "val", "test")
+        for p in sorted((root / split).rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "missing"])
+def test_unreadable_manifest_is_rebuilt_from_the_sample_folders(tmp_path, scene, damage, capsys) -> None:
+    from render.cli import main as factory_main
+
+    ref = tmp_path / "ref"
+    generate(make(scene), ref, sample_fn=fake_sample, progress=False)
+    out = tmp_path / "ds"
+    generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    manifest = out / "manifest.json"
+    text = manifest.read_bytes()
+    if damage == "truncated":
+        manifest.write_bytes(text[: len(text) // 2])  # a copy cut short
+    elif damage == "garbage":
+        manifest.write_bytes(b"\x00\xff not json at all")
+    else:
+        manifest.unlink()
+    damaged_bytes = manifest.read_bytes() if manifest.exists() else b""
+    assert factory_main(["validate", str(out)]) == 1
+    said = capsys.readouterr().out
+    assert "4 sample folders verify against their own checksums.json" in said and "rebuild manifest.json" in said
+    # One sample cannot be verified any more: its own record is gone, so it is rendered again.
+    (out / "val" / "00002" / "checksums.json").unlink()
+    before = _sample_files(out)
+    report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered) == (3, 1) and report.complete
+    assert report.recovery["kept"] == ["train/00000", "train/00001", "test/00003"]
+    assert report.recovery["rendered_again"] == ["val/00002: no readable checksums.json"]
+    after = _sample_files(out)
+    finished = [name for name in before if not name.startswith("val/")]
+    assert len(finished) == 3 * 14  # three samples of 13 files and their checksums.json, untouched
+    assert all(after[name] == before[name] for name in finished)
+    # The dataset ends as an uninterrupted run made it; the unreadable manifest is kept beside it.
+    extra = {"manifest.json.damaged", "recovery.json"}
+    assert {k: v for k, v in labels_of(out).items() if k not in extra} == labels_of(ref)
+    assert manifest_without_meta(out) == manifest_without_meta(ref)
+    assert (out / "manifest.json.damaged").exists() == (damage != "missing")
+    if damage != "missing":
+        assert (out / "manifest.json.damaged").read_bytes() == damaged_bytes
+    assert factory_main(["validate", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "recovered: manifest.json was rebuilt from the sample folders" in said and "3 samples kept" in said
+    # A third run has nothing to recover or render.
+    again = generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert (again.kept, again.rendered, again.recovery) == (4, 0, None)
+
+
+def test_recovery_refuses_samples_of_another_configuration(tmp_path, scene) -> None:
+    out = tmp_path / "ds"
+    generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    (out / "manifest.json").write_text('{"format": "veinstereo-dat')
+    before = _sample_files(out)
+    with pytest.raises(DatasetError, match="made with another configuration"):
+        generate(make(scene, seed=4), out, sample_fn=fake_sample, progress=False)
+    assert _sample_files(out) == before and (out / "manifest.json").exists()
 
 
 def test_shards_together_make_the_same_dataset_as_one_run(tmp_path, scene) -> None:
