@@ -265,13 +265,19 @@ def _prepare_root(
             if entry.get("status") == "done":
                 done.setdefault(entry["index"], entry)
     if unreadable:
-        return _recover(root, config, spec, [p for p, _ in unreadable], "; ".join(why for _, why in unreadable))
+        reason = "; ".join(why for _, why in unreadable)
+        if not _looks_like_dataset(root):
+            raise DatasetError(
+                f"{reason}, and no sample folder carries a checksums.json to rebuild it from; use another --out, "
+                "or --overwrite to replace the folder"
+            )
+        return _recover(root, config, spec, [p for p, _ in unreadable], reason)
     return list(done.values()), None
 
 
 def _looks_like_dataset(root: Path) -> bool:
     """True when a folder holds nothing but what the factory writes, with at least one sample record."""
-    names = {p.name for p in root.iterdir()}
+    names = {p.name for p in root.iterdir()} - {"manifest.json"}
     if not names <= set(DATASET_ENTRIES):
         return False
     return any((root / split).is_dir() and any((root / split).glob("*/checksums.json")) for split in SPLITS)

@@ -272,6 +272,12 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
         a :class:`ValidationReport`; ``report.ok`` is True when nothing is wrong.
     """
     root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: dataset folder not found; allowed: a folder made by vein-factory dataset")
+    if not (root / "manifest.json").exists() and not any(root.glob(f"*/*/{SAMPLE_CHECKSUMS}")):
+        raise DatasetError(
+            f"{root}: holds no manifest.json and no sample folders; allowed: a folder made by vein-factory dataset"
+        )
     report = ValidationReport(root=root)
     try:
         manifest = read_manifest(root / "manifest.json")

@@ -132,8 +132,12 @@ def run_ablation(
     device: str = "cpu",
 ) -> dict:
     """Train both variants, evaluate them, write ``table3.md`` and ``ablation.json``; return the document."""
+    from sdmnet.readers import list_samples
+
     data, out = Path(data), Path(out)
     configs = variant_configs(preset, iterations, perceptual, seed, vgg_path)
+    for folder in (data, *(() if hand is None else (hand,))):  # refuse unusable data before any training
+        list_samples(folder, "test")
     doc: dict[str, Any] = {
         "data": str(data),
         "hand": None if hand is None else str(hand),

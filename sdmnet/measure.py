@@ -29,7 +29,7 @@ import numpy as np
 from phantom.common.cli import add_command
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
-from render.formats import Calib, load_sample, read_pfm
+from render.formats import Calib, check_label, load_sample, read_pfm
 from sdmnet.figures import colorize_error, colour_bar, grid, write_rgb
 from sdmnet.methods import load_method
 
@@ -171,6 +171,23 @@ DEFINITION = (
 )
 
 
+def read_phantom(path: Path) -> dict:
+    """A ``phantom.json`` whose vessels carry what the measurement needs, or one line naming what is missing."""
+    try:
+        phantom = json.loads(path.read_text())
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise MeasureError(f"{path}: not JSON ({exc})") from None
+    vessels = phantom.get("vessels") if isinstance(phantom, dict) else None
+    if not isinstance(vessels, list):
+        raise MeasureError(f"{path}: no 'vessels' list (a phantom.json written by vein-factory)")
+    needed = ("id", "diameter_mm", "centerline_mm")
+    for k, vessel in enumerate(vessels):
+        missing = [key for key in needed if not isinstance(vessel, dict) or key not in vessel]
+        if missing:
+            raise MeasureError(f"{path}: vessels[{k}] lacks {', '.join(missing)}; allowed: vessels with {needed}")
+    return phantom
+
+
 def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, method: str) -> dict:
     """Measure one sample folder (``phantom.json``, ``vessel0.png``, ``calib.txt``) and write the outputs."""
     sample_dir, out = Path(sample_dir), Path(out)
@@ -180,7 +197,7 @@ def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, me
     sample = load_sample(sample_dir)
     if sample.vessel0 is None:
         raise MeasureError(f"{sample_dir / 'vessel0.png'}: not found (the vessel mask of the left view)")
-    result = measure_vessels(disp, sample.vessel0, sample.calib, json.loads(phantom_file.read_text()))
+    result = measure_vessels(disp, sample.vessel0, sample.calib, read_phantom(phantom_file))
     error_map = result.pop("error_map")
     doc = {"sample": str(sample_dir), "method": method, "definition": DEFINITION, **result}
     atomic_write_json(out / "measure.json", doc)
@@ -212,9 +229,9 @@ def sample_disparity(
         raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
     if label:
         name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
-        return read_pfm(sample_dir / name), f"label ({name})"
+        return check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})"
     if disparity is not None:
-        return read_pfm(disparity), str(disparity)
+        return check_label(read_pfm(disparity), disparity), str(disparity)
     params = sgbm_params
     if params is None and method == "sgbm" and (sample_dir.parent.parent / "sgbm_params.json").exists():
         params = sample_dir.parent.parent / "sgbm_params.json"

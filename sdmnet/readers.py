@@ -28,7 +28,16 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.config import UserError
-from render.formats import Calib, FormatError, image_to_float, load_sample, read_calib, read_pfm, read_png
+from render.formats import (
+    Calib,
+    FormatError,
+    check_label,
+    image_to_float,
+    load_sample,
+    read_calib,
+    read_pfm,
+    read_png,
+)
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.metrics import label_masks
 
@@ -173,6 +182,8 @@ def list_samples(root: str | Path, split: str = "test", fmt: str | None = None) 
     if fmt.startswith("kitti") and (root / "manifest.json").exists() and (root / "kitti").is_dir():
         root = root / "kitti"  # our factory's KITTI export of the same dataset
     folder = split_dir(root, split)
+    if folder == root and split not in ("", ".", *SPLIT_ALIASES):
+        raise ReaderError(f"{root}: no '{split}' folder; allowed: train, val, test (or a folder name under {root})")
     if folder == root and split not in ("", "."):
         log.info("%s has no '%s' folder: reading the whole folder", root, split)
     if fmt.startswith("kitti"):
@@ -273,7 +284,7 @@ def read_middlebury(folder: Path) -> EvalSample:
     disp = None
     for name in ("disp0GT.pfm", "disp0.pfm"):
         if (folder / name).exists():
-            disp = read_pfm(folder / name)
+            disp = check_label(read_pfm(folder / name), folder / name)
             break
     masks: dict[str, np.ndarray] = {}
     if disp is not None:

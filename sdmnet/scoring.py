@@ -43,7 +43,7 @@ class Scored:
 def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = True) -> list[Scored]:
     """Run ``method`` on every sample (``SampleRef`` or ``EvalSample``) and score it; a progress bar."""
     results = []
-    for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair"):
+    for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair", disable=None):
         sample = item.load() if hasattr(item, "load") else item
         start = time.perf_counter()
         d_left, d_right = predict_both(method, sample.left, sample.right, sample.calib)

@@ -145,7 +145,7 @@ def tune_sgbm(samples: Sequence, grid: Mapping[str, Sequence] | None = None) -> 
         raise ConfigError("sgbm tuning needs samples with disparity labels; the validation split has none")
     rows = []
     points = list(itertools.product(*grid.values()))
-    for values in tqdm(points, desc="tune sgbm", unit="setting", leave=False):
+    for values in tqdm(points, desc="tune sgbm", unit="setting", leave=False, disable=None):
         try:
             params = SGBMParams(**dict(zip(grid, values, strict=True)))
         except ConfigError:
@@ -175,6 +175,10 @@ def load_params(path: str | Path) -> SGBMParams:
         raise ConfigError(f"{path}: SGBM parameter file not found") from None
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not JSON (not UTF-8 text)") from None
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: not an SGBM parameter file (a JSON object with 'params')")
     return from_table(SGBMParams, table.get("params", table), source=str(path), section="params")
 
 

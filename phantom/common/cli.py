@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from phantom.common.config import UserError
+from phantom.common.files import check_output_path
 
 log = logging.getLogger("veinstereo")
 
@@ -184,6 +185,8 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
         return EXIT_USAGE
     new_outputs = _new_outputs(args)
     try:
+        if isinstance(getattr(args, "out", None), str):
+            check_output_path(args.out)
         code = args.func(args)
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)

@@ -14,6 +14,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from phantom.common.config import UserError
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
@@ -62,3 +64,34 @@ def atomic_write_with(path: str | Path, writer: Callable[[Path], Any]) -> Path:
     with atomic_path(path) as tmp:
         writer(tmp)
     return Path(path)
+
+
+class OutputPathError(UserError, OSError):
+    """An output path that cannot be created (a regular file on the way, an unwritable folder), as one line."""
+
+
+def check_output_path(path: str | Path, what: str = "--out") -> None:
+    """Refuse, before any work, an output path that cannot be created.
+
+    The first part of ``path`` that exists must be ``path`` itself or a writable folder (a regular file on the
+    way, e.g. ``--out notes.txt/run``, stops everything; root passes ``os.access``, so that check only helps
+    other users).
+
+    Raises:
+        OutputPathError: one line naming the path, the obstacle and what is allowed.
+    """
+    path = Path(path)
+    for existing in (path, *path.absolute().parents):
+        if existing.exists():
+            break
+    else:  # pragma: no cover - the root folder always exists
+        return
+    if existing == path:
+        return
+    if not existing.is_dir():
+        raise OutputPathError(
+            f"{what} {path}: {existing} is a regular file, so nothing can be created under it; "
+            "allowed: a path whose existing part is a folder"
+        )
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutputPathError(f"{what} {path}: folder {existing} is not writable; allowed: a writable folder")

@@ -27,7 +27,7 @@ from render.formats.manifest import (
     verify_entry,
     write_sample_checksums,
 )
-from render.formats.sample import SAMPLE_IMAGES, SAMPLE_LABELS, Sample, load_sample, write_sample
+from render.formats.sample import SAMPLE_IMAGES, SAMPLE_LABELS, Sample, check_label, load_sample, write_sample
 
 __all__ = [
     "FORMAT_NAME",
@@ -40,6 +40,7 @@ __all__ = [
     "ManifestUnreadableError",
     "Sample",
     "atomic_path",
+    "check_label",
     "checksum_tree",
     "config_digest",
     "image_to_float",

@@ -87,12 +87,37 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
         for name in (*SAMPLE_LABELS, "disp0_vessel.pfm"):
             file = path / name
             if file.exists():
-                value = read_pfm(file) if name.endswith(".pfm") else read_png(file)
+                value = check_label(read_pfm(file), file) if name.endswith(".pfm") else read_png(file)
+                if value.shape[:2] != im0.shape:
+                    raise FormatError(f"{file}: shape {value.shape[:2]} differs from im0.png's {im0.shape}")
                 setattr(sample, name.split(".")[0], value)
     meta = path / "meta.json"
     if meta.exists():
-        sample.meta = json.loads(meta.read_text())
+        try:
+            sample.meta = json.loads(meta.read_text())
+        except ValueError as exc:
+            raise FormatError(f"{meta}: not JSON ({exc})") from None
     return sample
+
+
+def check_label(values: np.ndarray, path: str | Path) -> np.ndarray:
+    """Return a disparity or depth label unchanged, or refuse NaN and -inf in one line (+inf = no label).
+
+    Args:
+        values: (H, W) float label.
+        path: the file it came from (named in the message).
+
+    Raises:
+        FormatError: NaN or -inf values, with their count and the first pixel.
+    """
+    bad = np.isnan(values) | np.isneginf(values)
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        raise FormatError(
+            f"{path}: {int(bad.sum())} pixels are NaN or -inf (first at row {row}, col {col}); "
+            "allowed: finite values, or +inf for no label"
+        )
+    return values
 
 
 def write_sample(
