@@ -58,8 +58,8 @@ from render.formats.manifest import (
     config_digest,
     read_manifest,
     read_sample_checksums,
-    sha256_file,
     verify_entry,
+    verify_files,
 )
 
 log = logging.getLogger("veinstereo.dataset")
@@ -343,13 +343,7 @@ def _sample_problem(folder: Path, entry: dict[str, Any], record: dict[str, Any] 
         return "no readable checksums.json"
     if record.get("index") != entry["index"] or record.get("seed") != entry["seed"]:
         return f"checksums.json is of sample {record.get('index')} seed {record.get('seed')}"
-    for name, expected in record["files"].items():
-        file = folder / name
-        if not file.is_file():
-            return f"{name} is missing"
-        if sha256_file(file) != expected:
-            return f"{name} does not match its checksum"
-    return None
+    return verify_files(folder, record["files"])
 
 
 def _manifest(config: dict[str, Any], entries: Iterable[dict[str, Any]], shard: tuple[int, int] | None) -> dict:

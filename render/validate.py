@@ -30,6 +30,7 @@ from render.formats import (
     read_sample_checksums,
     sha256_file,
 )
+from render.formats.manifest import verify_files
 
 REQUIRED_FILES = (*SAMPLE_IMAGES, *SAMPLE_LABELS, "calib.txt", "meta.json", "phantom.json")
 MASK_VALUES = (0, 128, 255)
@@ -240,9 +241,7 @@ def _self_verified_samples(root: Path) -> int:
     count = 0
     for folder in sorted(p.parent for p in root.glob(f"*/*/{SAMPLE_CHECKSUMS}")):
         record = read_sample_checksums(folder)
-        if record is not None and all(
-            (folder / f).is_file() and sha256_file(folder / f) == digest for f, digest in record["files"].items()
-        ):
+        if record is not None and verify_files(folder, record["files"]) is None:
             count += 1
     return count
 

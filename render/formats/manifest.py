@@ -99,14 +99,19 @@ def read_sample_checksums(folder: Path) -> dict[str, Any] | None:
     return record
 
 
-def verify_entry(root: Path, entry: dict[str, Any]) -> str | None:
-    """``None`` if every file a done entry lists is there with its checksum, else why not (one line)."""
-    listed = [(f"{entry['path']}/{name}", digest) for name, digest in entry.get("files", {}).items()]
-    listed += list(entry.get("kitti", {}).items())  # KITTI copies are listed relative to the dataset root
-    for name, digest in listed:
-        file = root / name
+def verify_files(base: Path, files: dict[str, str]) -> str | None:
+    """``None`` if every file (path relative to ``base``: sha256) is there with its checksum, else why not."""
+    for name, digest in files.items():
+        file = base / name
         if not file.is_file():
             return f"{name} is missing"
         if sha256_file(file) != digest:
             return f"{name} does not match its checksum"
     return None
+
+
+def verify_entry(root: Path, entry: dict[str, Any]) -> str | None:
+    """``None`` if every file a done entry lists is there with its checksum, else why not (one line)."""
+    listed = {f"{entry['path']}/{name}": digest for name, digest in entry.get("files", {}).items()}
+    listed.update(entry.get("kitti", {}))  # KITTI copies are listed relative to the dataset root
+    return verify_files(root, listed)

@@ -219,7 +219,15 @@ CASES: list[tuple[str, str, str]] = [
     (S, "measure --sample {factory}/train/00000 --out {out}", "give exactly one"),
     (S, "measure --sample {factory}/train/00000 --label --out {out}", "vessels[0] lacks diameter_mm"),
 ]
-SUBPROCESS = {0, 13, 56}  # these also run as real processes, to see the exit code and stderr of the console
+# These also run as real processes, to see the console's exit code and stderr, and the traceback with --debug.
+SUBPROCESS = {
+    k
+    for k, (_, line, _) in enumerate(CASES)
+    if line.startswith(
+        ("phantom --scene nosuch", "dataset --scene acrylic --rig tiny --quality test --n 4 --split 1/2 ")
+    )
+    or line.startswith("eval --data {nan}")
+}
 
 
 def _run_in_process(cli: str, argv: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str]:
@@ -253,27 +261,21 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(case, world, tmp_path, 
     assert _files(work) == [], _files(work)  # no partial output
     assert {name: _files(Path(path)) for name, path in world.items() if Path(path).is_dir()} == before
     if case in SUBPROCESS:
-        proc = subprocess.run(
-            [sys.executable, "-m", "render.cli" if cli == F else "sdmnet.cli", *argv],
-            capture_output=True,
-            text=True,
-            cwd=work,
-            env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"},
-            timeout=120,
-        )
+        proc = _console(cli, argv, work)
         assert proc.returncode == 2 and proc.stderr.strip().splitlines() == lines, proc.stderr
         assert _files(work) == []
-        debug = subprocess.run(
-            [sys.executable, "-m", "render.cli" if cli == F else "sdmnet.cli", "--debug", *argv],
-            capture_output=True,
-            text=True,
-            cwd=work,
-            env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"},
-            timeout=120,
-        )
-        assert debug.returncode != 0 and (
-            "Traceback" in debug.stderr or "usage:" in debug.stderr or lines[0] in debug.stderr
-        )
+        debug = _console(cli, ["--debug", *argv], work)  # the traceback, only when asked for
+        assert debug.returncode != 0 and "Traceback" in debug.stderr, debug.stderr
+    print(f"{cli} | {line} | {lines[0]}")  # the table of the closing note (pytest -rP shows it)
+
+
+def _console(cli: str, argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """Run a CLI as a real process (``python -m``) with this tree on the path."""
+    module = "render.cli" if cli == F else "sdmnet.cli"
+    env = {"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}
+    return subprocess.run(
+        [sys.executable, "-m", module, *argv], capture_output=True, text=True, cwd=cwd, env=env, timeout=120
+    )
 
 
 def test_full_disk_during_a_dataset_is_one_line_and_keeps_finished_samples(tmp_path, capsys, monkeypatch) -> None:

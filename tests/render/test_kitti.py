@@ -90,3 +90,16 @@ def test_a_lost_kitti_file_makes_resume_redo_that_sample(tmp_path, scene) -> Non
     report = generate(spec, root, sample_fn=fake_sample, progress=False)
     assert (report.kept, report.rendered) == (3, 1) and report.results[0]["index"] == 1
     assert lost.read_bytes() == before
+
+
+def test_a_rebuilt_manifest_lists_the_same_kitti_files(tmp_path, scene) -> None:
+    root = tmp_path / "ds"
+    spec = make(scene, formats=("middlebury", "kitti"))
+    generate(spec, root, sample_fn=fake_sample, progress=False)
+    before = json.loads((root / "manifest.json").read_text())
+    (root / "manifest.json").write_text((root / "manifest.json").read_text()[:200])  # cut short
+    report = generate(spec, root, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered) == (4, 0) and len(report.recovery["kept"]) == 4
+    after = json.loads((root / "manifest.json").read_text())
+    assert [e.get("kitti") for e in after["samples"]] == [e.get("kitti") for e in before["samples"]]
+    assert all(e["kitti"] for e in after["samples"])  # each sample has its KITTI copies, with equal checksums
