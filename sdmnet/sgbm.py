@@ -211,8 +211,9 @@ def _stored_matches(path: Path, record: dict) -> bool:
 
 
 def _tune_and_store(refs: Sequence, record: dict, target: Path) -> SGBMParams:
+    samples = [ref.load() for ref in refs]  # a bad sample stops here, before anything is said or written
     log.info("tuning SGBM on %d samples of %s (%d settings)", len(refs), record["data"], _grid_size())
-    params, rows = tune_sgbm([ref.load() for ref in refs])
+    params, rows = tune_sgbm(samples)
     grid = {k: list(v) for k, v in DEFAULT_GRID.items()}
     save_params(target, params, tuned_on=record, grid=grid, results=rows)
     log.info("SGBM parameters tuned and stored in %s", target)

@@ -37,6 +37,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with tmp.open("rb+") as handle:
             os.fsync(handle.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        if exc.filename is None:  # name the file the user asked for (a full disk raises without a name)
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()

@@ -99,6 +99,7 @@ CASES: list[tuple[str, str, str]] = [
     # vein-factory phantom
     (F, "phantom --scene nosuch --out {out}", "nosuch"),
     (F, "phantom --scene {bad_toml} --out {out}", "bad.toml"),
+    (F, "phantom --scene {empty} --out {out}", "empty"),
     (F, "phantom --scene acrylic --seed -5 --out {out}", "--seed: -5 is out of range; allowed: >= 0"),
     (F, "phantom --scene acrylic --seed {huge} --out {out}", "--seed"),
     (F, "phantom --scene acrylic --seed 1.5 --out {out}", "'1.5' is not an integer"),
@@ -112,6 +113,12 @@ CASES: list[tuple[str, str, str]] = [
     (F, "render --scene acrylic --rig tiny --quality test --out {file}/s7", "is a regular file"),
     # vein-factory dataset
     (F, "dataset --scene acrylic --rig tiny --quality test --n 0 --out {out}", "--n: 0 is out of range"),
+    (
+        F,
+        "dataset --scene acrylic --rig tiny --quality test --n 100000000000 --out {out}",
+        "allowed: >= 1 and <= 10000000",
+    ),
+    (F, "dataset --scene acrylic --rig tiny --quality test --threads 100000 --out {out}", "--threads: 100000"),
     (F, "dataset --scene acrylic --rig tiny --quality test --n 4 --split 1/2 --out {out}", "--split '1/2'"),
     (F, "dataset --scene acrylic --rig tiny --quality test --n 4 --split 1/2/3 --out {out}", "adds up to 6"),
     (F, "dataset --scene acrylic --rig tiny --quality test --seed -5 --out {out}", "--seed: -5"),
@@ -176,6 +183,9 @@ CASES: list[tuple[str, str, str]] = [
     (S, "eval --data {neginf} --method sgbm --out {out}", "disp0.pfm"),
     (S, "eval --data {data} --method sgbm --sgbm-params {garbage} --out {out}", "garbage.bin"),
     (S, "eval --data {data} --method sgbm --sgbm-params {missing} --out {out}", "missing"),
+    (S, "eval --data {data} --method sgbm --sgbm-params {empty} --out {out}", "empty"),
+    (S, "eval --data {data} --method sgbm --error-max 1e400 --out {out}", "--error-max: inf is out of range"),
+    (S, "eval --data {data} --checkpoint {empty} --out {out}", "checkpoint not found"),
     (S, "eval --data {data} --method sgbm --tune-data {missing} --out {out}", "missing"),
     (S, "eval --data {data} --method sgbm --out {file}/eval", "is a regular file"),
     # sdmnet compare
@@ -206,6 +216,7 @@ CASES: list[tuple[str, str, str]] = [
     (S, "predict --left {small_png} --right {pair}/im1.png --calib {pair}/calib.txt --method sgbm --out {out}", "size"),
     (S, "predict --left {pair}/im0.png --right {pair}/im1.png --calib {bad_calib} --method sgbm --out {out}", "calib"),
     (S, "predict --left {pair}/im0.png --right {pair}/im1.png --method sgbm --out {out}", "--calib"),
+    (S, "predict --left {pair}/im0.png --right {pair}/im1.png --calib {empty} --method sgbm --out {out}", "empty"),
     (S, "predict --input {empty} --method sgbm --out {out}", "no pair found"),
     (S, "predict --input {trunc_png} --method sgbm --out {out}", "im1.png"),
     (S, "predict --input {pair} --checkpoint {garbage} --out {out}", "garbage.bin"),
@@ -314,3 +325,30 @@ def test_typed_ranges_and_error_text() -> None:
             tol(bad)
     assert error_text(OSError(28, "No space left on device", "/d/x")).startswith("/d/x: No space left on device")
     assert error_text(FileNotFoundError(2, "No such file or directory", "a.png")) == "a.png: No such file or directory"
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "eval --data {data} --method sgbm --out {out}",
+        "predict --input {pair} --method sgbm --out {out}",
+        "compare --data {data} --sgbm --out {out}",
+    ],
+)
+def test_a_full_disk_on_any_write_is_one_line_and_leaves_no_partial_output(line, world, tmp_path, capsys, monkeypatch):
+    """Every atomic write fails as on a full disk (the fsync before the rename raises ENOSPC)."""
+    from phantom.common import files
+    from sdmnet.cli import main
+
+    def full(_fd: int) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(files.os, "fsync", full)
+    work = tmp_path / "work"
+    work.mkdir()
+    argv = [part.format(**world, out=str(work / "out")) for part in line.split()]
+    code = main(argv)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "No space left on device" in lines[0], lines
+    assert f"{work / 'out'}/" in lines[0]  # names the file it could not write
+    assert _files(work) == []
