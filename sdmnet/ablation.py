@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.cli import HelpFormatter, add_command
+from phantom.common.cli import SEED, HelpFormatter, add_command, int_range
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import read_pfm
@@ -421,6 +421,8 @@ def run_ablation(
     configs_by_seed = [variant_configs(preset, iterations, perceptual, s, vgg_path) for s in seed_list]
     seed_list = [c["full"].train.seed for c in configs_by_seed]
     first = configs_by_seed[0]["full"]
+    for folder in (data, *(() if hand is None else (hand,))):  # refuse unusable data before any training
+        list_samples(folder, "test")
     doc: dict[str, Any] = {
         "data": str(data),
         "hand": None if hand is None else str(hand),
@@ -544,19 +546,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ablation_command,
         help="perceptual loss x region strategy (2x2, same seeds and budget), scored with intervals",
         example=example,
+        keeps_partial_output=True,
     )
     parser.add_argument("--data", required=True, help="simulated dataset (train split to train, test to score)")
     parser.add_argument("--preset", default="cpu", help="training preset (paper, cpu or a TOML file)")
     parser.add_argument("--hand", help="a hand dataset whose test split gives the SSIM and L1 columns")
-    parser.add_argument("--iterations", type=int, help="override the preset's budget (the same for every run)")
+    parser.add_argument(
+        "--iterations", type=int_range(1, 100_000_000), help="override the preset's budget (the same for every run)"
+    )
     parser.add_argument(
         "--perceptual",
         choices=("imagenet", "random"),
         help="perceptual weights where the term is on (default: preset's)",
     )
     seeds = parser.add_mutually_exclusive_group()
-    seeds.add_argument("--seeds", type=int, nargs="+", help="training seeds; every variant trains once per seed")
-    seeds.add_argument("--seed", type=int, help="one training seed (same as --seeds S)")
+    seeds.add_argument("--seeds", type=SEED, nargs="+", help="training seeds; every variant trains once per seed")
+    seeds.add_argument("--seed", type=SEED, help="one training seed (same as --seeds S)")
     parser.add_argument(
         "--variants",
         nargs="+",

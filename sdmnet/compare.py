@@ -24,7 +24,7 @@ import numpy as np
 
 from phantom.common.cli import add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
-from sdmnet.eval_cli import add_data_arguments
+from sdmnet.eval_cli import add_data_arguments, add_tuning_arguments
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.intervals import (
     Bootstrap,
@@ -247,11 +247,12 @@ def compare(
 
 def compare_command(args: argparse.Namespace) -> int:
     """``sdmnet compare``."""
-    from sdmnet.sgbm import SGBMMatcher, tuned_params
+    from sdmnet.sgbm import sgbm_for_split
 
     methods: list[Callable] = [load_checkpoint_method(run, args.device) for run in args.runs]
     if args.sgbm:
-        methods.append(SGBMMatcher(tuned_params(args.data, args.format, args.sgbm_params, args.out)))
+        options = {"params_file": args.sgbm_params, "tune_data": args.tune_data, "store_with_data": args.store_tuning}
+        methods.append(sgbm_for_split(args.data, args.split, args.format, out=args.out, **options))
     for spec in args.method_specs:
         methods.append(
             method_from_spec(
@@ -261,6 +262,9 @@ def compare_command(args: argparse.Namespace) -> int:
                 out=args.out,
                 device=args.device,
                 sgbm_params=args.sgbm_params,
+                split=args.split,
+                tune_data=args.tune_data,
+                store_with_data=args.store_tuning,
             )
         )
     compare(
@@ -296,8 +300,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="[NAME=]KIND[:VALUE]",
-        help="a named method, repeatable, shown in the order given: NAME=ckpt:RUN, NAME=sgbm (tuned on DATA/val), "
-        "NAME=sgbm:PARAMS.json, NAME=predictions:DIR (a folder of disparities, see sdmnet eval --predictions)",
+        help="a named method, repeatable, shown in the order given: NAME=ckpt:RUN, "
+        "NAME=sgbm (tuned on DATA/val, never on --split), NAME=sgbm:PARAMS.json, "
+        "NAME=predictions:DIR (a folder of disparities, see sdmnet eval --predictions)",
     )
     parser.add_argument(
         "--predictions",
@@ -310,8 +315,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--runs", nargs="*", default=[], help="run folders (RUN/ckpt.pt) or checkpoint files, listed first"
     )
-    parser.add_argument("--sgbm", action="store_true", help="add OpenCV SGBM (tuned once on DATA/val), after --runs")
-    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default DATA/sgbm_params.json)")
+    parser.add_argument(
+        "--sgbm", action="store_true", help="add OpenCV SGBM (tuned on DATA/val, never on --split), after --runs"
+    )
+    add_tuning_arguments(parser)
     parser.add_argument("--device", default="cpu", help="torch device of the checkpoints")
     parser.add_argument("--out", required=True, help="output folder")
 

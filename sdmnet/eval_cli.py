@@ -10,7 +10,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, float_range, int_range
 from sdmnet.evaluate import evaluate
 from sdmnet.intervals import add_bootstrap_arguments, bootstrap_from_args
 from sdmnet.methods import EvalError, load_method
@@ -26,13 +26,21 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyE
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
     group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
-    parser.add_argument(
-        "--sgbm-params",
-        help="SGBM parameter JSON (eval: default DATA/sgbm_params.json, tuned on DATA/val if missing; "
-        "predict: OpenCV-style defaults unless given)",
-    )
     parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
     return group
+
+
+def add_tuning_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--sgbm-params``, ``--tune-data``, ``--store-tuning``: where SGBM's parameters come from."""
+    parser.add_argument(
+        "--sgbm-params",
+        help="SGBM parameter JSON to use as it is (refused if it was tuned on a scored sample); default: tuned on "
+        "DATA/val, or the defaults where DATA has no val split",
+    )
+    parser.add_argument("--tune-data", help="tune SGBM on this folder (its val split, else all of it) instead")
+    parser.add_argument(
+        "--store-tuning", action="store_true", help="store tuned parameters as DATA/sgbm_params.json (default: --out)"
+    )
 
 
 def eval_command(args: argparse.Namespace) -> int:
@@ -51,6 +59,9 @@ def eval_command(args: argparse.Namespace) -> int:
             sgbm_params=args.sgbm_params,
             out=args.out,
             device=args.device,
+            split=args.split,
+            tune_data=args.tune_data,
+            store_with_data=args.store_tuning,
         )
         if args.name:
             method.name = args.name
@@ -83,8 +94,10 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="dataset folder (ours, KITTI 2012/2015, Middlebury 2014)")
     parser.add_argument("--split", default="test", help="split to score (train, val, test)")
     parser.add_argument("--format", choices=FORMATS, help="dataset format (default: detected)")
-    parser.add_argument("--error-max", type=float, default=3.0, help="top of the error colour scale in px")
-    parser.add_argument("--limit", type=int, help="score only the first N samples")
+    parser.add_argument(
+        "--error-max", type=float_range(0.0, low_open=True), default=3.0, help="top of the error colour scale in px"
+    )
+    parser.add_argument("--limit", type=int_range(1), help="score only the first N samples")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -111,5 +124,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='with --predictions: JSON {"NAME": seconds} (default DIR/timings.json, or Middlebury DIR/NAME/time*.txt)',
     )
     parser.add_argument("--name", help="the method's name in the outputs (default: run folder, sgbm, DIR's name)")
+    add_tuning_arguments(parser)
     add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")

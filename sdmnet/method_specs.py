@@ -1,6 +1,7 @@
 """Method specs, as ``sdmnet compare --method`` and :mod:`sdmnet.api` take them: ``[NAME=]KIND[:VALUE]``.
 
-``ckpt:RUN`` (an SDMNet run folder or ``ckpt.pt``), ``sgbm`` (tuned once on ``DATA/val``), ``sgbm:PARAMS.json``,
+``ckpt:RUN`` (an SDMNet run folder or ``ckpt.pt``), ``sgbm`` (tuned on ``DATA/val``, never on the scored split),
+``sgbm:PARAMS.json``,
 ``predictions:DIR`` (a folder of a user's disparities, :mod:`sdmnet.prediction_folder`).
 """
 
@@ -37,17 +38,24 @@ def method_from_spec(
     device: str = "cpu",
     sgbm_params: str | Path | None = None,
     name: str | None = None,
+    split: str = "test",
+    tune_data: str | Path | None = None,
+    store_with_data: bool = False,
 ) -> Callable:
     """The method a ``--method`` spec names (see :data:`SPEC_FORMS`).
 
     Args:
         spec: ``[NAME=]ckpt:RUN``, ``[NAME=]sgbm``, ``[NAME=]sgbm:PARAMS.json`` or ``[NAME=]predictions:DIR``.
-        data: the dataset (plain ``sgbm`` is tuned once on ``DATA/val``, stored as ``DATA/sgbm_params.json``).
+        data: the dataset (SGBM is tuned on samples of it that ``split`` does not hold,
+            :func:`sdmnet.sgbm.sgbm_for_split`).
         fmt: the dataset format, or None to detect it.
-        out: where the tuned SGBM parameters go if ``DATA`` is not writable.
+        out: where tuned SGBM parameters go (``out/sgbm_params.json``).
         device: torch device of a checkpoint.
-        sgbm_params: parameter JSON for plain ``sgbm`` (default ``DATA/sgbm_params.json``).
+        sgbm_params: parameter JSON for plain ``sgbm`` (refused if tuned on a scored sample).
         name: a name that overrides the spec's.
+        split: the scored split (SGBM never tunes on it).
+        tune_data: a folder to tune plain ``sgbm`` on instead of ``DATA/val``.
+        store_with_data: store tuned parameters as ``DATA/sgbm_params.json`` instead of under ``out``.
     """
     spec_name, kind, value = parse_spec(spec)
     name = name or spec_name
@@ -55,9 +63,17 @@ def method_from_spec(
         return load_checkpoint_method(value, device, name)
     if kind == "predictions":
         return PredictionFolder(value, name)
-    from sdmnet.sgbm import SGBMMatcher, load_params, tuned_params
+    from sdmnet.sgbm import sgbm_for_split
 
-    matcher = SGBMMatcher(load_params(value) if value else tuned_params(data, fmt, sgbm_params, out))
+    matcher = sgbm_for_split(
+        data,
+        split,
+        fmt,
+        out=out,
+        params_file=value or sgbm_params,
+        tune_data=None if value else tune_data,
+        store_with_data=store_with_data,
+    )
     if name:
         matcher.name = name
     return matcher

@@ -28,7 +28,16 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.config import UserError
-from render.formats import Calib, FormatError, image_to_float, load_sample, read_calib, read_pfm, read_png
+from render.formats import (
+    Calib,
+    FormatError,
+    check_label,
+    image_to_float,
+    load_sample,
+    read_calib,
+    read_pfm,
+    read_png,
+)
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.metrics import label_masks
 
@@ -80,6 +89,7 @@ class SampleRef:
     name: str
     fmt: str
     loader: Callable[[], EvalSample]
+    path: Path | None = None  # the sample folder (KITTI: the left image), to tell samples apart unread
 
     def load(self) -> EvalSample:
         """Read the sample."""
@@ -172,6 +182,8 @@ def list_samples(root: str | Path, split: str = "test", fmt: str | None = None) 
     if fmt.startswith("kitti") and (root / "manifest.json").exists() and (root / "kitti").is_dir():
         root = root / "kitti"  # our factory's KITTI export of the same dataset
     folder = split_dir(root, split)
+    if folder == root and split not in ("", ".", *SPLIT_ALIASES):
+        raise ReaderError(f"{root}: no '{split}' folder; allowed: train, val, test (or a folder name under {root})")
     if folder == root and split not in ("", "."):
         log.info("%s has no '%s' folder: reading the whole folder", root, split)
     if fmt.startswith("kitti"):
@@ -179,7 +191,7 @@ def list_samples(root: str | Path, split: str = "test", fmt: str | None = None) 
     else:
         dirs = [folder] if (folder / "im0.png").exists() else _sample_dirs(folder)
         reader = read_ours if fmt == "veinstereo" else read_middlebury
-        refs = [SampleRef(d.name, fmt, lambda d=d, r=reader: r(d)) for d in dirs]
+        refs = [SampleRef(d.name, fmt, lambda d=d, r=reader: r(d), d) for d in dirs]
     if not refs:
         raise ReaderError(f"{folder}: no {fmt} samples found for split '{split}'")
     return refs
@@ -202,6 +214,7 @@ def _kitti_refs(folder: Path, fmt: str) -> list[SampleRef]:
             lambda f=f: read_kitti(
                 f, right_dir / f.name, folder / occ / f.name, folder / noc / f.name, fmt, _kitti_calib_file(folder, f)
             ),
+            f,
         )
         for f in files
     ]
@@ -271,7 +284,7 @@ def read_middlebury(folder: Path) -> EvalSample:
     disp = None
     for name in ("disp0GT.pfm", "disp0.pfm"):
         if (folder / name).exists():
-            disp = read_pfm(folder / name)
+            disp = check_label(read_pfm(folder / name), folder / name)
             break
     masks: dict[str, np.ndarray] = {}
     if disp is not None:

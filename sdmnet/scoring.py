@@ -47,7 +47,7 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
     (:class:`sdmnet.prediction_folder.PredictionFolder`); any other is called on the pair (and the mirrored pair).
     """
     results = []
-    for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair"):
+    for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair", disable=None):
         sample = item.load() if hasattr(item, "load") else item
         if hasattr(method, "predict_sample"):  # a method that reads or computes per sample, e.g. a prediction folder
             d_left, d_right, seconds = method.predict_sample(sample)

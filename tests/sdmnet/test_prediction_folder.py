@@ -79,7 +79,7 @@ def test_kitti_png_predictions_round_trip_within_a_256th(tmp_path: Path) -> None
     for k, pred in enumerate(truth):
         back = read_prediction(preds / f"{k:06d}_10.png")
         assert np.abs(back - pred).max() <= 1 / 512 + 1e-6
-    doc = evaluate(tmp_path / "kitti", preds, tmp_path / "eval", split="training")
+    doc = evaluate(tmp_path / "kitti", preds, tmp_path / "eval", split="test")
     assert [s["name"] for s in doc["samples"]] == ["000000_10", "000001_10"]
     for sample in doc["samples"]:
         for figures in sample["masks"].values():
