@@ -54,9 +54,32 @@ class RigConfig:
     baseline_mm: float = param(50.0, gt=0.0, help="distance between the camera centres along x, mm")
     doffs: float = param(0.0, help="cx_right - cx_left in px (Middlebury doffs)")
     ndisp: int = param(160, ge=1, help="disparity search range [0, ndisp) in px")
+    range_mm: tuple[float, ...] = param(
+        (), gt=0.0, help="working range [near, far] in mm the rig is built for (sets SDMNet's search window)"
+    )
+    range_px: tuple[float, ...] = param((), help="working range as disparities [lo, hi] in px, instead of range_mm")
 
     def __post_init__(self) -> None:
         validate(self)
+        for key in ("range_mm", "range_px"):
+            value = getattr(self, key)
+            if value and (len(value) != 2 or not value[0] < value[1]):
+                raise ConfigError(f"key '{key}' = {list(value)} must be two increasing numbers [low, high]")
+        if self.range_mm and self.range_px:
+            raise ConfigError("keys 'range_mm' and 'range_px' both set: declare the working range once")
+
+    def working_disparities(self) -> tuple[float, float] | None:
+        """The disparities ``(lo, hi)`` in px of the declared working range; None when the rig declares none.
+
+        ``range_mm = [near, far]`` gives ``lo = f b / far - doffs`` and ``hi = f b / near - doffs``.
+        """
+        if self.range_px:
+            return float(self.range_px[0]), float(self.range_px[1])
+        if not self.range_mm:
+            return None
+        near, far = self.range_mm
+        fb = self.focal_px * self.baseline_mm
+        return fb / far - self.doffs, fb / near - self.doffs
 
     # ------------------------------------------------------------------------------------------- cameras
     def cx_of(self, view: int | str) -> float:

@@ -61,9 +61,32 @@ def checkpointed(fn: Callable[..., torch.Tensor], module: nn.Module | None, *arg
     return checkpoint(run, *args, use_reentrant=False)
 
 
+class BatchNorm3d(nn.BatchNorm3d):
+    """``nn.BatchNorm3d`` that normalises a channels-last 3D volume as the 2D channels-last map it also is.
+
+    A (B, C, D, H, W) tensor stored as NDHWC is, without a copy, a (B, C, D * H, W) tensor stored as NHWC; the
+    per-channel statistics and the normalisation are the same, and PyTorch's CPU kernels for 2D channels-last
+    batch norm are several times faster than its 3D ones (in bfloat16 the backward pass about 4x:
+    ``sdmnet bench`` profile). Same parameters, buffers and state-dict keys as ``nn.BatchNorm3d``.
+    """
+
+    def _check_input_dim(self, input: torch.Tensor) -> None:
+        if input.dim() not in (4, 5):
+            raise ValueError(f"expected 5D input (got {input.dim()}D input)")
+
+    def forward(self, input: torch.Tensor) -> torch.Tensor:
+        """(B, C, D, H, W) -> same shape and layout."""
+        if input.dim() != 5 or input.is_contiguous() or not input.is_contiguous(memory_format=torch.channels_last_3d):
+            return super().forward(input)
+        b, c, d, h, w = input.shape
+        flat = input.permute(0, 2, 3, 4, 1).reshape(b, d * h, w, c).permute(0, 3, 1, 2)  # a view, NHWC
+        out = super().forward(flat)
+        return out.permute(0, 2, 3, 1).reshape(b, d, h, w, c).permute(0, 4, 1, 2, 3)
+
+
 def conv_bn_3d(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:
     """A bias-free 3x3x3 convolution followed by batch normalisation."""
-    return nn.Sequential(nn.Conv3d(in_ch, out_ch, 3, stride, 1, bias=False), nn.BatchNorm3d(out_ch))
+    return nn.Sequential(nn.Conv3d(in_ch, out_ch, 3, stride, 1, bias=False), BatchNorm3d(out_ch))
 
 
 class Deconv3d(nn.Module):
@@ -72,7 +95,7 @@ class Deconv3d(nn.Module):
     def __init__(self, in_ch: int, out_ch: int) -> None:
         super().__init__()
         self.conv = nn.ConvTranspose3d(in_ch, out_ch, 3, stride=2, padding=1, bias=False)
-        self.bn = nn.BatchNorm3d(out_ch)
+        self.bn = BatchNorm3d(out_ch)
 
     def forward(self, x: torch.Tensor, size: torch.Size) -> torch.Tensor:
         """Upsample (B, in_ch, d, h, w) to (B, out_ch, *size)."""
@@ -130,12 +153,16 @@ class StackedHourglass(nn.Module):
         cost0 = self.dres0(volume)
         return self.dres1(cost0) + cost0
 
-    def head(self, cost0: torch.Tensor, recompute: bool = False) -> torch.Tensor:
+    def head(
+        self, cost0: torch.Tensor, recompute: bool = False, all_scores: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The three hourglasses and classifiers: (B, ch, D, h, w) -> (B, 1, D, h, w).
 
         Args:
             cost0: the stem's output.
             recompute: checkpoint every hourglass and every classifier (see :func:`checkpointed`).
+            all_scores: return PSMNet's three outputs, the running sums after the first, second and third
+                classifier (the last is the usual score), for its three-output training loss.
         """
 
         def stage(module: nn.Module, *args: torch.Tensor | None):
@@ -156,9 +183,10 @@ class StackedHourglass(nn.Module):
         out2 = out2 + cost0
         out3, _, _ = stage(self.hourglasses[2], out2, pre1, post2)
         out3 = out3 + cost0
-        score = stage(self.classifiers[0], out1)
-        score = stage(self.classifiers[1], out2) + score
-        return stage(self.classifiers[2], out3) + score
+        score1 = stage(self.classifiers[0], out1)
+        score2 = stage(self.classifiers[1], out2) + score1
+        score3 = stage(self.classifiers[2], out3) + score2
+        return (score1, score2, score3) if all_scores else score3
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         """(B, in_ch, D, h, w) -> (B, 1, D, h, w)."""

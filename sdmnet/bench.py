@@ -1,150 +1,305 @@
-"""The ``sdmnet bench`` measurements: training-step time, inference time, peak memory and parameters of SDMNet.
+"""The ``sdmnet bench`` measurements: SDMNet and the PSMNet reference timed side by side in one process.
 
-The command is :mod:`sdmnet.bench_cli`.
+The command is :mod:`sdmnet.bench_cli`. One worker process (``python -m sdmnet.bench --preset P --mode M ...``)
+per preset, precision and mode builds both
+networks at the same input shape and precision with seeded weights and seeded random images, runs one untimed
+warm-up step of each (oneDNN builds its kernels on the first call), then ``steps`` rounds of one timed step of
+each, the order alternating from round to round (SDMNet first, then PSMNet first, ...) so that a change of load
+on a shared machine hits both. A ratio is taken within each round (PSMNet seconds / SDMNet seconds) and the
+median of the rounds is reported with their range.
 
-Each figure is measured in a fresh subprocess (``python -m sdmnet.bench --preset ... --mode ...``), so its peak resident
-memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``, which sees torch's allocations, unlike tracemalloc)
-belongs to that measurement alone. A training step is the full SDMNet step: both views through the network,
-every loss term (perceptual on a seeded random VGG16, which costs the same as ImageNet weights), backward and
-Adam. Inference is one left-view disparity. One untimed warm-up step precedes the timed ones (oneDNN builds
-its kernels on the first call). ``--recompute`` overrides the preset's activation checkpointing
-(``ModelConfig.recompute``), so the memory it saves and the time it costs can be read side by side. The
-reference figures are the original PSMNet code (stacked hourglass,
-maxdisp 160) run on the CPU of the 2-core development machine.
+* A training step of SDMNet is the full step of ``sdmnet train``: both views through the network, every loss
+  term (the perceptual one on a seeded random VGG16, which costs what ImageNet weights cost, or none), backward
+  and Adam. PSMNet's is its supervised step: one view, three outputs, weighted smooth-L1 against a label,
+  backward and Adam. Inference is one left-view disparity of each, under ``torch.inference_mode``.
+* Peak memory: a thread samples the process's resident set (``/proc/self/statm``) every millisecond during
+  each timed step; freed heap memory is handed back to the system (``malloc_trim``) before each step, so the
+  sample reflects that step. Both networks (and their optimiser states) stay resident all along, so both peaks
+  include the same baseline; ``step MB`` is the peak minus the resident set just before the step.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import json
 import os
+import statistics
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
 from phantom.common.files import atomic_write_json
-from sdmnet.config import RECOMPUTE_CHOICES
 
-PSMNET_REFERENCE = {"train_s": 24.0, "infer_s": 4.9, "peak_mb": 3300.0, "params_m": 5.2}
+SAMPLE_PERIOD_S = 0.001
 SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
+MODES = ("train", "infer")
 
 
-def worker(
-    preset: str, mode: str, precision: str, steps: int, perceptual: str, threads: int, recompute: str = "preset"
-) -> dict[str, Any]:
-    """Measure one (preset, mode) in this process; returns seconds per step, peak RSS and parameters.
+def resident_mb() -> float:
+    """The resident set of this process in MB (Linux ``/proc/self/statm``; else the peak so far)."""
+    try:
+        with open("/proc/self/statm") as handle:
+            pages = int(handle.read().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        import resource
 
-    ``recompute`` overrides the preset's activation checkpointing (``'preset'`` keeps it).
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def trim_heap() -> None:
+    """Give freed heap pages back to the system (glibc ``malloc_trim(0)``); nothing elsewhere."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
+class PeakSampler:
+    """Samples :func:`resident_mb` in a thread while active; ``peak`` and ``before`` in MB."""
+
+    def __init__(self) -> None:
+        self.peak = 0.0
+        self.before = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.peak = max(self.peak, resident_mb())
+            time.sleep(SAMPLE_PERIOD_S)
+
+    def __enter__(self) -> PeakSampler:
+        trim_heap()
+        self.before = self.peak = resident_mb()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self.peak = max(self.peak, resident_mb())
+
+
+def build_steps(
+    preset: str,
+    mode: str,
+    precision: str,
+    shape: tuple[int, int],
+    perceptual: str,
+    recompute: str,
+    psmnet_max_disp: int,
+) -> tuple[dict[str, Callable[[], None]], dict[str, Any]]:
+    """The two networks' step functions (``{'sdmnet': f, 'psmnet': g}``) and what they are.
+
+    Args:
+        preset: SDMNet preset (name or TOML path); its window, backbone and precision scheme are used.
+        mode: ``train`` or ``infer``.
+        precision: ``float32`` or ``bfloat16`` (both networks).
+        shape: (H, W) of the images, batch 1.
+        perceptual: ``random`` or ``off`` (SDMNet's perceptual term).
+        recompute: SDMNet's activation checkpointing, or ``preset``.
+        psmnet_max_disp: PSMNet's D (0: the preset rig's ``ndisp``, else the top of SDMNet's window).
     """
-    import resource
-
     import torch
 
     from sdmnet.config import load_run_config, with_overrides
     from sdmnet.losses import SelfSupervisedLoss
-    from sdmnet.model import SDMNet, count_parameters
+    from sdmnet.model import SDMNet, count_parameters, use_cpu_layout
+    from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss
     from sdmnet.vgg import build_perceptual_network
 
-    if threads > 0:
-        torch.set_num_threads(threads)
     cfg = load_run_config(preset)
     recompute = cfg.model.recompute if recompute == "preset" else recompute
     cfg = with_overrides(cfg, model={"precision": precision, "recompute": recompute})
-    h, w = SHAPES[preset]
+    m = cfg.model
+    if psmnet_max_disp <= 0:
+        psmnet_max_disp = reference_max_disp(m.rig, m.margin_px)
+    h, w = shape
     torch.manual_seed(0)
-    model = SDMNet(cfg.model)
-    model.aggregation.to(memory_format=torch.channels_last_3d)
+    sdm = SDMNet(m)
+    psm = PSMNetReference(m, psmnet_max_disp)
+    for net in (sdm, psm):
+        use_cpu_layout(net)
     gen = torch.Generator().manual_seed(0)
     left, right = torch.rand(1, 1, h, w, generator=gen), torch.rand(1, 1, h, w, generator=gen)
+    label = m.min_disp + m.max_disp * torch.rand(1, 1, h, w, generator=gen)
+    steps: dict[str, Callable[[], None]] = {}
     if mode == "train":
         vgg, _ = build_perceptual_network(perceptual, seed=0)
-        bf16 = precision == "bfloat16"
-        loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg, bf16)
-        optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-        model.train()
+        loss = SelfSupervisedLoss(cfg.loss, m.margin_px, m.disp_scale_px, vgg, precision == "bfloat16")
+        opt_s = torch.optim.Adam(sdm.parameters(), lr=1e-3)
+        opt_p = torch.optim.Adam(psm.parameters(), lr=1e-3)
+        sdm.train()
+        psm.train()
 
-        def run() -> None:
-            disp_l, disp_r = model(left, right, both=True)
+        def sdm_step() -> None:
+            disp_l, disp_r = sdm(left, right, both=True)
             total = loss(left, right, disp_l, disp_r)["total"]
-            optimizer.zero_grad(set_to_none=True)
+            opt_s.zero_grad(set_to_none=True)
             total.backward()
-            optimizer.step()
+            opt_s.step()
 
+        def psm_step() -> None:
+            total = psmnet_loss(psm(left, right), label, psmnet_max_disp)
+            opt_p.zero_grad(set_to_none=True)
+            total.backward()
+            opt_p.step()
+
+        steps = {"sdmnet": sdm_step, "psmnet": psm_step}
+    elif mode == "infer":
+        sdm.eval()
+        psm.eval()
+
+        def infer(net: torch.nn.Module) -> Callable[[], None]:
+            def run() -> None:
+                with torch.inference_mode():
+                    net(left, right)
+
+            return run
+
+        steps = {"sdmnet": infer(sdm), "psmnet": infer(psm)}
     else:
-        model.eval()
-
-        def run() -> None:
-            with torch.inference_mode():
-                model(left, right)
-
-    setup_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    run()
-    times, cpu_times = [], []
-    for _ in range(steps):
-        start, cpu_start = time.perf_counter(), time.process_time()
-        run()
-        times.append(time.perf_counter() - start)
-        cpu_times.append(time.process_time() - cpu_start)
-    return {
-        "preset": preset,
+        raise ValueError(f"mode {mode!r}: allowed 'train', 'infer'")
+    info = {
+        "preset": str(preset),
         "mode": mode,
         "precision": precision,
-        "recompute": recompute,
         "shape": [1, 1, h, w],
-        "max_disp": cfg.model.max_disp,
-        "seconds": min(times),
-        "seconds_all": times,
-        "cpu_seconds": min(cpu_times),
-        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-        "setup_mb": setup_mb,
-        "params": count_parameters(model),
+        "sdmnet_window": [m.min_disp, m.min_disp + m.max_disp],
+        "recompute": recompute,
+        "perceptual": perceptual if mode == "train" else "-",
+        "psmnet_window": [0, psmnet_max_disp],
+        "params": {"sdmnet": count_parameters(sdm), "psmnet": count_parameters(psm)},
         "threads": torch.get_num_threads(),
     }
+    return steps, info
 
 
-def measure(
-    preset: str, mode: str, precision: str, steps: int, perceptual: str, threads: int, recompute: str = "preset"
-) -> dict[str, Any]:
-    """Run :func:`worker` in a fresh Python process and return its JSON result."""
-    cmd = [sys.executable, "-m", "sdmnet.bench", "--preset", preset, "--mode", mode, "--precision", precision]
-    cmd += ["--steps", str(steps), "--perceptual", perceptual, "--threads", str(threads), "--recompute", recompute]
+def reference_max_disp(rig: str, window_top: int) -> int:
+    """PSMNet's D: the rig's own search range ``ndisp`` (rounded up to 4), else the top of SDMNet's window."""
+    if rig:
+        from render.rig import load_rig
+
+        ndisp = load_rig(rig).ndisp
+    else:
+        ndisp = window_top
+    return max(4, 4 * -(-ndisp // 4))
+
+
+def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, Any]:
+    """One warm-up step of each network, then ``rounds`` timed rounds in alternating order (module docstring)."""
+    names = list(steps)
+    for name in names:
+        steps[name]()
+    seconds: dict[str, list[float]] = {n: [] for n in names}
+    peak: dict[str, list[float]] = {n: [] for n in names}
+    step_mb: dict[str, list[float]] = {n: [] for n in names}
+    for r in range(rounds):
+        for name in names if r % 2 == 0 else names[::-1]:
+            with PeakSampler() as sampler:
+                start = time.perf_counter()
+                steps[name]()
+                seconds[name].append(time.perf_counter() - start)
+            peak[name].append(sampler.peak)
+            step_mb[name].append(sampler.peak - sampler.before)
+    ratios = [p / s for s, p in zip(seconds["sdmnet"], seconds["psmnet"], strict=True)]
+    out: dict[str, Any] = {
+        name: {
+            "seconds": statistics.median(seconds[name]),
+            "seconds_all": seconds[name],
+            "peak_mb": max(peak[name]),
+            "step_mb": max(step_mb[name]),
+        }
+        for name in names
+    }
+    out["speed_ratio"] = statistics.median(ratios)
+    out["speed_ratios"] = ratios
+    out["memory_ratio"] = out["psmnet"]["peak_mb"] / out["sdmnet"]["peak_mb"]
+    out["step_memory_ratio"] = out["psmnet"]["step_mb"] / max(out["sdmnet"]["step_mb"], 1e-9)
+    return out
+
+
+def worker(args: argparse.Namespace) -> dict[str, Any]:
+    """Build, warm up and time both networks in this process; the figures as one dict."""
+    import torch
+
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    steps, info = build_steps(
+        args.preset,
+        args.mode,
+        args.precision,
+        (args.height, args.width),
+        args.perceptual,
+        args.recompute,
+        args.psmnet_max_disp,
+    )
+    return {**info, **interleaved(steps, args.steps)}
+
+
+def worker_parser() -> argparse.ArgumentParser:
+    """The worker's command line (``python -m sdmnet.bench``)."""
+    parser = argparse.ArgumentParser(prog="python -m sdmnet.bench", description="one sdmnet bench measurement")
+    parser.add_argument("--preset", required=True)
+    parser.add_argument("--mode", required=True, choices=("train", "infer"))
+    parser.add_argument("--precision", required=True, choices=("float32", "bfloat16"))
+    parser.add_argument("--height", type=int, required=True)
+    parser.add_argument("--width", type=int, required=True)
+    parser.add_argument("--steps", type=int, default=3, help="timed rounds (one step of each network per round)")
+    parser.add_argument("--perceptual", default="random", choices=("random", "off"))
+    parser.add_argument("--recompute", default="preset")
+    parser.add_argument("--psmnet-max-disp", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=0)
+    return parser
+
+
+def measure(**options: Any) -> dict[str, Any]:
+    """Run :func:`worker` in a fresh Python process (keyword arguments: the worker's options) and return its dict."""
+    cmd = [sys.executable, "-m", "sdmnet.bench"]
+    for key, value in options.items():
+        cmd += [f"--{key.replace('_', '-')}", str(value)]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
-        raise RuntimeError(f"bench worker {preset}/{mode}/{precision} failed: {tail}")
+        raise RuntimeError(f"bench worker {options.get('preset')}/{options.get('mode')} failed: {tail}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """The bench table, with PSMNet's reference figures and the speed-up against them for the paper shapes."""
-    head = (
-        "| preset | shape, D | precision, recompute | train step s (CPU s) | inference s (CPU s) "
-        "| peak MB (train / infer) | params M |"
-    )
-    lines = [head, "|---|---|---|---|---|---|---|"]
-    ref = PSMNET_REFERENCE
+    """The side-by-side table: per preset, precision and mode both networks, their ratios and peak memory."""
+    lines = [
+        "| preset, shape | precision | step | SDMNet window, s (range) | PSMNet window, s (range) "
+        "| PSMNet s / SDMNet s (range) | peak MB SDMNet / PSMNet (step MB) | PSMNet MB / SDMNet MB |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for row in rows:
         h, w = row["shape"][2:]
-        train, infer = row["train"], row["infer"]
-        note = ""
-        if row["preset"] == "paper":
-            note = f" ({ref['train_s'] / train['seconds']:.1f}x / {ref['infer_s'] / infer['seconds']:.1f}x vs PSMNet)"
+        s, p = row["sdmnet"], row["psmnet"]
+        what = f"train ({row['recompute']})" if row["mode"] == "train" else "inference"
+
+        def timing(fig: dict[str, Any], window: list[int], closed: bool) -> str:
+            lo, hi = min(fig["seconds_all"]), max(fig["seconds_all"])
+            bracket = "]" if closed else ")"
+            return f"[{window[0]}, {window[1]}{bracket} {fig['seconds']:.2f} ({lo:.2f}-{hi:.2f})"
+
+        ratios = row["speed_ratios"]
         lines.append(
-            f"| {row['preset']} | 1x1x{h}x{w}, {train['max_disp']} | {row['precision']}, {train['recompute']} | "
-            f"{train['seconds']:.2f} "
-            f"({train['cpu_seconds']:.1f}) | {infer['seconds']:.2f} ({infer['cpu_seconds']:.1f}){note} | "
-            f"{train['peak_mb']:.0f} / {infer['peak_mb']:.0f} | "
-            f"{train['params'] / 1e6:.2f} |"
+            f"| {row['preset']}, {h}x{w} | {row['precision']} | {what} | "
+            f"{timing(s, row['sdmnet_window'], True)} | {timing(p, row['psmnet_window'], False)} | "
+            f"{row['speed_ratio']:.2f}x ({min(ratios):.2f}-{max(ratios):.2f}) | "
+            f"{s['peak_mb']:.0f} / {p['peak_mb']:.0f} ({s['step_mb']:.0f} / {p['step_mb']:.0f}) | "
+            f"{row['memory_ratio']:.2f}x ({row['step_memory_ratio']:.2f}x) |"
         )
-    lines.append(
-        f"| PSMNet (reference) | 1x1x256x512, 160 | float32 | {ref['train_s']:.1f} | {ref['infer_s']:.1f} | "
-        f"{ref['peak_mb']:.0f} | {ref['params_m']:.1f} |"
-    )
     return "\n".join(lines)
 
 
@@ -153,59 +308,61 @@ def run_bench(
     precisions: Sequence[str],
     recomputes: Sequence[str],
     *,
-    steps: int = 0,
+    shape: tuple[int, int] | None = None,
+    steps: int = 3,
     perceptual: str = "random",
+    psmnet_max_disp: int = 0,
     threads: int = 0,
 ) -> list[dict[str, Any]]:
-    """Measure every (preset, precision, recompute): one training-step and one inference subprocess each.
+    """Measure every (preset, precision, recompute, mode), each in a fresh worker process.
 
     Args:
-        presets, precisions, recomputes: the combinations to measure (see :func:`worker`).
-        steps: timed steps (0: 1 at the paper shape, 2 at the cpu shape); inference times at least 2.
+        presets, precisions, recomputes: the combinations to measure (see :func:`build_steps`).
+        shape: (H, W) of the images (None: the preset's, :data:`SHAPES`; paper's for a TOML file).
+        steps: timed rounds (one step of each network per round).
         perceptual: ``random`` or ``off``.
+        psmnet_max_disp: PSMNet's D (0: the rig's ``ndisp``).
         threads: torch threads (0: torch's default).
 
     Returns:
-        one row per combination with its ``train`` and ``infer`` figures.
+        One row per combination and mode (``train``, then ``infer``) with both networks' figures.
     """
-    jobs = [(p, prec, rc) for p in presets for prec in precisions for rc in recomputes]
+    jobs = [(p, prec, rc, mode) for p in presets for prec in precisions for rc in recomputes for mode in MODES]
     rows = []
-    for preset, precision, recompute in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
-        n = steps if steps else (1 if preset == "paper" else 2)
-        train = measure(preset, "train", precision, n, perceptual, threads, recompute)
-        infer = measure(preset, "infer", precision, max(n, 2), perceptual, threads, recompute)
-        rows.append({"preset": preset, "precision": precision, "shape": train["shape"], "train": train, "infer": infer})
+    for preset, precision, recompute, mode in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
+        h, w = shape or SHAPES.get(str(preset), SHAPES["paper"])
+        rows.append(
+            measure(
+                preset=preset,
+                mode=mode,
+                precision=precision,
+                height=h,
+                width=w,
+                steps=steps,
+                perceptual=perceptual,
+                recompute=recompute,
+                psmnet_max_disp=psmnet_max_disp,
+                threads=threads,
+            )
+        )
     return rows
 
 
-def report(rows: list[dict[str, Any]], perceptual: str, out: str | Path | None = None) -> str:
+def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | Path | None = None) -> str:
     """Print the header line and the table of ``rows`` (and write them as JSON to ``out``); returns the table."""
     table = format_table(rows)
     print(
-        f"SDMNet bench: full training step (both views, all losses, perceptual={perceptual}), "
-        f"{rows[0]['train']['threads']} threads; best timed step after one warm-up (wall s, process CPU s); "
-        f"peak = max RSS of a fresh process; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+        f"SDMNet vs PSMNet reference, same process, shape and precision: {steps} interleaved timed rounds "
+        f"after one warm-up step each; median seconds per step (range); SDMNet train = both views, all losses "
+        f"(perceptual={perceptual}); PSMNet train = one view, supervised 3-output smooth-L1; peak = resident "
+        f"memory during the step (step MB: above the resident set before it); {rows[0]['threads']} threads, "
+        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     print(table)
     if out:
-        atomic_write_json(out, {"rows": rows, "psmnet_reference": PSMNET_REFERENCE, "table": table})
+        atomic_write_json(out, {"rows": rows, "table": table})
     return table
 
 
-def worker_main(argv: Sequence[str] | None = None) -> int:
-    """``python -m sdmnet.bench --preset P --mode M ...``: run :func:`worker` and print its JSON line."""
-    parser = argparse.ArgumentParser(prog="python -m sdmnet.bench", description="one sdmnet bench measurement")
-    parser.add_argument("--preset", required=True, choices=sorted(SHAPES))
-    parser.add_argument("--mode", required=True, choices=["train", "infer"])
-    parser.add_argument("--precision", required=True, choices=["float32", "bfloat16"])
-    parser.add_argument("--steps", type=int, required=True)
-    parser.add_argument("--perceptual", required=True, choices=["random", "off"])
-    parser.add_argument("--threads", type=int, required=True)
-    parser.add_argument("--recompute", default="preset", choices=["preset", *RECOMPUTE_CHOICES])
-    a = parser.parse_args(argv)
-    print(json.dumps(worker(a.preset, a.mode, a.precision, a.steps, a.perceptual, a.threads, a.recompute)))
-    return 0
-
-
 if __name__ == "__main__":
-    raise SystemExit(worker_main())
+    print(json.dumps(worker(worker_parser().parse_args())))

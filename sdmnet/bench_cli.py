@@ -5,8 +5,17 @@ from __future__ import annotations
 import argparse
 
 from phantom.common.cli import add_command
-from sdmnet.bench import SHAPES, report, run_bench
+from phantom.common.config import UserError
+from sdmnet.bench import report, run_bench
 from sdmnet.config import RECOMPUTE_CHOICES
+
+
+def parse_shape(text: str) -> tuple[int, int]:
+    """``HxW`` (e.g. ``256x512``) as (H, W); one line for anything else."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and int(p) >= 16 for p in parts):
+        raise UserError(f"--shape {text!r}: give HxW in px, both >= 16 (e.g. 256x512)")
+    return int(parts[0]), int(parts[1])
 
 
 def bench_command(args: argparse.Namespace) -> int:
@@ -15,11 +24,13 @@ def bench_command(args: argparse.Namespace) -> int:
         args.presets,
         args.precision,
         args.recompute,
+        shape=parse_shape(args.shape) if args.shape else None,
         steps=args.steps,
         perceptual=args.perceptual,
+        psmnet_max_disp=args.psmnet_max_disp,
         threads=args.threads,
     )
-    report(rows, args.perceptual, args.out or None)
+    report(rows, args.steps, args.perceptual, args.out or None)
     return 0
 
 
@@ -29,21 +40,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         subparsers,
         "bench",
         bench_command,
-        help="time a training step and an inference, and measure peak memory and parameters, at paper and cpu shapes",
-        example="sdmnet bench --presets paper cpu --precision float32 bfloat16",
+        help="time SDMNet's training step and inference beside a PSMNet reference in the same run, with peak memory",
+        example="sdmnet bench --presets paper --precision float32 bfloat16 --steps 3",
     )
-    parser.add_argument("--presets", nargs="+", default=["paper", "cpu"], choices=sorted(SHAPES))
+    parser.add_argument("--presets", nargs="+", default=["paper", "cpu"], help="'paper', 'cpu' or preset TOML files")
     parser.add_argument(
-        "--precision", nargs="+", default=["bfloat16"], choices=["float32", "bfloat16"], help="autocast dtype"
+        "--precision",
+        nargs="+",
+        default=["float32", "bfloat16"],
+        choices=["float32", "bfloat16"],
+        help="autocast dtype of both networks",
     )
     parser.add_argument(
         "--recompute",
         nargs="+",
         default=["preset"],
         choices=["preset", *RECOMPUTE_CHOICES],
-        help="activation checkpointing in training ('preset': the preset's own setting)",
+        help="SDMNet's activation checkpointing in training ('preset': the preset's own setting)",
     )
-    parser.add_argument("--steps", type=int, default=0, help="timed steps (0: 1 at paper shape, 2 at cpu shape)")
+    parser.add_argument("--steps", type=int, default=3, help="timed rounds, one step of each network per round")
+    parser.add_argument("--shape", default="", help="HxW images instead of the preset's (paper 256x512, cpu 128x256)")
+    parser.add_argument(
+        "--psmnet-max-disp", type=int, default=0, help="PSMNet's D (0: the preset rig's ndisp: paper 160, cpu 48)"
+    )
     parser.add_argument("--perceptual", default="random", choices=["random", "off"], help="perceptual network")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     parser.add_argument("--out", default="", help="also write the figures as JSON here")

@@ -1,14 +1,15 @@
 """Configuration of SDMNet: the network, its losses and its training, as frozen validated dataclasses.
 
 A preset (``scenes/sdmnet_paper.toml``, ``scenes/sdmnet_cpu.toml``) has three tables, ``[model]``, ``[loss]``
-and ``[train]``; missing keys take the defaults below, which follow the paper (section 5.1): Adam (0.9, 0.999),
-lr 1e-3 dropping to 1e-4 after 4000 iterations, batch 1, 256x512 crops, D = 160, w_a 1, w_s 0.1, w_c 1.5,
-w_p 0.3.
+and ``[train]``; a ``[model]`` table that names a ``rig`` and sets neither ``min_disp`` nor ``max_disp`` gets
+the window of the rig's working range (:mod:`sdmnet.window`); other missing keys take the defaults below,
+which follow the paper (section 5.1): Adam (0.9, 0.999), lr 1e-3 dropping to 1e-4 after 4000 iterations,
+batch 1, 256x512 crops, D = 160, w_a 1, w_s 0.1, w_c 1.5, w_p 0.3.
 
 Example:
     >>> cfg = load_run_config("paper")
-    >>> cfg.model.max_disp, cfg.train.crop_height, cfg.train.crop_width
-    (160, 256, 512)
+    >>> cfg.model.min_disp, cfg.model.max_disp, cfg.train.crop_height, cfg.train.crop_width
+    (116, 52, 256, 512)
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import ConfigError, from_table, load_toml, param, resolve_preset, to_dict, validate
+from sdmnet.window import resolve_model_table
 
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
 RECOMPUTE_CHOICES = ("off", "volume", "all")
@@ -30,6 +32,8 @@ class ModelConfig:
 
     max_disp: int = param(160, gt=0, help="D: width of the disparity search window in px (multiple of 4)")
     min_disp: int = param(0, help="d_min: the window is [min_disp, min_disp + max_disp] px (multiple of 4)")
+    rig: str = param("", help="rig whose working range sets the window when min_disp and max_disp are not given")
+    window_margin_px: int = param(8, ge=0, help="spare px on both sides of the rig's working range (multiple of 4)")
     feature_channels: int = param(32, gt=0, help="channels of the 2D feature map (32 in the paper)")
     feature_blocks: tuple[int, ...] = param((3, 16, 3, 3), gt=0, help="residual blocks of the four 2D stages")
     aggregation: str = param("hourglass", choices=("hourglass", "basic"), help="3D CNN over the cost volume")
@@ -48,7 +52,7 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        for key in ("max_disp", "min_disp"):
+        for key in ("max_disp", "min_disp", "window_margin_px"):
             if getattr(self, key) % 4:
                 raise ConfigError(f"key '{key}' = {getattr(self, key)} must be a multiple of 4 (quarter-res volume)")
         if len(self.feature_blocks) != 4:
@@ -58,6 +62,15 @@ class ModelConfig:
     def margin_px(self) -> int:
         """Columns the warp cannot fill at the largest disparity of the window: ``min_disp + max_disp``."""
         return max(self.min_disp + self.max_disp, 0)
+
+    @property
+    def disp_scale_px(self) -> float:
+        """Divisor of the disparities in the smoothness and consistency terms: the window's top, ``min_disp + D``.
+
+        For a window from 0 that is D, as before; a narrow window high up keeps the scale of its disparities
+        instead of shrinking it to its width (which would weigh those terms several times more).
+        """
+        return float(max(self.min_disp + self.max_disp, 1))
 
 
 @dataclass(frozen=True)
@@ -131,6 +144,8 @@ def load_run_config(preset: str | Path) -> RunConfig:
     elif not path.exists():
         raise ConfigError(f"{path}: preset file not found")
     data = load_toml(path)
+    if isinstance(data.get("model"), dict):
+        data["model"] = resolve_model_table(data["model"], str(path))
     return from_table(RunConfig, data, source=str(path))
 
 

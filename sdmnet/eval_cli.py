@@ -53,6 +53,15 @@ def eval_command(args: argparse.Namespace) -> int:
         if args.name:
             method.name = args.name
     doc = evaluate(args.data, args.split, method, args.out, fmt=args.format, error_max=args.error_max, limit=args.limit)
+    window = doc["mean"].get("window")
+    if window:
+        report = log.warning if (window.get("outside_pct") or 0.0) > 0 else log.info
+        report(
+            "%s of the labelled pixels lie outside the search window [%d, %d] px",
+            f"{fmt_figure(window.get('outside_pct'))} %",
+            window["lo_px"],
+            window["hi_px"],
+        )
     mean = doc["mean"]["masks"]
     for mask, figures in mean.items():
         log.info(

@@ -17,7 +17,7 @@ import torch
 from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import to_dict
-from sdmnet.model import SDMNet, prefilter
+from sdmnet.model import SDMNet, prefilter, use_cpu_layout
 from sdmnet.train import CheckpointError, load_checkpoint_config, read_checkpoint, resolve_device
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -101,7 +101,7 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu") -> Predictor:
         raise CheckpointError(f"{path}: weights do not fit the stored config ({first})") from None
     model.to(dev)
     if dev.type == "cpu":
-        model.aggregation.to(memory_format=torch.channels_last_3d)
+        use_cpu_layout(model)
     info = to_dict(config)
     info.update(checkpoint=str(path), iteration=int(ckpt["iteration"]), perceptual=ckpt.get("perceptual", ""))
     return Predictor(model, info, dev)

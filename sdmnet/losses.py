@@ -9,8 +9,9 @@ For each view v in (left, right), with I_v' the other view warped by the predict
   ``|d_l'' - d_l|``; and the symmetric right term ``|d_r'' - d_r|``;
 * perceptual (eq. 6): mean squared difference of frozen VGG16 conv5_3 features of I and I'.
 
-Smoothness and consistency measure disparity as a fraction of the search window, ``d / D``, as Monodepth
-[5] normalises it, so the paper's weights do not change meaning with the rig's D. The region strategy
+Smoothness and consistency measure disparity as a fraction of the top of the search window,
+``d / (min_disp + D)`` (``d / D`` for a window from 0), as Monodepth [5] normalises it, so the paper's weights
+do not change meaning with the rig's disparities or with how narrow the window is. The region strategy
 restricts the reconstruction terms (appearance, consistency, perceptual) to the columns the warp can fill:
 ``x >= margin`` in the left view and ``x <= W - 1 - margin`` in the right view, ``margin = min_disp + D``;
 smoothness, a prior, covers the whole image. Each term is a mean over its valid pixels; the total is
@@ -138,7 +139,7 @@ class SelfSupervisedLoss(nn.Module):
     Args:
         config: weights and switches.
         margin_px: the region strategy's margin (``min_disp + max_disp``).
-        disp_scale: disparities are divided by this for smoothness and consistency (the window D).
+        disp_scale: disparities are divided by this for smoothness and consistency (``min_disp + D``).
         perceptual_network: frozen VGG16 features, or None for no perceptual term.
         bf16: run the perceptual network under bfloat16 autocast (the loss itself stays float32).
     """

@@ -55,6 +55,13 @@ def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, m
     return torch.einsum("bdhw,d->bhw", prob, values)[:, None]  # no (B, D + 1, H, W) product in memory
 
 
+def pad_to_multiple(images: torch.Tensor, multiple: int = PAD_MULTIPLE) -> torch.Tensor:
+    """(B, C, H, W) images padded at the bottom and right (replicated) to a multiple of ``multiple`` px."""
+    h, w = images.shape[-2:]
+    ph, pw = (-h) % multiple, (-w) % multiple
+    return F.pad(images, (0, pw, 0, ph), mode="replicate") if (ph or pw) else images
+
+
 class SDMNet(nn.Module):
     """The self-supervised disparity network of the paper (PSMNet backbone, both views, one set of weights)."""
 
@@ -96,12 +103,6 @@ class SDMNet(nn.Module):
         regress = lambda s: soft_argmin(s, left.shape[-2:], cfg.min_disp, cfg.max_disp)  # noqa: E731
         return checkpointed(regress, None, score) if cfg.recompute == "all" else regress(score)
 
-    @staticmethod
-    def _pad(images: torch.Tensor) -> torch.Tensor:
-        h, w = images.shape[-2:]
-        ph, pw = (-h) % PAD_MULTIPLE, (-w) % PAD_MULTIPLE
-        return F.pad(images, (0, pw, 0, ph), mode="replicate") if (ph or pw) else images
-
     def forward(
         self, left: torch.Tensor, right: torch.Tensor, both: bool = False
     ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
@@ -112,16 +113,27 @@ class SDMNet(nn.Module):
         if both:
             return self.both_views(left, right)
         h, w = left.shape[-2:]
-        return self._match(self._pad(left), self._pad(right))[..., :h, :w]
+        return self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
 
     def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair."""
         h, w = left.shape[-2:]
         b = left.shape[0]
-        refs = self._pad(torch.cat([left, right.flip(-1)], dim=0))
-        others = self._pad(torch.cat([right, left.flip(-1)], dim=0))
+        refs = pad_to_multiple(torch.cat([left, right.flip(-1)], dim=0))
+        others = pad_to_multiple(torch.cat([right, left.flip(-1)], dim=0))
         disp = self._match(refs, others)[..., :h, :w]
         return disp[:b], disp[b:].flip(-1)
+
+
+def use_cpu_layout(model: nn.Module) -> nn.Module:
+    """Channels-last weights for the CPU: 2D ``features`` (NHWC) and 3D ``aggregation`` (NDHWC); in place.
+
+    oneDNN runs convolutions in channels-last; with weights in the default layout every 2D convolution first
+    copies its input into it (in bfloat16 about a quarter of a training step). Same arithmetic, no copies.
+    """
+    model.features.to(memory_format=torch.channels_last)
+    model.aggregation.to(memory_format=torch.channels_last_3d)
+    return model
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -4,7 +4,8 @@ For each pair the output folder gets ``disp0.pfm`` (left-view disparity, px), ``
 ``depth0.pfm`` (Z in mm, ``Z = focal_px * baseline_mm / (d + doffs)``, inf where ``d + doffs <= 0``),
 ``points.ply`` (X, Y, Z in mm in the left camera's OpenCV frame, with the image intensity), ``vessels.ply`` (the
 same, only on vessel pixels), ``vessel_mask.png`` (the mask used) and ``predict.json`` (method, calib, how the
-mask was made).
+mask was made, the search window and the share of predictions at its edges). More than 5 % of the pixels
+within 1 px of the window's edges is logged as a warning: the scene is probably outside the rig's working range.
 
 The vessel mask is given (``--vessel-mask``, or a sample folder's ``vessel0.png``) or segmented from the left
 NIR image, where veins are dark ridges: the Sato tubeness filter (``skimage.filters.sato``, ``black_ridges=True``,
@@ -28,6 +29,7 @@ from sdmnet.eval_cli import add_method_arguments
 from sdmnet.figures import colorize_disparity, write_rgb
 from sdmnet.methods import EvalError, load_method
 from sdmnet.readers import check_pair, read_grey
+from sdmnet.window import warn_at_edges, window_of
 
 log = logging.getLogger(__name__)
 
@@ -149,6 +151,8 @@ def predict_pair(
     """
     out = Path(out)
     disp = np.asarray(method(left, right, calib), dtype=np.float32)
+    window = window_of(getattr(method, "config", None))
+    edge = warn_at_edges(disp, window, str(out))
     depth = depth_from_disparity(disp, calib)
     if vessel_mask is None:
         mask, source = segment_vessels(left), SEGMENTATION
@@ -182,6 +186,7 @@ def predict_pair(
             "ndisp": calib.ndisp,
         },
         "vessel_mask": source,
+        "window": None if window is None else {"lo_px": window[0], "hi_px": window[1], "at_edge_pct": 100.0 * edge},
         "points": int(points.shape[0]),
         "vessel_points": int(vessel_points.shape[0]),
         "depth_mm_range": [float(points[:, 2].min()), float(points[:, 2].max())] if points.size else None,

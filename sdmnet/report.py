@@ -17,6 +17,7 @@ from render.formats import write_pfm
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
 from sdmnet.scoring import Scored, clean, error_map
+from sdmnet.window import WINDOW_DEFINITION
 
 FIGURE_SAMPLES = 6
 
@@ -86,7 +87,7 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
             "data": data,
             "split": split,
             "format": fmt,
-            "definitions": DEFINITIONS,
+            "definitions": {**DEFINITIONS, "window": WINDOW_DEFINITION},
             "masks": {m: MASK_DEFINITIONS[m] for m in used},
             "scales": scale,
             "samples": samples,
@@ -120,6 +121,17 @@ MASK_COLUMNS = [
 ]
 
 
+def window_line(window: dict | None) -> list[str]:
+    """The summary's sentence on the search window and the labels outside it (nothing for a method without one)."""
+    if not window:
+        return []
+    return [
+        "",
+        f"Search window [{window['lo_px']:.0f}, {window['hi_px']:.0f}] px: {fmt_figure(window.get('outside_pct'))} % "
+        "of the labelled pixels lie outside it (mean over samples; no method can predict them).",
+    ]
+
+
 def summary_markdown(doc: dict) -> str:
     """``summary.md``: the mean figures per mask, KITTI 2012 and reconstruction scores, then one row per sample."""
     mean = doc["mean"]
@@ -149,6 +161,7 @@ def summary_markdown(doc: dict) -> str:
         f"Reconstruction (section 5.4, {views}): SSIM {fmt_figure(rec.get('ssim'))}, "
         f"L1 {fmt_figure(rec.get('l1'))} (0-255). "
         f"Mean time per pair ({views}) {fmt_figure(mean.get('seconds'))} s.",
+        *window_line(mean.get("window")),
         "",
         "## Per sample",
         "",

@@ -14,6 +14,7 @@ from tqdm import tqdm
 from sdmnet.methods import predict_both
 from sdmnet.metrics import score_sample
 from sdmnet.readers import EvalSample
+from sdmnet.window import outside_share, window_of
 
 
 def clean(value: Any) -> Any:
@@ -66,6 +67,9 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
             right=sample.right if reconstruction else None,
             disp_right_pred=d_right,
         )
+        window = window_of(getattr(method, "config", None))
+        if window is not None:
+            scores["window"] = {"lo_px": window[0], "hi_px": window[1], **outside_share(sample.disp, window)}
         results.append(Scored(sample, d_left, d_right, seconds, scores))
     return results
 

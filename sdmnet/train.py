@@ -26,7 +26,7 @@ from sdmnet.config import RunConfig, run_config_from_dict, to_dict
 from sdmnet.curves import draw_loss_curves
 from sdmnet.data import BATCH_KEYS, StereoPairs
 from sdmnet.losses import TERMS, SelfSupervisedLoss
-from sdmnet.model import SDMNet, prefilter
+from sdmnet.model import SDMNet, prefilter, use_cpu_layout
 from sdmnet.vgg import build_perceptual_network
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -156,7 +156,7 @@ class Trainer:
             self.model = SDMNet(self.config.model)
         self.model.to(self.device)
         if self.device.type == "cpu":
-            self.model.aggregation.to(memory_format=torch.channels_last_3d)
+            use_cpu_layout(self.model)
         self.net = self.model
         if self.dist.world_size > 1:
             from torch.nn.parallel import DistributedDataParallel
@@ -171,7 +171,7 @@ class Trainer:
         if vgg is not None:
             vgg.to(self.device)
         bf16 = cfg.model.precision == "bfloat16"
-        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg, bf16)
+        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, cfg.model.disp_scale_px, vgg, bf16)
 
     def build_optimizer(self) -> None:
         """Adam (beta1, beta2) and the one-step learning-rate drop of section 5.1."""

@@ -68,7 +68,12 @@ class VGG16Features(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """conv5_3 (+ReLU) features of grey images replicated to RGB and normalised like ImageNet."""
         x = images.expand(-1, 3, -1, -1)
-        return self.features((x - self.mean.to(x.dtype)) / self.std.to(x.dtype))
+        x = (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
+        if x.device.type == "cpu":  # oneDNN's layout: otherwise every convolution copies its input into it
+            x = x.contiguous(memory_format=torch.channels_last)
+            if not self.features[0].weight.is_contiguous(memory_format=torch.channels_last):
+                self.features.to(memory_format=torch.channels_last)  # once; the weights are frozen
+        return self.features(x)
 
 
 def vgg_search_paths(config_path: str = "") -> list[tuple[str, Path | None]]:

@@ -12,16 +12,18 @@ from sdmnet.config import ModelConfig, load_run_config
 
 def test_paper_preset_has_the_values_of_section_5_1() -> None:
     cfg = load_run_config("paper")
-    assert (cfg.model.max_disp, cfg.train.crop_height, cfg.train.crop_width, cfg.train.batch_size) == (160, 256, 512, 1)
+    assert (cfg.train.crop_height, cfg.train.crop_width, cfg.train.batch_size) == (256, 512, 1)
     assert (cfg.train.lr, cfg.train.lr_after_drop, cfg.train.lr_drop_at) == (1e-3, 1e-4, 4000)
     assert (cfg.train.beta1, cfg.train.beta2) == (0.9, 0.999)
     assert (cfg.loss.w_a, cfg.loss.w_s, cfg.loss.w_c, cfg.loss.w_p) == (1.0, 0.1, 1.5, 0.3)
-    assert cfg.model.margin_px == 160
+    # The window follows the paper rig's working range (360-450 mm: 126.4-158.0 px) instead of the paper's
+    # [0, 160]; the region strategy's margin is the window's top.
+    assert (cfg.model.min_disp, cfg.model.max_disp, cfg.model.margin_px) == (116, 52, 168)
 
 
 def test_cpu_preset_searches_the_cpu_rig_window() -> None:
     cfg = load_run_config("cpu")
-    assert (cfg.model.min_disp, cfg.model.max_disp) == (0, 48)
+    assert (cfg.model.min_disp, cfg.model.max_disp) == (8, 36)  # 18.2-34.0 px with 8 px to spare
     assert (cfg.train.crop_height, cfg.train.crop_width) == (128, 256)
 
 

@@ -1,0 +1,97 @@
+"""PSMNet (Chang and Chen 2018, stacked hourglass) as the speed and memory reference of ``sdmnet bench``.
+
+The network is SDMNet's own backbone (:class:`sdmnet.features.FeatureExtractor` and
+:class:`sdmnet.aggregation.StackedHourglass`, the PSMNet design both follow) with PSMNet's choices where the two
+differ:
+
+* the concatenation volume over the quarter-resolution levels ``0 .. D/4 - 1``, i.e. disparities ``[0, D)``
+  (PSMNet's ``maxdisp``), whatever the rig can see;
+* three outputs: the running sums of the three classifiers, each upsampled to ``(D, H, W)`` in one trilinear
+  interpolation (``align_corners=False``, PSMNet's call on current torch: quarter level k lands at
+  ``4k + 1.5`` px), a softmax over the D levels and the regression ``sum_d d p_d``; inference returns the last;
+* one view and supervised training: smooth-L1 against the label on the pixels with ``label < D``, the three
+  outputs weighted 0.5, 0.7 and 1.0.
+
+Precision and memory layout follow SDMNet's (the convolutions under the same autocast, the regression in
+float32, channels-last 3D tensors on the CPU), so that a side-by-side timing compares the designs, not the
+implementations.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sdmnet.aggregation import StackedHourglass
+from sdmnet.config import ModelConfig
+from sdmnet.cost_volume import concat_volume
+from sdmnet.features import FeatureExtractor
+from sdmnet.model import pad_to_multiple
+
+OUTPUT_WEIGHTS = (0.5, 0.7, 1.0)
+
+
+def psmnet_regression(score: torch.Tensor, out_size: tuple[int, int], max_disp: int) -> torch.Tensor:
+    """PSMNet's disparity regression of quarter-resolution scores (B, 1, D/4, h, w) -> (B, 1, H, W) px in [0, D)."""
+    score = F.interpolate(score.float(), size=(max_disp, *out_size), mode="trilinear", align_corners=False)[:, 0]
+    prob = torch.softmax(score, dim=1)
+    values = torch.arange(max_disp, dtype=prob.dtype, device=prob.device).view(1, -1, 1, 1)
+    return (prob * values).sum(dim=1, keepdim=True)
+
+
+class PSMNetReference(nn.Module):
+    """PSMNet's stacked-hourglass network over disparities ``[0, max_disp)``, one view.
+
+    Args:
+        config: SDMNet's model config, for the backbone sizes and the precision (its window is not used).
+        max_disp: PSMNet's ``maxdisp`` D in px, a multiple of 4.
+    """
+
+    def __init__(self, config: ModelConfig, max_disp: int) -> None:
+        super().__init__()
+        if max_disp <= 0 or max_disp % 4:
+            raise ValueError(f"PSMNet max_disp = {max_disp} must be a positive multiple of 4")
+        self.config = config
+        self.max_disp = max_disp
+        self.features = FeatureExtractor(config.feature_channels, config.feature_blocks)
+        self.aggregation = StackedHourglass(2 * config.feature_channels, config.volume_channels)
+
+    def forward(
+        self, left: torch.Tensor, right: torch.Tensor
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Left-view disparity (B, 1, H, W) px of the pair (B, 1, H, W) x 2; in training mode the three outputs."""
+        h, w = left.shape[-2:]
+        pair = torch.cat([pad_to_multiple(left), pad_to_multiple(right)], dim=0)
+        size = (pair.shape[-2], pair.shape[-1])
+        enabled = self.config.precision == "bfloat16"
+        with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=enabled):
+            feats = self.features(pair)
+            b = left.shape[0]
+            volume = concat_volume(feats[:b], feats[b:], 0, self.max_disp // 4 - 1)
+            if volume.device.type == "cpu":
+                volume = volume.contiguous(memory_format=torch.channels_last_3d)
+            agg = self.aggregation
+            scores = agg.head(agg.stem(volume), all_scores=True)
+        if not self.training:
+            return psmnet_regression(scores[-1], size, self.max_disp)[..., :h, :w]
+        preds = [psmnet_regression(s, size, self.max_disp)[..., :h, :w] for s in scores]
+        return preds[0], preds[1], preds[2]
+
+
+def psmnet_loss(
+    outputs: tuple[torch.Tensor, torch.Tensor, torch.Tensor], label: torch.Tensor, max_disp: int
+) -> torch.Tensor:
+    """PSMNet's supervised loss: ``0.5 L1s(out1) + 0.7 L1s(out2) + L1s(out3)`` on the pixels with a label < D.
+
+    Args:
+        outputs: the three (B, 1, H, W) disparity maps of :class:`PSMNetReference` in training mode.
+        label: (B, 1, H, W) disparity label in px (non-finite: no label).
+        max_disp: D in px.
+
+    Returns:
+        The scalar loss (mean smooth-L1 over the labelled pixels, beta 1 px, per output).
+    """
+    mask = torch.isfinite(label) & (label < max_disp)
+    target = label[mask]
+    return sum(w * F.smooth_l1_loss(out[mask], target) for w, out in zip(OUTPUT_WEIGHTS, outputs, strict=True))

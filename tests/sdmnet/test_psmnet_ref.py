@@ -1,0 +1,78 @@
+"""The PSMNet reference of ``sdmnet bench``: its outputs, its loss against a hand computation, and the bench itself."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from sdmnet.bench import reference_max_disp
+from sdmnet.cli import main
+from sdmnet.config import ModelConfig
+from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss, psmnet_regression
+
+SMALL = ModelConfig(feature_channels=8, feature_blocks=(1, 1, 1, 1), volume_channels=4)
+
+
+def test_outputs_are_three_maps_in_training_and_one_in_eval() -> None:
+    torch.manual_seed(0)
+    net = PSMNetReference(SMALL, max_disp=24)
+    left, right = torch.rand(1, 1, 30, 50), torch.rand(1, 1, 30, 50)  # not multiples of 16: padded and cropped
+    outs = net.train()(left, right)
+    assert len(outs) == 3 and all(o.shape == (1, 1, 30, 50) for o in outs)
+    assert all(float(o.detach().min()) >= 0.0 and float(o.detach().max()) <= 23.0 for o in outs)  # mean of 0..D-1
+    assert net.eval()(left, right).shape == (1, 1, 30, 50)
+    # A score peaked at quarter level 3 of 6 regresses to 4 * 3 + 1.5 = 13.5 px: PSMNet's trilinear upsampling
+    # (align_corners=False) puts quarter level k at full-resolution level (k + 0.5) * 4 - 0.5.
+    score = torch.full((1, 1, 6, 4, 4), -50.0)
+    score[:, :, 3] = 50.0
+    assert psmnet_regression(score, (16, 16), 24)[..., 4:12, 4:12].numpy() == pytest.approx(13.5, abs=1e-3)
+
+
+def test_loss_is_the_weighted_smooth_l1_of_the_three_outputs_on_labels_below_d() -> None:
+    label = torch.tensor([[[[1.0, 5.0, 30.0, float("inf")]]]])
+    outs = tuple(torch.tensor([[[row]]]) for row in ([1.5, 5.5, 0.0, 0.0], [3.0, 7.0, 9.0, 9.0], [0.0, 0.0, 0.0, 0.0]))
+    # By hand, pixels 1 and 5 (30 >= D = 24 and inf are dropped); smooth-L1 with beta 1: 0.5 e^2 or |e| - 0.5.
+    per_output = [
+        (0.5 * 0.5**2 + 0.5 * 0.5**2) / 2,  # errors 0.5, 0.5
+        ((2.0 - 0.5) + (2.0 - 0.5)) / 2,  # errors 2, 2
+        ((1.0 - 0.5) + (5.0 - 0.5)) / 2,  # errors 1, 5
+    ]
+    expected = 0.5 * per_output[0] + 0.7 * per_output[1] + 1.0 * per_output[2]
+    assert float(psmnet_loss(outs, label, 24)) == pytest.approx(expected)
+
+
+def test_the_loss_trains_every_weight() -> None:
+    torch.manual_seed(0)
+    net = PSMNetReference(SMALL, max_disp=16).train()
+    left, right = torch.rand(1, 1, 32, 48), torch.rand(1, 1, 32, 48)
+    psmnet_loss(net(left, right), torch.full((1, 1, 32, 48), 6.0), 16).backward()
+    missing = [n for n, p in net.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not missing
+
+
+def test_reference_window_is_the_rigs_search_range() -> None:
+    assert reference_max_disp("paper", 168) == 160
+    assert reference_max_disp("cpu", 44) == 48
+    assert reference_max_disp("", 42) == 44
+
+
+@pytest.mark.slow
+def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "bench.json"
+    args = ["bench", "--presets", "cpu", "--shape", "32x64", "--steps", "2", "--perceptual", "off"]
+    assert main([*args, "--precision", "float32", "--threads", "1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    doc = json.loads(out.read_text())
+    assert [(r["mode"], r["precision"]) for r in doc["rows"]] == [("train", "float32"), ("infer", "float32")]
+    for row in doc["rows"]:
+        assert row["sdmnet_window"] == [8, 44] and row["psmnet_window"] == [0, 48]
+        for net in ("sdmnet", "psmnet"):
+            assert len(row[net]["seconds_all"]) == 2 and row[net]["peak_mb"] >= row[net]["step_mb"] > 0
+        paired = [p / s for s, p in zip(row["sdmnet"]["seconds_all"], row["psmnet"]["seconds_all"], strict=True)]
+        assert row["speed_ratios"] == pytest.approx(paired)
+        assert row["memory_ratio"] == pytest.approx(row["psmnet"]["peak_mb"] / row["sdmnet"]["peak_mb"])
+        assert f"{row['speed_ratio']:.2f}x" in printed
+    assert doc["table"] in printed
