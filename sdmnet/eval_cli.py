@@ -75,6 +75,15 @@ def eval_command(args: argparse.Namespace) -> int:
         limit=args.limit,
         boot=boot,
     )
+    window = doc["mean"].get("window")
+    if window:
+        report = log.warning if (window.get("outside_pct") or 0.0) > 0 else log.info
+        report(
+            "%s of the labelled pixels lie outside the search window [%d, %d] px",
+            f"{fmt_figure(window.get('outside_pct'))} %",
+            window["lo_px"],
+            window["hi_px"],
+        )
     mean = doc["mean"]["masks"]
     for mask, figures in mean.items():
         log.info(

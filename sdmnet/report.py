@@ -19,6 +19,7 @@ from sdmnet.intervals import INTERVAL_DEFINITIONS, Bootstrap, interval_markdown,
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
 from sdmnet.oracles import ORACLE_TITLES
 from sdmnet.scoring import Scored, clean, error_map
+from sdmnet.window import WINDOW_DEFINITION
 
 FIGURE_SAMPLES = 6
 
@@ -97,7 +98,7 @@ def metrics_document(
             "data": data,
             "split": split,
             "format": fmt,
-            "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS},
+            "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS, "window": WINDOW_DEFINITION},
             "masks": {m: MASK_DEFINITIONS[m] for m in used},
             "scales": scale,
             "samples": samples,
@@ -130,6 +131,17 @@ MASK_COLUMNS = [
     ("depth_mae_mm", "depth MAE mm"),
     ("depth_rmse_mm", "depth RMSE mm"),
 ]
+
+
+def window_line(window: dict | None) -> list[str]:
+    """The summary's sentence on the search window and the labels outside it (nothing for a method without one)."""
+    if not window:
+        return []
+    return [
+        "",
+        f"Search window [{window['lo_px']:.0f}, {window['hi_px']:.0f}] px: {fmt_figure(window.get('outside_pct'))} % "
+        "of the labelled pixels lie outside it (mean over samples; no method can predict them).",
+    ]
 
 
 def summary_markdown(doc: dict) -> str:
@@ -168,6 +180,7 @@ def summary_markdown(doc: dict) -> str:
         f"Reconstruction (section 5.4, {views}): SSIM {fmt_figure(rec.get('ssim'))}, "
         f"L1 {fmt_figure(rec.get('l1'))} (0-255). "
         f"Mean time per pair ({views}) {fmt_figure(mean.get('seconds'))} s.",
+        *window_line(mean.get("window")),
         "",
         "## Per sample",
         "",
