@@ -9,6 +9,13 @@ Methods (``denoise`` in a quality preset):
   always available, used where pyoidn is not installed.
 - ``none``: the raw estimate.
 
+``keep_lowpass_px`` (a preset key, 0 = off) puts back what the denoiser removed at scales above that many
+pixels: ``out = D + G_s * (x - D)`` with ``x`` the raw mean, ``D`` the denoised image and ``G_s`` a Gaussian of
+standard deviation ``s`` px. The expectation of the output then equals the raw (unbiased) estimate's at every
+spatial frequency the Gaussian passes, so broad faint structure (the diffuse shadow of a vessel 2-3 mm under the
+skin, which OIDN takes for noise and flattens) survives, while the noise that comes back is the raw noise
+averaged over about ``4 pi s^2`` pixels (its standard deviation falls by ``1 / (2 sqrt(pi) s)``).
+
 The binding is wrapped behind :func:`oidn_denoise` only; :func:`denoise_view` picks the method.
 """
 
@@ -94,13 +101,39 @@ def resolve_method(method: str) -> str:
     return method
 
 
-def denoise_view(half_a: np.ndarray, half_b: np.ndarray, method: str, *, oidn_quality: str = "high") -> np.ndarray:
+def restore_lowpass(raw: np.ndarray, denoised: np.ndarray, sigma_px: float) -> np.ndarray:
+    """``denoised + G * (raw - denoised)``: what the denoiser removed at scales above ``sigma_px``, put back.
+
+    Args:
+        raw: (H, W) the undenoised estimate; denoised: (H, W) the denoiser's output.
+        sigma_px: standard deviation of the Gaussian low-pass, px (0 returns ``denoised``).
+
+    Returns:
+        (H, W) float32.
+    """
+    from scipy.ndimage import gaussian_filter
+
+    if sigma_px <= 0.0:
+        return np.asarray(denoised, np.float32)
+    residual = np.asarray(raw, np.float64) - np.asarray(denoised, np.float64)
+    return (denoised + gaussian_filter(residual, sigma_px, mode="reflect")).astype(np.float32)
+
+
+def denoise_view(
+    half_a: np.ndarray,
+    half_b: np.ndarray,
+    method: str,
+    *,
+    oidn_quality: str = "high",
+    keep_lowpass_px: float = 0.0,
+) -> np.ndarray:
     """Combine two independent half renders of a view and denoise the mean.
 
     Args:
         half_a, half_b: (H, W) float32 renders of the same view with independent seeds, spp/2 each.
         method: ``none``, ``oidn`` or ``nlmeans`` (see :func:`resolve_method`).
         oidn_quality: OIDN's quality setting.
+        keep_lowpass_px: scale above which the denoiser's removal is put back (:func:`restore_lowpass`), px.
 
     Returns:
         (H, W) float32 image, same radiance scale.
@@ -108,7 +141,7 @@ def denoise_view(half_a: np.ndarray, half_b: np.ndarray, method: str, *, oidn_qu
     mean = 0.5 * (np.asarray(half_a, np.float32) + np.asarray(half_b, np.float32))
     method = resolve_method(method)
     if method == "oidn":
-        return oidn_denoise(mean, quality=oidn_quality)
+        return restore_lowpass(mean, oidn_denoise(mean, quality=oidn_quality), keep_lowpass_px)
     if method == "nlmeans":
-        return nlmeans_denoise(mean, noise_sigma(half_a, half_b))
+        return restore_lowpass(mean, nlmeans_denoise(mean, noise_sigma(half_a, half_b)), keep_lowpass_px)
     return mean

@@ -27,6 +27,9 @@ class QualityConfig:
     rfilter: str = param("box", choices=("box", "tent", "gaussian"), help="pixel reconstruction filter")
     denoise: str = param("oidn", choices=METHODS, help="noise removal after rendering")
     oidn_quality: str = param("high", choices=("high", "balanced", "fast"), help="OIDN quality setting")
+    keep_lowpass_px: float = param(
+        0.0, ge=0.0, le=64.0, help="put back what the denoiser removed above this scale (Gaussian sigma, px; 0 = off)"
+    )
     slab_model: str = param("", choices=("", "rough", "volume", "clear"), help="override of [materials] slab_model")
 
     def __post_init__(self) -> None:

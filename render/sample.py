@@ -111,7 +111,15 @@ def render_pair(
         ]
         timings[f"render{view}"] = time.perf_counter() - start
         start = time.perf_counter()
-        views.append(denoise_view(halves[0], halves[1], method, oidn_quality=quality.oidn_quality))
+        views.append(
+            denoise_view(
+                halves[0],
+                halves[1],
+                method,
+                oidn_quality=quality.oidn_quality,
+                keep_lowpass_px=quality.keep_lowpass_px,
+            )
+        )
         raw.append(0.5 * (halves[0] + halves[1]))
         timings[f"denoise{view}"] = time.perf_counter() - start
     return RenderedPair(views=views, raw=raw, timings_s=timings)
