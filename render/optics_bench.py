@@ -234,6 +234,37 @@ def render_reference(
     return band
 
 
+def surface_reflection(
+    phantom: Phantom,
+    rig: RigConfig,
+    scene_cfg: SceneRenderConfig,
+    band: ReferenceBand,
+    seed: int,
+    cache_dir: Path | None,
+    key: str,
+    spp: int = 2048,
+) -> dict[str, float]:
+    """The light the skin reflects at its surface, and the contrast of the light that went through the tissue.
+
+    The same crop is rendered with black tissue and blood (albedo 0): what is left is the skin's rough specular
+    reflection of the ring light, which carries no vessel. The subsurface contrast is then
+    ``1 - (I_v - S_v) / (I_b - S_b)``, the quantity the photon Monte Carlo (which leaves the surface out) gives.
+    """
+    materials = dataclasses.replace(scene_cfg.materials, tissue_albedo=0.0, blood_albedo=0.0)
+    black = dataclasses.replace(scene_cfg, materials=materials)
+    cache_file = None if cache_dir is None else cache_dir / f"optics_surface_{key}.npz"
+    shell = render_reference(phantom, rig, black, band.crop, spp, seed, cache_file)
+    col0, _, width, _ = band.crop
+    x_mm = view_columns_mm(rig, 0, profile_plane_z(phantom))[col0 : col0 + width] - VESSEL_X_MM
+    diameter = phantom.vessels[0].diameter_mm
+    total, spec = band.image.mean(axis=0), shell.image.mean(axis=0)
+    centre = np.abs(x_mm) < 0.25 * diameter
+    ring = (np.abs(x_mm) >= 6.0) & (np.abs(x_mm) <= 12.0)
+    i_v, i_b = float(np.median(total[centre])), float(np.median(total[ring]))
+    s_v, s_b = float(np.mean(spec[centre])), float(np.mean(spec[ring]))
+    return {"share_of_background": s_b / i_b, "subsurface_contrast": 1.0 - (i_v - s_v) / (i_b - s_b)}
+
+
 def measure_reference(band: ReferenceBand, rig: RigConfig, phantom: Phantom) -> tuple[VesselMeasure, VesselMeasure]:
     """(measure of the converged crop, its standard error by the jackknife over the passes)."""
     col0, _, width, _ = band.crop
@@ -285,6 +316,7 @@ class CaseResult:
     reference_spp: int
     reference_s: float
     presets: dict[str, dict[str, Any]]
+    surface: dict[str, float] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -295,6 +327,7 @@ class CaseResult:
             "reference_spp": self.reference_spp,
             "reference_render_s": self.reference_s,
             "presets": self.presets,
+            "surface_reflection": self.surface,
         }
 
 
@@ -332,6 +365,9 @@ def run_case(
     cache_file = None if cache_dir is None else cache_dir / f"optics_reference_{key}.npz"
     band = render_reference(phantom, rig, scene_cfg, crop, ref_spp, seed, cache_file)
     reference, error = measure_reference(band, rig, phantom)
+    surface = None
+    if phantom.tissue is not None:
+        surface = surface_reflection(phantom, rig, scene_cfg, band, seed, cache_dir, key)
     col0, row0, width, height = band.crop
     presets: dict[str, dict[str, Any]] = {}
     for quality in qualities:
@@ -351,7 +387,7 @@ def run_case(
             "denoise": quality.denoise,
             "keep_lowpass_px": quality.keep_lowpass_px,
         }
-    return CaseResult(case, reference, error, band.spp, band.seconds, presets)
+    return CaseResult(case, reference, error, band.spp, band.seconds, presets, surface)
 
 
 def within_targets(reference: VesselMeasure, measured: dict[str, Any]) -> bool:
@@ -369,6 +405,11 @@ def format_case(result: CaseResult) -> list[str]:
         f" | FWHM {ref.fwhm_mm:5.2f} +- {err.fwhm_mm:.2f} mm | rise {ref.rise_px:5.2f} +- {err.rise_px:.2f} px"
         f" ({ref.rise_mm:.2f} mm) | {result.reference_s:6.1f} s"
     ]
+    if result.surface is not None:
+        lines[0] += (
+            f" | surface reflection {100 * result.surface['share_of_background']:.1f} % of the background, "
+            f"C without it {result.surface['subsurface_contrast']:.4f}"
+        )
     for name, m in result.presets.items():
         flag = "ok" if within_targets(ref, m) else "MISS"
         d_width = 100.0 * (m["fwhm_mm"] - ref.fwhm_mm) / ref.fwhm_mm if ref.fwhm_mm else float("nan")
@@ -513,6 +554,40 @@ def draw_curves(results: list[CaseResult], path: Path) -> None:
     write_png(path, sheet)
 
 
+def mc_contrast(
+    scene_cfg: SceneRenderConfig, depth_mm: float, diameter_mm: float, photons: int, illumination: str, seed: int = 0
+) -> tuple[float, float]:
+    """The photon Monte Carlo's contrast (radiance along the normal) of the hand case, with the scene's media.
+
+    Media from ``[materials]`` (mu_a = sigma_t (1 - albedo), mu_s = sigma_t albedo), a smooth Fresnel skin of
+    ``tissue_ior``; ``illumination`` ``diffuse`` (uniform sky) or ``panels`` (the scene's ring light seen from the
+    point above the vessel). Returns (contrast, standard error).
+    """
+    from render.photon_mc import Cylinder, Medium, normal_contrast, simulate
+
+    m = scene_cfg.materials
+    tissue = Medium(m.tissue_sigma_t * (1 - m.tissue_albedo), m.tissue_sigma_t * m.tissue_albedo, m.tissue_g)
+    blood = Medium(m.blood_sigma_t * (1 - m.blood_albedo), m.blood_sigma_t * m.blood_albedo, m.blood_g)
+    lights = scene_cfg.lights
+    panels = tuple(
+        (cx - 0.5 * w - VESSEL_X_MM, cx + 0.5 * w - VESSEL_X_MM, cy - 0.5 * h, cy + 0.5 * h)
+        for (cx, cy, _), (w, h) in lights.panels()
+    )
+    tally = simulate(
+        photons,
+        tissue,
+        n_tissue=m.tissue_ior,
+        vessel=Cylinder(blood, diameter_mm, depth_mm),
+        illumination=illumination,
+        period_mm=30.0,
+        seed=seed,
+        batch=max(1000, photons // 16),
+        panels=panels,
+        panel_distance_mm=400.0 - lights.ring_center_mm[2],
+    )
+    return normal_contrast(tally, diameter_mm)
+
+
 def parse_size(text: str) -> tuple[int, int] | None:
     """``full`` -> None (the rig as is), ``tiny`` -> 64 x 8, ``WxH`` -> a strip of that size."""
     if text == "full":
@@ -555,9 +630,15 @@ def run_optics_bench(
     ref_rows: int,
     seed: int,
     cache_dir: Path | None,
+    all_plates: bool = False,
     echo=print,
 ) -> list[CaseResult]:
-    """Every case of the benchmark, printed as it finishes (see the module docstring)."""
+    """Every case of the benchmark, printed as it finishes (see the module docstring).
+
+    The presets run on every hand case and on the plate cases at the scene's own ``slab_roughness`` (all plate
+    values with ``all_plates``); the other plate values get only the reference, for the blur they cause.
+    """
+    from render.materials import load_scene_render_config
     from render.quality import load_quality
     from render.rig import load_rig
 
@@ -573,8 +654,11 @@ def run_optics_bench(
     qualities = [load_quality(name) for name in quality_names]
     results = []
     for scene_path, case in bench_cases(scenes, depths, plate_depths, roughness):
+        # the presets run on the scene's own plate; other plate values only get the reference (for the blur)
+        own_plate = load_scene_render_config(scene_path).materials.slab_roughness
+        measured = qualities if case.slab_roughness in (None, own_plate) or all_plates else []
         result = run_case(
-            scene_path, case, rig, qualities, ref_spp=ref_spp, ref_rows=ref_rows, seed=seed, cache_dir=cache_dir
+            scene_path, case, rig, measured, ref_spp=ref_spp, ref_rows=ref_rows, seed=seed, cache_dir=cache_dir
         )
         for line in format_case(result):
             echo(line)
@@ -621,7 +705,22 @@ def bench_optics_command(args) -> int:
         ref_rows=args.ref_rows,
         seed=args.seed,
         cache_dir=cache_dir,
+        all_plates=args.all_plates,
     )
+    if args.mc_photons > 0:
+        from render.materials import load_scene_render_config
+
+        print(
+            f"  independent photon Monte Carlo ({args.mc_photons} packets per depth; radiance along the normal, smooth "
+            "Fresnel skin, same media): renderer reference vs MC under uniform diffuse light and under the ring light"
+        )
+        for r in (r for r in results if r.case.scene == "hand"):
+            cfg = load_scene_render_config(resolve_preset("hand"))
+            cells = [f"renderer C {r.reference.contrast:.4f} +- {r.reference_error.contrast:.4f}"]
+            for illumination in ("diffuse", "panels"):
+                c, e = mc_contrast(cfg, r.case.depth_mm, r.case.diameter_mm, args.mc_photons, illumination)
+                cells.append(f"MC {illumination} {c:.4f} +- {e:.4f}")
+            print(f"    {r.case.label:12s} " + " | ".join(cells))
     plates = sorted({r.case.slab_roughness for r in results if r.case.slab_roughness is not None})
     if plates:
         print("  plate scattering (both faces GGX, n 1.484, 0.5 mm; haze = share of transmitted light > 2.5 deg):")
@@ -676,6 +775,8 @@ def register(bench_targets) -> None:
         default=[0.0, 0.1, 0.3],
         help="acrylic: GGX alpha of the plate's faces",
     )
+    bench.add_argument("--mc-photons", type=int, default=0, help="also run the photon Monte Carlo (0 = off)")
+    bench.add_argument("--all-plates", action="store_true", help="run the presets at every plate roughness")
     bench.add_argument("--size", default="full", help="full (the rig), tiny (a 64x8 strip on the vessel) or WxH")
     bench.add_argument(
         "--ref-spp", type=int, default=None, help="reference samples per pixel (default 16384; tiny 2048)"

@@ -70,6 +70,8 @@ class Tally:
     angle_edges_deg: np.ndarray
     counts: np.ndarray  # (x bins, angle bins) escaped weight, not normalised
     sq_counts: np.ndarray = field(repr=False)  # the same of the squared weights (for standard errors)
+    normal: np.ndarray | None = None  # (x bins,) collision estimate of the radiance leaving along the normal
+    normal_batches: np.ndarray | None = field(default=None, repr=False)  # (batches, x bins) the same per batch
 
     @property
     def diffuse_reflectance(self) -> float:
@@ -99,6 +101,27 @@ def _isotropic(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray
     phi = 2.0 * np.pi * rng.random(n)
     sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
     return sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t
+
+
+def _hg_density(cos_t: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Henyey-Greenstein phase function per steradian at ``cos_t`` (1 / (4 pi) for g = 0)."""
+    return (1.0 - g * g) / (4.0 * np.pi * np.power(1.0 + g * g - 2.0 * g * cos_t, 1.5))
+
+
+def _panel_directions(rng, n: int, panels, distance: float) -> tuple[np.ndarray, np.ndarray]:
+    """(cos theta, azimuth) of light from Lambertian panels: points by area, accepted with prob. cos^4 theta."""
+    rects = np.asarray(panels, np.float64)
+    areas = (rects[:, 1] - rects[:, 0]) * (rects[:, 3] - rects[:, 2])
+    cos_out, phi_out = np.empty(0), np.empty(0)
+    while len(cos_out) < n:
+        k = rng.choice(len(rects), size=2 * n, p=areas / areas.sum())
+        px = rng.uniform(rects[k, 0], rects[k, 1])
+        py = rng.uniform(rects[k, 2], rects[k, 3])
+        cos_t = distance / np.sqrt(distance**2 + px**2 + py**2)
+        keep = rng.random(2 * n) < cos_t**4
+        cos_out = np.r_[cos_out, cos_t[keep]]
+        phi_out = np.r_[phi_out, np.arctan2(py[keep], px[keep])]
+    return cos_out[:n], phi_out[:n]
 
 
 def _scatter(rng, ux, uy, uz, g):
@@ -140,6 +163,8 @@ def simulate(
     seed: int = 0,
     batch: int = 200_000,
     roulette_weight: float = 1e-3,
+    panels: tuple[tuple[float, float, float, float], ...] = (),
+    panel_distance_mm: float = 400.0,
 ) -> Tally:
     """Launch ``photons`` packets and tally where and at which angle they leave the surface.
 
@@ -147,7 +172,9 @@ def simulate(
         photons: packets to launch (deterministic for a given seed).
         tissue: the half-space's medium; n_tissue: its refractive index (air outside).
         vessel: the buried cylinder or None (a homogeneous half-space).
-        illumination: ``collimated`` (normal incidence) or ``diffuse`` (cosine-weighted over the hemisphere).
+        illumination: ``collimated`` (normal incidence), ``diffuse`` (cosine-weighted over the hemisphere) or
+            ``panels``: Lambertian rectangles of equal radiance parallel to the surface, ``panel_distance_mm``
+            away, each ``(x0, x1, y0, y1)`` mm relative to the point above the vessel (the ring light).
         period_mm: repeat length along x (launch strip and vessel spacing).
         x_bin_mm: width of the |x| bins of the exit tally; angle_edges_deg: exit-angle bins (in air).
         seed: random seed; batch: packets simulated at once; roulette_weight: weight below which Russian
@@ -156,8 +183,10 @@ def simulate(
     Returns:
         :class:`Tally` (the specular reflection at entry is in ``specular``, not in the diffuse tally).
     """
-    if illumination not in ("collimated", "diffuse"):
-        raise ValueError(f"illumination {illumination!r}: allowed collimated, diffuse")
+    if illumination not in ("collimated", "diffuse", "panels"):
+        raise ValueError(f"illumination {illumination!r}: allowed collimated, diffuse, panels")
+    if illumination == "panels" and not panels:
+        raise ValueError("illumination 'panels' needs the panels (rectangles) to sample")
     rng = np.random.default_rng(seed)
     half = 0.5 * period_mm
     x_edges = np.arange(0.0, half + 1e-9, x_bin_mm)
@@ -171,18 +200,23 @@ def simulate(
     g_of = np.array([m.g for m in media])
     specular = total = 0.0
     done = 0
+    batches: list[np.ndarray] = []
     while done < photons:
         n = min(batch, photons - done)
         done += n
         x = rng.uniform(-half, half, n)
         z = np.zeros(n)
-        cos_in = np.ones(n) if illumination == "collimated" else np.sqrt(rng.random(n))
+        if illumination == "panels":
+            cos_in, phi = _panel_directions(rng, n, panels, panel_distance_mm)
+        else:
+            cos_in = np.ones(n) if illumination == "collimated" else np.sqrt(rng.random(n))
+            phi = 2.0 * np.pi * rng.random(n)
         reflect, cos_t = fresnel_unpolarised(cos_in, 1.0, n_tissue)
         specular += float(reflect.sum())
         w = 1.0 - reflect
         sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
-        phi = 2.0 * np.pi * rng.random(n)
         ux, uy, uz = sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t
+        normal_batch = np.zeros(len(x_edges) - 1)
         while len(w):
             s = -np.log1p(-rng.random(len(w))) / mu_major
             z_new = z + s * uz
@@ -229,6 +263,18 @@ def simulate(
             real = rng.random(len(idx)) < accept[kind]
             ridx, rkind = idx[real], kind[real]
             w[ridx] *= albedo[rkind]
+            # collision estimate of the radiance leaving straight up: scatter towards -z, reach z = 0 unscattered
+            tau = tissue.mu_t * z[ridx]
+            xr = (x[ridx] + half) % period_mm - half
+            if vessel is not None:
+                radius = 0.5 * vessel.diameter_mm
+                chord_half = np.sqrt(np.maximum(radius**2 - xr**2, 0.0))
+                top = np.clip(vessel.axis_z_mm - chord_half, 0.0, z[ridx])
+                bottom = np.clip(vessel.axis_z_mm + chord_half, 0.0, z[ridx])
+                tau += (vessel.medium.mu_t - tissue.mu_t) * (bottom - top)
+            phase = _hg_density(-uz[ridx], g_of[rkind])
+            ix_n = np.minimum((np.abs(xr) / x_bin_mm).astype(np.int64), len(x_edges) - 2)
+            normal_batch += np.bincount(ix_n, w[ridx] * phase * np.exp(-tau), len(x_edges) - 1)
             ux[ridx], uy[ridx], uz[ridx] = _scatter(rng, ux[ridx], uy[ridx], uz[ridx], g_of[rkind])
             # Russian roulette on light packets
             low = stay & (w < roulette_weight)
@@ -239,7 +285,11 @@ def simulate(
                 w[low] = wl
                 stay &= w > 0.0
             x, z, ux, uy, uz, w = x[stay], z[stay], ux[stay], uy[stay], uz[stay], w[stay]
-    return Tally(photons, specular / photons, total, x_edges, a_edges, counts, sq_counts)
+        batches.append(normal_batch / n)
+    per_batch = np.array(batches)
+    weights = np.array([min(batch, photons - k * batch) for k in range(len(batches))], np.float64)
+    normal = (per_batch * weights[:, None]).sum(axis=0) / weights.sum()
+    return Tally(photons, specular / photons, total, x_edges, a_edges, counts, sq_counts, normal, per_batch)
 
 
 def band_contrast(
@@ -316,3 +366,20 @@ def chandrasekhar_reflectance(albedo: float, illumination: str = "collimated", m
     t, wt = np.polynomial.legendre.leggauss(200)
     m, wm = 0.5 * (t + 1.0), 0.5 * wt
     return float(1.0 - 2.0 * root * np.sum(wm * m * h_function(albedo, m)))
+
+
+def normal_contrast(
+    tally: Tally, diameter_mm: float, *, band_mm: tuple[float, float] = (6.0, 12.0)
+) -> tuple[float, float]:
+    """Contrast of the radiance leaving along the normal (collision estimate) and its standard error (batches)."""
+    centres = 0.5 * (tally.x_edges_mm[1:] + tally.x_edges_mm[:-1])
+    vessel = centres < 0.25 * diameter_mm
+    band = (centres >= band_mm[0]) & (centres <= band_mm[1])
+
+    def contrast(radiance: np.ndarray) -> float:
+        return 1.0 - radiance[vessel].mean() / radiance[band].mean()
+
+    value = contrast(tally.normal)
+    per_batch = np.array([contrast(b) for b in tally.normal_batches])
+    error = float(per_batch.std(ddof=1) / np.sqrt(len(per_batch))) if len(per_batch) > 1 else float("nan")
+    return value, error

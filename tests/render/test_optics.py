@@ -1,0 +1,149 @@
+"""Vessel contrast physics: the profile measures, the denoiser's low-pass restore, the photon Monte Carlo, the bench.
+
+Analytic checks first (a Gaussian dip, Chandrasekhar's H-function), then the Monte Carlo against the exact
+reflectance of a half-space, then small renders of the benchmark's single-vessel phantoms.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from render.contrast import measure_profile
+from render.denoise import restore_lowpass
+from render.photon_mc import Medium, chandrasekhar_reflectance, h_function, simulate
+
+
+def test_profile_measures_of_an_analytic_dip():
+    """A Gaussian dip of depth 0.3 and FWHM 4 mm: C = 0.3, FWHM = 4 mm; a blurred step: rise = 2.56 sigma (0.98x)."""
+    x = np.linspace(-20.0, 20.0, 801)
+    sigma = 4.0 / (2.0 * np.sqrt(2.0 * np.log(2.0)))
+    profile = 2.0 * (1.0 - 0.3 * np.exp(-0.5 * (x / sigma) ** 2))
+    m = measure_profile(profile, x, 0.0, 0.2)  # a thin vessel: its central half samples the dip's bottom
+    assert m.contrast == pytest.approx(0.3, abs=1e-3)
+    assert m.fwhm_mm == pytest.approx(4.0, abs=0.01)
+    # a 6 mm wide flat vessel whose edges are blurred by a Gaussian of 0.5 mm
+    from scipy.special import erf
+
+    blur = 0.5
+    box = 0.5 * (erf((x + 3.0) / (np.sqrt(2) * blur)) - erf((x - 3.0) / (np.sqrt(2) * blur)))
+    m = measure_profile(1.0 - 0.5 * box, x, 0.0, 6.0)
+    assert m.contrast == pytest.approx(0.5, abs=1e-3)
+    assert m.fwhm_mm == pytest.approx(6.0, abs=0.01)
+    assert m.rise_mm == pytest.approx(np.sqrt(2.0 * np.pi) * blur, rel=0.01)  # step / steepest slope
+    assert m.rise_mm == pytest.approx(2.563 * blur, rel=0.03)  # the 10-90 % distance of the blurred step
+
+
+def test_restore_lowpass_puts_back_a_broad_dip_a_denoiser_flattened():
+    """A 'denoiser' that returns a flat image loses the dip; the restore brings back its contrast, less noise."""
+    rng = np.random.default_rng(4)
+    x = np.arange(256, dtype=np.float64)
+    truth = np.tile(1.0 - 0.03 * np.exp(-0.5 * ((x - 128.0) / 4.0) ** 2), (128, 1))
+    noisy = truth * (1.0 + 0.36 * rng.standard_normal(truth.shape))
+    flat = np.full_like(noisy, noisy.mean())
+    out = restore_lowpass(noisy, flat, 1.0)
+
+    def contrast(image):
+        profile = image.mean(axis=0)
+        return 1.0 - profile[126:131].mean() / np.r_[profile[:64], profile[-64:]].mean()
+
+    # noise of the row-averaged contrast of the raw image (5 columns of 128 rows against 128 columns)
+    tolerance = 4.0 * 0.36 / np.sqrt(128 * 5)
+    assert contrast(flat) == pytest.approx(0.0, abs=1e-9)
+    assert contrast(out) == pytest.approx(0.03 * 0.97, abs=tolerance)  # G_1 keeps 97 % of a sigma-4 dip
+    assert np.std(out - truth) < 0.36 / (2.0 * np.sqrt(np.pi)) * 1.2  # the noise falls as 1 / (2 sqrt(pi) s)
+
+
+def test_h_function_matches_chandrasekhar_table_and_its_moment():
+    """H(1) = 2.9078 for conservative scattering (Chandrasekhar's table); int H dmu = (2 / a)(1 - sqrt(1 - a))."""
+    assert h_function(1.0, np.array([1.0]))[0] == pytest.approx(2.9078, abs=2e-4)
+    t, w = np.polynomial.legendre.leggauss(100)
+    mu, w = 0.5 * (t + 1.0), 0.5 * w
+    for albedo in (0.5, 0.9, 0.99):
+        moment = float(np.sum(w * h_function(albedo, mu)))
+        assert moment == pytest.approx(2.0 / albedo * (1.0 - np.sqrt(1.0 - albedo)), rel=1e-6)
+
+
+@pytest.mark.parametrize("illumination", ["collimated", "diffuse"])
+def test_monte_carlo_reproduces_the_exact_half_space_reflectance(illumination):
+    """Index-matched, isotropic, albedo 2.0 / 2.02 (the hand's tissue): R_d within 4 standard errors of the exact."""
+    tissue = Medium(mu_a=0.02, mu_s=2.0)
+    tally = simulate(30_000, tissue, illumination=illumination, seed=7)
+    exact = chandrasekhar_reflectance(tissue.albedo, illumination)
+    n = tally.launched
+    mean = tally.diffuse_reflectance
+    error = np.sqrt(max(tally.sq_counts.sum() / n - mean**2, 0.0) / n)
+    assert 0.0005 < error < 0.01
+    assert mean == pytest.approx(exact, abs=4.0 * error)
+    assert tally.specular == 0.0  # n = 1: no Fresnel reflection at entry
+
+
+def test_monte_carlo_fresnel_boundary_traps_light():
+    """With n = 1.4 the boundary reflects light back in: more of it is absorbed, so R_d falls (diffuse light)."""
+    tissue = Medium(mu_a=0.02, mu_s=2.0)
+    matched = simulate(20_000, tissue, illumination="diffuse", seed=3).diffuse_reflectance
+    fresnel = simulate(20_000, tissue, n_tissue=1.4, illumination="diffuse", seed=3)
+    assert fresnel.diffuse_reflectance < matched - 0.05
+    # the specular part of diffuse light on n = 1.4: the hemispherical Fresnel reflectance, about 0.068
+    assert fresnel.specular == pytest.approx(0.068, abs=0.01)
+
+
+@pytest.mark.slow
+def test_bench_tiny_contrast_falls_with_depth(tmp_path, capsys):
+    """The reduced bench: a hand vessel at 0.5 mm shows much more contrast than at 2 mm; table, JSON, figure."""
+    import cv2
+
+    from render.cli import main
+
+    args = ["bench", "optics", "--scene", "hand", "--size", "tiny", "--quality", "test", "--depths", "0.5", "2"]
+    assert main([*args, "--ref-spp", "512", "--no-cache", "--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    assert "hand 0.5 mm" in printed and "hand 2 mm" in printed
+    cases = json.loads((tmp_path / "optics_bench.json").read_text())["cases"]
+    shallow, deep = (c["reference"] for c in cases)
+    errors = [c["reference_standard_error"]["contrast"] for c in cases]
+    assert shallow["contrast"] - deep["contrast"] > 4.0 * np.hypot(*errors)
+    assert deep["contrast"] > 0.0
+    assert shallow["fwhm_mm"] < deep["fwhm_mm"]  # a deeper vessel's shadow spreads
+    for case in cases:  # the preset's own contrast also falls
+        assert case["presets"]["test"]["raw"]["contrast"] == case["presets"]["test"]["contrast"]
+    assert cases[0]["presets"]["test"]["contrast"] > cases[1]["presets"]["test"]["contrast"]
+    figure = cv2.imread(str(tmp_path / "optics_bench.png"))
+    assert figure is not None and figure.shape[0] > 100 and figure.std() > 1.0
+
+
+@pytest.mark.slow
+def test_preset_contrast_agrees_with_a_higher_spp_render():
+    """`draft` (OIDN + low-pass restore, 64 spp here) on a 64 x 16 strip: contrast of a 1 mm hand vessel within
+    3 standard errors of a 2048-spp raw render, the errors measured from the renders' own spread."""
+    from phantom.config import resolve_preset
+    from render.materials import load_scene_render_config
+    from render.optics_bench import (
+        OpticsCase,
+        bench_phantom,
+        combine,
+        measure_reference,
+        measure_view,
+        reference_crop,
+        render_reference,
+        strip_rig,
+    )
+    from render.quality import load_quality
+    from render.rig import load_rig
+    from render.sample import render_pair
+
+    rig = strip_rig(load_rig("cpu"), 64, 16)
+    case = OpticsCase("hand", 1.0, 3.5)
+    phantom = bench_phantom(resolve_preset("hand"), case)
+    cfg = load_scene_render_config("hand")
+    band = render_reference(phantom, rig, cfg, reference_crop(rig, phantom, 16), 2048, 5, None)
+    reference, reference_error = measure_reference(band, rig, phantom)
+    pair = render_pair(phantom, rig, cfg, load_quality("draft", spp=64), seed=9)
+    views = [measure_view(pair.views[v], rig, v, phantom, (0, rig.height)) for v in (0, 1)]
+    measured = combine(views)
+    preset_error = 0.5 * abs(views[0].contrast - views[1].contrast)  # standard error of a mean of two
+    tolerance = 3.0 * np.hypot(reference_error.contrast, max(preset_error, 0.005))
+    assert reference.contrast > 0.1
+    assert measured.contrast == pytest.approx(reference.contrast, abs=tolerance)
