@@ -53,6 +53,9 @@ class MaterialsConfig:
     # (the plate's refractive index is the phantom's [phantom.slab] ior, shared with the labels)
     slab_model: str = param("rough", choices=SLAB_MODELS, help="rough: frosted faces; volume: opal medium; clear")
     slab_roughness: float = param(0.3, ge=0.0, le=1.0, help="GGX alpha of both faces for slab_model 'rough'")
+    slab_roughness_range: tuple[float, float] = param(
+        (0.05, 0.3), ge=0.0, le=1.0, help="plausible [low, high] slab_roughness for varied scenes and the optics bench"
+    )
     slab_sigma_t: float = param(5.0, ge=0.0, help="extinction of the opal plate (volume model), 1/mm")
     slab_albedo: float = param(0.9998, ge=0.0, le=1.0, help="single-scattering albedo of the opal plate")
     slab_g: float = param(0.6, gt=-1.0, lt=1.0, help="Henyey-Greenstein anisotropy of the opal plate")
@@ -76,6 +79,9 @@ class MaterialsConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        low, high = self.slab_roughness_range
+        if low > high:
+            raise ConfigError(f"key 'slab_roughness_range' = {[low, high]} must be [low, high] with low <= high")
 
     def vessel_reflectance(self) -> float:
         """Diffuse reflectance of the acrylic phantom's vessel fluid (dipole model from mu_a, mu_s', n)."""

@@ -146,10 +146,12 @@ def cache_key(case: OpticsCase, phantom: Phantom, scene_cfg: SceneRenderConfig, 
     """A digest of everything a cached reference depends on (resolved settings, not the file's text)."""
     phantom_cfg = to_dict(phantom.config)
     phantom_cfg.pop("source", None)
+    render_cfg = to_dict(scene_cfg)
+    render_cfg["materials"].pop("slab_roughness_range", None)  # a range for varied scenes, not rendered
     key = {
         "case": dataclasses.asdict(case),
         "phantom": phantom_cfg,
-        "render": to_dict(scene_cfg),
+        "render": render_cfg,
         "rig": to_dict(rig),
         **extra,
     }
@@ -693,13 +695,23 @@ def bench_optics_command(args) -> int:
         f"denoiser, {args.ref_rows} central rows of the left view (+- standard error from the passes); presets: "
         f"both views, all rows; targets |dC| <= {TOLERANCE_CONTRAST}, |dFWHM| <= {100 * TOLERANCE_WIDTH:.0f} %"
     )
+    roughness = args.plate_roughness
+    if roughness is None:
+        from render.materials import load_scene_render_config
+
+        plate_scenes = [n for n in args.scene if load_phantom_config(resolve_preset(n)).scene == "acrylic"]
+        values = {0.0}
+        for name in plate_scenes:
+            materials = load_scene_render_config(resolve_preset(name)).materials
+            values |= {*materials.slab_roughness_range, materials.slab_roughness}
+        roughness = sorted(values)
     results = run_optics_bench(
         args.scene,
         args.rig,
         args.quality,
         depths=args.depths,
         plate_depths=args.plate_depths,
-        roughness=args.plate_roughness,
+        roughness=roughness,
         size=size,
         ref_spp=ref_spp,
         ref_rows=args.ref_rows,
