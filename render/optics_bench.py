@@ -128,10 +128,16 @@ def band_rows(rig: RigConfig, rows: int) -> tuple[int, int]:
     return (rig.height - rows) // 2, rows
 
 
+def row_profile(image: np.ndarray) -> np.ndarray:
+    """(W,) the median over rows of each column: one firefly (a pixel 10-30x its neighbours at 128-512 spp in the
+    hand scene) cannot move a column, nor, once a denoiser has spread it into a blob, the vessel's few columns."""
+    return np.median(image, axis=0)
+
+
 def measure_view(image: np.ndarray, rig: RigConfig, view: int, phantom: Phantom, rows: tuple[int, int]):
     """:class:`VesselMeasure` of the vessel in one view, rows ``rows`` (first, count) averaged."""
     first, count = rows
-    profile = np.asarray(image, np.float64)[first : first + count].mean(axis=0)
+    profile = row_profile(np.asarray(image, np.float64)[first : first + count])
     x_mm = view_columns_mm(rig, view, profile_plane_z(phantom))
     return measure_profile(profile, x_mm, VESSEL_X_MM, phantom.vessels[0].diameter_mm)
 
@@ -259,7 +265,7 @@ def surface_reflection(
     col0, _, width, _ = band.crop
     x_mm = view_columns_mm(rig, 0, profile_plane_z(phantom))[col0 : col0 + width] - VESSEL_X_MM
     diameter = phantom.vessels[0].diameter_mm
-    total, spec = band.image.mean(axis=0), shell.image.mean(axis=0)
+    total, spec = row_profile(band.image), row_profile(shell.image)
     centre = np.abs(x_mm) < 0.25 * diameter
     ring = (np.abs(x_mm) >= 6.0) & (np.abs(x_mm) <= 12.0)
     i_v, i_b = float(np.median(total[centre])), float(np.median(total[ring]))
@@ -274,7 +280,7 @@ def measure_reference(band: ReferenceBand, rig: RigConfig, phantom: Phantom) -> 
     diameter = phantom.vessels[0].diameter_mm
 
     def measure(image: np.ndarray) -> VesselMeasure:
-        return measure_profile(np.asarray(image, np.float64).mean(axis=0), x_mm, VESSEL_X_MM, diameter)
+        return measure_profile(row_profile(np.asarray(image, np.float64)), x_mm, VESSEL_X_MM, diameter)
 
     full = measure(band.image)
     k = len(band.parts)
@@ -349,8 +355,10 @@ def run_case(
     ref_rows: int,
     seed: int,
     cache_dir: Path | None,
+    views_dir: Path | None = None,
 ) -> CaseResult:
-    """Render the reference and every preset's pair of one case and measure them."""
+    """Render the reference and every preset's pair of one case and measure them (views kept in ``views_dir``)."""
+    from phantom.files import atomic_path
     from render.materials import load_scene_render_config
     from render.sample import render_pair
 
@@ -379,6 +387,11 @@ def run_case(
         views = [measure_view(pair.views[v], rig, v, phantom, (0, rig.height)) for v in (0, 1)]
         raw = [measure_view(pair.raw[v], rig, v, phantom, (0, rig.height)) for v in (0, 1)]
         measured = combine(views)
+        if views_dir is not None:
+            views_dir.mkdir(parents=True, exist_ok=True)
+            name = f"{case.scene}_{case.depth_mm:g}mm_{case.slab_roughness}_{quality.name}.npz"
+            with atomic_path(views_dir / name) as tmp, tmp.open("wb") as handle:
+                np.savez_compressed(handle, views=np.stack(pair.views), raw=np.stack(pair.raw))
         presets[quality.name] = {
             **measured.as_dict(),
             "raw": combine(raw).as_dict(),
@@ -583,7 +596,6 @@ def mc_contrast(
         illumination=illumination,
         period_mm=30.0,
         seed=seed,
-        batch=max(1000, photons // 16),
         panels=panels,
         panel_distance_mm=400.0 - lights.ring_center_mm[2],
     )
@@ -633,6 +645,7 @@ def run_optics_bench(
     seed: int,
     cache_dir: Path | None,
     all_plates: bool = False,
+    views_dir: Path | None = None,
     echo=print,
 ) -> list[CaseResult]:
     """Every case of the benchmark, printed as it finishes (see the module docstring).
@@ -660,7 +673,15 @@ def run_optics_bench(
         own_plate = load_scene_render_config(scene_path).materials.slab_roughness
         measured = qualities if case.slab_roughness in (None, own_plate) or all_plates else []
         result = run_case(
-            scene_path, case, rig, measured, ref_spp=ref_spp, ref_rows=ref_rows, seed=seed, cache_dir=cache_dir
+            scene_path,
+            case,
+            rig,
+            measured,
+            ref_spp=ref_spp,
+            ref_rows=ref_rows,
+            seed=seed,
+            cache_dir=cache_dir,
+            views_dir=views_dir,
         )
         for line in format_case(result):
             echo(line)
@@ -718,6 +739,7 @@ def bench_optics_command(args) -> int:
         seed=args.seed,
         cache_dir=cache_dir,
         all_plates=args.all_plates,
+        views_dir=Path(args.out) / "views",
     )
     if args.mc_photons > 0:
         from render.materials import load_scene_render_config

@@ -71,7 +71,7 @@ class Tally:
     counts: np.ndarray  # (x bins, angle bins) escaped weight, not normalised
     sq_counts: np.ndarray = field(repr=False)  # the same of the squared weights (for standard errors)
     normal: np.ndarray | None = None  # (x bins,) collision estimate of the radiance leaving along the normal
-    normal_batches: np.ndarray | None = field(default=None, repr=False)  # (batches, x bins) the same per batch
+    normal_batches: np.ndarray | None = field(default=None, repr=False)  # (groups, x bins) the same per group
 
     @property
     def diffuse_reflectance(self) -> float:
@@ -161,7 +161,8 @@ def simulate(
     x_bin_mm: float = 0.25,
     angle_edges_deg: tuple[float, ...] = (0.0, 15.0, 90.0),
     seed: int = 0,
-    batch: int = 200_000,
+    groups: int = 16,
+    chunk: int = 1_000_000,
     roulette_weight: float = 1e-3,
     panels: tuple[tuple[float, float, float, float], ...] = (),
     panel_distance_mm: float = 400.0,
@@ -177,7 +178,8 @@ def simulate(
             away, each ``(x0, x1, y0, y1)`` mm relative to the point above the vessel (the ring light).
         period_mm: repeat length along x (launch strip and vessel spacing).
         x_bin_mm: width of the |x| bins of the exit tally; angle_edges_deg: exit-angle bins (in air).
-        seed: random seed; batch: packets simulated at once; roulette_weight: weight below which Russian
+        seed: random seed; groups: packets are dealt round-robin into this many groups whose spread gives the
+        standard errors; chunk: packets simulated at once (memory); roulette_weight: weight below which Russian
         roulette (survival 1 in 10) starts.
 
     Returns:
@@ -200,9 +202,11 @@ def simulate(
     g_of = np.array([m.g for m in media])
     specular = total = 0.0
     done = 0
-    batches: list[np.ndarray] = []
+    nbins = len(x_edges) - 1
+    normal_groups = np.zeros((groups, nbins))
     while done < photons:
-        n = min(batch, photons - done)
+        n = min(chunk, photons - done)
+        group = (done + np.arange(n)) % groups
         done += n
         x = rng.uniform(-half, half, n)
         z = np.zeros(n)
@@ -216,7 +220,6 @@ def simulate(
         w = 1.0 - reflect
         sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
         ux, uy, uz = sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t
-        normal_batch = np.zeros(len(x_edges) - 1)
         while len(w):
             s = -np.log1p(-rng.random(len(w))) / mu_major
             z_new = z + s * uz
@@ -274,7 +277,8 @@ def simulate(
                 tau += (vessel.medium.mu_t - tissue.mu_t) * (bottom - top)
             phase = _hg_density(-uz[ridx], g_of[rkind])
             ix_n = np.minimum((np.abs(xr) / x_bin_mm).astype(np.int64), len(x_edges) - 2)
-            normal_batch += np.bincount(ix_n, w[ridx] * phase * np.exp(-tau), len(x_edges) - 1)
+            flat_n = group[ridx] * nbins + ix_n
+            normal_groups += np.bincount(flat_n, w[ridx] * phase * np.exp(-tau), groups * nbins).reshape(groups, nbins)
             ux[ridx], uy[ridx], uz[ridx] = _scatter(rng, ux[ridx], uy[ridx], uz[ridx], g_of[rkind])
             # Russian roulette on light packets
             low = stay & (w < roulette_weight)
@@ -285,10 +289,10 @@ def simulate(
                 w[low] = wl
                 stay &= w > 0.0
             x, z, ux, uy, uz, w = x[stay], z[stay], ux[stay], uy[stay], uz[stay], w[stay]
-        batches.append(normal_batch / n)
-    per_batch = np.array(batches)
-    weights = np.array([min(batch, photons - k * batch) for k in range(len(batches))], np.float64)
-    normal = (per_batch * weights[:, None]).sum(axis=0) / weights.sum()
+            group = group[stay]
+    per_group = np.bincount(np.arange(photons) % groups, minlength=groups).astype(np.float64)
+    normal = normal_groups.sum(axis=0) / photons
+    per_batch = normal_groups / per_group[:, None]
     return Tally(photons, specular / photons, total, x_edges, a_edges, counts, sq_counts, normal, per_batch)
 
 

@@ -80,6 +80,19 @@ def test_monte_carlo_reproduces_the_exact_half_space_reflectance(illumination):
     assert tally.specular == 0.0  # n = 1: no Fresnel reflection at entry
 
 
+def test_monte_carlo_normal_radiance_matches_the_plane_albedo():
+    """The collision estimate of the radiance leaving along the normal under uniform diffuse light equals, by
+    reciprocity, the plane albedo at normal incidence 1 - H(1) sqrt(1 - a) (index-matched half-space)."""
+    tissue = Medium(mu_a=0.02, mu_s=2.0)
+    tally = simulate(24_000, tissue, illumination="diffuse", seed=5, groups=8, period_mm=10.0, x_bin_mm=1.0)
+    # per packet, per mm of |x| (folded: each bin covers 2 mm) and per sr; incident radiance = (1 / P) / pi
+    per_batch = tally.normal_batches.mean(axis=1) * (10.0 / 2.0) * np.pi
+    error = per_batch.std(ddof=1) / np.sqrt(len(per_batch))
+    exact = chandrasekhar_reflectance(tissue.albedo, "collimated")
+    assert error < 0.01
+    assert per_batch.mean() == pytest.approx(exact, abs=4.0 * error)
+
+
 def test_monte_carlo_fresnel_boundary_traps_light():
     """With n = 1.4 the boundary reflects light back in: more of it is absorbed, so R_d falls (diffuse light)."""
     tissue = Medium(mu_a=0.02, mu_s=2.0)
