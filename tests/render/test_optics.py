@@ -160,3 +160,30 @@ def test_preset_contrast_agrees_with_a_higher_spp_render():
     tolerance = 3.0 * np.hypot(reference_error.contrast, max(preset_error, 0.005))
     assert reference.contrast > 0.1
     assert measured.contrast == pytest.approx(reference.contrast, abs=tolerance)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--size", "8x2"], "--size '8x2': width must be 16-4096"),
+        (["--depths", "20"], "depth 20.0 mm is out of range; allowed: (0, 10] mm"),
+        (["--plate-roughness", "1.5"], "--plate-roughness 1.5 is out of range"),
+    ],
+)
+def test_bench_optics_bad_input_is_one_line(extra, message, tmp_path, capsys):
+    """Bad arguments stop the bench before any render: exit code 2 and one line naming the value and the range."""
+    from render.cli import main
+
+    assert main(["bench", "optics", "--size", "tiny", "--quality", "test", *extra, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "optics_bench.json").exists()
+
+
+def test_slab_roughness_range_must_be_ordered():
+    from phantom.config import ConfigError
+    from render.materials import MaterialsConfig
+
+    assert MaterialsConfig(slab_roughness_range=(0.1, 0.2)).slab_roughness_range == (0.1, 0.2)
+    with pytest.raises(ConfigError, match=r"'slab_roughness_range' = \[0.3, 0.1\] must be \[low, high\]"):
+        MaterialsConfig(slab_roughness_range=(0.3, 0.1))
