@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import ConfigError, resolve_preset, to_dict
+from phantom.common.config import ConfigError, resolve_preset, to_dict
 from phantom.generate import load_phantom_config, make_slab
 from phantom.heightfield import HeightField, block_mesh, sheet_mesh
 from phantom.model import Background, Phantom, Tissue, Vessel
@@ -217,7 +217,7 @@ def render_reference(
     """
     import mitsuba as mi
 
-    from phantom.files import atomic_path
+    from phantom.common.files import atomic_path
     from render.scene import IntegratorSettings, load_scene, scene_dict, sensor_dict
 
     if cache_file is not None and cache_file.exists():
@@ -358,7 +358,7 @@ def run_case(
     views_dir: Path | None = None,
 ) -> CaseResult:
     """Render the reference and every preset's pair of one case and measure them (views kept in ``views_dir``)."""
-    from phantom.files import atomic_path
+    from phantom.common.files import atomic_path
     from render.materials import load_scene_render_config
     from render.sample import render_pair
 
@@ -693,7 +693,7 @@ def bench_optics_command(args) -> int:
     """``vein-factory bench optics``: the table of every case, the plate's blur, a JSON file and a figure."""
     import os
 
-    from phantom.files import atomic_write_json
+    from phantom.common.files import atomic_write_json
     from render.variant import set_variant
 
     choice = set_variant()
@@ -784,7 +784,7 @@ def bench_optics_command(args) -> int:
 
 def register(bench_targets) -> None:
     """Register ``bench optics``."""
-    from phantom.cli import add_command
+    from phantom.common.cli import add_command
 
     bench = add_command(
         bench_targets,

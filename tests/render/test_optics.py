@@ -131,7 +131,7 @@ def test_bench_tiny_contrast_falls_with_depth(tmp_path, capsys):
 def test_preset_contrast_agrees_with_a_higher_spp_render():
     """`draft` (OIDN + low-pass restore, 64 spp here) on a 64 x 16 strip: contrast of a 1 mm hand vessel within
     3 standard errors of a 2048-spp raw render, the errors measured from the renders' own spread."""
-    from phantom.config import resolve_preset
+    from phantom.common.config import resolve_preset
     from render.materials import load_scene_render_config
     from render.optics_bench import (
         OpticsCase,
@@ -181,7 +181,7 @@ def test_bench_optics_bad_input_is_one_line(extra, message, tmp_path, capsys):
 
 
 def test_slab_roughness_range_must_be_ordered():
-    from phantom.config import ConfigError
+    from phantom.common.config import ConfigError
     from render.materials import MaterialsConfig
 
     assert MaterialsConfig(slab_roughness_range=(0.1, 0.2)).slab_roughness_range == (0.1, 0.2)
