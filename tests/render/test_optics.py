@@ -129,14 +129,14 @@ def test_bench_tiny_contrast_falls_with_depth(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_preset_contrast_agrees_with_a_higher_spp_render():
-    """`draft` (OIDN + low-pass restore, 64 spp here) on a 64 x 16 strip: contrast of a 1 mm hand vessel within
-    3 standard errors of a 2048-spp raw render, the errors measured from the renders' own spread."""
+    """`draft` (128 spp, OIDN + low-pass restore) on a 64 x 32 strip: the contrast of a 1 mm hand vessel, mean of
+    two seeds x two views, within 3 standard errors of a 2048-spp raw render; both errors measured from the
+    renders' own spread (the reference's passes, the preset's four views)."""
     from phantom.common.config import resolve_preset
     from render.materials import load_scene_render_config
     from render.optics_bench import (
         OpticsCase,
         bench_phantom,
-        combine,
         measure_reference,
         measure_view,
         reference_crop,
@@ -147,19 +147,21 @@ def test_preset_contrast_agrees_with_a_higher_spp_render():
     from render.rig import load_rig
     from render.sample import render_pair
 
-    rig = strip_rig(load_rig("cpu"), 64, 16)
+    rig = strip_rig(load_rig("cpu"), 64, 32)
     case = OpticsCase("hand", 1.0, 3.5)
     phantom = bench_phantom(resolve_preset("hand"), case)
     cfg = load_scene_render_config("hand")
-    band = render_reference(phantom, rig, cfg, reference_crop(rig, phantom, 16), 2048, 5, None)
+    band = render_reference(phantom, rig, cfg, reference_crop(rig, phantom, 32), 2048, 5, None)
     reference, reference_error = measure_reference(band, rig, phantom)
-    pair = render_pair(phantom, rig, cfg, load_quality("draft", spp=64), seed=9)
-    views = [measure_view(pair.views[v], rig, v, phantom, (0, rig.height)) for v in (0, 1)]
-    measured = combine(views)
-    preset_error = 0.5 * abs(views[0].contrast - views[1].contrast)  # standard error of a mean of two
-    tolerance = 3.0 * np.hypot(reference_error.contrast, max(preset_error, 0.005))
+    values = []
+    for seed in (9, 10):
+        pair = render_pair(phantom, rig, cfg, load_quality("draft"), seed=seed)
+        values += [measure_view(pair.views[v], rig, v, phantom, (0, rig.height)).contrast for v in (0, 1)]
+    preset_error = float(np.std(values, ddof=1) / np.sqrt(len(values)))
+    tolerance = 3.0 * np.hypot(reference_error.contrast, preset_error)
     assert reference.contrast > 0.1
-    assert measured.contrast == pytest.approx(reference.contrast, abs=tolerance)
+    assert 0.0 < tolerance < 0.06
+    assert float(np.mean(values)) == pytest.approx(reference.contrast, abs=tolerance)
 
 
 @pytest.mark.parametrize(
