@@ -531,7 +531,7 @@ def draw_curves(results: list[CaseResult], path: Path) -> None:
     for row, (title, cases) in enumerate(groups.items()):
         cases = sorted(cases, key=lambda r: r.case.depth_mm)
         depths = np.array([r.case.depth_mm for r in cases])
-        for col, (key, unit) in enumerate((("contrast", ""), ("fwhm_mm", " mm"))):
+        for col, (key, unit) in enumerate((("contrast", "contrast"), ("fwhm_mm", "FWHM, mm"))):
             top, left = margin + row * (panel_h + margin), margin + col * (panel_w + margin)
             ref = np.array([getattr(r.reference, key) for r in cases])
             err = np.array([getattr(r.reference_error, key) for r in cases])
@@ -547,7 +547,7 @@ def draw_curves(results: list[CaseResult], path: Path) -> None:
                 )
 
             cv2.rectangle(sheet, (left, top), (left + panel_w, top + panel_h), (90, 90, 90), 1)
-            text(f"{title}: {key}{unit} vs depth (mm)", left, top - 8)
+            text(f"{title}: {unit} vs depth (mm)", left, top - 8)
             text(f"{hi:.3g}", left - 40, top + 10)
             text("0", left - 14, top + panel_h)
             for d in depths:
@@ -806,8 +806,9 @@ def register(bench_targets) -> None:
         "--plate-roughness",
         nargs="+",
         type=float,
-        default=[0.0, 0.1, 0.3],
-        help="acrylic: GGX alpha of the plate's faces",
+        default=None,
+        help="acrylic: GGX alpha of the plate's faces (default: 0, the scene's slab_roughness and the two ends of "
+        "its slab_roughness_range)",
     )
     bench.add_argument("--mc-photons", type=int, default=0, help="also run the photon Monte Carlo (0 = off)")
     bench.add_argument("--all-plates", action="store_true", help="run the presets at every plate roughness")
