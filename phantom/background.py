@@ -13,6 +13,7 @@ from scipy.ndimage import gaussian_filter
 
 from phantom.heightfield import HeightField, sheet_mesh
 from phantom.model import Background
+from phantom.relief import ReliefField, relief_surface
 from phantom.scene_config import BackgroundConfig, TextureConfig
 
 
@@ -147,7 +148,7 @@ def background_surface(cfg: BackgroundConfig, rng: np.random.Generator) -> Heigh
     return HeightField(cfg.z_mm, cfg.centre_mm, float(np.tan(tilt_x)), float(np.tan(tilt_y)), curvature, curvature)
 
 
-def make_background(cfg: BackgroundConfig, rng: np.random.Generator) -> tuple[Background, HeightField]:
+def make_background(cfg: BackgroundConfig, rng: np.random.Generator) -> tuple[Background, HeightField | ReliefField]:
     """Draw a background (pose, then texture seed) and build its mesh and albedo.
 
     Args:
@@ -160,6 +161,8 @@ def make_background(cfg: BackgroundConfig, rng: np.random.Generator) -> tuple[Ba
     """
     surface = background_surface(cfg, rng)
     texture_seed = int(rng.integers(0, 2**31 - 1))
+    if cfg.relief is not None:  # drawn last, so a background without relief draws what it always drew
+        surface = relief_surface(surface, cfg.relief, rng)
     extent = (cfg.x_mm[0], cfg.x_mm[1], cfg.y_mm[0], cfg.y_mm[1])
     mesh, _, _ = sheet_mesh(surface, cfg.x_mm, cfg.y_mm, cfg.cell_mm)
     mesh.visual = trimesh.visual.TextureVisuals(uv=texture_uv(mesh.vertices, extent))

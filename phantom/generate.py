@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from phantom.hand import back_surface, make_tissue
 from phantom.heightfield import HeightField
 from phantom.layout import Bounds, place_vessels
 from phantom.model import Phantom, Slab, Vessel, config_dict
+from phantom.pose import pose_phantom
 from phantom.scene_config import PhantomConfig, SlabConfig
 from phantom.vessels import sweep_tube, union_tree
 
@@ -127,9 +129,19 @@ def generate_phantom(config: PhantomConfig, rng: np.random.Generator, seed: int)
     return Phantom(config.scene, int(seed), config, vessels, background, slab, tissue)
 
 
-def make_phantom(config: PhantomConfig, seed: int) -> Phantom:
-    """:func:`generate_phantom` with ``rng = np.random.default_rng(seed)``."""
-    return generate_phantom(config, np.random.default_rng(seed), seed)
+def make_phantom(config: PhantomConfig, seed: int, accept: Callable[[Phantom], str | None] | None = None) -> Phantom:
+    """:func:`generate_phantom` with ``rng = np.random.default_rng(seed)``, then posed if ``[phantom.pose]`` is set.
+
+    Args:
+        config: the resolved phantom config.
+        seed: the phantom's seed.
+        accept: for a posed phantom, refuses a drawn pose by returning a reason (the next draw is tried, see
+            :func:`phantom.pose.pose_phantom`); None takes the first draw.
+    """
+    phantom = generate_phantom(config, np.random.default_rng(seed), seed)
+    if config.pose is None:
+        return phantom
+    return pose_phantom(phantom, config.pose, seed, accept)
 
 
 def _toml_value(value: Any) -> str:

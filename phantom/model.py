@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -93,18 +94,23 @@ class Background:
 
 @dataclass
 class Slab:
-    """The acrylic plate: a closed box parallel to the image plane, covering both cameras' field of view."""
+    """The acrylic plate: a closed box covering both cameras' field of view, its faces normal . X = z_near / z_far.
+
+    Parallel to the image plane (normal (0, 0, 1): the faces are z = z_near_mm and z = z_far_mm) unless the
+    phantom is posed (:mod:`phantom.pose`), which tilts the normal.
+    """
 
     thickness_mm: float
-    z_near_mm: float  # face towards the cameras
+    z_near_mm: float  # face towards the cameras (its height along normal)
     z_far_mm: float
     mesh: trimesh.Trimesh
     ior: float = 1.484
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)  # unit, away from the cameras
 
     def to_json(self) -> dict:
         """JSON-ready description (no mesh)."""
         lo, hi = self.mesh.bounds
-        return {
+        payload = {
             "thickness_mm": float(self.thickness_mm),
             "z_near_mm": float(self.z_near_mm),
             "z_far_mm": float(self.z_far_mm),
@@ -112,6 +118,9 @@ class Slab:
             "x_mm": [float(lo[0]), float(hi[0])],
             "y_mm": [float(lo[1]), float(hi[1])],
         }
+        if tuple(self.normal) != (0.0, 0.0, 1.0):
+            payload["normal"] = [float(v) for v in self.normal]  # faces: normal . X = z_near_mm, z_far_mm
+        return payload
 
 
 @dataclass
@@ -152,6 +161,7 @@ class Phantom:
     background: Background | None
     slab: Slab | None
     tissue: Tissue | None
+    pose: Any = None  # phantom.pose.Pose of a posed phantom (meshes already moved), None without a pose
 
     def vessels_mesh(self) -> trimesh.Trimesh:
         """All vessel trees in one mesh, with ``face_attributes["vessel_id"]`` (int32) naming each face's tree."""
@@ -180,6 +190,8 @@ class Phantom:
             payload["background"] = self.background.to_json()
             meshes["background"] = "background.ply"
             meshes["background_albedo"] = "background_albedo.png"
+        if self.pose is not None:
+            payload["pose"] = self.pose.to_json()
         payload["files"] = meshes
         payload["config"] = config_dict(self.config)
         return payload

@@ -13,6 +13,8 @@ import dataclasses
 from dataclasses import dataclass
 
 from phantom.config import ConfigError, param, validate
+from phantom.pose import PoseConfig
+from phantom.relief import ReliefConfig
 
 Range = tuple[float, float]
 
@@ -169,6 +171,7 @@ class BackgroundConfig:
     )
     cell_mm: float = param(2.0, gt=0.0, le=1000.0, help="mesh grid spacing")
     texture: TextureConfig = dataclasses.field(default_factory=TextureConfig)
+    relief: ReliefConfig | None = None  # a smooth random relief on top (phantom.relief); None: none
 
     def __post_init__(self) -> None:
         validate(self)
@@ -225,6 +228,7 @@ class PhantomConfig:
     slab: SlabConfig | None = None
     background: BackgroundConfig | None = None
     tissue: TissueConfig | None = None
+    pose: PoseConfig | None = None  # a drawn pose of the whole phantom (phantom.pose); None: as built
     # Where the config was read from, for error messages; not a config key (from_table refuses it).
     source: str = dataclasses.field(default="<config>", init=False, compare=False, repr=False)
 

@@ -217,7 +217,7 @@ def compute_labels(
     Args:
         rig: the rectified stereo rig.
         surfaces: (mesh, id) pairs of the opaque surfaces (mm, left camera frame); id 0 = background.
-        plate: plane-parallel refracting plate between the cameras and the surfaces, or None.
+        plate: plane-parallel refracting plate (any tilt) between the cameras and the surfaces, or None.
         hidden: optional extra (mesh, id) surfaces, cast on their own (the opaque ``surfaces`` are ignored for
             them), giving ``disp0_vessel`` / ``disp1_vessel``: the disparity of the first hidden surface
             under each pixel (refraction by ``plate`` included).
@@ -283,6 +283,7 @@ def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
         z_near_mm=float(slab.z_near_mm),
         z_far_mm=float(slab.z_far_mm),
         ior=float(DEFAULT_SLAB_IOR if ior is None else ior),
+        normal=tuple(float(v) for v in getattr(slab, "normal", (0.0, 0.0, 1.0))),  # tilted by a pose
     )
 
 

@@ -95,6 +95,9 @@ class LightsConfig:
     inner_half_mm: tuple[float, float] = param((250.0, 110.0), gt=0.0, help="half size of the hole (x, y), mm")
     outer_half_mm: tuple[float, float] = param((500.0, 400.0), gt=0.0, help="half size of the ring (x, y), mm")
     radiance: float = param(1.0, gt=0.0, help="emitted radiance of the panels (arbitrary units)")
+    panel_gains: tuple[float, float, float, float] = param(
+        (1.0, 1.0, 1.0, 1.0), gt=0.0, help="factor on the radiance of each panel: left, right, top, bottom"
+    )
     ambient: float = param(0.0, ge=0.0, help="radiance of a constant environment (0 = none)")
 
     def __post_init__(self) -> None:

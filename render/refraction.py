@@ -1,19 +1,23 @@
 """Exact refraction through a plane-parallel plate (the acrylic slab) for camera rays and their inverse.
 
-The plate is bounded by the planes ``z = z_near_mm`` and ``z = z_far_mm`` (parallel to both image planes, as
-the slab of the ``acrylic`` scene is) and has refractive index ``ior``; air (n = 1) is on both sides.
+The plate is bounded by two parallel planes with unit normal ``normal`` (pointing away from the cameras):
+``normal . X = z_near_mm`` (the face towards the cameras) and ``normal . X = z_far_mm``; it has refractive index
+``ior`` and air (n = 1) on both sides. With the default normal (0, 0, 1) the faces are the planes z = z_near_mm
+and z = z_far_mm, parallel to both image planes (the paper's slab); a posed phantom (:mod:`phantom.pose`) tilts
+the normal. Below, "height" s = normal . X is the coordinate along the normal (z for the default plate).
 
 Forward: a camera ray bends at both faces by Snell's law in vector form (:func:`refract`).
 
-Inverse: the camera ray that reaches a given point P through the plate. Its path lies in the plane through the
-camera centre C, P and the plate normal, so the problem is one-dimensional. With ``u = tan(theta)`` the slope
-of the ray in air, the slope inside the plate is ``g(u) = tan(theta_t) = u / sqrt(n^2 + (n^2 - 1) u^2)`` (from
-``sin(theta) = n sin(theta_t)``), and the lateral distance covered from C to P is::
+Inverse: the camera ray that reaches a given point P through the plate. Both refractions keep the ray in its
+plane of incidence, spanned by the ray and the plate normal, so the path lies in the plane through the camera
+centre C, P and the normal, and the problem is one-dimensional. With ``u = tan(theta)`` the slope of the ray in
+air against the normal, the slope inside the plate is ``g(u) = tan(theta_t) = u / sqrt(n^2 + (n^2 - 1) u^2)``
+(from ``sin(theta) = n sin(theta_t)``), and the distance covered across the normal from C to P is::
 
     rho(u) = L_air * u + L_plate * g(u),
 
-where ``L_air`` and ``L_plate`` are the lengths along z of the path outside and inside the plate. ``rho`` is
-increasing and concave in u, and the straight-line slope ``rho / (L_air + L_plate)`` lies left of the root,
+where ``L_air`` and ``L_plate`` are the lengths along the normal of the path outside and inside the plate. ``rho``
+is increasing and concave in u, and the straight-line slope ``rho / (L_air + L_plate)`` lies left of the root,
 so Newton's method from there converges monotonically (no overshoot) and quadratically; it stops at 1e-12 mm.
 No paraxial approximation is made anywhere.
 """
@@ -32,20 +36,32 @@ NEWTON_MAX_ITER = 50
 
 @dataclass(frozen=True)
 class PlatePlanes:
-    """A plane-parallel refracting plate between ``z_near_mm`` and ``z_far_mm`` (mm, left camera frame)."""
+    """A plane-parallel refracting plate: faces ``normal . X = z_near_mm`` and ``= z_far_mm`` (mm, left camera frame).
 
-    z_near_mm: float = param(400.0, gt=0.0, help="face towards the cameras, mm (cameras sit at z = 0)")
-    z_far_mm: float = param(400.5, gt=0.0, help="face away from the cameras, mm")
+    ``normal`` is a unit vector with a positive z component (the default (0, 0, 1) is the fronto-parallel slab).
+    """
+
+    z_near_mm: float = param(400.0, gt=0.0, help="height (normal . X) of the face towards the cameras, mm")
+    z_far_mm: float = param(400.5, gt=0.0, help="height (normal . X) of the face away from the cameras, mm")
     ior: float = param(1.484, ge=1.0, le=4.0, help="refractive index of the plate (air outside)")
+    normal: tuple[float, float, float] = param((0.0, 0.0, 1.0), help="unit normal of both faces, away from the cameras")
 
     def __post_init__(self) -> None:
         validate(self)
         if not self.z_far_mm > self.z_near_mm:
             raise ValueError(f"plate z_far_mm = {self.z_far_mm} must be greater than z_near_mm = {self.z_near_mm}")
+        length = float(np.linalg.norm(self.normal))
+        if abs(length - 1.0) > 1e-9 or self.normal[2] <= 0.0:
+            raise ValueError(f"plate normal = {self.normal} must be a unit vector with a positive z component")
+
+    @property
+    def axis(self) -> np.ndarray:
+        """The unit normal as a (3,) float64 array."""
+        return np.asarray(self.normal, dtype=np.float64)
 
     @property
     def thickness_mm(self) -> float:
-        """Thickness of the plate along z, mm."""
+        """Thickness of the plate along its normal, mm."""
         return self.z_far_mm - self.z_near_mm
 
 
@@ -73,8 +89,8 @@ def plate_ray_segments(
     """Split camera rays into the straight pieces of their refracted path.
 
     Args:
-        origins: (n, 3) camera centres (z below ``plate.z_near_mm``), mm.
-        directions: (n, 3) unit directions with positive z.
+        origins: (n, 3) camera centres (height ``normal . X`` below ``plate.z_near_mm``), mm.
+        directions: (n, 3) unit directions heading into the plate (``normal . d > 0``).
         plate: the plate, or None for straight rays.
 
     Returns:
@@ -83,13 +99,15 @@ def plate_ray_segments(
     """
     if plate is None:
         return [(origins, directions, np.full(len(origins), np.inf))]
-    if np.any(origins[:, 2] >= plate.z_near_mm):
-        raise ValueError("the cameras must be in front of the plate (z < z_near_mm)")
-    normal = np.array([0.0, 0.0, -1.0])
-    t_air = (plate.z_near_mm - origins[:, 2]) / directions[:, 2]
+    axis = plate.axis
+    height = origins @ axis
+    if np.any(height >= plate.z_near_mm):
+        raise ValueError("the cameras must be in front of the plate (normal . X < z_near_mm)")
+    normal = -axis  # facing the incoming rays
+    t_air = (plate.z_near_mm - height) / (directions @ axis)
     entry = origins + t_air[:, None] * directions
     inside = refract(directions, normal, 1.0 / plate.ior)
-    t_plate = plate.thickness_mm / inside[:, 2]
+    t_plate = plate.thickness_mm / (inside @ axis)
     exit_point = entry + t_plate[:, None] * inside
     outside = refract(inside, normal, plate.ior)
     return [
@@ -100,7 +118,7 @@ def plate_ray_segments(
 
 
 def _z_lengths(z_from: np.ndarray, z_to: np.ndarray, plate: PlatePlanes | None) -> tuple[np.ndarray, np.ndarray]:
-    """Lengths along z of [z_from, z_to] outside and inside the plate."""
+    """Lengths along the plate normal of the heights [z_from, z_to] outside and inside the plate."""
     total = z_to - z_from
     if plate is None:
         return total, np.zeros_like(total)
@@ -113,8 +131,8 @@ def solve_air_slope(rho: np.ndarray, air_mm: np.ndarray, plate_mm: np.ndarray, i
 
     Args:
         rho: (n,) lateral distances to cover, mm (>= 0).
-        air_mm: (n,) z-length of the path in air, mm.
-        plate_mm: (n,) z-length of the path inside the plate, mm.
+        air_mm: (n,) length along the plate normal of the path in air, mm.
+        plate_mm: (n,) length along the plate normal of the path inside the plate, mm.
         ior: refractive index of the plate.
 
     Returns:
@@ -139,8 +157,8 @@ def path_to_point(
     """The refracted path from a camera centre to points, and the camera ray it leaves along.
 
     Args:
-        center_mm: (3,) camera centre, z in front of the plate.
-        points_mm: (n, 3) target points with z greater than the camera's.
+        center_mm: (3,) camera centre, in front of the plate.
+        points_mm: (n, 3) target points further along the plate normal (z without a plate) than the camera.
         plate: the plate, or None (straight lines).
 
     Returns:
@@ -150,27 +168,31 @@ def path_to_point(
     """
     points = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
     center = np.asarray(center_mm, dtype=np.float64)
-    lateral = points[:, :2] - center[:2]
+    axis = np.array([0.0, 0.0, 1.0]) if plate is None else plate.axis
+    offset_to_point = points - center
+    # Split C -> P into its part along the normal and the part across it (the 1-D problem's lateral axis).
+    lateral = offset_to_point - (offset_to_point @ axis)[:, None] * axis[None, :]
     rho = np.linalg.norm(lateral, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         unit = np.where(rho[:, None] > 0, lateral / rho[:, None], 0.0)
-    z0 = np.full(len(points), center[2])
-    air, inside = _z_lengths(z0, points[:, 2], plate)
+    h0 = np.full(len(points), float(center @ axis))
+    h_point = points @ axis
+    air, inside = _z_lengths(h0, h_point, plate)
     ior = plate.ior if plate is not None else 1.0
     u = solve_air_slope(rho, air, inside, ior)
     slope_inside = u / np.sqrt(ior * ior + (ior * ior - 1.0) * u * u)
 
-    def vertex(z: np.ndarray) -> np.ndarray:
-        a, p = _z_lengths(z0, z, plate)
-        offset = a * u + p * slope_inside
-        return np.column_stack([center[0] + offset * unit[:, 0], center[1] + offset * unit[:, 1], z])
+    def vertex(h: np.ndarray) -> np.ndarray:
+        a, p = _z_lengths(h0, h, plate)
+        across = a * u + p * slope_inside
+        return center + across[:, None] * unit + (h - h0)[:, None] * axis[None, :]
 
     if plate is None:
-        z_entry = z_exit = points[:, 2]
+        h_entry = h_exit = h_point
     else:
-        z_entry = np.clip(plate.z_near_mm, z0, points[:, 2])
-        z_exit = np.clip(plate.z_far_mm, z0, points[:, 2])
-    vertices = np.stack([np.broadcast_to(center, points.shape), vertex(z_entry), vertex(z_exit), points], axis=1)
-    directions = np.column_stack([u * unit[:, 0], u * unit[:, 1], np.ones(len(points))])
+        h_entry = np.clip(plate.z_near_mm, h0, h_point)
+        h_exit = np.clip(plate.z_far_mm, h0, h_point)
+    vertices = np.stack([np.broadcast_to(center, points.shape), vertex(h_entry), vertex(h_exit), points], axis=1)
+    directions = u[:, None] * unit + axis[None, :]
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     return vertices, directions

@@ -28,6 +28,7 @@ from render.quality import QualityConfig, load_quality
 from render.rig import RigConfig, load_rig
 from render.scene import load_scene, scene_dict
 from render.variant import set_variant, variant_versions
+from render.variation import labels_tissue_ior, load_variation, search_range_check, vary_render_config
 
 log = logging.getLogger("veinstereo.render")
 
@@ -166,7 +167,8 @@ def render_sample(
     scene_path = resolve_preset(scene)
     rig_cfg = load_rig(rig)
     quality_cfg = load_quality(quality)
-    scene_cfg = load_scene_render_config(scene_path)
+    variation = load_variation(scene_path)
+    scene_cfg, drawn = vary_render_config(variation, load_scene_render_config(scene_path), int(seed))
     choice = set_variant()
     if threads is not None:
         import drjit as dr
@@ -175,7 +177,9 @@ def render_sample(
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
-    phantom = make_phantom(load_phantom_config(scene_path), int(seed))
+    phantom = make_phantom(
+        load_phantom_config(scene_path), int(seed), accept=search_range_check(rig_cfg, scene_cfg, variation)
+    )
     check_field_of_view(phantom, rig_cfg)
     timings["phantom"] = time.perf_counter() - start
 
@@ -184,9 +188,7 @@ def render_sample(
     render_s = sum(v for k, v in pair.timings_s.items() if k.startswith(("load", "render")))
 
     start = time.perf_counter()
-    tissue_ior = None
-    if phantom.tissue is not None and scene_cfg.materials.skin_boundary == "roughdielectric":
-        tissue_ior = scene_cfg.materials.tissue_ior
+    tissue_ior = labels_tissue_ior(phantom, scene_cfg)
     labels = labels_for_phantom(phantom, rig_cfg, tissue_ior=tissue_ior)
     timings["labels"] = time.perf_counter() - start
 
@@ -245,6 +247,8 @@ def render_sample(
         "timings_s": timings,
         "software": software_versions(),
     }
+    if drawn:
+        meta["variation"] = drawn
     atomic_write_json(out / "meta.json", meta)
     log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
     return meta

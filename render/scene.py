@@ -250,13 +250,13 @@ def emitter_dicts(lights: LightsConfig, is_mono: bool) -> dict[str, Any]:
     import mitsuba as mi
 
     out: dict[str, Any] = {}
-    for k, (center, size) in enumerate(lights.panels()):
+    for k, ((center, size), gain) in enumerate(zip(lights.panels(), lights.panel_gains, strict=True)):
         out[f"led{k}"] = {
             "type": "rectangle",
             "to_world": mi.ScalarTransform4f()
             .translate([float(v) for v in center])
             .scale([0.5 * size[0], 0.5 * size[1], 1.0]),
-            "emitter": {"type": "area", "radiance": _constant(lights.radiance, is_mono)},
+            "emitter": {"type": "area", "radiance": _constant(lights.radiance * gain, is_mono)},
         }
     if lights.ambient > 0.0:
         out["ambient"] = {"type": "constant", "radiance": _constant(lights.ambient, is_mono)}

@@ -1,0 +1,167 @@
+"""Per-sample variation of the renderer's settings and the search-range check of posed phantoms.
+
+A scene file may hold a ``[variation]`` table of ranges (``scenes/acrylic_varied.toml``, ``scenes/hand_varied.toml``):
+the plate's roughness, the LED panels' strength and the ring's position, and the exposure level. Each sample
+draws them from ``np.random.default_rng([seed, RENDER_STREAM])`` in a fixed order, so the same seed gives the
+same settings on any machine; the drawn values replace the scene's ``[materials]``, ``[lights]`` and
+``[camera_model]`` values and are written to ``meta.json`` under ``variation``. A scene without the table
+renders exactly as before.
+
+The phantom's own variation (pose, relief, vessel ranges) lives in ``[phantom]`` (:mod:`phantom.pose`,
+:mod:`phantom.relief`). A posed phantom must keep every label inside the rig's search range:
+:func:`search_range_check` casts the exact labels of a drawn pose and refuses it when a disparity leaves
+``[margin, ndisp - margin]``; the pose generator then tries its next draw (:func:`phantom.pose.pose_phantom`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phantom.config import ConfigError, from_table, load_toml, param, resolve_preset, validate
+from render.materials import SceneRenderConfig
+from render.rig import RigConfig
+
+RENDER_STREAM = 1704  # second entry of the render variation's seed sequence: [seed, RENDER_STREAM]
+
+Range = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class VariationConfig:
+    """Ranges of the renderer's settings drawn per sample (``[variation]``); an absent key keeps the scene's value."""
+
+    slab_roughness: tuple[float, float] | None = param(
+        None,
+        ge=0.0,
+        le=1.0,
+        help="GGX alpha of the frosted plate's faces (the plate's haze, until a physical haze parameter maps to it)",
+    )
+    light_gain: tuple[float, float] | None = param(
+        None, gt=0.0, le=100.0, help="factor on each LED panel's radiance, drawn for each of the 4 panels"
+    )
+    light_shift_x_mm: tuple[float, float] | None = param(
+        None, ge=-1000.0, le=1000.0, help="shift of the ring light's centre along x"
+    )
+    light_shift_y_mm: tuple[float, float] | None = param(
+        None, ge=-1000.0, le=1000.0, help="shift of the ring light's centre along y"
+    )
+    light_shift_z_mm: tuple[float, float] | None = param(
+        None, ge=-1000.0, le=90.0, help="shift of the ring light's plane along z"
+    )
+    exposure_level: tuple[float, float] | None = param(
+        None, gt=0.0, le=1.0, help="auto exposure's grey level of the left view's percentile (fewer electrons below)"
+    )
+    disparity_margin_px: float = param(
+        0.5, ge=0.0, le=100.0, help="posed phantoms: every label within [margin, ndisp - margin] px"
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, tuple) and value[0] > value[1]:
+                raise ConfigError(
+                    f"key '{field.name}' = {list(value)} is not a range; allowed: first value <= second value"
+                )
+
+
+def load_variation(scene: str | Path) -> VariationConfig | None:
+    """The ``[variation]`` table of a scene preset, or None if it has none.
+
+    Raises:
+        ConfigError: an unknown key, a wrong type or a value out of range (one line naming file and key).
+    """
+    path = resolve_preset(scene)
+    data = load_toml(path)
+    if "variation" not in data:
+        return None
+    return from_table(VariationConfig, data["variation"], source=str(path), section="variation")
+
+
+def vary_render_config(
+    variation: VariationConfig | None, scene_cfg: SceneRenderConfig, seed: int
+) -> tuple[SceneRenderConfig, dict[str, Any]]:
+    """Draw the sample's renderer settings from the ranges.
+
+    Args:
+        variation: the ranges (None: no variation).
+        scene_cfg: the scene's fixed settings.
+        seed: the sample's seed.
+
+    Returns:
+        (the settings to render with, the drawn values as a JSON-ready dict; empty without variation).
+    """
+    if variation is None:
+        return scene_cfg, {}
+    rng = np.random.default_rng([int(seed), RENDER_STREAM])
+    drawn: dict[str, Any] = {}
+    # Every range is drawn, set or not, so that adding one range does not change the others' draws.
+    roughness = float(rng.uniform(*(variation.slab_roughness or (0.0, 1.0))))
+    gains = rng.uniform(*(variation.light_gain or (1.0, 1.0)), 4)
+    shift = np.array(
+        [
+            rng.uniform(*(variation.light_shift_x_mm or (0.0, 0.0))),
+            rng.uniform(*(variation.light_shift_y_mm or (0.0, 0.0))),
+            rng.uniform(*(variation.light_shift_z_mm or (0.0, 0.0))),
+        ]
+    )
+    level = float(rng.uniform(*(variation.exposure_level or (0.0, 1.0))))
+
+    materials, lights, camera = scene_cfg.materials, scene_cfg.lights, scene_cfg.camera_model
+    if variation.slab_roughness is not None:
+        materials = dataclasses.replace(materials, slab_roughness=roughness)
+        drawn["slab_roughness"] = roughness
+    if variation.light_gain is not None:
+        lights = dataclasses.replace(lights, panel_gains=tuple(float(g) for g in gains))
+        drawn["light_panel_gains"] = [float(g) for g in gains]
+    if any(r is not None for r in (variation.light_shift_x_mm, variation.light_shift_y_mm, variation.light_shift_z_mm)):
+        centre = tuple(float(c + s) for c, s in zip(lights.ring_center_mm, shift, strict=True))
+        lights = dataclasses.replace(lights, ring_center_mm=centre)
+        drawn["light_ring_center_mm"] = list(centre)
+    if variation.exposure_level is not None:
+        camera = dataclasses.replace(camera, auto_level=level)
+        drawn["exposure_level"] = level
+    return SceneRenderConfig(materials=materials, lights=lights, camera_model=camera), drawn
+
+
+def disparity_problem(labels: Any, rig: RigConfig, margin_px: float) -> str | None:
+    """A one-line reason if a finite label (surface or vessel, both views) leaves ``[margin, ndisp - margin]``."""
+    maps = [labels.disp0, labels.disp1, labels.disp0_vessel, labels.disp1_vessel]
+    values = np.concatenate([m[np.isfinite(m)].ravel() for m in maps if m is not None])
+    if len(values) == 0:
+        return "no pixel has a label"
+    low, high = float(values.min()), float(values.max())
+    if low < margin_px or high > rig.ndisp - margin_px:
+        return (
+            f"disparities {low:.2f} .. {high:.2f} px leave rig '{rig.name}' search range "
+            f"[{margin_px:g}, {rig.ndisp - margin_px:g}] px"
+        )
+    return None
+
+
+def search_range_check(
+    rig: RigConfig, scene_cfg: SceneRenderConfig, variation: VariationConfig | None
+) -> Callable[[Any], str | None]:
+    """A pose check for :func:`phantom.generate.make_phantom`: refuse poses whose exact labels leave the range."""
+    from render.labels import labels_for_phantom
+
+    margin = (variation or VariationConfig()).disparity_margin_px
+
+    def check(phantom: Any) -> str | None:
+        labels = labels_for_phantom(phantom, rig, tissue_ior=labels_tissue_ior(phantom, scene_cfg))
+        return disparity_problem(labels, rig, margin)
+
+    return check
+
+
+def labels_tissue_ior(phantom: Any, scene_cfg: SceneRenderConfig) -> float | None:
+    """The tissue index the vessel labels refract with: the skin's when it is a dielectric, else None."""
+    if phantom.tissue is not None and scene_cfg.materials.skin_boundary == "roughdielectric":
+        return scene_cfg.materials.tissue_ior
+    return None
