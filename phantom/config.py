@@ -104,6 +104,14 @@ def validate(instance: Any, prefix: str = "") -> None:
                 )
 
 
+def check_ranges(instance: Any, *names: str) -> None:
+    """Raise :class:`ConfigError` for a ``(low, high)`` field whose low end exceeds its high end (None is skipped)."""
+    for name in names:
+        value = getattr(instance, name)
+        if value is not None and value[0] > value[1]:
+            raise ConfigError(f"key '{name}' = {tuple(value)!r} is not a range; allowed: first value <= second value")
+
+
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import ConfigError, param, validate
+from phantom.config import ConfigError, check_ranges, param, validate
 
 POSE_STREAM = 1703  # second entry of the pose generator's seed sequence: [seed, POSE_STREAM]
 
@@ -49,12 +49,7 @@ class PoseConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        for name in ("working_distance_mm", "rot_x_deg", "rot_y_deg", "roll_deg"):
-            low, high = getattr(self, name)
-            if low > high:
-                raise ConfigError(
-                    f"key '{name}' = {(low, high)!r} is not a range; allowed: first value <= second value"
-                )
+        check_ranges(self, "working_distance_mm", "rot_x_deg", "rot_y_deg", "roll_deg")
 
 
 def rotation_matrix(rot_x_deg: float, rot_y_deg: float, roll_deg: float) -> np.ndarray:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phantom.config import ConfigError, param, validate
+from phantom.config import check_ranges, param, validate
 from phantom.heightfield import HeightField
 
 
@@ -30,12 +30,7 @@ class ReliefConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        for name in ("amplitude_mm", "wavelength_mm"):
-            low, high = getattr(self, name)
-            if low > high:
-                raise ConfigError(
-                    f"key '{name}' = {(low, high)!r} is not a range; allowed: first value <= second value"
-                )
+        check_ranges(self, "amplitude_mm", "wavelength_mm")
 
 
 @dataclass(frozen=True)

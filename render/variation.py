@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import ConfigError, from_table, load_toml, param, resolve_preset, validate
+from phantom.config import check_ranges, from_table, load_toml, param, resolve_preset, validate
 from render.materials import SceneRenderConfig
 from render.rig import RigConfig
 
@@ -63,12 +63,7 @@ class VariationConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, tuple) and value[0] > value[1]:
-                raise ConfigError(
-                    f"key '{field.name}' = {list(value)} is not a range; allowed: first value <= second value"
-                )
+        check_ranges(self, *(f.name for f in dataclasses.fields(self) if f.name != "disparity_margin_px"))
 
 
 def load_variation(scene: str | Path) -> VariationConfig | None:

@@ -207,7 +207,7 @@ def test_render_variation_draws_within_ranges_and_is_seeded() -> None:
 def test_bad_variation_range_is_one_line(tmp_path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[variation]\nslab_roughness = [0.3, 0.1]\n")
-    with pytest.raises(ConfigError, match="bad.toml: key 'variation.slab_roughness' = \\[0.3, 0.1\\] is not a range"):
+    with pytest.raises(ConfigError, match="bad.toml: key 'variation.slab_roughness' = \\(0.3, 0.1\\) is not a range"):
         load_variation(path)
     path.write_text("[variation]\nlight_gain = [0.0, 1.0]\n")
     with pytest.raises(ConfigError, match="bad.toml: key 'variation.light_gain'.*> 0.0"):
