@@ -55,7 +55,8 @@ class Background:
     extent_mm: tuple[float, float, float, float]  # x_min, x_max, y_min, y_max of the texture mapping
     texture_seed: int
     pose: dict  # JSON-ready: z_mm at centre_mm, tilt_x_deg, tilt_y_deg, curvature_x/y_per_mm
-    surface_z_mm: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None  # z(x, y) of the exact surface
+    # z(x, y) of the exact surface, in the phantom's own frame (Phantom.pose maps it to the cameras' frame)
+    surface_z_mm: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
     def albedo_at(self, points_mm: np.ndarray) -> np.ndarray:
         """Bilinear albedo lookup with texel centres at half-integers, clamped at the border.
@@ -128,7 +129,7 @@ class Tissue:
     """The hand's watertight skin-like block; its camera-facing face is the skin surface."""
 
     mesh: trimesh.Trimesh
-    skin_z_mm: Callable[[np.ndarray, np.ndarray], np.ndarray]  # z of the skin at (x, y), vectorised
+    skin_z_mm: Callable[[np.ndarray, np.ndarray], np.ndarray]  # skin z at (x, y), phantom's own frame
     thickness_mm: float = 0.0  # the back face is the skin moved this far along +z
     pose: dict = field(default_factory=dict)  # JSON-ready description of the skin surface
 

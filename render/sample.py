@@ -149,7 +149,8 @@ def render_sample(
         scene: scene preset (path or name in scenes/), holding [phantom], [materials], [lights], [camera_model].
         rig: rig preset name (scenes/rigs.toml) or a rig TOML file.
         quality: quality preset name (scenes/quality.toml).
-        seed: the sample's seed (phantom, render and sensor noise all derive from it).
+        seed: the sample's seed (phantom, its pose, the drawn render settings of a ``[variation]`` table, render
+            and sensor noise all derive from it).
         out_dir: the sample folder (created).
         threads: Dr.Jit worker threads (None: all cores); the images do not depend on it (measured and tested).
         keep_meshes: also write the phantom's PLY meshes, albedo texture and resolved config.
