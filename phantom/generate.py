@@ -17,8 +17,8 @@ import numpy as np
 import trimesh
 
 from phantom.background import make_background
-from phantom.config import ConfigError, from_table, load_toml, resolve_preset
-from phantom.files import atomic_write_bytes, atomic_write_json, atomic_write_text, atomic_write_with
+from phantom.common.config import ConfigError, from_table, load_toml, resolve_preset
+from phantom.common.files import atomic_write_bytes, atomic_write_json, atomic_write_text, atomic_write_with
 from phantom.hand import back_surface, make_tissue
 from phantom.heightfield import HeightField
 from phantom.layout import Bounds, place_vessels

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from phantom.config import to_dict
-from phantom.scene_config import PhantomConfig
+from phantom.common.config import to_dict
+from phantom.scene_config import PMMA_IOR, PhantomConfig
 
 
 @dataclass
@@ -105,7 +105,7 @@ class Slab:
     z_near_mm: float  # face towards the cameras (its height along normal)
     z_far_mm: float
     mesh: trimesh.Trimesh
-    ior: float = 1.484
+    ior: float = PMMA_IOR
     normal: tuple[float, float, float] = (0.0, 0.0, 1.0)  # unit, away from the cameras
 
     def to_json(self) -> dict:

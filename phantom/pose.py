@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import ConfigError, check_ranges, param, validate
+from phantom.common.config import ConfigError, check_ranges, param, validate
 
 POSE_STREAM = 1703  # second entry of the pose generator's seed sequence: [seed, POSE_STREAM]
 

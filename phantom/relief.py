@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phantom.config import check_ranges, param, validate
+from phantom.common.config import check_ranges, param, validate
 from phantom.heightfield import HeightField
 
 

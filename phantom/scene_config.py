@@ -12,19 +12,16 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from phantom.config import ConfigError, param, validate
+from phantom.common.config import ConfigError, check_ranges, param, validate
 from phantom.pose import PoseConfig
 from phantom.relief import ReliefConfig
 
+# PMMA at 850 nm: n = 1.4837 from the Kasarova 2007 dispersion formula
+# (shared/reference/nir-optics-850nm.md, "Acrylic (PMMA) and phantom materials"). The one place the value is
+# written: the slab's config default; the renderer and the labels read it from here or from the scene.
+PMMA_IOR = 1.484
+
 Range = tuple[float, float]
-
-
-def _check_ranges(instance: object, *names: str) -> None:
-    """Reject a ``(low, high)`` range whose low end exceeds its high end."""
-    for name in names:
-        low, high = getattr(instance, name)
-        if low > high:
-            raise ConfigError(f"key '{name}' = {(low, high)!r} is not a range; allowed: first value <= second value")
 
 
 @dataclass(frozen=True)
@@ -72,8 +69,8 @@ class VesselConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "length_mm", "direction_deg", "depth_mm", "branch_position")
-        _check_ranges(self, "branch_length_mm", "branch_angle_deg", "branch_diameter_ratio")
+        check_ranges(self, "length_mm", "direction_deg", "depth_mm", "branch_position")
+        check_ranges(self, "branch_length_mm", "branch_angle_deg", "branch_diameter_ratio")
         if self.diameter_spread_mm >= self.diameter_mm:
             raise ConfigError(
                 f"key 'diameter_spread_mm' = {self.diameter_spread_mm!r} is out of range; "
@@ -108,13 +105,11 @@ class SlabConfig:
     z_near_mm: float = param(400.0, gt=0.0, le=10000.0, help="z of the face towards the cameras")
     x_mm: tuple[float, float] = param((-140.0, 190.0), ge=-10000.0, le=10000.0, help="x extent (covers both views)")
     y_mm: tuple[float, float] = param((-80.0, 80.0), ge=-10000.0, le=10000.0, help="y extent (covers both views)")
-    # PMMA at 850 nm: n = 1.4837 from the Kasarova 2007 dispersion formula
-    # (shared/reference/nir-optics-850nm.md, "Acrylic (PMMA) and phantom materials").
-    ior: float = param(1.484, ge=1.0, le=3.0, help="refractive index of the plate (PMMA, 850 nm)")
+    ior: float = param(PMMA_IOR, ge=1.0, le=3.0, help="refractive index of the plate (PMMA, 850 nm)")
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "x_mm", "y_mm")
+        check_ranges(self, "x_mm", "y_mm")
 
     @property
     def z_far_mm(self) -> float:
@@ -143,7 +138,7 @@ class TextureConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "fibre_length_mm", "fibre_strength", "albedo_range")
+        check_ranges(self, "fibre_length_mm", "fibre_strength", "albedo_range")
 
 
 @dataclass(frozen=True)
@@ -175,7 +170,7 @@ class BackgroundConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "x_mm", "y_mm", "tilt_x_deg", "tilt_y_deg", "curvature_per_mm")
+        check_ranges(self, "x_mm", "y_mm", "tilt_x_deg", "tilt_y_deg", "curvature_per_mm")
 
 
 @dataclass(frozen=True)
@@ -203,7 +198,7 @@ class TissueConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "x_mm", "y_mm", "curvature_x_per_mm", "curvature_y_per_mm")
+        check_ranges(self, "x_mm", "y_mm", "curvature_x_per_mm", "curvature_y_per_mm")
 
 
 @dataclass(frozen=True)
@@ -234,7 +229,7 @@ class PhantomConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "region_x_mm", "region_y_mm")
+        check_ranges(self, "region_x_mm", "region_y_mm")
         if self.scene == "acrylic":
             if self.tissue is not None:
                 raise ConfigError("key 'tissue' is not allowed in scene 'acrylic'; allowed in scene 'hand'")

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from phantom.scene_config import PMMA_IOR
 from render.raycast import SurfaceSet
 from render.refraction import PlatePlanes, path_to_point, plate_ray_segments
 from render.rig import RigConfig
@@ -36,7 +37,6 @@ from render.skin_refraction import locate_through_interface, trace_through_inter
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SLAB_IOR = 1.484  # PMMA at 850 nm, shared/reference/nir-optics-850nm.md
 OCCLUSION_TOL_MM = 1e-3
 
 
@@ -270,7 +270,7 @@ def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
     """The phantom's slab as a :class:`PlatePlanes` (None without a slab).
 
     The index comes from ``ior`` if given, else ``phantom.slab.ior``, else ``phantom.config.slab.ior``, else
-    :data:`DEFAULT_SLAB_IOR` (PMMA at 850 nm).
+    :data:`phantom.scene_config.PMMA_IOR` (PMMA at 850 nm).
     """
     slab = getattr(phantom, "slab", None)
     if slab is None:
@@ -282,7 +282,7 @@ def plate_of(phantom: Any, ior: float | None = None) -> PlatePlanes | None:
     return PlatePlanes(
         z_near_mm=float(slab.z_near_mm),
         z_far_mm=float(slab.z_far_mm),
-        ior=float(DEFAULT_SLAB_IOR if ior is None else ior),
+        ior=float(PMMA_IOR if ior is None else ior),
         normal=tuple(float(v) for v in getattr(slab, "normal", (0.0, 0.0, 1.0))),  # tilted by a pose
     )
 
@@ -318,23 +318,3 @@ def labels_for_phantom(
     labels = compute_labels(rig, [(tissue.mesh, 0), *background], plate=plate, hidden=vessels, hidden_ior=tissue_ior)
     labels.vessel0, labels.vessel1 = labels.hidden0, labels.hidden1
     return labels
-
-
-def bench_labels(rig: RigConfig, phantom: Any, repeats: int = 1, tissue_ior: float | None = None) -> dict[str, float]:
-    """Time :func:`labels_for_phantom` and print one line per run; returns the fastest run's timings (s)."""
-    best: dict[str, float] | None = None
-    for run in range(repeats):
-        labels = labels_for_phantom(phantom, rig, tissue_ior=tissue_ior)
-        timings = labels.timings_s
-        faces = sum(len(v.mesh.faces) for v in phantom.vessels)
-        for part in ("background", "tissue"):
-            if getattr(phantom, part, None) is not None:
-                faces += len(getattr(phantom, part).mesh.faces)
-        print(
-            f"labels {rig.name} {rig.width}x{rig.height} scene={phantom.scene} faces={faces} run {run + 1}: "
-            + ", ".join(f"{k} {v:.3f} s" for k, v in timings.items())
-        )
-        if best is None or timings["total"] < best["total"]:
-            best = dict(timings)
-    assert best is not None
-    return best

@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phantom.config import param, validate
+from phantom.common.config import param, validate
+from phantom.scene_config import PMMA_IOR
 
 NEWTON_TOL_MM = 1e-12
 NEWTON_MAX_ITER = 50
@@ -43,7 +44,7 @@ class PlatePlanes:
 
     z_near_mm: float = param(400.0, gt=0.0, help="height (normal . X) of the face towards the cameras, mm")
     z_far_mm: float = param(400.5, gt=0.0, help="height (normal . X) of the face away from the cameras, mm")
-    ior: float = param(1.484, ge=1.0, le=4.0, help="refractive index of the plate (air outside)")
+    ior: float = param(PMMA_IOR, ge=1.0, le=4.0, help="refractive index of the plate (air outside)")
     normal: tuple[float, float, float] = param((0.0, 0.0, 1.0), help="unit normal of both faces, away from the cameras")
 
     def __post_init__(self) -> None:

@@ -9,20 +9,19 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import platform
 import time
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from phantom.config import UserError, resolve_preset, to_dict
-from phantom.files import atomic_write_json
+from phantom.common.config import UserError, resolve_preset, to_dict
+from phantom.common.files import atomic_write_json
+from phantom.common.versions import software_versions
 from render.camera_model import apply_camera
 from render.denoise import denoise_view, resolve_method
-from render.formats import write_calib, write_pfm, write_png
+from render.formats import Calib, write_sample
 from render.materials import SceneRenderConfig, load_scene_render_config
 from render.quality import QualityConfig, load_quality
 from render.rig import RigConfig, load_rig
@@ -31,6 +30,9 @@ from render.variant import set_variant, variant_versions
 from render.variation import labels_tissue_ior, load_variation, search_range_check, vary_render_config
 
 log = logging.getLogger("veinstereo.render")
+
+# The packages whose versions shape a sample's files (with the Mitsuba variant's own versions).
+SAMPLE_PACKAGES = ("veinstereo", "numpy", "trimesh", "opencv-python-headless", "pyoidn")
 
 
 class RenderError(UserError, ValueError):
@@ -122,17 +124,6 @@ def _as_grey(image: Any) -> np.ndarray:
     return data.mean(axis=2) if data.ndim == 3 else data
 
 
-def software_versions() -> dict[str, str]:
-    """Versions of Python, the renderer and the packages that shape the files."""
-    versions = {"python": platform.python_version(), **variant_versions()}
-    for package in ("veinstereo", "numpy", "trimesh", "opencv-python-headless", "pyoidn"):
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = "not installed"
-    return versions
-
-
 def render_sample(
     scene: str | Path,
     rig: str,
@@ -166,15 +157,9 @@ def render_sample(
 
     t_start = time.perf_counter()
     scene_path = resolve_preset(scene)
-    rig_cfg = load_rig(rig)
-    quality_cfg = load_quality(quality)
-    variation = load_variation(scene_path)
+    rig_cfg, quality_cfg, variation = load_rig(rig), load_quality(quality), load_variation(scene_path)
     scene_cfg, drawn = vary_render_config(variation, load_scene_render_config(scene_path), int(seed))
-    choice = set_variant()
-    if threads is not None:
-        import drjit as dr
-
-        dr.set_thread_count(int(threads))
+    choice = _start_renderer(threads)
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
@@ -197,21 +182,9 @@ def render_sample(
 
     start = time.perf_counter()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for view in (0, 1):
-        write_png(out / f"im{view}.png", camera.images[view])
-        if scene_cfg.camera_model.keep_float:
-            write_pfm(out / f"im{view}_clean.pfm", camera.clean[view])
-    for name in ("disp0", "disp1", "depth0", "depth1"):
-        write_pfm(out / f"{name}.pfm", getattr(labels, name))
-    if labels.disp0_vessel is not None:
-        write_pfm(out / "disp0_vessel.pfm", labels.disp0_vessel)
-    for name in ("vessel0", "vessel1", "mask0nocc", "mask1nocc"):
-        write_png(out / f"{name}.png", getattr(labels, name))
-    vmin, vmax = labels.disparity_range()
-    dyavg, dymax = labels.dy_stats()
-    calib = dataclasses.replace(rig_cfg.calib(vmin=vmin, vmax=vmax), dyavg=dyavg, dymax=dymax)
-    write_calib(out / "calib.txt", calib)
+    calib = _sample_calib(rig_cfg, labels)
+    clean = camera.clean if scene_cfg.camera_model.keep_float else None
+    write_sample(out, camera.images, vars(labels), calib, clean=clean)
     if keep_meshes:
         write_phantom_files(phantom, out)
     else:
@@ -219,8 +192,59 @@ def render_sample(
     timings["write"] = time.perf_counter() - start
     timings["total"] = time.perf_counter() - t_start
 
-    meta = {
-        "seed": int(seed),
+    meta = _meta(
+        seed=int(seed),
+        scene_path=scene_path,
+        phantom=phantom,
+        configs=(scene_cfg, rig_cfg, quality_cfg),
+        choice=choice,
+        camera=camera,
+        labels=labels,
+        extra={"threads": threads, "labels_tissue_ior": tissue_ior, "render_s": render_s},
+        timings=timings,
+    )
+    if drawn:
+        meta["variation"] = drawn
+    atomic_write_json(out / "meta.json", meta)
+    log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
+    return meta
+
+
+def _start_renderer(threads: int | None) -> Any:
+    """Choose the Mitsuba variant (returned with the reason) and set Dr.Jit's thread count (None: all cores)."""
+    choice = set_variant()
+    if threads is not None:
+        import drjit as dr
+
+        dr.set_thread_count(int(threads))
+    return choice
+
+
+def _sample_calib(rig_cfg: RigConfig, labels: Any) -> Calib:
+    """The rig's calibration with the labels' disparity range and vertical offsets filled in."""
+    vmin, vmax = labels.disparity_range()
+    dyavg, dymax = labels.dy_stats()
+    return dataclasses.replace(rig_cfg.calib(vmin=vmin, vmax=vmax), dyavg=dyavg, dymax=dymax)
+
+
+def _meta(
+    *,
+    seed: int,
+    scene_path: Path,
+    phantom: Any,
+    configs: tuple[SceneRenderConfig, RigConfig, QualityConfig],
+    choice: Any,
+    camera: Any,
+    labels: Any,
+    extra: dict[str, Any],
+    timings: dict[str, float],
+) -> dict[str, Any]:
+    """The meta.json of a sample: seed, resolved configs, render choices, label facts, timings, versions."""
+    scene_cfg, rig_cfg, quality_cfg = configs
+    threads, tissue_ior, render_s = extra["threads"], extra["labels_tissue_ior"], extra["render_s"]
+    vmin, vmax = labels.disparity_range()
+    return {
+        "seed": seed,
         "scene": {
             "path": str(scene_path),
             "name": phantom.scene,
@@ -246,10 +270,5 @@ def render_sample(
             "percent_of_render_time": 100.0 * timings["labels"] / max(render_s, 1e-9),
         },
         "timings_s": timings,
-        "software": software_versions(),
+        "software": software_versions(SAMPLE_PACKAGES, extra=variant_versions()),
     }
-    if drawn:
-        meta["variation"] = drawn
-    atomic_write_json(out / "meta.json", meta)
-    log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
-    return meta

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.config import check_ranges, from_table, load_toml, param, resolve_preset, validate
+from phantom.common.config import check_ranges, from_table, load_toml, param, resolve_preset, validate
 from render.materials import SceneRenderConfig
 from render.rig import RigConfig
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.cli import HelpFormatter, run_main
+from phantom.common.cli import HelpFormatter, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,13 +17,13 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    from sdmnet import bench, train_cli
+    from sdmnet import bench_cli, train_cli
 
     train_cli.register(subparsers)
-    bench.register(subparsers)
-    from sdmnet import ablation, compare, evaluate, measure, predict
+    bench_cli.register(subparsers)
+    from sdmnet import ablation, compare, eval_cli, measure, predict
 
-    evaluate.register(subparsers)
+    eval_cli.register(subparsers)
     compare.register(subparsers)
     ablation.register(subparsers)
     predict.register(subparsers)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from phantom.config import ConfigError, from_table, load_toml, resolve_preset
+from phantom.common.config import ConfigError, from_table, load_toml, resolve_preset
 from phantom.generate import load_phantom_config, make_phantom
 from phantom.heightfield import HeightField
 from phantom.pose import Pose, PoseConfig, apply_pose, rotation_matrix

@@ -29,7 +29,7 @@ from dataset_fakes import (
     write_scene,
 )
 
-from phantom.config import UserError
+from phantom.common.config import UserError
 from render import dataset
 from render.dataset import DatasetError, generate, parse_shard, parse_split, sample_seed
 from render.formats import read_pfm
@@ -107,16 +107,21 @@ def _run_in_subprocess(code: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
 
 
+def _generate_until_killed(spec: str, out: Path, sample_fn: str, cwd: Path) -> None:
+    """Run ``generate`` of the spec expression ``spec`` in a subprocess whose ``sample_fn`` kills it (SIGKILL)."""
+    code = (
+        "import dataset_fakes as t; from render import dataset as d\n"
+        f"d.generate({spec}, {str(out)!r}, sample_fn=t.{sample_fn}, progress=False)\n"
+    )
+    proc = _run_in_subprocess(code, cwd)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+
+
 def test_killed_run_resumes_to_the_clean_result(tmp_path, scene) -> None:
     clean = tmp_path / "clean"
     generate(make(scene), clean, sample_fn=fake_sample, progress=False)
     out = tmp_path / "killed"
-    code = (
-        "import dataset_fakes as t; from render import dataset as d\n"
-        f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.dying_sample, progress=False)\n"
-    )
-    proc = _run_in_subprocess(code, tmp_path)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    _generate_until_killed(f"t.make({scene!r})", out, "dying_sample", tmp_path)
     manifest = json.loads((out / "manifest.json").read_text())
     assert [e["status"] for e in manifest["samples"]] == ["done", "pending", "pending", "pending"]
     assert [p.name.split(".")[0] for p in (out / ".work").iterdir()] == ["00001"]  # the half-written sample
@@ -197,6 +202,7 @@ def test_shards_together_make_the_same_dataset_as_one_run(tmp_path, scene) -> No
     assert manifest_without_meta(out) == manifest_without_meta(local)
 
 
+@pytest.mark.slow
 def test_ray_backend_makes_the_same_samples_as_local(tmp_path, scene) -> None:
     ray = pytest.importorskip("ray")
     local = tmp_path / "local"
@@ -246,7 +252,7 @@ def test_cli_bad_input_and_unwritable_output_are_one_line_errors(tmp_path, scene
 
 def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
     code = (
-        "import numpy as np; from render.dataset import peak_memory_mib as p\n"
+        "import numpy as np; from render.dataset_job import peak_memory_mib as p\n"
         "a = p(); block = np.ones(400 * 2**20 // 8); print(a, p())\n"
     )
     before, after = map(float, _run_in_subprocess(code, tmp_path).stdout.split())
@@ -254,6 +260,7 @@ def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
 
 
 # ------------------------------------------------------------------------------- with the real renderer
+@pytest.mark.slow
 def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates(tmp_path) -> None:
     pytest.importorskip("render.sample")
     from render.validate import validate_dataset
@@ -270,15 +277,11 @@ def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates
     assert report.vessel_fraction > 0 and 0 <= report.disparity_range[0] < report.disparity_range[1]
 
 
+@pytest.mark.slow
 def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_path) -> None:
     pytest.importorskip("render.sample")
     out = tmp_path / "killed"
-    code = (
-        "import dataset_fakes as t; from render import dataset as d\n"
-        f"d.generate(t.real_spec(), {str(out)!r}, sample_fn=t.dying_real_sample, progress=False)\n"
-    )
-    proc = _run_in_subprocess(code, tmp_path)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    _generate_until_killed("t.real_spec()", out, "dying_real_sample", tmp_path)
     statuses = [e["status"] for e in json.loads((out / "manifest.json").read_text())["samples"]]
     assert statuses == ["done", "pending", "pending"]
     report = generate(real_spec(), out, progress=False)

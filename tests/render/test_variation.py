@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from plate_fermat import fermat_path
 
-from phantom.config import ConfigError, from_table, load_toml, resolve_preset
+from phantom.common.config import ConfigError, from_table, load_toml, resolve_preset
 from phantom.generate import make_phantom
 from phantom.scene_config import PhantomConfig
 from render.labels import labels_for_phantom

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -36,17 +35,6 @@ checkpoint_every = 1
 """
 
 
-@pytest.fixture
-def one_thread() -> Iterator[None]:
-    """Tiny convolutions run fastest on one thread (and do not fight other jobs for the cores)."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:
     (tmp_path / "tiny.toml").write_text(TINY)
     configs = variant_configs(str(tmp_path / "tiny.toml"), iterations=2, seed=9)
@@ -58,6 +46,7 @@ def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:
     assert full.loss.w_a == base.loss.w_a and full.loss.w_c == base.loss.w_c and full.loss.w_s == base.loss.w_s
 
 
+@pytest.mark.slow
 def test_end_to_end_tiny(tmp_path: Path, one_thread: None) -> None:
     (tmp_path / "tiny.toml").write_text(TINY)
     write_ours_dataset(tmp_path / "data", (2, 0, 1))

@@ -1,0 +1,131 @@
+"""The on-disk dataset format: one Middlebury 2014-layout folder per stereo sample.
+
+This module reads and writes one sample folder; the file types are in :mod:`render.formats.images` and
+:mod:`render.formats.calib`.
+
+A sample folder holds::
+
+    im0.png, im1.png          left and right image, 8- or 16-bit grey
+    disp0.pfm, disp1.pfm      disparity of the left / right view in px (inf = no label)
+    depth0.pfm, depth1.pfm    Z in mm in each camera's frame (inf = nothing hit)
+    vessel0.png, vessel1.png  0 = background, k = vessel id in phantom.json
+    mask0nocc.png, ...        255 visible in both views, 128 occluded in the other view, 0 no label
+    calib.txt                 Middlebury 2014 calibration
+    meta.json, phantom.json   seed, resolved configuration, software versions, timings; the phantom
+
+Disparity is positive, measured from the left view: ``x_right = x_left - disp0``; ``disp1`` is the right
+view's, with ``x_left = x_right + disp1``. Depth and disparity are related through calib by
+``Z = focal_px * baseline_mm / (d + doffs)``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from render.formats.calib import Calib, read_calib, write_calib
+from render.formats.images import FormatError, image_to_float, read_pfm, read_png, write_pfm, write_png
+
+# -------------------------------------------------------------------------------------------- sample
+SAMPLE_IMAGES = ("im0.png", "im1.png")
+SAMPLE_LABELS = (
+    "disp0.pfm",
+    "disp1.pfm",
+    "depth0.pfm",
+    "depth1.pfm",
+    "vessel0.png",
+    "vessel1.png",
+    "mask0nocc.png",
+    "mask1nocc.png",
+)
+
+
+@dataclass
+class Sample:
+    """One stereo sample as numpy arrays. Images are float32 (H, W) in [0, 1]; labels may be ``None``."""
+
+    path: Path
+    im0: np.ndarray
+    im1: np.ndarray
+    calib: Calib
+    disp0: np.ndarray | None = None
+    disp1: np.ndarray | None = None
+    depth0: np.ndarray | None = None
+    depth1: np.ndarray | None = None
+    vessel0: np.ndarray | None = None
+    vessel1: np.ndarray | None = None
+    mask0nocc: np.ndarray | None = None
+    mask1nocc: np.ndarray | None = None
+    disp0_vessel: np.ndarray | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
+    """Read one Middlebury-layout sample folder.
+
+    Args:
+        path: the sample folder.
+        labels: also read the label files that exist (disparity, depth, vessel and occlusion masks).
+
+    Raises:
+        FormatError: a missing image or calib file, or a corrupt file, named in one line.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise FormatError(f"{path}: not a sample folder")
+    im0 = image_to_float(read_png(path / "im0.png"))
+    im1 = image_to_float(read_png(path / "im1.png"))
+    if im0.shape != im1.shape:
+        raise FormatError(f"{path}: im0.png {im0.shape} and im1.png {im1.shape} differ in size")
+    sample = Sample(path=path, im0=im0, im1=im1, calib=read_calib(path / "calib.txt"))
+    if labels:
+        for name in (*SAMPLE_LABELS, "disp0_vessel.pfm"):
+            file = path / name
+            if file.exists():
+                value = read_pfm(file) if name.endswith(".pfm") else read_png(file)
+                setattr(sample, name.split(".")[0], value)
+    meta = path / "meta.json"
+    if meta.exists():
+        sample.meta = json.loads(meta.read_text())
+    return sample
+
+
+def write_sample(
+    out: str | Path,
+    images: Sequence[np.ndarray],
+    labels: Mapping[str, np.ndarray | None],
+    calib: Calib,
+    *,
+    clean: Sequence[np.ndarray] | None = None,
+) -> Path:
+    """Write the images, labels and calib of one sample folder (each file atomically); the folder is created.
+
+    Args:
+        out: the sample folder.
+        images: the left and right image, uint8 or uint16 (H, W).
+        labels: ``disp0``, ``disp1``, ``depth0``, ``depth1`` (float32 (H, W), px / mm), ``vessel0``, ``vessel1``,
+            ``mask0nocc``, ``mask1nocc`` (uint8 (H, W)) and optionally ``disp0_vessel`` (None: not written).
+        calib: the pair's calibration.
+        clean: optional float32 (H, W) noise-free images, written as ``im{view}_clean.pfm``.
+
+    Returns:
+        the folder.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for view in (0, 1):
+        write_png(out / SAMPLE_IMAGES[view], images[view])
+        if clean is not None:
+            write_pfm(out / f"im{view}_clean.pfm", clean[view])
+    for name in SAMPLE_LABELS:
+        stem, suffix = name.split(".")
+        (write_pfm if suffix == "pfm" else write_png)(out / name, labels[stem])
+    if labels.get("disp0_vessel") is not None:
+        write_pfm(out / "disp0_vessel.pfm", labels["disp0_vessel"])
+    write_calib(out / "calib.txt", calib)
+    return out
