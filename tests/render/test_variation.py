@@ -13,6 +13,7 @@ from plate_fermat import fermat_path
 
 from phantom.common.config import ConfigError, from_table, load_toml, resolve_preset
 from phantom.generate import make_phantom
+from phantom.model import Phantom
 from phantom.scene_config import PhantomConfig
 from render.labels import labels_for_phantom
 from render.materials import load_scene_render_config
@@ -100,13 +101,16 @@ def check_range(labels, rig: RigConfig) -> None:
     assert np.isfinite(labels.disp0).all() and np.isfinite(labels.disp1).all()  # the phantom fills both views
 
 
+def pinned_phantom(scene: str, end: int, rig: RigConfig) -> Phantom:
+    """The phantom of seed 11 of :func:`pinned_config`, its pose checked against ``rig``'s search range."""
+    check = search_range_check(rig, load_scene_render_config(scene), VariationConfig())
+    return make_phantom(pinned_config(scene, end), 11, accept=check)
+
+
 @pytest.mark.parametrize("end", [0, 1])
 def test_acrylic_extremes_labels_match_independent_cast_through_tilted_plate(end: int) -> None:
     rig = load_rig("cpu")
-    scene_cfg = load_scene_render_config("acrylic_varied")
-    phantom = make_phantom(
-        pinned_config("acrylic_varied", end), 11, accept=search_range_check(rig, scene_cfg, VariationConfig())
-    )
+    phantom = pinned_phantom("acrylic_varied", end, rig)
     assert abs(phantom.slab.normal[2]) < np.cos(np.radians(15.0))  # pinned at +-15 degrees about x and y: tilted
     labels = labels_for_phantom(phantom, rig)
     check_range(labels, rig)
@@ -127,10 +131,7 @@ def test_acrylic_extremes_labels_match_independent_cast_through_tilted_plate(end
 @pytest.mark.parametrize("end", [0, 1])
 def test_hand_extremes_label_the_posed_skin_and_vessels(end: int) -> None:
     rig = load_rig("cpu")
-    scene_cfg = load_scene_render_config("hand_varied")
-    phantom = make_phantom(
-        pinned_config("hand_varied", end), 11, accept=search_range_check(rig, scene_cfg, VariationConfig())
-    )
+    phantom = pinned_phantom("hand_varied", end, rig)
     labels = labels_for_phantom(phantom, rig, tissue_ior=1.4)
     check_range(labels, rig)
     # Skin labels: a straight float64 cast (trimesh) and the pinhole projection into the right camera.
