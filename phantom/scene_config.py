@@ -12,7 +12,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from phantom.common.config import ConfigError, param, validate
+from phantom.common.config import ConfigError, check_ranges, param, validate
+from phantom.pose import PoseConfig
+from phantom.relief import ReliefConfig
 
 # PMMA at 850 nm: n = 1.4837 from the Kasarova 2007 dispersion formula
 # (shared/reference/nir-optics-850nm.md, "Acrylic (PMMA) and phantom materials"). The one place the value is
@@ -20,14 +22,6 @@ from phantom.common.config import ConfigError, param, validate
 PMMA_IOR = 1.484
 
 Range = tuple[float, float]
-
-
-def _check_ranges(instance: object, *names: str) -> None:
-    """Reject a ``(low, high)`` range whose low end exceeds its high end."""
-    for name in names:
-        low, high = getattr(instance, name)
-        if low > high:
-            raise ConfigError(f"key '{name}' = {(low, high)!r} is not a range; allowed: first value <= second value")
 
 
 @dataclass(frozen=True)
@@ -75,8 +69,8 @@ class VesselConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "length_mm", "direction_deg", "depth_mm", "branch_position")
-        _check_ranges(self, "branch_length_mm", "branch_angle_deg", "branch_diameter_ratio")
+        check_ranges(self, "length_mm", "direction_deg", "depth_mm", "branch_position")
+        check_ranges(self, "branch_length_mm", "branch_angle_deg", "branch_diameter_ratio")
         if self.diameter_spread_mm >= self.diameter_mm:
             raise ConfigError(
                 f"key 'diameter_spread_mm' = {self.diameter_spread_mm!r} is out of range; "
@@ -115,7 +109,7 @@ class SlabConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "x_mm", "y_mm")
+        check_ranges(self, "x_mm", "y_mm")
 
     @property
     def z_far_mm(self) -> float:
@@ -144,7 +138,7 @@ class TextureConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "fibre_length_mm", "fibre_strength", "albedo_range")
+        check_ranges(self, "fibre_length_mm", "fibre_strength", "albedo_range")
 
 
 @dataclass(frozen=True)
@@ -172,10 +166,11 @@ class BackgroundConfig:
     )
     cell_mm: float = param(2.0, gt=0.0, le=1000.0, help="mesh grid spacing")
     texture: TextureConfig = dataclasses.field(default_factory=TextureConfig)
+    relief: ReliefConfig | None = None  # a smooth random relief on top (phantom.relief); None: none
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "x_mm", "y_mm", "tilt_x_deg", "tilt_y_deg", "curvature_per_mm")
+        check_ranges(self, "x_mm", "y_mm", "tilt_x_deg", "tilt_y_deg", "curvature_per_mm")
 
 
 @dataclass(frozen=True)
@@ -203,7 +198,7 @@ class TissueConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "x_mm", "y_mm", "curvature_x_per_mm", "curvature_y_per_mm")
+        check_ranges(self, "x_mm", "y_mm", "curvature_x_per_mm", "curvature_y_per_mm")
 
 
 @dataclass(frozen=True)
@@ -228,12 +223,13 @@ class PhantomConfig:
     slab: SlabConfig | None = None
     background: BackgroundConfig | None = None
     tissue: TissueConfig | None = None
+    pose: PoseConfig | None = None  # a drawn pose of the whole phantom (phantom.pose); None: as built
     # Where the config was read from, for error messages; not a config key (from_table refuses it).
     source: str = dataclasses.field(default="<config>", init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         validate(self)
-        _check_ranges(self, "region_x_mm", "region_y_mm")
+        check_ranges(self, "region_x_mm", "region_y_mm")
         if self.scene == "acrylic":
             if self.tissue is not None:
                 raise ConfigError("key 'tissue' is not allowed in scene 'acrylic'; allowed in scene 'hand'")
