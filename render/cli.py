@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.common.cli import HelpFormatter, run_main
+from phantom.common.cli import CommandParser, HelpFormatter, run_main
 from phantom.phantom_cli import register_phantom
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``vein-factory`` parser with every subcommand registered (heavy imports happen when one runs)."""
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="vein-factory",
         description="Simulated NIR stereo datasets of vein phantoms with exact disparity labels.",
         epilog="example:\n  vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/phantom7",
@@ -27,9 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     bench_targets = bench.add_subparsers(title="targets", metavar="TARGET")
-    from render import dataset_cli, render_cli
+    from render import dataset_cli, optics_bench, render_cli
 
     render_cli.register(subparsers, bench_targets)
+    optics_bench.register(bench_targets)
 
     dataset_cli.register(subparsers, bench_targets)
     return parser

@@ -27,6 +27,7 @@ from render.quality import QualityConfig, load_quality
 from render.rig import RigConfig, load_rig
 from render.scene import load_scene, scene_dict
 from render.variant import set_variant, variant_versions
+from render.variation import labels_tissue_ior, load_variation, search_range_check, vary_render_config
 
 log = logging.getLogger("veinstereo.render")
 
@@ -111,7 +112,15 @@ def render_pair(
         ]
         timings[f"render{view}"] = time.perf_counter() - start
         start = time.perf_counter()
-        views.append(denoise_view(halves[0], halves[1], method, oidn_quality=quality.oidn_quality))
+        views.append(
+            denoise_view(
+                halves[0],
+                halves[1],
+                method,
+                oidn_quality=quality.oidn_quality,
+                keep_lowpass_px=quality.keep_lowpass_px,
+            )
+        )
         raw.append(0.5 * (halves[0] + halves[1]))
         timings[f"denoise{view}"] = time.perf_counter() - start
     return RenderedPair(views=views, raw=raw, timings_s=timings)
@@ -139,7 +148,8 @@ def render_sample(
         scene: scene preset (path or name in scenes/), holding [phantom], [materials], [lights], [camera_model].
         rig: rig preset name (scenes/rigs.toml) or a rig TOML file.
         quality: quality preset name (scenes/quality.toml).
-        seed: the sample's seed (phantom, render and sensor noise all derive from it).
+        seed: the sample's seed (phantom, its pose, the drawn render settings of a ``[variation]`` table, render
+            and sensor noise all derive from it).
         out_dir: the sample folder (created).
         threads: Dr.Jit worker threads (None: all cores); the images do not depend on it (measured and tested).
         keep_meshes: also write the phantom's PLY meshes, albedo texture and resolved config.
@@ -155,12 +165,15 @@ def render_sample(
 
     t_start = time.perf_counter()
     scene_path = resolve_preset(scene)
-    rig_cfg, quality_cfg, scene_cfg = load_rig(rig), load_quality(quality), load_scene_render_config(scene_path)
+    rig_cfg, quality_cfg, variation = load_rig(rig), load_quality(quality), load_variation(scene_path)
+    scene_cfg, drawn = vary_render_config(variation, load_scene_render_config(scene_path), int(seed))
     choice = _start_renderer(threads)
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
-    phantom = make_phantom(load_phantom_config(scene_path), int(seed))
+    phantom = make_phantom(
+        load_phantom_config(scene_path), int(seed), accept=search_range_check(rig_cfg, scene_cfg, variation)
+    )
     check_field_of_view(phantom, rig_cfg)
     timings["phantom"] = time.perf_counter() - start
 
@@ -169,7 +182,7 @@ def render_sample(
     render_s = sum(v for k, v in pair.timings_s.items() if k.startswith(("load", "render")))
 
     start = time.perf_counter()
-    tissue_ior = _labels_tissue_ior(phantom, scene_cfg)
+    tissue_ior = labels_tissue_ior(phantom, scene_cfg)
     labels = labels_for_phantom(phantom, rig_cfg, tissue_ior=tissue_ior)
     timings["labels"] = time.perf_counter() - start
 
@@ -198,6 +211,8 @@ def render_sample(
         extra={"threads": threads, "labels_tissue_ior": tissue_ior, "render_s": render_s},
         timings=timings,
     )
+    if drawn:
+        meta["variation"] = drawn
     atomic_write_json(out / "meta.json", meta)
     log.info("sample %s seed %d written to %s in %.1f s", phantom.scene, seed, out, timings["total"])
     return meta
@@ -211,13 +226,6 @@ def _start_renderer(threads: int | None) -> Any:
 
         dr.set_thread_count(int(threads))
     return choice
-
-
-def _labels_tissue_ior(phantom: Any, scene_cfg: SceneRenderConfig) -> float | None:
-    """The skin's index the labels refract through: only a tissue phantom rendered with a refracting skin."""
-    if phantom.tissue is not None and scene_cfg.materials.skin_boundary == "roughdielectric":
-        return scene_cfg.materials.tissue_ior
-    return None
 
 
 def _sample_calib(rig_cfg: RigConfig, labels: Any) -> Calib:

@@ -10,39 +10,62 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, float_range, int_range
 from sdmnet.evaluate import evaluate
-from sdmnet.methods import load_method
+from sdmnet.intervals import add_bootstrap_arguments, bootstrap_from_args
+from sdmnet.methods import EvalError, load_method
 from sdmnet.pairs import FORMATS
+from sdmnet.prediction_folder import PredictionFolder
 from sdmnet.report import fmt_figure
 
 log = logging.getLogger("sdmnet.evaluate")
 
 
-def add_method_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--checkpoint`` | ``--method sgbm``, ``--sgbm-params``, ``--device``."""
+def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyExclusiveGroup:
+    """``--checkpoint`` | ``--method sgbm``, ``--sgbm-params``, ``--device``; returns the exclusive group."""
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
     group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
+    parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
+    return group
+
+
+def add_tuning_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--sgbm-params``, ``--tune-data``, ``--store-tuning``: where SGBM's parameters come from."""
     parser.add_argument(
         "--sgbm-params",
-        help="SGBM parameter JSON (eval: default DATA/sgbm_params.json, tuned on DATA/val if missing; "
-        "predict: OpenCV-style defaults unless given)",
+        help="SGBM parameter JSON to use as it is (refused if it was tuned on a scored sample); default: tuned on "
+        "DATA/val, or the defaults where DATA has no val split",
     )
-    parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
+    parser.add_argument("--tune-data", help="tune SGBM on this folder (its val split, else all of it) instead")
+    parser.add_argument(
+        "--store-tuning", action="store_true", help="store tuned parameters as DATA/sgbm_params.json (default: --out)"
+    )
 
 
 def eval_command(args: argparse.Namespace) -> int:
     """``sdmnet eval``."""
-    method = load_method(
-        checkpoint=args.checkpoint,
-        method=args.method,
-        data=args.data,
-        fmt=args.format,
-        sgbm_params=args.sgbm_params,
-        out=args.out,
-        device=args.device,
-    )
+    boot = bootstrap_from_args(args)
+    if args.predictions is not None:
+        method = PredictionFolder(args.predictions, args.name, args.timings)
+    elif args.timings is not None:
+        raise EvalError("--timings only goes with --predictions DIR")
+    else:
+        method = load_method(
+            checkpoint=args.checkpoint,
+            method=args.method,
+            data=args.data,
+            fmt=args.format,
+            sgbm_params=args.sgbm_params,
+            out=args.out,
+            device=args.device,
+            split=args.split,
+            tune_data=args.tune_data,
+            store_with_data=args.store_tuning,
+            skip_bad=args.skip_bad,
+        )
+        if args.name:
+            method.name = args.name
     doc = evaluate(
         args.data,
         args.split,
@@ -52,7 +75,17 @@ def eval_command(args: argparse.Namespace) -> int:
         error_max=args.error_max,
         limit=args.limit,
         skip_bad=args.skip_bad,
+        boot=boot,
     )
+    window = doc["mean"].get("window")
+    if window:
+        report = log.warning if (window.get("outside_pct") or 0.0) > 0 else log.info
+        report(
+            "%s of the labelled pixels lie outside the search window [%d, %d] px",
+            f"{fmt_figure(window.get('outside_pct'))} %",
+            window["lo_px"],
+            window["hi_px"],
+        )
     mean = doc["mean"]["masks"]
     for mask, figures in mean.items():
         log.info(
@@ -74,8 +107,10 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--split", default="test", help="split to score (train, val, test)")
     parser.add_argument("--format", choices=FORMATS, help="dataset format (default: detected)")
-    parser.add_argument("--error-max", type=float, default=3.0, help="top of the error colour scale in px")
-    parser.add_argument("--limit", type=int, help="score only the first N samples")
+    parser.add_argument(
+        "--error-max", type=float_range(0.0, low_open=True), default=3.0, help="top of the error colour scale in px"
+    )
+    parser.add_argument("--limit", type=int_range(1), help="score only the first N samples")
     parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
 
 
@@ -85,9 +120,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         subparsers,
         "eval",
         eval_command,
-        help="score a checkpoint or SGBM against the labels of a split (metrics.json, summary.md, maps)",
+        help="score a checkpoint, SGBM or a folder of predictions against the labels of a split "
+        "(metrics.json, summary.md, maps)",
         example="sdmnet eval --data data/acrylic-cpu --split test --checkpoint runs/sdmnet-cpu/ckpt.pt --out runs/eval",
     )
     add_data_arguments(parser)
-    add_method_arguments(parser)
+    group = add_method_arguments(parser)
+    group.add_argument(
+        "--predictions",
+        metavar="DIR",
+        help="score a folder of your own left-view disparities, one per sample of the split, by name: "
+        "DIR/NAME/disp0.pfm, DIR/NAME.pfm, DIR/NAME.png (KITTI uint16 / 256, 0 = none) or DIR/NAME.npy",
+    )
+    parser.add_argument(
+        "--timings",
+        metavar="FILE",
+        help='with --predictions: JSON {"NAME": seconds} (default DIR/timings.json, or Middlebury DIR/NAME/time*.txt)',
+    )
+    parser.add_argument("--name", help="the method's name in the outputs (default: run folder, sgbm, DIR's name)")
+    add_tuning_arguments(parser)
+    add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")

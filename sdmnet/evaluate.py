@@ -1,4 +1,6 @@
-"""Evaluate a method (an SDMNet checkpoint or SGBM) against the labels of one split (``sdmnet eval`` calls this).
+"""Evaluate a method against the labels of one split (``sdmnet eval`` and :func:`sdmnet.api.evaluate` call this).
+
+A method is an SDMNet checkpoint, SGBM, a prediction folder or, through :mod:`sdmnet.api`, any callable.
 
 Writes ``EVAL/metrics.json`` (every figure per sample and mean, the definitions and the masks used),
 ``EVAL/summary.md`` (tables), per sample ``EVAL/samples/NAME/{disp0.pfm, disp0.png, error0.png}`` with every
@@ -14,10 +16,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from sdmnet.intervals import Bootstrap
 from sdmnet.methods import EvalError
 from sdmnet.pairs import find_pairs
 from sdmnet.report import write_evaluation
-from sdmnet.scoring import score_split, shared_scale
+from sdmnet.scoring import check_methods, score_split, shared_scale
 
 
 def evaluate(
@@ -30,18 +33,21 @@ def evaluate(
     error_max: float = 3.0,
     limit: int | None = None,
     skip_bad: bool = False,
+    boot: Bootstrap | None = None,
 ) -> dict:
     """Score ``method`` on one split and write every output into ``out``.
 
     Args:
         data: the dataset folder (any layout of :mod:`sdmnet.pairs`).
         split: ``train``, ``val`` or ``test``.
-        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`load_method`).
+        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`load_method`), or a
+            :class:`sdmnet.prediction_folder.PredictionFolder` (see :mod:`sdmnet.api` for any callable).
         out: output folder.
         fmt: the format, or None to detect it.
         error_max: top of the error colour scale in px.
         limit: score only the first ``limit`` samples.
         skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.pairs.find_pairs`).
+        boot: bootstrap settings of the confidence intervals (default :class:`Bootstrap`).
 
     Returns:
         The ``metrics.json`` document.
@@ -49,7 +55,9 @@ def evaluate(
     if error_max <= 0:
         raise EvalError(f"--error-max {error_max} must be > 0 px")
     found = find_pairs(data, split, fmt, skip_bad=skip_bad)
-    fmt, refs = found.fmt, found.pairs[:limit]
+    fmt, every = found.fmt, found.pairs
+    refs = every[:limit]
+    check_methods([method], every, refs)
     results = score_split(refs, method)
     scale = shared_scale(results, error_max)
-    return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale)
+    return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale, boot=boot)

@@ -65,25 +65,48 @@ def load_method(
     sgbm_params: str | Path | None = None,
     out: str | Path = ".",
     device: str = "cpu",
+    split: str = "test",
+    tune_data: str | Path | None = None,
+    store_with_data: bool = False,
+    skip_bad: bool = False,
 ) -> Callable:
-    """The method a command line asks for: ``--checkpoint`` or ``--method sgbm`` (tuned on ``DATA/val``)."""
+    """The method a command line asks for: ``--checkpoint`` or ``--method sgbm``.
+
+    With ``data``, SGBM is tuned on samples that ``split`` does not hold (:func:`sdmnet.sgbm.sgbm_for_split`).
+    """
     if (checkpoint is None) == (method is None):
         raise EvalError("give exactly one of --checkpoint RUN/ckpt.pt and --method sgbm")
     if checkpoint is not None:
         return load_checkpoint_method(checkpoint, device)
     if method != "sgbm":
         raise EvalError(f"--method {method!r} is unknown; allowed: sgbm")
-    from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, tuned_params
+    from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, sgbm_for_split
 
     if data is not None:
-        return SGBMMatcher(tuned_params(data, fmt, sgbm_params, out))
+        return sgbm_for_split(
+            data,
+            split,
+            fmt,
+            out=out,
+            params_file=sgbm_params,
+            tune_data=tune_data,
+            store_with_data=store_with_data,
+            skip_bad=skip_bad,
+        )
     return SGBMMatcher(load_params(sgbm_params) if sgbm_params else SGBMParams())
 
 
-def predict_both(method: Callable, left: np.ndarray, right: np.ndarray, calib: Calib | None) -> tuple:
-    """Left- and right-view disparities of one pair (the right one from the mirrored pair), (H, W) px each."""
+def predict_both(
+    method: Callable, left: np.ndarray, right: np.ndarray, calib: Calib | None, *, right_view: bool = True
+) -> tuple:
+    """Left- and right-view disparities of one pair (the right one from the mirrored pair), (H, W) px each.
+
+    With ``right_view=False`` the method runs once and the right view's disparity is None.
+    """
     d_left = np.asarray(method(left, right, calib), dtype=np.float32)
-    d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
     if d_left.shape != left.shape:
         raise EvalError(f"{getattr(method, 'name', 'method')} returned shape {d_left.shape} for images {left.shape}")
+    if not right_view:
+        return d_left, None
+    d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
     return d_left, np.ascontiguousarray(d_right)

@@ -74,6 +74,11 @@ class PairRef:
     labels: tuple[Path, ...] = ()
     folder: Path | None = None
 
+    @property
+    def path(self) -> Path:
+        """The sample folder (ours, Middlebury), else the left image: tells samples apart unread."""
+        return self.folder if self.folder is not None else self.left
+
     def load_images(self) -> tuple[np.ndarray, np.ndarray]:
         """The two views as (H, W) float32 grey in [0, 1] (labels are never opened)."""
         left, right = read_grey(self.left), read_grey(self.right)
@@ -392,6 +397,8 @@ def find_pairs(
         if fmt in KITTI_LAYOUTS and (root / "manifest.json").exists() and (root / "kitti").is_dir():
             root = root / "kitti"  # our factory's KITTI export of the same dataset
         folder = split_dir(root, split)
+        if folder == root and split not in ("", ".", *SPLIT_ALIASES):
+            raise ReaderError(f"{root}: no '{split}' folder; allowed: train, val, test (or a folder name under {root})")
         if folder == root and split not in ("", "."):
             others = [name for names in SPLIT_ALIASES.values() for name in names if (root / name).is_dir()]
             if others:  # never read another split in place of the one asked for

@@ -4,7 +4,8 @@ For each pair the output folder gets ``disp0.pfm`` (left-view disparity, px), ``
 ``depth0.pfm`` (Z in mm, ``Z = focal_px * baseline_mm / (d + doffs)``, inf where ``d + doffs <= 0``),
 ``points.ply`` (X, Y, Z in mm in the left camera's OpenCV frame, with the image intensity), ``vessels.ply`` (the
 same, only on vessel pixels), ``vessel_mask.png`` (the mask used) and ``predict.json`` (method, calib, how the
-mask was made).
+mask was made, the search window and the share of predictions at its edges). More than 5 % of the pixels
+within 1 px of the window's edges is logged as a warning: the scene is probably outside the rig's working range.
 
 ``--input DIR`` predicts every pair of a folder in any layout of :mod:`sdmnet.pairs` (ours, ``left/`` +
 ``right/``, KITTI, KITTI raw, Middlebury), and ``--left DIR --right DIR`` two folders matched by file name: one
@@ -34,6 +35,7 @@ from sdmnet.figures import colorize_disparity, write_rgb
 from sdmnet.methods import EvalError, load_method
 from sdmnet.pairs import PairRef, find_pairs
 from sdmnet.readers import check_pair, read_any_calib, read_grey
+from sdmnet.window import warn_at_edges, window_of
 
 log = logging.getLogger(__name__)
 
@@ -165,6 +167,8 @@ def predict_pair(
     """
     out = Path(out)
     disp = np.asarray(method(left, right, calib), dtype=np.float32)
+    window = window_of(getattr(method, "config", None))
+    edge = warn_at_edges(disp, window, str(out))
     if vessel_mask is None:
         mask, source = segment_vessels(left), SEGMENTATION
     else:
@@ -185,6 +189,7 @@ def predict_pair(
         "method_config": getattr(method, "config", {}),
         "calib": None,
         "vessel_mask": source,
+        "window": None if window is None else {"lo_px": window[0], "hi_px": window[1], "at_edge_pct": 100.0 * edge},
         "files": ["disp0.pfm", "disp0.png", "vessel_mask.png"],
     }
     if calib is None:
@@ -316,6 +321,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
     parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
     add_method_arguments(parser)
+    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: SGBMParams defaults)")
     parser.add_argument("--out", required=True, help="output folder")
 
 

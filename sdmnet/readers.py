@@ -29,7 +29,16 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.config import UserError
-from render.formats import Calib, FormatError, image_to_float, load_sample, read_calib, read_pfm, read_png
+from render.formats import (
+    Calib,
+    FormatError,
+    check_label,
+    image_to_float,
+    load_sample,
+    read_calib,
+    read_pfm,
+    read_png,
+)
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.metrics import label_masks
 
@@ -140,7 +149,7 @@ def read_middlebury(folder: Path) -> EvalSample:
     disp = None
     for name in ("disp0GT.pfm", "disp0.pfm"):
         if (folder / name).exists():
-            disp = read_pfm(folder / name)
+            disp = check_label(read_pfm(folder / name), folder / name)
             break
     masks: dict[str, np.ndarray] = {}
     if disp is not None:

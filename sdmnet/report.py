@@ -15,8 +15,11 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_pfm
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.intervals import INTERVAL_DEFINITIONS, Bootstrap, interval_markdown, score_intervals
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
+from sdmnet.oracles import ORACLE_TITLES
 from sdmnet.scoring import Scored, clean, error_map
+from sdmnet.window import WINDOW_DEFINITION
 
 FIGURE_SAMPLES = 6
 
@@ -69,8 +72,23 @@ def fig9(results: Sequence[Scored], scale: dict, title: str) -> np.ndarray:
     )
 
 
-def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split: str, fmt: str, scale: dict) -> dict:
-    """The content of ``metrics.json``."""
+def mean_seconds(results: Sequence[Scored]) -> float | None:
+    """Mean seconds per pair, None when no sample was timed (a prediction folder without a timing file)."""
+    times = [r.seconds for r in results if r.seconds is not None]
+    return float(np.mean(times)) if times else None
+
+
+def metrics_document(
+    results: Sequence[Scored],
+    *,
+    method: Any,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
+) -> dict:
+    """The content of ``metrics.json``, with the bootstrap intervals of ``boot`` (default settings if None)."""
     samples = [{"name": r.sample.name, "path": str(r.sample.path), "seconds": r.seconds, **r.scores} for r in results]
     used = sorted({m for r in results for m in r.scores["masks"]}, key=MASK_NAMES.index)
     return clean(
@@ -80,14 +98,15 @@ def metrics_document(results: Sequence[Scored], *, method: Any, data: str, split
             "data": data,
             "split": split,
             "format": fmt,
-            "definitions": DEFINITIONS,
+            "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS, "window": WINDOW_DEFINITION},
             "masks": {m: MASK_DEFINITIONS[m] for m in used},
             "scales": scale,
             "samples": samples,
             "mean": {
                 **mean_scores([r.scores for r in results]),
-                "seconds": float(np.mean([r.seconds for r in results])),
+                "seconds": mean_seconds(results),
             },
+            "intervals": score_intervals([r.scores for r in results], boot or Bootstrap(), used),
         }
     )
 
@@ -114,6 +133,17 @@ MASK_COLUMNS = [
 ]
 
 
+def window_line(window: dict | None) -> list[str]:
+    """The summary's sentence on the search window and the labels outside it (nothing for a method without one)."""
+    if not window:
+        return []
+    return [
+        "",
+        f"Search window [{window['lo_px']:.0f}, {window['hi_px']:.0f}] px: {fmt_figure(window.get('outside_pct'))} % "
+        "of the labelled pixels lie outside it (mean over samples; no method can predict them).",
+    ]
+
+
 def summary_markdown(doc: dict) -> str:
     """``summary.md``: the mean figures per mask, KITTI 2012 and reconstruction scores, then one row per sample."""
     mean = doc["mean"]
@@ -128,19 +158,29 @@ def summary_markdown(doc: dict) -> str:
     for mask, figures in mean["masks"].items():
         cells = [fmt_figure(figures.get(key), 0 if key == "pixels" else 3) for key, _ in MASK_COLUMNS]
         lines.append(f"| {mask} | " + " | ".join(cells) + " |")
-    flat = mean.get("reference_flat", {})
-    for mask, figures in flat.items():
-        cells = ["-"] * len(MASK_COLUMNS)
-        cells[1] = fmt_figure(figures.get("mae_px"))
-        cells[4] = fmt_figure(figures.get("bad_1_pct"))
-        lines.append(f"| {mask}: flat map at the label median (oracle reference) | " + " | ".join(cells) + " |")
+    for group, title in ORACLE_TITLES.items():
+        for mask, figures in mean.get(group, {}).items():
+            cells = ["-"] * len(MASK_COLUMNS)
+            cells[1] = fmt_figure(figures.get("mae_px"))
+            cells[4] = fmt_figure(figures.get("bad_1_pct"))
+            lines.append(f"| {mask}: {title} (oracle reference) | " + " | ".join(cells) + " |")
+    if doc.get("intervals"):
+        lines += [
+            "",
+            "## Confidence intervals over the samples",
+            "",
+            *interval_markdown(doc["intervals"], doc["method"]),
+        ]
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
+    views = "both views" if doc["method_config"].get("right_view", True) else "left view only"
     lines += [
         "",
         f"KITTI 2012: Out-Noc (3 px) {fmt_figure(k12.get('out_noc_3px_pct'))} %, "
         f"Out-All (3 px) {fmt_figure(k12.get('out_all_3px_pct'))} %. "
-        f"Reconstruction (section 5.4): SSIM {fmt_figure(rec.get('ssim'))}, L1 {fmt_figure(rec.get('l1'))} (0-255). "
-        f"Mean time per pair (both views) {fmt_figure(mean.get('seconds'))} s.",
+        f"Reconstruction (section 5.4, {views}): SSIM {fmt_figure(rec.get('ssim'))}, "
+        f"L1 {fmt_figure(rec.get('l1'))} (0-255). "
+        f"Mean time per pair ({views}) {fmt_figure(mean.get('seconds'))} s.",
+        *window_line(mean.get("window")),
         "",
         "## Per sample",
         "",
@@ -172,11 +212,19 @@ def summary_markdown(doc: dict) -> str:
 
 
 def write_evaluation(
-    results: Sequence[Scored], method: Any, out: str | Path, *, data: str, split: str, fmt: str, scale: dict
+    results: Sequence[Scored],
+    method: Any,
+    out: str | Path,
+    *,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
 ) -> dict:
     """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document."""
     out = Path(out)
-    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale)
+    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale, boot=boot)
     for result, entry in zip(results, doc["samples"], strict=True):
         entry["files"] = {
             k: f"samples/{result.sample.name}/{v}"

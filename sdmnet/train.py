@@ -15,6 +15,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,15 +30,16 @@ from sdmnet.curves import draw_loss_curves
 from sdmnet.data import BATCH_KEYS, StereoPairs, crop_size
 from sdmnet.loader import BatchPlan, StreamingPairs
 from sdmnet.losses import TERMS, SelfSupervisedLoss
-from sdmnet.model import SDMNet, prefilter
-from sdmnet.pairs import find_pairs
+from sdmnet.model import SDMNet, prefilter, use_cpu_layout
+from sdmnet.pairs import PairRef, find_pairs
 from sdmnet.validation import load_validation, split_validation, validate
 from sdmnet.vgg import build_perceptual_network
 
 log = logging.getLogger("veinstereo.sdmnet")
 
 CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
-LOADERS = ("stream", "memory")
+LOADERS = ("auto", "stream", "memory")
+MEMORY_LOADER_BYTES = 2 * 1024**3  # ``auto`` decodes every pair up front below this float32 size
 # A resumed run may extend its budget and change how often it writes; everything else must match.
 RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every", "val_every")
 # Activation checkpointing changes memory and time only (the gradients are the same), so it may change too.
@@ -88,6 +90,28 @@ class DistInfo:
         return self.rank == 0
 
 
+def choose_loader(pairs: Sequence[PairRef], limit: int = MEMORY_LOADER_BYTES) -> str:
+    """``memory`` when decoding every pair fits comfortably in memory, else ``stream`` (logged).
+
+    Args:
+        pairs: the training pairs, with their (H, W) from the image headers.
+        limit: the float32 size in bytes (both views) below which the pairs are decoded up front.
+
+    Returns:
+        ``memory`` or ``stream``.
+    """
+    size = sum(2 * 4 * h * w for h, w in (ref.shape for ref in pairs))
+    choice = "memory" if size < limit else "stream"
+    log.info(
+        "loader: %s (%d pairs, %.2f GiB as float32; in memory below %.2f GiB; --loader names one)",
+        choice,
+        len(pairs),
+        size / 2**30,
+        limit / 2**30,
+    )
+    return choice
+
+
 class Trainer:
     """Trains SDMNet on the image pairs of a dataset; methods are named by stage.
 
@@ -102,7 +126,8 @@ class Trainer:
         val_dir: a folder of validation pairs (default: the data's ``val`` split, else a held-out share).
         left, right: two image folders matched by file name, instead of (or inside) ``data_dir``.
         skip_bad: leave out unreadable, unmatched or unequal pairs (logged and counted) instead of stopping.
-        loader: ``stream`` (read on demand, bounded memory) or ``memory`` (every pair decoded once).
+        loader: ``stream`` (read on demand, bounded memory), ``memory`` (every pair decoded once) or ``auto``
+            (``memory`` when the pairs' float32 size, from the image headers, is under :data:`MEMORY_LOADER_BYTES`).
         workers: worker processes of the streaming loader (0 = read in the training process).
         cache_pairs: decoded pairs the streaming loader keeps per process.
     """
@@ -120,7 +145,7 @@ class Trainer:
         left: str | Path | None = None,
         right: str | Path | None = None,
         skip_bad: bool = False,
-        loader: str = "stream",
+        loader: str = "auto",
         workers: int = 0,
         cache_pairs: int = 4,
     ) -> None:
@@ -148,8 +173,8 @@ class Trainer:
             max_pairs=t.val_pairs,
             skip_bad=skip_bad,
         )
-        self.loader = loader
-        if loader == "stream":
+        self.loader = choose_loader(self.split.train) if loader == "auto" else loader
+        if self.loader == "stream":
             self.data = StreamingPairs(self.split.train, cache_pairs=cache_pairs, workers=workers)
         else:
             self.data = StereoPairs(self.split.train)
@@ -200,7 +225,7 @@ class Trainer:
             self.model = SDMNet(self.config.model)
         self.model.to(self.device)
         if self.device.type == "cpu":
-            self.model.aggregation.to(memory_format=torch.channels_last_3d)
+            use_cpu_layout(self.model)
         self.net = self.model
         if self.dist.world_size > 1:
             from torch.nn.parallel import DistributedDataParallel
@@ -215,7 +240,7 @@ class Trainer:
         if vgg is not None:
             vgg.to(self.device)
         bf16 = cfg.model.precision == "bfloat16"
-        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, float(cfg.model.max_disp), vgg, bf16)
+        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, cfg.model.disp_scale_px, vgg, bf16)
 
     def build_optimizer(self) -> None:
         """Adam (beta1, beta2) and the one-step learning-rate drop of section 5.1."""

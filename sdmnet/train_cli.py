@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from phantom.common.cli import add_command
+from phantom.common.cli import SEED, add_command, float_range, int_range
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -81,6 +81,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="train SDMNet self-supervised on the left/right images of a dataset (labels are never read)",
         example="sdmnet train --data data/acrylic-cpu --preset cpu --out runs/sdmnet-cpu\n"
         "  sdmnet train --left rig/left --right rig/right --preset cpu --augment --out runs/rig",
+        keeps_partial_output=True,
     )
     parser.add_argument(
         "--data",
@@ -92,17 +93,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--val", help="folder of validation pairs (any layout); default: the data's val split, else held-out pairs"
     )
-    parser.add_argument("--val-every", type=int, default=None, help="validate every N iterations (0 = never)")
+    parser.add_argument("--val-every", type=int_range(0), default=None, help="validate every N iterations (0 = never)")
     parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable/unmatched pairs (logged)")
     parser.add_argument("--augment", action="store_true", help="photometric augmentation (the preset's [augment])")
     parser.add_argument(
-        "--prefilter-sigma", type=float, default=None, help="Gaussian pre-filter of the inputs in px (paper 5.4)"
+        "--prefilter-sigma",
+        type=float_range(0.0),
+        default=None,
+        help="Gaussian pre-filter of the inputs in px (paper 5.4)",
     )
     parser.add_argument(
-        "--loader", choices=["stream", "memory"], default="stream", help="read pairs on demand, or all up front"
+        "--loader",
+        choices=["auto", "stream", "memory"],
+        default="auto",
+        help="read pairs on demand (stream), or all up front (memory); auto: memory when the pairs' float32 size "
+        "is under 2 GiB (from the image headers), else stream",
     )
-    parser.add_argument("--workers", type=int, default=2, help="worker processes of the streaming loader")
-    parser.add_argument("--cache-pairs", type=int, default=4, help="decoded pairs each loader process keeps")
+    parser.add_argument("--workers", type=int_range(0, 64), default=2, help="worker processes of the streaming loader")
+    parser.add_argument(
+        "--cache-pairs", type=int_range(1, 100_000), default=4, help="decoded pairs each loader process keeps"
+    )
     parser.add_argument("--preset", default="cpu", help="'paper', 'cpu' or a TOML file with [model] [loss] [train]")
     parser.add_argument("--out", required=True, help="run folder: ckpt.pt, config.json, log.jsonl, loss_curve.png")
     parser.add_argument("--no-perceptual", action="store_true", help="ablation: drop the perceptual term")
@@ -115,7 +125,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "else $VEINSTEREO_VGG16, else torch.hub.get_dir()/checkpoints/; 'random' is a seeded random VGG16",
     )
     parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, hub cache)")
-    parser.add_argument("--iterations", type=int, default=None, help="override the preset's iteration budget")
-    parser.add_argument("--seed", type=int, default=None, help="override the preset's seed")
+    parser.add_argument(
+        "--iterations", type=int_range(1, 100_000_000), default=None, help="override the preset's iteration budget"
+    )
+    parser.add_argument("--seed", type=SEED, default=None, help="override the preset's seed")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its ckpt.pt")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
