@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, int_range
 
 
 def write_pairs(root: Path, count: int, height: int, width: int, seed: int = 0) -> Path:
@@ -218,15 +218,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "training speed side by side",
         example="sdmnet bench-loader --pairs 100 1000 --work /tmp/bench-pairs",
     )
-    parser.add_argument("--pairs", type=int, nargs="+", default=[100, 1000], help="pair counts to measure")
-    parser.add_argument("--height", type=int, default=375, help="generated image height in px (KITTI: 375)")
-    parser.add_argument("--width", type=int, default=1242, help="generated image width in px (KITTI: 1242)")
-    parser.add_argument("--crop", type=int, nargs=2, default=[128, 256], help="crop height and width of a batch")
-    parser.add_argument("--workers", type=int, default=2, help="worker processes of the streaming loader")
-    parser.add_argument("--batches", type=int, default=50, help="batches read in the memory measurement")
+    parser.add_argument(
+        "--pairs", type=int_range(1, 1_000_000), nargs="+", default=[100, 1000], help="pair counts to measure"
+    )
+    parser.add_argument(
+        "--height", type=int_range(16, 16384), default=375, help="generated image height in px (KITTI: 375)"
+    )
+    parser.add_argument(
+        "--width", type=int_range(16, 16384), default=1242, help="generated image width in px (KITTI: 1242)"
+    )
+    parser.add_argument(
+        "--crop", type=int_range(8, 16384), nargs=2, default=[128, 256], help="crop height and width of a batch"
+    )
+    parser.add_argument("--workers", type=int_range(0, 64), default=2, help="worker processes of the streaming loader")
+    parser.add_argument(
+        "--batches", type=int_range(1, 1_000_000), default=50, help="batches read in the memory measurement"
+    )
     parser.add_argument("--preset", default="cpu", help="training preset of the speed measurement")
-    parser.add_argument("--iterations", type=int, default=5, help="timed training iterations per round")
-    parser.add_argument("--rounds", type=int, default=2, help="rounds per loader (alternating)")
+    parser.add_argument(
+        "--iterations", type=int_range(1, 100_000), default=5, help="timed training iterations per round"
+    )
+    parser.add_argument("--rounds", type=int_range(1, 1000), default=2, help="rounds per loader (alternating)")
     parser.add_argument("--work", help="folder for the generated pairs (kept; default: a new temporary folder)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
 

@@ -226,8 +226,9 @@ def detect_format(root: str | Path) -> str:
             return "veinstereo"
         return "middlebury2014"
     raise ReaderError(
-        f"{root}: no known stereo layout (looked for left/ and right/ folders, manifest.json, KITTI image_2 or "
-        "colored_0 folders, KITTI raw image_02/data, im0.png + im1.png folders); pass --left and --right, or --format"
+        f"{root}: no pair found, no known stereo layout (looked for left/ and right/ folders, manifest.json, "
+        "KITTI image_2 or colored_0 folders, KITTI raw image_02/data, im0.png + im1.png folders); pass --left and "
+        "--right, or --format"
     )
 
 

@@ -242,6 +242,11 @@ def prediction_jobs(
     if input is None and not (left and right):
         raise EvalError("give --left and --right (two images, or two folders of images), or --input FOLDER")
     if input is None and not Path(left).is_dir():
+        if calib is None:
+            raise EvalError(
+                "--calib CALIB.txt is needed for a single pair (depth and points need its focal length and "
+                "baseline); for the disparity only, give two folders: --left DIR --right DIR"
+            )
         return [(PairRef(Path(left).stem, "folders", Path(left), Path(right)), calib, out)]
     if input is None:
         pairs = find_pairs(left=left, right=right, skip_bad=skip_bad).pairs

@@ -162,10 +162,23 @@ CASES: list[tuple[str, str, str]] = [
     (S, "train --data {unequal} --preset cpu --perceptual random --out {out}", "differ"),
     (S, "train --data {data} --preset cpu --perceptual random --device nosuch --out {out}", "nosuch"),
     (S, "train --data {data} --preset cpu --perceptual random --out {file}/run", "is a regular file"),
+    (S, "train --left {missing} --right {empty} --preset cpu --perceptual random --out {out}", "missing"),
+    (S, "train --left {empty} --preset cpu --perceptual random --out {out}", "--right"),
+    (S, "train --data {data} --preset cpu --perceptual random --val {missing} --out {out}", "missing"),
+    (S, "train --data {data} --preset cpu --val-every -1 --out {out}", "--val-every: -1 is out of range"),
+    (S, "train --data {data} --preset cpu --workers -1 --out {out}", "--workers: -1 is out of range"),
+    (S, "train --data {data} --preset cpu --cache-pairs 0 --out {out}", "--cache-pairs: 0 is out of range"),
+    (S, "train --data {data} --preset cpu --prefilter-sigma -1 --out {out}", "--prefilter-sigma"),
+    (S, "train --data {data} --preset cpu --loader nosuch --out {out}", "invalid choice: 'nosuch'"),
     # sdmnet bench
     (S, "bench --presets nosuch", "nosuch"),
     (S, "bench --presets cpu --steps -1", "--steps: -1 is out of range"),
     (S, "bench --presets cpu --out {file}/b.json", "is a regular file"),
+    # sdmnet bench-loader
+    (S, "bench-loader --pairs 0", "--pairs: 0 is out of range"),
+    (S, "bench-loader --pairs 2 --workers -1", "--workers: -1 is out of range"),
+    (S, "bench-loader --pairs 2 --iterations 0", "--iterations: 0 is out of range"),
+    (S, "bench-loader --pairs 2 --crop 64", "--crop"),
     # sdmnet eval
     (S, "eval --data {missing} --method sgbm --out {out}", "missing"),
     (S, "eval --data {empty} --method sgbm --out {out}", "empty"),

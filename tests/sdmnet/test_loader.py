@@ -16,7 +16,7 @@ from sdmnet.config import AugmentConfig, with_overrides
 from sdmnet.data import StereoPairs
 from sdmnet.loader import BatchPlan, StreamingPairs
 from sdmnet.pairs import find_pairs
-from sdmnet.train import Trainer
+from sdmnet.train import MEMORY_LOADER_BYTES, Trainer, choose_loader
 
 
 def test_streaming_batches_equal_in_memory_batches_with_and_without_workers(tmp_path: Path) -> None:
@@ -81,3 +81,19 @@ def test_augmentation_keeps_the_pair_relation_and_is_reproducible(tmp_path: Path
     assert torch.equal(aug["left"], again["left"]) and not torch.equal(aug["left"], plain["left"])
     assert float((aug["left"] - plain["left"]).abs().mean()) < 0.15
     assert with_overrides(tiny_config(), augment={"enabled": True}).augment.enabled
+
+
+def test_auto_loader_in_memory_only_below_the_limit(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level("INFO", logger="veinstereo.sdmnet")
+    refs = find_pairs(write_dataset(tmp_path / "data", n=3, height=32, width=64)).pairs
+    assert [r.shape for r in refs] == [(32, 64)] * 3  # from the PNG headers
+    size = 3 * 2 * 32 * 64 * 4  # three pairs, two float32 views each: 49152 bytes
+    assert choose_loader(refs) == "memory" and size < MEMORY_LOADER_BYTES
+    assert choose_loader(refs, limit=size + 1) == "memory"
+    assert choose_loader(refs, limit=size) == "stream"
+    # 600 KITTI-size pairs (1242 x 375) are 2.08 GiB as float32: streamed.
+    kitti = [type(refs[0])(f"k{i}", "folders", refs[0].left, refs[0].right, (375, 1242)) for i in range(600)]
+    assert choose_loader(kitti) == "stream"
+    assert "loader: stream (600 pairs, 2.08 GiB" in caplog.text
+    trainer = Trainer(tiny_config(), tmp_path / "data", tmp_path / "run", progress=False)
+    assert trainer.loader == "memory" and isinstance(trainer.data, StereoPairs)
