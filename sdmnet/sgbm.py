@@ -256,7 +256,7 @@ def sgbm_for_split(
     Raises:
         TuningError: the named parameters or tuning folder hold a scored sample.
     """
-    from sdmnet.pairs import find_pairs, split_dir
+    from sdmnet.pairs import find_pairs, has_split, split_dir
 
     data = Path(data)
     scored_refs = find_pairs(data, split, fmt, skip_bad=skip_bad).pairs
@@ -278,14 +278,15 @@ def sgbm_for_split(
         return _with_tuning(SGBMMatcher(params), tuning)
     if tune_data is not None:
         tune_root = Path(tune_data)
-        refs = find_pairs(tune_root, "val", skip_bad=skip_bad).pairs
+        tune_split = "val" if has_split(tune_root, "val") else ""  # its val split, else the whole folder
+        refs = find_pairs(tune_root, tune_split, skip_bad=skip_bad).pairs
         shared = _overlap([str(Path(r.path).resolve()) for r in refs if r.path is not None], scored)
         if shared:
             raise TuningError(
                 f"--tune-data {tune_root}: {len(shared)} of its {len(refs)} samples are scored too (e.g. {shared[0]}); "
                 "allowed: a folder whose samples are not in the scored split"
             )
-        record = _tuning_record(tune_root, "val" if split_dir(tune_root, "val") != tune_root else "", refs)
+        record = _tuning_record(tune_root, tune_split, refs)
         return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), {"tuned": True, **record})
     val_dir = split_dir(data, "val")
     if val_dir == data or val_dir == split_dir(data, split):
