@@ -209,6 +209,20 @@ def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, me
     return doc
 
 
+def refuse_tuned_on(params_file: Path, sample_dir: Path) -> None:
+    """One line if the SGBM parameters in ``params_file`` were tuned on the sample being measured."""
+    try:
+        record = json.loads(params_file.read_text()).get("tuned_on") or {}
+    except (OSError, ValueError, AttributeError):
+        return  # load_params reports an unreadable file in its own words
+    paths = record.get("sample_paths", []) if isinstance(record, dict) else []
+    if str(sample_dir.resolve()) in paths:
+        raise MeasureError(
+            f"{params_file}: these SGBM parameters were tuned on {sample_dir}, the sample being measured; "
+            "measure a sample they were not tuned on, or give --sgbm-params tuned elsewhere"
+        )
+
+
 def sample_disparity(
     sample_dir: Path,
     *,
@@ -235,6 +249,8 @@ def sample_disparity(
     params = sgbm_params
     if params is None and method == "sgbm" and (sample_dir.parent.parent / "sgbm_params.json").exists():
         params = sample_dir.parent.parent / "sgbm_params.json"
+    if method == "sgbm" and params is not None:
+        refuse_tuned_on(Path(params), sample_dir)
     matcher = load_method(checkpoint=checkpoint, method=method, sgbm_params=params, device=device)
     sample = load_sample(sample_dir, labels=False)
     return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method")

@@ -91,3 +91,23 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert "phantom.json: not found" in capsys.readouterr().err
     assert main(["measure", "--sample", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
     assert "exactly one of" in capsys.readouterr().err
+
+
+def test_sgbm_tuned_on_the_measured_sample_is_refused(tmp_path):
+    """Measuring a sample with SGBM parameters tuned on that very sample is one clear error, before any matching."""
+    from sdmnet.measure import MeasureError, sample_disparity
+    from sdmnet.sgbm import SGBMParams, save_params
+
+    sample = tmp_path / "data" / "val" / "00001"
+    other = tmp_path / "data" / "val" / "00002"
+    sample.mkdir(parents=True)
+    other.mkdir(parents=True)
+    params = tmp_path / "sgbm_params.json"
+    save_params(params, SGBMParams(), tuned_on={"sample_paths": [str(sample.resolve())]}, grid={}, results=[])
+    assert str(sample.resolve()) in json.loads(params.read_text())["tuned_on"]["sample_paths"]
+    with pytest.raises(MeasureError, match="tuned on .*00001"):
+        sample_disparity(sample, method="sgbm", sgbm_params=params)
+    # another sample passes the check (it then fails only because the folder holds no images)
+    with pytest.raises(Exception) as caught:
+        sample_disparity(other, method="sgbm", sgbm_params=params)
+    assert "tuned on" not in str(caught.value)
