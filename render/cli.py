@@ -27,10 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     bench_targets = bench.add_subparsers(title="targets", metavar="TARGET")
-    from render import dataset_cli, optics_bench, render_cli
+    from render import dataset_cli, optics_cli, render_cli
 
     render_cli.register(subparsers, bench_targets)
-    optics_bench.register(bench_targets)
+    optics_cli.register(bench_targets)
 
     dataset_cli.register(subparsers, bench_targets)
     return parser

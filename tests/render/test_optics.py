@@ -134,15 +134,8 @@ def test_preset_contrast_agrees_with_a_higher_spp_render():
     renders' own spread (the reference's passes, the preset's four views)."""
     from phantom.common.config import resolve_preset
     from render.materials import load_scene_render_config
-    from render.optics_bench import (
-        OpticsCase,
-        bench_phantom,
-        measure_reference,
-        measure_view,
-        reference_crop,
-        render_reference,
-        strip_rig,
-    )
+    from render.optics_phantom import OpticsCase, bench_phantom, measure_view, strip_rig
+    from render.optics_reference import measure_reference, reference_crop, render_reference
     from render.quality import load_quality
     from render.rig import load_rig
     from render.sample import render_pair
