@@ -21,6 +21,9 @@ Writes ``ABL/runs/VARIANT-seedS/`` (the runs), ``ABL/eval/VARIANT-seedS[-hand]/`
 ``ABL/ablation.md`` (the 2x2 tables, the paired differences), ``ABL/table3.md`` (full against baseline beside the
 paper's figures), ``ABL/ablation.json`` and ``ABL/error_regions/``. A second call resumes unfinished runs and
 reuses finished ones.
+
+This module trains, scores and writes; the spreads, paired effects and markdown are :mod:`sdmnet.ablation_report`'s,
+the region masks and error maps :mod:`sdmnet.ablation_regions`'s.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -38,49 +41,32 @@ from phantom.common.cli import SEED, HelpFormatter, add_command, int_range
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import read_pfm
+from sdmnet.ablation_regions import REGION_DEFINITIONS, REGIONS, abs_error, region_figure, region_masks, region_scores
+from sdmnet.ablation_report import (
+    PAPER_TABLE3,
+    VARIANTS,
+    ablation_markdown,
+    paired_effects,
+    table3_markdown,
+    variant_summary,
+)
 from sdmnet.evaluate import evaluate
-from sdmnet.figures import colorize_error, colour_bar, grid, write_rgb
+from sdmnet.figures import write_rgb
 from sdmnet.intervals import (
     INTERVAL_DEFINITIONS,
-    INTERVAL_KEYS,
     Bootstrap,
     add_bootstrap_arguments,
     bootstrap_from_args,
     bootstrap_interval,
     figure_matrix,
-    fmt_difference,
-    fmt_interval,
-    paired_interval,
-    paired_markdown,
 )
 from sdmnet.methods import load_checkpoint_method
-from sdmnet.metrics import MASK_NAMES, disparity_metrics
+from sdmnet.metrics import MASK_NAMES
 from sdmnet.readers import list_samples
-from sdmnet.report import fmt_figure, thumb
 from sdmnet.scoring import clean
 
 log = logging.getLogger(__name__)
 
-PAPER_TABLE3 = {
-    "full": {"mae_px": 0.45, "ssim": 0.332, "l1": 4.80},
-    "baseline": {"mae_px": 1.02, "ssim": 0.254, "l1": 5.25},
-}
-# Variant name -> (perceptual loss on, region strategy on).
-VARIANTS = {
-    "full": (True, True),
-    "no-region": (True, False),
-    "no-perceptual": (False, True),
-    "baseline": (False, False),
-}
-REGIONS = ("vessel", "border", "rest")
-REGION_DEFINITIONS = {
-    "vessel": "labelled pixels on a vessel (vessel0 > 0)",
-    "border": (
-        "labelled non-vessel pixels in the left image's margin x < min_disp + max_disp, whose match may lie "
-        "outside the right image (the columns the region strategy leaves out of the loss)"
-    ),
-    "rest": "every other labelled pixel",
-}
 FIGURE_SAMPLES = 4
 
 
@@ -140,239 +126,6 @@ def perceptual_note(run_dir: Path) -> str:
         return str(json.loads((run_dir / "config.json").read_text()).get("perceptual", "unknown"))
     except (OSError, json.JSONDecodeError):
         return "unknown"
-
-
-# ------------------------------------------------------------------------------------------ regions
-def region_masks(disp_gt: np.ndarray, vessel: np.ndarray | None, margin_px: int) -> dict[str, np.ndarray]:
-    """The ``vessel``, ``border`` and ``rest`` masks of one sample (see :data:`REGION_DEFINITIONS`).
-
-    Args:
-        disp_gt: (H, W) label in px, non-finite where there is none.
-        vessel: (H, W) vessel ids (0 = background) or None (then no vessel region).
-        margin_px: the left margin in px (``min_disp + max_disp`` of the run).
-
-    Returns:
-        Three (H, W) bool masks, disjoint, inside the labelled pixels.
-    """
-    labelled = np.isfinite(disp_gt)
-    on_vessel = labelled & (np.asarray(vessel) > 0) if vessel is not None else np.zeros_like(labelled)
-    cols = np.arange(labelled.shape[1])[None, :]
-    border = labelled & ~on_vessel & (cols < margin_px)
-    return {"vessel": on_vessel, "border": border, "rest": labelled & ~on_vessel & ~border}
-
-
-def region_scores(pred: np.ndarray, disp_gt: np.ndarray, regions: Mapping[str, np.ndarray]) -> dict[str, dict]:
-    """MAE and bad-1 of one prediction per region (None for an empty region)."""
-    return {
-        name: {k: disparity_metrics(pred, disp_gt, mask)[k] for k in INTERVAL_KEYS} for name, mask in regions.items()
-    }
-
-
-def abs_error(pred: np.ndarray, disp_gt: np.ndarray) -> np.ndarray:
-    """|pred - label| in px, inf where there is no label."""
-    with np.errstate(invalid="ignore"):
-        return np.where(np.isfinite(disp_gt), np.abs(pred - disp_gt), np.inf)
-
-
-# -------------------------------------------------------------------------------------- statistics
-def spread(per_seed: Sequence[float | None], matrix: np.ndarray, boot: Bootstrap) -> dict[str, Any]:
-    """Mean over seeds of a per-seed mean, its spread over seeds and the two-level bootstrap interval."""
-    values = [v for v in per_seed if v is not None]
-    return {
-        "mean": float(np.mean(values)) if values else None,
-        "sd": float(np.std(values, ddof=1)) if len(values) > 1 else None,
-        "min": float(min(values)) if values else None,
-        "max": float(max(values)) if values else None,
-        "per_seed": list(per_seed),
-        "interval": bootstrap_interval(matrix, boot),
-    }
-
-
-def fmt_spread(figure: Mapping | None) -> str:
-    """``0.291 ± 0.012 [0.250, 0.330]`` (mean over seeds ± sd over seeds [bootstrap interval])."""
-    if not figure or figure.get("mean") is None:
-        return "-"
-    sd = "" if figure.get("sd") is None else f" ± {figure['sd']:.3f}"
-    interval = figure.get("interval")
-    bounds = "" if interval is None else f" [{interval['lo']:.3f}, {interval['hi']:.3f}]"
-    return f"{figure['mean']:.3f}{sd}{bounds}"
-
-
-def variant_summary(scores: Sequence[Sequence[Mapping]], boot: Bootstrap, masks: Sequence[str]) -> dict[str, Any]:
-    """Per group (``masks``, ``regions``) and mask: MAE and bad-1 as :func:`spread` over the seeds' evaluations."""
-    out: dict[str, Any] = {}
-    for group, names in (("masks", masks), ("regions", REGIONS)):
-        out[group] = {}
-        for mask in names:
-            out[group][mask] = {}
-            for key in INTERVAL_KEYS:
-                matrix = figure_matrix(scores, group, mask, key)
-                per_seed = [float(np.nanmean(row)) if np.isfinite(row).any() else None for row in matrix]
-                out[group][mask][key] = spread(per_seed, matrix, boot)
-    return out
-
-
-def paired_effects(
-    scores: Mapping[str, Sequence[Sequence[Mapping]]], boot: Bootstrap, masks: Sequence[str]
-) -> dict[str, dict]:
-    """The paired differences of the ablation, per group and mask, each with its bootstrap interval.
-
-    ``full - baseline``; with all four variants, the main effect of each switch (the mean of its two on - off
-    differences, one at each setting of the other switch) and their interaction (the perceptual effect with the
-    region strategy on minus it with the region strategy off); ``VARIANT - LSQ plane`` for every variant.
-    """
-    groups = [("masks", m) for m in masks] + [("regions", r) for r in REGIONS]
-
-    def matrices(name: str, group: str, mask: str, key: str) -> np.ndarray:
-        return figure_matrix(scores[name], group, mask, key)
-
-    def row(combine) -> dict:
-        out: dict[str, dict] = {}
-        for group, mask in groups:
-            out[mask] = {key: paired_interval(*combine(group, mask, key), boot) for key in INTERVAL_KEYS}
-        return out
-
-    rows: dict[str, dict] = {}
-    if "full" in scores and "baseline" in scores:
-        rows["full - baseline"] = row(lambda g, m, k: (matrices("full", g, m, k), matrices("baseline", g, m, k)))
-    if all(name in scores for name in VARIANTS):
-
-        def perceptual_effect(g: str, m: str, k: str) -> tuple[np.ndarray, np.ndarray]:
-            on = (matrices("full", g, m, k) + matrices("no-region", g, m, k)) / 2.0
-            return on, (matrices("no-perceptual", g, m, k) + matrices("baseline", g, m, k)) / 2.0
-
-        def region_effect(g: str, m: str, k: str) -> tuple[np.ndarray, np.ndarray]:
-            on = (matrices("full", g, m, k) + matrices("no-perceptual", g, m, k)) / 2.0
-            return on, (matrices("no-region", g, m, k) + matrices("baseline", g, m, k)) / 2.0
-
-        def interaction(g: str, m: str, k: str) -> tuple[np.ndarray, np.ndarray]:
-            with_region = matrices("full", g, m, k) - matrices("no-perceptual", g, m, k)
-            return with_region, matrices("no-region", g, m, k) - matrices("baseline", g, m, k)
-
-        rows["perceptual on - off (main effect)"] = row(perceptual_effect)
-        rows["region on - off (main effect)"] = row(region_effect)
-        rows["interaction (perceptual effect, region on - region off)"] = row(interaction)
-    for name in scores:
-        rows[f"{name} - LSQ plane"] = {
-            mask: {
-                key: paired_interval(
-                    figure_matrix(scores[name], "masks", mask, key),
-                    figure_matrix(scores[name], "reference_plane", mask, key),
-                    boot,
-                )
-                for key in INTERVAL_KEYS
-            }
-            for mask in masks
-        }
-    return rows
-
-
-# -------------------------------------------------------------------------------------------- tables
-def grid_markdown(doc: dict, group: str, mask: str, key: str, title: str) -> list[str]:
-    """One 2x2 table (rows: perceptual on/off; columns: region on/off) of a figure on one mask or region."""
-    names = {switches: name for name, switches in VARIANTS.items()}
-    lines = [
-        f"### {title} ({mask})",
-        "",
-        "| perceptual loss \\ region strategy | region on | region off |",
-        "|---|---|---|",
-    ]
-    for p_on in (True, False):
-        cells = []
-        for r_on in (True, False):
-            row = doc["variants"].get(names[(p_on, r_on)])
-            cells.append(fmt_spread(row["summary"][group][mask][key]) if row else "not run")
-        lines.append(f"| {'on' if p_on else 'off'} | " + " | ".join(cells) + " |")
-    return [*lines, ""]
-
-
-def ablation_markdown(doc: dict) -> str:
-    """``ablation.md``: the 2x2 tables per mask and region, the oracles, then the paired differences."""
-    boot = doc["bootstrap"]
-    lines = [
-        "# Ablation: perceptual loss x region strategy",
-        "",
-        f"Data: {doc['data']} (test split, {doc['samples']} samples); preset {doc['preset']}; training seeds "
-        f"{doc['seeds']}; {doc['iterations']} iterations each; perceptual weights where on: {doc['perceptual']}.",
-        f"Each cell: mean over seeds ± sd over seeds [{boot['level']:.0%} bootstrap interval over seeds and test "
-        f"samples, {boot['resamples']} resamples, seed {boot['seed']}].",
-        "",
-    ]
-    masks = doc["masks"]
-    for mask in masks:
-        lines += grid_markdown(doc, "masks", mask, "mae_px", "MAE px")
-    for region in ("border", "rest"):
-        lines += grid_markdown(doc, "regions", region, "mae_px", "MAE px by region")
-    lines += grid_markdown(doc, "masks", "all", "bad_1_pct", "bad-1 %")
-    oracles = doc.get("oracles") or {}
-    if oracles:
-        lines += ["Oracle references on the same samples (they read the labels), mean MAE with its interval:", ""]
-        for name, per_mask in oracles.items():
-            lines.append(f"- {name}: MAE " + ", ".join(f"{fmt_interval(v)} px ({m})" for m, v in per_mask.items() if v))
-        lines.append("")
-    lines += [
-        "## Paired differences (seed i and sample j of A against seed i and sample j of B)",
-        "",
-        "Negative: A has the smaller error; `*`: the interval excludes 0.",
-        "",
-        *paired_markdown(doc["paired"], [*masks, "border", "rest"]),
-        "",
-        "Error maps by region (mean |error| over seeds, vessel / border / rest): `error_regions/SAMPLE.png`.",
-    ]
-    return "\n".join(lines) + "\n"
-
-
-def table3_markdown(doc: dict) -> str:
-    """The Table 3 analogue (full against baseline, means over seeds) beside the paper's figures."""
-    rec_source = "hand test split" if doc["hand"] else f"{doc['data']} test split (no --hand data given)"
-    lines = [
-        "# Table 3 analogue: perceptual loss and region strategy",
-        "",
-        f"Data: {doc['data']} (test split, {doc['samples']} samples); preset {doc['preset']}; seeds {doc['seeds']} "
-        f"(means over seeds); {doc['iterations']} iterations each.",
-        f"Perceptual weights of the full run: {doc['perceptual']}.",
-        f"SSIM and L1 (0-255 grey scale) of the reconstruction, section 5.4, on the {rec_source}.",
-        "",
-        "| P-loss and region | simulated MAE px (all) | MAE px (nocc) | MAE px (vessel) | bad-1 % (all) | SSIM | L1 |"
-        " paper MAE | paper SSIM | paper L1 |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, label in (("full", "Yes"), ("baseline", "No")):
-        row = doc["variants"].get(name)
-        if row is None:
-            continue
-        paper = PAPER_TABLE3[name]
-        lines.append(
-            f"| {label} | {fmt_figure(row['mae_all_px'])} | {fmt_figure(row['mae_nocc_px'])} | "
-            f"{fmt_figure(row['mae_vessel_px'])} | {fmt_figure(row['bad_1_all_pct'])} | {fmt_figure(row['ssim'])} | "
-            f"{fmt_figure(row['l1'])} | {paper['mae_px']} | {paper['ssim']} | {paper['l1']} |"
-        )
-    diff = (doc["paired"].get("full - baseline") or {}).get("all", {}).get("mae_px")
-    if diff is not None:
-        verdict = "real" if diff["real"] else "not separable from seed and scene noise"
-        lines += [
-            "",
-            f"Full - baseline, MAE (all): {fmt_difference(diff)} px ({verdict}); the 2x2 table and the other masks "
-            "are in ablation.md.",
-        ]
-    return "\n".join(lines) + "\n"
-
-
-# ------------------------------------------------------------------------------------------- figures
-def region_figure(name: str, errors: Mapping[str, np.ndarray], regions: Mapping[str, np.ndarray], error_max: float):
-    """One sample's figure: rows = variants; columns = |error| on all labels, then on each region only."""
-    rows = []
-    for err in errors.values():
-        tiles = [thumb(colorize_error(err, error_max))]
-        tiles += [thumb(colorize_error(np.where(regions[r], err, np.inf), error_max)) for r in REGIONS]
-        rows.append(tiles)
-    width = min(sum(t.shape[1] for t in rows[0][:2]), 512)
-    return grid(
-        rows,
-        [f"{name}: |error| (all)", *(f"|error| ({r})" for r in REGIONS)],
-        row_titles=[f"{v} (mean over seeds)" for v in errors],
-        footer=[colour_bar(width, 0.0, error_max, "error")],
-    )
 
 
 # ------------------------------------------------------------------------------------------------ run

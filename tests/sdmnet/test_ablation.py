@@ -10,7 +10,9 @@ import pytest
 from stereo_fixtures import write_ours_dataset
 
 from render.formats import read_pfm, read_png
-from sdmnet.ablation import VARIANTS, region_masks, run_ablation, variant_configs
+from sdmnet.ablation import run_ablation, variant_configs
+from sdmnet.ablation_regions import region_masks
+from sdmnet.ablation_report import VARIANTS
 from sdmnet.cli import main
 from sdmnet.readers import list_samples
 
