@@ -11,7 +11,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from render.dataset import DatasetSpec, GenerateReport, generate, resolve_spec, sample_seed
+from render.dataset import GenerateReport, generate
+from render.dataset_spec import DatasetSpec, resolve_spec, sample_seed
 from render.parallel import available_cores
 from render.sample import render_sample
 

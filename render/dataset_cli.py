@@ -18,7 +18,8 @@ def default_split(n: int) -> tuple[int, int, int]:
 
 def dataset_command(args: argparse.Namespace) -> int:
     """Make (or finish) a dataset and print where it is and what was done."""
-    from render.dataset import DatasetSpec, generate, parse_shard, parse_split
+    from render.dataset import generate
+    from render.dataset_spec import DatasetSpec, parse_shard, parse_split
 
     split = parse_split(args.split) if args.split else default_split(args.n)
     formats = ("middlebury", "kitti") if args.format == "kitti" else ("middlebury",)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.files import atomic_write_json
-from render.dataset import DatasetSpec
+from render.dataset_spec import DatasetSpec
 from render.formats import write_calib, write_pfm, write_png
 from render.rig import load_rig
 

@@ -29,9 +29,10 @@ from dataset_fakes import (
     write_scene,
 )
 
-from phantom.common.config import UserError
-from render import dataset
-from render.dataset import DatasetError, generate, parse_shard, parse_split, sample_seed
+from phantom.common.config import DatasetError, UserError
+from render import dataset, dataset_spec
+from render.dataset import generate
+from render.dataset_spec import parse_shard, parse_split, sample_seed
 from render.formats import read_pfm
 from render.rig import load_rig
 
@@ -44,7 +45,7 @@ def scene(tmp_path) -> str:
 def test_sample_seeds_come_from_seed_sequence_and_index_only(scene) -> None:
     expected = int(np.random.SeedSequence([3, 7]).generate_state(1, dtype=np.uint32)[0])
     assert sample_seed(3, 7) == expected
-    plan = dataset.plan_samples(make(scene, n=6, split=(3, 2, 1)))
+    plan = dataset_spec.plan_samples(make(scene, n=6, split=(3, 2, 1)))
     assert [e["split"] for e in plan] == ["train"] * 3 + ["val"] * 2 + ["test"]
     assert [e["path"] for e in plan][2:4] == ["train/00002", "val/00003"]
     assert [e["split_index"] for e in plan] == [0, 1, 2, 0, 1, 0]
