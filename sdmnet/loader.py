@@ -13,6 +13,7 @@ come from ``torch.utils.data.DataLoader`` over the iteration numbers, which keep
 
 from __future__ import annotations
 
+import abc
 from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -144,14 +145,14 @@ def _quiet_worker(_: int) -> None:
     torch.set_num_threads(1)
 
 
-class PairSource:
+class PairSource(abc.ABC):
     """What both loaders share: the pairs' (H, W), the batch of an iteration, the batches of a range."""
 
     shapes: list[tuple[int, int]]
 
+    @abc.abstractmethod
     def pair(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        """The (left, right) (H, W) float32 views of pair ``index``."""
-        raise NotImplementedError
+        """The (left, right) (H, W) float32 views of pair ``index`` (each loader reads them its own way)."""
 
     def __len__(self) -> int:
         return len(self.shapes)
