@@ -211,12 +211,9 @@ def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, me
 
 def refuse_tuned_on(params_file: Path, sample_dir: Path) -> None:
     """One line if the SGBM parameters in ``params_file`` were tuned on the sample being measured."""
-    try:
-        record = json.loads(params_file.read_text()).get("tuned_on") or {}
-    except (OSError, ValueError, AttributeError):
-        return  # load_params reports an unreadable file in its own words
-    paths = record.get("sample_paths", []) if isinstance(record, dict) else []
-    if str(sample_dir.resolve()) in paths:
+    from sdmnet.sgbm import tuning_record  # an unreadable file is load_params' to report, in its own words
+
+    if str(sample_dir.resolve()) in tuning_record(params_file).get("sample_paths", []):
         raise MeasureError(
             f"{params_file}: these SGBM parameters were tuned on {sample_dir}, the sample being measured; "
             "measure a sample they were not tuned on, or give --sgbm-params tuned elsewhere"

@@ -201,13 +201,19 @@ def _overlap(tuning_paths: Sequence[str], scored: set[str]) -> list[str]:
     return sorted(set(tuning_paths) & scored)
 
 
+def tuning_record(path: str | Path) -> dict:
+    """The ``tuned_on`` record of a stored parameter file ({} when it has none or cannot be read)."""
+    try:
+        record = json.loads(Path(path).read_text()).get("tuned_on") or {}
+    except (OSError, ValueError, AttributeError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
 def _stored_matches(path: Path, record: dict) -> bool:
     """True when a stored parameter file says it was tuned on exactly the samples of ``record``."""
-    try:
-        stored = json.loads(path.read_text()).get("tuned_on", {})
-    except (OSError, ValueError, AttributeError):
-        return False
-    return isinstance(stored, dict) and sorted(stored.get("sample_paths", [])) == sorted(record["sample_paths"])
+    stored = tuning_record(path)
+    return bool(stored) and sorted(stored.get("sample_paths", [])) == sorted(record["sample_paths"])
 
 
 def _tune_and_store(refs: Sequence, record: dict, target: Path) -> SGBMParams:
@@ -264,11 +270,8 @@ def sgbm_for_split(
     target = (data if store_with_data else Path(out)) / "sgbm_params.json"
     if params_file is not None:
         params = load_params(params_file)
-        try:
-            record = json.loads(Path(params_file).read_text()).get("tuned_on") or {}
-        except AttributeError:
-            record = {}
-        shared = _overlap(record.get("sample_paths", []) if isinstance(record, dict) else [], scored)
+        record = tuning_record(params_file)
+        shared = _overlap(record.get("sample_paths", []), scored)
         if shared:
             raise TuningError(
                 f"{params_file}: these SGBM parameters were tuned on {len(shared)} of the scored samples "
@@ -329,4 +332,5 @@ __all__ = [
     "search_window",
     "sgbm_for_split",
     "tune_sgbm",
+    "tuning_record",
 ]
