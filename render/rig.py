@@ -18,6 +18,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,27 @@ from phantom.common.config import ConfigError, UserError, from_table, load_toml,
 from render.formats import Calib
 
 RIGS_FILE = "rigs.toml"
+LEVEL_PX = 4  # one quarter-resolution level of SDMNet's cost volume
+WINDOW_MARGIN_PX = 8  # default spare px on both sides of the working range (SDMNet's ``window_margin_px``)
+
+
+def window_from_range(lo_px: float, hi_px: float, margin_px: int) -> tuple[int, int]:
+    """The search window holding the disparities ``[lo_px, hi_px]`` with ``margin_px`` to spare on each side.
+
+    Args:
+        lo_px, hi_px: smallest and largest disparity of the working range, px (``lo_px <= hi_px``).
+        margin_px: spare px on both sides, a multiple of 4 (>= 0).
+
+    Returns:
+        ``(min_disp, max_disp)`` px, both multiples of 4: the window is ``[min_disp, min_disp + max_disp]``.
+    """
+    if margin_px < 0 or margin_px % LEVEL_PX:
+        raise ConfigError(f"key 'window_margin_px' = {margin_px} must be a multiple of {LEVEL_PX} and >= 0")
+    if not (math.isfinite(lo_px) and math.isfinite(hi_px)) or lo_px > hi_px:
+        raise ConfigError(f"working disparities [{lo_px}, {hi_px}] px must be finite and increasing")
+    low = LEVEL_PX * math.floor((lo_px - margin_px) / LEVEL_PX)
+    high = LEVEL_PX * math.ceil((hi_px + margin_px) / LEVEL_PX)
+    return low, max(high - low, LEVEL_PX)
 
 
 class RigError(UserError, ValueError):
@@ -80,6 +102,18 @@ class RigConfig:
         near, far = self.range_mm
         fb = self.focal_px * self.baseline_mm
         return fb / far - self.doffs, fb / near - self.doffs
+
+    def search_window(self, margin_px: int = WINDOW_MARGIN_PX) -> tuple[float, float] | None:
+        """``(lo, hi)`` px of the window a rig-based SDMNet preset searches (:func:`window_from_range`), or None.
+
+        The labels a dataset may hold for this rig: the working range with ``margin_px`` to spare, in whole
+        quarter-resolution levels, cut to the rig's own search range ``[0, ndisp)``.
+        """
+        found = self.working_disparities()
+        if found is None:
+            return None
+        low, width = window_from_range(found[0], found[1], margin_px)
+        return float(max(low, 0)), float(min(low + width, self.ndisp))
 
     # ------------------------------------------------------------------------------------------- cameras
     def cx_of(self, view: int | str) -> float:

@@ -10,7 +10,10 @@ renders exactly as before.
 The phantom's own variation (pose, relief, vessel ranges) lives in ``[phantom]`` (:mod:`phantom.pose`,
 :mod:`phantom.relief`). A posed phantom must keep every label inside the rig's search range:
 :func:`search_range_check` casts the exact labels of a drawn pose and refuses it when a disparity leaves
-``[margin, ndisp - margin]``; the pose generator then tries its next draw (:func:`phantom.pose.pose_phantom`).
+``[margin, ndisp - margin]`` or, for a rig that declares its working range, the search window a rig-based SDMNet
+preset derives from it (:meth:`render.rig.RigConfig.search_window`, ``window_margin_px`` to spare): a label the
+network cannot reach would be scored but never learnt. The pose generator then tries its next draw
+(:func:`phantom.pose.pose_phantom`).
 """
 
 from __future__ import annotations
@@ -23,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.config import check_ranges, from_table, load_toml, param, resolve_preset, validate
+from phantom.common.config import ConfigError, check_ranges, from_table, load_toml, param, resolve_preset, validate
 from render.materials import SceneRenderConfig
-from render.rig import RigConfig
+from render.rig import LEVEL_PX, WINDOW_MARGIN_PX, RigConfig
 
 RENDER_STREAM = 1704  # second entry of the render variation's seed sequence: [seed, RENDER_STREAM]
 
@@ -60,10 +63,19 @@ class VariationConfig:
     disparity_margin_px: float = param(
         0.5, ge=0.0, le=100.0, help="posed phantoms: every label within [margin, ndisp - margin] px"
     )
+    window_margin_px: int = param(
+        WINDOW_MARGIN_PX,
+        ge=0,
+        le=64,
+        help="posed phantoms: every label inside the rig's SDMNet search window with this margin (multiple of 4)",
+    )
 
     def __post_init__(self) -> None:
         validate(self)
-        check_ranges(self, *(f.name for f in dataclasses.fields(self) if f.name != "disparity_margin_px"))
+        scalars = ("disparity_margin_px", "window_margin_px")
+        check_ranges(self, *(f.name for f in dataclasses.fields(self) if f.name not in scalars))
+        if self.window_margin_px % LEVEL_PX:
+            raise ConfigError(f"key 'window_margin_px' = {self.window_margin_px} must be a multiple of {LEVEL_PX}")
 
 
 def load_variation(scene: str | Path) -> VariationConfig | None:
@@ -125,17 +137,29 @@ def vary_render_config(
     return SceneRenderConfig(materials=materials, lights=lights, camera_model=camera), drawn
 
 
-def disparity_problem(labels: Any, rig: RigConfig, margin_px: float) -> str | None:
-    """A one-line reason if a finite label (surface or vessel, both views) leaves ``[margin, ndisp - margin]``."""
+def disparity_problem(
+    labels: Any, rig: RigConfig, margin_px: float, window_margin_px: int | None = WINDOW_MARGIN_PX
+) -> str | None:
+    """A one-line reason if a finite label (surface or vessel, both views) leaves the range a pose must keep.
+
+    The range: ``[margin_px, ndisp - margin_px]``, cut to the rig's search window
+    (:meth:`RigConfig.search_window` with ``window_margin_px``) when the rig declares a working range and
+    ``window_margin_px`` is not None.
+    """
     maps = [labels.disp0, labels.disp1, labels.disp0_vessel, labels.disp1_vessel]
     values = np.concatenate([m[np.isfinite(m)].ravel() for m in maps if m is not None])
     if len(values) == 0:
         return "no pixel has a label"
+    allowed_lo, allowed_hi = float(margin_px), float(rig.ndisp - margin_px)
+    what = "search range"
+    window = None if window_margin_px is None else rig.search_window(window_margin_px)
+    if window is not None:
+        allowed_lo, allowed_hi = max(allowed_lo, window[0]), min(allowed_hi, window[1])
+        what = f"search window (working range {list(rig.range_mm or rig.range_px)}, {window_margin_px} px margin)"
     low, high = float(values.min()), float(values.max())
-    if low < margin_px or high > rig.ndisp - margin_px:
+    if low < allowed_lo or high > allowed_hi:
         return (
-            f"disparities {low:.2f} .. {high:.2f} px leave rig '{rig.name}' search range "
-            f"[{margin_px:g}, {rig.ndisp - margin_px:g}] px"
+            f"disparities {low:.2f} .. {high:.2f} px leave rig '{rig.name}' {what} [{allowed_lo:g}, {allowed_hi:g}] px"
         )
     return None
 
@@ -146,11 +170,11 @@ def search_range_check(
     """A pose check for :func:`phantom.generate.make_phantom`: refuse poses whose exact labels leave the range."""
     from render.labels import labels_for_phantom
 
-    margin = (variation or VariationConfig()).disparity_margin_px
+    limits = variation or VariationConfig()
 
     def check(phantom: Any) -> str | None:
         labels = labels_for_phantom(phantom, rig, tissue_ior=labels_tissue_ior(phantom, scene_cfg))
-        return disparity_problem(labels, rig, margin)
+        return disparity_problem(labels, rig, limits.disparity_margin_px, limits.window_margin_px)
 
     return check
 

@@ -18,17 +18,16 @@ numpy only (no torch), so the config can be resolved anywhere.
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from phantom.common.config import ConfigError
+from render.rig import WINDOW_MARGIN_PX, window_from_range  # numpy only, no renderer
 
 log = logging.getLogger("veinstereo.sdmnet")
 
-LEVEL_PX = 4  # one quarter-resolution level of the cost volume
 EDGE_TOL_PX = 1.0  # a prediction this close to a window edge "sits at the edge"
 EDGE_WARN_FRACTION = 0.05  # predict warns when more than this share of the pixels sits at an edge
 WINDOW_DEFINITION = (
@@ -37,28 +36,9 @@ WINDOW_DEFINITION = (
 )
 
 
-def window_from_range(lo_px: float, hi_px: float, margin_px: int) -> tuple[int, int]:
-    """The search window holding the disparities ``[lo_px, hi_px]`` with ``margin_px`` to spare on each side.
-
-    Args:
-        lo_px, hi_px: smallest and largest disparity of the working range, px (``lo_px <= hi_px``).
-        margin_px: spare px on both sides, a multiple of 4 (>= 0).
-
-    Returns:
-        ``(min_disp, max_disp)`` px, both multiples of 4: the window is ``[min_disp, min_disp + max_disp]``.
-    """
-    if margin_px < 0 or margin_px % LEVEL_PX:
-        raise ConfigError(f"key 'window_margin_px' = {margin_px} must be a multiple of {LEVEL_PX} and >= 0")
-    if not (math.isfinite(lo_px) and math.isfinite(hi_px)) or lo_px > hi_px:
-        raise ConfigError(f"working disparities [{lo_px}, {hi_px}] px must be finite and increasing")
-    low = LEVEL_PX * math.floor((lo_px - margin_px) / LEVEL_PX)
-    high = LEVEL_PX * math.ceil((hi_px + margin_px) / LEVEL_PX)
-    return low, max(high - low, LEVEL_PX)
-
-
 def rig_window(rig: str, margin_px: int) -> tuple[int, int]:
     """``(min_disp, max_disp)`` from the working range of a rig (a name in ``scenes/rigs.toml`` or a TOML path)."""
-    from render.rig import load_rig  # numpy only, no renderer
+    from render.rig import load_rig
 
     cfg = load_rig(rig)
     found = cfg.working_disparities()
@@ -88,7 +68,7 @@ def resolve_model_table(table: Mapping[str, Any], source: str) -> dict[str, Any]
         )
     if not isinstance(rig, str):
         raise ConfigError(f"{source}: key 'model.rig' = {rig!r} must be a string")
-    margin = out.get("window_margin_px", 8)
+    margin = out.get("window_margin_px", WINDOW_MARGIN_PX)
     if isinstance(margin, bool) or not isinstance(margin, int):
         raise ConfigError(f"{source}: key 'model.window_margin_px' = {margin!r} must be an integer")
     try:

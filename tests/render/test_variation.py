@@ -181,7 +181,7 @@ def test_a_pose_outside_the_search_range_is_drawn_again_or_refused() -> None:
     assert make_phantom(config, seed, accept=check).pose == make_phantom(config, seed, accept=check).pose
     table = load_toml(resolve_preset("acrylic_varied"))["phantom"]
     near = varied_config("acrylic_varied", {**table, "pose": {"working_distance_mm": [300.0, 300.0], "attempts": 3}})
-    with pytest.raises(ConfigError, match=r"_varied.toml: seed 0: all 3 poses .* leave rig 'narrow' search range"):
+    with pytest.raises(ConfigError, match=r"_varied.toml: seed 0: all 3 poses .* leave rig 'narrow' search"):
         make_phantom(near, 0, accept=search_range_check(rig, scene_cfg, VariationConfig()))
 
 
@@ -213,3 +213,23 @@ def test_bad_variation_range_is_one_line(tmp_path) -> None:
     path.write_text("[variation]\nlight_gain = [0.0, 1.0]\n")
     with pytest.raises(ConfigError, match="bad.toml: key 'variation.light_gain'.*> 0.0"):
         load_variation(path)
+
+
+def test_labels_must_stay_in_the_window_sdmnet_derives_from_the_rig() -> None:
+    from types import SimpleNamespace
+
+    cpu, paper = load_rig("cpu"), load_rig("paper")
+    # cpu: d = 568.83 * 50 / Z - 45 gives 18.20 .. 34.00 px at 450 .. 360 mm; 8 px margin in whole levels
+    assert cpu.search_window() == (8.0, 44.0)
+    assert paper.search_window() == (116.0, 160.0)  # [116, 168] cut to the rig's own [0, ndisp)
+    assert RigConfig(**{**cpu.__dict__, "range_mm": ()}).search_window() is None
+
+    def labels(low: float, high: float) -> SimpleNamespace:
+        disp = np.array([[low, high]], np.float32)
+        return SimpleNamespace(disp0=disp, disp1=disp, disp0_vessel=None, disp1_vessel=None)
+
+    assert disparity_problem(labels(8.0, 44.0), cpu, 0.5) is None
+    reason = disparity_problem(labels(7.68, 30.0), cpu, 0.5)  # inside [0.5, 47.5], below the window
+    assert reason is not None and "7.68 .. 30.00 px leave rig 'cpu' search window" in reason and "[8, 44]" in reason
+    assert disparity_problem(labels(7.68, 30.0), cpu, 0.5, window_margin_px=None) is None
+    assert disparity_problem(labels(7.68, 30.0), cpu, 0.5, window_margin_px=12) is None  # window [4, 48] cut to 47.5

@@ -14,11 +14,11 @@ from torch import nn
 
 from phantom.common.config import ConfigError
 from render.formats import read_pfm
-from render.rig import load_rig
+from render.rig import load_rig, window_from_range
 from sdmnet.config import ModelConfig, load_run_config
 from sdmnet.evaluate import evaluate
 from sdmnet.model import SDMNet
-from sdmnet.window import edge_share, outside_share, resolve_model_table, warn_at_edges, window_from_range
+from sdmnet.window import edge_share, outside_share, resolve_model_table, warn_at_edges
 
 
 def test_window_from_range_rounds_out_to_whole_levels() -> None:
