@@ -1,18 +1,22 @@
 #!/usr/bin/env bash
-# The main job on a small default (about 15 minutes on 2 cores): make a small `cpu`-rig acrylic dataset, train
-# SDMNet at the `cpu` preset, score it beside OpenCV SGBM on the test split, and say where the results are.
+# The main job on a small default (about 15 minutes on 2 cores): make a small `cpu`-rig dataset of VARIED acrylic
+# phantoms (pose, relief, vessels, plate haze, light and exposure drawn per sample), train SDMNet at the `cpu`
+# preset, score it beside OpenCV SGBM and the two oracles (flat map, least-squares plane) on a test split of 8
+# pairs with 95 % bootstrap intervals and paired differences, and say where the results are.
 # Every step resumes: run it again after an interruption and finished work is kept.
-# Knobs (environment): OUT (runs/quickstart), PAIRS (12), SPLIT (8/2/2), ITERATIONS (300), QUALITY (draft).
+# Knobs (environment): OUT (runs/quickstart), SCENE (scenes/acrylic_varied.toml), PAIRS (24), SPLIT (12/4/8),
+# ITERATIONS (600), QUALITY (draft).
 set -euo pipefail
 cd "$(dirname "$0")"
 OUT=${OUT:-runs/quickstart}
-PAIRS=${PAIRS:-12}
-SPLIT=${SPLIT:-8/2/2}
-ITERATIONS=${ITERATIONS:-300}
+SCENE=${SCENE:-scenes/acrylic_varied.toml}
+PAIRS=${PAIRS:-24}
+SPLIT=${SPLIT:-12/4/8}
+ITERATIONS=${ITERATIONS:-600}
 QUALITY=${QUALITY:-draft}
 BIN=.venv/bin
 
-"$BIN/vein-factory" dataset --scene scenes/acrylic.toml --rig cpu --quality "$QUALITY" \
+"$BIN/vein-factory" dataset --scene "$SCENE" --rig cpu --quality "$QUALITY" \
   --n "$PAIRS" --split "$SPLIT" --seed 1 --out "$OUT/data"
 "$BIN/vein-factory" validate "$OUT/data"
 "$BIN/vein-factory" preview "$OUT/data" --out "$OUT/preview.png"

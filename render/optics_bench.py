@@ -1,10 +1,13 @@
 """``vein-factory bench optics``: does a quality preset keep the 850 nm physics of a vessel?
 
 For each case (a single straight vessel, :mod:`render.optics_phantom`) and each quality preset a full stereo pair
-is rendered and timed; the vessel's profile (rows of the central band averaged, both views) gives contrast, FWHM
-and edge rise (:mod:`render.contrast`). The converged reference is the left view's band at many samples per pixel
-without denoiser, cached on disk, rendered in passes whose spread states its own noise
-(:mod:`render.optics_reference`). The lines and the figure are :mod:`render.optics_report`'s; the command's
+is rendered and timed; the vessel's profile (the median over the reference's rows, both views) gives contrast,
+FWHM and edge rise (:mod:`render.contrast`). The converged reference is the left view's band at many samples per
+pixel without denoiser, cached on disk, rendered in passes whose spread states its own noise
+(:mod:`render.optics_reference`). Preset and reference are read on the same rows: a vessel's contrast is not the
+same along it (the ring light's direction changes along the rows, and the hand's skin curves; on the `cpu` rig
+the 16 central rows read up to 0.02 higher than all 128), so a band of other rows would compare different
+things. The band defaults to every row of the view, at 4096 spp. The lines and the figure are :mod:`render.optics_report`'s; the command's
 arguments, :mod:`render.optics_cli`'s.
 """
 
@@ -31,7 +34,7 @@ from render.optics_reference import (
 from render.optics_report import CaseResult, format_case
 from render.rig import RigConfig
 
-BENCH_VERSION = 1
+BENCH_VERSION = 2
 TINY_SIZE = (64, 8)
 
 
@@ -87,8 +90,9 @@ def run_case(
         # a 2-spp pair first: compiles (or loads) the kernels, so the timed pair pays rendering only
         render_pair(phantom, rig, scene_cfg, dataclasses.replace(quality, spp=2), seed)
         pair, seconds = time_call(render_pair, phantom, rig, scene_cfg, quality, seed)
-        views = [measure_view(pair.views[v], rig, v, phantom, (0, rig.height)) for v in (0, 1)]
-        raw = [measure_view(pair.raw[v], rig, v, phantom, (0, rig.height)) for v in (0, 1)]
+        rows = (row0, height)  # the reference's rows (module docstring)
+        views = [measure_view(pair.views[v], rig, v, phantom, rows) for v in (0, 1)]
+        raw = [measure_view(pair.raw[v], rig, v, phantom, rows) for v in (0, 1)]
         measured = combine(views)
         if views_dir is not None:
             views_dir.mkdir(parents=True, exist_ok=True)

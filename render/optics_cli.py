@@ -18,7 +18,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
 
         dr.set_thread_count(args.threads)
     size = parse_size(args.size)
-    ref_spp = args.ref_spp if args.ref_spp is not None else (2048 if size is not None else 16384)
+    ref_spp = args.ref_spp if args.ref_spp is not None else (2048 if size is not None else 4096)
     for line in header_lines(args.rig, size, choice.variant, ref_spp, args.ref_rows):
         print(line)
     roughness = args.plate_roughness
@@ -81,9 +81,14 @@ def register(bench_targets) -> None:
     bench.add_argument("--all-plates", action="store_true", help="run the presets at every plate roughness")
     bench.add_argument("--size", default="full", help="full (the rig), tiny (a 64x8 strip on the vessel) or WxH")
     bench.add_argument(
-        "--ref-spp", type=int, default=None, help="reference samples per pixel (default 16384; tiny 2048)"
+        "--ref-spp", type=int, default=None, help="reference samples per pixel (default 4096; tiny 2048)"
     )
-    bench.add_argument("--ref-rows", type=int, default=16, help="rows of the reference crop")
+    bench.add_argument(
+        "--ref-rows",
+        type=int,
+        default=0,
+        help="central rows of the reference crop, on which the presets are measured too (0: every row of the view)",
+    )
     bench.add_argument("--seed", type=int, default=0, help="render seed")
     bench.add_argument("--out", default="runs/optics", help="folder for optics_bench.json and optics_bench.png")
     bench.add_argument("--cache-dir", default=str(Path.home() / ".cache" / "veinstereo"), help="reference cache")

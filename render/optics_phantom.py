@@ -114,8 +114,8 @@ def view_columns_mm(rig: RigConfig, view: int, z_mm: float) -> np.ndarray:
 
 
 def band_rows(rig: RigConfig, rows: int) -> tuple[int, int]:
-    """The central band of ``rows`` image rows, (first, count)."""
-    rows = max(1, min(int(rows), rig.height))
+    """The central band of ``rows`` image rows, (first, count); ``rows <= 0``: every row."""
+    rows = rig.height if rows <= 0 else max(1, min(int(rows), rig.height))
     return (rig.height - rows) // 2, rows
 
 

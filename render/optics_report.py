@@ -153,8 +153,8 @@ def header_lines(rig_name: str, size: tuple[int, int] | None, variant: str, ref_
         f"{variant}, {dr.thread_count()} threads, "
         f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores",
         f"  reference: {ref_spp} spp in {REFERENCE_PARTS} passes, max_depth {REFERENCE_SETTINGS['max_depth']}, no "
-        f"denoiser, {ref_rows} central rows of the left view (+- standard error from the passes); presets: "
-        f"both views, all rows; targets |dC| <= {TOLERANCE_CONTRAST}, |dFWHM| <= {100 * TOLERANCE_WIDTH:.0f} %",
+        f"denoiser, {ref_rows or 'all'} central rows of the left view (+- standard error from the passes); presets: "
+        f"both views, the same rows; targets |dC| <= {TOLERANCE_CONTRAST}, |dFWHM| <= {100 * TOLERANCE_WIDTH:.0f} %",
     ]
 
 
