@@ -182,3 +182,30 @@ def test_slab_roughness_range_must_be_ordered():
     assert MaterialsConfig(slab_roughness_range=(0.1, 0.2)).slab_roughness_range == (0.1, 0.2)
     with pytest.raises(ConfigError, match=r"'slab_roughness_range' = \[0.3, 0.1\] must be \[low, high\]"):
         MaterialsConfig(slab_roughness_range=(0.3, 0.1))
+
+
+def test_presets_are_read_on_the_reference_rows(monkeypatch):
+    """A vessel's contrast changes along it, so the bench reads each preset on exactly the reference's rows."""
+    from phantom.common.config import resolve_preset
+    from render import optics_bench
+    from render.optics_phantom import OpticsCase, band_rows, strip_rig
+    from render.quality import load_quality
+    from render.rig import load_rig
+
+    rig = strip_rig(load_rig("cpu"), 64, 12)
+    assert band_rows(rig, 0) == (0, 12) and band_rows(rig, 4) == (4, 4) and band_rows(rig, 99) == (0, 12)
+    seen = []
+    real = optics_bench.measure_view
+
+    def spy(image, rig_, view, phantom, rows):
+        seen.append(rows)
+        return real(image, rig_, view, phantom, rows)
+
+    monkeypatch.setattr(optics_bench, "measure_view", spy)
+    case = OpticsCase("hand", 1.0, 3.5)
+    quality = load_quality("test", spp=8)
+    result = optics_bench.run_case(
+        resolve_preset("hand"), case, rig, [quality], ref_spp=16, ref_rows=4, seed=0, cache_dir=None
+    )
+    assert seen == [(4, 4)] * 4  # two views, denoised and raw
+    assert result.presets["test"]["spp"] == 8
