@@ -7,8 +7,8 @@ pixel without denoiser, cached on disk, rendered in passes whose spread states i
 (:mod:`render.optics_reference`). Preset and reference are read on the same rows: a vessel's contrast is not the
 same along it (the ring light's direction changes along the rows, and the hand's skin curves; on the `cpu` rig
 the 16 central rows read up to 0.02 higher than all 128), so a band of other rows would compare different
-things. The band defaults to every row of the view, at 4096 spp. The lines and the figure are :mod:`render.optics_report`'s; the command's
-arguments, :mod:`render.optics_cli`'s.
+things. The band defaults to every row of the view, at 4096 spp. The lines and the figure are
+:mod:`render.optics_report`'s; the command's arguments, :mod:`render.optics_cli`'s.
 """
 
 from __future__ import annotations
