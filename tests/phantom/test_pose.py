@@ -83,7 +83,7 @@ def test_pose_keeps_the_unposed_phantom_and_records_itself() -> None:
     np.testing.assert_array_equal(np.asarray(again.background.mesh.vertices), posed.background.mesh.vertices)
     payload = posed.to_json()
     assert payload["pose"]["draw"] == 0 and payload["slab"]["normal"] == list(posed.slab.normal)
-    assert payload["config"]["pose"]["working_distance_mm"] == [360.0, 450.0]
+    assert payload["config"]["pose"]["working_distance_mm"] == [360.0, 400.0]
     assert "pose" not in unposed.to_json() and "normal" not in unposed.to_json()["slab"]
 
 
