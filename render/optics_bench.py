@@ -62,8 +62,14 @@ def run_case(
     seed: int,
     cache_dir: Path | None,
     views_dir: Path | None = None,
+    render_seeds: int = 1,
 ) -> CaseResult:
-    """Render the reference and every preset's pair of one case and measure them (views kept in ``views_dir``)."""
+    """Render the reference and every preset's pair of one case and measure them (views kept in ``views_dir``).
+
+    With ``render_seeds`` > 1 each preset renders that many pairs (seeds ``seed .. seed + n - 1``) and is measured
+    on their mean views: the preset's expected image with less noise, for a bias that one render's noise hides
+    (a 3 mm hand vessel's dip is 0.035 deep, one `draft` render's column noise 0.007). ``s_per_pair`` is the mean.
+    """
     from phantom.common.files import atomic_path
     from render.materials import load_scene_render_config
     from render.sample import render_pair
@@ -89,16 +95,20 @@ def run_case(
     for quality in qualities:
         # a 2-spp pair first: compiles (or loads) the kernels, so the timed pair pays rendering only
         render_pair(phantom, rig, scene_cfg, dataclasses.replace(quality, spp=2), seed)
-        pair, seconds = time_call(render_pair, phantom, rig, scene_cfg, quality, seed)
+        timed = [time_call(render_pair, phantom, rig, scene_cfg, quality, seed + k) for k in range(render_seeds)]
+        pair = timed[0][0]
+        seconds = float(np.mean([t for _, t in timed]))
+        mean_views = np.mean([np.stack(p.views) for p, _ in timed], axis=0)
+        mean_raw = np.mean([np.stack(p.raw) for p, _ in timed], axis=0)
         rows = (row0, height)  # the reference's rows (module docstring)
-        views = [measure_view(pair.views[v], rig, v, phantom, rows) for v in (0, 1)]
-        raw = [measure_view(pair.raw[v], rig, v, phantom, rows) for v in (0, 1)]
+        views = [measure_view(mean_views[v], rig, v, phantom, rows) for v in (0, 1)]
+        raw = [measure_view(mean_raw[v], rig, v, phantom, rows) for v in (0, 1)]
         measured = combine(views)
         if views_dir is not None:
             views_dir.mkdir(parents=True, exist_ok=True)
             name = f"{case.scene}_{case.depth_mm:g}mm_{case.slab_roughness}_{quality.name}.npz"
             with atomic_path(views_dir / name) as tmp, tmp.open("wb") as handle:
-                np.savez_compressed(handle, views=np.stack(pair.views), raw=np.stack(pair.raw))
+                np.savez_compressed(handle, views=mean_views, raw=mean_raw)
         presets[quality.name] = {
             **measured.as_dict(),
             "raw": combine(raw).as_dict(),
@@ -106,6 +116,7 @@ def run_case(
             "psnr_db": psnr_db(band.image, pair.views[0][row0 : row0 + height, col0 : col0 + width]),
             "s_per_pair": seconds,
             "spp": quality.spp,
+            "render_seeds": render_seeds,
             "denoise": quality.denoise,
             "keep_lowpass_px": quality.keep_lowpass_px,
         }
@@ -156,6 +167,7 @@ def run_optics_bench(
     cache_dir: Path | None,
     all_plates: bool = False,
     views_dir: Path | None = None,
+    render_seeds: int = 1,
     echo=print,
 ) -> list[CaseResult]:
     """Every case of the benchmark, printed as it finishes (see the module docstring).
@@ -192,6 +204,7 @@ def run_optics_bench(
             seed=seed,
             cache_dir=cache_dir,
             views_dir=views_dir,
+            render_seeds=render_seeds,
         )
         for line in format_case(result):
             echo(line)

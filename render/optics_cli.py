@@ -19,7 +19,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
         dr.set_thread_count(args.threads)
     size = parse_size(args.size)
     ref_spp = args.ref_spp if args.ref_spp is not None else (2048 if size is not None else 4096)
-    for line in header_lines(args.rig, size, choice.variant, ref_spp, args.ref_rows):
+    for line in header_lines(args.rig, size, choice.variant, ref_spp, args.ref_rows, args.render_seeds):
         print(line)
     roughness = args.plate_roughness
     if roughness is None:
@@ -38,6 +38,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
         cache_dir=None if args.no_cache else Path(args.cache_dir),
         all_plates=args.all_plates,
         views_dir=Path(args.out) / "views",
+        render_seeds=args.render_seeds,
     )
     if args.mc_photons > 0:
         for line in mc_lines(results, args.mc_photons):
@@ -51,7 +52,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
 
 def register(bench_targets) -> None:
     """Register ``bench optics``."""
-    from phantom.common.cli import add_command
+    from phantom.common.cli import add_command, int_range
 
     bench = add_command(
         bench_targets,
@@ -90,6 +91,12 @@ def register(bench_targets) -> None:
         help="central rows of the reference crop, on which the presets are measured too (0: every row of the view)",
     )
     bench.add_argument("--seed", type=int, default=0, help="render seed")
+    bench.add_argument(
+        "--render-seeds",
+        type=int_range(1, 64),
+        default=1,
+        help="pairs per preset (seeds SEED ..), measured on their mean views: a bias below one render's noise",
+    )
     bench.add_argument("--out", default="runs/optics", help="folder for optics_bench.json and optics_bench.png")
     bench.add_argument("--cache-dir", default=str(Path.home() / ".cache" / "veinstereo"), help="reference cache")
     bench.add_argument("--no-cache", action="store_true", help="render the references again, write no cache")

@@ -142,19 +142,23 @@ def draw_curves(results: list[CaseResult], path: Path) -> None:
     write_png(path, sheet)
 
 
-def header_lines(rig_name: str, size: tuple[int, int] | None, variant: str, ref_spp: int, ref_rows: int) -> list[str]:
+def header_lines(
+    rig_name: str, size: tuple[int, int] | None, variant: str, ref_spp: int, ref_rows: int, render_seeds: int = 1
+) -> list[str]:
     """The two lines the benchmark opens with: the machine and the rig, then how reference and presets are read."""
     import os
 
     import drjit as dr
 
+    seeds = "" if render_seeds == 1 else f", mean views of {render_seeds} render seeds"
     return [
         f"bench optics: rig {rig_name}{'' if size is None else f' strip {size[0]}x{size[1]}'}, variant "
         f"{variant}, {dr.thread_count()} threads, "
         f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores",
         f"  reference: {ref_spp} spp in {REFERENCE_PARTS} passes, max_depth {REFERENCE_SETTINGS['max_depth']}, no "
         f"denoiser, {ref_rows or 'all'} central rows of the left view (+- standard error from the passes); presets: "
-        f"both views, the same rows; targets |dC| <= {TOLERANCE_CONTRAST}, |dFWHM| <= {100 * TOLERANCE_WIDTH:.0f} %",
+        f"both views, the same rows{seeds}; targets |dC| <= {TOLERANCE_CONTRAST}, "
+        f"|dFWHM| <= {100 * TOLERANCE_WIDTH:.0f} %",
     ]
 
 

@@ -184,8 +184,9 @@ def test_slab_roughness_range_must_be_ordered():
         MaterialsConfig(slab_roughness_range=(0.3, 0.1))
 
 
-def test_presets_are_read_on_the_reference_rows(monkeypatch):
-    """A vessel's contrast changes along it, so the bench reads each preset on exactly the reference's rows."""
+def test_presets_are_read_on_the_reference_rows(monkeypatch, tmp_path):
+    """A vessel's contrast changes along it, so the bench reads each preset on exactly the reference's rows; with
+    several render seeds it reads the mean of their views."""
     from phantom.common.config import resolve_preset
     from render import optics_bench
     from render.optics_phantom import OpticsCase, band_rows, strip_rig
@@ -204,8 +205,18 @@ def test_presets_are_read_on_the_reference_rows(monkeypatch):
     monkeypatch.setattr(optics_bench, "measure_view", spy)
     case = OpticsCase("hand", 1.0, 3.5)
     quality = load_quality("test", spp=8)
+    path = resolve_preset("hand")
+    kept = tmp_path / "views"
     result = optics_bench.run_case(
-        resolve_preset("hand"), case, rig, [quality], ref_spp=16, ref_rows=4, seed=0, cache_dir=None
+        path, case, rig, [quality], ref_spp=16, ref_rows=4, seed=3, cache_dir=None, views_dir=kept, render_seeds=2
     )
     assert seen == [(4, 4)] * 4  # two views, denoised and raw
-    assert result.presets["test"]["spp"] == 8
+    assert result.presets["test"]["spp"] == 8 and result.presets["test"]["render_seeds"] == 2
+    from render.materials import load_scene_render_config
+    from render.optics_phantom import bench_phantom, scene_for_case
+    from render.sample import render_pair
+
+    phantom, scene_cfg = bench_phantom(path, case), scene_for_case(load_scene_render_config(path), case)
+    pairs = [render_pair(phantom, rig, scene_cfg, quality, s) for s in (3, 4)]
+    saved = np.load(kept / "hand_1mm_None_test.npz")
+    np.testing.assert_allclose(saved["views"], np.mean([np.stack(p.views) for p in pairs], axis=0), rtol=1e-6)
