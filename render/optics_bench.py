@@ -34,7 +34,7 @@ from render.optics_reference import (
 from render.optics_report import CaseResult, format_case
 from render.rig import RigConfig
 
-BENCH_VERSION = 2
+BENCH_VERSION = 1  # in the reference cache key: bump when the reference rendering itself changes
 TINY_SIZE = (64, 8)
 
 
