@@ -24,6 +24,7 @@ from sdmnet.window import resolve_model_table
 
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
 RECOMPUTE_CHOICES = ("off", "volume", "all")
+MIRROR_CHOICES = ("images", "features")
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,12 @@ class ModelConfig:
         "float32", choices=("float32", "bfloat16"), help="autocast dtype of the convolutions (regression in fp32)"
     )
     prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of the inputs (paper 5.4); 0 = off")
+    mirror: str = param(
+        "images",
+        choices=MIRROR_CHOICES,
+        help="how the right view's disparity is matched: 'images' runs the 2D features on the mirrored images (4 "
+        "feature passes), 'features' mirrors the two views' feature maps (2 passes; training only, same weights)",
+    )
     recompute: str = param(
         "off",
         choices=RECOMPUTE_CHOICES,
@@ -185,6 +192,7 @@ def with_overrides(config: RunConfig, **sections: dict[str, Any]) -> RunConfig:
 
 
 __all__ = [
+    "MIRROR_CHOICES",
     "PERCEPTUAL_CHOICES",
     "RECOMPUTE_CHOICES",
     "AugmentConfig",

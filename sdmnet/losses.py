@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sdmnet.config import LossConfig
+from sdmnet.vgg import border_reach_cells
 from sdmnet.warp import sample_x, warp_left_to_right, warp_right_to_left
 
 SSIM_C1 = 0.01**2
@@ -124,6 +125,20 @@ def perceptual_loss(
     return masked_mean((feats.float() - target.float()) ** 2, feat_mask)
 
 
+def perceptual_skip_columns(width: int, margin: int) -> int:
+    """Columns on each view's unfillable side that the perceptual term can leave out without a change.
+
+    Under the region strategy the left view's feature cells count from ``ceil(margin / 16)`` on (the right
+    view's mirror-wise); columns further out than :func:`sdmnet.vgg.border_reach_cells` cells before the first
+    counted one change no counted feature and get no gradient, so VGG16 can run on the image without them. A
+    multiple of 16 (the pooling grid stays put); 0 when the width is not one or nothing can go.
+    """
+    if width % VGG_STRIDE:
+        return 0
+    first_cell = -(-margin // VGG_STRIDE)
+    return max(0, VGG_STRIDE * (first_cell - border_reach_cells()))
+
+
 def region_masks(shape: torch.Size, margin: int, device: torch.device, dtype: torch.dtype):
     """Left mask ``x >= margin`` and right mask ``x <= W - 1 - margin``, each (1, 1, 1, W) of 0/1."""
     w = shape[-1]
@@ -188,11 +203,13 @@ class SelfSupervisedLoss(nn.Module):
         if self.perceptual_network is not None and cfg.w_p > 0:
             # both views in one VGG pass; the two masks hold equally many pixels, so twice the joint mean is
             # the sum of the two views' means
-            masks = None if mask_l is None else torch.cat([mask_l, mask_r])
+            # the columns no counted feature depends on are cut off first (same value and gradients, less work)
+            w = left.shape[-1]
+            cut = perceptual_skip_columns(w, self.margin_px) if cfg.region else 0
+            views = lambda a, b: torch.cat([a[..., cut:], b[..., : w - cut]])  # noqa: E731
+            masks = None if mask_l is None else views(mask_l, mask_r)
             with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-                joint = perceptual_loss(
-                    self.perceptual_network, torch.cat([left, right]), torch.cat([recon_l, recon_r]), masks
-                )
+                joint = perceptual_loss(self.perceptual_network, views(left, right), views(recon_l, recon_r), masks)
             terms["perceptual"] = 2 * joint.float()
         else:
             terms["perceptual"] = torch.zeros((), dtype=left.dtype, device=left.device)

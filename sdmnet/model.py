@@ -87,20 +87,27 @@ class SDMNet(nn.Module):
         return volume
 
     def _match(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
-        """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp).
+        """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp)."""
+        with self._autocast(left.device.type):
+            feats = self.features(torch.cat([left, right], dim=0), recompute=self.config.recompute == "all")
+        b = left.shape[0]
+        return self._disparity(feats[:b], feats[b:], left.shape[-2:])
+
+    def _disparity(self, ref: torch.Tensor, other: torch.Tensor, size: torch.Size) -> torch.Tensor:
+        """Disparity (B, 1, *size) of the reference features (B, C, h, w) against the other view's.
 
         With ``recompute`` on, the volume and the 3D stem form one checkpointed stage, so the (B, 2C, D/4 + 1,
         h, w) volume is never kept for the backward pass (see :func:`sdmnet.aggregation.checkpointed`).
         """
         cfg = self.config
         agg = self.aggregation
-        with self._autocast(left.device.type):
-            feats = self.features(torch.cat([left, right], dim=0), recompute=cfg.recompute == "all")
+        with self._autocast(ref.device.type):
+            feats = torch.cat([ref, other], dim=0)
             if cfg.recompute == "off":
                 score = agg(self._volume(feats))
             else:
                 score = agg.head(checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats), recompute=True)
-        regress = lambda s: soft_argmin(s, left.shape[-2:], cfg.min_disp, cfg.max_disp)  # noqa: E731
+        regress = lambda s: soft_argmin(s, size, cfg.min_disp, cfg.max_disp)  # noqa: E731
         return checkpointed(regress, None, score) if cfg.recompute == "all" else regress(score)
 
     def forward(
@@ -116,13 +123,29 @@ class SDMNet(nn.Module):
         return self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
 
     def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair."""
+        """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair.
+
+        ``mirror = "images"``: the right view is matched on the mirrored images, ``flip(f(flip(I_r),
+        flip(I_l)))``, 2D features of four images. ``mirror = "features"``: the 2D features of the two views
+        are computed once and the right view is matched on their mirrored maps, ``flip(F_r)`` against
+        ``flip(F_l)``; the 3D network and the regression are the same. The left view's disparity, the one
+        inference returns, is the same function of the pair either way.
+        """
         h, w = left.shape[-2:]
         b = left.shape[0]
-        refs = pad_to_multiple(torch.cat([left, right.flip(-1)], dim=0))
-        others = pad_to_multiple(torch.cat([right, left.flip(-1)], dim=0))
-        disp = self._match(refs, others)[..., :h, :w]
-        return disp[:b], disp[b:].flip(-1)
+        if self.config.mirror == "images":
+            refs = pad_to_multiple(torch.cat([left, right.flip(-1)], dim=0))
+            others = pad_to_multiple(torch.cat([right, left.flip(-1)], dim=0))
+            disp = self._match(refs, others)[..., :h, :w]
+            return disp[:b], disp[b:].flip(-1)
+        pair = pad_to_multiple(torch.cat([left, right], dim=0))
+        with self._autocast(left.device.type):
+            feats = self.features(pair, recompute=self.config.recompute == "all")
+        f_left, f_right = feats[:b], feats[b:]
+        refs = torch.cat([f_left, f_right.flip(-1)], dim=0)
+        others = torch.cat([f_right, f_left.flip(-1)], dim=0)
+        disp = self._disparity(refs, others, pair.shape[-2:])
+        return disp[:b, ..., :h, :w], disp[b:].flip(-1)[..., :h, :w]
 
 
 def use_cpu_layout(model: nn.Module) -> nn.Module:

@@ -33,6 +33,19 @@ IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
+def border_reach_cells() -> int:
+    """How many conv5_3 cells next to an image border the zero padding of the convolutions changes.
+
+    Cut an image at a column that is a multiple of 16 and every 3x3 convolution moves the change its padding
+    makes one column further in, every 2x2 pooling halves it (rounding up): 2, 1, 3, 2, 5, 3, 6, 3, 6 along
+    :data:`LAYOUT`. Features from that many cells on equal the uncut image's.
+    """
+    reach = 0
+    for item in LAYOUT:
+        reach = -(-reach // 2) if item == "M" else reach + 1
+    return reach
+
+
 class VGGWeightsError(UserError):
     """The ImageNet VGG16 checkpoint is missing or unreadable."""
 

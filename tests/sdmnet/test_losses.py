@@ -13,11 +13,13 @@ from sdmnet.losses import (
     appearance_loss,
     cycle_consistency_loss,
     perceptual_loss,
+    perceptual_skip_columns,
     region_masks,
     smoothness_loss,
     ssim_map,
 )
-from sdmnet.vgg import random_vgg16
+from sdmnet.vgg import border_reach_cells, random_vgg16
+from sdmnet.warp import warp_left_to_right, warp_right_to_left
 
 
 def rand(shape, seed: int, dtype=torch.float64) -> torch.Tensor:
@@ -107,3 +109,37 @@ def test_gradcheck_every_term() -> None:
     vgg = random_vgg16(2, width_div=16).double()
     ref, rec = rand((1, 1, 16, 16), 10), rand((1, 1, 16, 16), 11).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda r: perceptual_loss(vgg, ref, r), (rec,))
+
+
+def uncut_perceptual(vgg, left, right, disp_l, disp_r, margin: int, cut: int = 0) -> torch.Tensor:
+    """The perceptual term of both views on whole images (``cut`` = 0), as written before the cut existed."""
+    mask_l, mask_r = region_masks(left.shape, margin, left.device, left.dtype)
+    recon_l, recon_r = warp_right_to_left(right, disp_l), warp_left_to_right(left, disp_r)
+    w = left.shape[-1]
+    views = lambda a, b: torch.cat([a[..., cut:], b[..., : w - cut]])  # noqa: E731
+    masks = views(mask_l.expand_as(left), mask_r.expand_as(right))
+    return 2 * perceptual_loss(vgg, views(left, right), views(recon_l, recon_r), masks)
+
+
+def test_perceptual_term_skips_only_columns_no_counted_feature_sees() -> None:
+    # hand count along VGG16's layers (2, 1, 3, 2, 5, 3, 6, 3, 6); paper window [116, 168]: first cell 11
+    assert border_reach_cells() == 6
+    assert perceptual_skip_columns(512, 168) == 16 * (11 - 6)
+    assert perceptual_skip_columns(256, 44) == 0  # cpu window: nothing to leave out
+    assert perceptual_skip_columns(500, 168) == 0  # off the pooling grid
+    vgg = random_vgg16(3, width_div=16).double()
+    left, right = rand((1, 1, 32, 512), 12), rand((1, 1, 32, 512), 13)
+    disp_l = (140 + 10 * rand((1, 1, 32, 512), 14)).requires_grad_(True)
+    disp_r = (140 + 10 * rand((1, 1, 32, 512), 15)).requires_grad_(True)
+    loss = SelfSupervisedLoss(LossConfig(), margin_px=168, disp_scale=168.0, perceptual_network=vgg)
+    cut = loss(left, right, disp_l, disp_r)["perceptual"]
+    grads = torch.autograd.grad(cut, (disp_l, disp_r))
+    whole = uncut_perceptual(vgg, left, right, disp_l, disp_r, 168).float()  # the loss returns float32 terms
+    torch.testing.assert_close(cut, whole, rtol=1e-6, atol=0)
+    for ours, ref in zip(grads, torch.autograd.grad(whole, (disp_l, disp_r)), strict=True):
+        assert ref.abs().max() > 0
+        torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-6 * ref.abs().max().item())
+    # one cell more reaches counted features (float64, where rounding is ~1e-16): the reach is not over-counted
+    exact = uncut_perceptual(vgg, left, right, disp_l, disp_r, 168).item()
+    assert uncut_perceptual(vgg, left, right, disp_l, disp_r, 168, 80).item() == pytest.approx(exact, rel=1e-12)
+    assert abs(uncut_perceptual(vgg, left, right, disp_l, disp_r, 168, 96).item() - exact) > 1e-9 * exact

@@ -6,7 +6,9 @@ import dataclasses
 
 import pytest
 import torch
+import torch.nn.functional as F
 from scipy.ndimage import gaussian_filter
+from torch import nn
 
 from sdmnet.config import ModelConfig
 from sdmnet.features import FeatureExtractor
@@ -58,6 +60,56 @@ def test_both_views_are_mirror_consistent() -> None:
     torch.testing.assert_close(mirror_r.flip(-1), disp_l, atol=1e-4, rtol=0)
 
 
+class BlockMeanFeatures(nn.Module):
+    """A mirror-equivariant stand-in for the 2D features: a 1x1 convolution, then means of 4x4 blocks."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(1, channels, 1)
+
+    def forward(self, images: torch.Tensor, recompute: bool = False) -> torch.Tensor:
+        return F.avg_pool2d(self.conv(images), 4)
+
+
+def counted_feature_images(model: SDMNet, left: torch.Tensor, right: torch.Tensor) -> tuple[int, tuple]:
+    """Images that went through the 2D features in one two-view pass, and the pass's output."""
+    seen = []
+    hook = model.features.register_forward_hook(lambda _m, args, _out: seen.append(args[0].shape[0]))
+    with torch.no_grad():
+        out = model(left, right, both=True)
+    hook.remove()
+    return sum(seen), out
+
+
+def test_feature_mirroring_matches_image_mirroring_for_mirror_equivariant_features() -> None:
+    gen = torch.Generator().manual_seed(5)
+    left, right = torch.rand(1, 1, 16, 48, generator=gen), torch.rand(1, 1, 16, 48, generator=gen)
+    by_images = tiny_model()
+    by_features = tiny_model(dataclasses.replace(TINY, mirror="features"))
+    for model in (by_images, by_features):  # the same weights in both
+        torch.manual_seed(6)
+        model.features = BlockMeanFeatures(TINY.feature_channels)
+    n_images, (img_l, img_r) = counted_feature_images(by_images, left, right)
+    n_features, (feat_l, feat_r) = counted_feature_images(by_features, left, right)
+    assert (n_images, n_features) == (4, 2)  # the mirrored views' features come from flipping, not a pass
+    # with features that commute with mirroring, flipping maps is flipping images: the same disparities
+    torch.testing.assert_close(feat_l, img_l, atol=1e-5, rtol=0)
+    torch.testing.assert_close(feat_r, img_r, atol=1e-5, rtol=0)
+    assert (feat_r - feat_l).abs().max() > 1e-3  # the two views differ, so the right view is really tested
+
+
+def test_feature_mirroring_keeps_the_left_view_and_odd_sizes() -> None:
+    gen = torch.Generator().manual_seed(7)
+    left, right = torch.rand(2, 1, 21, 45, generator=gen), torch.rand(2, 1, 21, 45, generator=gen)
+    model = tiny_model(dataclasses.replace(TINY, mirror="features"))
+    n_images, (disp_l, disp_r) = counted_feature_images(model, left, right)
+    assert n_images == 4 and disp_r.shape == disp_l.shape == (2, 1, 21, 45)  # 2 pairs, 2 images each
+    assert disp_r.min() >= 0 and disp_r.max() <= 16
+    with torch.no_grad():  # inference, the left view, is the same function in both modes
+        torch.testing.assert_close(disp_l, model(left, right), atol=1e-4, rtol=0)
+        torch.testing.assert_close(tiny_model()(left, right), model(left, right), atol=0, rtol=0)
+
+
 def test_soft_argmin_of_a_sharp_peak_is_its_level() -> None:
     score = torch.full((1, 1, 5, 2, 3), -1e4)  # quarter-resolution levels 0..4 -> px 8, 12, 16, 20, 24
     score[:, :, 3] = 0.0
@@ -94,10 +146,17 @@ def loss_and_gradients(config: ModelConfig, left: torch.Tensor, right: torch.Ten
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("aggregation", ["hourglass", "basic"])
-def test_recompute_gives_the_same_loss_gradients_and_running_stats(aggregation: str) -> None:
+@pytest.mark.parametrize(
+    ("aggregation", "mirror"), [("hourglass", "images"), ("basic", "images"), ("basic", "features")]
+)
+def test_recompute_gives_the_same_loss_gradients_and_running_stats(aggregation: str, mirror: str) -> None:
     cfg = ModelConfig(
-        max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation=aggregation, volume_channels=4
+        max_disp=16,
+        feature_channels=8,
+        feature_blocks=(1, 1, 1, 1),
+        aggregation=aggregation,
+        volume_channels=4,
+        mirror=mirror,
     )
     gen = torch.Generator().manual_seed(4)
     left, right = torch.rand(1, 1, 20, 40, generator=gen), torch.rand(1, 1, 20, 40, generator=gen)
