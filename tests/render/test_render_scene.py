@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from phantom.common.config import ConfigError
-from render.camera_model import apply_camera, quantise
+from render.camera_model import apply_camera, poisson_quantile, quantise, sensor_noise
 from render.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_denoise
 from render.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance
 from render.quality import load_quality, quality_names
@@ -122,6 +122,30 @@ def test_camera_model_exposure_quantisation_and_noise_level():
     assert grey.std() == pytest.approx(expected_std, rel=0.05)
     again = apply_camera([left, left], noisy, np.random.default_rng(1)).images[1]
     np.testing.assert_array_equal(again, (grey * 65535.0).round().astype(np.uint16))
+
+
+def test_poisson_quantile_is_scipys_and_draws_poisson_counts():
+    from scipy import stats
+
+    rng = np.random.default_rng(7)
+    lam = np.concatenate([np.zeros(50), rng.random(400) * 3, rng.random(400) * 300, 9000 + rng.random(150) * 2000])
+    u = np.maximum(rng.random(lam.size), np.finfo(np.float64).tiny)
+    np.testing.assert_array_equal(poisson_quantile(u, lam), stats.poisson.ppf(u, lam))
+    # counts of one rate: mean and variance lam (hand calculation), within 4 standard errors
+    counts = poisson_quantile(rng.random(200_000), np.full(200_000, 4.5))
+    assert abs(counts.mean() - 4.5) < 4 * np.sqrt(4.5 / 200_000)
+    assert abs(counts.var() - 4.5) < 4 * 4.5 * np.sqrt(2 / 200_000 + 1 / (4.5 * 200_000))
+
+
+def test_sensor_noise_of_one_pixel_does_not_depend_on_the_others():
+    """A last-bit change of the radiance (run-to-run float rounding) moves a count by at most one electron."""
+    cfg = CameraModelConfig(noise=True, full_well_electrons=10000.0, read_noise_electrons=5.0)
+    grey = np.random.default_rng(8).random((128, 256)) * 0.9
+    a = sensor_noise(grey, cfg, np.random.default_rng(9))
+    b = sensor_noise(grey * (1 + 1e-7), cfg, np.random.default_rng(9))
+    changed = a != b
+    assert changed.mean() < 0.005
+    assert np.abs(a - b).max() <= 1.0 / 10000.0 + 1e-7  # one electron, in grey levels
 
 
 def test_noise_sigma_of_two_halves():
