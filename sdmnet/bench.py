@@ -98,6 +98,7 @@ def build_steps(
     perceptual: str,
     recompute: str,
     psmnet_max_disp: int,
+    mirror: str = "preset",
 ) -> tuple[dict[str, Callable[[], None]], dict[str, Any]]:
     """The two networks' step functions (``{'sdmnet': f, 'psmnet': g}``) and what they are.
 
@@ -109,6 +110,7 @@ def build_steps(
         perceptual: ``random`` or ``off`` (SDMNet's perceptual term).
         recompute: SDMNet's activation checkpointing, or ``preset``.
         psmnet_max_disp: PSMNet's D (0: the preset rig's ``ndisp``, else the top of SDMNet's window).
+        mirror: how SDMNet's training step matches the right view (``images``, ``features``), or ``preset``.
     """
     import torch
 
@@ -120,7 +122,8 @@ def build_steps(
 
     cfg = load_run_config(preset)
     recompute = cfg.model.recompute if recompute == "preset" else recompute
-    cfg = with_overrides(cfg, model={"precision": precision, "recompute": recompute})
+    mirror = cfg.model.mirror if mirror == "preset" else mirror
+    cfg = with_overrides(cfg, model={"precision": precision, "recompute": recompute, "mirror": mirror})
     m = cfg.model
     if psmnet_max_disp <= 0:
         psmnet_max_disp = reference_max_disp(m.rig, m.margin_px)
@@ -176,7 +179,8 @@ def build_steps(
         "precision": precision,
         "shape": [1, 1, h, w],
         "sdmnet_window": [m.min_disp, m.min_disp + m.max_disp],
-        "recompute": recompute,
+        "recompute": recompute if mode == "train" else "-",
+        "mirror": mirror if mode == "train" else "-",
         "perceptual": perceptual if mode == "train" else "-",
         "psmnet_window": [0, psmnet_max_disp],
         "params": {"sdmnet": count_parameters(sdm), "psmnet": count_parameters(psm)},
@@ -243,6 +247,7 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         args.perceptual,
         args.recompute,
         args.psmnet_max_disp,
+        args.mirror,
     )
     return {**info, **interleaved(steps, args.steps)}
 
@@ -258,6 +263,7 @@ def worker_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=3, help="timed rounds (one step of each network per round)")
     parser.add_argument("--perceptual", default="random", choices=("random", "off"))
     parser.add_argument("--recompute", default="preset")
+    parser.add_argument("--mirror", default="preset")
     parser.add_argument("--psmnet-max-disp", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0)
     return parser
@@ -285,7 +291,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     for row in rows:
         h, w = row["shape"][2:]
         s, p = row["sdmnet"], row["psmnet"]
-        what = f"train ({row['recompute']})" if row["mode"] == "train" else "inference"
+        what = f"train ({row['recompute']}, {row['mirror']})" if row["mode"] == "train" else "inference"
 
         def timing(fig: dict[str, Any], window: list[int], closed: bool) -> str:
             lo, hi = min(fig["seconds_all"]), max(fig["seconds_all"])
@@ -308,16 +314,20 @@ def run_bench(
     precisions: Sequence[str],
     recomputes: Sequence[str],
     *,
+    mirrors: Sequence[str] = ("preset",),
     shape: tuple[int, int] | None = None,
     steps: int = 3,
     perceptual: str = "random",
     psmnet_max_disp: int = 0,
     threads: int = 0,
 ) -> list[dict[str, Any]]:
-    """Measure every (preset, precision, recompute, mode), each in a fresh worker process.
+    """Measure every (preset, precision) pair: a training row per (recompute, mirror), then one inference row.
+
+    Each row is a fresh worker process. Checkpointing and mirroring change only training, so inference is
+    measured once per preset and precision.
 
     Args:
-        presets, precisions, recomputes: the combinations to measure (see :func:`build_steps`).
+        presets, precisions, recomputes, mirrors: the combinations to measure (see :func:`build_steps`).
         shape: (H, W) of the images (None: the preset's, :data:`SHAPES`; paper's for a TOML file).
         steps: timed rounds (one step of each network per round).
         perceptual: ``random`` or ``off``.
@@ -325,15 +335,20 @@ def run_bench(
         threads: torch threads (0: torch's default).
 
     Returns:
-        One row per combination and mode (``train``, then ``infer``) with both networks' figures.
+        One row per training combination and one inference row, per preset and precision, with both networks'
+        figures.
     """
     from sdmnet.config import load_run_config
 
     for preset in presets:  # a bad preset is one line here, not a failed worker
         load_run_config(preset)
-    jobs = [(p, prec, rc, mode) for p in presets for prec in precisions for rc in recomputes for mode in MODES]
+    jobs = []
+    for preset in presets:
+        for precision in precisions:
+            jobs += [(preset, precision, rc, mi, "train") for rc in recomputes for mi in mirrors]
+            jobs.append((preset, precision, "preset", "preset", "infer"))
     rows = []
-    for preset, precision, recompute, mode in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
+    for preset, precision, recompute, mirror, mode in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
         h, w = shape or SHAPES.get(str(preset), SHAPES["paper"])
         rows.append(
             measure(
@@ -345,6 +360,7 @@ def run_bench(
                 steps=steps,
                 perceptual=perceptual,
                 recompute=recompute,
+                mirror=mirror,
                 psmnet_max_disp=psmnet_max_disp,
                 threads=threads,
             )

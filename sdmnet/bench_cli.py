@@ -7,7 +7,7 @@ import argparse
 from phantom.common.cli import add_command, int_range
 from phantom.common.config import UserError
 from sdmnet.bench import report, run_bench
-from sdmnet.config import RECOMPUTE_CHOICES
+from sdmnet.config import MIRROR_CHOICES, RECOMPUTE_CHOICES
 
 
 def parse_shape(text: str) -> tuple[int, int]:
@@ -24,6 +24,7 @@ def bench_command(args: argparse.Namespace) -> int:
         args.presets,
         args.precision,
         args.recompute,
+        mirrors=args.mirror,
         shape=parse_shape(args.shape) if args.shape else None,
         steps=args.steps,
         perceptual=args.perceptual,
@@ -57,6 +58,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=["preset"],
         choices=["preset", *RECOMPUTE_CHOICES],
         help="SDMNet's activation checkpointing in training ('preset': the preset's own setting)",
+    )
+    parser.add_argument(
+        "--mirror",
+        nargs="+",
+        default=["preset"],
+        choices=["preset", *MIRROR_CHOICES],
+        help="how SDMNet's training step matches the right view ('preset': the preset's own setting)",
     )
     parser.add_argument(
         "--steps", type=int_range(1, 100_000), default=3, help="timed rounds, one step of each network per round"

@@ -63,10 +63,17 @@ def test_reference_window_is_the_rigs_search_range() -> None:
 def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "bench.json"
     args = ["bench", "--presets", "cpu", "--shape", "32x64", "--steps", "2", "--perceptual", "off"]
-    assert main([*args, "--precision", "float32", "--threads", "1", "--out", str(out)]) == 0
+    mirrors = ["--mirror", "images", "features"]
+    assert main([*args, *mirrors, "--precision", "float32", "--threads", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     doc = json.loads(out.read_text())
-    assert [(r["mode"], r["precision"]) for r in doc["rows"]] == [("train", "float32"), ("infer", "float32")]
+    # a training row per mirroring, one inference row (neither checkpointing nor mirroring changes inference)
+    assert [(r["mode"], r["precision"], r["mirror"]) for r in doc["rows"]] == [
+        ("train", "float32", "images"),
+        ("train", "float32", "features"),
+        ("infer", "float32", "-"),
+    ]
+    assert "train (off, features)" in printed
     for row in doc["rows"]:
         assert row["sdmnet_window"] == [8, 44] and row["psmnet_window"] == [0, 48]
         for net in ("sdmnet", "psmnet"):
