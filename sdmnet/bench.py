@@ -11,7 +11,9 @@ median of the rounds is reported with their range.
 * A training step of SDMNet is the full step of ``sdmnet train``: both views through the network, every loss
   term (the perceptual one on a seeded random VGG16, which costs what ImageNet weights cost, or none), backward
   and Adam. PSMNet's is its supervised step: one view, three outputs, weighted smooth-L1 against a label,
-  backward and Adam. Inference is one left-view disparity of each, under ``torch.inference_mode``.
+  backward and Adam. Inference is one left-view disparity of each, under ``torch.inference_mode``; the
+  inference rows also time SDMNet's 2D features of the two images alone, the part both networks run alike, so
+  PSMNet's time over it bounds what any narrower window can gain.
 * Peak memory: a thread samples the process's resident set (``/proc/self/statm``) every millisecond during
   each timed step; freed heap memory is handed back to the system (``malloc_trim``) before each step, so the
   sample reflects that step. Both networks (and their optimiser states) stay resident all along, so both peaks
@@ -116,7 +118,7 @@ def build_steps(
 
     from sdmnet.config import load_run_config, with_overrides
     from sdmnet.losses import SelfSupervisedLoss
-    from sdmnet.model import SDMNet, count_parameters, use_cpu_layout
+    from sdmnet.model import SDMNet, count_parameters, pad_to_multiple, use_cpu_layout
     from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss
     from sdmnet.vgg import build_perceptual_network
 
@@ -170,7 +172,12 @@ def build_steps(
 
             return run
 
-        steps = {"sdmnet": infer(sdm), "psmnet": infer(psm)}
+        def features_alone() -> None:  # the part both networks share: the 2D features of both images
+            pair = pad_to_multiple(torch.cat([left, right], dim=0))
+            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16"):
+                sdm.features(pair)
+
+        steps = {"sdmnet": infer(sdm), "psmnet": infer(psm), "features": features_alone}
     else:
         raise ValueError(f"mode {mode!r}: allowed 'train', 'infer'")
     info = {
@@ -379,6 +386,15 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     print(table)
+    for row in rows:
+        if "features" in row:
+            fig = row["features"]
+            print(
+                f"{row['preset']}, {row['precision']} inference: SDMNet's 2D features of both images alone "
+                f"{fig['seconds']:.2f} s ({min(fig['seconds_all']):.2f}-{max(fig['seconds_all']):.2f}); PSMNet s / "
+                f"features s = {row['psmnet']['seconds'] / fig['seconds']:.2f}x bounds the inference ratio of any "
+                f"search window with this feature extractor"
+            )
     if out:
         atomic_write_json(out, {"rows": rows, "table": table})
     return table

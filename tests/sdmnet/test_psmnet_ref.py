@@ -74,6 +74,8 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         ("infer", "float32", "-"),
     ]
     assert "train (off, features)" in printed
+    bound = doc["rows"][-1]["psmnet"]["seconds"] / doc["rows"][-1]["features"]["seconds"]
+    assert f"features s = {bound:.2f}x bounds" in printed
     for row in doc["rows"]:
         assert row["sdmnet_window"] == [8, 44] and row["psmnet_window"] == [0, 48]
         for net in ("sdmnet", "psmnet"):
