@@ -90,19 +90,17 @@ class SDMNet(nn.Module):
         """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp)."""
         with self._autocast(left.device.type):
             feats = self.features(torch.cat([left, right], dim=0), recompute=self.config.recompute == "all")
-        b = left.shape[0]
-        return self._disparity(feats[:b], feats[b:], left.shape[-2:])
+        return self._disparity(feats, left.shape[-2:])
 
-    def _disparity(self, ref: torch.Tensor, other: torch.Tensor, size: torch.Size) -> torch.Tensor:
-        """Disparity (B, 1, *size) of the reference features (B, C, h, w) against the other view's.
+    def _disparity(self, feats: torch.Tensor, size: torch.Size) -> torch.Tensor:
+        """Disparity (B, 1, *size) of a (2B, C, h, w) feature batch: B reference views, then the B others.
 
         With ``recompute`` on, the volume and the 3D stem form one checkpointed stage, so the (B, 2C, D/4 + 1,
         h, w) volume is never kept for the backward pass (see :func:`sdmnet.aggregation.checkpointed`).
         """
         cfg = self.config
         agg = self.aggregation
-        with self._autocast(ref.device.type):
-            feats = torch.cat([ref, other], dim=0)
+        with self._autocast(feats.device.type):
             if cfg.recompute == "off":
                 score = agg(self._volume(feats))
             else:
@@ -142,9 +140,8 @@ class SDMNet(nn.Module):
         with self._autocast(left.device.type):
             feats = self.features(pair, recompute=self.config.recompute == "all")
         f_left, f_right = feats[:b], feats[b:]
-        refs = torch.cat([f_left, f_right.flip(-1)], dim=0)
-        others = torch.cat([f_right, f_left.flip(-1)], dim=0)
-        disp = self._disparity(refs, others, pair.shape[-2:])
+        mirrored = torch.cat([f_left, f_right.flip(-1), f_right, f_left.flip(-1)], dim=0)  # refs, then others
+        disp = self._disparity(mirrored, pair.shape[-2:])
         return disp[:b, ..., :h, :w], disp[b:].flip(-1)[..., :h, :w]
 
 
