@@ -42,7 +42,6 @@ from phantom.common.files import atomic_write_json
 
 SAMPLE_PERIOD_S = 0.001
 SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
-MODES = ("train", "infer")
 
 
 def resident_mb() -> float:
@@ -174,8 +173,8 @@ def build_steps(
 
         def features_alone() -> None:  # the part both networks share: the 2D features of both images
             pair = pad_to_multiple(torch.cat([left, right], dim=0))
-            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16"):
-                sdm.features(pair)
+            with torch.inference_mode():
+                sdm.features_of(pair)
 
         steps = {"sdmnet": infer(sdm), "psmnet": infer(psm), "features": features_alone}
     else:

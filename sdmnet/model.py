@@ -86,11 +86,14 @@ class SDMNet(nn.Module):
             volume = volume.contiguous(memory_format=torch.channels_last_3d)
         return volume
 
+    def features_of(self, images: torch.Tensor) -> torch.Tensor:
+        """2D features (N, C, h, w) of padded images (N, 1, Hp, Wp), at the model's precision and checkpointing."""
+        with self._autocast(images.device.type):
+            return self.features(images, recompute=self.config.recompute == "all")
+
     def _match(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp)."""
-        with self._autocast(left.device.type):
-            feats = self.features(torch.cat([left, right], dim=0), recompute=self.config.recompute == "all")
-        return self._disparity(feats, left.shape[-2:])
+        return self._disparity(self.features_of(torch.cat([left, right], dim=0)), left.shape[-2:])
 
     def _disparity(self, feats: torch.Tensor, size: torch.Size) -> torch.Tensor:
         """Disparity (B, 1, *size) of a (2B, C, h, w) feature batch: B reference views, then the B others.
@@ -137,8 +140,7 @@ class SDMNet(nn.Module):
             disp = self._match(refs, others)[..., :h, :w]
             return disp[:b], disp[b:].flip(-1)
         pair = pad_to_multiple(torch.cat([left, right], dim=0))
-        with self._autocast(left.device.type):
-            feats = self.features(pair, recompute=self.config.recompute == "all")
+        feats = self.features_of(pair)
         f_left, f_right = feats[:b], feats[b:]
         mirrored = torch.cat([f_left, f_right.flip(-1), f_right, f_left.flip(-1)], dim=0)  # refs, then others
         disp = self._disparity(mirrored, pair.shape[-2:])
