@@ -68,6 +68,11 @@ class BatchNorm3d(nn.BatchNorm3d):
     per-channel statistics and the normalisation are the same, and PyTorch's CPU kernels for 2D channels-last
     batch norm are several times faster than its 3D ones (in bfloat16 the backward pass about 4x:
     ``sdmnet bench`` profile). Same parameters, buffers and state-dict keys as ``nn.BatchNorm3d``.
+
+    In training on the CPU the input is first brought into channels-last: PyTorch runs the small
+    quarter-resolution convolutions of a batch-1 volume outside oneDNN and returns them NCDHW, and the backward
+    operations that then mix the two layouts (a ReLU's, an addition's) run several times slower. Without
+    gradients the copy costs more than it saves and is left out.
     """
 
     def _check_input_dim(self, input: torch.Tensor) -> None:
@@ -75,13 +80,28 @@ class BatchNorm3d(nn.BatchNorm3d):
             raise ValueError(f"expected 5D input (got {input.dim()}D input)")
 
     def forward(self, input: torch.Tensor) -> torch.Tensor:
-        """(B, C, D, H, W) -> same shape and layout."""
+        """(B, C, D, H, W) -> same shape; on the CPU always channels-last (see the class docstring)."""
+        if input.dim() == 5 and input.is_cpu and torch.is_grad_enabled():  # see the class docstring
+            input = input.contiguous(memory_format=torch.channels_last_3d)
         if input.dim() != 5 or input.is_contiguous() or not input.is_contiguous(memory_format=torch.channels_last_3d):
             return super().forward(input)
         b, c, d, h, w = input.shape
         flat = input.permute(0, 2, 3, 4, 1).reshape(b, d * h, w, c).permute(0, 3, 1, 2)  # a view, NHWC
         out = super().forward(flat)
         return out.permute(0, 2, 3, 1).reshape(b, d, h, w, c).permute(0, 4, 1, 2, 3)
+
+
+class ReLU(nn.Module):
+    """ReLU that works in place only without autograd.
+
+    After :class:`BatchNorm3d` an in-place ReLU modifies a reshaped view, and autograd then copies every
+    gradient through it into the default layout before the ReLU's backward (about 5 % of a float32 training
+    step at the paper shape). Out of place costs one transient volume in training and nothing in inference.
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Elementwise ``max(x, 0)``."""
+        return torch.relu(x) if torch.is_grad_enabled() else torch.relu_(x)
 
 
 def conv_bn_3d(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:
@@ -107,10 +127,10 @@ class Hourglass(nn.Module):
 
     def __init__(self, ch: int) -> None:
         super().__init__()
-        self.conv1 = nn.Sequential(conv_bn_3d(ch, 2 * ch, 2), nn.ReLU(inplace=True))
+        self.conv1 = nn.Sequential(conv_bn_3d(ch, 2 * ch, 2), ReLU())
         self.conv2 = conv_bn_3d(2 * ch, 2 * ch)
-        self.conv3 = nn.Sequential(conv_bn_3d(2 * ch, 2 * ch, 2), nn.ReLU(inplace=True))
-        self.conv4 = nn.Sequential(conv_bn_3d(2 * ch, 2 * ch), nn.ReLU(inplace=True))
+        self.conv3 = nn.Sequential(conv_bn_3d(2 * ch, 2 * ch, 2), ReLU())
+        self.conv4 = nn.Sequential(conv_bn_3d(2 * ch, 2 * ch), ReLU())
         self.conv5 = Deconv3d(2 * ch, 2 * ch)
         self.conv6 = Deconv3d(2 * ch, ch)
         self.relu = nn.ReLU(inplace=False)
@@ -130,7 +150,7 @@ class Hourglass(nn.Module):
 
 def classifier(ch: int) -> nn.Sequential:
     """conv-bn-relu then a 1-channel 3D convolution: the matching score of every level."""
-    return nn.Sequential(conv_bn_3d(ch, ch), nn.ReLU(inplace=True), nn.Conv3d(ch, 1, 3, 1, 1, bias=False))
+    return nn.Sequential(conv_bn_3d(ch, ch), ReLU(), nn.Conv3d(ch, 1, 3, 1, 1, bias=False))
 
 
 class StackedHourglass(nn.Module):
@@ -143,8 +163,8 @@ class StackedHourglass(nn.Module):
 
     def __init__(self, in_ch: int, ch: int = 32) -> None:
         super().__init__()
-        self.dres0 = nn.Sequential(conv_bn_3d(in_ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch), nn.ReLU())
-        self.dres1 = nn.Sequential(conv_bn_3d(ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch))
+        self.dres0 = nn.Sequential(conv_bn_3d(in_ch, ch), ReLU(), conv_bn_3d(ch, ch), ReLU())
+        self.dres1 = nn.Sequential(conv_bn_3d(ch, ch), ReLU(), conv_bn_3d(ch, ch))
         self.hourglasses = nn.ModuleList(Hourglass(ch) for _ in range(3))
         self.classifiers = nn.ModuleList(classifier(ch) for _ in range(3))
 
@@ -198,9 +218,9 @@ class BasicAggregation(nn.Module):
 
     def __init__(self, in_ch: int, ch: int = 32, blocks: int = 4) -> None:
         super().__init__()
-        self.dres0 = nn.Sequential(conv_bn_3d(in_ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch), nn.ReLU())
+        self.dres0 = nn.Sequential(conv_bn_3d(in_ch, ch), ReLU(), conv_bn_3d(ch, ch), ReLU())
         self.blocks = nn.ModuleList(
-            nn.Sequential(conv_bn_3d(ch, ch), nn.ReLU(inplace=True), conv_bn_3d(ch, ch)) for _ in range(blocks)
+            nn.Sequential(conv_bn_3d(ch, ch), ReLU(), conv_bn_3d(ch, ch)) for _ in range(blocks)
         )
         self.classifier = classifier(ch)
 

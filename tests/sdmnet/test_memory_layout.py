@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from sdmnet.aggregation import BatchNorm3d
+from sdmnet.aggregation import BatchNorm3d, ReLU, StackedHourglass
 from sdmnet.config import ModelConfig
 from sdmnet.model import SDMNet, use_cpu_layout
 from sdmnet.vgg import random_vgg16
@@ -63,3 +63,54 @@ def test_batch_norm_of_a_channels_last_volume_equals_torchs_batch_norm_3d(dtype:
     tol = 1e-5 if dtype == torch.float32 else 2e-2
     for a, b in zip(*results, strict=True):
         assert torch.allclose(a, b, rtol=tol, atol=tol)
+
+
+def test_batch_norm_brings_a_training_volume_into_channels_last_and_leaves_inference_alone() -> None:
+    volume = torch.randn(1, 4, 3, 5, 6, generator=torch.Generator().manual_seed(4))  # NCDHW, as small convs return
+    norm = BatchNorm3d(4)
+    out = norm(volume.clone().requires_grad_())
+    assert out.is_contiguous(memory_format=torch.channels_last_3d) and not out.is_contiguous()
+    with torch.no_grad():
+        assert norm(volume).is_contiguous()
+    with torch.no_grad():
+        reference = nn.functional.batch_norm(volume, None, None, norm.weight, norm.bias, training=True)
+    assert torch.allclose(out, reference, atol=1e-5)
+
+
+def test_relu_is_out_of_place_under_autograd_and_in_place_without() -> None:
+    x = torch.tensor([-1.0, 0.5, -2.0, 3.0])
+    trained = x.clone().requires_grad_()
+    y = ReLU()(trained * 1)
+    y.sum().backward()
+    assert torch.equal(y.detach(), torch.tensor([0.0, 0.5, 0.0, 3.0]))
+    assert torch.equal(trained.grad, torch.tensor([0.0, 1.0, 0.0, 1.0]))
+    with torch.inference_mode():
+        z = x.clone()
+        assert ReLU()(z) is z and torch.equal(z, torch.tensor([0.0, 0.5, 0.0, 3.0]))
+
+
+def test_stacked_hourglass_matches_torchs_own_batch_norm_and_relu_at_batch_1() -> None:
+    """The layout fixes (channels-last batch norm input, out-of-place ReLU) change no value or gradient."""
+    gen = torch.Generator().manual_seed(5)
+    volume = torch.randn(1, 8, 6, 8, 16, generator=gen)
+    results = []
+    for plain in (False, True):
+        torch.manual_seed(0)
+        net = StackedHourglass(8, 4)
+        if plain:  # torch's modules with the same weights: nn.BatchNorm3d, in-place nn.ReLU
+            for module in list(net.modules()):
+                for name, child in module.named_children():
+                    if isinstance(child, BatchNorm3d):
+                        fresh = nn.BatchNorm3d(child.num_features)
+                        fresh.load_state_dict(child.state_dict())
+                        setattr(module, name, fresh)
+                    elif isinstance(child, ReLU):
+                        setattr(module, name, nn.ReLU(inplace=True))
+        net.to(memory_format=torch.channels_last_3d)
+        x = volume.contiguous(memory_format=torch.channels_last_3d).requires_grad_()
+        score = net(x)
+        (score * torch.linspace(-1, 1, score.numel()).view(score.shape)).sum().backward()
+        grads = torch.cat([p.grad.flatten() for p in net.parameters()])
+        results.append((score.detach(), x.grad, grads))
+    for a, b in zip(*results, strict=True):
+        assert float((a - b).norm() / a.norm()) < 1e-5
