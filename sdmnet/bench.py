@@ -15,7 +15,7 @@ median of the rounds is reported with their range.
   inference rows also time SDMNet's 2D features of the two images alone, the part both networks run alike, so
   PSMNet's time over it bounds what any narrower window can gain.
 * Peak memory: a thread samples the process's resident set (``/proc/self/statm``) every millisecond during
-  each timed step; freed heap memory is handed back to the system (``malloc_trim``) before each step, so the
+  that step; freed heap memory is handed back to the system (``malloc_trim``) before each step, so the
   sample reflects that step. Both networks (and their optimiser states) stay resident all along, so both peaks
   include the same baseline; ``step MB`` is the peak minus the resident set just before the step.
 """
@@ -207,28 +207,37 @@ def reference_max_disp(rig: str, window_top: int) -> int:
 
 
 def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, Any]:
-    """One warm-up step of each network, then ``rounds`` timed rounds in alternating order (module docstring)."""
+    """One warm-up step of each network, ``rounds`` timed rounds in alternating order, then one memory round.
+
+    The timed rounds run as training does, with nothing else in the process: the memory sampler's thread wakes
+    every millisecond and competes for the interpreter and the cores, and a trimmed heap makes the next step
+    fault its pages in again, so timing under them would add both costs (unequally: they grow with a step's
+    Python work and its memory). Peak memory comes from one more step of each network, sampled
+    (:class:`PeakSampler`).
+    """
     names = list(steps)
     for name in names:
         steps[name]()
     seconds: dict[str, list[float]] = {n: [] for n in names}
-    peak: dict[str, list[float]] = {n: [] for n in names}
-    step_mb: dict[str, list[float]] = {n: [] for n in names}
     for r in range(rounds):
         for name in names if r % 2 == 0 else names[::-1]:
-            with PeakSampler() as sampler:
-                start = time.perf_counter()
-                steps[name]()
-                seconds[name].append(time.perf_counter() - start)
-            peak[name].append(sampler.peak)
-            step_mb[name].append(sampler.peak - sampler.before)
+            start = time.perf_counter()
+            steps[name]()
+            seconds[name].append(time.perf_counter() - start)
+    peak: dict[str, float] = {}
+    step_mb: dict[str, float] = {}
+    for name in names:
+        with PeakSampler() as sampler:
+            steps[name]()
+        peak[name] = sampler.peak
+        step_mb[name] = sampler.peak - sampler.before
     ratios = [p / s for s, p in zip(seconds["sdmnet"], seconds["psmnet"], strict=True)]
     out: dict[str, Any] = {
         name: {
             "seconds": statistics.median(seconds[name]),
             "seconds_all": seconds[name],
-            "peak_mb": max(peak[name]),
-            "step_mb": max(step_mb[name]),
+            "peak_mb": peak[name],
+            "step_mb": step_mb[name],
         }
         for name in names
     }
@@ -381,8 +390,8 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         f"SDMNet vs PSMNet reference, same process, shape and precision: {steps} interleaved timed rounds "
         f"after one warm-up step each; median seconds per step (range); SDMNet train = both views, all losses "
         f"(perceptual={perceptual}); PSMNet train = one view, supervised 3-output smooth-L1; peak = resident "
-        f"memory during the step (step MB: above the resident set before it); {rows[0]['threads']} threads, "
-        f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+        f"memory during one more, untimed step (step MB: above the resident set before it); "
+        f"{rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
     )
     print(table)
     for row in rows:

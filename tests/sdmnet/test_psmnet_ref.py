@@ -85,3 +85,25 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         assert row["memory_ratio"] == pytest.approx(row["psmnet"]["peak_mb"] / row["sdmnet"]["peak_mb"])
         assert f"{row['speed_ratio']:.2f}x" in printed
     assert doc["table"] in printed
+
+
+def test_timed_rounds_run_without_the_memory_sampler() -> None:
+    """The sampler's thread competes for the cores, so only the untimed memory step of each network has it."""
+    import threading
+
+    from sdmnet.bench import interleaved
+
+    seen: dict[str, list[int]] = {"sdmnet": [], "psmnet": []}
+
+    def step(name: str):
+        def run() -> None:
+            seen[name].append(threading.active_count())
+            bytearray(8 << 20)  # something to sample
+
+        return run
+
+    out = interleaved({name: step(name) for name in seen}, rounds=3)
+    for name, counts in seen.items():
+        assert len(counts) == 1 + 3 + 1  # warm-up, timed rounds, memory step
+        assert len(set(counts[:-1])) == 1 and counts[-1] == counts[0] + 1
+        assert len(out[name]["seconds_all"]) == 3
