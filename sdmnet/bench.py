@@ -117,7 +117,7 @@ def build_steps(
 
     from sdmnet.config import load_run_config, with_overrides
     from sdmnet.losses import SelfSupervisedLoss
-    from sdmnet.model import SDMNet, count_parameters, pad_to_multiple, use_cpu_layout
+    from sdmnet.model import SDMNet, count_parameters, fold_batch_norm, pad_to_multiple, use_cpu_layout
     from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss
     from sdmnet.vgg import build_perceptual_network
 
@@ -161,8 +161,8 @@ def build_steps(
 
         steps = {"sdmnet": sdm_step, "psmnet": psm_step}
     elif mode == "infer":
-        sdm.eval()
-        psm.eval()
+        for net in (sdm, psm):  # as sdmnet predict and eval load a checkpoint: batch norms folded
+            use_cpu_layout(fold_batch_norm(net))
 
         def infer(net: torch.nn.Module) -> Callable[[], None]:
             def run() -> None:

@@ -17,7 +17,7 @@ import torch
 from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import to_dict
-from sdmnet.model import SDMNet, prefilter, use_cpu_layout
+from sdmnet.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
 from sdmnet.train import CheckpointError, load_checkpoint_config, read_checkpoint, resolve_device
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -99,6 +99,7 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu") -> Predictor:
     except RuntimeError as exc:
         first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
         raise CheckpointError(f"{path}: weights do not fit the stored config ({first})") from None
+    fold_batch_norm(model)  # inference only: same disparities to float rounding, less work
     model.to(dev)
     if dev.type == "cpu":
         use_cpu_layout(model)

@@ -17,8 +17,10 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.modules.batchnorm import _BatchNorm
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from sdmnet.aggregation import build_aggregation, checkpointed
+from sdmnet.aggregation import Deconv3d, build_aggregation, checkpointed
 from sdmnet.config import ModelConfig
 from sdmnet.cost_volume import concat_volume, disparity_levels
 from sdmnet.features import FeatureExtractor
@@ -155,6 +157,28 @@ def use_cpu_layout(model: nn.Module) -> nn.Module:
     """
     model.features.to(memory_format=torch.channels_last)
     model.aggregation.to(memory_format=torch.channels_last_3d)
+    return model
+
+
+def fold_batch_norm(model: nn.Module) -> nn.Module:
+    """Fold every batch norm that follows a convolution into it, for inference only; in place, eval mode.
+
+    In eval mode a batch norm is an affine map per channel, so ``bn(conv(x))`` is one convolution with scaled
+    weights and a bias: the same disparities to float rounding, without a pass over every feature map and
+    volume (PyTorch's ``fuse_conv_bn_eval``). The model cannot be trained afterwards: its batch norms are gone.
+    """
+    model.eval()
+    for module in list(model.modules()):
+        if isinstance(module, Deconv3d):
+            module.conv = fuse_conv_bn_eval(module.conv, module.bn, transpose=True)
+            module.bn = nn.Identity()
+        elif isinstance(module, nn.Sequential):
+            layers = list(module)
+            for i in range(len(layers) - 1):
+                conv, norm = layers[i], layers[i + 1]
+                if isinstance(conv, (nn.Conv2d, nn.Conv3d)) and isinstance(norm, _BatchNorm):
+                    module[i] = fuse_conv_bn_eval(conv, norm)
+                    module[i + 1] = nn.Identity()
     return model
 
 

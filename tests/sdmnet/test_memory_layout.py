@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from torch import nn
@@ -113,4 +115,35 @@ def test_stacked_hourglass_matches_torchs_own_batch_norm_and_relu_at_batch_1() -
         grads = torch.cat([p.grad.flatten() for p in net.parameters()])
         results.append((score.detach(), x.grad, grads))
     for a, b in zip(*results, strict=True):
+        assert float((a - b).norm() / a.norm()) < 1e-5
+
+
+@pytest.mark.parametrize("aggregation", ["hourglass", "basic"])
+def test_folded_batch_norms_give_the_same_disparities_in_inference(aggregation: str) -> None:
+    """``fold_batch_norm`` (what ``load_predictor`` and the inference bench use) against the eval-mode model."""
+    import copy
+
+    from sdmnet.aggregation import Deconv3d
+    from sdmnet.model import fold_batch_norm
+
+    torch.manual_seed(0)
+    model = SDMNet(dataclasses.replace(SMALL, aggregation=aggregation))
+    gen = torch.Generator().manual_seed(6)
+    model.train()
+    for _ in range(2):  # running statistics that are not the identity
+        model(torch.rand(1, 1, 32, 64, generator=gen), torch.rand(1, 1, 32, 64, generator=gen), both=True)
+    model.eval()
+    folded = use_cpu_layout(fold_batch_norm(copy.deepcopy(model)))
+    assert not any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in folded.modules())
+    assert aggregation == "basic" or any(isinstance(m, Deconv3d) for m in folded.modules())
+    left, right = torch.rand(1, 1, 40, 72, generator=gen), torch.rand(1, 1, 40, 72, generator=gen)
+    with torch.inference_mode():
+        expected, got = model(left, right), folded(left, right)
+        pair = torch.cat([left, right])[..., :32, :64]
+        feats, feats_folded = model.features_of(pair), folded.features_of(pair)
+        volume = model._volume(feats)
+        score, score_folded = model.aggregation(volume), folded.aggregation(volume)
+    assert float((expected - got).abs().max()) < 1e-3
+    for a, b in ((feats, feats_folded), (score, score_folded)):  # the maps before the soft-argmin smooths them
+        assert float(a.std()) > 1e-3
         assert float((a - b).norm() / a.norm()) < 1e-5
