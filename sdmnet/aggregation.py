@@ -80,8 +80,8 @@ class BatchNorm3d(nn.BatchNorm3d):
             raise ValueError(f"expected 5D input (got {input.dim()}D input)")
 
     def forward(self, input: torch.Tensor) -> torch.Tensor:
-        """(B, C, D, H, W) -> same shape; on the CPU always channels-last (see the class docstring)."""
-        if input.dim() == 5 and input.is_cpu and torch.is_grad_enabled():  # see the class docstring
+        """(B, C, D, H, W) -> same shape; channels-last in CPU training (see the class docstring)."""
+        if input.dim() == 5 and input.is_cpu and torch.is_grad_enabled():
             input = input.contiguous(memory_format=torch.channels_last_3d)
         if input.dim() != 5 or input.is_contiguous() or not input.is_contiguous(memory_format=torch.channels_last_3d):
             return super().forward(input)

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import pytest
 import torch
 from torch import nn
 
-from sdmnet.aggregation import BatchNorm3d, ReLU, StackedHourglass
+from sdmnet.aggregation import BatchNorm3d, Deconv3d, ReLU, StackedHourglass
 from sdmnet.config import ModelConfig
-from sdmnet.model import SDMNet, use_cpu_layout
+from sdmnet.model import SDMNet, fold_batch_norm, use_cpu_layout
 from sdmnet.vgg import random_vgg16
 
 SMALL = ModelConfig(max_disp=16, feature_channels=8, feature_blocks=(1, 2, 1, 1), volume_channels=4)
@@ -121,11 +122,6 @@ def test_stacked_hourglass_matches_torchs_own_batch_norm_and_relu_at_batch_1() -
 @pytest.mark.parametrize("aggregation", ["hourglass", "basic"])
 def test_folded_batch_norms_give_the_same_disparities_in_inference(aggregation: str) -> None:
     """``fold_batch_norm`` (what ``load_predictor`` and the inference bench use) against the eval-mode model."""
-    import copy
-
-    from sdmnet.aggregation import Deconv3d
-    from sdmnet.model import fold_batch_norm
-
     torch.manual_seed(0)
     model = SDMNet(dataclasses.replace(SMALL, aggregation=aggregation))
     gen = torch.Generator().manual_seed(6)

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import threading
 from pathlib import Path
 
 import pytest
 import torch
 
-from sdmnet.bench import reference_max_disp
+from sdmnet.bench import interleaved, reference_max_disp
 from sdmnet.cli import main
 from sdmnet.config import ModelConfig
 from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss, psmnet_regression
@@ -89,10 +90,6 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
 
 def test_timed_rounds_run_without_the_memory_sampler() -> None:
     """The sampler's thread competes for the cores, so only the untimed memory step of each network has it."""
-    import threading
-
-    from sdmnet.bench import interleaved
-
     seen: dict[str, list[int]] = {"sdmnet": [], "psmnet": []}
 
     def step(name: str):
