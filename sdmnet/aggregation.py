@@ -69,10 +69,10 @@ class BatchNorm3d(nn.BatchNorm3d):
     batch norm are several times faster than its 3D ones (in bfloat16 the backward pass about 4x:
     ``sdmnet bench`` profile). Same parameters, buffers and state-dict keys as ``nn.BatchNorm3d``.
 
-    In training on the CPU the input is first brought into channels-last: PyTorch runs the small
-    quarter-resolution convolutions of a batch-1 volume outside oneDNN and returns them NCDHW, and the backward
-    operations that then mix the two layouts (a ReLU's, an addition's) run several times slower. Without
-    gradients the copy costs more than it saves and is left out.
+    In training on the CPU the input is first brought into channels-last: PyTorch runs the small transposed
+    convolutions of a batch-1 float32 volume outside oneDNN (see :class:`ConvTranspose3d`) and returns them
+    NCDHW, and the backward operations that then mix the two layouts (a ReLU's, an addition's) run several times
+    slower. Without gradients the copy costs more than it saves and is left out.
     """
 
     def _check_input_dim(self, input: torch.Tensor) -> None:
@@ -104,9 +104,70 @@ class ReLU(nn.Module):
         return torch.relu(x) if torch.is_grad_enabled() else torch.relu_(x)
 
 
+ONEDNN = torch.backends.mkldnn.is_available()
+
+
+def _has_onednn_transpose() -> bool:
+    try:
+        torch.ops.mkldnn._convolution_transpose_pointwise.default  # noqa: B018 (an internal op: look it up)
+    except (AttributeError, RuntimeError):
+        return False
+    return ONEDNN
+
+
+ONEDNN_TRANSPOSE = _has_onednn_transpose()
+
+
+def _onednn_float32(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether a 3D convolution of ``x`` should call oneDNN directly: float32 on the CPU, outside autocast."""
+    return ONEDNN and x.is_cpu and x.dtype == weight.dtype == torch.float32 and not torch.is_autocast_enabled("cpu")
+
+
+class Conv3d(nn.Conv3d):
+    """``nn.Conv3d`` that runs float32 on the CPU in oneDNN whatever the tensor's size.
+
+    PyTorch sends a float32 batch-1 convolution to its im2col kernel when ``C * D * H`` of the input is at most
+    20480, a rule made for 2D maps. The hourglass's eighth- and sixteenth-resolution stages of a narrow window
+    fall under it (14 levels at the paper window: 64 x 7 x 32 = 14336) and ran 5-7x slower there than in oneDNN
+    (``sdmnet bench`` profile, float32 inference). The backward pass is PyTorch's own (``convolution_backward``
+    picks its kernel by the same rule). Same parameters and state-dict keys; under autocast (bfloat16 already
+    runs in oneDNN) or off the CPU it is ``nn.Conv3d``.
+    """
+
+    def forward(self, input: torch.Tensor) -> torch.Tensor:
+        """(B, in_ch, D, H, W) -> (B, out_ch, D', H', W')."""
+        if self.padding_mode != "zeros" or isinstance(self.padding, str) or not _onednn_float32(input, self.weight):
+            return super().forward(input)
+        return torch.mkldnn_convolution(
+            input, self.weight, self.bias, self.padding, self.stride, self.dilation, self.groups
+        )
+
+
+class ConvTranspose3d(nn.ConvTranspose3d):
+    """``nn.ConvTranspose3d`` with the oneDNN float32 path of :class:`Conv3d`, for inference only.
+
+    oneDNN's transposed convolution is reached through ``torch.ops.mkldnn._convolution_transpose_pointwise``,
+    the op PyTorch's own compiler emits for inference; it has no backward, so with autograd recording, or where
+    a build lacks the op, this is ``nn.ConvTranspose3d``.
+    """
+
+    def forward(self, input: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        """(B, in_ch, d, h, w) -> (B, out_ch, *output_size) (or the size the stride gives)."""
+        recording = torch.is_grad_enabled() and (input.requires_grad or self.weight.requires_grad)
+        if recording or not ONEDNN_TRANSPOSE or self.padding_mode != "zeros" or not _onednn_float32(input, self.weight):
+            return super().forward(input, output_size=output_size)
+        extra = self._output_padding(
+            input, output_size, list(self.stride), list(self.padding), list(self.kernel_size), 3, list(self.dilation)
+        )
+        return torch.ops.mkldnn._convolution_transpose_pointwise(
+            input, self.weight, self.bias, list(self.padding), list(extra), list(self.stride), list(self.dilation),
+            self.groups, "none", [], "",
+        )  # fmt: skip
+
+
 def conv_bn_3d(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:
     """A bias-free 3x3x3 convolution followed by batch normalisation."""
-    return nn.Sequential(nn.Conv3d(in_ch, out_ch, 3, stride, 1, bias=False), BatchNorm3d(out_ch))
+    return nn.Sequential(Conv3d(in_ch, out_ch, 3, stride, 1, bias=False), BatchNorm3d(out_ch))
 
 
 class Deconv3d(nn.Module):
@@ -114,7 +175,7 @@ class Deconv3d(nn.Module):
 
     def __init__(self, in_ch: int, out_ch: int) -> None:
         super().__init__()
-        self.conv = nn.ConvTranspose3d(in_ch, out_ch, 3, stride=2, padding=1, bias=False)
+        self.conv = ConvTranspose3d(in_ch, out_ch, 3, stride=2, padding=1, bias=False)
         self.bn = BatchNorm3d(out_ch)
 
     def forward(self, x: torch.Tensor, size: torch.Size) -> torch.Tensor:
@@ -150,7 +211,7 @@ class Hourglass(nn.Module):
 
 def classifier(ch: int) -> nn.Sequential:
     """conv-bn-relu then a 1-channel 3D convolution: the matching score of every level."""
-    return nn.Sequential(conv_bn_3d(ch, ch), ReLU(), nn.Conv3d(ch, 1, 3, 1, 1, bias=False))
+    return nn.Sequential(conv_bn_3d(ch, ch), ReLU(), Conv3d(ch, 1, 3, 1, 1, bias=False))
 
 
 class StackedHourglass(nn.Module):

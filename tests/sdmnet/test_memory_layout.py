@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+from collections.abc import Callable
 
 import pytest
 import torch
 from torch import nn
 
-from sdmnet.aggregation import BatchNorm3d, Deconv3d, ReLU, StackedHourglass
+from sdmnet.aggregation import (
+    ONEDNN_TRANSPOSE,
+    BatchNorm3d,
+    Conv3d,
+    ConvTranspose3d,
+    Deconv3d,
+    ReLU,
+    StackedHourglass,
+)
 from sdmnet.config import ModelConfig
 from sdmnet.model import SDMNet, fold_batch_norm, use_cpu_layout
 from sdmnet.vgg import random_vgg16
@@ -92,23 +101,40 @@ def test_relu_is_out_of_place_under_autograd_and_in_place_without() -> None:
         assert ReLU()(z) is z and torch.equal(z, torch.tensor([0.0, 0.5, 0.0, 3.0]))
 
 
-def test_stacked_hourglass_matches_torchs_own_batch_norm_and_relu_at_batch_1() -> None:
-    """The layout fixes (channels-last batch norm input, out-of-place ReLU) change no value or gradient."""
+def with_torch_modules(net: nn.Module) -> nn.Module:
+    """``net`` with torch's own modules and the same weights: nn.Conv3d, nn.ConvTranspose3d, nn.BatchNorm3d,
+    in-place nn.ReLU (in place)."""
+    swaps = {
+        Conv3d: lambda m: nn.Conv3d(
+            m.in_channels, m.out_channels, m.kernel_size, m.stride, m.padding, bias=m.bias is not None
+        ),
+        ConvTranspose3d: lambda m: nn.ConvTranspose3d(
+            m.in_channels, m.out_channels, m.kernel_size, m.stride, m.padding, bias=m.bias is not None
+        ),
+        BatchNorm3d: lambda m: nn.BatchNorm3d(m.num_features),
+    }
+    for module in list(net.modules()):
+        for name, child in module.named_children():
+            if type(child) in swaps:
+                fresh = swaps[type(child)](child)
+                fresh.load_state_dict(child.state_dict())
+                setattr(module, name, fresh)
+            elif isinstance(child, ReLU):
+                setattr(module, name, nn.ReLU(inplace=True))
+    return net
+
+
+def test_stacked_hourglass_matches_torchs_own_modules_at_batch_1() -> None:
+    """The layout and kernel fixes (channels-last batch norm input, out-of-place ReLU, oneDNN float32
+    convolutions) change no value or gradient."""
     gen = torch.Generator().manual_seed(5)
     volume = torch.randn(1, 8, 6, 8, 16, generator=gen)
     results = []
     for plain in (False, True):
         torch.manual_seed(0)
         net = StackedHourglass(8, 4)
-        if plain:  # torch's modules with the same weights: nn.BatchNorm3d, in-place nn.ReLU
-            for module in list(net.modules()):
-                for name, child in module.named_children():
-                    if isinstance(child, BatchNorm3d):
-                        fresh = nn.BatchNorm3d(child.num_features)
-                        fresh.load_state_dict(child.state_dict())
-                        setattr(module, name, fresh)
-                    elif isinstance(child, ReLU):
-                        setattr(module, name, nn.ReLU(inplace=True))
+        if plain:
+            with_torch_modules(net)
         net.to(memory_format=torch.channels_last_3d)
         x = volume.contiguous(memory_format=torch.channels_last_3d).requires_grad_()
         score = net(x)
@@ -117,6 +143,33 @@ def test_stacked_hourglass_matches_torchs_own_batch_norm_and_relu_at_batch_1() -
         results.append((score.detach(), x.grad, grads))
     for a, b in zip(*results, strict=True):
         assert float((a - b).norm() / a.norm()) < 1e-5
+
+
+def kernels(fn: Callable[[], object]) -> set[str]:
+    """Names of the operators ``fn()`` runs (torch profiler)."""
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        fn()
+    return {event.key for event in prof.key_averages()}
+
+
+@pytest.mark.skipif(not ONEDNN_TRANSPOSE, reason="this torch build has no oneDNN transposed convolution")
+def test_float32_inference_of_a_small_batch_1_volume_runs_in_onednn_with_the_same_scores() -> None:
+    """PyTorch's own rule sends these convolutions (batch 1, C * D * H <= 20480) to its slow im2col kernels."""
+    torch.manual_seed(0)
+    ours = fold_batch_norm(StackedHourglass(8, 4)).to(memory_format=torch.channels_last_3d)
+    plain = with_torch_modules(copy.deepcopy(ours))
+    volume = torch.randn(1, 8, 6, 8, 16, generator=torch.Generator().manual_seed(7))
+    volume = volume.contiguous(memory_format=torch.channels_last_3d)
+    with torch.inference_mode():
+        expected, got = plain(volume), ours(volume)
+        slow = {"aten::slow_conv3d_forward", "aten::slow_conv_transpose3d"}
+        assert kernels(lambda: plain(volume)) & slow == slow  # the case this fixes
+        used = kernels(lambda: ours(volume))
+    assert not used & slow
+    assert {"aten::mkldnn_convolution", "mkldnn::_convolution_transpose_pointwise"} <= used
+    assert float((expected - got).norm() / expected.norm()) < 1e-5
+    with torch.autocast("cpu", dtype=torch.bfloat16), torch.inference_mode():  # bfloat16: torch's path, unchanged
+        assert torch.equal(plain(volume), ours(volume))
 
 
 @pytest.mark.parametrize("aggregation", ["hourglass", "basic"])
