@@ -54,7 +54,9 @@ def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, m
     score = F.interpolate(score, size=out_size, mode="bilinear", align_corners=False)
     prob = torch.softmax(score, dim=1)
     values = torch.arange(levels, dtype=prob.dtype, device=prob.device) + float(min_disp)
-    return torch.einsum("bdhw,d->bhw", prob, values)[:, None]  # no (B, D + 1, H, W) product in memory
+    # (D + 1) x (B, D + 1, H W) -> (B, H W): no product volume in memory, and no transposed copy of ``prob``
+    # (einsum made one at batch 2, 106 ms of a 285 ms float32 forward and backward at the paper shape)
+    return torch.matmul(values, prob.flatten(2)).view(prob.shape[0], 1, *prob.shape[2:])
 
 
 def pad_to_multiple(images: torch.Tensor, multiple: int = PAD_MULTIPLE) -> torch.Tensor:

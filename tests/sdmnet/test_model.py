@@ -117,6 +117,23 @@ def test_soft_argmin_of_a_sharp_peak_is_its_level() -> None:
     torch.testing.assert_close(disp, torch.full((1, 1, 8, 12), 20.0), atol=1e-3, rtol=0)
 
 
+def test_soft_argmin_is_the_expected_disparity_with_its_gradient_at_batch_2() -> None:
+    """The regression's reduction against ``sum_d d p_d`` written out in float64 (value and score gradient)."""
+    gen = torch.Generator().manual_seed(4)
+    score = (3 * torch.randn(2, 1, 5, 4, 6, generator=gen)).requires_grad_()
+    weights = torch.randn(2, 1, 16, 24, generator=gen, dtype=torch.float64)
+    disp = soft_argmin(score, (16, 24), min_disp=8, max_disp=16)
+    (disp.double() * weights).sum().backward()
+    ours = score.grad.clone()
+    score.grad = None
+    up = F.interpolate(score.double(), size=(17, 4, 6), mode="trilinear", align_corners=True)[:, 0]
+    prob = torch.softmax(F.interpolate(up, size=(16, 24), mode="bilinear", align_corners=False), dim=1)
+    expected = (prob * (8.0 + torch.arange(17, dtype=torch.float64)).view(1, -1, 1, 1)).sum(1, keepdim=True)
+    (expected * weights).sum().backward()
+    torch.testing.assert_close(disp.double(), expected, atol=1e-4, rtol=0)
+    torch.testing.assert_close(ours, score.grad, atol=1e-5, rtol=1e-4)
+
+
 def test_prefilter_matches_scipy_gaussian() -> None:
     image = torch.rand(1, 1, 30, 40, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
     ours = prefilter(image, 1.5)[0, 0].numpy()
