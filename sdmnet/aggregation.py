@@ -107,15 +107,16 @@ class ReLU(nn.Module):
 ONEDNN = torch.backends.mkldnn.is_available()
 
 
-def _has_onednn_transpose() -> bool:
+def _has_onednn_op(name: str) -> bool:
     try:
-        torch.ops.mkldnn._convolution_transpose_pointwise.default  # noqa: B018 (an internal op: look it up)
+        found = getattr(torch.ops.mkldnn, name).default is not None  # an internal op: look it up once
     except (AttributeError, RuntimeError):
         return False
-    return ONEDNN
+    return ONEDNN and found
 
 
-ONEDNN_TRANSPOSE = _has_onednn_transpose()
+ONEDNN_TRANSPOSE = _has_onednn_op("_convolution_transpose_pointwise")
+ONEDNN_POINTWISE = _has_onednn_op("_convolution_pointwise")
 
 
 def _onednn_float32(x: torch.Tensor, weight: torch.Tensor) -> bool:
@@ -163,6 +164,47 @@ class ConvTranspose3d(nn.ConvTranspose3d):
             input, self.weight, self.bias, list(self.padding), list(extra), list(self.stride), list(self.dilation),
             self.groups, "none", [], "",
         )  # fmt: skip
+
+
+class ConvReLU(nn.Module):
+    """``relu(conv(x))`` as one oneDNN convolution with the ReLU as its post-op, for inference only.
+
+    Without autograd on the CPU the ReLU is applied to each output tile while it is still in cache instead of in a
+    second pass over the whole map (``torch.ops.mkldnn._convolution_pointwise``, the op PyTorch's own compiler
+    emits). The values are the same: the ReLU commutes with rounding to bfloat16. Under autocast the inputs are
+    cast as autocast casts them for a convolution. Anywhere else (autograd recording, another device, a build
+    without the op) it is ``relu(conv(x))``. Made by :func:`sdmnet.model.fold_batch_norm`.
+
+    Args:
+        conv: a 2D or 3D convolution (zero padding given as numbers).
+    """
+
+    def __init__(self, conv: nn.Conv2d | nn.Conv3d) -> None:
+        super().__init__()
+        self.conv = conv
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Same shapes as ``conv``."""
+        conv = self.conv
+        weight, bias = conv.weight, conv.bias
+        recording = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
+        if (
+            recording
+            or not ONEDNN_POINTWISE
+            or not x.is_cpu
+            or conv.padding_mode != "zeros"
+            or isinstance(conv.padding, str)
+        ):
+            return torch.relu(conv(x))
+        if torch.is_autocast_enabled("cpu"):
+            dtype = torch.get_autocast_dtype("cpu")
+            x, weight = x.to(dtype), weight.to(dtype)
+            bias = None if bias is None else bias.to(dtype)
+        elif x.dtype != weight.dtype:
+            return torch.relu(conv(x))
+        return torch.ops.mkldnn._convolution_pointwise(
+            x, weight, bias, list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups, "relu", [], ""
+        )
 
 
 def conv_bn_3d(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:

@@ -42,6 +42,7 @@ from phantom.common.files import atomic_write_json
 
 SAMPLE_PERIOD_S = 0.001
 SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
+INFER_ROUNDS_PER_STEP = 4  # inference rows time 4x --steps rounds: a step is 10-40x shorter than a training step
 
 
 def resident_mb() -> float:
@@ -264,7 +265,8 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         args.psmnet_max_disp,
         args.mirror,
     )
-    return {**info, **interleaved(steps, args.steps)}
+    rounds = args.steps * (INFER_ROUNDS_PER_STEP if args.mode == "infer" else 1)
+    return {**info, **interleaved(steps, rounds)}
 
 
 def worker_parser() -> argparse.ArgumentParser:
@@ -344,7 +346,8 @@ def run_bench(
     Args:
         presets, precisions, recomputes, mirrors: the combinations to measure (see :func:`build_steps`).
         shape: (H, W) of the images (None: the preset's, :data:`SHAPES`; paper's for a TOML file).
-        steps: timed rounds (one step of each network per round).
+        steps: timed training rounds (one step of each network per round); inference rows time
+            ``INFER_ROUNDS_PER_STEP`` times as many.
         perceptual: ``random`` or ``off``.
         psmnet_max_disp: PSMNet's D (0: the rig's ``ndisp``).
         threads: torch threads (0: torch's default).
@@ -388,10 +391,11 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
     table = format_table(rows)
     print(
         f"SDMNet vs PSMNet reference, same process, shape and precision: {steps} interleaved timed rounds "
-        f"after one warm-up step each; median seconds per step (range); SDMNet train = both views, all losses "
-        f"(perceptual={perceptual}); PSMNet train = one view, supervised 3-output smooth-L1; peak = resident "
-        f"memory during one more, untimed step (step MB: above the resident set before it); "
-        f"{rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+        f"({INFER_ROUNDS_PER_STEP * steps} for inference) after one warm-up step each; median seconds per step "
+        f"(range); SDMNet train = both views, all losses (perceptual={perceptual}); PSMNet train = one view, "
+        f"supervised 3-output smooth-L1; peak = resident memory during one more, untimed step (step MB: above "
+        f"the resident set before it); {rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores"
     )
     print(table)
     for row in rows:

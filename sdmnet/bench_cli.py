@@ -67,7 +67,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="how SDMNet's training step matches the right view ('preset': the preset's own setting)",
     )
     parser.add_argument(
-        "--steps", type=int_range(1, 100_000), default=3, help="timed rounds, one step of each network per round"
+        "--steps",
+        type=int_range(1, 100_000),
+        default=3,
+        help="timed training rounds, one step of each network per round (inference: 4x as many)",
     )
     parser.add_argument("--shape", default="", help="HxW images instead of the preset's (paper 256x512, cpu 128x256)")
     parser.add_argument(

@@ -20,7 +20,7 @@ from torch import nn
 from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from sdmnet.aggregation import Deconv3d, build_aggregation, checkpointed
+from sdmnet.aggregation import ConvReLU, Deconv3d, ReLU, build_aggregation, checkpointed
 from sdmnet.config import ModelConfig
 from sdmnet.cost_volume import concat_volume, disparity_levels
 from sdmnet.features import FeatureExtractor
@@ -167,7 +167,9 @@ def fold_batch_norm(model: nn.Module) -> nn.Module:
 
     In eval mode a batch norm is an affine map per channel, so ``bn(conv(x))`` is one convolution with scaled
     weights and a bias: the same disparities to float rounding, without a pass over every feature map and
-    volume (PyTorch's ``fuse_conv_bn_eval``). The model cannot be trained afterwards: its batch norms are gone.
+    volume (PyTorch's ``fuse_conv_bn_eval``). A ReLU that then follows a convolution becomes its post-op
+    (:class:`sdmnet.aggregation.ConvReLU`), which saves one more pass. The model cannot be trained afterwards:
+    its batch norms are gone.
     """
     model.eval()
     for module in list(model.modules()):
@@ -181,7 +183,21 @@ def fold_batch_norm(model: nn.Module) -> nn.Module:
                 if isinstance(conv, (nn.Conv2d, nn.Conv3d)) and isinstance(norm, _BatchNorm):
                     module[i] = fuse_conv_bn_eval(conv, norm)
                     module[i + 1] = nn.Identity()
+    for module in list(model.modules()):  # then every convolution that a ReLU follows takes it as a post-op
+        if isinstance(module, nn.Sequential):
+            for i in range(len(module) - 1):
+                conv = _lone_conv(module[i])
+                if conv is not None and isinstance(module[i + 1], (nn.ReLU, ReLU)):
+                    module[i] = ConvReLU(conv)
+                    module[i + 1] = nn.Identity()
     return model
+
+
+def _lone_conv(layer: nn.Module) -> nn.Conv2d | nn.Conv3d | None:
+    """The convolution ``layer`` is, or that a folded ``Sequential(conv, Identity)`` holds; else None."""
+    if isinstance(layer, nn.Sequential) and len(layer) == 2 and isinstance(layer[1], nn.Identity):
+        layer = layer[0]
+    return layer if isinstance(layer, (nn.Conv2d, nn.Conv3d)) else None
 
 
 def count_parameters(model: nn.Module) -> int:

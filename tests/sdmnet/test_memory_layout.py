@@ -11,9 +11,11 @@ import torch
 from torch import nn
 
 from sdmnet.aggregation import (
+    ONEDNN_POINTWISE,
     ONEDNN_TRANSPOSE,
     BatchNorm3d,
     Conv3d,
+    ConvReLU,
     ConvTranspose3d,
     Deconv3d,
     ReLU,
@@ -196,3 +198,40 @@ def test_folded_batch_norms_give_the_same_disparities_in_inference(aggregation: 
     for a, b in ((feats, feats_folded), (score, score_folded)):  # the maps before the soft-argmin smooths them
         assert float(a.std()) > 1e-3
         assert float((a - b).norm() / a.norm()) < 1e-5
+
+
+@pytest.mark.skipif(not ONEDNN_POINTWISE, reason="this torch build has no oneDNN pointwise convolution")
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize(
+    "conv",
+    [nn.Conv2d(6, 8, 3, 2, 2, dilation=2, bias=True), Conv3d(6, 8, 3, 1, 1, bias=False)],
+    ids=["2d-strided-dilated", "3d"],
+)
+def test_conv_relu_is_relu_of_the_convolution_in_one_onednn_call(conv: nn.Module, dtype: torch.dtype) -> None:
+    torch.manual_seed(0)
+    fused = ConvReLU(conv)
+    shape = (2, 6, 12, 16) if isinstance(conv, nn.Conv2d) else (1, 6, 5, 8, 10)
+    x = torch.randn(shape, generator=torch.Generator().manual_seed(8))
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        expected, got = torch.relu(conv(x)), fused(x)
+        used = kernels(lambda: fused(x))
+    assert got.dtype == expected.dtype == dtype
+    assert float(expected.float().abs().max()) > 0 and float(expected.float().min()) == 0.0
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+    assert "mkldnn::_convolution_pointwise" in used and not used & {"aten::relu", "aten::clamp_min"}
+    x.requires_grad_()
+    y = fused(x)  # with autograd: the plain modules, and a gradient
+    y.sum().backward()
+    assert x.grad is not None and torch.equal(y.detach(), torch.relu(conv(x)).detach())
+
+
+def test_fold_batch_norm_leaves_no_relu_after_a_convolution() -> None:
+    model = fold_batch_norm(SDMNet(SMALL))
+    fused = [m for m in model.modules() if isinstance(m, ConvReLU)]
+    assert len(fused) >= 10  # features: first, every block's conv1, pooling branches, fusion; 3D: stems, classifiers
+    convs = (nn.Conv2d, nn.Conv3d)
+    for module in model.modules():
+        if isinstance(module, nn.Sequential):
+            for a, b in zip(module, list(module)[1:], strict=False):
+                holds_conv = isinstance(a, convs) or (isinstance(a, nn.Sequential) and isinstance(a[0], convs))
+                assert not (holds_conv and isinstance(b, (nn.ReLU, ReLU)))

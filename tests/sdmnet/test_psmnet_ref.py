@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from sdmnet.bench import interleaved, reference_max_disp
+from sdmnet.bench import INFER_ROUNDS_PER_STEP, interleaved, reference_max_disp
 from sdmnet.cli import main
 from sdmnet.config import ModelConfig
 from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss, psmnet_regression
@@ -79,8 +79,9 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
     assert f"features s = {bound:.2f}x bounds" in printed
     for row in doc["rows"]:
         assert row["sdmnet_window"] == [8, 44] and row["psmnet_window"] == [0, 48]
+        rounds = 2 * (INFER_ROUNDS_PER_STEP if row["mode"] == "infer" else 1)  # inference steps are short
         for net in ("sdmnet", "psmnet"):
-            assert len(row[net]["seconds_all"]) == 2 and row[net]["peak_mb"] >= row[net]["step_mb"] > 0
+            assert len(row[net]["seconds_all"]) == rounds and row[net]["peak_mb"] >= row[net]["step_mb"] > 0
         paired = [p / s for s, p in zip(row["sdmnet"]["seconds_all"], row["psmnet"]["seconds_all"], strict=True)]
         assert row["speed_ratios"] == pytest.approx(paired)
         assert row["memory_ratio"] == pytest.approx(row["psmnet"]["peak_mb"] / row["sdmnet"]["peak_mb"])
