@@ -167,9 +167,10 @@ def fold_batch_norm(model: nn.Module) -> nn.Module:
 
     In eval mode a batch norm is an affine map per channel, so ``bn(conv(x))`` is one convolution with scaled
     weights and a bias: the same disparities to float rounding, without a pass over every feature map and
-    volume (PyTorch's ``fuse_conv_bn_eval``). A ReLU that then follows a convolution becomes its post-op
-    (:class:`sdmnet.aggregation.ConvReLU`), which saves one more pass. The model cannot be trained afterwards:
-    its batch norms are gone.
+    volume (PyTorch's ``fuse_conv_bn_eval``). In bfloat16 that rounding is bfloat16's: on a trained ``cpu``
+    checkpoint single pixels moved by up to 0.24 px, the mean by under 0.01 px (README, Speed). A ReLU that
+    then follows a convolution becomes its post-op (:class:`sdmnet.aggregation.ConvReLU`), which saves one more
+    pass. The model cannot be trained afterwards: its batch norms are gone.
     """
     model.eval()
     for module in list(model.modules()):
