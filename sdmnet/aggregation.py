@@ -200,7 +200,7 @@ class ConvReLU(nn.Module):
             dtype = torch.get_autocast_dtype("cpu")
             x, weight = x.to(dtype), weight.to(dtype)
             bias = None if bias is None else bias.to(dtype)
-        elif x.dtype != weight.dtype:
+        if x.dtype != weight.dtype or x.dtype not in (torch.float32, torch.bfloat16):  # no float64 in oneDNN
             return torch.relu(conv(x))
         return torch.ops.mkldnn._convolution_pointwise(
             x, weight, bias, list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups, "relu", [], ""

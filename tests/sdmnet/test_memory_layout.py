@@ -219,6 +219,9 @@ def test_conv_relu_is_relu_of_the_convolution_in_one_onednn_call(conv: nn.Module
     assert float(expected.float().abs().max()) > 0 and float(expected.float().min()) == 0.0
     torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
     assert "mkldnn::_convolution_pointwise" in used and not used & {"aten::relu", "aten::clamp_min"}
+    with torch.inference_mode():  # float64, which oneDNN does not run: the plain modules
+        double = copy.deepcopy(fused).double()
+        torch.testing.assert_close(double(x.double()), torch.relu(double.conv(x.double())), atol=0, rtol=0)
     x.requires_grad_()
     y = fused(x)  # with autograd: the plain modules, and a gradient
     y.sum().backward()
