@@ -119,6 +119,11 @@ ONEDNN_TRANSPOSE = _has_onednn_op("_convolution_transpose_pointwise")
 ONEDNN_POINTWISE = _has_onednn_op("_convolution_pointwise")
 
 
+def _recording(x: torch.Tensor, weight: torch.Tensor) -> bool:
+    """Whether autograd records a convolution of ``x`` with ``weight``."""
+    return torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
+
+
 def _onednn_float32(x: torch.Tensor, weight: torch.Tensor) -> bool:
     """Whether a 3D convolution of ``x`` should call oneDNN directly: float32 on the CPU, outside autocast."""
     return ONEDNN and x.is_cpu and x.dtype == weight.dtype == torch.float32 and not torch.is_autocast_enabled("cpu")
@@ -154,8 +159,12 @@ class ConvTranspose3d(nn.ConvTranspose3d):
 
     def forward(self, input: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
         """(B, in_ch, d, h, w) -> (B, out_ch, *output_size) (or the size the stride gives)."""
-        recording = torch.is_grad_enabled() and (input.requires_grad or self.weight.requires_grad)
-        if recording or not ONEDNN_TRANSPOSE or self.padding_mode != "zeros" or not _onednn_float32(input, self.weight):
+        if (
+            _recording(input, self.weight)
+            or not ONEDNN_TRANSPOSE
+            or self.padding_mode != "zeros"
+            or not _onednn_float32(input, self.weight)
+        ):
             return super().forward(input, output_size=output_size)
         extra = self._output_padding(
             input, output_size, list(self.stride), list(self.padding), list(self.kernel_size), 3, list(self.dilation)
@@ -176,25 +185,29 @@ class ConvReLU(nn.Module):
     without the op) it is ``relu(conv(x))``. Made by :func:`sdmnet.model.fold_batch_norm`.
 
     Args:
-        conv: a 2D or 3D convolution (zero padding given as numbers).
+        conv: a 2D or 3D convolution with zero padding given as numbers (see :meth:`fits`).
     """
 
     def __init__(self, conv: nn.Conv2d | nn.Conv3d) -> None:
         super().__init__()
+        if not self.fits(conv):
+            raise ValueError(f"ConvReLU needs zero padding given as numbers, got {conv}")
         self.conv = conv
+
+    @staticmethod
+    def fits(conv: nn.Module) -> bool:
+        """Whether ``conv`` is a convolution the fused op can run: 2D or 3D, zero padding given as numbers."""
+        return (
+            isinstance(conv, (nn.Conv2d, nn.Conv3d))
+            and conv.padding_mode == "zeros"
+            and not isinstance(conv.padding, str)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Same shapes as ``conv``."""
         conv = self.conv
         weight, bias = conv.weight, conv.bias
-        recording = torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
-        if (
-            recording
-            or not ONEDNN_POINTWISE
-            or not x.is_cpu
-            or conv.padding_mode != "zeros"
-            or isinstance(conv.padding, str)
-        ):
+        if _recording(x, weight) or not ONEDNN_POINTWISE or not x.is_cpu:
             return torch.relu(conv(x))
         if torch.is_autocast_enabled("cpu"):
             dtype = torch.get_autocast_dtype("cpu")

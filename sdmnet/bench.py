@@ -3,10 +3,11 @@
 The command is :mod:`sdmnet.bench_cli`. One worker process (``python -m sdmnet.bench --preset P --mode M ...``)
 per preset, precision and mode builds both
 networks at the same input shape and precision with seeded weights and seeded random images, runs one untimed
-warm-up step of each (oneDNN builds its kernels on the first call), then ``steps`` rounds of one timed step of
-each, the order alternating from round to round (SDMNet first, then PSMNet first, ...) so that a change of load
-on a shared machine hits both. A ratio is taken within each round (PSMNet seconds / SDMNet seconds) and the
-median of the rounds is reported with their range.
+warm-up step of each (oneDNN builds its kernels on the first call), then ``steps`` rounds (inference:
+``INFER_ROUNDS_PER_STEP`` times as many) of one timed step of each, the order alternating from round to round
+(SDMNet first, then PSMNet first, ...) so that a change of load on a shared machine hits both. A ratio is
+taken within each round (PSMNet seconds / SDMNet seconds) and the median of the rounds is reported with their
+range.
 
 * A training step of SDMNet is the full step of ``sdmnet train``: both views through the network, every loss
   term (the perceptual one on a seeded random VGG16, which costs what ImageNet weights cost, or none), backward
@@ -14,10 +15,11 @@ median of the rounds is reported with their range.
   backward and Adam. Inference is one left-view disparity of each, under ``torch.inference_mode``; the
   inference rows also time SDMNet's 2D features of the two images alone, the part both networks run alike, so
   PSMNet's time over it bounds what any narrower window can gain.
-* Peak memory: a thread samples the process's resident set (``/proc/self/statm``) every millisecond during
-  that step; freed heap memory is handed back to the system (``malloc_trim``) before each step, so the
-  sample reflects that step. Both networks (and their optimiser states) stay resident all along, so both peaks
-  include the same baseline; ``step MB`` is the peak minus the resident set just before the step.
+* Peak memory: after the timed rounds, one more step of each network runs while a thread samples the
+  process's resident set (``/proc/self/statm``) every millisecond; freed heap memory is handed back to the
+  system (``malloc_trim``) before it, so the sample reflects that step. Both networks (and their optimiser
+  states) stay resident all along, so both peaks include the same baseline; ``step MB`` is the peak minus the
+  resident set just before the step.
 """
 
 from __future__ import annotations

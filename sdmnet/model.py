@@ -195,10 +195,11 @@ def fold_batch_norm(model: nn.Module) -> nn.Module:
 
 
 def _lone_conv(layer: nn.Module) -> nn.Conv2d | nn.Conv3d | None:
-    """The convolution ``layer`` is, or that a folded ``Sequential(conv, Identity)`` holds; else None."""
+    """The convolution ``layer`` is, or that a folded ``Sequential(conv, Identity)`` holds, if
+    :class:`sdmnet.aggregation.ConvReLU` can run it; else None."""
     if isinstance(layer, nn.Sequential) and len(layer) == 2 and isinstance(layer[1], nn.Identity):
         layer = layer[0]
-    return layer if isinstance(layer, (nn.Conv2d, nn.Conv3d)) else None
+    return layer if ConvReLU.fits(layer) else None
 
 
 def count_parameters(model: nn.Module) -> int:
