@@ -41,22 +41,61 @@ def prefilter(images: torch.Tensor, sigma_px: float) -> torch.Tensor:
     return F.conv2d(out, kernel.view(1, 1, -1, 1))
 
 
+BAND_VALUES = 1 << 20  # full-resolution scores per band of rows in CPU inference (4 MB in float32)
+
+
 def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, max_disp: int) -> torch.Tensor:
     """Regress sub-pixel disparity from quarter-resolution scores (B, 1, K, h, w), K = max_disp / 4 + 1.
 
     The scores are interpolated to the D + 1 full-resolution levels ``min_disp .. min_disp + max_disp`` (level k
     lands exactly on 4k) and to the image size, and ``sum_d d * softmax(score)_d`` is returned as (B, 1, H, W).
+    In CPU inference, when H is a whole multiple of h (always so inside :class:`SDMNet`), the last two steps run
+    in bands of rows (:func:`banded_expectation`): the same values to float rounding, about twice as fast.
     """
     score = score.float()
     h, w = score.shape[-2:]
     levels = max_disp + 1
     score = F.interpolate(score, size=(levels, h, w), mode="trilinear", align_corners=True)[:, 0]
+    values = torch.arange(levels, dtype=score.dtype, device=score.device) + float(min_disp)
+    if score.is_cpu and out_size[0] % h == 0 and not (torch.is_grad_enabled() and score.requires_grad):
+        rows = max(1, BAND_VALUES // (score.shape[0] * levels * out_size[0] // h * out_size[1]))
+        return banded_expectation(score, values, out_size, rows)
     score = F.interpolate(score, size=out_size, mode="bilinear", align_corners=False)
     prob = torch.softmax(score, dim=1)
-    values = torch.arange(levels, dtype=prob.dtype, device=prob.device) + float(min_disp)
     # (D + 1) x (B, D + 1, H W) -> (B, H W): no product volume in memory, and no transposed copy of ``prob``
     # (einsum made one at batch 2, 106 ms of a 285 ms float32 forward and backward at the paper shape)
     return torch.matmul(values, prob.flatten(2)).view(prob.shape[0], 1, *prob.shape[2:])
+
+
+def banded_expectation(score: torch.Tensor, values: torch.Tensor, size: tuple[int, int], rows: int) -> torch.Tensor:
+    """``sum_l values_l softmax_l(bilinear(score))`` (B, 1, H, W) of (B, L, h, w) scores, ``rows`` rows at a time.
+
+    A band of output rows needs the score rows under it and one more on each side: bilinear interpolation
+    (``align_corners=False``) at an integer factor ``H / h`` reads at most one row beyond a band's own, and
+    interpolating that crop at the same factor gives the band's rows exactly as interpolating the whole map
+    does. Each band's upsampled scores and weights stay in cache, where the whole-map path writes and reads
+    back a (B, L, H, W) volume three times (at the paper shape 28 MB per pair, 25 -> 14 ms in float32). No
+    autograd: training takes the whole-map path, whose backward pass is cheaper than recomputing bands.
+
+    Args:
+        score: (B, L, h, w) scores at the L full-resolution levels.
+        values: (L,) the disparity of each level.
+        size: (H, W) output size, H a whole multiple of h; any W.
+        rows: score rows per band.
+    """
+    b, _, h, _ = score.shape
+    factor = size[0] // h
+    sums = torch.stack([values, torch.ones_like(values)])  # one pass gives numerator and denominator
+    out = score.new_empty(b, 1, *size)
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        a, c = max(0, r0 - 1), min(h, r1 + 1)
+        up = F.interpolate(score[:, :, a:c], size=(factor * (c - a), size[1]), mode="bilinear", align_corners=False)
+        up = up[:, :, factor * (r0 - a) : factor * (r1 - a)]
+        weight = up.sub_(up.amax(1, keepdim=True)).exp_()  # softmax numerators, max-shifted against overflow
+        num_den = torch.matmul(sums, weight.flatten(2))
+        out[:, 0, factor * r0 : factor * r1] = (num_den[:, 0] / num_den[:, 1]).view(b, -1, size[1])
+    return out
 
 
 def pad_to_multiple(images: torch.Tensor, multiple: int = PAD_MULTIPLE) -> torch.Tensor:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from unittest import mock
 
 import pytest
 import torch
@@ -10,9 +11,10 @@ import torch.nn.functional as F
 from scipy.ndimage import gaussian_filter
 from torch import nn
 
+import sdmnet.model as model_module
 from sdmnet.config import ModelConfig
 from sdmnet.features import FeatureExtractor
-from sdmnet.model import SDMNet, count_parameters, prefilter, soft_argmin
+from sdmnet.model import SDMNet, banded_expectation, count_parameters, prefilter, soft_argmin
 
 TINY = ModelConfig(
     max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4
@@ -132,6 +134,31 @@ def test_soft_argmin_is_the_expected_disparity_with_its_gradient_at_batch_2() ->
     (expected * weights).sum().backward()
     torch.testing.assert_close(disp.double(), expected, atol=1e-4, rtol=0)
     torch.testing.assert_close(ours, score.grad, atol=1e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize(("factor", "rows"), [(4, 1), (4, 2), (4, 3), (2, 2), (3, 10)])
+def test_banded_regression_is_the_whole_map_regression_in_float64(factor: int, rows: int) -> None:
+    """Band by band (one halo row) against interpolating, normalising and summing the whole map in float64."""
+    gen = torch.Generator().manual_seed(factor * 10 + rows)
+    score = 4 * torch.randn(2, 9, 5, 7, generator=gen)
+    values = 30.0 + torch.arange(9.0)
+    size = (factor * 5, 19)  # any width; the height a whole multiple
+    ours = banded_expectation(score, values, size, rows)
+    up = F.interpolate(score.double(), size=size, mode="bilinear", align_corners=False)
+    expected = (torch.softmax(up, dim=1) * values.double().view(1, -1, 1, 1)).sum(1, keepdim=True)
+    torch.testing.assert_close(ours.double(), expected, atol=2e-5, rtol=0)
+
+
+def test_soft_argmin_takes_the_banded_path_in_inference_only_with_the_same_values() -> None:
+    gen = torch.Generator().manual_seed(6)
+    score = (3 * torch.randn(2, 1, 5, 8, 6, generator=gen)).requires_grad_()
+    with torch.no_grad():
+        banded = soft_argmin(score, (32, 24), min_disp=8, max_disp=16)
+    whole = soft_argmin(score, (32, 24), min_disp=8, max_disp=16)
+    assert whole.grad_fn is not None and banded.grad_fn is None
+    torch.testing.assert_close(banded, whole.detach(), atol=1e-4, rtol=0)
+    with torch.no_grad(), mock.patch.object(model_module, "BAND_VALUES", 1):  # one score row per band
+        torch.testing.assert_close(soft_argmin(score, (32, 24), 8, 16), banded, atol=1e-4, rtol=0)
 
 
 def test_prefilter_matches_scipy_gaussian() -> None:
