@@ -1,15 +1,22 @@
-"""The concatenation cost volume of SDMNet (paper section 3.1.2), vectorised over the disparity levels.
+"""The concatenation cost volume of SDMNet (paper section 3.1.2), written level by level into its final layout.
 
 For every level k of the quarter-resolution window ``k_lo .. k_hi`` (``k = d / 4``), the left feature at column
 x is concatenated with the right feature at column ``x - k`` (the match under ``x_right = x_left - d``). Entries
-whose partner column falls outside the image are zero, as in PSMNet. The right features are padded once and
-every shift is read as a window of one ``unfold`` view, so there is no Python loop over disparities.
+whose partner column falls outside the image are zero, as in PSMNet.
+
+Each level is two slice copies into a volume allocated in the layout the 3D network wants (channels-last on
+the CPU), plus zeros in the columns without a partner. Building it with one vectorised expression (a padded,
+unfolded view of the right features, a mask, a concatenation) and then converting its layout passed over the
+whole volume four times: at the paper window 14.6 -> 1.8 ms in bfloat16 inference, 24.7 -> 3.7 ms in float32.
+The backward pass (:class:`_ConcatVolume`) adds each level's gradient slices back onto the two feature maps,
+again without a pass over anything but the incoming gradient.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
-import torch.nn.functional as F
 
 
 def disparity_levels(min_disp: int, max_disp: int, scale: int = 4) -> tuple[int, int]:
@@ -17,30 +24,67 @@ def disparity_levels(min_disp: int, max_disp: int, scale: int = 4) -> tuple[int,
     return min_disp // scale, (min_disp + max_disp) // scale
 
 
-def concat_volume(left: torch.Tensor, right: torch.Tensor, k_lo: int, k_hi: int) -> torch.Tensor:
+def _partner_columns(k: int, w: int) -> tuple[int, int]:
+    """The left columns ``[x0, x1)`` whose partner ``x - k`` lies in ``[0, w)`` (``x0 == x1``: none)."""
+    x0 = min(max(0, k), w)
+    return x0, max(x0, min(w, w + k))
+
+
+class _ConcatVolume(torch.autograd.Function):
+    @staticmethod
+    def forward(
+        ctx: Any, left: torch.Tensor, right: torch.Tensor, k_lo: int, k_hi: int, memory_format: torch.memory_format
+    ) -> torch.Tensor:
+        b, c, h, w = left.shape
+        ctx.k_lo, ctx.k_hi = k_lo, k_hi
+        shape = (b, 2 * c, k_hi - k_lo + 1, h, w)
+        out = torch.empty(shape, dtype=left.dtype, device=left.device, memory_format=memory_format)
+        for i, k in enumerate(range(k_lo, k_hi + 1)):
+            x0, x1 = _partner_columns(k, w)
+            out[:, :, i, :, :x0] = 0
+            out[:, :, i, :, x1:] = 0
+            out[:, :c, i, :, x0:x1] = left[..., x0:x1]
+            out[:, c:, i, :, x0:x1] = right[..., x0 - k : x1 - k]
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        b, c2, _, h, w = grad.shape
+        c = c2 // 2
+        # a feature's gradient sums one slice per level: in float32 for half-precision volumes, rounded once
+        acc = torch.float32 if grad.dtype in (torch.bfloat16, torch.float16) else grad.dtype
+        layout = torch.channels_last if grad.is_contiguous(memory_format=torch.channels_last_3d) else None
+        sums = [grad.new_zeros(b, c, h, w, dtype=acc) for _ in range(2)]
+        if layout is not None:
+            sums = [s.contiguous(memory_format=layout) for s in sums]
+        grad_left, grad_right = sums
+        for i, k in enumerate(range(ctx.k_lo, ctx.k_hi + 1)):
+            x0, x1 = _partner_columns(k, w)
+            grad_left[..., x0:x1] += grad[:, :c, i, :, x0:x1]
+            grad_right[..., x0 - k : x1 - k] += grad[:, c:, i, :, x0:x1]
+        return grad_left.to(grad.dtype), grad_right.to(grad.dtype), None, None, None
+
+
+def concat_volume(
+    left: torch.Tensor,
+    right: torch.Tensor,
+    k_lo: int,
+    k_hi: int,
+    memory_format: torch.memory_format = torch.contiguous_format,
+) -> torch.Tensor:
     """Build the concatenation volume over the levels ``k_lo .. k_hi`` (inclusive, feature pixels).
 
     Args:
         left: left features (B, C, h, w).
-        right: right features (B, C, h, w).
+        right: right features (B, C, h, w), same dtype and device.
         k_lo: smallest shift in feature pixels (may be negative).
         k_hi: largest shift in feature pixels, ``>= k_lo``.
+        memory_format: layout of the volume (``torch.channels_last_3d`` for oneDNN's 3D convolutions).
 
     Returns:
         (B, 2C, k_hi - k_lo + 1, h, w): channels ``[:C]`` the left feature at x, ``[C:]`` the right feature at
-        ``x - k``; zero where ``x - k`` lies outside ``[0, w)``.
+        ``x - k``; zero where ``x - k`` lies outside ``[0, w)``. Differentiable in both feature maps.
     """
     if k_hi < k_lo:
         raise ValueError(f"empty disparity window: k_lo={k_lo} > k_hi={k_hi}")
-    w = left.shape[-1]
-    pad_l, pad_r = max(k_hi, 0), max(-k_lo, 0)
-    padded = F.pad(right, (pad_l, pad_r))
-    windows = padded.unfold(-1, w, 1)  # (B, C, h, pad_l + pad_r + 1, w); window o reads columns o .. o + w - 1
-    ks = torch.arange(k_lo, k_hi + 1, device=left.device)
-    shifted = windows.index_select(3, pad_l - ks)  # column x of level k reads right[x - k]
-    cols = torch.arange(w, device=left.device)
-    src = cols[None, :] - ks[:, None]
-    valid = ((src >= 0) & (src < w)).to(left.dtype)  # (D, w)
-    shifted = shifted.permute(0, 1, 3, 2, 4) * valid[None, None, :, None, :]
-    left_part = left[:, :, None, :, :] * valid[None, None, :, None, :]
-    return torch.cat([left_part, shifted], dim=1)
+    return _ConcatVolume.apply(left, right, k_lo, k_hi, memory_format)

@@ -124,10 +124,8 @@ class SDMNet(nn.Module):
         """The concatenation volume of the left half of a (2B, C, h, w) feature batch against the right half."""
         k_lo, k_hi = disparity_levels(self.config.min_disp, self.config.max_disp)
         b = feats.shape[0] // 2
-        volume = concat_volume(feats[:b], feats[b:], k_lo, k_hi)
-        if feats.device.type == "cpu":
-            volume = volume.contiguous(memory_format=torch.channels_last_3d)
-        return volume
+        layout = torch.channels_last_3d if feats.device.type == "cpu" else torch.contiguous_format
+        return concat_volume(feats[:b], feats[b:], k_lo, k_hi, layout)
 
     def features_of(self, images: torch.Tensor) -> torch.Tensor:
         """2D features (N, C, h, w) of padded images (N, 1, Hp, Wp), at the model's precision and checkpointing."""

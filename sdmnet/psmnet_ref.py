@@ -68,9 +68,8 @@ class PSMNetReference(nn.Module):
         with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=enabled):
             feats = self.features(pair)
             b = left.shape[0]
-            volume = concat_volume(feats[:b], feats[b:], 0, self.max_disp // 4 - 1)
-            if volume.device.type == "cpu":
-                volume = volume.contiguous(memory_format=torch.channels_last_3d)
+            layout = torch.channels_last_3d if feats.device.type == "cpu" else torch.contiguous_format
+            volume = concat_volume(feats[:b], feats[b:], 0, self.max_disp // 4 - 1, layout)
             agg = self.aggregation
             scores = agg.head(agg.stem(volume), all_scores=True)
         if not self.training:
