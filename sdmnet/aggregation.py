@@ -175,49 +175,107 @@ class ConvTranspose3d(nn.ConvTranspose3d):
         )  # fmt: skip
 
 
+def lone_conv(layer: nn.Module) -> nn.Conv2d | nn.Conv3d | None:
+    """The convolution ``layer`` is, or that a ``Sequential(conv, Identity, ...)`` (a folded conv-bn) holds, if
+    :func:`fused_conv` can run it as one oneDNN call (2D or 3D, zero padding given as numbers); else None."""
+    if isinstance(layer, nn.Sequential) and len(layer) and all(isinstance(m, nn.Identity) for m in layer[1:]):
+        layer = layer[0]
+    fits = isinstance(layer, (nn.Conv2d, nn.Conv3d)) and layer.padding_mode == "zeros"
+    return layer if fits and not isinstance(layer.padding, str) else None
+
+
+def fused_conv(
+    conv: nn.Conv2d | nn.Conv3d, x: torch.Tensor, other: torch.Tensor | None = None, relu: bool = False
+) -> torch.Tensor:
+    """``conv(x)``, plus ``other`` if given, then a ReLU if ``relu``: in CPU inference one oneDNN convolution.
+
+    Without autograd on the CPU the addition and the ReLU are post-ops of the convolution, applied to each output
+    tile while it is still in cache instead of in further passes over the whole map
+    (``torch.ops.mkldnn._convolution_pointwise`` and its ``binary`` form, the ops PyTorch's own compiler
+    emits). In float32 the values are the same; in bfloat16 the sum is rounded once instead of twice. Under
+    autocast the inputs are cast as autocast casts them for a convolution. Anywhere else (autograd recording,
+    another device, float64, a build without the op) it is the same expression in PyTorch's modules.
+
+    Args:
+        conv: a convolution that :func:`lone_conv` accepts.
+        x: its input.
+        other: a tensor of the output's shape, or None.
+        relu: apply a ReLU last.
+    """
+    weight, bias = conv.weight, conv.bias
+    if not _recording(x, weight) and ONEDNN_POINTWISE and x.is_cpu:
+        dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+        if x.dtype in (torch.float32, torch.bfloat16) and weight.dtype in (dtype, torch.float32):
+            x, weight = x.to(dtype), weight.to(dtype)
+            bias = None if bias is None else bias.to(dtype)
+            args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
+            unary = "relu" if relu else None
+            if other is None:
+                return torch.ops.mkldnn._convolution_pointwise(x, weight, bias, *args, unary or "none", [], "")
+            layout = torch.channels_last_3d if x.dim() == 5 else torch.channels_last
+            if x.is_contiguous(memory_format=layout):  # the output takes the input's layout; ``other`` must too
+                other = other.to(dtype).contiguous(memory_format=layout)
+            else:
+                other = other.to(dtype).contiguous()
+            return torch.ops.mkldnn._convolution_pointwise.binary(
+                x, other, weight, bias, *args, "add", 1.0, unary, [], None
+            )
+    out = conv(x)
+    out = out if other is None else out + other
+    return torch.relu(out) if relu else out
+
+
+def residual(layer: nn.Module, x: torch.Tensor, other: torch.Tensor, relu: bool = False) -> torch.Tensor:
+    """``layer(x) + other`` (then a ReLU if ``relu``), the addition fused into ``layer``'s last convolution.
+
+    ``layer`` is a convolution, a folded conv-bn, or a ``Sequential`` that ends in one (see :func:`lone_conv`);
+    its other modules run as they are. Where nothing can be fused (training, an unfolded batch norm last) it is
+    the plain expression.
+    """
+    if not _recording(x, next(layer.parameters(), x)):
+        conv = lone_conv(layer)
+        if conv is None and isinstance(layer, nn.Sequential) and len(layer) > 1 and lone_conv(layer[-1]):
+            for module in layer[:-1]:
+                x = module(x)
+            conv = lone_conv(layer[-1])
+        if conv is not None:
+            return fused_conv(conv, x, other, relu)
+    out = layer(x) + other
+    return torch.relu(out) if relu else out
+
+
+def add_(out: torch.Tensor, other: torch.Tensor, relu: bool = False) -> torch.Tensor:
+    """``out + other`` (then a ReLU): in place on ``out`` when autograd is not recording, else a new tensor.
+
+    For the sums after a transposed convolution, whose fresh output nothing else holds: in place the sum
+    needs no new volume (oneDNN has no addition post-op for transposed convolutions).
+    """
+    if torch.is_grad_enabled() and (out.requires_grad or other.requires_grad):
+        out = out + other
+        return torch.relu(out) if relu else out
+    out = out.add_(other)
+    return out.relu_() if relu else out
+
+
 class ConvReLU(nn.Module):
     """``relu(conv(x))`` as one oneDNN convolution with the ReLU as its post-op, for inference only.
 
-    Without autograd on the CPU the ReLU is applied to each output tile while it is still in cache instead of in a
-    second pass over the whole map (``torch.ops.mkldnn._convolution_pointwise``, the op PyTorch's own compiler
-    emits). The values are the same: the ReLU commutes with rounding to bfloat16. Under autocast the inputs are
-    cast as autocast casts them for a convolution. Anywhere else (autograd recording, another device, a build
-    without the op) it is ``relu(conv(x))``. Made by :func:`sdmnet.model.fold_batch_norm`.
+    See :func:`fused_conv`; the ReLU commutes with rounding to bfloat16, so the values are the same. Made by
+    :func:`sdmnet.model.fold_batch_norm`.
 
     Args:
-        conv: a 2D or 3D convolution with zero padding given as numbers (see :meth:`fits`).
+        conv: a convolution that :func:`lone_conv` accepts.
     """
 
     def __init__(self, conv: nn.Conv2d | nn.Conv3d) -> None:
         super().__init__()
-        if not self.fits(conv):
-            raise ValueError(f"ConvReLU needs zero padding given as numbers, got {conv}")
+        if lone_conv(conv) is not conv:
+            raise ValueError(f"ConvReLU needs a 2D or 3D convolution with zero padding given as numbers, got {conv}")
         self.conv = conv
-
-    @staticmethod
-    def fits(conv: nn.Module) -> bool:
-        """Whether ``conv`` is a convolution the fused op can run: 2D or 3D, zero padding given as numbers."""
-        return (
-            isinstance(conv, (nn.Conv2d, nn.Conv3d))
-            and conv.padding_mode == "zeros"
-            and not isinstance(conv.padding, str)
-        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Same shapes as ``conv``."""
-        conv = self.conv
-        weight, bias = conv.weight, conv.bias
-        if _recording(x, weight) or not ONEDNN_POINTWISE or not x.is_cpu:
-            return torch.relu(conv(x))
-        if torch.is_autocast_enabled("cpu"):
-            dtype = torch.get_autocast_dtype("cpu")
-            x, weight = x.to(dtype), weight.to(dtype)
-            bias = None if bias is None else bias.to(dtype)
-        if x.dtype != weight.dtype or x.dtype not in (torch.float32, torch.bfloat16):  # no float64 in oneDNN
-            return torch.relu(conv(x))
-        return torch.ops.mkldnn._convolution_pointwise(
-            x, weight, bias, list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups, "relu", [], ""
-        )
+        return fused_conv(self.conv, x, relu=True)
 
 
 def conv_bn_3d(in_ch: int, out_ch: int, stride: int = 1) -> nn.Sequential:
@@ -256,11 +314,14 @@ class Hourglass(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Returns the refined volume (like ``x``) and the two skip tensors PSMNet passes on."""
         out = self.conv1(x)
-        pre = self.conv2(out)
-        pre = self.relu(pre + postsqu) if postsqu is not None else self.relu(pre)
+        if postsqu is not None:
+            pre = residual(self.conv2, out, postsqu, relu=True)
+        else:
+            conv = lone_conv(self.conv2)  # folded for inference: the ReLU as a post-op
+            pre = self.relu(self.conv2(out)) if conv is None else fused_conv(conv, out, relu=True)
         out = self.conv4(self.conv3(pre))
         up = self.conv5(out, pre.shape[2:])
-        post = self.relu(up + presqu) if presqu is not None else self.relu(up + pre)
+        post = add_(up, presqu if presqu is not None else pre, relu=True)
         return self.conv6(post, x.shape[2:]), pre, post
 
 
@@ -287,7 +348,7 @@ class StackedHourglass(nn.Module):
     def stem(self, volume: torch.Tensor) -> torch.Tensor:
         """The first four 3D convolutions: (B, in_ch, D, h, w) -> (B, ch, D, h, w)."""
         cost0 = self.dres0(volume)
-        return self.dres1(cost0) + cost0
+        return residual(self.dres1, cost0, cost0)
 
     def head(
         self, cost0: torch.Tensor, recompute: bool = False, all_scores: bool = False
@@ -313,15 +374,18 @@ class StackedHourglass(nn.Module):
 
             return checkpointed(fn, module, *tensors)
 
+        def plus(module: nn.Module, x: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
+            return stage(module, x) + other if recompute else residual(module, x, other)
+
         out1, pre1, post1 = stage(self.hourglasses[0], cost0, None, None)
-        out1 = out1 + cost0
+        out1 = add_(out1, cost0)
         out2, _, post2 = stage(self.hourglasses[1], out1, pre1, post1)
-        out2 = out2 + cost0
+        out2 = add_(out2, cost0)
         out3, _, _ = stage(self.hourglasses[2], out2, pre1, post2)
-        out3 = out3 + cost0
+        out3 = add_(out3, cost0)
         score1 = stage(self.classifiers[0], out1)
-        score2 = stage(self.classifiers[1], out2) + score1
-        score3 = stage(self.classifiers[2], out3) + score2
+        score2 = plus(self.classifiers[1], out2, score1)
+        score3 = plus(self.classifiers[2], out3, score2)
         return (score1, score2, score3) if all_scores else score3
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
@@ -347,7 +411,7 @@ class BasicAggregation(nn.Module):
     def head(self, cost: torch.Tensor, recompute: bool = False) -> torch.Tensor:
         """The residual blocks and the classifier, each checkpointed when ``recompute``; -> (B, 1, D, h, w)."""
         for block in self.blocks:
-            cost = (checkpointed(block, block, cost) if recompute else block(cost)) + cost
+            cost = checkpointed(block, block, cost) + cost if recompute else residual(block, cost, cost)
         return checkpointed(self.classifier, self.classifier, cost) if recompute else self.classifier(cost)
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sdmnet.aggregation import checkpointed
+from sdmnet.aggregation import checkpointed, residual
 
 POOL_WINDOWS = (64, 32, 16, 8)
 
@@ -38,7 +38,7 @@ class BasicBlock(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, in_ch, H, W) -> (B, out_ch, H / stride, W / stride)."""
-        return self.conv2(self.conv1(x)) + self.shortcut(x)
+        return residual(self.conv2, self.conv1(x), self.shortcut(x))  # one oneDNN call in inference
 
 
 def make_stage(in_ch: int, out_ch: int, blocks: int, stride: int, dilation: int) -> nn.Sequential:

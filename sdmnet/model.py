@@ -20,7 +20,7 @@ from torch import nn
 from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from sdmnet.aggregation import ConvReLU, Deconv3d, ReLU, build_aggregation, checkpointed
+from sdmnet.aggregation import ConvReLU, Deconv3d, ReLU, build_aggregation, checkpointed, lone_conv
 from sdmnet.config import ModelConfig
 from sdmnet.cost_volume import concat_volume, disparity_levels
 from sdmnet.features import FeatureExtractor
@@ -224,19 +224,11 @@ def fold_batch_norm(model: nn.Module) -> nn.Module:
     for module in list(model.modules()):  # then every convolution that a ReLU follows takes it as a post-op
         if isinstance(module, nn.Sequential):
             for i in range(len(module) - 1):
-                conv = _lone_conv(module[i])
+                conv = lone_conv(module[i])
                 if conv is not None and isinstance(module[i + 1], (nn.ReLU, ReLU)):
                     module[i] = ConvReLU(conv)
                     module[i + 1] = nn.Identity()
     return model
-
-
-def _lone_conv(layer: nn.Module) -> nn.Conv2d | nn.Conv3d | None:
-    """The convolution ``layer`` is, or that a folded ``Sequential(conv, Identity)`` holds, if
-    :class:`sdmnet.aggregation.ConvReLU` can run it; else None."""
-    if isinstance(layer, nn.Sequential) and len(layer) == 2 and isinstance(layer[1], nn.Identity):
-        layer = layer[0]
-    return layer if ConvReLU.fits(layer) else None
 
 
 def count_parameters(model: nn.Module) -> int:

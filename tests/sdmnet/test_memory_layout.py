@@ -20,6 +20,9 @@ from sdmnet.aggregation import (
     Deconv3d,
     ReLU,
     StackedHourglass,
+    add_,
+    fused_conv,
+    residual,
 )
 from sdmnet.config import ModelConfig
 from sdmnet.model import SDMNet, fold_batch_norm, use_cpu_layout
@@ -226,6 +229,79 @@ def test_conv_relu_is_relu_of_the_convolution_in_one_onednn_call(conv: nn.Module
     y = fused(x)  # with autograd: the plain modules, and a gradient
     y.sum().backward()
     assert x.grad is not None and torch.equal(y.detach(), torch.relu(conv(x)).detach())
+
+
+@pytest.mark.skipif(not ONEDNN_POINTWISE, reason="this torch build has no oneDNN pointwise convolution")
+@pytest.mark.parametrize("relu", [False, True])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize(
+    "conv",
+    [nn.Conv2d(6, 8, 3, 1, 2, dilation=2, bias=True), Conv3d(6, 8, 3, 1, 1, bias=False)],
+    ids=["2d-dilated", "3d"],
+)
+def test_a_residual_sum_is_a_post_op_of_the_convolution(conv: nn.Module, dtype: torch.dtype, relu: bool) -> None:
+    """``conv(x) + other`` (and its ReLU) in one oneDNN call: in float32 the same values, in bfloat16 the
+    float32 sum rounded once (PyTorch's modules round the convolution, then the sum)."""
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(9)
+    shape = (2, 6, 12, 16) if isinstance(conv, nn.Conv2d) else (1, 6, 5, 8, 10)
+    layout = torch.channels_last if len(shape) == 4 else torch.channels_last_3d
+    x = torch.randn(shape, generator=gen).contiguous(memory_format=layout)
+    other = torch.randn(shape[0], 8, *shape[2:], generator=gen).to(dtype).contiguous(memory_format=layout)
+    finish = torch.relu if relu else (lambda t: t)
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        got = fused_conv(conv, x, other, relu)
+        used = kernels(lambda: fused_conv(conv, x, other, relu))
+        plain = finish(conv(x) + other)
+    with torch.inference_mode():  # the same operands in float32, summed before any rounding
+        cast = [t.to(dtype).float() for t in (x, conv.weight)]
+        bias = None if conv.bias is None else conv.bias.to(dtype).float()
+        exact = finish(conv._conv_forward(cast[0], cast[1], bias) + other.float())
+    assert got.dtype == dtype and got.shape == plain.shape
+    assert "mkldnn::_convolution_pointwise" in used and not used & {"aten::add", "aten::relu", "aten::clamp_min"}
+    if dtype == torch.float32:
+        torch.testing.assert_close(got, plain, atol=1e-5, rtol=1e-5)
+    else:
+        torch.testing.assert_close(got.float(), exact.to(dtype).float(), atol=0, rtol=2**-8)
+        torch.testing.assert_close(plain.float(), exact, atol=0.05, rtol=2**-7)
+    xg = x.clone().requires_grad_()  # with autograd: the plain modules, and a gradient
+    fused_conv(conv, xg, other.float(), relu).sum().backward()
+    assert xg.grad is not None and float(xg.grad.abs().sum()) > 0
+
+
+def test_residual_fuses_the_sum_into_the_last_convolution_of_a_folded_block_only() -> None:
+    torch.manual_seed(0)
+    conv_bn = [nn.Sequential(nn.Conv2d(4, 4, k, 1, k // 2), nn.BatchNorm2d(4)) for k in (3, 1)]
+    block = nn.Sequential(conv_bn[0], nn.ReLU(), conv_bn[1])  # as the 3D stem's residual pair is built
+    x = torch.randn(1, 4, 6, 7, generator=torch.Generator().manual_seed(1))
+    other = torch.randn(1, 4, 6, 7, generator=torch.Generator().manual_seed(2))
+    block.eval()
+    with torch.inference_mode():
+        expected = block(x) + other
+        folded = fold_batch_norm(copy.deepcopy(block))
+        used = kernels(lambda: residual(folded, x, other))
+        got = residual(folded, x, other)
+        with_bn = residual(block, x, x)  # an unfolded batch norm last: nothing to fuse into, the plain sum
+    assert isinstance(folded[0], ConvReLU)
+    torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
+    assert not ONEDNN_POINTWISE or not used & {"aten::add", "aten::relu"}
+    torch.testing.assert_close(with_bn, block(x) + x)
+    block.train()
+    xg = x.clone().requires_grad_()
+    out = residual(block, xg, other, relu=True)  # training: autograd through the plain modules
+    out.sum().backward()
+    assert out.grad_fn is not None and xg.grad is not None
+
+
+def test_sums_after_transposed_convolutions_are_in_place_only_without_autograd() -> None:
+    a, b = torch.tensor([-2.0, 1.0]), torch.tensor([1.0, 1.0])
+    with torch.no_grad():
+        out = a.clone()
+        assert add_(out, b, relu=True) is out and torch.equal(out, torch.tensor([0.0, 2.0]))
+    ag = a.clone().requires_grad_()
+    out = add_(ag, b, relu=True)
+    out.sum().backward()
+    assert torch.equal(ag, a) and torch.equal(ag.grad, torch.tensor([0.0, 1.0]))
 
 
 def test_fold_batch_norm_leaves_no_relu_after_a_convolution() -> None:
