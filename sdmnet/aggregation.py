@@ -117,6 +117,19 @@ def _has_onednn_op(name: str) -> bool:
 
 ONEDNN_TRANSPOSE = _has_onednn_op("_convolution_transpose_pointwise")
 ONEDNN_POINTWISE = _has_onednn_op("_convolution_pointwise")
+ONEDNN_BINARY = ONEDNN_POINTWISE and hasattr(torch.ops.mkldnn._convolution_pointwise, "binary")
+
+
+def _onednn_runs_bfloat16() -> bool:
+    """Whether this CPU runs oneDNN's bfloat16 kernels (AVX-512 or newer). PyTorch's own convolutions check this
+    before they call oneDNN; the fused ops, called directly, would fail without them."""
+    try:
+        return ONEDNN and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+ONEDNN_BF16 = _onednn_runs_bfloat16()
 
 
 def _recording(x: torch.Tensor, weight: torch.Tensor) -> bool:
@@ -194,7 +207,7 @@ def fused_conv(
     (``torch.ops.mkldnn._convolution_pointwise`` and its ``binary`` form, the ops PyTorch's own compiler
     emits). In float32 the values are the same; in bfloat16 the sum is rounded once instead of twice. Under
     autocast the inputs are cast as autocast casts them for a convolution. Anywhere else (autograd recording,
-    another device, float64, a build without the op) it is the same expression in PyTorch's modules.
+    another device, float64, a build or a CPU without the op) it is the same expression in PyTorch's modules.
 
     Args:
         conv: a convolution that :func:`lone_conv` accepts.
@@ -202,27 +215,34 @@ def fused_conv(
         other: a tensor of the output's shape, or None.
         relu: apply a ReLU last.
     """
-    weight, bias = conv.weight, conv.bias
-    if not _recording(x, weight) and ONEDNN_POINTWISE and x.is_cpu:
-        dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
-        if x.dtype in (torch.float32, torch.bfloat16) and weight.dtype in (dtype, torch.float32):
-            x, weight = x.to(dtype), weight.to(dtype)
-            bias = None if bias is None else bias.to(dtype)
-            args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
-            unary = "relu" if relu else None
-            if other is None:
-                return torch.ops.mkldnn._convolution_pointwise(x, weight, bias, *args, unary or "none", [], "")
-            layout = torch.channels_last_3d if x.dim() == 5 else torch.channels_last
-            if x.is_contiguous(memory_format=layout):  # the output takes the input's layout; ``other`` must too
-                other = other.to(dtype).contiguous(memory_format=layout)
-            else:
-                other = other.to(dtype).contiguous()
-            return torch.ops.mkldnn._convolution_pointwise.binary(
-                x, other, weight, bias, *args, "add", 1.0, unary, [], None
-            )
-    out = conv(x)
-    out = out if other is None else out + other
-    return torch.relu(out) if relu else out
+    dtype = _onednn_dtype(x, conv.weight, other is not None)
+    if dtype is None:
+        out = conv(x)
+        out = out if other is None else out + other
+        return torch.relu(out) if relu else out
+    x, weight = x.to(dtype), conv.weight.to(dtype)
+    bias = None if conv.bias is None else conv.bias.to(dtype)
+    args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
+    unary = "relu" if relu else None
+    if other is None:
+        return torch.ops.mkldnn._convolution_pointwise(x, weight, bias, *args, unary or "none", [], "")
+    layout = torch.channels_last_3d if x.dim() == 5 else torch.channels_last
+    if x.is_contiguous(memory_format=layout):  # the output takes the input's layout; ``other`` must too
+        other = other.to(dtype).contiguous(memory_format=layout)
+    else:
+        other = other.to(dtype).contiguous()
+    return torch.ops.mkldnn._convolution_pointwise.binary(x, other, weight, bias, *args, "add", 1.0, unary, [], None)
+
+
+def _onednn_dtype(x: torch.Tensor, weight: torch.Tensor, with_sum: bool) -> torch.dtype | None:
+    """The dtype :func:`fused_conv` runs a convolution of ``x`` in, or None where PyTorch's modules must run it
+    (autograd recording, not the CPU, a build or CPU without the op, float64)."""
+    if _recording(x, weight) or not ONEDNN_POINTWISE or not x.is_cpu or (with_sum and not ONEDNN_BINARY):
+        return None
+    dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
+    if x.dtype not in (torch.float32, torch.bfloat16) or weight.dtype not in (dtype, torch.float32):
+        return None
+    return dtype if dtype == torch.float32 or (dtype == torch.bfloat16 and ONEDNN_BF16) else None
 
 
 def residual(layer: nn.Module, x: torch.Tensor, other: torch.Tensor, relu: bool = False) -> torch.Tensor:

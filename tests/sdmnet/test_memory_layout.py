@@ -5,11 +5,13 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Callable
+from unittest import mock
 
 import pytest
 import torch
 from torch import nn
 
+import sdmnet.aggregation as aggregation
 from sdmnet.aggregation import (
     ONEDNN_POINTWISE,
     ONEDNN_TRANSPOSE,
@@ -267,6 +269,19 @@ def test_a_residual_sum_is_a_post_op_of_the_convolution(conv: nn.Module, dtype: 
     xg = x.clone().requires_grad_()  # with autograd: the plain modules, and a gradient
     fused_conv(conv, xg, other.float(), relu).sum().backward()
     assert xg.grad is not None and float(xg.grad.abs().sum()) > 0
+
+
+def test_without_onednn_bfloat16_kernels_the_fused_ops_are_torchs_modules() -> None:
+    """A CPU without AVX-512 has no oneDNN bfloat16 kernels; called directly, the fused ops would fail there."""
+    conv = nn.Conv2d(4, 4, 3, 1, 1)
+    x, other = (torch.randn(1, 4, 6, 7, generator=torch.Generator().manual_seed(s)) for s in (1, 2))
+    with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+        plain = torch.relu(conv(x) + other)
+        with mock.patch.object(aggregation, "ONEDNN_BF16", False):
+            used = kernels(lambda: fused_conv(conv, x, other, relu=True))
+            got = fused_conv(conv, x, other, relu=True)
+    assert not any(name.startswith("mkldnn::") for name in used)
+    assert torch.equal(got, plain)
 
 
 def test_residual_fuses_the_sum_into_the_last_convolution_of_a_folded_block_only() -> None:
