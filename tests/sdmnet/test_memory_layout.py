@@ -214,6 +214,8 @@ def test_folded_batch_norms_give_the_same_disparities_in_inference(aggregation: 
 )
 def test_conv_relu_is_relu_of_the_convolution_in_one_onednn_call(conv: nn.Module, dtype: torch.dtype) -> None:
     torch.manual_seed(0)
+    conv = copy.deepcopy(conv)
+    conv.reset_parameters()  # the same weights whatever ran before this test
     fused = ConvReLU(conv)
     shape = (2, 6, 12, 16) if isinstance(conv, nn.Conv2d) else (1, 6, 5, 8, 10)
     x = torch.randn(shape, generator=torch.Generator().manual_seed(8))
@@ -245,6 +247,8 @@ def test_a_residual_sum_is_a_post_op_of_the_convolution(conv: nn.Module, dtype: 
     """``conv(x) + other`` (and its ReLU) in one oneDNN call: in float32 the same values, in bfloat16 the
     float32 sum rounded once (PyTorch's modules round the convolution, then the sum)."""
     torch.manual_seed(0)
+    conv = copy.deepcopy(conv)
+    conv.reset_parameters()  # the same weights whatever ran before this test
     gen = torch.Generator().manual_seed(9)
     shape = (2, 6, 12, 16) if isinstance(conv, nn.Conv2d) else (1, 6, 5, 8, 10)
     layout = torch.channels_last if len(shape) == 4 else torch.channels_last_3d
@@ -264,7 +268,8 @@ def test_a_residual_sum_is_a_post_op_of_the_convolution(conv: nn.Module, dtype: 
     if dtype == torch.float32:
         torch.testing.assert_close(got, plain, atol=1e-5, rtol=1e-5)
     else:
-        torch.testing.assert_close(got.float(), exact.to(dtype).float(), atol=0, rtol=2**-8)
+        # one rounding to bfloat16 is within 2^-8 of the value (oneDNN's float32 sum may differ in its last bits)
+        torch.testing.assert_close(got.float(), exact, atol=1e-5, rtol=2**-8)
         torch.testing.assert_close(plain.float(), exact, atol=0.05, rtol=2**-7)
     xg = x.clone().requires_grad_()  # with autograd: the plain modules, and a gradient
     fused_conv(conv, xg, other.float(), relu).sum().backward()
