@@ -133,7 +133,7 @@ ONEDNN_BF16 = _onednn_runs_bfloat16()
 
 
 def _recording(x: torch.Tensor, weight: torch.Tensor) -> bool:
-    """Whether autograd records a convolution of ``x`` with ``weight``."""
+    """Whether autograd records an operation on ``x`` and ``weight`` (a convolution's weight, a summand)."""
     return torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
 
 
@@ -245,22 +245,22 @@ def _onednn_dtype(x: torch.Tensor, weight: torch.Tensor, with_sum: bool) -> torc
     return dtype if dtype == torch.float32 or (dtype == torch.bfloat16 and ONEDNN_BF16) else None
 
 
-def residual(layer: nn.Module, x: torch.Tensor, other: torch.Tensor, relu: bool = False) -> torch.Tensor:
-    """``layer(x) + other`` (then a ReLU if ``relu``), the addition fused into ``layer``'s last convolution.
+def residual(layer: nn.Module, x: torch.Tensor, other: torch.Tensor | None, relu: bool = False) -> torch.Tensor:
+    """``layer(x)``, plus ``other`` if given (then a ReLU if ``relu``), fused into ``layer``'s last convolution.
 
     ``layer`` is a convolution, a folded conv-bn, or a ``Sequential`` that ends in one (see :func:`lone_conv`);
-    its other modules run as they are. Where nothing can be fused (training, an unfolded batch norm last) it is
-    the plain expression.
+    its other modules run as they are. Where nothing can be fused (an unfolded batch norm last) it is the plain
+    expression; :func:`fused_conv` itself falls back where autograd records.
     """
-    if not _recording(x, next(layer.parameters(), x)):
-        conv = lone_conv(layer)
-        if conv is None and isinstance(layer, nn.Sequential) and len(layer) > 1 and lone_conv(layer[-1]):
-            for module in layer[:-1]:
-                x = module(x)
-            conv = lone_conv(layer[-1])
-        if conv is not None:
-            return fused_conv(conv, x, other, relu)
-    out = layer(x) + other
+    conv = lone_conv(layer)
+    if conv is None and isinstance(layer, nn.Sequential) and len(layer) > 1 and lone_conv(layer[-1]):
+        for module in layer[:-1]:
+            x = module(x)
+        conv = lone_conv(layer[-1])
+    if conv is not None:
+        return fused_conv(conv, x, other, relu)
+    out = layer(x)
+    out = out if other is None else out + other
     return torch.relu(out) if relu else out
 
 
@@ -270,7 +270,7 @@ def add_(out: torch.Tensor, other: torch.Tensor, relu: bool = False) -> torch.Te
     For the sums after a transposed convolution, whose fresh output nothing else holds: in place the sum
     needs no new volume (oneDNN has no addition post-op for transposed convolutions).
     """
-    if torch.is_grad_enabled() and (out.requires_grad or other.requires_grad):
+    if _recording(out, other):
         out = out + other
         return torch.relu(out) if relu else out
     out = out.add_(other)
@@ -327,18 +327,13 @@ class Hourglass(nn.Module):
         self.conv4 = nn.Sequential(conv_bn_3d(2 * ch, 2 * ch), ReLU())
         self.conv5 = Deconv3d(2 * ch, 2 * ch)
         self.conv6 = Deconv3d(2 * ch, ch)
-        self.relu = nn.ReLU(inplace=False)
 
     def forward(
         self, x: torch.Tensor, presqu: torch.Tensor | None, postsqu: torch.Tensor | None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Returns the refined volume (like ``x``) and the two skip tensors PSMNet passes on."""
         out = self.conv1(x)
-        if postsqu is not None:
-            pre = residual(self.conv2, out, postsqu, relu=True)
-        else:
-            conv = lone_conv(self.conv2)  # folded for inference: the ReLU as a post-op
-            pre = self.relu(self.conv2(out)) if conv is None else fused_conv(conv, out, relu=True)
+        pre = residual(self.conv2, out, postsqu, relu=True)  # the first hourglass has no postsqu
         out = self.conv4(self.conv3(pre))
         up = self.conv5(out, pre.shape[2:])
         post = add_(up, presqu if presqu is not None else pre, relu=True)

@@ -65,6 +65,11 @@ class _ConcatVolume(torch.autograd.Function):
         return grad_left.to(grad.dtype), grad_right.to(grad.dtype), None, None, None
 
 
+def volume_layout(device: torch.device) -> torch.memory_format:
+    """The layout the 3D network wants its volume in: channels-last for oneDNN on the CPU, else the default."""
+    return torch.channels_last_3d if device.type == "cpu" else torch.contiguous_format
+
+
 def concat_volume(
     left: torch.Tensor,
     right: torch.Tensor,
@@ -79,7 +84,7 @@ def concat_volume(
         right: right features (B, C, h, w), same dtype and device.
         k_lo: smallest shift in feature pixels (may be negative).
         k_hi: largest shift in feature pixels, ``>= k_lo``.
-        memory_format: layout of the volume (``torch.channels_last_3d`` for oneDNN's 3D convolutions).
+        memory_format: layout of the volume (:func:`volume_layout` for the 3D network).
 
     Returns:
         (B, 2C, k_hi - k_lo + 1, h, w): channels ``[:C]`` the left feature at x, ``[C:]`` the right feature at

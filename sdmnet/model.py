@@ -22,7 +22,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from sdmnet.aggregation import ConvReLU, Deconv3d, ReLU, build_aggregation, checkpointed, lone_conv
 from sdmnet.config import ModelConfig
-from sdmnet.cost_volume import concat_volume, disparity_levels
+from sdmnet.cost_volume import concat_volume, disparity_levels, volume_layout
 from sdmnet.features import FeatureExtractor
 
 PAD_MULTIPLE = 16
@@ -124,8 +124,7 @@ class SDMNet(nn.Module):
         """The concatenation volume of the left half of a (2B, C, h, w) feature batch against the right half."""
         k_lo, k_hi = disparity_levels(self.config.min_disp, self.config.max_disp)
         b = feats.shape[0] // 2
-        layout = torch.channels_last_3d if feats.device.type == "cpu" else torch.contiguous_format
-        return concat_volume(feats[:b], feats[b:], k_lo, k_hi, layout)
+        return concat_volume(feats[:b], feats[b:], k_lo, k_hi, volume_layout(feats.device))
 
     def features_of(self, images: torch.Tensor) -> torch.Tensor:
         """2D features (N, C, h, w) of padded images (N, 1, Hp, Wp), at the model's precision and checkpointing."""

@@ -25,7 +25,7 @@ from torch import nn
 
 from sdmnet.aggregation import StackedHourglass
 from sdmnet.config import ModelConfig
-from sdmnet.cost_volume import concat_volume
+from sdmnet.cost_volume import concat_volume, volume_layout
 from sdmnet.features import FeatureExtractor
 from sdmnet.model import pad_to_multiple
 
@@ -68,8 +68,7 @@ class PSMNetReference(nn.Module):
         with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=enabled):
             feats = self.features(pair)
             b = left.shape[0]
-            layout = torch.channels_last_3d if feats.device.type == "cpu" else torch.contiguous_format
-            volume = concat_volume(feats[:b], feats[b:], 0, self.max_disp // 4 - 1, layout)
+            volume = concat_volume(feats[:b], feats[b:], 0, self.max_disp // 4 - 1, volume_layout(feats.device))
             agg = self.aggregation
             scores = agg.head(agg.stem(volume), all_scores=True)
         if not self.training:
