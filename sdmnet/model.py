@@ -48,21 +48,34 @@ def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, m
     """Regress sub-pixel disparity from quarter-resolution scores (B, 1, K, h, w), K = max_disp / 4 + 1.
 
     The scores are interpolated to the D + 1 full-resolution levels ``min_disp .. min_disp + max_disp`` (level k
-    lands exactly on 4k) and to the image size, and ``sum_d d * softmax(score)_d`` is returned as (B, 1, H, W).
-    In CPU inference, when H is a whole multiple of h (always so inside :class:`SDMNet`), the last two steps run
-    in bands of rows (:func:`banded_expectation`): the same values to float rounding, about twice as fast.
+    lands exactly on 4k) and to the image size, and ``sum_d d * softmax(score)_d`` is returned as (B, 1, H, W)
+    (:func:`expected_level`).
     """
     score = score.float()
     h, w = score.shape[-2:]
     levels = max_disp + 1
     score = F.interpolate(score, size=(levels, h, w), mode="trilinear", align_corners=True)[:, 0]
     values = torch.arange(levels, dtype=score.dtype, device=score.device) + float(min_disp)
+    return expected_level(score, values, out_size)
+
+
+def expected_level(score: torch.Tensor, values: torch.Tensor, out_size: tuple[int, int]) -> torch.Tensor:
+    """``sum_l values_l softmax_l(bilinear(score))`` (B, 1, H, W) of float32 scores (B, L, h, w) at L levels.
+
+    The scores are interpolated bilinearly (``align_corners=False``) to ``out_size``. In CPU inference, when H
+    is a whole multiple of h (always so inside the networks, whose inputs are padded to a multiple of 16), this
+    runs in bands of rows (:func:`banded_expectation`): the same values to float rounding, about twice as fast.
+    SDMNet's regression and the PSMNet reference's both end here, so a timing of the two compares windows,
+    not implementations.
+    """
+    h = score.shape[-2]
+    levels = score.shape[1]
     if score.is_cpu and out_size[0] % h == 0 and not (torch.is_grad_enabled() and score.requires_grad):
         rows = max(1, BAND_VALUES // (score.shape[0] * levels * out_size[0] // h * out_size[1]))
         return banded_expectation(score, values, out_size, rows)
     score = F.interpolate(score, size=out_size, mode="bilinear", align_corners=False)
     prob = torch.softmax(score, dim=1)
-    # (D + 1) x (B, D + 1, H W) -> (B, H W): no product volume in memory, and no transposed copy of ``prob``
+    # L x (B, L, H W) -> (B, H W): no product volume in memory, and no transposed copy of ``prob``
     # (einsum made one at batch 2, 106 ms of a 285 ms float32 forward and backward at the paper shape)
     return torch.matmul(values, prob.flatten(2)).view(prob.shape[0], 1, *prob.shape[2:])
 

@@ -32,6 +32,31 @@ def test_outputs_are_three_maps_in_training_and_one_in_eval() -> None:
     assert psmnet_regression(score, (16, 16), 24)[..., 4:12, 4:12].numpy() == pytest.approx(13.5, abs=1e-3)
 
 
+def official_regression(score: torch.Tensor, out_size: tuple[int, int], max_disp: int) -> torch.Tensor:
+    """PSMNet's own code path: one trilinear interpolation to (D, H, W), softmax, ``sum_d d p_d``."""
+    up = torch.nn.functional.interpolate(score, size=(max_disp, *out_size), mode="trilinear", align_corners=False)
+    prob = torch.softmax(up[:, 0], dim=1)
+    return (prob * torch.arange(max_disp, dtype=prob.dtype).view(1, -1, 1, 1)).sum(1, keepdim=True)
+
+
+@pytest.mark.parametrize("grad", [False, True])
+def test_regression_is_psmnets_one_trilinear_interpolation_with_and_without_autograd(grad: bool) -> None:
+    # Interpolating the levels first and then rows and columns (banded without autograd) is PSMNet's one
+    # trilinear interpolation; checked against its code path in float64, value and gradient, to the float32
+    # rounding of the regression (a level or pixel misplaced would be off by a large fraction of a px).
+    gen = torch.Generator().manual_seed(3)
+    score = (4 * torch.randn(2, 1, 10, 6, 9, generator=gen, dtype=torch.float64)).requires_grad_(grad)
+    with torch.set_grad_enabled(grad):
+        ours = psmnet_regression(score, (24, 36), 40)
+    ref = official_regression(score, (24, 36), 40)
+    torch.testing.assert_close(ours.double(), ref, atol=1e-4, rtol=0)
+    if grad:
+        weights = torch.rand(ref.shape, generator=gen, dtype=torch.float64)
+        (g_ours,) = torch.autograd.grad((ours * weights).sum(), score)
+        (g_ref,) = torch.autograd.grad((ref * weights).sum(), score)
+        torch.testing.assert_close(g_ours, g_ref, atol=1e-4, rtol=0)
+
+
 def test_loss_is_the_weighted_smooth_l1_of_the_three_outputs_on_labels_below_d() -> None:
     label = torch.tensor([[[[1.0, 5.0, 30.0, float("inf")]]]])
     outs = tuple(torch.tensor([[[row]]]) for row in ([1.5, 5.5, 0.0, 0.0], [3.0, 7.0, 9.0, 9.0], [0.0, 0.0, 0.0, 0.0]))
