@@ -6,15 +6,16 @@ differ:
 
 * the concatenation volume over the quarter-resolution levels ``0 .. D/4 - 1``, i.e. disparities ``[0, D)``
   (PSMNet's ``maxdisp``), whatever the rig can see;
-* three outputs: the running sums of the three classifiers, each upsampled to ``(D, H, W)`` in one trilinear
-  interpolation (``align_corners=False``, PSMNet's call on current torch: quarter level k lands at
-  ``4k + 1.5`` px), a softmax over the D levels and the regression ``sum_d d p_d``; inference returns the last;
+* three outputs: the running sums of the three classifiers, each upsampled to ``(D, H, W)`` as PSMNet's one
+  trilinear interpolation does (``align_corners=False``, PSMNet's call on current torch: quarter level k lands
+  at ``4k + 1.5`` px), a softmax over the D levels and the regression ``sum_d d p_d``; inference returns the
+  last;
 * one view and supervised training: smooth-L1 against the label on the pixels with ``label < D``, the three
   outputs weighted 0.5, 0.7 and 1.0.
 
-Precision and memory layout follow SDMNet's (the convolutions under the same autocast, the regression in
-float32, channels-last 3D tensors on the CPU), so that a side-by-side timing compares the designs, not the
-implementations.
+Precision, memory layout and code follow SDMNet's (the convolutions under the same autocast, channels-last 3D
+tensors on the CPU, the same cost-volume code, and the regression in float32 in SDMNet's own code, see
+:func:`psmnet_regression`), so that a side-by-side timing compares the designs, not the implementations.
 """
 
 from __future__ import annotations
