@@ -253,10 +253,11 @@ def residual(layer: nn.Module, x: torch.Tensor, other: torch.Tensor | None, relu
     expression; :func:`fused_conv` itself falls back where autograd records.
     """
     conv = lone_conv(layer)
-    if conv is None and isinstance(layer, nn.Sequential) and len(layer) > 1 and lone_conv(layer[-1]):
-        for module in layer[:-1]:
-            x = module(x)
+    if conv is None and isinstance(layer, nn.Sequential) and len(layer) > 1:
         conv = lone_conv(layer[-1])
+        if conv is not None:
+            for module in layer[:-1]:
+                x = module(x)
     if conv is not None:
         return fused_conv(conv, x, other, relu)
     out = layer(x)

@@ -53,11 +53,11 @@ class _ConcatVolume(torch.autograd.Function):
         c = c2 // 2
         # a feature's gradient sums one slice per level: in float32 for half-precision volumes, rounded once
         acc = torch.float32 if grad.dtype in (torch.bfloat16, torch.float16) else grad.dtype
-        layout = torch.channels_last if grad.is_contiguous(memory_format=torch.channels_last_3d) else None
-        sums = [grad.new_zeros(b, c, h, w, dtype=acc) for _ in range(2)]
-        if layout is not None:
-            sums = [s.contiguous(memory_format=layout) for s in sums]
-        grad_left, grad_right = sums
+        channels_last = grad.is_contiguous(memory_format=torch.channels_last_3d)
+        layout = torch.channels_last if channels_last else torch.contiguous_format
+        grad_left, grad_right = (
+            torch.empty(b, c, h, w, dtype=acc, device=grad.device, memory_format=layout).zero_() for _ in range(2)
+        )
         for i, k in enumerate(range(ctx.k_lo, ctx.k_hi + 1)):
             x0, x1 = _partner_columns(k, w)
             grad_left[..., x0:x1] += grad[:, :c, i, :, x0:x1]

@@ -49,27 +49,27 @@ def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, m
 
     The scores are interpolated to the D + 1 full-resolution levels ``min_disp .. min_disp + max_disp`` (level k
     lands exactly on 4k) and to the image size, and ``sum_d d * softmax(score)_d`` is returned as (B, 1, H, W)
-    (:func:`expected_level`).
+    (:func:`regress_levels`).
+    """
+    return regress_levels(score, out_size, max_disp + 1, min_disp, align_corners=True)
+
+
+def regress_levels(
+    score: torch.Tensor, out_size: tuple[int, int], levels: int, first: int, align_corners: bool
+) -> torch.Tensor:
+    """``sum_l d_l softmax_l(up(score))`` (B, 1, H, W) of quarter-resolution scores (B, 1, K, h, w), in float32.
+
+    ``up`` interpolates the K quarter levels linearly to ``levels`` full-resolution levels of disparity
+    ``d_l = first + l`` (``align_corners`` as in ``F.interpolate``), then the rows and columns bilinearly
+    (``align_corners=False``) to ``out_size``. In CPU inference, when H is a whole multiple of h (always so inside
+    the networks, whose inputs are padded to a multiple of 16), the second step runs in bands of rows
+    (:func:`banded_expectation`): the same values to float rounding, about twice as fast. SDMNet's regression and
+    the PSMNet reference's are both this function, so a timing of the two compares windows, not implementations.
     """
     score = score.float()
     h, w = score.shape[-2:]
-    levels = max_disp + 1
-    score = F.interpolate(score, size=(levels, h, w), mode="trilinear", align_corners=True)[:, 0]
-    values = torch.arange(levels, dtype=score.dtype, device=score.device) + float(min_disp)
-    return expected_level(score, values, out_size)
-
-
-def expected_level(score: torch.Tensor, values: torch.Tensor, out_size: tuple[int, int]) -> torch.Tensor:
-    """``sum_l values_l softmax_l(bilinear(score))`` (B, 1, H, W) of float32 scores (B, L, h, w) at L levels.
-
-    The scores are interpolated bilinearly (``align_corners=False``) to ``out_size``. In CPU inference, when H
-    is a whole multiple of h (always so inside the networks, whose inputs are padded to a multiple of 16), this
-    runs in bands of rows (:func:`banded_expectation`): the same values to float rounding, about twice as fast.
-    SDMNet's regression and the PSMNet reference's both end here, so a timing of the two compares windows,
-    not implementations.
-    """
-    h = score.shape[-2]
-    levels = score.shape[1]
+    score = F.interpolate(score, size=(levels, h, w), mode="trilinear", align_corners=align_corners)[:, 0]
+    values = torch.arange(levels, dtype=score.dtype, device=score.device) + float(first)
     if score.is_cpu and out_size[0] % h == 0 and not (torch.is_grad_enabled() and score.requires_grad):
         rows = max(1, BAND_VALUES // (score.shape[0] * levels * out_size[0] // h * out_size[1]))
         return banded_expectation(score, values, out_size, rows)

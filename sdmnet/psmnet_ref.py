@@ -28,7 +28,7 @@ from sdmnet.aggregation import StackedHourglass
 from sdmnet.config import ModelConfig
 from sdmnet.cost_volume import concat_volume, volume_layout
 from sdmnet.features import FeatureExtractor
-from sdmnet.model import expected_level, pad_to_multiple
+from sdmnet.model import pad_to_multiple, regress_levels
 
 OUTPUT_WEIGHTS = (0.5, 0.7, 1.0)
 
@@ -37,14 +37,11 @@ def psmnet_regression(score: torch.Tensor, out_size: tuple[int, int], max_disp: 
     """PSMNet's disparity regression of quarter-resolution scores (B, 1, D/4, h, w) -> (B, 1, H, W) px in [0, D).
 
     PSMNet interpolates the scores trilinearly to (D, H, W) at once. Trilinear interpolation is the product of
-    three linear ones, so this interpolates along the levels first and then the rows and columns in SDMNet's
-    own :func:`sdmnet.model.expected_level` (banded in CPU inference, one matmul in training): PSMNet's values
-    to float rounding, with the same implementation as SDMNet's regression.
+    three linear ones, so SDMNet's :func:`sdmnet.model.regress_levels` (the levels first, then the rows and
+    columns; banded in CPU inference, one matmul in training) gives PSMNet's values to float rounding, with the
+    same implementation as SDMNet's regression.
     """
-    h, w = score.shape[-2:]
-    score = F.interpolate(score.float(), size=(max_disp, h, w), mode="trilinear", align_corners=False)[:, 0]
-    values = torch.arange(max_disp, dtype=score.dtype, device=score.device)
-    return expected_level(score, values, out_size)
+    return regress_levels(score, out_size, max_disp, 0, align_corners=False)
 
 
 class PSMNetReference(nn.Module):
