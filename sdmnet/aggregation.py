@@ -237,12 +237,60 @@ def fused_conv(
 def _onednn_dtype(x: torch.Tensor, weight: torch.Tensor, with_sum: bool) -> torch.dtype | None:
     """The dtype :func:`fused_conv` runs a convolution of ``x`` in, or None where PyTorch's modules must run it
     (autograd recording, not the CPU, a build or CPU without the op, float64)."""
-    if _recording(x, weight) or not ONEDNN_POINTWISE or not x.is_cpu or (with_sum and not ONEDNN_BINARY):
+    return None if _recording(x, weight) else _pointwise_dtype(x, weight, with_sum)
+
+
+def _pointwise_dtype(x: torch.Tensor, weight: torch.Tensor, with_sum: bool) -> torch.dtype | None:
+    """:func:`_onednn_dtype` whether or not autograd records."""
+    if not ONEDNN_POINTWISE or not x.is_cpu or (with_sum and not ONEDNN_BINARY):
         return None
     dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
     if x.dtype not in (torch.float32, torch.bfloat16) or weight.dtype not in (dtype, torch.float32):
         return None
     return dtype if dtype == torch.float32 or (dtype == torch.bfloat16 and ONEDNN_BF16) else None
+
+
+class _FrozenConvReLU(torch.autograd.Function):
+    """``relu(conv(x))`` with fixed weights: oneDNN's fused op forward, then only the gradient of ``x``."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, args):
+        out = torch.ops.mkldnn._convolution_pointwise(x, weight, bias, *args, "relu", [], "")
+        ctx.save_for_backward(x, weight, out)
+        ctx.args = args
+        return out
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight, out = ctx.saved_tensors
+        padding, stride, dilation, groups = ctx.args
+        grad = torch.ops.aten.threshold_backward(grad, out, 0)  # what ReLU's own backward computes
+        no_padding = [0] * len(stride)
+        grad_x = torch.ops.aten.convolution_backward(
+            grad, x, weight, None, stride, padding, dilation, False, no_padding, groups, [True, False, False]
+        )[0]
+        return grad_x, None, None, None
+
+
+def frozen_conv_relu(conv: nn.Conv2d | nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+    """``relu(conv(x))`` for a convolution whose weights get no gradient (the perceptual loss's VGG16).
+
+    The ReLU is a post-op of the oneDNN convolution with autograd recording too, which PyTorch's modules do
+    not offer: the backward pass applies the ReLU's mask to the incoming gradient and propagates it to ``x``
+    alone, as autograd would for frozen weights. So a pass over every feature map goes, and the values and the
+    gradient of ``x`` are the modules' (float32 exactly; bfloat16, like autocast, rounds the convolution's
+    output once). Where :func:`fused_conv` cannot run (not the CPU, float64, a build without the op), or the
+    weights do take a gradient, it is the modules' expression.
+    """
+    frozen = not conv.weight.requires_grad and (conv.bias is None or not conv.bias.requires_grad)
+    if not (frozen and torch.is_grad_enabled() and x.requires_grad):
+        return fused_conv(conv, x, relu=True)
+    dtype = _pointwise_dtype(x, conv.weight, False) if lone_conv(conv) is conv else None
+    if dtype is None:
+        return torch.relu(conv(x))
+    bias = None if conv.bias is None else conv.bias.to(dtype)
+    args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
+    return _FrozenConvReLU.apply(x.to(dtype), conv.weight.to(dtype), bias, args)
 
 
 def residual(layer: nn.Module, x: torch.Tensor, other: torch.Tensor | None, relu: bool = False) -> torch.Tensor:

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from phantom.common.config import UserError
+from sdmnet.aggregation import frozen_conv_relu
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -86,7 +87,16 @@ class VGG16Features(nn.Module):
             x = x.contiguous(memory_format=torch.channels_last)
             if not self.features[0].weight.is_contiguous(memory_format=torch.channels_last):
                 self.features.to(memory_format=torch.channels_last)  # once; the weights are frozen
-        return self.features(x)
+        layers = list(self.features)
+        i = 0
+        while i < len(layers):
+            if isinstance(layers[i], nn.Conv2d) and i + 1 < len(layers) and isinstance(layers[i + 1], nn.ReLU):
+                x = frozen_conv_relu(layers[i], x)  # the ReLU as the convolution's post-op
+                i += 2
+            else:
+                x = layers[i](x)
+                i += 1
+        return x
 
 
 def vgg_search_paths(config_path: str = "") -> list[tuple[str, Path | None]]:

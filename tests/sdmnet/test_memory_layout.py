@@ -23,6 +23,7 @@ from sdmnet.aggregation import (
     ReLU,
     StackedHourglass,
     add_,
+    frozen_conv_relu,
     fused_conv,
     residual,
 )
@@ -233,6 +234,64 @@ def test_conv_relu_is_relu_of_the_convolution_in_one_onednn_call(conv: nn.Module
     y = fused(x)  # with autograd: the plain modules, and a gradient
     y.sum().backward()
     assert x.grad is not None and torch.equal(y.detach(), torch.relu(conv(x)).detach())
+
+
+@pytest.mark.skipif(not ONEDNN_POINTWISE, reason="this torch build has no oneDNN pointwise convolution")
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_a_frozen_convolution_takes_its_relu_as_a_post_op_with_autograd_and_the_same_gradient(
+    dtype: torch.dtype,
+) -> None:
+    """The perceptual VGG16's layers: forward one oneDNN call, backward the input's gradient of autograd's own
+    ``relu(conv(x))`` for weights that take none."""
+    torch.manual_seed(0)
+    conv = nn.Conv2d(6, 8, 3, 1, 1).to(memory_format=torch.channels_last).requires_grad_(False)
+    x = torch.randn(2, 6, 12, 16, generator=torch.Generator().manual_seed(3)).contiguous(
+        memory_format=torch.channels_last
+    )
+    weight = torch.randn(2, 8, 12, 16, generator=torch.Generator().manual_seed(4))
+    results = []
+    for fn in (frozen_conv_relu, lambda c, t: torch.relu(c(t))):
+        xg = x.clone().requires_grad_()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+            y = fn(conv, xg)
+            used = kernels(lambda: fn(conv, xg))  # noqa: B023 (called at once)
+        (y.float() * weight).sum().backward()
+        results.append((y.detach(), xg.grad, used))
+    (got, got_grad, used), (plain, plain_grad, _) = results
+    assert got.dtype == plain.dtype == dtype and got_grad.dtype == torch.float32
+    assert float(plain.float().min()) == 0.0 and float((plain > 0).float().mean()) > 0.2  # the ReLU masks
+    assert "mkldnn::_convolution_pointwise" in used and not used & {"aten::relu", "aten::clamp_min"}
+    # the same oneDNN kernels, so the same bits; allow the last float32 bit for another kernel choice
+    torch.testing.assert_close(got, plain, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(got_grad, plain_grad, atol=1e-6, rtol=1e-6)
+    trained = copy.deepcopy(conv).requires_grad_(True)  # weights that take a gradient: the plain modules
+    frozen_conv_relu(trained, x).sum().backward()
+    assert trained.weight.grad is not None and trained.bias.grad is not None
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_vgg_with_autograd_gives_the_plain_layers_values_and_input_gradient(dtype: torch.dtype) -> None:
+    """The perceptual term differentiates VGG16 by its input: the fused layers change neither value nor gradient,
+    whether or not oneDNN's fused op is there."""
+    images = torch.rand(2, 1, 48, 64, generator=torch.Generator().manual_seed(5))
+    vgg = random_vgg16(0, width_div=8)
+    runs = []
+    for fused in (True, False):
+        x = images.clone().requires_grad_()
+        with (
+            mock.patch.object(aggregation, "ONEDNN_POINTWISE", fused and ONEDNN_POINTWISE),
+            torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16),
+        ):
+            out = vgg(x)
+        out.float().square().mean().backward()
+        runs.append((out.detach(), x.grad))
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16):
+        target = vgg(images)  # no autograd: fused_conv's inference path
+    (out, grad), (plain_out, plain_grad) = runs
+    assert float(grad.abs().max()) > 0
+    torch.testing.assert_close(out, plain_out, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(grad, plain_grad, atol=1e-9, rtol=1e-5)
+    torch.testing.assert_close(target, plain_out, atol=1e-6, rtol=1e-6)
 
 
 @pytest.mark.skipif(not ONEDNN_POINTWISE, reason="this torch build has no oneDNN pointwise convolution")
