@@ -13,6 +13,7 @@ vgg16-397923af.pth')"`` (which fills place 3) or download that URL anywhere and 
 
 from __future__ import annotations
 
+import copy
 import logging
 import os
 from pathlib import Path
@@ -74,10 +75,26 @@ class VGG16Features(nn.Module):
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
         self.requires_grad_(False)
         self.eval()
+        self._bf16_copy: tuple[tuple, nn.Sequential] | None = None  # see _layers; not a submodule
 
     def train(self, mode: bool = True) -> VGG16Features:
         """Stays in eval mode: the perceptual network is frozen."""
         return super().train(False)
+
+    def _layers(self, x: torch.Tensor) -> list[nn.Module]:
+        """The layers to run ``x`` through: under CPU bfloat16 autocast a bfloat16 copy, cast once.
+
+        Autocast casts a weight at every call unless it takes a gradient, and these take none: 13 casts of up
+        to 2.4 M values per pass. The copy holds the same rounding of each weight; it is made again when a
+        weight changes (``load_state_dict``, an in-place edit).
+        """
+        bf16 = x.is_cpu and torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+        if not bf16:
+            return list(self.features)
+        stamp = tuple((p.data_ptr(), p._version) for p in self.features.parameters())
+        if self._bf16_copy is None or self._bf16_copy[0] != stamp:
+            self._bf16_copy = (stamp, copy.deepcopy(self.features).to(torch.bfloat16))
+        return list(self._bf16_copy[1])
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """conv5_3 (+ReLU) features of grey images replicated to RGB and normalised like ImageNet."""
@@ -87,7 +104,7 @@ class VGG16Features(nn.Module):
             x = x.contiguous(memory_format=torch.channels_last)
             if not self.features[0].weight.is_contiguous(memory_format=torch.channels_last):
                 self.features.to(memory_format=torch.channels_last)  # once; the weights are frozen
-        layers = list(self.features)
+        layers = self._layers(x)
         i = 0
         while i < len(layers):
             if isinstance(layers[i], nn.Conv2d) and i + 1 < len(layers) and isinstance(layers[i + 1], nn.ReLU):

@@ -97,3 +97,37 @@ def test_random_and_off_modes() -> None:
     first, second = random_vgg16(3, width_div=16), random_vgg16(3, width_div=16)
     assert all(torch.equal(a, b) for a, b in zip(first.parameters(), second.parameters(), strict=True))
     assert not torch.equal(random_vgg16(4, width_div=16).features[0].weight, first.features[0].weight)
+
+
+def test_bfloat16_features_use_weights_cast_once_and_recast_when_they_change(tmp_path: Path) -> None:
+    """Under bfloat16 autocast the frozen weights are cast once, not at every call: the same features as
+    autocast's own casts, and a new checkpoint or an edited weight is cast again."""
+    model = random_vgg16(0, width_div=16)
+    images = torch.rand(2, 1, 32, 48, generator=torch.Generator().manual_seed(2))
+
+    def features(cached: bool) -> torch.Tensor:
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+            if cached:
+                return model(images)
+            layers = model._layers
+            model._layers = lambda x: list(model.features)  # autocast's casts at every call
+            try:
+                return model(images)
+            finally:
+                model._layers = layers
+
+    first = features(True)
+    assert first.dtype == torch.bfloat16 and torch.equal(first, features(False))
+    assert model._bf16_copy is not None and model._bf16_copy[1][0].weight.dtype == torch.bfloat16
+    copy_made = model._bf16_copy[1]
+    features(True)
+    assert model._bf16_copy[1] is copy_made  # not cast again
+    state = write_narrow_checkpoint(tmp_path / VGG16_FILE)
+    model.load_state_dict({k: v for k, v in state.items() if k.startswith("features.")})
+    loaded = features(True)
+    assert not torch.equal(loaded, first) and torch.equal(loaded, features(False))
+    with torch.no_grad():
+        model.features[0].bias.add_(1.0)
+    assert torch.equal(features(True), features(False)) and not torch.equal(features(True), loaded)
+    with torch.no_grad():
+        assert model(images).dtype == torch.float32  # float32 runs the module's own weights
