@@ -14,7 +14,9 @@ range.
   and Adam. PSMNet's is its supervised step: one view, three outputs, weighted smooth-L1 against a label,
   backward and Adam. Inference is one left-view disparity of each, under ``torch.inference_mode``; the
   inference rows also time SDMNet's 2D features of the two images alone, the part both networks run alike, so
-  PSMNet's time over it bounds what any narrower window can gain.
+  PSMNet's time over it bounds what any narrower window can gain. The training rows also time SDMNet's
+  perceptual term alone (VGG16 over both views' images and reconstructions, forward and backward), the part of
+  its step that the paper's loss adds and PSMNet has no counterpart of.
 * Peak memory: after the timed rounds, one more step of each network runs while a thread samples the
   process's resident set (``/proc/self/statm``) every millisecond; freed heap memory is handed back to the
   system (``malloc_trim``) before it, so the sample reflects that step. Both networks (and their optimiser
@@ -163,6 +165,19 @@ def build_steps(
             opt_p.step()
 
         steps = {"sdmnet": sdm_step, "psmnet": psm_step}
+        if loss.perceptual_network is not None and cfg.loss.w_p > 0:
+            from sdmnet.warp import warp_left_to_right, warp_right_to_left
+
+            with torch.no_grad():  # reconstructions from the network's own disparities, as in its step
+                disp_l, disp_r = sdm(left, right, both=True)
+                recon = (warp_right_to_left(right, disp_l), warp_left_to_right(left, disp_r))
+            masks = loss.masks(left, right)
+
+            def perceptual_alone() -> None:  # the paper's perceptual term of SDMNet's step, forward and backward
+                recon_l, recon_r = (r.clone().requires_grad_() for r in recon)
+                loss.perceptual_term(left, right, recon_l, recon_r, *masks).backward()
+
+            steps["perceptual_term"] = perceptual_alone
     elif mode == "infer":
         for net in (sdm, psm):  # as sdmnet predict and eval load a checkpoint: batch norms folded
             use_cpu_layout(fold_batch_norm(net))
@@ -408,6 +423,16 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
                 f"{fig['seconds']:.2f} s ({min(fig['seconds_all']):.2f}-{max(fig['seconds_all']):.2f}); PSMNet s / "
                 f"features s = {row['psmnet']['seconds'] / fig['seconds']:.2f}x bounds the inference ratio of any "
                 f"search window with this feature extractor"
+            )
+        if "perceptual_term" in row:
+            fig, step = row["perceptual_term"], row["sdmnet"]["seconds"]
+            rest = step - fig["seconds"]
+            versus = f"{row['psmnet']['seconds'] / rest:.2f}x" if rest > 0 else "- (the term took the whole step)"
+            print(
+                f"{row['preset']}, {row['precision']} train ({row['recompute']}, {row['mirror']}): SDMNet's perceptual "
+                f"term alone (VGG16 over both views, forward and backward) {fig['seconds']:.2f} s "
+                f"({min(fig['seconds_all']):.2f}-{max(fig['seconds_all']):.2f}) of its {step:.2f} s step; "
+                f"PSMNet s / (SDMNet s - term s) = {versus}"
             )
     if out:
         atomic_write_json(out, {"rows": rows, "table": table})

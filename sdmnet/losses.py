@@ -174,6 +174,36 @@ class SelfSupervisedLoss(nn.Module):
         self.perceptual_network = perceptual_network
         self.bf16 = bf16
 
+    def masks(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """The region strategy's masks of the left and right view, each the images' shape; None without it."""
+        if not self.config.region:
+            return None, None
+        mask_l, mask_r = region_masks(left.shape, self.margin_px, left.device, left.dtype)
+        return mask_l.expand_as(left), mask_r.expand_as(right)
+
+    def perceptual_term(
+        self,
+        left: torch.Tensor,
+        right: torch.Tensor,
+        recon_l: torch.Tensor,
+        recon_r: torch.Tensor,
+        mask_l: torch.Tensor | None,
+        mask_r: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """Eq. 6 summed over both views (a float32 scalar), for images, reconstructions and :meth:`masks`.
+
+        Both views go through VGG16 in one pass; the two masks hold equally many pixels, so twice the joint
+        mean is the sum of the two views' means. The columns no counted feature depends on are cut off first
+        (:func:`perceptual_skip_columns`: the same value and gradients for less work).
+        """
+        w = left.shape[-1]
+        cut = perceptual_skip_columns(w, self.margin_px) if mask_l is not None else 0
+        views = lambda a, b: torch.cat([a[..., cut:], b[..., : w - cut]])  # noqa: E731
+        masks = None if mask_l is None else views(mask_l, mask_r)
+        with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            joint = perceptual_loss(self.perceptual_network, views(left, right), views(recon_l, recon_r), masks)
+        return 2 * joint.float()
+
     def forward(
         self, left: torch.Tensor, right: torch.Tensor, disp_left: torch.Tensor, disp_right: torch.Tensor
     ) -> dict[str, torch.Tensor]:
@@ -184,11 +214,7 @@ class SelfSupervisedLoss(nn.Module):
             disp_left, disp_right: predicted disparities (B, 1, H, W) in px.
         """
         cfg = self.config
-        mask_l = mask_r = None
-        if cfg.region:
-            mask_l, mask_r = region_masks(left.shape, self.margin_px, left.device, left.dtype)
-            mask_l = mask_l.expand_as(left)
-            mask_r = mask_r.expand_as(right)
+        mask_l, mask_r = self.masks(left, right)
         recon_l = warp_right_to_left(right, disp_left)
         recon_r = warp_left_to_right(left, disp_right)
         alphas = (cfg.alpha_ssim, cfg.alpha_l1, cfg.alpha_grad)
@@ -201,16 +227,7 @@ class SelfSupervisedLoss(nn.Module):
         cyc_l, cyc_r = cycle_consistency_loss(disp_left, disp_right, mask_l, mask_r)  # warps need px
         terms["consistency"] = (cyc_l + cyc_r) / self.disp_scale
         if self.perceptual_network is not None and cfg.w_p > 0:
-            # both views in one VGG pass; the two masks hold equally many pixels, so twice the joint mean is
-            # the sum of the two views' means
-            # the columns no counted feature depends on are cut off first (same value and gradients, less work)
-            w = left.shape[-1]
-            cut = perceptual_skip_columns(w, self.margin_px) if cfg.region else 0
-            views = lambda a, b: torch.cat([a[..., cut:], b[..., : w - cut]])  # noqa: E731
-            masks = None if mask_l is None else views(mask_l, mask_r)
-            with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-                joint = perceptual_loss(self.perceptual_network, views(left, right), views(recon_l, recon_r), masks)
-            terms["perceptual"] = 2 * joint.float()
+            terms["perceptual"] = self.perceptual_term(left, right, recon_l, recon_r, mask_l, mask_r)
         else:
             terms["perceptual"] = torch.zeros((), dtype=left.dtype, device=left.device)
         weights = {"appearance": cfg.w_a, "smoothness": cfg.w_s, "consistency": cfg.w_c, "perceptual": cfg.w_p}

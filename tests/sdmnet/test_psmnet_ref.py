@@ -88,7 +88,7 @@ def test_reference_window_is_the_rigs_search_range() -> None:
 @pytest.mark.slow
 def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "bench.json"
-    args = ["bench", "--presets", "cpu", "--shape", "32x64", "--steps", "2", "--perceptual", "off"]
+    args = ["bench", "--presets", "cpu", "--shape", "32x64", "--steps", "2", "--perceptual", "random"]
     mirrors = ["--mirror", "images", "features"]
     assert main([*args, *mirrors, "--precision", "float32", "--threads", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -112,6 +112,13 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         assert row["memory_ratio"] == pytest.approx(row["psmnet"]["peak_mb"] / row["sdmnet"]["peak_mb"])
         assert f"{row['speed_ratio']:.2f}x" in printed
     assert doc["table"] in printed
+    for row in doc["rows"][:2]:  # the training rows time SDMNet's perceptual term alone in the same rounds
+        term, step = row["perceptual_term"]["seconds"], row["sdmnet"]["seconds"]
+        assert len(row["perceptual_term"]["seconds_all"]) == 2 and 0 < term < step
+        rest = f"{row['psmnet']['seconds'] / (step - term):.2f}x"
+        assert f"train (off, {row['mirror']}): SDMNet's perceptual term alone" in printed
+        assert f"forward and backward) {term:.2f} s" in printed and f"(SDMNet s - term s) = {rest}" in printed
+    assert "perceptual_term" not in doc["rows"][2]
 
 
 def test_timed_rounds_run_without_the_memory_sampler() -> None:
