@@ -220,9 +220,7 @@ def fused_conv(
         out = conv(x)
         out = out if other is None else out + other
         return torch.relu(out) if relu else out
-    x, weight = x.to(dtype), conv.weight.to(dtype)
-    bias = None if conv.bias is None else conv.bias.to(dtype)
-    args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
+    x, weight, bias, args = _onednn_operands(conv, x, dtype)
     unary = "relu" if relu else None
     if other is None:
         return torch.ops.mkldnn._convolution_pointwise(x, weight, bias, *args, unary or "none", [], "")
@@ -232,6 +230,13 @@ def fused_conv(
     else:
         other = other.to(dtype).contiguous()
     return torch.ops.mkldnn._convolution_pointwise.binary(x, other, weight, bias, *args, "add", 1.0, unary, [], None)
+
+
+def _onednn_operands(conv: nn.Conv2d | nn.Conv3d, x: torch.Tensor, dtype: torch.dtype) -> tuple:
+    """``x``, weight and bias cast to ``dtype``, and (padding, stride, dilation, groups) as oneDNN's ops take them."""
+    bias = None if conv.bias is None else conv.bias.to(dtype)
+    args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
+    return x.to(dtype), conv.weight.to(dtype), bias, args
 
 
 def _onednn_dtype(x: torch.Tensor, weight: torch.Tensor, with_sum: bool) -> torch.dtype | None:
@@ -288,9 +293,7 @@ def frozen_conv_relu(conv: nn.Conv2d | nn.Conv3d, x: torch.Tensor) -> torch.Tens
     dtype = _pointwise_dtype(x, conv.weight, False) if lone_conv(conv) is conv else None
     if dtype is None:
         return torch.relu(conv(x))
-    bias = None if conv.bias is None else conv.bias.to(dtype)
-    args = (list(conv.padding), list(conv.stride), list(conv.dilation), conv.groups)
-    return _FrozenConvReLU.apply(x.to(dtype), conv.weight.to(dtype), bias, args)
+    return _FrozenConvReLU.apply(*_onednn_operands(conv, x, dtype))
 
 
 def residual(layer: nn.Module, x: torch.Tensor, other: torch.Tensor | None, relu: bool = False) -> torch.Tensor:
