@@ -8,7 +8,9 @@ file atomically. :func:`render_sample` is what ``vein-factory render`` and the d
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,9 +50,52 @@ class RenderedPair:
     timings_s: dict[str, float] = field(default_factory=dict)
 
 
-def render_seed(seed: int, view: int, half: int) -> int:
-    """Mitsuba's sampler seed of one half render of one view (distinct for every view and half)."""
-    return (int(seed) * 4 + 2 * view + half) % (1 << 31)
+# Samples per pixel of one ``mi.render`` call (see :func:`render_grey`): a power of two no larger than any Dr.Jit
+# LLVM packet (4 lanes with SSE4.2 or NEON, 8 with AVX2, 16 with AVX-512).
+PASS_SPP = 4
+SEED_RULE = "numpy.random.SeedSequence([seed, view, half, pass]).generate_state(1)[0]"
+
+
+def pass_plan(spp: int) -> tuple[int, int]:
+    """(samples per pass, passes) of ``spp`` samples per pixel: ``gcd(spp, PASS_SPP)`` samples per pass."""
+    per_pass = math.gcd(int(spp), PASS_SPP)
+    return per_pass, int(spp) // per_pass
+
+
+def pass_seed(seed: int, view: int, half: int, k: int) -> int:
+    """Mitsuba's sampler seed of pass ``k`` of one half render of one view (:data:`SEED_RULE`, 32 bits).
+
+    A hash of the four numbers, so no two passes of any sample, view or half share a stream by construction
+    (Mitsuba mixes the seed with each lane's index).
+    """
+    return int(np.random.SeedSequence([int(seed), int(view), int(half), int(k)]).generate_state(1)[0])
+
+
+def render_grey(scene: Any, sensor: Any, spp: int, seeds: Any) -> np.ndarray:
+    """The mean of ``spp`` samples per pixel of ``sensor`` (float32 (H, W)), in :func:`pass_plan` passes.
+
+    Dr.Jit runs a render's lanes in work blocks (16384 lanes, or a multiple of the packet size for small
+    renders), one thread each, and a pixel's samples are consecutive lanes. With more samples per call than a
+    packet, a pixel can straddle two blocks, and its film sum then adds the two threads' samples in whatever
+    order they arrive: the same scene and seed gave other float roundings in 0.03 % of the pixels from one
+    process to the next (96 spp per call). Passes of at most :data:`PASS_SPP` samples keep every pixel inside one
+    block, where its samples add in lane order, so the image is the same for any thread count and from run to
+    run; the passes are summed here in float64, in order. Fewer samples per call also contend less for each
+    pixel's film entry: 96 spp of the ``cpu`` rig took 2.4 s in passes of 4 against 4.1-4.3 s in one call.
+
+    Args:
+        scene, sensor: from :func:`render.scene.load_scene`.
+        spp: samples per pixel.
+        seeds: ``seeds(k)`` is the sampler seed of pass ``k``.
+    """
+    import mitsuba as mi
+
+    per_pass, passes = pass_plan(spp)
+    total = None
+    for k in range(passes):
+        image = _as_grey(mi.render(scene, sensor=sensor, spp=per_pass, seed=seeds(k))).astype(np.float64)
+        total = image if total is None else total + image
+    return (total / passes).astype(np.float32)
 
 
 def check_field_of_view(phantom: Any, rig: RigConfig) -> None:
@@ -92,8 +137,6 @@ def render_pair(
     Returns:
         :class:`RenderedPair`: ``views`` denoised radiance, ``raw`` the undenoised mean, per view.
     """
-    import mitsuba as mi
-
     set_variant()
     cfg = materials_for(scene_cfg, quality)
     timings: dict[str, float] = {}
@@ -107,7 +150,7 @@ def render_pair(
     for view in (0, 1):
         start = time.perf_counter()
         halves = [
-            _as_grey(mi.render(scene, sensor=sensors[view], spp=quality.spp // 2, seed=render_seed(seed, view, half)))
+            render_grey(scene, sensors[view], quality.spp // 2, functools.partial(pass_seed, seed, view, half))
             for half in (0, 1)
         ]
         timings[f"render{view}"] = time.perf_counter() - start
@@ -264,7 +307,11 @@ def _meta(
             "variant": choice.variant,
             "variant_reason": choice.reason,
             "denoise": resolve_method(quality_cfg.denoise),
-            "render_seeds": [render_seed(seed, v, h) for v in (0, 1) for h in (0, 1)],
+            "render_passes": {
+                "spp_per_pass": pass_plan(quality_cfg.spp // 2)[0],
+                "passes_per_half": pass_plan(quality_cfg.spp // 2)[1],
+                "seed_rule": SEED_RULE,
+            },
             "threads": threads,
             "exposure_scale": camera.exposure_scale,
             "bit_depth": scene_cfg.camera_model.bit_depth,

@@ -41,9 +41,10 @@ def test_bench_caches_its_reference_and_prints_the_same_figures(tmp_path, monkey
     assert printed[1][0] == reference_line
     assert figures.split("|")[2:4] == printed[1][1].split("|")[2:4]
     # Monte Carlo noise variance goes as 1 / spp: a 1024-spp half is half-vs-half + 3 dB from the truth, so the
-    # test preset's 64 raw spp should score 10 log10(16) dB less, plus the reference's own noise.
+    # test preset's 64 raw spp should score 10 log10(16) dB less, plus the reference's own noise. One pair's figure
+    # on 128 pixels is one draw: over render seeds 0-11 it spread over 18.8-21.1 dB, and their mean MSE gives 19.9 dB.
     halves_db = float(reference_line.split("half vs half")[1].split("dB")[0])
     raw_mse = 10.0 ** (-(halves_db + 10.0 * np.log10(2.0) - 10.0 * np.log10(1024 / 64)) / 10.0)
     ref_mse = 10.0 ** (-(halves_db + 10.0 * np.log10(4.0)) / 10.0)
     psnr = float(figures.split("PSNR")[1].split("dB")[0])
-    assert psnr == pytest.approx(-10.0 * np.log10(raw_mse + ref_mse), abs=1.5)
+    assert psnr == pytest.approx(-10.0 * np.log10(raw_mse + ref_mse), abs=2.0)

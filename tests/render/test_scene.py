@@ -167,6 +167,82 @@ def test_same_seed_same_images_and_labels(tmp_path):
     assert (outs[0] / "im0.png").read_bytes() != (outs[2] / "im0.png").read_bytes()
 
 
+def test_pass_plan_splits_into_passes_of_at_most_four_samples():
+    from render.sample import PASS_SPP, pass_plan
+
+    assert PASS_SPP == 4
+    assert [pass_plan(n) for n in (96, 32, 6, 7, 4, 2, 1)] == [(4, 24), (4, 8), (2, 3), (1, 7), (4, 1), (2, 1), (1, 1)]
+
+
+def test_pass_seeds_are_distinct_and_fixed():
+    """The seed rule is a hash of (seed, view, half, pass): distinct over a dataset's worth, the same every call."""
+    from render.sample import pass_seed
+
+    seeds = [pass_seed(s, v, h, k) for s in range(40) for v in (0, 1) for h in (0, 1) for k in range(24)]
+    assert len(set(seeds)) == len(seeds) and all(0 <= x < 1 << 32 for x in seeds)
+    expected = int(np.random.SeedSequence([7, 1, 0, 3]).generate_state(1)[0])
+    assert pass_seed(7, 1, 0, 3) == expected
+
+
+def test_a_view_is_the_float64_mean_of_its_passes():
+    """``render_grey`` equals its passes rendered one by one with the documented seeds, averaged by hand."""
+    import functools
+
+    import mitsuba as mi
+
+    from phantom.generate import load_phantom_config, make_phantom
+    from render.rig import load_rig
+    from render.sample import pass_seed, render_grey
+    from render.scene import load_scene, scene_dict
+    from render.variant import set_variant
+
+    set_variant()
+    cfg = load_scene_render_config("acrylic")
+    spec = scene_dict(
+        make_phantom(load_phantom_config("acrylic"), 2),
+        load_rig("tiny"),
+        cfg.materials,
+        cfg.lights,
+        load_quality("test").integrator(),
+    )
+    scene, sensors = load_scene(spec)
+    seeds = functools.partial(pass_seed, 5, 1, 0)
+    got = render_grey(scene, sensors[1], 12, seeds)
+    passes = [
+        np.asarray(mi.render(scene, sensor=sensors[1], spp=4, seed=seeds(k)), np.float64)[..., 0] for k in range(3)
+    ]
+    np.testing.assert_array_equal(got, ((passes[0] + passes[1] + passes[2]) / 3).astype(np.float32))
+    assert not np.array_equal(passes[0], passes[1])  # three distinct streams
+
+
+@pytest.mark.slow
+def test_raw_renders_do_not_depend_on_thread_count_or_run():
+    """96 samples per half and pixel, the draft preset's: the raw float estimate is bit for bit the same with one
+    and two Dr.Jit threads and on a second call.
+
+    One ``mi.render`` call of 96 spp per half differed here in 0.02-0.2 % of the pixels between such calls: a
+    pixel whose samples straddle two of Dr.Jit's work blocks sums them in the order the threads deliver them.
+    """
+    import drjit as dr
+
+    from phantom.generate import load_phantom_config, make_phantom
+    from render.rig import load_rig
+
+    cfg = load_scene_render_config("acrylic")
+    phantom = make_phantom(load_phantom_config("acrylic"), 2)
+    quality = load_quality("test", spp=192)
+    before = dr.thread_count()
+    raws = []
+    try:
+        for threads in (2, 1, 2, 2):
+            dr.set_thread_count(threads)
+            raws.append(np.stack(render_pair(phantom, load_rig("tiny"), cfg, quality, 5).raw))
+    finally:
+        dr.set_thread_count(before)
+    for other in raws[1:]:
+        np.testing.assert_array_equal(other, raws[0])
+
+
 def _patch_disparities(left, right, labels_disp, half=8, step=8, iterations=4):
     """Sub-pixel disparity of square patches, measured from the images alone.
 
