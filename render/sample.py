@@ -80,8 +80,8 @@ def render_grey(scene: Any, sensor: Any, spp: int, seeds: Any) -> np.ndarray:
     order they arrive: the same scene and seed gave other float roundings in 0.03 % of the pixels from one
     process to the next (96 spp per call). Passes of at most :data:`PASS_SPP` samples keep every pixel inside one
     block, where its samples add in lane order, so the image is the same for any thread count and from run to
-    run; the passes are summed here in float64, in order. Fewer samples per call also contend less for each
-    pixel's film entry: 96 spp of the ``cpu`` rig took 2.4 s in passes of 4 against 4.1-4.3 s in one call.
+    run; the passes are summed here in float64, in order. The calls cost time: a ``draft`` pair of the ``paper``
+    rig took about 8 % longer than with one call per half (README, Quality presets).
 
     Args:
         scene, sensor: from :func:`render.scene.load_scene`.
