@@ -145,10 +145,8 @@ def dying_real_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_
     return meta
 
 
-# The renderer's images are not yet bit-reproducible: the same seed rendered repeatedly in one process gives one
-# of two images (exposure 1.937 or 1.918 in 1 of ~6 runs), a race inside render_sample, not the factory. So these
-# tests hold the labels and the manifest without the image checksums to byte identity; the fake-sample tests above
-# check that the factory itself reproduces every byte, images included.
+# The real renderer's images are bit-reproducible (render.sample.render_grey: passes of at most 4 spp), so the
+# tests with it hold every file but meta.json, images included, to byte identity, as the fake-sample tests do.
 
 
 def sleeping_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:

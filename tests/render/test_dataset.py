@@ -338,9 +338,8 @@ def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates
     generate(real_spec(), a, progress=False)
     generate(real_spec(), b, progress=False)
     generate(real_spec(), c, workers=2, progress=False)
-    assert labels_of(a, images=False) == labels_of(b, images=False) == labels_of(c, images=False)
-    assert manifest_without_meta(a, images=False) == manifest_without_meta(b, images=False)
-    assert manifest_without_meta(a, images=False) == manifest_without_meta(c, images=False)
+    assert labels_of(a) == labels_of(b) == labels_of(c)  # images included: every byte but meta.json's
+    assert manifest_without_meta(a) == manifest_without_meta(b) == manifest_without_meta(c)
     report = validate_dataset(a)
     assert report.ok, report.problems
     assert report.vessel_fraction > 0 and 0 <= report.disparity_range[0] < report.disparity_range[1]
@@ -356,8 +355,8 @@ def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_
     report = generate(real_spec(), out, progress=False)
     assert (report.kept, report.rendered) == (1, 2)
     generate(real_spec(), tmp_path / "clean", progress=False)
-    assert labels_of(out, images=False) == labels_of(tmp_path / "clean", images=False)
-    assert manifest_without_meta(out, images=False) == manifest_without_meta(tmp_path / "clean", images=False)
+    assert labels_of(out) == labels_of(tmp_path / "clean")  # images included
+    assert manifest_without_meta(out) == manifest_without_meta(tmp_path / "clean")
 
 
 def test_ray_missing_is_one_line_that_says_how_to_install(tmp_path, scene, monkeypatch) -> None:
