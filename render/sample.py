@@ -12,6 +12,7 @@ import functools
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,7 +72,7 @@ def pass_seed(seed: int, view: int, half: int, k: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(view), int(half), int(k)]).generate_state(1)[0])
 
 
-def render_grey(scene: Any, sensor: Any, spp: int, seeds: Any) -> np.ndarray:
+def render_grey(scene: Any, sensor: Any, spp: int, seeds: Callable[[int], int]) -> np.ndarray:
     """The mean of ``spp`` samples per pixel of ``sensor`` (float32 (H, W)), in :func:`pass_plan` passes.
 
     Dr.Jit runs a render's lanes in work blocks (16384 lanes, or a multiple of the packet size for small
@@ -81,7 +82,7 @@ def render_grey(scene: Any, sensor: Any, spp: int, seeds: Any) -> np.ndarray:
     process to the next (96 spp per call). Passes of at most :data:`PASS_SPP` samples keep every pixel inside one
     block, where its samples add in lane order, so the image is the same for any thread count and from run to
     run; the passes are summed here in float64, in order. The calls cost time: a ``draft`` pair of the ``paper``
-    rig took about 8 % longer than with one call per half (README, Quality presets).
+    rig took about 7 % longer than with one call per half (README, Quality presets).
 
     Args:
         scene, sensor: from :func:`render.scene.load_scene`.
@@ -294,6 +295,7 @@ def _meta(
     scene_cfg, rig_cfg, quality_cfg = configs
     threads, tissue_ior, render_s = extra["threads"], extra["labels_tissue_ior"], extra["render_s"]
     vmin, vmax = labels.disparity_range()
+    per_pass, passes = pass_plan(quality_cfg.spp // 2)
     return {
         "seed": seed,
         "scene": {
@@ -307,11 +309,7 @@ def _meta(
             "variant": choice.variant,
             "variant_reason": choice.reason,
             "denoise": resolve_method(quality_cfg.denoise),
-            "render_passes": {
-                "spp_per_pass": pass_plan(quality_cfg.spp // 2)[0],
-                "passes_per_half": pass_plan(quality_cfg.spp // 2)[1],
-                "seed_rule": SEED_RULE,
-            },
+            "render_passes": {"spp_per_pass": per_pass, "passes_per_half": passes, "seed_rule": SEED_RULE},
             "threads": threads,
             "exposure_scale": camera.exposure_scale,
             "bit_depth": scene_cfg.camera_model.bit_depth,
