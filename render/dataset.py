@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import logging
 import shutil
 import time
@@ -215,6 +216,7 @@ def _plan_entries(
             continue
         problem = verify_entry(root, old)
         if problem is None:
+            _check_render_rule(root / old["path"] / "meta.json", entry["index"])
             entries[entry["index"]] = old
             kept += 1
         else:
@@ -223,6 +225,34 @@ def _plan_entries(
         if shard is not None and index % shard[1] != shard[0]:
             entries[index] = old
     return mine, entries, kept
+
+
+def _check_render_rule(meta_path: Path, index: int) -> None:
+    """Stop (:class:`DatasetError`) when a finished sample was rendered by another pass and seed rule.
+
+    The same seed gives other noise draws under another rule (renders before passes of
+    :data:`render.sample.PASS_SPP` samples recorded ``render.render_seeds``), so finishing such a folder would
+    mix two draws in one dataset. A ``meta.json`` without a ``render`` record (not Mitsuba's) is not checked.
+    """
+    from render.sample import pass_record
+
+    meta = json.loads(meta_path.read_text())
+    record = meta.get("render")
+    if not isinstance(record, dict):
+        return
+    there = record.get("render_passes")
+    now = pass_record(int(meta["quality"]["spp"]) // 2)
+    if there == now:
+        return
+    if there is None:
+        what = "one render call per half view, recorded as render.render_seeds, before renders in passes"
+    else:
+        what = f"render.render_passes: {there!r} there, {now!r} now"
+    raise DatasetError(
+        f"{meta_path}: sample {index} was rendered with another pass and seed rule ({what}): the same seed "
+        "gives other noise now, so resuming would mix two draws; finish this folder with the veinstereo that "
+        "began it, use another --out, or --overwrite to render it again"
+    )
 
 
 def _clear_unfinished(root: Path, todo: Iterable[dict[str, Any]]) -> None:

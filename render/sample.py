@@ -63,6 +63,12 @@ def pass_plan(spp: int) -> tuple[int, int]:
     return per_pass, int(spp) // per_pass
 
 
+def pass_record(spp: int) -> dict[str, Any]:
+    """How ``spp`` samples per pixel of each half view are rendered, as ``meta.json`` records it (``render_passes``)."""
+    per_pass, passes = pass_plan(spp)
+    return {"spp_per_pass": per_pass, "passes_per_half": passes, "seed_rule": SEED_RULE}
+
+
 def pass_seed(seed: int, view: int, half: int, k: int) -> int:
     """Mitsuba's sampler seed of pass ``k`` of one half render of one view (:data:`SEED_RULE`, 32 bits).
 
@@ -295,7 +301,6 @@ def _meta(
     scene_cfg, rig_cfg, quality_cfg = configs
     threads, tissue_ior, render_s = extra["threads"], extra["labels_tissue_ior"], extra["render_s"]
     vmin, vmax = labels.disparity_range()
-    per_pass, passes = pass_plan(quality_cfg.spp // 2)
     return {
         "seed": seed,
         "scene": {
@@ -309,7 +314,7 @@ def _meta(
             "variant": choice.variant,
             "variant_reason": choice.reason,
             "denoise": resolve_method(quality_cfg.denoise),
-            "render_passes": {"spp_per_pass": per_pass, "passes_per_half": passes, "seed_rule": SEED_RULE},
+            "render_passes": pass_record(quality_cfg.spp // 2),
             "threads": threads,
             "exposure_scale": camera.exposure_scale,
             "bit_depth": scene_cfg.camera_model.bit_depth,

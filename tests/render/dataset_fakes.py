@@ -96,6 +96,27 @@ def failing_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_mes
     return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
 
 
+def _with_render_record(record: dict, scene, rig, quality, seed, out_dir, threads, keep_meshes) -> dict:
+    """fake_sample whose meta.json also carries a real render's pass record, at 64 spp (the ``test`` preset's)."""
+    meta = fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
+    meta.update(quality={"name": quality, "spp": 64}, render={"variant": "llvm_ad_mono", **record})
+    atomic_write_json(Path(out_dir) / "meta.json", meta)
+    return meta
+
+
+def old_rule_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """fake_sample recorded like a render from before passes: one call per half view, ``render_seeds``."""
+    record = {"render_seeds": [[seed, seed + 1], [seed + 2, seed + 3]]}
+    return _with_render_record(record, scene, rig, quality, seed, out_dir, threads, keep_meshes)
+
+
+def current_rule_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """fake_sample recorded like a render of today's rule, written out by hand: 32 spp per half in 8 passes."""
+    rule = "numpy.random.SeedSequence([seed, view, half, pass]).generate_state(1)[0]"
+    record = {"render_passes": {"spp_per_pass": 4, "passes_per_half": 8, "seed_rule": rule}}
+    return _with_render_record(record, scene, rig, quality, seed, out_dir, threads, keep_meshes)
+
+
 def labels_of(root: Path, *, images: bool = True) -> dict[str, bytes]:
     """Every file of a dataset except meta.json (timings, threads) and its checksums, the manifest, and if asked the
     images."""

@@ -19,11 +19,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dataset_fakes import (
+    current_rule_sample,
     failing_sample,
     fake_sample,
     labels_of,
     make,
     manifest_without_meta,
+    old_rule_sample,
     real_spec,
     two_layer_labels,
     write_scene,
@@ -187,6 +189,23 @@ def test_resume_redoes_a_finished_sample_whose_files_changed(tmp_path, scene, ca
     assert "val/00002/disp0.pfm does not match its checksum" in caplog.text
     assert "train/00001/im1.png is missing" in caplog.text
     assert labels_of(out) == clean
+
+
+def test_resume_refuses_samples_rendered_with_another_pass_rule(tmp_path, scene) -> None:
+    """Finishing a folder whose samples hold other noise draws at the same seeds would mix two draws: refused."""
+    out = tmp_path / "old"
+    generate(make(scene), out, sample_fn=old_rule_sample, progress=False)
+    before = labels_of(out), (out / "manifest.json").read_bytes()
+    with pytest.raises(DatasetError, match=r"train/00000/meta.json: sample 0 .*render.render_seeds.*--overwrite"):
+        generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert (labels_of(out), (out / "manifest.json").read_bytes()) == before  # nothing touched
+    report = generate(make(scene), out, sample_fn=fake_sample, overwrite=True, progress=False)
+    assert (report.kept, report.rendered) == (0, 4)
+    # a record of today's rule (32 spp per half: 8 passes of 4) is kept; fake samples carry no record at all
+    now = tmp_path / "now"
+    generate(make(scene), now, sample_fn=current_rule_sample, progress=False)
+    assert generate(make(scene), now, sample_fn=fake_sample, progress=False).kept == 4
+    assert generate(make(scene), out, sample_fn=fake_sample, progress=False).kept == 4
 
 
 def _sample_files(root: Path) -> dict[str, tuple[int, str]]:
