@@ -140,9 +140,13 @@ def generate(
         recorded = entries.values() if shard is None else [entries[e["index"]] for e in mine]
         atomic_write_json(manifest_path, _manifest(config, recorded, shard))
 
+    todo = [entries[e["index"]] for e in mine if entries[e["index"]]["status"] != "done"]
+    if todo:  # new samples must share the kept ones' noise rule; a finished folder is only verified
+        for entry in mine:
+            if entries[entry["index"]]["status"] == "done":
+                _check_render_rule(root / entry["path"] / "meta.json", entry["index"])
     root.mkdir(parents=True, exist_ok=True)
     write_manifest()
-    todo = [entries[e["index"]] for e in mine if entries[e["index"]]["status"] != "done"]
     _clear_unfinished(root, todo)
     jobs = [
         SampleJob(
@@ -216,7 +220,6 @@ def _plan_entries(
             continue
         problem = verify_entry(root, old)
         if problem is None:
-            _check_render_rule(root / old["path"] / "meta.json", entry["index"])
             entries[entry["index"]] = old
             kept += 1
         else:
@@ -228,7 +231,7 @@ def _plan_entries(
 
 
 def _check_render_rule(meta_path: Path, index: int) -> None:
-    """Stop (:class:`DatasetError`) when a finished sample was rendered by another pass and seed rule.
+    """Stop (:class:`DatasetError`) when a kept sample was rendered by another pass and seed rule.
 
     The same seed gives other noise draws under another rule (renders before passes of
     :data:`render.sample.PASS_SPP` samples recorded ``render.render_seeds``), so finishing such a folder would

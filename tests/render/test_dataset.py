@@ -195,6 +195,8 @@ def test_resume_refuses_samples_rendered_with_another_pass_rule(tmp_path, scene)
     """Finishing a folder whose samples hold other noise draws at the same seeds would mix two draws: refused."""
     out = tmp_path / "old"
     generate(make(scene), out, sample_fn=old_rule_sample, progress=False)
+    assert generate(make(scene), out, sample_fn=fake_sample, progress=False).kept == 4  # complete: only verified
+    (out / "val" / "00002" / "im1.png").unlink()  # one sample to render again
     before = labels_of(out), (out / "manifest.json").read_bytes()
     with pytest.raises(DatasetError, match=r"train/00000/meta.json: sample 0 .*render.render_seeds.*--overwrite"):
         generate(make(scene), out, sample_fn=fake_sample, progress=False)
@@ -204,8 +206,10 @@ def test_resume_refuses_samples_rendered_with_another_pass_rule(tmp_path, scene)
     # a record of today's rule (32 spp per half: 8 passes of 4) is kept; fake samples carry no record at all
     now = tmp_path / "now"
     generate(make(scene), now, sample_fn=current_rule_sample, progress=False)
-    assert generate(make(scene), now, sample_fn=fake_sample, progress=False).kept == 4
-    assert generate(make(scene), out, sample_fn=fake_sample, progress=False).kept == 4
+    for folder in (now, out):
+        (folder / "val" / "00002" / "im1.png").unlink()
+        report = generate(make(scene), folder, sample_fn=fake_sample, progress=False)
+        assert (report.kept, report.rendered) == (3, 1)
 
 
 def _sample_files(root: Path) -> dict[str, tuple[int, str]]:
