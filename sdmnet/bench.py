@@ -17,6 +17,11 @@ range.
   PSMNet's time over it bounds what any narrower window can gain. The training rows also time SDMNet's
   perceptual term alone (VGG16 over both views' images and reconstructions, forward and backward), the part of
   its step that the paper's loss adds and PSMNet has no counterpart of.
+* The heap: each worker first sets the C heap's policy for freed memory (:mod:`sdmnet.heap`; ``--heap``,
+  default ``keep``, the policy ``sdmnet train`` uses), the same for both networks. Under glibc's own
+  (``system``) every step faults the pages of its large tensors in afresh, which cost PSMNet's float32 training
+  step at the paper shape some 2.5-3 s of its 7 s and SDMNet's 0.3 s of its 5 s: a ratio measured so would
+  count the allocator, not the networks.
 * Peak memory: after the timed rounds, one more step of each network runs while a thread samples the
   process's resident set (``/proc/self/statm``) every millisecond; freed heap memory is handed back to the
   system (``malloc_trim``) before it, so the sample reflects that step. Both networks (and their optimiser
@@ -268,6 +273,9 @@ def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, 
 
 def worker(args: argparse.Namespace) -> dict[str, Any]:
     """Build, warm up and time both networks in this process; the figures as one dict."""
+    from sdmnet.heap import set_heap_policy
+
+    heap = set_heap_policy(args.heap)  # before torch allocates anything large
     import torch
 
     if args.threads > 0:
@@ -283,7 +291,7 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         args.mirror,
     )
     rounds = args.steps * (INFER_ROUNDS_PER_STEP if args.mode == "infer" else 1)
-    return {**info, **interleaved(steps, rounds)}
+    return {**info, "heap": heap, **interleaved(steps, rounds)}
 
 
 def worker_parser() -> argparse.ArgumentParser:
@@ -300,6 +308,7 @@ def worker_parser() -> argparse.ArgumentParser:
     parser.add_argument("--mirror", default="preset")
     parser.add_argument("--psmnet-max-disp", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--heap", default="keep", choices=("keep", "system"))
     return parser
 
 
@@ -315,6 +324,12 @@ def measure(**options: Any) -> dict[str, Any]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def step_label(row: dict[str, Any]) -> str:
+    """What a row timed: ``train (recompute, mirror, heap POLICY)`` or ``inference (heap POLICY)``."""
+    heap = f"heap {row.get('heap', 'system')}"  # rows from before the heap policy ran glibc's own
+    return f"train ({row['recompute']}, {row['mirror']}, {heap})" if row["mode"] == "train" else f"inference ({heap})"
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
     """The side-by-side table: per preset, precision and mode both networks, their ratios and peak memory."""
     lines = [
@@ -325,7 +340,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     for row in rows:
         h, w = row["shape"][2:]
         s, p = row["sdmnet"], row["psmnet"]
-        what = f"train ({row['recompute']}, {row['mirror']})" if row["mode"] == "train" else "inference"
+        what = step_label(row)
 
         def timing(fig: dict[str, Any], window: list[int], closed: bool) -> str:
             lo, hi = min(fig["seconds_all"]), max(fig["seconds_all"])
@@ -349,19 +364,21 @@ def run_bench(
     recomputes: Sequence[str],
     *,
     mirrors: Sequence[str] = ("preset",),
+    heaps: Sequence[str] = ("keep",),
     shape: tuple[int, int] | None = None,
     steps: int = 3,
     perceptual: str = "random",
     psmnet_max_disp: int = 0,
     threads: int = 0,
 ) -> list[dict[str, Any]]:
-    """Measure every (preset, precision) pair: a training row per (recompute, mirror), then one inference row.
+    """Measure every (preset, precision, heap): a training row per (recompute, mirror), then one inference row.
 
     Each row is a fresh worker process. Checkpointing and mirroring change only training, so inference is
-    measured once per preset and precision.
+    measured once per preset, precision and heap policy.
 
     Args:
         presets, precisions, recomputes, mirrors: the combinations to measure (see :func:`build_steps`).
+        heaps: the C heap's policies for freed memory (:mod:`sdmnet.heap`), each in its own workers.
         shape: (H, W) of the images (None: the preset's, :data:`SHAPES`; paper's for a TOML file).
         steps: timed training rounds (one step of each network per round); inference rows time
             ``INFER_ROUNDS_PER_STEP`` times as many.
@@ -380,10 +397,12 @@ def run_bench(
     jobs = []
     for preset in presets:
         for precision in precisions:
-            jobs += [(preset, precision, rc, mi, "train") for rc in recomputes for mi in mirrors]
-            jobs.append((preset, precision, "preset", "preset", "infer"))
+            for heap in heaps:
+                jobs += [(preset, precision, rc, mi, "train", heap) for rc in recomputes for mi in mirrors]
+                jobs.append((preset, precision, "preset", "preset", "infer", heap))
     rows = []
-    for preset, precision, recompute, mirror, mode in tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty()):
+    bar = tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty())
+    for preset, precision, recompute, mirror, mode, heap in bar:
         h, w = shape or SHAPES.get(str(preset), SHAPES["paper"])
         rows.append(
             measure(
@@ -398,6 +417,7 @@ def run_bench(
                 mirror=mirror,
                 psmnet_max_disp=psmnet_max_disp,
                 threads=threads,
+                heap=heap,
             )
         )
     return rows
@@ -419,7 +439,7 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         if "features" in row:
             fig = row["features"]
             print(
-                f"{row['preset']}, {row['precision']} inference: SDMNet's 2D features of both images alone "
+                f"{row['preset']}, {row['precision']} {step_label(row)}: SDMNet's 2D features of both images alone "
                 f"{fig['seconds']:.2f} s ({min(fig['seconds_all']):.2f}-{max(fig['seconds_all']):.2f}); PSMNet s / "
                 f"features s = {row['psmnet']['seconds'] / fig['seconds']:.2f}x bounds the inference ratio of any "
                 f"search window with this feature extractor"
@@ -429,7 +449,7 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
             rest = step - fig["seconds"]
             versus = f"{row['psmnet']['seconds'] / rest:.2f}x" if rest > 0 else "- (the term took the whole step)"
             print(
-                f"{row['preset']}, {row['precision']} train ({row['recompute']}, {row['mirror']}): SDMNet's perceptual "
+                f"{row['preset']}, {row['precision']} {step_label(row)}: SDMNet's perceptual "
                 f"term alone (VGG16 over both views, forward and backward) {fig['seconds']:.2f} s "
                 f"({min(fig['seconds_all']):.2f}-{max(fig['seconds_all']):.2f}) of its {step:.2f} s step; "
                 f"PSMNet s / (SDMNet s - term s) = {versus}"

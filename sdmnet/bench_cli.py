@@ -8,6 +8,7 @@ from phantom.common.cli import add_command, int_range
 from phantom.common.config import UserError
 from sdmnet.bench import report, run_bench
 from sdmnet.config import MIRROR_CHOICES, RECOMPUTE_CHOICES
+from sdmnet.heap import HEAP_POLICIES
 
 
 def parse_shape(text: str) -> tuple[int, int]:
@@ -25,6 +26,7 @@ def bench_command(args: argparse.Namespace) -> int:
         args.precision,
         args.recompute,
         mirrors=args.mirror,
+        heaps=args.heap,
         shape=parse_shape(args.shape) if args.shape else None,
         steps=args.steps,
         perceptual=args.perceptual,
@@ -81,4 +83,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--perceptual", default="random", choices=["random", "off"], help="perceptual network")
     parser.add_argument("--threads", type=int_range(0, 4096), default=0, help="torch threads (0: torch's default)")
+    parser.add_argument(
+        "--heap",
+        nargs="+",
+        default=["keep"],
+        choices=list(HEAP_POLICIES),
+        help="what the C heap does with freed memory, the same for both networks: keep it for reuse (as sdmnet "
+        "train does) or the system's default (glibc: each step faults its large tensors' pages in afresh)",
+    )
     parser.add_argument("--out", default="", help="also write the figures as JSON here")

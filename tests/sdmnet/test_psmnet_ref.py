@@ -99,11 +99,11 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         ("train", "float32", "features"),
         ("infer", "float32", "-"),
     ]
-    assert "train (off, features)" in printed
+    assert "train (off, features, heap keep)" in printed and "inference (heap keep)" in printed
     bound = doc["rows"][-1]["psmnet"]["seconds"] / doc["rows"][-1]["features"]["seconds"]
     assert f"features s = {bound:.2f}x bounds" in printed
     for row in doc["rows"]:
-        assert row["sdmnet_window"] == [8, 44] and row["psmnet_window"] == [0, 48]
+        assert row["sdmnet_window"] == [8, 44] and row["psmnet_window"] == [0, 48] and row["heap"] == "keep"
         rounds = 2 * (INFER_ROUNDS_PER_STEP if row["mode"] == "infer" else 1)  # inference steps are short
         for net in ("sdmnet", "psmnet"):
             assert len(row[net]["seconds_all"]) == rounds and row[net]["peak_mb"] >= row[net]["step_mb"] > 0
@@ -116,7 +116,7 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         term, step = row["perceptual_term"]["seconds"], row["sdmnet"]["seconds"]
         assert len(row["perceptual_term"]["seconds_all"]) == 2 and 0 < term < step
         rest = f"{row['psmnet']['seconds'] / (step - term):.2f}x"
-        assert f"train (off, {row['mirror']}): SDMNet's perceptual term alone" in printed
+        assert f"train (off, {row['mirror']}, heap keep): SDMNet's perceptual term alone" in printed
         assert f"forward and backward) {term:.2f} s" in printed and f"(SDMNet s - term s) = {rest}" in printed
     assert "perceptual_term" not in doc["rows"][2]
 
