@@ -20,8 +20,8 @@ range.
 * The heap: each worker first sets the C heap's policy for freed memory (:mod:`sdmnet.heap`; ``--heap``,
   default ``keep``, the policy ``sdmnet train`` uses), the same for both networks. Under glibc's own
   (``system``) every step faults the pages of its large tensors in afresh, which cost PSMNet's float32 training
-  step at the paper shape some 2.5-3 s of its 7 s and SDMNet's 0.3 s of its 5 s: a ratio measured so would
-  count the allocator, not the networks.
+  step at the paper shape 2.4-2.8 s of its 7.2-7.6 s and SDMNet's 0.1-0.2 s of its 4.9 s: a ratio measured so
+  counts the allocator beside the networks.
 * Peak memory: after the timed rounds, one more step of each network runs while a thread samples the
   process's resident set (``/proc/self/statm``) every millisecond; freed heap memory is handed back to the
   system (``malloc_trim``) before it, so the sample reflects that step. Both networks (and their optimiser

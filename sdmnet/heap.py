@@ -4,7 +4,7 @@ glibc's malloc serves each block above its mmap threshold (128 KiB at first, at 
 its own and unmaps it on free, and gives the heap's free top back to the system past 128 KiB. A step of a
 network allocates and frees the same large tensors every time, so under that policy every step asks the kernel
 for fresh pages again, and the kernel zeroes each one on its first touch. At the paper shape that cost PSMNet's
-float32 training step 2.5-3 s of system time (650-700 thousand page faults) beside its 10 s of arithmetic over
+float32 training step 2.5-3.2 s of system time (650-700 thousand page faults) beside its 10 s of arithmetic over
 two cores, and SDMNet's step 0.3 s: the tax grows with a network's largest transient tensors.
 
 ``keep`` tells glibc to serve every block from its heap (``mallopt(M_MMAP_MAX, 0)``) and never to trim it on
