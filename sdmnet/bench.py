@@ -18,7 +18,7 @@ range.
   perceptual term alone (VGG16 over both views' images and reconstructions, forward and backward), the part of
   its step that the paper's loss adds and PSMNet has no counterpart of.
 * The heap: each worker first sets the C heap's policy for freed memory (:mod:`sdmnet.heap`; ``--heap``,
-  default ``keep``, the policy ``sdmnet train`` uses), the same for both networks. Under glibc's own
+  default ``keep``; ``sdmnet train`` runs under ``system``), the same for both networks. Under glibc's own
   (``system``) every step faults the pages of its large tensors in afresh, which cost PSMNet's float32 training
   step at the paper shape 2.4-2.8 s of its 7.2-7.6 s and SDMNet's 0.1-0.2 s of its 4.9 s: a ratio measured so
   counts the allocator beside the networks.
