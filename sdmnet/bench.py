@@ -32,8 +32,6 @@ range.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import ctypes
 import json
 import os
 import statistics
@@ -48,6 +46,7 @@ from typing import Any
 from tqdm import tqdm
 
 from phantom.common.files import atomic_write_json
+from sdmnet.heap import trim_heap
 
 SAMPLE_PERIOD_S = 0.001
 SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
@@ -64,12 +63,6 @@ def resident_mb() -> float:
         import resource
 
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def trim_heap() -> None:
-    """Give freed heap pages back to the system (glibc ``malloc_trim(0)``); nothing elsewhere."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
 
 
 class PeakSampler:
@@ -326,7 +319,7 @@ def measure(**options: Any) -> dict[str, Any]:
 
 def step_label(row: dict[str, Any]) -> str:
     """What a row timed: ``train (recompute, mirror, heap POLICY)`` or ``inference (heap POLICY)``."""
-    heap = f"heap {row.get('heap', 'system')}"  # rows from before the heap policy ran glibc's own
+    heap = f"heap {row['heap']}"
     return f"train ({row['recompute']}, {row['mirror']}, {heap})" if row["mode"] == "train" else f"inference ({heap})"
 
 

@@ -56,3 +56,10 @@ def set_heap_policy(policy: str) -> str:
         log.info("heap: freed memory is the system's to keep or return (no glibc mallopt here)")
         return "system"
     return "keep"
+
+
+def trim_heap() -> None:
+    """Give the heap's free pages back to the system now (glibc ``malloc_trim(0)``, under either policy)."""
+    libc = _glibc()
+    if libc is not None:
+        libc.malloc_trim(0)
