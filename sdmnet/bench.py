@@ -416,6 +416,16 @@ def run_bench(
     return rows
 
 
+def bfloat16_note(rows: list[dict[str, Any]]) -> str:
+    """``; bfloat16 native (...)`` or ``; bfloat16 emulated (...)`` when a row ran in bfloat16, else nothing."""
+    if not any(row["precision"] == "bfloat16" for row in rows):
+        return ""
+    from sdmnet.precision import native_bfloat16
+
+    native, why = native_bfloat16("cpu")
+    return f"; bfloat16 {'native' if native else 'emulated'} ({why})"
+
+
 def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | Path | None = None) -> str:
     """Print the header line and the table of ``rows`` (and write them as JSON to ``out``); returns the table."""
     table = format_table(rows)
@@ -425,7 +435,7 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         f"(range); SDMNet train = both views, all losses (perceptual={perceptual}); PSMNet train = one view, "
         f"supervised 3-output smooth-L1; peak = resident memory during one more, untimed step (step MB: above "
         f"the resident set before it); {rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on "
-        f"{os.cpu_count()} cores"
+        f"{os.cpu_count()} cores{bfloat16_note(rows)}"
     )
     print(table)
     for row in rows:

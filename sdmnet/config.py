@@ -25,6 +25,8 @@ from sdmnet.window import resolve_model_table
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
 RECOMPUTE_CHOICES = ("off", "volume", "all")
 MIRROR_CHOICES = ("images", "features")
+# 'auto' is resolved where a run starts on its device (sdmnet.precision): a checkpoint stores float32 or bfloat16
+PRECISION_CHOICES = ("float32", "bfloat16", "auto")
 
 
 @dataclass(frozen=True)
@@ -41,7 +43,10 @@ class ModelConfig:
     volume_channels: int = param(32, gt=0, help="channels of the 3D CNN (PSMNet: 32)")
     basic_blocks: int = param(4, ge=0, help="residual 3D blocks of the 'basic' aggregation")
     precision: str = param(
-        "float32", choices=("float32", "bfloat16"), help="autocast dtype of the convolutions (regression in fp32)"
+        "float32",
+        choices=PRECISION_CHOICES,
+        help="autocast dtype of the convolutions (regression in fp32); 'auto': bfloat16 where the device computes "
+        "it natively (AMX or AVX512-BF16 CPUs, CUDA), else float32, fixed when training starts",
     )
     prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of the inputs (paper 5.4); 0 = off")
     mirror: str = param(
@@ -194,6 +199,7 @@ def with_overrides(config: RunConfig, **sections: dict[str, Any]) -> RunConfig:
 __all__ = [
     "MIRROR_CHOICES",
     "PERCEPTUAL_CHOICES",
+    "PRECISION_CHOICES",
     "RECOMPUTE_CHOICES",
     "AugmentConfig",
     "LossConfig",

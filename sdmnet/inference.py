@@ -18,6 +18,7 @@ from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import to_dict
 from sdmnet.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
+from sdmnet.precision import native_bfloat16
 from sdmnet.train import CheckpointError, load_checkpoint_config, read_checkpoint, resolve_device
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -103,6 +104,9 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu") -> Predictor:
     model.to(dev)
     if dev.type == "cpu":
         use_cpu_layout(model)
+    native, why = native_bfloat16(dev)
+    if config.model.precision == "bfloat16" and not native:
+        log.warning("%s was trained in bfloat16 and runs in it; %s", path, why)
     info = to_dict(config)
     info.update(checkpoint=str(path), iteration=int(ckpt["iteration"]), perceptual=ckpt.get("perceptual", ""))
     return Predictor(model, info, dev)

@@ -24,6 +24,7 @@ from sdmnet.aggregation import ConvReLU, Deconv3d, ReLU, build_aggregation, chec
 from sdmnet.config import ModelConfig
 from sdmnet.cost_volume import concat_volume, disparity_levels, volume_layout
 from sdmnet.features import FeatureExtractor
+from sdmnet.precision import autocast
 
 PAD_MULTIPLE = 16
 
@@ -130,8 +131,7 @@ class SDMNet(nn.Module):
         )
 
     def _autocast(self, device_type: str) -> torch.autocast:
-        enabled = self.config.precision == "bfloat16"
-        return torch.autocast(device_type, dtype=torch.bfloat16, enabled=enabled)
+        return autocast(self.config.precision, device_type)
 
     def _volume(self, feats: torch.Tensor) -> torch.Tensor:
         """The concatenation volume of the left half of a (2B, C, h, w) feature batch against the right half."""

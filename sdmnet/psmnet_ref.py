@@ -29,6 +29,7 @@ from sdmnet.config import ModelConfig
 from sdmnet.cost_volume import concat_volume, volume_layout
 from sdmnet.features import FeatureExtractor
 from sdmnet.model import pad_to_multiple, regress_levels
+from sdmnet.precision import autocast
 
 OUTPUT_WEIGHTS = (0.5, 0.7, 1.0)
 
@@ -68,8 +69,7 @@ class PSMNetReference(nn.Module):
         h, w = left.shape[-2:]
         pair = torch.cat([pad_to_multiple(left), pad_to_multiple(right)], dim=0)
         size = (pair.shape[-2], pair.shape[-1])
-        enabled = self.config.precision == "bfloat16"
-        with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=enabled):
+        with autocast(self.config.precision, left.device.type):
             feats = self.features(pair)
             b = left.shape[0]
             volume = concat_volume(feats[:b], feats[b:], 0, self.max_disp // 4 - 1, volume_layout(feats.device))

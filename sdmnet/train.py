@@ -1,7 +1,8 @@
 """Self-supervised training of SDMNet (paper section 5.1), resumable bit for bit, on CPU, CUDA or DDP.
 
 A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config),
-``config.json`` (the resolved config, what the perceptual network was, the pairs used and left out),
+``config.json`` (the resolved config, what the perceptual network was, the precision asked for and used, the
+pairs used and left out),
 ``log.jsonl`` (every loss term and the learning rate of every iteration, and the validation figures every
 ``val_every`` iterations), ``loss_curve.png`` and ``best.pt`` (the checkpoint of the lowest validation loss
 so far, in the same format as ``ckpt.pt``; see :mod:`sdmnet.validation`). Under ``torchrun`` every process
@@ -25,13 +26,14 @@ from tqdm import tqdm
 
 from phantom.common.config import ConfigError, UserError, first_difference
 from phantom.common.files import atomic_path, atomic_write_json, atomic_write_text
-from sdmnet.config import RunConfig, run_config_from_dict, to_dict
+from sdmnet.config import RunConfig, run_config_from_dict, to_dict, with_overrides
 from sdmnet.curves import draw_loss_curves
 from sdmnet.data import BATCH_KEYS, StereoPairs, crop_size
 from sdmnet.loader import BatchPlan, StreamingPairs
 from sdmnet.losses import TERMS, SelfSupervisedLoss
 from sdmnet.model import SDMNet, prefilter, use_cpu_layout
 from sdmnet.pairs import PairRef, find_pairs
+from sdmnet.precision import native_bfloat16
 from sdmnet.validation import load_validation, split_validation, validate
 from sdmnet.vgg import build_perceptual_network
 
@@ -158,6 +160,7 @@ class Trainer:
             raise CheckpointError(f"{self.ckpt_path}: nothing to resume (no checkpoint in {self.out_dir})")
         self.dist = self.setup_distributed(device)
         self.device = self.pick_device(device)
+        self.config = config = self.fix_precision(config, resume)
         self.progress = progress and self.dist.is_main
         if loader not in LOADERS:
             raise UserError(f"--loader {loader}: allowed: {', '.join(LOADERS)}")
@@ -217,6 +220,28 @@ class Trainer:
             dev = torch.device(f"cuda:{self.dist.local_rank}")
             torch.cuda.set_device(dev)
         return dev
+
+    def fix_precision(self, config: RunConfig, resume: bool) -> RunConfig:
+        """``config`` with ``precision = "auto"`` made concrete: bfloat16 where this device computes it natively.
+
+        A resumed run keeps the precision its checkpoint was trained at, whatever this machine would choose.
+        ``self.precision_note`` says what was asked for, what is used and why (``config.json``).
+        """
+        requested = config.model.precision
+        native, why = native_bfloat16(self.device)
+        if requested == "auto":
+            if resume:
+                used = load_checkpoint_config(self.ckpt_path).model.precision
+                why = f"the precision {self.ckpt_path} was trained at"
+            else:
+                used = "bfloat16" if native else "float32"
+            config = with_overrides(config, model={"precision": used})
+            if self.dist.is_main:
+                log.info("precision auto: %s (%s)", used, why)
+        elif requested == "bfloat16" and not native and self.dist.is_main:
+            log.warning("precision bfloat16 on %s: %s; precision 'auto' would train in float32", self.device, why)
+        self.precision_note = {"requested": requested, "used": config.model.precision, "why": why}
+        return config
 
     def build_model(self) -> None:
         """Seeded weights (identical on every process), then DDP when distributed."""
@@ -392,6 +417,7 @@ class Trainer:
             payload = {
                 "config": to_dict(self.config),
                 "perceptual": self.perceptual_note,
+                "precision": self.precision_note,
                 "crop": list(self.crop),
                 "device": str(self.device),
                 "world_size": self.dist.world_size,

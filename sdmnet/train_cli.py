@@ -22,6 +22,8 @@ def train_command(args: argparse.Namespace) -> int:
     augment: dict = {"enabled": True} if args.augment else {}
     if args.prefilter_sigma is not None:
         model["prefilter_sigma_px"] = args.prefilter_sigma
+    if args.precision is not None:
+        model["precision"] = args.precision
     if args.val_every is not None:
         train["val_every"] = args.val_every
     if args.perceptual:
@@ -101,6 +103,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=float_range(0.0),
         default=None,
         help="Gaussian pre-filter of the inputs in px (paper 5.4)",
+    )
+    parser.add_argument(
+        "--precision",
+        choices=["auto", "float32", "bfloat16"],
+        default=None,
+        help="autocast dtype (default: the preset's); auto: bfloat16 where the device computes it natively (AMX or "
+        "AVX512-BF16 CPUs, CUDA), else float32; config.json records what was used",
     )
     parser.add_argument(
         "--loader",

@@ -1,0 +1,90 @@
+"""The autocast precision of a run: ``precision = "auto"`` takes bfloat16 only where the hardware computes it.
+
+bfloat16 autocast pays on devices with bfloat16 arithmetic: CPUs with AMX or AVX512-BF16 (oneDNN's bfloat16
+kernels), CUDA GPUs that report native bfloat16. On other CPUs with AVX-512, oneDNN still accepts bfloat16 but
+converts through float32, and PyTorch's own bfloat16 kernels (batch norm, the 3D transposed convolutions at batch
+1) run scalar code. On a 2-core Ice Lake Xeon (AVX-512 and VNNI, neither AVX512-BF16 nor AMX) SDMNet's ``cpu``
+preset step took 6.01 s in bfloat16 against 1.95 s in float32 (``sdmnet bench --presets cpu``, README, Speed).
+
+``auto`` resolves once per run, when training starts on its device; the checkpoint stores the concrete value, so
+evaluation and a resumed run use the precision the weights were trained at.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import torch
+
+from sdmnet.config import PRECISION_CHOICES
+
+PRECISIONS = tuple(p for p in PRECISION_CHOICES if p != "auto")
+CPUINFO = Path("/proc/cpuinfo")
+
+
+def _cpuinfo_flags(path: Path | None = None) -> set[str]:
+    """The CPU flags the kernel lists in ``path`` (default ``/proc/cpuinfo``; an empty set where there is none)."""
+    try:
+        text = (path or CPUINFO).read_text()
+    except OSError:
+        return set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            return set(line.partition(":")[2].split())
+    return set()
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_bfloat16_units() -> tuple[str, ...]:
+    """The bfloat16 units of this CPU that oneDNN uses: ``("AMX", "AVX512-BF16")``, one of them, or ``()``.
+
+    PyTorch's own CPU capability query when it has one (``torch.cpu._is_amx_tile_supported``,
+    ``_is_avx512_bf16_supported``), else the kernel's ``/proc/cpuinfo`` flags.
+    """
+    amx = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    avx = getattr(torch.cpu, "_is_avx512_bf16_supported", None)
+    if amx is not None and avx is not None:
+        found = {"amx_tile": bool(amx()), "avx512_bf16": bool(avx())}
+    else:
+        flags = _cpuinfo_flags()
+        found = {"amx_tile": "amx_tile" in flags and "amx_bf16" in flags, "avx512_bf16": "avx512_bf16" in flags}
+    return tuple(name for key, name in (("amx_tile", "AMX"), ("avx512_bf16", "AVX512-BF16")) if found[key])
+
+
+def native_bfloat16(device: torch.device | str) -> tuple[bool, str]:
+    """Whether ``device`` computes bfloat16 natively, and a phrase that says why (for the log)."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        name = torch.cuda.get_device_name(dev)
+        if torch.cuda.is_bf16_supported(including_emulation=False):
+            return True, f"{name} has bfloat16 arithmetic"
+        return False, f"{name} emulates bfloat16"
+    if dev.type != "cpu":
+        return False, f"no bfloat16 check for device type '{dev.type}'"
+    units = cpu_bfloat16_units()
+    if units:
+        return True, f"this CPU has {' and '.join(units)}"
+    return False, "this CPU has neither AMX nor AVX512-BF16: bfloat16 would be emulated through float32"
+
+
+def resolve_precision(precision: str, device: torch.device | str) -> str:
+    """``float32`` or ``bfloat16``: the value itself, or for ``auto`` bfloat16 exactly where it is native.
+
+    Raises:
+        ValueError: a value outside :data:`PRECISION_CHOICES`.
+    """
+    if precision in PRECISIONS:
+        return precision
+    if precision != "auto":
+        raise ValueError(f"precision {precision!r}: allowed {', '.join(PRECISION_CHOICES)}")
+    return "bfloat16" if native_bfloat16(device)[0] else "float32"
+
+
+def autocast(precision: str, device_type: str) -> torch.autocast:
+    """bfloat16 autocast on ``device_type`` when ``precision`` resolves to bfloat16 there, else a disabled one."""
+    enabled = resolve_precision(precision, device_type) == "bfloat16"
+    return torch.autocast(device_type, dtype=torch.bfloat16, enabled=enabled)
+
+
+__all__ = ["PRECISIONS", "PRECISION_CHOICES", "autocast", "cpu_bfloat16_units", "native_bfloat16", "resolve_precision"]
