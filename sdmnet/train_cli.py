@@ -6,6 +6,7 @@ import argparse
 import logging
 
 from phantom.common.cli import SEED, add_command, float_range, int_range
+from sdmnet.config import PRECISION_CHOICES
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -104,13 +105,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="Gaussian pre-filter of the inputs in px (paper 5.4)",
     )
-    parser.add_argument(
-        "--precision",
-        choices=["auto", "float32", "bfloat16"],
-        default=None,
-        help="autocast dtype (default: the preset's); auto: bfloat16 where the device computes it natively (AMX or "
-        "AVX512-BF16 CPUs, CUDA), else float32; config.json records what was used",
+    precision_help = (
+        "autocast dtype (default: the preset's); auto: bfloat16 where the device computes it natively (AMX or "
+        "AVX512-BF16 CPUs, CUDA), else float32; config.json records what was used"
     )
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, default=None, help=precision_help)
     parser.add_argument(
         "--loader",
         choices=["auto", "stream", "memory"],

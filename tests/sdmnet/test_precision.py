@@ -130,11 +130,10 @@ def test_training_stores_the_precision_it_used_and_a_resume_keeps_it(tmp_path: P
 def test_cli_precision_overrides_the_preset(tmp_path: Path, units) -> None:
     data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
     preset = tmp_path / "tiny.toml"
-    preset.write_text(
-        "[model]\nmax_disp = 16\nfeature_channels = 8\nfeature_blocks = [1, 1, 1, 1]\naggregation = 'basic'\n"
-        "basic_blocks = 1\nvolume_channels = 4\nprecision = 'bfloat16'\n[loss]\nperceptual = 'off'\n"
-        "[train]\niterations = 1\ncrop_height = 32\ncrop_width = 64\n"
-    )
+    model = {**TINY, "feature_blocks": list(TINY["feature_blocks"]), "precision": "bfloat16"}
+    lines = ["[model]", *(f"{key} = {json.dumps(value)}" for key, value in model.items())]
+    lines += ["[loss]", 'perceptual = "off"', "[train]", "iterations = 1", "crop_height = 32", "crop_width = 64"]
+    preset.write_text("\n".join(lines) + "\n")
     units(())
     run = tmp_path / "run"
     assert main(["train", "--data", str(data), "--preset", str(preset), "--out", str(run), "--precision", "auto"]) == 0
