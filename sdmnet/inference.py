@@ -104,9 +104,10 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu") -> Predictor:
     model.to(dev)
     if dev.type == "cpu":
         use_cpu_layout(model)
-    native, why = native_bfloat16(dev)
-    if config.model.precision == "bfloat16" and not native:
-        log.warning("%s was trained in bfloat16 and runs in it; %s", path, why)
+    if config.model.precision == "bfloat16":
+        native, why = native_bfloat16(dev)
+        if not native:
+            log.warning("%s was trained in bfloat16 and runs in it; %s", path, why)
     info = to_dict(config)
     info.update(checkpoint=str(path), iteration=int(ckpt["iteration"]), perceptual=ckpt.get("perceptual", ""))
     return Predictor(model, info, dev)

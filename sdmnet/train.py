@@ -160,7 +160,8 @@ class Trainer:
             raise CheckpointError(f"{self.ckpt_path}: nothing to resume (no checkpoint in {self.out_dir})")
         self.dist = self.setup_distributed(device)
         self.device = self.pick_device(device)
-        self.config = config = self.fix_precision(config, resume)
+        saved = read_checkpoint(self.ckpt_path) if resume else None  # read once: precision, then the state
+        self.config = config = self.fix_precision(config, saved)
         self.progress = progress and self.dist.is_main
         if loader not in LOADERS:
             raise UserError(f"--loader {loader}: allowed: {', '.join(LOADERS)}")
@@ -197,8 +198,8 @@ class Trainer:
         self.build_model()
         self.build_loss()
         self.build_optimizer()
-        if resume:
-            self.load_checkpoint()
+        if saved is not None:
+            self.load_checkpoint(saved)
 
     # ------------------------------------------------------------------------------------------ setup
     @staticmethod
@@ -221,17 +222,18 @@ class Trainer:
             torch.cuda.set_device(dev)
         return dev
 
-    def fix_precision(self, config: RunConfig, resume: bool) -> RunConfig:
+    def fix_precision(self, config: RunConfig, saved: dict[str, Any] | None) -> RunConfig:
         """``config`` with ``precision = "auto"`` made concrete: bfloat16 where this device computes it natively.
 
-        A resumed run keeps the precision its checkpoint was trained at, whatever this machine would choose.
+        A resumed run (``saved``: its checkpoint) keeps the precision it was trained at, whatever this machine
+        would choose.
         ``self.precision_note`` says what was asked for, what is used and why (``config.json``).
         """
         requested = config.model.precision
         native, why = native_bfloat16(self.device)
         if requested == "auto":
-            if resume:
-                used = load_checkpoint_config(self.ckpt_path).model.precision
+            if saved is not None:
+                used = self.saved_config(saved).model.precision
                 why = f"the precision {self.ckpt_path} was trained at"
             else:
                 used = "bfloat16" if native else "float32"
@@ -372,10 +374,13 @@ class Trainer:
                 torch.save(self.state(), tmp)
         return path
 
-    def load_checkpoint(self) -> None:
-        """Restore model, optimiser, scheduler, iteration and RNG from ``ckpt.pt`` of the same config."""
-        ckpt = read_checkpoint(self.ckpt_path)
-        mine, theirs = to_dict(self.config), to_dict(run_config_from_dict(ckpt["config"], str(self.ckpt_path)))
+    def saved_config(self, ckpt: dict[str, Any]) -> RunConfig:
+        """The config stored in the run's checkpoint ``ckpt`` (as read from ``ckpt.pt``)."""
+        return run_config_from_dict(ckpt["config"], str(self.ckpt_path))
+
+    def load_checkpoint(self, ckpt: dict[str, Any]) -> None:
+        """Restore model, optimiser, scheduler, iteration and RNG from ``ckpt`` (``ckpt.pt``) of the same config."""
+        mine, theirs = to_dict(self.config), to_dict(self.saved_config(ckpt))
         mine_train = {k: v for k, v in mine["train"].items() if k not in RESUME_MAY_CHANGE}
         theirs_train = {k: v for k, v in theirs.get("train", {}).items() if k not in RESUME_MAY_CHANGE}
         mine_model = {k: v for k, v in mine["model"].items() if k not in RESUME_MAY_CHANGE_MODEL}
