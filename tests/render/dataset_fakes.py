@@ -80,6 +80,24 @@ def fake_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes
     return meta
 
 
+RENDEZVOUS = "VEINSTEREO_TEST_RENDEZVOUS"
+
+
+def paired_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
+    """fake_sample that first waits (at most 60 s) until two processes have started a sample.
+
+    The processes meet in the folder that the environment variable ``VEINSTEREO_TEST_RENDEZVOUS`` names (spawned
+    workers inherit it). So both of two workers take part even when one starts long before the other: a worker
+    that waits holds its job, and the next job goes to the other.
+    """
+    where = Path(os.environ[RENDEZVOUS])
+    (where / str(os.getpid())).touch()
+    deadline = time.monotonic() + 60.0
+    while len(list(where.iterdir())) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return fake_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
+
+
 def dying_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
     """fake_sample, except that the second sample writes half its files and the process is SIGKILLed."""
     if Path(out_dir).name.startswith("00001."):

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from dataset_fakes import (
+    RENDEZVOUS,
     current_rule_sample,
     failing_sample,
     fake_sample,
@@ -26,6 +27,7 @@ from dataset_fakes import (
     make,
     manifest_without_meta,
     old_rule_sample,
+    paired_sample,
     real_spec,
     two_layer_labels,
     write_scene,
@@ -96,10 +98,12 @@ def test_layout_manifest_checksums_and_per_sample_seeds(tmp_path, scene) -> None
         np.testing.assert_array_equal(read_pfm(folder / "disp0.pfm"), expected.astype(np.float32))
 
 
-def test_twice_and_with_two_workers_gives_identical_labels_and_manifests(tmp_path, scene) -> None:
+def test_twice_and_with_two_workers_gives_identical_labels_and_manifests(tmp_path, scene, monkeypatch) -> None:
     generate(make(scene), tmp_path / "a", sample_fn=fake_sample, progress=False)
     generate(make(scene), tmp_path / "b", sample_fn=fake_sample, progress=False)
-    report = generate(make(scene), tmp_path / "c", sample_fn=fake_sample, workers=2, progress=False)
+    (tmp_path / "meet").mkdir()
+    monkeypatch.setenv(RENDEZVOUS, str(tmp_path / "meet"))  # without it one fast worker may take every job
+    report = generate(make(scene), tmp_path / "c", sample_fn=paired_sample, workers=2, progress=False)
     assert len({r["pid"] for r in report.results}) == 2  # two spawned processes did the work
     assert os.getpid() not in {r["pid"] for r in report.results}
     assert (tmp_path / "a" / "manifest.json").read_bytes() == (tmp_path / "b" / "manifest.json").read_bytes()
