@@ -80,6 +80,7 @@ def as_method(
     out: str | Path = ".",
     device: str = "cpu",
     right_view: bool = True,
+    precision: str = "checkpoint",
 ) -> Callable:
     """Any method-like value (see the module docstring) as a method with a ``name`` and a ``config``."""
     if isinstance(method, Path):
@@ -91,7 +92,7 @@ def as_method(
             if Path(method).is_dir():  # a plain folder name: a prediction folder
                 return PredictionFolder(method, name)
             raise
-        return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name)
+        return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name, precision=precision)
     if hasattr(method, "predict_sample") or (hasattr(method, "name") and hasattr(method, "config")):
         if name:
             method.name = name
@@ -111,6 +112,7 @@ def evaluate(
     limit: int | None = None,
     right_view: bool = True,
     device: str = "cpu",
+    precision: str = "checkpoint",
 ) -> dict:
     """Score one method on a split and write what ``sdmnet eval`` writes.
 
@@ -126,11 +128,15 @@ def evaluate(
         limit: score only the first ``limit`` samples.
         right_view: run a callable on the mirrored pair too (the right view's reconstruction score).
         device: torch device of a checkpoint spec.
+        precision: its inference precision: ``checkpoint`` (the one it was trained at), ``float32``,
+            ``bfloat16`` or ``auto`` (``sdmnet.inference.load_predictor``).
 
     Returns:
         The ``metrics.json`` document (``doc["mean"]["masks"][mask]["mae_px"]`` ...).
     """
-    method = as_method(predict, name, data=dataset, fmt=fmt, out=out or ".", device=device, right_view=right_view)
+    method = as_method(
+        predict, name, data=dataset, fmt=fmt, out=out or ".", device=device, right_view=right_view, precision=precision
+    )
     out = Path(out) if out is not None else Path("runs") / f"eval-{method.name}"
     return evaluate_method(dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit)
 
@@ -146,6 +152,7 @@ def compare(
     limit: int | None = None,
     right_view: bool = True,
     device: str = "cpu",
+    precision: str = "checkpoint",
 ) -> dict[str, dict]:
     """Score several methods side by side and write what ``sdmnet compare`` writes.
 
@@ -153,13 +160,16 @@ def compare(
         dataset: the dataset folder.
         methods: ``{name: method-like}`` (or a list of them, named by themselves), see the module docstring.
         out: output folder (``comparison.md``, ``comparison.json``, ``comparison.png``, ``methods/NAME/``).
-        split, fmt, error_max, limit, right_view, device: as for :func:`evaluate`.
+        split, fmt, error_max, limit, right_view, device, precision: as for :func:`evaluate`.
 
     Returns:
         ``{method name: its metrics.json document}``.
     """
     items = list(methods.items()) if isinstance(methods, Mapping) else [(None, m) for m in methods]
-    made = [as_method(m, n, data=dataset, fmt=fmt, out=out, device=device, right_view=right_view) for n, m in items]
+    made = [
+        as_method(m, n, data=dataset, fmt=fmt, out=out, device=device, right_view=right_view, precision=precision)
+        for n, m in items
+    ]
     return compare_methods(dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit)
 
 

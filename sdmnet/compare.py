@@ -24,7 +24,7 @@ import numpy as np
 
 from phantom.common.cli import add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
-from sdmnet.eval_cli import add_data_arguments, add_tuning_arguments
+from sdmnet.eval_cli import add_data_arguments, add_device_arguments, add_tuning_arguments
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.intervals import (
     Bootstrap,
@@ -251,7 +251,7 @@ def compare_command(args: argparse.Namespace) -> int:
     """``sdmnet compare``."""
     from sdmnet.sgbm import sgbm_for_split
 
-    methods: list[Callable] = [load_checkpoint_method(run, args.device) for run in args.runs]
+    methods: list[Callable] = [load_checkpoint_method(run, args.device, precision=args.precision) for run in args.runs]
     if args.sgbm:
         options = {
             "params_file": args.sgbm_params,
@@ -268,6 +268,7 @@ def compare_command(args: argparse.Namespace) -> int:
                 fmt=args.format,
                 out=args.out,
                 device=args.device,
+                precision=args.precision,
                 sgbm_params=args.sgbm_params,
                 split=args.split,
                 tune_data=args.tune_data,
@@ -327,7 +328,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--sgbm", action="store_true", help="add OpenCV SGBM (tuned on DATA/val, never on --split), after --runs"
     )
     add_tuning_arguments(parser)
-    parser.add_argument("--device", default="cpu", help="torch device of the checkpoints")
+    add_device_arguments(parser, "the checkpoints")
     parser.add_argument("--out", required=True, help="output folder")
 
 

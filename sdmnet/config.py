@@ -27,6 +27,8 @@ RECOMPUTE_CHOICES = ("off", "volume", "all")
 MIRROR_CHOICES = ("images", "features")
 # 'auto' is resolved where a run starts on its device (sdmnet.precision): a checkpoint stores float32 or bfloat16
 PRECISION_CHOICES = ("float32", "bfloat16", "auto")
+# inference (eval, compare, predict, measure) may also keep the checkpoint's own: sdmnet.inference.load_predictor
+INFERENCE_PRECISIONS = ("checkpoint", *PRECISION_CHOICES)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ import logging
 from pathlib import Path
 
 from phantom.common.cli import add_command, float_range, int_range
+from sdmnet.config import INFERENCE_PRECISIONS
 from sdmnet.evaluate import evaluate
 from sdmnet.intervals import add_bootstrap_arguments, bootstrap_from_args
 from sdmnet.methods import EvalError, load_method
@@ -21,12 +22,25 @@ from sdmnet.report import fmt_figure
 log = logging.getLogger("sdmnet.evaluate")
 
 
+def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the checkpoint") -> None:
+    """``--device`` and ``--precision``: where and at what autocast precision checkpoints run."""
+    parser.add_argument("--device", default="cpu", help=f"torch device of {whose} (cpu, cuda)")
+    parser.add_argument(
+        "--precision",
+        default="checkpoint",
+        choices=INFERENCE_PRECISIONS,
+        help=f"autocast precision of {whose}: 'checkpoint' (default) the one it was trained at; 'auto' bfloat16 "
+        "where the device computes it natively (AMX or AVX512-BF16 CPUs, CUDA), else float32. Another precision "
+        "than the training's moves disparities by rounding",
+    )
+
+
 def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyExclusiveGroup:
-    """``--checkpoint`` | ``--method sgbm``, ``--sgbm-params``, ``--device``; returns the exclusive group."""
+    """``--checkpoint`` | ``--method sgbm``, ``--device``, ``--precision``; returns the exclusive group."""
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
     group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
-    parser.add_argument("--device", default="cpu", help="torch device of the checkpoint (cpu, cuda)")
+    add_device_arguments(parser)
     return group
 
 
@@ -59,6 +73,7 @@ def eval_command(args: argparse.Namespace) -> int:
             sgbm_params=args.sgbm_params,
             out=args.out,
             device=args.device,
+            precision=args.precision,
             split=args.split,
             tune_data=args.tune_data,
             store_with_data=args.store_tuning,

@@ -8,6 +8,7 @@ Example:
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +17,9 @@ import torch
 
 from phantom.common.config import UserError
 from render.formats import Calib
-from sdmnet.config import to_dict
+from sdmnet.config import INFERENCE_PRECISIONS, to_dict
 from sdmnet.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
-from sdmnet.precision import native_bfloat16
+from sdmnet.precision import native_bfloat16, resolve_precision
 from sdmnet.train import CheckpointError, load_checkpoint_config, read_checkpoint, resolve_device
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -80,21 +81,41 @@ class Predictor:
             )
 
 
-def load_predictor(checkpoint: str | Path, device: str = "cpu") -> Predictor:
+def inference_precision(trained: str, requested: str, device: torch.device) -> str:
+    """The autocast precision a checkpoint trained at ``trained`` runs at on ``device`` when ``requested``.
+
+    ``checkpoint`` keeps ``trained``; ``float32`` and ``bfloat16`` are used as given; ``auto`` takes bfloat16
+    exactly where ``device`` computes it natively (:func:`sdmnet.precision.resolve_precision`).
+
+    Raises:
+        CheckpointError: ``requested`` outside :data:`INFERENCE_PRECISIONS`.
+    """
+    if requested not in INFERENCE_PRECISIONS:
+        raise CheckpointError(f"precision {requested!r}: allowed {', '.join(INFERENCE_PRECISIONS)}")
+    return resolve_precision(trained if requested == "checkpoint" else requested, device)
+
+
+def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str = "checkpoint") -> Predictor:
     """Load an SDMNet checkpoint written by ``sdmnet train`` for inference.
 
     Args:
         checkpoint: the run's ``ckpt.pt``.
         device: ``cpu``, ``cuda`` or ``cuda:N``.
+        precision: the autocast precision of inference (:func:`inference_precision`): ``checkpoint`` (the one
+            it was trained at), ``float32``, ``bfloat16`` or ``auto``. Another precision than the training's
+            moves the disparities by rounding (bfloat16's, about 0.01 px in the mean on a ``cpu`` checkpoint).
 
     Raises:
-        CheckpointError: a missing file, not an SDMNet checkpoint, or one of another configuration (one line).
+        CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown
+            precision (one line).
     """
     path = Path(checkpoint)
     dev = resolve_device(device)
     config = load_checkpoint_config(path)
+    trained = config.model.precision
+    used = inference_precision(trained, precision, dev)
     ckpt = read_checkpoint(path)
-    model = SDMNet(config.model)
+    model = SDMNet(replace(config.model, precision=used))
     try:
         model.load_state_dict(ckpt["model"])
     except RuntimeError as exc:
@@ -104,10 +125,19 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu") -> Predictor:
     model.to(dev)
     if dev.type == "cpu":
         use_cpu_layout(model)
-    if config.model.precision == "bfloat16":
+    if used == "bfloat16":
         native, why = native_bfloat16(dev)
         if not native:
-            log.warning("%s was trained in bfloat16 and runs in it; %s", path, why)
+            log.warning(
+                "%s runs in bfloat16 (trained in %s), but %s; --precision float32 runs faster here", path, trained, why
+            )
+    if used != trained:
+        log.info("%s was trained in %s and runs in %s", path, trained, used)
     info = to_dict(config)
-    info.update(checkpoint=str(path), iteration=int(ckpt["iteration"]), perceptual=ckpt.get("perceptual", ""))
+    info.update(
+        checkpoint=str(path),
+        iteration=int(ckpt["iteration"]),
+        perceptual=ckpt.get("perceptual", ""),
+        precision={"trained": trained, "used": used},
+    )
     return Predictor(model, info, dev)

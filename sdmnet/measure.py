@@ -30,6 +30,7 @@ from phantom.common.cli import add_command
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import Calib, check_label, load_sample, read_pfm
+from sdmnet.eval_cli import add_device_arguments
 from sdmnet.figures import colorize_error, colour_bar, grid, write_rgb
 from sdmnet.methods import load_method
 
@@ -229,6 +230,7 @@ def sample_disparity(
     label: bool = False,
     sgbm_params: str | Path | None = None,
     device: str = "cpu",
+    precision: str = "checkpoint",
 ) -> tuple[np.ndarray, str]:
     """The left-view disparity (H, W) px to measure and its name: the label, a PFM, or a method's prediction.
 
@@ -248,7 +250,7 @@ def sample_disparity(
         params = sample_dir.parent.parent / "sgbm_params.json"
     if method == "sgbm" and params is not None:
         refuse_tuned_on(Path(params), sample_dir)
-    matcher = load_method(checkpoint=checkpoint, method=method, sgbm_params=params, device=device)
+    matcher = load_method(checkpoint=checkpoint, method=method, sgbm_params=params, device=device, precision=precision)
     sample = load_sample(sample_dir, labels=False)
     return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method")
 
@@ -264,6 +266,7 @@ def measure_command(args: argparse.Namespace) -> int:
         label=args.label,
         sgbm_params=args.sgbm_params,
         device=args.device,
+        precision=args.precision,
     )
     doc = measure_sample(sample_dir, np.asarray(disp, dtype=np.float64), args.out, method)
     for v in doc["vessels"]:
@@ -294,7 +297,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--disparity", help="a predicted left-view disparity PFM (e.g. from sdmnet predict)")
     parser.add_argument("--label", action="store_true", help="measure the sample's own label (the floor)")
     parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: the dataset's sgbm_params.json)")
-    parser.add_argument("--device", default="cpu", help="torch device of the checkpoint")
+    add_device_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
 
 

@@ -41,6 +41,7 @@ def method_from_spec(
     split: str = "test",
     tune_data: str | Path | None = None,
     store_with_data: bool = False,
+    precision: str = "checkpoint",
 ) -> Callable:
     """The method a ``--method`` spec names (see :data:`SPEC_FORMS`).
 
@@ -56,11 +57,12 @@ def method_from_spec(
         split: the scored split (SGBM never tunes on it).
         tune_data: a folder to tune plain ``sgbm`` on instead of ``DATA/val``.
         store_with_data: store tuned parameters as ``DATA/sgbm_params.json`` instead of under ``out``.
+        precision: inference precision of a checkpoint (``sdmnet.inference.load_predictor``).
     """
     spec_name, kind, value = parse_spec(spec)
     name = name or spec_name
     if kind == "ckpt":
-        return load_checkpoint_method(value, device, name)
+        return load_checkpoint_method(value, device, name, precision)
     if kind == "predictions":
         return PredictionFolder(value, name)
     from sdmnet.sgbm import sgbm_for_split

@@ -44,14 +44,16 @@ def checkpoint_file(path: str | Path) -> Path:
     return path
 
 
-def load_checkpoint_method(checkpoint: str | Path, device: str = "cpu", name: str | None = None) -> CheckpointMethod:
-    """Wrap ``sdmnet.inference.load_predictor(checkpoint, device)`` as a method named after its run folder."""
+def load_checkpoint_method(
+    checkpoint: str | Path, device: str = "cpu", name: str | None = None, precision: str = "checkpoint"
+) -> CheckpointMethod:
+    """Wrap ``sdmnet.inference.load_predictor(checkpoint, device, precision)`` as a method named after its run."""
     path = checkpoint_file(checkpoint)
     try:
         from sdmnet.inference import load_predictor
     except ImportError as exc:
         raise EvalError(f"SDMNet inference is not available ({exc}); use --method sgbm") from None
-    predictor = load_predictor(path, device=device)
+    predictor = load_predictor(path, device=device, precision=precision)
     config = dict(getattr(predictor, "config", {}) or {})
     return CheckpointMethod(name or path.parent.name or "sdmnet", predictor, {"checkpoint": str(path), **config})
 
@@ -69,6 +71,7 @@ def load_method(
     tune_data: str | Path | None = None,
     store_with_data: bool = False,
     skip_bad: bool = False,
+    precision: str = "checkpoint",
 ) -> Callable:
     """The method a command line asks for: ``--checkpoint`` or ``--method sgbm``.
 
@@ -77,7 +80,7 @@ def load_method(
     if (checkpoint is None) == (method is None):
         raise EvalError("give exactly one of --checkpoint RUN/ckpt.pt and --method sgbm")
     if checkpoint is not None:
-        return load_checkpoint_method(checkpoint, device)
+        return load_checkpoint_method(checkpoint, device, precision=precision)
     if method != "sgbm":
         raise EvalError(f"--method {method!r} is unknown; allowed: sgbm")
     from sdmnet.sgbm import SGBMMatcher, SGBMParams, load_params, sgbm_for_split

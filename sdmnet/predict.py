@@ -297,7 +297,11 @@ def predict_command(args: argparse.Namespace) -> int:
         skip_bad=args.skip_bad,
     )
     method = load_method(
-        checkpoint=args.checkpoint, method=args.method, sgbm_params=args.sgbm_params, device=args.device
+        checkpoint=args.checkpoint,
+        method=args.method,
+        sgbm_params=args.sgbm_params,
+        device=args.device,
+        precision=args.precision,
     )
     for target in predict_all(method, jobs, args.vessel_mask):
         print(target)

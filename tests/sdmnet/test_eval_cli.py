@@ -72,3 +72,81 @@ def test_checkpoint_of_another_config_one_line(tmp_path: Path, capsys: pytest.Ca
     sample = tmp_path / "data" / "test" / "00000"
     assert main(["predict", "--input", str(sample), *args]) == 2
     assert len(error_lines(capsys)) == 1
+
+
+def test_precision_runs_a_bfloat16_checkpoint_in_float32(tmp_path: Path, one_thread: None, monkeypatch) -> None:
+    """``--precision float32`` gives the disparities of a plain float32 network with the checkpoint's weights."""
+    import torch
+
+    from sdmnet import precision
+    from sdmnet.config import ModelConfig
+    from sdmnet.inference import load_predictor
+    from sdmnet.model import SDMNet
+    from sdmnet.train import CheckpointError
+
+    monkeypatch.setattr(precision, "cpu_bfloat16_units", lambda: ())  # a CPU without bfloat16 units
+    bf16 = {**TINY_MODEL, "precision": "bfloat16"}
+    write_ours_dataset(tmp_path / "data", (0, 0, 1))
+    ckpt = tmp_path / "ckpt.pt"
+    write_checkpoint(ckpt, bf16, bf16)
+    saved = torch.load(ckpt)
+    saved["model"]["aggregation.classifier.2.weight"] *= 3000  # peaked scores: disparities that follow the images
+    torch.save(saved, ckpt)
+    sample = load_sample(tmp_path / "data" / "test" / "00000")
+    plain = SDMNet(ModelConfig(**TINY_MODEL)).eval()  # batch norms unfolded, default layout: an independent path
+    plain.load_state_dict(torch.load(ckpt)["model"])
+    left, right = (torch.from_numpy(im)[None, None] for im in (sample.im0, sample.im1))
+    with torch.no_grad():
+        want = plain(left, right)[0, 0].numpy()
+
+    as_float = load_predictor(ckpt, precision="float32")
+    assert as_float.config["precision"] == {"trained": "bfloat16", "used": "float32"}
+    np.testing.assert_allclose(as_float(sample.im0, sample.im1), want, atol=1e-4)
+    assert load_predictor(ckpt, precision="auto").config["precision"]["used"] == "float32"
+    own = load_predictor(ckpt)
+    assert own.config["precision"] == {"trained": "bfloat16", "used": "bfloat16"}
+    assert np.abs(own(sample.im0, sample.im1) - want).max() > 1e-3  # bfloat16 does differ: the check can fail
+    monkeypatch.setattr(precision, "cpu_bfloat16_units", lambda: ("AMX",))
+    assert load_predictor(ckpt, precision="auto").config["precision"]["used"] == "bfloat16"
+    with pytest.raises(CheckpointError, match="float16"):
+        load_predictor(ckpt, precision="float16")
+
+    out = tmp_path / "e"
+    args = ["eval", "--data", str(tmp_path / "data"), "--checkpoint", str(ckpt), "--out", str(out)]
+    assert main([*args, "--precision", "float32"]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["method_config"]["precision"] == {"trained": "bfloat16", "used": "float32"}
+    np.testing.assert_allclose(read_pfm(out / "samples" / "00000" / "disp0.pfm"), want, atol=1e-4)
+
+
+def test_bfloat16_without_units_warns_and_names_the_way_out(tmp_path: Path, one_thread: None, monkeypatch, caplog):
+    from sdmnet import precision
+    from sdmnet.inference import load_predictor
+
+    monkeypatch.setattr(precision, "cpu_bfloat16_units", lambda: ())
+    ckpt = tmp_path / "ckpt.pt"
+    write_checkpoint(ckpt, TINY_MODEL, TINY_MODEL)
+    with caplog.at_level("WARNING", logger="veinstereo.sdmnet"):
+        load_predictor(ckpt)  # float32: nothing to say
+        assert not caplog.records
+        load_predictor(ckpt, precision="bfloat16")
+    assert len(caplog.records) == 1
+    assert "runs in bfloat16 (trained in float32)" in caplog.text and "--precision float32" in caplog.text
+
+
+def test_precision_reaches_compare_and_the_python_api(tmp_path: Path, one_thread: None) -> None:
+    from sdmnet import api
+
+    bf16 = {**TINY_MODEL, "precision": "bfloat16"}
+    write_ours_dataset(tmp_path / "data", (0, 0, 1))
+    ckpt = tmp_path / "run" / "ckpt.pt"
+    ckpt.parent.mkdir()
+    write_checkpoint(ckpt, bf16, bf16)
+    data, out = str(tmp_path / "data"), tmp_path / "c"
+    args = ["compare", "--data", data, "--runs", str(ckpt), "--method", f"b=ckpt:{ckpt}", "--out", str(out)]
+    assert main([*args, "--precision", "float32"]) == 0
+    methods = json.loads((out / "comparison.json").read_text())["methods"]
+    assert [m["config"]["precision"]["used"] for m in methods.values()] == ["float32", "float32"]
+    doc = api.evaluate(data, f"ckpt:{ckpt}", tmp_path / "a", precision="auto")
+    assert doc["method_config"]["precision"]["trained"] == "bfloat16"
+    assert api.evaluate(data, f"ckpt:{ckpt}", tmp_path / "k")["method_config"]["precision"]["used"] == "bfloat16"
