@@ -103,7 +103,8 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
         device: ``cpu``, ``cuda`` or ``cuda:N``.
         precision: the autocast precision of inference (:func:`inference_precision`): ``checkpoint`` (the one
             it was trained at), ``float32``, ``bfloat16`` or ``auto``. Another precision than the training's
-            moves the disparities by rounding (bfloat16's, about 0.01 px in the mean on a ``cpu`` checkpoint).
+            moves the disparities by rounding: the main job's float32 checkpoint run in bfloat16 scored a test
+            MAE 0.0003 px higher (README, Speed).
 
     Raises:
         CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown
