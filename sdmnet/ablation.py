@@ -50,6 +50,7 @@ from sdmnet.ablation_report import (
     table3_markdown,
     variant_summary,
 )
+from sdmnet.config import PRECISION_CHOICES
 from sdmnet.evaluate import evaluate
 from sdmnet.figures import write_rgb
 from sdmnet.intervals import (
@@ -76,6 +77,7 @@ def variant_configs(
     perceptual: str | None = None,
     seed: int | None = None,
     vgg_path: str = "",
+    precision: str | None = None,
 ) -> dict[str, Any]:
     """The run configs of the four variants: the same preset, seed and budget; only the two switches differ.
 
@@ -86,6 +88,7 @@ def variant_configs(
             ``imagenet`` if the preset has it off).
         seed: the training seed (None: the preset's).
         vgg_path: path of the VGG16 weights for the perceptual term.
+        precision: the training autocast (``auto``, ``float32``, ``bfloat16``; None: the preset's).
 
     Returns:
         ``{variant name: RunConfig}`` in the order of :data:`VARIANTS`.
@@ -94,6 +97,7 @@ def variant_configs(
 
     base = load_run_config(preset)
     train: dict[str, Any] = {}
+    model: dict[str, Any] = {} if precision is None else {"precision": precision}
     if iterations is not None:
         train["iterations"] = iterations
     if seed is not None:
@@ -106,7 +110,7 @@ def variant_configs(
         loss: dict[str, Any] = {"perceptual": weights if p_on else "off", "region": region}
         if p_on and vgg_path:
             loss["vgg_path"] = vgg_path
-        configs[name] = with_overrides(base, loss=loss, train=train)
+        configs[name] = with_overrides(base, model=model, loss=loss, train=train)
     return configs
 
 
@@ -143,6 +147,7 @@ def run_ablation(
     variants: Sequence[str] = tuple(VARIANTS),
     boot: Bootstrap | None = None,
     error_max: float = 3.0,
+    precision: str | None = None,
 ) -> dict:
     """Train the variants for every seed, evaluate them, write the tables, the JSON and the region figures.
 
@@ -159,6 +164,8 @@ def run_ablation(
         variants: which of :data:`VARIANTS` to run (default all four).
         boot: bootstrap settings of the intervals (default :class:`Bootstrap`).
         error_max: top of the error colour scale of the region figures, px.
+        precision: the training autocast of every run (None: the preset's); each run's config.json records what
+            was used, and scoring runs at the checkpoint's precision.
 
     Returns:
         The ``ablation.json`` document.
@@ -171,7 +178,7 @@ def run_ablation(
     if seeds is not None and len(set(seeds)) != len(seeds):
         raise UserError(f"--seeds {' '.join(map(str, seeds))}: every seed must appear once")
     seed_list = list(seeds) if seeds else [None]
-    configs_by_seed = [variant_configs(preset, iterations, perceptual, s, vgg_path) for s in seed_list]
+    configs_by_seed = [variant_configs(preset, iterations, perceptual, s, vgg_path, precision) for s in seed_list]
     seed_list = [c["full"].train.seed for c in configs_by_seed]
     first = configs_by_seed[0]["full"]
     for folder in (data, *(() if hand is None else (hand,))):  # refuse unusable data before any training
@@ -276,6 +283,7 @@ def ablation_command(args: argparse.Namespace) -> int:
         device=args.device,
         variants=args.variants,
         boot=bootstrap_from_args(args),
+        precision=args.precision,
     )
     print(Path(args.out) / "ablation.md")
     print(Path(args.out) / "table3.md")
@@ -325,6 +333,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth for the perceptual term")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    parser.add_argument(
+        "--precision",
+        choices=PRECISION_CHOICES,
+        help="training autocast of every run (default: the preset's); auto: bfloat16 only where the device "
+        "computes it natively",
+    )
     add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
 

@@ -54,6 +54,18 @@ def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:
             configs["full"].loss.w_s,
         )
     assert configs["full"].train.iterations == 2 and configs["full"].train.seed == 9
+    assert configs["full"].model.precision == "float32"  # TINY leaves the default
+
+
+def test_precision_override_reaches_every_variant(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "tiny.toml").write_text(TINY)
+    configs = variant_configs(str(tmp_path / "tiny.toml"), precision="bfloat16")
+    assert {c.model.precision for c in configs.values()} == {"bfloat16"}
+    assert configs["full"].model.max_disp == 16 and configs["full"].train.seed == 3
+    assert main(["experiment", "ablation", "--data", "d", "--out", "o", "--precision", "float16"]) == 2
+    assert (
+        "--precision: invalid choice: 'float16' (choose from 'float32', 'bfloat16', 'auto')" in capsys.readouterr().err
+    )
 
 
 def test_region_masks_split_the_labels() -> None:
@@ -76,14 +88,24 @@ def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
     write_ours_dataset(tmp_path / "hand", (0, 0, 1))
     abl = tmp_path / "abl"
     doc = run_ablation(
-        tmp_path / "data", abl, preset=str(tmp_path / "tiny.toml"), iterations=1, hand=tmp_path / "hand", seeds=[3, 4]
+        tmp_path / "data",
+        abl,
+        preset=str(tmp_path / "tiny.toml"),
+        iterations=1,
+        hand=tmp_path / "hand",
+        seeds=[3, 4],
+        precision="auto",
     )
     assert doc["perceptual"] == "random VGG16, seed 3" and doc["seeds"] == [3, 4]
     samples = [ref.load() for ref in find_pairs(tmp_path / "data", "test").pairs]
     for name, (p_on, r_on) in VARIANTS.items():
         per_seed = []
         for seed in (3, 4):
-            run_config = json.loads((abl / "runs" / f"{name}-seed{seed}" / "config.json").read_text())["config"]
+            recorded = json.loads((abl / "runs" / f"{name}-seed{seed}" / "config.json").read_text())
+            run_config = recorded["config"]
+            # --precision auto reached every run: resolved once, stored concretely.
+            assert recorded["precision"]["requested"] == "auto"
+            assert run_config["model"]["precision"] == recorded["precision"]["used"] in ("float32", "bfloat16")
             assert run_config["train"]["iterations"] == 1 and run_config["train"]["seed"] == seed
             assert run_config["loss"]["region"] is r_on and (run_config["loss"]["perceptual"] != "off") is p_on
             ev = json.loads((abl / "eval" / f"{name}-seed{seed}" / "metrics.json").read_text())
