@@ -13,6 +13,7 @@ from torch import nn
 
 import sdmnet.aggregation as aggregation
 from sdmnet.aggregation import (
+    ONEDNN_BF16,
     ONEDNN_POINTWISE,
     ONEDNN_TRANSPOSE,
     BatchNorm3d,
@@ -206,6 +207,15 @@ def test_folded_batch_norms_give_the_same_disparities_in_inference(aggregation: 
         assert float((a - b).norm() / a.norm()) < 1e-5
 
 
+def assert_fused_where_onednn_runs(used: set[str], dtype: torch.dtype, separate_ops: set[str]) -> None:
+    """One oneDNN call with the post-ops folded in, where oneDNN runs ``dtype`` on this CPU; else (bfloat16 on
+    a CPU without AVX-512, such as an AVX2-only AMD EPYC) PyTorch's own modules and none of oneDNN's fused ops."""
+    if dtype == torch.float32 or ONEDNN_BF16:
+        assert "mkldnn::_convolution_pointwise" in used and not used & separate_ops
+    else:
+        assert "mkldnn::_convolution_pointwise" not in used and used & separate_ops
+
+
 @pytest.mark.skipif(not ONEDNN_POINTWISE, reason="this torch build has no oneDNN pointwise convolution")
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize(
@@ -226,7 +236,7 @@ def test_conv_relu_is_relu_of_the_convolution_in_one_onednn_call(conv: nn.Module
     assert got.dtype == expected.dtype == dtype
     assert float(expected.float().abs().max()) > 0 and float(expected.float().min()) == 0.0
     torch.testing.assert_close(got, expected, atol=1e-5, rtol=1e-5)
-    assert "mkldnn::_convolution_pointwise" in used and not used & {"aten::relu", "aten::clamp_min"}
+    assert_fused_where_onednn_runs(used, dtype, {"aten::relu", "aten::clamp_min"})
     with torch.inference_mode():  # float64, which oneDNN does not run: the plain modules
         double = copy.deepcopy(fused).double()
         torch.testing.assert_close(double(x.double()), torch.relu(double.conv(x.double())), atol=0, rtol=0)
@@ -260,7 +270,7 @@ def test_a_frozen_convolution_takes_its_relu_as_a_post_op_with_autograd_and_the_
     (got, got_grad, used), (plain, plain_grad, _) = results
     assert got.dtype == plain.dtype == dtype and got_grad.dtype == torch.float32
     assert float(plain.float().min()) == 0.0 and float((plain > 0).float().mean()) > 0.2  # the ReLU masks
-    assert "mkldnn::_convolution_pointwise" in used and not used & {"aten::relu", "aten::clamp_min"}
+    assert_fused_where_onednn_runs(used, dtype, {"aten::relu", "aten::clamp_min"})
     # the same oneDNN kernels, so the same bits; allow the last float32 bit for another kernel choice
     torch.testing.assert_close(got, plain, atol=1e-6, rtol=1e-6)
     torch.testing.assert_close(got_grad, plain_grad, atol=1e-6, rtol=1e-6)
@@ -323,9 +333,12 @@ def test_a_residual_sum_is_a_post_op_of_the_convolution(conv: nn.Module, dtype: 
         bias = None if conv.bias is None else conv.bias.to(dtype).float()
         exact = finish(conv._conv_forward(cast[0], cast[1], bias) + other.float())
     assert got.dtype == dtype and got.shape == plain.shape
-    assert "mkldnn::_convolution_pointwise" in used and not used & {"aten::add", "aten::relu", "aten::clamp_min"}
+    assert_fused_where_onednn_runs(used, dtype, {"aten::add", "aten::relu", "aten::clamp_min"})
     if dtype == torch.float32:
         torch.testing.assert_close(got, plain, atol=1e-5, rtol=1e-5)
+    elif not ONEDNN_BF16:  # PyTorch's modules, rounding the convolution and then the sum, as autocast does
+        assert torch.equal(got, plain)
+        torch.testing.assert_close(plain.float(), exact, atol=0.05, rtol=2**-7)
     else:
         # one rounding to bfloat16 is within 2^-8 of the value (oneDNN's float32 sum may differ in its last bits)
         torch.testing.assert_close(got.float(), exact, atol=1e-5, rtol=2**-8)
