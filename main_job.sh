@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# The main job on a small default (about 15 minutes on 2 cores): make a small `cpu`-rig dataset of VARIED acrylic
-# phantoms (pose, relief, vessels, plate haze, light and exposure drawn per sample), train SDMNet at the `cpu`
-# preset, score it beside OpenCV SGBM and the two oracles (flat map, least-squares plane) on a test split of 8
-# pairs with 95 % bootstrap intervals and paired differences, and say where the results are.
+# The main job on a small default (on 2 cores about 15 minutes with AMX or AVX512-BF16, 30-50 without; README):
+# make a small `cpu`-rig dataset of VARIED acrylic phantoms (pose, relief, vessels, plate haze, light and exposure
+# drawn per sample), train SDMNet at the `cpu` preset, score it beside OpenCV SGBM and the two oracles (flat map,
+# least-squares plane) on a test split of 8 pairs with 95 % bootstrap intervals and paired differences, and say
+# where the results are.
 # Every step resumes: run it again after an interruption and finished work is kept.
 # Knobs (environment): OUT (runs/quickstart), SCENE (scenes/acrylic_varied.toml), PAIRS (24), SPLIT (12/4/8),
 # ITERATIONS (600), QUALITY (draft).
