@@ -50,7 +50,7 @@ from sdmnet.ablation_report import (
     table3_markdown,
     variant_summary,
 )
-from sdmnet.config import PRECISION_CHOICES
+from sdmnet.config import PRECISION_CHOICES, TRAIN_PRECISION_HELP
 from sdmnet.evaluate import evaluate
 from sdmnet.figures import write_rgb
 from sdmnet.intervals import (
@@ -333,12 +333,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth for the perceptual term")
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    parser.add_argument(
-        "--precision",
-        choices=PRECISION_CHOICES,
-        help="training autocast of every run (default: the preset's); auto: bfloat16 only where the device "
-        "computes it natively",
-    )
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, help=f"every run's training {TRAIN_PRECISION_HELP}")
     add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
 

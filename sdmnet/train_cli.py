@@ -6,7 +6,7 @@ import argparse
 import logging
 
 from phantom.common.cli import SEED, add_command, float_range, int_range
-from sdmnet.config import PRECISION_CHOICES
+from sdmnet.config import PRECISION_CHOICES, TRAIN_PRECISION_HELP
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -105,11 +105,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="Gaussian pre-filter of the inputs in px (paper 5.4)",
     )
-    precision_help = (
-        "autocast dtype (default: the preset's); auto: bfloat16 where the device computes it natively (AMX or "
-        "AVX512-BF16 CPUs, CUDA), else float32; config.json records what was used"
-    )
-    parser.add_argument("--precision", choices=PRECISION_CHOICES, default=None, help=precision_help)
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, default=None, help=TRAIN_PRECISION_HELP)
     parser.add_argument(
         "--loader",
         choices=["auto", "stream", "memory"],

@@ -336,13 +336,13 @@ def test_a_residual_sum_is_a_post_op_of_the_convolution(conv: nn.Module, dtype: 
     assert_fused_where_onednn_runs(used, dtype, {"aten::add", "aten::relu", "aten::clamp_min"})
     if dtype == torch.float32:
         torch.testing.assert_close(got, plain, atol=1e-5, rtol=1e-5)
-    elif not ONEDNN_BF16:  # PyTorch's modules, rounding the convolution and then the sum, as autocast does
-        assert torch.equal(got, plain)
-        torch.testing.assert_close(plain.float(), exact, atol=0.05, rtol=2**-7)
     else:
-        # one rounding to bfloat16 is within 2^-8 of the value (oneDNN's float32 sum may differ in its last bits)
-        torch.testing.assert_close(got.float(), exact, atol=1e-5, rtol=2**-8)
         torch.testing.assert_close(plain.float(), exact, atol=0.05, rtol=2**-7)
+        if ONEDNN_BF16:
+            # one rounding to bfloat16 is within 2^-8 of the value (oneDNN's float32 sum may differ in its last bits)
+            torch.testing.assert_close(got.float(), exact, atol=1e-5, rtol=2**-8)
+        else:  # PyTorch's modules, rounding the convolution and then the sum, as autocast does
+            assert torch.equal(got, plain)
     xg = x.clone().requires_grad_()  # with autograd: the plain modules, and a gradient
     fused_conv(conv, xg, other.float(), relu).sum().backward()
     assert xg.grad is not None and float(xg.grad.abs().sum()) > 0
