@@ -18,12 +18,13 @@ from sdmnet.ablation_regions import REGIONS
 from sdmnet.intervals import (
     INTERVAL_KEYS,
     Bootstrap,
-    bootstrap_interval,
     figure_matrix,
     fmt_difference,
     fmt_interval,
+    fmt_spread,
     paired_interval,
     paired_markdown,
+    spread,
 )
 from sdmnet.report import fmt_figure
 
@@ -40,29 +41,6 @@ VARIANTS = {
 }
 
 
-def spread(per_seed: Sequence[float | None], matrix: np.ndarray, boot: Bootstrap) -> dict[str, Any]:
-    """Mean over seeds of a per-seed mean, its spread over seeds and the two-level bootstrap interval."""
-    values = [v for v in per_seed if v is not None]
-    return {
-        "mean": float(np.mean(values)) if values else None,
-        "sd": float(np.std(values, ddof=1)) if len(values) > 1 else None,
-        "min": float(min(values)) if values else None,
-        "max": float(max(values)) if values else None,
-        "per_seed": list(per_seed),
-        "interval": bootstrap_interval(matrix, boot),
-    }
-
-
-def fmt_spread(figure: Mapping | None) -> str:
-    """``0.291 ± 0.012 [0.250, 0.330]`` (mean over seeds ± sd over seeds [bootstrap interval])."""
-    if not figure or figure.get("mean") is None:
-        return "-"
-    sd = "" if figure.get("sd") is None else f" ± {figure['sd']:.3f}"
-    interval = figure.get("interval")
-    bounds = "" if interval is None else f" [{interval['lo']:.3f}, {interval['hi']:.3f}]"
-    return f"{figure['mean']:.3f}{sd}{bounds}"
-
-
 def variant_summary(scores: Sequence[Sequence[Mapping]], boot: Bootstrap, masks: Sequence[str]) -> dict[str, Any]:
     """Per group (``masks``, ``regions``) and mask: MAE and bad-1 as :func:`spread` over the seeds' evaluations."""
     out: dict[str, Any] = {}
@@ -71,9 +49,7 @@ def variant_summary(scores: Sequence[Sequence[Mapping]], boot: Bootstrap, masks:
         for mask in names:
             out[group][mask] = {}
             for key in INTERVAL_KEYS:
-                matrix = figure_matrix(scores, group, mask, key)
-                per_seed = [float(np.nanmean(row)) if np.isfinite(row).any() else None for row in matrix]
-                out[group][mask][key] = spread(per_seed, matrix, boot)
+                out[group][mask][key] = spread(figure_matrix(scores, group, mask, key), boot)
     return out
 
 

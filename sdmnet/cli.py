@@ -12,7 +12,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``sdmnet`` parser with every subcommand registered (torch is imported when one runs)."""
     parser = CommandParser(
         prog="sdmnet",
-        description="Self-supervised stereo matching (SDMNet): train, bench, eval, compare, predict, measure.",
+        description="Self-supervised stereo matching (SDMNet): train, bench, eval, compare, pool, predict, measure.",
         epilog="example:\n  sdmnet train --data data/acrylic --preset cpu --out runs/sdmnet-cpu",
         formatter_class=HelpFormatter,
     )
@@ -22,10 +22,11 @@ def build_parser() -> argparse.ArgumentParser:
     train_cli.register(subparsers)
     bench_cli.register(subparsers)
     loader_bench.register(subparsers)
-    from sdmnet import ablation, compare, eval_cli, measure, predict
+    from sdmnet import ablation, compare, eval_cli, measure, pool, predict
 
     eval_cli.register(subparsers)
     compare.register(subparsers)
+    pool.register(subparsers)
     ablation.register(subparsers)
     predict.register(subparsers)
     measure.register(subparsers)

@@ -180,6 +180,32 @@ def score_intervals(scores: Sequence[Mapping], boot: Bootstrap, masks: Sequence[
     return out
 
 
+def spread(matrix: np.ndarray, boot: Bootstrap) -> dict[str, Any]:
+    """The figures of S seeds (or runs) on N samples, (S, N), summed up: the mean over seeds of each seed's mean,
+    the spread of those means (sd, min, max), each seed's mean (None where it has no figure) and the two-level
+    bootstrap interval (:func:`bootstrap_interval`)."""
+    per_seed = [float(np.nanmean(row)) if np.isfinite(row).any() else None for row in np.asarray(matrix)]
+    values = [v for v in per_seed if v is not None]
+    return {
+        "mean": float(np.mean(values)) if values else None,
+        "sd": float(np.std(values, ddof=1)) if len(values) > 1 else None,
+        "min": float(min(values)) if values else None,
+        "max": float(max(values)) if values else None,
+        "per_seed": per_seed,
+        "interval": bootstrap_interval(matrix, boot),
+    }
+
+
+def fmt_spread(figure: Mapping | None) -> str:
+    """``0.291 ± 0.012 [0.250, 0.330]`` (mean over seeds ± sd over seeds [bootstrap interval])."""
+    if not figure or figure.get("mean") is None:
+        return "-"
+    sd = "" if figure.get("sd") is None else f" ± {figure['sd']:.3f}"
+    interval = figure.get("interval")
+    bounds = "" if interval is None else f" [{interval['lo']:.3f}, {interval['hi']:.3f}]"
+    return f"{figure['mean']:.3f}{sd}{bounds}"
+
+
 def add_bootstrap_arguments(parser: argparse.ArgumentParser) -> None:
     """``--bootstrap N`` (resamples) and ``--bootstrap-seed S`` of the confidence intervals."""
     parser.add_argument(

@@ -1,0 +1,114 @@
+"""``sdmnet pool``: comparisons of several training seeds taken together, checked against hand-computed figures."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stereo_fixtures import write_ours_dataset
+
+from render.formats import read_png
+from sdmnet.cli import main
+from sdmnet.compare import compare
+from sdmnet.intervals import Bootstrap
+from sdmnet.pool import nice_step, pool, pooled_figure, read_comparison
+
+
+class Offset:
+    """The fixture's exact disparity (a plane) plus a constant offset."""
+
+    def __init__(self, offset: float, name: str) -> None:
+        self.offset, self.name, self.config = offset, name, {"offset": offset}
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: object = None) -> np.ndarray:
+        yy = np.mgrid[0 : left.shape[0], 0 : left.shape[1]][0]
+        return (6.0 + 0.05 * yy + self.offset).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def two_seeds(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two comparisons of methods "a" and "b" on the same 3 test samples: "a" is 0.0 px off in the first and
+    0.2 px in the second (as if two training seeds of one run), "b" 0.5 px off in both."""
+    root = tmp_path_factory.mktemp("pool")
+    write_ours_dataset(root / "data", (0, 1, 3))
+    boot = Bootstrap(resamples=300)
+    for k, offset in enumerate((0.0, 0.2)):
+        compare(root / "data", "test", [Offset(offset, "a"), Offset(0.5, "b")], root / f"cmp{k}", boot=boot)
+    return root
+
+
+def test_pooled_figures_are_the_hand_computed_ones(two_seeds: Path) -> None:
+    doc = pool([read_comparison(two_seeds / f"cmp{k}") for k in (0, 1)], Bootstrap(resamples=2000, seed=3))
+    a = doc["methods"]["a"]["all"]["mae_px"]
+    assert a["per_seed"] == pytest.approx([0.0, 0.2], abs=1e-5)
+    assert a["mean"] == pytest.approx(0.1, abs=1e-5)
+    assert a["sd"] == pytest.approx(np.std([0.0, 0.2], ddof=1), abs=1e-5)
+    # Every sample of a seed has the same error, so the two-level interval spans what the seeds allow: drawing
+    # seed 1 twice (0.0) and seed 2 twice (0.2) each have probability 1/4, more than the 2.5 % tails.
+    assert (a["interval"]["lo"], a["interval"]["hi"]) == pytest.approx((0.0, 0.2), abs=1e-5)
+    b = doc["methods"]["b"]["vessel"]["mae_px"]
+    assert (b["mean"], b["sd"]) == pytest.approx((0.5, 0.0), abs=1e-5)
+    # b - a, paired: 0.5 on seed 1, 0.3 on seed 2, on every sample; pooled 0.4 with the interval [0.3, 0.5].
+    diff = doc["paired"]["b - a"]["nocc"]["mae_px"]
+    assert (diff["mean"], diff["lo"], diff["hi"]) == pytest.approx((0.4, 0.3, 0.5), abs=1e-5)
+    assert diff["real"] and diff["seeds"] == 2 and diff["n"] == 3
+    # The labels are a plane: the plane oracle is exact in both comparisons, so a - plane is a's own error.
+    assert doc["oracles"]["reference_plane"]["all"]["mae_px"]["mean"] == pytest.approx(0.0, abs=1e-5)
+    assert doc["paired"]["a - LSQ plane"]["all"]["mae_px"]["mean"] == pytest.approx(0.1, abs=1e-5)
+    assert doc["samples"] == ["00001", "00002", "00003"] and doc["split"] == "test"
+    # Each comparison alone against the flat map: a's own error (0.0, then 0.2 px) minus the flat map's.
+    flat = doc["oracles"]["reference_flat"]["all"]["mae_px"]["mean"]
+    for k, own in ((1, 0.0), (2, 0.2)):
+        each = doc["each_against_flat"][f"a, comparison {k} - flat map"]["all"]["mae_px"]
+        assert each["mean"] == pytest.approx(own - flat, abs=1e-5) and each["seeds"] == 1
+
+
+def test_cli_writes_table_json_and_figure(two_seeds: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "pooled"
+    args = ["pool", str(two_seeds / "cmp0"), str(two_seeds / "cmp1"), "--methods", "b", "a", "--out", str(out)]
+    assert main(args) == 0
+    assert str(out / "pooled.md") in capsys.readouterr().out
+    doc = json.loads((out / "pooled.json").read_text())
+    assert list(doc["methods"]) == ["b", "a"]  # --methods sets the order, and the first is the reference
+    assert doc["paired"]["a - b"]["all"]["mae_px"]["mean"] == pytest.approx(-0.4, abs=1e-5)
+    table = (out / "pooled.md").read_text()
+    assert "| a | 0.100 ± 0.141 [0.000, 0.200] |" in table
+    assert "| a | 0.000 | 0.200 |" in table  # each comparison's MAE on "all"
+    assert "| a - b | -0.400 [-0.500, -0.300] * |" in table
+    figure = read_png(out / "pooled.png")
+    assert figure.shape[1] == 190 + 3 * (360 + 20)  # the label column, then one panel per mask
+    assert figure.shape[0] == 40 + 24 * 4 + 52  # a row per method and oracle
+    assert figure.shape == pooled_figure(doc).shape
+
+
+def test_bad_input_is_one_line_and_writes_nothing(
+    two_seeds: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    cmp0, cmp1 = str(two_seeds / "cmp0"), str(two_seeds / "cmp1")
+    out = tmp_path / "out"
+    cases = [
+        ([cmp0], "pool needs two or more comparison folders"),
+        ([cmp0, cmp1, cmp0], "cmp0: given twice"),
+        ([cmp0, cmp1, "--methods", "a", "c"], "no method 'c' (it has: a, b)"),
+        ([cmp0, str(tmp_path)], f"{tmp_path / 'comparison.json'}: no such file"),
+    ]
+    fewer = tmp_path / "fewer"
+    write_ours_dataset(fewer / "data", (0, 1, 3))
+    compare(fewer / "data", "test", [Offset(0.0, "a"), Offset(0.5, "b")], fewer / "cmp", limit=2)
+    cases.append(([cmp0, str(fewer / "cmp")], "its 2 samples are not"))
+    broken = tmp_path / "broken"
+    shutil.copytree(two_seeds / "cmp1", broken)
+    (broken / "methods" / "b" / "metrics.json").write_text("{not json")
+    cases.append(([cmp0, str(broken)], "metrics.json: not valid JSON"))
+    for folders, message in cases:
+        assert main(["pool", *folders, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+        assert not out.exists()
+
+
+def test_nice_step() -> None:
+    assert [nice_step(v) for v in (0.7, 1.0, 1.3, 3.0, 0.04, 12.0)] == pytest.approx([1, 1, 2, 5, 0.05, 20])
