@@ -30,6 +30,7 @@ from sdmnet.intervals import (
     Bootstrap,
     add_bootstrap_arguments,
     bootstrap_from_args,
+    flat_map_warning,
     interval_table,
     paired_differences,
     paired_markdown,
@@ -136,6 +137,9 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
         lines.append("| " + " | ".join(cells) + " |")
     if paired:
         lines += comparison_interval_markdown(docs, paired, masks)
+    warnings = [w for name, d in docs.items() if (w := flat_map_warning(name, d.get("flat_map_check")))]
+    if warnings:
+        lines += ["", "## Warnings", "", *[f"- {w}." for w in warnings]]
     return "\n".join(lines) + "\n"
 
 
@@ -275,7 +279,7 @@ def compare_command(args: argparse.Namespace) -> int:
                 store_with_data=args.store_tuning,
             )
         )
-    compare(
+    docs = compare(
         args.data,
         args.split,
         methods,
@@ -286,6 +290,10 @@ def compare_command(args: argparse.Namespace) -> int:
         skip_bad=args.skip_bad,
         boot=bootstrap_from_args(args),
     )
+    for name, doc in docs.items():
+        warning = flat_map_warning(name, doc.get("flat_map_check"))
+        if warning:
+            log.warning("%s", warning)
     print(Path(args.out) / "comparison.md")
     print(Path(args.out) / "comparison.png")
     return 0

@@ -13,7 +13,7 @@ from pathlib import Path
 from phantom.common.cli import add_command, float_range, int_range
 from sdmnet.config import INFERENCE_PRECISIONS
 from sdmnet.evaluate import evaluate
-from sdmnet.intervals import add_bootstrap_arguments, bootstrap_from_args
+from sdmnet.intervals import add_bootstrap_arguments, bootstrap_from_args, flat_map_warning
 from sdmnet.methods import EvalError, load_method
 from sdmnet.pairs import FORMATS
 from sdmnet.prediction_folder import PredictionFolder
@@ -111,6 +111,9 @@ def eval_command(args: argparse.Namespace) -> int:
             fmt_figure(figures.get("bad_1_pct")),
             fmt_figure(figures.get("d1_pct")),
         )
+    warning = flat_map_warning(doc["method"], doc.get("flat_map_check"))
+    if warning:
+        log.warning("%s", warning)
     print(Path(args.out) / "summary.md")
     return 0
 

@@ -25,6 +25,8 @@ from phantom.common.config import UserError
 INTERVAL_KEYS = ("mae_px", "bad_1_pct")
 # A paired interval is "real" only if it clears 0 by more than this (float32 predictions carry ~1e-7 px noise).
 REAL_TOLERANCE = 1e-6
+# The mask of the flat-map check: a flat map's error is largest on the vessels.
+FLAT_CHECK_MASK = "vessel"
 
 INTERVAL_DEFINITIONS = {
     "intervals": (
@@ -156,6 +158,35 @@ def paired_differences(
         }
         for mask in masks
     }
+
+
+def flat_map_check(runs: Sequence[Sequence[Mapping]], boot: Bootstrap) -> dict[str, Any] | None:
+    """Is a method better than the flat-map oracle on the vessels? ``runs``: per seed, the per-sample scores.
+
+    The vessels are where a flat map errs most, and a self-supervised run that collapsed to a nearly uniform map
+    scores like one there. Returns ``{"mask": "vessel", "mae_minus_flat_px": paired interval, "near_flat": bool}``
+    (``near_flat``: the interval does not lie below 0), or None when no sample has a vessel mask.
+    """
+    diff = paired_interval(
+        figure_matrix(runs, "masks", FLAT_CHECK_MASK, "mae_px"),
+        figure_matrix(runs, "reference_flat", FLAT_CHECK_MASK, "mae_px"),
+        boot,
+    )
+    if diff is None:
+        return None
+    return {"mask": FLAT_CHECK_MASK, "mae_minus_flat_px": diff, "near_flat": not diff["hi"] < -REAL_TOLERANCE}
+
+
+def flat_map_warning(name: str, check: Mapping | None) -> str | None:
+    """The one-line warning for a :func:`flat_map_check` that came out ``near_flat`` (None otherwise)."""
+    if not check or not check.get("near_flat"):
+        return None
+    diff = check["mae_minus_flat_px"]
+    return (
+        f"{name} is not better than a flat map on the vessels (its MAE minus the flat map's: "
+        f"{fmt_difference(diff)} px, {diff['n']} samples): a self-supervised run that ended near a flat map scores "
+        "like this; look at its disparity maps, and train longer or with other seeds"
+    )
 
 
 def score_intervals(scores: Sequence[Mapping], boot: Bootstrap, masks: Sequence[str]) -> dict[str, Any]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -40,6 +41,8 @@ from sdmnet.intervals import (
     add_bootstrap_arguments,
     bootstrap_from_args,
     figure_matrix,
+    flat_map_check,
+    flat_map_warning,
     fmt_spread,
     paired_differences,
     paired_markdown,
@@ -48,6 +51,8 @@ from sdmnet.intervals import (
 from sdmnet.metrics import MASK_NAMES
 
 ORACLE_ROWS = {"reference_flat": "flat map (oracle)", "reference_plane": "LSQ plane (oracle)"}
+log = logging.getLogger(__name__)
+
 FLAT = "reference_flat"
 KEY_TITLES = {"mae_px": "MAE px", "bad_1_pct": "bad-1 %"}
 
@@ -175,6 +180,7 @@ def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[s
         "oracles": {group: summary(first_runs, group) for group in ORACLE_ROWS},
         "paired": paired,
         "each_against_flat": against_flat,
+        "flat_map_checks": {name: [flat_map_check([run], boot) for run in runs[name]] for name in names},
         "definitions": {
             "pooled": (
                 "per method and figure, the (comparisons, samples) matrix: mean over the comparisons of each one's "
@@ -234,7 +240,21 @@ def pooled_markdown(doc: Mapping) -> str:
         "",
         *paired_markdown(doc["each_against_flat"], masks),
     ]
+    warnings = pool_warnings(doc)
+    if warnings:
+        lines += ["", "## Warnings", "", *[f"- {w}." for w in warnings]]
     return "\n".join(lines) + "\n"
+
+
+def pool_warnings(doc: Mapping) -> list[str]:
+    """One line per method and comparison that is not better than the flat map on the vessels."""
+    out = []
+    for name, checks in doc["flat_map_checks"].items():
+        for k, check in enumerate(checks):
+            warning = flat_map_warning(f"{name}, comparison {k + 1} ({doc['comparisons'][k]})", check)
+            if warning:
+                out.append(warning)
+    return out
 
 
 def _fmt(value: float | None) -> str:
@@ -306,6 +326,8 @@ def pool_command(args: argparse.Namespace) -> int:
     atomic_write_json(out / "pooled.json", doc)
     atomic_write_text(out / "pooled.md", pooled_markdown(doc))
     write_rgb(out / "pooled.png", pooled_figure(doc))
+    for warning in pool_warnings(doc):
+        log.warning("%s", warning)
     for name in ("pooled.md", "pooled.png"):
         print(out / name)
     return 0

@@ -15,7 +15,14 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_pfm
 from sdmnet.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
-from sdmnet.intervals import INTERVAL_DEFINITIONS, Bootstrap, interval_markdown, score_intervals
+from sdmnet.intervals import (
+    INTERVAL_DEFINITIONS,
+    Bootstrap,
+    flat_map_check,
+    flat_map_warning,
+    interval_markdown,
+    score_intervals,
+)
 from sdmnet.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
 from sdmnet.oracles import ORACLE_TITLES
 from sdmnet.scoring import Scored, clean, error_map
@@ -107,6 +114,7 @@ def metrics_document(
                 "seconds": mean_seconds(results),
             },
             "intervals": score_intervals([r.scores for r in results], boot or Bootstrap(), used),
+            "flat_map_check": flat_map_check([[r.scores for r in results]], boot or Bootstrap()),
         }
     )
 
@@ -171,6 +179,9 @@ def summary_markdown(doc: dict) -> str:
             "",
             *interval_markdown(doc["intervals"], doc["method"]),
         ]
+    warning = flat_map_warning(doc["method"], doc.get("flat_map_check"))
+    if warning:
+        lines += ["", f"**Warning:** {warning}."]
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
     views = "both views" if doc["method_config"].get("right_view", True) else "left view only"
     lines += [

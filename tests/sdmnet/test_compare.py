@@ -101,3 +101,31 @@ def test_bad_bootstrap_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     args = ["compare", "--data", str(tmp_path / "data"), "--sgbm", "--bootstrap", "0", "--out", str(tmp_path / "c")]
     assert main(args) == 2
     assert "--bootstrap 0: the number of resamples must be >= 1" in capsys.readouterr().err
+
+
+class Constant:
+    """A constant disparity map at ``value`` px (what a collapsed self-supervised run predicts)."""
+
+    def __init__(self, value: float, name: str) -> None:
+        self.value, self.name, self.config = value, name, {"value": value}
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: object = None) -> np.ndarray:
+        return np.full(left.shape[:2], self.value, np.float32)
+
+
+def test_a_method_no_better_than_the_flat_map_is_warned_of(tmp_path: Path) -> None:
+    write_ours_dataset(tmp_path / "data", (0, 1, 3))
+    # Every fixture label is the plane 6 + 0.05 y px; the flat map is its median, so this constant is the flat map.
+    label = 6.0 + 0.05 * np.mgrid[0:48, 0:96][0]
+    label[:2, :3] = np.inf
+    median = float(np.median(label[np.isfinite(label)]))
+    docs = compare(tmp_path / "data", "test", [Oracle(0.0, "exact"), Constant(median, "collapsed")], tmp_path / "c")
+    check = docs["collapsed"]["flat_map_check"]
+    assert check["near_flat"] and check["mae_minus_flat_px"]["mean"] == pytest.approx(0.0, abs=1e-5)
+    assert not docs["exact"]["flat_map_check"]["near_flat"]
+    table = (tmp_path / "c" / "comparison.md").read_text()
+    assert "## Warnings" in table and "- collapsed is not better than a flat map on the vessels" in table
+    assert "exact is not better" not in table
+    summary = (tmp_path / "c" / "methods" / "collapsed" / "summary.md").read_text()
+    assert "**Warning:** collapsed is not better than a flat map on the vessels" in summary
+    assert "Warning" not in (tmp_path / "c" / "methods" / "exact" / "summary.md").read_text()

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sdmnet.intervals import Bootstrap, bootstrap_interval, paired_differences, paired_interval
+from sdmnet.intervals import (
+    Bootstrap,
+    bootstrap_interval,
+    flat_map_check,
+    flat_map_warning,
+    paired_differences,
+    paired_interval,
+)
 
 
 def test_coverage_of_a_known_mean_is_near_nominal() -> None:
@@ -70,3 +77,33 @@ def test_paired_differences_per_mask_and_oracle() -> None:
     rows = paired_differences([scores], [scores], Bootstrap(200), ["all"], group_b="reference_plane")
     assert rows["all"]["mae_px"]["mean"] == pytest.approx(0.5) and rows["all"]["mae_px"]["real"]
     assert rows["all"]["bad_1_pct"] is None  # the oracle has no bad-1 here: nothing to pair
+
+
+def vessel_scores(method: list[float], flat: list[float | None]) -> list[dict]:
+    """Per-sample score documents with only the vessel MAE of a method and of the flat-map oracle."""
+    return [
+        {"masks": {"vessel": {"mae_px": m}}, "reference_flat": {"vessel": {"mae_px": f}} if f is not None else {}}
+        for m, f in zip(method, flat, strict=True)
+    ]
+
+
+def test_flat_map_check_flags_a_method_the_flat_map_matches() -> None:
+    boot = Bootstrap(resamples=500)
+    flat = [2.0, 2.4, 1.8, 2.2]
+    # A collapsed run: the flat map's error on every sample.
+    same = flat_map_check([vessel_scores(flat, flat)], boot)
+    assert same["near_flat"] and same["mae_minus_flat_px"]["mean"] == pytest.approx(0.0)
+    # One that learned the vessels: 1.5 px better on every sample.
+    better = flat_map_check([vessel_scores([f - 1.5 for f in flat], flat)], boot)
+    assert not better["near_flat"] and better["mae_minus_flat_px"]["mean"] == pytest.approx(-1.5)
+    assert flat_map_warning("good", better) is None
+    # Better on average, but not on every sample: -0.25 with differences -1.0, +0.5, -1.0, +0.5 is no real gain.
+    mixed = flat_map_check([vessel_scores([1.0, 2.9, 0.8, 2.7], flat)], boot)
+    assert mixed["mae_minus_flat_px"]["mean"] == pytest.approx(-0.25) and mixed["near_flat"]
+    warning = flat_map_warning("run-7", mixed)
+    assert warning.startswith("run-7 is not better than a flat map on the vessels") and "4 samples" in warning
+    # Two seeds: one collapsed, one not; pooled, the interval over seeds reaches 0.
+    pooled = flat_map_check([vessel_scores(flat, flat), vessel_scores([f - 1.5 for f in flat], flat)], boot)
+    assert pooled["mae_minus_flat_px"]["mean"] == pytest.approx(-0.75) and pooled["near_flat"]
+    # Data without a vessel mask (KITTI, Middlebury): no check.
+    assert flat_map_check([vessel_scores([1.0, 1.0], [None, None])], boot) is None

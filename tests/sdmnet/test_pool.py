@@ -78,6 +78,9 @@ def test_cli_writes_table_json_and_figure(two_seeds: Path, tmp_path: Path, capsy
     assert "| a | 0.100 ± 0.141 [0.000, 0.200] |" in table
     assert "| a | 0.000 | 0.200 |" in table  # each comparison's MAE on "all"
     assert "| a - b | -0.400 [-0.500, -0.300] * |" in table
+    # The flat map errs by about 0.1 px on the fixture's vessel rows: "a" beats it only where it is exact.
+    warned = [line.split(" (")[0] for line in table.splitlines() if "is not better than a flat map" in line]
+    assert warned == ["- b, comparison 1", "- b, comparison 2", "- a, comparison 2"]
     figure = read_png(out / "pooled.png")
     assert figure.shape[1] == 190 + 3 * (360 + 20)  # the label column, then one panel per mask
     assert figure.shape[0] == 40 + 24 * 4 + 52  # a row per method and oracle
