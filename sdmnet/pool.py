@@ -62,6 +62,7 @@ class Comparison:
     """One ``sdmnet compare`` folder: its split, its methods in table order, and each one's per-sample scores."""
 
     folder: Path
+    data: str
     split: str
     samples: tuple[str, ...]
     scores: dict[str, list[dict]]
@@ -91,7 +92,9 @@ def read_comparison(folder: str | Path) -> Comparison:
             raise UserError(f"{path}: its samples differ from those of the other methods of {folder}")
         names, scores[name] = these, samples
     assert names is not None
-    return Comparison(folder=folder, split=str(doc.get("split")), samples=names, scores=scores)
+    return Comparison(
+        folder=folder, data=str(doc.get("data")), split=str(doc.get("split")), samples=names, scores=scores
+    )
 
 
 def _read_json(path: Path, what: str) -> dict:
@@ -139,6 +142,14 @@ def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | N
                 f"{cmp.folder}: its {len(cmp.samples)} samples are not {first.folder}'s {len(first.samples)} "
                 f"in the same order (first difference at position {where}); pool comparisons of one split"
             )
+        if cmp.data != first.data:
+            log.warning(
+                "%s scored %s, %s scored %s: pooling pairs their samples by name, so they must be the same pairs",
+                cmp.folder,
+                cmp.data,
+                first.folder,
+                first.data,
+            )
     return names
 
 
@@ -147,7 +158,9 @@ def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[s
 
     Returns:
         ``{"comparisons", "split", "samples", "bootstrap", "masks", "methods": {name: {mask: {key: spread}}},
-        "oracles": {group: {mask: {key: spread}}}, "paired": {"A - B": {mask: {key: interval}}}}``.
+        "oracles": {group: {mask: {key: spread}}}, "paired": {"A - B": {mask: {key: interval}}},
+        "each_against_flat": {"NAME, comparison K - flat map": ...}, "flat_map_checks": {name: [check per
+        comparison]}}`` (:func:`sdmnet.intervals.flat_map_check`).
     """
     names = check_poolable(comparisons, methods)
     runs = {name: [cmp.scores[name] for cmp in comparisons] for name in names}

@@ -115,3 +115,16 @@ def test_bad_input_is_one_line_and_writes_nothing(
 
 def test_nice_step() -> None:
     assert [nice_step(v) for v in (0.7, 1.0, 1.3, 3.0, 0.04, 12.0)] == pytest.approx([1, 1, 2, 5, 0.05, 20])
+
+
+def test_comparisons_of_other_data_folders_are_pooled_with_a_warning(
+    two_seeds: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    moved = tmp_path / "moved"
+    shutil.copytree(two_seeds / "cmp1", moved)
+    doc = json.loads((moved / "comparison.json").read_text())
+    (moved / "comparison.json").write_text(json.dumps({**doc, "data": "/elsewhere/data"}))
+    with caplog.at_level("WARNING", logger="sdmnet.pool"):
+        pooled = pool([read_comparison(two_seeds / "cmp0"), read_comparison(moved)], Bootstrap(resamples=100))
+    assert pooled["methods"]["a"]["all"]["mae_px"]["mean"] == pytest.approx(0.1, abs=1e-5)
+    assert "scored /elsewhere/data" in caplog.text and "must be the same pairs" in caplog.text
