@@ -215,7 +215,15 @@ def run_ablation(
                 entry["regions"] = clean(region_scores(pred, sample.disp, regions))
                 err += abs_error(pred, sample.disp) / len(seed_list)
             scores[name].append(ev["samples"])
-            evals.append({"seed": seed, "run": str(run_dir), "eval": str(eval_dir), "mean": ev["mean"]})
+            evals.append(
+                {
+                    "seed": seed,
+                    "run": str(run_dir),
+                    "eval": str(eval_dir),
+                    "mean": ev["mean"],
+                    "flat_map_check": ev.get("flat_map_check"),
+                }
+            )
             if hand is not None:
                 ev_hand = evaluate(hand, "test", method, out / "eval" / f"{name}-seed{seed}-hand", boot=boot)
                 hand_evals.append(ev_hand["mean"]["reconstruction"])

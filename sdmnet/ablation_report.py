@@ -19,6 +19,7 @@ from sdmnet.intervals import (
     INTERVAL_KEYS,
     Bootstrap,
     figure_matrix,
+    flat_map_warning,
     fmt_difference,
     fmt_interval,
     fmt_spread,
@@ -159,7 +160,21 @@ def ablation_markdown(doc: dict) -> str:
         "",
         "Error maps by region (mean |error| over seeds, vessel / border / rest): `error_regions/SAMPLE.png`.",
     ]
+    warnings = ablation_warnings(doc)
+    if warnings:
+        lines += ["", "## Warnings", "", *[f"- {w}." for w in warnings]]
     return "\n".join(lines) + "\n"
+
+
+def ablation_warnings(doc: Mapping) -> list[str]:
+    """One line per variant and seed whose run is not better than the flat map on the vessels."""
+    out = []
+    for name, variant in doc["variants"].items():
+        for run in variant["runs"]:
+            warning = flat_map_warning(f"{name}, seed {run['seed']}", run.get("flat_map_check"))
+            if warning:
+                out.append(warning)
+    return out
 
 
 def table3_markdown(doc: dict) -> str:

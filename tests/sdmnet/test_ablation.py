@@ -138,6 +138,16 @@ def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
     assert "| Yes | " in (abl / "table3.md").read_text()
     saved = json.loads((abl / "ablation.json").read_text())
     assert saved["paired"]["full - baseline"]["all"]["mae_px"]["mean"] == pytest.approx(diff["mean"])
+    # Every run's flat-map check is its evaluation's, and ablation.md warns of exactly the runs it flags.
+    flagged = []
+    for name in VARIANTS:
+        for run in doc["variants"][name]["runs"]:
+            ev = json.loads((Path(run["eval"]) / "metrics.json").read_text())
+            assert run["flat_map_check"] == ev["flat_map_check"]
+            if ev["flat_map_check"]["near_flat"]:
+                flagged.append(f"- {name}, seed {run['seed']} is not better than a flat map on the vessels")
+    assert flagged  # one iteration does not beat a flat map
+    assert [line.split(" (")[0] for line in table.splitlines() if "is not better than a flat map" in line] == flagged
     image = read_png(abl / "error_regions" / f"{samples[0].name}.png")
     assert image.ndim == 3 and image.shape[0] > 4 * 48
     # A second call reuses the finished runs and rewrites the same tables.
