@@ -19,13 +19,14 @@ from sdmnet.intervals import (
     INTERVAL_KEYS,
     Bootstrap,
     figure_matrix,
-    flat_map_warning,
+    flat_map_warnings,
     fmt_difference,
     fmt_interval,
     fmt_spread,
     paired_interval,
     paired_markdown,
     spread,
+    warnings_markdown,
 )
 from sdmnet.report import fmt_figure
 
@@ -160,21 +161,17 @@ def ablation_markdown(doc: dict) -> str:
         "",
         "Error maps by region (mean |error| over seeds, vessel / border / rest): `error_regions/SAMPLE.png`.",
     ]
-    warnings = ablation_warnings(doc)
-    if warnings:
-        lines += ["", "## Warnings", "", *[f"- {w}." for w in warnings]]
+    lines += warnings_markdown(ablation_warnings(doc))
     return "\n".join(lines) + "\n"
 
 
 def ablation_warnings(doc: Mapping) -> list[str]:
     """One line per variant and seed whose run is not better than the flat map on the vessels."""
-    out = []
-    for name, variant in doc["variants"].items():
-        for run in variant["runs"]:
-            warning = flat_map_warning(f"{name}, seed {run['seed']}", run.get("flat_map_check"))
-            if warning:
-                out.append(warning)
-    return out
+    return flat_map_warnings(
+        (f"{name}, seed {run['seed']}", run.get("flat_map_check"))
+        for name, variant in doc["variants"].items()
+        for run in variant["runs"]
+    )
 
 
 def table3_markdown(doc: dict) -> str:

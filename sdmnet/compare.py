@@ -30,10 +30,11 @@ from sdmnet.intervals import (
     Bootstrap,
     add_bootstrap_arguments,
     bootstrap_from_args,
-    flat_map_warning,
+    flat_map_warnings,
     interval_table,
     paired_differences,
     paired_markdown,
+    warnings_markdown,
 )
 from sdmnet.method_specs import method_from_spec, predictions_spec
 from sdmnet.methods import EvalError, load_checkpoint_method
@@ -137,9 +138,7 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
         lines.append("| " + " | ".join(cells) + " |")
     if paired:
         lines += comparison_interval_markdown(docs, paired, masks)
-    warnings = [w for name, d in docs.items() if (w := flat_map_warning(name, d.get("flat_map_check")))]
-    if warnings:
-        lines += ["", "## Warnings", "", *[f"- {w}." for w in warnings]]
+    lines += warnings_markdown(flat_map_warnings((name, d.get("flat_map_check")) for name, d in docs.items()))
     return "\n".join(lines) + "\n"
 
 
@@ -290,10 +289,8 @@ def compare_command(args: argparse.Namespace) -> int:
         skip_bad=args.skip_bad,
         boot=bootstrap_from_args(args),
     )
-    for name, doc in docs.items():
-        warning = flat_map_warning(name, doc.get("flat_map_check"))
-        if warning:
-            log.warning("%s", warning)
+    for warning in flat_map_warnings((name, doc.get("flat_map_check")) for name, doc in docs.items()):
+        log.warning("%s", warning)
     print(Path(args.out) / "comparison.md")
     print(Path(args.out) / "comparison.png")
     return 0

@@ -14,7 +14,7 @@ seed and number of resamples give the same interval on any machine.
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -187,6 +187,16 @@ def flat_map_warning(name: str, check: Mapping | None) -> str | None:
         f"{fmt_difference(diff)} px, {diff['n']} samples): a self-supervised run that ended near a flat map scores "
         "like this; look at its disparity maps, and train longer or with other seeds"
     )
+
+
+def flat_map_warnings(checks: Iterable[tuple[str, Mapping | None]]) -> list[str]:
+    """The :func:`flat_map_warning` of every ``(name, check)`` that has one."""
+    return [w for name, check in checks if (w := flat_map_warning(name, check))]
+
+
+def warnings_markdown(warnings: Sequence[str]) -> list[str]:
+    """Markdown lines of a ``## Warnings`` section (none without warnings)."""
+    return ["", "## Warnings", "", *[f"- {w}." for w in warnings]] if warnings else []
 
 
 def score_intervals(scores: Sequence[Mapping], boot: Bootstrap, masks: Sequence[str]) -> dict[str, Any]:

@@ -42,11 +42,12 @@ from sdmnet.intervals import (
     bootstrap_from_args,
     figure_matrix,
     flat_map_check,
-    flat_map_warning,
+    flat_map_warnings,
     fmt_spread,
     paired_differences,
     paired_markdown,
     spread,
+    warnings_markdown,
 )
 from sdmnet.metrics import MASK_NAMES
 
@@ -253,21 +254,17 @@ def pooled_markdown(doc: Mapping) -> str:
         "",
         *paired_markdown(doc["each_against_flat"], masks),
     ]
-    warnings = pool_warnings(doc)
-    if warnings:
-        lines += ["", "## Warnings", "", *[f"- {w}." for w in warnings]]
+    lines += warnings_markdown(pool_warnings(doc))
     return "\n".join(lines) + "\n"
 
 
 def pool_warnings(doc: Mapping) -> list[str]:
     """One line per method and comparison that is not better than the flat map on the vessels."""
-    out = []
-    for name, checks in doc["flat_map_checks"].items():
-        for k, check in enumerate(checks):
-            warning = flat_map_warning(f"{name}, comparison {k + 1} ({doc['comparisons'][k]})", check)
-            if warning:
-                out.append(warning)
-    return out
+    return flat_map_warnings(
+        (f"{name}, comparison {k + 1} ({doc['comparisons'][k]})", check)
+        for name, checks in doc["flat_map_checks"].items()
+        for k, check in enumerate(checks)
+    )
 
 
 def _fmt(value: float | None) -> str:
