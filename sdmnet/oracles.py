@@ -16,6 +16,8 @@ ORACLE_TITLES = {
     "reference_flat": "flat map at the label median",
     "reference_plane": "least-squares plane of the labels",
 }
+# The same oracles' names in table rows and paired differences ("SDMNet - flat map").
+ORACLE_SHORT_TITLES = {"reference_flat": "flat map", "reference_plane": "LSQ plane"}
 
 REFERENCE_DEFINITIONS = {
     "reference_flat": (
@@ -82,6 +84,7 @@ def reference_maps(disp_gt: np.ndarray) -> dict[str, np.ndarray]:
 
 
 __all__ = [
+    "ORACLE_SHORT_TITLES",
     "ORACLE_TITLES",
     "REFERENCES",
     "REFERENCE_DEFINITIONS",

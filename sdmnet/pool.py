@@ -50,8 +50,9 @@ from sdmnet.intervals import (
     warnings_markdown,
 )
 from sdmnet.metrics import MASK_NAMES
+from sdmnet.oracles import ORACLE_SHORT_TITLES
+from sdmnet.report import fmt_figure
 
-ORACLE_ROWS = {"reference_flat": "flat map (oracle)", "reference_plane": "LSQ plane (oracle)"}
 log = logging.getLogger(__name__)
 
 FLAT = "reference_flat"
@@ -175,9 +176,8 @@ def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[s
     for name in names[1:]:
         paired[f"{name} - {names[0]}"] = paired_differences(runs[name], first_runs, boot, masks)
     for name in names:
-        for group, title in ORACLE_ROWS.items():
-            oracle = title.removesuffix(" (oracle)")
-            paired[f"{name} - {oracle}"] = paired_differences(runs[name], runs[name], boot, masks, group_b=group)
+        for group, title in ORACLE_SHORT_TITLES.items():
+            paired[f"{name} - {title}"] = paired_differences(runs[name], runs[name], boot, masks, group_b=group)
     # Each comparison alone against the flat map: a run that ended near a flat map is not told apart from it.
     against_flat = {
         f"{name}, comparison {k + 1} - flat map": paired_differences([run], [run], boot, masks, group_b=FLAT)
@@ -191,7 +191,7 @@ def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[s
         "bootstrap": boot.describe(),
         "masks": masks,
         "methods": {name: summary(runs[name], "masks") for name in names},
-        "oracles": {group: summary(first_runs, group) for group in ORACLE_ROWS},
+        "oracles": {group: summary(first_runs, group) for group in ORACLE_SHORT_TITLES},
         "paired": paired,
         "each_against_flat": against_flat,
         "flat_map_checks": {name: [flat_map_check([run], boot) for run in runs[name]] for name in names},
@@ -209,8 +209,8 @@ def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[s
 def pooled_rows(doc: Mapping) -> dict[str, dict]:
     """The methods' and oracles' spreads by row title, in table order."""
     rows = dict(doc["methods"])
-    for group, title in ORACLE_ROWS.items():
-        rows[title] = doc["oracles"][group]
+    for group, title in ORACLE_SHORT_TITLES.items():
+        rows[f"{title} (oracle)"] = doc["oracles"][group]
     return rows
 
 
@@ -237,7 +237,7 @@ def pooled_markdown(doc: Mapping) -> str:
     header = ["method"] + [f"{i + 1} ({mask})" for mask in masks for i in range(k)]
     lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for name, figures in rows.items():
-        cells = [_fmt(v) for mask in masks for v in figures[mask]["mae_px"]["per_seed"]]
+        cells = [fmt_figure(v) for mask in masks for v in figures[mask]["mae_px"]["per_seed"]]
         lines.append("| " + " | ".join([name, *cells]) + " |")
     lines += [
         "",
@@ -265,10 +265,6 @@ def pool_warnings(doc: Mapping) -> list[str]:
         for name, checks in doc["flat_map_checks"].items()
         for k, check in enumerate(checks)
     )
-
-
-def _fmt(value: float | None) -> str:
-    return "-" if value is None else f"{value:.3f}"
 
 
 def pooled_figure(doc: Mapping, key: str = "mae_px") -> np.ndarray:
