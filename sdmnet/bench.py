@@ -163,6 +163,13 @@ def build_steps(
             opt_p.step()
 
         steps = {"sdmnet": sdm_step, "psmnet": psm_step}
+        encoded = sdm.encoded_images(left, right)
+        weights = [p for p in sdm.features.parameters() if p.requires_grad]
+
+        def features_train() -> None:  # the 2D features of every image SDMNet's step encodes, forward and backward
+            torch.autograd.grad(sdm.features_of(encoded).float().sum(), weights)
+
+        steps["features_train"] = features_train
         if loss.perceptual_network is not None and cfg.loss.w_p > 0:
             from sdmnet.warp import warp_left_to_right, warp_right_to_left
 
@@ -426,6 +433,26 @@ def bfloat16_note(rows: list[dict[str, Any]]) -> str:
     return f"; bfloat16 {'native' if native else 'emulated'} ({why})"
 
 
+def training_bound_line(row: dict[str, Any]) -> str:
+    """The floor under SDMNet's training step that no window or 3D stage can lower, and the ratio it bounds.
+
+    The step encodes its images with the 2D features, forward and backward (:meth:`SDMNet.encoded_images`: four
+    with ``mirror = "images"``, two with ``"features"``), and adds the perceptual term; both were timed alone in
+    the same rounds. PSMNet's step over their sum bounds PSMNet s / SDMNet s whatever the rest of the step costs.
+    """
+    fig = row["features_train"]
+    term = row["perceptual_term"]["seconds"] if "perceptual_term" in row else 0.0
+    floor = fig["seconds"] + term
+    images = 4 if row["mirror"] == "images" else 2
+    with_term = f"; with the perceptual term {floor:.2f} s" if "perceptual_term" in row else ""
+    return (
+        f"{row['preset']}, {row['precision']} {step_label(row)}: SDMNet's 2D features of its {images} images alone, "
+        f"forward and backward, {fig['seconds']:.2f} s ({min(fig['seconds_all']):.2f}-{max(fig['seconds_all']):.2f})"
+        f"{with_term}; PSMNet s / that = {row['psmnet']['seconds'] / floor:.2f}x bounds the training ratio of any "
+        f"search window and 3D stages with this feature extractor and loss"
+    )
+
+
 def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | Path | None = None) -> str:
     """Print the header line and the table of ``rows`` (and write them as JSON to ``out``); returns the table."""
     table = format_table(rows)
@@ -447,6 +474,8 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
                 f"features s = {row['psmnet']['seconds'] / fig['seconds']:.2f}x bounds the inference ratio of any "
                 f"search window with this feature extractor"
             )
+        if "features_train" in row:
+            print(training_bound_line(row))
         if "perceptual_term" in row:
             fig, step = row["perceptual_term"], row["sdmnet"]["seconds"]
             rest = step - fig["seconds"]

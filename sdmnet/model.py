@@ -187,17 +187,25 @@ class SDMNet(nn.Module):
         """
         h, w = left.shape[-2:]
         b = left.shape[0]
+        images = self.encoded_images(left, right)
+        feats = self.features_of(images)
         if self.config.mirror == "images":
-            refs = pad_to_multiple(torch.cat([left, right.flip(-1)], dim=0))
-            others = pad_to_multiple(torch.cat([right, left.flip(-1)], dim=0))
-            disp = self._match(refs, others)[..., :h, :w]
+            disp = self._disparity(feats, images.shape[-2:])[..., :h, :w]
             return disp[:b], disp[b:].flip(-1)
-        pair = pad_to_multiple(torch.cat([left, right], dim=0))
-        feats = self.features_of(pair)
         f_left, f_right = feats[:b], feats[b:]
         mirrored = torch.cat([f_left, f_right.flip(-1), f_right, f_left.flip(-1)], dim=0)  # refs, then others
-        disp = self._disparity(mirrored, pair.shape[-2:])
+        disp = self._disparity(mirrored, images.shape[-2:])
         return disp[:b, ..., :h, :w], disp[b:].flip(-1)[..., :h, :w]
+
+    def encoded_images(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """The padded batch of images whose 2D features a training step (:meth:`both_views`) computes.
+
+        ``mirror = "images"``: ``(I_l, flip I_r, I_r, flip I_l)``, the reference views then the others, 4B
+        images; ``mirror = "features"``: ``(I_l, I_r)``, 2B images.
+        """
+        if self.config.mirror == "images":
+            return pad_to_multiple(torch.cat([left, right.flip(-1), right, left.flip(-1)], dim=0))
+        return pad_to_multiple(torch.cat([left, right], dim=0))
 
 
 def use_cpu_layout(model: nn.Module) -> nn.Module:

@@ -100,6 +100,27 @@ def test_feature_mirroring_matches_image_mirroring_for_mirror_equivariant_featur
     assert (feat_r - feat_l).abs().max() > 1e-3  # the two views differ, so the right view is really tested
 
 
+@pytest.mark.parametrize("mirror", ["images", "features"])
+def test_encoded_images_are_the_batch_the_2d_features_see(mirror: str) -> None:
+    # sdmnet bench times the features of this batch alone as the floor under a training step
+    gen = torch.Generator().manual_seed(8)
+    left, right = torch.rand(1, 1, 19, 37, generator=gen), torch.rand(1, 1, 19, 37, generator=gen)
+    model = tiny_model(dataclasses.replace(TINY, mirror=mirror))
+    seen = []
+    hook = model.features.register_forward_hook(lambda _m, args, _out: seen.append(args[0].clone()))
+    with torch.no_grad():
+        model(left, right, both=True)
+    hook.remove()
+    encoded = model.encoded_images(left, right)
+    assert len(seen) == 1 and torch.equal(seen[0], encoded)
+    assert encoded.shape == ((4 if mirror == "images" else 2), 1, 32, 48)  # padded to multiples of 16
+    views = [left, right.flip(-1), right, left.flip(-1)] if mirror == "images" else [left, right]
+    for image, view in zip(encoded, views, strict=True):  # each view in order, replicated into the padding
+        assert torch.equal(image[:, :19, :37], view[0]) and torch.equal(
+            image[:, 19:, :37], view[0, :, -1:].expand(1, 13, 37)
+        )
+
+
 def test_feature_mirroring_keeps_the_left_view_and_odd_sizes() -> None:
     gen = torch.Generator().manual_seed(7)
     left, right = torch.rand(2, 1, 21, 45, generator=gen), torch.rand(2, 1, 21, 45, generator=gen)

@@ -119,6 +119,12 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         assert f"train (off, {row['mirror']}, heap keep): SDMNet's perceptual term alone" in printed
         assert f"forward and backward) {term:.2f} s" in printed and f"(SDMNet s - term s) = {rest}" in printed
     assert "perceptual_term" not in doc["rows"][2]
+    for row, images in zip(doc["rows"][:2], (4, 2), strict=True):  # the floor: features of the encoded images
+        feats, term = row["features_train"]["seconds"], row["perceptual_term"]["seconds"]
+        assert len(row["features_train"]["seconds_all"]) == 2 and 0 < feats < row["sdmnet"]["seconds"]
+        floor = f"{row['psmnet']['seconds'] / (feats + term):.2f}x"
+        assert f"train (off, {row['mirror']}, heap keep): SDMNet's 2D features of its {images} images alone" in printed
+        assert f"with the perceptual term {feats + term:.2f} s; PSMNet s / that = {floor} bounds" in printed
 
 
 def test_timed_rounds_run_without_the_memory_sampler() -> None:
