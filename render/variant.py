@@ -116,6 +116,21 @@ def choose_variant() -> VariantChoice:
     return VariantChoice(MONO_VARIANT, path, major, reason)
 
 
+def report_line(choice: VariantChoice) -> str:
+    """One line on the variant a test run renders with, and, on the fallback, what its render tests expect.
+
+    Several render tests compare renders bit for bit across processes and thread counts, or use the vectorised
+    types of ``llvm_ad_mono``; the ``scalar_rgb`` fallback fails them, so the line says why and what to install.
+    """
+    if choice.variant != FALLBACK_VARIANT:
+        return f"render: Mitsuba variant {choice.variant}, {choice.reason}"
+    return (
+        f"render: Mitsuba variant {FALLBACK_VARIANT} (fallback: {choice.reason}); the render tests expect "
+        f"{MONO_VARIANT} and some fail on the fallback: install libLLVM {MIN_LLVM} or newer (apt-get install "
+        f"libllvm19) or set DRJIT_LIBLLVM_PATH"
+    )
+
+
 @cache
 def set_variant() -> VariantChoice:
     """Set the Mitsuba variant of this process (once) and return the choice; logs one warning on fallback."""

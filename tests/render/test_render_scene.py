@@ -11,7 +11,7 @@ from render.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_de
 from render.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance
 from render.quality import load_quality, quality_names
 from render.rig import RigConfig
-from render.variant import find_libllvm, llvm_major_version, set_variant
+from render.variant import VariantChoice, find_libllvm, llvm_major_version, report_line, set_variant
 
 # An off-centre rig with a principal-point offset between the views, so that every term of the conversion matters.
 RIG = RigConfig(name="check", width=40, height=24, focal_px=55.0, cx=17.25, cy=9.75, baseline_mm=30.0, doffs=6.5)
@@ -188,3 +188,12 @@ def test_quality_presets_and_bad_spp():
         load_quality("test", spp=0)
     with pytest.raises(ConfigError, match="unknown quality 'best'"):
         load_quality("best")
+
+
+def test_the_report_line_names_the_fallback_and_the_fix() -> None:
+    fast = VariantChoice("llvm_ad_mono", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1", 19, "libLLVM.so.19.1 (LLVM 19)")
+    assert report_line(fast) == "render: Mitsuba variant llvm_ad_mono, libLLVM.so.19.1 (LLVM 19)"
+    slow = VariantChoice("scalar_rgb", None, None, "only unusable libLLVM found: libLLVM-15.so.1 is LLVM 15")
+    line = report_line(slow)
+    assert line.startswith("render: Mitsuba variant scalar_rgb (fallback: only unusable libLLVM found: libLLVM-15")
+    assert "expect llvm_ad_mono" in line and "apt-get install libllvm19" in line and "DRJIT_LIBLLVM_PATH" in line
