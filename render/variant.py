@@ -30,6 +30,7 @@ log = logging.getLogger("veinstereo.render")
 MONO_VARIANT = "llvm_ad_mono"
 FALLBACK_VARIANT = "scalar_rgb"
 MIN_LLVM = 16
+INSTALL_HINT = f"install libLLVM {MIN_LLVM} or newer (e.g. apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH to it"
 _PATTERNS = (
     "/usr/lib/*-linux-gnu/libLLVM*.so*",
     "/usr/lib/llvm-*/lib/libLLVM*.so*",
@@ -126,8 +127,7 @@ def report_line(choice: VariantChoice) -> str:
         return f"render: Mitsuba variant {choice.variant}, {choice.reason}"
     return (
         f"render: Mitsuba variant {FALLBACK_VARIANT} (fallback: {choice.reason}); the render tests expect "
-        f"{MONO_VARIANT} and some fail on the fallback: install libLLVM {MIN_LLVM} or newer (apt-get install "
-        f"libllvm19) or set DRJIT_LIBLLVM_PATH"
+        f"{MONO_VARIANT} and some fail on the fallback: {INSTALL_HINT}"
     )
 
 
@@ -141,10 +141,10 @@ def set_variant() -> VariantChoice:
 
     if choice.variant == FALLBACK_VARIANT:
         log.warning(
-            "render: %s, so Mitsuba runs the slow CPU variant %s (equal RGB coefficients); install libLLVM 16 or "
-            "newer (e.g. apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH to it for %s",
+            "render: %s, so Mitsuba runs the slow CPU variant %s (equal RGB coefficients); %s for %s",
             choice.reason,
             FALLBACK_VARIANT,
+            INSTALL_HINT,
             MONO_VARIANT,
         )
     mi.set_variant(choice.variant)

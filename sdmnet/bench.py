@@ -141,6 +141,7 @@ def build_steps(
     left, right = torch.rand(1, 1, h, w, generator=gen), torch.rand(1, 1, h, w, generator=gen)
     label = m.min_disp + m.max_disp * torch.rand(1, 1, h, w, generator=gen)
     steps: dict[str, Callable[[], None]] = {}
+    extra: dict[str, Any] = {}  # what only one mode has
     if mode == "train":
         vgg, _ = build_perceptual_network(perceptual, seed=0)
         loss = SelfSupervisedLoss(cfg.loss, m.margin_px, m.disp_scale_px, vgg, precision == "bfloat16")
@@ -170,6 +171,7 @@ def build_steps(
             torch.autograd.grad(sdm.features_of(encoded).float().sum(), weights)
 
         steps["features_train"] = features_train
+        extra = {"encoded_images": int(encoded.shape[0])}
         if loss.perceptual_network is not None and cfg.loss.w_p > 0:
             from sdmnet.warp import warp_left_to_right, warp_right_to_left
 
@@ -214,6 +216,7 @@ def build_steps(
         "psmnet_window": [0, psmnet_max_disp],
         "params": {"sdmnet": count_parameters(sdm), "psmnet": count_parameters(psm)},
         "threads": torch.get_num_threads(),
+        **extra,
     }
     return steps, info
 
@@ -436,17 +439,16 @@ def bfloat16_note(rows: list[dict[str, Any]]) -> str:
 def training_bound_line(row: dict[str, Any]) -> str:
     """The floor under SDMNet's training step that no window or 3D stage can lower, and the ratio it bounds.
 
-    The step encodes its images with the 2D features, forward and backward (:meth:`SDMNet.encoded_images`: four
-    with ``mirror = "images"``, two with ``"features"``), and adds the perceptual term; both were timed alone in
+    The step encodes its images with the 2D features, forward and backward (:meth:`SDMNet.encoded_images`, their
+    count in ``row["encoded_images"]``), and adds the perceptual term; both were timed alone in
     the same rounds. PSMNet's step over their sum bounds PSMNet s / SDMNet s whatever the rest of the step costs.
     """
-    fig = row["features_train"]
-    term = row["perceptual_term"]["seconds"] if "perceptual_term" in row else 0.0
-    floor = fig["seconds"] + term
-    images = 4 if row["mirror"] == "images" else 2
-    with_term = f"; with the perceptual term {floor:.2f} s" if "perceptual_term" in row else ""
+    fig, term = row["features_train"], row.get("perceptual_term")
+    floor = fig["seconds"] + (term["seconds"] if term else 0.0)
+    with_term = f"; with the perceptual term {floor:.2f} s" if term else ""
     return (
-        f"{row['preset']}, {row['precision']} {step_label(row)}: SDMNet's 2D features of its {images} images alone, "
+        f"{row['preset']}, {row['precision']} {step_label(row)}: SDMNet's 2D features of its "
+        f"{row['encoded_images']} images alone, "
         f"forward and backward, {fig['seconds']:.2f} s ({min(fig['seconds_all']):.2f}-{max(fig['seconds_all']):.2f})"
         f"{with_term}; PSMNet s / that = {row['psmnet']['seconds'] / floor:.2f}x bounds the training ratio of any "
         f"search window and 3D stages with this feature extractor and loss"
