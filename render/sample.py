@@ -177,9 +177,13 @@ def render_pair(
 
 
 def _as_grey(image: Any) -> np.ndarray:
-    """A Mitsuba film image as float32 (H, W): the luminance channel, or the mean of equal RGB channels."""
+    """A Mitsuba film image as float32 (H, W): the luminance channel, or the mean of equal RGB channels.
+
+    The mean is taken in float64, where three equal float32 values average back to exactly that value (in
+    float32, ``(x + x + x) / 3`` is off by one unit in the last place for some ``x``).
+    """
     data = np.asarray(image, dtype=np.float32)
-    return data.mean(axis=2) if data.ndim == 3 else data
+    return data.astype(np.float64).mean(axis=2).astype(np.float32) if data.ndim == 3 else data
 
 
 def render_sample(

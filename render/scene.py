@@ -18,6 +18,11 @@ as dicts (the LED panels, the sensors) into the scene's shape and emitter lists 
 load to the next within a process (measured: 8 of 30 loads of the acrylic scene permuted the four panels, with
 ``parallel=False`` too). The emitter sampler maps a random number to an emitter by its index, so a permuted list
 draws other samples for the same seed: a different image of the same expectation.
+
+On the ``scalar_rgb`` fallback the integrator's image blocks are fixed at :data:`SCALAR_BLOCK_SIZE` px. Mitsuba's
+scalar renderer seeds each pixel's sampler from its block's index and its place in the block, and, left to
+choose, halves the block size until there is a block per thread: a film with fewer 32 px blocks than threads
+(the tests' tiny rigs) then drew other samples with two threads than with one.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ from phantom.scene_config import PMMA_IOR
 from render.materials import LightsConfig, MaterialsConfig
 from render.rig import RigConfig
 from render.variant import set_variant
+
+SCALAR_BLOCK_SIZE = 32  # Mitsuba's own default where a film has at least a block per thread
 
 
 @dataclass(frozen=True)
@@ -292,6 +299,7 @@ def scene_dict(
             "type": "volpath" if has_media else "path",
             "max_depth": int(settings.max_depth),
             "rr_depth": int(settings.rr_depth),
+            **({} if is_mono else {"block_size": SCALAR_BLOCK_SIZE}),  # samples independent of the thread count
         },
         "sensor0": sensor_dict(rig, 0, spp=spp, rfilter=settings.rfilter),
         "sensor1": sensor_dict(rig, 1, spp=spp, rfilter=settings.rfilter),

@@ -118,16 +118,16 @@ def choose_variant() -> VariantChoice:
 
 
 def report_line(choice: VariantChoice) -> str:
-    """One line on the variant a test run renders with, and, on the fallback, what its render tests expect.
+    """One line on the variant a test run renders with, and, on the fallback, why and what to install.
 
-    Several render tests compare renders bit for bit across processes and thread counts, or use the vectorised
-    types of ``llvm_ad_mono``; the ``scalar_rgb`` fallback fails them, so the line says why and what to install.
+    The render tests pass on the ``scalar_rgb`` fallback too, but its images are not ``llvm_ad_mono``'s (other
+    samples) and it is slower, so a run there says so.
     """
     if choice.variant != FALLBACK_VARIANT:
         return f"render: Mitsuba variant {choice.variant}, {choice.reason}"
     return (
-        f"render: Mitsuba variant {FALLBACK_VARIANT} (fallback: {choice.reason}); the render tests expect "
-        f"{MONO_VARIANT} and some fail on the fallback: {INSTALL_HINT}"
+        f"render: Mitsuba variant {FALLBACK_VARIANT} (fallback: {choice.reason}); its images are not "
+        f"{MONO_VARIANT}'s and it is slower: {INSTALL_HINT}"
     )
 
 

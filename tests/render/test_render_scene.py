@@ -17,6 +17,20 @@ from render.variant import VariantChoice, find_libllvm, llvm_major_version, repo
 RIG = RigConfig(name="check", width=40, height=24, focal_px=55.0, cx=17.25, cy=9.75, baseline_mm=30.0, doffs=6.5)
 
 
+def _sensor_rays(sensor, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Origins and directions (N, 3) of ``sensor``'s rays through film positions (u, v): one vectorised call, or
+    a call per position on the scalar fallback (its points hold one value)."""
+    import mitsuba as mi
+
+    if mi.variant().startswith("scalar"):
+        rays = [
+            sensor.sample_ray(0.0, 0.5, mi.Point2f(a, b), mi.Point2f(0.5, 0.5))[0] for a, b in zip(u, v, strict=True)
+        ]
+        return np.array([np.asarray(r.o) for r in rays]), np.array([np.asarray(r.d) for r in rays])
+    ray, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(u, v), mi.Point2f(0.5, 0.5))
+    return np.array(ray.o).T, np.array(ray.d).T
+
+
 def test_sensor_rays_equal_rig_pixel_rays():
     """Mitsuba's ray through each pixel centre is the rig's OpenCV ray, in both views."""
     import mitsuba as mi
@@ -27,10 +41,8 @@ def test_sensor_rays_equal_rig_pixel_rays():
     cols, rows = np.meshgrid(np.arange(RIG.width), np.arange(RIG.height))
     for view in (0, 1):
         sensor = mi.load_dict(sensor_dict(RIG, view))
-        film = mi.Point2f((cols.ravel() + 0.5) / RIG.width, (rows.ravel() + 0.5) / RIG.height)
-        ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5, 0.5))
-        directions = np.array(ray.d).T.reshape(RIG.height, RIG.width, 3)
-        origins = np.array(ray.o).T
+        origins, directions = _sensor_rays(sensor, (cols.ravel() + 0.5) / RIG.width, (rows.ravel() + 0.5) / RIG.height)
+        directions = directions.reshape(RIG.height, RIG.width, 3)
         expected_o, expected_d = RIG.pixel_rays(view)
         np.testing.assert_allclose(directions, expected_d, atol=2e-6)
         # Mitsuba starts the ray on the near clip plane: the origin lies on the pixel's ray from the centre.
@@ -196,4 +208,4 @@ def test_the_report_line_names_the_fallback_and_the_fix() -> None:
     slow = VariantChoice("scalar_rgb", None, None, "only unusable libLLVM found: libLLVM-15.so.1 is LLVM 15")
     line = report_line(slow)
     assert line.startswith("render: Mitsuba variant scalar_rgb (fallback: only unusable libLLVM found: libLLVM-15")
-    assert "expect llvm_ad_mono" in line and "apt-get install libllvm19" in line and "DRJIT_LIBLLVM_PATH" in line
+    assert "not llvm_ad_mono's" in line and "apt-get install libllvm19" in line and "DRJIT_LIBLLVM_PATH" in line

@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import trimesh
+from fallback import rerun_on_fallback
 
 from render.labels import labels_for_phantom
 from render.materials import LightsConfig, MaterialsConfig, load_scene_render_config
@@ -138,7 +139,7 @@ def test_scene_order_is_the_same_on_every_load():
             k for k in spec if k not in ("type", "integrator", "sensor0", "sensor1")
         ]
         # the left sensor first: its camera centre is the origin, the right one's at x = baseline
-        assert [float(s.world_transform().translation()[0][0]) for s in sensors] == [0.0, 50.0]
+        assert [float(np.ravel(s.world_transform().translation())[0]) for s in sensors] == [0.0, 50.0]
 
 
 @pytest.mark.slow
@@ -241,6 +242,21 @@ def test_raw_renders_do_not_depend_on_thread_count_or_run():
         dr.set_thread_count(before)
     for other in raws[1:]:
         np.testing.assert_array_equal(other, raws[0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name", ["test_raw_renders_do_not_depend_on_thread_count_or_run", "test_a_view_is_the_float64_mean_of_its_passes"]
+)
+def test_the_scalar_fallback_passes_the_same_determinism_checks(name: str) -> None:
+    """On ``scalar_rgb`` too a raw render is the same for one and two threads and a view is the float64 mean of
+    its passes (the child process has no usable libLLVM).
+
+    Mitsuba's scalar renderer halves its 32 px image blocks until there is one per thread and seeds each pixel
+    from its block; on the tiny rig that drew other samples with two threads than with one (87.5 % of the
+    pixels differed) until the scene fixed the block size (``render.scene.SCALAR_BLOCK_SIZE``).
+    """
+    rerun_on_fallback(__file__, name)
 
 
 def _patch_disparities(left, right, labels_disp, half=8, step=8, iterations=4):
