@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The main job on a small default (on 2 cores about 15 minutes with AMX or AVX512-BF16, 30-50 without; README):
+# The main job on a small default (on 2 cores about 15 minutes with AMX or AVX512-BF16, 30-65 without; README):
 # make a small `cpu`-rig dataset of VARIED acrylic phantoms (pose, relief, vessels, plate haze, light and exposure
 # drawn per sample), train SDMNet at the `cpu` preset, score it beside OpenCV SGBM and the two oracles (flat map,
 # least-squares plane) on a test split of 8 pairs with 95 % bootstrap intervals and paired differences, and say
