@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from render.variant import FALLBACK_VARIANT, choose_variant, report_line
+from render.libllvm import FALLBACK_VARIANT, choose_variant, report_line
 
 
 def pytest_report_header() -> str:

@@ -1,6 +1,6 @@
 """Run a test of this suite again in a child process on Mitsuba's ``scalar_rgb`` fallback.
 
-The child is pointed at a libLLVM that does not exist (``DRJIT_LIBLLVM_PATH``), so :mod:`render.variant` falls
+The child is pointed at a libLLVM that does not exist (``DRJIT_LIBLLVM_PATH``), so :mod:`render.libllvm` falls
 back to ``scalar_rgb`` there whatever this machine has installed; its report header proves that it did.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from render.variant import FALLBACK_VARIANT, choose_variant
+from render.libllvm import FALLBACK_VARIANT, choose_variant
 
 MISSING_LIBLLVM = "/nonexistent/libLLVM-99.so"
 ROOT = Path(__file__).resolve().parents[2]

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 from phantom.common.config import ConfigError
 from render.camera_model import apply_camera, poisson_quantile, quantise, sensor_noise
 from render.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_denoise
+from render.libllvm import VariantChoice, find_libllvm, llvm_major_version, report_line
 from render.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance
 from render.quality import load_quality, quality_names
 from render.rig import RigConfig
-from render.variant import VariantChoice, find_libllvm, llvm_major_version, report_line, set_variant
+from render.variant import set_variant
 
 # An off-centre rig with a principal-point offset between the views, so that every term of the conversion matters.
 RIG = RigConfig(name="check", width=40, height=24, focal_px=55.0, cx=17.25, cy=9.75, baseline_mm=30.0, doffs=6.5)
@@ -98,6 +103,45 @@ def test_llvm_15_is_refused_before_mitsuba_sees_it(tmp_path, monkeypatch):
     path, major, reason = find_libllvm()
     assert path is None and major is None
     assert "LLVM 15" in reason
+
+
+def test_the_environments_own_libllvm_is_found_and_ranks_after_the_systems(tmp_path, monkeypatch):
+    """render/libllvm.sh unpacks libLLVM into sys.prefix/llvm without root: find_libllvm takes it over an LLVM 15 of
+    the system, and a system library of the same version over it (file names carry the versions, nothing loads)."""
+    import render.libllvm as variant
+
+    system = tmp_path / "system"
+    prefix = tmp_path / "venv"
+    local = prefix / "llvm/usr/lib/x86_64-linux-gnu"
+    for folder, name in ((system, "libLLVM-15.so"), (local, "libLLVM-19.so")):
+        folder.mkdir(parents=True)
+        (folder / name).write_bytes(b"\x7fELF")
+    monkeypatch.setattr(variant, "_PATTERNS", (str(system / "libLLVM*.so*"),))
+    monkeypatch.setattr(variant.sys, "prefix", str(prefix))
+    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)
+    assert variant.local_llvm_dir() == prefix / "llvm"
+    assert find_libllvm() == (str(local / "libLLVM-19.so"), 19, f"{local / 'libLLVM-19.so'} (LLVM 19)")
+    (system / "libLLVM-19.so").write_bytes(b"\x7fELF")
+    assert variant.candidate_libraries() == [
+        str(system / "libLLVM-19.so"),
+        str(local / "libLLVM-19.so"),
+        str(system / "libLLVM-15.so"),
+    ]
+
+
+def test_importing_render_points_drjit_at_the_chosen_libllvm_before_drjit_is_imported():
+    """Dr.Jit reads DRJIT_LIBLLVM_PATH once, at import, and cannot find a copy in sys.prefix/llvm by itself, so the
+    package exports the choice on import (checked in a fresh process, where neither is imported yet)."""
+    code = (
+        "import os, sys; import render; from render.libllvm import choose_variant; "
+        "print('drjit' in sys.modules, os.environ.get('DRJIT_LIBLLVM_PATH'), choose_variant().libllvm)"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "DRJIT_LIBLLVM_PATH"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    imported, exported, chosen = out.split()
+    assert imported == "False" and exported == chosen
+    if find_libllvm()[0] is not None:  # on the fallback both are None
+        assert exported != "None"
 
 
 def test_dipole_reflectance_known_values():

@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# Make a libLLVM 16+ available to Mitsuba's llvm_ad_mono variant (LLVM 15 and older abort the process).
+# Usage: bash render/libllvm.sh VENV   (VENV: a virtual environment with mitsuba installed; setup.sh passes .venv)
+#
+# 1. A system libLLVM 16+ (the folders render/libllvm.py searches): nothing to do.
+# 2. Root, or password-less sudo: apt-get install Debian's libllvm19.
+# 3. Neither: apt-get download the same package (no root needed) and unpack it into VENV/llvm, the folder
+#    render/libllvm.py also searches. The system is not changed. The copy is kept only if Mitsuba can render
+#    with it (its libraries come from the system's package manager, which did not check them).
+# Any failure leaves a warning, never a failed set-up: rendering then falls back to Mitsuba's scalar variant.
+set -uo pipefail
+venv=$(cd "${1:?usage: bash render/libllvm.sh VENV}" && pwd) || exit 1
+local_dir="$venv/llvm"
+PACKAGE=libllvm19
+
+found() { # render/libllvm.py's choice: DRJIT_LIBLLVM_PATH, else the system's and VENV/llvm's libLLVM 16+
+  "$venv/bin/python" -c "from render.libllvm import find_libllvm; print(find_libllvm()[0] or '')" 2>/dev/null
+}
+renders_with() { # can llvm_ad_mono evaluate a kernel with this library? (in a child process: a crash is harmless)
+  DRJIT_LIBLLVM_PATH="$1" "$venv/bin/python" -c \
+    "import drjit as dr, mitsuba as mi; mi.set_variant('llvm_ad_mono'); dr.eval(dr.minimum(mi.Float(1, 2), 1.5))" \
+    >/dev/null 2>&1
+}
+
+ok() { # the library render/libllvm.py chooses now, if Mitsuba renders with it; a broken copy of ours is removed
+  lib=$(found)
+  [ -n "$lib" ] || return 1
+  renders_with "$lib" && { echo "libllvm: $lib"; return 0; }
+  echo "libllvm: warning: Mitsuba cannot run with $lib (a library it needs is missing?)"
+  [[ $lib == "$local_dir"/* ]] && rm -rf "$local_dir"
+  return 1
+}
+
+ok && exit 0
+if command -v apt-get >/dev/null; then
+  if [ "$(id -u)" = 0 ]; then
+    echo "libllvm: installing Debian's $PACKAGE for Mitsuba's llvm_ad_mono variant"
+    { apt-get update -qq && apt-get install -y -qq "$PACKAGE" >/dev/null; } || echo "libllvm: warning: could not install $PACKAGE"
+    ok && exit 0
+  elif command -v sudo >/dev/null && sudo -n true 2>/dev/null; then
+    echo "libllvm: installing Debian's $PACKAGE with sudo for Mitsuba's llvm_ad_mono variant"
+    { sudo apt-get update -qq && sudo apt-get install -y -qq "$PACKAGE" >/dev/null; } || echo "libllvm: warning: could not install $PACKAGE"
+    ok && exit 0
+  fi
+  if command -v dpkg-deb >/dev/null; then
+    echo "libllvm: unpacking Debian's $PACKAGE into $local_dir without installing it (the system is not changed)"
+    tmp=$(mktemp -d)
+    if (cd "$tmp" && apt-get download -qq "$PACKAGE" >/dev/null 2>&1) && dpkg-deb -x "$tmp"/"$PACKAGE"_*.deb "$tmp/root"; then
+      rm -rf "$local_dir" && mv "$tmp/root" "$local_dir"
+    else
+      echo "libllvm: warning: apt-get download $PACKAGE failed (no package list? apt-get update needs root)"
+    fi
+    rm -rf "$tmp"
+    ok && exit 0
+  fi
+fi
+echo "libllvm: warning: no usable libLLVM 16+; rendering falls back to Mitsuba's slower scalar variant." \
+  "Install it with: apt-get install $PACKAGE (or set DRJIT_LIBLLVM_PATH)"
+exit 0
