@@ -81,7 +81,7 @@ def candidate_libraries() -> list[str]:
     return sorted(found, key=lambda p: (-found[p], p.startswith(local), len(p)))
 
 
-def _probe(path: str) -> bool:
+def renders_with(path: str) -> bool:
     """Load ``llvm_ad_mono`` with ``path`` and evaluate one kernel in a child process (a crash there is harmless)."""
     code = "import drjit as dr, mitsuba as mi; mi.set_variant('llvm_ad_mono'); dr.eval(dr.minimum(mi.Float(1, 2), 1.5))"
     env = dict(os.environ, DRJIT_LIBLLVM_PATH=path)
@@ -102,7 +102,7 @@ def find_libllvm() -> tuple[str | None, int | None, str]:
     for path in candidates:
         major = llvm_major_version(path)
         if major is None:
-            if _probe(path):
+            if renders_with(path):
                 return path, None, f"{path} (version unknown, probe passed)"
             rejected.append(f"{path} (probe failed)")
         elif major >= MIN_LLVM:

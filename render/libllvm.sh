@@ -16,12 +16,10 @@ PACKAGE=libllvm19
 found() { # render/libllvm.py's choice: DRJIT_LIBLLVM_PATH, else the system's and VENV/llvm's libLLVM 16+
   "$venv/bin/python" -c "from render.libllvm import find_libllvm; print(find_libllvm()[0] or '')" 2>/dev/null
 }
-renders_with() { # can llvm_ad_mono evaluate a kernel with this library? (in a child process: a crash is harmless)
-  DRJIT_LIBLLVM_PATH="$1" "$venv/bin/python" -c \
-    "import drjit as dr, mitsuba as mi; mi.set_variant('llvm_ad_mono'); dr.eval(dr.minimum(mi.Float(1, 2), 1.5))" \
+renders_with() { # can llvm_ad_mono evaluate a kernel with this library? (render.libllvm tries it in a child process)
+  "$venv/bin/python" -c "import sys; from render.libllvm import renders_with; sys.exit(not renders_with(sys.argv[1]))" "$1" \
     >/dev/null 2>&1
 }
-
 ok() { # the library render/libllvm.py chooses now, if Mitsuba renders with it; a broken copy of ours is removed
   lib=$(found)
   [ -n "$lib" ] || return 1

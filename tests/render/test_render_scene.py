@@ -12,7 +12,7 @@ import pytest
 from phantom.common.config import ConfigError
 from render.camera_model import apply_camera, poisson_quantile, quantise, sensor_noise
 from render.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_denoise
-from render.libllvm import VariantChoice, find_libllvm, llvm_major_version, report_line
+from render.libllvm import VariantChoice, find_libllvm, llvm_major_version, renders_with, report_line
 from render.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance
 from render.quality import load_quality, quality_names
 from render.rig import RigConfig
@@ -127,6 +127,16 @@ def test_the_environments_own_libllvm_is_found_and_ranks_after_the_systems(tmp_p
         str(local / "libLLVM-19.so"),
         str(system / "libLLVM-15.so"),
     ]
+
+
+def test_the_probe_renders_with_the_chosen_libllvm_and_not_with_a_broken_file(tmp_path):
+    """render/libllvm.sh keeps its unpacked copy only if this child-process kernel runs with it."""
+    broken = tmp_path / "libLLVM-19.so"
+    broken.write_bytes(b"\x7fELF not a library")
+    assert not renders_with(str(broken))
+    chosen = find_libllvm()[0]
+    if chosen is not None:  # on the fallback there is no library to try
+        assert renders_with(chosen)
 
 
 def test_importing_render_points_drjit_at_the_chosen_libllvm_before_drjit_is_imported():
