@@ -31,13 +31,11 @@ ok() { # the library render/libllvm.py chooses now, if Mitsuba renders with it; 
 
 ok && exit 0
 if command -v apt-get >/dev/null; then
-  if [ "$(id -u)" = 0 ]; then
-    echo "libllvm: installing Debian's $PACKAGE for Mitsuba's llvm_ad_mono variant"
-    { apt-get update -qq && apt-get install -y -qq "$PACKAGE" >/dev/null; } || echo "libllvm: warning: could not install $PACKAGE"
-    ok && exit 0
-  elif command -v sudo >/dev/null && sudo -n true 2>/dev/null; then
-    echo "libllvm: installing Debian's $PACKAGE with sudo for Mitsuba's llvm_ad_mono variant"
-    { sudo apt-get update -qq && sudo apt-get install -y -qq "$PACKAGE" >/dev/null; } || echo "libllvm: warning: could not install $PACKAGE"
+  as_root=none
+  if [ "$(id -u)" = 0 ]; then as_root=""; elif command -v sudo >/dev/null && sudo -n true 2>/dev/null; then as_root=sudo; fi
+  if [ "$as_root" != none ]; then
+    echo "libllvm: installing Debian's $PACKAGE ${as_root:+with sudo }for Mitsuba's llvm_ad_mono variant"
+    { $as_root apt-get update -qq && $as_root apt-get install -y -qq "$PACKAGE" >/dev/null; } || echo "libllvm: warning: could not install $PACKAGE"
     ok && exit 0
   fi
   if command -v dpkg-deb >/dev/null; then
