@@ -23,11 +23,13 @@ import os
 import re
 import subprocess
 import sys
+import sysconfig
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
 MONO_VARIANT = "llvm_ad_mono"
+STARTUP_HOOK = "veinstereo-libllvm.pth"
 FALLBACK_VARIANT = "scalar_rgb"
 MIN_LLVM = 16
 INSTALL_HINT = f"install libLLVM {MIN_LLVM} or newer (e.g. apt-get install libllvm19) or set DRJIT_LIBLLVM_PATH to it"
@@ -148,3 +150,30 @@ def export_libllvm() -> VariantChoice:
     if choice.libllvm is not None:
         os.environ["DRJIT_LIBLLVM_PATH"] = choice.libllvm
     return choice
+
+
+def startup_hook_line(path: str) -> str:
+    """The line of :data:`STARTUP_HOOK`: at interpreter start, ``DRJIT_LIBLLVM_PATH=path`` unless the variable is
+    already set or ``path`` is gone. Python's ``site`` runs a ``.pth`` line that begins with ``import``."""
+    return (
+        f"import os; p = {path!r}; os.path.isfile(p) and 'DRJIT_LIBLLVM_PATH' not in os.environ"
+        " and os.environ.update(DRJIT_LIBLLVM_PATH=p)\n"
+    )
+
+
+def sync_startup_hook(chosen: str | None, site_dir: str | Path | None = None) -> Path | None:
+    """Write :data:`STARTUP_HOOK` into the environment's site-packages if ``chosen`` lies in :func:`local_llvm_dir`,
+    else remove it; the file written, or None.
+
+    Dr.Jit finds a copy in :func:`local_llvm_dir` only through ``DRJIT_LIBLLVM_PATH``. Importing ``render`` sets it
+    (:func:`export_libllvm`), but a user's script may import ``mitsuba`` first: the hook sets it for every Python
+    of the environment. ``render/libllvm.sh`` removes it before it chooses and writes it after (atomically).
+    """
+    hook = Path(site_dir or sysconfig.get_paths()["purelib"]) / STARTUP_HOOK
+    if chosen is None or not chosen.startswith(str(local_llvm_dir()) + os.sep):
+        hook.unlink(missing_ok=True)
+        return None
+    tmp = hook.with_name(hook.name + ".tmp")  # not a .pth until renamed, so never read half-written
+    tmp.write_text(startup_hook_line(chosen))
+    tmp.replace(hook)
+    return hook

@@ -6,7 +6,8 @@
 # 2. Root, or password-less sudo: apt-get install Debian's libllvm19.
 # 3. Neither: apt-get download the same package (no root needed) and unpack it into VENV/llvm, the folder
 #    render/libllvm.py also searches. The system is not changed. The copy is kept only if Mitsuba can render
-#    with it (its libraries come from the system's package manager, which did not check them).
+#    with it (its libraries come from the system's package manager, which did not check them). A startup hook
+#    in VENV's site-packages then points Dr.Jit at the copy in every Python of VENV (render.libllvm.sync_startup_hook).
 # Any failure leaves a warning, never a failed set-up: rendering then falls back to Mitsuba's scalar variant.
 set -uo pipefail
 venv=$(cd "${1:?usage: bash render/libllvm.sh VENV}" && pwd) || exit 1
@@ -20,15 +21,20 @@ renders_with() { # can llvm_ad_mono evaluate a kernel with this library? (render
   "$venv/bin/python" -c "import sys; from render.libllvm import renders_with; sys.exit(not renders_with(sys.argv[1]))" "$1" \
     >/dev/null 2>&1
 }
+hook() { # the startup hook for the copy in VENV/llvm if $1 is that copy, else none
+  "$venv/bin/python" -c "import sys; from render.libllvm import sync_startup_hook; sync_startup_hook(sys.argv[1] or None)" \
+    "${1:-}" 2>/dev/null || echo "libllvm: warning: could not write or remove the startup hook in $venv (set DRJIT_LIBLLVM_PATH yourself)"
+}
 ok() { # the library render/libllvm.py chooses now, if Mitsuba renders with it; a broken copy of ours is removed
   lib=$(found)
   [ -n "$lib" ] || return 1
-  renders_with "$lib" && { echo "libllvm: $lib"; return 0; }
+  renders_with "$lib" && { hook "$lib"; echo "libllvm: $lib"; return 0; }
   echo "libllvm: warning: Mitsuba cannot run with $lib (a library it needs is missing?)"
   [[ $lib == "$local_dir"/* ]] && rm -rf "$local_dir"
   return 1
 }
 
+hook "" # an old hook would make the copy the user's choice: choose afresh
 ok && exit 0
 if command -v apt-get >/dev/null; then
   as_root=none

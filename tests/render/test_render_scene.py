@@ -139,6 +139,37 @@ def test_the_probe_renders_with_the_chosen_libllvm_and_not_with_a_broken_file(tm
         assert renders_with(chosen)
 
 
+def test_the_startup_hook_points_every_python_of_the_environment_at_the_unpacked_copy(tmp_path, monkeypatch):
+    """A script that imports mitsuba before render finds the copy in sys.prefix/llvm only through the .pth hook that
+    render/libllvm.sh writes: the variable is set at interpreter start unless the user set it or the copy is gone,
+    and the hook is removed when the choice is not the copy."""
+    import render.libllvm as variant
+
+    prefix, site_dir = tmp_path / "venv", tmp_path / "site"
+    copy = prefix / "llvm/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
+    copy.parent.mkdir(parents=True)
+    site_dir.mkdir()
+    copy.write_bytes(b"\x7fELF")
+    monkeypatch.setattr(variant.sys, "prefix", str(prefix))
+    hook = variant.sync_startup_hook(str(copy), site_dir)
+    assert hook == site_dir / variant.STARTUP_HOOK and sorted(site_dir.iterdir()) == [hook]
+
+    def seen(**extra: str) -> str:  # DRJIT_LIBLLVM_PATH in a fresh interpreter that reads site_dir's .pth files
+        env = {k: v for k, v in os.environ.items() if k != "DRJIT_LIBLLVM_PATH"} | extra
+        code = "import os, site, sys; site.addsitedir(sys.argv[1]); print(os.environ.get('DRJIT_LIBLLVM_PATH'))"
+        run = subprocess.run([sys.executable, "-S", "-c", code, str(site_dir)], env=env, capture_output=True, text=True)
+        assert run.returncode == 0 and not run.stderr, run.stderr
+        return run.stdout.strip()
+
+    assert seen() == str(copy)
+    assert seen(DRJIT_LIBLLVM_PATH="/opt/mine/libLLVM-18.so") == "/opt/mine/libLLVM-18.so"
+    copy.unlink()
+    assert seen() == "None"
+    assert variant.sync_startup_hook("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", site_dir) is None
+    assert not hook.exists()
+    assert variant.sync_startup_hook(None, site_dir) is None  # nothing to remove: no error
+
+
 def test_importing_render_points_drjit_at_the_chosen_libllvm_before_drjit_is_imported():
     """Dr.Jit reads DRJIT_LIBLLVM_PATH once, at import, and cannot find a copy in sys.prefix/llvm by itself, so the
     package exports the choice on import (checked in a fresh process, where neither is imported yet)."""
