@@ -232,14 +232,14 @@ def reference_max_disp(rig: str, window_top: int) -> int:
     return max(4, 4 * -(-ndisp // 4))
 
 
-def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, Any]:
-    """One warm-up step of each network, ``rounds`` timed rounds in alternating order, then one memory round.
+def interleaved(steps: dict[str, Callable[[], None]], rounds: int, memory: bool = True) -> dict[str, Any]:
+    """One warm-up step of each network, ``rounds`` timed rounds in alternating order, then (``memory``) one
+    memory round.
 
     The timed rounds run as training does, with nothing else in the process: the memory sampler's thread wakes
     every millisecond and competes for the interpreter and the cores, and a trimmed heap makes the next step
     fault its pages in again, so timing under them would add both costs (unequally: they grow with a step's
-    Python work and its memory). Peak memory comes from one more step of each network, sampled
-    (:class:`PeakSampler`).
+    Python work and its memory). Peak memory comes from one more step of each network (:func:`memory_round`).
     """
     names = list(steps)
     for name in names:
@@ -250,32 +250,38 @@ def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, 
             start = time.perf_counter()
             steps[name]()
             seconds[name].append(time.perf_counter() - start)
-    peak: dict[str, float] = {}
-    step_mb: dict[str, float] = {}
-    for name in names:
-        with PeakSampler() as sampler:
-            steps[name]()
-        peak[name] = sampler.peak
-        step_mb[name] = sampler.peak - sampler.before
     ratios = [p / s for s, p in zip(seconds["sdmnet"], seconds["psmnet"], strict=True)]
     out: dict[str, Any] = {
-        name: {
-            "seconds": statistics.median(seconds[name]),
-            "seconds_all": seconds[name],
-            "peak_mb": peak[name],
-            "step_mb": step_mb[name],
-        }
-        for name in names
+        name: {"seconds": statistics.median(seconds[name]), "seconds_all": seconds[name]} for name in names
     }
     out["speed_ratio"] = statistics.median(ratios)
     out["speed_ratios"] = ratios
-    out["memory_ratio"] = out["psmnet"]["peak_mb"] / out["sdmnet"]["peak_mb"]
-    out["step_memory_ratio"] = out["psmnet"]["step_mb"] / max(out["sdmnet"]["step_mb"], 1e-9)
-    return out
+    return merge_memory(out, memory_round(steps)) if memory else out
+
+
+def memory_round(steps: dict[str, Callable[[], None]]) -> dict[str, dict[str, float]]:
+    """Peak resident memory (MB) of one step of each network, sampled (:class:`PeakSampler`), and the part of
+    it above the resident set before the step (``step_mb``). The steps must have run once (optimiser state)."""
+    figures = {}
+    for name in ("sdmnet", "psmnet"):
+        with PeakSampler() as sampler:
+            steps[name]()
+        figures[name] = {"peak_mb": sampler.peak, "step_mb": sampler.peak - sampler.before}
+    return figures
+
+
+def merge_memory(row: dict[str, Any], memory: dict[str, dict[str, float]]) -> dict[str, Any]:
+    """``row`` with both networks' memory figures (:func:`memory_round`) and their ratios."""
+    for name, figures in memory.items():
+        row[name] = {**row.get(name, {}), **figures}
+    row["memory_ratio"] = memory["psmnet"]["peak_mb"] / memory["sdmnet"]["peak_mb"]
+    row["step_memory_ratio"] = memory["psmnet"]["step_mb"] / max(memory["sdmnet"]["step_mb"], 1e-9)
+    return row
 
 
 def worker(args: argparse.Namespace) -> dict[str, Any]:
-    """Build, warm up and time both networks in this process; the figures as one dict."""
+    """Build both networks in this process, warm them up and measure ``args.part`` of a row: ``time`` (the timed
+    rounds), ``memory`` (:func:`memory_round`) or ``all``; the figures as one dict."""
     from sdmnet.heap import set_heap_policy
 
     heap = set_heap_policy(args.heap)  # before torch allocates anything large
@@ -293,8 +299,12 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         args.psmnet_max_disp,
         args.mirror,
     )
+    if args.part == "memory":
+        for name in ("sdmnet", "psmnet"):
+            steps[name]()
+        return {**info, "heap": heap, **memory_round(steps)}
     rounds = args.steps * (INFER_ROUNDS_PER_STEP if args.mode == "infer" else 1)
-    return {**info, "heap": heap, **interleaved(steps, rounds)}
+    return {**info, "heap": heap, **interleaved(steps, rounds, memory=args.part == "all")}
 
 
 def worker_parser() -> argparse.ArgumentParser:
@@ -312,6 +322,7 @@ def worker_parser() -> argparse.ArgumentParser:
     parser.add_argument("--psmnet-max-disp", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--heap", default="keep", choices=("keep", "system"))
+    parser.add_argument("--part", default="all", choices=("all", "time", "memory"), help="what to measure")
     return parser
 
 
@@ -377,7 +388,10 @@ def run_bench(
     """Measure every (preset, precision, heap): a training row per (recompute, mirror), then one inference row.
 
     Each row is a fresh worker process. Checkpointing and mirroring change only training, so inference is
-    measured once per preset, precision and heap policy.
+    measured once per preset, precision and heap policy. Peak memory is always measured under the ``system``
+    policy (``sdmnet train``'s): under ``keep`` a step's resident set depends on how the heap has fragmented
+    (PSMNet's step at the ``cpu`` preset varied 2-3x from one fresh process to the next), so a row timed under
+    ``keep`` takes its memory figures from one more worker under ``system``.
 
     Args:
         presets, precisions, recomputes, mirrors: the combinations to measure (see :func:`build_steps`).
@@ -407,22 +421,16 @@ def run_bench(
     bar = tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty())
     for preset, precision, recompute, mirror, mode, heap in bar:
         h, w = shape or SHAPES.get(str(preset), SHAPES["paper"])
-        rows.append(
-            measure(
-                preset=preset,
-                mode=mode,
-                precision=precision,
-                height=h,
-                width=w,
-                steps=steps,
-                perceptual=perceptual,
-                recompute=recompute,
-                mirror=mirror,
-                psmnet_max_disp=psmnet_max_disp,
-                threads=threads,
-                heap=heap,
-            )
-        )
+        options = {"preset": preset, "mode": mode, "precision": precision, "height": h, "width": w, "steps": steps}
+        options |= {"perceptual": perceptual, "recompute": recompute, "mirror": mirror, "threads": threads}
+        options["psmnet_max_disp"] = psmnet_max_disp
+        if heap == "system":
+            row = measure(**options, heap=heap, part="all")
+        else:
+            row = measure(**options, heap=heap, part="time")
+            memory = measure(**options, heap="system", part="memory")
+            merge_memory(row, {name: memory[name] for name in ("sdmnet", "psmnet")})
+        rows.append({**row, "memory_heap": "system"})
     return rows
 
 
@@ -462,8 +470,9 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         f"SDMNet vs PSMNet reference, same process, shape and precision: {steps} interleaved timed rounds "
         f"({INFER_ROUNDS_PER_STEP * steps} for inference) after one warm-up step each; median seconds per step "
         f"(range); SDMNet train = both views, all losses (perceptual={perceptual}); PSMNet train = one view, "
-        f"supervised 3-output smooth-L1; peak = resident memory during one more, untimed step (step MB: above "
-        f"the resident set before it); {rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on "
+        f"supervised 3-output smooth-L1; peak = resident memory during one more, untimed step under the C heap's "
+        f"'system' policy, as sdmnet train runs (step MB: above the resident set before it); "
+        f"{rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} cores{bfloat16_note(rows)}"
     )
     print(table)
