@@ -50,6 +50,7 @@ from sdmnet.heap import trim_heap
 
 SAMPLE_PERIOD_S = 0.001
 SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
+NETWORKS = ("sdmnet", "psmnet")
 INFER_ROUNDS_PER_STEP = 4  # inference rows time 4x --steps rounds: a step is 10-40x shorter than a training step
 
 
@@ -232,14 +233,13 @@ def reference_max_disp(rig: str, window_top: int) -> int:
     return max(4, 4 * -(-ndisp // 4))
 
 
-def interleaved(steps: dict[str, Callable[[], None]], rounds: int, memory: bool = True) -> dict[str, Any]:
-    """One warm-up step of each network, ``rounds`` timed rounds in alternating order, then (``memory``) one
-    memory round.
+def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, Any]:
+    """One warm-up step of each network, then ``rounds`` timed rounds in alternating order.
 
     The timed rounds run as training does, with nothing else in the process: the memory sampler's thread wakes
     every millisecond and competes for the interpreter and the cores, and a trimmed heap makes the next step
     fault its pages in again, so timing under them would add both costs (unequally: they grow with a step's
-    Python work and its memory). Peak memory comes from one more step of each network (:func:`memory_round`).
+    Python work and its memory). Peak memory is measured in other processes (:func:`memory_round`).
     """
     names = list(steps)
     for name in names:
@@ -256,18 +256,16 @@ def interleaved(steps: dict[str, Callable[[], None]], rounds: int, memory: bool 
     }
     out["speed_ratio"] = statistics.median(ratios)
     out["speed_ratios"] = ratios
-    return merge_memory(out, memory_round(steps)) if memory else out
+    return out
 
 
-def memory_round(steps: dict[str, Callable[[], None]]) -> dict[str, dict[str, float]]:
-    """Peak resident memory (MB) of one step of each network, sampled (:class:`PeakSampler`), and the part of
-    it above the resident set before the step (``step_mb``). The steps must have run once (optimiser state)."""
-    figures = {}
-    for name in ("sdmnet", "psmnet"):
-        with PeakSampler() as sampler:
-            steps[name]()
-        figures[name] = {"peak_mb": sampler.peak, "step_mb": sampler.peak - sampler.before}
-    return figures
+def memory_round(step: Callable[[], None]) -> dict[str, float]:
+    """Peak resident memory (MB) of one warm-up and one sampled step (:class:`PeakSampler`) of a network, and the
+    part of it above the resident set before the sampled step (``step_mb``)."""
+    step()  # the optimiser's state exists after the first step
+    with PeakSampler() as sampler:
+        step()
+    return {"peak_mb": sampler.peak, "step_mb": sampler.peak - sampler.before}
 
 
 def merge_memory(row: dict[str, Any], memory: dict[str, dict[str, float]]) -> dict[str, Any]:
@@ -280,8 +278,8 @@ def merge_memory(row: dict[str, Any], memory: dict[str, dict[str, float]]) -> di
 
 
 def worker(args: argparse.Namespace) -> dict[str, Any]:
-    """Build both networks in this process, warm them up and measure ``args.part`` of a row: ``time`` (the timed
-    rounds), ``memory`` (:func:`memory_round`) or ``all``; the figures as one dict."""
+    """Build both networks in this process and measure ``args.part`` of a row: ``time`` (:func:`interleaved`) or
+    ``memory`` (:func:`memory_round` of ``args.memory_of`` alone); the figures as one dict."""
     from sdmnet.heap import set_heap_policy
 
     heap = set_heap_policy(args.heap)  # before torch allocates anything large
@@ -300,11 +298,9 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         args.mirror,
     )
     if args.part == "memory":
-        for name in ("sdmnet", "psmnet"):
-            steps[name]()
-        return {**info, "heap": heap, **memory_round(steps)}
+        return {**info, "heap": heap, args.memory_of: memory_round(steps[args.memory_of])}
     rounds = args.steps * (INFER_ROUNDS_PER_STEP if args.mode == "infer" else 1)
-    return {**info, "heap": heap, **interleaved(steps, rounds, memory=args.part == "all")}
+    return {**info, "heap": heap, **interleaved(steps, rounds)}
 
 
 def worker_parser() -> argparse.ArgumentParser:
@@ -322,7 +318,8 @@ def worker_parser() -> argparse.ArgumentParser:
     parser.add_argument("--psmnet-max-disp", type=int, default=0)
     parser.add_argument("--threads", type=int, default=0)
     parser.add_argument("--heap", default="keep", choices=("keep", "system"))
-    parser.add_argument("--part", default="all", choices=("all", "time", "memory"), help="what to measure")
+    parser.add_argument("--part", default="time", choices=("time", "memory"), help="what to measure")
+    parser.add_argument("--memory-of", default="sdmnet", choices=NETWORKS, help="the network --part memory runs")
     return parser
 
 
@@ -388,10 +385,10 @@ def run_bench(
     """Measure every (preset, precision, heap): a training row per (recompute, mirror), then one inference row.
 
     Each row is a fresh worker process. Checkpointing and mirroring change only training, so inference is
-    measured once per preset, precision and heap policy. Peak memory is always measured under the ``system``
-    policy (``sdmnet train``'s): under ``keep`` a step's resident set depends on how the heap has fragmented
-    (PSMNet's step at the ``cpu`` preset varied 2-3x from one fresh process to the next), so a row timed under
-    ``keep`` takes its memory figures from one more worker under ``system``.
+    measured once per preset, precision and heap policy. Peak memory is measured for each network in a worker of
+    its own (where no other step has run) under the ``system`` policy, ``sdmnet train``'s: under ``keep`` a
+    step's resident set depends on how the heap has fragmented (PSMNet's step at the ``cpu`` preset varied 2-3x
+    from one fresh process to the next).
 
     Args:
         presets, precisions, recomputes, mirrors: the combinations to measure (see :func:`build_steps`).
@@ -424,13 +421,9 @@ def run_bench(
         options = {"preset": preset, "mode": mode, "precision": precision, "height": h, "width": w, "steps": steps}
         options |= {"perceptual": perceptual, "recompute": recompute, "mirror": mirror, "threads": threads}
         options["psmnet_max_disp"] = psmnet_max_disp
-        if heap == "system":
-            row = measure(**options, heap=heap, part="all")
-        else:
-            row = measure(**options, heap=heap, part="time")
-            memory = measure(**options, heap="system", part="memory")
-            merge_memory(row, {name: memory[name] for name in ("sdmnet", "psmnet")})
-        rows.append({**row, "memory_heap": "system"})
+        row = measure(**options, heap=heap, part="time")
+        memory = {name: measure(**options, heap="system", part="memory", memory_of=name)[name] for name in NETWORKS}
+        rows.append({**merge_memory(row, memory), "memory_heap": "system"})
     return rows
 
 
@@ -470,8 +463,9 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         f"SDMNet vs PSMNet reference, same process, shape and precision: {steps} interleaved timed rounds "
         f"({INFER_ROUNDS_PER_STEP * steps} for inference) after one warm-up step each; median seconds per step "
         f"(range); SDMNet train = both views, all losses (perceptual={perceptual}); PSMNet train = one view, "
-        f"supervised 3-output smooth-L1; peak = resident memory during one more, untimed step under the C heap's "
-        f"'system' policy, as sdmnet train runs (step MB: above the resident set before it); "
+        f"supervised 3-output smooth-L1; peak = resident memory during one more, untimed step after a warm-up, "
+        f"each network in a process of its own under the C heap's 'system' policy, as sdmnet train runs (step MB: "
+        f"above the resident set before it); "
         f"{rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} cores{bfloat16_note(rows)}"
     )

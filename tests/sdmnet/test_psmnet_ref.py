@@ -101,7 +101,7 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         ("infer", "float32", "-"),
     ]
     assert "train (off, features, heap keep)" in printed and "inference (heap keep)" in printed
-    assert "untimed step under the C heap's 'system' policy" in printed
+    assert "each network in a process of its own under the C heap's 'system' policy" in printed
     bound = doc["rows"][-1]["psmnet"]["seconds"] / doc["rows"][-1]["features"]["seconds"]
     assert f"features s = {bound:.2f}x bounds" in printed
     for row in doc["rows"]:
@@ -131,7 +131,7 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
 
 
 def test_timed_rounds_run_without_the_memory_sampler() -> None:
-    """The sampler's thread competes for the cores, so only the untimed memory step of each network has it."""
+    """The sampler's thread competes for the cores, so only the memory round, in a worker of its own, has it."""
     seen: dict[str, list[int]] = {"sdmnet": [], "psmnet": []}
 
     def step(name: str):
@@ -143,59 +143,43 @@ def test_timed_rounds_run_without_the_memory_sampler() -> None:
 
     out = interleaved({name: step(name) for name in seen}, rounds=3)
     for name, counts in seen.items():
-        assert len(counts) == 1 + 3 + 1  # warm-up, timed rounds, memory step
-        assert len(set(counts[:-1])) == 1 and counts[-1] == counts[0] + 1
-        assert len(out[name]["seconds_all"]) == 3
+        assert len(counts) == 1 + 3 and len(set(counts)) == 1  # warm-up and timed rounds, no sampler
+        assert len(out[name]["seconds_all"]) == 3 and "peak_mb" not in out[name]
+    assert "memory_ratio" not in out
+    before = list(seen["sdmnet"])
+    figures = bench.memory_round(step("sdmnet"))
+    warm, sampled = seen["sdmnet"][len(before) :]  # a warm-up step, then the sampled one with the thread
+    assert sampled == warm + 1 and figures["peak_mb"] >= figures["step_mb"] >= 0
 
 
-def test_timed_rounds_alone_have_no_memory_step() -> None:
-    calls = {"sdmnet": 0, "psmnet": 0}
-
-    def step(name: str):
-        def run() -> None:
-            calls[name] += 1
-
-        return run
-
-    out = interleaved({name: step(name) for name in calls}, rounds=2, memory=False)
-    assert calls == {"sdmnet": 3, "psmnet": 3}  # warm-up and two timed rounds, no memory step
-    assert "memory_ratio" not in out and "peak_mb" not in out["sdmnet"]
-
-
-def test_memory_is_measured_under_the_system_heap_whatever_heap_the_timing_ran_under(monkeypatch) -> None:
+def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(monkeypatch) -> None:
     """Under `keep` a step's resident set depends on how the heap fragmented (PSMNet's step at the cpu preset
-    took 468-1577 MB over fresh processes, 476-501 MB under `system`), so a row timed under `keep` takes its
-    memory from a second worker under `system`, and a row timed under `system` measures both in one worker."""
+    took 468-1577 MB over fresh processes, 476-501 MB under `system`), so memory comes from one more worker per
+    network under `system`, whatever heap the timing ran under."""
     calls: list[dict] = []
 
     def fake_measure(**options):
         calls.append(options)
         row = {"heap": options["heap"], "mode": options["mode"]}
-        if options["part"] in ("time", "all"):
-            row |= {n: {"seconds": 1.0, "seconds_all": [1.0]} for n in ("sdmnet", "psmnet")}
-            row |= {"speed_ratio": 1.0, "speed_ratios": [1.0]}
-        if options["part"] in ("memory", "all"):
-            mb = 100.0 if options["part"] == "memory" else 50.0
-            row |= {"sdmnet": {"peak_mb": 2 * mb, "step_mb": mb}, "psmnet": {"peak_mb": 3 * mb, "step_mb": mb / 2}}
-        return row
+        if options["part"] == "time":
+            return row | {n: {"seconds": 1.0, "seconds_all": [1.0]} for n in bench.NETWORKS} | {"speed_ratio": 1.0}
+        mb = {"sdmnet": 100.0, "psmnet": 150.0}[options["memory_of"]]
+        return row | {options["memory_of"]: {"peak_mb": 2 * mb, "step_mb": mb}}
 
     monkeypatch.setattr(bench, "measure", fake_measure)
     rows = bench.run_bench(["cpu"], ["float32"], ["off"], heaps=["keep", "system"], steps=1)
-    assert [(c["mode"], c["heap"], c["part"]) for c in calls] == [
-        ("train", "keep", "time"),
-        ("train", "system", "memory"),
-        ("infer", "keep", "time"),
-        ("infer", "system", "memory"),
-        ("train", "system", "all"),
-        ("infer", "system", "all"),
-    ]
-    assert all(row["memory_heap"] == "system" for row in rows)
-    keep, system = rows[0], rows[2]
-    assert keep["heap"] == "keep" and keep["sdmnet"] == {
-        "seconds": 1.0,
-        "seconds_all": [1.0],
-        "peak_mb": 200.0,
-        "step_mb": 100.0,
-    }
-    assert keep["memory_ratio"] == pytest.approx(1.5) and keep["step_memory_ratio"] == pytest.approx(0.5)
-    assert system["heap"] == "system" and system["psmnet"]["peak_mb"] == 150.0
+    expected = []
+    for heap in ("keep", "system"):
+        for mode in ("train", "infer"):
+            expected += [(mode, heap, "time", None), (mode, "system", "memory", "sdmnet")]
+            expected.append((mode, "system", "memory", "psmnet"))
+    assert [(c["mode"], c["heap"], c["part"], c.get("memory_of")) for c in calls] == expected
+    assert [row["heap"] for row in rows] == ["keep", "keep", "system", "system"]
+    for row in rows:
+        assert row["memory_heap"] == "system" and row["sdmnet"] == {
+            "seconds": 1.0,
+            "seconds_all": [1.0],
+            "peak_mb": 200.0,
+            "step_mb": 100.0,
+        }
+        assert row["memory_ratio"] == pytest.approx(1.5) and row["step_memory_ratio"] == pytest.approx(1.5)
