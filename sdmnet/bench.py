@@ -418,9 +418,19 @@ def run_bench(
     bar = tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty())
     for preset, precision, recompute, mirror, mode, heap in bar:
         h, w = shape or SHAPES.get(str(preset), SHAPES["paper"])
-        options = {"preset": preset, "mode": mode, "precision": precision, "height": h, "width": w, "steps": steps}
-        options |= {"perceptual": perceptual, "recompute": recompute, "mirror": mirror, "threads": threads}
-        options["psmnet_max_disp"] = psmnet_max_disp
+        options = {
+            "preset": preset,
+            "mode": mode,
+            "precision": precision,
+            "height": h,
+            "width": w,
+            "steps": steps,
+            "perceptual": perceptual,
+            "recompute": recompute,
+            "mirror": mirror,
+            "psmnet_max_disp": psmnet_max_disp,
+            "threads": threads,
+        }
         row = measure(**options, heap=heap, part="time")
         memory = {name: measure(**options, heap="system", part="memory", memory_of=name)[name] for name in NETWORKS}
         rows.append({**merge_memory(row, memory), "memory_heap": "system"})
