@@ -22,11 +22,15 @@ range.
   (``system``) every step faults the pages of its large tensors in afresh, which cost PSMNet's float32 training
   step at the paper shape 2.4-2.8 s of its 7.2-7.6 s and SDMNet's 0.1-0.2 s of its 4.9 s: a ratio measured so
   counts the allocator beside the networks.
-* Peak memory: after the timed rounds, one more step of each network runs while a thread samples the
-  process's resident set (``/proc/self/statm``) every millisecond; freed heap memory is handed back to the
-  system (``malloc_trim``) before it, so the sample reflects that step. Both networks (and their optimiser
-  states) stay resident all along, so both peaks include the same baseline; ``step MB`` is the peak minus the
-  resident set just before the step.
+* Peak memory: each network in a worker of its own, under the ``system`` heap, one warm-up step and one more
+  while a thread samples the process's resident set (``/proc/self/statm``) every millisecond; freed heap memory
+  is handed back to the system (``malloc_trim``) before it, so the sample reflects that step. ``step MB`` is
+  the peak minus the resident set just before the step.
+* ``--device cuda``: both networks, their optimisers, VGG16 and the images live on the GPU. A CUDA call returns
+  before the GPU has finished, so every timed step ends with ``torch.cuda.synchronize`` (as does the warm-up);
+  peak memory is the CUDA caching allocator's ``max_memory_allocated`` over the sampled step (its peak
+  statistics reset before it), ``step MB`` that minus ``memory_allocated`` before it: the tensors, not the
+  allocator's cached blocks nor the CUDA context, which neither network owns.
 """
 
 from __future__ import annotations
@@ -104,6 +108,7 @@ def build_steps(
     recompute: str,
     psmnet_max_disp: int,
     mirror: str = "preset",
+    device: str = "cpu",
 ) -> tuple[dict[str, Callable[[], None]], dict[str, Any]]:
     """The two networks' step functions (``{'sdmnet': f, 'psmnet': g}``) and what they are.
 
@@ -116,6 +121,7 @@ def build_steps(
         recompute: SDMNet's activation checkpointing, or ``preset``.
         psmnet_max_disp: PSMNet's D (0: the preset rig's ``ndisp``, else the top of SDMNet's window).
         mirror: how SDMNet's training step matches the right view (``images``, ``features``), or ``preset``.
+        device: torch device of both networks and the images (``cpu``, ``cuda``, ``cuda:N``).
     """
     import torch
 
@@ -133,19 +139,23 @@ def build_steps(
     if psmnet_max_disp <= 0:
         psmnet_max_disp = reference_max_disp(m.rig, m.margin_px)
     h, w = shape
+    dev = torch.device(device)
+    on_cpu = dev.type == "cpu"
     torch.manual_seed(0)
-    sdm = SDMNet(m)
-    psm = PSMNetReference(m, psmnet_max_disp)
+    sdm = SDMNet(m).to(dev)
+    psm = PSMNetReference(m, psmnet_max_disp).to(dev)
     for net in (sdm, psm):
-        use_cpu_layout(net)
-    gen = torch.Generator().manual_seed(0)
+        if on_cpu:  # oneDNN's layout; CUDA takes the default one, as sdmnet train does
+            use_cpu_layout(net)
+    gen = torch.Generator().manual_seed(0)  # drawn on the CPU: the same images on every device
     left, right = torch.rand(1, 1, h, w, generator=gen), torch.rand(1, 1, h, w, generator=gen)
     label = m.min_disp + m.max_disp * torch.rand(1, 1, h, w, generator=gen)
+    left, right, label = left.to(dev), right.to(dev), label.to(dev)
     steps: dict[str, Callable[[], None]] = {}
     extra: dict[str, Any] = {}  # what only one mode has
     if mode == "train":
         vgg, _ = build_perceptual_network(perceptual, seed=0)
-        loss = SelfSupervisedLoss(cfg.loss, m.margin_px, m.disp_scale_px, vgg, precision == "bfloat16")
+        loss = SelfSupervisedLoss(cfg.loss, m.margin_px, m.disp_scale_px, vgg, precision == "bfloat16").to(dev)
         opt_s = torch.optim.Adam(sdm.parameters(), lr=1e-3)
         opt_p = torch.optim.Adam(psm.parameters(), lr=1e-3)
         sdm.train()
@@ -188,7 +198,9 @@ def build_steps(
             steps["perceptual_term"] = perceptual_alone
     elif mode == "infer":
         for net in (sdm, psm):  # as sdmnet predict and eval load a checkpoint: batch norms folded
-            use_cpu_layout(fold_batch_norm(net))
+            fold_batch_norm(net)
+            if on_cpu:
+                use_cpu_layout(net)
 
         def infer(net: torch.nn.Module) -> Callable[[], None]:
             def run() -> None:
@@ -217,6 +229,8 @@ def build_steps(
         "psmnet_window": [0, psmnet_max_disp],
         "params": {"sdmnet": count_parameters(sdm), "psmnet": count_parameters(psm)},
         "threads": torch.get_num_threads(),
+        "device": str(dev),
+        "device_name": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
         **extra,
     }
     return steps, info
@@ -233,8 +247,23 @@ def reference_max_disp(rig: str, window_top: int) -> int:
     return max(4, 4 * -(-ndisp // 4))
 
 
-def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, Any]:
+def synchronizer(device: str) -> Callable[[], None]:
+    """What a timed step ends with: waiting for the GPU's queued work on CUDA (its calls return early), else
+    nothing."""
+    if not device.startswith("cuda"):
+        return lambda: None
+    import torch
+
+    dev = torch.device(device)
+    return lambda: torch.cuda.synchronize(dev)
+
+
+def interleaved(
+    steps: dict[str, Callable[[], None]], rounds: int, sync: Callable[[], None] = lambda: None
+) -> dict[str, Any]:
     """One warm-up step of each network, then ``rounds`` timed rounds in alternating order.
+
+    ``sync`` (:func:`synchronizer`) runs after every step, inside the timing: a step is over when its device is.
 
     The timed rounds run as training does, with nothing else in the process: the memory sampler's thread wakes
     every millisecond and competes for the interpreter and the cores, and a trimmed heap makes the next step
@@ -244,11 +273,13 @@ def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, 
     names = list(steps)
     for name in names:
         steps[name]()
+        sync()
     seconds: dict[str, list[float]] = {n: [] for n in names}
     for r in range(rounds):
         for name in names if r % 2 == 0 else names[::-1]:
             start = time.perf_counter()
             steps[name]()
+            sync()
             seconds[name].append(time.perf_counter() - start)
     ratios = [p / s for s, p in zip(seconds["sdmnet"], seconds["psmnet"], strict=True)]
     out: dict[str, Any] = {
@@ -259,13 +290,30 @@ def interleaved(steps: dict[str, Callable[[], None]], rounds: int) -> dict[str, 
     return out
 
 
-def memory_round(step: Callable[[], None]) -> dict[str, float]:
-    """Peak resident memory (MB) of one warm-up and one sampled step (:class:`PeakSampler`) of a network, and the
-    part of it above the resident set before the sampled step (``step_mb``)."""
+def memory_round(step: Callable[[], None], device: str = "cpu") -> dict[str, float]:
+    """Peak memory (MB) of a network's step after one warm-up step, and the part of it above what was held
+    before the step (``step_mb``): on the CPU the resident set (:class:`PeakSampler`), on CUDA the tensors the
+    caching allocator handed out (``max_memory_allocated`` with its peak reset before the step)."""
     step()  # the optimiser's state exists after the first step
-    with PeakSampler() as sampler:
-        step()
-    return {"peak_mb": sampler.peak, "step_mb": sampler.peak - sampler.before}
+    if not device.startswith("cuda"):
+        with PeakSampler() as sampler:
+            step()
+        return {"peak_mb": sampler.peak, "step_mb": sampler.peak - sampler.before}
+    import torch
+
+    dev = torch.device(device)
+    torch.cuda.synchronize(dev)
+    before = torch.cuda.memory_allocated(dev)
+    torch.cuda.reset_peak_memory_stats(dev)
+    step()
+    torch.cuda.synchronize(dev)
+    peak = torch.cuda.max_memory_allocated(dev)
+    return {"peak_mb": peak / 2**20, "step_mb": (peak - before) / 2**20}
+
+
+def memory_heap(device: str) -> str:
+    """What a row's memory figures are: the resident set under the ``system`` heap, or CUDA's allocator."""
+    return "cuda allocated" if device.startswith("cuda") else "system"
 
 
 def merge_memory(row: dict[str, Any], memory: dict[str, dict[str, float]]) -> dict[str, Any]:
@@ -296,11 +344,12 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         args.recompute,
         args.psmnet_max_disp,
         args.mirror,
+        args.device,
     )
     if args.part == "memory":
-        return {**info, "heap": heap, args.memory_of: memory_round(steps[args.memory_of])}
+        return {**info, "heap": heap, args.memory_of: memory_round(steps[args.memory_of], args.device)}
     rounds = args.steps * (INFER_ROUNDS_PER_STEP if args.mode == "infer" else 1)
-    return {**info, "heap": heap, **interleaved(steps, rounds)}
+    return {**info, "heap": heap, **interleaved(steps, rounds, synchronizer(args.device))}
 
 
 def worker_parser() -> argparse.ArgumentParser:
@@ -320,6 +369,7 @@ def worker_parser() -> argparse.ArgumentParser:
     parser.add_argument("--heap", default="keep", choices=("keep", "system"))
     parser.add_argument("--part", default="time", choices=("time", "memory"), help="what to measure")
     parser.add_argument("--memory-of", default="sdmnet", choices=NETWORKS, help="the network --part memory runs")
+    parser.add_argument("--device", default="cpu", help="torch device of both networks (cpu, cuda, cuda:N)")
     return parser
 
 
@@ -381,6 +431,7 @@ def run_bench(
     perceptual: str = "random",
     psmnet_max_disp: int = 0,
     threads: int = 0,
+    device: str = "cpu",
 ) -> list[dict[str, Any]]:
     """Measure every (preset, precision, heap): a training row per (recompute, mirror), then one inference row.
 
@@ -399,6 +450,7 @@ def run_bench(
         perceptual: ``random`` or ``off``.
         psmnet_max_disp: PSMNet's D (0: the rig's ``ndisp``).
         threads: torch threads (0: torch's default).
+        device: torch device of both networks (``cpu``, ``cuda``, ``cuda:N``; checked by the caller).
 
     Returns:
         One row per training combination and one inference row, per preset and precision, with both networks'
@@ -430,10 +482,11 @@ def run_bench(
             "mirror": mirror,
             "psmnet_max_disp": psmnet_max_disp,
             "threads": threads,
+            "device": device,
         }
         row = measure(**options, heap=heap, part="time")
         memory = {name: measure(**options, heap="system", part="memory", memory_of=name)[name] for name in NETWORKS}
-        rows.append({**merge_memory(row, memory), "memory_heap": "system"})
+        rows.append({**merge_memory(row, memory), "memory_heap": memory_heap(device)})
     return rows
 
 
@@ -443,7 +496,7 @@ def bfloat16_note(rows: list[dict[str, Any]]) -> str:
         return ""
     from sdmnet.precision import native_bfloat16
 
-    native, why = native_bfloat16("cpu")
+    native, why = native_bfloat16(rows[0].get("device", "cpu"))
     return f"; bfloat16 {'native' if native else 'emulated'} ({why})"
 
 
@@ -466,6 +519,21 @@ def training_bound_line(row: dict[str, Any]) -> str:
     )
 
 
+def memory_wording(row: dict[str, Any]) -> str:
+    """The header's words for what the peak memory figures are and where the networks ran."""
+    device = row.get("device", "cpu")
+    if device.startswith("cuda"):
+        return (
+            f"on {device} ({row['device_name']}), every timed step synchronised; peak = CUDA tensors allocated "
+            f"during one more, untimed step after a warm-up (torch.cuda.max_memory_allocated), each network in a "
+            f"process of its own (step MB: above what was allocated before it)"
+        )
+    return (
+        "peak = resident memory during one more, untimed step after a warm-up, each network in a process of its "
+        "own under the C heap's 'system' policy, as sdmnet train runs (step MB: above the resident set before it)"
+    )
+
+
 def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | Path | None = None) -> str:
     """Print the header line and the table of ``rows`` (and write them as JSON to ``out``); returns the table."""
     table = format_table(rows)
@@ -473,9 +541,7 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         f"SDMNet vs PSMNet reference, same process, shape and precision: {steps} interleaved timed rounds "
         f"({INFER_ROUNDS_PER_STEP * steps} for inference) after one warm-up step each; median seconds per step "
         f"(range); SDMNet train = both views, all losses (perceptual={perceptual}); PSMNet train = one view, "
-        f"supervised 3-output smooth-L1; peak = resident memory during one more, untimed step after a warm-up, "
-        f"each network in a process of its own under the C heap's 'system' policy, as sdmnet train runs (step MB: "
-        f"above the resident set before it); "
+        f"supervised 3-output smooth-L1; {memory_wording(rows[0])}; "
         f"{rows[0]['threads']} threads, load average {os.getloadavg()[0]:.1f} on "
         f"{os.cpu_count()} cores{bfloat16_note(rows)}"
     )

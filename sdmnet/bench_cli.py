@@ -21,6 +21,9 @@ def parse_shape(text: str) -> tuple[int, int]:
 
 def bench_command(args: argparse.Namespace) -> int:
     """``sdmnet bench``: measure and print the table (and write it as JSON with ``--out``)."""
+    from sdmnet.train import resolve_device
+
+    device = str(resolve_device(args.device))  # no CUDA here is one line before any worker starts
     rows = run_bench(
         args.presets,
         args.precision,
@@ -32,6 +35,7 @@ def bench_command(args: argparse.Namespace) -> int:
         perceptual=args.perceptual,
         psmnet_max_disp=args.psmnet_max_disp,
         threads=args.threads,
+        device=device,
     )
     report(rows, args.steps, args.perceptual, args.out or None)
     return 0
@@ -90,5 +94,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=list(HEAP_POLICIES),
         help="what the C heap does with freed memory, the same for both networks: keep it for reuse (as sdmnet "
         "train does) or the system's default (glibc: each step faults its large tensors' pages in afresh)",
+    )
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        help="torch device of both networks: cpu, cuda or cuda:N (timed steps synchronised, memory from CUDA's "
+        "allocator)",
     )
     parser.add_argument("--out", default="", help="also write the figures as JSON here")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -106,7 +107,7 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
     assert f"features s = {bound:.2f}x bounds" in printed
     for row in doc["rows"]:
         assert row["sdmnet_window"] == [8, 44] and row["psmnet_window"] == [0, 48] and row["heap"] == "keep"
-        assert row["memory_heap"] == "system"
+        assert row["memory_heap"] == "system" and row["device"] == "cpu" and row["device_name"] == "cpu"
         rounds = 2 * (INFER_ROUNDS_PER_STEP if row["mode"] == "infer" else 1)  # inference steps are short
         for net in ("sdmnet", "psmnet"):
             assert len(row[net]["seconds_all"]) == rounds and row[net]["peak_mb"] >= row[net]["step_mb"] > 0
@@ -152,7 +153,8 @@ def test_timed_rounds_run_without_the_memory_sampler() -> None:
     assert sampled == warm + 1 and figures["peak_mb"] >= figures["step_mb"] >= 0
 
 
-def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(monkeypatch) -> None:
+@pytest.mark.parametrize("device", ["cpu", "cuda:0"])
+def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(monkeypatch, device: str) -> None:
     """Under `keep` a step's resident set depends on how the heap fragmented (PSMNet's step at the cpu preset
     took 468-1577 MB over fresh processes, 476-501 MB under `system`), so memory comes from one more worker per
     network under `system`, whatever heap the timing ran under."""
@@ -167,7 +169,8 @@ def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(
         return row | {options["memory_of"]: {"peak_mb": 2 * mb, "step_mb": mb}}
 
     monkeypatch.setattr(bench, "measure", fake_measure)
-    rows = bench.run_bench(["cpu"], ["float32"], ["off"], heaps=["keep", "system"], steps=1)
+    rows = bench.run_bench(["cpu"], ["float32"], ["off"], heaps=["keep", "system"], steps=1, device=device)
+    assert {c["device"] for c in calls} == {device}  # every worker, timing and memory, on the device asked for
     expected = []
     for heap in ("keep", "system"):
         for mode in ("train", "infer"):
@@ -176,10 +179,71 @@ def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(
     assert [(c["mode"], c["heap"], c["part"], c.get("memory_of")) for c in calls] == expected
     assert [row["heap"] for row in rows] == ["keep", "keep", "system", "system"]
     for row in rows:
-        assert row["memory_heap"] == "system" and row["sdmnet"] == {
+        assert row["memory_heap"] == ("system" if device == "cpu" else "cuda allocated") and row["sdmnet"] == {
             "seconds": 1.0,
             "seconds_all": [1.0],
             "peak_mb": 200.0,
             "step_mb": 100.0,
         }
         assert row["memory_ratio"] == pytest.approx(1.5) and row["step_memory_ratio"] == pytest.approx(1.5)
+
+
+def test_a_device_without_cuda_is_one_line_before_any_worker(monkeypatch, capsys: pytest.CaptureFixture) -> None:
+    def no_worker(**options):
+        raise AssertionError("a worker started")
+
+    monkeypatch.setattr(bench, "measure", no_worker)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert main(["bench", "--presets", "cpu", "--device", "cuda"]) == 2
+    assert "--device cuda: CUDA is not available on this machine (use --device cpu)" in capsys.readouterr().err
+    assert main(["bench", "--presets", "cpu", "--device", "tpu"]) == 2
+    assert "--device tpu: allowed: cpu, cuda, cuda:N" in capsys.readouterr().err
+
+
+class FakeCuda:
+    """torch.cuda's clock and allocator statistics for a machine without a GPU: a step "queues" work that only
+    :meth:`synchronize` finishes, and allocates ``step_mb`` on top of ``held_mb``."""
+
+    def __init__(self, held_mb: float, step_mb: float) -> None:
+        self.held, self.step_mb, self.peak, self.queued = held_mb * 2**20, step_mb * 2**20, 0.0, 0.0
+        self.calls: list[str] = []
+
+    def step(self) -> None:
+        self.calls.append("step")
+        self.peak = max(self.peak, self.held + self.step_mb)
+        self.queued += 0.05  # seconds of GPU work the call returns before
+
+    def synchronize(self, device) -> None:
+        self.calls.append(f"synchronize {device}")
+        time.sleep(self.queued)
+        self.queued = 0.0
+
+    def memory_allocated(self, device) -> float:
+        return self.held
+
+    def reset_peak_memory_stats(self, device) -> None:
+        self.calls.append("reset")
+        self.peak = self.held
+
+    def max_memory_allocated(self, device) -> float:
+        return self.peak
+
+
+def test_on_cuda_steps_are_timed_to_the_gpus_end_and_memory_is_the_allocators(monkeypatch) -> None:
+    """A CUDA call returns before its work is done: untimed, a step would look as fast as launching it. And the
+    resident set of the process says nothing of the GPU's memory: the allocator's peak over the step does."""
+    fake = FakeCuda(held_mb=300.0, step_mb=120.0)
+    for name in ("synchronize", "memory_allocated", "reset_peak_memory_stats", "max_memory_allocated"):
+        monkeypatch.setattr(torch.cuda, name, getattr(fake, name))
+    out = interleaved({"sdmnet": fake.step, "psmnet": fake.step}, rounds=2, sync=bench.synchronizer("cuda:0"))
+    assert fake.calls == ["step", "synchronize cuda:0"] * (2 + 2 * 2)  # warm-ups, then 2 rounds of both
+    assert all(s >= 0.05 for n in bench.NETWORKS for s in out[n]["seconds_all"])  # the queued work is counted
+    fake.calls.clear()
+    figures = bench.memory_round(fake.step, "cuda:0")
+    assert fake.calls == ["step", "synchronize cuda:0", "reset", "step", "synchronize cuda:0"]
+    assert figures == {"peak_mb": pytest.approx(420.0), "step_mb": pytest.approx(120.0)}
+    assert bench.memory_heap("cuda:0") == "cuda allocated" and bench.memory_heap("cpu") == "system"
+    row = {"device": "cuda:0", "device_name": "NVIDIA H100"}
+    assert "on cuda:0 (NVIDIA H100), every timed step synchronised" in bench.memory_wording(row)
+    assert "torch.cuda.max_memory_allocated" in bench.memory_wording(row)
+    assert "resident memory" in bench.memory_wording({"device": "cpu"})
