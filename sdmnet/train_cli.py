@@ -6,7 +6,7 @@ import argparse
 import logging
 
 from phantom.common.cli import SEED, add_command, float_range, int_range
-from sdmnet.config import PRECISION_CHOICES, TRAIN_PRECISION_HELP
+from sdmnet.config import PRECISION_CHOICES, RECOMPUTE_CHOICES, TRAIN_PRECISION_HELP
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -25,6 +25,8 @@ def train_command(args: argparse.Namespace) -> int:
         model["prefilter_sigma_px"] = args.prefilter_sigma
     if args.precision is not None:
         model["precision"] = args.precision
+    if args.recompute is not None:
+        model["recompute"] = args.recompute
     if args.val_every is not None:
         train["val_every"] = args.val_every
     if args.perceptual:
@@ -135,3 +137,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=SEED, default=None, help="override the preset's seed")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its ckpt.pt")
     parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument(
+        "--recompute",
+        choices=list(RECOMPUTE_CHOICES),
+        default=None,
+        help="activation checkpointing (default: the preset's): 'all' trades time for memory (at the cpu preset "
+        "about 790 MB per step instead of 1260 in float32), the same gradients to float rounding; a resume may "
+        "switch it",
+    )

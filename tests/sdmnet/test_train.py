@@ -179,3 +179,20 @@ def test_cli_train_writes_checkpoint_logs_curve_and_the_predictor_loads_it(tmp_p
     assert disp.shape == (21, 37) and disp.dtype == np.float32
     assert main([*args, "--resume", "--iterations", "4", "--perceptual", "random"]) == 0
     assert len((run / "log.jsonl").read_text().splitlines()) == 4
+
+
+def test_cli_recompute_overrides_the_preset_and_is_recorded(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "data", n=1, height=32, width=64)
+    preset = tmp_path / "tiny.toml"
+    model = {"max_disp": 16, "feature_channels": 8, "feature_blocks": [1, 1, 1, 1], "volume_channels": 4}
+    lines = ["[model]", *(f"{key} = {json.dumps(value)}" for key, value in model.items()), 'recompute = "off"']
+    lines += ["[loss]", 'perceptual = "off"', "[train]", "iterations = 1", "crop_height = 32", "crop_width = 64"]
+    preset.write_text("\n".join(lines) + "\n")
+    base = ["train", "--data", str(data), "--preset", str(preset), "--workers", "0"]
+    assert main([*base, "--out", str(tmp_path / "plain")]) == 0
+    assert main([*base, "--out", str(tmp_path / "lighter"), "--recompute", "all"]) == 0
+    recorded = {run: json.loads((tmp_path / run / "config.json").read_text()) for run in ("plain", "lighter")}
+    assert [recorded[run]["config"]["model"]["recompute"] for run in ("plain", "lighter")] == ["off", "all"]
+    # checkpointing changes time and memory, not the step: the first iteration's loss agrees to float rounding
+    first = {run: json.loads((tmp_path / run / "log.jsonl").read_text().splitlines()[0]) for run in recorded}
+    assert first["lighter"]["total"] == pytest.approx(first["plain"]["total"], rel=1e-5)
