@@ -301,12 +301,12 @@ def memory_round(step: Callable[[], None], device: str = "cpu") -> dict[str, flo
         return {"peak_mb": sampler.peak, "step_mb": sampler.peak - sampler.before}
     import torch
 
-    dev = torch.device(device)
-    torch.cuda.synchronize(dev)
+    dev, sync = torch.device(device), synchronizer(device)
+    sync()
     before = torch.cuda.memory_allocated(dev)
     torch.cuda.reset_peak_memory_stats(dev)
     step()
-    torch.cuda.synchronize(dev)
+    sync()
     peak = torch.cuda.max_memory_allocated(dev)
     return {"peak_mb": peak / 2**20, "step_mb": (peak - before) / 2**20}
 
