@@ -128,6 +128,7 @@ def build_steps(
     from sdmnet.config import load_run_config, with_overrides
     from sdmnet.losses import SelfSupervisedLoss
     from sdmnet.model import SDMNet, count_parameters, fold_batch_norm, pad_to_multiple, use_cpu_layout
+    from sdmnet.precision import exact_float32
     from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss
     from sdmnet.vgg import build_perceptual_network
 
@@ -141,6 +142,7 @@ def build_steps(
     h, w = shape
     dev = torch.device(device)
     on_cpu = dev.type == "cpu"
+    exact_float32(dev)  # both networks: float32 rows are IEEE float32 on a GPU too
     torch.manual_seed(0)
     sdm = SDMNet(m).to(dev)
     psm = PSMNetReference(m, psmnet_max_disp).to(dev)
@@ -524,9 +526,10 @@ def memory_wording(row: dict[str, Any]) -> str:
     device = row.get("device", "cpu")
     if device.startswith("cuda"):
         return (
-            f"on {device} ({row['device_name']}), every timed step synchronised; peak = CUDA tensors allocated "
-            f"during one more, untimed step after a warm-up (torch.cuda.max_memory_allocated), each network in a "
-            f"process of its own (step MB: above what was allocated before it)"
+            f"on {device} ({row['device_name']}), TF32 off (float32 is IEEE float32), every timed step synchronised; "
+            "peak = CUDA tensors allocated during one more, untimed step after a warm-up "
+            "(torch.cuda.max_memory_allocated), each network in a process of its own (step MB: above what was "
+            "allocated before it)"
         )
     return (
         "peak = resident memory during one more, untimed step after a warm-up, each network in a process of its "

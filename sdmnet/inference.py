@@ -19,7 +19,7 @@ from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import INFERENCE_PRECISIONS, to_dict
 from sdmnet.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
-from sdmnet.precision import native_bfloat16, resolve_precision
+from sdmnet.precision import exact_float32, native_bfloat16, resolve_precision
 from sdmnet.train import CheckpointError, load_checkpoint_config, read_checkpoint, resolve_device
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -124,6 +124,7 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
         raise CheckpointError(f"{path}: weights do not fit the stored config ({first})") from None
     fold_batch_norm(model)  # inference only: same disparities to float rounding, less work
     model.to(dev)
+    exact_float32(dev)
     if dev.type == "cpu":
         use_cpu_layout(model)
     if used == "bfloat16":

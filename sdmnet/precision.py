@@ -8,16 +8,23 @@ preset step took 6.01 s in bfloat16 against 1.95 s in float32 (``sdmnet bench --
 
 ``auto`` resolves once per run, when training starts on its device; the checkpoint stores the concrete value, so
 evaluation and a resumed run use the precision the weights were trained at.
+
+float32 means IEEE float32 on every device: PyTorch lets cuDNN run float32 convolutions in TF32 (10 of float32's
+23 mantissa bits) on GPUs of compute capability 8.0 and newer unless ``torch.backends.cudnn.allow_tf32`` is
+turned off, and :func:`exact_float32` turns it off for a run on CUDA.
 """
 
 from __future__ import annotations
 
 import functools
+import logging
 from pathlib import Path
 
 import torch
 
 from sdmnet.config import PRECISION_CHOICES
+
+log = logging.getLogger("veinstereo.sdmnet")
 
 PRECISIONS = tuple(p for p in PRECISION_CHOICES if p != "auto")
 CPUINFO = Path("/proc/cpuinfo")
@@ -87,4 +94,32 @@ def autocast(precision: str, device_type: str) -> torch.autocast:
     return torch.autocast(device_type, dtype=torch.bfloat16, enabled=enabled)
 
 
-__all__ = ["PRECISIONS", "PRECISION_CHOICES", "autocast", "cpu_bfloat16_units", "native_bfloat16", "resolve_precision"]
+def exact_float32(device: torch.device | str) -> bool:
+    """Make what runs in float32 on ``device`` IEEE float32 for this process; True where that changed a setting.
+
+    On CUDA, cuDNN's float32 convolutions (``torch.backends.cudnn.allow_tf32``, on by PyTorch's default) and
+    float32 matrix products (``torch.backends.cuda.matmul.allow_tf32``) may otherwise use TF32 tensor cores on GPUs
+    of compute capability 8.0 and newer, and a float32 run would neither match the CPU's to float rounding nor be
+    the precision its config names. The settings are the process's: the backward pass runs outside any context a
+    forward pass could open. bfloat16 autocast is not affected (its convolutions run in bfloat16). On the CPU
+    there is nothing to change.
+    """
+    if torch.device(device).type != "cuda":
+        return False
+    changed = torch.backends.cudnn.allow_tf32 or torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cudnn.allow_tf32 = False
+    torch.backends.cuda.matmul.allow_tf32 = False
+    if changed:
+        log.info("%s: TF32 off, float32 convolutions and matrix products in IEEE float32", device)
+    return bool(changed)
+
+
+__all__ = [
+    "PRECISIONS",
+    "PRECISION_CHOICES",
+    "autocast",
+    "cpu_bfloat16_units",
+    "exact_float32",
+    "native_bfloat16",
+    "resolve_precision",
+]

@@ -33,7 +33,7 @@ from sdmnet.loader import BatchPlan, StreamingPairs
 from sdmnet.losses import TERMS, SelfSupervisedLoss
 from sdmnet.model import SDMNet, prefilter, use_cpu_layout
 from sdmnet.pairs import PairRef, find_pairs
-from sdmnet.precision import native_bfloat16
+from sdmnet.precision import exact_float32, native_bfloat16
 from sdmnet.validation import load_validation, split_validation, validate
 from sdmnet.vgg import build_perceptual_network
 
@@ -220,6 +220,7 @@ class Trainer:
         if dev.type == "cuda" and self.dist.world_size > 1:
             dev = torch.device(f"cuda:{self.dist.local_rank}")
             torch.cuda.set_device(dev)
+        exact_float32(dev)
         return dev
 
     def fix_precision(self, config: RunConfig, saved: dict[str, Any] | None) -> RunConfig:

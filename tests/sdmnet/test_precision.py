@@ -141,3 +141,42 @@ def test_cli_precision_overrides_the_preset(tmp_path: Path, units) -> None:
     assert note == {"requested": "auto", "used": "float32", "why": note["why"]}
     assert main(["train", "--data", str(data), "--preset", str(preset), "--out", str(tmp_path / "b")]) == 0
     assert json.loads((tmp_path / "b" / "config.json").read_text())["precision"]["used"] == "bfloat16"
+
+
+@pytest.fixture
+def tf32_allowed():
+    """PyTorch's defaults on a GPU with TF32: cuDNN's float32 convolutions may use it (matrix products too, here).
+
+    Both are process-wide flags (torch.backends.cuda.matmul's has no attribute monkeypatch could restore), so the
+    fixture puts back what it found.
+    """
+    before = torch.backends.cudnn.allow_tf32, torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cudnn.allow_tf32 = torch.backends.cuda.matmul.allow_tf32 = True
+    yield
+    torch.backends.cudnn.allow_tf32, torch.backends.cuda.matmul.allow_tf32 = before
+
+
+def test_float32_on_cuda_is_ieee_float32_and_the_cpu_is_left_alone(tf32_allowed) -> None:
+    assert precision.exact_float32("cpu") is False
+    assert torch.backends.cudnn.allow_tf32 and torch.backends.cuda.matmul.allow_tf32  # nothing to change there
+    assert precision.exact_float32(torch.device("cuda", 0)) is True
+    assert not torch.backends.cudnn.allow_tf32 and not torch.backends.cuda.matmul.allow_tf32
+    assert precision.exact_float32("cuda") is False  # already off: nothing changed
+
+
+def test_training_inference_and_the_bench_each_set_float32_for_their_device(
+    tmp_path: Path, monkeypatch, tf32_allowed
+) -> None:
+    import sdmnet.inference
+    import sdmnet.train
+    from sdmnet.bench import build_steps
+    from sdmnet.inference import load_predictor
+
+    seen: list[tuple[str, torch.device]] = []
+    for module, name in ((sdmnet.train, "train"), (sdmnet.inference, "inference"), (precision, "bench")):
+        monkeypatch.setattr(module, "exact_float32", lambda dev, name=name: seen.append((name, torch.device(dev))))
+    data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
+    Trainer(tiny_run("float32", iterations=1), data, tmp_path / "run", progress=False).train()
+    load_predictor(tmp_path / "run" / "ckpt.pt", device="cpu")
+    build_steps("cpu", "infer", "float32", (32, 64), "off", "preset", 0, device="cpu")
+    assert seen == [("train", torch.device("cpu")), ("inference", torch.device("cpu")), ("bench", torch.device("cpu"))]

@@ -244,6 +244,8 @@ def test_on_cuda_steps_are_timed_to_the_gpus_end_and_memory_is_the_allocators(mo
     assert figures == {"peak_mb": pytest.approx(420.0), "step_mb": pytest.approx(120.0)}
     assert bench.memory_heap("cuda:0") == "cuda allocated" and bench.memory_heap("cpu") == "system"
     row = {"device": "cuda:0", "device_name": "NVIDIA H100"}
-    assert "on cuda:0 (NVIDIA H100), every timed step synchronised" in bench.memory_wording(row)
+    assert "on cuda:0 (NVIDIA H100), TF32 off (float32 is IEEE float32), every timed step synchronised" in (
+        bench.memory_wording(row)
+    )
     assert "torch.cuda.max_memory_allocated" in bench.memory_wording(row)
     assert "resident memory" in bench.memory_wording({"device": "cpu"})
