@@ -1,0 +1,59 @@
+"""On a CUDA GPU, SDMNet computes what it computes on the CPU, to float32 rounding (skipped without CUDA).
+
+The CPU path runs oneDNN's fused convolutions and its channels-last layout; the GPU path runs cuDNN with TF32 off
+(:func:`sdmnet.precision.exact_float32`). The same checkpoint, pair and crops must give the same first training
+loss and the same disparities on both.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from sdm_synthetic import shifted_pair, write_dataset
+
+from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
+from sdmnet.inference import load_predictor
+from sdmnet.train import Trainer
+
+pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+
+TINY = ModelConfig(
+    max_disp=16,
+    feature_channels=8,
+    feature_blocks=(1, 1, 1, 1),
+    aggregation="basic",
+    basic_blocks=1,
+    volume_channels=4,
+    precision="float32",
+)
+
+
+def first_losses(run: Path) -> dict[str, float]:
+    """The loss terms logged for iteration 0: the initial weights on the first crop, before any update."""
+    first = json.loads((run / "log.jsonl").read_text().splitlines()[0])
+    assert first["iteration"] == 0
+    return {key: first[key] for key in ("appearance", "smoothness", "consistency", "total")}
+
+
+def test_a_training_step_and_inference_agree_between_the_cpu_and_the_gpu(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
+    train = TrainConfig(iterations=1, crop_height=32, crop_width=64, log_every=1, curve_every=1)
+    config = RunConfig(model=TINY, loss=LossConfig(perceptual="off"), train=train)
+    losses = {}
+    for device in ("cpu", "cuda"):
+        Trainer(config, data, tmp_path / device, device=device, progress=False).train()
+        losses[device] = first_losses(tmp_path / device)
+    for key, value in losses["cpu"].items():
+        assert losses["cuda"][key] == pytest.approx(value, rel=1e-4, abs=1e-7), key
+    assert not torch.backends.cudnn.allow_tf32  # the GPU run turned TF32 off
+
+    left, right, _ = shifted_pair(32, 64, 7.0, 0.05, seed=5)
+    ckpt = tmp_path / "cpu" / "ckpt.pt"
+    on_cpu = load_predictor(ckpt, device="cpu")(left, right)
+    on_gpu = load_predictor(ckpt, device="cuda")(left, right)
+    assert on_gpu.shape == on_cpu.shape and np.isfinite(on_gpu).all()
+    assert np.abs(on_gpu - on_cpu).max() < 1e-3  # px; the window is [0, 16) px
