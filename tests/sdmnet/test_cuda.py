@@ -2,7 +2,7 @@
 
 The CPU path runs oneDNN's fused convolutions and its channels-last layout; the GPU path runs cuDNN with TF32 off
 (:func:`sdmnet.precision.exact_float32`). The same checkpoint, pair and crops must give the same first training
-loss and the same disparities on both.
+loss and the same disparities on both. The bench's CUDA path runs at a tiny shape.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset
 
+from sdmnet.cli import main
 from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
 from sdmnet.inference import load_predictor
 from sdmnet.train import Trainer
@@ -57,3 +58,18 @@ def test_a_training_step_and_inference_agree_between_the_cpu_and_the_gpu(tmp_pat
     on_gpu = load_predictor(ckpt, device="cuda")(left, right)
     assert on_gpu.shape == on_cpu.shape and np.isfinite(on_gpu).all()
     assert np.abs(on_gpu - on_cpu).max() < 1e-3  # px; the window is [0, 16) px
+
+
+def test_the_bench_times_and_measures_both_networks_on_the_gpu(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "bench.json"
+    args = ["bench", "--presets", "cpu", "--shape", "32x64", "--steps", "2", "--perceptual", "random"]
+    assert main([*args, "--precision", "float32", "--device", "cuda", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "TF32 off (float32 is IEEE float32), every timed step synchronised" in printed
+    rows = json.loads(out.read_text())["rows"]
+    assert [row["mode"] for row in rows] == ["train", "infer"]
+    for row in rows:
+        assert row["device"] == "cuda" and row["memory_heap"] == "cuda allocated"
+        assert row["device_name"] == torch.cuda.get_device_name(0)
+        for net in ("sdmnet", "psmnet"):
+            assert row[net]["peak_mb"] >= row[net]["step_mb"] > 0 and min(row[net]["seconds_all"]) > 0
