@@ -14,23 +14,13 @@ import numpy as np
 import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset
+from test_train import tiny_config
 
 from sdmnet.cli import main
-from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
 from sdmnet.inference import load_predictor
 from sdmnet.train import Trainer
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
-
-TINY = ModelConfig(
-    max_disp=16,
-    feature_channels=8,
-    feature_blocks=(1, 1, 1, 1),
-    aggregation="basic",
-    basic_blocks=1,
-    volume_channels=4,
-    precision="float32",
-)
 
 
 def first_losses(run: Path) -> dict[str, float]:
@@ -42,8 +32,7 @@ def first_losses(run: Path) -> dict[str, float]:
 
 def test_a_training_step_and_inference_agree_between_the_cpu_and_the_gpu(tmp_path: Path) -> None:
     data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
-    train = TrainConfig(iterations=1, crop_height=32, crop_width=64, log_every=1, curve_every=1)
-    config = RunConfig(model=TINY, loss=LossConfig(perceptual="off"), train=train)
+    config = tiny_config(iterations=1, curve_every=1)  # float32, no perceptual term
     losses = {}
     for device in ("cpu", "cuda"):
         Trainer(config, data, tmp_path / device, device=device, progress=False).train()
