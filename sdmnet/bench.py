@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import statistics
 import subprocess
@@ -56,6 +57,8 @@ SAMPLE_PERIOD_S = 0.001
 SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
 NETWORKS = ("sdmnet", "psmnet")
 INFER_ROUNDS_PER_STEP = 4  # inference rows time 4x --steps rounds: a step is 10-40x shorter than a training step
+
+log = logging.getLogger("veinstereo.sdmnet")
 
 
 def resident_mb() -> float:
@@ -470,6 +473,7 @@ def run_bench(
                 jobs.append((preset, precision, "preset", "preset", "infer", heap))
     rows = []
     bar = tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty())
+    start = time.perf_counter()
     for preset, precision, recompute, mirror, mode, heap in bar:
         h, w = shape or SHAPES.get(str(preset), SHAPES["paper"])
         options = {
@@ -489,7 +493,46 @@ def run_bench(
         row = measure(**options, heap=heap, part="time")
         memory = {name: measure(**options, heap="system", part="memory", memory_of=name)[name] for name in NETWORKS}
         rows.append({**merge_memory(row, memory), "memory_heap": memory_heap(device)})
+        if bar.disable:  # a log or a pipe gets a line per row instead of the bar
+            done = {"recompute": recompute, "mirror": mirror, "heap": heap, "mode": mode} | rows[-1]  # resolved
+            what = step_label(done)
+            elapsed = time.perf_counter() - start
+            log.info(
+                "bench: row %d of %d done (%s, %s %s), %.0f s so far",
+                len(rows),
+                len(jobs),
+                preset,
+                precision,
+                what,
+                elapsed,
+            )
     return rows
+
+
+def bench_precisions(requested: Sequence[str] | None, device: str) -> list[str]:
+    """The precisions to time: ``requested`` (once each, in order), or by default float32 and, where ``device``
+    computes bfloat16 natively, bfloat16 too.
+
+    Emulated bfloat16 is slow and says nothing of a device with bfloat16 units: on a 2-core Ice Lake Xeon
+    (AVX-512, no bfloat16 unit) the ``cpu`` preset's SDMNet training step took 2.9x its float32 time, and on an
+    AVX2-only EPYC, where oneDNN runs no bfloat16 at all, one ``cpu``-preset bfloat16 training row took 18
+    minutes (README, Speed). So the default leaves it out with one line saying why; asked for by name it runs,
+    after a warning that its rows time the emulation.
+    """
+    from sdmnet.precision import native_bfloat16
+
+    native, why = native_bfloat16(device)
+    if requested is None:
+        if not native:
+            log.warning("bench: bfloat16 left out: %s (--precision float32 bfloat16 times it anyway)", why)
+        return ["float32", "bfloat16"] if native else ["float32"]
+    if "bfloat16" in requested and not native:
+        log.warning(
+            "bench: the bfloat16 rows time an emulation: %s; a bfloat16 step takes several times a float32 one "
+            "there (README, Speed)",
+            why,
+        )
+    return list(dict.fromkeys(requested))
 
 
 def bfloat16_note(rows: list[dict[str, Any]]) -> str:

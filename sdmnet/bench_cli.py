@@ -6,7 +6,7 @@ import argparse
 
 from phantom.common.cli import add_command, int_range
 from phantom.common.config import UserError
-from sdmnet.bench import report, run_bench
+from sdmnet.bench import bench_precisions, report, run_bench
 from sdmnet.config import MIRROR_CHOICES, RECOMPUTE_CHOICES
 from sdmnet.heap import HEAP_POLICIES
 
@@ -26,7 +26,7 @@ def bench_command(args: argparse.Namespace) -> int:
     device = str(resolve_device(args.device))  # no CUDA here is one line before any worker starts
     rows = run_bench(
         args.presets,
-        args.precision,
+        bench_precisions(args.precision, device),
         args.recompute,
         mirrors=args.mirror,
         heaps=args.heap,
@@ -54,9 +54,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--precision",
         nargs="+",
-        default=["float32", "bfloat16"],
+        default=None,
         choices=["float32", "bfloat16"],
-        help="autocast dtype of both networks",
+        help="autocast dtype of both networks (default: float32, and bfloat16 where the device computes it "
+        "natively: a GPU that has it, a CPU with AMX or AVX512-BF16)",
     )
     parser.add_argument(
         "--recompute",

@@ -153,11 +153,9 @@ def test_timed_rounds_run_without_the_memory_sampler() -> None:
     assert sampled == warm + 1 and figures["peak_mb"] >= figures["step_mb"] >= 0
 
 
-@pytest.mark.parametrize("device", ["cpu", "cuda:0"])
-def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(monkeypatch, device: str) -> None:
-    """Under `keep` a step's resident set depends on how the heap fragmented (PSMNet's step at the cpu preset
-    took 468-1577 MB over fresh processes, 476-501 MB under `system`), so memory comes from one more worker per
-    network under `system`, whatever heap the timing ran under."""
+def fake_workers(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
+    """Replace the bench's worker processes by rows of fixed figures (1 s per step; 100 and 150 MB above the
+    resident set, peaks twice that); returns the list of the calls' options, filled as the bench runs."""
     calls: list[dict] = []
 
     def fake_measure(**options):
@@ -169,6 +167,15 @@ def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(
         return row | {options["memory_of"]: {"peak_mb": 2 * mb, "step_mb": mb}}
 
     monkeypatch.setattr(bench, "measure", fake_measure)
+    return calls
+
+
+@pytest.mark.parametrize("device", ["cpu", "cuda:0"])
+def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(monkeypatch, device: str) -> None:
+    """Under `keep` a step's resident set depends on how the heap fragmented (PSMNet's step at the cpu preset
+    took 468-1577 MB over fresh processes, 476-501 MB under `system`), so memory comes from one more worker per
+    network under `system`, whatever heap the timing ran under."""
+    calls = fake_workers(monkeypatch)
     rows = bench.run_bench(["cpu"], ["float32"], ["off"], heaps=["keep", "system"], steps=1, device=device)
     assert {c["device"] for c in calls} == {device}  # every worker, timing and memory, on the device asked for
     expected = []
@@ -186,6 +193,49 @@ def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(
             "step_mb": 100.0,
         }
         assert row["memory_ratio"] == pytest.approx(1.5) and row["step_memory_ratio"] == pytest.approx(1.5)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_bfloat16_is_timed_by_default_only_where_the_device_computes_it(
+    monkeypatch, caplog: pytest.LogCaptureFixture, native: bool
+) -> None:
+    """Emulated bfloat16 times the emulation, slowly (on an AVX2-only CPU one cpu-preset training row took 18
+    minutes), so a bare ``sdmnet bench`` leaves it out there and says so; asked for by name it runs, after a
+    warning."""
+    import sys
+
+    import sdmnet.bench_cli
+    import sdmnet.precision
+
+    why = "a CPU with AMX" if native else "this CPU has neither AMX nor AVX512-BF16"
+    monkeypatch.setattr(sdmnet.precision, "native_bfloat16", lambda device: (native, why))
+    monkeypatch.setattr(sdmnet.bench_cli, "report", lambda *args: "")  # the fake rows lack the table's fields
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
+    calls = fake_workers(monkeypatch)
+    with caplog.at_level("INFO", logger="veinstereo"):
+        assert main(["bench", "--presets", "cpu", "--steps", "1"]) == 0
+    expected = ["float32", "bfloat16"] if native else ["float32"]
+    assert list(dict.fromkeys(c["precision"] for c in calls)) == expected
+    left_out = [r.getMessage() for r in caplog.records if "bfloat16 left out" in r.getMessage()]
+    assert left_out == (
+        [] if native else [f"bench: bfloat16 left out: {why} (--precision float32 bfloat16 times it anyway)"]
+    )
+    # without a terminal each finished row is a line, in place of the progress bar
+    done = [r.getMessage() for r in caplog.records if " done (" in r.getMessage()]
+    assert len(done) == 2 * len(expected) and done[0].startswith(
+        f"bench: row 1 of {len(done)} done (cpu, float32 train ("
+    )
+    assert done[-1].startswith(
+        f"bench: row {len(done)} of {len(done)} done (cpu, {expected[-1]} inference (heap keep))"
+    )
+
+    caplog.clear()
+    assert bench.bench_precisions(["bfloat16", "float32", "bfloat16"], "cpu") == ["bfloat16", "float32"]
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    emulation = f"bench: the bfloat16 rows time an emulation: {why}; a bfloat16 step takes several times a float32"
+    assert warned == ([] if native else [f"{emulation} one there (README, Speed)"])
+    caplog.clear()
+    assert bench.bench_precisions(["float32"], "cpu") == ["float32"] and not caplog.records
 
 
 def test_a_device_without_cuda_is_one_line_before_any_worker(monkeypatch, capsys: pytest.CaptureFixture) -> None:
