@@ -494,18 +494,8 @@ def run_bench(
         memory = {name: measure(**options, heap="system", part="memory", memory_of=name)[name] for name in NETWORKS}
         rows.append({**merge_memory(row, memory), "memory_heap": memory_heap(device)})
         if bar.disable:  # a log or a pipe gets a line per row instead of the bar
-            done = {"recompute": recompute, "mirror": mirror, "heap": heap, "mode": mode} | rows[-1]  # resolved
-            what = step_label(done)
-            elapsed = time.perf_counter() - start
-            log.info(
-                "bench: row %d of %d done (%s, %s %s), %.0f s so far",
-                len(rows),
-                len(jobs),
-                preset,
-                precision,
-                what,
-                elapsed,
-            )
+            where = f"({preset}, {precision} {step_label(rows[-1])}), {time.perf_counter() - start:.0f} s so far"
+            log.info("bench: row %d of %d done %s", len(rows), len(jobs), where)
     return rows
 
 

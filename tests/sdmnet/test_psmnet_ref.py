@@ -160,7 +160,7 @@ def fake_workers(monkeypatch: pytest.MonkeyPatch) -> list[dict]:
 
     def fake_measure(**options):
         calls.append(options)
-        row = {"heap": options["heap"], "mode": options["mode"]}
+        row = {key: options[key] for key in ("heap", "mode", "recompute", "mirror")}
         if options["part"] == "time":
             return row | {n: {"seconds": 1.0, "seconds_all": [1.0]} for n in bench.NETWORKS} | {"speed_ratio": 1.0}
         mb = {"sdmnet": 100.0, "psmnet": 150.0}[options["memory_of"]]
