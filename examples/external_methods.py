@@ -24,7 +24,7 @@ from scipy.ndimage import uniform_filter
 from render.formats import Calib, load_sample, write_png
 from render.formats.kitti import disparity_to_kitti
 from sdmnet.api import compare
-from sdmnet.pairs import split_dir
+from sdmnet.data.pairs import split_dir
 
 
 def search_range(calib: Calib | None, default: int = 64) -> int:

@@ -11,11 +11,11 @@ by ``rot_x`` and about the y axis by ``rot_y`` (right-handed, camera frame: x ri
 front surface's centre lands ``working_distance`` in front of the cameras. A rigid motion keeps every
 constraint the layout checked (clearances, spacing, depth under the front surface), and the labels are cast
 on the moved meshes; the plate's faces stay parallel planes with normal ``R (0, 0, 1)`` (see
-:mod:`render.refraction` for the exact refraction through a tilted plate).
+:mod:`render.labels.refraction` for the exact refraction through a tilted plate).
 
 Poses are drawn from their own generator, ``np.random.default_rng([seed, POSE_STREAM])``, so that a phantom
 without a pose draws exactly what it drew before. A caller may refuse a draw (e.g. one whose disparities leave
-the rig's search range, :mod:`render.variation`); the next draw of the same sequence is then tried, up to
+the rig's search range, :mod:`render.scene.variation`); the next draw of the same sequence is then tried, up to
 ``attempts`` times, and the phantom records which draw it took.
 """
 

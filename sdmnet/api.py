@@ -15,7 +15,7 @@ A notebook or a training loop hands over its own function; the outputs are those
 A *method* here is any of: a callable ``(left, right, calib) -> disparity``; a method spec string as
 ``sdmnet compare --method`` takes it (``ckpt:RUN``, ``sgbm``, ``sgbm:PARAMS.json``, ``predictions:DIR``, each
 optionally ``NAME=...``); a :class:`pathlib.Path` (or a string that is no spec) of a prediction folder; or a
-ready method object (:class:`~sdmnet.prediction_folder.PredictionFolder`, :class:`~sdmnet.sgbm.SGBMMatcher`, a
+ready method object (:class:`~sdmnet.evaluation.prediction_folder.PredictionFolder`, :class:`~sdmnet.evaluation.sgbm.SGBMMatcher`, a
 checkpoint method).
 
 A plain callable runs twice per pair, on the pair and on the mirrored pair, for the right view's reconstruction
@@ -32,12 +32,12 @@ from typing import Any
 
 import numpy as np
 
-from sdmnet.compare import compare as compare_methods
-from sdmnet.evaluate import evaluate as evaluate_method
-from sdmnet.method_specs import SPEC_FORMS, method_from_spec, parse_spec
-from sdmnet.methods import EvalError, predict_both
-from sdmnet.prediction_folder import PredictionFolder
-from sdmnet.readers import EvalSample
+from sdmnet.data.readers import EvalSample
+from sdmnet.evaluation.compare import compare as compare_methods
+from sdmnet.evaluation.method_specs import SPEC_FORMS, method_from_spec, parse_spec
+from sdmnet.evaluation.methods import EvalError, predict_both
+from sdmnet.evaluation.prediction_folder import PredictionFolder
+from sdmnet.evaluation.run import evaluate as evaluate_method
 
 
 class CallableMethod:
@@ -129,7 +129,7 @@ def evaluate(
         right_view: run a callable on the mirrored pair too (the right view's reconstruction score).
         device: torch device of a checkpoint spec.
         precision: its inference precision: ``checkpoint`` (the one it was trained at), ``float32``,
-            ``bfloat16`` or ``auto`` (``sdmnet.inference.load_predictor``).
+            ``bfloat16`` or ``auto`` (``sdmnet.evaluation.inference.load_predictor``).
 
     Returns:
         The ``metrics.json`` document (``doc["mean"]["masks"][mask]["mae_px"]`` ...).

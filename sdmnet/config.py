@@ -25,13 +25,13 @@ from sdmnet.window import resolve_model_table
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
 RECOMPUTE_CHOICES = ("off", "volume", "all")
 MIRROR_CHOICES = ("images", "features")
-# 'auto' is resolved where a run starts on its device (sdmnet.precision): a checkpoint stores float32 or bfloat16
+# 'auto' is resolved where a run starts on its device (sdmnet.nn.precision): a checkpoint stores float32 or bfloat16
 PRECISION_CHOICES = ("float32", "bfloat16", "auto")
 TRAIN_PRECISION_HELP = (
     "autocast dtype (default: the preset's); auto: bfloat16 where the device computes it natively (AMX or "
     "AVX512-BF16 CPUs, CUDA), else float32; config.json records what was used"
 )
-# inference (eval, compare, predict, measure) may also keep the checkpoint's own: sdmnet.inference.load_predictor
+# inference (eval, compare, predict, measure) may also keep the checkpoint's own: sdmnet.evaluation.inference.load_predictor
 INFERENCE_PRECISIONS = ("checkpoint", *PRECISION_CHOICES)
 
 

@@ -87,10 +87,10 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_sources_are_found():
     files = source_files()
-    assert {"phantom.generate", "render.formats", "render.formats.sample", "sdmnet.train"} <= set(files)
+    assert {"phantom.generate", "render.formats", "render.formats.sample", "sdmnet.training.train"} <= set(files)
     # the reader sees a lazy import inside a function too
     graph = project_graph()
-    assert "render.sample" in graph["render.dataset_job"]
+    assert "render.sample_worker" in graph["render.dataset.job"]
 
 
 @pytest.mark.parametrize("package", PACKAGES)
@@ -105,6 +105,78 @@ def test_packages_import_only_downwards(package):
             if imported.split(".")[0] in FORBIDDEN[package]:
                 bad.append(f"{name} imports {imported}")
     assert bad == []
+
+
+def within(name: str, package: str) -> bool:
+    """``name`` is ``package`` or one of its modules."""
+    return name == package or name.startswith(package + ".")
+
+
+# Inside sdmnet: the network knows nothing of data, training or scoring; scoring knows nothing of training; the
+# data readers know nothing of scoring. CLI modules (``*.cli`` and the shared CLI plumbing) are imported by CLI
+# modules only.
+LAYERS = {
+    "sdmnet.nn": (
+        "sdmnet.data",
+        "sdmnet.training",
+        "sdmnet.evaluation",
+        "sdmnet.experiments",
+        "sdmnet.bench",
+        "sdmnet.reconstruction",
+        "sdmnet.api",
+    ),
+    "sdmnet.data": (
+        "sdmnet.training",
+        "sdmnet.evaluation",
+        "sdmnet.experiments",
+        "sdmnet.bench",
+        "sdmnet.reconstruction",
+        "sdmnet.api",
+    ),
+    "sdmnet.evaluation": ("sdmnet.training", "sdmnet.experiments", "sdmnet.bench", "sdmnet.reconstruction"),
+    "sdmnet.training": ("sdmnet.evaluation", "sdmnet.experiments", "sdmnet.bench", "sdmnet.reconstruction"),
+}
+CLI_MODULES = ("phantom.cli", "phantom.common.cli", "render.cli", "sdmnet.cli")
+
+
+def is_cli(name: str) -> bool:
+    return any(within(name, cli) for cli in CLI_MODULES)
+
+
+def layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    """Every import that crosses a rule of ``LAYERS`` or reaches a CLI module from a library module."""
+    bad = []
+    for name, imported in sorted(graph.items()):
+        for other in sorted(imported):
+            for layer, banned in LAYERS.items():
+                if within(name, layer) and any(within(other, b) for b in banned):
+                    bad.append(f"{name} imports {other}")
+            if is_cli(other) and not is_cli(name):
+                bad.append(f"library module {name} imports CLI module {other}")
+    return bad
+
+
+def test_the_layer_check_finds_a_crossing():
+    graph = {"sdmnet.nn.model": {"sdmnet.training.train"}, "sdmnet.evaluation.compare": {"sdmnet.cli.eval"}}
+    assert layer_violations(graph) == [
+        "library module sdmnet.evaluation.compare imports CLI module sdmnet.cli.eval",
+        "sdmnet.nn.model imports sdmnet.training.train",
+    ]
+    assert layer_violations({"sdmnet.cli.train": {"phantom.common.cli", "sdmnet.training.train"}}) == []
+
+
+def test_subpackages_keep_their_layers():
+    assert layer_violations(project_graph()) == []
+
+
+MAX_MODULE_LINES = 400
+
+
+def test_no_module_is_over_400_lines():
+    long = {
+        name: n for name, path in source_files().items() if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES
+    }
+    assert long == {}
 
 
 def test_the_cycle_finder_finds_a_cycle():

@@ -25,7 +25,7 @@ from dataset_fakes import fake_sample, make, write_scene
 from stereo_fixtures import calib_for, textured_pair, to16, write_ours_dataset
 
 from phantom.common.cli import error_text, float_range, int_range
-from render.dataset import generate
+from render.dataset.factory import generate
 from render.formats import read_pfm, write_calib, write_pfm, write_png
 
 REPO = Path(__file__).resolve().parents[2]
@@ -306,8 +306,8 @@ def test_full_disk_during_a_dataset_is_one_line_and_keeps_finished_samples(tmp_p
     """The suite's simulated full disk (the third sample's writer raises ENOSPC) through the real command."""
     from dataset_fakes import failing_sample
 
-    from render import dataset_job
     from render.cli import main
+    from render.dataset import job as dataset_job
 
     monkeypatch.setattr(dataset_job, "_default_sample_fn", lambda: failing_sample)
     scene = write_scene(tmp_path)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.files import atomic_write_json
-from render.dataset_spec import DatasetSpec
+from render.dataset.spec import DatasetSpec
 from render.formats import write_calib, write_pfm, write_png
 from render.rig import load_rig
 
@@ -176,7 +176,7 @@ def real_spec(**changes) -> DatasetSpec:
 
 def dying_real_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_meshes=False) -> dict:
     """render_sample, except that the process is SIGKILLed once the second sample's files are written."""
-    from render.sample import render_sample
+    from render.sample_worker import render_sample
 
     meta = render_sample(scene, rig, quality, seed, out_dir, threads=threads, keep_meshes=keep_meshes)
     if Path(out_dir).name.startswith("00001."):
@@ -184,7 +184,7 @@ def dying_real_sample(scene, rig, quality, seed, out_dir, *, threads=None, keep_
     return meta
 
 
-# The real renderer's images are bit-reproducible (render.sample.render_grey: passes of at most 4 spp), so the
+# The real renderer's images are bit-reproducible (render.sample_worker.render_grey: passes of at most 4 spp), so the
 # tests with it hold every file but meta.json, images included, to byte identity, as the fake-sample tests do.
 
 

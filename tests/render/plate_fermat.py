@@ -3,7 +3,7 @@
 The light path from a camera centre C to a point P through the plate's faces is the one whose optical length
 |A - C| + n |B - A| + |P - B| is stationary over the entry point A (on the near face) and the exit point B (on
 the far face); scipy's root finder solves the four in-plane stationarity equations. No Snell's law in vector
-form and no plane-of-incidence reduction (what render.refraction uses) is involved.
+form and no plane-of-incidence reduction (what render.labels.refraction uses) is involved.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import root
 
-from render.refraction import PlatePlanes
+from render.labels.refraction import PlatePlanes
 
 
 def tilted_normal(rot_x_deg: float, rot_y_deg: float) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from render import bench_render
+from render.bench import render as bench_render
 from render.cli import main
 
 

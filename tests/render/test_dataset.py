@@ -34,9 +34,10 @@ from dataset_fakes import (
 )
 
 from phantom.common.config import DatasetError, UserError
-from render import dataset, dataset_spec
-from render.dataset import generate
-from render.dataset_spec import parse_shard, parse_split, sample_seed
+from render.dataset import factory as dataset
+from render.dataset import spec as dataset_spec
+from render.dataset.factory import generate
+from render.dataset.spec import parse_shard, parse_split, sample_seed
 from render.formats import read_pfm
 from render.rig import load_rig
 
@@ -119,7 +120,7 @@ def _run_in_subprocess(code: str, cwd: Path) -> subprocess.CompletedProcess:
 def _generate_until_killed(spec: str, out: Path, sample_fn: str, cwd: Path) -> None:
     """Run ``generate`` of the spec expression ``spec`` in a subprocess whose ``sample_fn`` kills it (SIGKILL)."""
     code = (
-        "import dataset_fakes as t; from render import dataset as d\n"
+        "import dataset_fakes as t; from render.dataset import factory as d\n"
         f"d.generate({spec}, {str(out)!r}, sample_fn=t.{sample_fn}, progress=False)\n"
     )
     proc = _run_in_subprocess(code, cwd)
@@ -348,7 +349,7 @@ def test_cli_bad_input_and_unwritable_output_are_one_line_errors(tmp_path, scene
 
 def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
     code = (
-        "import numpy as np; from render.dataset_job import peak_memory_mib as p\n"
+        "import numpy as np; from render.dataset.job import peak_memory_mib as p\n"
         "a = p(); block = np.ones(400 * 2**20 // 8); print(a, p())\n"
     )
     before, after = map(float, _run_in_subprocess(code, tmp_path).stdout.split())
@@ -358,8 +359,8 @@ def test_peak_memory_grows_by_an_allocation_of_known_size(tmp_path) -> None:
 # ------------------------------------------------------------------------------- with the real renderer
 @pytest.mark.slow
 def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates(tmp_path) -> None:
-    pytest.importorskip("render.sample")
-    from render.validate import validate_dataset
+    pytest.importorskip("render.sample_worker")
+    from render.dataset.validate import validate_dataset
 
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     generate(real_spec(), a, progress=False)
@@ -374,7 +375,7 @@ def test_real_tiny_dataset_is_reproducible_across_runs_and_workers_and_validates
 
 @pytest.mark.slow
 def test_real_run_killed_after_its_first_sample_resumes_to_the_clean_result(tmp_path) -> None:
-    pytest.importorskip("render.sample")
+    pytest.importorskip("render.sample_worker")
     out = tmp_path / "killed"
     _generate_until_killed("t.real_spec()", out, "dying_real_sample", tmp_path)
     statuses = [e["status"] for e in json.loads((out / "manifest.json").read_text())["samples"]]
@@ -401,7 +402,7 @@ def test_workers_die_with_a_killed_run(tmp_path, scene) -> None:
 
     out = tmp_path / "ds"
     code = (
-        "import dataset_fakes as t; from render import dataset as d\n"
+        "import dataset_fakes as t; from render.dataset import factory as d\n"
         f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.sleeping_sample, workers=2, progress=False)\n"
     )
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
@@ -430,7 +431,7 @@ def test_workers_die_with_a_killed_run(tmp_path, scene) -> None:
 
 
 def test_default_split_keeps_the_papers_shares() -> None:
-    from render.dataset_cli import default_split
+    from render.cli.dataset import default_split
 
     assert default_split(48) == (40, 4, 4)  # the paper's simulated set
     assert default_split(1200) == (1000, 100, 100)

@@ -11,9 +11,9 @@ from dataset_fakes import fake_sample, make, write_scene
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from render.dataset import generate
+from render.dataset.factory import generate
+from render.dataset.kitti_export import disparity_from_kitti, disparity_to_kitti, export_dataset
 from render.formats import FormatError, read_pfm, read_png
-from render.kitti import disparity_from_kitti, disparity_to_kitti, export_dataset
 
 
 @pytest.fixture

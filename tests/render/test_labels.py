@@ -9,9 +9,9 @@ import trimesh
 from scipy.optimize import brentq
 
 from phantom.common.config import ConfigError
-from render.labels import compute_labels, labels_for_phantom
-from render.raycast import BruteIntersector, SurfaceSet
-from render.refraction import PlatePlanes
+from render.labels.disparity import compute_labels, labels_for_phantom
+from render.labels.raycast import BruteIntersector, SurfaceSet
+from render.labels.refraction import PlatePlanes
 from render.rig import RigConfig, load_rig
 
 

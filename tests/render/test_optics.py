@@ -11,9 +11,9 @@ import json
 import numpy as np
 import pytest
 
-from render.contrast import measure_profile
-from render.denoise import restore_lowpass
-from render.photon_mc import Medium, chandrasekhar_reflectance, h_function, simulate
+from render.optics.contrast import measure_profile
+from render.optics.photon_mc import Medium, chandrasekhar_reflectance, h_function, simulate
+from render.scene.denoise import restore_lowpass
 
 
 def test_profile_measures_of_an_analytic_dip():
@@ -133,12 +133,12 @@ def test_preset_contrast_agrees_with_a_higher_spp_render():
     two seeds x two views, within 3 standard errors of a 2048-spp raw render; both errors measured from the
     renders' own spread (the reference's passes, the preset's four views)."""
     from phantom.common.config import resolve_preset
-    from render.materials import load_scene_render_config
-    from render.optics_phantom import OpticsCase, bench_phantom, measure_view, strip_rig
-    from render.optics_reference import measure_reference, reference_crop, render_reference
-    from render.quality import load_quality
+    from render.optics.phantom import OpticsCase, bench_phantom, measure_view, strip_rig
+    from render.optics.reference import measure_reference, reference_crop, render_reference
     from render.rig import load_rig
-    from render.sample import render_pair
+    from render.sample_worker import render_pair
+    from render.scene.materials import load_scene_render_config
+    from render.scene.quality import load_quality
 
     rig = strip_rig(load_rig("cpu"), 64, 32)
     case = OpticsCase("hand", 1.0, 3.5)
@@ -177,7 +177,7 @@ def test_bench_optics_bad_input_is_one_line(extra, message, tmp_path, capsys):
 
 def test_slab_roughness_range_must_be_ordered():
     from phantom.common.config import ConfigError
-    from render.materials import MaterialsConfig
+    from render.scene.materials import MaterialsConfig
 
     assert MaterialsConfig(slab_roughness_range=(0.1, 0.2)).slab_roughness_range == (0.1, 0.2)
     with pytest.raises(ConfigError, match=r"'slab_roughness_range' = \[0.3, 0.1\] must be \[low, high\]"):
@@ -188,10 +188,10 @@ def test_presets_are_read_on_the_reference_rows(monkeypatch, tmp_path):
     """A vessel's contrast changes along it, so the bench reads each preset on exactly the reference's rows; with
     several render seeds it reads the mean of their views."""
     from phantom.common.config import resolve_preset
-    from render import optics_bench
-    from render.optics_phantom import OpticsCase, band_rows, strip_rig
-    from render.quality import load_quality
+    from render.optics import bench as optics_bench
+    from render.optics.phantom import OpticsCase, band_rows, strip_rig
     from render.rig import load_rig
+    from render.scene.quality import load_quality
 
     rig = strip_rig(load_rig("cpu"), 64, 12)
     assert band_rows(rig, 0) == (0, 12) and band_rows(rig, 4) == (4, 4) and band_rows(rig, 99) == (0, 12)
@@ -212,9 +212,9 @@ def test_presets_are_read_on_the_reference_rows(monkeypatch, tmp_path):
     )
     assert seen == [(4, 4)] * 4  # two views, denoised and raw
     assert result.presets["test"]["spp"] == 8 and result.presets["test"]["render_seeds"] == 2
-    from render.materials import load_scene_render_config
-    from render.optics_phantom import bench_phantom, scene_for_case
-    from render.sample import render_pair
+    from render.optics.phantom import bench_phantom, scene_for_case
+    from render.sample_worker import render_pair
+    from render.scene.materials import load_scene_render_config
 
     phantom, scene_cfg = bench_phantom(path, case), scene_for_case(load_scene_render_config(path), case)
     pairs = [render_pair(phantom, rig, scene_cfg, quality, s) for s in (3, 4)]

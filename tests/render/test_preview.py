@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from dataset_fakes import fake_sample, make, write_scene
 
-from render.dataset import generate
+from render.dataset.factory import generate
+from render.dataset.preview import COLUMNS, MIN_TILE_WIDTH, write_preview
 from render.formats import read_pfm, read_png
-from render.preview import COLUMNS, MIN_TILE_WIDTH, write_preview
 
 
 def turbo(values: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from render.refraction import PlatePlanes, path_to_point, plate_ray_segments, refract
+from render.labels.refraction import PlatePlanes, path_to_point, plate_ray_segments, refract
 
 
 def test_refract_obeys_snell_angles() -> None:

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from phantom.common.config import ConfigError
-from render.camera_model import apply_camera, poisson_quantile, quantise, sensor_noise
-from render.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_denoise
 from render.libllvm import VariantChoice, find_libllvm, llvm_major_version, renders_with, report_line
-from render.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance
-from render.quality import load_quality, quality_names
 from render.rig import RigConfig
+from render.scene.camera_model import apply_camera, poisson_quantile, quantise, sensor_noise
+from render.scene.denoise import nlmeans_denoise, noise_sigma, oidn_available, oidn_denoise
+from render.scene.materials import CameraModelConfig, LightsConfig, MaterialsConfig, diffuse_reflectance
+from render.scene.quality import load_quality, quality_names
 from render.variant import set_variant
 
 # An off-centre rig with a principal-point offset between the views, so that every term of the conversion matters.
@@ -40,7 +40,7 @@ def test_sensor_rays_equal_rig_pixel_rays():
     """Mitsuba's ray through each pixel centre is the rig's OpenCV ray, in both views."""
     import mitsuba as mi
 
-    from render.scene import sensor_dict
+    from render.scene.build import sensor_dict
 
     set_variant()
     cols, rows = np.meshgrid(np.arange(RIG.width), np.arange(RIG.height))
@@ -59,7 +59,7 @@ def test_projected_point_lands_on_its_pixel_in_a_render():
     """A small emitting square at P renders with its light centroid where rig.project puts P (both views)."""
     import mitsuba as mi
 
-    from render.scene import sensor_dict
+    from render.scene.build import sensor_dict
 
     set_variant()
     point = np.array([3.1, -1.7, 120.0])

@@ -10,7 +10,7 @@ import pytest
 from render.cli import main
 from render.formats import load_sample, read_pfm
 from render.rig import load_rig
-from render.sample import SEED_RULE, RenderError, check_field_of_view
+from render.sample_worker import SEED_RULE, RenderError, check_field_of_view
 
 SEED = 2
 
@@ -76,7 +76,7 @@ def test_render_cli_writes_a_complete_sample(tmp_path, capsys):
     np.testing.assert_allclose(sample.disp0[finite0], straight, atol=0.02)
     meta = json.loads((out / "meta.json").read_text())
     assert meta["seed"] == SEED and meta["render"]["bit_depth"] == 16 and meta["quality"]["name"] == "test"
-    # test preset: 64 spp, so each half view is 32 spp in 8 passes of 4 (render.sample.pass_plan)
+    # test preset: 64 spp, so each half view is 32 spp in 8 passes of 4 (render.sample_worker.pass_plan)
     assert meta["render"]["render_passes"] == {"spp_per_pass": 4, "passes_per_half": 8, "seed_rule": SEED_RULE}
     assert json.loads((out / "phantom.json").read_text())["slab"]["ior"] == pytest.approx(1.484)
     # vessels darker than the background in both rendered views

@@ -13,11 +13,11 @@ import pytest
 import trimesh
 from fallback import rerun_on_fallback
 
-from render.labels import labels_for_phantom
-from render.materials import LightsConfig, MaterialsConfig, load_scene_render_config
-from render.quality import load_quality
+from render.labels.disparity import labels_for_phantom
 from render.rig import RigConfig
-from render.sample import render_pair
+from render.sample_worker import render_pair
+from render.scene.materials import LightsConfig, MaterialsConfig, load_scene_render_config
+from render.scene.quality import load_quality
 
 
 def plane(z_mm: float, albedo: np.ndarray, half: tuple[float, float] = (200.0, 120.0)) -> SimpleNamespace:
@@ -123,7 +123,7 @@ def test_scene_order_is_the_same_on_every_load():
 
     from phantom.generate import load_phantom_config, make_phantom
     from render.rig import load_rig
-    from render.scene import load_scene, scene_dict
+    from render.scene.build import load_scene, scene_dict
     from render.variant import set_variant
 
     set_variant()
@@ -169,7 +169,7 @@ def test_same_seed_same_images_and_labels(tmp_path):
 
 
 def test_pass_plan_splits_into_passes_of_at_most_four_samples():
-    from render.sample import PASS_SPP, pass_plan
+    from render.sample_worker import PASS_SPP, pass_plan
 
     assert PASS_SPP == 4
     assert [pass_plan(n) for n in (96, 32, 6, 7, 4, 2, 1)] == [(4, 24), (4, 8), (2, 3), (1, 7), (4, 1), (2, 1), (1, 1)]
@@ -177,7 +177,7 @@ def test_pass_plan_splits_into_passes_of_at_most_four_samples():
 
 def test_pass_seeds_are_distinct_and_fixed():
     """The seed rule is a hash of (seed, view, half, pass): distinct over a dataset's worth, the same every call."""
-    from render.sample import pass_seed
+    from render.sample_worker import pass_seed
 
     seeds = [pass_seed(s, v, h, k) for s in range(40) for v in (0, 1) for h in (0, 1) for k in range(24)]
     assert len(set(seeds)) == len(seeds) and all(0 <= x < 1 << 32 for x in seeds)
@@ -193,8 +193,8 @@ def test_a_view_is_the_float64_mean_of_its_passes():
 
     from phantom.generate import load_phantom_config, make_phantom
     from render.rig import load_rig
-    from render.sample import pass_seed, render_grey
-    from render.scene import load_scene, scene_dict
+    from render.sample_worker import pass_seed, render_grey
+    from render.scene.build import load_scene, scene_dict
     from render.variant import set_variant
 
     set_variant()
@@ -254,7 +254,7 @@ def test_the_scalar_fallback_passes_the_same_determinism_checks(name: str) -> No
 
     Mitsuba's scalar renderer halves its 32 px image blocks until there is one per thread and seeds each pixel
     from its block; on the tiny rig that drew other samples with two threads than with one (87.5 % of the
-    pixels differed) until the scene fixed the block size (``render.scene.SCALAR_BLOCK_SIZE``).
+    pixels differed) until the scene fixed the block size (``render.scene.build.SCALAR_BLOCK_SIZE``).
     """
     rerun_on_fallback(__file__, name)
 

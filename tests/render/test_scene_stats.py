@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from render.cli import main
+from render.dataset.stats import plane_residual, vessel_contrasts
 from render.formats import load_sample
-from render.scene_stats import plane_residual, vessel_contrasts
 
 
 def test_plane_residual_matches_a_numpy_fit_and_removes_a_plane() -> None:

@@ -13,8 +13,8 @@ import pytest
 import trimesh
 from plate_fermat import fermat_path, plane_basis, tilted_normal
 
-from render.labels import compute_labels
-from render.refraction import PlatePlanes, path_to_point, plate_ray_segments
+from render.labels.disparity import compute_labels
+from render.labels.refraction import PlatePlanes, path_to_point, plate_ray_segments
 from render.rig import RigConfig
 
 PLATE = PlatePlanes(z_near_mm=200.0, z_far_mm=215.0, ior=1.5, normal=tuple(tilted_normal(14.0, -11.0)))

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from dataset_fakes import fake_sample, make, two_layer_labels, write_scene
 
-from render.dataset import generate
-from render.dataset_spec import sample_seed
+from render.dataset.factory import generate
+from render.dataset.spec import sample_seed
+from render.dataset.validate import lr_errors, validate_dataset
 from render.formats import read_pfm, write_pfm
 from render.rig import load_rig
-from render.validate import lr_errors, validate_dataset
 
 
 @pytest.fixture

@@ -15,11 +15,11 @@ from phantom.common.config import ConfigError, from_table, load_toml, resolve_pr
 from phantom.generate import make_phantom
 from phantom.model import Phantom
 from phantom.scene_config import PhantomConfig
-from render.labels import labels_for_phantom
-from render.materials import load_scene_render_config
-from render.refraction import PlatePlanes
+from render.labels.disparity import labels_for_phantom
+from render.labels.refraction import PlatePlanes
 from render.rig import RigConfig, load_rig
-from render.variation import (
+from render.scene.materials import load_scene_render_config
+from render.scene.variation import (
     VariationConfig,
     disparity_problem,
     load_variation,

@@ -10,11 +10,11 @@ import pytest
 from stereo_fixtures import write_ours_dataset
 
 from render.formats import read_pfm, read_png
-from sdmnet.ablation import run_ablation, variant_configs
-from sdmnet.ablation_regions import region_masks
-from sdmnet.ablation_report import VARIANTS
 from sdmnet.cli import main
-from sdmnet.pairs import find_pairs
+from sdmnet.data.pairs import find_pairs
+from sdmnet.experiments.ablation import run_ablation, variant_configs
+from sdmnet.experiments.regions import region_masks
+from sdmnet.experiments.report import VARIANTS
 
 TINY = """
 [model]

@@ -11,8 +11,8 @@ from stereo_fixtures import write_ours_dataset
 
 from render.formats import read_png
 from sdmnet.cli import main
-from sdmnet.compare import compare, unique_names
-from sdmnet.intervals import Bootstrap
+from sdmnet.evaluation.compare import compare, unique_names
+from sdmnet.evaluation.intervals import Bootstrap
 
 
 class Oracle:

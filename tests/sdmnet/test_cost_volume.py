@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from sdmnet.cost_volume import concat_volume, disparity_levels
+from sdmnet.nn.cost_volume import concat_volume, disparity_levels
 
 
 def loop_volume(left: torch.Tensor, right: torch.Tensor, k_lo: int, k_hi: int) -> torch.Tensor:

@@ -1,7 +1,7 @@
 """On a CUDA GPU, SDMNet computes what it computes on the CPU, to float32 rounding (skipped without CUDA).
 
 The CPU path runs oneDNN's fused convolutions and its channels-last layout; the GPU path runs cuDNN with TF32 off
-(:func:`sdmnet.precision.exact_float32`). The same checkpoint, pair and crops must give the same first training
+(:func:`sdmnet.nn.precision.exact_float32`). The same checkpoint, pair and crops must give the same first training
 loss and the same disparities on both. The bench's CUDA path runs at a tiny shape.
 """
 
@@ -17,8 +17,8 @@ from sdm_synthetic import shifted_pair, write_dataset
 from test_train import tiny_config
 
 from sdmnet.cli import main
-from sdmnet.inference import load_predictor
-from sdmnet.train import Trainer
+from sdmnet.evaluation.inference import load_predictor
+from sdmnet.training.train import Trainer
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 

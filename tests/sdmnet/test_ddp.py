@@ -12,7 +12,7 @@ import torch.multiprocessing as mp
 from sdm_synthetic import write_dataset
 from test_train import tiny_config
 
-from sdmnet.train import Trainer
+from sdmnet.training.train import Trainer
 
 
 def free_port() -> int:

@@ -28,8 +28,8 @@ def write_checkpoint(path: Path, stored_model: dict, weights_model: dict) -> Non
     import torch
 
     from sdmnet.config import ModelConfig, RunConfig, to_dict
-    from sdmnet.model import SDMNet
-    from sdmnet.train import CHECKPOINT_FORMAT
+    from sdmnet.nn.model import SDMNet
+    from sdmnet.training.train import CHECKPOINT_FORMAT
 
     torch.manual_seed(0)
     model = SDMNet(ModelConfig(**weights_model))
@@ -44,7 +44,7 @@ def error_lines(capsys: pytest.CaptureFixture) -> list[str]:
 
 
 def test_checkpoint_eval_passes_images_unchanged(tmp_path: Path, one_thread: None) -> None:
-    from sdmnet.inference import load_predictor
+    from sdmnet.evaluation.inference import load_predictor
 
     write_ours_dataset(tmp_path / "data", (0, 0, 1))
     write_checkpoint(tmp_path / "ckpt.pt", TINY_MODEL, TINY_MODEL)
@@ -78,11 +78,11 @@ def test_precision_runs_a_bfloat16_checkpoint_in_float32(tmp_path: Path, one_thr
     """``--precision float32`` gives the disparities of a plain float32 network with the checkpoint's weights."""
     import torch
 
-    from sdmnet import precision
     from sdmnet.config import ModelConfig
-    from sdmnet.inference import load_predictor
-    from sdmnet.model import SDMNet
-    from sdmnet.train import CheckpointError
+    from sdmnet.evaluation.inference import load_predictor
+    from sdmnet.nn import precision
+    from sdmnet.nn.model import SDMNet
+    from sdmnet.training.train import CheckpointError
 
     monkeypatch.setattr(precision, "cpu_bfloat16_units", lambda: ())  # a CPU without bfloat16 units
     bf16 = {**TINY_MODEL, "precision": "bfloat16"}
@@ -120,8 +120,8 @@ def test_precision_runs_a_bfloat16_checkpoint_in_float32(tmp_path: Path, one_thr
 
 
 def test_bfloat16_without_units_warns_and_names_the_way_out(tmp_path: Path, one_thread: None, monkeypatch, caplog):
-    from sdmnet import precision
-    from sdmnet.inference import load_predictor
+    from sdmnet.evaluation.inference import load_predictor
+    from sdmnet.nn import precision
 
     monkeypatch.setattr(precision, "cpu_bfloat16_units", lambda: ())
     ckpt = tmp_path / "ckpt.pt"

@@ -11,7 +11,7 @@ from stereo_fixtures import write_kitti, write_middlebury, write_ours_dataset
 
 from render.formats import read_pfm, read_png, write_png
 from sdmnet.cli import main
-from sdmnet.evaluate import evaluate
+from sdmnet.evaluation.run import evaluate
 
 
 class Oracle:

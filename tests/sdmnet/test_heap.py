@@ -1,4 +1,4 @@
-"""The C heap's policy for freed memory (:mod:`sdmnet.heap`), checked by the page faults a fresh block costs.
+"""The C heap's policy for freed memory (:mod:`sdmnet.bench.heap`), checked by the page faults a fresh block costs.
 
 A 64 MiB tensor is 16384 pages of 4 KiB. Under glibc's own policy it is a mapping of its own, unmapped when the
 tensor is freed, so every next one faults all its pages in again (at least one fault per 2 MiB even where the
@@ -16,11 +16,11 @@ import sys
 
 import pytest
 
-from sdmnet import heap
+from sdmnet.bench import heap
 
 SCRIPT = """
 import resource, sys
-from sdmnet.heap import set_heap_policy
+from sdmnet.bench.heap import set_heap_policy
 applied = set_heap_policy(sys.argv[1])
 import torch
 faults = []

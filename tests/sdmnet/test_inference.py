@@ -11,8 +11,8 @@ from sdm_synthetic import shifted_pair, write_dataset
 from test_train import tiny_config
 
 from render.formats import Calib
-from sdmnet.inference import InputError, load_predictor
-from sdmnet.train import CheckpointError, Trainer
+from sdmnet.evaluation.inference import InputError, load_predictor
+from sdmnet.training.train import CheckpointError, Trainer
 
 
 @pytest.fixture(scope="module")

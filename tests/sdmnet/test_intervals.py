@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sdmnet.intervals import (
+from sdmnet.evaluation.intervals import (
     Bootstrap,
     bootstrap_interval,
     flat_map_check,

@@ -11,12 +11,12 @@ from sdm_synthetic import write_dataset
 from test_train import tiny_config
 
 from render.formats import FormatError
-from sdmnet.augment import augment_pair
 from sdmnet.config import AugmentConfig, with_overrides
-from sdmnet.data import StereoPairs
-from sdmnet.loader import BatchPlan, StreamingPairs
-from sdmnet.pairs import find_pairs
-from sdmnet.train import MEMORY_LOADER_BYTES, Trainer, choose_loader
+from sdmnet.data.augment import augment_pair
+from sdmnet.data.loader import BatchPlan, StreamingPairs
+from sdmnet.data.memory import StereoPairs
+from sdmnet.data.pairs import find_pairs
+from sdmnet.training.train import MEMORY_LOADER_BYTES, Trainer, choose_loader
 
 
 def test_streaming_batches_equal_in_memory_batches_with_and_without_workers(tmp_path: Path) -> None:

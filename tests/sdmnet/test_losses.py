@@ -8,7 +8,9 @@ import torch
 from skimage.metrics import structural_similarity
 
 from sdmnet.config import LossConfig
-from sdmnet.losses import (
+from sdmnet.nn.vgg import border_reach_cells, random_vgg16
+from sdmnet.nn.warp import warp_left_to_right, warp_right_to_left
+from sdmnet.training.losses import (
     SelfSupervisedLoss,
     appearance_loss,
     cycle_consistency_loss,
@@ -18,8 +20,6 @@ from sdmnet.losses import (
     smoothness_loss,
     ssim_map,
 )
-from sdmnet.vgg import border_reach_cells, random_vgg16
-from sdmnet.warp import warp_left_to_right, warp_right_to_left
 
 
 def rand(shape, seed: int, dtype=torch.float64) -> torch.Tensor:

@@ -11,7 +11,7 @@ from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, calib_for
 
 from render.formats import write_calib, write_pfm, write_png
 from sdmnet.cli import main
-from sdmnet.measure import measure_vessels, true_top_depth
+from sdmnet.reconstruction.measure import measure_vessels, true_top_depth
 
 H, W = 48, 96
 # A tube along x at y = 5 mm, z = 500 mm, radius 3 mm, x in [-200, 200] mm (wider than the view).
@@ -95,8 +95,8 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
 
 def test_sgbm_tuned_on_the_measured_sample_is_refused(tmp_path):
     """Measuring a sample with SGBM parameters tuned on that very sample is one clear error, before any matching."""
-    from sdmnet.measure import MeasureError, sample_disparity
-    from sdmnet.sgbm import SGBMParams, save_params
+    from sdmnet.evaluation.sgbm import SGBMParams, save_params
+    from sdmnet.reconstruction.measure import MeasureError, sample_disparity
 
     sample = tmp_path / "data" / "val" / "00001"
     other = tmp_path / "data" / "val" / "00002"

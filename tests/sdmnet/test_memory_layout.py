@@ -11,8 +11,9 @@ import pytest
 import torch
 from torch import nn
 
-import sdmnet.aggregation as aggregation
-from sdmnet.aggregation import (
+import sdmnet.nn.aggregation as aggregation
+from sdmnet.config import ModelConfig
+from sdmnet.nn.aggregation import (
     ONEDNN_BF16,
     ONEDNN_POINTWISE,
     ONEDNN_TRANSPOSE,
@@ -28,9 +29,8 @@ from sdmnet.aggregation import (
     fused_conv,
     residual,
 )
-from sdmnet.config import ModelConfig
-from sdmnet.model import SDMNet, fold_batch_norm, use_cpu_layout
-from sdmnet.vgg import random_vgg16
+from sdmnet.nn.model import SDMNet, fold_batch_norm, use_cpu_layout
+from sdmnet.nn.vgg import random_vgg16
 
 SMALL = ModelConfig(max_disp=16, feature_channels=8, feature_blocks=(1, 2, 1, 1), volume_channels=4)
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sdmnet.metrics import (
+from sdmnet.evaluation.metrics import (
     DEFINITIONS,
     disparity_metrics,
     fill_invalid,

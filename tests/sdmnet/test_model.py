@@ -11,10 +11,10 @@ import torch.nn.functional as F
 from scipy.ndimage import gaussian_filter
 from torch import nn
 
-import sdmnet.model as model_module
+import sdmnet.nn.model as model_module
 from sdmnet.config import ModelConfig
-from sdmnet.features import FeatureExtractor
-from sdmnet.model import SDMNet, banded_expectation, count_parameters, prefilter, soft_argmin
+from sdmnet.nn.features import FeatureExtractor
+from sdmnet.nn.model import SDMNet, banded_expectation, count_parameters, prefilter, soft_argmin
 
 TINY = ModelConfig(
     max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4
@@ -199,7 +199,7 @@ def test_features_work_below_psmnet_pooling_size_and_paper_model_has_psmnet_size
 def loss_and_gradients(config: ModelConfig, left: torch.Tensor, right: torch.Tensor):
     """One training forward/backward of both views: loss, parameter gradients, batch-norm buffers after."""
     from sdmnet.config import LossConfig
-    from sdmnet.losses import SelfSupervisedLoss
+    from sdmnet.training.losses import SelfSupervisedLoss
 
     model = tiny_model(config).train()
     loss = SelfSupervisedLoss(LossConfig(perceptual="off"), config.margin_px, float(config.max_disp))

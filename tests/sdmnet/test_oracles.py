@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sdmnet.metrics import disparity_metrics, label_masks, score_sample
-from sdmnet.oracles import fit_plane, plane_map
+from sdmnet.evaluation.metrics import disparity_metrics, label_masks, score_sample
+from sdmnet.evaluation.oracles import fit_plane, plane_map
 
 
 def synthetic_label(seed: int = 0) -> np.ndarray:

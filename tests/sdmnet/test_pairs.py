@@ -12,8 +12,8 @@ from stereo_fixtures import calib_for, textured_pair, to16, write_kitti, write_m
 
 from render.formats import FormatError, write_calib, write_pfm, write_png
 from sdmnet.cli import main
-from sdmnet.pairs import detect_format, find_pairs, image_header
-from sdmnet.readers import ReaderError
+from sdmnet.data.pairs import detect_format, find_pairs, image_header
+from sdmnet.data.readers import ReaderError
 
 
 def rgb8(image: np.ndarray, tint: tuple[float, float, float] = (1.0, 0.8, 0.6)) -> np.ndarray:

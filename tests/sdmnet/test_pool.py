@@ -12,9 +12,9 @@ from stereo_fixtures import write_ours_dataset
 
 from render.formats import read_png
 from sdmnet.cli import main
-from sdmnet.compare import compare
-from sdmnet.intervals import Bootstrap
-from sdmnet.pool import nice_step, pool, pooled_figure, read_comparison
+from sdmnet.evaluation.compare import compare
+from sdmnet.evaluation.intervals import Bootstrap
+from sdmnet.evaluation.pool import nice_step, pool, pooled_figure, read_comparison
 
 
 class Offset:
@@ -124,7 +124,7 @@ def test_comparisons_of_other_data_folders_are_pooled_with_a_warning(
     shutil.copytree(two_seeds / "cmp1", moved)
     doc = json.loads((moved / "comparison.json").read_text())
     (moved / "comparison.json").write_text(json.dumps({**doc, "data": "/elsewhere/data"}))
-    with caplog.at_level("WARNING", logger="sdmnet.pool"):
+    with caplog.at_level("WARNING", logger="sdmnet.evaluation.pool"):
         pooled = pool([read_comparison(two_seeds / "cmp0"), read_comparison(moved)], Bootstrap(resamples=100))
     assert pooled["methods"]["a"]["all"]["mae_px"]["mean"] == pytest.approx(0.1, abs=1e-5)
     assert "scored /elsewhere/data" in caplog.text and "must be the same pairs" in caplog.text

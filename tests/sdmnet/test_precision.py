@@ -10,11 +10,11 @@ import torch
 from sdm_synthetic import write_dataset
 
 from phantom.common.config import ConfigError
-from sdmnet import precision
 from sdmnet.cli import main
 from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
-from sdmnet.model import SDMNet
-from sdmnet.train import CheckpointError, Trainer, load_checkpoint_config
+from sdmnet.nn import precision
+from sdmnet.nn.model import SDMNet
+from sdmnet.training.train import CheckpointError, Trainer, load_checkpoint_config
 
 TINY = {
     "max_disp": 16,
@@ -167,13 +167,17 @@ def test_float32_on_cuda_is_ieee_float32_and_the_cpu_is_left_alone(tf32_allowed)
 def test_training_inference_and_the_bench_each_set_float32_for_their_device(
     tmp_path: Path, monkeypatch, tf32_allowed
 ) -> None:
-    import sdmnet.inference
-    import sdmnet.train
-    from sdmnet.bench import build_steps
-    from sdmnet.inference import load_predictor
+    import sdmnet.evaluation.inference
+    import sdmnet.training.train
+    from sdmnet.bench.run import build_steps
+    from sdmnet.evaluation.inference import load_predictor
 
     seen: list[tuple[str, torch.device]] = []
-    for module, name in ((sdmnet.train, "train"), (sdmnet.inference, "inference"), (precision, "bench")):
+    for module, name in (
+        (sdmnet.training.train, "train"),
+        (sdmnet.evaluation.inference, "inference"),
+        (precision, "bench"),
+    ):
         monkeypatch.setattr(module, "exact_float32", lambda dev, name=name: seen.append((name, torch.device(dev))))
     data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
     Trainer(tiny_run("float32", iterations=1), data, tmp_path / "run", progress=False).train()

@@ -11,7 +11,7 @@ from stereo_fixtures import calib_for, textured_pair, to16
 
 from render.formats import read_pfm, read_png, write_calib, write_png
 from sdmnet.cli import main
-from sdmnet.predict import points_from_disparity, predict_pair, segment_vessels
+from sdmnet.reconstruction.predict import points_from_disparity, predict_pair, segment_vessels
 
 
 class Constant:

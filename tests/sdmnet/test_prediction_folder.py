@@ -12,9 +12,9 @@ from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, write_kitti, write_our
 from render.formats import read_pfm, write_pfm, write_png
 from sdmnet.api import CallableMethod, compare, evaluate, parse_spec
 from sdmnet.cli import main
-from sdmnet.methods import EvalError
-from sdmnet.prediction_folder import PredictionFolder, read_prediction
-from sdmnet.sgbm import SGBMParams, save_params
+from sdmnet.evaluation.methods import EvalError
+from sdmnet.evaluation.prediction_folder import PredictionFolder, read_prediction
+from sdmnet.evaluation.sgbm import SGBMParams, save_params
 
 TEST_NAMES = ("00001", "00002")  # write_ours_dataset(root, (0, 1, 2)): val 00000, test 00001 and 00002
 

@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from sdmnet import bench
-from sdmnet.bench import INFER_ROUNDS_PER_STEP, interleaved, reference_max_disp
+from sdmnet.bench import run as bench
+from sdmnet.bench.psmnet import PSMNetReference, psmnet_loss, psmnet_regression
+from sdmnet.bench.run import INFER_ROUNDS_PER_STEP, interleaved, reference_max_disp
 from sdmnet.cli import main
 from sdmnet.config import ModelConfig
-from sdmnet.psmnet_ref import PSMNetReference, psmnet_loss, psmnet_regression
 
 SMALL = ModelConfig(feature_channels=8, feature_blocks=(1, 1, 1, 1), volume_channels=4)
 
@@ -204,12 +204,12 @@ def test_bfloat16_is_timed_by_default_only_where_the_device_computes_it(
     warning."""
     import sys
 
-    import sdmnet.bench_cli
-    import sdmnet.precision
+    import sdmnet.cli.bench
+    import sdmnet.nn.precision
 
     why = "a CPU with AMX" if native else "this CPU has neither AMX nor AVX512-BF16"
-    monkeypatch.setattr(sdmnet.precision, "native_bfloat16", lambda device: (native, why))
-    monkeypatch.setattr(sdmnet.bench_cli, "report", lambda *args: "")  # the fake rows lack the table's fields
+    monkeypatch.setattr(sdmnet.nn.precision, "native_bfloat16", lambda device: (native, why))
+    monkeypatch.setattr(sdmnet.cli.bench, "report", lambda *args: "")  # the fake rows lack the table's fields
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
     calls = fake_workers(monkeypatch)
     with caplog.at_level("INFO", logger="veinstereo"):

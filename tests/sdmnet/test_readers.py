@@ -17,8 +17,8 @@ from stereo_fixtures import (
 )
 
 from render.formats import FormatError, write_png
-from sdmnet.pairs import detect_format, find_pairs
-from sdmnet.readers import ReaderError, read_kitti_calib
+from sdmnet.data.pairs import detect_format, find_pairs
+from sdmnet.data.readers import ReaderError, read_kitti_calib
 
 
 def read_split(root: Path, split: str, fmt: str | None = None) -> list:

@@ -8,13 +8,13 @@ from pathlib import Path
 import pytest
 
 from sdmnet.cli import main
-from sdmnet.readers import read_ours
-from sdmnet.sgbm import SGBMMatcher, SGBMParams
+from sdmnet.data.readers import read_ours
+from sdmnet.evaluation.sgbm import SGBMMatcher, SGBMParams
 
 
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    render_sample = pytest.importorskip("render.sample").render_sample
+    render_sample = pytest.importorskip("render.sample_worker").render_sample
     folder = tmp_path_factory.mktemp("rendered") / "data" / "test" / "00000"
     render_sample("acrylic", "tiny", "test", 1, folder)
     return folder

@@ -10,10 +10,10 @@ import pytest
 from stereo_fixtures import calib_for, textured_pair, write_middlebury, write_ours_dataset
 
 from phantom.common.config import ConfigError
-from sdmnet import sgbm
 from sdmnet.cli import main
-from sdmnet.pairs import find_pairs
-from sdmnet.sgbm import SGBMMatcher, SGBMParams, search_window, tune_sgbm
+from sdmnet.data.pairs import find_pairs
+from sdmnet.evaluation import sgbm
+from sdmnet.evaluation.sgbm import SGBMMatcher, SGBMParams, search_window, tune_sgbm
 
 
 def test_known_slanted_shift() -> None:

@@ -14,11 +14,11 @@ from phantom.common.config import ConfigError, UserError
 from render.formats import FormatError, read_png
 from sdmnet.cli import main
 from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig, with_overrides
-from sdmnet.data import StereoPairs
-from sdmnet.inference import load_predictor
-from sdmnet.loader import BatchPlan
-from sdmnet.readers import ReaderError
-from sdmnet.train import Trainer, TrainingDivergedError
+from sdmnet.data.loader import BatchPlan
+from sdmnet.data.memory import StereoPairs
+from sdmnet.data.readers import ReaderError
+from sdmnet.evaluation.inference import load_predictor
+from sdmnet.training.train import Trainer, TrainingDivergedError
 
 TINY_MODEL = ModelConfig(
     max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4

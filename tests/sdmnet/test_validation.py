@@ -11,9 +11,9 @@ import torch
 from sdm_synthetic import shifted_pair, write_dataset, write_sample
 from test_train import tiny_config
 
-from sdmnet.pairs import find_pairs
-from sdmnet.train import Trainer, read_checkpoint
-from sdmnet.validation import split_validation, validate
+from sdmnet.data.pairs import find_pairs
+from sdmnet.training.train import Trainer, read_checkpoint
+from sdmnet.training.validation import split_validation, validate
 
 
 def dataset_with_val(root: Path) -> Path:

@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from sdmnet.vgg import (
+from sdmnet.nn.vgg import (
     VGG16_FILE,
     VGGWeightsError,
     build_perceptual_network,

@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sdmnet.warp import sample_x, warp_left_to_right, warp_right_to_left
+from sdmnet.nn.warp import sample_x, warp_left_to_right, warp_right_to_left
 
 
 def random_image(h: int = 12, w: int = 20, seed: int = 0, dtype=torch.float32) -> torch.Tensor:

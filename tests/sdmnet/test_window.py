@@ -16,8 +16,8 @@ from phantom.common.config import ConfigError
 from render.formats import read_pfm
 from render.rig import load_rig, window_from_range
 from sdmnet.config import ModelConfig, load_run_config
-from sdmnet.evaluate import evaluate
-from sdmnet.model import SDMNet
+from sdmnet.evaluation.run import evaluate
+from sdmnet.nn.model import SDMNet
 from sdmnet.window import edge_share, outside_share, resolve_model_table, warn_at_edges
 
 

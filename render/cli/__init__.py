@@ -1,0 +1,47 @@
+"""``vein-factory``: the data factory's command line (phantom, render, dataset, preview, validate, bench)."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+
+from phantom.cli import register_phantom
+from phantom.common.cli import CommandParser, HelpFormatter, run_main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``vein-factory`` parser with every subcommand registered (heavy imports happen when one runs)."""
+    parser = CommandParser(
+        prog="vein-factory",
+        description="Simulated NIR stereo datasets of vein phantoms with exact disparity labels.",
+        epilog="example:\n  vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/phantom7",
+        formatter_class=HelpFormatter,
+    )
+    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
+    register_phantom(subparsers)
+    bench = subparsers.add_parser(
+        "bench",
+        help="benchmarks that print figures (render, dataset)",
+        description="benchmarks that print figures (render, dataset)",
+        epilog="example:\n  vein-factory bench render --scene scenes/acrylic.toml --rig paper",
+        formatter_class=HelpFormatter,
+    )
+    bench_targets = bench.add_subparsers(title="targets", metavar="TARGET")
+    from render.cli import dataset as dataset_cli
+    from render.cli import optics as optics_cli
+    from render.cli import render as render_cli
+
+    render_cli.register(subparsers, bench_targets)
+    optics_cli.register(bench_targets)
+
+    dataset_cli.register(subparsers, bench_targets)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``vein-factory`` console script."""
+    return run_main(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

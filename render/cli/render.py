@@ -1,0 +1,89 @@
+"""``vein-factory render`` (one sample) and ``vein-factory bench render``: arguments, then the library call.
+
+The benchmark itself is :mod:`render.bench.render`; the sample is :func:`render.sample_worker.render_sample`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from phantom.common.cli import SEED, add_command, int_range
+
+log = logging.getLogger("veinstereo.render")
+
+
+def render_command(args: argparse.Namespace) -> int:
+    """``vein-factory render``: one Middlebury sample into ``--out``."""
+    from render.sample_worker import render_sample
+
+    meta = render_sample(
+        args.scene,
+        args.rig,
+        args.quality,
+        args.seed,
+        Path(args.out),
+        threads=args.threads,
+        keep_meshes=args.keep_meshes,
+    )
+    t = meta["timings_s"]
+    log.info("render %.1f s, labels %.2f s, total %.1f s", t["render0"] + t["render1"], t["labels"], t["total"])
+    print(args.out)
+    return 0
+
+
+def bench_render_command(args: argparse.Namespace) -> int:
+    """``vein-factory bench render``: seconds per pair, spp, PSNR/SSIM against a cached reference, label cost."""
+    from render.bench.render import bench_render
+
+    return bench_render(
+        args.scene,
+        args.rig,
+        args.quality,
+        seed=args.seed,
+        spp=args.spp,
+        max_depth=args.max_depth,
+        ref_spp=args.ref_spp,
+        crop_text=args.crop,
+        repeat=args.repeat,
+        threads=args.threads,
+    )
+
+
+def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._SubParsersAction) -> None:
+    """Register ``render`` and ``bench render``."""
+    parser = add_command(
+        subparsers,
+        "render",
+        render_command,
+        help="render one stereo sample (images, exact labels, calib, meta) in the Middlebury 2014 layout",
+        example="vein-factory render --scene scenes/acrylic.toml --rig paper --seed 7 --quality draft --out runs/s7",
+    )
+    parser.add_argument("--scene", required=True, help="scene preset (a TOML file or a name in scenes/)")
+    parser.add_argument("--rig", default="paper", help="rig preset in scenes/rigs.toml (paper, cpu, tiny)")
+    parser.add_argument("--seed", type=SEED, default=0, help="seed of the phantom, render and sensor noise")
+    parser.add_argument("--quality", default="draft", help="quality preset in scenes/quality.toml")
+    parser.add_argument("--out", required=True, help="output sample folder")
+    parser.add_argument("--threads", type=int_range(1, 4096), default=None, help="render threads (default: all cores)")
+    parser.add_argument("--keep-meshes", action="store_true", help="also write the phantom's PLY meshes")
+
+    bench = add_command(
+        bench_targets,
+        "render",
+        bench_render_command,
+        help="time a stereo pair and score it (PSNR, SSIM) against a cached converged reference crop",
+        example="vein-factory bench render --scene scenes/acrylic.toml --rig paper",
+    )
+    bench.add_argument("--scene", required=True, help="scene preset")
+    bench.add_argument("--rig", default="paper", help="rig preset")
+    bench.add_argument("--seed", type=SEED, default=0, help="phantom seed")
+    bench.add_argument("--quality", nargs="+", default=["draft"], help="quality presets to measure")
+    bench.add_argument("--spp", type=int_range(2, 1_048_576), default=None, help="override the presets' spp")
+    bench.add_argument("--max-depth", type=int_range(2, 1024), default=None, help="override the presets' max_depth")
+    bench.add_argument(
+        "--ref-spp", type=int_range(2, 1 << 24), default=65536, help="samples per pixel of the reference crop"
+    )
+    bench.add_argument("--crop", default="64x32", help="size of the central reference crop, WxH")
+    bench.add_argument("--repeat", action="store_true", help="time a second pair (kernels already compiled)")
+    bench.add_argument("--threads", type=int_range(1, 4096), default=None, help="render threads (default: all cores)")

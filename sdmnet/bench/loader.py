@@ -1,0 +1,259 @@
+"""``sdmnet bench-loader``: peak memory of the training loaders against the number of pairs, and training speed.
+
+Generated pairs (a smooth random texture, shifted by a few px, one 8-bit grey PNG per view, KITTI's 1242 x 375
+by default) are written once into a folder; every figure is then measured in a fresh subprocess
+(``python -m sdmnet.bench.loader --worker ...``), so its peak resident memory belongs to that measurement alone:
+``ru_maxrss`` of the process (``RUSAGE_SELF``) and of its largest worker (``RUSAGE_CHILDREN``, once the workers
+have exited), beside the process's resident memory after the imports (torch alone), so the loader's own share
+reads as the difference. The loaders' batches are the same (``sdmnet.data.loader``), so the figures compare the
+memory and time of the same work.
+
+- memory: ``find_pairs`` plus ``--batches`` batches of the run's crop, for every loader and pair count;
+- speed: ``--iterations`` training iterations of the preset (perceptual term on a seeded random VGG16, the
+  same cost as ImageNet weights), one untimed warm-up iteration first; the rounds alternate between the two
+  loaders, so a machine whose load drifts slows both alike; the median seconds per iteration is reported,
+  and the set-up time (the in-memory loader decodes every pair there) separately.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phantom.common.cli import add_command, int_range
+
+
+def write_pairs(root: Path, count: int, height: int, width: int, seed: int = 0) -> Path:
+    """``root/left`` and ``root/right`` with ``count`` generated 8-bit pairs (kept if already there)."""
+    from scipy.ndimage import gaussian_filter
+
+    from render.formats import write_png
+
+    marker = root / f".pairs-{count}-{height}x{width}-{seed}"
+    if marker.exists():
+        return root
+    rng = np.random.default_rng(seed)
+    base = gaussian_filter(rng.uniform(size=(height + count, width + 64)), 2.0)
+    base = np.rint(255 * (base - base.min()) / np.ptp(base)).astype(np.uint8)
+    for k in range(count):
+        view = base[k : k + height]
+        write_png(root / "left" / f"{k:06d}.png", view[:, 16 : 16 + width])
+        write_png(root / "right" / f"{k:06d}.png", view[:, 16 + 4 + k % 24 : 16 + 4 + k % 24 + width])
+    marker.write_text("")
+    return root
+
+
+def rss_mib() -> float:
+    """This process's resident memory now, MiB (``/proc/self/statm``)."""
+    import os
+
+    pages = int(Path("/proc/self/statm").read_text().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def memory_worker(data: str, loader: str, workers: int, batches: int, crop: tuple[int, int]) -> dict[str, Any]:
+    """Peak memory of one loader over ``batches`` batches of ``crop`` (run in a fresh process)."""
+    import resource
+
+    import torch  # noqa: F401  (imported before the baseline: it is in every training process)
+
+    from sdmnet.data.loader import BatchPlan, StreamingPairs
+    from sdmnet.data.memory import StereoPairs
+    from sdmnet.data.pairs import find_pairs
+
+    baseline = rss_mib()
+    start = time.perf_counter()
+    refs = find_pairs(data).pairs
+    source = StereoPairs(refs) if loader == "memory" else StreamingPairs(refs, workers=workers)
+    setup_s = time.perf_counter() - start
+    plan = BatchPlan(seed=0, batch_size=1, crop=crop)
+    start = time.perf_counter()
+    for batch in source.batches(0, batches, plan):
+        assert batch["left"].shape[-2:] == crop
+    loop_s = time.perf_counter() - start
+    del source
+    return {
+        "pairs": len(refs),
+        "baseline_mib": baseline,
+        "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "worker_peak_mib": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,
+        "setup_s": setup_s,
+        "batches_per_s": batches / loop_s,
+    }
+
+
+def speed_worker(data: str, loader: str, workers: int, preset: str, iterations: int, out: str) -> dict[str, Any]:
+    """Seconds per training iteration of the preset with one loader (run in a fresh process)."""
+    import logging
+
+    from sdmnet.config import load_run_config, with_overrides
+    from sdmnet.training.train import Trainer
+
+    logging.disable(logging.WARNING)
+    cfg = load_run_config(preset)
+    cfg = with_overrides(
+        cfg, loss={"perceptual": "random"}, train={"iterations": iterations + 1, "val_every": 0, "val_fraction": 0.0}
+    )
+    start = time.perf_counter()
+    trainer = Trainer(cfg, data, out, progress=False, loader=loader, workers=workers)
+    setup_s = time.perf_counter() - start
+    trainer.train(stop_at=1)  # warm-up: oneDNN builds its kernels on the first call
+    start = time.perf_counter()
+    trainer.train()
+    return {"setup_s": setup_s, "s_per_iteration": (time.perf_counter() - start) / iterations}
+
+
+def run_worker(kind: str, **kwargs: Any) -> dict[str, Any]:
+    """Run one measurement in a fresh interpreter and return its figures."""
+    cmd = [sys.executable, "-m", "sdmnet.bench.loader", "--worker", json.dumps({"kind": kind, **kwargs})]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"bench worker failed: {done.stderr.strip().splitlines()[-1:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def bench_loaders(
+    folder: Path,
+    pair_counts: list[int],
+    *,
+    height: int,
+    width: int,
+    crop: tuple[int, int],
+    workers: int,
+    batches: int,
+    preset: str,
+    iterations: int,
+    rounds: int,
+) -> dict[str, Any]:
+    """Every figure of the module docstring; prints them as it goes."""
+    results: dict[str, Any] = {"memory": [], "speed": {}}
+    print(f"pairs of {width} x {height} px (8-bit grey PNG), crop {crop[1]} x {crop[0]}, {workers} workers")
+    print(
+        f"{'loader':<10}{'pairs':>7}{'after imports MiB':>19}{'peak MiB':>10}{'worker peak MiB':>17}"
+        f"{'setup s':>9}{'batches/s':>11}"
+    )
+    for count in pair_counts:
+        data = write_pairs(folder / f"pairs{count}", count, height, width)
+        for loader in ("stream", "memory"):
+            fig = run_worker("memory", data=str(data), loader=loader, workers=workers, batches=batches, crop=crop)
+            results["memory"].append({"loader": loader, **fig})
+            print(
+                f"{loader:<10}{fig['pairs']:>7}{fig['baseline_mib']:>19.0f}{fig['peak_mib']:>10.0f}"
+                f"{fig['worker_peak_mib']:>17.0f}{fig['setup_s']:>9.2f}{fig['batches_per_s']:>11.1f}"
+            )
+    data = folder / f"pairs{pair_counts[0]}"
+    times: dict[str, list[float]] = {"memory": [], "stream": []}
+    setups: dict[str, list[float]] = {"memory": [], "stream": []}
+    for k in range(rounds):
+        for loader in ("memory", "stream") if k % 2 == 0 else ("stream", "memory"):
+            with tempfile.TemporaryDirectory() as run:
+                fig = run_worker(
+                    "speed",
+                    data=str(data),
+                    loader=loader,
+                    workers=workers,
+                    preset=preset,
+                    iterations=iterations,
+                    out=str(Path(run) / "run"),
+                )
+            times[loader].append(fig["s_per_iteration"])
+            setups[loader].append(fig["setup_s"])
+    for loader in ("memory", "stream"):
+        results["speed"][loader] = {
+            "s_per_iteration": statistics.median(times[loader]),
+            "setup_s": statistics.median(setups[loader]),
+            "all_s_per_iteration": times[loader],
+        }
+    ratio = results["speed"]["memory"]["s_per_iteration"] / results["speed"]["stream"]["s_per_iteration"]
+    results["speed"]["stream_speed_vs_memory"] = ratio
+    print(
+        f"\ntraining, preset '{preset}', {pair_counts[0]} pairs, {iterations} iterations x {rounds} rounds "
+        "(median s per iteration; set-up: finding and, in memory, decoding the pairs)"
+    )
+    for loader in ("memory", "stream"):
+        s = results["speed"][loader]
+        print(f"{loader:<10}{s['s_per_iteration']:>8.3f} s/iteration   set-up {s['setup_s']:.2f} s")
+    print(f"streaming loader speed / in-memory loader speed: {ratio:.3f}")
+    return results
+
+
+def bench_loader_command(args: argparse.Namespace) -> int:
+    """``sdmnet bench-loader``."""
+    folder = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="sdmnet-bench-loader-"))
+    results = bench_loaders(
+        folder,
+        args.pairs,
+        height=args.height,
+        width=args.width,
+        crop=(args.crop[0], args.crop[1]),
+        workers=args.workers,
+        batches=args.batches,
+        preset=args.preset,
+        iterations=args.iterations,
+        rounds=args.rounds,
+    )
+    if args.json:
+        from phantom.common.files import atomic_write_json
+
+        atomic_write_json(args.json, results)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet bench-loader``."""
+    parser = add_command(
+        subparsers,
+        "bench-loader",
+        bench_loader_command,
+        help="peak memory of the streaming and in-memory training loaders for N generated pairs, and their "
+        "training speed side by side",
+        example="sdmnet bench-loader --pairs 100 1000 --work /tmp/bench-pairs",
+    )
+    parser.add_argument(
+        "--pairs", type=int_range(1, 1_000_000), nargs="+", default=[100, 1000], help="pair counts to measure"
+    )
+    parser.add_argument(
+        "--height", type=int_range(16, 16384), default=375, help="generated image height in px (KITTI: 375)"
+    )
+    parser.add_argument(
+        "--width", type=int_range(16, 16384), default=1242, help="generated image width in px (KITTI: 1242)"
+    )
+    parser.add_argument(
+        "--crop", type=int_range(8, 16384), nargs=2, default=[128, 256], help="crop height and width of a batch"
+    )
+    parser.add_argument("--workers", type=int_range(0, 64), default=2, help="worker processes of the streaming loader")
+    parser.add_argument(
+        "--batches", type=int_range(1, 1_000_000), default=50, help="batches read in the memory measurement"
+    )
+    parser.add_argument("--preset", default="cpu", help="training preset of the speed measurement")
+    parser.add_argument(
+        "--iterations", type=int_range(1, 100_000), default=5, help="timed training iterations per round"
+    )
+    parser.add_argument("--rounds", type=int_range(1, 1000), default=2, help="rounds per loader (alternating)")
+    parser.add_argument("--work", help="folder for the generated pairs (kept; default: a new temporary folder)")
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+
+
+def _main() -> None:
+    parser = argparse.ArgumentParser(description="one sdmnet bench-loader measurement (internal)")
+    parser.add_argument("--worker", required=True)
+    job = json.loads(parser.parse_args().worker)
+    kind = job.pop("kind")
+    if kind == "memory":
+        job["crop"] = tuple(job["crop"])
+        print(json.dumps(memory_worker(**job)))
+    else:
+        print(json.dumps(speed_worker(**job)))
+
+
+if __name__ == "__main__":
+    _main()

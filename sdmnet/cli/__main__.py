@@ -1,0 +1,3 @@
+from sdmnet.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,105 @@
+"""``sdmnet bench``: declares the command's arguments and calls :func:`sdmnet.bench.run.run_bench`."""
+
+from __future__ import annotations
+
+import argparse
+
+from phantom.common.cli import add_command, int_range
+from phantom.common.config import UserError
+from sdmnet.bench.heap import HEAP_POLICIES
+from sdmnet.bench.run import bench_precisions, report, run_bench
+from sdmnet.config import MIRROR_CHOICES, RECOMPUTE_CHOICES
+
+
+def parse_shape(text: str) -> tuple[int, int]:
+    """``HxW`` (e.g. ``256x512``) as (H, W); one line for anything else."""
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.isdigit() and int(p) >= 16 for p in parts):
+        raise UserError(f"--shape {text!r}: give HxW in px, both >= 16 (e.g. 256x512)")
+    return int(parts[0]), int(parts[1])
+
+
+def bench_command(args: argparse.Namespace) -> int:
+    """``sdmnet bench``: measure and print the table (and write it as JSON with ``--out``)."""
+    from sdmnet.training.train import resolve_device
+
+    device = str(resolve_device(args.device))  # no CUDA here is one line before any worker starts
+    rows = run_bench(
+        args.presets,
+        bench_precisions(args.precision, device),
+        args.recompute,
+        mirrors=args.mirror,
+        heaps=args.heap,
+        shape=parse_shape(args.shape) if args.shape else None,
+        steps=args.steps,
+        perceptual=args.perceptual,
+        psmnet_max_disp=args.psmnet_max_disp,
+        threads=args.threads,
+        device=device,
+    )
+    report(rows, args.steps, args.perceptual, args.out or None)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet bench``."""
+    parser = add_command(
+        subparsers,
+        "bench",
+        bench_command,
+        help="time SDMNet's training step and inference beside a PSMNet reference in the same run, with peak memory",
+        example="sdmnet bench --presets paper --precision float32 bfloat16 --steps 3",
+    )
+    parser.add_argument("--presets", nargs="+", default=["paper", "cpu"], help="'paper', 'cpu' or preset TOML files")
+    parser.add_argument(
+        "--precision",
+        nargs="+",
+        default=None,
+        choices=["float32", "bfloat16"],
+        help="autocast dtype of both networks (default: float32, and bfloat16 where the device computes it "
+        "natively: a GPU that has it, a CPU with AMX or AVX512-BF16)",
+    )
+    parser.add_argument(
+        "--recompute",
+        nargs="+",
+        default=["preset"],
+        choices=["preset", *RECOMPUTE_CHOICES],
+        help="SDMNet's activation checkpointing in training ('preset': the preset's own setting)",
+    )
+    parser.add_argument(
+        "--mirror",
+        nargs="+",
+        default=["preset"],
+        choices=["preset", *MIRROR_CHOICES],
+        help="how SDMNet's training step matches the right view ('preset': the preset's own setting)",
+    )
+    parser.add_argument(
+        "--steps",
+        type=int_range(1, 100_000),
+        default=3,
+        help="timed training rounds, one step of each network per round (inference: 4x as many)",
+    )
+    parser.add_argument("--shape", default="", help="HxW images instead of the preset's (paper 256x512, cpu 128x256)")
+    parser.add_argument(
+        "--psmnet-max-disp",
+        type=int_range(0, 100_000),
+        default=0,
+        help="PSMNet's D (0: the preset rig's ndisp: paper 160, cpu 48)",
+    )
+    parser.add_argument("--perceptual", default="random", choices=["random", "off"], help="perceptual network")
+    parser.add_argument("--threads", type=int_range(0, 4096), default=0, help="torch threads (0: torch's default)")
+    parser.add_argument(
+        "--heap",
+        nargs="+",
+        default=["keep"],
+        choices=list(HEAP_POLICIES),
+        help="what the C heap does with freed memory, the same for both networks: keep it for reuse (as sdmnet "
+        "train does) or the system's default (glibc: each step faults its large tensors' pages in afresh)",
+    )
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        help="torch device of both networks: cpu, cuda or cuda:N (timed steps synchronised, memory from CUDA's "
+        "allocator)",
+    )
+    parser.add_argument("--out", default="", help="also write the figures as JSON here")

@@ -1,0 +1,222 @@
+"""Read stereo samples with labels for scoring: our datasets, KITTI 2012/2015, Middlebury 2014, plain pairs.
+
+:mod:`sdmnet.data.pairs` finds the pairs of a folder (every layout); this module reads one.
+
+Each benchmark keeps its own validity rules, turned here into one common form (:class:`EvalSample`): grey
+images in [0, 1], a disparity label with inf where there is none, and the evaluation masks of
+:func:`sdmnet.evaluation.metrics.label_masks`.
+
+- ``veinstereo`` (ours): ``DIR/{train,val,test}/NNNNN/`` Middlebury-layout samples read with
+  :func:`render.formats.load_sample`; masks all (finite label), nocc (``mask0nocc == 255``), vessel
+  (``vessel0 > 0``).
+- ``kitti2015``: ``image_2``/``image_3`` (or ``image_0``/``image_1``), ``disp_occ_0``/``disp_noc_0`` uint16 PNG
+  of disparity * 256, 0 = no label; all = ``disp_occ > 0``, nocc = ``disp_noc > 0``. Frames ``*_10.png``.
+- ``kitti2012``: ``colored_0``/``colored_1`` (or ``image_0``/``image_1``), ``disp_occ``/``disp_noc``, same rules.
+- ``middlebury2014``: one folder per scene with ``im0.png``, ``im1.png``, ``calib.txt``, ``disp0GT.pfm`` (MiddEval3)
+  or ``disp0.pfm`` (inf = no label) and optionally ``mask0nocc.png`` (255 = not occluded).
+
+KITTI calibration comes from ``calib_cam_to_cam/NNNNNN.txt`` (``P_rect_02/03``) when present (the scene-flow
+calib download, and our KITTI export), else a ``calib.txt`` beside the image folders; without either, depth
+figures are skipped.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from phantom.common.config import UserError
+from render.formats import (
+    Calib,
+    FormatError,
+    check_label,
+    image_to_float,
+    load_sample,
+    read_calib,
+    read_pfm,
+    read_png,
+)
+from render.formats.kitti import read_kitti_disparity
+from sdmnet.evaluation.metrics import label_masks
+
+log = logging.getLogger(__name__)
+
+
+class ReaderError(UserError, ValueError):
+    """A dataset folder that cannot be read, worded as one line naming the folder."""
+
+
+@dataclass
+class EvalSample:
+    """One stereo sample in the common evaluation form.
+
+    Attributes:
+        name: sample name (folder or KITTI frame name).
+        left, right: (H, W) float32 grey images in [0, 1].
+        calib: the Middlebury calibration, or None (KITTI).
+        disp: (H, W) float32 left-view label in px, inf where there is none; None without labels.
+        masks: evaluation masks (``all``, ``nocc``, ``vessel`` where the format has them), (H, W) bool.
+        vessel: (H, W) vessel ids (0 = background) or None.
+        path: the sample folder (or the left image for KITTI).
+        fmt: the format name.
+    """
+
+    name: str
+    left: np.ndarray
+    right: np.ndarray
+    calib: Calib | None
+    disp: np.ndarray | None
+    masks: dict[str, np.ndarray] = field(default_factory=dict)
+    vessel: np.ndarray | None = None
+    path: Path = Path(".")
+    fmt: str = "veinstereo"
+
+
+# ------------------------------------------------------------------------------------------- images
+def read_grey(path: Path) -> np.ndarray:
+    """An 8/16-bit grey or colour PNG as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
+    import cv2
+
+    image = read_png(path)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image[..., :3], cv2.COLOR_RGB2GRAY)
+    return image_to_float(image)
+
+
+def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
+    """Raise a one-line :class:`FormatError` if the two views differ in size."""
+    if left.shape != right.shape:
+        raise FormatError(f"{where}: left image {left.shape[::-1]} and right image {right.shape[::-1]} differ in size")
+
+
+def read_kitti_calib(path: Path, width: int, height: int) -> Calib:
+    """A Middlebury :class:`Calib` from KITTI's ``calib_cam_to_cam`` (``P_rect_02/03`` or ``00/01``, metres).
+
+    ``P_rect_0i = K_i [I | -t_i]``: the baseline is ``(P_left[0, 3] - P_right[0, 3]) / f`` and
+    ``doffs = cx_right - cx_left``. KITTI gives no search range, so ``ndisp`` is 0 (the matcher's default).
+    """
+    values: dict[str, np.ndarray] = {}
+    for line in path.read_text().splitlines():
+        key, _, rest = line.partition(":")
+        try:
+            values[key.strip()] = np.array([float(v) for v in rest.split()])
+        except ValueError:
+            continue
+    for left_key, right_key in (("P_rect_02", "P_rect_03"), ("P_rect_00", "P_rect_01")):
+        if values.get(left_key, np.empty(0)).size == 12 and values.get(right_key, np.empty(0)).size == 12:
+            p0, p1 = values[left_key].reshape(3, 4), values[right_key].reshape(3, 4)
+            break
+    else:
+        raise FormatError(f"{path}: KITTI calib needs P_rect_02 and P_rect_03 (or P_rect_00 and P_rect_01)")
+    focal = p0[0, 0]
+    return Calib(
+        cam0=p0[:, :3].copy(),
+        cam1=p1[:, :3].copy(),
+        doffs=float(p1[0, 2] - p0[0, 2]),
+        baseline_mm=float((p0[0, 3] - p1[0, 3]) / focal * 1000.0),
+        width=width,
+        height=height,
+        ndisp=0,
+    )
+
+
+def read_ours(folder: Path) -> EvalSample:
+    """One of our samples (``render.formats`` layout) in the common form."""
+    sample = load_sample(folder)
+    disp = None if sample.disp0 is None else np.where(np.isfinite(sample.disp0), sample.disp0, np.inf)
+    masks = {} if disp is None else label_masks(disp, mask_nocc=sample.mask0nocc, vessel=sample.vessel0)
+    return EvalSample(
+        name=folder.name,
+        left=sample.im0,
+        right=sample.im1,
+        calib=sample.calib,
+        disp=None if disp is None else disp.astype(np.float32),
+        masks=masks,
+        vessel=sample.vessel0,
+        path=folder,
+        fmt="veinstereo",
+    )
+
+
+def read_middlebury(folder: Path) -> EvalSample:
+    """A Middlebury 2014 scene folder (MiddEval3 ``disp0GT.pfm`` or full-size ``disp0.pfm``)."""
+    left, right = read_grey(folder / "im0.png"), read_grey(folder / "im1.png")
+    check_pair(left, right, folder)
+    calib = read_calib(folder / "calib.txt")
+    disp = None
+    for name in ("disp0GT.pfm", "disp0.pfm"):
+        if (folder / name).exists():
+            disp = check_label(read_pfm(folder / name), folder / name)
+            break
+    masks: dict[str, np.ndarray] = {}
+    if disp is not None:
+        if disp.shape != left.shape:
+            raise FormatError(f"{folder}: disparity {disp.shape[::-1]} and im0.png {left.shape[::-1]} differ in size")
+        disp = np.where(np.isfinite(disp), disp, np.inf).astype(np.float32)
+        mask_file = folder / "mask0nocc.png"
+        masks = label_masks(disp, mask_nocc=read_png(mask_file) if mask_file.exists() else None)
+    return EvalSample(folder.name, left, right, calib, disp, masks, None, folder, "middlebury2014")
+
+
+def read_kitti(left: Path, right: Path, occ: Path, noc: Path, fmt: str, calib: Path) -> EvalSample:
+    """One KITTI frame: images, ``disp_occ`` (all labels) and ``disp_noc`` (non-occluded) if present."""
+    im0, im1 = read_grey(left), read_grey(right)
+    check_pair(im0, im1, left)
+    disp = read_kitti_disparity(occ) if occ.exists() else None
+    masks: dict[str, np.ndarray] = {}
+    if disp is not None:
+        if disp.shape != im0.shape:
+            raise FormatError(f"{occ}: disparity {disp.shape[::-1]} and image {im0.shape[::-1]} differ in size")
+        nocc = np.isfinite(read_kitti_disparity(noc)) if noc.exists() else None
+        masks = label_masks(disp, nocc_bool=nocc)
+    cal = read_any_calib(calib, im0.shape) if calib.exists() else None
+    return EvalSample(left.stem, im0, im1, cal, disp, masks, None, left, fmt)
+
+
+def read_any_calib(path: Path, shape: tuple[int, int]) -> Calib:
+    """A KITTI ``calib_cam_to_cam`` file (one with ``P_rect_`` lines) or else a Middlebury ``calib.txt``.
+
+    Args:
+        path: the calibration file.
+        shape: (H, W) of the images (KITTI files do not hold it).
+    """
+    if "P_rect_" not in Path(path).read_text(errors="replace"):
+        return read_calib(path)
+    return read_kitti_calib(Path(path), shape[1], shape[0])
+
+
+def read_plain_pair(left: Path, right: Path, calib: Path | None, label: Path | None) -> EvalSample:
+    """Two image files, with a Middlebury ``calib.txt`` or KITTI ``calib_cam_to_cam.txt`` and a label if given.
+
+    The label is a PFM in px (inf = none) or a KITTI uint16 PNG (disparity * 256, 0 = none).
+    """
+    im0, im1 = read_grey(left), read_grey(right)
+    check_pair(im0, im1, left)
+    disp = None
+    masks: dict[str, np.ndarray] = {}
+    if label is not None:
+        disp = read_pfm(label) if label.suffix == ".pfm" else read_kitti_disparity(label)
+        if disp.shape != im0.shape:
+            raise FormatError(f"{label}: disparity {disp.shape[::-1]} and image {im0.shape[::-1]} differ in size")
+        disp = np.where(np.isfinite(disp), disp, np.inf).astype(np.float32)
+        masks = label_masks(disp)
+    cal = read_any_calib(calib, im0.shape) if calib is not None else None
+    return EvalSample(left.stem, im0, im1, cal, disp, masks, None, left, "folders")
+
+
+__all__ = [
+    "EvalSample",
+    "ReaderError",
+    "check_pair",
+    "read_any_calib",
+    "read_grey",
+    "read_kitti",
+    "read_kitti_calib",
+    "read_kitti_disparity",
+    "read_middlebury",
+    "read_ours",
+    "read_plain_pair",
+]

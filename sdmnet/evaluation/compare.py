@@ -1,0 +1,340 @@
+"""``sdmnet compare``: several methods on the same split and masks, one table, one figure.
+
+A method is an SDMNet run, SGBM, a folder of a user's predictions (:mod:`sdmnet.evaluation.prediction_folder`) or, from
+Python, any callable (:mod:`sdmnet.api`); each is one named entry (``--method NAME=KIND:VALUE``).
+
+The table also holds both oracle references (flat map, least-squares plane), the 95 % bootstrap interval of every
+mean, and the paired differences of every method against the first one and against the oracles
+(:mod:`sdmnet.evaluation.intervals`); ``comparison.json`` holds the same under ``intervals`` and ``paired``.
+
+Writes ``CMP/comparison.md`` and ``CMP/comparison.json`` (the mean figures of every method, rows = methods),
+``CMP/comparison.png`` (rows = samples; columns = left image, label, then each method's disparity and error, all
+on one disparity scale and one error scale) and, per method, the full evaluation of :mod:`sdmnet.evaluation.run` in
+``CMP/methods/NAME/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from phantom.common.cli import add_command
+from phantom.common.files import atomic_write_json, atomic_write_text
+from sdmnet.cli.eval import add_data_arguments, add_device_arguments, add_tuning_arguments
+from sdmnet.data.pairs import find_pairs
+from sdmnet.evaluation.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.evaluation.intervals import (
+    Bootstrap,
+    add_bootstrap_arguments,
+    bootstrap_from_args,
+    flat_map_warnings,
+    interval_table,
+    paired_differences,
+    paired_markdown,
+    warnings_markdown,
+)
+from sdmnet.evaluation.method_specs import method_from_spec, predictions_spec
+from sdmnet.evaluation.methods import EvalError, load_checkpoint_method
+from sdmnet.evaluation.metrics import MASK_NAMES
+from sdmnet.evaluation.oracles import ORACLE_TITLES
+from sdmnet.evaluation.report import fmt_figure, thumb, write_evaluation
+from sdmnet.evaluation.scoring import Scored, check_methods, clean, error_map, score_split, shared_scale
+
+log = logging.getLogger(__name__)
+
+FIGURE_SAMPLES = 8
+TABLE_COLUMNS = [
+    ("mae_px", "MAE px"),
+    ("bad_1_pct", "bad-1 %"),
+    ("bad_3_pct", "bad-3 %"),
+    ("d1_pct", "D1 %"),
+    ("depth_mae_mm", "depth MAE mm"),
+]
+
+
+def unique_names(names: Sequence[str]) -> list[str]:
+    """Method names made unique by a numeric suffix (two runs may share a folder name)."""
+    out: list[str] = []
+    for name in names:
+        candidate, k = name, 2
+        while candidate in out:
+            candidate, k = f"{name}-{k}", k + 1
+        out.append(candidate)
+    return out
+
+
+def comparison_figure(per_method: dict[str, list[Scored]], scale: dict) -> np.ndarray:
+    """Rows = samples; columns = left image, label, then each method's disparity and |error|."""
+    lo, hi = scale["disparity_px"]
+    error_max = scale["error_px"][1]
+    first = next(iter(per_method.values()))
+    rows = []
+    for i, result in enumerate(first[:FIGURE_SAMPLES]):
+        label = result.sample.disp if result.sample.disp is not None else np.full(result.disp.shape, np.inf)
+        row = [thumb(grey_rgb(result.sample.left)), thumb(colorize_disparity(label, lo, hi))]
+        for results in per_method.values():
+            row += [
+                thumb(colorize_disparity(results[i].disp, lo, hi)),
+                thumb(colorize_error(error_map(results[i]), error_max)),
+            ]
+        rows.append(row)
+    titles = ["left image", "label"]
+    for name in per_method:
+        titles += [f"{name}: disparity", f"{name}: |error|"]
+    width = min(sum(t.shape[1] for t in rows[0][:2]), 512)
+    return grid(
+        rows,
+        titles,
+        row_titles=[r.sample.name for r in first[:FIGURE_SAMPLES]],
+        footer=[colour_bar(width, lo, hi, "disparity"), colour_bar(width, 0.0, error_max, "error")],
+    )
+
+
+def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: dict | None = None) -> str:
+    """One table: rows = methods, columns = the key figures on each mask, then reconstruction SSIM and L1.
+
+    With ``paired`` (:func:`paired_rows`), then the intervals of the means and the paired differences.
+    """
+    masks = [m for m in ("all", "nocc", "vessel") if any(m in d["mean"]["masks"] for d in docs.values())]
+    header = ["method"]
+    for mask in masks:
+        header += [f"{title} ({mask})" for _, title in TABLE_COLUMNS]
+    # A prediction folder has the left view only: then every method's reconstruction is shown for the left view.
+    both = all(d["mean"].get("reconstruction", {}).get("ssim_right") is not None for d in docs.values())
+    rec_keys = ("ssim", "l1") if both else ("ssim_left", "l1_left")
+    header += ["SSIM", "L1 (0-255)"] if both else ["SSIM (left view)", "L1 (left view, 0-255)"]
+    header += ["s / pair"]
+    n = len(next(iter(docs.values()))["samples"])
+    lines = [
+        f"# Comparison on {data} (split {split}, {n} samples)",
+        "",
+        "Means over samples; the definitions are in each method's metrics.json.",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|---" * len(header) + "|",
+    ]
+    for name, doc in docs.items():
+        cells = [name]
+        for mask in masks:
+            figures = doc["mean"]["masks"].get(mask, {})
+            cells += [fmt_figure(figures.get(key)) for key, _ in TABLE_COLUMNS]
+        rec = doc["mean"].get("reconstruction", {})
+        cells += [fmt_figure(rec.get(k)) for k in rec_keys] + [fmt_figure(doc["mean"].get("seconds"))]
+        lines.append("| " + " | ".join(cells) + " |")
+    for group, title in ORACLE_TITLES.items():
+        figures_of = next(iter(docs.values()))["mean"].get(group)
+        if not figures_of:
+            continue
+        cells = [f"{title} (oracle reference)"]
+        for mask in masks:
+            figures = figures_of.get(mask, {})
+            cells += [fmt_figure(figures.get("mae_px")), fmt_figure(figures.get("bad_1_pct"))]
+            cells += ["-"] * (len(TABLE_COLUMNS) - 2)
+        cells += ["-", "-", "-"]
+        lines.append("| " + " | ".join(cells) + " |")
+    if paired:
+        lines += comparison_interval_markdown(docs, paired, masks)
+    lines += warnings_markdown(flat_map_warnings((name, d.get("flat_map_check")) for name, d in docs.items()))
+    return "\n".join(lines) + "\n"
+
+
+def comparison_interval_markdown(docs: dict[str, dict], paired: dict, masks: Sequence[str]) -> list[str]:
+    """The intervals of every method's means, then the paired differences (vs the first method, vs the plane)."""
+    boot = paired["bootstrap"]
+    first = next(iter(docs.values()))["intervals"]
+    rows = {name: doc["intervals"].get("masks", {}) for name, doc in docs.items()}
+    rows["flat map (oracle)"] = first.get("reference_flat", {})
+    rows["LSQ plane (oracle)"] = first.get("reference_plane", {})
+    lines = [
+        "",
+        f"## Means with {boot['level']:.0%} bootstrap intervals over the samples",
+        "",
+        f"Percentile bootstrap, {boot['resamples']} resamples of the samples, seed {boot['seed']}.",
+        "",
+        *interval_table(rows, masks),
+    ]
+    lines += [
+        "",
+        "## Paired differences on the same samples",
+        "",
+        "A - B of the mean figure, with its interval from resampling the per-sample differences; negative: A has "
+        "the smaller error; `*`: the interval excludes 0 (a real difference).",
+        "",
+        *paired_markdown(paired["rows"], masks),
+    ]
+    return lines
+
+
+def paired_rows(per_method: dict[str, list[Scored]], boot: Bootstrap, masks: Sequence[str]) -> dict:
+    """Paired differences of every method against the first method and against both oracles."""
+    scores = {name: [[r.scores for r in results]] for name, results in per_method.items()}
+    names = list(scores)
+    rows = {}
+    for name in names[1:]:
+        rows[f"{name} - {names[0]}"] = paired_differences(scores[name], scores[names[0]], boot, masks)
+    for name in names:
+        for group, title in (("reference_plane", "LSQ plane"), ("reference_flat", "flat map")):
+            rows[f"{name} - {title}"] = paired_differences(scores[name], scores[name], boot, masks, group_b=group)
+    return {"bootstrap": boot.describe(), "reference": names[0], "rows": rows}
+
+
+def compare(
+    data: str | Path,
+    split: str,
+    methods: Sequence[Callable],
+    out: str | Path,
+    *,
+    fmt: str | None = None,
+    error_max: float = 3.0,
+    limit: int | None = None,
+    skip_bad: bool = False,
+    boot: Bootstrap | None = None,
+) -> dict[str, dict]:
+    """Score every method on the same samples and write the table, the figure and each method's evaluation.
+
+    Args:
+        data: the dataset folder.
+        split: the split to score.
+        methods: callables ``(left, right, calib) -> (H, W) disparity`` with a ``name``, or prediction folders
+            (:func:`sdmnet.api.as_method` makes one of anything).
+        out: output folder.
+        fmt: the dataset format, or None to detect it.
+        error_max: top of the shared error colour scale in px.
+        limit: score only the first ``limit`` samples.
+        skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.data.pairs.find_pairs`).
+        boot: bootstrap settings of the intervals (default :class:`Bootstrap`).
+
+    Returns:
+        ``{method name: its metrics.json document}``.
+    """
+    if not methods:
+        raise EvalError("nothing to compare: give --method NAME=KIND:VALUE ..., --predictions, --runs and/or --sgbm")
+    out = Path(out)
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    fmt, every = found.fmt, found.pairs
+    refs = every[:limit]
+    check_methods(methods, every, refs)
+    names = unique_names([getattr(m, "name", "method") for m in methods])
+    per_method = {name: score_split(refs, m) for name, m in zip(names, methods, strict=True)}
+    scale = shared_scale(next(iter(per_method.values())), error_max)
+    boot = boot or Bootstrap()
+    docs = {}
+    for (name, results), method in zip(per_method.items(), methods, strict=True):
+        docs[name] = write_evaluation(
+            results, method, out / "methods" / name, data=str(data), split=split, fmt=fmt, scale=scale, boot=boot
+        )
+        docs[name]["method"] = name
+    masks = [m for m in MASK_NAMES if any(m in d["mean"]["masks"] for d in docs.values())]
+    paired = clean(paired_rows(per_method, boot, masks))
+    write_rgb(out / "comparison.png", comparison_figure(per_method, scale))
+    atomic_write_text(out / "comparison.md", comparison_markdown(docs, str(data), split, paired))
+    atomic_write_json(
+        out / "comparison.json",
+        {
+            "data": str(data),
+            "split": split,
+            "format": fmt,
+            "scales": scale,
+            "methods": {
+                name: {"config": d["method_config"], "mean": d["mean"], "intervals": d["intervals"]}
+                for name, d in docs.items()
+            },
+            "paired": paired,
+            "definitions": next(iter(docs.values()))["definitions"],
+        },
+    )
+    return docs
+
+
+def compare_command(args: argparse.Namespace) -> int:
+    """``sdmnet compare``."""
+    from sdmnet.evaluation.sgbm import sgbm_for_split
+
+    methods: list[Callable] = [load_checkpoint_method(run, args.device, precision=args.precision) for run in args.runs]
+    if args.sgbm:
+        options = {
+            "params_file": args.sgbm_params,
+            "tune_data": args.tune_data,
+            "store_with_data": args.store_tuning,
+            "skip_bad": args.skip_bad,
+        }
+        methods.append(sgbm_for_split(args.data, args.split, args.format, out=args.out, **options))
+    for spec in args.method_specs:
+        methods.append(
+            method_from_spec(
+                spec,
+                data=args.data,
+                fmt=args.format,
+                out=args.out,
+                device=args.device,
+                precision=args.precision,
+                sgbm_params=args.sgbm_params,
+                split=args.split,
+                tune_data=args.tune_data,
+                store_with_data=args.store_tuning,
+            )
+        )
+    docs = compare(
+        args.data,
+        args.split,
+        methods,
+        args.out,
+        fmt=args.format,
+        error_max=args.error_max,
+        limit=args.limit,
+        skip_bad=args.skip_bad,
+        boot=bootstrap_from_args(args),
+    )
+    for warning in flat_map_warnings((name, doc.get("flat_map_check")) for name, doc in docs.items()):
+        log.warning("%s", warning)
+    print(Path(args.out) / "comparison.md")
+    print(Path(args.out) / "comparison.png")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet compare``."""
+    parser = add_command(
+        subparsers,
+        "compare",
+        compare_command,
+        help="score SDMNet runs, SGBM and prediction folders on one split: one table (comparison.md), one figure",
+        example="sdmnet compare --data data/acrylic-cpu --method sdmnet=ckpt:runs/full --method sgbm "
+        "--method bm=predictions:runs/bm-preds --out runs/compare",
+    )
+    add_data_arguments(parser)
+    add_bootstrap_arguments(parser)
+    parser.add_argument(
+        "--method",
+        dest="method_specs",
+        action="append",
+        default=[],
+        metavar="[NAME=]KIND[:VALUE]",
+        help="a named method, repeatable, shown in the order given: NAME=ckpt:RUN, "
+        "NAME=sgbm (tuned on DATA/val, never on --split), NAME=sgbm:PARAMS.json, "
+        "NAME=predictions:DIR (a folder of disparities, see sdmnet eval --predictions)",
+    )
+    parser.add_argument(
+        "--predictions",
+        dest="method_specs",
+        action="append",
+        type=predictions_spec,
+        metavar="NAME=DIR",
+        help="a folder of predictions as a method, repeatable (same as --method NAME=predictions:DIR)",
+    )
+    parser.add_argument(
+        "--runs", nargs="*", default=[], help="run folders (RUN/ckpt.pt) or checkpoint files, listed first"
+    )
+    parser.add_argument(
+        "--sgbm", action="store_true", help="add OpenCV SGBM (tuned on DATA/val, never on --split), after --runs"
+    )
+    add_tuning_arguments(parser)
+    add_device_arguments(parser, "the checkpoints")
+    parser.add_argument("--out", required=True, help="output folder")
+
+
+__all__ = ["compare", "comparison_figure", "comparison_markdown", "register", "unique_names"]

@@ -1,0 +1,145 @@
+"""Inference with a trained SDMNet checkpoint: the API the evaluation and measurement commands call.
+
+Example:
+    >>> predictor = load_predictor("runs/sdmnet-cpu/ckpt.pt")             # doctest: +SKIP
+    >>> disp = predictor(sample.im0, sample.im1, sample.calib)           # (H, W) float32 px, left view
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from phantom.common.config import UserError
+from render.formats import Calib
+from sdmnet.config import INFERENCE_PRECISIONS, to_dict
+from sdmnet.nn.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
+from sdmnet.nn.precision import exact_float32, native_bfloat16, resolve_precision
+from sdmnet.training.train import CheckpointError, load_checkpoint_config, read_checkpoint, resolve_device
+
+log = logging.getLogger("veinstereo.sdmnet")
+
+
+class InputError(UserError):
+    """Images that the network cannot take (wrong rank, sizes that differ, values outside [0, 1])."""
+
+
+class Predictor:
+    """A loaded SDMNet in eval mode; call it on a pair to get the left view's disparity.
+
+    Attributes:
+        config: the resolved run configuration of the checkpoint, as a plain dict (``model``, ``loss``,
+            ``train``), plus ``checkpoint``, ``iteration`` and ``perceptual``.
+    """
+
+    def __init__(self, model: SDMNet, config: dict[str, Any], device: torch.device) -> None:
+        self.model = model.eval()
+        self.config = config
+        self.device = device
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None) -> np.ndarray:
+        """Disparity of the left view.
+
+        Args:
+            left, right: (H, W) float32 images in [0, 1] (rectified pair).
+            calib: the pair's calibration, if known: its size must match the images, and a warning is logged
+                when its disparity range ``[vmin, vmax]`` leaves the network's search window.
+
+        Returns:
+            (H, W) float32 disparity in px of the left view, ``x_right = x_left - d``.
+        """
+        left = np.asarray(left, dtype=np.float32)
+        right = np.asarray(right, dtype=np.float32)
+        if left.ndim != 2 or right.shape != left.shape:
+            raise InputError(f"need two (H, W) images of one size, got {left.shape} and {right.shape}")
+        if calib is not None:
+            self.check_calib(calib, left.shape)
+        mcfg = self.model.config
+        tensors = [torch.from_numpy(np.ascontiguousarray(im))[None, None].to(self.device) for im in (left, right)]
+        with torch.inference_mode():
+            left_t, right_t = (prefilter(t, mcfg.prefilter_sigma_px) for t in tensors)
+            disp = self.model(left_t, right_t)
+        return disp[0, 0].float().cpu().numpy().astype(np.float32)
+
+    def check_calib(self, calib: Calib, shape: tuple[int, int]) -> None:
+        """A calib of another image size is an error; a label range outside the window is a warning."""
+        if calib.width and calib.height and (calib.height, calib.width) != tuple(shape):
+            raise InputError(f"calib says {calib.width}x{calib.height} px but the images are {shape[1]}x{shape[0]} px")
+        lo, hi = self.model.config.min_disp, self.model.config.min_disp + self.model.config.max_disp
+        if calib.vmax > calib.vmin and (calib.vmin < lo or calib.vmax > hi):
+            log.warning(
+                "calib disparity range [%.1f, %.1f] px leaves the network's window [%d, %d] px",
+                calib.vmin,
+                calib.vmax,
+                lo,
+                hi,
+            )
+
+
+def inference_precision(trained: str, requested: str, device: torch.device) -> str:
+    """The autocast precision a checkpoint trained at ``trained`` runs at on ``device`` when ``requested``.
+
+    ``checkpoint`` keeps ``trained``; ``float32`` and ``bfloat16`` are used as given; ``auto`` takes bfloat16
+    exactly where ``device`` computes it natively (:func:`sdmnet.nn.precision.resolve_precision`).
+
+    Raises:
+        CheckpointError: ``requested`` outside :data:`INFERENCE_PRECISIONS`.
+    """
+    if requested not in INFERENCE_PRECISIONS:
+        raise CheckpointError(f"precision {requested!r}: allowed {', '.join(INFERENCE_PRECISIONS)}")
+    return resolve_precision(trained if requested == "checkpoint" else requested, device)
+
+
+def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str = "checkpoint") -> Predictor:
+    """Load an SDMNet checkpoint written by ``sdmnet train`` for inference.
+
+    Args:
+        checkpoint: the run's ``ckpt.pt``.
+        device: ``cpu``, ``cuda`` or ``cuda:N``.
+        precision: the autocast precision of inference (:func:`inference_precision`): ``checkpoint`` (the one
+            it was trained at), ``float32``, ``bfloat16`` or ``auto``. Another precision than the training's
+            moves the disparities by rounding: the main job's float32 checkpoint run in bfloat16 scored a test
+            MAE 0.0003 px higher (README, Speed).
+
+    Raises:
+        CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown
+            precision (one line).
+    """
+    path = Path(checkpoint)
+    dev = resolve_device(device)
+    config = load_checkpoint_config(path)
+    trained = config.model.precision
+    used = inference_precision(trained, precision, dev)
+    ckpt = read_checkpoint(path)
+    model = SDMNet(replace(config.model, precision=used))
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
+        raise CheckpointError(f"{path}: weights do not fit the stored config ({first})") from None
+    fold_batch_norm(model)  # inference only: same disparities to float rounding, less work
+    model.to(dev)
+    exact_float32(dev)
+    if dev.type == "cpu":
+        use_cpu_layout(model)
+    if used == "bfloat16":
+        native, why = native_bfloat16(dev)
+        if not native:
+            log.warning(
+                "%s runs in bfloat16 (trained in %s), but %s; --precision float32 runs faster here", path, trained, why
+            )
+    if used != trained:
+        log.info("%s was trained in %s and runs in %s", path, trained, used)
+    info = to_dict(config)
+    info.update(
+        checkpoint=str(path),
+        iteration=int(ckpt["iteration"]),
+        perceptual=ckpt.get("perceptual", ""),
+        precision={"trained": trained, "used": used},
+    )
+    return Predictor(model, info, dev)

@@ -1,0 +1,115 @@
+"""The methods that ``eval``, ``compare``, ``predict`` and ``measure`` run: an SDMNet checkpoint or SGBM.
+
+A *method* is any callable ``method(left, right, calib) -> (H, W) disparity`` with a ``name`` and a ``config``.
+The right view's disparity, needed for the right view's reconstruction score, comes from the mirrored pair:
+``d_r = flip(method(flip(I_r), flip(I_l)))`` (mirroring keeps disparities positive and in the same window).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phantom.common.config import UserError
+from render.formats import Calib
+
+
+class EvalError(UserError, ValueError):
+    """Bad input to an evaluation, worded as one line."""
+
+
+@dataclass
+class CheckpointMethod:
+    """An SDMNet checkpoint as a method (``sdmnet.evaluation.inference.load_predictor``)."""
+
+    name: str
+    predictor: Any
+    config: dict
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None) -> np.ndarray:
+        return np.asarray(self.predictor(left, right, calib), dtype=np.float32)
+
+
+def checkpoint_file(path: str | Path) -> Path:
+    """A checkpoint file, or ``RUN/ckpt.pt`` for a run folder; one line if neither exists."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "ckpt.pt"
+    if not path.is_file():
+        raise EvalError(f"{path}: checkpoint not found (give RUN/ckpt.pt or the run folder)")
+    return path
+
+
+def load_checkpoint_method(
+    checkpoint: str | Path, device: str = "cpu", name: str | None = None, precision: str = "checkpoint"
+) -> CheckpointMethod:
+    """Wrap ``sdmnet.evaluation.inference.load_predictor(checkpoint, device, precision)`` as a method named after its run."""
+    path = checkpoint_file(checkpoint)
+    try:
+        from sdmnet.evaluation.inference import load_predictor
+    except ImportError as exc:
+        raise EvalError(f"SDMNet inference is not available ({exc}); use --method sgbm") from None
+    predictor = load_predictor(path, device=device, precision=precision)
+    config = dict(getattr(predictor, "config", {}) or {})
+    return CheckpointMethod(name or path.parent.name or "sdmnet", predictor, {"checkpoint": str(path), **config})
+
+
+def load_method(
+    *,
+    checkpoint: str | Path | None = None,
+    method: str | None = None,
+    data: str | Path | None = None,
+    fmt: str | None = None,
+    sgbm_params: str | Path | None = None,
+    out: str | Path = ".",
+    device: str = "cpu",
+    split: str = "test",
+    tune_data: str | Path | None = None,
+    store_with_data: bool = False,
+    skip_bad: bool = False,
+    precision: str = "checkpoint",
+) -> Callable:
+    """The method a command line asks for: ``--checkpoint`` or ``--method sgbm``.
+
+    With ``data``, SGBM is tuned on samples that ``split`` does not hold (:func:`sdmnet.evaluation.sgbm.sgbm_for_split`).
+    """
+    if (checkpoint is None) == (method is None):
+        raise EvalError("give exactly one of --checkpoint RUN/ckpt.pt and --method sgbm")
+    if checkpoint is not None:
+        return load_checkpoint_method(checkpoint, device, precision=precision)
+    if method != "sgbm":
+        raise EvalError(f"--method {method!r} is unknown; allowed: sgbm")
+    from sdmnet.evaluation.sgbm import SGBMMatcher, SGBMParams, load_params, sgbm_for_split
+
+    if data is not None:
+        return sgbm_for_split(
+            data,
+            split,
+            fmt,
+            out=out,
+            params_file=sgbm_params,
+            tune_data=tune_data,
+            store_with_data=store_with_data,
+            skip_bad=skip_bad,
+        )
+    return SGBMMatcher(load_params(sgbm_params) if sgbm_params else SGBMParams())
+
+
+def predict_both(
+    method: Callable, left: np.ndarray, right: np.ndarray, calib: Calib | None, *, right_view: bool = True
+) -> tuple:
+    """Left- and right-view disparities of one pair (the right one from the mirrored pair), (H, W) px each.
+
+    With ``right_view=False`` the method runs once and the right view's disparity is None.
+    """
+    d_left = np.asarray(method(left, right, calib), dtype=np.float32)
+    if d_left.shape != left.shape:
+        raise EvalError(f"{getattr(method, 'name', 'method')} returned shape {d_left.shape} for images {left.shape}")
+    if not right_view:
+        return d_left, None
+    d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
+    return d_left, np.ascontiguousarray(d_right)

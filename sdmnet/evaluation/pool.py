@@ -1,0 +1,364 @@
+"""``sdmnet pool``: several ``sdmnet compare`` folders of the same methods on the same split, taken together.
+
+One comparison scores each SDMNet run once, and a run is one training seed: two seeds of the same configuration
+can differ by more than two configurations do (one may end near a flat map, the other not). Pooling K
+comparisons, one per training seed, with the same method names and the same test samples in the same order,
+gives each method and figure a (K, N) matrix: comparison k, sample j. From it come
+
+- the mean over the comparisons, their spread (sd, min, max of the K means) and the two-level bootstrap interval
+  (comparisons and samples resampled, :mod:`sdmnet.evaluation.intervals`);
+- the paired differences of every method against the first one and against both oracles (flat map, least-squares
+  plane), pairing comparison k, sample j of A with comparison k, sample j of B.
+
+A method that is the same in every comparison (SGBM, a prediction folder) gives K equal rows; its interval is
+then that of the samples alone.
+
+Writes ``POOL/pooled.md`` (the tables), ``POOL/pooled.json`` (the same figures) and ``POOL/pooled.png`` (per mask,
+each method's mean per comparison as a dot and the pooled interval as a bar).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phantom.common.cli import add_command
+from phantom.common.config import UserError
+from phantom.common.files import atomic_write_json, atomic_write_text
+from sdmnet.evaluation.figures import write_rgb
+from sdmnet.evaluation.intervals import (
+    INTERVAL_DEFINITIONS,
+    INTERVAL_KEYS,
+    Bootstrap,
+    add_bootstrap_arguments,
+    bootstrap_from_args,
+    figure_matrix,
+    flat_map_check,
+    flat_map_warnings,
+    fmt_spread,
+    paired_differences,
+    paired_markdown,
+    spread,
+    warnings_markdown,
+)
+from sdmnet.evaluation.metrics import MASK_NAMES
+from sdmnet.evaluation.oracles import ORACLE_SHORT_TITLES
+from sdmnet.evaluation.report import fmt_figure
+
+log = logging.getLogger(__name__)
+
+FLAT = "reference_flat"
+KEY_TITLES = {"mae_px": "MAE px", "bad_1_pct": "bad-1 %"}
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One ``sdmnet compare`` folder: its split, its methods in table order, and each one's per-sample scores."""
+
+    folder: Path
+    data: str
+    split: str
+    samples: tuple[str, ...]
+    scores: dict[str, list[dict]]
+
+
+def read_comparison(folder: str | Path) -> Comparison:
+    """Read ``FOLDER/comparison.json`` and every method's ``FOLDER/methods/NAME/metrics.json``.
+
+    Raises:
+        UserError: a file is missing or is not what ``sdmnet compare`` writes, or the methods disagree on the
+            samples.
+    """
+    folder = Path(folder)
+    doc = _read_json(folder / "comparison.json", "a folder written by `sdmnet compare`")
+    methods = doc.get("methods")
+    if not isinstance(methods, dict) or not methods:
+        raise UserError(f"{folder / 'comparison.json'}: no 'methods' table; is this a `sdmnet compare` folder?")
+    scores: dict[str, list[dict]] = {}
+    names: tuple[str, ...] | None = None
+    for name in methods:
+        path = folder / "methods" / name / "metrics.json"
+        samples = _read_json(path, f"the evaluation of method {name!r}").get("samples")
+        if not isinstance(samples, list) or not samples:
+            raise UserError(f"{path}: no per-sample scores ('samples')")
+        these = tuple(str(s.get("name")) for s in samples)
+        if names is not None and these != names:
+            raise UserError(f"{path}: its samples differ from those of the other methods of {folder}")
+        names, scores[name] = these, samples
+    assert names is not None
+    return Comparison(
+        folder=folder, data=str(doc.get("data")), split=str(doc.get("split")), samples=names, scores=scores
+    )
+
+
+def _read_json(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise UserError(f"{path}: no such file ({what})")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from exc
+    if not isinstance(doc, dict):
+        raise UserError(f"{path}: not a JSON object")
+    return doc
+
+
+def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | None) -> list[str]:
+    """The methods to pool (``methods``, or all of the first comparison's), after checking that every comparison
+    has them and scored the same samples of the same split in the same order.
+
+    Raises:
+        UserError: fewer than two comparisons, one given twice, a missing method, or another split or other
+            samples.
+    """
+    if len(comparisons) < 2:
+        raise UserError("pool needs two or more comparison folders (one per training seed)")
+    seen: set[Path] = set()
+    for cmp in comparisons:
+        if cmp.folder.resolve() in seen:
+            raise UserError(f"{cmp.folder}: given twice; each comparison must stand for another training seed")
+        seen.add(cmp.folder.resolve())
+    first = comparisons[0]
+    names = list(methods) if methods else list(first.scores)
+    for cmp in comparisons:
+        missing = [n for n in names if n not in cmp.scores]
+        if missing:
+            have = ", ".join(cmp.scores)
+            raise UserError(f"{cmp.folder}: no method {missing[0]!r} (it has: {have}); choose with --methods")
+        if cmp.split != first.split:
+            raise UserError(f"{cmp.folder}: split {cmp.split!r}, but {first.folder} scored {first.split!r}")
+        if cmp.samples != first.samples:
+            where = next(
+                (i for i, (a, b) in enumerate(zip(cmp.samples, first.samples, strict=False)) if a != b),
+                min(len(cmp.samples), len(first.samples)),
+            )
+            raise UserError(
+                f"{cmp.folder}: its {len(cmp.samples)} samples are not {first.folder}'s {len(first.samples)} "
+                f"in the same order (first difference at position {where}); pool comparisons of one split"
+            )
+        if cmp.data != first.data:
+            log.warning(
+                "%s scored %s, %s scored %s: pooling pairs their samples by name, so they must be the same pairs",
+                cmp.folder,
+                cmp.data,
+                first.folder,
+                first.data,
+            )
+    return names
+
+
+def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[str] | None = None) -> dict[str, Any]:
+    """The pooled figures of :func:`read_comparison` results (see the module docstring).
+
+    Returns:
+        ``{"comparisons", "split", "samples", "bootstrap", "masks", "methods": {name: {mask: {key: spread}}},
+        "oracles": {group: {mask: {key: spread}}}, "paired": {"A - B": {mask: {key: interval}}},
+        "each_against_flat": {"NAME, comparison K - flat map": ...}, "flat_map_checks": {name: [check per
+        comparison]}}`` (:func:`sdmnet.evaluation.intervals.flat_map_check`).
+    """
+    names = check_poolable(comparisons, methods)
+    runs = {name: [cmp.scores[name] for cmp in comparisons] for name in names}
+    first_runs = runs[names[0]]
+    masks = [m for m in MASK_NAMES if np.isfinite(figure_matrix(first_runs, "masks", m, "mae_px")).any()]
+
+    def summary(scores: Sequence[Sequence[Mapping]], group: str) -> dict:
+        return {m: {k: spread(figure_matrix(scores, group, m, k), boot) for k in INTERVAL_KEYS} for m in masks}
+
+    paired = {}
+    for name in names[1:]:
+        paired[f"{name} - {names[0]}"] = paired_differences(runs[name], first_runs, boot, masks)
+    for name in names:
+        for group, title in ORACLE_SHORT_TITLES.items():
+            paired[f"{name} - {title}"] = paired_differences(runs[name], runs[name], boot, masks, group_b=group)
+    # Each comparison alone against the flat map: a run that ended near a flat map is not told apart from it.
+    against_flat = {
+        f"{name}, comparison {k + 1} - flat map": paired_differences([run], [run], boot, masks, group_b=FLAT)
+        for name in names
+        for k, run in enumerate(runs[name])
+    }
+    return {
+        "comparisons": [str(c.folder) for c in comparisons],
+        "split": comparisons[0].split,
+        "samples": list(comparisons[0].samples),
+        "bootstrap": boot.describe(),
+        "masks": masks,
+        "methods": {name: summary(runs[name], "masks") for name in names},
+        "oracles": {group: summary(first_runs, group) for group in ORACLE_SHORT_TITLES},
+        "paired": paired,
+        "each_against_flat": against_flat,
+        "flat_map_checks": {name: [flat_map_check([run], boot) for run in runs[name]] for name in names},
+        "definitions": {
+            "pooled": (
+                "per method and figure, the (comparisons, samples) matrix: mean over the comparisons of each one's "
+                "mean over the samples, sd/min/max of those means, and the two-level bootstrap interval "
+                "(comparisons and samples resampled)"
+            ),
+            **INTERVAL_DEFINITIONS,
+        },
+    }
+
+
+def pooled_rows(doc: Mapping) -> dict[str, dict]:
+    """The methods' and oracles' spreads by row title, in table order."""
+    rows = dict(doc["methods"])
+    for group, title in ORACLE_SHORT_TITLES.items():
+        rows[f"{title} (oracle)"] = doc["oracles"][group]
+    return rows
+
+
+def pooled_markdown(doc: Mapping) -> str:
+    """``pooled.md``: the pooled means, each comparison's means, the paired differences."""
+    masks, k = doc["masks"], len(doc["comparisons"])
+    boot = doc["bootstrap"]
+    lines = [
+        f"# {k} comparisons pooled (split {doc['split']}, {len(doc['samples'])} samples each)",
+        "",
+        *[f"{i + 1}. `{folder}`" for i, folder in enumerate(doc["comparisons"])],
+        "",
+        f"Mean over the comparisons ± sd of their means [{boot['level']:.0%} two-level bootstrap interval, "
+        f"{boot['resamples']} resamples, seed {boot['seed']}].",
+        "",
+    ]
+    header = ["method"] + [f"{KEY_TITLES[key]} ({mask})" for mask in masks for key in INTERVAL_KEYS]
+    lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    rows = pooled_rows(doc)
+    for name, figures in rows.items():
+        cells = [fmt_spread(figures[mask][key]) for mask in masks for key in INTERVAL_KEYS]
+        lines.append("| " + " | ".join([name, *cells]) + " |")
+    lines += ["", "## MAE px of each comparison", ""]
+    header = ["method"] + [f"{i + 1} ({mask})" for mask in masks for i in range(k)]
+    lines += ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    for name, figures in rows.items():
+        cells = [fmt_figure(v) for mask in masks for v in figures[mask]["mae_px"]["per_seed"]]
+        lines.append("| " + " | ".join([name, *cells]) + " |")
+    lines += [
+        "",
+        "## Paired differences, comparison k and sample j of A against the same of B",
+        "",
+        "A - B of the pooled mean; negative: A has the smaller error; `*`: the interval excludes 0.",
+        "",
+        *paired_markdown(doc["paired"], masks),
+        "",
+        "## Each comparison against the flat map, paired over its samples",
+        "",
+        "A run that ended near a flat map (a collapse of self-supervised training) is not told apart from it on "
+        "the vessels, where a flat map errs most.",
+        "",
+        *paired_markdown(doc["each_against_flat"], masks),
+    ]
+    lines += warnings_markdown(pool_warnings(doc))
+    return "\n".join(lines) + "\n"
+
+
+def pool_warnings(doc: Mapping) -> list[str]:
+    """One line per method and comparison that is not better than the flat map on the vessels."""
+    return flat_map_warnings(
+        (f"{name}, comparison {k + 1} ({doc['comparisons'][k]})", check)
+        for name, checks in doc["flat_map_checks"].items()
+        for k, check in enumerate(checks)
+    )
+
+
+def pooled_figure(doc: Mapping, key: str = "mae_px") -> np.ndarray:
+    """Per mask, one line per method and oracle: the pooled interval as a bar, its mean as a tick, and each
+    comparison's mean as a dot ((H, W, 3) uint8 RGB)."""
+    import cv2
+
+    rows = pooled_rows(doc)
+    masks = doc["masks"]
+    font, black, grey = cv2.FONT_HERSHEY_SIMPLEX, (0, 0, 0), (200, 200, 200)
+    label_w, plot_w, row_h, top, gap = 190, 360, 24, 40, 20
+    values = [
+        v
+        for figures in rows.values()
+        for mask in masks
+        for v in [*figures[mask][key]["per_seed"], (figures[mask][key]["interval"] or {}).get("hi")]
+        if v is not None
+    ]
+    step = nice_step(max(values, default=1.0) / 4)
+    x_max = step * max(1, math.ceil(max(values, default=1.0) / step))
+    height = top + row_h * len(rows) + 52
+    width = label_w + len(masks) * (plot_w + gap)
+    img = np.full((height, width, 3), 255, np.uint8)
+    for r, name in enumerate(rows):
+        cv2.putText(img, name[:28], (5, top + r * row_h + 16), font, 0.42, black, 1, cv2.LINE_AA)
+    for m, mask in enumerate(masks):
+        x0 = label_w + m * (plot_w + gap)
+
+        def px(value: float, x0: int = x0) -> int:
+            return round(x0 + value / x_max * plot_w)
+
+        cv2.putText(img, f"{KEY_TITLES[key]} ({mask})", (x0, 20), font, 0.5, black, 1, cv2.LINE_AA)
+        cv2.rectangle(img, (x0, top - 4), (x0 + plot_w, top + row_h * len(rows)), black, 1)
+        bottom = top + row_h * len(rows)
+        for tick in np.arange(0.0, x_max + step / 2, step):
+            cv2.line(img, (px(tick), bottom), (px(tick), bottom + 4), black, 1)
+            cv2.putText(img, f"{tick:g}", (px(tick) - 8, bottom + 18), font, 0.38, black, 1, cv2.LINE_AA)
+        for r, figures in enumerate(rows.values()):
+            y = top + r * row_h + 10
+            figure = figures[mask][key]
+            interval = figure["interval"]
+            if interval is not None:
+                cv2.rectangle(img, (px(interval["lo"]), y - 5), (px(interval["hi"]), y + 5), grey, -1)
+                cv2.line(img, (px(interval["mean"]), y - 8), (px(interval["mean"]), y + 8), black, 2)
+            for v in figure["per_seed"]:
+                if v is not None:
+                    cv2.circle(img, (px(v), y), 3, (214, 39, 40), -1, cv2.LINE_AA)
+    legend = f"dots: each comparison's mean; grey bar: {doc['bootstrap']['level']:.0%} interval; tick: pooled mean"
+    cv2.putText(img, legend, (5, height - 8), font, 0.42, black, 1, cv2.LINE_AA)
+    return img
+
+
+def nice_step(raw: float) -> float:
+    """The smallest of 1, 2 or 5 times a power of ten that is at least ``raw`` (> 0) (axis ticks)."""
+    raw = max(raw, 1e-9)
+    power = 10.0 ** math.floor(math.log10(raw))
+    return next(m * power for m in (1.0, 2.0, 5.0, 10.0) if m * power >= raw * (1 - 1e-9))
+
+
+def pool_command(args: argparse.Namespace) -> int:
+    """``sdmnet pool``."""
+    comparisons = [read_comparison(folder) for folder in args.comparisons]
+    doc = pool(comparisons, bootstrap_from_args(args), args.methods)
+    out = Path(args.out)
+    atomic_write_json(out / "pooled.json", doc)
+    atomic_write_text(out / "pooled.md", pooled_markdown(doc))
+    write_rgb(out / "pooled.png", pooled_figure(doc))
+    for warning in pool_warnings(doc):
+        log.warning("%s", warning)
+    for name in ("pooled.md", "pooled.png"):
+        print(out / name)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet pool``."""
+    parser = add_command(
+        subparsers,
+        "pool",
+        pool_command,
+        help="pool several `sdmnet compare` folders (one per training seed, same methods and split): means over "
+        "seeds and samples with two-level intervals, paired differences (pooled.md, pooled.json, pooled.png)",
+        example="sdmnet pool runs/cmp-seed0 runs/cmp-seed1 runs/cmp-seed2 --out runs/pooled",
+    )
+    parser.add_argument("comparisons", nargs="+", metavar="CMP", help="folders written by sdmnet compare")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        metavar="NAME",
+        help="pool only these methods, in this order (default: all of the "
+        "first comparison's; the first is the reference of the paired differences)",
+    )
+    add_bootstrap_arguments(parser)
+    parser.add_argument("--out", required=True, help="output folder")
+
+
+__all__ = ["Comparison", "check_poolable", "pool", "pooled_figure", "pooled_markdown", "read_comparison", "register"]

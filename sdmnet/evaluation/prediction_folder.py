@@ -1,0 +1,224 @@
+"""A folder of disparities that a user already has, scored like any other method (``sdmnet eval --predictions``).
+
+One left-view disparity per sample of the split, matched to the samples by name, in any of these forms:
+
+- ``DIR/NAME/disp0.pfm`` (Middlebury style, one folder per sample; also ``DIR/NAME/disp0TAG.pfm`` as the
+  Middlebury SDK writes it, when it is the only ``disp0*.pfm`` there),
+- ``DIR/NAME.pfm``,
+- ``DIR/NAME.png``: a KITTI submission PNG, uint16 grey, ``disparity * 256``, 0 = no prediction,
+- ``DIR/NAME.npy``: an (H, W) float array.
+
+``NAME`` is the sample's name in the split (our folders ``00004``; KITTI frames ``000000_10``, the image's file
+name). PFM and ``.npy`` use inf or nan for pixels without a prediction; like KITTI's devkit, such pixels are
+filled by background interpolation before scoring and counted in ``density_pct``.
+
+Optional timing, seconds per sample (for the ``s / pair`` column):
+
+- ``DIR/timings.json``: a JSON object ``{"NAME": seconds, ...}`` (or any file given as ``timings=``),
+- Middlebury's ``DIR/NAME/timeTAG.txt`` (or ``time.txt``): one number, seconds.
+
+The folder holds only left-view disparities, so the reconstruction scores (SSIM, L1) of a prediction folder cover
+the left view only (``ssim_left``/``l1_left``; ``right_view`` is False in the method's config).
+
+Every problem is one line naming the file: a missing prediction, an extra one (a name that is not a sample of the
+split), two forms for one sample, an unreadable file, a wrong size, a bad timing file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from render.formats import FormatError, read_pfm
+from render.formats.kitti import read_kitti_disparity
+from sdmnet.data.readers import EvalSample
+from sdmnet.evaluation.methods import EvalError
+
+SUFFIXES = (".pfm", ".png", ".npy")
+FORMS = "NAME/disp0.pfm, NAME.pfm, NAME.png (KITTI uint16 / 256) or NAME.npy"
+TIMINGS_FILE = "timings.json"
+
+
+def _sample_folder_file(folder: Path) -> Path | None:
+    """The one ``disp0*.pfm`` of a per-sample folder (``disp0.pfm`` first), None if there is none."""
+    exact = folder / "disp0.pfm"
+    if exact.is_file():
+        return exact
+    found = sorted(folder.glob("disp0*.pfm"))
+    if len(found) > 1:
+        raise EvalError(f"{folder}: {len(found)} disparity files ({', '.join(p.name for p in found)}); keep one")
+    return found[0] if found else None
+
+
+def prediction_files(folder: Path) -> dict[str, Path]:
+    """Every prediction in ``folder`` by sample name (see the module docstring); one line for two forms of one name."""
+    found: dict[str, Path] = {}
+    for entry in sorted(folder.iterdir()):
+        if entry.name.startswith("."):
+            continue
+        if entry.is_dir():
+            path = _sample_folder_file(entry)
+            name = entry.name
+        elif entry.suffix.lower() in SUFFIXES:
+            path, name = entry, entry.stem
+        else:
+            continue
+        if path is None:
+            continue
+        if name in found:
+            first = found[name].relative_to(folder)
+            raise EvalError(f"{folder}: sample {name} has two predictions, {first} and {entry.name}; keep one")
+        found[name] = path
+    return found
+
+
+def read_prediction(path: Path) -> np.ndarray:
+    """One prediction file as (H, W) float32 px, non-finite where there is none; one line if it is unreadable."""
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".pfm":
+            disp = read_pfm(path)
+        elif suffix == ".png":
+            disp = read_kitti_disparity(path)
+        else:
+            disp = np.load(path, allow_pickle=False)
+    except FormatError as exc:
+        raise EvalError(f"unreadable prediction: {exc}") from None
+    except (OSError, ValueError) as exc:
+        raise EvalError(f"{path}: unreadable prediction ({str(exc).splitlines()[0]})") from None
+    if disp.ndim != 2 or not np.issubdtype(disp.dtype, np.number):
+        raise EvalError(f"{path}: a prediction must be an (H, W) disparity map, got {disp.dtype} {disp.shape}")
+    return np.asarray(disp, dtype=np.float32)
+
+
+def _seconds(value: object, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+        raise EvalError(f"{where}: seconds must be a number >= 0, got {value!r}")
+    return float(value)
+
+
+def read_timings_json(path: Path) -> dict[str, float]:
+    """``{"NAME": seconds}`` from a JSON object; one line if it is not one."""
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise EvalError(f"{path}: timing file not found") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise EvalError(f"{path}: unreadable timing file ({exc})") from None
+    if not isinstance(doc, dict):
+        raise EvalError(f'{path}: timing file must be a JSON object {{"NAME": seconds, ...}}')
+    return {str(k): _seconds(v, f"{path}: {k}") for k, v in doc.items()}
+
+
+def read_time_txt(path: Path) -> float:
+    """Middlebury's ``timeTAG.txt``: one number, seconds."""
+    text = path.read_text().strip()
+    try:
+        value = float(text)
+    except ValueError:
+        raise EvalError(f"{path}: a Middlebury time file holds one number (seconds), got {text[:40]!r}") from None
+    return _seconds(value, str(path))
+
+
+class PredictionFolder:
+    """A prediction folder as a method: ``predict_sample(sample)`` reads the sample's file instead of running.
+
+    Attributes:
+        name: the method's name (default: the folder's name).
+        folder: the prediction folder.
+        files: ``{sample name: prediction file}``.
+        timings: ``{sample name: seconds}`` from the timing file(s), empty without one.
+        config: what ``metrics.json`` records as ``method_config``.
+    """
+
+    def __init__(self, folder: str | Path, name: str | None = None, timings: str | Path | None = None) -> None:
+        """Find the predictions and the timing file; one line if the folder or the timing file is unusable.
+
+        Args:
+            folder: the prediction folder.
+            name: the method's name; default the folder's name.
+            timings: a JSON file ``{"NAME": seconds}``; default ``DIR/timings.json`` or Middlebury's
+                ``DIR/NAME/time*.txt`` where present.
+        """
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise EvalError(f"{self.folder}: prediction folder not found")
+        self.name = name or self.folder.resolve().name
+        self.files = prediction_files(self.folder)
+        if not self.files:
+            raise EvalError(f"{self.folder}: no predictions found (looked for {FORMS})")
+        self.timings, self.timing_source = self._find_timings(timings)
+        self.config = {
+            "predictions": str(self.folder),
+            "forms": sorted({self._form(p) for p in self.files.values()}),
+            "timings": self.timing_source,
+            "right_view": False,
+        }
+
+    def _form(self, path: Path) -> str:
+        if path.parent != self.folder:
+            return "NAME/disp0.pfm"
+        return {".pfm": "NAME.pfm", ".png": "NAME.png (KITTI uint16 / 256)", ".npy": "NAME.npy"}[path.suffix.lower()]
+
+    def _find_timings(self, timings: str | Path | None) -> tuple[dict[str, float], str | None]:
+        if timings is not None:
+            return read_timings_json(Path(timings)), str(timings)
+        if (self.folder / TIMINGS_FILE).is_file():
+            return read_timings_json(self.folder / TIMINGS_FILE), str(self.folder / TIMINGS_FILE)
+        out = {}
+        for name, path in self.files.items():
+            if path.parent == self.folder:
+                continue
+            times = sorted(path.parent.glob("time*.txt"))
+            if len(times) > 1:
+                listed = ", ".join(p.name for p in times)
+                raise EvalError(f"{path.parent}: {len(times)} time files ({listed}); keep one")
+            if times:
+                out[name] = read_time_txt(times[0])
+        return out, ("Middlebury NAME/time*.txt" if out else None)
+
+    def check(self, names: Sequence[str], scored: Sequence[str] | None = None) -> None:
+        """One line for a prediction of a name outside the split, or a scored sample without a prediction.
+
+        Args:
+            names: every sample name of the split (a prediction for any other name is an extra file).
+            scored: the names actually scored (``--limit``); default all of ``names``.
+        """
+        known = set(names)
+        extra = [n for n in self.files if n not in known]
+        if extra:
+            shown = ", ".join(sorted(known)[:4]) + (", ..." if len(known) > 4 else "")
+            raise EvalError(
+                f"{self.files[extra[0]]}: extra prediction, '{extra[0]}' is not a sample of the split "
+                f"({len(extra)} such file(s); the split holds {len(known)}: {shown})"
+            )
+        missing = [n for n in (names if scored is None else scored) if n not in self.files]
+        if missing:
+            raise EvalError(
+                f"{self.folder}: no prediction for sample {missing[0]} ({len(missing)} missing; "
+                f"expected {FORMS.replace('NAME', missing[0])})"
+            )
+        late = [n for n in (names if scored is None else scored) if self.timings and n not in self.timings]
+        if late:
+            raise EvalError(f"{self.timing_source}: no time for sample {late[0]} ({len(late)} missing)")
+
+    def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, None, float | None]:
+        """The sample's left-view disparity read from its file, no right view, and its seconds (None if untimed)."""
+        path = self.files.get(sample.name)
+        if path is None:
+            raise EvalError(f"{self.folder}: no prediction for sample {sample.name} (expected {FORMS})")
+        disp = read_prediction(path)
+        if disp.shape != sample.left.shape:
+            h, w = disp.shape
+            raise EvalError(
+                f"{path}: prediction is {w}x{h} px but sample {sample.name}'s images are "
+                f"{sample.left.shape[1]}x{sample.left.shape[0]} (W x H)"
+            )
+        return disp, None, self.timings.get(sample.name)
+
+
+__all__ = ["FORMS", "PredictionFolder", "prediction_files", "read_prediction", "read_time_txt", "read_timings_json"]

@@ -1,0 +1,247 @@
+"""The outputs of an evaluation: ``metrics.json``, ``summary.md``, per-sample maps and the Fig. 9 figure.
+
+Every colour map of one evaluation uses one shared scale (:func:`sdmnet.evaluation.scoring.shared_scale`); ``figure.png``
+follows the paper's Fig. 9 layout (top to bottom: left image, label, prediction, error map; one column per sample).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from phantom.common.files import atomic_write_json, atomic_write_text
+from render.formats import write_pfm
+from sdmnet.evaluation.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
+from sdmnet.evaluation.intervals import (
+    INTERVAL_DEFINITIONS,
+    Bootstrap,
+    flat_map_check,
+    flat_map_warning,
+    interval_markdown,
+    score_intervals,
+)
+from sdmnet.evaluation.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
+from sdmnet.evaluation.oracles import ORACLE_TITLES
+from sdmnet.evaluation.scoring import Scored, clean, error_map
+from sdmnet.window import WINDOW_DEFINITION
+
+FIGURE_SAMPLES = 6
+
+TILE_MAX_WIDTH = 320
+
+
+def thumb(rgb: np.ndarray, max_width: int = TILE_MAX_WIDTH) -> np.ndarray:
+    """Shrink an RGB tile to ``max_width`` (nearest neighbour, so colours stay on the scale)."""
+    import cv2
+
+    if rgb.shape[1] <= max_width:
+        return rgb
+    scale = max_width / rgb.shape[1]
+    return cv2.resize(rgb, (max_width, max(1, round(rgb.shape[0] * scale))), interpolation=cv2.INTER_NEAREST)
+
+
+def write_sample_maps(result: Scored, folder: Path, scale: dict) -> dict[str, str]:
+    """``disp0.pfm`` (the prediction), ``disp0.png`` and ``error0.png`` on the shared scale."""
+    lo, hi = scale["disparity_px"]
+    write_pfm(folder / "disp0.pfm", result.disp)
+    write_rgb(folder / "disp0.png", colorize_disparity(result.disp, lo, hi))
+    write_rgb(folder / "error0.png", colorize_error(error_map(result), scale["error_px"][1]))
+    return {"disp0": "disp0.pfm", "disp0_png": "disp0.png", "error0_png": "error0.png"}
+
+
+def fig9(results: Sequence[Scored], scale: dict, title: str) -> np.ndarray:
+    """The paper's Fig. 9 layout: rows left image / label / prediction / error, one column per sample."""
+    lo, hi = scale["disparity_px"]
+    shown = list(results[:FIGURE_SAMPLES])
+    columns = [
+        [
+            thumb(grey_rgb(r.sample.left)),
+            thumb(
+                colorize_disparity(
+                    r.sample.disp if r.sample.disp is not None else np.full(r.disp.shape, np.inf), lo, hi
+                )
+            ),
+            thumb(colorize_disparity(r.disp, lo, hi)),
+            thumb(colorize_error(error_map(r), scale["error_px"][1])),
+        ]
+        for r in shown
+    ]
+    rows = [list(row) for row in zip(*columns, strict=True)]
+    width = min(sum(t.shape[1] for t in rows[0]), 512)
+    return grid(
+        rows,
+        [r.sample.name for r in shown],
+        row_titles=["left image", "label", f"{title}: disparity", f"{title}: |error|"],
+        footer=[colour_bar(width, lo, hi, "disparity"), colour_bar(width, 0.0, scale["error_px"][1], "error")],
+    )
+
+
+def mean_seconds(results: Sequence[Scored]) -> float | None:
+    """Mean seconds per pair, None when no sample was timed (a prediction folder without a timing file)."""
+    times = [r.seconds for r in results if r.seconds is not None]
+    return float(np.mean(times)) if times else None
+
+
+def metrics_document(
+    results: Sequence[Scored],
+    *,
+    method: Any,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
+) -> dict:
+    """The content of ``metrics.json``, with the bootstrap intervals of ``boot`` (default settings if None)."""
+    samples = [{"name": r.sample.name, "path": str(r.sample.path), "seconds": r.seconds, **r.scores} for r in results]
+    used = sorted({m for r in results for m in r.scores["masks"]}, key=MASK_NAMES.index)
+    return clean(
+        {
+            "method": getattr(method, "name", "method"),
+            "method_config": getattr(method, "config", {}),
+            "data": data,
+            "split": split,
+            "format": fmt,
+            "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS, "window": WINDOW_DEFINITION},
+            "masks": {m: MASK_DEFINITIONS[m] for m in used},
+            "scales": scale,
+            "samples": samples,
+            "mean": {
+                **mean_scores([r.scores for r in results]),
+                "seconds": mean_seconds(results),
+            },
+            "intervals": score_intervals([r.scores for r in results], boot or Bootstrap(), used),
+            "flat_map_check": flat_map_check([[r.scores for r in results]], boot or Bootstrap()),
+        }
+    )
+
+
+def fmt_figure(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.{digits}f}"
+
+
+MASK_COLUMNS = [
+    ("pixels", "pixels"),
+    ("mae_px", "MAE px"),
+    ("rmse_px", "RMSE px"),
+    ("bad_0.5_pct", "bad-0.5 %"),
+    ("bad_1_pct", "bad-1 %"),
+    ("bad_2_pct", "bad-2 %"),
+    ("bad_3_pct", "bad-3 %"),
+    ("d1_pct", "D1 %"),
+    ("depth_mae_mm", "depth MAE mm"),
+    ("depth_rmse_mm", "depth RMSE mm"),
+]
+
+
+def window_line(window: dict | None) -> list[str]:
+    """The summary's sentence on the search window and the labels outside it (nothing for a method without one)."""
+    if not window:
+        return []
+    return [
+        "",
+        f"Search window [{window['lo_px']:.0f}, {window['hi_px']:.0f}] px: {fmt_figure(window.get('outside_pct'))} % "
+        "of the labelled pixels lie outside it (mean over samples; no method can predict them).",
+    ]
+
+
+def summary_markdown(doc: dict) -> str:
+    """``summary.md``: the mean figures per mask, KITTI 2012 and reconstruction scores, then one row per sample."""
+    mean = doc["mean"]
+    lines = [
+        f"# {doc['method']} on {doc['data']} (split {doc['split']}, {doc['format']}, {len(doc['samples'])} samples)",
+        "",
+        "## Mean over samples",
+        "",
+        "| mask | " + " | ".join(title for _, title in MASK_COLUMNS) + " |",
+        "|---" * (len(MASK_COLUMNS) + 1) + "|",
+    ]
+    for mask, figures in mean["masks"].items():
+        cells = [fmt_figure(figures.get(key), 0 if key == "pixels" else 3) for key, _ in MASK_COLUMNS]
+        lines.append(f"| {mask} | " + " | ".join(cells) + " |")
+    for group, title in ORACLE_TITLES.items():
+        for mask, figures in mean.get(group, {}).items():
+            cells = ["-"] * len(MASK_COLUMNS)
+            cells[1] = fmt_figure(figures.get("mae_px"))
+            cells[4] = fmt_figure(figures.get("bad_1_pct"))
+            lines.append(f"| {mask}: {title} (oracle reference) | " + " | ".join(cells) + " |")
+    if doc.get("intervals"):
+        lines += [
+            "",
+            "## Confidence intervals over the samples",
+            "",
+            *interval_markdown(doc["intervals"], doc["method"]),
+        ]
+    warning = flat_map_warning(doc["method"], doc.get("flat_map_check"))
+    if warning:
+        lines += ["", f"**Warning:** {warning}."]
+    k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
+    views = "both views" if doc["method_config"].get("right_view", True) else "left view only"
+    lines += [
+        "",
+        f"KITTI 2012: Out-Noc (3 px) {fmt_figure(k12.get('out_noc_3px_pct'))} %, "
+        f"Out-All (3 px) {fmt_figure(k12.get('out_all_3px_pct'))} %. "
+        f"Reconstruction (section 5.4, {views}): SSIM {fmt_figure(rec.get('ssim'))}, "
+        f"L1 {fmt_figure(rec.get('l1'))} (0-255). "
+        f"Mean time per pair ({views}) {fmt_figure(mean.get('seconds'))} s.",
+        *window_line(mean.get("window")),
+        "",
+        "## Per sample",
+        "",
+        "| sample | MAE all px | MAE nocc px | MAE vessel px | bad-1 all % | D1 all % | depth MAE all mm | SSIM | L1 |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in doc["samples"]:
+        m = s["masks"]
+        lines.append(
+            f"| {s['name']} | "
+            + " | ".join(
+                [
+                    fmt_figure(m.get("all", {}).get("mae_px")),
+                    fmt_figure(m.get("nocc", {}).get("mae_px")),
+                    fmt_figure(m.get("vessel", {}).get("mae_px")),
+                    fmt_figure(m.get("all", {}).get("bad_1_pct")),
+                    fmt_figure(m.get("all", {}).get("d1_pct")),
+                    fmt_figure(m.get("all", {}).get("depth_mae_mm")),
+                    fmt_figure(s["reconstruction"].get("ssim")),
+                    fmt_figure(s["reconstruction"].get("l1")),
+                ]
+            )
+            + " |"
+        )
+    lines += ["", "## Definitions", ""]
+    lines += [f"- `{k}`: {v}" for k, v in doc["definitions"].items()]
+    lines += [f"- mask `{k}`: {v}" for k, v in doc["masks"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_evaluation(
+    results: Sequence[Scored],
+    method: Any,
+    out: str | Path,
+    *,
+    data: str,
+    split: str,
+    fmt: str,
+    scale: dict,
+    boot: Bootstrap | None = None,
+) -> dict:
+    """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document."""
+    out = Path(out)
+    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale, boot=boot)
+    for result, entry in zip(results, doc["samples"], strict=True):
+        entry["files"] = {
+            k: f"samples/{result.sample.name}/{v}"
+            for k, v in write_sample_maps(result, out / "samples" / result.sample.name, scale).items()
+        }
+    write_rgb(out / "figure.png", fig9(results, scale, doc["method"]))
+    atomic_write_json(out / "metrics.json", doc)
+    atomic_write_text(out / "summary.md", summary_markdown(doc))
+    return doc

@@ -1,0 +1,63 @@
+"""Evaluate a method against the labels of one split (``sdmnet eval`` and :func:`sdmnet.api.evaluate` call this).
+
+A method is an SDMNet checkpoint, SGBM, a prediction folder or, through :mod:`sdmnet.api`, any callable.
+
+Writes ``EVAL/metrics.json`` (every figure per sample and mean, the definitions and the masks used),
+``EVAL/summary.md`` (tables), per sample ``EVAL/samples/NAME/{disp0.pfm, disp0.png, error0.png}`` with every
+colour map on one shared scale, and ``EVAL/figure.png`` in the paper's Fig. 9 layout (top to bottom: left image,
+label, prediction, error map; one column per sample).
+
+The pieces: :mod:`sdmnet.evaluation.methods` (what runs), :mod:`sdmnet.evaluation.scoring` (the loop), :mod:`sdmnet.evaluation.report` (the files)
+and :mod:`sdmnet.cli.eval` (the command).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+from sdmnet.data.pairs import find_pairs
+from sdmnet.evaluation.intervals import Bootstrap
+from sdmnet.evaluation.methods import EvalError
+from sdmnet.evaluation.report import write_evaluation
+from sdmnet.evaluation.scoring import check_methods, score_split, shared_scale
+
+
+def evaluate(
+    data: str | Path,
+    split: str,
+    method: Callable,
+    out: str | Path,
+    *,
+    fmt: str | None = None,
+    error_max: float = 3.0,
+    limit: int | None = None,
+    skip_bad: bool = False,
+    boot: Bootstrap | None = None,
+) -> dict:
+    """Score ``method`` on one split and write every output into ``out``.
+
+    Args:
+        data: the dataset folder (any layout of :mod:`sdmnet.data.pairs`).
+        split: ``train``, ``val`` or ``test``.
+        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`load_method`), or a
+            :class:`sdmnet.evaluation.prediction_folder.PredictionFolder` (see :mod:`sdmnet.api` for any callable).
+        out: output folder.
+        fmt: the format, or None to detect it.
+        error_max: top of the error colour scale in px.
+        limit: score only the first ``limit`` samples.
+        skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.data.pairs.find_pairs`).
+        boot: bootstrap settings of the confidence intervals (default :class:`Bootstrap`).
+
+    Returns:
+        The ``metrics.json`` document.
+    """
+    if error_max <= 0:
+        raise EvalError(f"--error-max {error_max} must be > 0 px")
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    fmt, every = found.fmt, found.pairs
+    refs = every[:limit]
+    check_methods([method], every, refs)
+    results = score_split(refs, method)
+    scale = shared_scale(results, error_max)
+    return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale, boot=boot)

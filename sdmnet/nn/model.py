@@ -1,0 +1,256 @@
+"""SDMNet: shared 2D features, a concatenation cost volume, 3D aggregation and soft-argmin regression.
+
+``d_l = f(I_l, I_r)`` and ``d_r = f(I_r, I_l)`` use the same weights through mirroring: flipping a pair
+left-right turns the right view into a left view with positive disparity, because a right pixel x matches the
+left pixel ``x + d_r`` and, in flipped columns ``x' = W - 1 - x``, that is ``x' - d_r``. So
+``d_r = flip(f(flip(I_r), flip(I_l)))``. Both views go through the network as one batch.
+
+Shapes: images (B, 1, H, W) float in [0, 1]; disparity (B, 1, H, W) in px inside
+``[min_disp, min_disp + max_disp]``. Any H, W work: the inputs are padded (replicated bottom and right rows and
+columns) to a multiple of 16 and the output is cropped back.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.nn.modules.batchnorm import _BatchNorm
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from sdmnet.config import ModelConfig
+from sdmnet.nn.aggregation import ConvReLU, Deconv3d, ReLU, build_aggregation, checkpointed, lone_conv
+from sdmnet.nn.cost_volume import concat_volume, disparity_levels, volume_layout
+from sdmnet.nn.features import FeatureExtractor
+from sdmnet.nn.precision import autocast
+
+PAD_MULTIPLE = 16
+
+
+def prefilter(images: torch.Tensor, sigma_px: float) -> torch.Tensor:
+    """Gaussian pre-filter of (B, 1, H, W) images (paper 5.4, against skin texture); identity for sigma 0."""
+    if sigma_px <= 0:
+        return images
+    radius = max(1, math.ceil(3 * sigma_px))
+    x = torch.arange(-radius, radius + 1, dtype=images.dtype, device=images.device)
+    kernel = torch.exp(-0.5 * (x / sigma_px) ** 2)
+    kernel = kernel / kernel.sum()
+    padded = F.pad(images, (radius, radius, radius, radius), mode="replicate")
+    out = F.conv2d(padded, kernel.view(1, 1, 1, -1))
+    return F.conv2d(out, kernel.view(1, 1, -1, 1))
+
+
+BAND_VALUES = 1 << 20  # full-resolution scores per band of rows in CPU inference (4 MB in float32)
+
+
+def soft_argmin(score: torch.Tensor, out_size: tuple[int, int], min_disp: int, max_disp: int) -> torch.Tensor:
+    """Regress sub-pixel disparity from quarter-resolution scores (B, 1, K, h, w), K = max_disp / 4 + 1.
+
+    The scores are interpolated to the D + 1 full-resolution levels ``min_disp .. min_disp + max_disp`` (level k
+    lands exactly on 4k) and to the image size, and ``sum_d d * softmax(score)_d`` is returned as (B, 1, H, W)
+    (:func:`regress_levels`).
+    """
+    return regress_levels(score, out_size, max_disp + 1, min_disp, align_corners=True)
+
+
+def regress_levels(
+    score: torch.Tensor, out_size: tuple[int, int], levels: int, first: int, align_corners: bool
+) -> torch.Tensor:
+    """``sum_l d_l softmax_l(up(score))`` (B, 1, H, W) of quarter-resolution scores (B, 1, K, h, w), in float32.
+
+    ``up`` interpolates the K quarter levels linearly to ``levels`` full-resolution levels of disparity
+    ``d_l = first + l`` (``align_corners`` as in ``F.interpolate``), then the rows and columns bilinearly
+    (``align_corners=False``) to ``out_size``. In CPU inference, when H is a whole multiple of h (always so inside
+    the networks, whose inputs are padded to a multiple of 16), the second step runs in bands of rows
+    (:func:`banded_expectation`): the same values to float rounding, about twice as fast. SDMNet's regression and
+    the PSMNet reference's are both this function, so a timing of the two compares windows, not implementations.
+    """
+    score = score.float()
+    h, w = score.shape[-2:]
+    score = F.interpolate(score, size=(levels, h, w), mode="trilinear", align_corners=align_corners)[:, 0]
+    values = torch.arange(levels, dtype=score.dtype, device=score.device) + float(first)
+    if score.is_cpu and out_size[0] % h == 0 and not (torch.is_grad_enabled() and score.requires_grad):
+        rows = max(1, BAND_VALUES // (score.shape[0] * levels * out_size[0] // h * out_size[1]))
+        return banded_expectation(score, values, out_size, rows)
+    score = F.interpolate(score, size=out_size, mode="bilinear", align_corners=False)
+    prob = torch.softmax(score, dim=1)
+    # L x (B, L, H W) -> (B, H W): no product volume in memory, and no transposed copy of ``prob``
+    # (einsum made one at batch 2, 106 ms of a 285 ms float32 forward and backward at the paper shape)
+    return torch.matmul(values, prob.flatten(2)).view(prob.shape[0], 1, *prob.shape[2:])
+
+
+def banded_expectation(score: torch.Tensor, values: torch.Tensor, size: tuple[int, int], rows: int) -> torch.Tensor:
+    """``sum_l values_l softmax_l(bilinear(score))`` (B, 1, H, W) of (B, L, h, w) scores, ``rows`` rows at a time.
+
+    A band of output rows needs the score rows under it and one more on each side: bilinear interpolation
+    (``align_corners=False``) at an integer factor ``H / h`` reads at most one row beyond a band's own, and
+    interpolating that crop at the same factor gives the band's rows exactly as interpolating the whole map
+    does. Each band's upsampled scores and weights stay in cache, where the whole-map path writes and reads
+    back a (B, L, H, W) volume three times (at the paper shape 28 MB per pair, 25 -> 14 ms in float32). No
+    autograd: training takes the whole-map path, whose backward pass is cheaper than recomputing bands.
+
+    Args:
+        score: (B, L, h, w) scores at the L full-resolution levels.
+        values: (L,) the disparity of each level.
+        size: (H, W) output size, H a whole multiple of h; any W.
+        rows: score rows per band.
+    """
+    b, _, h, _ = score.shape
+    factor = size[0] // h
+    sums = torch.stack([values, torch.ones_like(values)])  # one pass gives numerator and denominator
+    out = score.new_empty(b, 1, *size)
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        a, c = max(0, r0 - 1), min(h, r1 + 1)
+        up = F.interpolate(score[:, :, a:c], size=(factor * (c - a), size[1]), mode="bilinear", align_corners=False)
+        up = up[:, :, factor * (r0 - a) : factor * (r1 - a)]
+        weight = up.sub_(up.amax(1, keepdim=True)).exp_()  # softmax numerators, max-shifted against overflow
+        num_den = torch.matmul(sums, weight.flatten(2))
+        out[:, 0, factor * r0 : factor * r1] = (num_den[:, 0] / num_den[:, 1]).view(b, -1, size[1])
+    return out
+
+
+def pad_to_multiple(images: torch.Tensor, multiple: int = PAD_MULTIPLE) -> torch.Tensor:
+    """(B, C, H, W) images padded at the bottom and right (replicated) to a multiple of ``multiple`` px."""
+    h, w = images.shape[-2:]
+    ph, pw = (-h) % multiple, (-w) % multiple
+    return F.pad(images, (0, pw, 0, ph), mode="replicate") if (ph or pw) else images
+
+
+class SDMNet(nn.Module):
+    """The self-supervised disparity network of the paper (PSMNet backbone, both views, one set of weights)."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.features = FeatureExtractor(config.feature_channels, config.feature_blocks)
+        self.aggregation = build_aggregation(
+            config.aggregation, 2 * config.feature_channels, config.volume_channels, config.basic_blocks
+        )
+
+    def _autocast(self, device_type: str) -> torch.autocast:
+        return autocast(self.config.precision, device_type)
+
+    def _volume(self, feats: torch.Tensor) -> torch.Tensor:
+        """The concatenation volume of the left half of a (2B, C, h, w) feature batch against the right half."""
+        k_lo, k_hi = disparity_levels(self.config.min_disp, self.config.max_disp)
+        b = feats.shape[0] // 2
+        return concat_volume(feats[:b], feats[b:], k_lo, k_hi, volume_layout(feats.device))
+
+    def features_of(self, images: torch.Tensor) -> torch.Tensor:
+        """2D features (N, C, h, w) of padded images (N, 1, Hp, Wp), at the model's precision and checkpointing."""
+        with self._autocast(images.device.type):
+            return self.features(images, recompute=self.config.recompute == "all")
+
+    def _match(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """Disparity of ``left`` against ``right`` for an already padded batch; (B, 1, Hp, Wp)."""
+        return self._disparity(self.features_of(torch.cat([left, right], dim=0)), left.shape[-2:])
+
+    def _disparity(self, feats: torch.Tensor, size: torch.Size) -> torch.Tensor:
+        """Disparity (B, 1, *size) of a (2B, C, h, w) feature batch: B reference views, then the B others.
+
+        With ``recompute`` on, the volume and the 3D stem form one checkpointed stage, so the (B, 2C, D/4 + 1,
+        h, w) volume is never kept for the backward pass (see :func:`sdmnet.nn.aggregation.checkpointed`).
+        """
+        cfg = self.config
+        agg = self.aggregation
+        with self._autocast(feats.device.type):
+            if cfg.recompute == "off":
+                score = agg(self._volume(feats))
+            else:
+                score = agg.head(checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats), recompute=True)
+        regress = lambda s: soft_argmin(s, size, cfg.min_disp, cfg.max_disp)  # noqa: E731
+        return checkpointed(regress, None, score) if cfg.recompute == "all" else regress(score)
+
+    def forward(
+        self, left: torch.Tensor, right: torch.Tensor, both: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Left-view disparity (B, 1, H, W) px of the pair (B, 1, H, W) x 2; ``(d_l, d_r)`` when ``both``.
+
+        Training calls ``model(left, right, both=True)`` so that DistributedDataParallel sees the forward.
+        """
+        if both:
+            return self.both_views(left, right)
+        h, w = left.shape[-2:]
+        return self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
+
+    def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair.
+
+        ``mirror = "images"``: the right view is matched on the mirrored images, ``flip(f(flip(I_r),
+        flip(I_l)))``, 2D features of four images. ``mirror = "features"``: the 2D features of the two views
+        are computed once and the right view is matched on their mirrored maps, ``flip(F_r)`` against
+        ``flip(F_l)``; the 3D network and the regression are the same. The left view's disparity, the one
+        inference returns, is the same function of the pair either way.
+        """
+        h, w = left.shape[-2:]
+        b = left.shape[0]
+        images = self.encoded_images(left, right)
+        feats = self.features_of(images)
+        if self.config.mirror == "images":
+            disp = self._disparity(feats, images.shape[-2:])[..., :h, :w]
+            return disp[:b], disp[b:].flip(-1)
+        f_left, f_right = feats[:b], feats[b:]
+        mirrored = torch.cat([f_left, f_right.flip(-1), f_right, f_left.flip(-1)], dim=0)  # refs, then others
+        disp = self._disparity(mirrored, images.shape[-2:])
+        return disp[:b, ..., :h, :w], disp[b:].flip(-1)[..., :h, :w]
+
+    def encoded_images(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """The padded batch of images whose 2D features a training step (:meth:`both_views`) computes.
+
+        ``mirror = "images"``: ``(I_l, flip I_r, I_r, flip I_l)``, the reference views then the others, 4B
+        images; ``mirror = "features"``: ``(I_l, I_r)``, 2B images.
+        """
+        if self.config.mirror == "images":
+            return pad_to_multiple(torch.cat([left, right.flip(-1), right, left.flip(-1)], dim=0))
+        return pad_to_multiple(torch.cat([left, right], dim=0))
+
+
+def use_cpu_layout(model: nn.Module) -> nn.Module:
+    """Channels-last weights for the CPU: 2D ``features`` (NHWC) and 3D ``aggregation`` (NDHWC); in place.
+
+    oneDNN runs convolutions in channels-last; with weights in the default layout every 2D convolution first
+    copies its input into it (in bfloat16 about a quarter of a training step). Same arithmetic, no copies.
+    """
+    model.features.to(memory_format=torch.channels_last)
+    model.aggregation.to(memory_format=torch.channels_last_3d)
+    return model
+
+
+def fold_batch_norm(model: nn.Module) -> nn.Module:
+    """Fold every batch norm that follows a convolution into it, for inference only; in place, eval mode.
+
+    In eval mode a batch norm is an affine map per channel, so ``bn(conv(x))`` is one convolution with scaled
+    weights and a bias: the same disparities to float rounding, without a pass over every feature map and
+    volume (PyTorch's ``fuse_conv_bn_eval``). In bfloat16 that rounding is bfloat16's: on a trained ``cpu``
+    checkpoint single pixels moved by up to 0.24 px, the mean by under 0.01 px (README, Speed). A ReLU that
+    then follows a convolution becomes its post-op (:class:`sdmnet.nn.aggregation.ConvReLU`), which saves one more
+    pass. The model cannot be trained afterwards: its batch norms are gone.
+    """
+    model.eval()
+    for module in list(model.modules()):
+        if isinstance(module, Deconv3d):
+            module.conv = fuse_conv_bn_eval(module.conv, module.bn, transpose=True)
+            module.bn = nn.Identity()
+        elif isinstance(module, nn.Sequential):
+            layers = list(module)
+            for i in range(len(layers) - 1):
+                conv, norm = layers[i], layers[i + 1]
+                if isinstance(conv, (nn.Conv2d, nn.Conv3d)) and isinstance(norm, _BatchNorm):
+                    module[i] = fuse_conv_bn_eval(conv, norm)
+                    module[i + 1] = nn.Identity()
+    for module in list(model.modules()):  # then every convolution that a ReLU follows takes it as a post-op
+        if isinstance(module, nn.Sequential):
+            for i in range(len(module) - 1):
+                conv = lone_conv(module[i])
+                if conv is not None and isinstance(module[i + 1], (nn.ReLU, ReLU)):
+                    module[i] = ConvReLU(conv)
+                    module[i + 1] = nn.Identity()
+    return model
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

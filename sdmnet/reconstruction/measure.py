@@ -1,0 +1,314 @@
+"""``sdmnet measure``: the reconstructed vessel surface of a simulated sample against the phantom's true vessels.
+
+For every vessel ``k`` of ``phantom.json`` (its main centreline and branches, each with its diameter, in mm in
+the left camera's frame) and every pixel with ``vessel0 == k``:
+
+- the reconstructed depth ``Z_rec = focal_px * baseline_mm / (d + doffs)`` of the predicted disparity;
+- the true depth ``Z_true`` of the vessel's top surface on that pixel's ray (the surface facing the camera): a
+  swept tube is the union of the balls of its radius centred on its centreline, so the ray's first hit is the
+  nearest ray-ball entry point over the centreline, sampled every ``radius / 8`` (at most 0.1 mm): for a ball at
+  ``c``, ``t = c.v - sqrt(r^2 - |c - (c.v) v|^2)`` along the unit ray ``v``, and ``Z_true = t v_z``. Where the
+  ray passes within ``r`` of the centreline this is the centreline depth minus the radius along the view
+  direction, to within 0.003 mm of the exact tube.
+
+Per vessel: mean and 95th percentile of ``|Z_rec - Z_true|`` in mm, the signed mean (bias; positive = the
+reconstruction lies behind the true surface), and the pixels whose straight ray misses the true tube (a mask
+edge, or refraction moving the vessel's image), which are not scored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from phantom.common.cli import add_command
+from phantom.common.config import UserError
+from phantom.common.files import atomic_write_json, atomic_write_text
+from render.formats import Calib, check_label, load_sample, read_pfm
+from sdmnet.cli.eval import add_device_arguments
+from sdmnet.evaluation.figures import colorize_error, colour_bar, grid, write_rgb
+from sdmnet.evaluation.methods import load_method
+
+log = logging.getLogger(__name__)
+
+
+class MeasureError(UserError, ValueError):
+    """Bad input to ``sdmnet measure``, worded as one line."""
+
+
+def sphere_samples(polyline: np.ndarray, radius: float) -> np.ndarray:
+    """Points along a polyline (n, 3) mm, no further apart than ``min(radius / 8, 0.1)`` mm."""
+    polyline = np.asarray(polyline, dtype=np.float64).reshape(-1, 3)
+    step = min(radius / 8.0, 0.1)
+    out = [polyline[:1]]
+    for a, b in itertools.pairwise(polyline):
+        count = max(int(np.ceil(np.linalg.norm(b - a) / step)), 1)
+        out.append(a + (b - a) * (np.arange(1, count + 1)[:, None] / count))
+    return np.concatenate(out)
+
+
+def vessel_tubes(vessel: dict) -> list[tuple[np.ndarray, float]]:
+    """``(centreline (n, 3) mm, radius mm)`` of a phantom.json vessel's main tube and each branch."""
+    tubes = [(np.asarray(vessel["centerline_mm"], dtype=np.float64), 0.5 * float(vessel["diameter_mm"]))]
+    for branch in vessel.get("branches", []):
+        tubes.append((np.asarray(branch["centerline_mm"], dtype=np.float64), 0.5 * float(branch["diameter_mm"])))
+    return tubes
+
+
+def pixel_rays(rows: np.ndarray, cols: np.ndarray, calib: Calib) -> np.ndarray:
+    """(n, 3) unit ray directions of the left camera through pixel centres (col, row)."""
+    k = calib.cam0
+    rays = np.stack([(cols - k[0, 2]) / k[0, 0], (rows - k[1, 2]) / k[1, 1], np.ones(rows.shape)], axis=1)
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def true_top_depth(rays: np.ndarray, tubes: list[tuple[np.ndarray, float]], chunk: int = 2048) -> np.ndarray:
+    """Z in mm of each ray's first hit on the tubes (union of balls along the centrelines); inf on a miss.
+
+    Args:
+        rays: (n, 3) unit directions from the left camera centre.
+        tubes: ``(centreline (m, 3) mm, radius mm)`` pairs.
+        chunk: rays per block (memory).
+    """
+    t_best = np.full(rays.shape[0], np.inf)
+    for centreline, radius in tubes:
+        centres = sphere_samples(centreline, radius)
+        c2 = (centres**2).sum(axis=1)
+        for start in range(0, rays.shape[0], chunk):
+            v = rays[start : start + chunk]
+            b = v @ centres.T  # (n, m): distance along the ray to the foot of each centre
+            rho2 = c2[None, :] - b**2
+            inside = rho2 <= radius**2
+            t = np.where(inside, b - np.sqrt(np.clip(radius**2 - rho2, 0.0, None)), np.inf)
+            t_best[start : start + chunk] = np.minimum(t_best[start : start + chunk], t.min(axis=1))
+    return t_best * rays[:, 2]
+
+
+def measure_vessels(disp: np.ndarray, vessel_mask: np.ndarray, calib: Calib, phantom: dict) -> dict:
+    """Depth errors of the reconstructed vessel surface, per vessel and over all vessel pixels.
+
+    Args:
+        disp: (H, W) predicted left-view disparity in px.
+        vessel_mask: (H, W) vessel ids (0 = background), as ``vessel0.png``.
+        calib: the sample's calibration.
+        phantom: the parsed ``phantom.json`` (``vessels[].id``, ``diameter_mm``, ``centerline_mm``, ``branches``).
+
+    Returns:
+        ``{"vessels": [per-vessel figures], "all": figures over every scored pixel, "error_map": (H, W)}``;
+        the error map (signed ``Z_rec - Z_true`` mm, nan elsewhere) is not JSON and is popped by the caller.
+    """
+    if disp.shape != vessel_mask.shape:
+        raise MeasureError(f"disparity {disp.shape[::-1]} and vessel mask {vessel_mask.shape[::-1]} differ in size")
+    depth_rec = calib.depth_from_disparity(disp)
+    error_map = np.full(disp.shape, np.nan)
+    rows_out, all_errors = [], []
+    for vessel in phantom.get("vessels", []):
+        vid = int(vessel["id"])
+        rows, cols = np.nonzero(vessel_mask == vid)
+        entry = {"id": vid, "diameter_mm": float(vessel["diameter_mm"]), "pixels": int(rows.size)}
+        z_true = true_top_depth(pixel_rays(rows, cols, calib), vessel_tubes(vessel))
+        z_rec = depth_rec[rows, cols]
+        hit = np.isfinite(z_true)
+        scored = hit & np.isfinite(z_rec)
+        err = z_rec[scored] - z_true[scored]
+        error_map[rows[scored], cols[scored]] = err
+        entry.update(figures(err))
+        entry["pixels_missing_tube"] = int((~hit).sum())
+        entry["pixels_without_depth"] = int((hit & ~np.isfinite(z_rec)).sum())
+        entry["true_depth_mm_range"] = [float(z_true[hit].min()), float(z_true[hit].max())] if hit.any() else None
+        rows_out.append(entry)
+        all_errors.append(err)
+    total = np.concatenate(all_errors) if all_errors else np.array([])
+    return {"vessels": rows_out, "all": figures(total), "error_map": error_map}
+
+
+def figures(err: np.ndarray) -> dict:
+    """Mean and 95th percentile of |err|, signed mean, count (None where there is no pixel)."""
+    if err.size == 0:
+        return {"scored_pixels": 0, "mean_abs_mm": None, "p95_abs_mm": None, "mean_signed_mm": None}
+    return {
+        "scored_pixels": int(err.size),
+        "mean_abs_mm": float(np.abs(err).mean()),
+        "p95_abs_mm": float(np.percentile(np.abs(err), 95)),
+        "mean_signed_mm": float(err.mean()),
+    }
+
+
+def summary(doc: dict) -> str:
+    """``measure.md``: one row per vessel."""
+
+    def f(v: float | None) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    lines = [
+        f"# Vessel depth error of {doc['method']} on {doc['sample']}",
+        "",
+        "| vessel | diameter mm | pixels | scored | mean abs mm | p95 abs mm | signed mean mm |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for v in doc["vessels"]:
+        lines.append(
+            f"| {v['id']} | {v['diameter_mm']:.2f} | {v['pixels']} | {v['scored_pixels']} | {f(v['mean_abs_mm'])} | "
+            f"{f(v['p95_abs_mm'])} | {f(v['mean_signed_mm'])} |"
+        )
+    a = doc["all"]
+    lines.append(
+        f"| all | - | - | {a['scored_pixels']} | {f(a['mean_abs_mm'])} | {f(a['p95_abs_mm'])} | "
+        f"{f(a['mean_signed_mm'])} |"
+    )
+    return "\n".join([*lines, "", doc["definition"], ""])
+
+
+DEFINITION = (
+    "depth error = Z_rec - Z_true in mm on each vessel pixel (vessel0 == id): Z_rec = focal_px * baseline_mm / "
+    "(d_pred + doffs); Z_true = depth of the first hit of the pixel's straight ray on the phantom's vessel tube "
+    "(union of balls of radius diameter_mm / 2 along centerline_mm and branches); pixels whose ray misses the tube "
+    "are not scored"
+)
+
+
+def read_phantom(path: Path) -> dict:
+    """A ``phantom.json`` whose vessels carry what the measurement needs, or one line naming what is missing."""
+    try:
+        phantom = json.loads(path.read_text())
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise MeasureError(f"{path}: not JSON ({exc})") from None
+    vessels = phantom.get("vessels") if isinstance(phantom, dict) else None
+    if not isinstance(vessels, list):
+        raise MeasureError(f"{path}: no 'vessels' list (a phantom.json written by vein-factory)")
+    needed = ("id", "diameter_mm", "centerline_mm")
+    for k, vessel in enumerate(vessels):
+        missing = [key for key in needed if not isinstance(vessel, dict) or key not in vessel]
+        if missing:
+            raise MeasureError(f"{path}: vessels[{k}] lacks {', '.join(missing)}; allowed: vessels with {needed}")
+    return phantom
+
+
+def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, method: str) -> dict:
+    """Measure one sample folder (``phantom.json``, ``vessel0.png``, ``calib.txt``) and write the outputs."""
+    sample_dir, out = Path(sample_dir), Path(out)
+    phantom_file = sample_dir / "phantom.json"
+    if not phantom_file.exists():
+        raise MeasureError(f"{phantom_file}: not found (measure needs a simulated sample with its phantom)")
+    sample = load_sample(sample_dir)
+    if sample.vessel0 is None:
+        raise MeasureError(f"{sample_dir / 'vessel0.png'}: not found (the vessel mask of the left view)")
+    result = measure_vessels(disp, sample.vessel0, sample.calib, read_phantom(phantom_file))
+    error_map = result.pop("error_map")
+    doc = {"sample": str(sample_dir), "method": method, "definition": DEFINITION, **result}
+    atomic_write_json(out / "measure.json", doc)
+    atomic_write_text(out / "measure.md", summary(doc))
+    scale = max(float(np.nanpercentile(np.abs(error_map), 95)) if np.isfinite(error_map).any() else 1.0, 1e-3)
+    image = colorize_error(np.where(np.isfinite(error_map), np.abs(error_map), np.inf), scale)
+    figure = grid([[image]], ["|Z_rec - Z_true| on vessel pixels"], footer=[colour_bar(256, 0.0, scale, "error", "mm")])
+    write_rgb(out / "measure_error.png", figure)
+    return doc
+
+
+def refuse_tuned_on(params_file: Path, sample_dir: Path) -> None:
+    """One line if the SGBM parameters in ``params_file`` were tuned on the sample being measured."""
+    from sdmnet.evaluation.sgbm import tuning_record  # an unreadable file is load_params' to report, in its own words
+
+    if str(sample_dir.resolve()) in tuning_record(params_file).get("sample_paths", []):
+        raise MeasureError(
+            f"{params_file}: these SGBM parameters were tuned on {sample_dir}, the sample being measured; "
+            "measure a sample they were not tuned on, or give --sgbm-params tuned elsewhere"
+        )
+
+
+def sample_disparity(
+    sample_dir: Path,
+    *,
+    checkpoint: str | None = None,
+    method: str | None = None,
+    disparity: str | Path | None = None,
+    label: bool = False,
+    sgbm_params: str | Path | None = None,
+    device: str = "cpu",
+    precision: str = "checkpoint",
+) -> tuple[np.ndarray, str]:
+    """The left-view disparity (H, W) px to measure and its name: the label, a PFM, or a method's prediction.
+
+    Raises:
+        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``.
+    """
+    chosen = [x is not None for x in (checkpoint, method, disparity)] + [label]
+    if sum(chosen) != 1:
+        raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
+    if label:
+        name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
+        return check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})"
+    if disparity is not None:
+        return check_label(read_pfm(disparity), disparity), str(disparity)
+    params = sgbm_params
+    if params is None and method == "sgbm" and (sample_dir.parent.parent / "sgbm_params.json").exists():
+        params = sample_dir.parent.parent / "sgbm_params.json"
+    if method == "sgbm" and params is not None:
+        refuse_tuned_on(Path(params), sample_dir)
+    matcher = load_method(checkpoint=checkpoint, method=method, sgbm_params=params, device=device, precision=precision)
+    sample = load_sample(sample_dir, labels=False)
+    return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method")
+
+
+def measure_command(args: argparse.Namespace) -> int:
+    """``sdmnet measure``."""
+    sample_dir = Path(args.sample)
+    disp, method = sample_disparity(
+        sample_dir,
+        checkpoint=args.checkpoint,
+        method=args.method,
+        disparity=args.disparity,
+        label=args.label,
+        sgbm_params=args.sgbm_params,
+        device=args.device,
+        precision=args.precision,
+    )
+    doc = measure_sample(sample_dir, np.asarray(disp, dtype=np.float64), args.out, method)
+    for v in doc["vessels"]:
+        log.info(
+            "vessel %d: mean %s mm, p95 %s mm over %d px",
+            v["id"],
+            v["mean_abs_mm"],
+            v["p95_abs_mm"],
+            v["scored_pixels"],
+        )
+    print(Path(args.out) / "measure.md")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet measure``."""
+    parser = add_command(
+        subparsers,
+        "measure",
+        measure_command,
+        help="depth error (mean, p95, mm) of the reconstructed vessels of a simulated sample against its phantom",
+        example="sdmnet measure --sample data/acrylic-cpu/test/00046 --checkpoint runs/sdmnet-cpu/ckpt.pt "
+        "--out runs/measure",
+    )
+    parser.add_argument("--sample", required=True, help="a simulated sample folder (with phantom.json, vessel0.png)")
+    parser.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
+    parser.add_argument("--method", choices=("sgbm",), help="a classical matcher instead of a checkpoint")
+    parser.add_argument("--disparity", help="a predicted left-view disparity PFM (e.g. from sdmnet predict)")
+    parser.add_argument("--label", action="store_true", help="measure the sample's own label (the floor)")
+    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: the dataset's sgbm_params.json)")
+    add_device_arguments(parser)
+    parser.add_argument("--out", required=True, help="output folder")
+
+
+__all__ = [
+    "DEFINITION",
+    "MeasureError",
+    "measure_sample",
+    "measure_vessels",
+    "pixel_rays",
+    "register",
+    "sphere_samples",
+    "true_top_depth",
+    "vessel_tubes",
+]

@@ -1,0 +1,349 @@
+"""``sdmnet predict``: disparity, depth and 3D points of a stereo pair (or a folder of pairs), and the veins' points.
+
+For each pair the output folder gets ``disp0.pfm`` (left-view disparity, px), ``disp0.png`` (colour),
+``depth0.pfm`` (Z in mm, ``Z = focal_px * baseline_mm / (d + doffs)``, inf where ``d + doffs <= 0``),
+``points.ply`` (X, Y, Z in mm in the left camera's OpenCV frame, with the image intensity), ``vessels.ply`` (the
+same, only on vessel pixels), ``vessel_mask.png`` (the mask used) and ``predict.json`` (method, calib, how the
+mask was made, the search window and the share of predictions at its edges). More than 5 % of the pixels
+within 1 px of the window's edges is logged as a warning: the scene is probably outside the rig's working range.
+
+``--input DIR`` predicts every pair of a folder in any layout of :mod:`sdmnet.data.pairs` (ours, ``left/`` +
+``right/``, KITTI, KITTI raw, Middlebury), and ``--left DIR --right DIR`` two folders matched by file name: one
+output folder per pair, ``OUT/NAME``. A pair without a calibration (no ``calib.txt`` in its layout and no
+``--calib``) gets the disparity and the vessel mask only: depth and points need the focal length and baseline.
+
+The vessel mask is given (``--vessel-mask``, or a sample folder's ``vessel0.png``) or segmented from the left
+NIR image, where veins are dark ridges: the Sato tubeness filter (``skimage.filters.sato``, ``black_ridges=True``,
+sigmas 1-3 px) of the image, thresholded by Otsu's method (``skimage.filters.threshold_otsu``) on the response,
+with 4-connected parts under 30 px removed (as ``skimage.morphology.remove_small_objects`` does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from phantom.common.cli import add_command
+from phantom.common.files import atomic_path, atomic_write_json
+from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, write_png
+from sdmnet.cli.eval import add_method_arguments
+from sdmnet.data.pairs import PairRef, find_pairs
+from sdmnet.data.readers import check_pair, read_any_calib, read_grey
+from sdmnet.evaluation.figures import colorize_disparity, write_rgb
+from sdmnet.evaluation.methods import EvalError, load_method
+from sdmnet.window import warn_at_edges, window_of
+
+log = logging.getLogger(__name__)
+
+SEGMENT_SIGMAS_PX = (1.0, 2.0, 3.0)
+SEGMENT_MIN_SIZE_PX = 30
+SEGMENTATION = (
+    "skimage.filters.sato(left, sigmas=(1, 2, 3), black_ridges=True) > skimage.filters.threshold_otsu(response), "
+    "then connected parts (4-connected) under 30 px removed"
+)
+
+
+# ------------------------------------------------------------------------------------------ geometry
+def depth_from_disparity(disp: np.ndarray, calib: Calib) -> np.ndarray:
+    """(H, W) Z in mm, ``focal_px * baseline_mm / (d + doffs)``; inf where not finite or ``d + doffs <= 0``."""
+    return calib.depth_from_disparity(disp).astype(np.float32)
+
+
+def points_from_disparity(disp: np.ndarray, calib: Calib, mask: np.ndarray | None = None) -> tuple:
+    """Back-project a left-view disparity map into the left camera's frame.
+
+    ``Z = f b / (d + doffs)``, ``X = (u - cx) Z / fx``, ``Y = (v - cy) Z / fy`` with pixel (u, v) centred at
+    integer coordinates and (fx, fy, cx, cy) from ``cam0``.
+
+    Args:
+        disp: (H, W) disparity in px.
+        calib: the pair's calibration.
+        mask: (H, W) bool pixels to keep (default all); pixels without a finite depth are always dropped.
+
+    Returns:
+        (n, 3) float64 points in mm and (n, 2) int (row, col) of the pixels they came from.
+    """
+    depth = calib.depth_from_disparity(disp)
+    keep = np.isfinite(depth) if mask is None else (np.isfinite(depth) & np.asarray(mask, dtype=bool))
+    rows, cols = np.nonzero(keep)
+    z = depth[rows, cols]
+    k = calib.cam0
+    x = (cols - k[0, 2]) * z / k[0, 0]
+    y = (rows - k[1, 2]) * z / k[1, 1]
+    return np.stack([x, y, z], axis=1), np.stack([rows, cols], axis=1)
+
+
+def write_ply(path: str | Path, points: np.ndarray, intensity: np.ndarray) -> Path:
+    """Write a binary little-endian PLY point cloud: float32 x, y, z (mm) and uchar intensity (0-255).
+
+    Args:
+        path: output file (written atomically).
+        points: (n, 3) float mm.
+        intensity: (n,) float in [0, 1].
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    value = np.clip(np.rint(np.asarray(intensity, dtype=np.float64).ravel() * 255.0), 0, 255).astype(np.uint8)
+    if value.shape[0] != points.shape[0]:
+        raise ValueError(f"{points.shape[0]} points but {value.shape[0]} intensities")
+    record = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "u1")])
+    body = np.empty(points.shape[0], dtype=record)
+    body["x"], body["y"], body["z"], body["intensity"] = points[:, 0], points[:, 1], points[:, 2], value
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment veinstereo: mm, left camera OpenCV frame\n"
+        f"element vertex {points.shape[0]}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar intensity\nend_header\n"
+    ).encode("ascii")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(header + body.tobytes())
+    return Path(path)
+
+
+def segment_vessels(image: np.ndarray) -> np.ndarray:
+    """Vessel mask of an NIR image (veins dark): Sato tubeness + Otsu threshold (see the module docstring).
+
+    Args:
+        image: (H, W) float in [0, 1].
+
+    Returns:
+        (H, W) bool mask.
+    """
+    from scipy.ndimage import label
+    from skimage.filters import sato, threshold_otsu
+
+    response = sato(np.asarray(image, dtype=np.float64), sigmas=SEGMENT_SIGMAS_PX, black_ridges=True)
+    if not np.isfinite(response).all() or np.ptp(response) <= 0:
+        return np.zeros(image.shape, dtype=bool)
+    mask = response > threshold_otsu(response)
+    # remove_small_objects, written out so it reads the same across scikit-image versions (4-connected parts).
+    parts, _ = label(mask)
+    sizes = np.bincount(parts.ravel())
+    keep = sizes >= SEGMENT_MIN_SIZE_PX
+    keep[0] = False
+    return keep[parts]
+
+
+# ---------------------------------------------------------------------------------------------- pairs
+def read_pair(left: str | Path, right: str | Path, calib: str | Path) -> tuple[np.ndarray, np.ndarray, Calib]:
+    """Grey images in [0, 1] and the calib of one pair; sizes are checked against each other and the calib."""
+    left_im, right_im = read_grey(Path(left)), read_grey(Path(right))
+    check_pair(left_im, right_im, f"{left} / {right}")
+    cal = read_calib(calib)
+    check_calib_size(cal, left_im.shape, calib)
+    return left_im, right_im, cal
+
+
+def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | Path | None) -> None:
+    """A one-line :class:`FormatError` when the calib's width x height is not the images' (H, W)."""
+    if calib is not None and (calib.width, calib.height) != (shape[1], shape[0]):
+        raise FormatError(
+            f"{where}: width x height = {calib.width} x {calib.height} but the images are "
+            f"{shape[1]} x {shape[0]} (rescaled images need a rescaled calib)"
+        )
+
+
+def predict_pair(
+    method,
+    left: np.ndarray,
+    right: np.ndarray,
+    calib: Calib | None,
+    out: str | Path,
+    vessel_mask: np.ndarray | None = None,
+) -> dict:
+    """Predict one pair and write every output file of the module docstring into ``out``.
+
+    Args:
+        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`sdmnet.evaluation.methods.load_method`).
+        left, right: (H, W) float images in [0, 1].
+        calib: the pair's calibration, or None (then no depth and no points are written).
+        out: output folder.
+        vessel_mask: (H, W) mask of vessel pixels (nonzero), or None to segment it from ``left``.
+
+    Returns:
+        The content of ``predict.json``.
+    """
+    out = Path(out)
+    disp = np.asarray(method(left, right, calib), dtype=np.float32)
+    window = window_of(getattr(method, "config", None))
+    edge = warn_at_edges(disp, window, str(out))
+    if vessel_mask is None:
+        mask, source = segment_vessels(left), SEGMENTATION
+    else:
+        mask, source = np.asarray(vessel_mask) > 0, "given"
+        if mask.shape != left.shape:
+            raise FormatError(f"vessel mask {mask.shape[::-1]} and image {left.shape[::-1]} differ in size")
+    # Colour scale: the calib's label range where it has one (Middlebury vmin/vmax), else the prediction's.
+    finite = disp[np.isfinite(disp)]
+    if calib is not None and calib.vmax > calib.vmin:
+        lo, hi = calib.vmin, calib.vmax
+    else:
+        lo, hi = np.percentile(finite, [1, 99]) if finite.size else (0.0, 1.0)
+    write_pfm(out / "disp0.pfm", disp)
+    write_rgb(out / "disp0.png", colorize_disparity(disp, float(lo), float(max(hi, lo + 1.0))))
+    write_png(out / "vessel_mask.png", (mask * 255).astype(np.uint8))
+    doc = {
+        "method": getattr(method, "name", "method"),
+        "method_config": getattr(method, "config", {}),
+        "calib": None,
+        "vessel_mask": source,
+        "window": None if window is None else {"lo_px": window[0], "hi_px": window[1], "at_edge_pct": 100.0 * edge},
+        "files": ["disp0.pfm", "disp0.png", "vessel_mask.png"],
+    }
+    if calib is None:
+        atomic_write_json(out / "predict.json", doc)
+        return doc
+    write_pfm(out / "depth0.pfm", depth_from_disparity(disp, calib))
+    points, pixels = points_from_disparity(disp, calib)
+    write_ply(out / "points.ply", points, left[pixels[:, 0], pixels[:, 1]])
+    vessel_points, vessel_pixels = points_from_disparity(disp, calib, mask)
+    write_ply(out / "vessels.ply", vessel_points, left[vessel_pixels[:, 0], vessel_pixels[:, 1]])
+    doc.update(
+        calib={
+            "focal_px": calib.focal_px,
+            "cx_px": float(calib.cam0[0, 2]),
+            "cy_px": float(calib.cam0[1, 2]),
+            "baseline_mm": calib.baseline_mm,
+            "doffs": calib.doffs,
+            "ndisp": calib.ndisp,
+        },
+        points=int(points.shape[0]),
+        vessel_points=int(vessel_points.shape[0]),
+        depth_mm_range=[float(points[:, 2].min()), float(points[:, 2].max())] if points.size else None,
+        files=["disp0.pfm", "disp0.png", "depth0.pfm", "points.ply", "vessels.ply", "vessel_mask.png"],
+    )
+    atomic_write_json(out / "predict.json", doc)
+    return doc
+
+
+def prediction_jobs(
+    out: Path,
+    *,
+    input: str | Path | None = None,
+    left=None,
+    right=None,
+    calib=None,
+    split: str = "",
+    skip_bad: bool = False,
+) -> list[tuple[PairRef, Path | None, Path]]:
+    """(pair, calib file or None, output folder) of each pair to predict.
+
+    ``input`` is a folder in any layout of :mod:`sdmnet.data.pairs` (only ``split`` of it if given); ``left`` and
+    ``right`` are two images, or two folders of images matched by file name. ``calib`` applies to every pair
+    (else each pair's own, if its layout has one). Each pair writes into ``out/NAME``; a single pair given by
+    its files, or a sample folder given itself, writes straight into ``out``.
+
+    Raises:
+        EvalError: neither ``input`` nor both ``left`` and ``right``.
+    """
+    calib = Path(calib) if calib else None
+    if input is None and not (left and right):
+        raise EvalError("give --left and --right (two images, or two folders of images), or --input FOLDER")
+    if input is None and not Path(left).is_dir():
+        if calib is None:
+            raise EvalError(
+                "--calib CALIB.txt is needed for a single pair (depth and points need its focal length and "
+                "baseline); for the disparity only, give two folders: --left DIR --right DIR"
+            )
+        return [(PairRef(Path(left).stem, "folders", Path(left), Path(right)), calib, out)]
+    if input is None:
+        pairs = find_pairs(left=left, right=right, skip_bad=skip_bad).pairs
+    else:
+        pairs = find_pairs(input, split, skip_bad=skip_bad).pairs
+    if len(pairs) == 1 and input is not None and pairs[0].folder == Path(input):
+        return [(pairs[0], calib or pairs[0].calib, out)]
+    if calib is None and any(ref.calib is None for ref in pairs):
+        log.warning("pairs without a calibration get the disparity only (give --calib for depth and points)")
+    return [(ref, calib or ref.calib, out / ref.name) for ref in pairs]
+
+
+def predict_all(method: Callable, jobs: list, vessel_mask: str | Path | None = None) -> list[Path]:
+    """Run :func:`predict_pair` on each job of :func:`prediction_jobs`; returns the output folders.
+
+    Args:
+        method: a callable ``(left, right, calib) -> (H, W) disparity``.
+        jobs: the pairs.
+        vessel_mask: one vessel mask PNG for every pair (None: each pair's vessel label, else segmented).
+    """
+    written = []
+    for ref, calib_path, target in jobs:
+        left, right = ref.load_images()
+        calib = None if calib_path is None else read_any_calib(calib_path, left.shape)
+        check_calib_size(calib, left.shape, calib_path)
+        label = ref.folder / "vessel0.png" if ref.folder is not None else None
+        mask_file = Path(vessel_mask) if vessel_mask else label
+        mask = read_png(mask_file) if mask_file is not None and mask_file.exists() else None
+        doc = predict_pair(method, left, right, calib, target, mask)
+        log.info(
+            "%s: %d points, %d on vessels -> %s", ref.name, doc.get("points", 0), doc.get("vessel_points", 0), target
+        )
+        written.append(target)
+    return written
+
+
+# ----------------------------------------------------------------------------------------------- CLI
+def predict_command(args: argparse.Namespace) -> int:
+    """``sdmnet predict``."""
+    out = Path(args.out)
+    jobs = prediction_jobs(
+        out,
+        input=args.input,
+        left=args.left,
+        right=args.right,
+        calib=args.calib,
+        split=args.split,
+        skip_bad=args.skip_bad,
+    )
+    method = load_method(
+        checkpoint=args.checkpoint,
+        method=args.method,
+        sgbm_params=args.sgbm_params,
+        device=args.device,
+        precision=args.precision,
+    )
+    for target in predict_all(method, jobs, args.vessel_mask):
+        print(target)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet predict``."""
+    parser = add_command(
+        subparsers,
+        "predict",
+        predict_command,
+        help="disparity, depth (mm) and PLY point clouds of a pair or a folder of pairs, and of its veins",
+        example="sdmnet predict --left im0.png --right im1.png --calib calib.txt --checkpoint runs/sdmnet-cpu/ckpt.pt "
+        "--out runs/predict\n  sdmnet predict --input rig --checkpoint runs/rig/best.pt --out runs/rig-predict",
+    )
+    parser.add_argument("--left", help="left image, or a folder of left images matched by name with --right")
+    parser.add_argument("--right", help="right image, or a folder of right images")
+    parser.add_argument(
+        "--calib", help="calib.txt (Middlebury) of the pair, or of every pair; without one: disparity only"
+    )
+    parser.add_argument(
+        "--input", help="a folder of pairs in any layout (ours, left/ + right/, KITTI, KITTI raw, Middlebury)"
+    )
+    parser.add_argument("--split", default="", help="with --input: only this split (train, val, test); default all")
+    parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
+    parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
+    add_method_arguments(parser)
+    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: SGBMParams defaults)")
+    parser.add_argument("--out", required=True, help="output folder")
+
+
+__all__ = [
+    "SEGMENTATION",
+    "check_calib_size",
+    "depth_from_disparity",
+    "points_from_disparity",
+    "predict_all",
+    "predict_pair",
+    "prediction_jobs",
+    "read_pair",
+    "register",
+    "segment_vessels",
+    "write_ply",
+]

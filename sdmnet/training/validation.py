@@ -1,0 +1,168 @@
+"""Validation during training: the self-supervised loss (and the MAE where labels exist) on held-out pairs.
+
+The validation pairs are, in order of preference: the folder given with ``--val`` (any layout), the ``val``
+split of the training data, or a held-out share of the training pairs (``train.val_fraction``, at most
+``train.val_pairs``; drawn with ``np.random.default_rng([seed, VAL_STREAM])`` and left out of training). With a
+single training pair nothing can be held out and that pair is validated on (logged). A large split is thinned
+to ``val_pairs`` evenly spaced pairs.
+
+Each validation pair is cut once to the training crop, centred (the same window every time, so the figures of
+two iterations compare), and kept in memory: at most ``val_pairs`` crops. Its loss is the training loss of
+:class:`sdmnet.training.losses.SelfSupervisedLoss` with the network in eval mode; labels are read only here, for the MAE
+(mean |d - label| in px over the labelled pixels of the crop), and never reach the loss.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from render.formats import FormatError
+from sdmnet.data.pairs import Discovery, PairRef, find_pairs, has_split
+
+log = logging.getLogger("veinstereo.sdmnet")
+
+VAL_STREAM = 0x76616C  # "val": the hold-out draw's generator key, apart from the crops'
+
+
+@dataclass
+class ValidationPair:
+    """One validation crop: (h, w) float32 views in [0, 1] and the label in px (inf = none) or None."""
+
+    name: str
+    left: np.ndarray
+    right: np.ndarray
+    disp: np.ndarray | None
+
+
+@dataclass
+class ValidationSplit:
+    """The training pairs after the hold-out, the validation pairs and where these came from."""
+
+    train: list[PairRef]
+    val: list[PairRef]
+    source: str
+
+
+def evenly(refs: list[PairRef], count: int) -> list[PairRef]:
+    """At most ``count`` pairs spread evenly over ``refs`` (first and last included)."""
+    if len(refs) <= count:
+        return list(refs)
+    return [refs[i] for i in np.unique(np.linspace(0, len(refs) - 1, count).round().astype(int))]
+
+
+def split_validation(
+    found: Discovery,
+    *,
+    data: str | Path | None,
+    val_dir: str | Path | None,
+    seed: int,
+    fraction: float,
+    max_pairs: int,
+    skip_bad: bool = False,
+) -> ValidationSplit:
+    """Choose the validation pairs of a run (see the module docstring).
+
+    Args:
+        found: the training pairs.
+        data: the training data folder (its ``val`` split is used when it has one), or None.
+        val_dir: a validation folder given by the user, or None.
+        seed: the run's seed (the hold-out draw).
+        fraction: share of the training pairs held out when there is no validation folder; 0 = no validation.
+        max_pairs: at most this many validation pairs.
+        skip_bad: leave out bad validation pairs instead of stopping.
+    """
+    train = list(found.pairs)
+    if val_dir is not None:
+        val = find_pairs(val_dir, "val" if has_split(val_dir, "val") else "", skip_bad=skip_bad).pairs
+        return ValidationSplit(train, evenly(val, max_pairs), f"--val {val_dir}")
+    if data is not None and has_split(data, "val"):
+        val = find_pairs(data, "val", found.fmt, skip_bad=skip_bad).pairs
+        return ValidationSplit(train, evenly(val, max_pairs), f"the val split of {data}")
+    if fraction <= 0:
+        return ValidationSplit(train, [], "none (val_fraction = 0 and no val split)")
+    if len(train) < 2:
+        log.warning("one training pair: nothing to hold out, validating on the training pair itself")
+        return ValidationSplit(train, train[:1], "the training pair (only one: nothing held out)")
+    count = min(max_pairs, max(1, round(fraction * len(train))), len(train) - 1)
+    held = set(np.random.default_rng([seed, VAL_STREAM]).choice(len(train), size=count, replace=False).tolist())
+    val = [ref for i, ref in enumerate(train) if i in held]
+    rest = [ref for i, ref in enumerate(train) if i not in held]
+    return ValidationSplit(rest, val, f"{count} of {len(train)} training pairs held out (val_fraction {fraction})")
+
+
+def centre_crop(array: np.ndarray, crop: tuple[int, int]) -> np.ndarray:
+    """The centred (min(h, H), min(w, W)) window of an (H, W) array."""
+    h, w = min(crop[0], array.shape[0]), min(crop[1], array.shape[1])
+    y0, x0 = (array.shape[0] - h) // 2, (array.shape[1] - w) // 2
+    return np.ascontiguousarray(array[y0 : y0 + h, x0 : x0 + w])
+
+
+def load_validation(refs: list[PairRef], crop: tuple[int, int]) -> list[ValidationPair]:
+    """Read every validation pair once (labels where the layout has them) and cut its centred crop.
+
+    An unreadable label costs that pair its MAE (logged), not the run.
+    """
+    pairs = []
+    for ref in refs:
+        left, right = ref.load_images()
+        try:
+            label = ref.load().disp
+        except FormatError as exc:  # the MAE is a bonus: an unreadable label must not stop the training
+            log.warning("validation pair %s: no MAE (%s)", ref.name, exc)
+            label = None
+        disp = None if label is None else centre_crop(label, crop)
+        pairs.append(ValidationPair(ref.name, centre_crop(left, crop), centre_crop(right, crop), disp))
+    return pairs
+
+
+def validate(pairs: list[ValidationPair], terms_of, model: torch.nn.Module, device: torch.device) -> dict[str, float]:
+    """Mean loss terms (``val_<term>``) and, where labels exist, ``val_mae_px`` over the validation pairs.
+
+    Args:
+        pairs: the validation crops.
+        terms_of: ``terms_of(batch, net) -> (terms, disp_left)``, the trainer's forward pass and loss.
+        model: the network (set to eval mode here, back to train mode after).
+        device: where the network runs.
+    """
+    was_training = model.training
+    model.eval()
+    sums: dict[str, float] = {}
+    errors, pixels = 0.0, 0
+    try:
+        with torch.no_grad():
+            for pair in pairs:
+                batch = {
+                    "left": torch.from_numpy(pair.left)[None, None].to(device),
+                    "right": torch.from_numpy(pair.right)[None, None].to(device),
+                }
+                terms, disp = terms_of(batch, model)
+                for name, value in terms.items():
+                    sums[name] = sums.get(name, 0.0) + float(value)
+                if pair.disp is not None:
+                    labelled = np.isfinite(pair.disp)
+                    pred = disp[0, 0].float().cpu().numpy()
+                    errors += float(np.abs(pred[labelled] - pair.disp[labelled]).sum())
+                    pixels += int(labelled.sum())
+    finally:
+        model.train(was_training)
+    record = {f"val_{name}": value / len(pairs) for name, value in sums.items()}
+    if pixels:
+        record["val_mae_px"] = errors / pixels
+    return record
+
+
+__all__ = [
+    "VAL_STREAM",
+    "ValidationPair",
+    "ValidationSplit",
+    "centre_crop",
+    "evenly",
+    "load_validation",
+    "split_validation",
+    "validate",
+]
