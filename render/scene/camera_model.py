@@ -12,7 +12,7 @@ varying number of draws: there a change in the last bit of one pixel's radiance 
 differed by float rounding from run to run until :func:`render.sample_worker.render_grey` rendered in passes) re-drew
 the noise of every pixel after it, up to 510 e- (about 3300 of 65535 grey levels) in 6 % of the pixels for a
 1e-7 relative change. Now such a change moves a count by at most one electron, in about 0.05 % of the pixels
-(tests/render/test_render_scene.py).
+(tests/render/scene/test_render_scene.py).
 """
 
 from __future__ import annotations

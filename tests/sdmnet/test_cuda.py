@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset
-from test_train import tiny_config
+from tiny_model import tiny_config
 
 from sdmnet.cli import main
 from sdmnet.evaluation.inference import load_predictor

@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 from sdm_synthetic import write_dataset
-from test_train import tiny_config
+from tiny_model import tiny_config
 
 from sdmnet.training.train import Trainer
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset, write_sample
-from test_train import tiny_config
+from tiny_model import tiny_config
 
 from sdmnet.data.pairs import find_pairs
 from sdmnet.training.train import Trainer, read_checkpoint

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset
-from test_train import tiny_config
+from tiny_model import tiny_config
 
 from render.formats import Calib
 from sdmnet.evaluation.inference import InputError, load_predictor

@@ -113,7 +113,7 @@ def test_twice_and_with_two_workers_gives_identical_labels_and_manifests(tmp_pat
 
 
 def _run_in_subprocess(code: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), *sys.path]))
     return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True, timeout=120)
 
 
@@ -308,7 +308,7 @@ def test_ray_backend_makes_the_same_samples_as_local(tmp_path, scene) -> None:
         num_cpus=1,
         include_dashboard=False,
         log_to_driver=False,
-        runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(Path(__file__).parent), *sys.path])}},
+        runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1]), *sys.path])}},
     )
     try:
         report = generate(
@@ -405,7 +405,7 @@ def test_workers_die_with_a_killed_run(tmp_path, scene) -> None:
         "import dataset_fakes as t; from render.dataset import factory as d\n"
         f"d.generate(t.make({scene!r}), {str(out)!r}, sample_fn=t.sleeping_sample, workers=2, progress=False)\n"
     )
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), *sys.path]))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parents[1]), *sys.path]))
     proc = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path, env=env)
     try:
         deadline = time.time() + 60

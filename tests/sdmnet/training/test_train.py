@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset, write_sample
+from tiny_model import TINY_MODEL, tiny_config
 
 from phantom.common.config import ConfigError, UserError
 from render.formats import FormatError, read_png
@@ -19,16 +20,6 @@ from sdmnet.data.memory import StereoPairs
 from sdmnet.data.readers import ReaderError
 from sdmnet.evaluation.inference import load_predictor
 from sdmnet.training.train import Trainer, TrainingDivergedError
-
-TINY_MODEL = ModelConfig(
-    max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4
-)
-
-
-def tiny_config(**train) -> RunConfig:
-    base = {"iterations": 4, "crop_height": 32, "crop_width": 64, "log_every": 1, "curve_every": 2}
-    base.update(train)
-    return RunConfig(model=TINY_MODEL, loss=LossConfig(perceptual="off"), train=TrainConfig(**base))
 
 
 @pytest.mark.slow

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 from sdm_synthetic import write_dataset
-from test_train import tiny_config
+from tiny_model import tiny_config
 
 from render.formats import FormatError
 from sdmnet.config import AugmentConfig, with_overrides

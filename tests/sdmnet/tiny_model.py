@@ -1,0 +1,16 @@
+"""The tiny SDMNet configuration that the training, loader, inference and device tests share."""
+
+from __future__ import annotations
+
+from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
+
+TINY_MODEL = ModelConfig(
+    max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4
+)
+
+
+def tiny_config(**train) -> RunConfig:
+    """A run of 4 iterations on 32x64 crops, without the perceptual term; ``train`` overrides TrainConfig keys."""
+    base = {"iterations": 4, "crop_height": 32, "crop_width": 64, "log_every": 1, "curve_every": 2}
+    base.update(train)
+    return RunConfig(model=TINY_MODEL, loss=LossConfig(perceptual="off"), train=TrainConfig(**base))
