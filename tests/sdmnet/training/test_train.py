@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 from sdm_synthetic import shifted_pair, write_dataset, write_sample
-from tiny_model import TINY_MODEL, tiny_config
+from tiny_model import tiny_config
 
 from phantom.common.config import ConfigError, UserError
 from render.formats import FormatError, read_png
 from sdmnet.cli import main
-from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig, with_overrides
+from sdmnet.config import with_overrides
 from sdmnet.data.loader import BatchPlan
 from sdmnet.data.memory import StereoPairs
 from sdmnet.data.readers import ReaderError
