@@ -16,9 +16,9 @@ from phantom.common.config import ConfigError, check_ranges, param, validate
 from phantom.pose import PoseConfig
 from phantom.relief import ReliefConfig
 
-# PMMA at 850 nm: n = 1.4837 from the Kasarova 2007 dispersion formula
-# (shared/reference/nir-optics-850nm.md, "Acrylic (PMMA) and phantom materials"). The one place the value is
-# written: the slab's config default; the renderer and the labels read it from here or from the scene.
+# PMMA at 850 nm: n = 1.4837 from the Kasarova 2007 dispersion formula, rounded (docs/rendering.md lists the
+# sources of every material value). The one place the value is written in code: the slab's config default; the
+# renderer, the labels and the optics report read it from the scene (``[phantom.slab] ior``).
 PMMA_IOR = 1.484
 
 Range = tuple[float, float]

@@ -11,9 +11,9 @@ Dr.Jit is imported. Order of the search:
    among equal versions.
 
 The first library of version 16 or newer is exported as ``DRJIT_LIBLLVM_PATH`` so Dr.Jit loads exactly that one;
-the ``render`` package does that when it is imported (:func:`export_libllvm`). A library whose version cannot be
-read from its (resolved) file name is tried in a child process first. Where none is usable the renderer falls
-back to ``scalar_rgb`` (there is no ``scalar_mono`` in the wheels) with equal RGB coefficients.
+:func:`render.variant.set_variant` does that (:func:`export_libllvm`) before Mitsuba is first imported. A library
+whose version cannot be read from its (resolved) file name is tried in a child process first. Where none is usable
+the renderer falls back to ``scalar_rgb`` (there is no ``scalar_mono`` in the wheels) with equal RGB coefficients.
 """
 
 from __future__ import annotations
@@ -143,8 +143,8 @@ def export_libllvm() -> VariantChoice:
     """Export the chosen libLLVM as ``DRJIT_LIBLLVM_PATH`` (nothing on the fallback) and return the choice.
 
     Dr.Jit reads the variable when it is imported, and finds only the system's libraries by itself (not a copy in
-    :func:`local_llvm_dir`), so this runs when the ``render`` package is imported, before any module of it
-    imports Dr.Jit. It imports neither Dr.Jit nor Mitsuba.
+    :func:`local_llvm_dir`), so :func:`render.variant.set_variant` runs this before it imports Mitsuba, and every
+    module of ``render`` sets the variant before it imports Mitsuba or Dr.Jit. It imports neither of them.
     """
     choice = choose_variant()
     if choice.libllvm is not None:
@@ -165,9 +165,10 @@ def sync_startup_hook(chosen: str | None, site_dir: str | Path | None = None) ->
     """Write :data:`STARTUP_HOOK` into the environment's site-packages if ``chosen`` lies in :func:`local_llvm_dir`,
     else remove it; the file written, or None.
 
-    Dr.Jit finds a copy in :func:`local_llvm_dir` only through ``DRJIT_LIBLLVM_PATH``. Importing ``render`` sets it
-    (:func:`export_libllvm`), but a user's script may import ``mitsuba`` first: the hook sets it for every Python
-    of the environment. ``render/libllvm.sh`` removes it before it chooses and writes it after (atomically).
+    Dr.Jit finds a copy in :func:`local_llvm_dir` only through ``DRJIT_LIBLLVM_PATH``. The renderer sets it before
+    it imports Mitsuba (:func:`export_libllvm`), but a user's script may import ``mitsuba`` first: the hook sets it
+    for every Python of the environment. ``render/libllvm.sh`` removes it before it chooses and writes it after
+    (atomically).
     """
     hook = Path(site_dir or sysconfig.get_paths()["purelib"]) / STARTUP_HOOK
     if chosen is None or not chosen.startswith(str(local_llvm_dir()) + os.sep):

@@ -87,14 +87,14 @@ def render_grey(scene: Any, sensor: Any, spp: int, seeds: Callable[[int], int]) 
     order they arrive: the same scene and seed gave other float roundings in 0.03 % of the pixels from one
     process to the next (96 spp per call). Passes of at most :data:`PASS_SPP` samples keep every pixel inside one
     block, where its samples add in lane order, so the image is the same for any thread count and from run to
-    run; the passes are summed here in float64, in order. The calls cost time: a ``draft`` pair of the ``paper``
-    rig took about 7 % longer than with one call per half (README, Quality presets).
+    run; the passes are summed here in float64, in order. The extra calls cost some render time (docs/rendering.md).
 
     Args:
         scene, sensor: from :func:`render.scene.build.load_scene`.
         spp: samples per pixel.
         seeds: ``seeds(k)`` is the sampler seed of pass ``k``.
     """
+    set_variant()
     import mitsuba as mi
 
     per_pass, passes = pass_plan(spp)

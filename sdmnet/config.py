@@ -31,7 +31,8 @@ TRAIN_PRECISION_HELP = (
     "autocast dtype (default: the preset's); auto: bfloat16 where the device computes it natively (AMX or "
     "AVX512-BF16 CPUs, CUDA), else float32; config.json records what was used"
 )
-# inference (eval, compare, predict, measure) may also keep the checkpoint's own: sdmnet.evaluation.inference.load_predictor
+# inference (eval, compare, predict, measure) may also keep the checkpoint's own
+# (sdmnet.evaluation.inference.load_predictor)
 INFERENCE_PRECISIONS = ("checkpoint", *PRECISION_CHOICES)
 
 

@@ -66,6 +66,7 @@ def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict
 
     Even passes sum into half A, odd passes into half B, so the cache also holds the reference's own noise level.
     """
+    set_variant()
     import mitsuba as mi
 
     key = {**key, "pass_spp": REFERENCE_PASS_SPP, "settings": dataclasses.asdict(REFERENCE_DEPTH)}
@@ -99,6 +100,7 @@ def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict
 
 def dr_threads() -> int:
     """Dr.Jit's worker thread count."""
+    set_variant()
     import drjit as dr
 
     return int(dr.thread_count())

@@ -1,4 +1,12 @@
-"""``vein-factory``: the data factory's command line (phantom, render, dataset, preview, validate, bench)."""
+"""``vein-factory``: the data factory's command line (phantom, render, dataset, preview, validate, stats, bench).
+
+Argument parsing lives here and only here (with ``phantom.cli`` for ``phantom``): ``render`` (one sample and
+``bench render``), ``dataset`` (``dataset``, ``preview``, ``validate``, ``stats``, ``bench dataset``), ``optics``
+(``bench optics``), and ``options``, the options several commands share (``--scene``, ``--rig``, ``--quality``,
+``--threads``), declared once. Each command parses its arguments and calls one library function with typed
+arguments; the library is imported when a command runs, so ``--help`` stays fast. These modules may import
+anything in ``phantom`` and ``render``; no library module imports them.
+"""
 
 from __future__ import annotations
 

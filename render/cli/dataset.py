@@ -1,4 +1,4 @@
-"""``vein-factory dataset``, ``preview``, ``validate`` and ``bench dataset``: thin commands over the factory."""
+"""``vein-factory dataset``, ``preview``, ``validate``, ``stats`` and ``bench dataset``: over the factory."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import argparse
 import logging
 
 from phantom.common.cli import SEED, add_command, float_range, int_range
+from render.cli.options import add_quality, add_rig, add_scene, add_threads
 
 log = logging.getLogger("veinstereo.dataset")
 
@@ -86,6 +87,14 @@ def validate_command(args: argparse.Namespace) -> int:
     return 0 if report.ok else 1
 
 
+def stats_command(args: argparse.Namespace) -> int:
+    """Print the variety figures of a dataset: one line per finished sample, then the summary line."""
+    from render.dataset.stats import dataset_stats, report
+
+    print(report(dataset_stats(args.dir)))
+    return 0
+
+
 def bench_dataset_command(args: argparse.Namespace) -> int:
     """Pairs per minute with 1 and 2 workers, the factory's overhead over bare render_sample, peak memory."""
     from render.bench.dataset import bench_dataset
@@ -94,10 +103,12 @@ def bench_dataset_command(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._SubParsersAction) -> None:
-    """Add ``dataset``, ``preview`` and ``validate`` to ``vein-factory`` and ``dataset`` to its bench group."""
+    """Add ``dataset``, ``preview``, ``validate`` and ``stats`` to ``vein-factory`` and ``dataset`` to its bench
+    group."""
     _register_dataset(subparsers)
     _register_preview(subparsers)
     _register_validate(subparsers)
+    _register_stats(subparsers)
     _register_bench_dataset(bench_targets)
 
 
@@ -111,9 +122,9 @@ def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
         "--split 40/4/4 --seed 1 --out data/acrylic",
         keeps_partial_output=True,
     )
-    parser.add_argument("--scene", default="acrylic", help="scene preset (a TOML file or a name in scenes/)")
-    parser.add_argument("--rig", default="paper", help="rig preset in scenes/rigs.toml: paper, cpu, tiny")
-    parser.add_argument("--quality", default="final", help="quality preset in scenes/quality.toml: test, draft, final")
+    add_scene(parser, "acrylic")
+    add_rig(parser, "paper")
+    add_quality(parser, "final")
     parser.add_argument("--n", type=int_range(1, 10_000_000), default=48, help="number of stereo pairs")
     parser.add_argument(
         "--split", default=None, help="TRAIN/VAL/TEST counts summing to --n; None: the paper's 40/4/4 shares of --n"
@@ -126,12 +137,7 @@ def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--workers", type=int_range(1, 1024), default=1, help="local worker processes, each rendering whole samples"
     )
-    parser.add_argument(
-        "--threads",
-        type=int_range(1, 4096),
-        default=None,
-        help="renderer threads per sample; None: cores // workers (1 per Ray task)",
-    )
+    add_threads(parser, help="renderer threads per sample; None: cores // workers (1 per Ray task)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where samples render")
     parser.add_argument("--address", default=None, help="Ray cluster to join (auto, HOST:PORT, ray://HOST:PORT)")
     parser.add_argument("--shard", default=None, help="I/N: render only samples with index = I mod N (job arrays)")
@@ -176,6 +182,17 @@ def _register_validate(subparsers: argparse._SubParsersAction) -> None:
     )
 
 
+def _register_stats(subparsers: argparse._SubParsersAction) -> None:
+    parser = add_command(
+        subparsers,
+        "stats",
+        stats_command,
+        help="how varied a dataset is: disparity range, relief beyond a plane, vessel contrast, render time per pair",
+        example="vein-factory stats data/acrylic_varied",
+    )
+    parser.add_argument("dir", help="dataset folder (with manifest.json)")
+
+
 def _register_bench_dataset(bench_targets: argparse._SubParsersAction) -> None:
     parser = add_command(
         bench_targets,
@@ -184,13 +201,20 @@ def _register_bench_dataset(bench_targets: argparse._SubParsersAction) -> None:
         help="pairs per minute with --workers 1 and 2, factory overhead vs bare render_sample, peak memory",
         example="vein-factory bench dataset --rig cpu --quality draft --pairs 4",
     )
-    parser.add_argument("--scene", default="acrylic", help="scene preset")
-    parser.add_argument("--rig", default="cpu", help="rig preset")
-    parser.add_argument("--quality", default="draft", help="quality preset")
+    add_scene(parser, "acrylic")
+    add_rig(parser, "cpu")
+    add_quality(parser, "draft")
     parser.add_argument(
         "--pairs", type=int_range(1, 10_000), default=4, help="pairs per measurement (keep it small and even)"
     )
     parser.add_argument("--seed", type=SEED, default=1, help="dataset seed of the measured pairs")
 
 
-__all__ = ["bench_dataset_command", "dataset_command", "default_split", "preview_command", "register"]
+__all__ = [
+    "bench_dataset_command",
+    "dataset_command",
+    "default_split",
+    "preview_command",
+    "register",
+    "stats_command",
+]

@@ -53,6 +53,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
 def register(bench_targets) -> None:
     """Register ``bench optics``."""
     from phantom.common.cli import add_command, int_range
+    from render.cli.options import add_quality, add_rig, add_scene, add_threads
 
     bench = add_command(
         bench_targets,
@@ -61,9 +62,9 @@ def register(bench_targets) -> None:
         help="one vessel's contrast, width and edge rise per depth, each quality preset against a converged reference",
         example="vein-factory bench optics --scene hand acrylic --rig cpu --quality draft final --out runs/optics",
     )
-    bench.add_argument("--scene", nargs="+", default=["hand", "acrylic"], help="scene presets")
-    bench.add_argument("--rig", default="cpu", help="rig preset")
-    bench.add_argument("--quality", nargs="*", default=["draft", "final"], help="quality presets to measure")
+    add_scene(bench, ["hand", "acrylic"], nargs="+")
+    add_rig(bench, "cpu")
+    add_quality(bench, ["draft", "final"], nargs="*")
     bench.add_argument(
         "--depths", nargs="+", type=float, default=[0.5, 1.0, 2.0, 3.0], help="hand: vessel top under the skin, mm"
     )
@@ -100,4 +101,4 @@ def register(bench_targets) -> None:
     bench.add_argument("--out", default="runs/optics", help="folder for optics_bench.json and optics_bench.png")
     bench.add_argument("--cache-dir", default=str(Path.home() / ".cache" / "veinstereo"), help="reference cache")
     bench.add_argument("--no-cache", action="store_true", help="render the references again, write no cache")
-    bench.add_argument("--threads", type=int, default=None, help="render threads (default: all cores)")
+    add_threads(bench)

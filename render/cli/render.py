@@ -10,6 +10,7 @@ import logging
 from pathlib import Path
 
 from phantom.common.cli import SEED, add_command, int_range
+from render.cli.options import add_quality, add_rig, add_scene, add_threads
 
 log = logging.getLogger("veinstereo.render")
 
@@ -60,12 +61,12 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
         help="render one stereo sample (images, exact labels, calib, meta) in the Middlebury 2014 layout",
         example="vein-factory render --scene scenes/acrylic.toml --rig paper --seed 7 --quality draft --out runs/s7",
     )
-    parser.add_argument("--scene", required=True, help="scene preset (a TOML file or a name in scenes/)")
-    parser.add_argument("--rig", default="paper", help="rig preset in scenes/rigs.toml (paper, cpu, tiny)")
+    add_scene(parser)
+    add_rig(parser, "paper")
     parser.add_argument("--seed", type=SEED, default=0, help="seed of the phantom, render and sensor noise")
-    parser.add_argument("--quality", default="draft", help="quality preset in scenes/quality.toml")
+    add_quality(parser, "draft")
     parser.add_argument("--out", required=True, help="output sample folder")
-    parser.add_argument("--threads", type=int_range(1, 4096), default=None, help="render threads (default: all cores)")
+    add_threads(parser)
     parser.add_argument("--keep-meshes", action="store_true", help="also write the phantom's PLY meshes")
 
     bench = add_command(
@@ -75,10 +76,10 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
         help="time a stereo pair and score it (PSNR, SSIM) against a cached converged reference crop",
         example="vein-factory bench render --scene scenes/acrylic.toml --rig paper",
     )
-    bench.add_argument("--scene", required=True, help="scene preset")
-    bench.add_argument("--rig", default="paper", help="rig preset")
+    add_scene(bench)
+    add_rig(bench, "paper")
     bench.add_argument("--seed", type=SEED, default=0, help="phantom seed")
-    bench.add_argument("--quality", nargs="+", default=["draft"], help="quality presets to measure")
+    add_quality(bench, ["draft"], nargs="+")
     bench.add_argument("--spp", type=int_range(2, 1_048_576), default=None, help="override the presets' spp")
     bench.add_argument("--max-depth", type=int_range(2, 1024), default=None, help="override the presets' max_depth")
     bench.add_argument(
@@ -86,4 +87,4 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     )
     bench.add_argument("--crop", default="64x32", help="size of the central reference crop, WxH")
     bench.add_argument("--repeat", action="store_true", help="time a second pair (kernels already compiled)")
-    bench.add_argument("--threads", type=int_range(1, 4096), default=None, help="render threads (default: all cores)")
+    add_threads(bench)

@@ -1,7 +1,8 @@
 """One job of the dataset factory: render one sample into a temporary folder, checksum it, rename it into place.
 
 A :class:`SampleJob` is picklable, so the same :func:`run_job` runs in this process, in spawned local workers
-or as a Ray task (:mod:`render.dataset.parallel`). Nothing of a sample is visible at its final path until it is complete.
+or as a Ray task (:mod:`render.dataset.parallel`). Nothing of a sample is visible at its final path until it is
+complete.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """How varied a dataset is: disparity range, relief beyond a plane, vessel contrast, render time per pair.
 
-For each sample (``python -m render.dataset.stats DATASET``):
+For each sample (``vein-factory stats DATASET``, :mod:`render.cli.dataset`):
 
 - disparity range: min and max of the finite left labels (``disp0``), px;
 - relief: the spread of the labels around their least-squares plane ``d = a col + b row + c`` (fitted to the
@@ -15,7 +15,6 @@ For each sample (``python -m render.dataset.stats DATASET``):
 
 from __future__ import annotations
 
-import argparse
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -119,19 +118,3 @@ def report(stats: list[SampleStats]) -> str:
         f"{np.mean([s.seconds for s in stats]):.1f} s per pair"
     )
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m render.dataset.stats DATASET``: print the figures of a dataset."""
-    parser = argparse.ArgumentParser(
-        prog="python -m render.dataset.stats",
-        description=__doc__.splitlines()[0],
-        epilog="example: python -m render.dataset.stats data/acrylic_varied",
-    )
-    parser.add_argument("dataset", help="a dataset folder (with manifest.json)")
-    print(report(dataset_stats(parser.parse_args(argv).dataset)))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -2,8 +2,9 @@
 
 A manifest holds ``format`` (:data:`FORMAT_NAME`), ``format_version``, the resolved configuration, the software
 versions and one entry per sample (``path``, ``split``, ``seed``, ``status``, ``files`` with the sha256 of each
-file, and ``kitti`` with those of its KITTI copies). :mod:`render.dataset.factory` writes it; :mod:`render.dataset.validate`,
-:mod:`render.dataset.preview`, :mod:`render.dataset.kitti_export` and ``sdmnet`` read it.
+file, and ``kitti`` with those of its KITTI copies). :mod:`render.dataset.factory` writes it;
+:mod:`render.dataset.validate`, :mod:`render.dataset.preview`, :mod:`render.dataset.kitti_export` and ``sdmnet`` read
+it.
 
 Every finished sample folder also carries its own record, ``checksums.json`` (:data:`SAMPLE_CHECKSUMS`): the
 sample's index, split, seed, the sha256 of the dataset configuration it belongs to and the sha256 of each of its

@@ -120,7 +120,8 @@ def run_case(
             "denoise": quality.denoise,
             "keep_lowpass_px": quality.keep_lowpass_px,
         }
-    return CaseResult(case, reference, error, band.spp, band.seconds, presets, surface)
+    plate = None if phantom.slab is None else (phantom.slab.ior, phantom.slab.thickness_mm)
+    return CaseResult(case, reference, error, band.spp, band.seconds, presets, surface, plate)
 
 
 def parse_size(text: str) -> tuple[int, int] | None:

@@ -5,7 +5,8 @@ columns (the y axis), so each image column is one position ``x`` across the vess
 into one profile. On that profile:
 
 - contrast ``C = 1 - I_vessel / I_background``: medians over the vessel's central half (``|x - x0| < D / 4``)
-  and over a band beside it on both sides (``band_mm`` from the vessel's axis), as in the issue's table;
+  and over a band beside it on both sides (``band_mm`` from the vessel's axis), as in the photon Monte Carlo's
+  table (docs/rendering.md);
 - apparent width: the full width at half of the dip ``I_background - I(x)`` at the vessel's centre (mm),
   crossings interpolated linearly on the profile smoothed by a [1, 2, 1] / 4 kernel (less noise, the same
   operator for every image compared);

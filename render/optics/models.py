@@ -13,6 +13,7 @@ import numpy as np
 
 from render.optics.phantom import VESSEL_X_MM
 from render.scene.materials import SceneRenderConfig
+from render.variant import set_variant
 
 
 @dataclass(frozen=True)
@@ -45,12 +46,10 @@ def plate_scatter(
     """
     if alpha <= 0.0:
         return PlateScatter(0.0, float("nan"), 0.0, {g: 0.0 for g in gaps_mm})
+    set_variant()
     import drjit as dr
     import mitsuba as mi
 
-    from render.variant import set_variant
-
-    set_variant()
     bsdf = mi.load_dict(
         {"type": "roughdielectric", "distribution": "ggx", "alpha": float(alpha), "int_ior": ior, "ext_ior": 1.0}
     )

@@ -23,6 +23,7 @@ from render.optics.contrast import VesselMeasure, measure_profile
 from render.optics.phantom import VESSEL_X_MM, OpticsCase, band_rows, profile_plane_z, row_profile, view_columns_mm
 from render.rig import RigConfig
 from render.scene.materials import SceneRenderConfig
+from render.variant import set_variant
 
 
 def cache_key(case: OpticsCase, phantom: Phantom, scene_cfg: SceneRenderConfig, rig: RigConfig, extra: dict) -> str:
@@ -85,6 +86,7 @@ def render_reference(
         seed: base seed of the passes (distinct from any preset's render seeds).
         cache_file: an ``.npz`` path to read or write (None: no cache).
     """
+    set_variant()
     import mitsuba as mi
 
     from phantom.common.files import atomic_path

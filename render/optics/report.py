@@ -1,6 +1,6 @@
 """The optics benchmark's report: one case's result, its table lines, the plate and MC lines, JSON and figure.
 
-Every preset's measures are set against the converged reference's with the issue's targets (contrast within
+Every preset's measures are set against the converged reference's with the bench's targets (contrast within
 0.01 absolute, FWHM within 10 %); the figure draws contrast and FWHM against depth per scene and plate value.
 """
 
@@ -19,8 +19,9 @@ from render.optics.contrast import VesselMeasure
 from render.optics.models import mc_contrast, plate_scatter
 from render.optics.phantom import OpticsCase
 from render.optics.reference import REFERENCE_PARTS, REFERENCE_SETTINGS
+from render.variant import set_variant
 
-TOLERANCE_CONTRAST = 0.01  # the issue's targets: contrast within 0.01 absolute, width within 10 %
+TOLERANCE_CONTRAST = 0.01  # the bench's targets: contrast within 0.01 absolute, width within 10 %
 TOLERANCE_WIDTH = 0.10
 
 
@@ -35,6 +36,7 @@ class CaseResult:
     reference_s: float
     presets: dict[str, dict[str, Any]]
     surface: dict[str, float] | None = None
+    plate: tuple[float, float] | None = None  # the plate's (refractive index, thickness mm), from the scene file
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready."""
@@ -148,6 +150,7 @@ def header_lines(
     """The two lines the benchmark opens with: the machine and the rig, then how reference and presets are read."""
     import os
 
+    set_variant()
     import drjit as dr
 
     seeds = "" if render_seeds == 1 else f", mean views of {render_seeds} render seeds"
@@ -184,10 +187,14 @@ def plate_lines(results: list[CaseResult], plate_depths: list[float]) -> Iterato
     plates = sorted({r.case.slab_roughness for r in results if r.case.slab_roughness is not None})
     if not plates:
         return
-    yield "  plate scattering (both faces GGX, n 1.484, 0.5 mm; haze = share of transmitted light > 2.5 deg):"
+    ior, thickness_mm = next(r.plate for r in results if r.case.slab_roughness is not None and r.plate is not None)
+    yield (
+        f"  plate scattering (both faces GGX, n {ior:g}, {thickness_mm:g} mm; haze = share of transmitted light "
+        "> 2.5 deg):"
+    )
     clear = {r.case.depth_mm: r.reference.rise_mm for r in results if r.case.slab_roughness == 0.0}
     for alpha in plates:
-        scatter = plate_scatter(alpha, 1.484, 0.5, tuple(plate_depths))
+        scatter = plate_scatter(alpha, ior, thickness_mm, tuple(plate_depths))
         cells = []
         for r in (r for r in results if r.case.slab_roughness == alpha):
             added = ""

@@ -69,6 +69,7 @@ def load_scene(spec: dict[str, Any]) -> tuple[Any, list[Any]]:
     Raises:
         SceneOrderError: Mitsuba's shape order differs from the dict's anyway.
     """
+    set_variant()
     import mitsuba as mi
 
     children = {
@@ -113,6 +114,7 @@ def sensor_dict(
     width, height = rig.width, rig.height
     cx, cy = rig.cx_of(view), rig.cy
     center = [float(v) for v in rig.camera_center_mm(view)]
+    set_variant()
     import mitsuba as mi
 
     to_world = mi.ScalarTransform4f().look_at(
@@ -157,6 +159,7 @@ def mitsuba_mesh(
         props: loaded Mitsuba objects to attach: ``bsdf``, ``interior``, ``exterior``, ``emitter``.
         uv: (n, 2) texture coordinates in the OpenGL convention (v = 0 at the bottom row), or None.
     """
+    set_variant()
     import drjit as dr
     import mitsuba as mi
 
@@ -188,6 +191,7 @@ def mitsuba_mesh(
 
 def _bitmap(image: np.ndarray, is_mono: bool, *, raw: bool = True) -> dict[str, Any]:
     """A bitmap texture of an (H, W) float image (row 0 at the top, i.e. Mitsuba's v = 0)."""
+    set_variant()
     import mitsuba as mi
 
     data = np.asarray(image, dtype=np.float32)[..., None]
@@ -197,6 +201,7 @@ def _bitmap(image: np.ndarray, is_mono: bool, *, raw: bool = True) -> dict[str, 
 
 
 def _medium(sigma_t: float, albedo: float, g: float, is_mono: bool, *, sample_emitters: bool = True) -> Any:
+    set_variant()
     import mitsuba as mi
 
     return mi.load_dict(
@@ -255,6 +260,7 @@ def planar_uv(vertices: np.ndarray) -> tuple[np.ndarray, tuple[float, float]]:
 
 def emitter_dicts(lights: LightsConfig, is_mono: bool) -> dict[str, Any]:
     """The ring light's panels (one-sided rectangles facing +z) and an optional constant environment."""
+    set_variant()
     import mitsuba as mi
 
     out: dict[str, Any] = {}
@@ -289,6 +295,7 @@ def scene_dict(
         settings: integrator depth and reconstruction filter.
         spp: samples per pixel of the sensors' samplers.
     """
+    set_variant()
     import mitsuba as mi
 
     is_mono = set_variant().is_mono
@@ -324,6 +331,7 @@ def scene_dict(
 
 def _background_mesh(background: Any, materials: MaterialsConfig, is_mono: bool) -> Any:
     """The diffuse background sheet: its albedo texture where it has UVs, else its mean albedo."""
+    set_variant()
     import mitsuba as mi
 
     visual = getattr(background.mesh, "visual", None)
@@ -356,6 +364,7 @@ def _skin_bsdf(phantom: Any, materials: MaterialsConfig, is_mono: bool) -> tuple
 
 def _tissue_meshes(phantom: Any, materials: MaterialsConfig, is_mono: bool) -> dict[str, Any]:
     """The tissue block (scattering interior behind the skin boundary) and the blood-filled vessels inside it."""
+    set_variant()
     import mitsuba as mi
 
     sample_emitters = materials.skin_boundary == "null"

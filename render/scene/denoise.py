@@ -3,8 +3,9 @@
 Methods (``denoise`` in a quality preset):
 
 - ``oidn``: Intel Open Image Denoise through the optional ``pyoidn`` binding (``pip install veinstereo[denoise]``).
-  It needs noise that is independent from pixel to pixel, i.e. a ``box`` reconstruction filter (measured in
-  ../shared/reference/render-notes.md: with Mitsuba's default Gaussian filter it leaves the noise in place).
+  It needs noise that is independent from pixel to pixel, i.e. a ``box`` reconstruction filter: Mitsuba's
+  default Gaussian filter spreads each sample over neighbouring pixels, and OIDN then takes the correlated noise
+  for texture and leaves it in place (docs/rendering.md, "Quality presets and denoising").
 - ``nlmeans``: scikit-image's non-local means with the noise level estimated from two independent half renders;
   always available, used where pyoidn is not installed.
 - ``none``: the raw estimate.

@@ -3,18 +3,16 @@
 glibc's malloc serves each block above its mmap threshold (128 KiB at first, at most 32 MiB) with a mapping of
 its own and unmaps it on free, and gives the heap's free top back to the system past 128 KiB. A step of a
 network allocates and frees the same large tensors every time, so under that policy every step asks the kernel
-for fresh pages again, and the kernel zeroes each one on its first touch. At the paper shape that cost PSMNet's
-float32 training step 2.5-3.2 s of system time (650-700 thousand page faults) beside its 10 s of arithmetic over
-two cores, and SDMNet's step 0.3 s: the tax grows with a network's largest transient tensors.
+for fresh pages again, and the kernel zeroes each one on its first touch: system time and page faults that grow
+with a network's largest transient tensors, not with its arithmetic, so they charge two networks unequally.
 
 ``keep`` tells glibc to serve every block from its heap (``mallopt(M_MMAP_MAX, 0)``) and never to trim it on
 its own (``M_TRIM_THRESHOLD`` at its maximum), so a step reuses the blocks the step before freed, as a caching
 allocator does; the arithmetic and the results are the same. It costs memory: glibc reuses a freed block only
-after a few steps of growth, and the resident set then stays at its high-water mark (at the paper shape 14-19 %
-above ``system``'s peak). ``sdmnet bench`` times both networks under ``keep`` unless told otherwise, so that its
-ratio compares the networks, not what glibc's policy charges each; ``sdmnet train`` runs under ``system``
-(3-6 % slower at the ``cpu`` preset, less memory). Elsewhere than glibc (macOS, musl) both are the system's
-policy.
+after a few steps of growth, and the resident set then stays at its high-water mark, above ``system``'s peak.
+``sdmnet bench`` times both networks under ``keep`` unless told otherwise, so that its ratio compares the
+networks, not what glibc's policy charges each; ``sdmnet train`` runs under ``system`` (a little slower, less
+memory). Elsewhere than glibc (macOS, musl) both are the system's policy.
 """
 
 from __future__ import annotations

@@ -17,7 +17,6 @@ memory and time of the same work.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import subprocess
@@ -28,8 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from phantom.common.cli import add_command, int_range
 
 
 def write_pairs(root: Path, count: int, height: int, width: int, seed: int = 0) -> Path:
@@ -186,74 +183,32 @@ def bench_loaders(
     return results
 
 
-def bench_loader_command(args: argparse.Namespace) -> int:
-    """``sdmnet bench-loader``."""
-    folder = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="sdmnet-bench-loader-"))
-    results = bench_loaders(
-        folder,
-        args.pairs,
-        height=args.height,
-        width=args.width,
-        crop=(args.crop[0], args.crop[1]),
-        workers=args.workers,
-        batches=args.batches,
-        preset=args.preset,
-        iterations=args.iterations,
-        rounds=args.rounds,
-    )
-    if args.json:
-        from phantom.common.files import atomic_write_json
-
-        atomic_write_json(args.json, results)
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet bench-loader``."""
-    parser = add_command(
-        subparsers,
-        "bench-loader",
-        bench_loader_command,
-        help="peak memory of the streaming and in-memory training loaders for N generated pairs, and their "
-        "training speed side by side",
-        example="sdmnet bench-loader --pairs 100 1000 --work /tmp/bench-pairs",
-    )
-    parser.add_argument(
-        "--pairs", type=int_range(1, 1_000_000), nargs="+", default=[100, 1000], help="pair counts to measure"
-    )
-    parser.add_argument(
-        "--height", type=int_range(16, 16384), default=375, help="generated image height in px (KITTI: 375)"
-    )
-    parser.add_argument(
-        "--width", type=int_range(16, 16384), default=1242, help="generated image width in px (KITTI: 1242)"
-    )
-    parser.add_argument(
-        "--crop", type=int_range(8, 16384), nargs=2, default=[128, 256], help="crop height and width of a batch"
-    )
-    parser.add_argument("--workers", type=int_range(0, 64), default=2, help="worker processes of the streaming loader")
-    parser.add_argument(
-        "--batches", type=int_range(1, 1_000_000), default=50, help="batches read in the memory measurement"
-    )
-    parser.add_argument("--preset", default="cpu", help="training preset of the speed measurement")
-    parser.add_argument(
-        "--iterations", type=int_range(1, 100_000), default=5, help="timed training iterations per round"
-    )
-    parser.add_argument("--rounds", type=int_range(1, 1000), default=2, help="rounds per loader (alternating)")
-    parser.add_argument("--work", help="folder for the generated pairs (kept; default: a new temporary folder)")
-    parser.add_argument("--json", help="also write the figures to this JSON file")
-
-
-def _main() -> None:
-    parser = argparse.ArgumentParser(description="one sdmnet bench-loader measurement (internal)")
-    parser.add_argument("--worker", required=True)
-    job = json.loads(parser.parse_args().worker)
+def _main(argv: list[str]) -> int:
+    """The worker's entry: ``--worker JSON``, one measurement's job; prints its figures as one JSON line."""
+    if len(argv) != 2 or argv[0] != "--worker":
+        print(
+            "usage: python -m sdmnet.bench.loader --worker JOB_JSON (one sdmnet bench-loader measurement)",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        job = json.loads(argv[1])
+    except json.JSONDecodeError as exc:
+        print(f"sdmnet.bench.loader: the worker job is not JSON ({exc.msg}): {argv[1]!r}", file=sys.stderr)
+        return 2
+    if not isinstance(job, dict) or job.get("kind") not in ("memory", "speed"):
+        print(
+            f"sdmnet.bench.loader: the worker job needs a 'kind' of 'memory' or 'speed': {argv[1]!r}", file=sys.stderr
+        )
+        return 2
     kind = job.pop("kind")
     if kind == "memory":
         job["crop"] = tuple(job["crop"])
         print(json.dumps(memory_worker(**job)))
     else:
         print(json.dumps(speed_worker(**job)))
+    return 0
 
 
 if __name__ == "__main__":
-    _main()
+    raise SystemExit(_main(sys.argv[1:]))

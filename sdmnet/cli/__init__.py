@@ -1,4 +1,12 @@
-"""``sdmnet``: train, benchmark, evaluate and measure with the self-supervised stereo network."""
+"""``sdmnet``: the command line of the self-supervised stereo network: train, bench, eval, compare, pool, predict.
+
+This package owns every argument parser of ``sdmnet``: one module per command (``train``, ``bench``,
+``bench_loader``, ``eval``, ``compare``, ``pool``, ``ablation``, ``predict``, ``measure``), each with a
+``register(subparsers)`` that declares the command's options and a ``*_command(args)`` that calls the library with
+the parsed values, and :mod:`sdmnet.cli.options` for the options several commands share. It may import every
+sdmnet subpackage and ``phantom.common.cli`` (the shared CLI plumbing); nothing outside it imports it, so the
+library modules take typed arguments and never see an ``argparse.Namespace``.
+"""
 
 from __future__ import annotations
 
@@ -17,18 +25,12 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    from sdmnet.bench import loader as loader_bench
-    from sdmnet.cli import bench as bench_cli
-    from sdmnet.cli import train as train_cli
-
-    train_cli.register(subparsers)
-    bench_cli.register(subparsers)
-    loader_bench.register(subparsers)
+    from sdmnet.cli import ablation, bench, bench_loader, compare, measure, pool, predict, train
     from sdmnet.cli import eval as eval_cli
-    from sdmnet.evaluation import compare, pool
-    from sdmnet.experiments import ablation
-    from sdmnet.reconstruction import measure, predict
 
+    train.register(subparsers)
+    bench.register(subparsers)
+    bench_loader.register(subparsers)
     eval_cli.register(subparsers)
     compare.register(subparsers)
     pool.register(subparsers)

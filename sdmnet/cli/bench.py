@@ -7,7 +7,9 @@ import argparse
 from phantom.common.cli import add_command, int_range
 from phantom.common.config import UserError
 from sdmnet.bench.heap import HEAP_POLICIES
-from sdmnet.bench.run import bench_precisions, report, run_bench
+from sdmnet.bench.report import report
+from sdmnet.bench.run import bench_precisions, run_bench
+from sdmnet.cli.options import add_perceptual_argument, add_preset_argument
 from sdmnet.config import MIRROR_CHOICES, RECOMPUTE_CHOICES
 
 
@@ -21,7 +23,7 @@ def parse_shape(text: str) -> tuple[int, int]:
 
 def bench_command(args: argparse.Namespace) -> int:
     """``sdmnet bench``: measure and print the table (and write it as JSON with ``--out``)."""
-    from sdmnet.training.train import resolve_device
+    from sdmnet.nn.device import resolve_device
 
     device = str(resolve_device(args.device))  # no CUDA here is one line before any worker starts
     rows = run_bench(
@@ -50,7 +52,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="time SDMNet's training step and inference beside a PSMNet reference in the same run, with peak memory",
         example="sdmnet bench --presets paper --precision float32 bfloat16 --steps 3",
     )
-    parser.add_argument("--presets", nargs="+", default=["paper", "cpu"], help="'paper', 'cpu' or preset TOML files")
+    add_preset_argument(parser, "'paper', 'cpu' or preset TOML files", default=("paper", "cpu"), many=True)
     parser.add_argument(
         "--precision",
         nargs="+",
@@ -86,15 +88,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=0,
         help="PSMNet's D (0: the preset rig's ndisp: paper 160, cpu 48)",
     )
-    parser.add_argument("--perceptual", default="random", choices=["random", "off"], help="perceptual network")
+    add_perceptual_argument(parser, ("random", "off"), "perceptual network", default="random")
     parser.add_argument("--threads", type=int_range(0, 4096), default=0, help="torch threads (0: torch's default)")
     parser.add_argument(
         "--heap",
         nargs="+",
         default=["keep"],
         choices=list(HEAP_POLICIES),
-        help="what the C heap does with freed memory, the same for both networks: keep it for reuse (as sdmnet "
-        "train does) or the system's default (glibc: each step faults its large tensors' pages in afresh)",
+        help="what the C heap does with freed memory, the same for both networks: keep it for reuse, or "
+        "the system's default, which sdmnet train runs under (glibc: each step faults its large tensors' pages in "
+        "afresh)",
     )
     parser.add_argument(
         "--device",

@@ -1,8 +1,4 @@
-"""``sdmnet eval``: declares the command's arguments and calls :func:`sdmnet.evaluation.run.evaluate`.
-
-Also holds the argument groups that ``compare`` and ``predict`` share: the method (``--checkpoint`` |
-``--method sgbm``) and the data (``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``, ``--skip-bad``).
-"""
+"""``sdmnet eval``: declares the command's arguments and calls :func:`sdmnet.evaluation.run.evaluate`."""
 
 from __future__ import annotations
 
@@ -10,51 +6,21 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import add_command, float_range, int_range
-from sdmnet.config import INFERENCE_PRECISIONS
-from sdmnet.data.pairs import FORMATS
-from sdmnet.evaluation.intervals import add_bootstrap_arguments, bootstrap_from_args, flat_map_warning
+from phantom.common.cli import add_command
+from sdmnet.cli.options import (
+    add_bootstrap_arguments,
+    add_data_arguments,
+    add_method_arguments,
+    add_tuning_arguments,
+    bootstrap_from_args,
+)
+from sdmnet.evaluation.intervals import flat_map_warning
 from sdmnet.evaluation.methods import EvalError, load_method
 from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.report import fmt_figure
 from sdmnet.evaluation.run import evaluate
 
 log = logging.getLogger("sdmnet.evaluation.run")
-
-
-def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the checkpoint") -> None:
-    """``--device`` and ``--precision``: where and at what autocast precision checkpoints run."""
-    parser.add_argument("--device", default="cpu", help=f"torch device of {whose} (cpu, cuda)")
-    parser.add_argument(
-        "--precision",
-        default="checkpoint",
-        choices=INFERENCE_PRECISIONS,
-        help=f"autocast precision of {whose}: 'checkpoint' (default) the one it was trained at; 'auto' bfloat16 "
-        "where the device computes it natively (AMX or AVX512-BF16 CPUs, CUDA), else float32. Another precision "
-        "than the training's moves disparities by rounding",
-    )
-
-
-def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyExclusiveGroup:
-    """``--checkpoint`` | ``--method sgbm``, ``--device``, ``--precision``; returns the exclusive group."""
-    group = parser.add_mutually_exclusive_group(required=True)
-    group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
-    group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
-    add_device_arguments(parser)
-    return group
-
-
-def add_tuning_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--sgbm-params``, ``--tune-data``, ``--store-tuning``: where SGBM's parameters come from."""
-    parser.add_argument(
-        "--sgbm-params",
-        help="SGBM parameter JSON to use as it is (refused if it was tuned on a scored sample); default: tuned on "
-        "DATA/val, or the defaults where DATA has no val split",
-    )
-    parser.add_argument("--tune-data", help="tune SGBM on this folder (its val split, else all of it) instead")
-    parser.add_argument(
-        "--store-tuning", action="store_true", help="store tuned parameters as DATA/sgbm_params.json (default: --out)"
-    )
 
 
 def eval_command(args: argparse.Namespace) -> int:
@@ -116,20 +82,6 @@ def eval_command(args: argparse.Namespace) -> int:
         log.warning("%s", warning)
     print(Path(args.out) / "summary.md")
     return 0
-
-
-def add_data_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``."""
-    parser.add_argument(
-        "--data", required=True, help="dataset folder (ours, left/ + right/, KITTI 2012/2015/raw, Middlebury 2014)"
-    )
-    parser.add_argument("--split", default="test", help="split to score (train, val, test)")
-    parser.add_argument("--format", choices=FORMATS, help="dataset format (default: detected)")
-    parser.add_argument(
-        "--error-max", type=float_range(0.0, low_open=True), default=3.0, help="top of the error colour scale in px"
-    )
-    parser.add_argument("--limit", type=int_range(1), help="score only the first N samples")
-    parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -6,6 +6,7 @@ import argparse
 import logging
 
 from phantom.common.cli import SEED, add_command, float_range, int_range
+from sdmnet.cli.options import add_perceptual_argument, add_preset_argument, add_vgg_argument
 from sdmnet.config import PRECISION_CHOICES, RECOMPUTE_CHOICES, TRAIN_PRECISION_HELP
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -119,18 +120,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--cache-pairs", type=int_range(1, 100_000), default=4, help="decoded pairs each loader process keeps"
     )
-    parser.add_argument("--preset", default="cpu", help="'paper', 'cpu' or a TOML file with [model] [loss] [train]")
+    add_preset_argument(parser, "'paper', 'cpu' or a TOML file with [model] [loss] [train]")
     parser.add_argument("--out", required=True, help="run folder: ckpt.pt, config.json, log.jsonl, loss_curve.png")
     parser.add_argument("--no-perceptual", action="store_true", help="ablation: drop the perceptual term")
     parser.add_argument("--no-region", action="store_true", help="ablation: constrain all pixels (no region strategy)")
-    parser.add_argument(
-        "--perceptual",
-        choices=["imagenet", "random", "off"],
-        default=None,
-        help="VGG16 of the perceptual term (default: the preset's). 'imagenet' reads vgg16-397923af.pth from --vgg, "
+    add_perceptual_argument(
+        parser,
+        ("imagenet", "random", "off"),
+        "VGG16 of the perceptual term (default: the preset's). 'imagenet' reads vgg16-397923af.pth from --vgg, "
         "else $VEINSTEREO_VGG16, else torch.hub.get_dir()/checkpoints/; 'random' is a seeded random VGG16",
     )
-    parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, hub cache)")
+    add_vgg_argument(parser, "path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, hub cache)")
     parser.add_argument(
         "--iterations", type=int_range(1, 100_000_000), default=None, help="override the preset's iteration budget"
     )
@@ -141,7 +141,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--recompute",
         choices=list(RECOMPUTE_CHOICES),
         default=None,
-        help="activation checkpointing (default: the preset's): 'all' trades time for memory (at the cpu preset "
-        "about 790 MB per step instead of 1260 in float32), the same gradients to float rounding; a resume may "
-        "switch it",
+        help="activation checkpointing (default: the preset's): 'volume' recomputes the cost volume and the 3D "
+        "stages in the backward pass instead of keeping their activations, 'all' also the 2D feature stages, "
+        "trading time for memory with the same gradients to float rounding; a resume may switch it",
     )

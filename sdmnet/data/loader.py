@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 from phantom.common.config import UserError
-from sdmnet.data.augment import augment_pair
 from sdmnet.config import AugmentConfig
+from sdmnet.data.augment import augment_pair
 from sdmnet.data.pairs import PairRef
 
 AUGMENT_STREAM = 1  # the augmentation's generator key, apart from the crop plan's

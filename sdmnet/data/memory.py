@@ -1,8 +1,8 @@
 """Training pairs for self-supervision held in memory: the left and right images of a split, nothing else.
 
-Pairs come from :func:`sdmnet.data.pairs.find_pairs` and are read with :meth:`sdmnet.data.pairs.PairRef.load_images`, so
-the disparity, depth, vessel and occlusion files are never even opened; a batch holds only the keys ``left``
-and ``right``. Labels therefore cannot reach the loss.
+Pairs come from :func:`sdmnet.data.pairs.find_pairs` and are read with
+:meth:`sdmnet.data.layouts.PairRef.load_images`, so the disparity, depth, vessel and occlusion files are never even
+opened; a batch holds only the keys ``left`` and ``right``. Labels therefore cannot reach the loss.
 
 This is the loader for small splits (every pair decoded once, kept as float32); :class:`sdmnet.data.loader.
 StreamingPairs` reads on demand with bounded memory and gives the same batches (both draw them with
@@ -28,7 +28,7 @@ class StereoPairs(PairSource):
     """The image pairs of a dataset split, as float32 (H, W) arrays in [0, 1], all in memory.
 
     Args:
-        source: a dataset folder (any layout of :mod:`sdmnet.data.pairs`) or the pairs themselves.
+        source: a dataset folder (any layout of :mod:`sdmnet.data.layouts`) or the pairs themselves.
         split: the split to read when ``source`` is a folder.
     """
 

@@ -4,7 +4,7 @@
 
 Each benchmark keeps its own validity rules, turned here into one common form (:class:`EvalSample`): grey
 images in [0, 1], a disparity label with inf where there is none, and the evaluation masks of
-:func:`sdmnet.evaluation.metrics.label_masks`.
+:func:`sdmnet.data.masks.label_masks`.
 
 - ``veinstereo`` (ours): ``DIR/{train,val,test}/NNNNN/`` Middlebury-layout samples read with
   :func:`render.formats.load_sample`; masks all (finite label), nocc (``mask0nocc == 255``), vessel
@@ -40,7 +40,7 @@ from render.formats import (
     read_png,
 )
 from render.formats.kitti import read_kitti_disparity
-from sdmnet.evaluation.metrics import label_masks
+from sdmnet.data.masks import label_masks
 
 log = logging.getLogger(__name__)
 

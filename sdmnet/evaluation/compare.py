@@ -15,36 +15,28 @@ on one disparity scale and one error scale) and, per method, the full evaluation
 
 from __future__ import annotations
 
-import argparse
-import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from phantom.common.cli import add_command
 from phantom.common.files import atomic_write_json, atomic_write_text
-from sdmnet.cli.eval import add_data_arguments, add_device_arguments, add_tuning_arguments
+from sdmnet.data.masks import MASK_NAMES
 from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.evaluation.intervals import (
     Bootstrap,
-    add_bootstrap_arguments,
-    bootstrap_from_args,
     flat_map_warnings,
     interval_table,
     paired_differences,
     paired_markdown,
     warnings_markdown,
 )
-from sdmnet.evaluation.method_specs import method_from_spec, predictions_spec
+from sdmnet.evaluation.method_specs import method_from_spec
 from sdmnet.evaluation.methods import EvalError, load_checkpoint_method
-from sdmnet.evaluation.metrics import MASK_NAMES
 from sdmnet.evaluation.oracles import ORACLE_TITLES
 from sdmnet.evaluation.report import fmt_figure, thumb, write_evaluation
 from sdmnet.evaluation.scoring import Scored, check_methods, clean, error_map, score_split, shared_scale
-
-log = logging.getLogger(__name__)
 
 FIGURE_SAMPLES = 8
 TABLE_COLUMNS = [
@@ -250,91 +242,66 @@ def compare(
     return docs
 
 
-def compare_command(args: argparse.Namespace) -> int:
-    """``sdmnet compare``."""
+def comparison_methods(
+    data: str | Path,
+    split: str,
+    out: str | Path,
+    *,
+    runs: Sequence[str | Path] = (),
+    sgbm: bool = False,
+    specs: Sequence[str] = (),
+    fmt: str | None = None,
+    device: str = "cpu",
+    precision: str = "checkpoint",
+    sgbm_params: str | Path | None = None,
+    tune_data: str | Path | None = None,
+    store_with_data: bool = False,
+    skip_bad: bool = False,
+) -> list[Callable]:
+    """The methods of one comparison, in table order: the runs, then SGBM, then each ``NAME=KIND:VALUE`` spec.
+
+    Args:
+        data: the dataset folder (SGBM is tuned on its val split, never on ``split``).
+        split: the split to score.
+        out: the output folder (where tuned SGBM parameters are stored unless ``store_with_data``).
+        runs: SDMNet run folders or checkpoint files.
+        sgbm: add OpenCV SGBM after the runs.
+        specs: named methods (:func:`sdmnet.evaluation.method_specs.method_from_spec`).
+        fmt: the dataset format, or None to detect it.
+        device: torch device of the checkpoints.
+        precision: autocast precision of the checkpoints.
+        sgbm_params: an SGBM parameter JSON to use as it is (None: tuned).
+        tune_data: tune SGBM on this folder instead.
+        store_with_data: store tuned parameters as ``DATA/sgbm_params.json``.
+        skip_bad: leave out pairs that cannot be read while tuning.
+    """
     from sdmnet.evaluation.sgbm import sgbm_for_split
 
-    methods: list[Callable] = [load_checkpoint_method(run, args.device, precision=args.precision) for run in args.runs]
-    if args.sgbm:
+    methods: list[Callable] = [load_checkpoint_method(run, device, precision=precision) for run in runs]
+    if sgbm:
         options = {
-            "params_file": args.sgbm_params,
-            "tune_data": args.tune_data,
-            "store_with_data": args.store_tuning,
-            "skip_bad": args.skip_bad,
+            "params_file": sgbm_params,
+            "tune_data": tune_data,
+            "store_with_data": store_with_data,
+            "skip_bad": skip_bad,
         }
-        methods.append(sgbm_for_split(args.data, args.split, args.format, out=args.out, **options))
-    for spec in args.method_specs:
+        methods.append(sgbm_for_split(data, split, fmt, out=out, **options))
+    for spec in specs:
         methods.append(
             method_from_spec(
                 spec,
-                data=args.data,
-                fmt=args.format,
-                out=args.out,
-                device=args.device,
-                precision=args.precision,
-                sgbm_params=args.sgbm_params,
-                split=args.split,
-                tune_data=args.tune_data,
-                store_with_data=args.store_tuning,
+                data=data,
+                fmt=fmt,
+                out=out,
+                device=device,
+                precision=precision,
+                sgbm_params=sgbm_params,
+                split=split,
+                tune_data=tune_data,
+                store_with_data=store_with_data,
             )
         )
-    docs = compare(
-        args.data,
-        args.split,
-        methods,
-        args.out,
-        fmt=args.format,
-        error_max=args.error_max,
-        limit=args.limit,
-        skip_bad=args.skip_bad,
-        boot=bootstrap_from_args(args),
-    )
-    for warning in flat_map_warnings((name, doc.get("flat_map_check")) for name, doc in docs.items()):
-        log.warning("%s", warning)
-    print(Path(args.out) / "comparison.md")
-    print(Path(args.out) / "comparison.png")
-    return 0
+    return methods
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet compare``."""
-    parser = add_command(
-        subparsers,
-        "compare",
-        compare_command,
-        help="score SDMNet runs, SGBM and prediction folders on one split: one table (comparison.md), one figure",
-        example="sdmnet compare --data data/acrylic-cpu --method sdmnet=ckpt:runs/full --method sgbm "
-        "--method bm=predictions:runs/bm-preds --out runs/compare",
-    )
-    add_data_arguments(parser)
-    add_bootstrap_arguments(parser)
-    parser.add_argument(
-        "--method",
-        dest="method_specs",
-        action="append",
-        default=[],
-        metavar="[NAME=]KIND[:VALUE]",
-        help="a named method, repeatable, shown in the order given: NAME=ckpt:RUN, "
-        "NAME=sgbm (tuned on DATA/val, never on --split), NAME=sgbm:PARAMS.json, "
-        "NAME=predictions:DIR (a folder of disparities, see sdmnet eval --predictions)",
-    )
-    parser.add_argument(
-        "--predictions",
-        dest="method_specs",
-        action="append",
-        type=predictions_spec,
-        metavar="NAME=DIR",
-        help="a folder of predictions as a method, repeatable (same as --method NAME=predictions:DIR)",
-    )
-    parser.add_argument(
-        "--runs", nargs="*", default=[], help="run folders (RUN/ckpt.pt) or checkpoint files, listed first"
-    )
-    parser.add_argument(
-        "--sgbm", action="store_true", help="add OpenCV SGBM (tuned on DATA/val, never on --split), after --runs"
-    )
-    add_tuning_arguments(parser)
-    add_device_arguments(parser, "the checkpoints")
-    parser.add_argument("--out", required=True, help="output folder")
-
-
-__all__ = ["compare", "comparison_figure", "comparison_markdown", "register", "unique_names"]
+__all__ = ["compare", "comparison_figure", "comparison_markdown", "comparison_methods", "unique_names"]

@@ -18,9 +18,10 @@ import torch
 from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import INFERENCE_PRECISIONS, to_dict
+from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config, read_checkpoint
+from sdmnet.nn.device import resolve_device
 from sdmnet.nn.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
 from sdmnet.nn.precision import exact_float32, native_bfloat16, resolve_precision
-from sdmnet.training.train import CheckpointError, load_checkpoint_config, read_checkpoint, resolve_device
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -103,8 +104,7 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
         device: ``cpu``, ``cuda`` or ``cuda:N``.
         precision: the autocast precision of inference (:func:`inference_precision`): ``checkpoint`` (the one
             it was trained at), ``float32``, ``bfloat16`` or ``auto``. Another precision than the training's
-            moves the disparities by rounding: the main job's float32 checkpoint run in bfloat16 scored a test
-            MAE 0.0003 px higher (README, Speed).
+            moves the disparities by rounding.
 
     Raises:
         CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown

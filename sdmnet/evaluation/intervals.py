@@ -13,14 +13,11 @@ seed and number of resamples give the same interval on any machine.
 
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from phantom.common.config import UserError
 
 INTERVAL_KEYS = ("mae_px", "bad_1_pct")
 # A paired interval is "real" only if it clears 0 by more than this (float32 predictions carry ~1e-7 px noise).
@@ -247,21 +244,6 @@ def fmt_spread(figure: Mapping | None) -> str:
     return f"{figure['mean']:.3f}{sd}{bounds}"
 
 
-def add_bootstrap_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--bootstrap N`` (resamples) and ``--bootstrap-seed S`` of the confidence intervals."""
-    parser.add_argument(
-        "--bootstrap", type=int, default=Bootstrap.resamples, help="bootstrap resamples of the 95 %% intervals"
-    )
-    parser.add_argument("--bootstrap-seed", type=int, default=Bootstrap.seed, help="seed of the bootstrap draws")
-
-
-def bootstrap_from_args(args: argparse.Namespace) -> Bootstrap:
-    """The :class:`Bootstrap` of a command line; one line (exit 2) for a bad value."""
-    if args.bootstrap < 1:
-        raise UserError(f"--bootstrap {args.bootstrap}: the number of resamples must be >= 1")
-    return Bootstrap(resamples=args.bootstrap, seed=args.bootstrap_seed)
-
-
 def fmt_interval(interval: Mapping | None, digits: int = 3) -> str:
     """``0.291 [0.250, 0.330]`` (``-`` for None)."""
     if interval is None:
@@ -322,8 +304,6 @@ __all__ = [
     "INTERVAL_KEYS",
     "REAL_TOLERANCE",
     "Bootstrap",
-    "add_bootstrap_arguments",
-    "bootstrap_from_args",
     "bootstrap_interval",
     "figure_matrix",
     "fmt_difference",

@@ -47,7 +47,7 @@ def checkpoint_file(path: str | Path) -> Path:
 def load_checkpoint_method(
     checkpoint: str | Path, device: str = "cpu", name: str | None = None, precision: str = "checkpoint"
 ) -> CheckpointMethod:
-    """Wrap ``sdmnet.evaluation.inference.load_predictor(checkpoint, device, precision)`` as a method named after its run."""
+    """Wrap :func:`sdmnet.evaluation.inference.load_predictor` (same arguments) as a method named after its run."""
     path = checkpoint_file(checkpoint)
     try:
         from sdmnet.evaluation.inference import load_predictor
@@ -75,7 +75,8 @@ def load_method(
 ) -> Callable:
     """The method a command line asks for: ``--checkpoint`` or ``--method sgbm``.
 
-    With ``data``, SGBM is tuned on samples that ``split`` does not hold (:func:`sdmnet.evaluation.sgbm.sgbm_for_split`).
+    With ``data``, SGBM is tuned on samples that ``split`` does not hold
+    (:func:`sdmnet.evaluation.sgbm.sgbm_for_split`).
     """
     if (checkpoint is None) == (method is None):
         raise EvalError("give exactly one of --checkpoint RUN/ckpt.pt and --method sgbm")

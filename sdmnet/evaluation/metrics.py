@@ -14,18 +14,12 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from sdmnet.data.masks import label_masks
 from sdmnet.evaluation.oracles import REFERENCE_DEFINITIONS, reference_maps
 
 BAD_THRESHOLDS_PX = (0.5, 1.0, 2.0, 3.0)
 KITTI_ABS_PX = 3.0
 KITTI_REL = 0.05
-MASK_NAMES = ("all", "nocc", "vessel")
-
-MASK_DEFINITIONS = {
-    "all": "every pixel with a finite disparity label (KITTI: disp_occ > 0; Middlebury/ours: label not inf)",
-    "nocc": "labelled pixels visible in both views: mask0nocc == 255 (KITTI: disp_noc > 0)",
-    "vessel": "labelled pixels on a vessel: vessel0 > 0",
-}
 
 DEFINITIONS = {
     "mae_px": "MAE (paper eq. 7) = EPE = mean over the mask of |d_pred - d_gt| in px",
@@ -99,34 +93,6 @@ def fill_invalid(disparity: np.ndarray) -> np.ndarray:
         right_val = np.where(right < width, row[np.clip(right, 0, width - 1)], np.inf)
         row[~ok] = np.minimum(left_val, right_val)[~ok]
     return disp
-
-
-def label_masks(
-    disp_gt: np.ndarray,
-    mask_nocc: np.ndarray | None = None,
-    vessel: np.ndarray | None = None,
-    nocc_bool: np.ndarray | None = None,
-) -> dict[str, np.ndarray]:
-    """The evaluation masks of one sample (only those whose source exists).
-
-    Args:
-        disp_gt: (H, W) disparity label in px, inf (or nan) where there is no label.
-        mask_nocc: (H, W) uint8 Middlebury occlusion mask (255 = visible in both views), or None.
-        vessel: (H, W) integer vessel ids (0 = background), or None.
-        nocc_bool: (H, W) bool non-occluded mask given directly (KITTI's disp_noc > 0), or None.
-
-    Returns:
-        ``{"all": ..., "nocc": ..., "vessel": ...}`` boolean (H, W) arrays, each inside the labelled pixels.
-    """
-    labelled = np.isfinite(disp_gt)
-    masks = {"all": labelled}
-    if nocc_bool is not None:
-        masks["nocc"] = labelled & np.asarray(nocc_bool, dtype=bool)
-    elif mask_nocc is not None:
-        masks["nocc"] = labelled & (np.asarray(mask_nocc) == 255)
-    if vessel is not None:
-        masks["vessel"] = labelled & (np.asarray(vessel) > 0)
-    return masks
 
 
 # -------------------------------------------------------------------------------------- disparity
@@ -285,7 +251,7 @@ def score_sample(
     Args:
         disp_pred: (H, W) predicted left disparity in px.
         disp_gt: (H, W) label (inf = none), or None when the sample has no labels.
-        masks: the masks of :func:`label_masks`; default: only ``all``.
+        masks: the masks of :func:`sdmnet.data.masks.label_masks`; default: only ``all``.
         focal_baseline, doffs: the calib's ``focal_px * baseline_mm`` and doffs (None: no depth figures).
         left, right: (H, W) images in [0, 1] for the reconstruction scores (None skips them).
         disp_right_pred: (H, W) predicted right-view disparity for the right view's reconstruction.
@@ -344,12 +310,9 @@ def mean_scores(samples: Sequence[Mapping]) -> dict:
 __all__ = [
     "BAD_THRESHOLDS_PX",
     "DEFINITIONS",
-    "MASK_DEFINITIONS",
-    "MASK_NAMES",
     "depth_metrics",
     "disparity_metrics",
     "fill_invalid",
-    "label_masks",
     "mean_scores",
     "reconstruction_scores",
     "score_sample",

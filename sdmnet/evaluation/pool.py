@@ -19,7 +19,6 @@ each method's mean per comparison as a dot and the pooled interval as a bar).
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -30,16 +29,14 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.cli import add_command
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
+from sdmnet.data.masks import MASK_NAMES
 from sdmnet.evaluation.figures import write_rgb
 from sdmnet.evaluation.intervals import (
     INTERVAL_DEFINITIONS,
     INTERVAL_KEYS,
     Bootstrap,
-    add_bootstrap_arguments,
-    bootstrap_from_args,
     figure_matrix,
     flat_map_check,
     flat_map_warnings,
@@ -49,7 +46,6 @@ from sdmnet.evaluation.intervals import (
     spread,
     warnings_markdown,
 )
-from sdmnet.evaluation.metrics import MASK_NAMES
 from sdmnet.evaluation.oracles import ORACLE_SHORT_TITLES
 from sdmnet.evaluation.report import fmt_figure
 
@@ -324,41 +320,26 @@ def nice_step(raw: float) -> float:
     return next(m * power for m in (1.0, 2.0, 5.0, 10.0) if m * power >= raw * (1 - 1e-9))
 
 
-def pool_command(args: argparse.Namespace) -> int:
-    """``sdmnet pool``."""
-    comparisons = [read_comparison(folder) for folder in args.comparisons]
-    doc = pool(comparisons, bootstrap_from_args(args), args.methods)
-    out = Path(args.out)
+def write_pooled(doc: Mapping, out: str | Path) -> list[Path]:
+    """Write the pooled document of :func:`pool` as ``pooled.json``, ``pooled.md`` and ``pooled.png`` in ``out``.
+
+    Returns:
+        The paths of the table and the figure.
+    """
+    out = Path(out)
     atomic_write_json(out / "pooled.json", doc)
     atomic_write_text(out / "pooled.md", pooled_markdown(doc))
     write_rgb(out / "pooled.png", pooled_figure(doc))
-    for warning in pool_warnings(doc):
-        log.warning("%s", warning)
-    for name in ("pooled.md", "pooled.png"):
-        print(out / name)
-    return 0
+    return [out / "pooled.md", out / "pooled.png"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet pool``."""
-    parser = add_command(
-        subparsers,
-        "pool",
-        pool_command,
-        help="pool several `sdmnet compare` folders (one per training seed, same methods and split): means over "
-        "seeds and samples with two-level intervals, paired differences (pooled.md, pooled.json, pooled.png)",
-        example="sdmnet pool runs/cmp-seed0 runs/cmp-seed1 runs/cmp-seed2 --out runs/pooled",
-    )
-    parser.add_argument("comparisons", nargs="+", metavar="CMP", help="folders written by sdmnet compare")
-    parser.add_argument(
-        "--methods",
-        nargs="+",
-        metavar="NAME",
-        help="pool only these methods, in this order (default: all of the "
-        "first comparison's; the first is the reference of the paired differences)",
-    )
-    add_bootstrap_arguments(parser)
-    parser.add_argument("--out", required=True, help="output folder")
-
-
-__all__ = ["Comparison", "check_poolable", "pool", "pooled_figure", "pooled_markdown", "read_comparison", "register"]
+__all__ = [
+    "Comparison",
+    "check_poolable",
+    "pool",
+    "pool_warnings",
+    "pooled_figure",
+    "pooled_markdown",
+    "read_comparison",
+    "write_pooled",
+]

@@ -1,7 +1,8 @@
 """The outputs of an evaluation: ``metrics.json``, ``summary.md``, per-sample maps and the Fig. 9 figure.
 
-Every colour map of one evaluation uses one shared scale (:func:`sdmnet.evaluation.scoring.shared_scale`); ``figure.png``
-follows the paper's Fig. 9 layout (top to bottom: left image, label, prediction, error map; one column per sample).
+Every colour map of one evaluation uses one shared scale (:func:`sdmnet.evaluation.scoring.shared_scale`);
+``figure.png`` follows the paper's Fig. 9 layout (top to bottom: left image, label, prediction, error map; one
+column per sample).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_pfm
+from sdmnet.data.masks import MASK_DEFINITIONS, MASK_NAMES
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.evaluation.intervals import (
     INTERVAL_DEFINITIONS,
@@ -23,7 +25,7 @@ from sdmnet.evaluation.intervals import (
     interval_markdown,
     score_intervals,
 )
-from sdmnet.evaluation.metrics import DEFINITIONS, MASK_DEFINITIONS, MASK_NAMES, mean_scores
+from sdmnet.evaluation.metrics import DEFINITIONS, mean_scores
 from sdmnet.evaluation.oracles import ORACLE_TITLES
 from sdmnet.evaluation.scoring import Scored, clean, error_map
 from sdmnet.window import WINDOW_DEFINITION

@@ -7,8 +7,8 @@ Writes ``EVAL/metrics.json`` (every figure per sample and mean, the definitions 
 colour map on one shared scale, and ``EVAL/figure.png`` in the paper's Fig. 9 layout (top to bottom: left image,
 label, prediction, error map; one column per sample).
 
-The pieces: :mod:`sdmnet.evaluation.methods` (what runs), :mod:`sdmnet.evaluation.scoring` (the loop), :mod:`sdmnet.evaluation.report` (the files)
-and :mod:`sdmnet.cli.eval` (the command).
+The pieces: :mod:`sdmnet.evaluation.methods` (what runs), :mod:`sdmnet.evaluation.scoring` (the loop),
+:mod:`sdmnet.evaluation.report` (the files) and :mod:`sdmnet.cli.eval` (the command).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def evaluate(
     """Score ``method`` on one split and write every output into ``out``.
 
     Args:
-        data: the dataset folder (any layout of :mod:`sdmnet.data.pairs`).
+        data: the dataset folder (any layout of :mod:`sdmnet.data.layouts`).
         split: ``train``, ``val`` or ``test``.
         method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`load_method`), or a
             :class:`sdmnet.evaluation.prediction_folder.PredictionFolder` (see :mod:`sdmnet.api` for any callable).

@@ -45,7 +45,8 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
     """Run ``method`` on every sample (``PairRef`` or ``EvalSample``) and score it; a progress bar.
 
     A method with ``predict_sample(sample) -> (d_left, d_right or None, seconds or None)`` is asked per sample
-    (:class:`sdmnet.evaluation.prediction_folder.PredictionFolder`); any other is called on the pair (and the mirrored pair).
+    (:class:`sdmnet.evaluation.prediction_folder.PredictionFolder`); any other is called on the pair (and the
+    mirrored pair).
     """
     results = []
     for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair", disable=None):

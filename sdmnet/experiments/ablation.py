@@ -7,8 +7,8 @@ training seeds and iteration budget, and scored by :mod:`sdmnet.evaluation.run` 
 With ``--hand`` the reconstruction SSIM and L1 come from a ``hand`` dataset's test split (the paper's "true
 vascular" columns).
 
-Uncertainty (:mod:`sdmnet.evaluation.intervals`): every figure is given as the mean over seeds, the spread over seeds (sd,
-min, max) and a 95 % two-level bootstrap interval (seeds and test samples resampled); the paired differences
+Uncertainty (:mod:`sdmnet.evaluation.intervals`): every figure is given as the mean over seeds, the spread over
+seeds (sd, min, max) and a 95 % two-level bootstrap interval (seeds and test samples resampled); the paired differences
 (full - baseline, each switch's main effect averaged over the other switch, their interaction, every variant - the
 least-squares plane oracle) pair seed i and sample j of one variant with seed i and sample j of the other.
 
@@ -28,7 +28,6 @@ the region masks and error maps :mod:`sdmnet.experiments.regions`'s.
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 from collections.abc import Sequence
@@ -37,23 +36,19 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.cli import SEED, HelpFormatter, add_command, int_range
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import read_pfm
-from sdmnet.config import PRECISION_CHOICES, TRAIN_PRECISION_HELP
+from sdmnet.data.masks import MASK_NAMES
 from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.figures import write_rgb
 from sdmnet.evaluation.intervals import (
     INTERVAL_DEFINITIONS,
     Bootstrap,
-    add_bootstrap_arguments,
-    bootstrap_from_args,
     bootstrap_interval,
     figure_matrix,
 )
 from sdmnet.evaluation.methods import load_checkpoint_method
-from sdmnet.evaluation.metrics import MASK_NAMES
 from sdmnet.evaluation.run import evaluate
 from sdmnet.evaluation.scoring import clean
 from sdmnet.experiments.regions import (
@@ -122,7 +117,7 @@ def variant_configs(
 
 
 def train_variant(config, data: Path, run_dir: Path, device: str) -> Path:
-    """Train one variant through ``sdmnet.training.train.Trainer``, resuming a run folder that already has a checkpoint."""
+    """Train one variant through :class:`sdmnet.training.train.Trainer`, resuming a run folder that has a checkpoint."""
     from sdmnet.training.train import Trainer
 
     resume = (run_dir / "ckpt.pt").exists()
@@ -283,76 +278,6 @@ def _mean(values: Sequence[float | None]) -> float | None:
     return float(np.mean(kept)) if kept else None
 
 
-def ablation_command(args: argparse.Namespace) -> int:
-    """``sdmnet experiment ablation``."""
-    seeds = args.seeds if args.seeds else ([args.seed] if args.seed is not None else None)
-    run_ablation(
-        args.data,
-        args.out,
-        preset=args.preset,
-        hand=args.hand,
-        iterations=args.iterations,
-        perceptual=args.perceptual,
-        seeds=seeds,
-        vgg_path=args.vgg,
-        device=args.device,
-        variants=args.variants,
-        boot=bootstrap_from_args(args),
-        precision=args.precision,
-    )
-    print(Path(args.out) / "ablation.md")
-    print(Path(args.out) / "table3.md")
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet experiment`` with its ``ablation`` subcommand."""
-    example = "sdmnet experiment ablation --data data/acrylic-cpu --preset cpu --seeds 0 1 --out runs/ablation"
-    group = subparsers.add_parser(
-        "experiment",
-        help="experiments of the paper (ablation)",
-        description="experiments of the paper (ablation)",
-        epilog=f"example:\n  {example}",
-        formatter_class=HelpFormatter,
-    )
-    inner = group.add_subparsers(title="experiments", metavar="EXPERIMENT")
-    parser = add_command(
-        inner,
-        "ablation",
-        ablation_command,
-        help="perceptual loss x region strategy (2x2, same seeds and budget), scored with intervals",
-        example=example,
-        keeps_partial_output=True,
-    )
-    parser.add_argument("--data", required=True, help="simulated dataset (train split to train, test to score)")
-    parser.add_argument("--preset", default="cpu", help="training preset (paper, cpu or a TOML file)")
-    parser.add_argument("--hand", help="a hand dataset whose test split gives the SSIM and L1 columns")
-    parser.add_argument(
-        "--iterations", type=int_range(1, 100_000_000), help="override the preset's budget (the same for every run)"
-    )
-    parser.add_argument(
-        "--perceptual",
-        choices=("imagenet", "random"),
-        help="perceptual weights where the term is on (default: preset's)",
-    )
-    seeds = parser.add_mutually_exclusive_group()
-    seeds.add_argument("--seeds", type=SEED, nargs="+", help="training seeds; every variant trains once per seed")
-    seeds.add_argument("--seed", type=SEED, help="one training seed (same as --seeds S)")
-    parser.add_argument(
-        "--variants",
-        nargs="+",
-        default=list(VARIANTS),
-        metavar="VARIANT",
-        help=f"which variants to run ({', '.join(VARIANTS)}; default all four; --variants full --seeds 0 1 2 is a "
-        "seed study of one config)",
-    )
-    parser.add_argument("--vgg", default="", help="path of vgg16-397923af.pth for the perceptual term")
-    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    parser.add_argument("--precision", choices=PRECISION_CHOICES, help=f"every run's training {TRAIN_PRECISION_HELP}")
-    add_bootstrap_arguments(parser)
-    parser.add_argument("--out", required=True, help="output folder")
-
-
 __all__ = [
     "PAPER_TABLE3",
     "REGIONS",
@@ -360,7 +285,6 @@ __all__ = [
     "ablation_markdown",
     "paired_effects",
     "region_masks",
-    "register",
     "run_ablation",
     "table3_markdown",
     "variant_configs",

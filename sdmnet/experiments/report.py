@@ -1,9 +1,9 @@
 """The ablation's figures and reports: spreads over seeds, paired effects, the 2x2 tables and Table 3.
 
 Every figure is the mean over seeds, the spread over seeds (sd, min, max) and a two-level bootstrap interval
-(:mod:`sdmnet.evaluation.intervals`); the paired differences (full - baseline, each switch's main effect averaged over the
-other switch, their interaction, every variant - the least-squares plane oracle) pair seed i and sample j of one
-variant with seed i and sample j of the other. ``ablation.md`` holds the 2x2 tables and the paired differences,
+(:mod:`sdmnet.evaluation.intervals`); the paired differences (full - baseline, each switch's main effect averaged
+over the other switch, their interaction, every variant - the least-squares plane oracle) pair seed i and sample j of
+one variant with seed i and sample j of the other. ``ablation.md`` holds the 2x2 tables and the paired differences,
 ``table3.md`` full against baseline beside the paper's figures.
 """
 

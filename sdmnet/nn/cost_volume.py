@@ -6,8 +6,8 @@ whose partner column falls outside the image are zero, as in PSMNet.
 
 Each level is two slice copies into a volume allocated in the layout the 3D network wants (channels-last on
 the CPU), plus zeros in the columns without a partner. Building it with one vectorised expression (a padded,
-unfolded view of the right features, a mask, a concatenation) and then converting its layout passed over the
-whole volume four times: at the paper window 14.6 -> 1.8 ms in bfloat16 inference, 24.7 -> 3.7 ms in float32.
+unfolded view of the right features, a mask, a concatenation) and then converting its layout would pass over
+the whole volume four times.
 The backward pass (:class:`_ConcatVolume`) adds each level's gradient slices back onto the two feature maps,
 again without a pass over anything but the incoming gradient.
 """

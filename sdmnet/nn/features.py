@@ -14,7 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sdmnet.nn.aggregation import checkpointed, residual
+from sdmnet.nn.kernels import residual
+from sdmnet.nn.recompute import checkpointed
 
 POOL_WINDOWS = (64, 32, 16, 8)
 
@@ -83,7 +84,7 @@ class FeatureExtractor(nn.Module):
     def forward(self, images: torch.Tensor, recompute: bool = False) -> torch.Tensor:
         """Extract quarter-resolution features; see the class docstring for shapes.
 
-        ``recompute`` checkpoints the stages (:func:`sdmnet.nn.aggregation.checkpointed`): the same output and
+        ``recompute`` checkpoints the stages (:func:`sdmnet.nn.recompute.checkpointed`): the same output and
         gradients, with only the maps between stages kept for the backward pass.
         """
         if not recompute:

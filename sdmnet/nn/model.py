@@ -21,10 +21,12 @@ from torch.nn.modules.batchnorm import _BatchNorm
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from sdmnet.config import ModelConfig
-from sdmnet.nn.aggregation import ConvReLU, Deconv3d, ReLU, build_aggregation, checkpointed, lone_conv
+from sdmnet.nn.aggregation import Deconv3d, build_aggregation
 from sdmnet.nn.cost_volume import concat_volume, disparity_levels, volume_layout
 from sdmnet.nn.features import FeatureExtractor
+from sdmnet.nn.kernels import ConvReLU, ReLU, lone_conv
 from sdmnet.nn.precision import autocast
+from sdmnet.nn.recompute import checkpointed
 
 PAD_MULTIPLE = 16
 
@@ -64,8 +66,9 @@ def regress_levels(
     ``d_l = first + l`` (``align_corners`` as in ``F.interpolate``), then the rows and columns bilinearly
     (``align_corners=False``) to ``out_size``. In CPU inference, when H is a whole multiple of h (always so inside
     the networks, whose inputs are padded to a multiple of 16), the second step runs in bands of rows
-    (:func:`banded_expectation`): the same values to float rounding, about twice as fast. SDMNet's regression and
-    the PSMNet reference's are both this function, so a timing of the two compares windows, not implementations.
+    (:func:`banded_expectation`): the same values to float rounding, with no full-resolution (B, L, H, W) volume.
+    SDMNet's regression and the PSMNet reference's are both this function, so a timing of the two compares
+    windows, not implementations.
     """
     score = score.float()
     h, w = score.shape[-2:]
@@ -77,7 +80,7 @@ def regress_levels(
     score = F.interpolate(score, size=out_size, mode="bilinear", align_corners=False)
     prob = torch.softmax(score, dim=1)
     # L x (B, L, H W) -> (B, H W): no product volume in memory, and no transposed copy of ``prob``
-    # (einsum made one at batch 2, 106 ms of a 285 ms float32 forward and backward at the paper shape)
+    # (einsum makes one at batch 2)
     return torch.matmul(values, prob.flatten(2)).view(prob.shape[0], 1, *prob.shape[2:])
 
 
@@ -88,7 +91,7 @@ def banded_expectation(score: torch.Tensor, values: torch.Tensor, size: tuple[in
     (``align_corners=False``) at an integer factor ``H / h`` reads at most one row beyond a band's own, and
     interpolating that crop at the same factor gives the band's rows exactly as interpolating the whole map
     does. Each band's upsampled scores and weights stay in cache, where the whole-map path writes and reads
-    back a (B, L, H, W) volume three times (at the paper shape 28 MB per pair, 25 -> 14 ms in float32). No
+    back a (B, L, H, W) volume three times (at the paper shape 28 MB per pair). No
     autograd: training takes the whole-map path, whose backward pass is cheaper than recomputing bands.
 
     Args:
@@ -152,7 +155,7 @@ class SDMNet(nn.Module):
         """Disparity (B, 1, *size) of a (2B, C, h, w) feature batch: B reference views, then the B others.
 
         With ``recompute`` on, the volume and the 3D stem form one checkpointed stage, so the (B, 2C, D/4 + 1,
-        h, w) volume is never kept for the backward pass (see :func:`sdmnet.nn.aggregation.checkpointed`).
+        h, w) volume is never kept for the backward pass (see :func:`sdmnet.nn.recompute.checkpointed`).
         """
         cfg = self.config
         agg = self.aggregation
@@ -212,7 +215,7 @@ def use_cpu_layout(model: nn.Module) -> nn.Module:
     """Channels-last weights for the CPU: 2D ``features`` (NHWC) and 3D ``aggregation`` (NDHWC); in place.
 
     oneDNN runs convolutions in channels-last; with weights in the default layout every 2D convolution first
-    copies its input into it (in bfloat16 about a quarter of a training step). Same arithmetic, no copies.
+    copies its input into it. Same arithmetic, no copies.
     """
     model.features.to(memory_format=torch.channels_last)
     model.aggregation.to(memory_format=torch.channels_last_3d)
@@ -224,10 +227,10 @@ def fold_batch_norm(model: nn.Module) -> nn.Module:
 
     In eval mode a batch norm is an affine map per channel, so ``bn(conv(x))`` is one convolution with scaled
     weights and a bias: the same disparities to float rounding, without a pass over every feature map and
-    volume (PyTorch's ``fuse_conv_bn_eval``). In bfloat16 that rounding is bfloat16's: on a trained ``cpu``
-    checkpoint single pixels moved by up to 0.24 px, the mean by under 0.01 px (README, Speed). A ReLU that
-    then follows a convolution becomes its post-op (:class:`sdmnet.nn.aggregation.ConvReLU`), which saves one more
-    pass. The model cannot be trained afterwards: its batch norms are gone.
+    volume (PyTorch's ``fuse_conv_bn_eval``). In bfloat16 that rounding is bfloat16's, so single pixels may move
+    by a fraction of a pixel. A ReLU that then follows a convolution becomes its post-op
+    (:class:`sdmnet.nn.kernels.ConvReLU`), which saves one more pass. The model cannot be trained afterwards: its
+    batch norms are gone.
     """
     model.eval()
     for module in list(model.modules()):

@@ -3,8 +3,8 @@
 bfloat16 autocast pays on devices with bfloat16 arithmetic: CPUs with AMX or AVX512-BF16 (oneDNN's bfloat16
 kernels), CUDA GPUs that report native bfloat16. On other CPUs with AVX-512, oneDNN still accepts bfloat16 but
 converts through float32, and PyTorch's own bfloat16 kernels (batch norm, the 3D transposed convolutions at batch
-1) run scalar code. On a 2-core Ice Lake Xeon (AVX-512 and VNNI, neither AVX512-BF16 nor AMX) SDMNet's ``cpu``
-preset step took 6.01 s in bfloat16 against 1.95 s in float32 (``sdmnet bench --presets cpu``, README, Speed).
+1) run scalar code, so there a bfloat16 step is slower than a float32 one (``sdmnet bench --precision float32
+bfloat16`` times both on a machine).
 
 ``auto`` resolves once per run, when training starts on its device; the checkpoint stores the concrete value, so
 evaluation and a resumed run use the precision the weights were trained at.

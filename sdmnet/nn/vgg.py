@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from phantom.common.config import UserError
-from sdmnet.nn.aggregation import frozen_conv_relu
+from sdmnet.nn.kernels import frozen_conv_relu
 
 log = logging.getLogger("veinstereo.sdmnet")
 

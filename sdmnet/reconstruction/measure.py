@@ -18,23 +18,17 @@ edge, or refraction moving the vessel's image), which are not scored.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
-import logging
 from pathlib import Path
 
 import numpy as np
 
-from phantom.common.cli import add_command
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import Calib, check_label, load_sample, read_pfm
-from sdmnet.cli.eval import add_device_arguments
 from sdmnet.evaluation.figures import colorize_error, colour_bar, grid, write_rgb
 from sdmnet.evaluation.methods import load_method
-
-log = logging.getLogger(__name__)
 
 
 class MeasureError(UserError, ValueError):
@@ -255,59 +249,13 @@ def sample_disparity(
     return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method")
 
 
-def measure_command(args: argparse.Namespace) -> int:
-    """``sdmnet measure``."""
-    sample_dir = Path(args.sample)
-    disp, method = sample_disparity(
-        sample_dir,
-        checkpoint=args.checkpoint,
-        method=args.method,
-        disparity=args.disparity,
-        label=args.label,
-        sgbm_params=args.sgbm_params,
-        device=args.device,
-        precision=args.precision,
-    )
-    doc = measure_sample(sample_dir, np.asarray(disp, dtype=np.float64), args.out, method)
-    for v in doc["vessels"]:
-        log.info(
-            "vessel %d: mean %s mm, p95 %s mm over %d px",
-            v["id"],
-            v["mean_abs_mm"],
-            v["p95_abs_mm"],
-            v["scored_pixels"],
-        )
-    print(Path(args.out) / "measure.md")
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet measure``."""
-    parser = add_command(
-        subparsers,
-        "measure",
-        measure_command,
-        help="depth error (mean, p95, mm) of the reconstructed vessels of a simulated sample against its phantom",
-        example="sdmnet measure --sample data/acrylic-cpu/test/00046 --checkpoint runs/sdmnet-cpu/ckpt.pt "
-        "--out runs/measure",
-    )
-    parser.add_argument("--sample", required=True, help="a simulated sample folder (with phantom.json, vessel0.png)")
-    parser.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
-    parser.add_argument("--method", choices=("sgbm",), help="a classical matcher instead of a checkpoint")
-    parser.add_argument("--disparity", help="a predicted left-view disparity PFM (e.g. from sdmnet predict)")
-    parser.add_argument("--label", action="store_true", help="measure the sample's own label (the floor)")
-    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: the dataset's sgbm_params.json)")
-    add_device_arguments(parser)
-    parser.add_argument("--out", required=True, help="output folder")
-
-
 __all__ = [
     "DEFINITION",
     "MeasureError",
     "measure_sample",
     "measure_vessels",
     "pixel_rays",
-    "register",
+    "sample_disparity",
     "sphere_samples",
     "true_top_depth",
     "vessel_tubes",

@@ -20,21 +20,18 @@ with 4-connected parts under 30 px removed (as ``skimage.morphology.remove_small
 
 from __future__ import annotations
 
-import argparse
 import logging
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from phantom.common.cli import add_command
 from phantom.common.files import atomic_path, atomic_write_json
 from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, write_png
-from sdmnet.cli.eval import add_method_arguments
 from sdmnet.data.pairs import PairRef, find_pairs
 from sdmnet.data.readers import check_pair, read_any_calib, read_grey
 from sdmnet.evaluation.figures import colorize_disparity, write_rgb
-from sdmnet.evaluation.methods import EvalError, load_method
+from sdmnet.evaluation.methods import EvalError
 from sdmnet.window import warn_at_edges, window_of
 
 log = logging.getLogger(__name__)
@@ -156,7 +153,8 @@ def predict_pair(
     """Predict one pair and write every output file of the module docstring into ``out``.
 
     Args:
-        method: a callable ``(left, right, calib) -> (H, W) disparity`` (see :func:`sdmnet.evaluation.methods.load_method`).
+        method: a callable ``(left, right, calib) -> (H, W) disparity``
+            (see :func:`sdmnet.evaluation.methods.load_method`).
         left, right: (H, W) float images in [0, 1].
         calib: the pair's calibration, or None (then no depth and no points are written).
         out: output folder.
@@ -283,57 +281,6 @@ def predict_all(method: Callable, jobs: list, vessel_mask: str | Path | None = N
     return written
 
 
-# ----------------------------------------------------------------------------------------------- CLI
-def predict_command(args: argparse.Namespace) -> int:
-    """``sdmnet predict``."""
-    out = Path(args.out)
-    jobs = prediction_jobs(
-        out,
-        input=args.input,
-        left=args.left,
-        right=args.right,
-        calib=args.calib,
-        split=args.split,
-        skip_bad=args.skip_bad,
-    )
-    method = load_method(
-        checkpoint=args.checkpoint,
-        method=args.method,
-        sgbm_params=args.sgbm_params,
-        device=args.device,
-        precision=args.precision,
-    )
-    for target in predict_all(method, jobs, args.vessel_mask):
-        print(target)
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet predict``."""
-    parser = add_command(
-        subparsers,
-        "predict",
-        predict_command,
-        help="disparity, depth (mm) and PLY point clouds of a pair or a folder of pairs, and of its veins",
-        example="sdmnet predict --left im0.png --right im1.png --calib calib.txt --checkpoint runs/sdmnet-cpu/ckpt.pt "
-        "--out runs/predict\n  sdmnet predict --input rig --checkpoint runs/rig/best.pt --out runs/rig-predict",
-    )
-    parser.add_argument("--left", help="left image, or a folder of left images matched by name with --right")
-    parser.add_argument("--right", help="right image, or a folder of right images")
-    parser.add_argument(
-        "--calib", help="calib.txt (Middlebury) of the pair, or of every pair; without one: disparity only"
-    )
-    parser.add_argument(
-        "--input", help="a folder of pairs in any layout (ours, left/ + right/, KITTI, KITTI raw, Middlebury)"
-    )
-    parser.add_argument("--split", default="", help="with --input: only this split (train, val, test); default all")
-    parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
-    parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
-    add_method_arguments(parser)
-    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: SGBMParams defaults)")
-    parser.add_argument("--out", required=True, help="output folder")
-
-
 __all__ = [
     "SEGMENTATION",
     "check_calib_size",
@@ -343,7 +290,6 @@ __all__ = [
     "predict_pair",
     "prediction_jobs",
     "read_pair",
-    "register",
     "segment_vessels",
     "write_ply",
 ]

@@ -1,12 +1,12 @@
 """Self-supervised training of SDMNet (paper section 5.1), resumable bit for bit, on CPU, CUDA or DDP.
 
-A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config),
-``config.json`` (the resolved config, what the perceptual network was, the precision asked for and used, the
-pairs used and left out),
-``log.jsonl`` (every loss term and the learning rate of every iteration, and the validation figures every
-``val_every`` iterations), ``loss_curve.png`` and ``best.pt`` (the checkpoint of the lowest validation loss
-so far, in the same format as ``ckpt.pt``; see :mod:`sdmnet.training.validation`). Under ``torchrun`` every process
-trains on its own batches (DistributedDataParallel averages the gradients; gloo on CPU, NCCL on CUDA) and rank 0 writes.
+A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config; the format
+of :mod:`sdmnet.nn.checkpoint`), ``config.json`` (the resolved config, what the perceptual network was, the
+precision asked for and used, the pairs used and left out), ``log.jsonl`` (every loss term and the learning rate
+of every iteration, and the validation figures every ``val_every`` iterations), ``loss_curve.png`` and
+``best.pt`` (the checkpoint of the lowest validation loss so far, in the same format as ``ckpt.pt``; see
+:mod:`sdmnet.training.validation`). Under ``torchrun`` every process trains on its own batches and rank 0
+writes (:mod:`sdmnet.training.distributed`).
 """
 
 from __future__ import annotations
@@ -14,10 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,23 +22,23 @@ import torch
 from tqdm import tqdm
 
 from phantom.common.config import ConfigError, UserError, first_difference
-from phantom.common.files import atomic_path, atomic_write_json, atomic_write_text
-from sdmnet.config import RunConfig, run_config_from_dict, to_dict, with_overrides
-from sdmnet.data.loader import BatchPlan, StreamingPairs
-from sdmnet.data.memory import BATCH_KEYS, StereoPairs, crop_size
-from sdmnet.data.pairs import PairRef, find_pairs
+from phantom.common.files import atomic_write_json, atomic_write_text
+from sdmnet.config import RunConfig, to_dict, with_overrides
+from sdmnet.data.loader import BatchPlan
+from sdmnet.data.memory import BATCH_KEYS, crop_size
+from sdmnet.data.pairs import find_pairs
+from sdmnet.nn.checkpoint import CHECKPOINT_FORMAT, CheckpointError, read_checkpoint, stored_config, write_checkpoint
 from sdmnet.nn.model import SDMNet, prefilter, use_cpu_layout
-from sdmnet.nn.precision import exact_float32, native_bfloat16
+from sdmnet.nn.precision import native_bfloat16
 from sdmnet.nn.vgg import build_perceptual_network
 from sdmnet.training.curves import draw_loss_curves
+from sdmnet.training.distributed import process_device, setup_distributed, wrap_model
+from sdmnet.training.loading import check_loader, open_pairs
 from sdmnet.training.losses import TERMS, SelfSupervisedLoss
 from sdmnet.training.validation import load_validation, split_validation, validate
 
 log = logging.getLogger("veinstereo.sdmnet")
 
-CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
-LOADERS = ("auto", "stream", "memory")
-MEMORY_LOADER_BYTES = 2 * 1024**3  # ``auto`` decodes every pair up front below this float32 size
 # A resumed run may extend its budget and change how often it writes; everything else must match.
 RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every", "val_every")
 # Activation checkpointing changes memory and time only (the gradients are the same), so it may change too.
@@ -50,68 +47,6 @@ RESUME_MAY_CHANGE_MODEL = ("recompute",)
 
 class TrainingDivergedError(UserError):
     """A loss term became NaN or infinite."""
-
-
-class CheckpointError(UserError):
-    """A checkpoint that is missing, unreadable or of another configuration."""
-
-
-def resolve_device(name: str) -> torch.device:
-    """``cpu``, ``cuda`` or ``cuda:N``; CUDA that is not there is a one-line error."""
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError(f"--device {name}: CUDA is not available on this machine (use --device cpu)")
-    if not (name == "cpu" or name.startswith("cuda")):
-        raise UserError(f"--device {name}: allowed: cpu, cuda, cuda:N")
-    return torch.device(name)
-
-
-def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load an SDMNet checkpoint on the CPU; one-line :class:`CheckpointError` for anything else."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint not found")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # a truncated or foreign file: one line, not a traceback
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not an SDMNet checkpoint (expected format '{CHECKPOINT_FORMAT}')")
-    return ckpt
-
-
-@dataclass
-class DistInfo:
-    """Process group facts: world size, this process's rank and local rank."""
-
-    world_size: int = 1
-    rank: int = 0
-    local_rank: int = 0
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def choose_loader(pairs: Sequence[PairRef], limit: int = MEMORY_LOADER_BYTES) -> str:
-    """``memory`` when decoding every pair fits comfortably in memory, else ``stream`` (logged).
-
-    Args:
-        pairs: the training pairs, with their (H, W) from the image headers.
-        limit: the float32 size in bytes (both views) below which the pairs are decoded up front.
-
-    Returns:
-        ``memory`` or ``stream``.
-    """
-    size = sum(2 * 4 * h * w for h, w in (ref.shape for ref in pairs))
-    choice = "memory" if size < limit else "stream"
-    log.info(
-        "loader: %s (%d pairs, %.2f GiB as float32; in memory below %.2f GiB; --loader names one)",
-        choice,
-        len(pairs),
-        size / 2**30,
-        limit / 2**30,
-    )
-    return choice
 
 
 class Trainer:
@@ -129,7 +64,8 @@ class Trainer:
         left, right: two image folders matched by file name, instead of (or inside) ``data_dir``.
         skip_bad: leave out unreadable, unmatched or unequal pairs (logged and counted) instead of stopping.
         loader: ``stream`` (read on demand, bounded memory), ``memory`` (every pair decoded once) or ``auto``
-            (``memory`` when the pairs' float32 size, from the image headers, is under :data:`MEMORY_LOADER_BYTES`).
+            (``memory`` when the pairs' float32 size, from the image headers, is under
+            :data:`sdmnet.training.loading.MEMORY_LOADER_BYTES`).
         workers: worker processes of the streaming loader (0 = read in the training process).
         cache_pairs: decoded pairs the streaming loader keeps per process.
     """
@@ -158,13 +94,12 @@ class Trainer:
             raise UserError(f"{self.ckpt_path} exists: pass --resume to continue that run or choose another --out")
         if resume and not self.ckpt_path.exists():
             raise CheckpointError(f"{self.ckpt_path}: nothing to resume (no checkpoint in {self.out_dir})")
-        self.dist = self.setup_distributed(device)
-        self.device = self.pick_device(device)
+        self.dist = setup_distributed(device)
+        self.device = process_device(device, self.dist)
         saved = read_checkpoint(self.ckpt_path) if resume else None  # read once: precision, then the state
         self.config = config = self.fix_precision(config, saved)
         self.progress = progress and self.dist.is_main
-        if loader not in LOADERS:
-            raise UserError(f"--loader {loader}: allowed: {', '.join(LOADERS)}")
+        check_loader(loader)
         t = config.train
         found = find_pairs(data_dir, "train", left=left, right=right, skip_bad=skip_bad)
         self.skipped = found.skipped
@@ -177,11 +112,7 @@ class Trainer:
             max_pairs=t.val_pairs,
             skip_bad=skip_bad,
         )
-        self.loader = choose_loader(self.split.train) if loader == "auto" else loader
-        if self.loader == "stream":
-            self.data = StreamingPairs(self.split.train, cache_pairs=cache_pairs, workers=workers)
-        else:
-            self.data = StereoPairs(self.split.train)
+        self.loader, self.data = open_pairs(self.split.train, loader, cache_pairs, workers)
         self.crop = crop_size(self.data.min_shape, t.crop_height, t.crop_width)
         self.val_pairs = load_validation(self.split.val, self.crop) if self.dist.is_main else []
         self.best: dict[str, float] | None = None
@@ -202,27 +133,6 @@ class Trainer:
             self.load_checkpoint(saved)
 
     # ------------------------------------------------------------------------------------------ setup
-    @staticmethod
-    def setup_distributed(device: str) -> DistInfo:
-        """Join the torchrun process group when WORLD_SIZE > 1 (gloo on CPU, NCCL on CUDA)."""
-        world = int(os.environ.get("WORLD_SIZE", "1"))
-        if world <= 1:
-            return DistInfo()
-        import torch.distributed as dist
-
-        if not dist.is_initialized():
-            dist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
-        return DistInfo(world, dist.get_rank(), int(os.environ.get("LOCAL_RANK", "0")))
-
-    def pick_device(self, device: str) -> torch.device:
-        """The device of this process (``cuda:LOCAL_RANK`` under torchrun with CUDA)."""
-        dev = resolve_device(device)
-        if dev.type == "cuda" and self.dist.world_size > 1:
-            dev = torch.device(f"cuda:{self.dist.local_rank}")
-            torch.cuda.set_device(dev)
-        exact_float32(dev)
-        return dev
-
     def fix_precision(self, config: RunConfig, saved: dict[str, Any] | None) -> RunConfig:
         """``config`` with ``precision = "auto"`` made concrete: bfloat16 where this device computes it natively.
 
@@ -254,12 +164,7 @@ class Trainer:
         self.model.to(self.device)
         if self.device.type == "cpu":
             use_cpu_layout(self.model)
-        self.net = self.model
-        if self.dist.world_size > 1:
-            from torch.nn.parallel import DistributedDataParallel
-
-            ids = [self.device.index] if self.device.type == "cuda" else None
-            self.net = DistributedDataParallel(self.model, device_ids=ids)
+        self.net = wrap_model(self.model, self.device, self.dist)
 
     def build_loss(self) -> None:
         """The loss with its perceptual network (ImageNet, seeded random or none)."""
@@ -371,13 +276,12 @@ class Trainer:
         """Write ``ckpt.pt`` (or ``path``) atomically (rank 0)."""
         path = self.ckpt_path if path is None else path
         if self.dist.is_main:
-            with atomic_path(path) as tmp:
-                torch.save(self.state(), tmp)
+            write_checkpoint(self.state(), path)
         return path
 
     def saved_config(self, ckpt: dict[str, Any]) -> RunConfig:
         """The config stored in the run's checkpoint ``ckpt`` (as read from ``ckpt.pt``)."""
-        return run_config_from_dict(ckpt["config"], str(self.ckpt_path))
+        return stored_config(ckpt, str(self.ckpt_path))
 
     def load_checkpoint(self, ckpt: dict[str, Any]) -> None:
         """Restore model, optimiser, scheduler, iteration and RNG from ``ckpt`` (``ckpt.pt``) of the same config."""
@@ -461,12 +365,3 @@ class Trainer:
             bar.close()
             self._stream = None  # stops the loader's workers
         return self.ckpt_path
-
-
-def load_checkpoint_config(path: str | Path) -> RunConfig:
-    """The resolved :class:`RunConfig` stored in a checkpoint (one line if it no longer validates)."""
-    ckpt = read_checkpoint(path)
-    try:
-        return run_config_from_dict(ckpt["config"], source=str(path))
-    except ConfigError as exc:
-        raise CheckpointError(f"{path}: checkpoint of another SDMNet configuration ({exc})") from None

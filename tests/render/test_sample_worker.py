@@ -70,10 +70,17 @@ def test_render_cli_writes_a_complete_sample(tmp_path, capsys):
     dyavg, dymax = sample.meta["labels"]["dy_mean_max_px"]
     assert 0 < sample.calib.dyavg <= sample.calib.dymax < 0.01
     assert (sample.calib.dyavg, sample.calib.dymax) == pytest.approx((dyavg, dymax), abs=1e-6)
-    # Behind the 0.5 mm plate the disparity is that of the true depth plus a refraction shift of ~0.006 px here.
+    # Behind the plate the disparity is that of the true depth Z plus a refraction shift: paraxially the plate
+    # brings a point s = t (1 - 1/n) closer, so d - f b / Z = f b (1 / (Z - s) - 1 / Z), about 0.007 px here.
+    # Off-axis rays cross the plate obliquely and shift a little more (under 0.001 px on this rig).
     finite0 = np.isfinite(sample.disp0)
-    straight = sample.calib.disparity_from_depth(sample.depth0)[finite0]
-    np.testing.assert_allclose(sample.disp0[finite0], straight, atol=0.02)
+    shift = sample.disp0[finite0] - sample.calib.disparity_from_depth(sample.depth0)[finite0]
+    plate = json.loads((out / "phantom.json").read_text())["slab"]
+    depth = sample.depth0[finite0].astype(np.float64)
+    s_mm = plate["thickness_mm"] * (1.0 - 1.0 / plate["ior"])
+    paraxial = rig.focal_px * rig.baseline_mm * (1.0 / (depth - s_mm) - 1.0 / depth)
+    assert paraxial.min() > 0.005  # the effect checked is this large ...
+    np.testing.assert_allclose(shift, paraxial, atol=0.0015)  # ... and the tolerance well below it
     meta = json.loads((out / "meta.json").read_text())
     assert meta["seed"] == SEED and meta["render"]["bit_depth"] == 16 and meta["quality"]["name"] == "test"
     # test preset: 64 spp, so each half view is 32 spp in 8 passes of 4 (render.sample_worker.pass_plan)

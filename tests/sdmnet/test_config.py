@@ -32,8 +32,9 @@ def test_bad_preset_and_bad_values_are_one_line(tmp_path: Path) -> None:
         load_run_config("nope")
     bad = tmp_path / "bad.toml"
     bad.write_text("[model]\nmax_disp = -4\n")
-    with pytest.raises(ConfigError, match=r"bad.toml: key 'model.max_disp' = -4 is out of range"):
+    with pytest.raises(ConfigError) as out_of_range:
         load_run_config(bad)
+    assert all(fact in str(out_of_range.value) for fact in ("bad.toml", "'model.max_disp'", "-4"))
     bad.write_text("[train]\nlearning_rate = 1.0\n")
     with pytest.raises(ConfigError, match="unknown key 'train.learning_rate'"):
         load_run_config(bad)

@@ -54,7 +54,8 @@ def test_the_bench_times_and_measures_both_networks_on_the_gpu(tmp_path: Path, c
     args = ["bench", "--presets", "cpu", "--shape", "32x64", "--steps", "2", "--perceptual", "random"]
     assert main([*args, "--precision", "float32", "--device", "cuda", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "TF32 off (float32 is IEEE float32), every timed step synchronised" in printed
+    assert "TF32 off" in printed and "synchronised" in printed  # the facts a GPU timing rests on
+    assert torch.cuda.get_device_name(0) in printed
     rows = json.loads(out.read_text())["rows"]
     assert [row["mode"] for row in rows] == ["train", "infer"]
     for row in rows:

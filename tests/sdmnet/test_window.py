@@ -134,7 +134,7 @@ def test_predict_warns_when_predictions_pile_up_at_the_edges(caplog: pytest.LogC
     assert edge_share(disp, (8, 44)) == pytest.approx(0.2)
     with caplog.at_level(logging.WARNING, logger="veinstereo.sdmnet"):
         assert warn_at_edges(disp, (8, 44), "pair") == pytest.approx(0.2)
-    assert "search window's edges [8, 44]" in caplog.text
+    assert all(fact in caplog.text for fact in ("pair", "20.0 %", "[8, 44]"))  # the source, the share, the window
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="veinstereo.sdmnet"):
         warn_at_edges(np.full((10, 10), 20.0), (8, 44), "pair")

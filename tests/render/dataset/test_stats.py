@@ -7,9 +7,11 @@ import json
 
 import numpy as np
 import pytest
+from dataset_fakes import fake_sample, make, write_scene
 
 from render.cli import main
-from render.dataset.stats import plane_residual, vessel_contrasts
+from render.dataset.factory import generate
+from render.dataset.stats import dataset_stats, plane_residual, vessel_contrasts
 from render.formats import load_sample
 
 
@@ -32,6 +34,27 @@ def test_vessel_contrast_is_weber_against_the_ring() -> None:
     image[ids == 1] = 0.4
     ids[2:4, 2:4] = 2  # too small to count
     assert vessel_contrasts(image, ids) == [pytest.approx(1 - 0.4 / 0.5)]
+
+
+def test_the_stats_command_prints_a_line_per_sample_and_the_summary(tmp_path, capsys) -> None:
+    """``vein-factory stats DATASET``: a header, one line per finished sample (its name and disparity range), and
+    the summary with the sample count and the overall range, from the same figures as :func:`dataset_stats`."""
+    out = tmp_path / "ds"
+    generate(make(write_scene(tmp_path)), out, sample_fn=fake_sample, progress=False)
+    assert main(["stats", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    stats = dataset_stats(out)
+    assert len(stats) == 4 and len(lines) == 1 + len(stats) + 1
+    for line, s in zip(lines[1:-1], stats, strict=True):
+        assert line.split()[0] == s.name and f"{s.disparity_min_px:.2f}" in line and f"{s.disparity_max_px:.2f}" in line
+    lo, hi = min(s.disparity_min_px for s in stats), max(s.disparity_max_px for s in stats)
+    assert lines[-1].startswith("all 4 samples") and f"{lo:.2f} .. {hi:.2f} px" in lines[-1]
+
+
+def test_the_stats_command_refuses_a_folder_without_a_manifest_in_one_line(tmp_path, capsys) -> None:
+    assert main(["stats", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "manifest.json" in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.slow

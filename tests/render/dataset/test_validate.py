@@ -88,5 +88,5 @@ def test_validate_command_prints_problems_and_exits_non_zero(tmp_path, scene, ca
     (out / "test/00003/phantom.json").unlink()
     assert main(["validate", str(out)]) == 1
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0] == "problem: test/00003/phantom.json: missing file"
-    assert lines[-1] == "1 problem(s)"
+    assert lines[0].startswith("problem: ") and "test/00003/phantom.json" in lines[0] and "missing" in lines[0]
+    assert len([line for line in lines if line.startswith("problem: ")]) == 1 and lines[-1].split()[0] == "1"

@@ -220,3 +220,42 @@ def test_presets_are_read_on_the_reference_rows(monkeypatch, tmp_path):
     pairs = [render_pair(phantom, rig, scene_cfg, quality, s) for s in (3, 4)]
     saved = np.load(kept / "hand_1mm_None_test.npz")
     np.testing.assert_allclose(saved["views"], np.mean([np.stack(p.views) for p in pairs], axis=0), rtol=1e-6)
+
+
+def test_plate_lines_take_the_plates_index_and_thickness_from_the_scene(monkeypatch):
+    """The plate line and the scatter model use the plate the bench rendered (its scene's ``[phantom.slab]``),
+    not a number of their own: a plate of index 1.52 and 0.8 mm shows as such and reaches ``plate_scatter``."""
+    from render.optics import report
+    from render.optics.contrast import VesselMeasure
+    from render.optics.models import PlateScatter
+    from render.optics.phantom import OpticsCase
+
+    asked = []
+
+    def fake_scatter(alpha, ior, thickness_mm, gaps_mm):
+        asked.append((alpha, ior, thickness_mm, gaps_mm))
+        return PlateScatter(alpha, 0.9, 0.5, {g: 0.1 for g in gaps_mm})
+
+    monkeypatch.setattr(report, "plate_scatter", fake_scatter)
+    measure = VesselMeasure(0.6, 4.0, 2.6, 1.8, 0.5)
+    results = [
+        report.CaseResult(OpticsCase("acrylic", 1.0, 3.5, a), measure, measure, 64, 1.0, {}, None, (1.52, 0.8))
+        for a in (0.0, 0.1)
+    ]
+    lines = list(report.plate_lines(results, [1.0]))
+    assert "n 1.52, 0.8 mm" in lines[0]
+    assert "1.484" not in lines[0]
+    assert asked == [(0.0, 1.52, 0.8, (1.0,)), (0.1, 1.52, 0.8, (1.0,))]
+    assert "haze  50.0 %" in lines[2]
+
+
+def test_the_scene_plate_is_what_the_bench_phantom_carries():
+    """The bench phantom of an acrylic case has the scene file's plate: its index and thickness."""
+    from phantom.common.config import resolve_preset
+    from phantom.generate import load_phantom_config
+    from render.optics.phantom import OpticsCase, bench_phantom
+
+    path = resolve_preset("acrylic")
+    slab = load_phantom_config(path).slab
+    phantom = bench_phantom(path, OpticsCase("acrylic", 1.0, 3.5, 0.1))
+    assert (phantom.slab.ior, phantom.slab.thickness_mm) == (slab.ior, slab.thickness_mm) == (1.484, 0.5)

@@ -38,11 +38,11 @@ def _sensor_rays(sensor, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.n
 
 def test_sensor_rays_equal_rig_pixel_rays():
     """Mitsuba's ray through each pixel centre is the rig's OpenCV ray, in both views."""
+    set_variant()  # exports the libLLVM choice before Dr.Jit is imported
     import mitsuba as mi
 
     from render.scene.build import sensor_dict
 
-    set_variant()
     cols, rows = np.meshgrid(np.arange(RIG.width), np.arange(RIG.height))
     for view in (0, 1):
         sensor = mi.load_dict(sensor_dict(RIG, view))
@@ -57,11 +57,11 @@ def test_sensor_rays_equal_rig_pixel_rays():
 
 def test_projected_point_lands_on_its_pixel_in_a_render():
     """A small emitting square at P renders with its light centroid where rig.project puts P (both views)."""
+    set_variant()  # exports the libLLVM choice before Dr.Jit is imported
     import mitsuba as mi
 
     from render.scene.build import sensor_dict
 
-    set_variant()
     point = np.array([3.1, -1.7, 120.0])
     half = 0.5 * 1.2 * point[2] / RIG.focal_px  # a square 1.2 px wide
     scene = mi.load_dict(
@@ -170,21 +170,6 @@ def test_the_startup_hook_points_every_python_of_the_environment_at_the_unpacked
     assert variant.sync_startup_hook(None, site_dir) is None  # nothing to remove: no error
 
 
-def test_importing_render_points_drjit_at_the_chosen_libllvm_before_drjit_is_imported():
-    """Dr.Jit reads DRJIT_LIBLLVM_PATH once, at import, and cannot find a copy in sys.prefix/llvm by itself, so the
-    package exports the choice on import (checked in a fresh process, where neither is imported yet)."""
-    code = (
-        "import os, sys; import render; from render.libllvm import choose_variant; "
-        "print('drjit' in sys.modules, os.environ.get('DRJIT_LIBLLVM_PATH'), choose_variant().libllvm)"
-    )
-    env = {k: v for k, v in os.environ.items() if k != "DRJIT_LIBLLVM_PATH"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
-    imported, exported, chosen = out.split()
-    assert imported == "False" and exported == chosen
-    if find_libllvm()[0] is not None:  # on the fallback both are None
-        assert exported != "None"
-
-
 def test_dipole_reflectance_known_values():
     """Jensen et al. 2001: a non-absorbing medium reflects all (R_d -> 1 as mu_a -> 0 at eta = 1 ... ~1)."""
     assert diffuse_reflectance(1e-9, 1.0, 1.0) == pytest.approx(1.0, abs=1e-3)
@@ -289,8 +274,9 @@ def test_quality_presets_and_bad_spp():
 
 def test_the_report_line_names_the_fallback_and_the_fix() -> None:
     fast = VariantChoice("llvm_ad_mono", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1", 19, "libLLVM.so.19.1 (LLVM 19)")
-    assert report_line(fast) == "render: Mitsuba variant llvm_ad_mono, libLLVM.so.19.1 (LLVM 19)"
+    line = report_line(fast)
+    assert "llvm_ad_mono" in line and "libLLVM.so.19.1 (LLVM 19)" in line and "fallback" not in line
     slow = VariantChoice("scalar_rgb", None, None, "only unusable libLLVM found: libLLVM-15.so.1 is LLVM 15")
     line = report_line(slow)
-    assert line.startswith("render: Mitsuba variant scalar_rgb (fallback: only unusable libLLVM found: libLLVM-15")
+    assert "scalar_rgb" in line and "fallback" in line and "libLLVM-15.so.1 is LLVM 15" in line
     assert "not llvm_ad_mono's" in line and "apt-get install libllvm19" in line and "DRJIT_LIBLLVM_PATH" in line

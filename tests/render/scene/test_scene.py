@@ -18,6 +18,7 @@ from render.rig import RigConfig
 from render.sample_worker import render_pair
 from render.scene.materials import LightsConfig, MaterialsConfig, load_scene_render_config
 from render.scene.quality import load_quality
+from render.variant import set_variant
 
 
 def plane(z_mm: float, albedo: np.ndarray, half: tuple[float, float] = (200.0, 120.0)) -> SimpleNamespace:
@@ -95,9 +96,21 @@ def test_acrylic_vessel_contrast_matches_reflectance_ratio():
         assert predicted - 0.08 <= contrast <= predicted + 0.02
 
 
-@pytest.mark.parametrize(("depth_mm", "expected"), [(1.0, 0.28), (2.0, 0.11)])
-def test_hand_vessel_contrast_follows_the_reference_table(depth_mm, expected):
-    """A 3.5 mm vein under tissue (mu_s' 2, mu_a 0.02 /mm) at 1 / 2 mm: contrast 0.28 / 0.11 (reference MC table)."""
+# This render (seed 2, both views) reads 0.238 / 0.252 at 1 mm and 0.081 / 0.088 at 2 mm; other seeds read up
+# to 0.31 and 0.12. The bands around them are disjoint, so a render that lost the depth dependence fails.
+HAND_CONTRAST_BANDS = {1.0: (0.245, 0.07), 2.0: (0.084, 0.04)}
+
+
+def test_the_hand_contrast_bands_are_disjoint():
+    (c1, m1), (c2, m2) = HAND_CONTRAST_BANDS[1.0], HAND_CONTRAST_BANDS[2.0]
+    assert c2 + m2 < c1 - m1
+
+
+@pytest.mark.parametrize("depth_mm", [1.0, 2.0])
+def test_hand_vessel_contrast_follows_the_reference_table(depth_mm):
+    """A 3.5 mm vein under tissue (mu_s' 2, mu_a 0.02 /mm) at 1 / 2 mm: the photon Monte Carlo gives 0.28 / 0.11
+    (docs/rendering.md); the render, with its rough skin, a little less, inside disjoint bands per depth."""
+    expected, margin = HAND_CONTRAST_BANDS[depth_mm]
     cfg = load_scene_render_config("hand")
     materials = MaterialsConfig(**{**cfg.materials.__dict__, "skin_bump_mm": 0.0})
     cfg = type(cfg)(materials=materials, lights=cfg.lights, camera_model=cfg.camera_model)
@@ -111,7 +124,7 @@ def test_hand_vessel_contrast_follows_the_reference_table(depth_mm, expected):
         profile = image.mean(axis=0)
         centre = profile[np.argmin(np.convolve(profile, np.ones(3) / 3, "same")[2:-2]) + 2]
         background = 0.5 * (profile[:4].mean() + profile[-4:].mean())
-        assert 1.0 - centre / background == pytest.approx(expected, abs=0.6 * expected)
+        assert 1.0 - centre / background == pytest.approx(expected, abs=margin)
 
 
 def test_scene_order_is_the_same_on_every_load():
@@ -189,15 +202,14 @@ def test_a_view_is_the_float64_mean_of_its_passes():
     """``render_grey`` equals its passes rendered one by one with the documented seeds, averaged by hand."""
     import functools
 
-    import mitsuba as mi
-
     from phantom.generate import load_phantom_config, make_phantom
     from render.rig import load_rig
     from render.sample_worker import pass_seed, render_grey
     from render.scene.build import load_scene, scene_dict
-    from render.variant import set_variant
 
-    set_variant()
+    set_variant()  # exports the libLLVM choice before Dr.Jit is imported
+    import mitsuba as mi
+
     cfg = load_scene_render_config("acrylic")
     spec = scene_dict(
         make_phantom(load_phantom_config("acrylic"), 2),
@@ -224,10 +236,11 @@ def test_raw_renders_do_not_depend_on_thread_count_or_run():
     One ``mi.render`` call of 96 spp per half differed here in 0.02-0.2 % of the pixels between such calls: a
     pixel whose samples straddle two of Dr.Jit's work blocks sums them in the order the threads deliver them.
     """
-    import drjit as dr
-
     from phantom.generate import load_phantom_config, make_phantom
     from render.rig import load_rig
+
+    set_variant()  # exports the libLLVM choice before Dr.Jit is imported
+    import drjit as dr
 
     cfg = load_scene_render_config("acrylic")
     phantom = make_phantom(load_phantom_config("acrylic"), 2)

@@ -3,8 +3,8 @@
 A 64 MiB tensor is 16384 pages of 4 KiB. Under glibc's own policy it is a mapping of its own, unmapped when the
 tensor is freed, so every next one faults all its pages in again (at least one fault per 2 MiB even where the
 kernel hands out huge pages). Under ``keep`` the heap grows for a few tensors (glibc sorts a freed block into
-its bins before it reuses it; here 4-8 blocks), then a new tensor takes a freed block and faults nothing, and
-the resident set stops growing. Each policy runs in a fresh process, since ``keep`` cannot be undone.
+its bins before it reuses it), then a new tensor takes a freed block and faults nothing, and the resident set
+stops growing. Each policy runs in a fresh process, since ``keep`` cannot be undone.
 """
 
 from __future__ import annotations

@@ -28,8 +28,8 @@ def write_checkpoint(path: Path, stored_model: dict, weights_model: dict) -> Non
     import torch
 
     from sdmnet.config import ModelConfig, RunConfig, to_dict
+    from sdmnet.nn.checkpoint import CHECKPOINT_FORMAT
     from sdmnet.nn.model import SDMNet
-    from sdmnet.training.train import CHECKPOINT_FORMAT
 
     torch.manual_seed(0)
     model = SDMNet(ModelConfig(**weights_model))
@@ -81,8 +81,8 @@ def test_precision_runs_a_bfloat16_checkpoint_in_float32(tmp_path: Path, one_thr
     from sdmnet.config import ModelConfig
     from sdmnet.evaluation.inference import load_predictor
     from sdmnet.nn import precision
+    from sdmnet.nn.checkpoint import CheckpointError
     from sdmnet.nn.model import SDMNet
-    from sdmnet.training.train import CheckpointError
 
     monkeypatch.setattr(precision, "cpu_bfloat16_units", lambda: ())  # a CPU without bfloat16 units
     bf16 = {**TINY_MODEL, "precision": "bfloat16"}

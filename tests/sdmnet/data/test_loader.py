@@ -16,7 +16,8 @@ from sdmnet.data.augment import augment_pair
 from sdmnet.data.loader import BatchPlan, StreamingPairs
 from sdmnet.data.memory import StereoPairs
 from sdmnet.data.pairs import find_pairs
-from sdmnet.training.train import MEMORY_LOADER_BYTES, Trainer, choose_loader
+from sdmnet.training.loading import MEMORY_LOADER_BYTES, choose_loader
+from sdmnet.training.train import Trainer
 
 
 def test_streaming_batches_equal_in_memory_batches_with_and_without_workers(tmp_path: Path) -> None:
@@ -94,6 +95,7 @@ def test_auto_loader_in_memory_only_below_the_limit(tmp_path: Path, caplog: pyte
     # 600 KITTI-size pairs (1242 x 375) are 2.08 GiB as float32: streamed.
     kitti = [type(refs[0])(f"k{i}", "folders", refs[0].left, refs[0].right, (375, 1242)) for i in range(600)]
     assert choose_loader(kitti) == "stream"
-    assert "loader: stream (600 pairs, 2.08 GiB" in caplog.text
+    line = next(m for m in caplog.messages if "600 pairs" in m)
+    assert line.startswith("loader: stream") and "2.08 GiB" in line
     trainer = Trainer(tiny_config(), tmp_path / "data", tmp_path / "run", progress=False)
     assert trainer.loader == "memory" and isinstance(trainer.data, StereoPairs)

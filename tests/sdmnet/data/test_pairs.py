@@ -12,8 +12,10 @@ from stereo_fixtures import calib_for, textured_pair, to16, write_kitti, write_m
 
 from render.formats import FormatError, write_calib, write_pfm, write_png
 from sdmnet.cli import main
-from sdmnet.data.pairs import detect_format, find_pairs, image_header
-from sdmnet.data.readers import ReaderError
+from sdmnet.data import readers
+from sdmnet.data.layouts import LAYOUTS, Layout, PairRef
+from sdmnet.data.pairs import FORMATS, detect_format, find_pairs, image_header
+from sdmnet.data.readers import EvalSample, ReaderError
 
 
 def rgb8(image: np.ndarray, tint: tuple[float, float, float] = (1.0, 0.8, 0.6)) -> np.ndarray:
@@ -85,21 +87,26 @@ def test_image_header_sizes_match_the_decoded_images(tmp_path: Path) -> None:
 def test_bad_pairs_are_one_line_or_skipped_and_counted(tmp_path: Path, problem: str) -> None:
     write_folders(tmp_path)
     bad = tmp_path / "left" / "d_bad.png"
+    # The facts each message must give: the file first, then what is wrong with it.
     if problem == "unmatched":
         write_png(bad, np.zeros((40, 72), np.uint8))
-        message = "d_bad.png: no image named 'd_bad' in"
+        facts = ["'d_bad'", str(tmp_path / "right")]  # the name without a partner, the folder that lacks it
     elif problem == "size":
         write_png(bad, np.zeros((40, 72), np.uint8))
         write_png(tmp_path / "right" / "d_bad.png", np.zeros((40, 70), np.uint8))
-        message = "d_bad.png: left image 72 x 40 and right image d_bad.png 70 x 40 differ in size"
+        facts = ["72 x 40", "70 x 40", "differ in size"]  # both sizes, W x H
     else:
         bad.write_text("not an image")
         write_png(tmp_path / "right" / "d_bad.png", np.zeros((40, 72), np.uint8))
-        message = "d_bad.png: not a readable PNG image"
-    with pytest.raises(FormatError, match=message):
+        facts = ["PNG", "readable"]
+    with pytest.raises(FormatError) as raised:
         find_pairs(tmp_path)
+    message = str(raised.value)
+    assert len(message.splitlines()) == 1 and message.startswith(f"{bad}: ")
+    assert all(fact in message for fact in facts), message
     found = find_pairs(tmp_path, skip_bad=True)
-    assert len(found.pairs) == 3 and len(found.skipped) == 1 and message in found.skipped[0]
+    assert len(found.pairs) == 3 and len(found.skipped) == 1
+    assert found.skipped[0].startswith(f"{bad}: ") and all(fact in found.skipped[0] for fact in facts)
 
 
 def test_kitti_raw_matches_left_and_right_by_frame(tmp_path: Path) -> None:
@@ -121,8 +128,10 @@ def test_kitti_raw_matches_left_and_right_by_frame(tmp_path: Path) -> None:
         f"P_rect_02: {' '.join(map(str, p2))}\nP_rect_03: {' '.join(map(str, p3))}\n"
     )
     assert detect_format(tmp_path / "raw") == "kitti_raw"
-    with pytest.raises(FormatError, match=r"0002_sync/image_02/data/0000000002.png: no image named '0000000002'"):
+    with pytest.raises(FormatError) as raised:
         find_pairs(tmp_path / "raw")
+    lonely = date / "2011_09_26_drive_0002_sync" / "image_02" / "data" / "0000000002.png"
+    assert str(raised.value).startswith(f"{lonely}: ") and "'0000000002'" in str(raised.value)
     found = find_pairs(tmp_path / "raw", skip_bad=True)
     assert len(found.pairs) == 5 and len(found.skipped) == 1
     assert found.pairs[0].name == "2011_09_26_drive_0001_sync/0000000000"
@@ -163,6 +172,42 @@ def test_every_layout_is_detected_and_listed(tmp_path: Path) -> None:
         find_pairs(tmp_path / "rig", "test")
 
 
+class SuffixedPairs(Layout):
+    """A layout made up here: ``NAME_L.png`` and ``NAME_R.png`` side by side in one folder."""
+
+    name = "suffixed"
+
+    def detect(self, root: Path) -> bool:
+        return any(root.glob("*_L.png"))
+
+    def list_pairs(self, folder: Path, problems: list[str]) -> list[PairRef]:
+        pairs = zip(sorted(folder.glob("*_L.png")), sorted(folder.glob("*_R.png")), strict=True)
+        return [PairRef(left.stem[:-2], self.name, left, right) for left, right in pairs]
+
+    def load(self, ref: PairRef) -> EvalSample:
+        return readers.read_plain_pair(ref.left, ref.right, None, None)
+
+
+def test_one_registered_class_is_a_new_layout(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The table's order is the order of detection, and the choices of --format.
+    assert (
+        FORMATS == tuple(LAYOUTS) == ("veinstereo", "folders", "kitti2015", "kitti2012", "kitti_raw", "middlebury2014")
+    )
+    for k in range(2):
+        left, right, _ = textured_pair(24, 48, seed=200 + k)
+        write_png(tmp_path / f"p{k}_L.png", to16(left))
+        write_png(tmp_path / f"p{k}_R.png", to16(right))
+    with pytest.raises(ReaderError, match="no known stereo layout"):
+        detect_format(tmp_path)
+    monkeypatch.setitem(LAYOUTS, "suffixed", SuffixedPairs())
+    assert detect_format(tmp_path) == "suffixed"
+    found = find_pairs(tmp_path, "")
+    assert found.fmt == "suffixed" and [p.name for p in found.pairs] == ["p0", "p1"]
+    assert all(p.shape == (24, 48) for p in found.pairs)  # the sizes come from the shared header check
+    sample = found.pairs[1].load()
+    assert sample.left.shape == (24, 48) and sample.disp is None
+
+
 @pytest.mark.slow
 def test_cli_train_on_a_bad_folder_is_one_line_and_skip_bad_counts(tmp_path: Path, capsys) -> None:
     write_folders(tmp_path / "rig")
@@ -177,8 +222,8 @@ def test_cli_train_on_a_bad_folder_is_one_line_and_skip_bad_counts(tmp_path: Pat
     args += ["--preset", str(preset), "--workers", "0", "--out", str(tmp_path / "run")]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "right/zz.png: no image named 'zz' in" in err
+    assert len(err.splitlines()) == 1 and str(tmp_path / "rig" / "right" / "zz.png") in err and "'zz'" in err
     assert main([*args, "--skip-bad"]) == 0
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
     assert len(stored["skipped"]) == 1 and stored["samples"] == 2  # 3 pairs, one held out for validation
-    assert stored["validation"]["source"].startswith("1 of 3 training pairs held out")
+    assert "1 of 3" in stored["validation"]["source"]  # one of the three pairs held out

@@ -46,7 +46,9 @@ def test_cli_with_sgbm(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     doc = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
     assert doc["methods"]["sgbm"]["mean"]["masks"]["nocc"]["mae_px"] < 0.5
     assert main(["compare", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "none")]) == 2
-    assert "nothing to compare" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "nothing to compare" in err, err
+    assert all(option in err for option in ("--method", "--predictions", "--runs", "--sgbm")), err
 
 
 def test_unique_names() -> None:
@@ -100,7 +102,8 @@ def test_bad_bootstrap_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     write_ours_dataset(tmp_path / "data", (0, 1, 1))
     args = ["compare", "--data", str(tmp_path / "data"), "--sgbm", "--bootstrap", "0", "--out", str(tmp_path / "c")]
     assert main(args) == 2
-    assert "--bootstrap 0: the number of resamples must be >= 1" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--bootstrap 0" in err and ">= 1" in err, err
 
 
 class Constant:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,8 @@ from tiny_model import tiny_config
 
 from render.formats import Calib
 from sdmnet.evaluation.inference import InputError, load_predictor
-from sdmnet.training.train import CheckpointError, Trainer
+from sdmnet.nn.checkpoint import CHECKPOINT_FORMAT, CheckpointError
+from sdmnet.training.train import Trainer
 
 
 @pytest.fixture(scope="module")
@@ -42,22 +44,28 @@ def test_bad_inputs_are_one_line(run: Trainer) -> None:
     with pytest.raises(InputError, match="one size"):
         predictor(np.zeros((8, 8), np.float32), np.zeros((8, 9), np.float32))
     calib = Calib(cam0=np.eye(3), cam1=np.eye(3), doffs=0.0, baseline_mm=1.0, width=10, height=8, ndisp=16)
-    with pytest.raises(InputError, match="calib says 10x8 px but the images are 9x8 px"):
+    with pytest.raises(InputError) as sizes:
         predictor(np.zeros((8, 9), np.float32), np.zeros((8, 9), np.float32), calib)
+    assert re.findall(r"\d+x\d+", str(sizes.value)) == ["10x8", "9x8"]  # the calib's size, then the images'
 
 
 def test_checkpoints_of_another_config_or_format_are_one_line(run: Trainer, tmp_path: Path) -> None:
     ckpt = torch.load(run.ckpt_path, weights_only=False)
     ckpt["config"]["model"]["volume_channels"] = 8
     torch.save(ckpt, tmp_path / "other.pt")
-    with pytest.raises(CheckpointError, match="weights do not fit the stored config"):
+    with pytest.raises(CheckpointError) as misfit:
         load_predictor(tmp_path / "other.pt")
+    # the file, and the first tensor whose stored shape differs from the config's (from torch's own message)
+    assert str(tmp_path / "other.pt") in str(misfit.value) and "size mismatch for aggregation." in str(misfit.value)
     ckpt["config"]["model"]["old_key"] = 1
     torch.save(ckpt, tmp_path / "older.pt")
-    with pytest.raises(CheckpointError, match="another SDMNet configuration.*unknown key 'model.old_key'"):
+    with pytest.raises(CheckpointError) as older:
         load_predictor(tmp_path / "older.pt")
+    assert str(tmp_path / "older.pt") in str(older.value) and "'model.old_key'" in str(older.value)
     torch.save({"state_dict": {}}, tmp_path / "foreign.pt")
-    with pytest.raises(CheckpointError, match="not an SDMNet checkpoint"):
+    with pytest.raises(CheckpointError) as foreign:
         load_predictor(tmp_path / "foreign.pt")
-    with pytest.raises(CheckpointError, match="checkpoint not found"):
+    assert str(tmp_path / "foreign.pt") in str(foreign.value) and f"'{CHECKPOINT_FORMAT}'" in str(foreign.value)
+    with pytest.raises(CheckpointError) as missing:
         load_predictor(tmp_path / "missing.pt")
+    assert str(tmp_path / "missing.pt") in str(missing.value) and "not found" in str(missing.value)

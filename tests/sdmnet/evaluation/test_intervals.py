@@ -17,7 +17,7 @@ from sdmnet.evaluation.intervals import (
 
 def test_coverage_of_a_known_mean_is_near_nominal() -> None:
     # 200 seeded experiments of 30 draws from a normal distribution of mean 1. (The percentile bootstrap covers
-    # less with few, skewed samples: measured 0.92 for 40 exponential draws, 0.87 for 8; see the README.)
+    # less with few, skewed samples: measured 0.92 for 40 exponential draws, 0.87 for 8.)
     rng = np.random.default_rng(123)
     boot = Bootstrap(resamples=1000, seed=5)
     covered = 0

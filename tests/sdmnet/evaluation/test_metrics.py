@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from sdmnet.data.masks import label_masks
 from sdmnet.evaluation.metrics import (
     DEFINITIONS,
     disparity_metrics,
     fill_invalid,
-    label_masks,
     mean_scores,
     reconstruction_scores,
     score_sample,

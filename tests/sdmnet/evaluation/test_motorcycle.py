@@ -78,7 +78,15 @@ def test_train_on_motorcycle_crops_loss_falls_and_eval_reads_the_label(tmp_path:
         assert sample["masks"]["all"]["pixels"] == int(finite.sum())
         mae = float(np.abs(pred[finite] - label[finite]).mean())  # by hand, from the written prediction
         assert sample["masks"]["all"]["mae_px"] == pytest.approx(mae, rel=1e-4)
-    assert 0.0 < doc["mean"]["masks"]["all"]["mae_px"] < 8.0
+    # Twenty iterations teach the tiny network little: its best checkpoint scores 3.8 px here (worse than SGBM).
+    assert 0.0 < doc["mean"]["masks"]["all"]["mae_px"] < 5.0
+    # SGBM (its defaults: the folder has no val split to tune on) matches the real pair to 0.57 px against the
+    # label as read; a label read at the wrong scale, flipped or from the other view would be pixels off.
+    sgbm_out = tmp_path / "sgbm"
+    assert main(["eval", "--data", str(tmp_path / "moto"), "--method", "sgbm", "--out", str(sgbm_out)]) == 0
+    sgbm = json.loads((sgbm_out / "metrics.json").read_text())["mean"]
+    assert sgbm["masks"]["all"]["mae_px"] < 1.0
+    assert sgbm["masks"]["all"]["mae_px"] < 0.5 * sgbm["reference_flat"]["all"]["mae_px"]  # the flat map: 2.5 px
     # predict on the same folder: one output folder per pair (no calib: the disparity only)
     assert main(["predict", "--input", str(tmp_path / "moto"), "--checkpoint", str(run / "best.pt"),
                  "--out", str(tmp_path / "pred")]) == 0  # fmt: skip

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sdmnet.evaluation.metrics import disparity_metrics, label_masks, score_sample
+from sdmnet.data.masks import label_masks
+from sdmnet.evaluation.metrics import disparity_metrics, score_sample
 from sdmnet.evaluation.oracles import fit_plane, plane_map
 
 

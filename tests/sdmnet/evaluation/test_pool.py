@@ -93,23 +93,23 @@ def test_bad_input_is_one_line_and_writes_nothing(
     cmp0, cmp1 = str(two_seeds / "cmp0"), str(two_seeds / "cmp1")
     out = tmp_path / "out"
     cases = [
-        ([cmp0], "pool needs two or more comparison folders"),
-        ([cmp0, cmp1, cmp0], "cmp0: given twice"),
-        ([cmp0, cmp1, "--methods", "a", "c"], "no method 'c' (it has: a, b)"),
-        ([cmp0, str(tmp_path)], f"{tmp_path / 'comparison.json'}: no such file"),
+        ([cmp0], ("two or more",)),
+        ([cmp0, cmp1, cmp0], (f"{cmp0}: given twice",)),
+        ([cmp0, cmp1, "--methods", "a", "c"], (cmp0, "no method 'c'", "it has: a, b", "--methods")),
+        ([cmp0, str(tmp_path)], (f"{tmp_path / 'comparison.json'}: no such file",)),
     ]
     fewer = tmp_path / "fewer"
     write_ours_dataset(fewer / "data", (0, 1, 3))
     compare(fewer / "data", "test", [Offset(0.0, "a"), Offset(0.5, "b")], fewer / "cmp", limit=2)
-    cases.append(([cmp0, str(fewer / "cmp")], "its 2 samples are not"))
+    cases.append(([cmp0, str(fewer / "cmp")], (str(fewer / "cmp"), "2 samples", f"{cmp0}'s 3", "position 2")))
     broken = tmp_path / "broken"
     shutil.copytree(two_seeds / "cmp1", broken)
     (broken / "methods" / "b" / "metrics.json").write_text("{not json")
-    cases.append(([cmp0, str(broken)], "metrics.json: not valid JSON"))
-    for folders, message in cases:
+    cases.append(([cmp0, str(broken)], (f"{broken / 'methods' / 'b' / 'metrics.json'}: not valid JSON",)))
+    for folders, facts in cases:
         assert main(["pool", *folders, "--out", str(out)]) == 2
         err = capsys.readouterr().err
-        assert message in err and len(err.strip().splitlines()) == 1
+        assert all(fact in err for fact in facts) and len(err.strip().splitlines()) == 1, err
         assert not out.exists()
 
 

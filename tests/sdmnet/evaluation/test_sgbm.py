@@ -31,10 +31,17 @@ def test_search_window_from_calib_and_min_disparity() -> None:
     left, right, disp = textured_pair(48, 128, d0=10.0, slope=0.0, seed=4)
     shifted = SGBMMatcher(SGBMParams(min_disparity=4))(left, right, calib_for(128, 48, ndisp=16))
     assert np.abs(shifted - disp)[:, 24:].mean() < 0.35
-    # A window [12, 28) cannot hold the true 10 px: the answer stays inside the window.
+    # Unfilled, the same window keeps almost every matched pixel, each within a small error of the truth.
+    raw = SGBMMatcher(SGBMParams(min_disparity=4, fill=False))(left, right, calib_for(128, 48, ndisp=16))
+    valid = np.isfinite(raw)[:, 24:]
+    assert valid.mean() > 0.9  # 1.0 on this pair
+    assert np.abs(raw[:, 24:] - disp[:, 24:])[valid].mean() < 0.1  # 0.007 px on this pair
+    # A window [12, 28) cannot hold the true 10 px: SGBM still answers on most pixels (72 % on this pair), and
+    # every answer lies inside the window, so none is within 2 px of the truth.
     outside = SGBMMatcher(SGBMParams(min_disparity=12, fill=False))(left, right, calib_for(128, 48, ndisp=16))
     finite = outside[np.isfinite(outside)]
-    assert finite.size == 0 or (finite.min() >= 12 and finite.max() < 28)
+    assert finite.size > 0.5 * outside.size
+    assert finite.min() >= 12 and finite.max() < 28
 
 
 def test_unfilled_marks_invalid_as_inf() -> None:

@@ -63,9 +63,9 @@ def test_precision_override_reaches_every_variant(tmp_path: Path, capsys: pytest
     assert {c.model.precision for c in configs.values()} == {"bfloat16"}
     assert configs["full"].model.max_disp == 16 and configs["full"].train.seed == 3
     assert main(["experiment", "ablation", "--data", "d", "--out", "o", "--precision", "float16"]) == 2
-    assert (
-        "--precision: invalid choice: 'float16' (choose from 'float32', 'bfloat16', 'auto')" in capsys.readouterr().err
-    )
+    err = capsys.readouterr().err
+    assert "--precision" in err and "'float16'" in err, err
+    assert all(f"'{allowed}'" in err for allowed in ("float32", "bfloat16", "auto")), err
 
 
 def test_region_masks_split_the_labels() -> None:
@@ -160,4 +160,6 @@ def test_bad_variant_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) 
     write_ours_dataset(tmp_path / "data", (1, 0, 1))
     args = ["experiment", "ablation", "--data", str(tmp_path / "data"), "--variants", "nope", "--out", str(tmp_path)]
     assert main(args) == 2
-    assert "--variants nope: allowed are full, no-region, no-perceptual, baseline" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--variants nope" in err, err
+    assert all(variant in err for variant in ("full", "no-region", "no-perceptual", "baseline")), err

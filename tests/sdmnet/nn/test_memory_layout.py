@@ -11,9 +11,10 @@ import pytest
 import torch
 from torch import nn
 
-import sdmnet.nn.aggregation as aggregation
+import sdmnet.nn.kernels as kernel_layer
 from sdmnet.config import ModelConfig
-from sdmnet.nn.aggregation import (
+from sdmnet.nn.aggregation import Deconv3d, StackedHourglass
+from sdmnet.nn.kernels import (
     ONEDNN_BF16,
     ONEDNN_POINTWISE,
     ONEDNN_TRANSPOSE,
@@ -21,9 +22,7 @@ from sdmnet.nn.aggregation import (
     Conv3d,
     ConvReLU,
     ConvTranspose3d,
-    Deconv3d,
     ReLU,
-    StackedHourglass,
     add_,
     frozen_conv_relu,
     fused_conv,
@@ -289,7 +288,7 @@ def test_vgg_with_autograd_gives_the_plain_layers_values_and_input_gradient(dtyp
     for fused in (True, False):
         x = images.clone().requires_grad_()
         with (
-            mock.patch.object(aggregation, "ONEDNN_POINTWISE", fused and ONEDNN_POINTWISE),
+            mock.patch.object(kernel_layer, "ONEDNN_POINTWISE", fused and ONEDNN_POINTWISE),
             torch.autocast("cpu", dtype=torch.bfloat16, enabled=dtype == torch.bfloat16),
         ):
             out = vgg(x)
@@ -354,7 +353,7 @@ def test_without_onednn_bfloat16_kernels_the_fused_ops_are_torchs_modules() -> N
     x, other = (torch.randn(1, 4, 6, 7, generator=torch.Generator().manual_seed(s)) for s in (1, 2))
     with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
         plain = torch.relu(conv(x) + other)
-        with mock.patch.object(aggregation, "ONEDNN_BF16", False):
+        with mock.patch.object(kernel_layer, "ONEDNN_BF16", False):
             used = kernels(lambda: fused_conv(conv, x, other, relu=True))
             got = fused_conv(conv, x, other, relu=True)
     assert not any(name.startswith("mkldnn::") for name in used)

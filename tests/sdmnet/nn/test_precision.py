@@ -13,8 +13,9 @@ from phantom.common.config import ConfigError
 from sdmnet.cli import main
 from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
 from sdmnet.nn import precision
+from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config
 from sdmnet.nn.model import SDMNet
-from sdmnet.training.train import CheckpointError, Trainer, load_checkpoint_config
+from sdmnet.training.train import Trainer
 
 TINY = {
     "max_disp": 16,
@@ -168,13 +169,13 @@ def test_training_inference_and_the_bench_each_set_float32_for_their_device(
     tmp_path: Path, monkeypatch, tf32_allowed
 ) -> None:
     import sdmnet.evaluation.inference
-    import sdmnet.training.train
-    from sdmnet.bench.run import build_steps
+    import sdmnet.training.distributed
+    from sdmnet.bench.steps import build_steps
     from sdmnet.evaluation.inference import load_predictor
 
     seen: list[tuple[str, torch.device]] = []
     for module, name in (
-        (sdmnet.training.train, "train"),
+        (sdmnet.training.distributed, "train"),
         (sdmnet.evaluation.inference, "inference"),
         (precision, "bench"),
     ):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, calib_for
 
-from render.formats import write_calib, write_pfm, write_png
+from render.formats import FormatError, write_calib, write_pfm, write_png
 from sdmnet.cli import main
 from sdmnet.reconstruction.measure import measure_vessels, true_top_depth
 
@@ -88,9 +88,11 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     write_sample(tmp_path, np.ones((H, W), np.float32), np.isfinite(z).astype(np.uint8))
     (tmp_path / "phantom.json").unlink()
     assert main(["measure", "--sample", str(tmp_path), "--label", "--out", str(tmp_path / "m")]) == 2
-    assert "phantom.json: not found" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'phantom.json'}: not found" in err, err
     assert main(["measure", "--sample", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
-    assert "exactly one of" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert all(option in err for option in ("--checkpoint", "--method sgbm", "--disparity", "--label")), err
 
 
 def test_sgbm_tuned_on_the_measured_sample_is_refused(tmp_path):
@@ -107,7 +109,8 @@ def test_sgbm_tuned_on_the_measured_sample_is_refused(tmp_path):
     assert str(sample.resolve()) in json.loads(params.read_text())["tuned_on"]["sample_paths"]
     with pytest.raises(MeasureError, match="tuned on .*00001"):
         sample_disparity(sample, method="sgbm", sgbm_params=params)
-    # another sample passes the check (it then fails only because the folder holds no images)
-    with pytest.raises(Exception) as caught:
+    # another sample passes the check: it then fails only because the folder holds no images, naming the first one
+    with pytest.raises(FormatError) as caught:
         sample_disparity(other, method="sgbm", sgbm_params=params)
-    assert "tuned on" not in str(caught.value)
+    assert not isinstance(caught.value, MeasureError)
+    assert str(other / "im0.png") in str(caught.value) and "not found" in str(caught.value)

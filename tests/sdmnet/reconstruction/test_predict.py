@@ -98,7 +98,7 @@ def test_cli_sgbm_depth_and_folder(tmp_path: Path) -> None:
     [
         ("nodoffs", "missing field 'doffs'"),
         ("size", "differ in size"),
-        ("calibsize", "rescaled images need a rescaled calib"),
+        ("calibsize", "192 x 96 but the images are 96 x 48"),
     ],
 )
 def test_bad_input_one_line(tmp_path: Path, capsys: pytest.CaptureFixture, change: str, message: str) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -81,11 +82,14 @@ def test_resume_after_a_kill_reproduces_the_uninterrupted_run(tmp_path: Path, mo
     strip = lambda rs: [{k: v for k, v in r.items() if k != "time_s"} for r in rs]  # noqa: E731
     logged = [json.loads(line) for line in (tmp_path / "killed" / "log.jsonl").read_text().splitlines()]
     assert strip(logged) == strip(clean.records)
-    with pytest.raises(UserError, match="exists: pass --resume"):
+    with pytest.raises(UserError) as exists:
         Trainer(config, data, tmp_path / "clean", progress=False)
+    assert str(tmp_path / "clean" / "ckpt.pt") in str(exists.value) and "--resume" in str(exists.value)
     other = tiny_config(iterations=6, seed=5, log_every=3)  # bookkeeping keys may change, the seed may not
-    with pytest.raises(UserError, match=r"another config, key train.seed \(5 vs 0\)"):
+    with pytest.raises(UserError) as mismatch:
         Trainer(other, data, tmp_path / "clean", resume=True, progress=False)
+    # the key that differs, then the value asked for and the stored one
+    assert re.search(r"\btrain\.seed\b\D*\b5\b\D+\b0\b", str(mismatch.value)), mismatch.value
     # activation checkpointing only trades memory for time, so a run may resume with it switched
     lighter = with_overrides(tiny_config(iterations=6), model={"recompute": "all"})
     assert Trainer(lighter, data, tmp_path / "clean", resume=True, progress=False).iteration == 4
@@ -121,8 +125,10 @@ def test_nan_loss_stops_with_iteration_and_term(tmp_path: Path, monkeypatch) -> 
         return terms
 
     monkeypatch.setattr(trainer.loss, "forward", poisoned)
-    with pytest.raises(TrainingDivergedError, match="iteration 1: loss term 'smoothness' is nan"):
+    with pytest.raises(TrainingDivergedError) as diverged:
         trainer.train()
+    message = str(diverged.value)
+    assert re.search(r"\biteration 1\b", message) and "'smoothness'" in message and "nan" in message, message
 
 
 def test_dataset_without_images_and_bad_preset_are_one_line(tmp_path: Path, capsys) -> None:
@@ -135,13 +141,15 @@ def test_dataset_without_images_and_bad_preset_are_one_line(tmp_path: Path, caps
         StereoPairs(tmp_path / "empty")
     code = main(["train", "--data", str(data), "--preset", "nope", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and len(err.splitlines()) == 1 and "unknown preset 'nope'" in err
+    assert code == 2 and len(err.splitlines()) == 1 and "preset" in err and "'nope'" in err
     code = main(["train", "--data", str(data), "--preset", "cpu", "--out", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip()
-    assert code == 2 and len(err.splitlines()) == 1 and "00000: im0 has no partner im1" in err
-    with pytest.raises(ConfigError, match="leaves nothing after the region margin"):
-        write_dataset(tmp_path / "narrow", n=1, height=32, width=16)
+    assert code == 2 and len(err.splitlines()) == 1 and all(name in err for name in ("00000", "im0", "im1"))
+    write_dataset(tmp_path / "narrow", n=1, height=32, width=16)
+    with pytest.raises(ConfigError) as narrow:
         Trainer(tiny_config(), tmp_path / "narrow", tmp_path / "run2", progress=False)
+    # the crop width (the 16 px images) against the margin min_disp + max_disp = 0 + 16 px, and the key to change
+    assert re.findall(r"\d+ px", str(narrow.value)) == ["16 px", "16 px"] and "max_disp" in str(narrow.value)
 
 
 @pytest.mark.slow

@@ -12,7 +12,8 @@ from sdm_synthetic import shifted_pair, write_dataset, write_sample
 from tiny_model import tiny_config
 
 from sdmnet.data.pairs import find_pairs
-from sdmnet.training.train import Trainer, read_checkpoint
+from sdmnet.nn.checkpoint import read_checkpoint
+from sdmnet.training.train import Trainer
 from sdmnet.training.validation import split_validation, validate
 
 

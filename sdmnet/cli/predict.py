@@ -1,0 +1,61 @@
+"""``sdmnet predict``: declares the command's arguments and calls :func:`sdmnet.reconstruction.predict.predict_all`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from phantom.common.cli import add_command
+from sdmnet.cli.options import add_method_arguments
+from sdmnet.evaluation.methods import load_method
+from sdmnet.reconstruction.predict import predict_all, prediction_jobs
+
+
+def predict_command(args: argparse.Namespace) -> int:
+    """``sdmnet predict``: list the pairs, load the method, predict each pair and print its output folder."""
+    out = Path(args.out)
+    jobs = prediction_jobs(
+        out,
+        input=args.input,
+        left=args.left,
+        right=args.right,
+        calib=args.calib,
+        split=args.split,
+        skip_bad=args.skip_bad,
+    )
+    method = load_method(
+        checkpoint=args.checkpoint,
+        method=args.method,
+        sgbm_params=args.sgbm_params,
+        device=args.device,
+        precision=args.precision,
+    )
+    for target in predict_all(method, jobs, args.vessel_mask):
+        print(target)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``sdmnet predict``."""
+    parser = add_command(
+        subparsers,
+        "predict",
+        predict_command,
+        help="disparity, depth (mm) and PLY point clouds of a pair or a folder of pairs, and of its veins",
+        example="sdmnet predict --left im0.png --right im1.png --calib calib.txt --checkpoint runs/sdmnet-cpu/ckpt.pt "
+        "--out runs/predict\n  sdmnet predict --input rig --checkpoint runs/rig/best.pt --out runs/rig-predict",
+    )
+    parser.add_argument("--left", help="left image, or a folder of left images matched by name with --right")
+    parser.add_argument("--right", help="right image, or a folder of right images")
+    parser.add_argument(
+        "--calib", help="calib.txt (Middlebury) of the pair, or of every pair; without one: disparity only"
+    )
+    parser.add_argument(
+        "--input", help="a folder of pairs in any layout (ours, left/ + right/, KITTI, KITTI raw, Middlebury)"
+    )
+    parser.add_argument("--split", default="", help="with --input: only this split (train, val, test); default all")
+    parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
+    parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
+    add_method_arguments(parser)
+    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: SGBMParams defaults)")
+    parser.add_argument("--out", required=True, help="output folder")

@@ -1,0 +1,65 @@
+"""The stored form of a trained SDMNet: the checkpoint file that training writes and scoring reads.
+
+A checkpoint is a ``torch.save`` dict tagged ``"format": CHECKPOINT_FORMAT``. Scoring needs ``model`` (the
+state dict), ``config`` (the resolved run configuration as a plain dict), ``iteration`` and ``perceptual``;
+training adds the optimiser, scheduler, RNG states and validation facts a bit-for-bit resume needs (see
+:meth:`sdmnet.training.train.Trainer.state`). Reading and writing live here, beside the network, so that
+scoring reads a checkpoint without importing the training stack.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from phantom.common.config import ConfigError, UserError
+from phantom.common.files import atomic_path
+from sdmnet.config import RunConfig, run_config_from_dict
+
+CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
+
+
+class CheckpointError(UserError):
+    """A checkpoint that is missing, unreadable or of another configuration."""
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """Load an SDMNet checkpoint on the CPU; one-line :class:`CheckpointError` for anything else."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: one line, not a traceback
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not an SDMNet checkpoint (expected format '{CHECKPOINT_FORMAT}')")
+    return ckpt
+
+
+def write_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
+    """Write ``state`` (a dict tagged with :data:`CHECKPOINT_FORMAT`) to ``path`` atomically: a reader never sees
+    half a file, and a run killed while writing keeps its previous checkpoint."""
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint state must carry format '{CHECKPOINT_FORMAT}', got {state.get('format')!r}")
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
+    return path
+
+
+def stored_config(ckpt: dict[str, Any], source: str) -> RunConfig:
+    """The :class:`RunConfig` stored in ``ckpt`` (as :func:`read_checkpoint` returns it); ``source`` names the file
+    in a :class:`ConfigError`."""
+    return run_config_from_dict(ckpt["config"], source)
+
+
+def load_checkpoint_config(path: str | Path) -> RunConfig:
+    """The resolved :class:`RunConfig` stored in a checkpoint (one line if it no longer validates)."""
+    ckpt = read_checkpoint(path)
+    try:
+        return stored_config(ckpt, str(path))
+    except ConfigError as exc:
+        raise CheckpointError(f"{path}: checkpoint of another SDMNet configuration ({exc})") from None

@@ -1,0 +1,116 @@
+"""``vein-factory`` on bad input: one line on stderr naming the file, key or value, exit 2, nothing left behind.
+
+Every command (render, dataset, preview, validate, bench) on each kind of bad input that applies to it, through
+the shared check :func:`cli_errors.check_one_line_error`; and a full disk in the middle of a dataset.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from cli_errors import check_one_line_error, common_inputs, truncate
+from dataset_fakes import fake_sample, make, write_scene
+
+from render.cli import main
+from render.dataset.factory import generate
+from render.formats import write_png
+
+PROG = "vein-factory"
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """The inputs the table names, made once: a factory dataset, a damaged copy, a folder that is not one."""
+    root = tmp_path_factory.mktemp("inputs")
+    paths = common_inputs(root)
+    paths["data"] = root / "data"  # sample folders and a manifest, but not the factory's: nothing to rebuild from
+    write_png(paths["data"] / "train" / "00000" / "im0.png", np.zeros((48, 96), np.uint16))
+    (paths["data"] / "manifest.json").write_text(json.dumps({"format_version": 1}))
+    scene = write_scene(root)
+    paths["factory"] = root / "factory"
+    generate(make(scene), paths["factory"], sample_fn=fake_sample, progress=False)
+    paths["factory_trunc"] = root / "factory_trunc"
+    generate(make(scene), paths["factory_trunc"], sample_fn=fake_sample, progress=False)
+    truncate(paths["factory_trunc"] / "train" / "00000" / "im0.png")
+    return {name: str(path) for name, path in paths.items()}
+
+
+RENDER = "render --scene acrylic --rig tiny --quality test"
+DATASET = "dataset --scene acrylic --rig tiny --quality test"
+REGULAR_FILE = "{file} is a regular file"
+# (command line with {placeholders}, the facts the one error line must hold)
+CASES: list[tuple[str, tuple[str, ...]]] = [
+    # vein-factory render
+    (f"{RENDER} --seed -5 --out {{out}}", ("--seed", "-5", ">= 0")),
+    ("render --scene nosuch --rig tiny --quality test --out {out}", ("nosuch", "not found")),
+    ("render --scene acrylic --rig nosuch --quality test --out {out}", ("rig 'nosuch'", "cpu, paper, tiny")),
+    ("render --scene acrylic --rig tiny --quality nosuch --out {out}", ("quality 'nosuch'", "draft, final, test")),
+    (f"{RENDER} --threads 0 --out {{out}}", ("--threads", "0", ">= 1", "<= 4096")),
+    (f"{RENDER} --out {{file}}/s7", ("--out {file}/s7", REGULAR_FILE)),
+    # vein-factory dataset
+    (f"{DATASET} --n 0 --out {{out}}", ("--n", "0", ">= 1")),
+    (f"{DATASET} --n 100000000000 --out {{out}}", ("--n", "100000000000", ">= 1", "<= 10000000")),
+    (f"{DATASET} --threads 100000 --out {{out}}", ("--threads", "100000", "<= 4096")),
+    (f"{DATASET} --n 4 --split 1/2 --out {{out}}", ("--split '1/2'", "TRAIN/VAL/TEST")),
+    (f"{DATASET} --n 4 --split 1/2/3 --out {{out}}", ("--split 1/2/3", "6", "--n is 4")),
+    (f"{DATASET} --seed -5 --out {{out}}", ("--seed", "-5", ">= 0")),
+    (f"{DATASET} --workers 0 --out {{out}}", ("--workers", "0", ">= 1")),
+    (f"{DATASET} --n 4 --shard 5/2 --out {{out}}", ("--shard '5/2'", "0 <= I < N")),
+    ("dataset --scene nosuch --rig tiny --quality test --out {out}", ("nosuch", "not found")),
+    (f"{DATASET} --backend spark --out {{out}}", ("--backend", "'spark'", "'local', 'ray'")),
+    (f"{DATASET} --out {{file}}/ds", ("--out {file}/ds", REGULAR_FILE)),
+    (f"{DATASET} --n 4 --out {{data}}", ("{data}/manifest.json", "checksums.json", "--overwrite")),
+    # vein-factory preview
+    ("preview {missing} --out {out}/sheet.png", ("{missing}/manifest.json",)),
+    ("preview {empty} --out {out}/sheet.png", ("{empty}/manifest.json",)),
+    ("preview {factory} --count 0 --out {out}/sheet.png", ("--count", "0", ">= 1")),
+    ("preview {factory_trunc} --out {out}/sheet.png", ("{factory_trunc}/train/00000/im0.png",)),
+    ("preview {factory} --out {file}/sheet.png", ("--out {file}/sheet.png", REGULAR_FILE)),
+    # vein-factory validate
+    ("validate {missing}", ("{missing}", "not found")),
+    ("validate {empty}", ("{empty}", "manifest.json")),
+    ("validate {factory} --lr-tol -1", ("--lr-tol", "-1.0", ">= 0.0")),
+    ("validate {factory} --depth-tol nan", ("--depth-tol", "nan", ">= 0.0")),
+    # vein-factory bench
+    ("bench render --scene nosuch --rig tiny", ("nosuch", "not found")),
+    ("bench render --scene acrylic --rig tiny --quality test --spp 0", ("--spp", "0", ">= 2")),
+    ("bench render --scene acrylic --rig tiny --quality test --crop 64by32", ("--crop '64by32'", "128x64")),
+    ("bench dataset --rig tiny --quality test --pairs 0", ("--pairs", "0", ">= 1")),
+    ("bench dataset --rig nosuch --quality test --pairs 2", ("rig 'nosuch'", "cpu, paper, tiny")),
+    ("bench nosuch", ("'nosuch'", "'render', 'optics', 'dataset'")),
+    ("nosuch", ("'nosuch'", "'phantom'", "'render'", "'dataset'", "'preview'", "'validate'")),
+]
+# These also run as real processes, to see the console's exit code and stderr, and the traceback with --debug.
+CONSOLE = {f"{DATASET} --n 4 --split 1/2 --out {{out}}"}
+
+
+@pytest.mark.parametrize(
+    ("line", "facts"), CASES, ids=[line.split(" -")[0] + f" {k}" for k, (line, _) in enumerate(CASES)]
+)
+def test_bad_input_is_one_line_exit_2_and_leaves_nothing(line, facts, world, tmp_path, capsys, monkeypatch) -> None:
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    module = "render.cli" if line in CONSOLE else None
+    check_one_line_error(main, PROG, line, facts, world, work, capsys, module=module)
+
+
+def test_full_disk_during_a_dataset_is_one_line_and_keeps_finished_samples(tmp_path, capsys, monkeypatch) -> None:
+    """The suite's simulated full disk (the third sample's writer raises ENOSPC) through the real command."""
+    from dataset_fakes import failing_sample
+
+    from render.dataset import job as dataset_job
+
+    monkeypatch.setattr(dataset_job, "_default_sample_fn", lambda: failing_sample)
+    scene = write_scene(tmp_path)
+    out = tmp_path / "ds"
+    argv = ["dataset", "--scene", scene, "--rig", "tiny", "--quality", "test", "--n", "4", "--split", "2/1/1"]
+    code = main([*argv, "--seed", "3", "--out", str(out), "--no-progress"])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "No space left on device" in lines[0], lines
+    assert "free some space" in lines[0] and "the same command again" in lines[0], lines[0]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [e["status"] for e in manifest["samples"]] == ["done", "done", "pending", "pending"]
+    assert not any((out / ".work").iterdir())

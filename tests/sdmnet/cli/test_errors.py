@@ -1,0 +1,206 @@
+"""``sdmnet`` on bad input: one line on stderr naming the file, key or value, exit 2, nothing left behind.
+
+Every command on each kind of bad input that applies to it (missing and unreadable files, truncated images and
+PFMs, images of unequal size, NaN and -inf in labels, negative or huge numbers, unknown names, empty folders, an
+output path under a regular file), through the shared check :func:`cli_errors.check_one_line_error`; and a full
+disk on any write.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from cli_errors import check_one_line_error, common_inputs, files_under, truncate
+from dataset_fakes import fake_sample, make, write_scene
+from stereo_fixtures import calib_for, textured_pair, to16, write_ours_dataset
+
+from render.dataset.factory import generate
+from render.formats import read_pfm, write_calib, write_pfm, write_png
+from sdmnet.cli import main
+
+PROG = "sdmnet"
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """Every input the table names, made once: good data and one damaged copy per kind of damage."""
+    root = tmp_path_factory.mktemp("inputs")
+    paths = common_inputs(root)
+    paths["data"] = root / "data"
+    write_ours_dataset(paths["data"], (1, 1, 1))
+    for kind in ("trunc_png", "trunc_pfm", "unequal", "nan", "neginf"):
+        folder = root / kind
+        write_ours_dataset(folder, (1, 1, 1))
+        for sample in sorted(folder.glob("*/0000*")):
+            if kind == "trunc_png":
+                truncate(sample / "im1.png")
+            elif kind == "trunc_pfm":
+                truncate(sample / "disp0.pfm")
+            elif kind == "unequal":
+                write_png(sample / "im1.png", np.zeros((40, 96), np.uint16))
+            else:
+                disp = read_pfm(sample / "disp0.pfm")
+                disp[10, 10:20] = np.nan if kind == "nan" else -np.inf
+                write_pfm(sample / "disp0.pfm", disp)
+        paths[kind] = folder
+    paths["garbage"] = root / "garbage.bin"
+    paths["garbage"].write_bytes(b"\x00\xffPK not a checkpoint, not JSON, not TOML \x01")
+    paths["bad_calib"] = root / "bad_calib.txt"
+    paths["bad_calib"].write_text("cam0=[1 0 0; 0 1 0]\nbaseline=x\n")
+    left, right, _ = textured_pair(48, 96, seed=1)
+    pair = root / "pair"
+    write_png(pair / "im0.png", to16(left))
+    write_png(pair / "im1.png", to16(right))
+    write_calib(pair / "calib.txt", calib_for(96, 48))
+    paths["pair"] = pair
+    paths["short_png"] = root / "short.png"
+    paths["short_png"].write_bytes((pair / "im0.png").read_bytes()[:100])
+    paths["small_png"] = root / "small.png"
+    write_png(paths["small_png"], to16(left[:40]))
+    paths["short_pfm"] = root / "short.pfm"
+    write_pfm(paths["short_pfm"], np.ones((48, 96), np.float32))
+    truncate(paths["short_pfm"], 0.6)
+    paths["nan_pfm"] = root / "nan.pfm"
+    write_pfm(paths["nan_pfm"], np.full((32, 64), np.nan, np.float32))  # the tiny rig of the factory samples
+    paths["factory"] = root / "factory"
+    generate(make(write_scene(root)), paths["factory"], sample_fn=fake_sample, progress=False)
+    return {name: str(path) for name, path in paths.items()}
+
+
+TRAIN = "train --data {data} --preset cpu"
+RANDOM = "--perceptual random"
+SGBM = "eval --data {data} --method sgbm"
+PAIR = "predict --left {pair}/im0.png --right {pair}/im1.png"
+CALIB = "--right {pair}/im1.png --calib {pair}/calib.txt --method sgbm --out {out}"
+SAMPLE = "measure --sample {factory}/train/00000"
+REGULAR_FILE = "{file} is a regular file"
+NO_LAYOUT = ("no pair found", "--left", "--right", "--format")
+PFM_BYTES = str(48 * 96 * 4)  # the body a 96 x 48 float PFM header promises
+# (command line with {placeholders}, the facts the one error line must hold)
+CASES: list[tuple[str, tuple[str, ...]]] = [
+    # sdmnet train
+    (f"train --data {{missing}} --preset cpu {RANDOM} --out {{out}}", ("{missing}", "not found")),
+    (f"train --data {{empty}} --preset cpu {RANDOM} --out {{out}}", ("{empty}", *NO_LAYOUT)),
+    (f"train --data {{data}} --preset nosuch {RANDOM} --out {{out}}", ("preset 'nosuch'", "sdmnet_nosuch.toml")),
+    (f"train --data {{data}} --preset {{bad_toml}} {RANDOM} --out {{out}}", ("{bad_toml}", "TOML", "line 3")),
+    (f"{TRAIN} --iterations 0 --out {{out}}", ("--iterations", "0", ">= 1")),
+    (f"{TRAIN} --seed -5 --out {{out}}", ("--seed", "-5", ">= 0")),
+    (f"train --data {{trunc_png}} --preset cpu {RANDOM} --out {{out}}", ("{trunc_png}/", "im1.png")),
+    (f"train --data {{unequal}} --preset cpu {RANDOM} --out {{out}}", ("{unequal}/", "96 x 48", "96 x 40")),
+    (f"{TRAIN} {RANDOM} --device nosuch --out {{out}}", ("--device nosuch", "cpu, cuda, cuda:N")),
+    (f"{TRAIN} {RANDOM} --out {{file}}/run", ("--out {file}/run", REGULAR_FILE)),
+    (f"train --left {{missing}} --right {{empty}} --preset cpu {RANDOM} --out {{out}}", ("{missing}", "not found")),
+    (f"train --left {{empty}} --preset cpu {RANDOM} --out {{out}}", ("--left", "--right")),
+    (f"{TRAIN} {RANDOM} --val {{missing}} --out {{out}}", ("{missing}", "not found")),
+    (f"{TRAIN} --val-every -1 --out {{out}}", ("--val-every", "-1", ">= 0")),
+    (f"{TRAIN} --workers -1 --out {{out}}", ("--workers", "-1", ">= 0", "<= 64")),
+    (f"{TRAIN} --cache-pairs 0 --out {{out}}", ("--cache-pairs", "0", ">= 1")),
+    (f"{TRAIN} --prefilter-sigma -1 --out {{out}}", ("--prefilter-sigma", "-1.0", ">= 0.0")),
+    (f"{TRAIN} --loader nosuch --out {{out}}", ("--loader", "'nosuch'", "'auto', 'stream', 'memory'")),
+    # sdmnet bench
+    ("bench --presets nosuch", ("preset 'nosuch'",)),
+    ("bench --presets cpu --steps -1", ("--steps", "-1", ">= 1")),
+    ("bench --presets cpu --out {file}/b.json", ("--out {file}/b.json", REGULAR_FILE)),
+    # sdmnet bench-loader
+    ("bench-loader --pairs 0", ("--pairs", "0", ">= 1")),
+    ("bench-loader --pairs 2 --workers -1", ("--workers", "-1", ">= 0")),
+    ("bench-loader --pairs 2 --iterations 0", ("--iterations", "0", ">= 1")),
+    ("bench-loader --pairs 2 --crop 64", ("--crop", "2 arguments")),
+    # sdmnet eval
+    ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
+    ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
+    ("eval --data {data} --checkpoint {missing} --out {out}", ("{missing}", "checkpoint not found")),
+    ("eval --data {data} --checkpoint {garbage} --out {out}", ("{garbage}", "checkpoint")),
+    ("eval --data {data} --method nosuch --out {out}", ("--method", "'nosuch'", "'sgbm'")),
+    ("eval --data {data} --split nosuch --method sgbm --out {out}", ("{data}", "'nosuch'", "train, val, test")),
+    (f"{SGBM} --limit 0 --out {{out}}", ("--limit", "0", ">= 1")),
+    (f"{SGBM} --error-max -1 --out {{out}}", ("--error-max", "-1.0", "> 0.0")),
+    (f"{SGBM} --error-max inf --out {{out}}", ("--error-max", "inf", "> 0.0")),
+    ("eval --data {trunc_png} --method sgbm --out {out}", ("{trunc_png}/", "im1.png")),
+    ("eval --data {trunc_pfm} --method sgbm --out {out}", ("{trunc_pfm}/", "disp0.pfm", PFM_BYTES)),
+    ("eval --data {unequal} --method sgbm --out {out}", ("{unequal}/", "96 x 48", "96 x 40")),
+    ("eval --data {nan} --method sgbm --out {out}", ("{nan}/", "disp0.pfm", "10 pixels", "row 10, col 10")),
+    ("eval --data {neginf} --method sgbm --out {out}", ("{neginf}/", "disp0.pfm", "10 pixels", "row 10, col 10")),
+    (f"{SGBM} --sgbm-params {{garbage}} --out {{out}}", ("{garbage}", "JSON")),
+    (f"{SGBM} --sgbm-params {{missing}} --out {{out}}", ("{missing}", "not found")),
+    (f"{SGBM} --sgbm-params {{empty}} --out {{out}}", ("{empty}", "directory")),
+    (f"{SGBM} --error-max 1e400 --out {{out}}", ("--error-max", "inf", "> 0.0")),
+    ("eval --data {data} --checkpoint {empty} --out {out}", ("{empty}/ckpt.pt", "checkpoint not found")),
+    (f"{SGBM} --tune-data {{missing}} --out {{out}}", ("{missing}", "not found")),
+    (f"{SGBM} --out {{file}}/eval", ("--out {file}/eval", REGULAR_FILE)),
+    # sdmnet compare
+    ("compare --data {data} --out {out}", ("nothing to compare", "--method", "--predictions", "--runs", "--sgbm")),
+    ("compare --data {data} --runs {missing} --out {out}", ("{missing}", "checkpoint not found")),
+    ("compare --data {data} --runs {garbage} --out {out}", ("{garbage}", "checkpoint")),
+    ("compare --data {empty} --sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
+    ("compare --data {trunc_pfm} --sgbm --out {out}", ("{trunc_pfm}/", "disp0.pfm", PFM_BYTES)),
+    ("compare --data {data} --sgbm --out {file}/cmp", ("--out {file}/cmp", REGULAR_FILE)),
+    # sdmnet experiment ablation
+    (f"experiment ablation --data {{missing}} --preset cpu {RANDOM} --out {{out}}", ("{missing}", "not found")),
+    (f"experiment ablation --data {{data}} --preset nosuch {RANDOM} --out {{out}}", ("preset 'nosuch'",)),
+    ("experiment ablation --data {data} --preset cpu --iterations 0 --out {out}", ("--iterations", "0", ">= 1")),
+    ("experiment ablation --data {data} --preset cpu --seed -1 --out {out}", ("--seed", "-1", ">= 0")),
+    (f"experiment ablation --data {{data}} --hand {{missing}} {RANDOM} --out {{out}}", ("{missing}", "not found")),
+    ("experiment nosuch", ("'nosuch'", "'ablation'")),
+    # sdmnet predict
+    (f"predict --left {{missing}} {CALIB}", ("{missing}", "not found")),
+    (f"predict --left {{short_png}} {CALIB}", ("{short_png}", "image")),
+    (f"predict --left {{small_png}} {CALIB}", ("{small_png}", "(96, 40)", "(96, 48)")),
+    (f"{PAIR} --calib {{bad_calib}} --method sgbm --out {{out}}", ("{bad_calib}", "'cam1'")),
+    (f"{PAIR} --method sgbm --out {{out}}", ("--calib", "--left DIR --right DIR")),
+    (f"{PAIR} --calib {{empty}} --method sgbm --out {{out}}", ("{empty}", "directory")),
+    ("predict --input {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
+    ("predict --input {trunc_png} --method sgbm --out {out}", ("{trunc_png}/", "im1.png")),
+    ("predict --input {pair} --checkpoint {garbage} --out {out}", ("{garbage}", "checkpoint")),
+    ("predict --input {pair} --method sgbm --out {file}/p", ("--out {file}/p", REGULAR_FILE)),
+    # sdmnet measure
+    ("measure --sample {missing} --label --out {out}", ("{missing}/disp0.pfm", "not found")),
+    ("measure --sample {pair} --label --out {out}", ("{pair}/disp0.pfm", "not found")),
+    (f"{SAMPLE} --disparity {{short_pfm}} --out {{out}}", ("{short_pfm}", PFM_BYTES)),
+    (f"{SAMPLE} --disparity {{nan_pfm}} --out {{out}}", ("{nan_pfm}", "2048 pixels", "row 0, col 0")),
+    (f"{SAMPLE} --disparity {{missing}} --out {{out}}", ("{missing}", "not found")),
+    (f"{SAMPLE} --out {{out}}", ("--checkpoint", "--method sgbm", "--disparity", "--label")),
+    (
+        f"{SAMPLE} --label --out {{out}}",
+        ("{factory}/train/00000/phantom.json", "vessels[0]", "diameter_mm", "centerline_mm"),
+    ),
+]
+# These also run as real processes, to see the console's exit code and stderr, and the traceback with --debug.
+CONSOLE = {"eval --data {nan} --method sgbm --out {out}"}
+
+
+@pytest.mark.parametrize(
+    ("line", "facts"), CASES, ids=[line.split(" -")[0] + f" {k}" for k, (line, _) in enumerate(CASES)]
+)
+def test_bad_input_is_one_line_exit_2_and_leaves_nothing(line, facts, world, tmp_path, capsys, monkeypatch) -> None:
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    module = "sdmnet.cli" if line in CONSOLE else None
+    check_one_line_error(main, PROG, line, facts, world, work, capsys, module=module)
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "eval --data {data} --method sgbm --out {out}",
+        "predict --input {pair} --method sgbm --out {out}",
+        "compare --data {data} --sgbm --out {out}",
+    ],
+)
+def test_a_full_disk_on_any_write_is_one_line_and_leaves_no_partial_output(line, world, tmp_path, capsys, monkeypatch):
+    """Every atomic write fails as on a full disk (the fsync before the rename raises ENOSPC)."""
+    from phantom.common import files
+
+    def full(_fd: int) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(files.os, "fsync", full)
+    work = tmp_path / "work"
+    work.mkdir()
+    argv = [part.format(**world, out=str(work / "out")) for part in line.split()]
+    code = main(argv)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "No space left on device" in lines[0], lines
+    assert f"{work / 'out'}/" in lines[0]  # names the file it could not write
+    assert files_under(work) == []
