@@ -7,7 +7,7 @@ The shared check is :func:`cli_errors.check_one_line_error`; the phantom command
 from __future__ import annotations
 
 import pytest
-from cli_errors import check_one_line_error, common_inputs
+from cli_errors import check_case, common_inputs
 
 from render.cli import main
 
@@ -38,8 +38,6 @@ CONSOLE = {"phantom --scene nosuch --out {out}"}
     ("line", "facts"), CASES, ids=[line.split(" -")[0] + f" {k}" for k, (line, _) in enumerate(CASES)]
 )
 def test_bad_input_is_one_line_exit_2_and_leaves_nothing(line, facts, world, tmp_path, capsys, monkeypatch) -> None:
-    work = tmp_path / "work"
-    work.mkdir()
-    monkeypatch.chdir(work)
-    module = "render.cli" if line in CONSOLE else None
-    check_one_line_error(main, PROG, line, facts, world, work, capsys, module=module)
+    check_case(
+        main, PROG, line, facts, world, tmp_path, capsys, monkeypatch, console_lines=CONSOLE, module="render.cli"
+    )

@@ -87,3 +87,26 @@ def check_one_line_error(
         assert debug.returncode != 0 and "Traceback" in debug.stderr, debug.stderr
     print(f"{prog} | {line} | {lines[0]}")  # the table of the closing note (pytest -rP shows it)
     return lines[0]
+
+
+def check_case(
+    main: Callable[[list[str]], int],
+    prog: str,
+    line: str,
+    facts: Sequence[str],
+    world: dict[str, str],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture,
+    monkeypatch: pytest.MonkeyPatch,
+    *,
+    console_lines: set[str],
+    module: str,
+) -> str:
+    """One case of a CLI's error table, run from a fresh working folder (``module`` runs it as a process too when
+    ``line`` is in ``console_lines``); see :func:`check_one_line_error`."""
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    return check_one_line_error(
+        main, prog, line, facts, world, work, capsys, module=module if line in console_lines else None
+    )

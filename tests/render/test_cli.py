@@ -10,7 +10,7 @@ import json
 
 import numpy as np
 import pytest
-from cli_errors import check_one_line_error, common_inputs, truncate
+from cli_errors import check_case, common_inputs, truncate
 from dataset_fakes import fake_sample, make, write_scene
 
 from render.cli import main
@@ -90,11 +90,9 @@ CONSOLE = {f"{DATASET} --n 4 --split 1/2 --out {{out}}"}
     ("line", "facts"), CASES, ids=[line.split(" -")[0] + f" {k}" for k, (line, _) in enumerate(CASES)]
 )
 def test_bad_input_is_one_line_exit_2_and_leaves_nothing(line, facts, world, tmp_path, capsys, monkeypatch) -> None:
-    work = tmp_path / "work"
-    work.mkdir()
-    monkeypatch.chdir(work)
-    module = "render.cli" if line in CONSOLE else None
-    check_one_line_error(main, PROG, line, facts, world, work, capsys, module=module)
+    check_case(
+        main, PROG, line, facts, world, tmp_path, capsys, monkeypatch, console_lines=CONSOLE, module="render.cli"
+    )
 
 
 def test_full_disk_during_a_dataset_is_one_line_and_keeps_finished_samples(tmp_path, capsys, monkeypatch) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from cli_errors import check_one_line_error, common_inputs, files_under, truncate
+from cli_errors import check_case, common_inputs, files_under, truncate
 from dataset_fakes import fake_sample, make, write_scene
 from stereo_fixtures import calib_for, textured_pair, to16, write_ours_dataset
 
@@ -173,11 +173,9 @@ CONSOLE = {"eval --data {nan} --method sgbm --out {out}"}
     ("line", "facts"), CASES, ids=[line.split(" -")[0] + f" {k}" for k, (line, _) in enumerate(CASES)]
 )
 def test_bad_input_is_one_line_exit_2_and_leaves_nothing(line, facts, world, tmp_path, capsys, monkeypatch) -> None:
-    work = tmp_path / "work"
-    work.mkdir()
-    monkeypatch.chdir(work)
-    module = "sdmnet.cli" if line in CONSOLE else None
-    check_one_line_error(main, PROG, line, facts, world, work, capsys, module=module)
+    check_case(
+        main, PROG, line, facts, world, tmp_path, capsys, monkeypatch, console_lines=CONSOLE, module="sdmnet.cli"
+    )
 
 
 @pytest.mark.parametrize(
