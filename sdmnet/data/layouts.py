@@ -24,6 +24,7 @@ A layout is recognised in two passes over the table: first by a structure that n
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -74,7 +75,7 @@ class PairRef:
         return LAYOUTS[self.fmt].load(self)
 
 
-class Layout:
+class Layout(ABC):
     """One way of laying stereo pairs out on disk. Subclasses set :attr:`name` and override what applies."""
 
     name: ClassVar[str]
@@ -91,13 +92,13 @@ class Layout:
         """The folder whose splits hold this layout's pairs (``root`` itself but for an export inside it)."""
         return root
 
+    @abstractmethod
     def list_pairs(self, folder: Path, problems: list[str]) -> list[PairRef]:
         """The pairs of one split folder, sizes not read yet; problems (a name without its partner) appended."""
-        raise NotImplementedError
 
+    @abstractmethod
     def load(self, ref: PairRef) -> EvalSample:
         """One pair of this layout, with its calibration and labels, in the common evaluation form."""
-        raise NotImplementedError
 
 
 LAYOUTS: dict[str, Layout] = {}
