@@ -295,10 +295,9 @@ def scene_dict(
         settings: integrator depth and reconstruction filter.
         spp: samples per pixel of the sensors' samplers.
     """
-    set_variant()
+    is_mono = set_variant().is_mono
     import mitsuba as mi
 
-    is_mono = set_variant().is_mono
     has_media = (phantom.tissue is not None) or (phantom.slab is not None and materials.slab_model == "volume")
     scene: dict[str, Any] = {
         "type": "scene",

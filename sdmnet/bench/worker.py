@@ -21,18 +21,9 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
+from phantom.common.config import from_table, param, validate
 from sdmnet.bench.heap import HEAP_POLICIES
 from sdmnet.bench.steps import NETWORKS
-
-CHOICES = {
-    "mode": ("train", "infer"),
-    "precision": ("float32", "bfloat16"),
-    "perceptual": ("random", "off"),
-    "heap": HEAP_POLICIES,
-    "part": ("time", "memory"),
-    "memory_of": NETWORKS,
-}
-MINIMUM = {"height": 1, "width": 1, "steps": 1, "psmnet_max_disp": 0, "threads": 0}
 
 
 @dataclass(frozen=True)
@@ -58,30 +49,23 @@ class Job:
     """
 
     preset: str
-    mode: str
-    precision: str
-    height: int
-    width: int
-    steps: int = 3
-    perceptual: str = "random"
+    mode: str = param(choices=("train", "infer"))
+    precision: str = param(choices=("float32", "bfloat16"))
+    height: int = param(ge=1)
+    width: int = param(ge=1)
+    steps: int = param(3, ge=1)
+    perceptual: str = param("random", choices=("random", "off"))
     recompute: str = "preset"
     mirror: str = "preset"
-    psmnet_max_disp: int = 0
-    threads: int = 0
-    heap: str = "keep"
-    part: str = "time"
-    memory_of: str = "sdmnet"
+    psmnet_max_disp: int = param(0, ge=0)
+    threads: int = param(0, ge=0)
+    heap: str = param("keep", choices=HEAP_POLICIES)
+    part: str = param("time", choices=("time", "memory"))
+    memory_of: str = param("sdmnet", choices=NETWORKS)
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value, kind = getattr(self, field.name), int if field.name in MINIMUM else str
-            if not isinstance(value, kind) or isinstance(value, bool):
-                raise ValueError(f"bench job: {field.name} = {value!r} is not {'an int' if kind is int else 'a str'}")
-            if field.name in MINIMUM and value < MINIMUM[field.name]:
-                raise ValueError(f"bench job: {field.name} = {value} is below {MINIMUM[field.name]}")
-            if field.name in CHOICES and value not in CHOICES[field.name]:
-                raise ValueError(f"bench job: {field.name} = {value!r}: allowed {', '.join(CHOICES[field.name])}")
+        validate(self)
 
     def to_json(self) -> str:
         """The job as the worker's one argument."""
@@ -89,20 +73,17 @@ class Job:
 
 
 def parse_job(text: str) -> Job:
-    """The :class:`Job` of the worker's argument; a ValueError that names the problem for anything else."""
+    """The :class:`Job` of the worker's argument; a ValueError (ConfigError for a field) naming the problem."""
     try:
         fields = json.loads(text)
     except json.JSONDecodeError as err:
         raise ValueError(f"bench job: not JSON ({err})") from None
     if not isinstance(fields, dict):
         raise ValueError(f"bench job: a JSON object of the job's fields, not {type(fields).__name__}")
-    known = {field.name for field in dataclasses.fields(Job)}
-    if unknown := sorted(set(fields) - known):
-        raise ValueError(f"bench job: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
     required = [f.name for f in dataclasses.fields(Job) if f.default is dataclasses.MISSING]
     if missing := [name for name in required if name not in fields]:
         raise ValueError(f"bench job: missing field(s) {', '.join(missing)}")
-    return Job(**fields)
+    return from_table(Job, fields, source="bench job")  # unknown keys, types and ranges: one ConfigError
 
 
 def run_job(job: Job) -> dict[str, Any]:

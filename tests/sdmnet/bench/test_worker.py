@@ -33,16 +33,19 @@ def test_a_job_goes_through_its_json_unchanged() -> None:
         ("{preset: cpu", "not JSON"),
         ('["cpu", "infer"]', "not list"),
         ('{"preset": "cpu"}', "missing field(s) mode, precision, height, width"),
-        (json.dumps({**json.loads(JOB.to_json()), "stpes": 3}), "unknown field(s) stpes"),
-        (json.dumps({**json.loads(JOB.to_json()), "mode": "eval"}), "mode = 'eval': allowed train, infer"),
+        (json.dumps({**json.loads(JOB.to_json()), "stpes": 3}), "unknown key 'stpes'"),
+        (
+            json.dumps({**json.loads(JOB.to_json()), "mode": "eval"}),
+            "key 'mode' = 'eval' is out of range; allowed: one of 'train', 'infer'",
+        ),
         (
             json.dumps({**json.loads(JOB.to_json()), "memory_of": "gcnet"}),
-            "memory_of = 'gcnet': allowed sdmnet, psmnet",
+            "key 'memory_of' = 'gcnet' is out of range; allowed: one of 'sdmnet', 'psmnet'",
         ),
-        (json.dumps({**json.loads(JOB.to_json()), "height": "32"}), "height = '32' is not an int"),
-        (json.dumps({**json.loads(JOB.to_json()), "steps": True}), "steps = True is not an int"),
-        (json.dumps({**json.loads(JOB.to_json()), "steps": 0}), "steps = 0 is below 1"),
-        (json.dumps({**json.loads(JOB.to_json()), "preset": 3}), "preset = 3 is not a str"),
+        (json.dumps({**json.loads(JOB.to_json()), "height": "32"}), "key 'height' = '32' must be an integer"),
+        (json.dumps({**json.loads(JOB.to_json()), "steps": True}), "key 'steps' = True must be an integer"),
+        (json.dumps({**json.loads(JOB.to_json()), "steps": 0}), "key 'steps' = 0 is out of range; allowed: >= 1"),
+        (json.dumps({**json.loads(JOB.to_json()), "preset": 3}), "key 'preset' = 3 must be a string"),
     ],
 )
 def test_a_bad_job_names_what_is_wrong(text: str, named: str) -> None:
