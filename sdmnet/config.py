@@ -23,8 +23,11 @@ from phantom.common.config import ConfigError, from_table, load_toml, param, res
 from sdmnet.window import resolve_model_table
 
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
+REGION_MODES = ("fixed", "per_pixel")
+PROXY_CHOICES = ("off", "sgbm")
 RECOMPUTE_CHOICES = ("off", "volume", "all")
 MIRROR_CHOICES = ("images", "features")
+BATCH_NORM_CHOICES = ("running", "batch")
 # 'auto' is resolved where a run starts on its device (sdmnet.nn.precision): a checkpoint stores float32 or bfloat16
 PRECISION_CHOICES = ("float32", "bfloat16", "auto")
 TRAIN_PRECISION_HELP = (
@@ -46,6 +49,7 @@ class ModelConfig:
     window_margin_px: int = param(8, ge=0, help="spare px on both sides of the rig's working range (multiple of 4)")
     feature_channels: int = param(32, gt=0, help="channels of the 2D feature map (32 in the paper)")
     feature_blocks: tuple[int, ...] = param((3, 16, 3, 3), gt=0, help="residual blocks of the four 2D stages")
+    feature_width: int = param(32, gt=0, help="channels of the first 2D stage w (stages w, 2w, 4w, 4w; PSMNet: 32)")
     aggregation: str = param("hourglass", choices=("hourglass", "basic"), help="3D CNN over the cost volume")
     volume_channels: int = param(32, gt=0, help="channels of the 3D CNN (PSMNet: 32)")
     basic_blocks: int = param(4, ge=0, help="residual 3D blocks of the 'basic' aggregation")
@@ -61,6 +65,12 @@ class ModelConfig:
         choices=MIRROR_CHOICES,
         help="how the right view's disparity is matched: 'images' runs the 2D features on the mirrored images (4 "
         "feature passes), 'features' mirrors the two views' feature maps (2 passes; training only, same weights)",
+    )
+    batch_norm: str = param(
+        "running",
+        choices=BATCH_NORM_CHOICES,
+        help="batch-norm statistics at inference: 'running' (PyTorch's running averages, the paper's) or 'batch' "
+        "(every pass normalises by its own batch, in training and inference alike; no running averages)",
     )
     recompute: str = param(
         "off",
@@ -104,6 +114,15 @@ class LossConfig:
     alpha_l1: float = param(0.15, ge=0.0, help="L1 share of the appearance term")
     alpha_grad: float = param(0.15, ge=0.0, help="gradient-L1 share of the appearance term")
     region: bool = param(True, help="region strategy: ignore the margins the warp cannot fill")
+    region_mode: str = param(
+        "fixed",
+        choices=REGION_MODES,
+        help="how the region strategy finds those margins: 'fixed' cuts min_disp + D columns (the paper's), "
+        "'per_pixel' keeps each pixel whose predicted match lies inside the other image (x - d_l >= 0)",
+    )
+    edge_gain: float = param(1.0, gt=0.0, help="smoothness edge weight exp(-edge_gain |dI|) (paper: 1)")
+    proxy: str = param("off", choices=PROXY_CHOICES, help="proxy labels: 'sgbm' = SGBM's confident matches")
+    w_x: float = param(1.0, ge=0.0, help="weight of the proxy-label term (used when proxy is not 'off')")
     perceptual: str = param("imagenet", choices=PERCEPTUAL_CHOICES, help="VGG16 weights: ImageNet, seeded random, off")
     vgg_path: str = param("", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, else the torch hub cache)")
 
@@ -204,10 +223,13 @@ def with_overrides(config: RunConfig, **sections: dict[str, Any]) -> RunConfig:
 
 
 __all__ = [
+    "BATCH_NORM_CHOICES",
     "MIRROR_CHOICES",
     "PERCEPTUAL_CHOICES",
     "PRECISION_CHOICES",
+    "PROXY_CHOICES",
     "RECOMPUTE_CHOICES",
+    "REGION_MODES",
     "TRAIN_PRECISION_HELP",
     "AugmentConfig",
     "LossConfig",

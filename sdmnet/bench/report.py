@@ -1,16 +1,23 @@
-"""The words of ``sdmnet bench``: the header line, the side-by-side table, the floors under each ratio, the JSON.
+"""The words of ``sdmnet bench``: the header line, the side-by-side table, the floors under each ratio, each
+step's FLOPs and rate against the CPU's float32 peak, the JSON.
 
-Every figure printed comes from the rows :func:`sdmnet.bench.run.run_bench` returns; nothing here measures.
+Every figure printed comes from the rows :func:`sdmnet.bench.run.run_bench` returns; nothing here measures. The
+peak (:func:`cpu_peak`) is arithmetic on what ``/proc/cpuinfo`` says of the clock and the vector width.
 """
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any
 
 from phantom.common.files import atomic_write_json
+from sdmnet.bench.steps import NETWORKS
 from sdmnet.bench.timing import timed_rounds
+
+ASSUMED_GHZ = 3.0  # the clock where /proc/cpuinfo gives none
+NAMES = {"sdmnet": "SDMNet", "psmnet": "PSMNet"}
 
 
 def step_label(row: dict[str, Any]) -> str:
@@ -121,9 +128,84 @@ def memory_wording(row: dict[str, Any]) -> str:
     )
 
 
+def cpu_peak_gflops(cores: int, ghz: float, fma_units: int = 2, lanes: int = 8) -> float:
+    """The float32 peak of a CPU in GFLOP/s: ``cores * ghz * fma_units * lanes * 2``.
+
+    Each core issues ``fma_units`` fused multiply-adds per cycle on ``lanes`` float32 values each (AVX2: 8,
+    AVX-512: 16), and a multiply-add is 2 FLOPs, as PyTorch's FLOP counter counts it.
+    """
+    return cores * ghz * fma_units * lanes * 2
+
+
+def cpu_peak(cores: int, cpuinfo: str | None = None) -> dict[str, Any]:
+    """The float32 peak of ``cores`` cores of this CPU (:func:`cpu_peak_gflops`) and what it rests on.
+
+    The clock is the highest ``cpu MHz`` in ``cpuinfo`` (the text of ``/proc/cpuinfo`` when None), else
+    :data:`ASSUMED_GHZ` (``clock``: ``assumed``); the flag ``avx512f`` gives 16 float32 lanes, else AVX2's 8.
+
+    Returns:
+        ``cores``, ``ghz`` (GHz), ``clock`` (``cpu MHz`` or ``assumed``), ``fma_units``, ``lanes``, ``isa``
+        (``AVX2`` or ``AVX-512``) and ``gflops`` (GFLOP/s).
+    """
+    if cpuinfo is None:
+        try:
+            with open("/proc/cpuinfo") as handle:
+                cpuinfo = handle.read()
+        except OSError:
+            cpuinfo = ""
+    mhz = [float(m) for m in re.findall(r"^cpu MHz\s*:\s*([0-9.]+)\s*$", cpuinfo, re.MULTILINE)]
+    flags = re.findall(r"^flags\s*:(.*)$", cpuinfo, re.MULTILINE)
+    avx512 = any("avx512f" in line.split() for line in flags)
+    ghz, lanes, fma_units = (max(mhz) / 1000 if mhz else ASSUMED_GHZ), (16 if avx512 else 8), 2
+    return {
+        "cores": cores,
+        "ghz": ghz,
+        "clock": "cpu MHz" if mhz else "assumed",
+        "fma_units": fma_units,
+        "lanes": lanes,
+        "isa": "AVX-512" if avx512 else "AVX2",
+        "gflops": cpu_peak_gflops(cores, ghz, fma_units, lanes),
+    }
+
+
+def peak_line(peak: dict[str, Any]) -> str:
+    """The CPU's float32 peak (:func:`cpu_peak`) as its product, with what the FLOPs per step count."""
+    cores = peak["cores"]
+    clock = f"{peak['ghz']:.2f} GHz" + (" (assumed: no cpu MHz in /proc/cpuinfo)" if peak["clock"] == "assumed" else "")
+    if cores == 1:
+        shared = ""
+    elif cores == 2:
+        shared = "; half that if the two threads share one physical core"
+    else:
+        shared = f"; half that if the {cores} threads run two to a physical core"
+    unit = "core" if cores == 1 else "cores"
+    product = f"{cores} {unit} x {clock} x {peak['fma_units']} FMA x {peak['lanes']} lanes x 2"
+    return (
+        f"float32 peak of this CPU: {product} = {peak['gflops']:.0f} GFLOP/s ({peak['isa']}{shared}); FLOPs per "
+        "step by torch's FlopCounterMode over one more, untimed step (convolutions and matrix products, a "
+        "multiply-add = 2 FLOPs; elementwise work not counted)"
+    )
+
+
+def flops_line(row: dict[str, Any], peak: dict[str, Any] | None) -> str:
+    """Each network's FLOPs per step in ``row``, the GFLOP/s its median step reached and, given the CPU's
+    ``peak`` (:func:`cpu_peak`; None on a GPU), the percentage of it."""
+
+    def rate(name: str) -> str:
+        fig = row[name]
+        share = f" = {100 * fig['gflops_per_s'] / peak['gflops']:.0f} % of peak" if peak else ""
+        return f"{NAMES[name]} FLOPs per step {fig['flops'] / 1e9:.1f} G, {fig['gflops_per_s']:.1f} GFLOP/s{share}"
+
+    counted = "; ".join(rate(name) for name in NETWORKS if "flops" in row[name])
+    return f"{row['preset']}, {row['precision']} {step_label(row)}: {counted}"
+
+
 def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | Path | None = None) -> str:
-    """Print the header line and the table of ``rows`` (and write them as JSON to ``out``); returns the table."""
+    """Print the header line, the table of ``rows``, the CPU's float32 peak and each row's floors and FLOP rates
+    (and write them as JSON to ``out``, the peak as ``cpu_peak``, None on a GPU); returns the table."""
     table = format_table(rows)
+    on_cpu = not rows[0].get("device", "cpu").startswith("cuda")
+    peak = cpu_peak(rows[0]["threads"]) if on_cpu else None
     print(
         f"SDMNet vs PSMNet reference, same process, shape and precision: {steps} interleaved timed rounds "
         f"({timed_rounds(steps, 'infer')} for inference) after one warm-up step each; median seconds per step "
@@ -133,6 +215,8 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         f"{os.cpu_count()} cores{bfloat16_note(rows)}"
     )
     print(table)
+    if peak:
+        print(peak_line(peak))
     for row in rows:
         if "features" in row:
             print(inference_bound_line(row))
@@ -140,6 +224,8 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
             print(training_bound_line(row))
         if "perceptual_term" in row:
             print(perceptual_term_line(row))
+        if any("flops" in row[name] for name in NETWORKS):
+            print(flops_line(row, peak))
     if out:
-        atomic_write_json(out, {"rows": rows, "table": table})
+        atomic_write_json(out, {"rows": rows, "table": table, "cpu_peak": peak})
     return table

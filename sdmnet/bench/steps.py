@@ -83,7 +83,9 @@ def build_steps(
     extra: dict[str, Any] = {}  # what only one mode has
     if mode == "train":
         vgg, _ = build_perceptual_network(perceptual, seed=0)
-        loss = SelfSupervisedLoss(cfg.loss, m.margin_px, m.disp_scale_px, vgg, precision == "bfloat16").to(dev)
+        window = (float(m.min_disp), float(m.min_disp + m.max_disp))  # as sdmnet train builds its loss
+        loss = SelfSupervisedLoss(cfg.loss, m.margin_px, m.disp_scale_px, vgg, precision == "bfloat16", window)
+        loss = loss.to(dev)
         opt_s = torch.optim.Adam(sdm.parameters(), lr=1e-3)
         opt_p = torch.optim.Adam(psm.parameters(), lr=1e-3)
         sdm.train()
@@ -117,7 +119,7 @@ def build_steps(
             with torch.no_grad():  # reconstructions from the network's own disparities, as in its step
                 disp_l, disp_r = sdm(left, right, both=True)
                 recon = (warp_right_to_left(right, disp_l), warp_left_to_right(left, disp_r))
-            masks = loss.masks(left, right)
+            masks = loss.masks(left, right, disp_l, disp_r)
 
             def perceptual_alone() -> None:  # the paper's perceptual term of SDMNet's step, forward and backward
                 recon_l, recon_r = (r.clone().requires_grad_() for r in recon)

@@ -14,10 +14,13 @@
   just before the step. On CUDA the peak is the caching allocator's ``max_memory_allocated`` over the step (its
   peak statistics reset before it), ``step_mb`` that minus ``memory_allocated`` before it: the tensors, not the
   allocator's cached blocks nor the CUDA context, which neither network owns.
+* FLOPs (:func:`count_flops`): one more, untimed step of each network after the timed rounds, under PyTorch's own
+  counter (``torch.utils.flop_counter.FlopCounterMode``), so the count cannot change the timings.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import statistics
 import threading
@@ -26,6 +29,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sdmnet.bench.heap import trim_heap
+from sdmnet.bench.steps import NETWORKS
 
 SAMPLE_PERIOD_S = 0.001
 INFER_ROUNDS_PER_STEP = 4  # inference rows time this many times --steps rounds: an inference step is short
@@ -139,3 +143,56 @@ def memory_round(step: Callable[[], None], device: str = "cpu") -> dict[str, flo
 def timed_rounds(steps: int, mode: str) -> int:
     """The timed rounds of a row: ``steps`` for training, :data:`INFER_ROUNDS_PER_STEP` times as many for inference."""
     return steps * (INFER_ROUNDS_PER_STEP if mode == "infer" else 1)
+
+
+def _onednn_flop_formulas() -> dict[Any, Callable[..., int]]:
+    """FlopCounterMode's convolution formula for the oneDNN ops :mod:`sdmnet.nn.kernels` calls directly, which
+    its registry lacks: ``aten.mkldnn_convolution`` and ``mkldnn._convolution_pointwise`` (both forms) count as a
+    convolution, ``mkldnn._convolution_transpose_pointwise`` as a transposed one. The formulas take shapes."""
+    import torch
+    from torch.utils.flop_counter import conv_flop_count
+
+    def conv(x, w, *args: Any, out_shape: Any = None, **kwargs: Any) -> int:
+        return conv_flop_count(x, w, out_shape)
+
+    def pointwise(x, *args: Any, out_shape: Any = None, **kwargs: Any) -> int:
+        weight = args[0] if isinstance(args[2], list) else args[1]  # (W, B, padding, ...) or (other, W, B, ...)
+        return conv_flop_count(x, weight, out_shape)
+
+    def transposed(x, w, *args: Any, out_shape: Any = None, **kwargs: Any) -> int:
+        return conv_flop_count(x, w, out_shape, transposed=True)
+
+    formulas: dict[Any, Callable[..., int]] = {torch.ops.aten.mkldnn_convolution: conv}
+    for name, formula in (("_convolution_pointwise", pointwise), ("_convolution_transpose_pointwise", transposed)):
+        with contextlib.suppress(AttributeError, RuntimeError):  # a build without the op never calls it
+            formulas[getattr(torch.ops.mkldnn, name)] = formula
+    return formulas
+
+
+def count_flops(step: Callable[[], None], sync: Callable[[], None] = lambda: None) -> float:
+    """The floating-point operations of one call of ``step`` (FLOPs), by PyTorch's own counter.
+
+    ``torch.utils.flop_counter.FlopCounterMode`` counts a multiply-add as 2 FLOPs and counts only convolutions
+    (forward and backward), matrix products and attention; elementwise work (batch norms, activations, the
+    losses' pixel terms, the optimiser) adds none. The oneDNN convolutions the network's kernels call directly
+    count as the convolutions they are (:func:`_onednn_flop_formulas`). ``step`` runs once, its effects too (an
+    optimiser step): call this after the timed rounds.
+    """
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False, custom_mapping=_onednn_flop_formulas()) as counter:
+        step()
+        sync()
+    return float(counter.get_total_flops())
+
+
+def add_flops(
+    figures: dict[str, Any], steps: dict[str, Callable[[], None]], sync: Callable[[], None] = lambda: None
+) -> dict[str, Any]:
+    """``figures`` (:func:`interleaved`'s) with each network's ``flops`` (FLOPs of one step, :func:`count_flops`)
+    and ``gflops_per_s`` (those FLOPs over its median timed step, in GFLOP/s); in place."""
+    for name in NETWORKS:
+        flops = count_flops(steps[name], sync)
+        seconds = figures[name]["seconds"]
+        figures[name] |= {"flops": flops, "gflops_per_s": flops / seconds / 1e9 if seconds > 0 else 0.0}
+    return figures

@@ -88,7 +88,8 @@ def parse_job(text: str) -> Job:
 
 def run_job(job: Job) -> dict[str, Any]:
     """Build both networks in this process and measure ``job.part`` of a row: ``time``
-    (:func:`sdmnet.bench.timing.interleaved`) or ``memory`` (:func:`sdmnet.bench.timing.memory_round` of
+    (:func:`sdmnet.bench.timing.interleaved`, then each network's FLOPs per step in one more, untimed step,
+    :func:`sdmnet.bench.timing.add_flops`) or ``memory`` (:func:`sdmnet.bench.timing.memory_round` of
     ``job.memory_of`` alone); the figures as one dict."""
     from sdmnet.bench.heap import set_heap_policy
 
@@ -96,7 +97,7 @@ def run_job(job: Job) -> dict[str, Any]:
     import torch
 
     from sdmnet.bench.steps import build_steps
-    from sdmnet.bench.timing import interleaved, memory_round, synchronizer, timed_rounds
+    from sdmnet.bench.timing import add_flops, interleaved, memory_round, synchronizer, timed_rounds
 
     if job.threads > 0:
         torch.set_num_threads(job.threads)
@@ -113,8 +114,9 @@ def run_job(job: Job) -> dict[str, Any]:
     )
     if job.part == "memory":
         return {**info, "heap": heap, job.memory_of: memory_round(steps[job.memory_of], job.device)}
-    rounds = timed_rounds(job.steps, job.mode)
-    return {**info, "heap": heap, **interleaved(steps, rounds, synchronizer(job.device))}
+    rounds, sync = timed_rounds(job.steps, job.mode), synchronizer(job.device)
+    figures = interleaved(steps, rounds, sync)
+    return {**info, "heap": heap, **add_flops(figures, steps, sync)}  # counted after the timed rounds
 
 
 def measure(job: Job) -> dict[str, Any]:

@@ -16,6 +16,7 @@ import numpy as np
 
 from sdmnet.data.masks import label_masks
 from sdmnet.evaluation.oracles import REFERENCE_DEFINITIONS, reference_maps
+from sdmnet.matching import fill_invalid
 
 BAD_THRESHOLDS_PX = (0.5, 1.0, 2.0, 3.0)
 KITTI_ABS_PX = 3.0
@@ -58,41 +59,6 @@ DEFINITIONS = {
     **REFERENCE_DEFINITIONS,
     "mean": "mean over samples of each per-sample figure; samples where a mask is empty are left out (count n)",
 }
-
-
-# ------------------------------------------------------------------------------------------ helpers
-def fill_invalid(disparity: np.ndarray) -> np.ndarray:
-    """Fill non-finite predictions the way KITTI's devkit does (background interpolation along each row).
-
-    Each gap in a row takes the smaller of the valid disparities at its two ends (the background); a gap at a row
-    end takes its one neighbour; a row with no valid pixel takes the image's smallest valid value (0 if none).
-
-    Args:
-        disparity: (H, W) predicted disparity in px, non-finite where the method gave none.
-
-    Returns:
-        (H, W) float64, finite everywhere.
-    """
-    disp = np.asarray(disparity, dtype=np.float64).copy()
-    valid = np.isfinite(disp)
-    if valid.all():
-        return disp
-    fallback = float(disp[valid].min()) if valid.any() else 0.0
-    width = disp.shape[1]
-    cols = np.arange(width)
-    for row, ok in zip(disp, valid, strict=True):
-        if ok.all():
-            continue
-        if not ok.any():
-            row[:] = fallback
-            continue
-        # Index of the nearest valid pixel on the left and on the right of every column.
-        left = np.maximum.accumulate(np.where(ok, cols, -1))
-        right = np.minimum.accumulate(np.where(ok, cols, width)[::-1])[::-1]
-        left_val = np.where(left >= 0, row[np.clip(left, 0, width - 1)], np.inf)
-        right_val = np.where(right < width, row[np.clip(right, 0, width - 1)], np.inf)
-        row[~ok] = np.minimum(left_val, right_val)[~ok]
-    return disp
 
 
 # -------------------------------------------------------------------------------------- disparity

@@ -1,10 +1,7 @@
-"""OpenCV's StereoSGBM as a baseline matcher, with parameters tuned on samples that are never scored, stored as JSON.
+"""OpenCV's StereoSGBM as a baseline method, with parameters tuned on samples that are never scored, stored as JSON.
 
-The search window is ``[d_min, d_min + ndisp)`` px: ``d_min`` is ``SGBMParams.min_disparity`` (OpenCV's
-``minDisparity``; 0 for our rigs, whose doffs already moves every label into ``[0, ndisp)``), ``ndisp`` is the
-calib's, rounded up to OpenCV's multiple of 16. Both images are padded on the left by the window so that the
-first columns get a match too; pixels SGBM leaves invalid are filled by KITTI's background interpolation
-(``fill = true``) or marked inf (``fill = false``).
+The matcher itself and its parameters are :mod:`sdmnet.matching`'s (training uses them too); here they are tuned
+on a validation split, saved, read back and run over the samples of a split.
 """
 
 from __future__ import annotations
@@ -13,20 +10,19 @@ import itertools
 import json
 import logging
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from phantom.common.config import ConfigError, from_table, param, to_dict, validate
+from phantom.common.config import ConfigError, from_table, to_dict
 from phantom.common.files import atomic_write_json
-from render.formats import Calib
-from sdmnet.evaluation.metrics import disparity_metrics, fill_invalid
+from sdmnet.evaluation.metrics import disparity_metrics
+from sdmnet.matching import SGBMMatcher, SGBMParams, search_window
 
 log = logging.getLogger(__name__)
 
-MODES = {"sgbm": 0, "hh": 1, "sgbm_3way": 2, "hh4": 3}
 DEFAULT_GRID: dict[str, tuple] = {
     "block_size": (3, 5, 7, 9, 11, 15),
     "p2_factor": (32, 96, 192),
@@ -34,94 +30,6 @@ DEFAULT_GRID: dict[str, tuple] = {
     "prefilter_sigma_px": (0.0, 1.0, 2.0, 3.0),
 }
 TUNE_CRITERION = "mean over the validation samples of MAE (px) on all labelled pixels"
-
-
-@dataclass(frozen=True)
-class SGBMParams:
-    """StereoSGBM settings (P1 = p1_factor * block_size^2, P2 = p2_factor * block_size^2, grey input)."""
-
-    block_size: int = param(5, ge=1, le=31, help="matched block size in px (odd)")
-    p1_factor: int = param(8, ge=0, help="P1 = p1_factor * block_size^2: penalty of a 1 px disparity change")
-    p2_factor: int = param(32, ge=0, help="P2 = p2_factor * block_size^2: penalty of a larger change (> P1)")
-    uniqueness: int = param(5, ge=0, le=100, help="uniquenessRatio in %")
-    speckle_window: int = param(100, ge=0, help="speckleWindowSize in px (0 = no speckle filter)")
-    speckle_range: int = param(2, ge=0, help="speckleRange in px")
-    disp12_max_diff: int = param(1, ge=-1, help="left-right check tolerance in px (-1 = off)")
-    pre_filter_cap: int = param(63, ge=1, le=63, help="preFilterCap")
-    mode: str = param("sgbm_3way", choices=tuple(MODES), help="OpenCV mode")
-    min_disparity: int = param(0, help="d_min: start of the search window in px")
-    ndisp_default: int = param(128, ge=16, help="search width in px where the calib gives none (KITTI)")
-    fill: bool = param(True, help="fill invalid pixels (KITTI background interpolation) instead of inf")
-    prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of both images (paper 5.4); 0 = off")
-
-    def __post_init__(self) -> None:
-        validate(self)
-        if self.block_size % 2 == 0:
-            raise ConfigError(f"sgbm: key 'block_size' = {self.block_size} must be odd")
-        if self.p2_factor <= self.p1_factor:
-            raise ConfigError(f"sgbm: key 'p2_factor' = {self.p2_factor} must exceed p1_factor = {self.p1_factor}")
-
-
-def search_window(params: SGBMParams, calib: Calib | None) -> tuple[int, int]:
-    """``(d_min, num)``: the window ``[d_min, d_min + num)`` in px, ``num`` a multiple of 16."""
-    ndisp = calib.ndisp if calib is not None and calib.ndisp > 0 else params.ndisp_default
-    return params.min_disparity, int(16 * np.ceil(ndisp / 16))
-
-
-def to_uint8(image: np.ndarray) -> np.ndarray:
-    """An (H, W) float image in [0, 1] as uint8 (SGBM matches 8-bit images)."""
-    return np.clip(np.rint(np.asarray(image, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
-
-
-class SGBMMatcher:
-    """Callable ``matcher(left, right, calib) -> (H, W) float32`` left-view disparity in px."""
-
-    name = "sgbm"
-
-    def __init__(self, params: SGBMParams | None = None) -> None:
-        self.params = params or SGBMParams()
-        self.config = {"method": "sgbm", **to_dict(self.params)}
-
-    def __call__(self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None) -> np.ndarray:
-        """Match one rectified pair.
-
-        Args:
-            left, right: (H, W) float images in [0, 1] of the same size.
-            calib: the pair's calibration (its ``ndisp`` sets the search width) or None.
-
-        Returns:
-            (H, W) float32 disparity of the left view in px (filled, or inf where invalid if ``fill`` is off).
-        """
-        import cv2
-
-        if left.shape != right.shape or left.ndim != 2:
-            raise ValueError(f"SGBM needs two (H, W) images of one size, got {left.shape} and {right.shape}")
-        p = self.params
-        d_min, num = search_window(p, calib)
-        pad = max(num + max(d_min, 0), 0)
-        if p.prefilter_sigma_px > 0:
-            left, right = (
-                cv2.GaussianBlur(np.asarray(im, np.float32), (0, 0), p.prefilter_sigma_px) for im in (left, right)
-            )
-        a = cv2.copyMakeBorder(to_uint8(left), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
-        b = cv2.copyMakeBorder(to_uint8(right), 0, 0, pad, 0, cv2.BORDER_REPLICATE)
-        matcher = cv2.StereoSGBM_create(
-            minDisparity=d_min,
-            numDisparities=num,
-            blockSize=p.block_size,
-            P1=p.p1_factor * p.block_size**2,
-            P2=p.p2_factor * p.block_size**2,
-            disp12MaxDiff=p.disp12_max_diff,
-            preFilterCap=p.pre_filter_cap,
-            uniquenessRatio=p.uniqueness,
-            speckleWindowSize=p.speckle_window,
-            speckleRange=p.speckle_range,
-            mode=MODES[p.mode],
-        )
-        raw = matcher.compute(a, b)[:, pad:]
-        disp = raw.astype(np.float32) / 16.0
-        disp[raw < d_min * 16] = np.nan
-        return fill_invalid(disp).astype(np.float32) if p.fill else np.where(np.isnan(disp), np.inf, disp)
 
 
 # -------------------------------------------------------------------------------------------- tuning

@@ -56,29 +56,34 @@ class FeatureExtractor(nn.Module):
         out_channels: channels of the output (32 in the paper).
         blocks: residual blocks of the four stages (PSMNet: 3, 16, 3, 3).
         in_channels: image channels (1 for the grey NIR images).
+        width: channels of the first stage w; the stages have w, 2w, 4w, 4w, the pyramid branches w each and
+            the fusion 4w (PSMNet: w = 32). The 2D cost grows as w squared.
     """
 
-    def __init__(self, out_channels: int = 32, blocks: tuple[int, ...] = (3, 16, 3, 3), in_channels: int = 1):
+    def __init__(
+        self, out_channels: int = 32, blocks: tuple[int, ...] = (3, 16, 3, 3), in_channels: int = 1, width: int = 32
+    ):
         super().__init__()
+        w = width
         self.first = nn.Sequential(
-            conv_bn(in_channels, 32, 3, 2),
+            conv_bn(in_channels, w, 3, 2),
             nn.ReLU(inplace=True),
-            conv_bn(32, 32, 3, 1),
+            conv_bn(w, w, 3, 1),
             nn.ReLU(inplace=True),
-            conv_bn(32, 32, 3, 1),
+            conv_bn(w, w, 3, 1),
             nn.ReLU(inplace=True),
         )
-        self.stage1 = make_stage(32, 32, blocks[0], 1, 1)
-        self.stage2 = make_stage(32, 64, blocks[1], 2, 1)
-        self.stage3 = make_stage(64, 128, blocks[2], 1, 1)
-        self.stage4 = make_stage(128, 128, blocks[3], 1, 2)
+        self.stage1 = make_stage(w, w, blocks[0], 1, 1)
+        self.stage2 = make_stage(w, 2 * w, blocks[1], 2, 1)
+        self.stage3 = make_stage(2 * w, 4 * w, blocks[2], 1, 1)
+        self.stage4 = make_stage(4 * w, 4 * w, blocks[3], 1, 2)
         self.branches = nn.ModuleList(
-            nn.Sequential(nn.Conv2d(128, 32, 1, bias=True), nn.ReLU(inplace=True)) for _ in POOL_WINDOWS
+            nn.Sequential(nn.Conv2d(4 * w, w, 1, bias=True), nn.ReLU(inplace=True)) for _ in POOL_WINDOWS
         )
         self.fuse = nn.Sequential(
-            conv_bn(64 + 128 + 32 * len(POOL_WINDOWS), 128, 3, 1),
+            conv_bn(2 * w + 4 * w + w * len(POOL_WINDOWS), 4 * w, 3, 1),
             nn.ReLU(inplace=True),
-            nn.Conv2d(128, out_channels, 1, bias=False),
+            nn.Conv2d(4 * w, out_channels, 1, bias=False),
         )
 
     def forward(self, images: torch.Tensor, recompute: bool = False) -> torch.Tensor:
@@ -94,7 +99,7 @@ class FeatureExtractor(nn.Module):
         return checkpointed(self.pool_and_fuse, self, raw, skip)
 
     def backbone(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The residual stages: the quarter-resolution maps after stage 2 (64 ch) and stage 4 (128 ch)."""
+        """The residual stages: the quarter-resolution maps after stage 2 (2w ch) and stage 4 (4w ch)."""
         raw = self.stage2(self.stage1(self.first(images - 0.5)))
         return raw, self.stage4(self.stage3(raw))
 

@@ -128,10 +128,12 @@ class SDMNet(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.features = FeatureExtractor(config.feature_channels, config.feature_blocks)
+        self.features = FeatureExtractor(config.feature_channels, config.feature_blocks, width=config.feature_width)
         self.aggregation = build_aggregation(
             config.aggregation, 2 * config.feature_channels, config.volume_channels, config.basic_blocks
         )
+        if config.batch_norm == "batch":
+            use_batch_statistics(self)
 
     def _autocast(self, device_type: str) -> torch.autocast:
         return autocast(self.config.precision, device_type)
@@ -211,6 +213,22 @@ class SDMNet(nn.Module):
         return pad_to_multiple(torch.cat([left, right], dim=0))
 
 
+def use_batch_statistics(model: nn.Module) -> nn.Module:
+    """Make every batch norm of ``model`` normalise by the statistics of its current batch, always; in place.
+
+    At batch 1 a training step's statistics are those of one pair's two views, while PyTorch's running averages
+    (what eval mode uses) mix the pairs and the iterations of training; on the main job's varied scenes eval mode
+    scored 0.2-0.5 px worse than the same weights in train mode. Without running buffers (``track_running_stats``
+    off) eval and training normalise alike: per image pair, as instance-style normalisation does. The learned
+    scale and shift stay; the state dict has no running buffers.
+    """
+    for module in model.modules():
+        if isinstance(module, _BatchNorm):
+            module.track_running_stats = False
+            module.running_mean = module.running_var = module.num_batches_tracked = None
+    return model
+
+
 def use_cpu_layout(model: nn.Module) -> nn.Module:
     """Channels-last weights for the CPU: 2D ``features`` (NHWC) and 3D ``aggregation`` (NDHWC); in place.
 
@@ -228,20 +246,25 @@ def fold_batch_norm(model: nn.Module) -> nn.Module:
     In eval mode a batch norm is an affine map per channel, so ``bn(conv(x))`` is one convolution with scaled
     weights and a bias: the same disparities to float rounding, without a pass over every feature map and
     volume (PyTorch's ``fuse_conv_bn_eval``). In bfloat16 that rounding is bfloat16's, so single pixels may move
-    by a fraction of a pixel. A ReLU that then follows a convolution becomes its post-op
+    by a fraction of a pixel. Batch norms without running statistics (``batch_norm = "batch"``) depend on the
+    batch and stay as they are. A ReLU that then follows a convolution becomes its post-op
     (:class:`sdmnet.nn.kernels.ConvReLU`), which saves one more pass. The model cannot be trained afterwards: its
     batch norms are gone.
     """
     model.eval()
     for module in list(model.modules()):
-        if isinstance(module, Deconv3d):
+        if isinstance(module, Deconv3d) and module.bn.track_running_stats:
             module.conv = fuse_conv_bn_eval(module.conv, module.bn, transpose=True)
             module.bn = nn.Identity()
         elif isinstance(module, nn.Sequential):
             layers = list(module)
             for i in range(len(layers) - 1):
                 conv, norm = layers[i], layers[i + 1]
-                if isinstance(conv, (nn.Conv2d, nn.Conv3d)) and isinstance(norm, _BatchNorm):
+                if (
+                    isinstance(conv, (nn.Conv2d, nn.Conv3d))
+                    and isinstance(norm, _BatchNorm)
+                    and norm.track_running_stats
+                ):
                     module[i] = fuse_conv_bn_eval(conv, norm)
                     module[i + 1] = nn.Identity()
     for module in list(model.modules()):  # then every convolution that a ReLU follows takes it as a post-op

@@ -27,11 +27,12 @@ from torch import nn
 from sdmnet.config import LossConfig
 from sdmnet.nn.vgg import border_reach_cells
 from sdmnet.nn.warp import sample_x, warp_left_to_right, warp_right_to_left
+from sdmnet.training.proxy import proxy_loss, sgbm_proxy
 
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
 VGG_STRIDE = 16  # conv5_3 lies after four 2x2 poolings
-TERMS = ("appearance", "smoothness", "consistency", "perceptual")
+TERMS = ("appearance", "smoothness", "consistency", "perceptual", "proxy")
 
 
 def masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -74,12 +75,17 @@ def appearance_loss(
     return a_ssim * ssim_term + a_l1 * l1_term + a_grad * grad_term
 
 
-def smoothness_loss(disp: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
-    """Eq. 4: edge-aware second-order smoothness of (B, 1, H, W) disparity (in any unit) on its image."""
+def smoothness_loss(disp: torch.Tensor, image: torch.Tensor, edge_gain: float = 1.0) -> torch.Tensor:
+    """Eq. 4: edge-aware second-order smoothness of (B, 1, H, W) disparity (in any unit) on its image.
+
+    ``edge_gain`` g scales the image gradient in the edge weight ``exp(-g |dI|)``; the paper's is 1. On NIR images
+    in [0, 1] a vessel edge changes the image by a few hundredths per px, so at g = 1 the weight stays above 0.95
+    across it and the prior smooths straight over the vessel; g = 20-50 lets the disparity bend there.
+    """
     dxx = disp[..., :, 2:] - 2 * disp[..., :, 1:-1] + disp[..., :, :-2]
     dyy = disp[..., 2:, :] - 2 * disp[..., 1:-1, :] + disp[..., :-2, :]
-    ix = (image[..., :, 2:] - image[..., :, :-2]).abs() / 2
-    iy = (image[..., 2:, :] - image[..., :-2, :]).abs() / 2
+    ix = edge_gain * (image[..., :, 2:] - image[..., :, :-2]).abs() / 2
+    iy = edge_gain * (image[..., 2:, :] - image[..., :-2, :]).abs() / 2
     return (dxx.abs() * torch.exp(-ix)).mean() + (dyy.abs() * torch.exp(-iy)).mean()
 
 
@@ -139,6 +145,21 @@ def perceptual_skip_columns(width: int, margin: int) -> int:
     return max(0, VGG_STRIDE * (first_cell - border_reach_cells()))
 
 
+def match_masks(disp_left: torch.Tensor, disp_right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-pixel region masks, (B, 1, H, W) of 0/1 each: ``x - d_l >= 0`` (left) and ``x + d_r <= W - 1`` (right).
+
+    A pixel counts when the predicted match lies inside the other image. Unlike the fixed cut of
+    :func:`region_masks` (``x >= min_disp + D``) this keeps the left-border pixels whose match is inside, which
+    the fixed cut drops whenever the disparity is below the window's top (17 % of a 256-px crop at [8, 44]). The
+    masks carry no gradient.
+    """
+    w = disp_left.shape[-1]
+    cols = torch.arange(w, device=disp_left.device, dtype=disp_left.dtype).view(1, 1, 1, w)
+    left = (cols - disp_left.detach() >= 0).to(disp_left.dtype)
+    right = (cols + disp_right.detach() <= w - 1).to(disp_right.dtype)
+    return left, right
+
+
 def region_masks(shape: torch.Size, margin: int, device: torch.device, dtype: torch.dtype):
     """Left mask ``x >= margin`` and right mask ``x <= W - 1 - margin``, each (1, 1, 1, W) of 0/1."""
     w = shape[-1]
@@ -157,6 +178,7 @@ class SelfSupervisedLoss(nn.Module):
         disp_scale: disparities are divided by this for smoothness and consistency (``min_disp + D``).
         perceptual_network: frozen VGG16 features, or None for no perceptual term.
         bf16: run the perceptual network under bfloat16 autocast (the loss itself stays float32).
+        window: the network's disparity window ``(min_disp, min_disp + D)`` px; proxy labels outside it are dropped.
     """
 
     def __init__(
@@ -166,6 +188,7 @@ class SelfSupervisedLoss(nn.Module):
         disp_scale: float,
         perceptual_network: nn.Module | None = None,
         bf16: bool = False,
+        window: tuple[float, float] = (0.0, float("inf")),
     ):
         super().__init__()
         self.config = config
@@ -173,11 +196,16 @@ class SelfSupervisedLoss(nn.Module):
         self.disp_scale = float(disp_scale)
         self.perceptual_network = perceptual_network
         self.bf16 = bf16
+        self.window = window
 
-    def masks(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    def masks(
+        self, left: torch.Tensor, right: torch.Tensor, disp_left: torch.Tensor, disp_right: torch.Tensor
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """The region strategy's masks of the left and right view, each the images' shape; None without it."""
         if not self.config.region:
             return None, None
+        if self.config.region_mode == "per_pixel":
+            return match_masks(disp_left, disp_right)
         mask_l, mask_r = region_masks(left.shape, self.margin_px, left.device, left.dtype)
         return mask_l.expand_as(left), mask_r.expand_as(right)
 
@@ -197,24 +225,39 @@ class SelfSupervisedLoss(nn.Module):
         (:func:`perceptual_skip_columns`: the same value and gradients for less work).
         """
         w = left.shape[-1]
-        cut = perceptual_skip_columns(w, self.margin_px) if mask_l is not None else 0
+        fixed = mask_l is not None and self.config.region_mode == "fixed"
+        cut = perceptual_skip_columns(w, self.margin_px) if fixed else 0
         views = lambda a, b: torch.cat([a[..., cut:], b[..., : w - cut]])  # noqa: E731
         masks = None if mask_l is None else views(mask_l, mask_r)
         with torch.autocast(left.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             joint = perceptual_loss(self.perceptual_network, views(left, right), views(recon_l, recon_r), masks)
         return 2 * joint.float()
 
+    def proxy_term(
+        self, left: torch.Tensor, right: torch.Tensor, disp_left: torch.Tensor, disp_right: torch.Tensor
+    ) -> torch.Tensor:
+        """The proxy-label term summed over both views, in units of ``disp_scale`` (0 when proxy is 'off').
+
+        :func:`sdmnet.training.proxy.sgbm_proxy` labels the pair's confident pixels; the term is the mean
+        ``|d - proxy| / disp_scale`` over them, as the consistency term measures disparity.
+        """
+        if self.config.proxy == "off":
+            return torch.zeros((), dtype=left.dtype, device=left.device)
+        lo, hi = self.window
+        proxy_l, proxy_r = sgbm_proxy(left, right, lo, hi)
+        return (proxy_loss(disp_left, proxy_l) + proxy_loss(disp_right, proxy_r)) / self.disp_scale
+
     def forward(
         self, left: torch.Tensor, right: torch.Tensor, disp_left: torch.Tensor, disp_right: torch.Tensor
     ) -> dict[str, torch.Tensor]:
-        """Loss terms (scalars): 'appearance', 'smoothness', 'consistency', 'perceptual' and 'total'.
+        """Loss terms (scalars): 'appearance', 'smoothness', 'consistency', 'perceptual', 'proxy' and 'total'.
 
         Args:
             left, right: images (B, 1, H, W) in [0, 1].
             disp_left, disp_right: predicted disparities (B, 1, H, W) in px.
         """
         cfg = self.config
-        mask_l, mask_r = self.masks(left, right)
+        mask_l, mask_r = self.masks(left, right, disp_left, disp_right)
         recon_l = warp_right_to_left(right, disp_left)
         recon_r = warp_left_to_right(left, disp_right)
         alphas = (cfg.alpha_ssim, cfg.alpha_l1, cfg.alpha_grad)
@@ -223,13 +266,20 @@ class SelfSupervisedLoss(nn.Module):
             + appearance_loss(right, recon_r, mask_r, alphas)
         }
         dl, dr = disp_left / self.disp_scale, disp_right / self.disp_scale
-        terms["smoothness"] = smoothness_loss(dl, left) + smoothness_loss(dr, right)
+        terms["smoothness"] = smoothness_loss(dl, left, cfg.edge_gain) + smoothness_loss(dr, right, cfg.edge_gain)
         cyc_l, cyc_r = cycle_consistency_loss(disp_left, disp_right, mask_l, mask_r)  # warps need px
         terms["consistency"] = (cyc_l + cyc_r) / self.disp_scale
         if self.perceptual_network is not None and cfg.w_p > 0:
             terms["perceptual"] = self.perceptual_term(left, right, recon_l, recon_r, mask_l, mask_r)
         else:
             terms["perceptual"] = torch.zeros((), dtype=left.dtype, device=left.device)
-        weights = {"appearance": cfg.w_a, "smoothness": cfg.w_s, "consistency": cfg.w_c, "perceptual": cfg.w_p}
+        terms["proxy"] = self.proxy_term(left, right, disp_left, disp_right)
+        weights = {
+            "appearance": cfg.w_a,
+            "smoothness": cfg.w_s,
+            "consistency": cfg.w_c,
+            "perceptual": cfg.w_p,
+            "proxy": cfg.w_x if cfg.proxy != "off" else 0.0,
+        }
         terms["total"] = sum(weights[name] * terms[name] for name in TERMS)
         return terms

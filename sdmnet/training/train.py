@@ -173,7 +173,9 @@ class Trainer:
         if vgg is not None:
             vgg.to(self.device)
         bf16 = cfg.model.precision == "bfloat16"
-        self.loss = SelfSupervisedLoss(cfg.loss, cfg.model.margin_px, cfg.model.disp_scale_px, vgg, bf16)
+        m = cfg.model
+        window = (float(m.min_disp), float(m.min_disp + m.max_disp))
+        self.loss = SelfSupervisedLoss(cfg.loss, m.margin_px, m.disp_scale_px, vgg, bf16, window)
 
     def build_optimizer(self) -> None:
         """Adam (beta1, beta2) and the one-step learning-rate drop of section 5.1."""

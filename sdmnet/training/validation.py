@@ -31,12 +31,13 @@ VAL_STREAM = 0x76616C  # "val": the hold-out draw's generator key, apart from th
 
 @dataclass
 class ValidationPair:
-    """One validation crop: (h, w) float32 views in [0, 1] and the label in px (inf = none) or None."""
+    """One validation crop: (h, w) float32 views in [0, 1], the label in px (inf = none) or None, vessel pixels."""
 
     name: str
     left: np.ndarray
     right: np.ndarray
     disp: np.ndarray | None
+    vessel: np.ndarray | None = None
 
 
 @dataclass
@@ -111,17 +112,22 @@ def load_validation(refs: list[PairRef], crop: tuple[int, int]) -> list[Validati
     for ref in refs:
         left, right = ref.load_images()
         try:
-            label = ref.load().disp
+            sample = ref.load()
+            label, vessel = sample.disp, sample.masks.get("vessel")
         except FormatError as exc:  # the MAE is a bonus: an unreadable label must not stop the training
             log.warning("validation pair %s: no MAE (%s)", ref.name, exc)
-            label = None
+            label = vessel = None
         disp = None if label is None else centre_crop(label, crop)
-        pairs.append(ValidationPair(ref.name, centre_crop(left, crop), centre_crop(right, crop), disp))
+        vessel = None if vessel is None or label is None else centre_crop(vessel, crop)
+        pairs.append(ValidationPair(ref.name, centre_crop(left, crop), centre_crop(right, crop), disp, vessel))
     return pairs
 
 
 def validate(pairs: list[ValidationPair], terms_of, model: torch.nn.Module, device: torch.device) -> dict[str, float]:
     """Mean loss terms (``val_<term>``) and, where labels exist, ``val_mae_px`` over the validation pairs.
+
+    ``val_mae_px`` pools |d - label| over every labelled pixel of the crops; ``val_vessel_mae_px`` over the
+    labelled vessel pixels, where the layout marks vessels.
 
     Args:
         pairs: the validation crops.
@@ -132,7 +138,7 @@ def validate(pairs: list[ValidationPair], terms_of, model: torch.nn.Module, devi
     was_training = model.training
     model.eval()
     sums: dict[str, float] = {}
-    errors, pixels = 0.0, 0
+    errors, pixels = np.zeros(2), np.zeros(2, dtype=np.int64)  # all labelled pixels, vessel pixels
     try:
         with torch.no_grad():
             for pair in pairs:
@@ -145,14 +151,18 @@ def validate(pairs: list[ValidationPair], terms_of, model: torch.nn.Module, devi
                     sums[name] = sums.get(name, 0.0) + float(value)
                 if pair.disp is not None:
                     labelled = np.isfinite(pair.disp)
-                    pred = disp[0, 0].float().cpu().numpy()
-                    errors += float(np.abs(pred[labelled] - pair.disp[labelled]).sum())
-                    pixels += int(labelled.sum())
+                    error = np.abs(disp[0, 0].float().cpu().numpy() - pair.disp)
+                    vessel = labelled & pair.vessel if pair.vessel is not None else np.zeros_like(labelled)
+                    for i, mask in enumerate((labelled, vessel)):
+                        errors[i] += float(error[mask].sum())
+                        pixels[i] += int(mask.sum())
     finally:
         model.train(was_training)
     record = {f"val_{name}": value / len(pairs) for name, value in sums.items()}
-    if pixels:
-        record["val_mae_px"] = errors / pixels
+    if pixels[0]:
+        record["val_mae_px"] = float(errors[0] / pixels[0])
+    if pixels[1]:
+        record["val_vessel_mae_px"] = float(errors[1] / pixels[1])
     return record
 
 

@@ -1,5 +1,5 @@
 """The words of ``sdmnet bench`` (:mod:`sdmnet.bench.report`) on rows of known figures: the table's cells, each
-floor and ratio, the header's facts, and the JSON."""
+floor and ratio, the FLOP rates against the CPU's peak, the header's facts, and the JSON."""
 
 from __future__ import annotations
 
@@ -15,6 +15,11 @@ from sdmnet.bench.timing import INFER_ROUNDS_PER_STEP
 def figures(seconds: list[float], peak_mb: float = 0.0, step_mb: float = 0.0) -> dict:
     """A network's figures as a worker returns them (the median of three rounds is the middle one)."""
     return {"seconds": sorted(seconds)[1], "seconds_all": seconds, "peak_mb": peak_mb, "step_mb": step_mb}
+
+
+def with_flops(fig: dict, flops: float) -> dict:
+    """``fig`` with the FLOPs of one step and the rate of its median step, as a time worker adds them."""
+    return fig | {"flops": flops, "gflops_per_s": flops / fig["seconds"] / 1e9}
 
 
 def row(mode: str, **extra) -> dict:
@@ -81,6 +86,61 @@ def test_each_floor_is_psmnets_step_over_the_part_timed_alone() -> None:
     assert whole.endswith("the term took the whole step)")
 
 
+CPUINFO_AVX2 = """processor\t: 0
+cpu MHz\t\t: 2800.000
+flags\t\t: fpu sse2 avx avx2 fma
+processor\t: 1
+cpu MHz\t\t: 3000.000
+flags\t\t: fpu sse2 avx avx2 fma
+"""
+
+
+def test_the_cpu_peak_is_cores_clock_fma_units_lanes_and_two_flops_per_fma() -> None:
+    assert bench_report.cpu_peak_gflops(2, 3.0) == 192.0  # 2 x 3 GHz x 2 FMA x 8 lanes x 2
+    assert bench_report.cpu_peak_gflops(2, 3.0, lanes=16) == 384.0  # AVX-512
+    assert bench_report.cpu_peak_gflops(4, 2.5, fma_units=1, lanes=16) == 320.0
+    peak = bench_report.cpu_peak(2, CPUINFO_AVX2)  # the highest clock of the cores
+    assert peak == {
+        "cores": 2,
+        "ghz": 3.0,
+        "clock": "cpu MHz",
+        "fma_units": 2,
+        "lanes": 8,
+        "isa": "AVX2",
+        "gflops": 192.0,
+    }
+    avx512 = bench_report.cpu_peak(2, CPUINFO_AVX2.replace("avx2 fma", "avx2 fma avx512f avx512bw"))
+    assert (avx512["lanes"], avx512["isa"], avx512["gflops"]) == (16, "AVX-512", 384.0)
+    no_clock = bench_report.cpu_peak(1, "processor\t: 0\nflags\t\t: avx2 avx512vl\n")  # avx512vl is not avx512f
+    assert (no_clock["ghz"], no_clock["clock"], no_clock["lanes"], no_clock["gflops"]) == (3.0, "assumed", 8, 96.0)
+
+
+def test_the_peak_line_shows_its_product() -> None:
+    line = bench_report.peak_line(bench_report.cpu_peak(2, CPUINFO_AVX2))
+    assert line.startswith(
+        "float32 peak of this CPU: 2 cores x 3.00 GHz x 2 FMA x 8 lanes x 2 = 192 GFLOP/s "
+        "(AVX2; half that if the two threads share one physical core); FLOPs per step by torch's FlopCounterMode"
+    )
+    assumed = bench_report.peak_line(bench_report.cpu_peak(4, ""))
+    assert "4 cores x 3.00 GHz (assumed: no cpu MHz in /proc/cpuinfo) x 2 FMA x 8 lanes x 2 = 384 GFLOP/s" in assumed
+    assert "(AVX2; half that if the 4 threads run two to a physical core)" in assumed
+    assert "(AVX2)" in bench_report.peak_line(bench_report.cpu_peak(1, CPUINFO_AVX2))
+
+
+def test_each_rows_flops_are_its_rate_and_share_of_the_peak() -> None:
+    """SDMNet 45.6 GFLOP in its 1 s step: 45.6 GFLOP/s, 23.75 % of 192; PSMNet 19.2 GFLOP in 2 s: 9.6, 5 %."""
+    made_up = row("train")
+    made_up["sdmnet"] = with_flops(made_up["sdmnet"], 45.6e9)
+    made_up["psmnet"] = with_flops(made_up["psmnet"], 19.2e9)
+    line = bench_report.flops_line(made_up, bench_report.cpu_peak(2, CPUINFO_AVX2))
+    assert line == (
+        "cpu, float32 train (off, features, heap keep): SDMNet FLOPs per step 45.6 G, 45.6 GFLOP/s = 24 % of peak; "
+        "PSMNet FLOPs per step 19.2 G, 9.6 GFLOP/s = 5 % of peak"
+    )
+    on_gpu = bench_report.flops_line(made_up, None)  # a GPU's rate is no share of the CPU's peak
+    assert on_gpu.endswith("SDMNet FLOPs per step 45.6 G, 45.6 GFLOP/s; PSMNet FLOPs per step 19.2 G, 9.6 GFLOP/s")
+
+
 def test_the_report_prints_the_header_table_and_floors_and_writes_the_json(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -90,6 +150,9 @@ def test_the_report_prints_the_header_table_and_floors_and_writes_the_json(
         ),
         row("infer", features=figures([0.4, 0.5, 0.6])),
     ]
+    for each, flops in zip(rows, (30e9, 10e9), strict=True):
+        each["sdmnet"], each["psmnet"] = with_flops(each["sdmnet"], flops), with_flops(each["psmnet"], 2 * flops)
+    peak = bench_report.cpu_peak(7)  # this machine's /proc/cpuinfo, for 7 threads
     out = tmp_path / "bench.json"
     table = bench_report.report(rows, 2, "random", out)
     printed = capsys.readouterr().out.splitlines()
@@ -98,13 +161,17 @@ def test_the_report_prints_the_header_table_and_floors_and_writes_the_json(
     assert "perceptual=random" in header and "7 threads" in header and "bfloat16" not in header
     assert "resident memory" in header and "'system' policy" in header  # the cpu's peak: the resident set
     assert "\n".join(printed[1 : 1 + len(rows) + 2]) == table
-    floors = printed[1 + len(rows) + 2 :]
+    assert printed[1 + len(rows) + 2] == bench_report.peak_line(peak) and "7 cores x " in bench_report.peak_line(peak)
+    floors = printed[1 + len(rows) + 3 :]
     assert floors == [
         bench_report.training_bound_line(rows[0]),
         bench_report.perceptual_term_line(rows[0]),
+        bench_report.flops_line(rows[0], peak),
         bench_report.inference_bound_line(rows[1]),
+        bench_report.flops_line(rows[1], peak),
     ]
-    assert json.loads(out.read_text()) == {"rows": rows, "table": table}
+    assert "SDMNet FLOPs per step 30.0 G, 30.0 GFLOP/s" in floors[2] and "PSMNet FLOPs per step 20.0 G" in floors[4]
+    assert json.loads(out.read_text()) == {"rows": rows, "table": table, "cpu_peak": peak}
 
 
 def test_the_header_says_where_the_memory_figures_come_from() -> None:

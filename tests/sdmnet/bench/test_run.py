@@ -19,8 +19,9 @@ from sdmnet.cli import main
 
 @pytest.mark.slow
 def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """The paper recipe at the cpu scale (it has a perceptual term to time): rows, floors, FLOPs, JSON."""
     out = tmp_path / "bench.json"
-    args = ["bench", "--presets", "cpu", "--shape", "32x64", "--steps", "2", "--perceptual", "random"]
+    args = ["bench", "--presets", "cpu_paper", "--shape", "32x64", "--steps", "2", "--perceptual", "random"]
     mirrors = ["--mirror", "images", "features"]
     assert main([*args, *mirrors, "--precision", "float32", "--threads", "1", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
@@ -48,6 +49,20 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
         assert row["memory_ratio"] == pytest.approx(row["psmnet"]["peak_mb"] / row["sdmnet"]["peak_mb"])
         assert f"{row['speed_ratio']:.2f}x" in printed
     assert doc["table"] in printed
+    # FLOPs per step of each network, counted in one more step, and the rate of its median step
+    assert doc["cpu_peak"]["cores"] == 1 and f"{doc['cpu_peak']['gflops']:.0f} GFLOP/s" in printed
+    assert [line for line in lines if line.startswith("float32 peak of this CPU: 1 core x ")]
+    for row in doc["rows"]:
+        for net in NETWORKS:
+            fig = row[net]
+            assert fig["flops"] > 0 and fig["gflops_per_s"] == pytest.approx(fig["flops"] / fig["seconds"] / 1e9)
+        (line,) = [
+            line for line in lines if line.startswith(f"cpu_paper, float32 {bench.step_label(row)}: SDMNet FLOPs")
+        ]
+        share = 100 * row["sdmnet"]["gflops_per_s"] / doc["cpu_peak"]["gflops"]
+        assert f"SDMNet FLOPs per step {row['sdmnet']['flops'] / 1e9:.1f} G" in line and f"= {share:.0f} % of" in line
+    images, features = doc["rows"][0]["sdmnet"]["flops"], doc["rows"][1]["sdmnet"]["flops"]
+    assert images > features  # mirroring the images encodes 4 images a step, the features 2
     for row in doc["rows"][:2]:  # the training rows time SDMNet's perceptual term alone in the same rounds
         term, step = row["perceptual_term"]["seconds"], row["sdmnet"]["seconds"]
         assert len(row["perceptual_term"]["seconds_all"]) == 2 and 0 < term < step
@@ -65,7 +80,7 @@ def test_bench_runs_both_networks_at_a_tiny_shape(tmp_path: Path, capsys: pytest
 
 def floor_lines(lines: list[str], label: str, part: str) -> list[str]:
     """The printed lines of the cpu preset's float32 row ``label`` that time ``part`` alone."""
-    return [line for line in lines if line.startswith(f"cpu, float32 {label}: SDMNet's ") and part in line]
+    return [line for line in lines if line.startswith(f"cpu_paper, float32 {label}: SDMNet's ") and part in line]
 
 
 def fake_workers(monkeypatch: pytest.MonkeyPatch) -> list[dict]:

@@ -1,5 +1,5 @@
 """How ``sdmnet bench`` times and measures (:mod:`sdmnet.bench.timing`): interleaved rounds without the memory
-sampler, steps timed to the GPU's end, memory from the allocator on CUDA."""
+sampler, steps timed to the GPU's end, memory from the allocator on CUDA, FLOPs per step by hand count."""
 
 from __future__ import annotations
 
@@ -11,7 +11,20 @@ import torch
 
 from sdmnet.bench import timing
 from sdmnet.bench.steps import NETWORKS
-from sdmnet.bench.timing import INFER_ROUNDS_PER_STEP, interleaved, memory_round, synchronizer, timed_rounds
+from sdmnet.bench.timing import (
+    INFER_ROUNDS_PER_STEP,
+    add_flops,
+    count_flops,
+    interleaved,
+    memory_round,
+    synchronizer,
+    timed_rounds,
+)
+from sdmnet.nn import kernels
+
+# One Conv2d 1 -> 4, 3x3, padding 1, on a 1x1x8x8 image: each of the 4 x 64 outputs is 9 multiply-adds (the
+# counter counts the padded taps too), 2 FLOPs each.
+CONV_FLOPS = 2 * 4 * 9 * 64  # 4608
 
 
 def test_rounds_alternate_and_the_ratio_is_taken_within_each_round(monkeypatch) -> None:
@@ -104,3 +117,61 @@ def test_on_cuda_steps_are_timed_to_the_gpus_end_and_memory_is_the_allocators(mo
     figures = memory_round(fake.step, "cuda:0")
     assert fake.calls == ["step", "synchronize cuda:0", "reset", "step", "synchronize cuda:0"]
     assert figures == {"peak_mb": pytest.approx(420.0), "step_mb": pytest.approx(120.0)}
+
+
+def tiny_conv() -> tuple[torch.nn.Conv2d, torch.Tensor]:
+    torch.manual_seed(0)
+    return torch.nn.Conv2d(1, 4, 3, padding=1), torch.rand(1, 1, 8, 8)
+
+
+def test_the_flops_of_a_convolution_are_the_hand_count() -> None:
+    """Forward: 4608. Backward: the weights' gradient sums, for each of the 4 x 9 weights, its tap over the 64
+    outputs (36 x 64 multiply-adds = 4608 FLOPs); the image's gradient spreads each of the 4 x 64 output gradients
+    over its 9 taps (another 4608). The bias's sums and the optimiser's update are elementwise: not counted."""
+    conv, image = tiny_conv()
+    assert CONV_FLOPS == 4608 and count_flops(lambda: conv(image)) == CONV_FLOPS
+    opt = torch.optim.Adam(conv.parameters(), lr=1e-3)
+
+    def train_step(x: torch.Tensor) -> None:
+        opt.zero_grad(set_to_none=True)
+        conv(x).square().mean().backward()
+        opt.step()
+
+    assert count_flops(lambda: train_step(image)) == 2 * CONV_FLOPS  # forward and the weights' gradient
+    assert count_flops(lambda: train_step(image.clone().requires_grad_())) == 3 * CONV_FLOPS  # and the image's
+    with torch.inference_mode():
+        assert count_flops(lambda: conv(image)) == CONV_FLOPS
+
+
+@pytest.mark.skipif(not kernels.ONEDNN_POINTWISE, reason="this build has no oneDNN pointwise convolution")
+def test_the_onednn_convolutions_the_kernels_call_count_as_convolutions() -> None:
+    """PyTorch's counter has no formula for the oneDNN ops :mod:`sdmnet.nn.kernels` calls directly: they would
+    count 0 FLOPs without the bench's own."""
+    conv, image = tiny_conv()
+    with torch.no_grad():
+        assert count_flops(lambda: kernels.fused_conv(conv, image, relu=True)) == CONV_FLOPS
+        assert count_flops(lambda: kernels.fused_conv(conv, image, torch.rand(1, 4, 8, 8), relu=True)) == CONV_FLOPS
+    conv3d, volume = kernels.Conv3d(1, 4, 3, padding=1), torch.rand(1, 1, 4, 8, 8)
+    assert count_flops(lambda: conv3d(volume)) == 2 * 4 * 27 * (4 * 64)  # mkldnn_convolution: 27 taps per output
+    up, low = kernels.ConvTranspose3d(4, 2, 3, stride=2, padding=1, output_padding=1), torch.rand(1, 4, 2, 4, 4)
+    with torch.no_grad():  # transposed: each of the 4 x 32 inputs goes to 2 x 27 outputs
+        assert count_flops(lambda: up(low)) == 2 * (4 * 32) * (2 * 27)
+
+
+def test_each_network_gets_its_flops_per_step_and_its_rate_over_the_median_step() -> None:
+    conv, image = tiny_conv()
+    calls: list[str] = []
+
+    def step(name: str, convs: int):
+        def run() -> None:
+            calls.append(name)
+            for _ in range(convs):
+                conv(image)
+
+        return run
+
+    figures = {"sdmnet": {"seconds": 2e-6}, "psmnet": {"seconds": 4e-6}, "speed_ratio": 2.0}
+    out = add_flops(figures, {"sdmnet": step("sdmnet", 1), "psmnet": step("psmnet", 3), "features": step("f", 1)})
+    assert calls == ["sdmnet", "psmnet"]  # one step of each network, nothing else
+    assert out["sdmnet"] == {"seconds": 2e-6, "flops": 4608.0, "gflops_per_s": pytest.approx(4608 / 2e-6 / 1e9)}
+    assert out["psmnet"]["flops"] == 3 * 4608 and out["psmnet"]["gflops_per_s"] == pytest.approx(3.456)

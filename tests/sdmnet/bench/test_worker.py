@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 
 from sdmnet.bench import steps as bench_steps
 from sdmnet.bench import worker
@@ -78,11 +79,18 @@ def test_a_failed_worker_is_one_error_with_its_last_line() -> None:
 
 
 def fake_steps(calls: list[str]):
-    """:func:`sdmnet.bench.steps.build_steps` with steps that only record their calls."""
+    """:func:`sdmnet.bench.steps.build_steps` with steps that record their calls and run one Conv2d 1 -> 4, 3x3
+    on a 1x1x8x8 image (4608 FLOPs) for SDMNet, two for PSMNet."""
+    conv, image = torch.nn.Conv2d(1, 4, 3, padding=1), torch.rand(1, 1, 8, 8)
 
     def build(preset, mode, precision, shape, perceptual, recompute, psmnet_max_disp, mirror, device):
         def step(name: str):
-            return lambda: calls.append(name)
+            def run() -> None:
+                calls.append(name)
+                for _ in range(1 if name == "sdmnet" else 2):
+                    conv(image)
+
+            return run
 
         info = {"preset": preset, "mode": mode, "shape": [1, 1, *shape], "mirror": mirror, "device": device}
         return {"sdmnet": step("sdmnet"), "psmnet": step("psmnet")}, info
@@ -96,11 +104,17 @@ def test_a_time_job_times_both_networks_interleaved_and_a_memory_job_one(monkeyp
     job = dataclasses.replace(JOB, steps=2, heap="system", mirror="images")
     row = worker.run_job(job)
     rounds = 2 * INFER_ROUNDS_PER_STEP  # an inference row
-    assert len(calls) == 2 * (1 + rounds) and len(row["sdmnet"]["seconds_all"]) == rounds
+    # a warm-up, the timed rounds, then one more step of each whose FLOPs are counted
+    assert len(calls) == 2 * (1 + rounds + 1) and calls[-2:] == ["sdmnet", "psmnet"]
+    assert len(row["sdmnet"]["seconds_all"]) == rounds
     assert row["heap"] == "system" and row["shape"] == [1, 1, 32, 64] and row["mirror"] == "images"
     assert len(row["speed_ratios"]) == rounds and "peak_mb" not in row["sdmnet"]
+    for name, flops in (("sdmnet", 4608.0), ("psmnet", 2 * 4608.0)):
+        fig = row[name]
+        assert fig["flops"] == flops and fig["gflops_per_s"] == pytest.approx(flops / fig["seconds"] / 1e9)
 
     calls.clear()
     row = worker.run_job(dataclasses.replace(job, mode="train", part="memory", memory_of="psmnet"))
-    assert calls == ["psmnet", "psmnet"]  # a warm-up, then the sampled step; SDMNet not run at all
+    assert calls == ["psmnet", "psmnet"]  # a warm-up, then the sampled step; SDMNet not run at all, no FLOPs
     assert "sdmnet" not in row and row["psmnet"]["peak_mb"] >= row["psmnet"]["step_mb"]
+    assert "flops" not in row["psmnet"]

@@ -57,7 +57,7 @@ def test_smoothness_by_hand() -> None:
     d = (torch.arange(6, dtype=torch.float64) ** 2).expand(1, 1, 4, 6)
     flat = torch.zeros(1, 1, 4, 6, dtype=torch.float64)
     assert smoothness_loss(d, flat).item() == pytest.approx(2.0)
-    # an image step of 1 between columns 2 and 3 halves... exp(-|I(x+1) - I(x-1)| / 2) = exp(-0.5) at x = 2, 3
+    # an image step of 1 between columns 2 and 3: weight exp(-|I(x+1) - I(x-1)| / 2) = exp(-0.5) at x = 2, 3
     step = (torch.arange(6) >= 3).to(torch.float64).expand(1, 1, 4, 6)
     assert smoothness_loss(d, step).item() == pytest.approx(2.0 * (2 + 2 * np.exp(-0.5)) / 4)
 

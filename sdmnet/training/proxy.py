@@ -1,0 +1,110 @@
+"""Proxy labels for self-supervised training: the matches a classical matcher is most sure of, no ground truth.
+
+Tonioni et al. (ICCV 2017, "Unsupervised adaptation for deep stereo") train a stereo network on the disparities
+of a classical matcher at the pixels its confidence keeps. Here the matcher is OpenCV's StereoSGBM
+(:mod:`sdmnet.matching`) and the confidence is its own: the left-right check (a pixel is kept when the right
+view's match maps back within 1 px), a uniqueness ratio of 15 % (the best cost beats the second best by that
+much) and the speckle filter. Pixels whose match would fall outside the other image (``x - d < 0`` in the left
+view) and disparities outside the network's window are dropped too.
+
+Why: on low-texture NIR images the photometric gradient through the warp reaches the network only where the
+image has structure near the current estimate, and a network that starts at the window's middle, about 10 px
+from the background's disparity, feels almost none of it; the priors (smoothness, consistency) are then best
+met by a flat map. The proxy gives a direct pull toward the right basin wherever SGBM is confident, and the
+photometric and smoothness terms fill in the rest.
+
+The labels are computed on the training crop itself (SGBM takes a few ms on a 128x256 crop), so every crop and
+every validation crop gets them without a cache and without the crop's offsets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sdmnet.matching import SGBMMatcher, SGBMParams
+
+
+def proxy_params(window_top: int) -> SGBMParams:
+    """SGBM settings of the proxy labels for a network window ending at ``window_top`` px.
+
+    The search width is the window's top rounded up to OpenCV's multiple of 16; invalid pixels stay invalid
+    (``fill = False``); left-right check 1 px, uniqueness 15 %. Block 9 px, P2 = 96 block^2 and a Gaussian
+    pre-filter of 1.5 px were chosen on the validation split of the main job's data among blocks 5, 9 and 13,
+    P2 factors 32 and 96 and pre-filters 0 and 1.5 px: they gave the lowest error on the kept pixels and kept the
+    most of them (the low-texture NIR images are noisy at the pixel scale).
+    """
+    return SGBMParams(
+        block_size=9,
+        p2_factor=96,
+        prefilter_sigma_px=1.5,
+        uniqueness=15,
+        disp12_max_diff=1,
+        speckle_window=100,
+        speckle_range=2,
+        ndisp_default=int(16 * np.ceil(max(window_top, 16) / 16)),
+        fill=False,
+    )
+
+
+def confident_disparity(left: np.ndarray, right: np.ndarray, lo: float, hi: float, matcher: SGBMMatcher) -> np.ndarray:
+    """(H, W) float32 left-view disparity in px of one pair of (H, W) images in [0, 1]; NaN where not confident.
+
+    Kept: SGBM's valid pixels (left-right check, uniqueness, speckles), whose match ``x - d`` lies inside the
+    right image and whose disparity lies in ``[lo, hi]``.
+    """
+    disp = matcher(left, right)
+    cols = np.arange(disp.shape[1], dtype=np.float32)[None, :]
+    keep = np.isfinite(disp) & (cols - disp >= 0) & (disp >= lo) & (disp <= hi)
+    return np.where(keep, disp, np.nan).astype(np.float32)
+
+
+def fill_border(proxy: np.ndarray) -> np.ndarray:
+    """(H, W) proxy with each row's unmatchable left band filled by the row's first label; a copy, NaN elsewhere.
+
+    The pixels ``x < d`` of the left view see nothing of the right image, so no matcher and no photometric term
+    says anything there, and the network's guess in that band (17 % of a 256-px crop at the `cpu` window) was off
+    by 4-14 px. The first confident label ``d0`` of a row is carried left over the columns ``x < d0``: the
+    background interpolation KITTI's devkit applies to a sparse map (and SGBM's scored maps get), a constant
+    extrapolation whose error is the row's disparity slope times the distance.
+    """
+    out = proxy.copy()
+    valid = np.isfinite(proxy)
+    for row, ok, dst in zip(proxy, valid, out, strict=True):
+        if not ok.any():
+            continue
+        first = int(np.argmax(ok))
+        band = min(first, int(np.ceil(row[first])))
+        dst[:band] = row[first]
+    return out
+
+
+def sgbm_proxy(left: torch.Tensor, right: torch.Tensor, lo: float, hi: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Proxy disparities of both views of a batch, (B, 1, H, W) float32 px each, NaN where there is none.
+
+    The right view's are matched on the mirrored pair, ``flip(SGBM(flip(I_r), flip(I_l)))``, as the network
+    matches it (:mod:`sdmnet.nn.model`). Each view's unmatchable border band takes its row's first label
+    (:func:`fill_border`). The images are read on the CPU without gradients.
+
+    Args:
+        left, right: (B, 1, H, W) images in [0, 1].
+        lo, hi: the network's disparity window in px; proxy values outside it are dropped.
+    """
+    matcher = SGBMMatcher(proxy_params(int(np.ceil(hi))))
+    ims_l = left.detach().float().cpu().numpy()[:, 0]
+    ims_r = right.detach().float().cpu().numpy()[:, 0]
+    out_l, out_r = [], []
+    for a, b in zip(ims_l, ims_r, strict=True):
+        out_l.append(fill_border(confident_disparity(a, b, lo, hi, matcher)))
+        mirrored = confident_disparity(b[:, ::-1].copy(), a[:, ::-1].copy(), lo, hi, matcher)
+        out_r.append(fill_border(mirrored)[:, ::-1])
+    as_tensor = lambda maps: torch.from_numpy(np.ascontiguousarray(np.stack(maps)[:, None])).to(left.device)  # noqa: E731
+    return as_tensor(out_l), as_tensor(out_r)
+
+
+def proxy_loss(disp: torch.Tensor, proxy: torch.Tensor) -> torch.Tensor:
+    """Mean ``|d - proxy|`` (px) over the pixels that have a proxy label; 0 (with a gradient path) where none."""
+    valid = torch.isfinite(proxy)
+    if not bool(valid.any()):
+        return disp.sum() * 0.0
+    return (disp[valid] - proxy[valid]).abs().mean()
