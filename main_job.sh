@@ -1,19 +1,19 @@
 #!/usr/bin/env bash
-# The main job on a small default (on 2 cores about 15 minutes with AMX or AVX512-BF16, 30-65 without; README):
+# The main job on a small default (on 2 cores without bfloat16 units: MAIN_JOB_MINUTES; README):
 # make a small `cpu`-rig dataset of VARIED acrylic phantoms (pose, relief, vessels, plate haze, light and exposure
-# drawn per sample), train SDMNet at the `cpu` preset, score it beside OpenCV SGBM and the two oracles (flat map,
-# least-squares plane) on a test split of 8 pairs with 95 % bootstrap intervals and paired differences, and say
-# where the results are.
+# drawn per sample), train SDMNet at the `cpu` preset (our recipe: SGBM proxy labels, per-pixel region masks,
+# a small PSMNet-family network), score it beside OpenCV SGBM and the two oracles (flat map, least-squares plane)
+# on a test split of 8 pairs with 95 % bootstrap intervals and paired differences, and say where the results are.
 # Every step resumes: run it again after an interruption and finished work is kept.
 # Knobs (environment): OUT (runs/quickstart), SCENE (scenes/acrylic_varied.toml), PAIRS (24), SPLIT (12/4/8),
-# ITERATIONS (600), QUALITY (draft).
+# ITERATIONS (800, the preset's), QUALITY (draft).
 set -euo pipefail
 cd "$(dirname "$0")"
 OUT=${OUT:-runs/quickstart}
 SCENE=${SCENE:-scenes/acrylic_varied.toml}
 PAIRS=${PAIRS:-24}
 SPLIT=${SPLIT:-12/4/8}
-ITERATIONS=${ITERATIONS:-600}
+ITERATIONS=${ITERATIONS:-800}
 QUALITY=${QUALITY:-draft}
 BIN=.venv/bin
 
@@ -22,10 +22,9 @@ BIN=.venv/bin
 "$BIN/vein-factory" validate "$OUT/data"
 "$BIN/vein-factory" preview "$OUT/data" --out "$OUT/preview.png"
 
-# No ImageNet VGG16 file on a fresh machine: the perceptual term uses the seeded random VGG (announced).
 resume=()
 [ -f "$OUT/sdmnet/ckpt.pt" ] && resume=(--resume)
-"$BIN/sdmnet" train --data "$OUT/data" --preset cpu --perceptual random --iterations "$ITERATIONS" \
+"$BIN/sdmnet" train --data "$OUT/data" --preset cpu --iterations "$ITERATIONS" \
   --out "$OUT/sdmnet" "${resume[@]}"
 
 "$BIN/sdmnet" compare --data "$OUT/data" --split test --runs "$OUT/sdmnet" --sgbm --out "$OUT/compare"

@@ -1,9 +1,9 @@
 """``sdmnet``: the command line of the self-supervised stereo network: train, bench, eval, compare, pool, predict.
 
 This package owns every argument parser of ``sdmnet``: one module per command (``train``, ``bench``,
-``bench_loader``, ``eval``, ``compare``, ``pool``, ``ablation``, ``predict``, ``measure``), each with a
-``register(subparsers)`` that declares the command's options and a ``*_command(args)`` that calls the library with
-the parsed values, and :mod:`sdmnet.cli.options` for the options several commands share. It may import every
+``bench_loader``, ``eval``, ``compare``, ``pool``, ``ablation``, ``time_to_accuracy``, ``predict``, ``measure``), each
+with a ``register(subparsers)`` that declares the command's options and a ``*_command(args)`` that calls the library
+with the parsed values, and :mod:`sdmnet.cli.options` for the options several commands share. It may import every
 sdmnet subpackage and ``phantom.common.cli`` (the shared CLI plumbing); nothing outside it imports it, so the
 library modules take typed arguments and never see an ``argparse.Namespace``.
 """
@@ -25,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    from sdmnet.cli import ablation, bench, bench_loader, compare, measure, pool, predict, train
+    from sdmnet.cli import ablation, bench, bench_loader, compare, measure, pool, predict, time_to_accuracy, train
     from sdmnet.cli import eval as eval_cli
 
     train.register(subparsers)
@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     eval_cli.register(subparsers)
     compare.register(subparsers)
     pool.register(subparsers)
-    ablation.register(subparsers)
+    time_to_accuracy.register(ablation.register(subparsers))  # both under ``sdmnet experiment``
     predict.register(subparsers)
     measure.register(subparsers)
     return parser

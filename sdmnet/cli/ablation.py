@@ -40,13 +40,13 @@ def ablation_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
-    """Register ``sdmnet experiment`` with its ``ablation`` subcommand."""
+def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """Register ``sdmnet experiment`` with its ``ablation`` subcommand; returns the group's subcommands."""
     example = "sdmnet experiment ablation --data data/acrylic-cpu --preset cpu --seeds 0 1 --out runs/ablation"
     group = subparsers.add_parser(
         "experiment",
-        help="experiments of the paper (ablation)",
-        description="experiments of the paper (ablation)",
+        help="experiments: the paper's ablation, time to accuracy",
+        description="experiments: the paper's ablation (ablation), validation MAE against minutes (time-to-accuracy)",
         epilog=f"example:\n  {example}",
         formatter_class=HelpFormatter,
     )
@@ -84,3 +84,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--precision", choices=PRECISION_CHOICES, help=f"every run's training {TRAIN_PRECISION_HELP}")
     add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
+    return inner

@@ -152,7 +152,9 @@ def validate(pairs: list[ValidationPair], terms_of, model: torch.nn.Module, devi
                 if pair.disp is not None:
                     labelled = np.isfinite(pair.disp)
                     error = np.abs(disp[0, 0].float().cpu().numpy() - pair.disp)
-                    vessel = labelled & pair.vessel if pair.vessel is not None else np.zeros_like(labelled)
+                    vessel = (
+                        labelled & (np.asarray(pair.vessel) > 0) if pair.vessel is not None else np.zeros_like(labelled)
+                    )
                     for i, mask in enumerate((labelled, vessel)):
                         errors[i] += float(error[mask].sum())
                         pixels[i] += int(mask.sum())
