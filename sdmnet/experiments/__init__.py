@@ -3,7 +3,8 @@
 :mod:`sdmnet.experiments.ablation` trains the variants over several seeds and scores them,
 :mod:`sdmnet.experiments.report` turns the scores into spreads, paired effects and tables,
 :mod:`sdmnet.experiments.regions` scores the errors per image region, and
-:mod:`sdmnet.experiments.time_to_accuracy` sets runs' validation MAE against their wall-clock minutes and SGBM. It may import ``sdmnet.config``,
+:mod:`sdmnet.experiments.time_to_accuracy` sets runs' validation MAE against their wall-clock minutes and SGBM.
+It may import ``sdmnet.config``,
 ``sdmnet.data``, ``sdmnet.training`` (to train a variant), ``sdmnet.evaluation`` (to score it), ``render.formats``
 and ``phantom.common``; no CLI module, and nothing but the CLI imports it.
 """
