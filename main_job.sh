@@ -6,7 +6,8 @@
 # on a test split of 8 pairs with 95 % bootstrap intervals and paired differences, and say where the results are.
 # Every step resumes: run it again after an interruption and finished work is kept.
 # Knobs (environment): OUT (runs/quickstart), SCENE (scenes/acrylic_varied.toml), PAIRS (24), SPLIT (12/4/8),
-# ITERATIONS (800, the preset's), QUALITY (draft).
+# ITERATIONS (800, the preset's), QUALITY (quick: draft at half the samples, which keeps the acrylic vessel's
+# contrast within 0.01 of a converged render in `vein-factory bench optics --scene acrylic`).
 set -euo pipefail
 cd "$(dirname "$0")"
 OUT=${OUT:-runs/quickstart}
@@ -14,7 +15,7 @@ SCENE=${SCENE:-scenes/acrylic_varied.toml}
 PAIRS=${PAIRS:-24}
 SPLIT=${SPLIT:-12/4/8}
 ITERATIONS=${ITERATIONS:-800}
-QUALITY=${QUALITY:-draft}
+QUALITY=${QUALITY:-quick}
 BIN=.venv/bin
 
 "$BIN/vein-factory" dataset --scene "$SCENE" --rig cpu --quality "$QUALITY" \

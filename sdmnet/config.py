@@ -187,7 +187,7 @@ class RunConfig:
 
 
 def load_run_config(preset: str | Path) -> RunConfig:
-    """Load a preset by name (``paper``, ``cpu``: ``scenes/sdmnet_NAME.toml``) or by path.
+    """Load a preset by name (``paper``, ``cpu``, ``cpu_paper``: ``scenes/sdmnet_NAME.toml``) or by path.
 
     Raises:
         ConfigError: an unknown preset, an unknown key or a value out of range, in one line.
@@ -199,7 +199,8 @@ def load_run_config(preset: str | Path) -> RunConfig:
             path = resolve_preset(f"sdmnet_{text}")
         except ConfigError:
             raise ConfigError(
-                f"unknown preset '{text}': use 'paper', 'cpu' or a TOML file (looked for scenes/sdmnet_{text}.toml)"
+                f"unknown preset '{text}': use 'paper', 'cpu', 'cpu_paper' or a TOML file "
+                f"(looked for scenes/sdmnet_{text}.toml)"
             ) from None
     elif not path.exists():
         raise ConfigError(f"{path}: preset file not found")

@@ -120,7 +120,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--cache-pairs", type=int_range(1, 100_000), default=4, help="decoded pairs each loader process keeps"
     )
-    add_preset_argument(parser, "'paper', 'cpu' or a TOML file with [model] [loss] [train]")
+    add_preset_argument(parser, "'paper', 'cpu' (our recipe), 'cpu_paper' or a TOML file with [model] [loss] [train]")
     parser.add_argument("--out", required=True, help="run folder: ckpt.pt, config.json, log.jsonl, loss_curve.png")
     parser.add_argument("--no-perceptual", action="store_true", help="ablation: drop the perceptual term")
     parser.add_argument("--no-region", action="store_true", help="ablation: constrain all pixels (no region strategy)")
