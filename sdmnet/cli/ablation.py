@@ -42,7 +42,7 @@ def ablation_command(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersAction:
     """Register ``sdmnet experiment`` with its ``ablation`` subcommand; returns the group's subcommands."""
-    example = "sdmnet experiment ablation --data data/acrylic-cpu --preset cpu --seeds 0 1 --out runs/ablation"
+    example = "sdmnet experiment ablation --data data/acrylic-cpu --preset cpu_paper --seeds 0 1 --out runs/ablation"
     group = subparsers.add_parser(
         "experiment",
         help="experiments: the paper's ablation, time to accuracy",
@@ -60,7 +60,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
         keeps_partial_output=True,
     )
     parser.add_argument("--data", required=True, help="simulated dataset (train split to train, test to score)")
-    add_preset_argument(parser, "training preset (paper, cpu or a TOML file)")
+    add_preset_argument(
+        parser,
+        "training preset (the paper's 2x2 needs a perceptual term: cpu_paper, paper or a TOML file)",
+        default="cpu_paper",
+    )
     parser.add_argument("--hand", help="a hand dataset whose test split gives the SSIM and L1 columns")
     parser.add_argument(
         "--iterations", type=int_range(1, 100_000_000), help="override the preset's budget (the same for every run)"

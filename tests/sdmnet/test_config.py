@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from phantom.common.config import ConfigError
-from sdmnet.config import ModelConfig, load_run_config
+from sdmnet.config import LossConfig, ModelConfig, load_run_config
 
 
 def test_paper_preset_has_the_values_of_section_5_1() -> None:
@@ -40,3 +40,25 @@ def test_bad_preset_and_bad_values_are_one_line(tmp_path: Path) -> None:
         load_run_config(bad)
     with pytest.raises(ConfigError, match="multiple of 4"):
         ModelConfig(max_disp=50)
+
+
+def test_paper_presets_keep_the_papers_losses_and_network() -> None:
+    """`paper` and `cpu_paper` train the paper's loss and PSMNet's network: none of our recipe's switches."""
+    for name in ("paper", "cpu_paper"):
+        cfg = load_run_config(name)
+        loss, model = cfg.loss, cfg.model
+        assert (loss.proxy, loss.region, loss.region_mode, loss.edge_gain) == ("off", True, "fixed", 1.0)
+        assert (loss.w_a, loss.w_s, loss.w_c, loss.w_p) == (1.0, 0.1, 1.5, 0.3)
+        assert (model.feature_width, model.feature_blocks, model.aggregation) == (32, (3, 16, 3, 3), "hourglass")
+        assert model.batch_norm == "running"
+    # the loss defaults are the paper's, so a preset that names none of the new keys trains the paper's loss
+    assert (LossConfig().proxy, LossConfig().region_mode, ModelConfig().batch_norm) == ("off", "fixed", "running")
+
+
+def test_cpu_preset_is_our_recipe() -> None:
+    """`cpu` is ours: SGBM proxy labels, per-pixel region masks, batch statistics, the small network, no VGG."""
+    cfg = load_run_config("cpu")
+    assert (cfg.loss.proxy, cfg.loss.region_mode, cfg.loss.w_p, cfg.loss.perceptual) == ("sgbm", "per_pixel", 0, "off")
+    assert (cfg.model.feature_width, cfg.model.feature_blocks, cfg.model.aggregation) == (16, (1, 1, 1, 1), "basic")
+    assert (cfg.model.batch_norm, cfg.model.mirror) == ("batch", "features")
+    assert (cfg.train.iterations, cfg.train.lr_drop_at) == (800, 650)
