@@ -46,7 +46,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{RENDER} --seed -5 --out {{out}}", ("--seed", "-5", ">= 0")),
     ("render --scene nosuch --rig tiny --quality test --out {out}", ("nosuch", "not found")),
     ("render --scene acrylic --rig nosuch --quality test --out {out}", ("rig 'nosuch'", "cpu, paper, tiny")),
-    ("render --scene acrylic --rig tiny --quality nosuch --out {out}", ("quality 'nosuch'", "draft, final, test")),
+    ("render --scene acrylic --rig tiny --quality nosuch --out {out}", ("quality 'nosuch'", "final, quick, test")),
     (f"{RENDER} --threads 0 --out {{out}}", ("--threads", "0", ">= 1", "<= 4096")),
     (f"{RENDER} --out {{file}}/s7", ("--out {file}/s7", REGULAR_FILE)),
     # vein-factory dataset
