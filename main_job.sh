@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job on a small default (on 2 cores without bfloat16 units: MAIN_JOB_MINUTES; README):
 # make a small `cpu`-rig dataset of VARIED acrylic phantoms (pose, relief, vessels, plate haze, light and exposure
-# drawn per sample), train SDMNet at the `cpu` preset (our recipe: SGBM proxy labels, per-pixel region masks,
+# drawn per sample), train SDMNet at the `cpu` preset (our recipe: SGBM proxy labels, batch-statistics batch norm,
 # a small PSMNet-family network), score it beside OpenCV SGBM and the two oracles (flat map, least-squares plane)
 # on a test split of 8 pairs with 95 % bootstrap intervals and paired differences, and say where the results are.
 # Every step resumes: run it again after an interruption and finished work is kept.

@@ -56,9 +56,9 @@ def test_paper_presets_keep_the_papers_losses_and_network() -> None:
 
 
 def test_cpu_preset_is_our_recipe() -> None:
-    """`cpu` is ours: SGBM proxy labels, per-pixel region masks, batch statistics, the small network, no VGG."""
+    """`cpu` is ours: SGBM proxy labels, batch statistics, the small network, no VGG; the paper's region cut."""
     cfg = load_run_config("cpu")
-    assert (cfg.loss.proxy, cfg.loss.region_mode, cfg.loss.w_p, cfg.loss.perceptual) == ("sgbm", "per_pixel", 0, "off")
+    assert (cfg.loss.proxy, cfg.loss.region_mode, cfg.loss.w_p, cfg.loss.perceptual) == ("sgbm", "fixed", 0, "off")
     assert (cfg.model.feature_width, cfg.model.feature_blocks, cfg.model.aggregation) == (16, (1, 1, 1, 1), "basic")
     assert (cfg.model.batch_norm, cfg.model.mirror) == ("batch", "features")
     assert (cfg.train.iterations, cfg.train.lr_drop_at) == (800, 650)
