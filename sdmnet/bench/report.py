@@ -183,7 +183,8 @@ def peak_line(peak: dict[str, Any]) -> str:
     return (
         f"float32 peak of this CPU: {product} = {peak['gflops']:.0f} GFLOP/s ({peak['isa']}{shared}); FLOPs per "
         "step by torch's FlopCounterMode over one more, untimed step (convolutions and matrix products, a "
-        "multiply-add = 2 FLOPs; elementwise work not counted)"
+        "multiply-add = 2 FLOPs; elementwise work not counted); the clock is the one /proc/cpuinfo reports, so "
+        "a share above 100 % means the cores ran faster than it (boost)"
     )
 
 

@@ -23,9 +23,17 @@ from sdmnet.bench import worker
 from sdmnet.bench.report import step_label
 from sdmnet.bench.steps import NETWORKS
 
-SHAPES = {"paper": (256, 512), "cpu": (128, 256)}
+SHAPES = {"paper": (256, 512), "cpu": (128, 256), "cpu_paper": (128, 256)}  # what preset_shape gives them
 
 log = logging.getLogger("veinstereo.sdmnet")
+
+
+def preset_shape(preset: str) -> tuple[int, int]:
+    """(H, W) a preset trains on: its crop (``paper`` 256x512, ``cpu`` and ``cpu_paper`` 128x256, any TOML file's)."""
+    from sdmnet.config import load_run_config
+
+    train = load_run_config(preset).train
+    return train.crop_height, train.crop_width
 
 
 def memory_heap(device: str) -> str:
@@ -67,7 +75,7 @@ def run_bench(
         presets, precisions, recomputes, mirrors: the combinations to measure (see
             :func:`sdmnet.bench.steps.build_steps`).
         heaps: the C heap's policies for freed memory (:mod:`sdmnet.bench.heap`), each in its own workers.
-        shape: (H, W) of the images (None: the preset's, :data:`SHAPES`; paper's for a TOML file).
+        shape: (H, W) of the images (None: the preset's training crop, :func:`preset_shape`).
         steps: timed training rounds (one step of each network per round); inference rows time
             :data:`sdmnet.bench.timing.INFER_ROUNDS_PER_STEP` times as many.
         perceptual: ``random`` or ``off``.
@@ -93,7 +101,7 @@ def run_bench(
     bar = tqdm(jobs, desc="sdmnet bench", disable=not sys.stderr.isatty())
     start = time.perf_counter()
     for preset, precision, recompute, mirror, mode, heap in bar:
-        h, w = shape or SHAPES.get(str(preset), SHAPES["paper"])
+        h, w = shape or preset_shape(str(preset))
         job = worker.Job(
             preset=str(preset),
             mode=mode,

@@ -194,3 +194,11 @@ def test_a_device_without_cuda_is_one_line_before_any_worker(monkeypatch, capsys
     assert main(["bench", "--presets", "cpu", "--device", "tpu"]) == 2
     (err,) = capsys.readouterr().err.strip().splitlines()
     assert "--device tpu" in err and "cpu, cuda, cuda:N" in err
+
+
+def test_each_preset_is_timed_at_its_own_training_crop() -> None:
+    """The bench's default shape is the preset's crop: paper 256x512, cpu and cpu_paper 128x256."""
+    from sdmnet.bench.run import SHAPES, preset_shape
+
+    for name, shape in SHAPES.items():
+        assert preset_shape(name) == shape
