@@ -23,8 +23,6 @@ from sdmnet.bench import worker
 from sdmnet.bench.report import step_label
 from sdmnet.bench.steps import NETWORKS
 
-SHAPES = {"paper": (256, 512), "cpu": (128, 256), "cpu_paper": (128, 256)}  # what preset_shape gives them
-
 log = logging.getLogger("veinstereo.sdmnet")
 
 

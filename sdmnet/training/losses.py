@@ -178,7 +178,8 @@ class SelfSupervisedLoss(nn.Module):
         disp_scale: disparities are divided by this for smoothness and consistency (``min_disp + D``).
         perceptual_network: frozen VGG16 features, or None for no perceptual term.
         bf16: run the perceptual network under bfloat16 autocast (the loss itself stays float32).
-        window: the network's disparity window ``(min_disp, min_disp + D)`` px; proxy labels outside it are dropped.
+        window: the network's disparity window ``(min_disp, min_disp + D)`` px, which sets the proxy matcher's search
+            width and drops proxy labels outside it; needed when ``config.proxy`` is not 'off'.
     """
 
     def __init__(
@@ -188,7 +189,7 @@ class SelfSupervisedLoss(nn.Module):
         disp_scale: float,
         perceptual_network: nn.Module | None = None,
         bf16: bool = False,
-        window: tuple[float, float] = (0.0, float("inf")),
+        window: tuple[float, float] | None = None,
     ):
         super().__init__()
         self.config = config
@@ -220,8 +221,9 @@ class SelfSupervisedLoss(nn.Module):
     ) -> torch.Tensor:
         """Eq. 6 summed over both views (a float32 scalar), for images, reconstructions and :meth:`masks`.
 
-        Both views go through VGG16 in one pass; the two masks hold equally many pixels, so twice the joint
-        mean is the sum of the two views' means. The columns no counted feature depends on are cut off first
+        Both views go through VGG16 in one pass; under the fixed cut the two masks hold equally many pixels, so
+        twice the joint mean is the sum of the two views' means (with per-pixel masks, twice the pooled mean).
+        The columns no counted feature depends on are cut off first
         (:func:`perceptual_skip_columns`: the same value and gradients for less work).
         """
         w = left.shape[-1]
@@ -243,6 +245,8 @@ class SelfSupervisedLoss(nn.Module):
         """
         if self.config.proxy == "off":
             return torch.zeros((), dtype=left.dtype, device=left.device)
+        if self.window is None:
+            raise ValueError("proxy labels need the network's disparity window: pass window=(min_disp, min_disp + D)")
         lo, hi = self.window
         proxy_l, proxy_r = sgbm_proxy(left, right, lo, hi)
         return (proxy_loss(disp_left, proxy_l) + proxy_loss(disp_right, proxy_r)) / self.disp_scale

@@ -117,7 +117,7 @@ def test_memory_is_measured_per_network_in_its_own_worker_under_the_system_heap(
     assert [(c["mode"], c["heap"], c["part"], c["memory_of"] if c["part"] == "memory" else None) for c in calls] == (
         expected
     )
-    assert all(c["preset"] == "cpu" and (c["height"], c["width"]) == bench.SHAPES["cpu"] for c in calls)
+    assert all(c["preset"] == "cpu" and (c["height"], c["width"]) == bench.preset_shape("cpu") for c in calls)
     assert [row["heap"] for row in rows] == ["keep", "keep", "system", "system"]
     for row in rows:
         assert row["memory_heap"] == ("system" if device == "cpu" else "cuda allocated") and row["sdmnet"] == {
@@ -198,7 +198,7 @@ def test_a_device_without_cuda_is_one_line_before_any_worker(monkeypatch, capsys
 
 def test_each_preset_is_timed_at_its_own_training_crop() -> None:
     """The bench's default shape is the preset's crop: paper 256x512, cpu and cpu_paper 128x256."""
-    from sdmnet.bench.run import SHAPES, preset_shape
+    from sdmnet.bench.run import preset_shape
 
-    for name, shape in SHAPES.items():
+    for name, shape in {"paper": (256, 512), "cpu": (128, 256), "cpu_paper": (128, 256)}.items():
         assert preset_shape(name) == shape
