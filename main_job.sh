@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The main job on a small default (7 min 44 s measured on 2 AMD EPYC cores without bfloat16 units; README):
+# The main job on a small default (minutes on 2 cores; the README gives the measured time, command and machine):
 # make a small `cpu`-rig dataset of VARIED acrylic phantoms (pose, relief, vessels, plate haze, light and exposure
 # drawn per sample), train SDMNet at the `cpu` preset (our recipe: SGBM proxy labels, batch-statistics batch norm,
 # a small PSMNet-family network), score it beside OpenCV SGBM and the two oracles (flat map, least-squares plane)

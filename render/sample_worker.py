@@ -23,6 +23,7 @@ from phantom.common.config import UserError, resolve_preset, to_dict
 from phantom.common.files import atomic_write_json
 from phantom.common.versions import software_versions
 from render.formats import Calib, write_sample
+from render.provenance import renderer_record
 from render.rig import RigConfig, load_rig
 from render.scene.build import load_scene, scene_dict
 from render.scene.camera_model import apply_camera
@@ -44,11 +45,16 @@ class RenderError(UserError, ValueError):
 
 @dataclass
 class RenderedPair:
-    """Both views' radiance (float32 (H, W)) and the render timings (s)."""
+    """Both views' radiance (float32 (H, W)), the render timings (s) and the denoiser that ran.
+
+    ``denoiser`` is the method that denoised ``views``: the preset's, or ``nlmeans`` where the preset asked for
+    OIDN and pyoidn cannot run (:func:`render.scene.denoise.resolve_method`); what ran, not what was asked.
+    """
 
     views: list[np.ndarray]
     raw: list[np.ndarray]
     timings_s: dict[str, float] = field(default_factory=dict)
+    denoiser: str = "none"
 
 
 # Samples per pixel of one ``mi.render`` call (see :func:`render_grey`): a power of two no larger than any Dr.Jit
@@ -152,7 +158,7 @@ def render_pair(
         scene_dict(phantom, rig, cfg.materials, cfg.lights, quality.integrator(), spp=quality.spp)
     )
     timings["load"] = time.perf_counter() - start
-    method = resolve_method(quality.denoise)
+    method = resolve_method(quality.denoise)  # resolved once: denoise_view runs exactly this method
     views, raw = [], []
     for view in (0, 1):
         start = time.perf_counter()
@@ -173,7 +179,7 @@ def render_pair(
         )
         raw.append(0.5 * (halves[0] + halves[1]))
         timings[f"denoise{view}"] = time.perf_counter() - start
-    return RenderedPair(views=views, raw=raw, timings_s=timings)
+    return RenderedPair(views=views, raw=raw, timings_s=timings, denoiser=method)
 
 
 def _as_grey(image: Any) -> np.ndarray:
@@ -260,6 +266,7 @@ def render_sample(
         phantom=phantom,
         configs=(scene_cfg, rig_cfg, quality_cfg),
         choice=choice,
+        denoiser=pair.denoiser,
         camera=camera,
         labels=labels,
         extra={"threads": threads, "labels_tissue_ior": tissue_ior, "render_s": render_s},
@@ -296,12 +303,17 @@ def _meta(
     phantom: Any,
     configs: tuple[SceneRenderConfig, RigConfig, QualityConfig],
     choice: Any,
+    denoiser: str,
     camera: Any,
     labels: Any,
     extra: dict[str, Any],
     timings: dict[str, float],
 ) -> dict[str, Any]:
-    """The meta.json of a sample: seed, resolved configs, render choices, label facts, timings, versions."""
+    """The meta.json of a sample: seed, resolved configs, render choices, label facts, timings, versions.
+
+    ``renderer`` is the record of what ran (:func:`render.provenance.renderer_record`: the variant, the denoiser
+    that ran, the package versions), the one a dataset's samples must share (:mod:`render.dataset.renderer`).
+    """
     scene_cfg, rig_cfg, quality_cfg = configs
     threads, tissue_ior, render_s = extra["threads"], extra["labels_tissue_ior"], extra["render_s"]
     vmin, vmax = labels.disparity_range()
@@ -317,7 +329,7 @@ def _meta(
         "render": {
             "variant": choice.variant,
             "variant_reason": choice.reason,
-            "denoise": resolve_method(quality_cfg.denoise),
+            "denoise": denoiser,
             "render_passes": pass_record(quality_cfg.spp // 2),
             "threads": threads,
             "exposure_scale": camera.exposure_scale,
@@ -333,4 +345,5 @@ def _meta(
         },
         "timings_s": timings,
         "software": software_versions(SAMPLE_PACKAGES, extra=variant_versions()),
+        "renderer": renderer_record(choice.variant, denoiser),
     }

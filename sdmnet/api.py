@@ -20,7 +20,13 @@ ready method object (:class:`~sdmnet.evaluation.prediction_folder.PredictionFold
 
 A plain callable runs twice per pair, on the pair and on the mirrored pair, for the right view's reconstruction
 score (like our methods); ``right_view=False`` runs it once and scores the left view's reconstruction only,
-which is what a prediction folder gets.
+which is what a prediction folder gets. It is timed in the process, its first pair's call being the warm-up (not
+timed).
+
+A checkpoint (``ckpt:RUN``) that trained on a scored pair (by content), or that scores a folder without split
+folders, is refused with one line unless ``allow_seen=True`` (``--allow-seen`` of the commands). A method object of
+your own may take part in that check: give it a ``training_pairs`` attribute, a list of
+:class:`sdmnet.provenance.PairRecord` (or None: unknown).
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ import numpy as np
 
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
-from sdmnet.evaluation.method_specs import SPEC_FORMS, method_from_spec, parse_spec
+from sdmnet.evaluation.method_specs import SPEC_FORMS, build_checked, check_before_scoring, method_from_spec, parse_spec
 from sdmnet.evaluation.methods import EvalError, predict_both
 from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.run import evaluate as evaluate_method
@@ -113,6 +119,7 @@ def evaluate(
     right_view: bool = True,
     device: str = "cpu",
     precision: str = "checkpoint",
+    allow_seen: bool = False,
 ) -> dict:
     """Score one method on a split and write what ``sdmnet eval`` writes.
 
@@ -130,15 +137,21 @@ def evaluate(
         device: torch device of a checkpoint spec.
         precision: its inference precision: ``checkpoint`` (the one it was trained at), ``float32``,
             ``bfloat16`` or ``auto`` (``sdmnet.evaluation.inference.load_predictor``).
+        allow_seen: let a checkpoint score pairs it trained on, or a folder without split folders.
 
     Returns:
         The ``metrics.json`` document (``doc["mean"]["masks"][mask]["mae_px"]`` ...).
+
+    Raises:
+        SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
     method = as_method(
         predict, name, data=dataset, fmt=fmt, out=out or ".", device=device, right_view=right_view, precision=precision
     )
     out = Path(out) if out is not None else Path("runs") / f"eval-{method.name}"
-    return evaluate_method(dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit)
+    return evaluate_method(
+        dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen
+    )
 
 
 def compare(
@@ -153,6 +166,7 @@ def compare(
     right_view: bool = True,
     device: str = "cpu",
     precision: str = "checkpoint",
+    allow_seen: bool = False,
 ) -> dict[str, dict]:
     """Score several methods side by side and write what ``sdmnet compare`` writes.
 
@@ -160,17 +174,29 @@ def compare(
         dataset: the dataset folder.
         methods: ``{name: method-like}`` (or a list of them, named by themselves), see the module docstring.
         out: output folder (``comparison.md``, ``comparison.json``, ``comparison.png``, ``methods/NAME/``).
-        split, fmt, error_max, limit, right_view, device, precision: as for :func:`evaluate`.
+        split, fmt, error_max, limit, right_view, device, precision, allow_seen: as for :func:`evaluate`.
 
     Returns:
         ``{method name: its metrics.json document}``.
     """
     items = list(methods.items()) if isinstance(methods, Mapping) else [(None, m) for m in methods]
-    made = [
-        as_method(m, n, data=dataset, fmt=fmt, out=out, device=device, right_view=right_view, precision=precision)
-        for n, m in items
-    ]
-    return compare_methods(dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit)
+    options = {"data": dataset, "fmt": fmt, "out": out, "device": device, "right_view": right_view}
+    makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, precision=precision, **options)) for n, m in items]
+    made = build_checked(
+        makers,
+        lambda built: check_before_scoring(dataset, split, built, fmt=fmt, limit=limit, allow_seen=allow_seen),
+    )
+    return compare_methods(dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen)
+
+
+def _tunes(method: Any) -> bool:
+    """Whether making ``method`` may tune SGBM (and store its parameters): an ``sgbm`` spec string."""
+    if not isinstance(method, str):
+        return False
+    try:
+        return parse_spec(method)[1] == "sgbm"
+    except EvalError:
+        return False
 
 
 __all__ = ["SPEC_FORMS", "CallableMethod", "as_method", "compare", "evaluate", "method_from_spec", "parse_spec"]

@@ -2,7 +2,10 @@
 
 The reference is the central crop of the left view rendered with far more samples (passes of 1024 spp, max_depth
 64); its two independent halves give its own noise floor. It is cached in ``~/.cache/veinstereo`` by a key of
-everything it depends on, so a rerun prints the same figures without rendering it again.
+everything it depends on (:func:`reference_key`: its settings, and the Mitsuba variant, package versions and render
+code of :func:`render.provenance.reference_identity`), so a rerun prints the same figures without rendering it
+again, and a changed renderer renders it anew. Each line says what ran: the variant, and each preset's denoiser
+(``nlmeans`` where the preset asks for OIDN and pyoidn cannot run).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from phantom.common.config import ConfigError, load_toml, resolve_preset, to_dic
 from phantom.common.files import atomic_path
 from phantom.generate import load_phantom_config, make_phantom
 from render.labels.disparity import labels_for_phantom
+from render.provenance import reference_identity
 from render.rig import load_rig
 from render.sample_worker import check_field_of_view, render_pair
 from render.scene.build import IntegratorSettings, load_scene, scene_dict, sensor_dict
@@ -61,17 +65,41 @@ class Reference:
         return halves, halves + 10.0 * np.log10(4.0)
 
 
+def reference_key(
+    scene_path: Path, rig: Any, seed: int, crop: tuple[int, int, int, int], ref_spp: int, variant: str
+) -> dict[str, Any]:
+    """Everything the reference crop depends on: scene file, rig, seed, crop, spp, pass and path settings, and
+    the variant, package versions and render code that make it (:func:`render.provenance.reference_identity`)."""
+    return {
+        "scene": load_toml(scene_path),
+        "rig": to_dict(rig),
+        "seed": seed,
+        "crop": crop,
+        "spp": ref_spp,
+        "version": 2,
+        "pass_spp": REFERENCE_PASS_SPP,
+        "settings": dataclasses.asdict(REFERENCE_DEPTH),
+        **reference_identity(variant, reference_crop),
+    }
+
+
+def reference_path(key: dict[str, Any]) -> Path:
+    """The cache file of the reference of ``key`` (:func:`reference_key`): a digest of the key in its name."""
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return CACHE_DIR / f"render_reference_{digest}.npz"
+
+
 def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict) -> Reference:
     """A converged left-view crop: ``spp`` samples in passes of 1024 (max_depth 64), cached on disk by ``key``.
 
     Even passes sum into half A, odd passes into half B, so the cache also holds the reference's own noise level.
+    ``key`` is :func:`reference_key`'s; a key that changed (another variant, package version or render code)
+    names another file, so a stale reference is never read: it is rendered again.
     """
     set_variant()
     import mitsuba as mi
 
-    key = {**key, "pass_spp": REFERENCE_PASS_SPP, "settings": dataclasses.asdict(REFERENCE_DEPTH)}
-    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:16]
-    path = CACHE_DIR / f"render_reference_{digest}.npz"
+    path = reference_path(key)
     if path.exists():
         log.info("reference crop from cache %s", path)
         with np.load(path) as data:
@@ -96,6 +124,11 @@ def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict
     with atomic_path(path) as tmp, tmp.open("wb") as handle:
         np.savez(handle, image=reference.image, half_a=reference.half_a, half_b=reference.half_b, spp=reference.spp)
     return reference
+
+
+def denoiser_label(ran: str, asked: str) -> str:
+    """The denoiser that ran, and the one asked for where that is another (a fallback): ``nlmeans (oidn asked)``."""
+    return ran if ran == asked else f"{ran} ({asked} asked)"
 
 
 def dr_threads() -> int:
@@ -154,15 +187,7 @@ def bench_render(
     phantom = make_phantom(load_phantom_config(scene_path), seed)
     check_field_of_view(phantom, rig)
     crop = parse_crop(crop_text, rig.width, rig.height)
-    key = {
-        "scene": load_toml(scene_path),
-        "rig": to_dict(rig),
-        "seed": seed,
-        "crop": crop,
-        "spp": ref_spp,
-        "variant": choice.variant,
-        "version": 2,
-    }
+    key = reference_key(scene_path, rig, seed, crop, ref_spp, choice.variant)
     ref = reference_crop(phantom, rig, scene_cfg, crop, ref_spp, seed, key)
     cw, ch = crop[2:]
     halves_db, floor_db = ref.noise_floor_db(float(ref.image.max()))
@@ -205,12 +230,12 @@ def _print_quality(
     labels_for_phantom(phantom, rig)
     labels_s = time.perf_counter() - start
     for label, image in (("denoised", pair.views[0]), ("raw", pair.raw[0])):
-        if label == "raw" and quality.denoise == "none":
+        if label == "raw" and pair.denoiser == "none":
             continue
         view = image[r0 : r0 + ch, c0 : c0 + cw]
         psnr = peak_signal_noise_ratio(reference, view, data_range=peak)
         ssim = structural_similarity(reference, view, data_range=peak)
-        denoiser = quality.denoise if label == "denoised" else "none"
+        denoiser = denoiser_label(pair.denoiser, quality.denoise) if label == "denoised" else "none"
         slab = quality.slab_model or scene_cfg.materials.slab_model
         print(
             f"  quality {name:6s} spp {quality.spp:5d} depth {quality.max_depth:3d} filter {quality.rfilter} "

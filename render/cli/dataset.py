@@ -141,7 +141,12 @@ def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where samples render")
     parser.add_argument("--address", default=None, help="Ray cluster to join (auto, HOST:PORT, ray://HOST:PORT)")
     parser.add_argument("--shard", default=None, help="I/N: render only samples with index = I mod N (job arrays)")
-    parser.add_argument("--overwrite", action="store_true", help="replace a dataset made with another configuration")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a dataset made with another configuration or renderer, and the files derived from its images "
+        "(sgbm_params.json)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

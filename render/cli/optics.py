@@ -45,7 +45,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
             print(line)
     for line in plate_lines(results, args.plate_depths):
         print(line)
-    json_path, png_path = write_report(results, Path(args.out), args.rig, args.size)
+    json_path, png_path = write_report(results, Path(args.out), args.rig, args.size, variant=choice.variant)
     print(f"  written: {json_path}, {png_path}")
     return 0
 

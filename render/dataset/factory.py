@@ -3,7 +3,8 @@
 Layout of a dataset folder::
 
     DIR/manifest.json            format version, resolved scene/rig/quality, dataset seed, software versions,
-                                 and every sample with its split, seed, status and the sha256 of each file
+                                 the renderer every sample shares (variant, denoiser that ran, versions), and
+                                 every sample with its split, seed, status and the sha256 of each file
     DIR/{train,val,test}/NNNNN/  one Middlebury-layout sample each (see :mod:`render.formats`)
     DIR/kitti/...                the KITTI 2015 layout of the same samples, with ``--format kitti``
     DIR/shards/I-of-N.json       progress of each ``--shard I/N`` job (merged into manifest.json when complete)
@@ -19,6 +20,10 @@ checksums of finished samples, keeps them and redoes the rest.
 
 A manifest that cannot be read or is gone is rebuilt from the sample folders' own ``checksums.json``
 (:mod:`render.dataset.recovery`); the spec, sample plan and seeds are :mod:`render.dataset.spec`'s.
+
+One renderer per folder: the manifest records the Mitsuba variant, the denoiser that ran and the package
+versions, and a resume or a worker that would add samples of another record stops with one line
+(:mod:`render.dataset.renderer`).
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from phantom.common.versions import software_versions
 from render.dataset import parallel
 from render.dataset.job import SampleFn, SampleJob, run_job
 from render.dataset.recovery import RECOVERY_FILE, existing_manifests, prepare_root
+from render.dataset.renderer import RENDERER_KEY, manifest_renderer, settle_renderer
 from render.dataset.spec import (
     DATASET_PACKAGES,
     FORMATS,
@@ -59,6 +65,7 @@ from render.formats.manifest import (
     read_manifest,
     verify_entry,
 )
+from render.provenance import current_renderer
 
 log = logging.getLogger("veinstereo.dataset")
 
@@ -82,12 +89,18 @@ class GenerateReport:
     recovery: dict[str, Any] | None = None  # what was rebuilt from the sample folders (recovery.json)
 
 
-def _manifest(config: dict[str, Any], entries: Iterable[dict[str, Any]], shard: tuple[int, int] | None) -> dict:
+def _manifest(
+    config: dict[str, Any],
+    entries: Iterable[dict[str, Any]],
+    shard: tuple[int, int] | None,
+    renderer: dict[str, Any] | None,
+) -> dict:
     return {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,
         "config": config,
         "software": software_versions(DATASET_PACKAGES),
+        RENDERER_KEY: renderer,
         "shard": None if shard is None else {"index": shard[0], "count": shard[1]},
         "samples": sorted(entries, key=lambda e: e["index"]),
     }
@@ -124,27 +137,40 @@ def generate(
         a :class:`GenerateReport`.
 
     Raises:
-        UserError: a bad preset, a config that differs from the existing dataset, a bad backend.
+        UserError: a bad preset, a config that differs from the existing dataset, a bad backend, a resume or a
+            worker that would add samples of another renderer (variant, denoiser, versions) than the dataset's.
         OSError: an unwritable or full output folder (finished samples stay recorded).
     """
     start = time.perf_counter()
     root = Path(out).absolute()
     config = resolve_spec(spec)
     threads = _check_backend(backend, workers, threads)
-    done_entries, recovery = prepare_root(root, config, spec, overwrite)
-    done = {e["index"]: e for e in done_entries}
+    reopened = prepare_root(root, config, spec, overwrite)
+    recovery = reopened.recovery
+    done = {e["index"]: e for e in reopened.done}
     mine, entries, kept = _plan_entries(root, spec, done, shard)
     manifest_path = root / "manifest.json" if shard is None else _shard_manifest_path(root, shard)
 
+    todo = [entries[e["index"]] for e in mine if entries[e["index"]]["status"] != "done"]
+    kept_entries = [entries[e["index"]] for e in mine if entries[e["index"]]["status"] == "done"]
+    if todo:  # new samples must share the kept ones' noise rule; a finished folder is only verified
+        for entry in kept_entries:
+            _check_render_rule(root / entry["path"] / "meta.json", entry["index"])
+    denoise = str(config["quality"]["resolved"]["denoise"])
+    renderer = settle_renderer(
+        root,
+        reopened.renderer,
+        kept_entries,
+        lambda: current_renderer(denoise),
+        adds_samples=bool(todo),
+        check_here=backend == "local",
+    )
+
     def write_manifest() -> None:
         recorded = entries.values() if shard is None else [entries[e["index"]] for e in mine]
-        atomic_write_json(manifest_path, _manifest(config, recorded, shard))
+        atomic_write_json(manifest_path, _manifest(config, recorded, shard, renderer))
 
-    todo = [entries[e["index"]] for e in mine if entries[e["index"]]["status"] != "done"]
-    if todo:  # new samples must share the kept ones' noise rule; a finished folder is only verified
-        for entry in mine:
-            if entries[entry["index"]]["status"] == "done":
-                _check_render_rule(root / entry["path"] / "meta.json", entry["index"])
+    reopened.commit()  # what a rebuild from the sample folders writes, once every check has passed
     root.mkdir(parents=True, exist_ok=True)
     write_manifest()
     _clear_unfinished(root, todo)
@@ -161,6 +187,9 @@ def generate(
             kitti_grey=spec.kitti_grey,
             sample_fn=sample_fn,
             config_sha256=config_digest(config_identity(config)),
+            renderer=renderer,
+            denoise=denoise,
+            dataset_file=str(manifest_path),
         )
         for entry in todo
     ]
@@ -292,16 +321,21 @@ def _run_with_progress(
 
 
 def _merge_shards(root: Path, config: dict[str, Any]) -> bool:
-    """Write manifest.json once the shard manifests together hold every sample as done."""
+    """Write manifest.json once the shard manifests together hold every sample as done (of one renderer)."""
     done: dict[int, dict[str, Any]] = {}
+    renderers = []
     for path in existing_manifests(root):
-        for entry in read_manifest(path)["samples"]:
+        data = read_manifest(path)
+        renderers.append((path, data.get(RENDERER_KEY)))
+        for entry in data["samples"]:
             if entry.get("status") == "done":
                 done.setdefault(entry["index"], entry)
     if len(done) < config["n"]:
         log.info("%s: %d of %d samples done over all shards", root, len(done), config["n"])
         return False
-    atomic_write_json(root / "manifest.json", _manifest(config, done.values(), None))
+    recorded = manifest_renderer(renderers)  # shards begun at once each recorded their own: they must agree
+    renderer = None if recorded is None else recorded[1]
+    atomic_write_json(root / "manifest.json", _manifest(config, done.values(), None, renderer))
     log.info("%s: every shard is done; manifest.json written", root)
     return True
 

@@ -2,7 +2,9 @@
 
 A :class:`SampleJob` is picklable, so the same :func:`run_job` runs in this process, in spawned local workers
 or as a Ray task (:mod:`render.dataset.parallel`). Nothing of a sample is visible at its final path until it is
-complete.
+complete. A job carries its dataset's renderer record: a worker whose install would render with another one stops
+before it writes anything, and a sample whose ``meta.json`` records another one is not put in place
+(:mod:`render.dataset.renderer`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from render.dataset import kitti_export as kitti
+from render.dataset.renderer import check_rendered, check_worker
 from render.formats.manifest import checksum_tree, sha256_file, write_sample_checksums
 
 SampleFn = Callable[..., dict]
@@ -53,6 +56,9 @@ class SampleJob:
     kitti_grey: bool
     sample_fn: SampleFn | None = None
     config_sha256: str = ""  # render.formats.config_digest of the dataset, recorded in the sample's checksums.json
+    renderer: dict[str, Any] | None = None  # the dataset's renderer record (None: not checked)
+    denoise: str = "none"  # the quality preset's requested denoiser (what runs may be its fallback)
+    dataset_file: str = ""  # the manifest that holds the renderer record, named in a refusal
 
 
 def _default_sample_fn() -> SampleFn:
@@ -88,18 +94,26 @@ def run_job(job: SampleJob) -> dict[str, Any]:
     Returns:
         the sample's files and KITTI files with their sha256, the render and job times in s, and this
         process's peak resident memory in MiB and its pid.
+
+    Raises:
+        RendererMismatchError: this worker would render, or rendered, with another renderer than the dataset's
+            (nothing of the sample is kept).
     """
     start = time.perf_counter()
     root = Path(job.root)
     entry = job.entry
+    check_worker(job.renderer, job.denoise, job.dataset_file, entry["index"])  # before anything is written
     sample_fn = job.sample_fn or _default_sample_fn()
     work = root / ".work"
     work.mkdir(parents=True, exist_ok=True)
     tmp = work / f"{entry['index']:05d}.{secrets.token_hex(4)}"
     try:
         t0 = time.perf_counter()
-        sample_fn(job.scene, job.rig, job.quality, entry["seed"], tmp, threads=job.threads, keep_meshes=job.keep_meshes)
+        meta = sample_fn(
+            job.scene, job.rig, job.quality, entry["seed"], tmp, threads=job.threads, keep_meshes=job.keep_meshes
+        )
         render_s = time.perf_counter() - t0
+        check_rendered(job.renderer, meta, job.dataset_file, entry["index"])  # tmp is removed below
         files = checksum_tree(tmp)
         write_sample_checksums(tmp, entry, files, job.config_sha256)  # the last file: the sample is complete
         final = root / entry["path"]

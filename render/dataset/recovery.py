@@ -4,7 +4,9 @@ A manifest that cannot be read (cut short, garbage) or is gone is rebuilt from t
 carries its own ``checksums.json`` (its index, seed, the digest of the dataset configuration and the sha256 of
 its files). Samples that verify against it are kept, the others are rendered again; the unreadable manifest is
 kept as ``manifest.json.damaged`` and ``DIR/recovery.json`` says what was rebuilt. A manifest or sample record
-of another configuration stops the command (nothing is thrown away); ``--overwrite`` clears the folder first.
+of another configuration stops the command (nothing is thrown away); ``--overwrite`` clears the folder first,
+files derived from the old images included (:data:`DERIVED_FILES`). What a rebuild writes waits for
+:meth:`Reopened.commit`, so the checks the factory makes after reopening still stop it with nothing written.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +22,7 @@ from phantom.common.config import DatasetError, first_difference
 from phantom.common.files import atomic_write_json
 from phantom.common.versions import software_versions
 from render.dataset.job import export_kitti
+from render.dataset.renderer import RENDERER_KEY, manifest_renderer
 from render.dataset.spec import DATASET_PACKAGES, SPLITS, DatasetSpec, config_identity, plan_samples
 from render.formats.manifest import (
     ManifestUnreadableError,
@@ -32,8 +36,39 @@ log = logging.getLogger("veinstereo.dataset")
 
 RECOVERY_FILE = "recovery.json"
 DAMAGED_SUFFIX = ".damaged"
+# Files other commands store in a dataset folder that describe its images: SGBM parameters tuned on its val split
+# (``sdmnet eval|compare --store-tuning``). They belong to the images they were made from, so --overwrite removes them.
+DERIVED_FILES = ("sgbm_params.json",)
 # What a dataset folder may hold besides its manifest (a folder holding only these can be recovered).
-DATASET_ENTRIES = (*SPLITS, ".work", "kitti", "shards", RECOVERY_FILE, "manifest.json" + DAMAGED_SUFFIX)
+DATASET_ENTRIES = (
+    *SPLITS,
+    ".work",
+    "kitti",
+    "shards",
+    RECOVERY_FILE,
+    "manifest.json" + DAMAGED_SUFFIX,
+    *DERIVED_FILES,
+)
+
+
+@dataclass
+class Reopened:
+    """What an existing dataset folder holds: its done entries (not yet verified), what was rebuilt, its renderer.
+
+    ``renderer`` is ``(manifest path, record)`` of the renderer its manifests record (None: none does); a rebuild
+    from the sample folders (``recovery``) writes nothing until :meth:`commit`.
+    """
+
+    done: list[dict[str, Any]] = field(default_factory=list)
+    recovery: dict[str, Any] | None = None
+    renderer: tuple[Path, dict[str, Any]] | None = None
+    _pending: list[Any] = field(default_factory=list)
+
+    def commit(self) -> None:
+        """Write what a rebuild found: the kept samples' KITTI copies, damaged manifests set aside, recovery.json."""
+        for write in self._pending:
+            write()
+        self._pending.clear()
 
 
 def _there_now(diff: tuple[str, Any, Any]) -> str:
@@ -47,17 +82,17 @@ def existing_manifests(root: Path) -> list[Path]:
     return paths + sorted((root / "shards").glob("*-of-*.json"))
 
 
-def prepare_root(
-    root: Path, config: dict[str, Any], spec: DatasetSpec, overwrite: bool
-) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+def prepare_root(root: Path, config: dict[str, Any], spec: DatasetSpec, overwrite: bool) -> Reopened:
     """Check an existing dataset folder against ``config``, clear it (``overwrite``) or rebuild its manifest.
 
     Args:
         root: the dataset folder (need not exist); config: the resolved configuration (:func:`resolve_spec`).
-        spec: the dataset's spec (its sample plan and formats, for a rebuild); overwrite: remove what is there.
+        spec: the dataset's spec (its sample plan and formats, for a rebuild); overwrite: remove what is there,
+            the files derived from its images (:data:`DERIVED_FILES`) included.
 
     Returns:
-        its done entries (not yet verified), and what was recovered (None when the manifests were readable).
+        a :class:`Reopened`: its done entries (not yet verified), what was recovered (None when the manifests were
+        readable; written by ``commit``), the renderer its manifests record.
     """
     manifests = existing_manifests(root) if root.exists() else []
     if root.exists() and not root.is_dir():
@@ -69,7 +104,7 @@ def prepare_root(
             if not overwrite or not _looks_like_dataset(root):
                 raise DatasetError(f"{root}: folder is not empty and holds no manifest.json; choose a new --out")
         else:
-            return [], None
+            return Reopened()
     if overwrite:
         for name in ("manifest.json", *DATASET_ENTRIES):
             target = root / name
@@ -77,10 +112,11 @@ def prepare_root(
                 shutil.rmtree(target)
             elif target.exists():
                 target.unlink()
-        log.info("%s: --overwrite: removed the previous dataset", root)
-        return [], None
+        log.info("%s: --overwrite: removed the previous dataset and the files derived from it", root)
+        return Reopened()
     done: dict[int, dict[str, Any]] = {}
     unreadable: list[tuple[Path, str]] = []
+    renderers: list[tuple[Path, Any]] = []
     for path in manifests:
         try:
             data = read_manifest(path)
@@ -100,9 +136,11 @@ def prepare_root(
                 path,
                 _there_now(changed),
             )
+        renderers.append((path, data.get(RENDERER_KEY)))
         for entry in data["samples"]:
             if entry.get("status") == "done":
                 done.setdefault(entry["index"], entry)
+    renderer = manifest_renderer(renderers)
     if unreadable:
         reason = "; ".join(why for _, why in unreadable)
         if not _looks_like_dataset(root):
@@ -110,8 +148,10 @@ def prepare_root(
                 f"{reason}, and no sample folder carries a checksums.json to rebuild it from; use another --out, "
                 "or --overwrite to replace the folder"
             )
-        return _recover(root, config, spec, [p for p, _ in unreadable], reason)
-    return list(done.values()), None
+        reopened = _recover(root, config, spec, [p for p, _ in unreadable], reason)
+        reopened.renderer = renderer
+        return reopened
+    return Reopened(list(done.values()), None, renderer)
 
 
 def _looks_like_dataset(root: Path) -> bool:
@@ -122,14 +162,13 @@ def _looks_like_dataset(root: Path) -> bool:
     return any((root / split).is_dir() and any((root / split).glob("*/checksums.json")) for split in SPLITS)
 
 
-def _recover(
-    root: Path, config: dict[str, Any], spec: DatasetSpec, damaged: list[Path], reason: str
-) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+def _recover(root: Path, config: dict[str, Any], spec: DatasetSpec, damaged: list[Path], reason: str) -> Reopened:
     """Rebuild the done entries from the sample folders' own ``checksums.json``; set the damaged manifests aside.
 
     A sample counts as done when its record names this dataset's configuration, its index and seed, and every
     file it lists has its checksum; others are rendered again. A record of another configuration stops the
-    command (nothing is thrown away).
+    command (nothing is thrown away). The KITTI copies, the damaged manifests' new names and recovery.json are
+    written by :meth:`Reopened.commit`.
     """
     digest = config_digest(config_identity(config))
     kept: list[dict[str, Any]] = []
@@ -149,31 +188,32 @@ def _recover(
         if problem:
             again.append(f"{entry['path']}: {problem}")
             continue
-        done = {**entry, "status": "done", "files": record["files"]}
-        if "kitti" in spec.formats:
-            done["kitti"] = export_kitti(root, done, spec.kitti_grey)
-        kept.append(done)
-    copies = []
-    for path in damaged:
-        copy = path.with_name(path.name + DAMAGED_SUFFIX)
-        os.replace(path, copy)
-        copies.append(str(copy.relative_to(root)))
+        kept.append({**entry, "status": "done", "files": record["files"]})
+    copies = [path.with_name(path.name + DAMAGED_SUFFIX) for path in damaged]
     recovery = {
         "reason": reason,
-        "damaged_copies": copies,
+        "damaged_copies": [str(copy.relative_to(root)) for copy in copies],
         "kept": [e["path"] for e in kept],
         "rendered_again": again,
     }
-    atomic_write_json(root / RECOVERY_FILE, recovery)
-    log.warning(
-        "%s; manifest rebuilt from the sample folders: %d samples verified by their checksums.json and kept, "
-        "%d to render again%s",
-        reason,
-        len(kept),
-        len(again),
-        f" ({'; '.join(again)})" if again else "",
-    )
-    return kept, recovery
+
+    def write() -> None:
+        if "kitti" in spec.formats:
+            for done in kept:  # the same entries the factory records
+                done["kitti"] = export_kitti(root, done, spec.kitti_grey)
+        for path, copy in zip(damaged, copies, strict=True):
+            os.replace(path, copy)
+        atomic_write_json(root / RECOVERY_FILE, recovery)
+        log.warning(
+            "%s; manifest rebuilt from the sample folders: %d samples verified by their checksums.json and kept, "
+            "%d to render again%s",
+            reason,
+            len(kept),
+            len(again),
+            f" ({'; '.join(again)})" if again else "",
+        )
+
+    return Reopened(kept, recovery, None, [write])
 
 
 def _sample_problem(folder: Path, entry: dict[str, Any], record: dict[str, Any] | None) -> str | None:

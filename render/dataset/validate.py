@@ -3,8 +3,9 @@
 :func:`validate_dataset` re-reads every sample the manifest lists and collects one message per problem (a
 missing file, a checksum that differs, a corrupted PFM or PNG, a disparity outside [0, ndisp), depth that
 disagrees with disparity and calib, a mask value Middlebury does not define, labels that are not left-right
-consistent, calib fields that do not describe a rectified pair). ``vein-factory validate DIR`` prints them and
-a summary, and exits non-zero if there was any.
+consistent, calib fields that do not describe a rectified pair, a sample whose ``meta.json`` records another
+renderer than the manifest: variant, denoiser that ran, package versions, :mod:`render.dataset.renderer`).
+``vein-factory validate DIR`` prints them and a summary, and exits non-zero if there was any.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.config import DatasetError
+from render.dataset.renderer import renderer_problems
 from render.formats import (
     SAMPLE_CHECKSUMS,
     SAMPLE_IMAGES,
@@ -329,6 +331,10 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
             vessel.append(figures["vessel_fraction"])
         if "nocc_fraction" in figures:
             nocc.append(figures["nocc_fraction"])
+    done = [e for e in manifest["samples"] if e.get("status") == "done" and (root / e.get("path", "")).is_dir()]
+    problems, notes = renderer_problems(root, manifest, done)
+    report.problems += problems
+    report.notes += notes
     if ranges:
         report.disparity_range = (min(r[0] for r in ranges), max(r[1] for r in ranges))
     report.vessel_fraction = float(np.mean(vessel)) if vessel else None

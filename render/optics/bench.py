@@ -34,7 +34,7 @@ from render.optics.reference import (
 from render.optics.report import CaseResult, format_case
 from render.rig import RigConfig
 
-BENCH_VERSION = 1  # in the reference cache key: bump when the reference rendering itself changes
+BENCH_VERSION = 1  # in the reference cache key, beside the digest of the render code (reference_cache_key)
 TINY_SIZE = (64, 8)
 
 
@@ -77,13 +77,7 @@ def run_case(
     phantom = bench_phantom(scene_path, case)
     scene_cfg = scene_for_case(load_scene_render_config(scene_path), case)
     crop = reference_crop(rig, phantom, ref_rows)
-    key = cache_key(
-        case,
-        phantom,
-        scene_cfg,
-        rig,
-        {"crop": crop, "spp": ref_spp, "seed": seed, "settings": REFERENCE_SETTINGS, "version": BENCH_VERSION},
-    )
+    key = reference_cache_key(case, phantom, scene_cfg, rig, crop=crop, spp=ref_spp, seed=seed)
     cache_file = None if cache_dir is None else cache_dir / f"optics_reference_{key}.npz"
     band = render_reference(phantom, rig, scene_cfg, crop, ref_spp, seed, cache_file)
     reference, error = measure_reference(band, rig, phantom)
@@ -117,11 +111,38 @@ def run_case(
             "s_per_pair": seconds,
             "spp": quality.spp,
             "render_seeds": render_seeds,
-            "denoise": quality.denoise,
+            "denoise": pair.denoiser,  # what ran: nlmeans where OIDN was asked and pyoidn cannot run
+            "denoise_asked": quality.denoise,
             "keep_lowpass_px": quality.keep_lowpass_px,
         }
     plate = None if phantom.slab is None else (phantom.slab.ior, phantom.slab.thickness_mm)
     return CaseResult(case, reference, error, band.spp, band.seconds, presets, surface, plate)
+
+
+def reference_cache_key(
+    case: OpticsCase,
+    phantom: Any,
+    scene_cfg: Any,
+    rig: RigConfig,
+    *,
+    crop: tuple[int, int, int, int],
+    spp: int,
+    seed: int,
+    variant: str | None = None,
+) -> str:
+    """The digest that names a case's cached reference (and its surface-reflection render).
+
+    Its settings, and the Mitsuba variant (default: the one this process renders with), package versions and
+    render code of :func:`render.provenance.reference_identity`: a changed renderer names another file, so the
+    stale reference is rendered again rather than read.
+    """
+    from render.provenance import reference_identity
+    from render.variant import set_variant
+
+    code = ("render.optics.reference", "render.optics.phantom")  # the reference's rendering and its phantom
+    identity = reference_identity(variant or set_variant().variant, *code)
+    extra = {"crop": crop, "spp": spp, "seed": seed, "settings": REFERENCE_SETTINGS, "version": BENCH_VERSION}
+    return cache_key(case, phantom, scene_cfg, rig, {**extra, **identity})
 
 
 def parse_size(text: str) -> tuple[int, int] | None:

@@ -73,6 +73,8 @@ def format_case(result: CaseResult) -> list[str]:
         )
     for name, m in result.presets.items():
         flag = "ok" if within_targets(ref, m) else "MISS"
+        if m.get("denoise_asked", m.get("denoise")) != m.get("denoise"):  # a fallback: say what ran
+            flag += f" | denoised by {m['denoise']} ({m['denoise_asked']} asked)"
         d_width = 100.0 * (m["fwhm_mm"] - ref.fwhm_mm) / ref.fwhm_mm if ref.fwhm_mm else float("nan")
         lines.append(
             f"  {'':22s} {name:9s} {m['spp']:5d} spp | C {m['contrast']:.4f} ({m['contrast'] - ref.contrast:+.4f})"
@@ -208,13 +210,26 @@ def plate_lines(results: list[CaseResult], plate_depths: list[float]) -> Iterato
         yield f"    alpha {alpha:4.2f}: haze {100 * scatter.haze:5.1f} % | " + " | ".join(cells)
 
 
-def write_report(results: list[CaseResult], out: Path, rig_name: str, size: str) -> tuple[Path, Path]:
-    """``optics_bench.json`` (every case) and ``optics_bench.png`` (:func:`draw_curves`) in ``out``; their paths."""
-    from phantom.common.files import atomic_write_json
+def write_report(
+    results: list[CaseResult], out: Path, rig_name: str, size: str, variant: str | None = None
+) -> tuple[Path, Path]:
+    """``optics_bench.json`` (every case) and ``optics_bench.png`` (:func:`draw_curves`) in ``out``; their paths.
 
+    The JSON says what ran: ``variant`` (the Mitsuba variant that rendered, default this process's), ``software``
+    (the renderer's package versions) and, per preset, ``denoise`` (the denoiser that ran; ``denoise_asked`` is the
+    preset's own).
+    """
+    from phantom.common.files import atomic_write_json
+    from render.provenance import RENDERER_PACKAGES, installed_version
+
+    doc = {
+        "rig": rig_name,
+        "size": size,
+        "variant": variant or set_variant().variant,
+        "software": {p: installed_version(p) for p in RENDERER_PACKAGES},
+        "cases": [r.as_dict() for r in results],
+    }
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(
-        out / "optics_bench.json", {"rig": rig_name, "size": size, "cases": [r.as_dict() for r in results]}
-    )
+    atomic_write_json(out / "optics_bench.json", doc)
     draw_curves(results, out / "optics_bench.png")
     return out / "optics_bench.json", out / "optics_bench.png"

@@ -10,8 +10,7 @@ The shot noise takes exactly one uniform draw per pixel (:func:`poisson_quantile
 not depend on any other pixel's value. NumPy's ``Generator.poisson`` uses rejection sampling, which consumes a
 varying number of draws: there a change in the last bit of one pixel's radiance (multi-threaded Monte Carlo sums
 differed by float rounding from run to run until :func:`render.sample_worker.render_grey` rendered in passes) re-drew
-the noise of every pixel after it, up to 510 e- (about 3300 of 65535 grey levels) in 6 % of the pixels for a
-1e-7 relative change. Now such a change moves a count by at most one electron, in about 0.05 % of the pixels
+the noise of every pixel after it. Now such a change moves a count by at most one electron
 (tests/render/scene/test_render_scene.py).
 """
 

@@ -92,14 +92,23 @@ def nlmeans_denoise(
     ).astype(np.float32)
 
 
-def resolve_method(method: str) -> str:
-    """The method that will run: ``oidn`` falls back to ``nlmeans`` (one log line) where pyoidn is missing."""
+def running_method(method: str) -> str:
+    """The method that runs for ``method`` here, silently: ``oidn`` falls back to ``nlmeans`` where pyoidn is missing.
+
+    The one place of the fallback; what runs is recorded (``meta.json``'s ``renderer``, the benchmarks' lines), not
+    what was asked.
+    """
     if method not in METHODS:
         raise DenoiseError(f"denoise method {method!r} is unknown; allowed: {', '.join(METHODS)}")
-    if method == "oidn" and not oidn_available():
+    return "nlmeans" if method == "oidn" and not oidn_available() else method
+
+
+def resolve_method(method: str) -> str:
+    """The method that will run (:func:`running_method`), with one log line where ``oidn`` falls back."""
+    ran = running_method(method)
+    if ran != method:
         log.warning("render: pyoidn is not installed (pip install pyoidn), denoising with nlmeans instead of oidn")
-        return "nlmeans"
-    return method
+    return ran
 
 
 def restore_lowpass(raw: np.ndarray, denoised: np.ndarray, sigma_px: float) -> np.ndarray:

@@ -34,6 +34,7 @@ def ablation_command(args: argparse.Namespace) -> int:
         variants=args.variants,
         boot=bootstrap_from_args(args),
         precision=args.precision,
+        overwrite=args.overwrite,
     )
     print(Path(args.out) / "ablation.md")
     print(Path(args.out) / "table3.md")
@@ -88,4 +89,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     parser.add_argument("--precision", choices=PRECISION_CHOICES, help=f"every run's training {TRAIN_PRECISION_HELP}")
     add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="discard the runs under OUT/runs (and their evaluations) trained with another config or on other "
+        "training pairs, and train them again (default: stop with one line naming the run)",
+    )
     return inner

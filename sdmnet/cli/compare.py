@@ -14,15 +14,16 @@ from sdmnet.cli.options import (
     add_tuning_arguments,
     bootstrap_from_args,
 )
-from sdmnet.evaluation.compare import compare, comparison_methods
+from sdmnet.evaluation.compare import compare
 from sdmnet.evaluation.intervals import flat_map_warnings
-from sdmnet.evaluation.method_specs import predictions_spec
+from sdmnet.evaluation.method_specs import comparison_methods, predictions_spec
 
 log = logging.getLogger("sdmnet.evaluation.compare")
 
 
 def compare_command(args: argparse.Namespace) -> int:
     """``sdmnet compare``: build the methods, score them on one split, print where the table and figure are."""
+    boot = bootstrap_from_args(args)  # a bad value stops before SGBM tunes and stores anything
     methods = comparison_methods(
         args.data,
         args.split,
@@ -37,6 +38,8 @@ def compare_command(args: argparse.Namespace) -> int:
         tune_data=args.tune_data,
         store_with_data=args.store_tuning,
         skip_bad=args.skip_bad,
+        limit=args.limit,
+        allow_seen=args.allow_seen,
     )
     docs = compare(
         args.data,
@@ -47,7 +50,8 @@ def compare_command(args: argparse.Namespace) -> int:
         error_max=args.error_max,
         limit=args.limit,
         skip_bad=args.skip_bad,
-        boot=bootstrap_from_args(args),
+        boot=boot,
+        allow_seen=args.allow_seen,
     )
     for warning in flat_map_warnings((name, doc.get("flat_map_check")) for name, doc in docs.items()):
         log.warning("%s", warning)

@@ -57,6 +57,7 @@ def eval_command(args: argparse.Namespace) -> int:
         limit=args.limit,
         skip_bad=args.skip_bad,
         boot=boot,
+        allow_seen=args.allow_seen,
     )
     window = doc["mean"].get("window")
     if window:
@@ -76,6 +77,15 @@ def eval_command(args: argparse.Namespace) -> int:
             fmt_figure(figures.get("mae_px")),
             fmt_figure(figures.get("bad_1_pct")),
             fmt_figure(figures.get("d1_pct")),
+        )
+    if "seen_in_training" in doc:
+        seen = doc["seen_in_training"]
+        log.info(
+            "%s: %s of %d scored pairs seen in training%s",
+            doc["method"],
+            "unknown" if seen is None else seen,
+            len(doc["samples"]),
+            "" if doc.get("held_out") else " (a folder without split folders: not held out)",
         )
     warning = flat_map_warning(doc["method"], doc.get("flat_map_check"))
     if warning:

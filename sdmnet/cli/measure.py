@@ -18,7 +18,7 @@ log = logging.getLogger("sdmnet.reconstruction.measure")
 def measure_command(args: argparse.Namespace) -> int:
     """``sdmnet measure``: get the disparity to measure, measure it, log each vessel, print the table's path."""
     sample_dir = Path(args.sample)
-    disp, method = sample_disparity(
+    disp, method, config = sample_disparity(
         sample_dir,
         checkpoint=args.checkpoint,
         method=args.method,
@@ -28,7 +28,7 @@ def measure_command(args: argparse.Namespace) -> int:
         device=args.device,
         precision=args.precision,
     )
-    doc = measure_sample(sample_dir, np.asarray(disp, dtype=np.float64), args.out, method)
+    doc = measure_sample(sample_dir, np.asarray(disp, dtype=np.float64), args.out, method, config)
     for v in doc["vessels"]:
         log.info(
             "vessel %d: mean %s mm, p95 %s mm over %d px",
@@ -56,6 +56,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--method", choices=("sgbm",), help="a classical matcher instead of a checkpoint")
     parser.add_argument("--disparity", help="a predicted left-view disparity PFM (e.g. from sdmnet predict)")
     parser.add_argument("--label", action="store_true", help="measure the sample's own label (the floor)")
-    parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: the dataset's sgbm_params.json)")
+    parser.add_argument(
+        "--sgbm-params",
+        help="SGBM parameter JSON, used as given (default: the dataset's sgbm_params.json where it was tuned on "
+        "the dataset's val split as it is now, by content hash; else SGBM's documented defaults)",
+    )
     add_device_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")

@@ -20,7 +20,7 @@ from sdmnet.evaluation.intervals import Bootstrap
 
 # ------------------------------------------------------------------------------------------ scoring
 def add_data_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``, ``--skip-bad``."""
+    """``--data``, ``--split``, ``--format``, ``--error-max``, ``--limit``, ``--skip-bad``, ``--allow-seen``."""
     parser.add_argument(
         "--data", required=True, help="dataset folder (ours, left/ + right/, KITTI 2012/2015/raw, Middlebury 2014)"
     )
@@ -31,6 +31,12 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--limit", type=int_range(1), help="score only the first N samples")
     parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
+    parser.add_argument(
+        "--allow-seen",
+        action="store_true",
+        help="score a checkpoint on pairs it trained on (matched by content) or on a folder without split folders "
+        "(a transductive setting); the count is still recorded as seen_in_training",
+    )
 
 
 def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the checkpoint") -> None:

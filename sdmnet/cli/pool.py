@@ -7,7 +7,8 @@ import logging
 
 from phantom.common.cli import add_command
 from sdmnet.cli.options import add_bootstrap_arguments, bootstrap_from_args
-from sdmnet.evaluation.pool import pool, pool_warnings, read_comparison, write_pooled
+from sdmnet.evaluation.pool import pool, pool_warnings, write_pooled
+from sdmnet.evaluation.pool_checks import read_comparison
 
 log = logging.getLogger("sdmnet.evaluation.pool")
 

@@ -3,6 +3,8 @@
 The layouts and how each is recognised are in :mod:`sdmnet.data.layouts` (``--format`` names one instead of
 detecting it). A dataset folder may hold splits (``train``, ``val``, ``test`` and their KITTI / MiddEval3
 names); a folder without them is read whole, but never another split in place of the one asked for.
+:attr:`Discovery.split` says which: scoring a checkpoint on a folder read whole is refused unless asked for
+(``--allow-seen``, :func:`sdmnet.evaluation.scoring.check_unseen`), and the outputs record ``held_out``.
 
 Images may be PNG or JPEG (also TIFF, BMP, PGM/PPM), 8 or 16 bit, grey or colour (converted to grey with
 OpenCV's luma weights). Discovery reads only file names and image headers (:mod:`sdmnet.data.headers`), so
@@ -34,15 +36,26 @@ SPLIT_ALIASES = {
 
 @dataclass
 class Discovery:
-    """The result of :func:`find_pairs`: the pairs in name order, the layout, and what was left out."""
+    """The result of :func:`find_pairs`: the pairs in name order, the layout, and what was left out.
+
+    ``split`` is the split asked for when a split folder of that name (or alias) was read, and ``""`` when the
+    folder was read whole (no split folders, ``split=""``, or ``--left``/``--right``): then nothing marks these
+    pairs as held out from any other use of the folder (:attr:`held_out`).
+    """
 
     pairs: list[PairRef]
     fmt: str
     root: Path
     skipped: list[str] = field(default_factory=list)
+    split: str = ""
 
     def __len__(self) -> int:
         return len(self.pairs)
+
+    @property
+    def held_out(self) -> bool:
+        """Whether the pairs came from a real split folder (a folder read whole holds every pair of it)."""
+        return bool(self.split)
 
 
 def detect_format(root: str | Path) -> str:
@@ -117,7 +130,8 @@ def find_pairs(
         skip_bad: leave out (and log) pairs with a problem instead of stopping at the first.
 
     Returns:
-        The :class:`Discovery` (``pairs`` each with its (H, W) from the headers).
+        The :class:`Discovery` (``pairs`` each with its (H, W) from the headers; ``split`` the split read, ``""``
+        for a folder read whole).
 
     Raises:
         ReaderError: no folder, an unknown layout, or no pair found (one line naming the folder).
@@ -126,6 +140,7 @@ def find_pairs(
     if (left is None) != (right is None):
         raise ReaderError("give both --left and --right (two folders of images matched by file name)")
     problems: list[str] = []
+    read = ""  # the split folder read; "" = the folder read whole
     if left is not None:
         left, right = Path(left), Path(right)
         base = Path(root) if root is not None else left.parent
@@ -150,6 +165,7 @@ def find_pairs(
             if others:  # never read another split in place of the one asked for
                 raise ReaderError(f"{root}: no '{split}' split (it has {', '.join(others)})")
             log.info("%s has no '%s' folder: reading the whole folder", root, split)
+        read = split if folder != root else ""
         refs = layout.list_pairs(folder, problems)
     refs = _check_sizes(refs, problems)
     if problems and not skip_bad:
@@ -161,7 +177,7 @@ def find_pairs(
         log.warning("skipped %d bad pairs or files in %s, kept %d pairs", len(problems), folder, len(refs))
     if not refs:
         raise ReaderError(f"{folder}: no {fmt} stereo pairs found for split '{split}'")
-    return Discovery(refs, fmt, folder, problems)
+    return Discovery(refs, fmt, folder, problems, read)
 
 
 __all__ = [

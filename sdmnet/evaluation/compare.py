@@ -11,6 +11,13 @@ Writes ``CMP/comparison.md`` and ``CMP/comparison.json`` (the mean figures of ev
 ``CMP/comparison.png`` (rows = samples; columns = left image, label, then each method's disparity and error, all
 on one disparity scale and one error scale) and, per method, the full evaluation of :mod:`sdmnet.evaluation.run` in
 ``CMP/methods/NAME/``.
+
+``comparison.json`` also holds ``samples`` (the scored pairs' name, split and content hash, in scoring order),
+``held_out`` and, per method, ``timing`` (what its ``s / pair`` measures: ``in-process, warm, both views`` or
+``reported by DIR/timings.json``; :func:`sdmnet.evaluation.scoring.timing_label`) and, per checkpoint method,
+``seen_in_training``. A checkpoint that trained on a scored pair, or scores a folder without split folders, stops
+the comparison before anything is tuned, scored or written, unless ``allow_seen``
+(:func:`sdmnet.evaluation.scoring.check_unseen`).
 """
 
 from __future__ import annotations
@@ -32,11 +39,19 @@ from sdmnet.evaluation.intervals import (
     paired_markdown,
     warnings_markdown,
 )
-from sdmnet.evaluation.method_specs import method_from_spec
-from sdmnet.evaluation.methods import EvalError, load_checkpoint_method
+from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.oracles import ORACLE_TITLES
-from sdmnet.evaluation.report import fmt_figure, thumb, write_evaluation
-from sdmnet.evaluation.scoring import Scored, check_methods, clean, error_map, score_split, shared_scale
+from sdmnet.evaluation.report import fmt_figure, seen_cell, thumb, timing_kind, write_evaluation
+from sdmnet.evaluation.scoring import (
+    Scored,
+    check_methods,
+    check_unseen,
+    clean,
+    error_map,
+    score_split,
+    scored_records,
+    shared_scale,
+)
 
 FIGURE_SAMPLES = 8
 TABLE_COLUMNS = [
@@ -99,10 +114,13 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
     both = all(d["mean"].get("reconstruction", {}).get("ssim_right") is not None for d in docs.values())
     rec_keys = ("ssim", "l1") if both else ("ssim_left", "l1_left")
     header += ["SSIM", "L1 (0-255)"] if both else ["SSIM (left view)", "L1 (left view, 0-255)"]
-    header += ["s / pair"]
-    n = len(next(iter(docs.values()))["samples"])
+    header += ["s / pair", "seen in training"]
+    first_doc = next(iter(docs.values()))
+    n = len(first_doc["samples"])
+    held = first_doc.get("held_out")
+    held_line = {True: "held out: a split folder", False: "not held out: a folder without split folders"}.get(held)
     lines = [
-        f"# Comparison on {data} (split {split}, {n} samples)",
+        f"# Comparison on {data} (split {split}, {n} samples{'; ' + held_line if held_line else ''})",
         "",
         "Means over samples; the definitions are in each method's metrics.json.",
         "",
@@ -115,7 +133,7 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
             figures = doc["mean"]["masks"].get(mask, {})
             cells += [fmt_figure(figures.get(key)) for key, _ in TABLE_COLUMNS]
         rec = doc["mean"].get("reconstruction", {})
-        cells += [fmt_figure(rec.get(k)) for k in rec_keys] + [fmt_figure(doc["mean"].get("seconds"))]
+        cells += [fmt_figure(rec.get(k)) for k in rec_keys] + [fmt_figure(doc["mean"].get("seconds")), seen_cell(doc)]
         lines.append("| " + " | ".join(cells) + " |")
     for group, title in ORACLE_TITLES.items():
         figures_of = next(iter(docs.values()))["mean"].get(group)
@@ -126,12 +144,33 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
             figures = figures_of.get(mask, {})
             cells += [fmt_figure(figures.get("mae_px")), fmt_figure(figures.get("bad_1_pct"))]
             cells += ["-"] * (len(TABLE_COLUMNS) - 2)
-        cells += ["-", "-", "-"]
+        cells += ["-", "-", "-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += table_notes(docs)
     if paired:
         lines += comparison_interval_markdown(docs, paired, masks)
     lines += warnings_markdown(flat_map_warnings((name, d.get("flat_map_check")) for name, d in docs.items()))
     return "\n".join(lines) + "\n"
+
+
+def table_notes(docs: dict[str, dict]) -> list[str]:
+    """The notes under the table: what each method's ``s / pair`` measures, and what ``seen in training`` counts."""
+    timings = {name: doc["method_config"].get("timing", "in-process") for name, doc in docs.items()}
+    lines = ["", "s / pair: " + "; ".join(f"{name}: {label}" for name, label in timings.items()) + "."]
+    if any(timing_kind(label) == "in-process" for label in timings.values()):
+        lines[-1] += (
+            " In-process: the wall time of the method's prediction per pair (both views: the pair and the mirrored "
+            "pair, unless said), the first pair's call being the warm-up and not timed."
+        )
+    if any(timing_kind(label) == "reported" for label in timings.values()):
+        lines[-1] += " Reported: the folder's own figures, not measured here, so not comparable with in-process ones."
+    if any("seen_in_training" in doc for doc in docs.values()):
+        lines += [
+            "",
+            "seen in training: the scored pairs whose content (SHA-256 of the decoded pixels) is among the "
+            "checkpoint's training pairs; unknown: the checkpoint predates pair records; -: not a checkpoint.",
+        ]
+    return lines
 
 
 def comparison_interval_markdown(docs: dict[str, dict], paired: dict, masks: Sequence[str]) -> list[str]:
@@ -174,6 +213,20 @@ def paired_rows(per_method: dict[str, list[Scored]], boot: Bootstrap, masks: Seq
     return {"bootstrap": boot.describe(), "reference": names[0], "rows": rows}
 
 
+def comparison_entry(doc: dict) -> dict:
+    """One method's row of ``comparison.json``: config, means, intervals, timing and, for a checkpoint, its
+    ``seen_in_training``."""
+    entry = {
+        "config": doc["method_config"],
+        "mean": doc["mean"],
+        "intervals": doc["intervals"],
+        "timing": doc["method_config"].get("timing"),
+    }
+    if "seen_in_training" in doc:
+        entry["seen_in_training"] = doc["seen_in_training"]
+    return entry
+
+
 def compare(
     data: str | Path,
     split: str,
@@ -185,6 +238,7 @@ def compare(
     limit: int | None = None,
     skip_bad: bool = False,
     boot: Bootstrap | None = None,
+    allow_seen: bool = False,
 ) -> dict[str, dict]:
     """Score every method on the same samples and write the table, the figure and each method's evaluation.
 
@@ -199,9 +253,13 @@ def compare(
         limit: score only the first ``limit`` samples.
         skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.data.pairs.find_pairs`).
         boot: bootstrap settings of the intervals (default :class:`Bootstrap`).
+        allow_seen: score checkpoints on pairs they trained on, or on a folder without split folders.
 
     Returns:
         ``{method name: its metrics.json document}``.
+
+    Raises:
+        SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
     if not methods:
         raise EvalError("nothing to compare: give --method NAME=KIND:VALUE ..., --predictions, --runs and/or --sgbm")
@@ -210,6 +268,9 @@ def compare(
     fmt, every = found.fmt, found.pairs
     refs = every[:limit]
     check_methods(methods, every, refs)
+    records = scored_records(refs, found.split)
+    held = found.held_out
+    check_unseen(methods, records, held_out=held, allow_seen=allow_seen, data=str(data), split=split)
     names = unique_names([getattr(m, "name", "method") for m in methods])
     per_method = {name: score_split(refs, m) for name, m in zip(names, methods, strict=True)}
     scale = shared_scale(next(iter(per_method.values())), error_max)
@@ -217,7 +278,16 @@ def compare(
     docs = {}
     for (name, results), method in zip(per_method.items(), methods, strict=True):
         docs[name] = write_evaluation(
-            results, method, out / "methods" / name, data=str(data), split=split, fmt=fmt, scale=scale, boot=boot
+            results,
+            method,
+            out / "methods" / name,
+            data=str(data),
+            split=split,
+            fmt=fmt,
+            scale=scale,
+            boot=boot,
+            records=records,
+            held_out=held,
         )
         docs[name]["method"] = name
     masks = [m for m in MASK_NAMES if any(m in d["mean"]["masks"] for d in docs.values())]
@@ -231,10 +301,9 @@ def compare(
             "split": split,
             "format": fmt,
             "scales": scale,
-            "methods": {
-                name: {"config": d["method_config"], "mean": d["mean"], "intervals": d["intervals"]}
-                for name, d in docs.items()
-            },
+            "held_out": held,
+            "samples": [record.as_dict() for record in records],
+            "methods": {name: comparison_entry(d) for name, d in docs.items()},
             "paired": paired,
             "definitions": next(iter(docs.values()))["definitions"],
         },
@@ -242,66 +311,9 @@ def compare(
     return docs
 
 
-def comparison_methods(
-    data: str | Path,
-    split: str,
-    out: str | Path,
-    *,
-    runs: Sequence[str | Path] = (),
-    sgbm: bool = False,
-    specs: Sequence[str] = (),
-    fmt: str | None = None,
-    device: str = "cpu",
-    precision: str = "checkpoint",
-    sgbm_params: str | Path | None = None,
-    tune_data: str | Path | None = None,
-    store_with_data: bool = False,
-    skip_bad: bool = False,
-) -> list[Callable]:
-    """The methods of one comparison, in table order: the runs, then SGBM, then each ``NAME=KIND:VALUE`` spec.
-
-    Args:
-        data: the dataset folder (SGBM is tuned on its val split, never on ``split``).
-        split: the split to score.
-        out: the output folder (where tuned SGBM parameters are stored unless ``store_with_data``).
-        runs: SDMNet run folders or checkpoint files.
-        sgbm: add OpenCV SGBM after the runs.
-        specs: named methods (:func:`sdmnet.evaluation.method_specs.method_from_spec`).
-        fmt: the dataset format, or None to detect it.
-        device: torch device of the checkpoints.
-        precision: autocast precision of the checkpoints.
-        sgbm_params: an SGBM parameter JSON to use as it is (None: tuned).
-        tune_data: tune SGBM on this folder instead.
-        store_with_data: store tuned parameters as ``DATA/sgbm_params.json``.
-        skip_bad: leave out pairs that cannot be read while tuning.
-    """
-    from sdmnet.evaluation.sgbm import sgbm_for_split
-
-    methods: list[Callable] = [load_checkpoint_method(run, device, precision=precision) for run in runs]
-    if sgbm:
-        options = {
-            "params_file": sgbm_params,
-            "tune_data": tune_data,
-            "store_with_data": store_with_data,
-            "skip_bad": skip_bad,
-        }
-        methods.append(sgbm_for_split(data, split, fmt, out=out, **options))
-    for spec in specs:
-        methods.append(
-            method_from_spec(
-                spec,
-                data=data,
-                fmt=fmt,
-                out=out,
-                device=device,
-                precision=precision,
-                sgbm_params=sgbm_params,
-                split=split,
-                tune_data=tune_data,
-                store_with_data=store_with_data,
-            )
-        )
-    return methods
-
-
-__all__ = ["compare", "comparison_figure", "comparison_markdown", "comparison_methods", "unique_names"]
+__all__ = [
+    "compare",
+    "comparison_figure",
+    "comparison_markdown",
+    "unique_names",
+]

@@ -18,10 +18,11 @@ import torch
 from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import INFERENCE_PRECISIONS, to_dict
-from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config, read_checkpoint
+from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config, read_checkpoint, stored_pairs
 from sdmnet.nn.device import resolve_device
 from sdmnet.nn.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
 from sdmnet.nn.precision import exact_float32, native_bfloat16, resolve_precision
+from sdmnet.provenance import PairRecord
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -35,13 +36,23 @@ class Predictor:
 
     Attributes:
         config: the resolved run configuration of the checkpoint, as a plain dict (``model``, ``loss``,
-            ``train``), plus ``checkpoint``, ``iteration`` and ``perceptual``.
+            ``train``), plus ``checkpoint``, ``iteration``, ``perceptual``, ``precision`` and ``trained_on`` (the
+            number of training pairs, None where unknown, and the dataset hash).
+        training_pairs: the checkpoint's training pairs (:class:`sdmnet.provenance.PairRecord`), None for a
+            checkpoint that predates pair records (unknown).
     """
 
-    def __init__(self, model: SDMNet, config: dict[str, Any], device: torch.device) -> None:
+    def __init__(
+        self,
+        model: SDMNet,
+        config: dict[str, Any],
+        device: torch.device,
+        training_pairs: list[PairRecord] | None = None,
+    ) -> None:
         self.model = model.eval()
         self.config = config
         self.device = device
+        self.training_pairs = training_pairs
 
     def __call__(self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None) -> np.ndarray:
         """Disparity of the left view.
@@ -142,4 +153,9 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
         perceptual=ckpt.get("perceptual", ""),
         precision={"trained": trained, "used": used},
     )
-    return Predictor(model, info, dev)
+    training = stored_pairs(ckpt, "training_pairs", str(path))
+    info["trained_on"] = {
+        "pairs": None if training is None else len(training),
+        "dataset_hash": ckpt.get("dataset_hash"),
+    }
+    return Predictor(model, info, dev, training)

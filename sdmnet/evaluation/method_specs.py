@@ -1,17 +1,26 @@
 """Method specs, as ``sdmnet compare --method`` and :mod:`sdmnet.api` take them: ``[NAME=]KIND[:VALUE]``.
 
-``ckpt:RUN`` (an SDMNet run folder or ``ckpt.pt``), ``sgbm`` (tuned on ``DATA/val``, never on the scored split),
-``sgbm:PARAMS.json``,
+``ckpt:RUN`` (an SDMNet run folder or ``ckpt.pt``), ``sgbm`` (tuned on ``DATA/val``, never on the scored split;
+stored parameters reused only while ``DATA/val``'s content hash is the one they were tuned on),
+``sgbm:PARAMS.json`` (used as asked; its ``tuning`` record says ``tuned_on_hash`` and whether it is that of
+``DATA/val``, ``tuned_on_matches``, with one warning line when not),
 ``predictions:DIR`` (a folder of a user's disparities, :mod:`sdmnet.evaluation.prediction_folder`).
+
+Also the methods of one ``sdmnet compare`` (:func:`comparison_methods`: the runs, SGBM, then each spec), made in the
+order :func:`build_checked` gives so that the checkpoints' seen-in-training check (:func:`check_before_scoring`,
+:func:`sdmnet.evaluation.scoring.check_unseen`) runs before SGBM tunes and stores its parameters: a comparison
+refused for seen pairs tunes and writes nothing.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.methods import EvalError, load_checkpoint_method
 from sdmnet.evaluation.prediction_folder import PredictionFolder
+from sdmnet.evaluation.scoring import check_unseen, is_checkpoint_method, scored_records
 
 KINDS = ("ckpt", "sgbm", "predictions")
 SPEC_FORMS = "[NAME=]ckpt:RUN, [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
@@ -87,4 +96,119 @@ def predictions_spec(value: str) -> str:
     return f"{name}=predictions:{folder}" if sep else f"predictions:{value}"
 
 
-__all__ = ["KINDS", "SPEC_FORMS", "method_from_spec", "parse_spec", "predictions_spec"]
+def check_before_scoring(
+    data: str | Path,
+    split: str,
+    methods: Sequence[Callable],
+    *,
+    fmt: str | None = None,
+    limit: int | None = None,
+    skip_bad: bool = False,
+    allow_seen: bool = False,
+) -> None:
+    """:func:`sdmnet.evaluation.scoring.check_unseen` for the checkpoint methods among ``methods``, before the
+    others are built (SGBM tunes and stores its parameters): a refusal leaves nothing behind."""
+    if not any(is_checkpoint_method(m) for m in methods):
+        return
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    records = scored_records(found.pairs[:limit], found.split)
+    check_unseen(
+        methods, records, held_out=found.held_out, allow_seen=allow_seen, data=str(data), split=split, warn=False
+    )
+
+
+def build_checked(makers: Sequence[tuple[bool, Callable[[], Callable]]], check: Callable[[list], None]) -> list:
+    """The methods of ``makers`` (``(tunes, make)`` each) in their order: first every one that does not tune, then
+    ``check`` on those, then the tuning ones (whose making writes files)."""
+    made: dict[int, Callable] = {i: make() for i, (tunes, make) in enumerate(makers) if not tunes}
+    check(list(made.values()))
+    made.update({i: make() for i, (tunes, make) in enumerate(makers) if tunes})
+    return [made[i] for i in range(len(makers))]
+
+
+def comparison_methods(
+    data: str | Path,
+    split: str,
+    out: str | Path,
+    *,
+    runs: Sequence[str | Path] = (),
+    sgbm: bool = False,
+    specs: Sequence[str] = (),
+    fmt: str | None = None,
+    device: str = "cpu",
+    precision: str = "checkpoint",
+    sgbm_params: str | Path | None = None,
+    tune_data: str | Path | None = None,
+    store_with_data: bool = False,
+    skip_bad: bool = False,
+    limit: int | None = None,
+    allow_seen: bool = False,
+) -> list[Callable]:
+    """The methods of one comparison, in table order: the runs, then SGBM, then each ``NAME=KIND:VALUE`` spec.
+
+    The checkpoints are loaded and checked first (:func:`check_before_scoring`), SGBM tuned after: a comparison
+    refused for seen pairs tunes and writes nothing.
+
+    Args:
+        data: the dataset folder (SGBM is tuned on its val split, never on ``split``).
+        split: the split to score.
+        out: the output folder (where tuned SGBM parameters are stored unless ``store_with_data``).
+        runs: SDMNet run folders or checkpoint files.
+        sgbm: add OpenCV SGBM after the runs.
+        specs: named methods (:func:`sdmnet.evaluation.method_specs.method_from_spec`).
+        fmt: the dataset format, or None to detect it.
+        device: torch device of the checkpoints.
+        precision: autocast precision of the checkpoints.
+        sgbm_params: an SGBM parameter JSON to use as it is (None: tuned).
+        tune_data: tune SGBM on this folder instead.
+        store_with_data: store tuned parameters as ``DATA/sgbm_params.json``.
+        skip_bad: leave out pairs that cannot be read while tuning.
+        limit: the number of scored samples (the first ones), for the check.
+        allow_seen: let checkpoints score pairs they trained on, or a folder without split folders.
+    """
+    from sdmnet.evaluation.sgbm import sgbm_for_split
+
+    makers: list[tuple[bool, Callable[[], Callable]]] = [
+        (False, lambda run=run: load_checkpoint_method(run, device, precision=precision)) for run in runs
+    ]
+    if sgbm:
+        options = {
+            "params_file": sgbm_params,
+            "tune_data": tune_data,
+            "store_with_data": store_with_data,
+            "skip_bad": skip_bad,
+        }
+        makers.append((True, lambda: sgbm_for_split(data, split, fmt, out=out, **options)))
+    for spec in specs:
+        tunes = parse_spec(spec)[1] == "sgbm"
+        makers.append(
+            (
+                tunes,
+                lambda spec=spec: method_from_spec(
+                    spec,
+                    data=data,
+                    fmt=fmt,
+                    out=out,
+                    device=device,
+                    precision=precision,
+                    sgbm_params=sgbm_params,
+                    split=split,
+                    tune_data=tune_data,
+                    store_with_data=store_with_data,
+                ),
+            )
+        )
+    checks = {"fmt": fmt, "limit": limit, "skip_bad": skip_bad, "allow_seen": allow_seen}
+    return build_checked(makers, lambda made: check_before_scoring(data, split, made, **checks))
+
+
+__all__ = [
+    "KINDS",
+    "SPEC_FORMS",
+    "build_checked",
+    "check_before_scoring",
+    "comparison_methods",
+    "method_from_spec",
+    "parse_spec",
+    "predictions_spec",
+]

@@ -16,6 +16,7 @@ import numpy as np
 
 from phantom.common.config import UserError
 from render.formats import Calib
+from sdmnet.provenance import PairRecord
 
 
 class EvalError(UserError, ValueError):
@@ -24,11 +25,17 @@ class EvalError(UserError, ValueError):
 
 @dataclass
 class CheckpointMethod:
-    """An SDMNet checkpoint as a method (``sdmnet.evaluation.inference.load_predictor``)."""
+    """An SDMNet checkpoint as a method (``sdmnet.evaluation.inference.load_predictor``).
+
+    ``checkpoint`` is its file and ``training_pairs`` the pairs it trained on (None: the checkpoint predates pair
+    records); scoring counts the scored pairs among them (:func:`sdmnet.evaluation.scoring.check_unseen`).
+    """
 
     name: str
     predictor: Any
     config: dict
+    checkpoint: Path | None = None
+    training_pairs: list[PairRecord] | None = None
 
     def __call__(self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None) -> np.ndarray:
         return np.asarray(self.predictor(left, right, calib), dtype=np.float32)
@@ -55,7 +62,9 @@ def load_checkpoint_method(
         raise EvalError(f"SDMNet inference is not available ({exc}); use --method sgbm") from None
     predictor = load_predictor(path, device=device, precision=precision)
     config = dict(getattr(predictor, "config", {}) or {})
-    return CheckpointMethod(name or path.parent.name or "sdmnet", predictor, {"checkpoint": str(path), **config})
+    name = name or path.parent.name or "sdmnet"
+    training = getattr(predictor, "training_pairs", None)
+    return CheckpointMethod(name, predictor, {"checkpoint": str(path), **config}, path, training)
 
 
 def load_method(

@@ -13,23 +13,27 @@ gives each method and figure a (K, N) matrix: comparison k, sample j. From it co
 A method that is the same in every comparison (SGBM, a prediction folder) gives K equal rows; its interval is
 then that of the samples alone.
 
+Pooling pairs sample j of one comparison with sample j of another, so they must be the same pair: the samples are
+matched by content, the SHA-256 of their decoded pixels that ``comparison.json`` records (``samples``, PairRecord
+dicts, :mod:`sdmnet.provenance`), not by name; a re-rendered set under the same names is refused, and so is a
+folder written before ``compare`` recorded the hashes. Each checkpoint method must also have run at one precision
+(``methods[NAME].config.precision.used``) in every comparison: a bfloat16 run pooled with float32 runs would pass a
+precision difference off as a seed difference. Reading the folders and these checks are
+:mod:`sdmnet.evaluation.pool_checks`'s.
+
 Writes ``POOL/pooled.md`` (the tables), ``POOL/pooled.json`` (the same figures) and ``POOL/pooled.png`` (per mask,
 each method's mean per comparison as a dot and the pooled interval as a bar).
 """
 
 from __future__ import annotations
 
-import json
-import logging
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.data.masks import MASK_NAMES
 from sdmnet.evaluation.figures import write_rgb
@@ -47,108 +51,11 @@ from sdmnet.evaluation.intervals import (
     warnings_markdown,
 )
 from sdmnet.evaluation.oracles import ORACLE_SHORT_TITLES
+from sdmnet.evaluation.pool_checks import Comparison, check_poolable
 from sdmnet.evaluation.report import fmt_figure
-
-log = logging.getLogger(__name__)
 
 FLAT = "reference_flat"
 KEY_TITLES = {"mae_px": "MAE px", "bad_1_pct": "bad-1 %"}
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """One ``sdmnet compare`` folder: its split, its methods in table order, and each one's per-sample scores."""
-
-    folder: Path
-    data: str
-    split: str
-    samples: tuple[str, ...]
-    scores: dict[str, list[dict]]
-
-
-def read_comparison(folder: str | Path) -> Comparison:
-    """Read ``FOLDER/comparison.json`` and every method's ``FOLDER/methods/NAME/metrics.json``.
-
-    Raises:
-        UserError: a file is missing or is not what ``sdmnet compare`` writes, or the methods disagree on the
-            samples.
-    """
-    folder = Path(folder)
-    doc = _read_json(folder / "comparison.json", "a folder written by `sdmnet compare`")
-    methods = doc.get("methods")
-    if not isinstance(methods, dict) or not methods:
-        raise UserError(f"{folder / 'comparison.json'}: no 'methods' table; is this a `sdmnet compare` folder?")
-    scores: dict[str, list[dict]] = {}
-    names: tuple[str, ...] | None = None
-    for name in methods:
-        path = folder / "methods" / name / "metrics.json"
-        samples = _read_json(path, f"the evaluation of method {name!r}").get("samples")
-        if not isinstance(samples, list) or not samples:
-            raise UserError(f"{path}: no per-sample scores ('samples')")
-        these = tuple(str(s.get("name")) for s in samples)
-        if names is not None and these != names:
-            raise UserError(f"{path}: its samples differ from those of the other methods of {folder}")
-        names, scores[name] = these, samples
-    assert names is not None
-    return Comparison(
-        folder=folder, data=str(doc.get("data")), split=str(doc.get("split")), samples=names, scores=scores
-    )
-
-
-def _read_json(path: Path, what: str) -> dict:
-    if not path.is_file():
-        raise UserError(f"{path}: no such file ({what})")
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from exc
-    if not isinstance(doc, dict):
-        raise UserError(f"{path}: not a JSON object")
-    return doc
-
-
-def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | None) -> list[str]:
-    """The methods to pool (``methods``, or all of the first comparison's), after checking that every comparison
-    has them and scored the same samples of the same split in the same order.
-
-    Raises:
-        UserError: fewer than two comparisons, one given twice, a missing method, or another split or other
-            samples.
-    """
-    if len(comparisons) < 2:
-        raise UserError("pool needs two or more comparison folders (one per training seed)")
-    seen: set[Path] = set()
-    for cmp in comparisons:
-        if cmp.folder.resolve() in seen:
-            raise UserError(f"{cmp.folder}: given twice; each comparison must stand for another training seed")
-        seen.add(cmp.folder.resolve())
-    first = comparisons[0]
-    names = list(methods) if methods else list(first.scores)
-    for cmp in comparisons:
-        missing = [n for n in names if n not in cmp.scores]
-        if missing:
-            have = ", ".join(cmp.scores)
-            raise UserError(f"{cmp.folder}: no method {missing[0]!r} (it has: {have}); choose with --methods")
-        if cmp.split != first.split:
-            raise UserError(f"{cmp.folder}: split {cmp.split!r}, but {first.folder} scored {first.split!r}")
-        if cmp.samples != first.samples:
-            where = next(
-                (i for i, (a, b) in enumerate(zip(cmp.samples, first.samples, strict=False)) if a != b),
-                min(len(cmp.samples), len(first.samples)),
-            )
-            raise UserError(
-                f"{cmp.folder}: its {len(cmp.samples)} samples are not {first.folder}'s {len(first.samples)} "
-                f"in the same order (first difference at position {where}); pool comparisons of one split"
-            )
-        if cmp.data != first.data:
-            log.warning(
-                "%s scored %s, %s scored %s: pooling pairs their samples by name, so they must be the same pairs",
-                cmp.folder,
-                cmp.data,
-                first.folder,
-                first.data,
-            )
-    return names
 
 
 def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[str] | None = None) -> dict[str, Any]:
@@ -334,12 +241,9 @@ def write_pooled(doc: Mapping, out: str | Path) -> list[Path]:
 
 
 __all__ = [
-    "Comparison",
-    "check_poolable",
     "pool",
     "pool_warnings",
     "pooled_figure",
     "pooled_markdown",
-    "read_comparison",
     "write_pooled",
 ]

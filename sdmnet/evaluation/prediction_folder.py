@@ -12,7 +12,8 @@ One left-view disparity per sample of the split, matched to the samples by name,
 name). PFM and ``.npy`` use inf or nan for pixels without a prediction; like KITTI's devkit, such pixels are
 filled by background interpolation before scoring and counted in ``density_pct``.
 
-Optional timing, seconds per sample (for the ``s / pair`` column):
+Optional timing, seconds per sample (for the ``s / pair`` column, labelled ``reported by FILE``: they are the
+folder's figures, measured however its maker measured them, not timed here):
 
 - ``DIR/timings.json``: a JSON object ``{"NAME": seconds, ...}`` (or any file given as ``timings=``),
 - Middlebury's ``DIR/NAME/timeTAG.txt`` (or ``time.txt``): one number, seconds.
@@ -41,6 +42,7 @@ from sdmnet.evaluation.methods import EvalError
 SUFFIXES = (".pfm", ".png", ".npy")
 FORMS = "NAME/disp0.pfm, NAME.pfm, NAME.png (KITTI uint16 / 256) or NAME.npy"
 TIMINGS_FILE = "timings.json"
+MIDDLEBURY_TIMES = "Middlebury NAME/time*.txt"
 
 
 def _sample_folder_file(folder: Path) -> Path | None:
@@ -132,6 +134,7 @@ class PredictionFolder:
         folder: the prediction folder.
         files: ``{sample name: prediction file}``.
         timings: ``{sample name: seconds}`` from the timing file(s), empty without one.
+        timing: what its seconds are: ``reported by FILE`` (or the Middlebury files), ``none (no timing file)``.
         config: what ``metrics.json`` records as ``method_config``.
     """
 
@@ -152,12 +155,21 @@ class PredictionFolder:
         if not self.files:
             raise EvalError(f"{self.folder}: no predictions found (looked for {FORMS})")
         self.timings, self.timing_source = self._find_timings(timings)
+        self.timing = self._timing_label()
         self.config = {
             "predictions": str(self.folder),
             "forms": sorted({self._form(p) for p in self.files.values()}),
             "timings": self.timing_source,
             "right_view": False,
         }
+
+    def _timing_label(self) -> str:
+        """What the ``s / pair`` column shows for this folder (:func:`sdmnet.evaluation.scoring.timing_label`)."""
+        if not self.timing_source:
+            return "none (no timing file)"
+        if self.timing_source == MIDDLEBURY_TIMES:
+            return f"reported by {self.folder}/NAME/time*.txt (Middlebury)"
+        return f"reported by {self.timing_source}"
 
     def _form(self, path: Path) -> str:
         if path.parent != self.folder:
@@ -179,7 +191,7 @@ class PredictionFolder:
                 raise EvalError(f"{path.parent}: {len(times)} time files ({listed}); keep one")
             if times:
                 out[name] = read_time_txt(times[0])
-        return out, ("Middlebury NAME/time*.txt" if out else None)
+        return out, (MIDDLEBURY_TIMES if out else None)
 
     def check(self, names: Sequence[str], scored: Sequence[str] | None = None) -> None:
         """One line for a prediction of a name outside the split, or a scored sample without a prediction.

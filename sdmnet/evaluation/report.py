@@ -3,6 +3,13 @@
 Every colour map of one evaluation uses one shared scale (:func:`sdmnet.evaluation.scoring.shared_scale`);
 ``figure.png`` follows the paper's Fig. 9 layout (top to bottom: left image, label, prediction, error map; one
 column per sample).
+
+``metrics.json`` also records what was scored and whether it was held out: each entry of ``samples`` holds the
+pair's ``name``, ``split`` (the split folder read, ``""`` for a folder read whole) and ``sha256`` (its content
+hash, :mod:`sdmnet.provenance`) beside its figures; ``held_out`` says whether the scored pairs came from a split
+folder; a checkpoint method adds ``seen_in_training`` (the scored pairs among its training pairs, None where the
+checkpoint predates pair records) and ``seen_pairs``; ``method_config.timing`` says what ``seconds`` measures
+(:func:`sdmnet.evaluation.scoring.timing_label`).
 """
 
 from __future__ import annotations
@@ -27,7 +34,8 @@ from sdmnet.evaluation.intervals import (
 )
 from sdmnet.evaluation.metrics import DEFINITIONS, mean_scores
 from sdmnet.evaluation.oracles import ORACLE_TITLES
-from sdmnet.evaluation.scoring import Scored, clean, error_map
+from sdmnet.evaluation.scoring import Scored, clean, error_map, is_checkpoint_method, seen_pairs, timing_label
+from sdmnet.provenance import PairRecord
 from sdmnet.window import WINDOW_DEFINITION
 
 FIGURE_SAMPLES = 6
@@ -87,6 +95,19 @@ def mean_seconds(results: Sequence[Scored]) -> float | None:
     return float(np.mean(times)) if times else None
 
 
+def provenance_entries(method: Any, records: Sequence[PairRecord] | None, held_out: bool | None) -> dict:
+    """``held_out`` and, for a checkpoint method, ``seen_in_training`` and ``seen_pairs`` (None where unknown)."""
+    entries: dict[str, Any] = {"held_out": held_out}
+    if is_checkpoint_method(method) and records is not None:
+        seen = seen_pairs(method, records)
+        entries["seen_in_training"] = None if seen is None else len(seen)
+        entries["seen_pairs"] = None if seen is None else [
+            {"name": scored.name, "training_name": trained.name, "training_split": trained.split}
+            for scored, trained in seen
+        ]  # fmt: skip
+    return entries
+
+
 def metrics_document(
     results: Sequence[Scored],
     *,
@@ -96,17 +117,27 @@ def metrics_document(
     fmt: str,
     scale: dict,
     boot: Bootstrap | None = None,
+    records: Sequence[PairRecord] | None = None,
+    held_out: bool | None = None,
 ) -> dict:
-    """The content of ``metrics.json``, with the bootstrap intervals of ``boot`` (default settings if None)."""
+    """The content of ``metrics.json``, with the bootstrap intervals of ``boot`` (default settings if None).
+
+    ``records`` are the scored pairs' :class:`PairRecord` in scoring order (their ``split`` and ``sha256`` go into
+    each sample's entry) and ``held_out`` whether they came from a split folder.
+    """
     samples = [{"name": r.sample.name, "path": str(r.sample.path), "seconds": r.seconds, **r.scores} for r in results]
+    if records is not None:
+        for entry, record in zip(samples, records, strict=True):
+            entry.update(split=record.split, sha256=record.sha256)
     used = sorted({m for r in results for m in r.scores["masks"]}, key=MASK_NAMES.index)
     return clean(
         {
             "method": getattr(method, "name", "method"),
-            "method_config": getattr(method, "config", {}),
+            "method_config": {**(getattr(method, "config", {}) or {}), "timing": timing_label(method)},
             "data": data,
             "split": split,
             "format": fmt,
+            **provenance_entries(method, records, held_out),
             "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS, "window": WINDOW_DEFINITION},
             "masks": {m: MASK_DEFINITIONS[m] for m in used},
             "scales": scale,
@@ -154,6 +185,45 @@ def window_line(window: dict | None) -> list[str]:
     ]
 
 
+TIMING_NOTES = {
+    "in-process": ": the first pair's call is the warm-up and is not timed",
+    "reported": "",
+    "none": "",
+}
+
+
+def timing_kind(label: str) -> str:
+    """``in-process``, ``reported`` (by a prediction folder's files) or ``none``, from a timing label."""
+    return "in-process" if label.startswith("in-process") else "reported" if label.startswith("reported") else "none"
+
+
+def seen_cell(doc: dict) -> str:
+    """The ``seen in training`` table cell: the count, ``unknown`` (a checkpoint without pair records) or ``-``
+    (not a checkpoint)."""
+    if "seen_in_training" not in doc:
+        return "-"
+    return "unknown" if doc["seen_in_training"] is None else str(doc["seen_in_training"])
+
+
+def provenance_lines(doc: dict) -> list[str]:
+    """The summary's sentences on whether the scored pairs were held out and seen in training."""
+    n = len(doc["samples"])
+    held = doc.get("held_out")
+    where = (
+        ("from a split folder (held out)" if held else "from a folder read whole (no split folders: not held out)")
+        if held is not None
+        else "(not recorded whether held out)"
+    )
+    lines = ["", f"Scored pairs: {n}, {where}."]
+    if "seen_in_training" in doc:
+        seen = doc["seen_in_training"]
+        if seen is None:
+            lines[-1] += " Seen in training: unknown (the checkpoint predates pair records)."
+        else:
+            lines[-1] += f" Seen in training: {seen} of {n} (by content hash, against the checkpoint's training pairs)."
+    return lines
+
+
 def summary_markdown(doc: dict) -> str:
     """``summary.md``: the mean figures per mask, KITTI 2012 and reconstruction scores, then one row per sample."""
     mean = doc["mean"]
@@ -186,14 +256,16 @@ def summary_markdown(doc: dict) -> str:
         lines += ["", f"**Warning:** {warning}."]
     k12, rec = mean.get("kitti2012", {}), mean.get("reconstruction", {})
     views = "both views" if doc["method_config"].get("right_view", True) else "left view only"
+    timing = doc["method_config"].get("timing", views)
     lines += [
         "",
         f"KITTI 2012: Out-Noc (3 px) {fmt_figure(k12.get('out_noc_3px_pct'))} %, "
         f"Out-All (3 px) {fmt_figure(k12.get('out_all_3px_pct'))} %. "
         f"Reconstruction (section 5.4, {views}): SSIM {fmt_figure(rec.get('ssim'))}, "
         f"L1 {fmt_figure(rec.get('l1'))} (0-255). "
-        f"Mean time per pair ({views}) {fmt_figure(mean.get('seconds'))} s.",
+        f"Mean time per pair {fmt_figure(mean.get('seconds'))} s ({timing}{TIMING_NOTES[timing_kind(timing)]}).",
         *window_line(mean.get("window")),
+        *provenance_lines(doc),
         "",
         "## Per sample",
         "",
@@ -234,10 +306,25 @@ def write_evaluation(
     fmt: str,
     scale: dict,
     boot: Bootstrap | None = None,
+    records: Sequence[PairRecord] | None = None,
+    held_out: bool | None = None,
 ) -> dict:
-    """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document."""
+    """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document.
+
+    ``records`` and ``held_out`` as for :func:`metrics_document`.
+    """
     out = Path(out)
-    doc = metrics_document(results, method=method, data=data, split=split, fmt=fmt, scale=scale, boot=boot)
+    doc = metrics_document(
+        results,
+        method=method,
+        data=data,
+        split=split,
+        fmt=fmt,
+        scale=scale,
+        boot=boot,
+        records=records,
+        held_out=held_out,
+    )
     for result, entry in zip(results, doc["samples"], strict=True):
         entry["files"] = {
             k: f"samples/{result.sample.name}/{v}"

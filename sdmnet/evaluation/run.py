@@ -7,6 +7,11 @@ Writes ``EVAL/metrics.json`` (every figure per sample and mean, the definitions 
 colour map on one shared scale, and ``EVAL/figure.png`` in the paper's Fig. 9 layout (top to bottom: left image,
 label, prediction, error map; one column per sample).
 
+Before anything is scored or written, a checkpoint that trained on a scored pair (by content), or a checkpoint
+scored on a folder without split folders, stops the evaluation with one line unless ``allow_seen``
+(:func:`sdmnet.evaluation.scoring.check_unseen`); ``metrics.json`` records the scored pairs' content hashes,
+``held_out`` and ``seen_in_training``.
+
 The pieces: :mod:`sdmnet.evaluation.methods` (what runs), :mod:`sdmnet.evaluation.scoring` (the loop),
 :mod:`sdmnet.evaluation.report` (the files) and :mod:`sdmnet.cli.eval` (the command).
 """
@@ -20,7 +25,7 @@ from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.intervals import Bootstrap
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.report import write_evaluation
-from sdmnet.evaluation.scoring import check_methods, score_split, shared_scale
+from sdmnet.evaluation.scoring import check_methods, check_unseen, score_split, scored_records, shared_scale
 
 
 def evaluate(
@@ -34,6 +39,7 @@ def evaluate(
     limit: int | None = None,
     skip_bad: bool = False,
     boot: Bootstrap | None = None,
+    allow_seen: bool = False,
 ) -> dict:
     """Score ``method`` on one split and write every output into ``out``.
 
@@ -48,9 +54,13 @@ def evaluate(
         limit: score only the first ``limit`` samples.
         skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.data.pairs.find_pairs`).
         boot: bootstrap settings of the confidence intervals (default :class:`Bootstrap`).
+        allow_seen: score a checkpoint on pairs it trained on, or on a folder without split folders.
 
     Returns:
         The ``metrics.json`` document.
+
+    Raises:
+        SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
     if error_max <= 0:
         raise EvalError(f"--error-max {error_max} must be > 0 px")
@@ -58,6 +68,20 @@ def evaluate(
     fmt, every = found.fmt, found.pairs
     refs = every[:limit]
     check_methods([method], every, refs)
+    records = scored_records(refs, found.split)
+    held = found.held_out
+    check_unseen([method], records, held_out=held, allow_seen=allow_seen, data=str(data), split=split)
     results = score_split(refs, method)
     scale = shared_scale(results, error_max)
-    return write_evaluation(results, method, out, data=str(data), split=split, fmt=fmt, scale=scale, boot=boot)
+    return write_evaluation(
+        results,
+        method,
+        out,
+        data=str(data),
+        split=split,
+        fmt=fmt,
+        scale=scale,
+        boot=boot,
+        records=records,
+        held_out=held,
+    )

@@ -1,8 +1,29 @@
-"""The scoring loop of an evaluation: run a method on every sample of a split and score it against the labels."""
+"""The scoring loop of an evaluation: run a method on every sample of a split and score it against the labels.
+
+Also the checks before anything is scored or written: which scored pairs a checkpoint trained on, by content
+(:func:`check_unseen`), and what the ``s / pair`` figures measure (:func:`timing_label`).
+
+**Seen in training.** The scored pairs are hashed (:func:`sdmnet.provenance.pair_hash`: both views' decoded
+pixels, so a copy under another name, in another split or re-encoded still matches). A *checkpoint method* is one
+with a ``training_pairs`` attribute (:class:`sdmnet.evaluation.methods.CheckpointMethod`; a list of
+:class:`sdmnet.provenance.PairRecord`, or None for a checkpoint that predates pair records: unknown). Its
+``seen_in_training`` is the number of scored pairs whose hash is among its training pairs. Scoring stops with one
+line when that is above 0, or when a checkpoint scores a folder without split folders (read whole: nothing held
+the pairs out of its training), unless ``allow_seen`` (``--allow-seen``): scoring on the training pairs is
+legitimate for a self-supervised model (a transductive setting), but it must be asked for.
+
+**Timing.** A method that runs in the process is timed per pair around its prediction (both views: the pair and
+the mirrored pair, or the left view only for a callable with ``right_view=False``); the first pair's call pays
+the warm-up (allocations, kernel choice, caches), so it is scored but not timed and ``s / pair`` is the mean over
+the other pairs (none with a single pair). A method with a ``timing`` attribute (a prediction folder) reports its
+own seconds, and that attribute says where they come from.
+"""
 
 from __future__ import annotations
 
+import logging
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -11,10 +32,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from sdmnet.data.layouts import PairRef
 from sdmnet.data.readers import EvalSample
-from sdmnet.evaluation.methods import predict_both
+from sdmnet.evaluation.methods import EvalError, predict_both
 from sdmnet.evaluation.metrics import score_sample
+from sdmnet.provenance import PairRecord, pair_hash
 from sdmnet.window import outside_share, window_of
+
+log = logging.getLogger("sdmnet.evaluation.run")
+
+SEEN_SHOWN = 3  # scored pairs named in the one line of a refusal (then the count of the others)
 
 
 def clean(value: Any) -> Any:
@@ -41,15 +68,28 @@ class Scored:
     scores: dict
 
 
+def timing_label(method: Any) -> str:
+    """What the method's ``s / pair`` measures: its own ``timing`` attribute (a prediction folder says where its
+    seconds come from), else ``in-process, warm, both views`` (``left view only`` with ``right_view`` False)."""
+    own = getattr(method, "timing", None)
+    if own:
+        return str(own)
+    views = "both views" if (getattr(method, "config", None) or {}).get("right_view", True) else "left view only"
+    return f"in-process, warm, {views}"
+
+
 def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = True) -> list[Scored]:
     """Run ``method`` on every sample (``PairRef`` or ``EvalSample``) and score it; a progress bar.
 
     A method with ``predict_sample(sample) -> (d_left, d_right or None, seconds or None)`` is asked per sample
     (:class:`sdmnet.evaluation.prediction_folder.PredictionFolder`); any other is called on the pair (and the
-    mirrored pair).
+    mirrored pair). An in-process method's first pair is not timed (its call is the warm-up; module docstring).
     """
     results = []
-    for item in tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair", disable=None):
+    in_process = not getattr(method, "timing", None)
+    for i, item in enumerate(
+        tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair", disable=None)
+    ):
         sample = item.load() if hasattr(item, "load") else item
         if hasattr(method, "predict_sample"):  # a method that reads or computes per sample, e.g. a prediction folder
             d_left, d_right, seconds = method.predict_sample(sample)
@@ -57,6 +97,8 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
             start = time.perf_counter()
             d_left, d_right = predict_both(method, sample.left, sample.right, sample.calib)
             seconds = time.perf_counter() - start
+        if in_process and i == 0:
+            seconds = None  # the warm-up call: scored, not timed
         calib = sample.calib
         scores = score_sample(
             d_left,
@@ -108,3 +150,122 @@ def error_map(result: Scored) -> np.ndarray:
         return np.full(result.disp.shape, np.inf)
     with np.errstate(invalid="ignore"):
         return np.where(np.isfinite(result.sample.disp), np.abs(result.disp - result.sample.disp), np.inf)
+
+
+# ------------------------------------------------------------------------------------------- provenance
+_HASHES: dict[tuple, str] = {}  # content hash by (file, mtime, size) of both views: a pair is read once per process
+
+
+def _file_state(path: Any) -> tuple:
+    stat = os.stat(path)
+    return (os.fspath(path), stat.st_mtime_ns, stat.st_size)
+
+
+def scored_records(refs: Sequence[PairRef], split: str) -> list[PairRecord]:
+    """The :class:`PairRecord` of every scored pair, in scoring order (``split``: the split folder read, ``""``
+    for a folder read whole); hashes are kept per file state, so the check before scoring and the scoring itself
+    read each pair once."""
+    records = []
+    for ref in refs:
+        key = (_file_state(ref.left), _file_state(ref.right))
+        if key not in _HASHES:
+            _HASHES[key] = pair_hash(ref.left, ref.right)
+        records.append(PairRecord(ref.name, split, _HASHES[key]))
+    return records
+
+
+def is_checkpoint_method(method: Any) -> bool:
+    """Whether ``method`` trained on pairs that it can name (it has a ``training_pairs`` attribute, maybe None)."""
+    return hasattr(method, "training_pairs")
+
+
+def seen_pairs(method: Any, samples: Sequence[PairRecord]) -> list[tuple[PairRecord, PairRecord]] | None:
+    """``(scored pair, training pair)`` for every scored pair whose content ``method`` trained on, in scoring order;
+    None where the method's training pairs are unknown (or it is no checkpoint method)."""
+    training = getattr(method, "training_pairs", None)
+    if training is None:
+        return None
+    by_hash = {record.sha256: record for record in training}
+    return [(record, by_hash[record.sha256]) for record in samples if record.sha256 in by_hash]
+
+
+def describe_seen(seen: Sequence[tuple[PairRecord, PairRecord]]) -> str:
+    """The first :data:`SEEN_SHOWN` seen pairs (with their training name where it differs), then the count."""
+    shown = [
+        scored.name
+        if (scored.name, scored.split) == (trained.name, trained.split)
+        else f"{scored.name} (trained on as {trained.split + '/' if trained.split else ''}{trained.name})"
+        for scored, trained in seen[:SEEN_SHOWN]
+    ]
+    more = f" and {len(seen) - SEEN_SHOWN} more" if len(seen) > SEEN_SHOWN else ""
+    return ", ".join(shown) + more
+
+
+def scored_what(split: str, held_out: bool) -> str:
+    """``split test``, or ``the whole folder`` where no folder of that split exists."""
+    return f"split {split}" if held_out else "the whole folder, it has no split folders"
+
+
+class SeenError(EvalError):
+    """Scoring that would count pairs a checkpoint trained on (or could have), worded as one line."""
+
+
+def method_source(method: Any) -> str:
+    """The checkpoint file of a checkpoint method (else its name), for messages."""
+    return str(getattr(method, "checkpoint", None) or getattr(method, "name", "method"))
+
+
+def check_unseen(
+    methods: Sequence[Any],
+    samples: Sequence[PairRecord],
+    *,
+    held_out: bool,
+    allow_seen: bool,
+    data: str,
+    split: str,
+    warn: bool = True,
+) -> None:
+    """Before anything is scored or written: stop unless the checkpoint methods never trained on a scored pair.
+
+    Args:
+        methods: the methods to score (only checkpoint methods, :func:`is_checkpoint_method`, are checked).
+        samples: the scored pairs (:func:`scored_records`).
+        held_out: whether they come from a split folder (``Discovery.held_out``).
+        allow_seen: score anyway (``--allow-seen``); the counts are still recorded, with a warning.
+        data, split: what is scored, for the messages.
+        warn: log the unknown and the allowed cases (a check repeated before scoring passes False).
+
+    Raises:
+        SeenError: a checkpoint trained on a scored pair (named, first few and the count), or a checkpoint scores a
+            folder without split folders.
+    """
+    checkpoints = [m for m in methods if is_checkpoint_method(m)]
+    for method in checkpoints:
+        seen = seen_pairs(method, samples)
+        if seen is None:
+            if warn:
+                log.warning(
+                    "%s predates pair records: whether it trained on the scored pairs is unknown", method_source(method)
+                )
+            continue
+        if not seen:
+            continue
+        listed = describe_seen(seen)
+        if not allow_seen:
+            raise SeenError(
+                f"{method_source(method)}: trained on {len(seen)} of the {len(samples)} scored pairs of {data} "
+                f"({scored_what(split, held_out)}), by content: {listed}; score pairs it did not train on, or pass "
+                "--allow-seen (allow_seen=True from Python) to score them anyway"
+            )
+        if warn:
+            log.warning("%s trained on %d of the %d scored pairs (%s): scored anyway (--allow-seen)",
+                        method_source(method), len(seen), len(samples), listed)  # fmt: skip
+    if checkpoints and not held_out:
+        if not allow_seen:
+            raise SeenError(
+                f"{data}: no split folders, so the whole folder is scored and nothing held its pairs out of the "
+                f"training of {method_source(checkpoints[0])}; give a dataset with train/val/test folders and "
+                "--split, or pass --allow-seen (allow_seen=True from Python) to score the whole folder"
+            )
+        if warn:
+            log.warning("%s has no split folders: the scored pairs are not held out (--allow-seen)", data)

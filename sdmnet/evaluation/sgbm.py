@@ -2,6 +2,15 @@
 
 The matcher itself and its parameters are :mod:`sdmnet.matching`'s (training uses them too); here they are tuned
 on a validation split, saved, read back and run over the samples of a split.
+
+A stored parameter file (``sgbm_params.json``) records in ``tuned_on`` the pairs it was tuned on with their content
+hashes (``pairs``: PairRecord dicts of :mod:`sdmnet.provenance`) and their ``set_hash``: the content of the
+tuning split in one string. A file found implicitly (``DATA/sgbm_params.json``, ``OUT/sgbm_params.json``) is reused
+only when its ``set_hash`` is that of the split being tuned now; a file tuned on other images, or written before
+content hashes, is stale and the split is tuned again. A file the user names (``--sgbm-params``, ``sgbm:FILE``) is
+used as asked, with one warning line when it was tuned on other images than the split that would be tuned now; the
+method's ``tuning`` record (in ``metrics.json`` and ``comparison.json``) says ``tuned_on_hash`` and
+``tuned_on_matches`` (true, false, or null where nothing can be compared).
 """
 
 from __future__ import annotations
@@ -9,7 +18,7 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import fields
 from pathlib import Path
 
@@ -20,6 +29,7 @@ from phantom.common.config import ConfigError, from_table, to_dict
 from phantom.common.files import atomic_write_json
 from sdmnet.evaluation.metrics import disparity_metrics
 from sdmnet.matching import SGBMMatcher, SGBMParams, search_window
+from sdmnet.provenance import PairRecord, pair_hash, set_hash
 
 log = logging.getLogger(__name__)
 
@@ -94,19 +104,54 @@ class TuningError(ConfigError):
     """A tuning request that would tune on the scored samples, worded as one line."""
 
 
-def _tuning_record(data: Path, split: str, refs: Sequence) -> dict:
-    """Where a tuning set lies and which samples it holds (written into sgbm_params.json and metrics.json)."""
+class PairHashes:
+    """Content hashes of pairs (:func:`sdmnet.provenance.pair_hash`), each pair read once per call."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple[Path, Path], str] = {}
+
+    def __call__(self, ref) -> str:
+        """The hash of one :class:`sdmnet.data.layouts.PairRef`."""
+        key = (Path(ref.left), Path(ref.right))
+        if key not in self._cache:
+            self._cache[key] = pair_hash(ref.left, ref.right)
+        return self._cache[key]
+
+
+def _tuning_record(data: Path, split: str, refs: Sequence, hashes: Callable[[object], str] | None = None) -> dict:
+    """Where a tuning set lies, which samples it holds and their content (written into sgbm_params.json and
+    metrics.json): ``pairs`` (PairRecord dicts) and ``set_hash``."""
+    hashes = hashes or PairHashes()
+    pairs = [PairRecord(ref.name, split, hashes(ref)) for ref in refs]
     return {
         "data": str(data),
         "split": split,
         "samples": [ref.name for ref in refs],
         "sample_paths": [str(Path(ref.path).resolve()) for ref in refs if ref.path is not None],
+        "pairs": [pair.as_dict() for pair in pairs],
+        "set_hash": set_hash(pair.sha256 for pair in pairs),
         "criterion": TUNE_CRITERION,
     }
 
 
+def split_record(data: str | Path, split: str, fmt: str | None = None, *, skip_bad: bool = False) -> dict:
+    """The tuning record (:func:`_tuning_record`, with ``set_hash``) of ``split`` of ``data`` as it is now."""
+    from sdmnet.data.pairs import find_pairs
+
+    return _tuning_record(Path(data), split, find_pairs(data, split, fmt, skip_bad=skip_bad).pairs)
+
+
 def _overlap(tuning_paths: Sequence[str], scored: set[str]) -> list[str]:
     return sorted(set(tuning_paths) & scored)
+
+
+def _content_overlap(tuning: Sequence[dict], scored: Mapping[str, str]) -> list[str]:
+    """``TUNING = SCORED`` for each tuning pair (PairRecord dict) whose pixels are those of a scored sample."""
+    return [
+        f"{pair['name']} = {scored[pair['sha256']]}"
+        for pair in tuning
+        if isinstance(pair, dict) and pair.get("sha256") in scored
+    ]
 
 
 def tuning_record(path: str | Path) -> dict:
@@ -118,10 +163,51 @@ def tuning_record(path: str | Path) -> dict:
     return record if isinstance(record, dict) else {}
 
 
-def _stored_matches(path: Path, record: dict) -> bool:
-    """True when a stored parameter file says it was tuned on exactly the samples of ``record``."""
-    stored = tuning_record(path)
-    return bool(stored) and sorted(stored.get("sample_paths", [])) == sorted(record["sample_paths"])
+def stored_matches(path: str | Path, record: Mapping) -> bool:
+    """True when a stored parameter file was tuned on the content of ``record`` (:func:`split_record`): the same
+    ``set_hash``. A file without one (written before content hashes) never matches."""
+    stored = tuning_record(path).get("set_hash")
+    return isinstance(stored, str) and stored == record.get("set_hash")
+
+
+def given_file_tuning(params_file: str | Path, current: Mapping | None) -> dict:
+    """What a parameter file the user named says of its tuning, beside the split that would be tuned now.
+
+    Logs one warning line when it was tuned on other images than ``current`` (:func:`split_record`; None where no
+    split would be tuned) or when it predates content hashes; the file is used all the same (it was asked for).
+
+    Returns:
+        ``{"tuned", "params_file", **its tuned_on record, "tuned_on_hash", "tuned_on_matches", "checked_against"}``:
+        ``tuned_on_matches`` is true or false, or None where the file has no hash or there is nothing to compare.
+    """
+    record = tuning_record(params_file)
+    stored = record.get("set_hash") if isinstance(record.get("set_hash"), str) else None
+    matches = None if stored is None or current is None else stored == current.get("set_hash")
+    checked = None if current is None else {k: current[k] for k in ("data", "split", "set_hash")}
+    if record and stored is None:
+        log.warning(
+            "%s: these SGBM parameters predate content hashes: which images they were tuned on is not known; "
+            "used as given",
+            params_file,
+        )
+    elif matches is False and current is not None:
+        log.warning(
+            "%s: these SGBM parameters were tuned on other images (set hash %s) than split '%s' of %s holds now "
+            "(%s); used as given",
+            params_file,
+            stored[:12],
+            current["split"],
+            current["data"],
+            str(current["set_hash"])[:12],
+        )
+    return {
+        "tuned": bool(record),
+        "params_file": str(params_file),
+        **record,
+        "tuned_on_hash": stored,
+        "tuned_on_matches": matches,
+        "checked_against": checked,
+    }
 
 
 def _tune_and_store(refs: Sequence, record: dict, target: Path) -> SGBMParams:
@@ -132,6 +218,11 @@ def _tune_and_store(refs: Sequence, record: dict, target: Path) -> SGBMParams:
     save_params(target, params, tuned_on=record, grid=grid, results=rows)
     log.info("SGBM parameters tuned and stored in %s", target)
     return params
+
+
+def _tuned_now(record: dict) -> dict:
+    """The ``tuning`` of parameters tuned (or reused) on ``record``, the split being tuned now."""
+    return {"tuned": True, **record, "tuned_on_hash": record["set_hash"], "tuned_on_matches": True}
 
 
 def sgbm_for_split(
@@ -147,12 +238,13 @@ def sgbm_for_split(
 ) -> SGBMMatcher:
     """The SGBM matcher that scores ``split`` of ``data``, tuned on samples that are never scored.
 
-    The rule, in order: ``params_file`` is used as given (refused if its record names a scored sample);
-    ``tune_data`` is a folder to tune on (its ``val`` split, else the whole folder; refused if it shares a
-    sample with the scored split); else ``data``'s own ``val`` split when it has one and it is not the scored
-    split (tuned once, the result reused while the val samples are the same); else no tuning at all: the
-    documented defaults of :class:`SGBMParams`, with a warning that says so. Tuned parameters go to
-    ``out/sgbm_params.json`` (``data/sgbm_params.json`` with ``store_with_data``).
+    The rule, in order: ``params_file`` is used as given (refused if its record names a scored sample, by path or
+    by content; a warning if it was tuned on other images than the split that would be tuned now); ``tune_data`` is
+    a folder to tune on (its ``val`` split, else the whole folder; refused if it shares a sample with the scored
+    split, by path or by content); else ``data``'s own ``val`` split when it has one, it is not the scored split
+    and none of its pairs is scored (tuned once, the result reused while the val split's content hash is the
+    same); else no tuning at all: the documented defaults of :class:`SGBMParams`, with a warning that says so.
+    Tuned parameters go to ``out/sgbm_params.json`` (``data/sgbm_params.json`` with ``store_with_data``).
 
     Args:
         data: the dataset folder to score.
@@ -165,28 +257,41 @@ def sgbm_for_split(
         skip_bad: leave out pairs that cannot be read (see :func:`sdmnet.data.pairs.find_pairs`).
 
     Returns:
-        the matcher; ``matcher.config["tuning"]`` records the tuning set (``samples``: names) or why none.
+        the matcher; ``matcher.config["tuning"]`` records the tuning set (``samples``: names, ``pairs``,
+        ``set_hash``, ``tuned_on_hash``, ``tuned_on_matches``) or why none.
 
     Raises:
         TuningError: the named parameters or tuning folder hold a scored sample.
     """
-    from sdmnet.data.pairs import find_pairs, has_split, split_dir
+    from sdmnet.data.pairs import find_pairs, has_split
 
     data = Path(data)
     scored_refs = find_pairs(data, split, fmt, skip_bad=skip_bad).pairs
     scored = {str(Path(ref.path).resolve()) for ref in scored_refs if ref.path is not None}
+    hashes = PairHashes()
+    scored_content: dict[str, str] = {}
+
+    def scored_by_content() -> dict[str, str]:  # {hash: name}, read on first use
+        if not scored_content:
+            scored_content.update({hashes(ref): ref.name for ref in scored_refs})
+        return scored_content
+
     target = (data if store_with_data else Path(out)) / "sgbm_params.json"
     if params_file is not None:
         params = load_params(params_file)
         record = tuning_record(params_file)
         shared = _overlap(record.get("sample_paths", []), scored)
-        if shared:
+        pairs = record.get("pairs") if isinstance(record.get("pairs"), list) else []
+        same = _content_overlap(pairs, scored_by_content()) if pairs and not shared else []
+        if shared or same:
+            example = shared[0] if shared else same[0]
             raise TuningError(
-                f"{params_file}: these SGBM parameters were tuned on {len(shared)} of the scored samples "
-                f"(e.g. {shared[0]}); tune on samples that are not scored (--tune-data DIR)"
+                f"{params_file}: these SGBM parameters were tuned on {len(shared or same)} of the scored samples "
+                f"(e.g. {example}); tune on samples that are not scored (--tune-data DIR)"
             )
-        tuning = {"tuned": bool(record), "params_file": str(params_file), **(record or {})}
-        return _with_tuning(SGBMMatcher(params), tuning)
+        val = _val_split(data, split, fmt, scored, scored_by_content, hashes, skip_bad)
+        current = None if isinstance(val, str) else val[1]
+        return _with_tuning(SGBMMatcher(params), given_file_tuning(params_file, current))
     if tune_data is not None:
         tune_root = Path(tune_data)
         tune_split = "val" if has_split(tune_root, "val") else ""  # its val split, else the whole folder
@@ -197,29 +302,65 @@ def sgbm_for_split(
                 f"--tune-data {tune_root}: {len(shared)} of its {len(refs)} samples are scored too (e.g. {shared[0]}); "
                 "allowed: a folder whose samples are not in the scored split"
             )
-        record = _tuning_record(tune_root, tune_split, refs)
-        return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), {"tuned": True, **record})
-    val_dir = split_dir(data, "val")
-    if val_dir == data or val_dir == split_dir(data, split):
-        reason = f"{data} has no 'val' split" if val_dir == data else f"the scored split '{split}' is the tuning split"
+        record = _tuning_record(tune_root, tune_split, refs, hashes)
+        same = _content_overlap(record["pairs"], scored_by_content())
+        if same:
+            raise TuningError(
+                f"--tune-data {tune_root}: {len(same)} of its {len(refs)} samples have the pixels of scored samples "
+                f"(e.g. {same[0]}); allowed: a folder whose samples are not in the scored split"
+            )
+        return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), _tuned_now(record))
+    val = _val_split(data, split, fmt, scored, scored_by_content, hashes, skip_bad)
+    if isinstance(val, str):
         log.warning(
             "%s: SGBM is not tuned and uses its documented defaults (SGBMParams); give --tune-data DIR "
             "(samples that are not scored) or --sgbm-params FILE to tune",
-            reason,
+            val,
         )
-        return _with_tuning(SGBMMatcher(SGBMParams()), {"tuned": False, "reason": reason, "samples": []})
-    refs = find_pairs(data, "val", fmt, skip_bad=skip_bad).pairs
-    shared = _overlap([str(Path(r.path).resolve()) for r in refs if r.path is not None], scored)
-    if shared:  # the scored "split" fell back to the whole folder, val included
-        reason = f"the scored samples include the val split of {data}"
-        log.warning("%s: SGBM is not tuned and uses its documented defaults (SGBMParams)", reason)
-        return _with_tuning(SGBMMatcher(SGBMParams()), {"tuned": False, "reason": reason, "samples": []})
-    record = _tuning_record(data, "val", refs)
+        return _with_tuning(SGBMMatcher(SGBMParams()), {"tuned": False, "reason": val, "samples": []})
+    refs, record = val
     for stored in (data / "sgbm_params.json", Path(out) / "sgbm_params.json"):
-        if stored.is_file() and _stored_matches(stored, record):
-            log.info("SGBM parameters from %s (tuned on the same %d val samples)", stored, len(refs))
-            return _with_tuning(SGBMMatcher(load_params(stored)), {"tuned": True, "params_file": str(stored), **record})
-    return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), {"tuned": True, **record})
+        if not stored.is_file():
+            continue
+        if stored_matches(stored, record):
+            log.info("SGBM parameters from %s (tuned on the same %d val pairs, by content)", stored, len(refs))
+            tuning = {**_tuned_now(record), "params_file": str(stored)}
+            return _with_tuning(SGBMMatcher(load_params(stored)), tuning)
+        log.info(
+            "%s: tuned on other images than the val split of %s holds now (or before content hashes): not reused",
+            stored,
+            data,
+        )
+    return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), _tuned_now(record))
+
+
+def _val_split(
+    data: Path,
+    split: str,
+    fmt: str | None,
+    scored: set[str],
+    scored_by_content: Callable[[], dict[str, str]],
+    hashes: PairHashes,
+    skip_bad: bool,
+) -> tuple[list, dict] | str:
+    """``data``'s val split as the tuning set of :func:`sgbm_for_split` (its pairs and their record), or why it
+    cannot be one: there is none, it is the scored split, or it shares a sample with the scored split (by path: the
+    scored "split" fell back to the whole folder; by content: a val pair copied into the scored split)."""
+    from sdmnet.data.pairs import find_pairs, split_dir
+
+    val_dir = split_dir(data, "val")
+    if val_dir == data:
+        return f"{data} has no 'val' split"
+    if val_dir == split_dir(data, split):
+        return f"the scored split '{split}' is the tuning split"
+    refs = find_pairs(data, "val", fmt, skip_bad=skip_bad).pairs
+    if _overlap([str(Path(r.path).resolve()) for r in refs if r.path is not None], scored):
+        return f"the scored samples include the val split of {data}"
+    record = _tuning_record(data, "val", refs, hashes)
+    same = _content_overlap(record["pairs"], scored_by_content())
+    if same:
+        return f"{len(same)} pairs of the val split of {data} have the pixels of scored samples (e.g. {same[0]})"
+    return list(refs), record
 
 
 def _with_tuning(matcher: SGBMMatcher, tuning: dict) -> SGBMMatcher:
@@ -233,12 +374,16 @@ def _grid_size() -> int:
 
 __all__ = [
     "DEFAULT_GRID",
+    "PairHashes",
     "SGBMMatcher",
     "SGBMParams",
+    "given_file_tuning",
     "load_params",
     "save_params",
     "search_window",
     "sgbm_for_split",
+    "split_record",
+    "stored_matches",
     "tune_sgbm",
     "tuning_record",
 ]

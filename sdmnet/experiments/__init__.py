@@ -1,6 +1,7 @@
 """Experiments built from the library: the paper's perceptual loss x region strategy ablation, time to accuracy.
 
-:mod:`sdmnet.experiments.ablation` trains the variants over several seeds and scores them,
+:mod:`sdmnet.experiments.ablation` trains the variants over several seeds and scores them (reusing only the
+run folders :mod:`sdmnet.experiments.reuse` finds up to date),
 :mod:`sdmnet.experiments.report` turns the scores into spreads, paired effects and tables,
 :mod:`sdmnet.experiments.regions` scores the errors per image region, and
 :mod:`sdmnet.experiments.time_to_accuracy` sets runs' validation MAE against their wall-clock minutes and SGBM.

@@ -20,7 +20,12 @@ variant, the |error| (mean over seeds) on each region.
 Writes ``ABL/runs/VARIANT-seedS/`` (the runs), ``ABL/eval/VARIANT-seedS[-hand]/`` (the evaluations),
 ``ABL/ablation.md`` (the 2x2 tables, the paired differences), ``ABL/table3.md`` (full against baseline beside the
 paper's figures), ``ABL/ablation.json`` and ``ABL/error_regions/``. A second call resumes unfinished runs and
-reuses finished ones.
+reuses finished ones, but only a run whose ``config.json`` records this call's config (the budget may grow, the
+logging intervals and ``recompute`` may change, ``precision = "auto"`` keeps the run's) and, in ``training_pairs``
+and ``validation_pairs``, the pairs ``--data`` gives now (its training split after the same validation hold-out),
+by content and in order, as a resume checks them. Any other run is stale: the call stops, before it trains or
+writes anything, with one line naming the run and what differs; ``--overwrite`` discards the stale runs (and their
+evaluations) and trains them again (those checks are :mod:`sdmnet.experiments.reuse`'s).
 
 This module trains, scores and writes; the spreads, paired effects and markdown are :mod:`sdmnet.experiments.report`'s,
 the region masks and error maps :mod:`sdmnet.experiments.regions`'s.
@@ -67,6 +72,7 @@ from sdmnet.experiments.report import (
     table3_markdown,
     variant_summary,
 )
+from sdmnet.experiments.reuse import check_held_out, pair_hasher, refuse_or_discard_stale
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +156,7 @@ def run_ablation(
     boot: Bootstrap | None = None,
     error_max: float = 3.0,
     precision: str | None = None,
+    overwrite: bool = False,
 ) -> dict:
     """Train the variants for every seed, evaluate them, write the tables, the JSON and the region figures.
 
@@ -168,9 +175,15 @@ def run_ablation(
         error_max: top of the error colour scale of the region figures, px.
         precision: the training autocast of every run (None: the preset's); each run's config.json records what
             was used, and scoring runs at the checkpoint's precision.
+        overwrite: discard stale runs (another config, or trained on other pairs; see the module docstring) and
+            train them again, instead of stopping.
 
     Returns:
         The ``ablation.json`` document.
+
+    Raises:
+        sdmnet.experiments.reuse.StaleRunError: a run folder to reuse is stale and ``overwrite`` is off (nothing
+            is written).
     """
     data, out = Path(data), Path(out)
     boot = boot or Bootstrap()
@@ -199,6 +212,14 @@ def run_ablation(
     unlabelled = [s.name for s in samples if s.disp is None]
     if not samples or unlabelled:
         raise UserError(f"{data}/test: the ablation needs labelled test samples (none or unlabelled: {unlabelled})")
+    plan = [
+        (out / "runs" / f"{name}-seed{seed}", configs[name])
+        for name in variants
+        for seed, configs in zip(seed_list, configs_by_seed, strict=True)
+    ]
+    hashes = pair_hasher()
+    check_held_out(plan, data, None if hand is None else Path(hand), hashes)
+    refuse_or_discard_stale(plan, data, out, overwrite, hashes)
     scores: dict[str, list[list[dict]]] = {}
     mean_errors: dict[str, list[np.ndarray]] = {}
     for name in variants:
@@ -263,6 +284,10 @@ def run_ablation(
     doc["paired"] = paired_effects(scores, boot, doc["masks"])
     doc["paper"] = PAPER_TABLE3
     doc = clean(doc)
+    figures = {f"{sample.name}.png" for sample in samples[:FIGURE_SAMPLES]}
+    for old in sorted((out / "error_regions").glob("*.png")):  # figures of test samples this call does not have
+        if old.name not in figures:
+            old.unlink()
     for sample, i in zip(samples[:FIGURE_SAMPLES], range(FIGURE_SAMPLES), strict=False):
         errors = {name: mean_errors[name][i] for name in variants}
         regions = region_masks(sample.disp, sample.vessel, first.model.margin_px)

@@ -3,8 +3,11 @@
 A checkpoint is a ``torch.save`` dict tagged ``"format": CHECKPOINT_FORMAT``. Scoring needs ``model`` (the
 state dict), ``config`` (the resolved run configuration as a plain dict), ``iteration`` and ``perceptual``;
 training adds the optimiser, scheduler, RNG states and validation facts a bit-for-bit resume needs (see
-:meth:`sdmnet.training.train.Trainer.state`). Reading and writing live here, beside the network, so that
-scoring reads a checkpoint without importing the training stack.
+:meth:`sdmnet.training.train.Trainer.state`), and what it trained on: ``training_pairs`` and
+``validation_pairs`` (lists of :class:`sdmnet.provenance.PairRecord` dicts: name, split, content hash) and
+``dataset_hash`` (the data folder's, from its manifest, or None). Checkpoints written before these were recorded
+lack the keys; :func:`stored_pairs` then says None (unknown). Reading and writing live here, beside the network,
+so that scoring reads a checkpoint without importing the training stack.
 """
 
 from __future__ import annotations
@@ -17,8 +20,10 @@ import torch
 from phantom.common.config import ConfigError, UserError
 from phantom.common.files import atomic_path
 from sdmnet.config import RunConfig, run_config_from_dict
+from sdmnet.provenance import PairRecord
 
 CHECKPOINT_FORMAT = "sdmnet-checkpoint-1"
+PAIR_KEYS = ("training_pairs", "validation_pairs")  # the pair records a checkpoint and config.json hold
 
 
 class CheckpointError(UserError):
@@ -63,3 +68,23 @@ def load_checkpoint_config(path: str | Path) -> RunConfig:
         return stored_config(ckpt, str(path))
     except ConfigError as exc:
         raise CheckpointError(f"{path}: checkpoint of another SDMNet configuration ({exc})") from None
+
+
+def stored_pairs(
+    ckpt: dict[str, Any], key: str = "training_pairs", source: str = "checkpoint"
+) -> list[PairRecord] | None:
+    """The pair records ``ckpt`` holds under ``key`` (one of :data:`PAIR_KEYS`), or None where it predates them;
+    ``source`` names the file in an error.
+
+    Raises:
+        CheckpointError: the key holds something that is not a list of pair records.
+    """
+    if key not in PAIR_KEYS:
+        raise ValueError(f"key must be one of {PAIR_KEYS}, got {key!r}")
+    records = ckpt.get(key)
+    if records is None:
+        return None
+    try:
+        return [PairRecord.from_dict(record) for record in records]
+    except (KeyError, TypeError, AttributeError):
+        raise CheckpointError(f"{source}: key '{key}' is not a list of pair records (name, split, sha256)") from None

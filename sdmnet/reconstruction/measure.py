@@ -14,12 +14,19 @@ the left camera's frame) and every pixel with ``vessel0 == k``:
 Per vessel: mean and 95th percentile of ``|Z_rec - Z_true|`` in mm, the signed mean (bias; positive = the
 reconstruction lies behind the true surface), and the pixels whose straight ray misses the true tube (a mask
 edge, or refraction moving the vessel's image), which are not scored.
+
+With ``--method sgbm`` and no ``--sgbm-params``, the dataset's ``DATA/sgbm_params.json`` (``DATA`` = the sample's
+grandparent folder) is used only when its content hash is that of ``DATA/val`` as it is now
+(:func:`sdmnet.evaluation.sgbm.stored_matches`); a file tuned on other images, or written before content hashes, is
+stale: it is not used and SGBM runs with its documented defaults, with one warning line. ``measure.json`` records the
+method's config, for SGBM its ``tuning`` (``tuned_on_hash``, ``tuned_on_matches``).
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +36,8 @@ from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import Calib, check_label, load_sample, read_pfm
 from sdmnet.evaluation.figures import colorize_error, colour_bar, grid, write_rgb
 from sdmnet.evaluation.methods import load_method
+
+log = logging.getLogger(__name__)
 
 
 class MeasureError(UserError, ValueError):
@@ -183,8 +192,11 @@ def read_phantom(path: Path) -> dict:
     return phantom
 
 
-def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, method: str) -> dict:
-    """Measure one sample folder (``phantom.json``, ``vessel0.png``, ``calib.txt``) and write the outputs."""
+def measure_sample(
+    sample_dir: str | Path, disp: np.ndarray, out: str | Path, method: str, method_config: dict | None = None
+) -> dict:
+    """Measure one sample folder (``phantom.json``, ``vessel0.png``, ``calib.txt``) and write the outputs
+    (``method_config``, where given, goes into ``measure.json``: what made the disparity)."""
     sample_dir, out = Path(sample_dir), Path(out)
     phantom_file = sample_dir / "phantom.json"
     if not phantom_file.exists():
@@ -195,6 +207,8 @@ def measure_sample(sample_dir: str | Path, disp: np.ndarray, out: str | Path, me
     result = measure_vessels(disp, sample.vessel0, sample.calib, read_phantom(phantom_file))
     error_map = result.pop("error_map")
     doc = {"sample": str(sample_dir), "method": method, "definition": DEFINITION, **result}
+    if method_config is not None:
+        doc["method_config"] = method_config
     atomic_write_json(out / "measure.json", doc)
     atomic_write_text(out / "measure.md", summary(doc))
     scale = max(float(np.nanpercentile(np.abs(error_map), 95)) if np.isfinite(error_map).any() else 1.0, 1e-3)
@@ -225,28 +239,73 @@ def sample_disparity(
     sgbm_params: str | Path | None = None,
     device: str = "cpu",
     precision: str = "checkpoint",
-) -> tuple[np.ndarray, str]:
-    """The left-view disparity (H, W) px to measure and its name: the label, a PFM, or a method's prediction.
+) -> tuple[np.ndarray, str, dict | None]:
+    """The left-view disparity (H, W) px to measure, its name and the config of the method that made it (None
+    for a label or a PFM): the label, a PFM, or a method's prediction.
 
     Raises:
-        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``.
+        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``, or SGBM
+            parameters tuned on the sample being measured.
     """
     chosen = [x is not None for x in (checkpoint, method, disparity)] + [label]
     if sum(chosen) != 1:
         raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
     if label:
         name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
-        return check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})"
+        return check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})", None
     if disparity is not None:
-        return check_label(read_pfm(disparity), disparity), str(disparity)
-    params = sgbm_params
-    if params is None and method == "sgbm" and (sample_dir.parent.parent / "sgbm_params.json").exists():
-        params = sample_dir.parent.parent / "sgbm_params.json"
-    if method == "sgbm" and params is not None:
-        refuse_tuned_on(Path(params), sample_dir)
-    matcher = load_method(checkpoint=checkpoint, method=method, sgbm_params=params, device=device, precision=precision)
+        return check_label(read_pfm(disparity), disparity), str(disparity), None
+    if method == "sgbm":
+        matcher = sgbm_matcher(sample_dir, sgbm_params)
+    else:
+        matcher = load_method(checkpoint=checkpoint, method=method, device=device, precision=precision)
     sample = load_sample(sample_dir, labels=False)
-    return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method")
+    config = getattr(matcher, "config", None)
+    return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method"), config
+
+
+def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
+    """SGBM for one sample of ``DATA/SPLIT/SAMPLE``: with ``sgbm_params`` (as given), else with
+    ``DATA/sgbm_params.json`` where it was tuned on ``DATA/val`` as it is now, else with the documented defaults.
+    ``matcher.config["tuning"]`` says which and, for a file, ``tuned_on_hash`` and ``tuned_on_matches``."""
+    from sdmnet.data.pairs import has_split
+    from sdmnet.evaluation.sgbm import (
+        SGBMMatcher,
+        SGBMParams,
+        given_file_tuning,
+        load_params,
+        split_record,
+        stored_matches,
+    )
+
+    data = sample_dir.parent.parent
+    params_file = Path(sgbm_params) if sgbm_params is not None else None
+    implicit = data / "sgbm_params.json"
+    current = None  # DATA/val as it is now, read only where there is a file to check against it
+    if (params_file is not None or implicit.is_file()) and has_split(data, "val") and sample_dir.parent.name != "val":
+        current = split_record(data, "val")
+    tuning: dict = {"tuned": False, "reason": "no --sgbm-params and no DATA/sgbm_params.json", "samples": []}
+    if params_file is None and implicit.is_file():
+        if current is not None and stored_matches(implicit, current):
+            params_file = implicit
+        else:
+            reason = (
+                f"{implicit}: tuned on other images than {data / 'val'} holds now, or before content hashes"
+                if current is not None
+                else f"{implicit}: {data} has no val split, apart from the measured sample's, to check it against"
+            )
+            log.warning(
+                "%s; not used: SGBM runs with its documented defaults (give --sgbm-params FILE to use it)", reason
+            )
+            tuning = {"tuned": False, "reason": f"{reason}; not used", "samples": []}
+    if params_file is None:
+        matcher = SGBMMatcher(SGBMParams())
+    else:
+        refuse_tuned_on(params_file, sample_dir)
+        matcher = SGBMMatcher(load_params(params_file))
+        tuning = given_file_tuning(params_file, current)
+    matcher.config["tuning"] = tuning
+    return matcher
 
 
 __all__ = [

@@ -7,6 +7,13 @@ of every iteration, and the validation figures every ``val_every`` iterations), 
 ``best.pt`` (the checkpoint of the lowest validation loss so far, in the same format as ``ckpt.pt``; see
 :mod:`sdmnet.training.validation`). Under ``torchrun`` every process trains on its own batches and rank 0
 writes (:mod:`sdmnet.training.distributed`).
+
+``config.json`` and every checkpoint record what the run trained on: ``training_pairs`` (the pairs that give
+gradients) and ``validation_pairs`` (those that choose ``best.pt``), each pair as its name, the split it was read
+from (``""``: a folder read whole) and the SHA-256 of its decoded pixels (:mod:`sdmnet.provenance`), and
+``dataset_hash`` (:mod:`sdmnet.training.records`). ``sdmnet eval`` and ``compare`` check scored
+pairs against them. A resume refuses other pairs (one added, removed, changed or moved) and a checkpoint that
+predates these records, with one line.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from sdmnet.training.curves import draw_loss_curves
 from sdmnet.training.distributed import process_device, setup_distributed, wrap_model
 from sdmnet.training.loading import check_loader, open_pairs
 from sdmnet.training.losses import TERMS, SelfSupervisedLoss
+from sdmnet.training.records import check_resume_pairs, split_records
 from sdmnet.training.validation import load_validation, split_validation, validate
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -112,6 +120,7 @@ class Trainer:
             max_pairs=t.val_pairs,
             skip_bad=skip_bad,
         )
+        self.provenance = split_records(self.split, data_dir if left is None else None)
         self.loader, self.data = open_pairs(self.split.train, loader, cache_pairs, workers)
         self.crop = crop_size(self.data.min_shape, t.crop_height, t.crop_width)
         self.val_pairs = load_validation(self.split.val, self.crop) if self.dist.is_main else []
@@ -272,6 +281,7 @@ class Trainer:
             "world_size": self.dist.world_size,
             "best": self.best,
             "validation": {"source": self.split.source, "pairs": [ref.name for ref in self.split.val]},
+            **self.provenance,
         }
 
     def save_checkpoint(self, path: Path | None = None) -> Path:
@@ -300,6 +310,7 @@ class Trainer:
             raise CheckpointError(
                 f"{self.ckpt_path}: written with another config, key {key} ({a!r} vs {b!r}); resume needs the same"
             )
+        check_resume_pairs(ckpt, self.provenance, self.ckpt_path)
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
@@ -337,6 +348,7 @@ class Trainer:
                 "loader": self.loader,
                 "skipped": self.skipped,
                 "validation": {"source": self.split.source, "pairs": [ref.name for ref in self.split.val]},
+                **self.provenance,
             }
             atomic_write_json(self.out_dir / "config.json", payload)
 

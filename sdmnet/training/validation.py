@@ -42,11 +42,14 @@ class ValidationPair:
 
 @dataclass
 class ValidationSplit:
-    """The training pairs after the hold-out, the validation pairs and where these came from."""
+    """The training pairs after the hold-out, the validation pairs, where these came from, and the split each list
+    was read from (``""``: a folder read whole), as the run's pair records name them."""
 
     train: list[PairRef]
     val: list[PairRef]
     source: str
+    train_split: str = "train"
+    val_split: str = "val"
 
 
 def evenly(refs: list[PairRef], count: int) -> list[PairRef]:
@@ -77,23 +80,24 @@ def split_validation(
         max_pairs: at most this many validation pairs.
         skip_bad: leave out bad validation pairs instead of stopping.
     """
-    train = list(found.pairs)
+    train, split = list(found.pairs), found.split
     if val_dir is not None:
-        val = find_pairs(val_dir, "val" if has_split(val_dir, "val") else "", skip_bad=skip_bad).pairs
-        return ValidationSplit(train, evenly(val, max_pairs), f"--val {val_dir}")
+        listed = find_pairs(val_dir, "val" if has_split(val_dir, "val") else "", skip_bad=skip_bad)
+        return ValidationSplit(train, evenly(listed.pairs, max_pairs), f"--val {val_dir}", split, listed.split)
     if data is not None and has_split(data, "val"):
         val = find_pairs(data, "val", found.fmt, skip_bad=skip_bad).pairs
-        return ValidationSplit(train, evenly(val, max_pairs), f"the val split of {data}")
+        return ValidationSplit(train, evenly(val, max_pairs), f"the val split of {data}", split, "val")
     if fraction <= 0:
-        return ValidationSplit(train, [], "none (val_fraction = 0 and no val split)")
+        return ValidationSplit(train, [], "none (val_fraction = 0 and no val split)", split, split)
     if len(train) < 2:
         log.warning("one training pair: nothing to hold out, validating on the training pair itself")
-        return ValidationSplit(train, train[:1], "the training pair (only one: nothing held out)")
+        return ValidationSplit(train, train[:1], "the training pair (only one: nothing held out)", split, split)
     count = min(max_pairs, max(1, round(fraction * len(train))), len(train) - 1)
     held = set(np.random.default_rng([seed, VAL_STREAM]).choice(len(train), size=count, replace=False).tolist())
     val = [ref for i, ref in enumerate(train) if i in held]
     rest = [ref for i, ref in enumerate(train) if i not in held]
-    return ValidationSplit(rest, val, f"{count} of {len(train)} training pairs held out (val_fraction {fraction})")
+    source = f"{count} of {len(train)} training pairs held out (val_fraction {fraction})"
+    return ValidationSplit(rest, val, source, split, split)
 
 
 def centre_crop(array: np.ndarray, crop: tuple[int, int]) -> np.ndarray:

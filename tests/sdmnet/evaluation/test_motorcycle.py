@@ -66,10 +66,11 @@ def test_train_on_motorcycle_crops_loss_falls_and_eval_reads_the_label(tmp_path:
     held_out = json.loads((run / "config.json").read_text())["validation"]["pairs"]
     assert len(held_out) == 1
     out = tmp_path / "eval"
-    assert (
-        main(["eval", "--data", str(tmp_path / "moto"), "--checkpoint", str(run / "best.pt"), "--out", str(out)]) == 0
-    )
+    score = ["eval", "--data", str(tmp_path / "moto"), "--checkpoint", str(run / "best.pt"), "--out", str(out)]
+    assert main(score) == 2 and not out.exists()  # the folder has no splits: it trained on what it would score
+    assert main([*score, "--allow-seen"]) == 0
     doc = json.loads((out / "metrics.json").read_text())
+    assert doc["held_out"] is False and doc["seen_in_training"] == 3  # the fourth pair validated, unseen by gradients
     assert [s["name"] for s in doc["samples"]] == ["bl", "br", "tl", "tr"] and doc["format"] == "folders"
     for sample in doc["samples"]:
         label = labels[sample["name"]]

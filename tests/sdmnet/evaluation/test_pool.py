@@ -12,9 +12,12 @@ from stereo_fixtures import write_ours_dataset
 
 from render.formats import read_png
 from sdmnet.cli import main
+from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.compare import compare
 from sdmnet.evaluation.intervals import Bootstrap
-from sdmnet.evaluation.pool import nice_step, pool, pooled_figure, read_comparison
+from sdmnet.evaluation.pool import nice_step, pool, pooled_figure
+from sdmnet.evaluation.pool_checks import read_comparison
+from sdmnet.provenance import pair_hash
 
 
 class Offset:
@@ -28,6 +31,21 @@ class Offset:
         return (6.0 + 0.05 * yy + self.offset).astype(np.float32)
 
 
+def check_samples(cmp: Path, data: Path) -> None:
+    """``cmp/comparison.json`` records the scored test pairs of ``data`` with their content hashes (hashed here).
+
+    A comparison written before ``compare`` recorded them gets them here, so that these tests pool it."""
+    path = cmp / "comparison.json"
+    doc = json.loads(path.read_text())
+    names = [s["name"] for s in json.loads((cmp / "methods" / "a" / "metrics.json").read_text())["samples"]]
+    refs = {ref.name: ref for ref in find_pairs(data, "test").pairs}
+    want = [{"name": n, "split": "test", "sha256": pair_hash(refs[n].left, refs[n].right)} for n in names]
+    if "samples" in doc:
+        assert doc["samples"] == want
+    else:
+        path.write_text(json.dumps({**doc, "samples": want}))
+
+
 @pytest.fixture(scope="module")
 def two_seeds(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two comparisons of methods "a" and "b" on the same 3 test samples: "a" is 0.0 px off in the first and
@@ -37,6 +55,7 @@ def two_seeds(tmp_path_factory: pytest.TempPathFactory) -> Path:
     boot = Bootstrap(resamples=300)
     for k, offset in enumerate((0.0, 0.2)):
         compare(root / "data", "test", [Offset(offset, "a"), Offset(0.5, "b")], root / f"cmp{k}", boot=boot)
+        check_samples(root / f"cmp{k}", root / "data")
     return root
 
 
@@ -101,6 +120,7 @@ def test_bad_input_is_one_line_and_writes_nothing(
     fewer = tmp_path / "fewer"
     write_ours_dataset(fewer / "data", (0, 1, 3))
     compare(fewer / "data", "test", [Offset(0.0, "a"), Offset(0.5, "b")], fewer / "cmp", limit=2)
+    check_samples(fewer / "cmp", fewer / "data")
     cases.append(([cmp0, str(fewer / "cmp")], (str(fewer / "cmp"), "2 samples", f"{cmp0}'s 3", "position 2")))
     broken = tmp_path / "broken"
     shutil.copytree(two_seeds / "cmp1", broken)
@@ -117,7 +137,7 @@ def test_nice_step() -> None:
     assert [nice_step(v) for v in (0.7, 1.0, 1.3, 3.0, 0.04, 12.0)] == pytest.approx([1, 1, 2, 5, 0.05, 20])
 
 
-def test_comparisons_of_other_data_folders_are_pooled_with_a_warning(
+def test_comparisons_of_other_data_folders_with_the_same_pixels_are_pooled(
     two_seeds: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     moved = tmp_path / "moved"
@@ -127,4 +147,4 @@ def test_comparisons_of_other_data_folders_are_pooled_with_a_warning(
     with caplog.at_level("WARNING", logger="sdmnet.evaluation.pool"):
         pooled = pool([read_comparison(two_seeds / "cmp0"), read_comparison(moved)], Bootstrap(resamples=100))
     assert pooled["methods"]["a"]["all"]["mae_px"]["mean"] == pytest.approx(0.1, abs=1e-5)
-    assert "scored /elsewhere/data" in caplog.text and "must be the same pairs" in caplog.text
+    assert caplog.text == ""  # the content hashes agree: nothing to warn of

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -108,14 +109,17 @@ def test_eval_without_val_never_tunes_on_the_scored_samples(tmp_path, tuner_log,
     assert method_config(out)["block_size"] == SGBMParams().block_size  # the documented defaults
     assert "SGBM is not tuned" in caplog.text
     assert not (data / "sgbm_params.json").exists()
-    # Tuning on a folder the user names: exactly its samples, recorded by name in metrics.json.
+    # Tuning on a folder the user names: exactly its samples, recorded by name in metrics.json. (Its Scene0 and
+    # Scene1 would have the pixels of the scored Scene0 and Scene1, which is refused by content: left out.)
     other = tmp_path / "tune"
-    write_middlebury(other, scenes=3)
+    write_middlebury(other, scenes=5)
+    for k in (0, 1):
+        shutil.rmtree(other / f"Scene{k}")
     out2 = tmp_path / "eval2"
     argv = ["eval", "--data", str(data), "--method", "sgbm", "--tune-data", str(other), "--out", str(out2)]
     assert main(argv) == 0
-    assert tuner_log == [sorted((other / f"Scene{k}").resolve() for k in range(3))]
-    assert method_config(out2)["tuning"]["samples"] == ["Scene0", "Scene1", "Scene2"]
+    assert tuner_log == [sorted((other / f"Scene{k}").resolve() for k in range(2, 5))]
+    assert method_config(out2)["tuning"]["samples"] == ["Scene2", "Scene3", "Scene4"]
     assert (out2 / "sgbm_params.json").is_file() and not (other / "sgbm_params.json").exists()
 
 

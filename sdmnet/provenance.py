@@ -12,11 +12,24 @@ import hashlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
 from render.formats.images import read_png
-from sdmnet.data.layouts import PairRef
+
+
+class PairLike(Protocol):
+    """What :func:`pair_records` reads of a pair (:class:`sdmnet.data.layouts.PairRef` is one): its name and views."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def left(self) -> str | Path: ...
+
+    @property
+    def right(self) -> str | Path: ...
 
 
 def pixels_digest(image: np.ndarray, digest: hashlib._Hash | None = None) -> hashlib._Hash:
@@ -52,7 +65,7 @@ class PairRecord:
         return cls(str(data["name"]), str(data["split"]), str(data["sha256"]))
 
 
-def pair_records(refs: Iterable[PairRef], split: str) -> list[PairRecord]:
+def pair_records(refs: Iterable[PairLike], split: str) -> list[PairRecord]:
     """The :class:`PairRecord` of each pair (reads every image once)."""
     return [PairRecord(ref.name, split, pair_hash(ref.left, ref.right)) for ref in refs]
 
@@ -65,4 +78,4 @@ def set_hash(hashes: Iterable[str]) -> str:
     return digest.hexdigest()
 
 
-__all__ = ["PairRecord", "pair_hash", "pair_records", "pixels_digest", "set_hash"]
+__all__ = ["PairLike", "PairRecord", "pair_hash", "pair_records", "pixels_digest", "set_hash"]

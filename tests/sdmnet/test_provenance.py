@@ -5,7 +5,7 @@ import hashlib
 import cv2
 import numpy as np
 
-from sdmnet.data.content import pair_hash, set_hash
+from sdmnet.provenance import pair_hash, set_hash
 
 
 def _write(path, image, level=3):

@@ -1,0 +1,182 @@
+"""The ``sdmnet compare`` folders ``sdmnet pool`` reads, and the checks that they may be pooled.
+
+:func:`read_comparison` reads one folder (``comparison.json`` and each method's per-sample scores) into a
+:class:`Comparison`; :func:`check_poolable` refuses, with one line, comparisons that :func:`sdmnet.evaluation.pool.pool`
+must not pair sample by sample: fewer than two, one given twice, a missing method, another split, other samples or
+another order, a folder without content hashes of its samples (``comparison.json`` ``samples``, PairRecord dicts of
+:mod:`sdmnet.provenance`), a sample of other pixels under the same name, or a method run at another precision
+(``methods[NAME].config.precision.used``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from phantom.common.config import UserError
+from sdmnet.provenance import PairRecord
+
+log = logging.getLogger("sdmnet.evaluation.pool")  # the log of ``sdmnet pool``, whose step these checks are
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """One ``sdmnet compare`` folder: its split, its methods in table order, and each one's per-sample scores.
+
+    ``records``: the scored pairs with their content hashes (``comparison.json`` ``samples``), None for a folder
+    written before compare recorded them; ``precisions``: per method, the inference precision it ran at
+    (``config.precision.used``; None for a method without one, such as SGBM).
+    """
+
+    folder: Path
+    data: str
+    split: str
+    samples: tuple[str, ...]
+    scores: dict[str, list[dict]]
+    records: tuple[PairRecord, ...] | None = None
+    precisions: dict[str, str | None] = field(default_factory=dict)
+
+
+def read_comparison(folder: str | Path) -> Comparison:
+    """Read ``FOLDER/comparison.json`` and every method's ``FOLDER/methods/NAME/metrics.json``.
+
+    Raises:
+        UserError: a file is missing or is not what ``sdmnet compare`` writes, or the methods disagree on the
+            samples.
+    """
+    folder = Path(folder)
+    doc = _read_json(folder / "comparison.json", "a folder written by `sdmnet compare`")
+    methods = doc.get("methods")
+    if not isinstance(methods, dict) or not methods:
+        raise UserError(f"{folder / 'comparison.json'}: no 'methods' table; is this a `sdmnet compare` folder?")
+    scores: dict[str, list[dict]] = {}
+    names: tuple[str, ...] | None = None
+    for name in methods:
+        path = folder / "methods" / name / "metrics.json"
+        samples = _read_json(path, f"the evaluation of method {name!r}").get("samples")
+        if not isinstance(samples, list) or not samples:
+            raise UserError(f"{path}: no per-sample scores ('samples')")
+        these = tuple(str(s.get("name")) for s in samples)
+        if names is not None and these != names:
+            raise UserError(f"{path}: its samples differ from those of the other methods of {folder}")
+        names, scores[name] = these, samples
+    assert names is not None
+    records = _sample_records(folder / "comparison.json", doc.get("samples"), names)
+    precisions = {name: _precision_used(entry) for name, entry in methods.items()}
+    return Comparison(
+        folder=folder,
+        data=str(doc.get("data")),
+        split=str(doc.get("split")),
+        samples=names,
+        scores=scores,
+        records=records,
+        precisions=precisions,
+    )
+
+
+def _sample_records(path: Path, samples: object, names: tuple[str, ...]) -> tuple[PairRecord, ...] | None:
+    """The PairRecords of ``comparison.json``'s ``samples`` (None where it has none), checked against the names
+    its methods scored."""
+    if samples is None:
+        return None
+    try:
+        records = tuple(PairRecord.from_dict(entry) for entry in samples)  # type: ignore[union-attr]
+    except (KeyError, TypeError, AttributeError):
+        raise UserError(f"{path}: 'samples' is not a list of {{name, split, sha256}} records") from None
+    if tuple(r.name for r in records) != names:
+        raise UserError(f"{path}: its 'samples' are not the {len(names)} samples its methods scored, in that order")
+    return records
+
+
+def _precision_used(entry: object) -> str | None:
+    """``config.precision.used`` of one ``comparison.json`` method (None where the method has no precision)."""
+    precision = ((entry or {}).get("config") or {}).get("precision") if isinstance(entry, dict) else None
+    used = precision.get("used") if isinstance(precision, dict) else None
+    return None if used is None else str(used)
+
+
+def _read_json(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise UserError(f"{path}: no such file ({what})")
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path}: not valid JSON ({exc.msg}, line {exc.lineno})") from exc
+    if not isinstance(doc, dict):
+        raise UserError(f"{path}: not a JSON object")
+    return doc
+
+
+def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | None) -> list[str]:
+    """The methods to pool (``methods``, or all of the first comparison's), after checking that every comparison
+    has them, scored the same pairs (by content) of the same split in the same order, and ran each method at the
+    same precision.
+
+    Raises:
+        UserError: fewer than two comparisons, one given twice, a missing method, another split, other samples,
+            a folder without content hashes, a sample of other content, or a method at another precision.
+    """
+    if len(comparisons) < 2:
+        raise UserError("pool needs two or more comparison folders (one per training seed)")
+    seen: set[Path] = set()
+    for cmp in comparisons:
+        if cmp.folder.resolve() in seen:
+            raise UserError(f"{cmp.folder}: given twice; each comparison must stand for another training seed")
+        seen.add(cmp.folder.resolve())
+    first = comparisons[0]
+    names = list(methods) if methods else list(first.scores)
+    for cmp in comparisons:
+        missing = [n for n in names if n not in cmp.scores]
+        if missing:
+            have = ", ".join(cmp.scores)
+            raise UserError(f"{cmp.folder}: no method {missing[0]!r} (it has: {have}); choose with --methods")
+        if cmp.split != first.split:
+            raise UserError(f"{cmp.folder}: split {cmp.split!r}, but {first.folder} scored {first.split!r}")
+        if cmp.samples != first.samples:
+            where = next(
+                (i for i, (a, b) in enumerate(zip(cmp.samples, first.samples, strict=False)) if a != b),
+                min(len(cmp.samples), len(first.samples)),
+            )
+            raise UserError(
+                f"{cmp.folder}: its {len(cmp.samples)} samples are not {first.folder}'s {len(first.samples)} "
+                f"in the same order (first difference at position {where}); pool comparisons of one split"
+            )
+        _check_content(cmp, first)
+        for name in names:
+            if cmp.precisions.get(name) != first.precisions.get(name):
+                raise UserError(
+                    f"{cmp.folder}: method {name!r} ran at {_precision_text(cmp.precisions.get(name))}, but at "
+                    f"{_precision_text(first.precisions.get(name))} in {first.folder}; pool runs of one precision"
+                )
+        if cmp.data != first.data:
+            log.info(
+                "%s scored %s, %s scored %s: the same pairs by content", cmp.folder, cmp.data, first.folder, first.data
+            )
+    return names
+
+
+def _precision_text(used: str | None) -> str:
+    return "no recorded precision" if used is None else f"precision {used}"
+
+
+def _check_content(cmp: Comparison, first: Comparison) -> None:
+    """One line unless both comparisons record content hashes and these agree sample by sample."""
+    for one in (first, cmp):
+        if one.records is None:
+            raise UserError(
+                f"{one.folder / 'comparison.json'}: no content hashes of its samples ('samples'); it predates them: "
+                "rerun sdmnet compare into it"
+            )
+    assert cmp.records is not None and first.records is not None
+    for mine, theirs in zip(cmp.records, first.records, strict=True):
+        if mine.sha256 != theirs.sha256:
+            raise UserError(
+                f"{cmp.folder}: sample {mine.name} has other pixels (sha256 {mine.sha256[:12]}) than in "
+                f"{first.folder} (sha256 {theirs.sha256[:12]}); pool comparisons of the same pairs"
+            )
+
+
+__all__ = ["Comparison", "check_poolable", "read_comparison"]
