@@ -14,3 +14,28 @@ def tiny_config(**train) -> RunConfig:
     base = {"iterations": 4, "crop_height": 32, "crop_width": 64, "log_every": 1, "curve_every": 2}
     base.update(train)
     return RunConfig(model=TINY_MODEL, loss=LossConfig(perceptual="off"), train=TrainConfig(**base))
+
+
+# The ablation tests' preset file (TOML): a tiny network, the random perceptual term, 5 iterations on 48x96 crops.
+ABLATION_PRESET = """
+[model]
+max_disp = 16
+min_disp = 0
+feature_channels = 8
+feature_blocks = [1, 1, 1, 1]
+aggregation = "basic"
+volume_channels = 8
+basic_blocks = 1
+
+[loss]
+perceptual = "random"
+
+[train]
+iterations = 5
+crop_height = 48
+crop_width = 96
+seed = 3
+log_every = 1
+curve_every = 1
+checkpoint_every = 1
+"""

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from stereo_fixtures import write_ours_dataset
+from tiny_model import ABLATION_PRESET as TINY
 
 from render.formats import read_pfm, read_png
 from sdmnet.cli import main
@@ -15,29 +16,6 @@ from sdmnet.data.pairs import find_pairs
 from sdmnet.experiments.ablation import run_ablation, variant_configs
 from sdmnet.experiments.regions import region_masks
 from sdmnet.experiments.report import VARIANTS
-
-TINY = """
-[model]
-max_disp = 16
-min_disp = 0
-feature_channels = 8
-feature_blocks = [1, 1, 1, 1]
-aggregation = "basic"
-volume_channels = 8
-basic_blocks = 1
-
-[loss]
-perceptual = "random"
-
-[train]
-iterations = 5
-crop_height = 48
-crop_width = 96
-seed = 3
-log_every = 1
-curve_every = 1
-checkpoint_every = 1
-"""
 
 
 def test_variants_share_everything_but_the_switches(tmp_path: Path) -> None:

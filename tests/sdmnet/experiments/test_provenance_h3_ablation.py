@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from stereo_fixtures import write_ours_dataset, write_ours_sample
-from test_ablation import TINY as ABLATION_TINY
+from tiny_model import ABLATION_PRESET
 
 from sdmnet.cli import main
 from sdmnet.config import to_dict
@@ -18,7 +18,7 @@ from sdmnet.experiments.reuse import StaleRunError, stale_runs
 from sdmnet.provenance import pair_hash
 
 # The test_ablation TINY preset without a validation hold-out: every training pair gives gradients.
-TINY = ABLATION_TINY + "val_fraction = 0.0\n"
+TINY = ABLATION_PRESET + "val_fraction = 0.0\n"
 
 
 def snapshot(root: Path) -> dict[str, bytes]:
