@@ -51,7 +51,7 @@ Matcher = Callable[..., np.ndarray]
 
 @dataclass
 class RunLog:
-    """One run read back: its validation pairs, crop (h, w) px, last iteration, minutes trained and the curve.
+    """One run read back: its validation pairs, crop (h, w) px, iterations trained, minutes trained and the curve.
 
     ``curve`` holds one dict per validation record: ``iteration``, ``minutes`` (cumulative) and the MAE keys of
     :data:`METRICS` (px) that the record has.
@@ -126,8 +126,8 @@ def read_run(folder: str | Path, label: str | None = None) -> RunLog:
             curve.append({"iteration": int(record["iteration"]), "minutes": minute, **values})
     if not any(METRICS["all"] in point for point in curve):
         raise ConfigError(f"{log_path}: no record has key '{METRICS['all']}' (no labelled validation in this run)")
-    name, last = label or folder.resolve().name, int(records[-1]["iteration"])
-    return RunLog(name, folder, pairs, (crop[0], crop[1]), last, minutes[-1], restarts, curve)
+    name, done = label or folder.resolve().name, int(records[-1]["iteration"]) + 1  # iterations count from 0
+    return RunLog(name, folder, pairs, (crop[0], crop[1]), done, minutes[-1], restarts, curve)
 
 
 def check_pairs(runs: Sequence[RunLog], data: str | Path) -> list[PairRef]:

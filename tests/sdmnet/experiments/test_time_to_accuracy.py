@@ -24,7 +24,7 @@ from sdmnet.matching import SGBMMatcher
 
 PAIRS = ["00000", "00001"]  # the val split of write_ours_dataset(root, (0, 2, 0))
 CROP = [40, 80]  # of the 48 x 96 samples: rows 4-43, columns 8-87
-# Run "fast": 30 s an iteration, validated at iterations 2, 4, 6 (minutes 1, 2, 3).
+# Run "fast": 30 s an iteration, validated at iterations 2, 4, 6 (minutes 1, 2, 3); 7 iterations (0-6) in all.
 FAST = [{"iteration": i, "time_s": 30.0 * i, "total": 1.0} for i in range(1, 7)]
 for record, mae, vessel in zip(FAST[1::2], (2.0, 0.8, 0.85), (1.5, 0.6, 0.5), strict=True):
     record.update(val_mae_px=mae, val_vessel_mae_px=vessel)
@@ -86,7 +86,7 @@ def test_minutes_add_up_over_restarts() -> None:
 
 def test_a_resumed_run_reads_back_in_cumulative_minutes(tmp_path: Path) -> None:
     run = read_run(write_run(tmp_path / "resumed", RESUMED))
-    assert (run.label, run.iterations, run.resumes, run.crop) == ("resumed", 8, 1, (40, 80))
+    assert (run.label, run.iterations, run.resumes, run.crop) == ("resumed", 9, 1, (40, 80))
     assert run.minutes == pytest.approx(10.0)
     assert [p["iteration"] for p in run.curve] == [2, 4, 6, 8]
     assert [p["minutes"] for p in run.curve] == pytest.approx([2.0, 4.0, 7.0, 10.0])
@@ -103,7 +103,7 @@ def test_table_figures_and_sgbm_pooled_like_validate(tmp_path: Path, data: Path)
     assert sgbm["mae_px"] == pytest.approx(SGBM_ALL, rel=1e-5)
     assert sgbm["vessel_mae_px"] == pytest.approx(SGBM_VESSEL, rel=1e-5)
     fast, resumed = doc["runs"]
-    assert (fast["iterations"], fast["minutes"], fast["resumes"]) == (6, pytest.approx(3.0), 0)
+    assert (fast["iterations"], fast["minutes"], fast["resumes"]) == (7, pytest.approx(3.0), 0)
     assert fast["all"] == pytest.approx(
         {"best_px": 0.8, "best_minute": 2.0, "best_iteration": 4, "final_px": 0.85, "sgbm_minute": 2.0,
          "sgbm_iteration": 4}
@@ -112,7 +112,7 @@ def test_table_figures_and_sgbm_pooled_like_validate(tmp_path: Path, data: Path)
         {"best_px": 0.5, "best_minute": 3.0, "best_iteration": 6, "final_px": 0.5, "sgbm_minute": 3.0,
          "sgbm_iteration": 6}
     )  # fmt: skip
-    assert (resumed["iterations"], resumed["minutes"], resumed["resumes"]) == (8, pytest.approx(10.0), 1)
+    assert (resumed["iterations"], resumed["minutes"], resumed["resumes"]) == (9, pytest.approx(10.0), 1)
     assert resumed["all"] == pytest.approx(
         {"best_px": 0.92, "best_minute": 10.0, "best_iteration": 8, "final_px": 0.92, "sgbm_minute": None,
          "sgbm_iteration": None}
@@ -120,8 +120,8 @@ def test_table_figures_and_sgbm_pooled_like_validate(tmp_path: Path, data: Path)
     assert resumed["vessel"] is None
     rows = [line for line in table.splitlines() if line.startswith("| ") and "---" not in line]
     assert rows[1:] == [
-        "| fast | 6 | 3.00 | 0.800 | 2.00 | 0.500 | 3.00 | 0.850 | 0.500 | 2.00 | 3.00 |",
-        "| resumed | 8 | 10.00 | 0.920 | 10.00 | - | - | 0.920 | - | - | - |",
+        "| fast | 7 | 3.00 | 0.800 | 2.00 | 0.500 | 3.00 | 0.850 | 0.500 | 2.00 | 3.00 |",
+        "| resumed | 9 | 10.00 | 0.920 | 10.00 | - | - | 0.920 | - | - | - |",
     ]
     assert "all 0.902 px, vessel 0.542 px" in table
     out = tmp_path / "out"
@@ -158,7 +158,7 @@ def test_the_command_prints_the_table(tmp_path: Path, data: Path, capsys: pytest
     runs = [str(write_run(tmp_path / name, records)) for name, records in (("fast", FAST), ("resumed", RESUMED))]
     assert main(["experiment", "time-to-accuracy", *runs, "--data", str(data), "--out", str(tmp_path / "o")]) == 0
     printed = capsys.readouterr().out
-    assert "| fast | 6 | 3.00 | 0.800 | 2.00 |" in printed and "| resumed | 8 | 10.00 |" in printed
+    assert "| fast | 7 | 3.00 | 0.800 | 2.00 |" in printed and "| resumed | 9 | 10.00 |" in printed
     assert str(tmp_path / "o" / "time_to_accuracy.png") in printed
     assert (tmp_path / "o" / "time_to_accuracy.png").is_file()
 
