@@ -18,6 +18,7 @@ from tiny_model import tiny_config
 
 from render.formats import read_png, write_png
 from sdmnet.cli import main
+from sdmnet.config import RunConfig
 from sdmnet.nn.checkpoint import CheckpointError, read_checkpoint
 from sdmnet.provenance import pair_hash
 from sdmnet.training.records import dataset_hash
@@ -88,12 +89,18 @@ def test_dataset_hash_comes_from_the_manifest(tmp_path: Path) -> None:
     assert run.provenance["dataset_hash"] == "f" * 64
 
 
-def test_a_resume_with_other_pairs_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def half_trained(tmp_path: Path, split: str, seed: int) -> tuple[Path, RunConfig]:
+    """Two train pairs and one pair in ``split``; a 2-iteration run stopped after its first (``tmp_path/run``)."""
     data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
-    left, right, disp = shifted_pair(32, 64, 9.0, 0.05, seed=41)
-    write_sample(data / "val" / "00000", left, right, disp)
+    left, right, disp = shifted_pair(32, 64, 9.0, 0.05, seed=seed)
+    write_sample(data / split / "00000", left, right, disp)
     config = tiny_config(iterations=2)
     Trainer(config, data, tmp_path / "run", progress=False).train(stop_at=1)
+    return data, config
+
+
+def test_a_resume_with_other_pairs_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    data, config = half_trained(tmp_path, "val", seed=41)
     ckpt = tmp_path / "run" / "ckpt.pt"
     before = {p: p.read_bytes() for p in (tmp_path / "run").iterdir()}
 
@@ -158,11 +165,7 @@ def test_a_resume_with_other_pairs_is_refused(tmp_path: Path, capsys: pytest.Cap
 def test_a_checkpoint_before_pair_records_is_refused_on_resume_and_scored_as_unknown(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    data = write_dataset(tmp_path / "data", n=2, height=32, width=64)
-    left, right, disp = shifted_pair(32, 64, 9.0, 0.05, seed=42)
-    write_sample(data / "test" / "00000", left, right, disp)
-    config = tiny_config(iterations=2)
-    Trainer(config, data, tmp_path / "run", progress=False).train(stop_at=1)
+    data, config = half_trained(tmp_path, "test", seed=42)
     ckpt_path = tmp_path / "run" / "ckpt.pt"
     ckpt = torch.load(ckpt_path, weights_only=False)
     for key in KEYS:
