@@ -14,8 +14,7 @@ every crop divided by their count; vessel pixels likewise. Non-finite SGBM pixel
 scoring fills them (:func:`sdmnet.matching.fill_invalid`). A run reaches SGBM at its first validation whose MAE is
 at most SGBM's.
 
-Writes ``OUT/time_to_accuracy.png`` (all-pixel and vessel panels), ``OUT/time_to_accuracy.md`` (the table) and
-``OUT/time_to_accuracy.json`` (the same figures and the curves).
+Writes ``OUT/time_to_accuracy.png`` (all-pixel and vessel panels), ``.md`` (the table), ``.json`` (figures, curves).
 """
 
 from __future__ import annotations
@@ -37,6 +36,7 @@ from sdmnet.data.pairs import PairRef, find_pairs
 from sdmnet.evaluation.report import fmt_figure
 from sdmnet.evaluation.sgbm import load_params, tuning_record
 from sdmnet.matching import SGBMMatcher, SGBMParams, fill_invalid
+from sdmnet.provenance import pair_hash
 from sdmnet.training.validation import load_validation
 
 log = logging.getLogger(__name__)
@@ -316,6 +316,15 @@ def draw_time_to_accuracy(doc: dict[str, Any], path: str | Path) -> Path:
 
 
 # ------------------------------------------------------------------------------------------------ run
+def tuned_on_pairs(sgbm_params: str | Path, refs: Sequence[PairRef]) -> bool:
+    """Whether stored SGBM parameters were tuned on any of ``refs``: by path, or by content (a copy elsewhere)."""
+    record, paths = tuning_record(sgbm_params), {str(Path(ref.path).resolve()) for ref in refs}
+    hashes = {pair.get("sha256") for pair in record.get("pairs", []) if isinstance(pair, dict)} - {None}
+    if paths & set(record.get("sample_paths", [])):
+        return True
+    return bool(hashes) and any(pair_hash(ref.left, ref.right) in hashes for ref in refs)
+
+
 def run_time_to_accuracy(
     runs: Sequence[str | Path],
     data: str | Path,
@@ -354,8 +363,7 @@ def run_time_to_accuracy(
         matcher = SGBMMatcher(params)
         if sgbm_params is not None:
             params_name = str(sgbm_params)
-            tuned = set(tuning_record(sgbm_params).get("sample_paths", []))
-            if tuned & {str(Path(ref.path).resolve()) for ref in refs}:
+            if tuned_on_pairs(sgbm_params, refs):
                 log.warning("%s: tuned on these validation pairs; SGBM's level is optimistic", sgbm_params)
                 params_name += ", tuned on these pairs"
     else:

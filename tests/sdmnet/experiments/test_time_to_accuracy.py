@@ -21,6 +21,7 @@ from sdmnet.experiments.time_to_accuracy import (
     run_time_to_accuracy,
 )
 from sdmnet.matching import SGBMMatcher
+from sdmnet.provenance import pair_hash
 
 PAIRS = ["00000", "00001"]  # the val split of write_ours_dataset(root, (0, 2, 0))
 CROP = [40, 80]  # of the 48 x 96 samples: rows 4-43, columns 8-87
@@ -202,3 +203,20 @@ def test_bad_run_folders_and_labels_are_named(tmp_path: Path, data: Path) -> Non
         read_run(tmp_path / "missing")
     with pytest.raises(ConfigError, match=r"--labels: 1 labels for 2 runs"):
         run_time_to_accuracy([run, run], data, tmp_path / "out", labels=["x"])
+
+
+def test_sgbm_parameters_tuned_on_a_copy_of_the_validation_pairs_are_called_optimistic(
+    tmp_path: Path, data: Path
+) -> None:
+    """The parameter file names another folder's pairs, with these pairs' pixels: the level is marked."""
+    hashes = [pair_hash(ref.left, ref.right) for ref in find_pairs(data, "val").pairs]
+    params = tmp_path / "sgbm_params.json"
+    tuned_on = {"sample_paths": ["/elsewhere/val/00000"], "pairs": [{"name": "x", "split": "val", "sha256": hashes[1]}]}
+    params.write_text(json.dumps({"params": {}, "tuned_on": tuned_on}))
+    run = [write_run(tmp_path / "a", FAST)]
+    doc, _ = run_time_to_accuracy(run, data, tmp_path / "out", sgbm_params=params)
+    assert doc["sgbm"]["params"] == f"{params}, tuned on these pairs"
+    tuned_on["pairs"][0]["sha256"] = "0" * 64  # other images: not marked
+    params.write_text(json.dumps({"params": {}, "tuned_on": tuned_on}))
+    doc, _ = run_time_to_accuracy(run, data, tmp_path / "out2", sgbm_params=params)
+    assert doc["sgbm"]["params"] == str(params)
