@@ -9,6 +9,7 @@ whether a scored pair was among them, which split SGBM was tuned on) compare the
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,26 @@ def pair_hash(left: str | Path, right: str | Path) -> str:
     return pixels_digest(read_png(right), digest).hexdigest()
 
 
+def _file_state(path: str | Path) -> tuple[str, int, int]:
+    stat = os.stat(path)
+    return (os.fspath(path), stat.st_mtime_ns, stat.st_size)
+
+
+class PairHasher:
+    """:func:`pair_hash` of pairs, each read once per hasher: cached by both views' path, modification time and
+    size, so a file written again in between is read again."""
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple, str] = {}
+
+    def __call__(self, ref: PairLike) -> str:
+        """The content hash of one pair."""
+        key = (_file_state(ref.left), _file_state(ref.right))
+        if key not in self._cache:
+            self._cache[key] = pair_hash(ref.left, ref.right)
+        return self._cache[key]
+
+
 @dataclass(frozen=True)
 class PairRecord:
     """One pair as provenance records it: its name, the split it was listed under and its content hash."""
@@ -78,4 +99,4 @@ def set_hash(hashes: Iterable[str]) -> str:
     return digest.hexdigest()
 
 
-__all__ = ["PairLike", "PairRecord", "pair_hash", "pair_records", "pixels_digest", "set_hash"]
+__all__ = ["PairHasher", "PairLike", "PairRecord", "pair_hash", "pair_records", "pixels_digest", "set_hash"]

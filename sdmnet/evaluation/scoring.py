@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -36,7 +35,7 @@ from sdmnet.data.layouts import PairRef
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.methods import EvalError, predict_both
 from sdmnet.evaluation.metrics import score_sample
-from sdmnet.provenance import PairRecord, pair_hash
+from sdmnet.provenance import PairHasher, PairRecord
 from sdmnet.window import outside_share, window_of
 
 log = logging.getLogger("sdmnet.evaluation.run")
@@ -153,25 +152,14 @@ def error_map(result: Scored) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------- provenance
-_HASHES: dict[tuple, str] = {}  # content hash by (file, mtime, size) of both views: a pair is read once per process
-
-
-def _file_state(path: Any) -> tuple:
-    stat = os.stat(path)
-    return (os.fspath(path), stat.st_mtime_ns, stat.st_size)
+_HASHES = PairHasher()  # one for the process: the check before scoring and the scoring itself read a pair once
 
 
 def scored_records(refs: Sequence[PairRef], split: str) -> list[PairRecord]:
     """The :class:`PairRecord` of every scored pair, in scoring order (``split``: the split folder read, ``""``
     for a folder read whole); hashes are kept per file state, so the check before scoring and the scoring itself
     read each pair once."""
-    records = []
-    for ref in refs:
-        key = (_file_state(ref.left), _file_state(ref.right))
-        if key not in _HASHES:
-            _HASHES[key] = pair_hash(ref.left, ref.right)
-        records.append(PairRecord(ref.name, split, _HASHES[key]))
-    return records
+    return [PairRecord(ref.name, split, _HASHES(ref)) for ref in refs]
 
 
 def is_checkpoint_method(method: Any) -> bool:

@@ -29,7 +29,7 @@ from phantom.common.config import ConfigError, from_table, to_dict
 from phantom.common.files import atomic_write_json
 from sdmnet.evaluation.metrics import disparity_metrics
 from sdmnet.matching import SGBMMatcher, SGBMParams, search_window
-from sdmnet.provenance import PairRecord, pair_hash, set_hash
+from sdmnet.provenance import PairHasher, PairRecord, set_hash
 
 log = logging.getLogger(__name__)
 
@@ -104,24 +104,10 @@ class TuningError(ConfigError):
     """A tuning request that would tune on the scored samples, worded as one line."""
 
 
-class PairHashes:
-    """Content hashes of pairs (:func:`sdmnet.provenance.pair_hash`), each pair read once per call."""
-
-    def __init__(self) -> None:
-        self._cache: dict[tuple[Path, Path], str] = {}
-
-    def __call__(self, ref) -> str:
-        """The hash of one :class:`sdmnet.data.layouts.PairRef`."""
-        key = (Path(ref.left), Path(ref.right))
-        if key not in self._cache:
-            self._cache[key] = pair_hash(ref.left, ref.right)
-        return self._cache[key]
-
-
 def _tuning_record(data: Path, split: str, refs: Sequence, hashes: Callable[[object], str] | None = None) -> dict:
     """Where a tuning set lies, which samples it holds and their content (written into sgbm_params.json and
     metrics.json): ``pairs`` (PairRecord dicts) and ``set_hash``."""
-    hashes = hashes or PairHashes()
+    hashes = hashes or PairHasher()
     pairs = [PairRecord(ref.name, split, hashes(ref)) for ref in refs]
     return {
         "data": str(data),
@@ -268,7 +254,7 @@ def sgbm_for_split(
     data = Path(data)
     scored_refs = find_pairs(data, split, fmt, skip_bad=skip_bad).pairs
     scored = {str(Path(ref.path).resolve()) for ref in scored_refs if ref.path is not None}
-    hashes = PairHashes()
+    hashes = PairHasher()
     scored_content: dict[str, str] = {}
 
     def scored_by_content() -> dict[str, str]:  # {hash: name}, read on first use
@@ -340,7 +326,7 @@ def _val_split(
     fmt: str | None,
     scored: set[str],
     scored_by_content: Callable[[], dict[str, str]],
-    hashes: PairHashes,
+    hashes: PairHasher,
     skip_bad: bool,
 ) -> tuple[list, dict] | str:
     """``data``'s val split as the tuning set of :func:`sgbm_for_split` (its pairs and their record), or why it
@@ -374,7 +360,6 @@ def _grid_size() -> int:
 
 __all__ = [
     "DEFAULT_GRID",
-    "PairHashes",
     "SGBMMatcher",
     "SGBMParams",
     "given_file_tuning",

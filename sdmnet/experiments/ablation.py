@@ -72,7 +72,8 @@ from sdmnet.experiments.report import (
     table3_markdown,
     variant_summary,
 )
-from sdmnet.experiments.reuse import check_held_out, pair_hasher, refuse_or_discard_stale
+from sdmnet.experiments.reuse import check_held_out, refuse_or_discard_stale
+from sdmnet.provenance import PairHasher
 
 log = logging.getLogger(__name__)
 
@@ -217,7 +218,7 @@ def run_ablation(
         for name in variants
         for seed, configs in zip(seed_list, configs_by_seed, strict=True)
     ]
-    hashes = pair_hasher()
+    hashes = PairHasher()
     check_held_out(plan, data, None if hand is None else Path(hand), hashes)
     refuse_or_discard_stale(plan, data, out, overwrite, hashes)
     scores: dict[str, list[list[dict]]] = {}

@@ -23,7 +23,7 @@ from typing import Any
 from phantom.common.config import UserError, first_difference
 from sdmnet.data.layouts import PairRef
 from sdmnet.data.pairs import find_pairs
-from sdmnet.provenance import PairRecord, pair_hash
+from sdmnet.provenance import PairHasher, PairRecord
 
 log = logging.getLogger(__name__)
 
@@ -115,19 +115,6 @@ def pairs_difference(recorded: dict, planned: dict[str, list[PairRecord]], data:
     return None
 
 
-def pair_hasher() -> Callable[[PairRef], str]:
-    """:func:`sdmnet.provenance.pair_hash` of a pair, each pair read once per hasher."""
-    cache: dict[tuple[Path, Path], str] = {}
-
-    def hashes(ref: PairRef) -> str:
-        key = (ref.left, ref.right)
-        if key not in cache:
-            cache[key] = pair_hash(ref.left, ref.right)
-        return cache[key]
-
-    return hashes
-
-
 def check_held_out(
     plan: Sequence[tuple[Path, Any]], data: Path, hand: Path | None, hashes: Callable[[PairRef], str]
 ) -> None:
@@ -165,9 +152,9 @@ def stale_runs(
     """The runs of ``plan`` (``(run folder, config)``) that hold a checkpoint this call must not reuse, and why.
 
     A folder without ``ckpt.pt`` is trained from scratch and is never stale. ``hashes``: the content hash of a
-    pair (default a new :func:`pair_hasher`).
+    pair (default a new :class:`sdmnet.provenance.PairHasher`).
     """
-    hashes = hashes or pair_hasher()
+    hashes = hashes or PairHasher()
     stale = []
     for run_dir, config in plan:
         if not (run_dir / "ckpt.pt").exists():
@@ -214,7 +201,6 @@ __all__ = [
     "StaleRunError",
     "check_held_out",
     "config_difference",
-    "pair_hasher",
     "pairs_difference",
     "planned_pairs",
     "refuse_or_discard_stale",
