@@ -7,6 +7,7 @@ A notebook or a training loop hands over its own function; the outputs are those
 
     def predict(left, right, calib):          # (H, W) float32 images in [0, 1], a render.formats.Calib or None
         return my_net(left, right)            # -> (H, W) left-view disparity in px (inf/nan = no prediction)
+        # or: return disparity, sigma         # with a per-pixel uncertainty, a spread in px (larger = less sure)
 
     doc = evaluate("data/acrylic-cpu", predict, "runs/eval-mine")
     print(doc["mean"]["masks"]["vessel"]["mae_px"])
@@ -41,9 +42,15 @@ import numpy as np
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
 from sdmnet.evaluation.method_specs import SPEC_FORMS, build_checked, check_before_scoring, method_from_spec, parse_spec
-from sdmnet.evaluation.methods import EvalError, predict_both
+from sdmnet.evaluation.methods import EvalError, predict_views
 from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.run import evaluate as evaluate_method
+
+CALLABLE_UNCERTAINTY = (
+    "the map a callable returned beside its disparity, ``(disparity, uncertainty)``: larger = less sure, read as "
+    "a spread in px (a standard deviation) for the intervals"
+)
+CALLABLE_MEASURES = {"uncertainty": CALLABLE_UNCERTAINTY}
 
 
 class CallableMethod:
@@ -67,14 +74,30 @@ class CallableMethod:
         where = f"{getattr(predict, '__module__', '?')}.{getattr(predict, '__qualname__', type(predict).__name__)}"
         self.config = {"callable": where, **dict(getattr(predict, "config", {}) or {}), "right_view": right_view}
 
-    def __call__(self, left: np.ndarray, right: np.ndarray, calib: Any = None) -> np.ndarray:
-        return np.asarray(self.predict(left, right, calib), dtype=np.float32)
+    uncertainty_measures = CALLABLE_MEASURES
+    interval_measures = ("uncertainty",)
 
-    def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, np.ndarray | None, float]:
-        """Both views' disparities (the right one None with ``right_view=False``) and the seconds they took."""
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: Any = None) -> np.ndarray:
+        return self.predict_uncertain(left, right, calib)[0]
+
+    def predict_uncertain(
+        self, left: np.ndarray, right: np.ndarray, calib: Any = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The callable's disparity and, when it returned ``(disparity, uncertainty)``, ``{"uncertainty": map}``."""
+        out = self.predict(left, right, calib)
+        if isinstance(out, tuple):
+            if len(out) != 2:
+                allowed = "disparity or (disparity, uncertainty)"
+                raise EvalError(f"{self.name} returned {len(out)} values; allowed: {allowed}")
+            return np.asarray(out[0], dtype=np.float32), {"uncertainty": np.asarray(out[1], dtype=np.float32)}
+        return np.asarray(out, dtype=np.float32), {}
+
+    def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, np.ndarray | None, float, dict]:
+        """Both views' disparities (the right one None with ``right_view=False``), the seconds they took and the
+        left view's uncertainty map, if the callable gave one."""
         start = time.perf_counter()
-        d_left, d_right = predict_both(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
-        return d_left, d_right, time.perf_counter() - start
+        d_left, d_right, maps = predict_views(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
+        return d_left, d_right, time.perf_counter() - start, maps
 
 
 def as_method(

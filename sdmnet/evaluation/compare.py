@@ -30,6 +30,14 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.data.masks import MASK_NAMES
 from sdmnet.data.pairs import find_pairs
+from sdmnet.evaluation.confidence_report import (
+    confidence_markdown,
+    paired_confidence,
+    paired_confidence_markdown,
+    primary_measure,
+    uncertainty_scale,
+    write_confidence_figures,
+)
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.evaluation.intervals import (
     Bootstrap,
@@ -52,6 +60,7 @@ from sdmnet.evaluation.scoring import (
     scored_records,
     shared_scale,
 )
+from sdmnet.evaluation.uncertainty import calibrate
 
 FIGURE_SAMPLES = 8
 TABLE_COLUMNS = [
@@ -75,23 +84,28 @@ def unique_names(names: Sequence[str]) -> list[str]:
 
 
 def comparison_figure(per_method: dict[str, list[Scored]], scale: dict) -> np.ndarray:
-    """Rows = samples; columns = left image, label, then each method's disparity and |error|."""
+    """Rows = samples; columns = left image, label, then each method's disparity, |error| and, for a method with
+    uncertainty maps, its primary map (colour scale 0 to its 99th percentile over the samples)."""
     lo, hi = scale["disparity_px"]
     error_max = scale["error_px"][1]
     first = next(iter(per_method.values()))
+    measures = [primary_measure(results) for results in per_method.values()]
+    tops = {m: t for results in per_method.values() for m, t in uncertainty_scale(results).items()}
     rows = []
     for i, result in enumerate(first[:FIGURE_SAMPLES]):
         label = result.sample.disp if result.sample.disp is not None else np.full(result.disp.shape, np.inf)
         row = [thumb(grey_rgb(result.sample.left)), thumb(colorize_disparity(label, lo, hi))]
-        for results in per_method.values():
+        for results, measure in zip(per_method.values(), measures, strict=True):
             row += [
                 thumb(colorize_disparity(results[i].disp, lo, hi)),
                 thumb(colorize_error(error_map(results[i]), error_max)),
             ]
+            if measure:
+                row.append(thumb(colorize_error(results[i].uncertainty[measure], tops[measure])))
         rows.append(row)
     titles = ["left image", "label"]
-    for name in per_method:
-        titles += [f"{name}: disparity", f"{name}: |error|"]
+    for name, measure in zip(per_method, measures, strict=True):
+        titles += [f"{name}: disparity", f"{name}: |error|"] + ([f"{name}: {measure}"] if measure else [])
     width = min(sum(t.shape[1] for t in rows[0][:2]), 512)
     return grid(
         rows,
@@ -149,6 +163,11 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
     lines += table_notes(docs)
     if paired:
         lines += comparison_interval_markdown(docs, paired, masks)
+    rows = {name: (d.get("confidence") or {}).get("intervals") or {} for name, d in docs.items()}
+    calibrations = {name: (d.get("confidence") or {}).get("calibration") for name, d in docs.items()}
+    lines += confidence_markdown(rows, masks, calibrations)
+    if paired and paired.get("confidence"):
+        lines += paired_confidence_markdown(paired["confidence"], masks)
     lines += warnings_markdown(flat_map_warnings((name, d.get("flat_map_check")) for name, d in docs.items()))
     return "\n".join(lines) + "\n"
 
@@ -224,6 +243,7 @@ def comparison_entry(doc: dict) -> dict:
     }
     if "seen_in_training" in doc:
         entry["seen_in_training"] = doc["seen_in_training"]
+    entry["confidence"] = {k: v for k, v in (doc.get("confidence") or {}).items() if k != "figures"}
     return entry
 
 
@@ -272,7 +292,13 @@ def compare(
     held = found.held_out
     check_unseen(methods, records, held_out=held, allow_seen=allow_seen, data=str(data), split=split)
     names = unique_names([getattr(m, "name", "method") for m in methods])
-    per_method = {name: score_split(refs, m) for name, m in zip(names, methods, strict=True)}
+    calibrations = {
+        name: calibrate(m, str(data), split, records, fmt=fmt, skip_bad=skip_bad)
+        for name, m in zip(names, methods, strict=True)
+    }
+    per_method = {
+        name: score_split(refs, m, calibration=calibrations[name]) for name, m in zip(names, methods, strict=True)
+    }
     scale = shared_scale(next(iter(per_method.values())), error_max)
     boot = boot or Bootstrap()
     docs = {}
@@ -288,11 +314,16 @@ def compare(
             boot=boot,
             records=records,
             held_out=held,
+            calibration=calibrations[name],
         )
         docs[name]["method"] = name
     masks = [m for m in MASK_NAMES if any(m in d["mean"]["masks"] for d in docs.values())]
     paired = clean(paired_rows(per_method, boot, masks))
+    paired["confidence"] = clean(
+        paired_confidence({n: [[r.scores for r in rs]] for n, rs in per_method.items()}, boot, masks)
+    )
     write_rgb(out / "comparison.png", comparison_figure(per_method, scale))
+    figures = write_confidence_figures(per_method, out, "comparison")
     atomic_write_text(out / "comparison.md", comparison_markdown(docs, str(data), split, paired))
     atomic_write_json(
         out / "comparison.json",
@@ -305,6 +336,7 @@ def compare(
             "samples": [record.as_dict() for record in records],
             "methods": {name: comparison_entry(d) for name, d in docs.items()},
             "paired": paired,
+            "confidence_figures": figures,
             "definitions": next(iter(docs.values()))["definitions"],
         },
     )

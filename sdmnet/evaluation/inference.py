@@ -31,8 +31,21 @@ class InputError(UserError):
     """Images that the network cannot take (wrong rank, sizes that differ, values outside [0, 1])."""
 
 
+UNCERTAINTY_MEASURES = {
+    "spread": (
+        "standard deviation in px of SDMNet's softmax distribution over the full-resolution disparity levels, the "
+        "distribution whose mean is the predicted disparity (wide where several disparities score alike)"
+    ),
+    "entropy": "entropy in nats of that distribution (0: one level; log of the number of levels: uniform)",
+}
+INTERVAL_MEASURES = ("spread",)  # px spreads: calibrated into intervals d +- scale * spread
+MEASURE_KEYS = {"spread": "std", "entropy": "entropy"}  # measure name -> key of sdmnet.nn.distribution's output
+
+
 class Predictor:
     """A loaded SDMNet in eval mode; call it on a pair to get the left view's disparity.
+
+    ``predict_uncertain`` also gives the uncertainty maps of :data:`UNCERTAINTY_MEASURES` (larger = less sure).
 
     Attributes:
         config: the resolved run configuration of the checkpoint, as a plain dict (``model``, ``loss``,
@@ -41,6 +54,9 @@ class Predictor:
         training_pairs: the checkpoint's training pairs (:class:`sdmnet.provenance.PairRecord`), None for a
             checkpoint that predates pair records (unknown).
     """
+
+    uncertainty_measures = UNCERTAINTY_MEASURES
+    interval_measures = INTERVAL_MEASURES
 
     def __init__(
         self,
@@ -65,18 +81,38 @@ class Predictor:
         Returns:
             (H, W) float32 disparity in px of the left view, ``x_right = x_left - d``.
         """
+        left_t, right_t = self._inputs(left, right, calib)
+        with torch.inference_mode():
+            disp = self.model(left_t, right_t)
+        return disp[0, 0].float().cpu().numpy().astype(np.float32)
+
+    def predict_uncertain(
+        self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Disparity of the left view and its uncertainty maps (:data:`UNCERTAINTY_MEASURES`), each (H, W) float32.
+
+        The disparity is the mean of the network's distribution, the one ``__call__`` returns (to float rounding);
+        ``spread`` is its standard deviation in px and ``entropy`` its entropy in nats
+        (:mod:`sdmnet.nn.distribution`).
+        """
+        left_t, right_t = self._inputs(left, right, calib)
+        with torch.inference_mode():
+            dist = self.model.distribution(left_t, right_t)
+        maps = {name: dist[key][0, 0].float().cpu().numpy().astype(np.float32) for name, key in MEASURE_KEYS.items()}
+        return dist["mean"][0, 0].float().cpu().numpy().astype(np.float32), maps
+
+    def _inputs(self, left: np.ndarray, right: np.ndarray, calib: Calib | None) -> list[torch.Tensor]:
+        """The checked pair as prefiltered (1, 1, H, W) tensors on the device."""
         left = np.asarray(left, dtype=np.float32)
         right = np.asarray(right, dtype=np.float32)
         if left.ndim != 2 or right.shape != left.shape:
             raise InputError(f"need two (H, W) images of one size, got {left.shape} and {right.shape}")
         if calib is not None:
             self.check_calib(calib, left.shape)
-        mcfg = self.model.config
+        sigma = self.model.config.prefilter_sigma_px
         tensors = [torch.from_numpy(np.ascontiguousarray(im))[None, None].to(self.device) for im in (left, right)]
         with torch.inference_mode():
-            left_t, right_t = (prefilter(t, mcfg.prefilter_sigma_px) for t in tensors)
-            disp = self.model(left_t, right_t)
-        return disp[0, 0].float().cpu().numpy().astype(np.float32)
+            return [prefilter(t, sigma) for t in tensors]
 
     def check_calib(self, calib: Calib, shape: tuple[int, int]) -> None:
         """A calib of another image size is an error; a label range outside the window is a warning."""

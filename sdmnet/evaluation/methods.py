@@ -40,6 +40,21 @@ class CheckpointMethod:
     def __call__(self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None) -> np.ndarray:
         return np.asarray(self.predictor(left, right, calib), dtype=np.float32)
 
+    @property
+    def uncertainty_measures(self) -> dict[str, str]:
+        return dict(getattr(self.predictor, "uncertainty_measures", {}))
+
+    @property
+    def interval_measures(self) -> tuple[str, ...]:
+        return tuple(getattr(self.predictor, "interval_measures", ()))
+
+    def predict_uncertain(
+        self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The disparity and the predictor's uncertainty maps (:meth:`Predictor.predict_uncertain`)."""
+        disp, maps = self.predictor.predict_uncertain(left, right, calib)
+        return np.asarray(disp, dtype=np.float32), maps
+
 
 def checkpoint_file(path: str | Path) -> Path:
     """A checkpoint file, or ``RUN/ckpt.pt`` for a run folder; one line if neither exists."""
@@ -93,7 +108,8 @@ def load_method(
         return load_checkpoint_method(checkpoint, device, precision=precision)
     if method != "sgbm":
         raise EvalError(f"--method {method!r} is unknown; allowed: sgbm")
-    from sdmnet.evaluation.sgbm import SGBMMatcher, SGBMParams, load_params, sgbm_for_split
+    from sdmnet.evaluation.sgbm import SGBMParams, load_params, sgbm_for_split
+    from sdmnet.evaluation.stereo_confidence import ConfidentSGBM
 
     if data is not None:
         return sgbm_for_split(
@@ -106,7 +122,7 @@ def load_method(
             store_with_data=store_with_data,
             skip_bad=skip_bad,
         )
-    return SGBMMatcher(load_params(sgbm_params) if sgbm_params else SGBMParams())
+    return ConfidentSGBM(load_params(sgbm_params) if sgbm_params else SGBMParams())
 
 
 def predict_both(
@@ -116,10 +132,38 @@ def predict_both(
 
     With ``right_view=False`` the method runs once and the right view's disparity is None.
     """
-    d_left = np.asarray(method(left, right, calib), dtype=np.float32)
+    d_left, d_right, _ = predict_views(method, left, right, calib, right_view=right_view, uncertain=False)
+    return d_left, d_right
+
+
+def predict_views(
+    method: Callable,
+    left: np.ndarray,
+    right: np.ndarray,
+    calib: Calib | None,
+    *,
+    right_view: bool = True,
+    uncertain: bool = True,
+) -> tuple[np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
+    """:func:`predict_both` and the left view's uncertainty maps of a method that gives them.
+
+    A method with ``predict_uncertain(left, right, calib) -> (disparity, {measure: (H, W) map})`` is asked for
+    the left view (with ``uncertain``); any other gives no maps (``{}``).
+    """
+    where = getattr(method, "name", "method")
+    maps: dict[str, np.ndarray] = {}
+    if uncertain and hasattr(method, "predict_uncertain"):
+        d_left, maps = method.predict_uncertain(left, right, calib)
+        maps = {name: np.asarray(m, dtype=np.float32) for name, m in maps.items()}
+        for name, m in maps.items():
+            if m.shape != left.shape:
+                raise EvalError(f"{where} returned an uncertainty map {name!r} of shape {m.shape} for {left.shape}")
+    else:
+        d_left = method(left, right, calib)
+    d_left = np.asarray(d_left, dtype=np.float32)
     if d_left.shape != left.shape:
-        raise EvalError(f"{getattr(method, 'name', 'method')} returned shape {d_left.shape} for images {left.shape}")
+        raise EvalError(f"{where} returned shape {d_left.shape} for images {left.shape}")
     if not right_view:
-        return d_left, None
+        return d_left, None, maps
     d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
-    return d_left, np.ascontiguousarray(d_right)
+    return d_left, np.ascontiguousarray(d_right), maps

@@ -8,7 +8,9 @@ gives each method and figure a (K, N) matrix: comparison k, sample j. From it co
 - the mean over the comparisons, their spread (sd, min, max of the K means) and the two-level bootstrap interval
   (comparisons and samples resampled, :mod:`sdmnet.evaluation.intervals`);
 - the paired differences of every method against the first one and against both oracles (flat map, least-squares
-  plane), pairing comparison k, sample j of A with comparison k, sample j of B.
+  plane), pairing comparison k, sample j of A with comparison k, sample j of B;
+- for methods with uncertainty maps, the same summary of their AUSE, AURG and interval coverage, and the paired
+  AUSE differences of the first method's measures against the others' (:mod:`sdmnet.evaluation.confidence_report`).
 
 A method that is the same in every comparison (SGBM, a prediction folder) gives K equal rows; its interval is
 then that of the samples alone.
@@ -36,6 +38,12 @@ import numpy as np
 
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.data.masks import MASK_NAMES
+from sdmnet.evaluation.confidence_report import (
+    confidence_table,
+    paired_confidence,
+    paired_confidence_markdown,
+    pooled_confidence,
+)
 from sdmnet.evaluation.figures import write_rgb
 from sdmnet.evaluation.intervals import (
     INTERVAL_DEFINITIONS,
@@ -98,6 +106,8 @@ def pool(comparisons: Sequence[Comparison], boot: Bootstrap, methods: Sequence[s
         "paired": paired,
         "each_against_flat": against_flat,
         "flat_map_checks": {name: [flat_map_check([run], boot) for run in runs[name]] for name in names},
+        "confidence": {name: pooled_confidence(runs[name], boot, masks) for name in names},
+        "paired_confidence": paired_confidence(runs, boot, masks),
         "definitions": {
             "pooled": (
                 "per method and figure, the (comparisons, samples) matrix: mean over the comparisons of each one's "
@@ -157,6 +167,18 @@ def pooled_markdown(doc: Mapping) -> str:
         "",
         *paired_markdown(doc["each_against_flat"], masks),
     ]
+    confidence = {name: rows for name, rows in (doc.get("confidence") or {}).items() if rows}
+    if confidence:
+        lines += [
+            "",
+            "## Confidence, pooled",
+            "",
+            "AUSE, AURG and interval coverage (definitions in each method's metrics.json): mean over the comparisons "
+            "± sd of their means [two-level bootstrap interval]; each comparison's intervals were calibrated on val "
+            "by its own run.",
+            *confidence_table(confidence, masks, fmt_spread),
+            *paired_confidence_markdown(doc.get("paired_confidence") or {}, masks),
+        ]
     lines += warnings_markdown(pool_warnings(doc))
     return "\n".join(lines) + "\n"
 

@@ -12,6 +12,11 @@ One left-view disparity per sample of the split, matched to the samples by name,
 name). PFM and ``.npy`` use inf or nan for pixels without a prediction; like KITTI's devkit, such pixels are
 filled by background interpolation before scoring and counted in ``density_pct``.
 
+Optional uncertainty: ``DIR/NAME/unc0.pfm`` beside ``DIR/NAME/disp0.pfm``, an (H, W) map of the same size,
+larger = less sure, read as a spread in px (a standard deviation, for the coverage of its intervals); it is scored
+by :mod:`sdmnet.evaluation.confidence` (sparsification, AUSE, AURG). A folder holds the scored split only, so its
+intervals are not calibrated on val: their coverage is that of the Gaussian reading of the map.
+
 Optional timing, seconds per sample (for the ``s / pair`` column, labelled ``reported by FILE``: they are the
 folder's figures, measured however its maker measured them, not timed here):
 
@@ -42,6 +47,12 @@ from sdmnet.evaluation.methods import EvalError
 SUFFIXES = (".pfm", ".png", ".npy")
 FORMS = "NAME/disp0.pfm, NAME.pfm, NAME.png (KITTI uint16 / 256) or NAME.npy"
 TIMINGS_FILE = "timings.json"
+UNCERTAINTY_FILE = "unc0.pfm"
+UNCERTAINTY_DEFINITION = (
+    "the folder's own per-pixel uncertainty, NAME/unc0.pfm beside NAME/disp0.pfm: larger = less sure, read as a "
+    "spread in px (a standard deviation) for the intervals"
+)
+UNCERTAINTY_MEASURES = {"uncertainty": UNCERTAINTY_DEFINITION}
 MIDDLEBURY_TIMES = "Middlebury NAME/time*.txt"
 
 
@@ -135,8 +146,13 @@ class PredictionFolder:
         files: ``{sample name: prediction file}``.
         timings: ``{sample name: seconds}`` from the timing file(s), empty without one.
         timing: what its seconds are: ``reported by FILE`` (or the Middlebury files), ``none (no timing file)``.
+        uncertainty_measures: ``{"uncertainty": definition}`` (scored where a sample has ``unc0.pfm``).
+        interval_measures: ``("uncertainty",)``.
         config: what ``metrics.json`` records as ``method_config``.
     """
+
+    uncertainty_measures = UNCERTAINTY_MEASURES
+    interval_measures = ("uncertainty",)
 
     def __init__(self, folder: str | Path, name: str | None = None, timings: str | Path | None = None) -> None:
         """Find the predictions and the timing file; one line if the folder or the timing file is unusable.
@@ -218,19 +234,29 @@ class PredictionFolder:
         if late:
             raise EvalError(f"{self.timing_source}: no time for sample {late[0]} ({len(late)} missing)")
 
-    def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, None, float | None]:
-        """The sample's left-view disparity read from its file, no right view, and its seconds (None if untimed)."""
+    def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, None, float | None, dict[str, np.ndarray]]:
+        """The sample's left-view disparity read from its file, no right view, its seconds (None if untimed) and
+        ``{"uncertainty": map}`` where the sample's folder holds an ``unc0.pfm`` (else ``{}``)."""
         path = self.files.get(sample.name)
         if path is None:
             raise EvalError(f"{self.folder}: no prediction for sample {sample.name} (expected {FORMS})")
-        disp = read_prediction(path)
-        if disp.shape != sample.left.shape:
-            h, w = disp.shape
+        disp = self._sized(read_prediction(path), path, sample)
+        unc_path = path.parent / UNCERTAINTY_FILE
+        maps = {}
+        if path.parent != self.folder and unc_path.is_file():
+            maps["uncertainty"] = self._sized(read_prediction(unc_path), unc_path, sample, "uncertainty map")
+        return disp, None, self.timings.get(sample.name), maps
+
+    @staticmethod
+    def _sized(image: np.ndarray, path: Path, sample: EvalSample, kind: str = "prediction") -> np.ndarray:
+        """``image`` if it has the sample's size, else one line naming the file."""
+        if image.shape != sample.left.shape:
+            h, w = image.shape
             raise EvalError(
-                f"{path}: prediction is {w}x{h} px but sample {sample.name}'s images are "
+                f"{path}: {kind} is {w}x{h} px but sample {sample.name}'s images are "
                 f"{sample.left.shape[1]}x{sample.left.shape[0]} (W x H)"
             )
-        return disp, None, self.timings.get(sample.name)
+        return image
 
 
 __all__ = ["FORMS", "PredictionFolder", "prediction_files", "read_prediction", "read_time_txt", "read_timings_json"]

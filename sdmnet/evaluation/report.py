@@ -23,6 +23,16 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_pfm
 from sdmnet.data.masks import MASK_DEFINITIONS, MASK_NAMES
+from sdmnet.evaluation.confidence import CONFIDENCE_DEFINITIONS
+from sdmnet.evaluation.confidence_report import (
+    MEASURE_UNITS,
+    confidence_intervals,
+    confidence_markdown,
+    measures_of,
+    primary_measure,
+    uncertainty_scale,
+    write_confidence_figures,
+)
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, colour_bar, grey_rgb, grid, write_rgb
 from sdmnet.evaluation.intervals import (
     INTERVAL_DEFINITIONS,
@@ -35,6 +45,7 @@ from sdmnet.evaluation.intervals import (
 from sdmnet.evaluation.metrics import DEFINITIONS, mean_scores
 from sdmnet.evaluation.oracles import ORACLE_TITLES
 from sdmnet.evaluation.scoring import Scored, clean, error_map, is_checkpoint_method, seen_pairs, timing_label
+from sdmnet.evaluation.uncertainty import CALIBRATION_FILE, measure_definitions
 from sdmnet.provenance import PairRecord
 from sdmnet.window import WINDOW_DEFINITION
 
@@ -54,12 +65,19 @@ def thumb(rgb: np.ndarray, max_width: int = TILE_MAX_WIDTH) -> np.ndarray:
 
 
 def write_sample_maps(result: Scored, folder: Path, scale: dict) -> dict[str, str]:
-    """``disp0.pfm`` (the prediction), ``disp0.png`` and ``error0.png`` on the shared scale."""
+    """``disp0.pfm`` (the prediction), ``disp0.png`` and ``error0.png`` on the shared scale; per uncertainty
+    measure ``unc0_MEASURE.pfm`` and ``unc0_MEASURE.png`` (on the measure's shared scale, ``scale["uncertainty"]``)."""
     lo, hi = scale["disparity_px"]
     write_pfm(folder / "disp0.pfm", result.disp)
     write_rgb(folder / "disp0.png", colorize_disparity(result.disp, lo, hi))
     write_rgb(folder / "error0.png", colorize_error(error_map(result), scale["error_px"][1]))
-    return {"disp0": "disp0.pfm", "disp0_png": "disp0.png", "error0_png": "error0.png"}
+    files = {"disp0": "disp0.pfm", "disp0_png": "disp0.png", "error0_png": "error0.png"}
+    for measure, image in result.uncertainty.items():
+        stem = f"unc0_{measure}"
+        write_pfm(folder / f"{stem}.pfm", image)
+        write_rgb(folder / f"{stem}.png", colorize_error(image, scale.get("uncertainty", {}).get(measure, 1.0)))
+        files.update({stem: f"{stem}.pfm", f"{stem}_png": f"{stem}.png"})
+    return files
 
 
 def fig9(results: Sequence[Scored], scale: dict, title: str) -> np.ndarray:
@@ -79,14 +97,19 @@ def fig9(results: Sequence[Scored], scale: dict, title: str) -> np.ndarray:
         ]
         for r in shown
     ]
+    row_titles = ["left image", "label", f"{title}: disparity", f"{title}: |error|"]
+    measure = primary_measure(shown)
+    unc_max = scale.get("uncertainty", {}).get(measure, 1.0)
+    if measure:
+        for column, r in zip(columns, shown, strict=True):
+            column.append(thumb(colorize_error(r.uncertainty[measure], unc_max)))
+        row_titles.append(f"{title}: {measure}")
     rows = [list(row) for row in zip(*columns, strict=True)]
     width = min(sum(t.shape[1] for t in rows[0]), 512)
-    return grid(
-        rows,
-        [r.sample.name for r in shown],
-        row_titles=["left image", "label", f"{title}: disparity", f"{title}: |error|"],
-        footer=[colour_bar(width, lo, hi, "disparity"), colour_bar(width, 0.0, scale["error_px"][1], "error")],
-    )
+    footer = [colour_bar(width, lo, hi, "disparity"), colour_bar(width, 0.0, scale["error_px"][1], "error")]
+    if measure:
+        footer.append(colour_bar(width, 0.0, unc_max, "error", unit=MEASURE_UNITS.get(measure, "")))
+    return grid(rows, [r.sample.name for r in shown], row_titles=row_titles, footer=footer)
 
 
 def mean_seconds(results: Sequence[Scored]) -> float | None:
@@ -119,6 +142,7 @@ def metrics_document(
     boot: Bootstrap | None = None,
     records: Sequence[PairRecord] | None = None,
     held_out: bool | None = None,
+    calibration: dict | None = None,
 ) -> dict:
     """The content of ``metrics.json``, with the bootstrap intervals of ``boot`` (default settings if None).
 
@@ -138,7 +162,12 @@ def metrics_document(
             "split": split,
             "format": fmt,
             **provenance_entries(method, records, held_out),
-            "definitions": {**DEFINITIONS, **INTERVAL_DEFINITIONS, "window": WINDOW_DEFINITION},
+            "definitions": {
+                **DEFINITIONS,
+                **INTERVAL_DEFINITIONS,
+                **CONFIDENCE_DEFINITIONS,
+                "window": WINDOW_DEFINITION,
+            },
             "masks": {m: MASK_DEFINITIONS[m] for m in used},
             "scales": scale,
             "samples": samples,
@@ -148,8 +177,27 @@ def metrics_document(
             },
             "intervals": score_intervals([r.scores for r in results], boot or Bootstrap(), used),
             "flat_map_check": flat_map_check([[r.scores for r in results]], boot or Bootstrap()),
+            "confidence": confidence_entry(results, method, boot or Bootstrap(), used, calibration),
         }
     )
+
+
+def confidence_entry(
+    results: Sequence[Scored], method: Any, boot: Bootstrap, masks: Sequence[str], calibration: dict | None
+) -> dict:
+    """``metrics.json``'s ``confidence``: the measures scored and their definitions, the calibration (None for a
+    method without interval measures), the primary measure (the one in the figure) and the intervals."""
+    right_view = any(r.disp_right is not None for r in results)
+    defined = measure_definitions(method, right_view)
+    scored = measures_of([r.scores for r in results])
+    intervals = [m for m in getattr(method, "interval_measures", ()) or () if m in scored]
+    return {
+        "measures": {m: defined.get(m, "") for m in scored},
+        "intervals_of": intervals,
+        "primary": primary_measure(results),
+        "calibration": calibration if intervals else None,  # nothing to calibrate without an interval map
+        "intervals": confidence_intervals([r.scores for r in results], boot, masks),
+    }
 
 
 def fmt_figure(value: Any, digits: int = 3) -> str:
@@ -251,6 +299,11 @@ def summary_markdown(doc: dict) -> str:
             "",
             *interval_markdown(doc["intervals"], doc["method"]),
         ]
+    confidence = doc.get("confidence") or {}
+    if confidence.get("intervals"):
+        lines += confidence_markdown(
+            {doc["method"]: confidence["intervals"]}, list(doc["masks"]), {doc["method"]: confidence["calibration"]}
+        )
     warning = flat_map_warning(doc["method"], doc.get("flat_map_check"))
     if warning:
         lines += ["", f"**Warning:** {warning}."]
@@ -308,10 +361,12 @@ def write_evaluation(
     boot: Bootstrap | None = None,
     records: Sequence[PairRecord] | None = None,
     held_out: bool | None = None,
+    calibration: dict | None = None,
 ) -> dict:
-    """Write ``metrics.json``, ``summary.md``, the per-sample maps and ``figure.png``; return the document.
+    """Write ``metrics.json``, ``summary.md``, the per-sample maps, ``figure.png`` and the confidence figures
+    (:func:`sdmnet.evaluation.confidence_report.write_confidence_figures`); return the document.
 
-    ``records`` and ``held_out`` as for :func:`metrics_document`.
+    ``records``, ``held_out`` and ``calibration`` as for :func:`metrics_document`.
     """
     out = Path(out)
     doc = metrics_document(
@@ -324,13 +379,20 @@ def write_evaluation(
         boot=boot,
         records=records,
         held_out=held_out,
+        calibration=calibration,
     )
+    scale = {**scale, "uncertainty": uncertainty_scale(results)}
     for result, entry in zip(results, doc["samples"], strict=True):
         entry["files"] = {
             k: f"samples/{result.sample.name}/{v}"
             for k, v in write_sample_maps(result, out / "samples" / result.sample.name, scale).items()
         }
     write_rgb(out / "figure.png", fig9(results, scale, doc["method"]))
+    doc["confidence"]["figures"] = write_confidence_figures({doc["method"]: results}, out, doc["method"])
+    doc["scales"]["uncertainty"] = scale["uncertainty"]
+    if (doc["confidence"].get("calibration") or {}).get("fitted"):
+        atomic_write_json(out / CALIBRATION_FILE, {"method": doc["method"], **doc["confidence"]["calibration"]})
+        doc["confidence"]["figures"]["calibration"] = CALIBRATION_FILE
     atomic_write_json(out / "metrics.json", doc)
     atomic_write_text(out / "summary.md", summary_markdown(doc))
     return doc

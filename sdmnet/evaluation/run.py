@@ -5,7 +5,10 @@ A method is an SDMNet checkpoint, SGBM, a prediction folder or, through :mod:`sd
 Writes ``EVAL/metrics.json`` (every figure per sample and mean, the definitions and the masks used),
 ``EVAL/summary.md`` (tables), per sample ``EVAL/samples/NAME/{disp0.pfm, disp0.png, error0.png}`` with every
 colour map on one shared scale, and ``EVAL/figure.png`` in the paper's Fig. 9 layout (top to bottom: left image,
-label, prediction, error map; one column per sample).
+label, prediction, error map, and the uncertainty map of a method that gives one; one column per sample). A method
+with uncertainty maps also gets its confidence scored (sparsification, AUSE, AURG, interval coverage with the
+scale fitted on the ``val`` split: :mod:`sdmnet.evaluation.uncertainty`), ``EVAL/sparsification.png``,
+``EVAL/sparsification_vessel.png`` and, for interval measures, ``EVAL/reliability.png``.
 
 Before anything is scored or written, a checkpoint that trained on a scored pair (by content), or a checkpoint
 scored on a folder without split folders, stops the evaluation with one line unless ``allow_seen``
@@ -26,6 +29,7 @@ from sdmnet.evaluation.intervals import Bootstrap
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.report import write_evaluation
 from sdmnet.evaluation.scoring import check_methods, check_unseen, score_split, scored_records, shared_scale
+from sdmnet.evaluation.uncertainty import calibrate
 
 
 def evaluate(
@@ -71,7 +75,8 @@ def evaluate(
     records = scored_records(refs, found.split)
     held = found.held_out
     check_unseen([method], records, held_out=held, allow_seen=allow_seen, data=str(data), split=split)
-    results = score_split(refs, method)
+    calibration = calibrate(method, str(data), split, records, fmt=fmt, skip_bad=skip_bad)
+    results = score_split(refs, method, calibration=calibration)
     scale = shared_scale(results, error_max)
     return write_evaluation(
         results,
@@ -84,4 +89,5 @@ def evaluate(
         boot=boot,
         records=records,
         held_out=held,
+        calibration=calibration,
     )

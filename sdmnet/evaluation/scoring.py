@@ -15,8 +15,9 @@ legitimate for a self-supervised model (a transductive setting), but it must be 
 **Timing.** A method that runs in the process is timed per pair around its prediction (both views: the pair and
 the mirrored pair, or the left view only for a callable with ``right_view=False``); the first pair's call pays
 the warm-up (allocations, kernel choice, caches), so it is scored but not timed and ``s / pair`` is the mean over
-the other pairs (none with a single pair). A method with a ``timing`` attribute (a prediction folder) reports its
-own seconds, and that attribute says where they come from.
+the other pairs (none with a single pair). Uncertainty maps are asked for after the timed call and are not timed. A
+method with a ``timing`` attribute (a prediction folder) reports its own seconds, and that attribute says where
+they come from.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,8 +34,9 @@ from tqdm import tqdm
 
 from sdmnet.data.layouts import PairRef
 from sdmnet.data.readers import EvalSample
-from sdmnet.evaluation.methods import EvalError, predict_both
+from sdmnet.evaluation.methods import EvalError, predict_both, predict_views
 from sdmnet.evaluation.metrics import score_sample
+from sdmnet.evaluation.uncertainty import interval_measures, sample_confidence, with_left_right
 from sdmnet.provenance import PairHasher, PairRecord
 from sdmnet.window import outside_share, window_of
 
@@ -65,6 +67,8 @@ class Scored:
     disp_right: np.ndarray
     seconds: float | None
     scores: dict
+    uncertainty: dict[str, np.ndarray] = field(default_factory=dict)  # {measure: (H, W)}, larger = less sure
+    curves: dict = field(default_factory=dict)  # {measure: {mask: {"curve", "oracle_curve"}}}
 
 
 def timing_label(method: Any) -> str:
@@ -77,12 +81,17 @@ def timing_label(method: Any) -> str:
     return f"in-process, warm, {views}"
 
 
-def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = True) -> list[Scored]:
+def score_split(
+    samples: Sequence, method: Callable, *, reconstruction: bool = True, calibration: dict | None = None
+) -> list[Scored]:
     """Run ``method`` on every sample (``PairRef`` or ``EvalSample``) and score it; a progress bar.
 
-    A method with ``predict_sample(sample) -> (d_left, d_right or None, seconds or None)`` is asked per sample
-    (:class:`sdmnet.evaluation.prediction_folder.PredictionFolder`); any other is called on the pair (and the
-    mirrored pair). An in-process method's first pair is not timed (its call is the warm-up; module docstring).
+    A method with ``predict_sample(sample) -> (d_left, d_right or None, seconds or None[, uncertainty maps])`` is
+    asked per sample (:class:`sdmnet.evaluation.prediction_folder.PredictionFolder`); any other is called on the
+    pair (and the mirrored pair), through its ``predict_uncertain`` where it has one. An in-process method's
+    first pair is not timed (its call is the warm-up; module docstring). The uncertainty maps, and ``left-right``
+    where there is a right view, are scored under ``scores["confidence"]`` (:mod:`sdmnet.evaluation.uncertainty`),
+    their intervals with ``calibration`` (:func:`sdmnet.evaluation.uncertainty.calibrate`).
     """
     results = []
     in_process = not getattr(method, "timing", None)
@@ -91,11 +100,13 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
     ):
         sample = item.load() if hasattr(item, "load") else item
         if hasattr(method, "predict_sample"):  # a method that reads or computes per sample, e.g. a prediction folder
-            d_left, d_right, seconds = method.predict_sample(sample)
+            d_left, d_right, seconds, *rest = method.predict_sample(sample)
+            maps = rest[0] if rest else {}
         else:
             start = time.perf_counter()
             d_left, d_right = predict_both(method, sample.left, sample.right, sample.calib)
             seconds = time.perf_counter() - start
+            maps = uncertainty_maps(method, sample, d_left)
         if in_process and i == 0:
             seconds = None  # the warm-up call: scored, not timed
         calib = sample.calib
@@ -112,8 +123,33 @@ def score_split(samples: Sequence, method: Callable, *, reconstruction: bool = T
         window = window_of(getattr(method, "config", None))
         if window is not None:
             scores["window"] = {"lo_px": window[0], "hi_px": window[1], **outside_share(sample.disp, window)}
-        results.append(Scored(sample, d_left, d_right, seconds, scores))
+        maps = with_left_right(maps, d_left, d_right)
+        confidence, curves = sample_confidence(
+            d_left,
+            sample.disp,
+            sample.masks or None,
+            maps,
+            intervals=interval_measures(method),
+            calibration=calibration if (calibration or {}).get("fitted") else None,
+        )
+        if confidence:
+            scores["confidence"] = confidence
+        results.append(Scored(sample, d_left, d_right, seconds, scores, maps, curves))
     return results
+
+
+def uncertainty_maps(method: Callable, sample: EvalSample, d_left: np.ndarray) -> dict[str, np.ndarray]:
+    """The left view's uncertainty maps of a method with ``predict_uncertain``, asked after the timed prediction
+    (so ``s / pair`` times the disparities alone); ``{}`` for any other method. Its disparity must be the one
+    scored (to 1e-3 px: the same network through another regression pass)."""
+    if not hasattr(method, "predict_uncertain"):
+        return {}
+    disp, maps = predict_views(method, sample.left, sample.right, sample.calib, right_view=False)[::2]
+    both = np.isfinite(disp) & np.isfinite(d_left)
+    if both.any() and float(np.abs(disp[both] - d_left[both]).max()) > 1e-3:
+        name = getattr(method, "name", "method")
+        raise EvalError(f"{name}: predict_uncertain gives another disparity than the method on {sample.name}")
+    return maps
 
 
 def check_methods(methods: Sequence[Callable], split: Sequence, scored: Sequence) -> None:

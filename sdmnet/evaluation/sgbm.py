@@ -28,6 +28,7 @@ from tqdm import tqdm
 from phantom.common.config import ConfigError, from_table, to_dict
 from phantom.common.files import atomic_write_json
 from sdmnet.evaluation.metrics import disparity_metrics
+from sdmnet.evaluation.stereo_confidence import ConfidentSGBM
 from sdmnet.matching import SGBMMatcher, SGBMParams, search_window
 from sdmnet.provenance import PairHasher, PairRecord, set_hash
 
@@ -277,7 +278,7 @@ def sgbm_for_split(
             )
         val = _val_split(data, split, fmt, scored, scored_by_content, hashes, skip_bad)
         current = None if isinstance(val, str) else val[1]
-        return _with_tuning(SGBMMatcher(params), given_file_tuning(params_file, current))
+        return _with_tuning(ConfidentSGBM(params), given_file_tuning(params_file, current))
     if tune_data is not None:
         tune_root = Path(tune_data)
         tune_split = "val" if has_split(tune_root, "val") else ""  # its val split, else the whole folder
@@ -295,7 +296,7 @@ def sgbm_for_split(
                 f"--tune-data {tune_root}: {len(same)} of its {len(refs)} samples have the pixels of scored samples "
                 f"(e.g. {same[0]}); allowed: a folder whose samples are not in the scored split"
             )
-        return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), _tuned_now(record))
+        return _with_tuning(ConfidentSGBM(_tune_and_store(refs, record, target)), _tuned_now(record))
     val = _val_split(data, split, fmt, scored, scored_by_content, hashes, skip_bad)
     if isinstance(val, str):
         log.warning(
@@ -303,7 +304,7 @@ def sgbm_for_split(
             "(samples that are not scored) or --sgbm-params FILE to tune",
             val,
         )
-        return _with_tuning(SGBMMatcher(SGBMParams()), {"tuned": False, "reason": val, "samples": []})
+        return _with_tuning(ConfidentSGBM(SGBMParams()), {"tuned": False, "reason": val, "samples": []})
     refs, record = val
     for stored in (data / "sgbm_params.json", Path(out) / "sgbm_params.json"):
         if not stored.is_file():
@@ -311,13 +312,13 @@ def sgbm_for_split(
         if stored_matches(stored, record):
             log.info("SGBM parameters from %s (tuned on the same %d val pairs, by content)", stored, len(refs))
             tuning = {**_tuned_now(record), "params_file": str(stored)}
-            return _with_tuning(SGBMMatcher(load_params(stored)), tuning)
+            return _with_tuning(ConfidentSGBM(load_params(stored)), tuning)
         log.info(
             "%s: tuned on other images than the val split of %s holds now (or before content hashes): not reused",
             stored,
             data,
         )
-    return _with_tuning(SGBMMatcher(_tune_and_store(refs, record, target)), _tuned_now(record))
+    return _with_tuning(ConfidentSGBM(_tune_and_store(refs, record, target)), _tuned_now(record))
 
 
 def _val_split(

@@ -23,6 +23,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from sdmnet.config import ModelConfig
 from sdmnet.nn.aggregation import Deconv3d, build_aggregation
 from sdmnet.nn.cost_volume import concat_volume, disparity_levels, volume_layout
+from sdmnet.nn.distribution import distribution_of_scores
 from sdmnet.nn.features import FeatureExtractor
 from sdmnet.nn.kernels import ConvReLU, ReLU, lone_conv
 from sdmnet.nn.precision import autocast
@@ -160,14 +161,27 @@ class SDMNet(nn.Module):
         h, w) volume is never kept for the backward pass (see :func:`sdmnet.nn.recompute.checkpointed`).
         """
         cfg = self.config
-        agg = self.aggregation
-        with self._autocast(feats.device.type):
-            if cfg.recompute == "off":
-                score = agg(self._volume(feats))
-            else:
-                score = agg.head(checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats), recompute=True)
+        score = self._scores(feats)
         regress = lambda s: soft_argmin(s, size, cfg.min_disp, cfg.max_disp)  # noqa: E731
         return checkpointed(regress, None, score) if cfg.recompute == "all" else regress(score)
+
+    def _scores(self, feats: torch.Tensor) -> torch.Tensor:
+        """The aggregated quarter-resolution scores (B, 1, K, h, w) of a (2B, C, h, w) feature batch."""
+        agg = self.aggregation
+        with self._autocast(feats.device.type):
+            if self.config.recompute == "off":
+                return agg(self._volume(feats))
+            return agg.head(checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats), recompute=True)
+
+    def distribution(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The left view's disparity distribution (:func:`sdmnet.nn.distribution.distribution_of_scores`): its
+        ``mean`` (the disparity ``forward`` returns, to float rounding), ``std`` in px and ``entropy`` in nats,
+        each (B, 1, H, W). Inference only (no autograd through the band loop)."""
+        h, w = left.shape[-2:]
+        padded = pad_to_multiple(left), pad_to_multiple(right)
+        score = self._scores(self.features_of(torch.cat(padded, dim=0)))
+        out = distribution_of_scores(score, padded[0].shape[-2:], self.config.min_disp, self.config.max_disp)
+        return {key: value[..., :h, :w] for key, value in out.items()}
 
     def forward(
         self, left: torch.Tensor, right: torch.Tensor, both: bool = False

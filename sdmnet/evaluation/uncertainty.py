@@ -1,0 +1,189 @@
+"""Per-pixel uncertainty in an evaluation: which maps a method gives, how they are scored, and their calibration.
+
+**The maps.** A method may give, beside its disparity, uncertainty maps ``{measure: (H, W)}``, larger = less sure
+(``predict_uncertain``; SDMNet: ``spread`` and ``entropy`` of its disparity distribution; SGBM: ``cost`` and
+``checks``; a prediction folder: ``unc0.pfm``; a Python callable: its second return value). Every method that
+gives the right view's disparity too also gets ``left-right``, the disagreement of its two views (no labels
+needed). Each map is scored against the labels by :func:`sdmnet.evaluation.confidence.confidence_scores`:
+sparsification against the oracle and a random order, AUSE, AURG.
+
+**Intervals.** The measures a method names in ``interval_measures`` are spreads in px (a standard deviation):
+they make intervals ``d +- s_p u`` at each level ``p``. Their nominal reading is Gaussian (``s_p = z_p``, 1.96 at
+95 %); their calibrated one is split-conformal (:func:`sdmnet.evaluation.confidence.fit_calibration`): ``s_p`` is
+the ``p`` quantile of ``|d - d_gt| / u`` over the labelled pixels of the dataset's ``val`` split, so the scale is
+fitted on pairs that are never scored. No calibration is fitted when the scored split is ``val`` itself, when
+there is no ``val`` folder, when a ``val`` pair has the pixels of a scored pair, or for a prediction folder
+(which holds the scored split only); ``calibration.why`` says which, and only the nominal coverage is reported.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sdmnet.data.masks import label_masks
+from sdmnet.data.pairs import find_pairs
+from sdmnet.data.readers import ReaderError
+from sdmnet.evaluation.confidence import calibration_residuals, confidence_scores, fit_calibration
+from sdmnet.evaluation.methods import EvalError, predict_views
+from sdmnet.evaluation.stereo_confidence import left_right_difference
+from sdmnet.provenance import PairHasher, PairRecord
+
+LEFT_RIGHT = "left-right"
+LEFT_RIGHT_DEFINITION = (
+    "|d_left(x) - d_right(x - d_left(x))| in px, the disagreement of the method's left view and its right view "
+    "(from the mirrored pair), d_right read by linear interpolation along x; inf where x - d_left leaves the image"
+)
+CALIBRATION_METHOD = (
+    "split conformal: per level p, the scale s_p of the interval d +- s_p u is the ceil((n + 1) p)-th smallest "
+    "|d - d_gt| / u over the n labelled pixels of the val pairs"
+)
+CURVE_KEYS = ("curve", "oracle_curve")
+
+
+def interval_measures(method: Any) -> tuple[str, ...]:
+    """The measures of ``method`` that are spreads in px (its ``interval_measures``, none if it has none)."""
+    return tuple(getattr(method, "interval_measures", ()) or ())
+
+
+def measure_definitions(method: Any, right_view: bool) -> dict[str, str]:
+    """``{measure: definition}`` of every map the method's evaluation scores (its own, then ``left-right``)."""
+    out = dict(getattr(method, "uncertainty_measures", {}) or {})
+    if right_view:
+        out[LEFT_RIGHT] = LEFT_RIGHT_DEFINITION
+    return out
+
+
+def with_left_right(maps: Mapping[str, np.ndarray], d_left: np.ndarray, d_right: np.ndarray | None) -> dict:
+    """The method's own maps plus ``left-right`` where the right view's disparity is known."""
+    out = dict(maps)
+    if d_right is not None:
+        out[LEFT_RIGHT] = left_right_difference(d_left, d_right)
+    return out
+
+
+def sample_confidence(
+    d_left: np.ndarray,
+    disp_gt: np.ndarray | None,
+    masks: Mapping[str, np.ndarray] | None,
+    maps: Mapping[str, np.ndarray],
+    *,
+    intervals: Sequence[str] = (),
+    calibration: Mapping | None = None,
+) -> tuple[dict, dict]:
+    """The confidence figures of one sample and its sparsification curves, kept apart (the figures are averaged
+    over samples, the curves only drawn).
+
+    Returns:
+        ``({measure: {mask: figures}}, {measure: {mask: {"curve": [...], "oracle_curve": [...]}}})``; both empty
+        without labels or maps.
+    """
+    if disp_gt is None or not maps:
+        return {}, {}
+    gt = np.where(np.isfinite(disp_gt), disp_gt, np.inf)
+    scales = (calibration or {}).get("scales")
+    intervals = [m for m in intervals if m in maps]
+    figures = confidence_scores(d_left, gt, masks or label_masks(gt), maps, intervals=intervals, calibration=scales)
+    curves: dict = {}
+    for measure, per_mask in figures.items():
+        for mask, values in per_mask.items():
+            if values is None:
+                continue
+            kept = {key: values.pop(key, []) for key in CURVE_KEYS}
+            curves.setdefault(measure, {})[mask] = kept
+    return figures, curves
+
+
+def not_fitted(why: str) -> dict[str, Any]:
+    """A calibration record that says why none was fitted."""
+    return {"fitted": False, "why": why, "procedure": CALIBRATION_METHOD}
+
+
+def calibrate(
+    method: Any,
+    data: str,
+    split: str,
+    scored: Sequence[PairRecord],
+    *,
+    fmt: str | None = None,
+    skip_bad: bool = False,
+) -> dict[str, Any] | None:
+    """Fit the interval scales of ``method``'s interval measures on the dataset's ``val`` pairs (module docstring).
+
+    Returns:
+        None for a method without interval measures; else ``{"fitted": True, "split": "val", "pairs": [...],
+        "pixels": n, "scales": {measure: {level: s}}, "method": ...}`` or ``{"fitted": False, "why": ...}``.
+    """
+    names = interval_measures(method)
+    if not names:
+        return None
+    if hasattr(method, "predict_sample") and not hasattr(method, "predict_uncertain"):
+        return not_fitted("a prediction folder holds the scored split only, so nothing is left to fit on")
+    if split == "val":
+        return not_fitted("the scored split is val, and the scale is never fitted on the split it scores")
+    try:
+        found = find_pairs(data, "val", fmt, skip_bad=skip_bad)
+    except ReaderError as exc:
+        return not_fitted(f"no val pairs to fit on ({exc})")
+    if not found.held_out:
+        return not_fitted(f"{data} has no val folder to fit on")
+    hasher = PairHasher()
+    records = [PairRecord(ref.name, "val", hasher(ref)) for ref in found.pairs]
+    shared = {r.sha256 for r in records} & {r.sha256 for r in scored}
+    if shared:
+        return not_fitted(f"{len(shared)} val pairs have the pixels of scored pairs")
+    residuals: dict[str, tuple[list, list]] = {name: ([], []) for name in names}
+    for ref in found.pairs:
+        sample = ref.load()
+        if sample.disp is None:
+            continue
+        d_left, _, maps = predict_views(method, sample.left, sample.right, sample.calib, right_view=False)
+        for name in names:
+            if name in maps:
+                err, unc = calibration_residuals(d_left, sample.disp, maps[name])
+                residuals[name][0].append(err)
+                residuals[name][1].append(unc)
+    scales = {name: fit_calibration(errs, uncs) for name, (errs, uncs) in residuals.items() if errs}
+    if not scales:
+        return not_fitted(f"the val pairs of {data} have no labels, or the method gave no map on them")
+    pixels = int(sum(e.size for e in residuals[names[0]][0]))
+    return {
+        "fitted": True,
+        "split": "val",
+        "pairs": [r.as_dict() for r in records],
+        "pixels": pixels,
+        "scales": scales,
+        "procedure": CALIBRATION_METHOD,
+    }
+
+
+CALIBRATION_FILE = "calibration.json"
+
+
+def read_calibration(path: str | Path, measure: str) -> dict[str, float]:
+    """The fitted scales ``{level: s}`` of ``measure`` in a ``calibration.json`` that ``eval`` or ``compare`` wrote
+    (``EVAL/calibration.json``, ``CMP/methods/NAME/calibration.json``).
+
+    Raises:
+        EvalError: a missing or unreadable file, one without a fitted calibration, or none for ``measure``.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        written = f"eval and compare write EVAL/{CALIBRATION_FILE}"
+        raise EvalError(f"{path}: calibration file not found ({written})") from None
+    except (OSError, ValueError) as exc:
+        raise EvalError(f"{path}: unreadable calibration ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict) or not doc.get("fitted"):
+        why = doc.get("why", "no 'fitted' entry") if isinstance(doc, dict) else "not a JSON object"
+        raise EvalError(f"{path}: holds no fitted calibration ({why})")
+    scales = (doc.get("scales") or {}).get(measure)
+    if not isinstance(scales, dict) or "0.95" not in scales:
+        known = ", ".join(doc.get("scales") or {}) or "none"
+        raise EvalError(f"{path}: no calibration of measure {measure!r} (it has: {known})")
+    return {str(k): float(v) for k, v in scales.items()}

@@ -1,0 +1,173 @@
+"""Uncertainty maps through eval, compare and pool: scored against the labels, calibrated on val, written out.
+
+The methods here are callables whose errors are drawn with a known per-pixel spread, so what the scoring must
+find is known by construction: a spread map that is the true standard deviation ranks the pixels better than
+chance, its conformal 95 % scale is the Gaussian 1.96, and its calibrated interval covers 95 % of the pixels.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from stereo_fixtures import write_ours_dataset
+from tiny_model import TINY_MODEL
+
+from render.formats import read_pfm, write_pfm
+from sdmnet.api import compare, evaluate
+from sdmnet.cli import main
+from sdmnet.nn.distribution import distribution_of_scores
+from sdmnet.nn.model import SDMNet
+
+SHAPE = (48, 96)
+
+
+def truth(shape: tuple[int, int]) -> np.ndarray:
+    """The fixtures' true disparity ``6 + 0.05 y`` (write_ours_dataset)."""
+    return (6.0 + 0.05 * np.mgrid[0 : shape[0], 0 : shape[1]][0]).astype(np.float32)
+
+
+def sigma_map(shape: tuple[int, int]) -> np.ndarray:
+    """A spread that grows from 0.1 px at the left edge to 1.1 px at the right."""
+    return (0.1 + np.linspace(0.0, 1.0, shape[1])[None, :] * np.ones((shape[0], 1))).astype(np.float32)
+
+
+def noisy(spread: str):
+    """A callable: the truth plus Gaussian noise of :func:`sigma_map`, with ``spread`` ``"true"`` (that map),
+    ``"flat"`` (a constant: ranks nothing) or ``"none"`` (no second return value)."""
+
+    def predict(left: np.ndarray, right: np.ndarray, calib: object):
+        seed = int(np.asarray(left * 1000, dtype=np.int64).sum()) % (2**32)
+        sigma = sigma_map(left.shape)
+        disp = truth(left.shape) + np.random.default_rng(seed).normal(size=left.shape).astype(np.float32) * sigma
+        if spread == "none":
+            return disp
+        return disp, (sigma if spread == "true" else np.full(left.shape, 0.5, np.float32))
+
+    predict.__name__ = f"noisy_{spread}"
+    return predict
+
+
+@pytest.fixture
+def data(tmp_path: Path) -> Path:
+    write_ours_dataset(tmp_path / "data", (0, 3, 3))  # val 00000-00002, test 00003-00005
+    return tmp_path / "data"
+
+
+def test_a_true_spread_ranks_better_than_chance_and_calibrates_to_the_gaussian_scale(data: Path, tmp_path: Path) -> None:
+    doc = evaluate(data, noisy("true"), tmp_path / "eval")
+    confidence = doc["confidence"]
+    assert confidence["primary"] == "uncertainty" and confidence["intervals_of"] == ["uncertainty"]
+    assert set(confidence["measures"]) == {"uncertainty", "left-right"}
+    calibration = confidence["calibration"]
+    assert calibration["fitted"] and [p["name"] for p in calibration["pairs"]] == ["00000", "00001", "00002"]
+    # |N(0, s^2)| / s has its 95 % quantile at 1.96: the scale fitted on 3 x 48 x 96 val pixels finds it.
+    assert calibration["scales"]["uncertainty"]["0.95"] == pytest.approx(1.96, rel=0.05)
+    assert calibration["scales"]["uncertainty"]["0.68"] == pytest.approx(0.994, rel=0.05)
+    mean = doc["mean"]["confidence"]["uncertainty"]["all"]
+    # Errors |N(0, s^2)| with s uniform on [0.1, 1.1]: the mean error is sqrt(2/pi) * 0.6 px.
+    assert mean["random_auc_px"] == pytest.approx(math.sqrt(2 / math.pi) * 0.6, rel=0.05)
+    assert mean["aurg_px"] > 0.1 and mean["ause_px"] < mean["aurg_px"]
+    assert mean["calibrated"]["0.95"] == pytest.approx(95.0, abs=1.5)
+    assert mean["nominal"]["0.95"] == pytest.approx(95.0, abs=1.5)
+    assert mean["nominal"]["0.68"] == pytest.approx(68.0, abs=2.0)
+    interval = doc["confidence"]["intervals"]["uncertainty"]["all"]["AURG px"]
+    assert interval["lo"] > 0 and interval["n"] == 3
+    # The files: calibration.json, the figures, each sample's map, and the summary's section.
+    out = tmp_path / "eval"
+    saved = json.loads((out / "calibration.json").read_text())
+    assert saved["scales"] == calibration["scales"] and saved["method"] == "noisy_true"
+    for name in ("sparsification.png", "sparsification_vessel.png", "reliability.png", "figure.png"):
+        assert (out / name).stat().st_size > 1000
+    stored = read_pfm(out / "samples" / "00003" / "unc0_uncertainty.pfm")
+    assert np.array_equal(stored, sigma_map(SHAPE))
+    summary = (out / "summary.md").read_text()
+    assert "## Confidence" in summary and "calibrated on 3 val pairs (uncertainty s95 = " in summary
+    assert "| noisy_true: uncertainty | " in summary
+
+
+def test_calibration_is_never_fitted_on_the_scored_split(data: Path, tmp_path: Path) -> None:
+    doc = evaluate(data, noisy("true"), tmp_path / "eval", split="val")
+    calibration = doc["confidence"]["calibration"]
+    assert calibration["fitted"] is False and "the scored split is val" in calibration["why"]
+    assert "calibrated" not in doc["mean"]["confidence"]["uncertainty"]["all"]
+    assert not (tmp_path / "eval" / "calibration.json").exists()
+    # A method without a map of its own still has its left-right disagreement scored, and nothing to calibrate.
+    plain = evaluate(data, noisy("none"), tmp_path / "plain")
+    assert list(plain["confidence"]["measures"]) == ["left-right"] and plain["confidence"]["calibration"] is None
+
+
+def test_a_prediction_folder_hands_over_unc0(data: Path, tmp_path: Path) -> None:
+    preds = tmp_path / "preds"
+    for name in ("00003", "00004", "00005"):
+        disp = truth(SHAPE) + 0.3 * np.sign(np.linspace(-1, 1, SHAPE[1]))[None, :].astype(np.float32)
+        disp[:, SHAPE[1] // 2 :] += 1.0  # the right half is 1 px further off
+        write_pfm(preds / name / "disp0.pfm", disp.astype(np.float32))
+        unc = np.where(np.arange(SHAPE[1]) >= SHAPE[1] // 2, 2.0, 0.2)[None, :] * np.ones((SHAPE[0], 1))
+        write_pfm(preds / name / "unc0.pfm", unc.astype(np.float32))
+    doc = evaluate(data, preds, tmp_path / "eval")
+    figures = doc["mean"]["confidence"]["uncertainty"]["all"]
+    # The map ranks the two halves exactly: what it removes first is the larger error, so AUSE is that of the
+    # order inside each half, where the error is constant: 0.
+    assert figures["ause_px"] == pytest.approx(0.0, abs=1e-6)
+    assert figures["nominal"]["0.95"] == pytest.approx(100.0)
+    assert "prediction folder" in doc["confidence"]["calibration"]["why"]
+    bad = tmp_path / "bad"
+    write_pfm(bad / "00003" / "disp0.pfm", truth(SHAPE))
+    write_pfm(bad / "00003" / "unc0.pfm", np.ones((4, 4), np.float32))
+    args = ["eval", "--data", str(data), "--predictions", str(bad), "--limit", "1", "--out", str(tmp_path / "b")]
+    assert main(args) == 2
+
+
+def test_compare_and_pool_carry_the_confidence_figures(data: Path, tmp_path: Path) -> None:
+    methods = {"true": noisy("true"), "flat": noisy("flat")}
+    for k in (0, 1):
+        compare(data, methods, tmp_path / f"cmp{k}")
+    saved = json.loads((tmp_path / "cmp0" / "comparison.json").read_text())
+    assert saved["methods"]["true"]["confidence"]["calibration"]["fitted"]
+    row = saved["paired"]["confidence"]["true: uncertainty - flat: uncertainty"]["all"]
+    assert row["mean"] < 0 and row["real"]  # the true spread ranks closer to the oracle than a constant one
+    # A constant map ranks nothing: its AURG is 0 exactly (ties count at their mean error).
+    flat = saved["methods"]["flat"]["mean"]["confidence"]["uncertainty"]["all"]
+    assert flat["aurg_px"] == pytest.approx(0.0, abs=1e-12)
+    table = (tmp_path / "cmp0" / "comparison.md").read_text()
+    assert "### AUSE differences on the same samples" in table and "| flat: uncertainty | " in table
+    assert (tmp_path / "cmp0" / "reliability.png").is_file() and saved["confidence_figures"]["reliability"]
+    args = ["pool", str(tmp_path / "cmp0"), str(tmp_path / "cmp1"), "--out", str(tmp_path / "pool")]
+    assert main(args) == 0
+    pooled = json.loads((tmp_path / "pool" / "pooled.json").read_text())
+    aurg = pooled["confidence"]["true"]["uncertainty"]["all"]["AURG px"]
+    assert aurg["interval"]["seeds"] == 2 and aurg["per_seed"][0] == pytest.approx(aurg["per_seed"][1])
+    assert "## Confidence, pooled" in (tmp_path / "pool" / "pooled.md").read_text()
+
+
+def test_the_distribution_of_uniform_scores_has_the_uniform_spread_and_entropy() -> None:
+    levels = 33  # max_disp 32: levels 0..32
+    score = torch.zeros(1, 1, 32 // 4 + 1, 4, 6)
+    out = distribution_of_scores(score, (16, 24), 0, 32)
+    assert torch.allclose(out["mean"], torch.tensor(16.0))
+    assert torch.allclose(out["std"], torch.tensor(math.sqrt((levels**2 - 1) / 12.0)))
+    assert torch.allclose(out["entropy"], torch.tensor(math.log(levels)))
+    # A peaked score: nearly all mass on one level, spread and entropy near 0; both paths (banded, whole) agree.
+    peaked = torch.full((1, 1, 9, 4, 6), -60.0)
+    peaked[:, :, 3] = 0.0  # quarter level 3 = disparity 12
+    for size in ((16, 24), (15, 24)):
+        out = distribution_of_scores(peaked, size, 0, 32)
+        assert torch.allclose(out["mean"], torch.tensor(12.0), atol=1e-3)
+        assert float(out["std"].max()) < 0.05 and float(out["entropy"].max()) < 0.05
+
+
+def test_the_network_distribution_mean_is_its_disparity() -> None:
+    torch.manual_seed(0)
+    model = SDMNet(TINY_MODEL).eval()
+    left, right = torch.rand(1, 1, 30, 50), torch.rand(1, 1, 30, 50)
+    with torch.inference_mode():
+        disp = model(left, right)
+        out = model.distribution(left, right)
+    assert out["mean"].shape == disp.shape == out["std"].shape
+    assert float((out["mean"] - disp).abs().max()) < 1e-3
+    assert float(out["std"].min()) >= 0.0 and float(out["entropy"].max()) <= math.log(17) + 1e-4
