@@ -30,7 +30,7 @@ def predict_command(args: argparse.Namespace) -> int:
         device=args.device,
         precision=args.precision,
     )
-    for target in predict_all(method, jobs, args.vessel_mask):
+    for target in predict_all(method, jobs, args.vessel_mask, args.calibration):
         print(target)
     return 0
 
@@ -57,5 +57,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
     parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
     add_method_arguments(parser)
+    parser.add_argument(
+        "--calibration",
+        help="calibration.json of sdmnet eval/compare: its 95 %% scale of the spread makes the depth intervals "
+        "(depth0_lo/hi.pfm, z_lo/z_hi in the PLY files; default: the Gaussian 1.96, not calibrated)",
+    )
     parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: SGBMParams defaults)")
     parser.add_argument("--out", required=True, help="output folder")

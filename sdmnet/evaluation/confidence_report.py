@@ -196,7 +196,15 @@ def reliability_series(per_method: Mapping[str, Sequence[Any]], single: bool) ->
     return series
 
 
-MEASURE_UNITS = {"spread": "px", "entropy": "nats", "left-right": "px", "uncertainty": "", "cost": "", "checks": ""}
+MEASURE_UNITS = {
+    "spread_lr": "px",
+    "spread": "px",
+    "entropy": "nats",
+    "left-right": "px",
+    "uncertainty": "",
+    "cost": "",
+    "checks": "",
+}
 SCALE_PERCENTILE = 99.0  # top of an uncertainty map's colour scale: this percentile of its finite values
 
 

@@ -18,6 +18,7 @@ import torch
 from phantom.common.config import UserError
 from render.formats import Calib
 from sdmnet.config import INFERENCE_PRECISIONS, to_dict
+from sdmnet.evaluation.stereo_confidence import left_right_difference
 from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config, read_checkpoint, stored_pairs
 from sdmnet.nn.device import resolve_device
 from sdmnet.nn.model import SDMNet, fold_batch_norm, prefilter, use_cpu_layout
@@ -32,14 +33,18 @@ class InputError(UserError):
 
 
 UNCERTAINTY_MEASURES = {
+    "spread_lr": (
+        "spread + left-right in px: the standard deviation of SDMNet's disparity distribution plus the "
+        "disagreement |d_left(x) - d_right(x - d_left(x))| of its two views (the right one from the mirrored "
+        "pair); where the match leaves the other image, the pair's largest finite disagreement"
+    ),
     "spread": (
         "standard deviation in px of SDMNet's softmax distribution over the full-resolution disparity levels, the "
         "distribution whose mean is the predicted disparity (wide where several disparities score alike)"
     ),
     "entropy": "entropy in nats of that distribution (0: one level; log of the number of levels: uniform)",
 }
-INTERVAL_MEASURES = ("spread",)  # px spreads: calibrated into intervals d +- scale * spread
-MEASURE_KEYS = {"spread": "std", "entropy": "entropy"}  # measure name -> key of sdmnet.nn.distribution's output
+INTERVAL_MEASURES = ("spread_lr", "spread")  # px spreads: calibrated into intervals d +- scale * u
 
 
 class Predictor:
@@ -93,13 +98,25 @@ class Predictor:
 
         The disparity is the mean of the network's distribution, the one ``__call__`` returns (to float rounding);
         ``spread`` is its standard deviation in px and ``entropy`` its entropy in nats
-        (:mod:`sdmnet.nn.distribution`).
+        (:mod:`sdmnet.nn.distribution`); ``spread_lr`` adds the two views' disagreement to the spread, which costs
+        one more pass (the mirrored pair). A spread alone misses where the network is sure and wrong (a smooth
+        surface matched at the wrong depth); the two views disagree there, since each view's error is its own.
         """
         left_t, right_t = self._inputs(left, right, calib)
         with torch.inference_mode():
             dist = self.model.distribution(left_t, right_t)
-        maps = {name: dist[key][0, 0].float().cpu().numpy().astype(np.float32) for name, key in MEASURE_KEYS.items()}
-        return dist["mean"][0, 0].float().cpu().numpy().astype(np.float32), maps
+            d_right = self.model(right_t.flip(-1), left_t.flip(-1)).flip(-1)
+        as_numpy = {key: value[0, 0].float().cpu().numpy().astype(np.float32) for key, value in dist.items()}
+        disagreement = left_right_difference(as_numpy["mean"], d_right[0, 0].float().cpu().numpy())
+        finite = np.isfinite(disagreement)
+        worst = float(disagreement[finite].max()) if finite.any() else 0.0
+        disagreement = np.where(finite, disagreement, worst).astype(np.float32)
+        maps = {
+            "spread_lr": as_numpy["std"] + disagreement,
+            "spread": as_numpy["std"],
+            "entropy": as_numpy["entropy"],
+        }
+        return as_numpy["mean"], maps
 
     def _inputs(self, left: np.ndarray, right: np.ndarray, calib: Calib | None) -> list[torch.Tensor]:
         """The checked pair as prefiltered (1, 1, H, W) tensors on the device."""

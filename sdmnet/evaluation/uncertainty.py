@@ -116,7 +116,7 @@ def calibrate(
 
     Returns:
         None for a method without interval measures; else ``{"fitted": True, "split": "val", "pairs": [...],
-        "pixels": n, "scales": {measure: {level: s}}, "method": ...}`` or ``{"fitted": False, "why": ...}``.
+        "pixels": n, "scales": {measure: {level: s}}, "procedure": ...}`` or ``{"fitted": False, "why": ...}``.
     """
     names = interval_measures(method)
     if not names:

@@ -20,6 +20,12 @@ grandparent folder) is used only when its content hash is that of ``DATA/val`` a
 (:func:`sdmnet.evaluation.sgbm.stored_matches`); a file tuned on other images, or written before content hashes, is
 stale: it is not used and SGBM runs with its documented defaults, with one warning line. ``measure.json`` records the
 method's config, for SGBM its ``tuning`` (``tuned_on_hash``, ``tuned_on_matches``).
+
+**Error bars.** With a spread in px (an SDMNet checkpoint's ``spread_lr``, or ``--uncertainty FILE.pfm`` with
+``--disparity``/``--label``), each pixel gets the 95 % depth interval ``[Z(d + h), Z(d - h)]``, ``h = s * spread``,
+and each vessel its depth with an interval, coverage and half-width (:mod:`sdmnet.reconstruction.intervals`,
+``VESSEL_INTERVAL``). ``s`` comes from ``--calibration FILE``, else is fitted on ``DATA/val`` with the method (refused
+where a val pair has the measured sample's pixels), else is the Gaussian 1.96: ``interval.calibration`` says which.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import itertools
 import json
 import logging
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,6 +43,17 @@ from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import Calib, check_label, load_sample, read_pfm
 from sdmnet.evaluation.figures import colorize_error, colour_bar, grid, write_rgb
 from sdmnet.evaluation.methods import load_method
+from sdmnet.reconstruction.intervals import (
+    INTERVAL_HEADER,
+    VESSEL_INTERVAL,
+    Measured,
+    depth_interval,
+    interval_columns,
+    interval_figures,
+    interval_note,
+    predict_spread,
+    read_spread,
+)
 
 log = logging.getLogger(__name__)
 
@@ -92,22 +110,38 @@ def true_top_depth(rays: np.ndarray, tubes: list[tuple[np.ndarray, float]], chun
     return t_best * rays[:, 2]
 
 
-def measure_vessels(disp: np.ndarray, vessel_mask: np.ndarray, calib: Calib, phantom: dict) -> dict:
-    """Depth errors of the reconstructed vessel surface, per vessel and over all vessel pixels.
+def measure_vessels(
+    disp: np.ndarray,
+    vessel_mask: np.ndarray,
+    calib: Calib,
+    phantom: dict,
+    *,
+    spread: np.ndarray | None = None,
+    scale: float | None = None,
+) -> dict:
+    """Depth errors of the reconstructed vessel surface, per vessel and over all vessel pixels, and with a spread
+    map the 95 % depth interval figures (:data:`sdmnet.reconstruction.intervals.VESSEL_INTERVAL`).
 
     Args:
         disp: (H, W) predicted left-view disparity in px.
         vessel_mask: (H, W) vessel ids (0 = background), as ``vessel0.png``.
         calib: the sample's calibration.
         phantom: the parsed ``phantom.json`` (``vessels[].id``, ``diameter_mm``, ``centerline_mm``, ``branches``).
+        spread: (H, W) spread of the disparity in px, or None (no interval figures).
+        scale: the 95 % scale of the spread (interval ``d +- scale * spread``); needed with ``spread``.
 
     Returns:
         ``{"vessels": [per-vessel figures], "all": figures over every scored pixel, "error_map": (H, W)}``;
         the error map (signed ``Z_rec - Z_true`` mm, nan elsewhere) is not JSON and is popped by the caller.
+        With ``spread`` each figures dict also holds :func:`sdmnet.reconstruction.intervals.interval_figures`.
     """
     if disp.shape != vessel_mask.shape:
         raise MeasureError(f"disparity {disp.shape[::-1]} and vessel mask {vessel_mask.shape[::-1]} differ in size")
+    if spread is not None and np.shape(spread) != disp.shape:
+        raise MeasureError(f"uncertainty map {np.shape(spread)[::-1]} and disparity {disp.shape[::-1]} differ in size")
     depth_rec = calib.depth_from_disparity(disp)
+    bounds = None if spread is None else depth_interval(disp, spread, float(scale), calib)
+    pooled: list[tuple[np.ndarray, ...]] = []
     error_map = np.full(disp.shape, np.nan)
     rows_out, all_errors = [], []
     for vessel in phantom.get("vessels", []):
@@ -124,10 +158,17 @@ def measure_vessels(disp: np.ndarray, vessel_mask: np.ndarray, calib: Calib, pha
         entry["pixels_missing_tube"] = int((~hit).sum())
         entry["pixels_without_depth"] = int((hit & ~np.isfinite(z_rec)).sum())
         entry["true_depth_mm_range"] = [float(z_true[hit].min()), float(z_true[hit].max())] if hit.any() else None
+        if bounds is not None:
+            r, c = rows[scored], cols[scored]
+            pooled.append((z_rec[scored], z_true[scored], bounds[0][r, c], bounds[1][r, c]))
+            entry.update(interval_figures(*pooled[-1]))
         rows_out.append(entry)
         all_errors.append(err)
-    total = np.concatenate(all_errors) if all_errors else np.array([])
-    return {"vessels": rows_out, "all": figures(total), "error_map": error_map}
+    overall = figures(np.concatenate(all_errors) if all_errors else np.array([]))
+    if bounds is not None:
+        columns = [np.concatenate(x) for x in zip(*pooled, strict=True)] if pooled else [np.zeros(0)] * 4
+        overall.update(interval_figures(*columns))
+    return {"vessels": rows_out, "all": overall, "error_map": error_map}
 
 
 def figures(err: np.ndarray) -> dict:
@@ -148,23 +189,27 @@ def summary(doc: dict) -> str:
     def f(v: float | None) -> str:
         return "-" if v is None else f"{v:.3f}"
 
+    interval = doc.get("interval")
+    extra = interval_columns if interval is not None else (lambda v: "")
+    head, rule = INTERVAL_HEADER if interval is not None else ("", "")
     lines = [
         f"# Vessel depth error of {doc['method']} on {doc['sample']}",
         "",
-        "| vessel | diameter mm | pixels | scored | mean abs mm | p95 abs mm | signed mean mm |",
-        "|---|---|---|---|---|---|---|",
+        "| vessel | diameter mm | pixels | scored | mean abs mm | p95 abs mm | signed mean mm |" + head,
+        "|---|---|---|---|---|---|---|" + rule,
     ]
     for v in doc["vessels"]:
         lines.append(
             f"| {v['id']} | {v['diameter_mm']:.2f} | {v['pixels']} | {v['scored_pixels']} | {f(v['mean_abs_mm'])} | "
-            f"{f(v['p95_abs_mm'])} | {f(v['mean_signed_mm'])} |"
+            f"{f(v['p95_abs_mm'])} | {f(v['mean_signed_mm'])} |" + extra(v)
         )
     a = doc["all"]
     lines.append(
         f"| all | - | - | {a['scored_pixels']} | {f(a['mean_abs_mm'])} | {f(a['p95_abs_mm'])} | "
-        f"{f(a['mean_signed_mm'])} |"
+        f"{f(a['mean_signed_mm'])} |" + extra(a)
     )
-    return "\n".join([*lines, "", doc["definition"], ""])
+    notes = [doc["definition"]] + ([] if interval is None else ["", interval_note(interval)])
+    return "\n".join([*lines, "", *notes, ""])
 
 
 DEFINITION = (
@@ -193,10 +238,21 @@ def read_phantom(path: Path) -> dict:
 
 
 def measure_sample(
-    sample_dir: str | Path, disp: np.ndarray, out: str | Path, method: str, method_config: dict | None = None
+    sample_dir: str | Path,
+    disp: np.ndarray,
+    out: str | Path,
+    method: str,
+    method_config: dict | None = None,
+    *,
+    spread: np.ndarray | None = None,
+    interval: dict | None = None,
 ) -> dict:
     """Measure one sample folder (``phantom.json``, ``vessel0.png``, ``calib.txt``) and write the outputs
-    (``method_config``, where given, goes into ``measure.json``: what made the disparity)."""
+    (``method_config``, where given, goes into ``measure.json``: what made the disparity).
+
+    With ``spread`` (px) and ``interval`` (its scale record, :mod:`sdmnet.reconstruction.intervals`),
+    ``measure.json`` gets ``interval`` (measure, level, scale, calibration, definitions) and the interval figures
+    per vessel and over all (:func:`measure_vessels`); ``measure.md`` a column for each."""
     sample_dir, out = Path(sample_dir), Path(out)
     phantom_file = sample_dir / "phantom.json"
     if not phantom_file.exists():
@@ -204,9 +260,15 @@ def measure_sample(
     sample = load_sample(sample_dir)
     if sample.vessel0 is None:
         raise MeasureError(f"{sample_dir / 'vessel0.png'}: not found (the vessel mask of the left view)")
-    result = measure_vessels(disp, sample.vessel0, sample.calib, read_phantom(phantom_file))
+    if (spread is None) != (interval is None):
+        raise ValueError("measure_sample needs both a spread map and its interval scale, or neither")
+    scale = None if interval is None else interval["scale"]
+    result = measure_vessels(disp, sample.vessel0, sample.calib, read_phantom(phantom_file), spread=spread, scale=scale)
     error_map = result.pop("error_map")
-    doc = {"sample": str(sample_dir), "method": method, "definition": DEFINITION, **result}
+    doc: dict[str, Any] = {"sample": str(sample_dir), "method": method, "definition": DEFINITION}
+    if interval is not None:
+        doc["interval"] = {**interval, "vessel_definition": VESSEL_INTERVAL}
+    doc.update(result)
     if method_config is not None:
         doc["method_config"] = method_config
     atomic_write_json(out / "measure.json", doc)
@@ -229,39 +291,54 @@ def refuse_tuned_on(params_file: Path, sample_dir: Path) -> None:
         )
 
 
-def sample_disparity(
+def sample_disparity(sample_dir: Path, **kwargs: Any) -> tuple[np.ndarray, str, dict | None]:
+    """The left-view disparity (H, W) px to measure, its name and the config of the method that made it (None
+    for a label or a PFM): :func:`sample_prediction` (same arguments) without the spread."""
+    measured = sample_prediction(sample_dir, uncertain=False, **kwargs)
+    return measured.disp, measured.name, measured.config
+
+
+def sample_prediction(
     sample_dir: Path,
     *,
     checkpoint: str | None = None,
     method: str | None = None,
     disparity: str | Path | None = None,
     label: bool = False,
+    uncertainty: str | Path | None = None,
     sgbm_params: str | Path | None = None,
     device: str = "cpu",
     precision: str = "checkpoint",
-) -> tuple[np.ndarray, str, dict | None]:
-    """The left-view disparity (H, W) px to measure, its name and the config of the method that made it (None
-    for a label or a PFM): the label, a PFM, or a method's prediction.
+    uncertain: bool = True,
+) -> Measured:
+    """The disparity to measure (the label, a PFM, or a method's prediction) and, with ``uncertain``, its spread:
+    a method's first interval measure (:meth:`predict_uncertain`), or the ``uncertainty`` PFM (px) given with
+    ``disparity`` or ``label``.
 
     Raises:
-        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``, or SGBM
-            parameters tuned on the sample being measured.
+        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``; ``uncertainty``
+            with a method, or of another size than the disparity; SGBM parameters tuned on the sample being measured.
     """
     chosen = [x is not None for x in (checkpoint, method, disparity)] + [label]
     if sum(chosen) != 1:
         raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
-    if label:
-        name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
-        return check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})", None
-    if disparity is not None:
-        return check_label(read_pfm(disparity), disparity), str(disparity), None
+    if uncertainty is not None and not (label or disparity is not None):
+        raise MeasureError(f"--uncertainty {uncertainty}: goes with --disparity or --label (a method gives its own)")
+    if label or disparity is not None:
+        if label:
+            name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
+            disp, title = check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})"
+        else:
+            disp, title = check_label(read_pfm(disparity), disparity), str(disparity)
+        if uncertainty is None or not uncertain:
+            return Measured(disp, title, None)
+        return Measured(disp, title, None, read_spread(uncertainty, disp.shape), "spread")
     if method == "sgbm":
         matcher = sgbm_matcher(sample_dir, sgbm_params)
     else:
         matcher = load_method(checkpoint=checkpoint, method=method, device=device, precision=precision)
     sample = load_sample(sample_dir, labels=False)
-    config = getattr(matcher, "config", None)
-    return matcher(sample.im0, sample.im1, sample.calib), getattr(matcher, "name", "method"), config
+    return predict_spread(matcher, sample.im0, sample.im1, sample.calib, uncertain)
 
 
 def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
@@ -315,6 +392,7 @@ __all__ = [
     "measure_vessels",
     "pixel_rays",
     "sample_disparity",
+    "sample_prediction",
     "sphere_samples",
     "true_top_depth",
     "vessel_tubes",
