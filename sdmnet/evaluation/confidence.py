@@ -218,6 +218,7 @@ def confidence_scores(
     *,
     intervals: Collection[str] = (),
     calibration: Mapping[str, Mapping[str, float]] | None = None,
+    mask_calibration: Mapping[str, Mapping[str, Mapping[str, float]]] | None = None,
     steps: int = SPARSIFICATION_STEPS,
 ) -> dict:
     """Every confidence figure of one sample (see :data:`CONFIDENCE_DEFINITIONS`).
@@ -228,6 +229,8 @@ def confidence_scores(
         uncertainty: ``{measure: (H, W) uncertainty map}``.
         intervals: the measures whose map is a spread in px (a standard deviation); they get interval figures.
         calibration: ``{measure: {level: scale}}`` of :func:`fit_calibration` (a measure without: nominal only).
+        mask_calibration: ``{measure: {mask: {level: scale}}}``, scales fitted on one mask's pixels; a mask that has
+            one is scored with it instead of ``calibration``'s.
         steps: sparsification steps.
 
     Returns:
@@ -247,7 +250,7 @@ def confidence_scores(
     if any(np.any(m & ~labelled) for m in masks.values()):
         raise ValueError("a mask holds pixels without a finite label")
     err_map = np.abs(fill_invalid(disp_pred) - np.where(labelled, disp_gt, 0.0))
-    calibration = calibration or {}
+    calibration, mask_calibration = calibration or {}, mask_calibration or {}
     out: dict = {}
     for measure, unc_map in uncertainty.items():
         unc_map = np.asarray(unc_map, dtype=np.float64)
@@ -257,7 +260,8 @@ def confidence_scores(
             figures = {"pixels": int(err.size), **sparsification_scores(err, unc, steps)}
             if measure in intervals:
                 unc = np.where(np.isfinite(unc), unc, np.inf)
-                figures.update(_interval_figures(err, unc, calibration.get(measure)))
+                own = (mask_calibration.get(measure) or {}).get(name)
+                figures.update(_interval_figures(err, unc, own or calibration.get(measure)))
             out[measure][name] = figures
     return out
 

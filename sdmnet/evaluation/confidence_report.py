@@ -129,19 +129,27 @@ def confidence_markdown(
         "MAE of the rest is traced; AUSE = its area minus the oracle's (ranked by the true error; lower is "
         "better), AURG = the random order's area minus its own (> 0: better than chance). Coverage: the share of "
         "pixels whose label lies inside the interval d +- s u (interval measures only); calibrated: s fitted on "
-        "val (split conformal), Gaussian: s = 1.96 at 95 %. Mean over samples [bootstrap interval].",
+        "the same mask of the val pairs (split conformal), Gaussian: s = 1.96 at 95 %. Mean over samples "
+        "[bootstrap interval].",
         "",
     ]
     for method, calibration in calibrations.items():
         if calibration is None:
             continue
         if calibration.get("fitted"):
-            s95 = {m: v.get("0.95") for m, v in calibration["scales"].items()}
-            shown = ", ".join(f"{m} s95 = {v:.3f}" for m, v in s95.items() if v is not None)
+            shown = "; ".join(scale_text(m, calibration) for m in calibration["scales"])
             lines.append(f"- {method}: calibrated on {len(calibration['pairs'])} val pairs ({shown}).")
         else:
             lines.append(f"- {method}: not calibrated ({calibration['why']}).")
     return lines + confidence_table(rows, masks)
+
+
+def scale_text(measure: str, calibration: Mapping) -> str:
+    """``spread s95 = 0.480 (nocc 0.470, vessel 0.238)``: a measure's 95 % scales, all pixels then per mask."""
+    s95 = calibration["scales"][measure].get("0.95")
+    own = ((calibration.get("mask_scales") or {}).get(measure)) or {}
+    masks = ", ".join(f"{mask} {v['0.95']:.3f}" for mask, v in own.items() if v.get("0.95") is not None)
+    return f"{measure} s95 = {'-' if s95 is None else f'{s95:.3f}'}" + (f" ({masks})" if masks else "")
 
 
 def write_confidence_figures(per_method: Mapping[str, Sequence[Any]], out: str | Path, title: str) -> dict[str, str]:

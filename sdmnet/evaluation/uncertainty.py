@@ -11,7 +11,12 @@ sparsification against the oracle and a random order, AUSE, AURG.
 they make intervals ``d +- s_p u`` at each level ``p``. Their nominal reading is Gaussian (``s_p = z_p``, 1.96 at
 95 %); their calibrated one is split-conformal (:func:`sdmnet.evaluation.confidence.fit_calibration`): ``s_p`` is
 the ``p`` quantile of ``|d - d_gt| / u`` over the labelled pixels of the dataset's ``val`` split, so the scale is
-fitted on pairs that are never scored. No calibration is fitted when the scored split is ``val`` itself, when
+fitted on pairs that are never scored. It is fitted per mask (``all``, and ``nocc`` and ``vessel`` where their val
+pixels number at least :data:`MIN_MASK_PIXELS`: ``mask_scales``), and each mask's coverage is that of its own
+scale: a conformal interval conditional on the pixel being, say, a vessel pixel, which is the interval a user
+reports for the vessel pixels of a segmentation (``sdmnet measure`` scales the vessel pixels with it). One scale
+for all pixels sizes every interval by the background's errors, which on these phantoms are several times the
+vessels'. No calibration is fitted when the scored split is ``val`` itself, when
 there is no ``val`` folder, when a ``val`` pair has the pixels of a scored pair, or for a prediction folder
 (which holds the scored split only); ``calibration.why`` says which, and only the nominal coverage is reported.
 """
@@ -43,6 +48,7 @@ CALIBRATION_METHOD = (
     "|d - d_gt| / u over the n labelled pixels of the val pairs"
 )
 CURVE_KEYS = ("curve", "oracle_curve")
+MIN_MASK_PIXELS = 500  # labelled val pixels a mask needs for scales of its own
 
 
 def interval_measures(method: Any) -> tuple[str, ...]:
@@ -86,8 +92,11 @@ def sample_confidence(
         return {}, {}
     gt = np.where(np.isfinite(disp_gt), disp_gt, np.inf)
     scales = (calibration or {}).get("scales")
+    by_mask = (calibration or {}).get("mask_scales")
     intervals = [m for m in intervals if m in maps]
-    figures = confidence_scores(d_left, gt, masks or label_masks(gt), maps, intervals=intervals, calibration=scales)
+    figures = confidence_scores(
+        d_left, gt, masks or label_masks(gt), maps, intervals=intervals, calibration=scales, mask_calibration=by_mask
+    )
     curves: dict = {}
     for measure, per_mask in figures.items():
         for mask, values in per_mask.items():
@@ -136,29 +145,44 @@ def calibrate(
     shared = {r.sha256 for r in records} & {r.sha256 for r in scored}
     if shared:
         return not_fitted(f"{len(shared)} val pairs have the pixels of scored pairs")
-    residuals: dict[str, tuple[list, list]] = {name: ([], []) for name in names}
+    # residuals[measure][mask] = ([errors per pair], [uncertainties per pair]) on that mask's val pixels
+    residuals: dict[str, dict[str, tuple[list, list]]] = {name: {} for name in names}
     for ref in found.pairs:
         sample = ref.load()
         if sample.disp is None:
             continue
         d_left, _, maps = predict_views(method, sample.left, sample.right, sample.calib, right_view=False)
-        for name in names:
-            if name in maps:
-                err, unc = calibration_residuals(d_left, sample.disp, maps[name])
-                residuals[name][0].append(err)
-                residuals[name][1].append(unc)
-    scales = {name: fit_calibration(errs, uncs) for name, (errs, uncs) in residuals.items() if errs}
+        gt = np.where(np.isfinite(sample.disp), sample.disp, np.inf)
+        for mask, where in (sample.masks or label_masks(gt)).items():
+            label = np.where(where, gt, np.inf)
+            for name in names:
+                if name in maps:
+                    err, unc = calibration_residuals(d_left, label, maps[name])
+                    kept = residuals[name].setdefault(mask, ([], []))
+                    kept[0].append(err)
+                    kept[1].append(unc)
+    fits = {
+        name: {mask: fit_calibration(*kept) for mask, kept in per_mask.items() if usable(kept)}
+        for name, per_mask in residuals.items()
+    }
+    scales = {name: per_mask["all"] for name, per_mask in fits.items() if "all" in per_mask}
     if not scales:
         return not_fitted(f"the val pairs of {data} have no labels, or the method gave no map on them")
-    pixels = int(sum(e.size for e in residuals[names[0]][0]))
+    first = residuals[names[0]]
     return {
         "fitted": True,
         "split": "val",
         "pairs": [r.as_dict() for r in records],
-        "pixels": pixels,
+        "pixels": {mask: int(sum(e.size for e in kept[0])) for mask, kept in first.items()},
         "scales": scales,
+        "mask_scales": {name: {m: v for m, v in per_mask.items() if m != "all"} for name, per_mask in fits.items()},
         "procedure": CALIBRATION_METHOD,
     }
+
+
+def usable(kept: tuple[list, list]) -> bool:
+    """Enough val pixels on a mask (:data:`MIN_MASK_PIXELS`) to fit its own scales."""
+    return sum(int(e.size) for e in kept[0]) >= MIN_MASK_PIXELS
 
 
 CALIBRATION_FILE = "calibration.json"

@@ -12,6 +12,10 @@ dataset's ``val`` split, :func:`sdmnet.evaluation.uncertainty.calibrate`), else 
 spread, ``s = 1.96`` (:func:`sdmnet.evaluation.confidence.gaussian_z`), which is only nominal. The record of
 the scale (:func:`file_scale`, :func:`gaussian_scale`, :func:`fitted_scale`) says which and why.
 
+**Vessel pixels** get their own scale where the calibration fitted one on the val pairs' vessel pixels
+(``vessel_scale``; :mod:`sdmnet.evaluation.uncertainty`): the background's errors, several times the vessels' on
+these phantoms, would otherwise size the vessels' intervals.
+
 **Per vessel** (``sdmnet measure``): over the vessel's scored pixels, its depth is the mean of ``Z_rec`` and its
 interval the mean of the per-pixel lower bounds and the mean of the per-pixel upper bounds
 (:data:`VESSEL_INTERVAL`).
@@ -19,6 +23,7 @@ interval the mean of the per-pixel lower bounds and the mean of the per-pixel up
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from dataclasses import dataclass
@@ -169,7 +174,8 @@ def file_scale(path: str | Path, measure: str) -> dict:
         scale = math.inf
     if not (math.isfinite(scale) and scale > 0):
         raise EvalError(f"{path}: the {LEVEL} scale of {measure!r} is not a finite positive number (too few pixels)")
-    return scale_record(measure, scale, {"source": "file", "file": str(path)})
+    record = scale_record(measure, scale, {"source": "file", "file": str(path)})
+    return with_vessel_scale(record, json.loads(Path(path).read_text()), measure)
 
 
 def fitted_scale(measure: str, fitted: dict | None) -> dict:
@@ -187,7 +193,21 @@ def fitted_scale(measure: str, fitted: dict | None) -> dict:
         "pixels": fitted.get("pixels"),
         "procedure": fitted.get("procedure") or fitted.get("method"),
     }
-    return scale_record(measure, scale, calibration)
+    return with_vessel_scale(scale_record(measure, scale, calibration), fitted, measure)
+
+
+def with_vessel_scale(record: dict, calibration: dict, measure: str) -> dict:
+    """``record`` with ``vessel_scale``: the 95 % scale fitted on the val pairs' vessel pixels alone, where
+    ``calibration`` has a finite positive one (``mask_scales``); vessel pixels are measured with it."""
+    scale = (((calibration.get("mask_scales") or {}).get(measure) or {}).get("vessel") or {}).get(LEVEL)
+    if scale is not None and math.isfinite(scale) and scale > 0:
+        record["vessel_scale"] = float(scale)
+    return record
+
+
+def scale_for(interval: dict, vessels: bool) -> float:
+    """The scale of the vessel pixels (``vessel_scale`` where fitted) or of any pixel (``scale``)."""
+    return float(interval.get("vessel_scale", interval["scale"]) if vessels else interval["scale"])
 
 
 def method_scale(method: Any, calibration_file: str | Path | None = None) -> dict | None:
@@ -256,7 +276,9 @@ def interval_note(interval: dict) -> str:
     """The lines under the ``measure.md`` table that say what the interval is and where its scale came from."""
     cal = interval["calibration"]
     source = {"fitted": "fitted on DATA/val", "file": f"from {cal.get('file')}"}.get(cal["source"], cal.get("why"))
-    return f"interval: {interval['measure']} x {interval['scale']:.4g} ({source}). {PIXEL_INTERVAL}. {VESSEL_INTERVAL}"
+    vessel = f", vessel pixels x {interval['vessel_scale']:.4g}" if "vessel_scale" in interval else ""
+    head = f"interval: {interval['measure']} x {interval['scale']:.4g}{vessel} ({source})"
+    return f"{head}. {PIXEL_INTERVAL}. {VESSEL_INTERVAL}"
 
 
 __all__ = [
@@ -277,5 +299,6 @@ __all__ = [
     "predict_spread",
     "read_spread",
     "sample_scale",
+    "scale_for",
     "scale_record",
 ]

@@ -53,6 +53,7 @@ from sdmnet.reconstruction.intervals import (
     interval_note,
     predict_spread,
     read_spread,
+    scale_for,
 )
 
 log = logging.getLogger(__name__)
@@ -262,7 +263,7 @@ def measure_sample(
         raise MeasureError(f"{sample_dir / 'vessel0.png'}: not found (the vessel mask of the left view)")
     if (spread is None) != (interval is None):
         raise ValueError("measure_sample needs both a spread map and its interval scale, or neither")
-    scale = None if interval is None else interval["scale"]
+    scale = None if interval is None else scale_for(interval, vessels=True)
     result = measure_vessels(disp, sample.vessel0, sample.calib, read_phantom(phantom_file), spread=spread, scale=scale)
     error_map = result.pop("error_map")
     doc: dict[str, Any] = {"sample": str(sample_dir), "method": method, "definition": DEFINITION}

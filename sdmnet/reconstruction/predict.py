@@ -12,7 +12,8 @@ A method with uncertainty maps (``predict_uncertain``: an SDMNet checkpoint's ``
 ``unc0_MEASURE.png`` (colour, 0 to its 99th percentile). For its first interval measure (a spread in px: SDMNet's
 ``spread_lr``) and a pair with a calib, ``depth0_lo.pfm`` and ``depth0_hi.pfm`` hold the 95 % depth interval
 ``[Z(d + h), Z(d - h)]`` in mm, ``h = s * spread`` (inf: unbounded; :mod:`sdmnet.reconstruction.intervals`), and both
-PLY files carry it as the float vertex properties ``z_lo`` and ``z_hi``. The scale ``s`` is the 95 % one of
+PLY files carry it as the float vertex properties ``z_lo`` and ``z_hi`` (``vessels.ply`` with the vessel pixels'
+scale where the calibration has one). The scale ``s`` is the 95 % one of
 ``--calibration FILE`` (a ``calibration.json`` of ``sdmnet eval``/``compare``), else the Gaussian 1.96;
 ``predict.json``'s ``interval`` says which.
 
@@ -42,7 +43,7 @@ from sdmnet.data.readers import check_pair, read_any_calib, read_grey
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, write_rgb
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.uncertainty import interval_measures
-from sdmnet.reconstruction.intervals import depth_interval, method_scale
+from sdmnet.reconstruction.intervals import depth_interval, method_scale, scale_for
 from sdmnet.window import warn_at_edges, window_of
 
 log = logging.getLogger(__name__)
@@ -228,18 +229,19 @@ def predict_pair(
         atomic_write_json(out / "predict.json", doc)
         return doc
     write_pfm(out / "depth0.pfm", depth_from_disparity(disp, calib))
-    bounds = None
+    bounds = {}  # vessels or not -> (z_lo, z_hi)
     if interval is not None:
-        bounds = depth_interval(disp, maps[interval["measure"]], interval["scale"], calib)
-        write_pfm(out / "depth0_lo.pfm", bounds[0].astype(np.float32))
-        write_pfm(out / "depth0_hi.pfm", bounds[1].astype(np.float32))
+        for vessels in (False, True):
+            bounds[vessels] = depth_interval(disp, maps[interval["measure"]], scale_for(interval, vessels), calib)
+        write_pfm(out / "depth0_lo.pfm", bounds[False][0].astype(np.float32))
+        write_pfm(out / "depth0_hi.pfm", bounds[False][1].astype(np.float32))
         doc["interval"] = {**interval, "files": ["depth0_lo.pfm", "depth0_hi.pfm"], "ply_properties": ["z_lo", "z_hi"]}
 
     def cloud(name: str, vessel: np.ndarray | None) -> np.ndarray:
         points, pixels = points_from_disparity(disp, calib, vessel)
         r, c = pixels[:, 0], pixels[:, 1]
-        extra = None if bounds is None else {"z_lo": bounds[0][r, c], "z_hi": bounds[1][r, c]}
-        write_ply(out / name, points, left[r, c], extra)
+        z = bounds.get(vessel is not None)
+        write_ply(out / name, points, left[r, c], None if z is None else {"z_lo": z[0][r, c], "z_hi": z[1][r, c]})
         return points
 
     points, vessel_points = cloud("points.ply", None), cloud("vessels.ply", mask)

@@ -58,7 +58,9 @@ def data(tmp_path: Path) -> Path:
     return tmp_path / "data"
 
 
-def test_a_true_spread_ranks_better_than_chance_and_calibrates_to_the_gaussian_scale(data: Path, tmp_path: Path) -> None:
+def test_a_true_spread_ranks_better_than_chance_and_calibrates_to_the_gaussian_scale(
+    data: Path, tmp_path: Path
+) -> None:
     doc = evaluate(data, noisy("true"), tmp_path / "eval")
     confidence = doc["confidence"]
     assert confidence["primary"] == "uncertainty" and confidence["intervals_of"] == ["uncertainty"]
@@ -88,6 +90,30 @@ def test_a_true_spread_ranks_better_than_chance_and_calibrates_to_the_gaussian_s
     summary = (out / "summary.md").read_text()
     assert "## Confidence" in summary and "calibrated on 3 val pairs (uncertainty s95 = " in summary
     assert "| noisy_true: uncertainty | " in summary
+
+
+def test_each_mask_is_calibrated_on_its_own_val_pixels(data: Path, tmp_path: Path) -> None:
+    """Noise of sd 1 px off the fixture's vessel stripe and 0.3 px on it, with a spread of 1 everywhere: one scale
+    (1.96, fitted on all pixels) would cover nearly every vessel pixel; the vessel mask's own scale (1.96 x 0.3)
+    covers 95 % of them."""
+    vessel = np.zeros(SHAPE, bool)
+    vessel[20:28, 30:70] = True
+
+    def predict(left: np.ndarray, right: np.ndarray, calib: object):
+        seed = int(np.asarray(left * 1000, dtype=np.int64).sum()) % (2**32)
+        sd = np.where(vessel, 0.3, 1.0).astype(np.float32) if left.shape == SHAPE else 1.0
+        noise = np.random.default_rng(seed).normal(size=left.shape).astype(np.float32)
+        return truth(left.shape) + noise * sd, np.ones(left.shape, np.float32)
+
+    doc = evaluate(data, predict, tmp_path / "eval")
+    calibration = doc["confidence"]["calibration"]
+    assert calibration["pixels"]["vessel"] == 3 * 8 * 40
+    assert calibration["scales"]["uncertainty"]["0.95"] > 1.8
+    assert calibration["mask_scales"]["uncertainty"]["vessel"]["0.95"] == pytest.approx(1.96 * 0.3, rel=0.1)
+    vessel_figures = doc["mean"]["confidence"]["uncertainty"]["vessel"]
+    assert vessel_figures["calibrated"]["0.95"] == pytest.approx(95.0, abs=3.0)
+    assert vessel_figures["nominal"]["0.95"] == pytest.approx(100.0)  # 1.96 px against errors of sd 0.3 px
+    assert doc["mean"]["confidence"]["uncertainty"]["all"]["calibrated"]["0.95"] == pytest.approx(95.0, abs=1.5)
 
 
 def test_calibration_is_never_fitted_on_the_scored_split(data: Path, tmp_path: Path) -> None:
@@ -171,3 +197,22 @@ def test_the_network_distribution_mean_is_its_disparity() -> None:
     assert out["mean"].shape == disp.shape == out["std"].shape
     assert float((out["mean"] - disp).abs().max()) < 1e-3
     assert float(out["std"].min()) >= 0.0 and float(out["entropy"].max()) <= math.log(17) + 1e-4
+
+
+def test_spread_lr_is_the_spread_plus_the_two_views_disagreement() -> None:
+    from sdmnet.evaluation.inference import Predictor
+    from sdmnet.evaluation.stereo_confidence import left_right_difference
+
+    torch.manual_seed(0)
+    predictor = Predictor(SDMNet(TINY_MODEL), {}, torch.device("cpu"))
+    rng = np.random.default_rng(5)
+    left, right = (rng.random((30, 50), dtype=np.float32) for _ in range(2))
+    disp, maps = predictor.predict_uncertain(left, right)
+    assert list(maps) == ["spread_lr", "spread", "entropy"] == list(predictor.uncertainty_measures)
+    assert float(np.abs(disp - predictor(left, right)).max()) < 1e-3
+    d_right = np.fliplr(predictor(np.fliplr(right).copy(), np.fliplr(left).copy()))
+    lr = left_right_difference(disp, d_right)
+    finite = np.isfinite(lr)
+    assert 0 < finite.mean() < 1  # the border whose match leaves the right image takes the largest disagreement
+    expected = maps["spread"] + np.where(finite, lr, lr[finite].max())
+    np.testing.assert_allclose(maps["spread_lr"], expected, atol=1e-3)

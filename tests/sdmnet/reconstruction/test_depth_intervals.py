@@ -252,14 +252,15 @@ def add_phantom(sample: Path) -> None:
     (sample / "phantom.json").write_text(json.dumps({"units": "mm", "vessels": [tube]}))
 
 
-def hand_conformal_scale(predictor, samples: list[Path]) -> float:
+def hand_conformal_scale(predictor, samples: list[Path], vessels: bool = False) -> float:
+    """The conformal 95 % scale by hand, on every labelled val pixel or on the vessel pixels alone."""
     from render.formats import load_sample
 
     residuals = []
     for folder in samples:
         s = load_sample(folder)
         disp, maps = predictor.predict_uncertain(s.im0, s.im1, s.calib)
-        labelled = np.isfinite(s.disp0)
+        labelled = np.isfinite(s.disp0) & ((s.vessel0 > 0) if vessels else True)
         err, u = np.abs(disp - s.disp0)[labelled], maps[predictor.interval_measures[0]][labelled].astype(np.float64)
         residuals.append(err[u > 0] / u[u > 0])
     r = np.sort(np.concatenate(residuals))
@@ -280,8 +281,11 @@ def test_checkpoint_measure_and_predict(tmp_path: Path, one_thread: None) -> Non
     cal = doc["interval"]["calibration"]
     assert cal["source"] == "fitted" and cal["pairs"] == 2 and "split conformal" in cal["procedure"]
     predictor = load_predictor(ckpt)
-    scale = hand_conformal_scale(predictor, [data / "val" / "00000", data / "val" / "00001"])
-    assert doc["interval"]["scale"] == pytest.approx(scale, rel=1e-5)
+    val = [data / "val" / "00000", data / "val" / "00001"]
+    assert doc["interval"]["scale"] == pytest.approx(hand_conformal_scale(predictor, val), rel=1e-5)
+    # the vessel pixels are measured with the scale fitted on the val pairs' vessel pixels alone
+    scale = hand_conformal_scale(predictor, val, vessels=True)
+    assert doc["interval"]["vessel_scale"] == pytest.approx(scale, rel=1e-5)
     # coverage by hand: the vessel pixels whose true depth lies in [Z(d + h), Z(d - h)]
     from render.formats import load_sample
     from sdmnet.reconstruction.measure import pixel_rays, true_top_depth, vessel_tubes
