@@ -101,7 +101,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "eval",
         eval_command,
         help="score a checkpoint, SGBM or a folder of predictions against the labels of a split "
-        "(metrics.json, summary.md, maps)",
+        "(metrics.json, summary.md, maps; uncertainty scored where the method gives it)",
         example="sdmnet eval --data data/acrylic-cpu --split test --checkpoint runs/sdmnet-cpu/ckpt.pt --out runs/eval",
     )
     add_data_arguments(parser)

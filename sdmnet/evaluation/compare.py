@@ -85,7 +85,7 @@ def unique_names(names: Sequence[str]) -> list[str]:
 
 def comparison_figure(per_method: dict[str, list[Scored]], scale: dict) -> np.ndarray:
     """Rows = samples; columns = left image, label, then each method's disparity, |error| and, for a method with
-    uncertainty maps, its primary map (colour scale 0 to its 99th percentile over the samples)."""
+    uncertainty maps, its primary map (colour scale 0 to its 95th percentile over the samples)."""
     lo, hi = scale["disparity_px"]
     error_max = scale["error_px"][1]
     first = next(iter(per_method.values()))

@@ -213,7 +213,7 @@ MEASURE_UNITS = {
     "cost": "",
     "checks": "",
 }
-SCALE_PERCENTILE = 99.0  # top of an uncertainty map's colour scale: this percentile of its finite values
+SCALE_PERCENTILE = 95.0  # top of a map's colour scale: this percentile of its finite values
 
 
 def primary_measure(results: Sequence[Any]) -> str | None:

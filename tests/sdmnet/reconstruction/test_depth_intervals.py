@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from reconstruction.test_measure import H, W, cylinder_depth, write_sample  # the cylinder sample of test_measure
+from cylinder_sample import H, W, cylinder_depth, write_sample
 from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, calib_for, write_ours_dataset
 
 from render.formats import read_pfm, write_pfm
