@@ -122,6 +122,10 @@ def test_calibration_is_never_fitted_on_the_scored_split(data: Path, tmp_path: P
     assert calibration["fitted"] is False and "the scored split is val" in calibration["why"]
     assert "calibrated" not in doc["mean"]["confidence"]["uncertainty"]["all"]
     assert not (tmp_path / "eval" / "calibration.json").exists()
+    # A dataset without a val folder: nothing to fit on, said in one line; the Gaussian coverage is still there.
+    write_ours_dataset(tmp_path / "no-val", (2, 0, 2))
+    alone = evaluate(tmp_path / "no-val", noisy("true"), tmp_path / "alone")["confidence"]["calibration"]
+    assert alone["fitted"] is False and "no val" in alone["why"]
     # A method without a map of its own still has its left-right disagreement scored, and nothing to calibrate.
     plain = evaluate(data, noisy("none"), tmp_path / "plain")
     assert list(plain["confidence"]["measures"]) == ["left-right"] and plain["confidence"]["calibration"] is None
