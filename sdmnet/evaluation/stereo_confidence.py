@@ -26,7 +26,7 @@ from typing import ClassVar
 import numpy as np
 
 from render.formats import Calib
-from sdmnet.matching import SGBMMatcher, SGBMParams, search_window, to_uint8
+from sdmnet.matching import SGBMMatcher, SGBMParams, fill_invalid, search_window, to_uint8
 
 # Added to both terms of the peak ratio, in grey levels of mean block cost: a flat zero-cost region gives 1.
 RATIO_EPS = 1e-3
@@ -205,8 +205,10 @@ class ConfidentSGBM(SGBMMatcher):
             ``(disparity, {"cost": ..., "checks": ...})``: the (H, W) float32 disparity and (H, W) float32 maps
             (see :attr:`uncertainty_measures`).
         """
-        disp = self(left, right, calib)
-        rejected = ~np.isfinite(disp) if not self.params.fill else sgbm_rejected(left, right, self.params, calib)
+        # One unfilled run gives both the rejections and, filled as SGBMMatcher fills it, the disparity.
+        raw = SGBMMatcher(dataclasses.replace(self.params, fill=False))(left, right, calib)
+        rejected = ~np.isfinite(raw)
+        disp = fill_invalid(raw).astype(np.float32) if self.params.fill else raw
         cost = sgbm_cost_uncertainty(left, right, disp, self.params, calib)
         checks = (cost + np.float32(REJECTED_OFFSET) * rejected).astype(np.float32)
         return disp, {"cost": cost, "checks": checks}
