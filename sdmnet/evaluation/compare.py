@@ -30,6 +30,7 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.data.masks import MASK_NAMES
 from sdmnet.data.pairs import find_pairs
+from sdmnet.evaluation.calibration import calibrate
 from sdmnet.evaluation.confidence_report import (
     confidence_markdown,
     paired_confidence,
@@ -60,7 +61,6 @@ from sdmnet.evaluation.scoring import (
     scored_records,
     shared_scale,
 )
-from sdmnet.evaluation.uncertainty import calibrate
 
 FIGURE_SAMPLES = 8
 TABLE_COLUMNS = [

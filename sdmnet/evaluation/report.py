@@ -23,6 +23,7 @@ import numpy as np
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_pfm
 from sdmnet.data.masks import MASK_DEFINITIONS, MASK_NAMES
+from sdmnet.evaluation.calibration import CALIBRATION_FILE
 from sdmnet.evaluation.confidence import CONFIDENCE_DEFINITIONS
 from sdmnet.evaluation.confidence_report import (
     MEASURE_UNITS,
@@ -45,7 +46,7 @@ from sdmnet.evaluation.intervals import (
 from sdmnet.evaluation.metrics import DEFINITIONS, mean_scores
 from sdmnet.evaluation.oracles import ORACLE_TITLES
 from sdmnet.evaluation.scoring import Scored, clean, error_map, is_checkpoint_method, seen_pairs, timing_label
-from sdmnet.evaluation.uncertainty import CALIBRATION_FILE, measure_definitions
+from sdmnet.evaluation.uncertainty import measure_definitions
 from sdmnet.provenance import PairRecord
 from sdmnet.window import WINDOW_DEFINITION
 

@@ -7,7 +7,7 @@ Writes ``EVAL/metrics.json`` (every figure per sample and mean, the definitions 
 colour map on one shared scale, and ``EVAL/figure.png`` in the paper's Fig. 9 layout (top to bottom: left image,
 label, prediction, error map, and the uncertainty map of a method that gives one; one column per sample). A method
 with uncertainty maps also gets its confidence scored (sparsification, AUSE, AURG, interval coverage with the
-scale fitted on the ``val`` split: :mod:`sdmnet.evaluation.uncertainty`), ``EVAL/sparsification.png``,
+scale fitted on the ``val`` split: :mod:`sdmnet.evaluation.calibration`), ``EVAL/sparsification.png``,
 ``EVAL/sparsification_vessel.png`` and, for interval measures, ``EVAL/reliability.png``.
 
 Before anything is scored or written, a checkpoint that trained on a scored pair (by content), or a checkpoint
@@ -25,11 +25,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sdmnet.data.pairs import find_pairs
+from sdmnet.evaluation.calibration import calibrate
 from sdmnet.evaluation.intervals import Bootstrap
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.report import write_evaluation
 from sdmnet.evaluation.scoring import check_methods, check_unseen, score_split, scored_records, shared_scale
-from sdmnet.evaluation.uncertainty import calibrate
 
 
 def evaluate(

@@ -91,7 +91,7 @@ def score_split(
     pair (and the mirrored pair), through its ``predict_uncertain`` where it has one. An in-process method's
     first pair is not timed (its call is the warm-up; module docstring). The uncertainty maps, and ``left-right``
     where there is a right view, are scored under ``scores["confidence"]`` (:mod:`sdmnet.evaluation.uncertainty`),
-    their intervals with ``calibration`` (:func:`sdmnet.evaluation.uncertainty.calibrate`).
+    their intervals with ``calibration`` (:func:`sdmnet.evaluation.calibration.calibrate`).
     """
     results = []
     in_process = not getattr(method, "timing", None)

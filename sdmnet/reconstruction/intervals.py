@@ -8,12 +8,12 @@ infinite depth), and a pixel with a non-finite spread gets ``[0, inf]`` (nothing
 
 **The scale** ``s`` of the 95 % level is, in order: a split-conformal scale fitted on held-out labelled pairs
 (``sdmnet eval`` / ``compare`` write it to ``calibration.json``; ``sdmnet measure`` also fits one itself on the
-dataset's ``val`` split, :func:`sdmnet.evaluation.uncertainty.calibrate`), else the Gaussian reading of the
+dataset's ``val`` split, :func:`sdmnet.evaluation.calibration.calibrate`), else the Gaussian reading of the
 spread, ``s = 1.96`` (:func:`sdmnet.evaluation.confidence.gaussian_z`), which is only nominal. The record of
 the scale (:func:`file_scale`, :func:`gaussian_scale`, :func:`fitted_scale`) says which and why.
 
 **Vessel pixels** get their own scale where the calibration fitted one on the val pairs' vessel pixels
-(``vessel_scale``; :mod:`sdmnet.evaluation.uncertainty`): the background's errors, several times the vessels' on
+(``vessel_scale``; :mod:`sdmnet.evaluation.calibration`): the background's errors, several times the vessels' on
 these phantoms, would otherwise size the vessels' intervals.
 
 **Per vessel** (``sdmnet measure``): over the vessel's scored pixels, its depth is the mean of ``Z_rec`` and its
@@ -34,9 +34,10 @@ import numpy as np
 
 from phantom.common.config import UserError
 from render.formats import Calib, read_pfm
+from sdmnet.evaluation.calibration import calibrate, read_calibration
 from sdmnet.evaluation.confidence import gaussian_z
 from sdmnet.evaluation.methods import EvalError
-from sdmnet.evaluation.uncertainty import calibrate, interval_measures, read_calibration
+from sdmnet.evaluation.uncertainty import interval_measures
 from sdmnet.provenance import PairRecord, pair_hash
 
 log = logging.getLogger(__name__)
@@ -179,7 +180,7 @@ def file_scale(path: str | Path, measure: str) -> dict:
 
 
 def fitted_scale(measure: str, fitted: dict | None) -> dict:
-    """The scale of a :func:`sdmnet.evaluation.uncertainty.calibrate` record, else the Gaussian one saying why."""
+    """The scale of a :func:`sdmnet.evaluation.calibration.calibrate` record, else the Gaussian one saying why."""
     if fitted is None:
         return gaussian_scale(measure, f"{GAUSSIAN_WHY} (the method names no interval measure)")
     scale = ((fitted.get("scales") or {}).get(measure) or {}).get(LEVEL) if fitted.get("fitted") else None
