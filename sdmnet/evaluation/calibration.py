@@ -120,9 +120,10 @@ def usable(kept: tuple[list, list]) -> bool:
 CALIBRATION_FILE = "calibration.json"
 
 
-def read_calibration(path: str | Path, measure: str) -> dict[str, float]:
-    """The fitted scales ``{level: s}`` of ``measure`` in a ``calibration.json`` that ``eval`` or ``compare`` wrote
-    (``EVAL/calibration.json``, ``CMP/methods/NAME/calibration.json``).
+def read_calibration(path: str | Path, measure: str) -> dict[str, Any]:
+    """A ``calibration.json`` that ``eval`` or ``compare`` wrote (``EVAL/calibration.json``,
+    ``CMP/methods/NAME/calibration.json``), checked to hold fitted scales of ``measure`` (``scales[measure]``, a
+    95 % one among them; ``mask_scales`` where fitted per mask).
 
     Raises:
         EvalError: a missing or unreadable file, one without a fitted calibration, or none for ``measure``.
@@ -142,4 +143,4 @@ def read_calibration(path: str | Path, measure: str) -> dict[str, float]:
     if not isinstance(scales, dict) or "0.95" not in scales:
         known = ", ".join(doc.get("scales") or {}) or "none"
         raise EvalError(f"{path}: no calibration of measure {measure!r} (it has: {known})")
-    return {str(k): float(v) for k, v in scales.items()}
+    return doc

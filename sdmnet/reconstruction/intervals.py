@@ -23,7 +23,6 @@ interval the mean of the per-pixel lower bounds and the mean of the per-pixel up
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from dataclasses import dataclass
@@ -169,14 +168,12 @@ def file_scale(path: str | Path, measure: str) -> dict:
     Raises:
         EvalError: a missing or unreadable file, none fitted, none for ``measure``, or no finite 95 % scale.
     """
-    try:
-        scale = read_calibration(path, measure)[LEVEL]
-    except TypeError:  # a scale stored as null (inf: too few pixels)
-        scale = math.inf
+    doc = read_calibration(path, measure)
+    scale = doc["scales"][measure][LEVEL]
+    scale = math.inf if scale is None else float(scale)  # a scale stored as null: inf, too few pixels
     if not (math.isfinite(scale) and scale > 0):
         raise EvalError(f"{path}: the {LEVEL} scale of {measure!r} is not a finite positive number (too few pixels)")
-    record = scale_record(measure, scale, {"source": "file", "file": str(path)})
-    return with_vessel_scale(record, json.loads(Path(path).read_text()), measure)
+    return with_vessel_scale(scale_record(measure, scale, {"source": "file", "file": str(path)}), doc, measure)
 
 
 def fitted_scale(measure: str, fitted: dict | None) -> dict:
