@@ -92,7 +92,11 @@ class Predictor:
         return disp[0, 0].float().cpu().numpy().astype(np.float32)
 
     def predict_uncertain(
-        self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        calib: Calib | None = None,
+        right_disparity: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Disparity of the left view and its uncertainty maps (:data:`UNCERTAINTY_MEASURES`), each (H, W) float32.
 
@@ -101,13 +105,18 @@ class Predictor:
         (:mod:`sdmnet.nn.distribution`); ``spread_lr`` adds the two views' disagreement to the spread, which costs
         one more pass (the mirrored pair). A spread alone misses where the network is sure and wrong (a smooth
         surface matched at the wrong depth); the two views disagree there, since each view's error is its own.
+        ``right_disparity``, the right view's disparity where the caller already has it (the scoring does), saves
+        that pass.
         """
         left_t, right_t = self._inputs(left, right, calib)
         with torch.inference_mode():
             dist = self.model.distribution(left_t, right_t)
-            d_right = self.model(right_t.flip(-1), left_t.flip(-1)).flip(-1)
+            if right_disparity is None:
+                d_right = self.model(right_t.flip(-1), left_t.flip(-1)).flip(-1)[0, 0].float().cpu().numpy()
         as_numpy = {key: value[0, 0].float().cpu().numpy().astype(np.float32) for key, value in dist.items()}
-        disagreement = left_right_difference(as_numpy["mean"], d_right[0, 0].float().cpu().numpy())
+        if right_disparity is not None:
+            d_right = np.asarray(right_disparity, dtype=np.float32)
+        disagreement = left_right_difference(as_numpy["mean"], d_right)
         finite = np.isfinite(disagreement)
         worst = float(disagreement[finite].max()) if finite.any() else 0.0
         disagreement = np.where(finite, disagreement, worst).astype(np.float32)

@@ -49,10 +49,14 @@ class CheckpointMethod:
         return tuple(getattr(self.predictor, "interval_measures", ()))
 
     def predict_uncertain(
-        self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        calib: Calib | None = None,
+        right_disparity: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The disparity and the predictor's uncertainty maps (:meth:`Predictor.predict_uncertain`)."""
-        disp, maps = self.predictor.predict_uncertain(left, right, calib)
+        disp, maps = self.predictor.predict_uncertain(left, right, calib, right_disparity)
         return np.asarray(disp, dtype=np.float32), maps
 
 
@@ -144,16 +148,20 @@ def predict_views(
     *,
     right_view: bool = True,
     uncertain: bool = True,
+    right_disparity: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
     """:func:`predict_both` and the left view's uncertainty maps of a method that gives them.
 
     A method with ``predict_uncertain(left, right, calib) -> (disparity, {measure: (H, W) map})`` is asked for
-    the left view (with ``uncertain``); any other gives no maps (``{}``).
+    the left view (with ``uncertain``); any other gives no maps (``{}``). ``right_disparity``, the right view's
+    disparity already at hand, is handed to ``predict_uncertain`` (keyword ``right_disparity``) for a method that
+    needs it for its maps.
     """
     where = getattr(method, "name", "method")
     maps: dict[str, np.ndarray] = {}
     if uncertain and hasattr(method, "predict_uncertain"):
-        d_left, maps = method.predict_uncertain(left, right, calib)
+        known = {} if right_disparity is None else {"right_disparity": right_disparity}
+        d_left, maps = method.predict_uncertain(left, right, calib, **known)
         maps = {name: np.asarray(m, dtype=np.float32) for name, m in maps.items()}
         for name, m in maps.items():
             if m.shape != left.shape:

@@ -106,7 +106,7 @@ def score_split(
             start = time.perf_counter()
             d_left, d_right = predict_both(method, sample.left, sample.right, sample.calib)
             seconds = time.perf_counter() - start
-            maps = uncertainty_maps(method, sample, d_left)
+            maps = uncertainty_maps(method, sample, d_left, d_right)
         if in_process and i == 0:
             seconds = None  # the warm-up call: scored, not timed
         calib = sample.calib
@@ -138,13 +138,17 @@ def score_split(
     return results
 
 
-def uncertainty_maps(method: Callable, sample: EvalSample, d_left: np.ndarray) -> dict[str, np.ndarray]:
+def uncertainty_maps(
+    method: Callable, sample: EvalSample, d_left: np.ndarray, d_right: np.ndarray | None
+) -> dict[str, np.ndarray]:
     """The left view's uncertainty maps of a method with ``predict_uncertain``, asked after the timed prediction
-    (so ``s / pair`` times the disparities alone); ``{}`` for any other method. Its disparity must be the one
-    scored (to 1e-3 px: the same network through another regression pass)."""
+    (so ``s / pair`` times the disparities alone) and handed the right view's disparity already predicted;
+    ``{}`` for any other method. Its disparity must be the one scored (to 1e-3 px: the same network through
+    another regression pass)."""
     if not hasattr(method, "predict_uncertain"):
         return {}
-    disp, maps = predict_views(method, sample.left, sample.right, sample.calib, right_view=False)[::2]
+    views = predict_views(method, sample.left, sample.right, sample.calib, right_view=False, right_disparity=d_right)
+    disp, maps = views[0], views[2]
     both = np.isfinite(disp) & np.isfinite(d_left)
     if both.any() and float(np.abs(disp[both] - d_left[both]).max()) > 1e-3:
         name = getattr(method, "name", "method")

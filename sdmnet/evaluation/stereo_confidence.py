@@ -197,9 +197,14 @@ class ConfidentSGBM(SGBMMatcher):
     interval_measures: ClassVar[tuple[str, ...]] = ()  # rankings only, not spreads in px
 
     def predict_uncertain(
-        self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None
+        self,
+        left: np.ndarray,
+        right: np.ndarray,
+        calib: Calib | None = None,
+        right_disparity: np.ndarray | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """SGBM's disparity (exactly ``SGBMMatcher(params)(left, right, calib)``) and its uncertainty maps.
+        """SGBM's disparity (exactly ``SGBMMatcher(params)(left, right, calib)``) and its uncertainty maps
+        (``right_disparity`` is not needed for them and is ignored).
 
         Returns:
             ``(disparity, {"cost": ..., "checks": ...})``: the (H, W) float32 disparity and (H, W) float32 maps
