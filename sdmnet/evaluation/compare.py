@@ -29,7 +29,6 @@ import numpy as np
 
 from phantom.common.files import atomic_write_json, atomic_write_text
 from sdmnet.data.masks import MASK_NAMES
-from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.calibration import calibrate
 from sdmnet.evaluation.confidence_report import (
     confidence_markdown,
@@ -53,12 +52,10 @@ from sdmnet.evaluation.oracles import ORACLE_TITLES
 from sdmnet.evaluation.report import fmt_figure, seen_cell, thumb, timing_kind, write_evaluation
 from sdmnet.evaluation.scoring import (
     Scored,
-    check_methods,
-    check_unseen,
+    checked_split,
     clean,
     error_map,
     score_split,
-    scored_records,
     shared_scale,
 )
 
@@ -284,13 +281,8 @@ def compare(
     if not methods:
         raise EvalError("nothing to compare: give --method NAME=KIND:VALUE ..., --predictions, --runs and/or --sgbm")
     out = Path(out)
-    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
-    fmt, every = found.fmt, found.pairs
-    refs = every[:limit]
-    check_methods(methods, every, refs)
-    records = scored_records(refs, found.split)
-    held = found.held_out
-    check_unseen(methods, records, held_out=held, allow_seen=allow_seen, data=str(data), split=split)
+    scored = checked_split(data, split, fmt, methods, limit=limit, skip_bad=skip_bad, allow_seen=allow_seen)
+    fmt, refs, records, held = scored.fmt, scored.refs, scored.records, scored.held_out
     names = unique_names([getattr(m, "name", "method") for m in methods])
     calibrations = {
         name: calibrate(m, str(data), split, records, fmt=fmt, skip_bad=skip_bad)

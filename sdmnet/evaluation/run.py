@@ -24,12 +24,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.calibration import calibrate
 from sdmnet.evaluation.intervals import Bootstrap
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.report import write_evaluation
-from sdmnet.evaluation.scoring import check_methods, check_unseen, score_split, scored_records, shared_scale
+from sdmnet.evaluation.scoring import checked_split, score_split, shared_scale
 
 
 def evaluate(
@@ -68,15 +67,9 @@ def evaluate(
     """
     if error_max <= 0:
         raise EvalError(f"--error-max {error_max} must be > 0 px")
-    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
-    fmt, every = found.fmt, found.pairs
-    refs = every[:limit]
-    check_methods([method], every, refs)
-    records = scored_records(refs, found.split)
-    held = found.held_out
-    check_unseen([method], records, held_out=held, allow_seen=allow_seen, data=str(data), split=split)
-    calibration = calibrate(method, str(data), split, records, fmt=fmt, skip_bad=skip_bad)
-    results = score_split(refs, method, calibration=calibration)
+    scored = checked_split(data, split, fmt, [method], limit=limit, skip_bad=skip_bad, allow_seen=allow_seen)
+    calibration = calibrate(method, str(data), split, scored.records, fmt=scored.fmt, skip_bad=skip_bad)
+    results = score_split(scored.refs, method, calibration=calibration)
     scale = shared_scale(results, error_max)
     return write_evaluation(
         results,
@@ -84,10 +77,10 @@ def evaluate(
         out,
         data=str(data),
         split=split,
-        fmt=fmt,
+        fmt=scored.fmt,
         scale=scale,
         boot=boot,
-        records=records,
-        held_out=held,
+        records=scored.records,
+        held_out=scored.held_out,
         calibration=calibration,
     )

@@ -33,6 +33,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sdmnet.data.layouts import PairRef
+from sdmnet.data.pairs import find_pairs
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.methods import EvalError, predict_both, predict_views
 from sdmnet.evaluation.metrics import score_sample
@@ -154,6 +155,37 @@ def uncertainty_maps(
         name = getattr(method, "name", "method")
         raise EvalError(f"{name}: predict_uncertain gives another disparity than the method on {sample.name}")
     return maps
+
+
+@dataclass
+class ScoredSplit:
+    """What an evaluation scores, checked (:func:`checked_split`): the format, the pairs, their records."""
+
+    fmt: str
+    refs: list[PairRef]
+    records: list[PairRecord]
+    held_out: bool
+
+
+def checked_split(
+    data: Any,
+    split: str,
+    fmt: str | None,
+    methods: Sequence[Any],
+    *,
+    limit: int | None = None,
+    skip_bad: bool = False,
+    allow_seen: bool = False,
+) -> ScoredSplit:
+    """The pairs of ``split`` to score (the first ``limit``), once every method has checked its files
+    (:func:`check_methods`) and no checkpoint trained on them (:func:`check_unseen`): the steps before anything
+    runs, shared by ``eval`` and ``compare``."""
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    refs = found.pairs[:limit]
+    check_methods(methods, found.pairs, refs)
+    records = scored_records(refs, found.split)
+    check_unseen(methods, records, held_out=found.held_out, allow_seen=allow_seen, data=str(data), split=split)
+    return ScoredSplit(found.fmt, refs, records, found.held_out)
 
 
 def check_methods(methods: Sequence[Callable], split: Sequence, scored: Sequence) -> None:
