@@ -25,6 +25,7 @@ from sdmnet.window import resolve_model_table
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
 REGION_MODES = ("fixed", "per_pixel")
 PROXY_CHOICES = ("off", "sgbm")
+PROXY_FILLS = ("row", "surface", "surface_only")
 RECOMPUTE_CHOICES = ("off", "volume", "all")
 MIRROR_CHOICES = ("images", "features")
 BATCH_NORM_CHOICES = ("running", "batch")
@@ -123,6 +124,12 @@ class LossConfig:
     edge_gain: float = param(1.0, gt=0.0, help="smoothness edge weight exp(-edge_gain |dI|) (paper: 1)")
     proxy: str = param("off", choices=PROXY_CHOICES, help="proxy labels: 'sgbm' = SGBM's confident matches")
     w_x: float = param(1.0, ge=0.0, help="weight of the proxy-label term (used when proxy is not 'off')")
+    proxy_fill: str = param(
+        "row",
+        choices=PROXY_FILLS,
+        help="where the proxy has no label: 'row' = the border band takes its row's first label, 'surface' = every "
+        "unlabelled pixel takes a robust quadratic surface fitted to the labels, 'surface_only' = every pixel does",
+    )
     perceptual: str = param("imagenet", choices=PERCEPTUAL_CHOICES, help="VGG16 weights: ImageNet, seeded random, off")
     vgg_path: str = param("", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, else the torch hub cache)")
 
@@ -229,6 +236,7 @@ __all__ = [
     "PERCEPTUAL_CHOICES",
     "PRECISION_CHOICES",
     "PROXY_CHOICES",
+    "PROXY_FILLS",
     "RECOMPUTE_CHOICES",
     "REGION_MODES",
     "TRAIN_PRECISION_HELP",

@@ -1,11 +1,11 @@
 """``sdmnet``: the command line of the self-supervised stereo network: train, bench, eval, compare, pool, predict.
 
 This package owns every argument parser of ``sdmnet``: one module per command (``train``, ``bench``,
-``bench_loader``, ``eval``, ``compare``, ``pool``, ``ablation``, ``time_to_accuracy``, ``predict``, ``measure``), each
-with a ``register(subparsers)`` that declares the command's options and a ``*_command(args)`` that calls the library
-with the parsed values, and :mod:`sdmnet.cli.options` for the options several commands share. It may import every
-sdmnet subpackage and ``phantom.common.cli`` (the shared CLI plumbing); nothing outside it imports it, so the
-library modules take typed arguments and never see an ``argparse.Namespace``.
+``bench_loader``, ``eval``, ``compare``, ``pool``, ``ablation``, ``time_to_accuracy``, ``photometric_offset``,
+``predict``, ``measure``), each with a ``register(subparsers)`` that declares the command's options and a
+``*_command(args)`` that calls the library with the parsed values, and :mod:`sdmnet.cli.options` for the options
+several commands share. It may import every sdmnet subpackage and ``phantom.common.cli`` (the shared CLI plumbing);
+nothing outside it imports it, so the library modules take typed arguments and never see an ``argparse.Namespace``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,18 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=HelpFormatter,
     )
     subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
-    from sdmnet.cli import ablation, bench, bench_loader, compare, measure, pool, predict, time_to_accuracy, train
+    from sdmnet.cli import (
+        ablation,
+        bench,
+        bench_loader,
+        compare,
+        measure,
+        photometric_offset,
+        pool,
+        predict,
+        time_to_accuracy,
+        train,
+    )
     from sdmnet.cli import eval as eval_cli
 
     train.register(subparsers)
@@ -34,7 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     eval_cli.register(subparsers)
     compare.register(subparsers)
     pool.register(subparsers)
-    time_to_accuracy.register(ablation.register(subparsers))  # both under ``sdmnet experiment``
+    experiments = ablation.register(subparsers)  # ``sdmnet experiment``
+    time_to_accuracy.register(experiments)
+    photometric_offset.register(experiments)
     predict.register(subparsers)
     measure.register(subparsers)
     return parser

@@ -46,8 +46,9 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     example = "sdmnet experiment ablation --data data/acrylic-cpu --preset cpu_paper --seeds 0 1 --out runs/ablation"
     group = subparsers.add_parser(
         "experiment",
-        help="experiments: the paper's ablation, time to accuracy",
-        description="experiments: the paper's ablation (ablation), validation MAE against minutes (time-to-accuracy)",
+        help="experiments: the paper's ablation, time to accuracy, photometric offset",
+        description="experiments: the paper's ablation (ablation), validation MAE against minutes (time-to-accuracy), "
+        "how far the images' evidence sits from the labels (photometric-offset)",
         epilog=f"example:\n  {example}",
         formatter_class=HelpFormatter,
     )

@@ -79,7 +79,49 @@ def fill_border(proxy: np.ndarray) -> np.ndarray:
     return out
 
 
-def sgbm_proxy(left: torch.Tensor, right: torch.Tensor, lo: float, hi: float) -> tuple[torch.Tensor, torch.Tensor]:
+def surface_fit(proxy: np.ndarray, huber_px: float = 1.0, iterations: int = 10) -> np.ndarray:
+    """(H, W) float32 quadratic surface ``d(x, y)`` fitted to the finite labels of ``proxy`` by Huber regression.
+
+    Six terms (1, x, y, x^2, xy, y^2, coordinates scaled by the width), solved by iteratively reweighted least
+    squares with the Huber weight ``min(1, huber_px / |r|)``: a label more than ``huber_px`` from the surface
+    counts by its absolute, not its squared, residual, so a vessel's relief and SGBM's gross mismatches pull the
+    surface little. Fewer than 6 labels give NaN everywhere.
+    """
+    h, w = proxy.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    xs, ys = (xx - 0.5 * (w - 1)) / w, (yy - 0.5 * (h - 1)) / w
+    design = np.stack([np.ones_like(xs), xs, ys, xs * xs, xs * ys, ys * ys], axis=-1).reshape(-1, 6)
+    ok = np.isfinite(proxy).ravel()
+    if ok.sum() < design.shape[1]:
+        return np.full((h, w), np.nan, np.float32)
+    a, b = design[ok], proxy.ravel()[ok].astype(np.float64)
+    sqrt_w = np.ones_like(b)
+    for _ in range(iterations):
+        coef = np.linalg.lstsq(a * sqrt_w[:, None], b * sqrt_w, rcond=None)[0]
+        resid = np.abs(a @ coef - b)
+        sqrt_w = np.sqrt(np.minimum(1.0, huber_px / np.maximum(resid, 1e-12)))
+    return (design @ coef).reshape(h, w).astype(np.float32)
+
+
+def fill_proxy(proxy: np.ndarray, fill: str) -> np.ndarray:
+    """The proxy of one view with its unlabelled pixels filled as ``fill`` says (a copy; see ``LossConfig``).
+
+    'row': :func:`fill_border`. 'surface': every unlabelled pixel, the border band included, takes the
+    :func:`surface_fit` of the labels: a tilted, curved surface extrapolates into the band where a constant cannot.
+    'surface_only': every pixel takes the fit, the confident labels too (their pixel noise averaged out, their
+    relief smoothed away).
+    """
+    if fill == "row":
+        return fill_border(proxy)
+    surface = surface_fit(proxy)
+    if fill == "surface_only":
+        return surface
+    return np.where(np.isfinite(proxy), proxy, surface).astype(np.float32)
+
+
+def sgbm_proxy(
+    left: torch.Tensor, right: torch.Tensor, lo: float, hi: float, fill: str = "row"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Proxy disparities of both views of a batch, (B, 1, H, W) float32 px each, NaN where there is none.
 
     The right view's are matched on the mirrored pair, ``flip(SGBM(flip(I_r), flip(I_l)))``, as the network
@@ -95,9 +137,9 @@ def sgbm_proxy(left: torch.Tensor, right: torch.Tensor, lo: float, hi: float) ->
     ims_r = right.detach().float().cpu().numpy()[:, 0]
     out_l, out_r = [], []
     for a, b in zip(ims_l, ims_r, strict=True):
-        out_l.append(fill_border(confident_disparity(a, b, lo, hi, matcher)))
+        out_l.append(fill_proxy(confident_disparity(a, b, lo, hi, matcher), fill))
         mirrored = confident_disparity(b[:, ::-1].copy(), a[:, ::-1].copy(), lo, hi, matcher)
-        out_r.append(fill_border(mirrored)[:, ::-1])
+        out_r.append(fill_proxy(mirrored, fill)[:, ::-1])
     as_tensor = lambda maps: torch.from_numpy(np.ascontiguousarray(np.stack(maps)[:, None])).to(left.device)  # noqa: E731
     return as_tensor(out_l), as_tensor(out_r)
 

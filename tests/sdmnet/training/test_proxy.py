@@ -8,7 +8,15 @@ import torch
 from scipy.ndimage import gaussian_filter
 
 from sdmnet.matching import SGBMMatcher
-from sdmnet.training.proxy import confident_disparity, fill_border, proxy_loss, proxy_params, sgbm_proxy
+from sdmnet.training.proxy import (
+    confident_disparity,
+    fill_border,
+    fill_proxy,
+    proxy_loss,
+    proxy_params,
+    sgbm_proxy,
+    surface_fit,
+)
 
 H, W, SHIFT = 32, 64, 6
 
@@ -96,3 +104,46 @@ def test_sgbm_proxy_drops_labels_outside_the_window() -> None:
             assert labels[ok].min().item() >= lo and labels[ok].max().item() <= hi
     for labels in sgbm_proxy(left, right, 9.0, 16.0):
         assert torch.isnan(labels).all()
+
+
+def quadratic(h: int = 24, w: int = 40) -> np.ndarray:
+    """A known surface d = 20 + 3x - 2y + 4x^2 + xy - 5y^2 over x, y = (column - centre) / w, (row - centre) / w."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    x, y = (xx - 0.5 * (w - 1)) / w, (yy - 0.5 * (h - 1)) / w
+    return (20 + 3 * x - 2 * y + 4 * x * x + x * y - 5 * y * y).astype(np.float32)
+
+
+def test_surface_fit_bounds_the_pull_of_gross_outliers_as_huber_regression_does() -> None:
+    """Half the pixels missing and about 6 % of the rest off by +6 px.
+
+    Least squares moves the surface by about the outliers' share times 6 px; Huber regression with a 1 px corner
+    lets each outlier pull by at most 1 px, so the surface moves by about the share times 1 px. Without outliers
+    the fit is exact.
+    """
+    truth = quadratic()
+    rng = np.random.default_rng(3)
+    labels = truth.copy()
+    labels[rng.random(truth.shape) < 0.5] = np.nan
+    np.testing.assert_allclose(surface_fit(labels), truth, atol=1e-4)
+    outliers = np.isfinite(labels) & (rng.random(truth.shape) < 0.05)
+    labels[outliers] += 6.0
+    share = outliers.sum() / np.isfinite(labels).sum()
+    huber = np.abs(surface_fit(labels) - truth).mean()
+    least_squares = np.abs(surface_fit(labels, huber_px=1e9) - truth).mean()
+    assert 0.9 * share * 6 < least_squares < 1.1 * share * 6
+    assert huber < 1.2 * share * 1.0
+    assert np.isnan(surface_fit(np.full((4, 4), np.nan, np.float32))).all()
+
+
+def test_fill_proxy_modes_keep_or_replace_the_labels_as_named() -> None:
+    """'surface' keeps every label and fills the rest from the fit; 'surface_only' is the fit; 'row' is fill_border."""
+    truth = quadratic()
+    labels = truth.copy()
+    labels[:, :8] = np.nan  # an unmatchable band, where a constant cannot follow the tilt
+    labels[5, 20] = 30.0  # one label off the surface
+    filled = fill_proxy(labels, "surface")
+    assert filled[5, 20] == 30.0
+    np.testing.assert_allclose(filled[:, :8], truth[:, :8], atol=0.01)
+    only = fill_proxy(labels, "surface_only")
+    np.testing.assert_allclose(only, truth, atol=0.01)
+    np.testing.assert_array_equal(fill_proxy(labels, "row"), fill_border(labels))
