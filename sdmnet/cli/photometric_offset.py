@@ -13,7 +13,13 @@ from sdmnet.experiments.photometric_offset import run_photometric_offset
 def photometric_offset_command(args: argparse.Namespace) -> int:
     """``sdmnet experiment photometric-offset``: write the table, JSON and figure, print the table and the paths."""
     _, table = run_photometric_offset(
-        args.data, args.out, args.split, reach_px=args.reach, step_px=args.step, sigma_px=args.sigma
+        args.data,
+        args.out,
+        args.split,
+        reach_px=args.reach,
+        step_px=args.step,
+        sigma_px=args.sigma,
+        checkpoint=args.checkpoint,
     )
     print(table, end="")
     for name in ("photometric_offset.md", "photometric_offset.png", "photometric_offset.json"):
@@ -36,4 +42,7 @@ def register(inner: argparse._SubParsersAction) -> None:
     parser.add_argument("--reach", type=float, default=3.0, metavar="PX", help="offsets span [-PX, +PX]")
     parser.add_argument("--step", type=float, default=0.125, metavar="PX", help="spacing of the offsets")
     parser.add_argument("--sigma", type=float, default=2.0, metavar="PX", help="the low-pass cost's Gaussian blur")
+    parser.add_argument(
+        "--checkpoint", metavar="RUN", help="also score this SDMNet run's maps with both costs, against the labels'"
+    )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")

@@ -19,6 +19,10 @@ perfectly would still be about 0.8 px off there. Behind a frosted plate this is 
 scatters the light it passes, and part of what the cameras see is anchored to the plate, not to the surface
 behind it (the offset grows with the plate's roughness, which the table shows where ``meta.json`` records it).
 
+With a checkpoint (``--checkpoint RUN``) it also scores the trained network's own map of each pair with both
+costs over the same pixels, as a ratio to the labels' cost: a ratio below 1 says the loss prefers the network's
+map to the truth, so training on that loss has no reason to move towards the truth there.
+
 Writes ``OUT/photometric_offset.md`` (the table), ``.json`` (the curves and offsets) and ``.png`` (cost against
 offset, each pair's curve divided by its value at 0).
 """
@@ -26,7 +30,7 @@ offset, each pair's curve divided by its value at 0).
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -123,8 +127,25 @@ def _roughness(path: Path) -> float | None:
     return None if value is None else float(value)
 
 
+def model_cost_ratio(
+    sample: Any, mask: np.ndarray, predictor: Callable[..., np.ndarray], sigma_px: float
+) -> dict[str, float]:
+    """Each cost of the network's map over ``mask`` divided by the labels' cost there (below 1: the map wins)."""
+    disparity = predictor(sample.left, sample.right, sample.calib)
+    masks = {"all": mask}
+    zero = np.zeros(1)
+    at_model = cost_curves(sample.left, sample.right, disparity, masks, zero, sigma_px)
+    at_labels = cost_curves(sample.left, sample.right, sample.disp, masks, zero, sigma_px)
+    return {cost: float(at_model[cost]["all"][0] / at_labels[cost]["all"][0]) for cost in COSTS}
+
+
 def measure_offsets(
-    data: str | Path, split: str = "val", reach_px: float = 3.0, step_px: float = 0.125, sigma_px: float = 2.0
+    data: str | Path,
+    split: str = "val",
+    reach_px: float = 3.0,
+    step_px: float = 0.125,
+    sigma_px: float = 2.0,
+    checkpoint: str | Path | None = None,
 ) -> dict[str, Any]:
     """The document of :mod:`this experiment <sdmnet.experiments.photometric_offset>` for the labelled pairs of a split.
 
@@ -134,7 +155,14 @@ def measure_offsets(
         reach_px: the offsets span ``[-reach_px, +reach_px]``.
         step_px: their spacing.
         sigma_px: the low-pass cost's blur.
+        checkpoint: an SDMNet run or ``ckpt.pt`` whose maps are scored too (:func:`model_cost_ratio`).
     """
+    predictor = None
+    if checkpoint is not None:
+        from sdmnet.evaluation.inference import load_predictor
+        from sdmnet.evaluation.methods import checkpoint_file
+
+        predictor = load_predictor(checkpoint_file(checkpoint))
     if not 0 < step_px <= reach_px:
         raise ConfigError(f"photometric offset: step {step_px} px must lie in (0, reach {reach_px} px]")
     offsets = np.arange(-reach_px, reach_px + 0.5 * step_px, step_px)
@@ -148,8 +176,10 @@ def measure_offsets(
         if "all" not in masks:
             continue
         curves = cost_curves(sample.left, sample.right, sample.disp, masks, offsets, sigma_px)
+        ratio = None if predictor is None else model_cost_ratio(sample, masks["all"], predictor, sigma_px)
         rows.append(
             {
+                "model_cost_ratio": ratio,
                 "pair": sample.name,
                 "slab_roughness": _roughness(sample.path),
                 "pixels": {name: int(m.sum()) for name, m in masks.items()},
@@ -174,9 +204,17 @@ def measure_offsets(
                     "max_px": float(np.max(values)),
                     "pairs": len(values),
                 }
+    if predictor is not None:
+        for cost in COSTS:
+            ratios = [r["model_cost_ratio"][cost] for r in rows]
+            summary[f"model/{cost}"] = {
+                "mean_ratio": float(np.mean(ratios)),
+                "below_1": int(np.sum(np.less(ratios, 1))),
+            }
     return {
         "data": str(data),
         "split": split,
+        "checkpoint": None if checkpoint is None else str(checkpoint),
         "offsets_px": offsets.tolist(),
         "sigma_px": sigma_px,
         "pairs": rows,
@@ -187,6 +225,8 @@ def measure_offsets(
 def markdown(doc: dict[str, Any]) -> str:
     """The per-pair table and the summary of a :func:`measure_offsets` document."""
     head = [f"{cost}: {name}" for cost in COSTS for name in MASKS]
+    model = doc.get("checkpoint") is not None
+    head += [f"model / labels, {cost}" for cost in COSTS] if model else []
     lines = [
         f"# Photometric offset of the labels: {doc['data']} ({doc['split']}, {len(doc['pairs'])} pairs)",
         "",
@@ -200,13 +240,25 @@ def markdown(doc: dict[str, Any]) -> str:
     for row in doc["pairs"]:
         rough = "-" if row["slab_roughness"] is None else f"{row['slab_roughness']:.3f}"
         cells = [f"{row['offset_px'][c][m]:+.2f}" if m in row["offset_px"][c] else "-" for c in COSTS for m in MASKS]
+        cells += [f"{row['model_cost_ratio'][c]:.3f}" for c in COSTS] if model else []
         lines.append(f"| {row['pair']} | {rough} | " + " | ".join(cells) + " |")
     lines += ["", "| cost: mask | mean px | mean of abs px | min px | max px | pairs |", "|---|---|---|---|---|---|"]
-    for key, s in doc["summary"].items():
+    offsets = {k: v for k, v in doc["summary"].items() if not k.startswith("model/")}
+    for key, s in offsets.items():
         lines.append(
             f"| {key} | {s['mean_px']:+.3f} | {s['mean_abs_px']:.3f} | {s['min_px']:+.2f} | {s['max_px']:+.2f} | "
             f"{s['pairs']} |"
         )
+    if model:
+        lines += [
+            "",
+            f"Cost of the maps of {doc['checkpoint']} over the labels' cost (below 1: the loss prefers the map):",
+        ]
+        lines += [""] + [
+            f"- {cost}: mean ratio {doc['summary'][f'model/{cost}']['mean_ratio']:.3f}, below 1 on "
+            f"{doc['summary'][f'model/{cost}']['below_1']} of {len(doc['pairs'])} pairs"
+            for cost in COSTS
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -252,7 +304,7 @@ def draw_curves(doc: dict[str, Any], path: str | Path) -> Path:
     return write_png(path, np.concatenate([_panel(doc, cost) for cost in COSTS], axis=1))
 
 
-def run_photometric_offset(data: str | Path, out: str | Path, split: str = "val", **kwargs: float) -> tuple[dict, str]:
+def run_photometric_offset(data: str | Path, out: str | Path, split: str = "val", **kwargs: Any) -> tuple[dict, str]:
     """Measure, then write ``photometric_offset.md``, ``.json`` and ``.png`` under ``out``; returns (doc, table)."""
     doc = measure_offsets(data, split, **kwargs)
     out = Path(out)

@@ -11,7 +11,7 @@ from sdm_synthetic import shifted_pair, write_sample
 
 from phantom.common.config import ConfigError
 from sdmnet.cli import main
-from sdmnet.experiments.photometric_offset import best_offset, measure_offsets, pair_masks
+from sdmnet.experiments.photometric_offset import best_offset, markdown, measure_offsets, model_cost_ratio, pair_masks
 
 
 def analytic_dataset(root: Path, bias_px: float = 0.0) -> Path:
@@ -68,3 +68,38 @@ def test_command_writes_the_table_json_and_figure_and_refuses_a_bad_step(tmp_pat
     assert read_png(out / "photometric_offset.png").shape[1] == 2 * 520
     with pytest.raises(ConfigError, match="step 2.0 px must lie in"):
         measure_offsets(data, "val", reach_px=1.0, step_px=2.0)
+
+
+def test_model_cost_ratio_is_one_at_the_labels_and_above_one_off_them(tmp_path: Path) -> None:
+    """A 'network' that returns the labels scores 1 under both costs; one that returns labels + 1 px scores above."""
+    from sdmnet.data.pairs import find_pairs
+
+    sample = find_pairs(analytic_dataset(tmp_path), "val").pairs[0].load()
+    mask = pair_masks(sample.disp, sample.vessel, 1.0)["all"]
+    exact = model_cost_ratio(sample, mask, lambda left, right, calib: sample.disp, 2.0)
+    assert exact == {"appearance": 1.0, "low-pass": 1.0}
+    off = model_cost_ratio(sample, mask, lambda left, right, calib: sample.disp + 1.0, 2.0)
+    assert off["appearance"] > 1.5 and off["low-pass"] > 1.5
+
+
+def test_checkpoint_maps_are_scored_beside_the_offsets(tmp_path: Path) -> None:
+    """With a trained run the table gains the two ratio columns and the summary their means, from the run's maps."""
+    from tiny_model import tiny_config
+
+    from sdmnet.evaluation.inference import load_predictor
+    from sdmnet.training.train import Trainer
+
+    data = analytic_dataset(tmp_path / "data")
+    from sdm_synthetic import write_dataset
+
+    Trainer(tiny_config(iterations=2), write_dataset(tmp_path / "train", n=1), tmp_path / "run", progress=False).train()
+    doc = measure_offsets(data, "val", reach_px=1.0, step_px=0.25, checkpoint=tmp_path / "run")
+    predictor = load_predictor(tmp_path / "run" / "ckpt.pt")
+    from sdmnet.data.pairs import find_pairs
+
+    first = find_pairs(data, "val").pairs[0].load()
+    mask = pair_masks(first.disp, first.vessel, 1.0)["all"]
+    assert doc["pairs"][0]["model_cost_ratio"] == model_cost_ratio(first, mask, predictor, 2.0)
+    ratios = [row["model_cost_ratio"]["appearance"] for row in doc["pairs"]]
+    assert doc["summary"]["model/appearance"]["mean_ratio"] == pytest.approx(np.mean(ratios))
+    assert "model / labels, low-pass" in markdown(doc)
