@@ -51,6 +51,11 @@ class ModelConfig:
     feature_channels: int = param(32, gt=0, help="channels of the 2D feature map (32 in the paper)")
     feature_blocks: tuple[int, ...] = param((3, 16, 3, 3), gt=0, help="residual blocks of the four 2D stages")
     feature_width: int = param(32, gt=0, help="channels of the first 2D stage w (stages w, 2w, 4w, 4w; PSMNet: 32)")
+    pool_windows: tuple[int, ...] = param(
+        (64, 32, 16, 8),
+        gt=0,
+        help="spatial pyramid pooling: one branch per window, in feature px (PSMNet: 64, 32, 16, 8; [] for none)",
+    )
     aggregation: str = param("hourglass", choices=("hourglass", "basic"), help="3D CNN over the cost volume")
     volume_channels: int = param(32, gt=0, help="channels of the 3D CNN (PSMNet: 32)")
     basic_blocks: int = param(4, ge=0, help="residual 3D blocks of the 'basic' aggregation")

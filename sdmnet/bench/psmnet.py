@@ -59,7 +59,9 @@ class PSMNetReference(nn.Module):
             raise ValueError(f"PSMNet max_disp = {max_disp} must be a positive multiple of 4")
         self.config = config
         self.max_disp = max_disp
-        self.features = FeatureExtractor(config.feature_channels, config.feature_blocks, width=config.feature_width)
+        self.features = FeatureExtractor(
+            config.feature_channels, config.feature_blocks, width=config.feature_width, pool_windows=config.pool_windows
+        )
         self.aggregation = StackedHourglass(2 * config.feature_channels, config.volume_channels)
 
     def forward(

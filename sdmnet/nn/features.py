@@ -58,13 +58,22 @@ class FeatureExtractor(nn.Module):
         in_channels: image channels (1 for the grey NIR images).
         width: channels of the first stage w; the stages have w, 2w, 4w, 4w, the pyramid branches w each and
             the fusion 4w (PSMNet: w = 32). The 2D cost grows as w squared.
+        pool_windows: the pyramid's pooling windows in feature px, one branch each (PSMNet's 64, 32, 16, 8).
+            On a 128x256 input the 64 and 32 windows pool the whole 32x64 map into one or two cells: a code of
+            the whole image that every pixel's feature carries; fewer windows keep the features local.
     """
 
     def __init__(
-        self, out_channels: int = 32, blocks: tuple[int, ...] = (3, 16, 3, 3), in_channels: int = 1, width: int = 32
+        self,
+        out_channels: int = 32,
+        blocks: tuple[int, ...] = (3, 16, 3, 3),
+        in_channels: int = 1,
+        width: int = 32,
+        pool_windows: tuple[int, ...] = POOL_WINDOWS,
     ):
         super().__init__()
         w = width
+        self.pool_windows = tuple(pool_windows)
         self.first = nn.Sequential(
             conv_bn(in_channels, w, 3, 2),
             nn.ReLU(inplace=True),
@@ -78,10 +87,10 @@ class FeatureExtractor(nn.Module):
         self.stage3 = make_stage(2 * w, 4 * w, blocks[2], 1, 1)
         self.stage4 = make_stage(4 * w, 4 * w, blocks[3], 1, 2)
         self.branches = nn.ModuleList(
-            nn.Sequential(nn.Conv2d(4 * w, w, 1, bias=True), nn.ReLU(inplace=True)) for _ in POOL_WINDOWS
+            nn.Sequential(nn.Conv2d(4 * w, w, 1, bias=True), nn.ReLU(inplace=True)) for _ in self.pool_windows
         )
         self.fuse = nn.Sequential(
-            conv_bn(2 * w + 4 * w + w * len(POOL_WINDOWS), 4 * w, 3, 1),
+            conv_bn(2 * w + 4 * w + w * len(self.pool_windows), 4 * w, 3, 1),
             nn.ReLU(inplace=True),
             nn.Conv2d(4 * w, out_channels, 1, bias=False),
         )
@@ -107,7 +116,7 @@ class FeatureExtractor(nn.Module):
         """Spatial pyramid pooling of ``skip`` and the fusion with ``raw`` into the output features."""
         h, w = skip.shape[-2:]
         pooled = []
-        for window, branch in zip(POOL_WINDOWS, self.branches, strict=True):
+        for window, branch in zip(self.pool_windows, self.branches, strict=True):
             grid = (max(1, h // window), max(1, w // window))
             branch_out = branch(F.adaptive_avg_pool2d(skip, grid))
             pooled.append(F.interpolate(branch_out, size=(h, w), mode="bilinear", align_corners=False))

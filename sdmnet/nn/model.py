@@ -129,7 +129,9 @@ class SDMNet(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.features = FeatureExtractor(config.feature_channels, config.feature_blocks, width=config.feature_width)
+        self.features = FeatureExtractor(
+            config.feature_channels, config.feature_blocks, width=config.feature_width, pool_windows=config.pool_windows
+        )
         self.aggregation = build_aggregation(
             config.aggregation, 2 * config.feature_channels, config.volume_channels, config.basic_blocks
         )

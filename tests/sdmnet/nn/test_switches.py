@@ -201,3 +201,30 @@ def test_folding_removes_running_norms_and_keeps_the_output(aggregation: str) ->
     assert not norms(model)
     torch.testing.assert_close(after, before, atol=1e-4, rtol=0)
     assert before.std() > 0
+
+
+def test_pool_windows_set_the_branches_and_without_them_features_stay_local() -> None:
+    """The default keeps PSMNet's four branches (old checkpoints' keys); none drops them and the fusion's inputs.
+
+    With a 2D receptive field of a few dozen px, a change in the image's right quarter leaves the features of
+    its left quarter alone when no branch pools the whole map; with the default pyramid every feature moves,
+    since the 64-px window pools the 32x64 feature map into one cell. Batch statistics are off for the check
+    (both extractors in eval mode with fresh running averages), so only the receptive field connects pixels.
+    """
+    torch.manual_seed(0)
+    default, local = (
+        FeatureExtractor(8, (1, 1, 1, 1), width=8),
+        FeatureExtractor(8, (1, 1, 1, 1), width=8, pool_windows=()),
+    )
+    assert default.pool_windows == POOL_WINDOWS and len(default.branches) == 4
+    assert len(local.branches) == 0 and local.fuse[0][0].in_channels == 6 * 8
+    image = torch.rand(1, 1, 128, 256)
+    changed = image.clone()
+    changed[..., 192:] = torch.rand(1, 1, 128, 64)
+    for extractor in (default, local):
+        extractor.eval()
+    with torch.no_grad():
+        moved_default = (default(changed) - default(image))[..., :16].abs().max().item()
+        moved_local = (local(changed) - local(image))[..., :16].abs().max().item()
+    assert moved_local == 0.0
+    assert moved_default > 0.0  # small at initialisation, but through the pooled cells only
