@@ -62,6 +62,7 @@ from sdmnet.evaluation.scoring import (
 FIGURE_SAMPLES = 8
 TABLE_COLUMNS = [
     ("mae_px", "MAE px"),
+    ("bias_px", "bias px"),
     ("bad_1_pct", "bad-1 %"),
     ("bad_3_pct", "bad-3 %"),
     ("d1_pct", "D1 %"),

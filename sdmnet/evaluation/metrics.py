@@ -25,6 +25,8 @@ KITTI_REL = 0.05
 DEFINITIONS = {
     "mae_px": "MAE (paper eq. 7) = EPE = mean over the mask of |d_pred - d_gt| in px",
     "rmse_px": "RMSE = sqrt(mean over the mask of (d_pred - d_gt)^2) in px",
+    "bias_px": "mean over the mask of d_pred - d_gt in px (signed: positive = the prediction is nearer to the cameras "
+    "than the labels); an MAE close to |bias| is a systematic offset, not noise",
     **{
         f"bad_{t:g}_pct": f"bad-{t:g} = 100 * fraction of mask pixels with |d_pred - d_gt| > {t:g} px"
         for t in BAD_THRESHOLDS_PX
@@ -89,7 +91,7 @@ def disparity_metrics(
         raise ValueError(f"shapes differ: prediction {disp_pred.shape}, label {disp_gt.shape}, mask {mask.shape}")
     if np.any(mask & ~np.isfinite(disp_gt)):
         raise ValueError("the mask holds pixels without a finite label")
-    keys = ["pixels", "density_pct", "mae_px", "rmse_px", *(f"bad_{t:g}_pct" for t in BAD_THRESHOLDS_PX), "d1_pct"]
+    keys = ["pixels", "density_pct", "mae_px", "rmse_px", "bias_px", *(f"bad_{t:g}_pct" for t in BAD_THRESHOLDS_PX), "d1_pct"]
     n = int(mask.sum())
     if n == 0:
         out: dict[str, float | int | None] = dict.fromkeys(keys)
@@ -100,8 +102,15 @@ def disparity_metrics(
     density = 100.0 * float(np.isfinite(disp_pred[mask]).mean())
     pred = fill_invalid(disp_pred).astype(np.float64)[mask]
     gt = disp_gt[mask]
-    err = np.abs(pred - gt)
-    out = {"pixels": n, "density_pct": density, "mae_px": float(err.mean()), "rmse_px": float(np.sqrt((err**2).mean()))}
+    signed = pred - gt
+    err = np.abs(signed)
+    out = {
+        "pixels": n,
+        "density_pct": density,
+        "mae_px": float(err.mean()),
+        "rmse_px": float(np.sqrt((err**2).mean())),
+        "bias_px": float(signed.mean()),
+    }
     for t in BAD_THRESHOLDS_PX:
         out[f"bad_{t:g}_pct"] = 100.0 * float((err > t).mean())
     out["d1_pct"] = 100.0 * float(((err > KITTI_ABS_PX) & (err > KITTI_REL * np.abs(gt))).mean())

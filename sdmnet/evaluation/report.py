@@ -213,6 +213,7 @@ MASK_COLUMNS = [
     ("pixels", "pixels"),
     ("mae_px", "MAE px"),
     ("rmse_px", "RMSE px"),
+    ("bias_px", "bias px"),
     ("bad_0.5_pct", "bad-0.5 %"),
     ("bad_1_pct", "bad-1 %"),
     ("bad_2_pct", "bad-2 %"),

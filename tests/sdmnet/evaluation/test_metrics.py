@@ -31,6 +31,8 @@ def test_all_mask_hand_values() -> None:
     assert m["pixels"] == 5
     assert m["mae_px"] == pytest.approx(8.5 / 5)
     assert m["rmse_px"] == pytest.approx(math.sqrt((0.25 + 12.25 + 20.25) / 5))
+    # Signed: +0.5, 0, -3.5, -4.5, 0.
+    assert m["bias_px"] == pytest.approx(-7.5 / 5)
     # 0.5 is not "more than 0.5": strict thresholds like KITTI and Middlebury.
     assert m["bad_0.5_pct"] == pytest.approx(40.0)
     assert m["bad_1_pct"] == pytest.approx(40.0)
@@ -63,13 +65,17 @@ def test_perfect_prediction_scores_zero_and_offset_scores_k() -> None:
     masks = label_masks(gt, mask_nocc=np.full(gt.shape, 255, np.uint8), vessel=(gt > 20).astype(np.uint8))
     perfect = score_sample(np.where(np.isfinite(gt), gt, 0.0), gt, masks, focal_baseline=5000.0, doffs=10.0)
     for figures in perfect["masks"].values():
-        for key in ("mae_px", "rmse_px", "bad_0.5_pct", "bad_3_pct", "d1_pct", "depth_mae_mm", "depth_rmse_mm"):
+        for key in ("mae_px", "rmse_px", "bias_px", "bad_0.5_pct", "bad_3_pct", "d1_pct", "depth_mae_mm", "depth_rmse_mm"):
             assert figures[key] == 0.0
     for k in (0.25, 2.0):
         off = score_sample(gt + k, gt, masks)
         for figures in off["masks"].values():
             assert figures["mae_px"] == pytest.approx(k)
             assert figures["rmse_px"] == pytest.approx(k)
+            assert figures["bias_px"] == pytest.approx(k)
+        under = score_sample(gt - k, gt, masks)
+        for figures in under["masks"].values():
+            assert figures["bias_px"] == pytest.approx(-k)
 
 
 def test_depth_error_through_calib() -> None:
