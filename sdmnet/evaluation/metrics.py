@@ -91,7 +91,8 @@ def disparity_metrics(
         raise ValueError(f"shapes differ: prediction {disp_pred.shape}, label {disp_gt.shape}, mask {mask.shape}")
     if np.any(mask & ~np.isfinite(disp_gt)):
         raise ValueError("the mask holds pixels without a finite label")
-    keys = ["pixels", "density_pct", "mae_px", "rmse_px", "bias_px", *(f"bad_{t:g}_pct" for t in BAD_THRESHOLDS_PX), "d1_pct"]
+    bad = [f"bad_{t:g}_pct" for t in BAD_THRESHOLDS_PX]
+    keys = ["pixels", "density_pct", "mae_px", "rmse_px", "bias_px", *bad, "d1_pct"]
     n = int(mask.sum())
     if n == 0:
         out: dict[str, float | int | None] = dict.fromkeys(keys)
