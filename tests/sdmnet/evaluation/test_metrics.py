@@ -65,7 +65,16 @@ def test_perfect_prediction_scores_zero_and_offset_scores_k() -> None:
     masks = label_masks(gt, mask_nocc=np.full(gt.shape, 255, np.uint8), vessel=(gt > 20).astype(np.uint8))
     perfect = score_sample(np.where(np.isfinite(gt), gt, 0.0), gt, masks, focal_baseline=5000.0, doffs=10.0)
     for figures in perfect["masks"].values():
-        for key in ("mae_px", "rmse_px", "bias_px", "bad_0.5_pct", "bad_3_pct", "d1_pct", "depth_mae_mm"):
+        for key in (
+            "mae_px",
+            "rmse_px",
+            "bias_px",
+            "bad_0.5_pct",
+            "bad_3_pct",
+            "d1_pct",
+            "depth_mae_mm",
+            "depth_rmse_mm",
+        ):
             assert figures[key] == 0.0
     for k in (0.25, 2.0):
         off = score_sample(gt + k, gt, masks)
