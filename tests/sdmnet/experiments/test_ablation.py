@@ -130,7 +130,9 @@ def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
     assert image.ndim == 3 and image.shape[0] > 4 * 48
     # A second call reuses the finished runs and rewrites the same tables.
     args = ["--data", str(tmp_path / "data"), "--preset", str(tmp_path / "tiny.toml"), "--hand", str(tmp_path / "hand")]
-    assert main(["experiment", "ablation", *args, "--iterations", "1", "--seeds", "3", "4", "--out", str(abl)]) == 0
+    # The same --precision auto as the first call: on a CPU with bfloat16 units it resolves to bfloat16 again.
+    args += ["--precision", "auto", "--iterations", "1", "--seeds", "3", "4"]
+    assert main(["experiment", "ablation", *args, "--out", str(abl)]) == 0
     assert (abl / "ablation.md").read_text() == table
 
 
