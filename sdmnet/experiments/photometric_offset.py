@@ -36,12 +36,12 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from phantom.common.config import ConfigError
 from phantom.common.files import atomic_write_json, atomic_write_text
 from render.formats import write_png
 from sdmnet.data.pairs import find_pairs
+from sdmnet.nn.model import prefilter
 from sdmnet.nn.warp import warp_right_to_left
 from sdmnet.training.losses import appearance_loss
 
@@ -50,16 +50,6 @@ MASKS = ("all", "vessel", "background")
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 COLOURS += [(227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 MIN_PIXELS = 50  # a mask with fewer matchable pixels gets no offset
-
-
-def gaussian_blur(image: torch.Tensor, sigma_px: float) -> torch.Tensor:
-    """(B, 1, H, W) image blurred by a separable Gaussian of ``sigma_px`` (radius 3 sigma, replicated borders)."""
-    radius = max(1, int(np.ceil(3 * sigma_px)))
-    taps = torch.arange(-radius, radius + 1, dtype=image.dtype)
-    kernel = torch.exp(-(taps**2) / (2 * sigma_px**2))
-    kernel = kernel / kernel.sum()
-    out = F.conv2d(F.pad(image, (radius, radius, 0, 0), mode="replicate"), kernel.view(1, 1, 1, -1))
-    return F.conv2d(F.pad(out, (0, 0, radius, radius), mode="replicate"), kernel.view(1, 1, -1, 1))
 
 
 def cost_curves(
@@ -86,12 +76,12 @@ def cost_curves(
     img_l, img_r = as_t(left), as_t(right)
     base = as_t(np.where(np.isfinite(disparity), disparity, 0.0))
     weights = {name: as_t(mask) for name, mask in masks.items()}
-    low_l = gaussian_blur(img_l, sigma_px)
+    low_l = prefilter(img_l, sigma_px)
     out = {cost: {name: np.zeros(len(offsets)) for name in masks} for cost in COSTS}
     with torch.no_grad():
         for i, delta in enumerate(offsets):
             recon = warp_right_to_left(img_r, base + float(delta))
-            low_diff = (low_l - gaussian_blur(recon, sigma_px)).abs()
+            low_diff = (low_l - prefilter(recon, sigma_px)).abs()
             for name, w in weights.items():
                 out["appearance"][name][i] = appearance_loss(img_l, recon, w).item()
                 out["low-pass"][name][i] = ((low_diff * w).sum() / w.sum()).item()
