@@ -154,8 +154,7 @@ def comparison_markdown(docs: dict[str, dict], data: str, split: str, paired: di
         cells = [f"{title} (oracle reference)"]
         for mask in masks:
             figures = figures_of.get(mask, {})
-            cells += [fmt_figure(figures.get("mae_px")), fmt_figure(figures.get("bad_1_pct"))]
-            cells += ["-"] * (len(TABLE_COLUMNS) - 2)
+            cells += [fmt_figure(figures.get(key)) for key, _ in TABLE_COLUMNS]
         cells += ["-", "-", "-", "-"]
         lines.append("| " + " | ".join(cells) + " |")
     lines += table_notes(docs)

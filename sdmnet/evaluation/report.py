@@ -290,9 +290,7 @@ def summary_markdown(doc: dict) -> str:
         lines.append(f"| {mask} | " + " | ".join(cells) + " |")
     for group, title in ORACLE_TITLES.items():
         for mask, figures in mean.get(group, {}).items():
-            cells = ["-"] * len(MASK_COLUMNS)
-            cells[1] = fmt_figure(figures.get("mae_px"))
-            cells[4] = fmt_figure(figures.get("bad_1_pct"))
+            cells = [fmt_figure(figures.get(key)) if key != "pixels" else "-" for key, _ in MASK_COLUMNS]
             lines.append(f"| {mask}: {title} (oracle reference) | " + " | ".join(cells) + " |")
     if doc.get("intervals"):
         lines += [

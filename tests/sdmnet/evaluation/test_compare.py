@@ -132,3 +132,30 @@ def test_a_method_no_better_than_the_flat_map_is_warned_of(tmp_path: Path) -> No
     summary = (tmp_path / "c" / "methods" / "collapsed" / "summary.md").read_text()
     assert "**Warning:** collapsed is not better than a flat map on the vessels" in summary
     assert "Warning" not in (tmp_path / "c" / "methods" / "exact" / "summary.md").read_text()
+
+
+def table_cell(table: str, row_start: str, column: str) -> str:
+    """The cell of a markdown table's row (the first line starting with ``row_start``) under header ``column``."""
+    lines = [line for line in table.splitlines() if line.startswith("|")]
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    row = next(line for line in lines if line.startswith(row_start))
+    return [c.strip() for c in row.strip("|").split("|")][header.index(column)]
+
+
+def test_oracle_rows_sit_under_their_own_columns(tmp_path: Path) -> None:
+    """The oracles have MAE and bad-1 only: those land under their headers, every other figure is '-'."""
+    write_ours_dataset(tmp_path / "data", (0, 1, 2))
+    compare(tmp_path / "data", "test", [Oracle(0.5, "shifted")], tmp_path / "cmp", boot=Bootstrap(resamples=50))
+    flat = json.loads((tmp_path / "cmp" / "methods" / "shifted" / "metrics.json").read_text())["mean"]
+    flat = flat["reference_flat"]["all"]
+    table = (tmp_path / "cmp" / "comparison.md").read_text()
+    row = "| flat map at the label median (oracle reference)"
+    assert table_cell(table, row, "MAE px (all)") == f"{flat['mae_px']:.3f}"
+    assert table_cell(table, row, "bad-1 % (all)") == f"{flat['bad_1_pct']:.3f}"
+    assert table_cell(table, row, "bias px (all)") == "-"
+    summary = (tmp_path / "cmp" / "methods" / "shifted" / "summary.md").read_text()
+    section = summary.split("## Mean over samples")[1].split("\n## ")[0]
+    row = "| all: flat map at the label median (oracle reference)"
+    assert table_cell(section, row, "MAE px") == f"{flat['mae_px']:.3f}"
+    assert table_cell(section, row, "bad-1 %") == f"{flat['bad_1_pct']:.3f}"
+    assert table_cell(section, row, "bias px") == "-" and table_cell(section, row, "bad-0.5 %") == "-"
