@@ -135,11 +135,17 @@ class LossConfig:
         help="where the proxy has no label: 'row' = the border band takes its row's first label, 'surface' = every "
         "unlabelled pixel takes a robust quadratic surface fitted to the labels, 'surface_only' = every pixel does",
     )
+    proxy_block: int = param(9, ge=3, le=21, help="block size in px of the proxy's SGBM (odd)")
+    proxy_sigma_px: float = param(
+        1.5, ge=0.0, le=8.0, help="Gaussian pre-filter in px of the images the proxy's SGBM matches (0 = none)"
+    )
     perceptual: str = param("imagenet", choices=PERCEPTUAL_CHOICES, help="VGG16 weights: ImageNet, seeded random, off")
     vgg_path: str = param("", help="path of vgg16-397923af.pth (else $VEINSTEREO_VGG16, else the torch hub cache)")
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.proxy_block % 2 == 0:
+            raise ConfigError(f"key 'proxy_block' = {self.proxy_block} must be odd (SGBM's block has a centre pixel)")
 
 
 @dataclass(frozen=True)
@@ -162,6 +168,9 @@ class TrainConfig:
     val_every: int = param(250, ge=0, help="validate every N iterations (and at the end); 0 = never")
     val_fraction: float = param(0.1, ge=0.0, lt=1.0, help="share of the pairs held out when the data has no val split")
     val_pairs: int = param(8, gt=0, help="at most this many validation pairs (held out, or read from the val split)")
+    ema_decay: float = param(
+        0.0, ge=0.0, lt=1.0, help="exponential moving average of the weights for validation and inference; 0 = off"
+    )
 
     def __post_init__(self) -> None:
         validate(self)

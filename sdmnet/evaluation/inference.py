@@ -173,7 +173,8 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
     """Load an SDMNet checkpoint written by ``sdmnet train`` for inference.
 
     Args:
-        checkpoint: the run's ``ckpt.pt``.
+        checkpoint: the run's ``ckpt.pt``; a run trained with ``train.ema_decay`` > 0 runs its weight average
+            (:mod:`sdmnet.training.averaging`), as its validation did.
         device: ``cpu``, ``cuda`` or ``cuda:N``.
         precision: the autocast precision of inference (:func:`inference_precision`): ``checkpoint`` (the one
             it was trained at), ``float32``, ``bfloat16`` or ``auto``. Another precision than the training's
@@ -191,7 +192,7 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
     ckpt = read_checkpoint(path)
     model = SDMNet(replace(config.model, precision=used))
     try:
-        model.load_state_dict(ckpt["model"])
+        model.load_state_dict(ckpt["ema"]["weights"] if "ema" in ckpt else ckpt["model"])
     except RuntimeError as exc:
         first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
         raise CheckpointError(f"{path}: weights do not fit the stored config ({first})") from None
@@ -214,6 +215,7 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
         iteration=int(ckpt["iteration"]),
         perceptual=ckpt.get("perceptual", ""),
         precision={"trained": trained, "used": used},
+        weights="average" if "ema" in ckpt else "trained",
     )
     training = stored_pairs(ckpt, "training_pairs", str(path))
     info["trained_on"] = {

@@ -248,7 +248,8 @@ class SelfSupervisedLoss(nn.Module):
         if self.window is None:
             raise ValueError("proxy labels need the network's disparity window: pass window=(min_disp, min_disp + D)")
         lo, hi = self.window
-        proxy_l, proxy_r = sgbm_proxy(left, right, lo, hi, self.config.proxy_fill)
+        cfg = self.config
+        proxy_l, proxy_r = sgbm_proxy(left, right, lo, hi, cfg.proxy_fill, cfg.proxy_block, cfg.proxy_sigma_px)
         return (proxy_loss(disp_left, proxy_l) + proxy_loss(disp_right, proxy_r)) / self.disp_scale
 
     def forward(

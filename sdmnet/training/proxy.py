@@ -25,19 +25,19 @@ import torch
 from sdmnet.matching import SGBMMatcher, SGBMParams
 
 
-def proxy_params(window_top: int) -> SGBMParams:
+def proxy_params(window_top: int, block: int = 9, sigma_px: float = 1.5) -> SGBMParams:
     """SGBM settings of the proxy labels for a network window ending at ``window_top`` px.
 
     The search width is the window's top rounded up to OpenCV's multiple of 16; invalid pixels stay invalid
-    (``fill = False``); left-right check 1 px, uniqueness 15 %. Block 9 px, P2 = 96 block^2 and a Gaussian
-    pre-filter of 1.5 px were chosen on the validation split of the main job's data among blocks 5, 9 and 13,
-    P2 factors 32 and 96 and pre-filters 0 and 1.5 px: they gave the lowest error on the kept pixels and kept the
-    most of them (the low-texture NIR images are noisy at the pixel scale).
+    (``fill = False``); left-right check 1 px, uniqueness 15 %, P2 = 96 block^2. ``block`` (px) and the Gaussian
+    pre-filter ``sigma_px`` are the loss's ``proxy_block`` and ``proxy_sigma_px``; the defaults 9 and 1.5 px were
+    chosen on the validation split of the main job's data among blocks 5, 9 and 13, P2 factors 32 and 96 and
+    pre-filters 0 and 1.5 px (the low-texture NIR images are noisy at the pixel scale).
     """
     return SGBMParams(
-        block_size=9,
+        block_size=block,
         p2_factor=96,
-        prefilter_sigma_px=1.5,
+        prefilter_sigma_px=sigma_px,
         uniqueness=15,
         disp12_max_diff=1,
         speckle_window=100,
@@ -120,7 +120,13 @@ def fill_proxy(proxy: np.ndarray, fill: str) -> np.ndarray:
 
 
 def sgbm_proxy(
-    left: torch.Tensor, right: torch.Tensor, lo: float, hi: float, fill: str = "row"
+    left: torch.Tensor,
+    right: torch.Tensor,
+    lo: float,
+    hi: float,
+    fill: str = "row",
+    block: int = 9,
+    sigma_px: float = 1.5,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Proxy disparities of both views of a batch, (B, 1, H, W) float32 px each, NaN where there is none.
 
@@ -131,8 +137,10 @@ def sgbm_proxy(
     Args:
         left, right: (B, 1, H, W) images in [0, 1].
         lo, hi: the network's disparity window in px; proxy values outside it are dropped.
+        fill: where a view has no label (:func:`fill_proxy`).
+        block, sigma_px: the SGBM block and pre-filter (:func:`proxy_params`).
     """
-    matcher = SGBMMatcher(proxy_params(int(np.ceil(hi))))
+    matcher = SGBMMatcher(proxy_params(int(np.ceil(hi)), block, sigma_px))
     ims_l = left.detach().float().cpu().numpy()[:, 0]
     ims_r = right.detach().float().cpu().numpy()[:, 0]
     out_l, out_r = [], []

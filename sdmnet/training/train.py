@@ -38,6 +38,7 @@ from sdmnet.nn.checkpoint import CHECKPOINT_FORMAT, CheckpointError, read_checkp
 from sdmnet.nn.model import SDMNet, prefilter, use_cpu_layout
 from sdmnet.nn.precision import native_bfloat16
 from sdmnet.nn.vgg import build_perceptual_network
+from sdmnet.training.averaging import WeightAverage
 from sdmnet.training.curves import draw_loss_curves
 from sdmnet.training.distributed import process_device, setup_distributed, wrap_model
 from sdmnet.training.loading import check_loader, open_pairs
@@ -174,6 +175,13 @@ class Trainer:
         if self.device.type == "cpu":
             use_cpu_layout(self.model)
         self.net = wrap_model(self.model, self.device, self.dist)
+        decay = self.config.train.ema_decay
+        self.average = WeightAverage(self.model, decay) if decay > 0 else None
+
+    @property
+    def inference_model(self) -> torch.nn.Module:
+        """The network validation scores and inference loads: the weight average when ``ema_decay`` > 0."""
+        return self.model if self.average is None else self.average.model
 
     def build_loss(self) -> None:
         """The loss with its perceptual network (ImageNet, seeded random or none)."""
@@ -231,7 +239,7 @@ class Trainer:
         """Validate (rank 0), keep ``best.pt`` when the validation loss is the lowest so far; the figures."""
         if not self.dist.is_main or not self.val_pairs:
             return {}
-        figures = validate(self.val_pairs, self.forward_terms, self.model, self.device)
+        figures = validate(self.val_pairs, self.forward_terms, self.inference_model, self.device)
         if self.best is None or figures["val_total"] < self.best["val_total"]:
             self.best = {"iteration": self.iteration, **figures}
             self.save_checkpoint(self.best_path)
@@ -257,6 +265,8 @@ class Trainer:
         terms["total"].backward()
         self.optimizer.step()
         self.scheduler.step()
+        if self.average is not None:
+            self.average.update(self.model)
         record = {"iteration": self.iteration, "lr": lr}
         record.update({name: float(terms[name].detach()) for name in (*TERMS, "total")})
         self.iteration += 1
@@ -282,6 +292,7 @@ class Trainer:
             "best": self.best,
             "validation": {"source": self.split.source, "pairs": [ref.name for ref in self.split.val]},
             **self.provenance,
+            **({} if self.average is None else {"ema": self.average.state_dict()}),
         }
 
     def save_checkpoint(self, path: Path | None = None) -> Path:
@@ -314,6 +325,10 @@ class Trainer:
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scheduler.load_state_dict(ckpt["scheduler"])
+        if self.average is not None:
+            if "ema" not in ckpt:
+                raise CheckpointError(f"{self.ckpt_path}: no weight average to resume (train.ema_decay > 0)")
+            self.average.load_state_dict(ckpt["ema"])
         torch.set_rng_state(ckpt["rng"]["torch"])
         if "cuda" in ckpt["rng"] and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(ckpt["rng"]["cuda"])

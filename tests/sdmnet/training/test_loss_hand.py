@@ -313,13 +313,13 @@ def test_proxy_term_is_weighted_by_w_x_in_disp_scale_units(monkeypatch: pytest.M
     p_r = t4([[0.0, nan, nan, nan, nan, nan]] * 3)  # |d_r - p_r| = 1 -> 1
     seen = []
 
-    def fake_proxy(left, right, lo, hi, fill):
-        seen.append((lo, hi, fill))
+    def fake_proxy(left, right, lo, hi, fill, block, sigma_px):
+        seen.append((lo, hi, fill, block, sigma_px))
         return p_l, p_r
 
     monkeypatch.setattr(losses_module, "sgbm_proxy", fake_proxy)
     loss = loss_with(scale=4.0, w_a=0.0, w_s=0.0, w_c=0.0, w_p=0.0, w_x=2.0, proxy="sgbm")
     terms = loss(t4(LEFT), t4(RIGHT), t4([D_L] * 3), t4([D_R] * 3))
-    assert seen == [(0.0, 8.0, "row")]  # the network's window and the default fill go to the matcher
+    assert seen == [(0.0, 8.0, "row", 9, 1.5)]  # the network's window, the default fill, block and pre-filter
     assert terms["proxy"].item() == pytest.approx((2.5 / 3 + 1.0) / 4, abs=1e-12)
     assert terms["total"].item() == pytest.approx(2.0 * (2.5 / 3 + 1.0) / 4, abs=1e-12)

@@ -7,6 +7,8 @@ import pytest
 import torch
 from scipy.ndimage import gaussian_filter
 
+from phantom.common.config import ConfigError
+from sdmnet.config import LossConfig
 from sdmnet.matching import SGBMMatcher
 from sdmnet.training.proxy import (
     confident_disparity,
@@ -147,3 +149,22 @@ def test_fill_proxy_modes_keep_or_replace_the_labels_as_named() -> None:
     only = fill_proxy(labels, "surface_only")
     np.testing.assert_allclose(only, truth, atol=0.01)
     np.testing.assert_array_equal(fill_proxy(labels, "row"), fill_border(labels))
+
+
+def test_proxy_block_and_pre_filter_reach_the_matcher() -> None:
+    """``block`` and ``sigma_px`` set the SGBM that labels the left view: the same labels as that matcher's."""
+    left, right = shifted_pair(seed=2)
+    a, b = left[0, 0].numpy(), right[0, 0].numpy()
+    wide = SGBMMatcher(proxy_params(16, block=15, sigma_px=3.0))
+    assert (wide.params.block_size, wide.params.prefilter_sigma_px) == (15, 3.0)
+    expected = fill_proxy(confident_disparity(a, b, 0.0, 16.0, wide), "row")
+    got = sgbm_proxy(left, right, 0.0, 16.0, block=15, sigma_px=3.0)[0][0, 0].numpy()
+    np.testing.assert_array_equal(got, expected)
+    default = sgbm_proxy(left, right, 0.0, 16.0)[0][0, 0].numpy()
+    assert not np.array_equal(np.isfinite(default), np.isfinite(got)) or not np.allclose(default, got, equal_nan=True)
+
+
+def test_even_proxy_block_is_one_line() -> None:
+    with pytest.raises(ConfigError) as bad:
+        LossConfig(proxy_block=10)
+    assert "proxy_block" in str(bad.value) and "odd" in str(bad.value)
