@@ -2,9 +2,9 @@
 
 This package owns every argument parser of ``sdmnet``: one module per command (``train``, ``bench``,
 ``bench_loader``, ``eval``, ``compare``, ``pool``, ``ablation``, ``time_to_accuracy``, ``photometric_offset``,
-``predict``, ``measure``), each with a ``register(subparsers)`` that declares the command's options and a
-``*_command(args)`` that calls the library with the parsed values, and :mod:`sdmnet.cli.options` for the options
-several commands share. It may import every sdmnet subpackage and ``phantom.common.cli`` (the shared CLI plumbing);
+``proxy_labels``, ``predict``, ``measure``), each with a ``register(subparsers)`` that declares the command's
+options and a ``*_command(args)`` that calls the library with the parsed values, and :mod:`sdmnet.cli.options`
+for the options several commands share. It may import every sdmnet subpackage and ``phantom.common.cli`` (the shared CLI plumbing);
 nothing outside it imports it, so the library modules take typed arguments and never see an ``argparse.Namespace``.
 """
 
@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
         photometric_offset,
         pool,
         predict,
+        proxy_labels,
         time_to_accuracy,
         train,
     )
@@ -48,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     experiments = ablation.register(subparsers)  # ``sdmnet experiment``
     time_to_accuracy.register(experiments)
     photometric_offset.register(experiments)
+    proxy_labels.register(experiments)
     predict.register(subparsers)
     measure.register(subparsers)
     return parser

@@ -46,9 +46,10 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
     example = "sdmnet experiment ablation --data data/acrylic-cpu --preset cpu_paper --seeds 0 1 --out runs/ablation"
     group = subparsers.add_parser(
         "experiment",
-        help="experiments: the paper's ablation, time to accuracy, photometric offset",
+        help="experiments: the paper's ablation, time to accuracy, photometric offset, proxy labels",
         description="experiments: the paper's ablation (ablation), validation MAE against minutes (time-to-accuracy), "
-        "how far the images' evidence sits from the labels (photometric-offset)",
+        "how far the images' evidence sits from the labels (photometric-offset), how good a recipe's proxy labels "
+        "are (proxy-labels)",
         epilog=f"example:\n  {example}",
         formatter_class=HelpFormatter,
     )
