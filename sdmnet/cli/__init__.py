@@ -4,8 +4,9 @@ This package owns every argument parser of ``sdmnet``: one module per command (`
 ``bench_loader``, ``eval``, ``compare``, ``pool``, ``ablation``, ``time_to_accuracy``, ``photometric_offset``,
 ``proxy_labels``, ``predict``, ``measure``), each with a ``register(subparsers)`` that declares the command's
 options and a ``*_command(args)`` that calls the library with the parsed values, and :mod:`sdmnet.cli.options`
-for the options several commands share. It may import every sdmnet subpackage and ``phantom.common.cli`` (the shared CLI plumbing);
-nothing outside it imports it, so the library modules take typed arguments and never see an ``argparse.Namespace``.
+for the options several commands share. It may import every sdmnet subpackage and ``phantom.common.cli`` (the
+shared CLI plumbing); nothing outside it imports it, so the library modules take typed arguments and never see an
+``argparse.Namespace``.
 """
 
 from __future__ import annotations
