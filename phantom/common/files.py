@@ -63,6 +63,13 @@ def atomic_write_json(path: str | Path, payload: Any) -> Path:
     return atomic_write_text(path, json.dumps(payload, indent=2, sort_keys=False, allow_nan=False) + "\n")
 
 
+def write_report(out: str | Path, stem: str, table: str, payload: Any) -> tuple[Path, Path]:
+    """Create the folder ``out``, then write ``out/stem.md`` (``table``) and ``out/stem.json`` atomically."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return atomic_write_text(out / f"{stem}.md", table), atomic_write_json(out / f"{stem}.json", payload)
+
+
 def atomic_write_with(path: str | Path, writer: Callable[[Path], Any]) -> Path:
     """Call ``writer(tmp_path)`` (e.g. ``mesh.export``) and rename the result onto ``path``."""
     with atomic_path(path) as tmp:

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from phantom.common.config import ConfigError
-from phantom.common.files import atomic_write_json, atomic_write_text
+from phantom.common.files import write_report
 from render.formats import write_png
 from sdmnet.data.pairs import find_pairs
 from sdmnet.nn.model import prefilter
@@ -297,12 +297,9 @@ def draw_curves(doc: dict[str, Any], path: str | Path) -> Path:
 def run_photometric_offset(data: str | Path, out: str | Path, split: str = "val", **kwargs: Any) -> tuple[dict, str]:
     """Measure, then write ``photometric_offset.md``, ``.json`` and ``.png`` under ``out``; returns (doc, table)."""
     doc = measure_offsets(data, split, **kwargs)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     table = markdown(doc)
-    atomic_write_text(out / "photometric_offset.md", table)
-    atomic_write_json(out / "photometric_offset.json", doc)
-    draw_curves(doc, out / "photometric_offset.png")
+    write_report(out, "photometric_offset", table, doc)
+    draw_curves(doc, Path(out) / "photometric_offset.png")
     return doc, table
 
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.config import ConfigError
-from phantom.common.files import atomic_write_json, atomic_write_text
+from phantom.common.files import write_report
 from sdmnet.config import load_run_config
 from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.report import fmt_figure
@@ -134,11 +134,8 @@ def markdown(doc: dict[str, Any]) -> str:
 def run_proxy_labels(data: str | Path, out: str | Path, split: str = "val", **kwargs: Any) -> tuple[dict, str]:
     """Measure, then write ``proxy_labels.md`` and ``.json`` under ``out``; returns (doc, table)."""
     doc = measure_proxy_labels(data, split, **kwargs)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     table = markdown(doc)
-    atomic_write_text(out / "proxy_labels.md", table)
-    atomic_write_json(out / "proxy_labels.json", doc)
+    write_report(out, "proxy_labels", table, doc)
     return doc, table
 
 

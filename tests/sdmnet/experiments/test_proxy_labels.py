@@ -8,25 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from sdm_synthetic import shifted_pair, write_sample
+from tiny_model import ABLATION_PRESET
 
 from sdmnet.cli import main
 from sdmnet.experiments.proxy_labels import score_proxy
 
-PRESET = """
-[model]
-min_disp = 0
-max_disp = 16
-feature_channels = 8
-feature_blocks = [1, 1, 1, 1]
-aggregation = "basic"
-volume_channels = 8
-basic_blocks = 1
-
-[loss]
-perceptual = "off"
-proxy = "sgbm"
-proxy_sigma_px = 1.0
-"""
+# The ablation tests' tiny preset with the proxy on (its SGBM at a 1 px pre-filter) and no perceptual term.
+PRESET = ABLATION_PRESET.replace('perceptual = "random"', 'perceptual = "off"\nproxy = "sgbm"\nproxy_sigma_px = 1.0')
 
 
 def test_score_by_hand() -> None:
