@@ -1,7 +1,8 @@
 """Self-supervised training of SDMNet (paper section 5.1), resumable bit for bit, on CPU, CUDA or DDP.
 
-A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config; the format
-of :mod:`sdmnet.nn.checkpoint`), ``config.json`` (the resolved config, what the perceptual network was, the
+A run folder holds ``ckpt.pt`` (model, optimiser, scheduler, iteration, RNG states, resolved config, and with
+``train.ema_decay`` > 0 the weight average ``ema`` that validation and inference use; the format of
+:mod:`sdmnet.nn.checkpoint`), ``config.json`` (the resolved config, what the perceptual network was, the
 precision asked for and used, the pairs used and left out), ``log.jsonl`` (every loss term and the learning rate
 of every iteration, and the validation figures every ``val_every`` iterations), ``loss_curve.png`` and
 ``best.pt`` (the checkpoint of the lowest validation loss so far, in the same format as ``ckpt.pt``; see
