@@ -290,7 +290,7 @@ def summary_markdown(doc: dict) -> str:
         lines.append(f"| {mask} | " + " | ".join(cells) + " |")
     for group, title in ORACLE_TITLES.items():
         for mask, figures in mean.get(group, {}).items():
-            cells = [fmt_figure(figures.get(key)) if key != "pixels" else "-" for key, _ in MASK_COLUMNS]
+            cells = [fmt_figure(figures.get(key)) for key, _ in MASK_COLUMNS]
             lines.append(f"| {mask}: {title} (oracle reference) | " + " | ".join(cells) + " |")
     if doc.get("intervals"):
         lines += [

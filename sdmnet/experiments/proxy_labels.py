@@ -69,18 +69,18 @@ def measure_proxy_labels(
             preset's.
 
     Raises:
-        ConfigError: an even or out-of-range block, a negative pre-filter, or a pair without a label (one line).
+        ConfigError: a block or pre-filter that the preset's keys ``proxy_block`` and ``proxy_sigma_px`` refuse, or
+            a pair without a label (one line).
     """
     config = load_run_config(preset)
     loss, model = config.loss, config.model
-    blocks = [loss.proxy_block] if not blocks else list(blocks)
-    sigmas = [loss.proxy_sigma_px] if not sigmas else list(sigmas)
-    for block in blocks:
-        if block % 2 == 0 or not 3 <= block <= 21:
-            raise ConfigError(f"proxy labels: block {block} px must be odd and within [3, 21]")
-    for sigma in sigmas:
-        if not 0.0 <= sigma <= 8.0:
-            raise ConfigError(f"proxy labels: pre-filter {sigma} px must lie within [0, 8]")
+    variants = []  # the preset's loss with each block and pre-filter, checked as a preset's keys are
+    for block in blocks or [loss.proxy_block]:
+        for sigma in sigmas or [loss.proxy_sigma_px]:
+            try:
+                variants.append(replace(loss, proxy_block=block, proxy_sigma_px=sigma))
+            except ConfigError as exc:
+                raise ConfigError(f"proxy labels: block {block} px, pre-filter {sigma:g} px: {exc}") from None
     lo, hi = float(model.min_disp), float(model.min_disp + model.max_disp)
     samples = []
     for ref in find_pairs(data, split).pairs:
@@ -88,21 +88,19 @@ def measure_proxy_labels(
         if sample.disp is None:
             raise ConfigError(f"proxy labels: pair {sample.name} of {data} ({split}) has no label")
         samples.append(sample)
-    variants = []
-    for block in blocks:
-        for sigma in sigmas:
-            params = replace(proxy_params(int(np.ceil(hi))), block_size=block, prefilter_sigma_px=sigma)
-            matcher = SGBMMatcher(params)
-            rows = []
-            for sample in samples:
-                proxy = confident_disparity(sample.left, sample.right, lo, hi, matcher)
-                filled = fill_proxy(proxy, loss.proxy_fill)
-                rows.append({"pair": sample.name, **score_proxy(proxy, filled, sample.disp, model.margin_px)})
-            mean = {}
-            for key in FIGURES:
-                values = [r[key] for r in rows if r[key] is not None]
-                mean[key] = float(np.mean(values)) if values else None
-            variants.append({"block": block, "sigma_px": sigma, "mean": mean, "pairs": rows})
+    scored = []
+    for variant in variants:
+        matcher = SGBMMatcher(proxy_params(int(np.ceil(hi)), variant.proxy_block, variant.proxy_sigma_px))
+        rows = []
+        for sample in samples:
+            proxy = confident_disparity(sample.left, sample.right, lo, hi, matcher)
+            filled = fill_proxy(proxy, loss.proxy_fill)
+            rows.append({"pair": sample.name, **score_proxy(proxy, filled, sample.disp, model.margin_px)})
+        mean = {}
+        for key in FIGURES:
+            values = [r[key] for r in rows if r[key] is not None]
+            mean[key] = float(np.mean(values)) if values else None
+        scored.append({"block": variant.proxy_block, "sigma_px": variant.proxy_sigma_px, "mean": mean, "pairs": rows})
     return {
         "data": str(data),
         "split": split,
@@ -110,7 +108,7 @@ def measure_proxy_labels(
         "window_px": [lo, hi],
         "border_px": model.margin_px,
         "fill": loss.proxy_fill,
-        "variants": variants,
+        "variants": scored,
     }
 
 
