@@ -161,6 +161,12 @@ class TrainConfig:
     batch_size: int = param(1, gt=0, help="pairs per iteration (per process under DDP)")
     crop_height: int = param(256, gt=0, help="random crop height in px (the full image if smaller)")
     crop_width: int = param(512, gt=0, help="random crop width in px (the full image if smaller)")
+    flip_rows: float = param(
+        0.0,
+        ge=0.0,
+        le=1.0,
+        help="chance that a training crop's two views are both turned upside down (rectified, same disparities)",
+    )
     seed: int = param(0, ge=0, help="seed of the weights and of the crops")
     log_every: int = param(10, gt=0, help="rewrite log.jsonl every N iterations")
     curve_every: int = param(50, gt=0, help="redraw loss_curve.png every N iterations")

@@ -27,17 +27,20 @@ from sdmnet.data.augment import augment_pair
 from sdmnet.data.pairs import PairRef
 
 AUGMENT_STREAM = 1  # the augmentation's generator key, apart from the crop plan's
+FLIP_STREAM = 2  # the row flips' generator key
 
 
 @dataclass(frozen=True)
 class BatchPlan:
-    """How the batch of an iteration is drawn: seed, pairs per batch, crop (h, w) in px, rank, augmentation."""
+    """How the batch of an iteration is drawn: seed, pairs per batch, crop (h, w) in px, rank, augmentation,
+    and the chance ``flip_rows`` that a crop's two views are both turned upside down."""
 
     seed: int
     batch_size: int
     crop: tuple[int, int]
     rank: int = 0
     augment: AugmentConfig | None = None
+    flip_rows: float = 0.0
 
 
 def crop_plan(iteration: int, plan: BatchPlan, shapes: Sequence[tuple[int, int]]) -> list[tuple[int, int, int]]:
@@ -64,7 +67,13 @@ def make_batch(
     """The batch of one iteration: ``{'left': (B, 1, h, w), 'right': (B, 1, h, w)}`` float32 in [0, 1].
 
     The same window is cut from both views (a crop keeps the pair rectified and its disparities unchanged),
-    then augmented when ``plan.augment`` is enabled.
+    then, with chance ``plan.flip_rows``, both views are turned upside down, and then they are augmented when
+    ``plan.augment`` is enabled. Reversing the rows of both views maps each epipolar line onto another row of
+    both, so the flipped pair is rectified and its disparity map is the original's, rows reversed: a
+    second, distinct scene (the tilt and the lighting mirrored top to bottom) with the same geometry of matching.
+    Reversing the columns instead would need the views swapped, and the mirrored right view is already trained
+    on (:mod:`sdmnet.nn.model`). The flips draw from their own generator, so the crops and the photometric draws
+    of a run are those of a run without them.
 
     Args:
         iteration: the iteration number.
@@ -76,10 +85,13 @@ def make_batch(
     rng = None
     if plan.augment is not None and plan.augment.enabled:
         rng = np.random.default_rng([plan.seed, iteration, plan.rank, AUGMENT_STREAM])
+    flips = np.random.default_rng([plan.seed, iteration, plan.rank, FLIP_STREAM]).random(plan.batch_size)
     lefts, rights = [], []
-    for index, y0, x0 in crop_plan(iteration, plan, shapes):
+    for k, (index, y0, x0) in enumerate(crop_plan(iteration, plan, shapes)):
         left, right = pair(index)
         left, right = left[y0 : y0 + h, x0 : x0 + w], right[y0 : y0 + h, x0 : x0 + w]
+        if flips[k] < plan.flip_rows:
+            left, right = left[::-1], right[::-1]
         if rng is not None:
             left, right = augment_pair(left, right, plan.augment, rng)
         lefts.append(left)

@@ -208,7 +208,7 @@ class Trainer:
         """How the batches of this process (or of ``rank``) are drawn."""
         t, aug = self.config.train, self.config.augment
         rank = self.dist.rank if rank is None else rank
-        return BatchPlan(t.seed, t.batch_size, self.crop, rank, aug if aug.enabled else None)
+        return BatchPlan(t.seed, t.batch_size, self.crop, rank, aug if aug.enabled else None, t.flip_rows)
 
     def get_batch(self, iteration: int, rank: int | None = None) -> dict[str, torch.Tensor]:
         """The image-only batch of ``iteration`` for this process (or for ``rank``), on the device.

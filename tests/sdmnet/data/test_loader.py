@@ -10,10 +10,11 @@ import torch
 from sdm_synthetic import write_dataset
 from tiny_model import tiny_config
 
+from phantom.common.config import ConfigError
 from render.formats import FormatError
 from sdmnet.config import AugmentConfig, with_overrides
 from sdmnet.data.augment import augment_pair
-from sdmnet.data.loader import BatchPlan, StreamingPairs
+from sdmnet.data.loader import BatchPlan, StreamingPairs, make_batch
 from sdmnet.data.memory import StereoPairs
 from sdmnet.data.pairs import find_pairs
 from sdmnet.training.loading import MEMORY_LOADER_BYTES, choose_loader
@@ -82,6 +83,31 @@ def test_augmentation_keeps_the_pair_relation_and_is_reproducible(tmp_path: Path
     assert torch.equal(aug["left"], again["left"]) and not torch.equal(aug["left"], plain["left"])
     assert float((aug["left"] - plain["left"]).abs().mean()) < 0.15
     assert with_overrides(tiny_config(), augment={"enabled": True}).augment.enabled
+
+
+def test_row_flips_turn_both_views_upside_down_and_keep_the_disparities(tmp_path: Path) -> None:
+    refs = find_pairs(write_dataset(tmp_path / "data", n=3, height=32, width=64)).pairs
+    plain = StereoPairs(refs).batch(5, BatchPlan(2, 6, (16, 40)))
+    flipped = StereoPairs(refs).batch(5, BatchPlan(2, 6, (16, 40), flip_rows=1.0))
+    # The same crops (the flips draw from their own generator), each view's rows reversed.
+    for key in ("left", "right"):
+        assert torch.equal(flipped[key], plain[key].flip(-2))
+    half = StreamingPairs(refs).batch(5, BatchPlan(2, 6, (16, 40), flip_rows=0.5))
+    turned = [torch.equal(half["left"][k], flipped["left"][k]) for k in range(6)]
+    kept = [torch.equal(half["left"][k], plain["left"][k]) for k in range(6)]
+    assert all(t != k for t, k in zip(turned, kept, strict=True))  # every crop is one or the other
+    assert 0 < sum(turned) < 6
+    assert torch.equal(half["left"], StereoPairs(refs).batch(5, BatchPlan(2, 6, (16, 40), flip_rows=0.5))["left"])
+    # A pair whose right view is the left one shifted by 3 px keeps the shift row for row once flipped.
+    rng = np.random.default_rng(1)
+    left = rng.uniform(0.0, 1.0, (12, 30)).astype(np.float32)
+    right = np.roll(left, -3, axis=1)
+    batch = make_batch(0, BatchPlan(0, 1, (12, 30), flip_rows=1.0), [(12, 30)], lambda _: (left, right))
+    a, b = batch["left"][0, 0].numpy(), batch["right"][0, 0].numpy()
+    np.testing.assert_array_equal(a, left[::-1])
+    np.testing.assert_array_equal(b, np.roll(a, -3, axis=1))
+    with pytest.raises(ConfigError, match="flip_rows"):
+        with_overrides(tiny_config(), train={"flip_rows": 1.5})
 
 
 def test_auto_loader_in_memory_only_below_the_limit(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
