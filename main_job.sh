@@ -6,15 +6,15 @@
 # on a test split of 8 pairs with 95 % bootstrap intervals and paired differences, and say where the results are.
 # Every step resumes: run it again after an interruption and finished work is kept.
 # Knobs (environment): OUT (runs/quickstart), SCENE (scenes/acrylic_varied.toml), PAIRS (24), SPLIT (12/4/8),
-# ITERATIONS (800, the preset's), QUALITY (quick: draft at half the samples, which keeps the acrylic vessel's
-# contrast within 0.01 of a converged render in `vein-factory bench optics --scene acrylic`).
+# ITERATIONS (unset: the preset's own budget, 1200), QUALITY (quick: draft at half the samples, which keeps the
+# acrylic vessel's contrast within 0.01 of a converged render in `vein-factory bench optics --scene acrylic`).
 set -euo pipefail
 cd "$(dirname "$0")"
 OUT=${OUT:-runs/quickstart}
 SCENE=${SCENE:-scenes/acrylic_varied.toml}
 PAIRS=${PAIRS:-24}
 SPLIT=${SPLIT:-12/4/8}
-ITERATIONS=${ITERATIONS:-800}
+ITERATIONS=${ITERATIONS:-}
 QUALITY=${QUALITY:-quick}
 BIN=.venv/bin
 
@@ -23,10 +23,10 @@ BIN=.venv/bin
 "$BIN/vein-factory" validate "$OUT/data"
 "$BIN/vein-factory" preview "$OUT/data" --out "$OUT/preview.png"
 
-resume=()
-[ -f "$OUT/sdmnet/ckpt.pt" ] && resume=(--resume)
-"$BIN/sdmnet" train --data "$OUT/data" --preset cpu --iterations "$ITERATIONS" \
-  --out "$OUT/sdmnet" "${resume[@]}"
+extra=()
+[ -n "$ITERATIONS" ] && extra+=(--iterations "$ITERATIONS")
+[ -f "$OUT/sdmnet/ckpt.pt" ] && extra+=(--resume)
+"$BIN/sdmnet" train --data "$OUT/data" --preset cpu --out "$OUT/sdmnet" "${extra[@]}"
 
 "$BIN/sdmnet" compare --data "$OUT/data" --split test --runs "$OUT/sdmnet" --sgbm --out "$OUT/compare"
 

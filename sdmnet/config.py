@@ -161,6 +161,8 @@ class TrainConfig:
     batch_size: int = param(1, gt=0, help="pairs per iteration (per process under DDP)")
     crop_height: int = param(256, gt=0, help="random crop height in px (the full image if smaller)")
     crop_width: int = param(512, gt=0, help="random crop width in px (the full image if smaller)")
+    val_crop_height: int = param(0, ge=0, help="validation crop height in px, centred (0: crop_height)")
+    val_crop_width: int = param(0, ge=0, help="validation crop width in px, centred (0: crop_width)")
     flip_rows: float = param(
         0.0,
         ge=0.0,

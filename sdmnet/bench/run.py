@@ -27,7 +27,7 @@ log = logging.getLogger("veinstereo.sdmnet")
 
 
 def preset_shape(preset: str) -> tuple[int, int]:
-    """(H, W) a preset trains on: its crop (``paper`` 256x512, ``cpu`` and ``cpu_paper`` 128x256, any TOML file's)."""
+    """(H, W) a preset trains on: its crop (``paper`` 256x512, ``cpu`` 64x256, ``cpu_paper`` 128x256, a TOML file's)."""
     from sdmnet.config import load_run_config
 
     train = load_run_config(preset).train

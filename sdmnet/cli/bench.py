@@ -81,7 +81,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=3,
         help="timed training rounds, one step of each network per round (inference: 4x as many)",
     )
-    parser.add_argument("--shape", default="", help="HxW images instead of the preset's (paper 256x512, cpu 128x256)")
+    parser.add_argument(
+        "--shape", default="", help="HxW instead of the preset's crop (paper 256x512, cpu 64x256, cpu_paper 128x256)"
+    )
     parser.add_argument(
         "--psmnet-max-disp",
         type=int_range(0, 100_000),

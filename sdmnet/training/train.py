@@ -125,7 +125,9 @@ class Trainer:
         self.provenance = split_records(self.split, data_dir if left is None else None)
         self.loader, self.data = open_pairs(self.split.train, loader, cache_pairs, workers)
         self.crop = crop_size(self.data.min_shape, t.crop_height, t.crop_width)
-        self.val_pairs = load_validation(self.split.val, self.crop) if self.dist.is_main else []
+        val_h, val_w = t.val_crop_height or t.crop_height, t.val_crop_width or t.crop_width
+        self.val_crop = crop_size(self.data.min_shape, val_h, val_w)
+        self.val_pairs = load_validation(self.split.val, self.val_crop) if self.dist.is_main else []
         self.best: dict[str, float] | None = None
         self.best_path = self.out_dir / "best.pt"
         self._stream = None
@@ -358,6 +360,7 @@ class Trainer:
                 "perceptual": self.perceptual_note,
                 "precision": self.precision_note,
                 "crop": list(self.crop),
+                "val_crop": list(self.val_crop),
                 "device": str(self.device),
                 "world_size": self.dist.world_size,
                 "samples": len(self.data),

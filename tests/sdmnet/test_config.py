@@ -24,7 +24,7 @@ def test_paper_preset_has_the_values_of_section_5_1() -> None:
 def test_cpu_preset_searches_the_cpu_rig_window() -> None:
     cfg = load_run_config("cpu")
     assert (cfg.model.min_disp, cfg.model.max_disp) == (8, 36)  # 18.2-34.0 px with 8 px to spare
-    assert (cfg.train.crop_height, cfg.train.crop_width) == (128, 256)
+    assert (cfg.train.crop_height, cfg.train.crop_width) == (64, 256)  # bands of the 128x256 images
 
 
 def test_bad_preset_and_bad_values_are_one_line(tmp_path: Path) -> None:
@@ -61,4 +61,4 @@ def test_cpu_preset_is_our_recipe() -> None:
     assert (cfg.loss.proxy, cfg.loss.region_mode, cfg.loss.w_p, cfg.loss.perceptual) == ("sgbm", "fixed", 0, "off")
     assert (cfg.model.feature_width, cfg.model.feature_blocks, cfg.model.aggregation) == (16, (1, 1, 1, 1), "basic")
     assert (cfg.model.batch_norm, cfg.model.mirror) == ("batch", "features")
-    assert (cfg.train.iterations, cfg.train.lr_drop_at) == (800, 650)
+    assert (cfg.train.iterations, cfg.train.lr_drop_at) == (1200, 975)

@@ -197,8 +197,8 @@ def test_a_device_without_cuda_is_one_line_before_any_worker(monkeypatch, capsys
 
 
 def test_each_preset_is_timed_at_its_own_training_crop() -> None:
-    """The bench's default shape is the preset's crop: paper 256x512, cpu and cpu_paper 128x256."""
+    """The bench's default shape is the preset's crop: paper 256x512, cpu 64x256 (bands), cpu_paper 128x256."""
     from sdmnet.bench.run import preset_shape
 
-    for name, shape in {"paper": (256, 512), "cpu": (128, 256), "cpu_paper": (128, 256)}.items():
+    for name, shape in {"paper": (256, 512), "cpu": (64, 256), "cpu_paper": (128, 256)}.items():
         assert preset_shape(name) == shape

@@ -195,3 +195,22 @@ def test_cli_recompute_overrides_the_preset_and_is_recorded(tmp_path: Path) -> N
     # checkpointing changes time and memory, not the step: the first iteration's loss agrees to float rounding
     first = {run: json.loads((tmp_path / run / "log.jsonl").read_text().splitlines()[0]) for run in recorded}
     assert first["lighter"]["total"] == pytest.approx(first["plain"]["total"], rel=1e-5)
+
+
+def test_validation_crop_is_its_own_and_leaves_the_training_crops_alone(tmp_path: Path) -> None:
+    data = write_dataset(tmp_path / "data", n=6, height=48, width=64)
+    bands = Trainer(tiny_config(crop_height=16, val_fraction=0.34), data, tmp_path / "a", progress=False)
+    whole = Trainer(
+        tiny_config(crop_height=16, val_fraction=0.34, val_crop_height=48), data, tmp_path / "b", progress=False
+    )
+    assert bands.val_pairs and [p.name for p in bands.val_pairs] == [p.name for p in whole.val_pairs]
+    assert {p.left.shape for p in bands.val_pairs} == {(16, 64)}  # 0: the training crop, centred
+    assert {p.left.shape for p in whole.val_pairs} == {(48, 64)}  # the whole 48-row image
+    # The centred 16-row band is rows 16-31 of the whole image.
+    np.testing.assert_array_equal(bands.val_pairs[0].left, whole.val_pairs[0].left[16:32])
+    assert bands.crop == whole.crop == (16, 64)
+    for k in range(3):
+        assert torch.equal(bands.get_batch(k)["left"], whole.get_batch(k)["left"])
+    whole.write_config()
+    written = json.loads((tmp_path / "b" / "config.json").read_text())
+    assert (written["crop"], written["val_crop"]) == ([16, 64], [48, 64])
