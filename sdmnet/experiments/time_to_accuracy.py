@@ -2,10 +2,9 @@
 
 A run folder of ``sdmnet train`` holds ``log.jsonl`` (one record per iteration: ``iteration``, ``time_s`` in s since
 training started in that process and, on validation iterations, ``val_mae_px`` and, in newer runs,
-``val_vessel_mae_px``) and ``config.json`` (``validation.pairs``, ``val_crop`` [h, w] px, or ``crop`` in runs older
-than that key). A resumed run restarts ``time_s`` at 0, so the minutes here are cumulative: wherever ``time_s``
-drops, the previous segment's last value is added to everything after it (training time only; the pause between
-two segments is not counted).
+``val_vessel_mae_px``) and ``config.json`` (``validation.pairs``, ``val_crop`` [h, w] px, or ``crop`` in older runs).
+A resumed run restarts ``time_s`` at 0, so the minutes are cumulative: wherever ``time_s`` drops, the previous
+segment's last value is added to everything after it (training time only; pauses between segments do not count).
 
 SGBM's level is its MAE on the runs' validation pairs (all runs must have used the same pairs and crop; every pair
 must be in the val split of ``--data``: all of it, or the evenly spaced ``train.val_pairs`` of it), cut to the same
@@ -99,8 +98,7 @@ def read_run(folder: str | Path, label: str | None = None) -> RunLog:
         raise ConfigError(f"{config_path}: key validation.pairs missing or not a list of names")
     if not pairs:
         raise ConfigError(f"{config_path}: key validation.pairs is empty (the run had no validation)")
-    key = "val_crop" if "val_crop" in config else "crop"  # runs before the val_crop key validated on the crop
-    crop = config.get(key)
+    crop = config.get(key := "val_crop" if "val_crop" in config else "crop")  # older runs validated on the crop
     if not (isinstance(crop, list) and len(crop) == 2 and all(isinstance(v, int) and v > 0 for v in crop)):
         raise ConfigError(f"{config_path}: key {key} = {crop!r}; expected [h, w] in px")
     try:
