@@ -85,7 +85,9 @@ def make_batch(
     rng = None
     if plan.augment is not None and plan.augment.enabled:
         rng = np.random.default_rng([plan.seed, iteration, plan.rank, AUGMENT_STREAM])
-    flips = np.random.default_rng([plan.seed, iteration, plan.rank, FLIP_STREAM]).random(plan.batch_size)
+    flips = np.zeros(plan.batch_size)  # no generator per batch when the flips are off
+    if plan.flip_rows > 0:
+        flips = np.random.default_rng([plan.seed, iteration, plan.rank, FLIP_STREAM]).random(plan.batch_size)
     lefts, rights = [], []
     for k, (index, y0, x0) in enumerate(crop_plan(iteration, plan, shapes)):
         left, right = pair(index)
