@@ -29,6 +29,7 @@ PROXY_FILLS = ("row", "surface", "surface_only")
 RECOMPUTE_CHOICES = ("off", "volume", "all")
 MIRROR_CHOICES = ("images", "features")
 BATCH_NORM_CHOICES = ("running", "batch")
+BORDER_FILLS = ("off", "row")
 # 'auto' is resolved where a run starts on its device (sdmnet.nn.precision): a checkpoint stores float32 or bfloat16
 PRECISION_CHOICES = ("float32", "bfloat16", "auto")
 TRAIN_PRECISION_HELP = (
@@ -77,6 +78,13 @@ class ModelConfig:
         choices=BATCH_NORM_CHOICES,
         help="batch-norm statistics at inference: 'running' (PyTorch's running averages, the paper's) or 'batch' "
         "(every pass normalises by its own batch, in training and inference alike; no running averages)",
+    )
+    border_fill: str = param(
+        "off",
+        choices=BORDER_FILLS,
+        help="inference: 'row' = in each row, the pixels whose predicted match lies outside the other image take "
+        "the disparity of the row's first pixel whose match lies inside (KITTI's background fill); 'off' = the "
+        "network's own guess there. Training is not changed",
     )
     recompute: str = param(
         "off",

@@ -17,7 +17,7 @@ import torch
 
 from phantom.common.config import UserError
 from render.formats import Calib
-from sdmnet.config import INFERENCE_PRECISIONS, to_dict
+from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS, to_dict
 from sdmnet.evaluation.stereo_confidence import left_right_difference
 from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config, read_checkpoint, stored_pairs
 from sdmnet.nn.device import resolve_device
@@ -169,7 +169,9 @@ def inference_precision(trained: str, requested: str, device: torch.device) -> s
     return resolve_precision(trained if requested == "checkpoint" else requested, device)
 
 
-def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str = "checkpoint") -> Predictor:
+def load_predictor(
+    checkpoint: str | Path, device: str = "cpu", precision: str = "checkpoint", border_fill: str = "checkpoint"
+) -> Predictor:
     """Load an SDMNet checkpoint written by ``sdmnet train`` for inference.
 
     Args:
@@ -179,6 +181,8 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
         precision: the autocast precision of inference (:func:`inference_precision`): ``checkpoint`` (the one
             it was trained at), ``float32``, ``bfloat16`` or ``auto``. Another precision than the training's
             moves the disparities by rounding.
+        border_fill: ``checkpoint`` (the run's ``model.border_fill``), ``off`` or ``row``
+            (:func:`sdmnet.nn.model.fill_unmatched`); it changes inference only, so any checkpoint can take either.
 
     Raises:
         CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown
@@ -190,7 +194,10 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
     trained = config.model.precision
     used = inference_precision(trained, precision, dev)
     ckpt = read_checkpoint(path)
-    model = SDMNet(replace(config.model, precision=used))
+    if border_fill not in ("checkpoint", *BORDER_FILLS):
+        raise CheckpointError(f"border_fill {border_fill!r}: allowed checkpoint, {', '.join(BORDER_FILLS)}")
+    fill = config.model.border_fill if border_fill == "checkpoint" else border_fill
+    model = SDMNet(replace(config.model, precision=used, border_fill=fill))
     try:
         model.load_state_dict(ckpt["ema"]["weights"] if "ema" in ckpt else ckpt["model"])
     except RuntimeError as exc:
@@ -210,6 +217,7 @@ def load_predictor(checkpoint: str | Path, device: str = "cpu", precision: str =
     if used != trained:
         log.info("%s was trained in %s and runs in %s", path, trained, used)
     info = to_dict(config)
+    info["model"]["border_fill"] = fill  # what this predictor does, which an override may change
     info.update(
         checkpoint=str(path),
         iteration=int(ckpt["iteration"]),

@@ -123,6 +123,30 @@ def pad_to_multiple(images: torch.Tensor, multiple: int = PAD_MULTIPLE) -> torch
     return F.pad(images, (0, pw, 0, ph), mode="replicate") if (ph or pw) else images
 
 
+def fill_unmatched(disp: torch.Tensor) -> torch.Tensor:
+    """Left-view disparity (B, 1, H, W) px with each row's unmatched band filled; a new tensor.
+
+    A pixel whose match ``x - d`` lies left of the other image (``x < d``) sees nothing of it: neither the cost
+    volume nor any loss term says anything there, and the network's guess drifts towards the middle of its window
+    (on the validation pairs of the acrylic sets it erred 1.5-2.0 px in the 44 leftmost columns against 0.9-1.2
+    px elsewhere). Such pixels left of the row's first pixel with ``x >= d`` take that pixel's disparity: the
+    background fill KITTI's devkit applies to a map's invalid pixels, and the one SGBM's scored maps get. A row
+    with no such pixel is left as it is.
+    """
+    w = disp.shape[-1]
+    cols = torch.arange(w, device=disp.device, dtype=disp.dtype).view(1, 1, 1, w)
+    inside = cols >= disp
+    first = inside.to(torch.uint8).argmax(dim=-1, keepdim=True)  # the first True of each row (0 where none)
+    value = disp.gather(-1, first)
+    band = (cols < first) & inside.any(dim=-1, keepdim=True)
+    return torch.where(band, value.expand_as(disp), disp)
+
+
+def fill_unmatched_right(disp: torch.Tensor) -> torch.Tensor:
+    """:func:`fill_unmatched` of a right-view disparity (match ``x + d`` right of the other image), as mirrored."""
+    return fill_unmatched(disp.flip(-1)).flip(-1)
+
+
 class SDMNet(nn.Module):
     """The self-supervised disparity network of the paper (PSMNet backbone, both views, one set of weights)."""
 
@@ -183,7 +207,15 @@ class SDMNet(nn.Module):
         padded = pad_to_multiple(left), pad_to_multiple(right)
         score = self._scores(self.features_of(torch.cat(padded, dim=0)))
         out = distribution_of_scores(score, padded[0].shape[-2:], self.config.min_disp, self.config.max_disp)
-        return {key: value[..., :h, :w] for key, value in out.items()}
+        out = {key: value[..., :h, :w] for key, value in out.items()}
+        if self.fills_border:
+            out["mean"] = fill_unmatched(out["mean"])
+        return out
+
+    @property
+    def fills_border(self) -> bool:
+        """Whether outputs get :func:`fill_unmatched`: ``border_fill = "row"`` and eval mode (never in training)."""
+        return self.config.border_fill == "row" and not self.training
 
     def forward(
         self, left: torch.Tensor, right: torch.Tensor, both: bool = False
@@ -195,7 +227,8 @@ class SDMNet(nn.Module):
         if both:
             return self.both_views(left, right)
         h, w = left.shape[-2:]
-        return self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
+        disp = self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
+        return fill_unmatched(disp) if self.fills_border else disp
 
     def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair.
@@ -204,7 +237,8 @@ class SDMNet(nn.Module):
         flip(I_l)))``, 2D features of four images. ``mirror = "features"``: the 2D features of the two views
         are computed once and the right view is matched on their mirrored maps, ``flip(F_r)`` against
         ``flip(F_l)``; the 3D network and the regression are the same. The left view's disparity, the one
-        inference returns, is the same function of the pair either way.
+        inference returns, is the same function of the pair either way. In eval mode with ``border_fill = "row"``
+        each view's unmatched band is filled (:func:`fill_unmatched`), as ``forward`` fills the left view's.
         """
         h, w = left.shape[-2:]
         b = left.shape[0]
@@ -212,11 +246,15 @@ class SDMNet(nn.Module):
         feats = self.features_of(images)
         if self.config.mirror == "images":
             disp = self._disparity(feats, images.shape[-2:])[..., :h, :w]
-            return disp[:b], disp[b:].flip(-1)
-        f_left, f_right = feats[:b], feats[b:]
-        mirrored = torch.cat([f_left, f_right.flip(-1), f_right, f_left.flip(-1)], dim=0)  # refs, then others
-        disp = self._disparity(mirrored, images.shape[-2:])
-        return disp[:b, ..., :h, :w], disp[b:].flip(-1)[..., :h, :w]
+            d_left, d_right = disp[:b], disp[b:].flip(-1)
+        else:
+            f_left, f_right = feats[:b], feats[b:]
+            mirrored = torch.cat([f_left, f_right.flip(-1), f_right, f_left.flip(-1)], dim=0)  # refs, then others
+            disp = self._disparity(mirrored, images.shape[-2:])
+            d_left, d_right = disp[:b, ..., :h, :w], disp[b:].flip(-1)[..., :h, :w]
+        if self.fills_border:
+            return fill_unmatched(d_left), fill_unmatched_right(d_right)
+        return d_left, d_right
 
     def encoded_images(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
         """The padded batch of images whose 2D features a training step (:meth:`both_views`) computes.

@@ -69,3 +69,16 @@ def test_checkpoints_of_another_config_or_format_are_one_line(run: Trainer, tmp_
     with pytest.raises(CheckpointError) as missing:
         load_predictor(tmp_path / "missing.pt")
     assert str(tmp_path / "missing.pt") in str(missing.value) and "not found" in str(missing.value)
+
+
+def test_border_fill_override_fills_any_checkpoint_and_is_recorded(run: Trainer) -> None:
+    from sdmnet.nn.model import fill_unmatched
+
+    left, right, _ = shifted_pair(27, 45, 6.0, 0.0, seed=2)
+    plain = load_predictor(run.ckpt_path)
+    filled = load_predictor(run.ckpt_path, border_fill="row")
+    assert plain.config["model"]["border_fill"] == "off" and filled.config["model"]["border_fill"] == "row"
+    expected = fill_unmatched(torch.from_numpy(plain(left, right))[None, None])[0, 0].numpy()
+    np.testing.assert_array_equal(filled(left, right), expected)
+    with pytest.raises(CheckpointError, match="border_fill 'linear': allowed checkpoint, off, row"):
+        load_predictor(run.ckpt_path, border_fill="linear")
