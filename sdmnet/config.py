@@ -127,6 +127,13 @@ class LossConfig:
     alpha_ssim: float = param(0.85, ge=0.0, help="SSIM share of the appearance term")
     alpha_l1: float = param(0.15, ge=0.0, help="L1 share of the appearance term")
     alpha_grad: float = param(0.15, ge=0.0, help="gradient-L1 share of the appearance term")
+    ssim_window: int = param(
+        3,
+        ge=3,
+        le=15,
+        help="SSIM window of the appearance term in px, odd (paper: 3); behind a rough plate a 3x3 window of the "
+        "background sees mostly the plate's fine haze and the sensor noise, a wider one more of the scene",
+    )
     region: bool = param(True, help="region strategy: ignore the margins the warp cannot fill")
     region_mode: str = param(
         "fixed",
@@ -154,6 +161,8 @@ class LossConfig:
         validate(self)
         if self.proxy_block % 2 == 0:
             raise ConfigError(f"key 'proxy_block' = {self.proxy_block} must be odd (SGBM's block has a centre pixel)")
+        if self.ssim_window % 2 == 0:
+            raise ConfigError(f"key 'ssim_window' = {self.ssim_window} must be odd (the window has a centre pixel)")
 
 
 @dataclass(frozen=True)

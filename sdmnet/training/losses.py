@@ -2,7 +2,8 @@
 
 For each view v in (left, right), with I_v' the other view warped by the predicted disparity (:mod:`sdmnet.nn.warp`):
 
-* appearance (eq. 3): ``0.85 (1 - SSIM(I, I'))/2 + 0.15 |I - I'| + 0.15 |grad I - grad I'|``, SSIM on 3x3 windows;
+* appearance (eq. 3): ``0.85 (1 - SSIM(I, I'))/2 + 0.15 |I - I'| + 0.15 |grad I - grad I'|``, SSIM on 3x3 windows
+  (``ssim_window``);
 * smoothness (eq. 4): ``|d_xx| exp(-|I_x|) + |d_yy| exp(-|I_y|)``, second differences of the disparity,
   central first differences of the image;
 * cycle consistency (eq. 5): ``d_r' = d_l`` warped to the right view, ``d_l'' = d_r'`` warped back to the left,
@@ -43,29 +44,39 @@ def masked_mean(values: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor
     return (values * mask).sum() / mask.sum().clamp(min=1.0)
 
 
-def ssim_map(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """SSIM of (B, C, H, W) images on 3x3 uniform windows (population statistics, reflected borders).
+def ssim_map(x: torch.Tensor, y: torch.Tensor, window: int = 3) -> torch.Tensor:
+    """SSIM of (B, C, H, W) images on ``window`` x ``window`` uniform windows (population statistics, reflected
+    borders); ``window`` odd, the paper's 3 by default.
 
-    Equals scikit-image's ``structural_similarity(win_size=3, gaussian_weights=False, data_range=1,
-    use_sample_covariance=False, full=True)`` map away from the one-pixel border.
+    Equals scikit-image's ``structural_similarity(win_size=window, gaussian_weights=False, data_range=1,
+    use_sample_covariance=False, full=True)`` map away from the ``window // 2``-pixel border.
     """
-    pad = (1, 1, 1, 1)
+    r = window // 2
+    pad = (r, r, r, r)
     x, y = F.pad(x, pad, mode="reflect"), F.pad(y, pad, mode="reflect")
-    mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
-    var_x = F.avg_pool2d(x * x, 3, 1) - mu_x**2
-    var_y = F.avg_pool2d(y * y, 3, 1) - mu_y**2
-    cov = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    mean = lambda a: F.avg_pool2d(a, window, 1)  # noqa: E731
+    mu_x, mu_y = mean(x), mean(y)
+    var_x = mean(x * x) - mu_x**2
+    var_y = mean(y * y) - mu_y**2
+    cov = mean(x * y) - mu_x * mu_y
     num = (2 * mu_x * mu_y + SSIM_C1) * (2 * cov + SSIM_C2)
     den = (mu_x**2 + mu_y**2 + SSIM_C1) * (var_x + var_y + SSIM_C2)
     return num / den
 
 
 def appearance_loss(
-    image: torch.Tensor, recon: torch.Tensor, mask: torch.Tensor | None = None, alphas=(0.85, 0.15, 0.15)
+    image: torch.Tensor,
+    recon: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    alphas=(0.85, 0.15, 0.15),
+    ssim_window: int = 3,
 ) -> torch.Tensor:
-    """Eq. 3 between an image and its reconstruction, (B, 1, H, W) each; ``mask`` (B, 1, H, W) of 0/1."""
+    """Eq. 3 between an image and its reconstruction, (B, 1, H, W) each; ``mask`` (B, 1, H, W) of 0/1.
+
+    ``ssim_window``: the SSIM's window (:func:`ssim_map`; the paper's 3).
+    """
     a_ssim, a_l1, a_grad = alphas
-    ssim_term = masked_mean((1 - ssim_map(image, recon)) / 2, mask)
+    ssim_term = masked_mean((1 - ssim_map(image, recon, ssim_window)) / 2, mask)
     l1_term = masked_mean((image - recon).abs(), mask)
     gx = (image[..., :, 1:] - image[..., :, :-1]) - (recon[..., :, 1:] - recon[..., :, :-1])
     gy = (image[..., 1:, :] - image[..., :-1, :]) - (recon[..., 1:, :] - recon[..., :-1, :])
@@ -266,9 +277,10 @@ class SelfSupervisedLoss(nn.Module):
         recon_l = warp_right_to_left(right, disp_left)
         recon_r = warp_left_to_right(left, disp_right)
         alphas = (cfg.alpha_ssim, cfg.alpha_l1, cfg.alpha_grad)
+        window = cfg.ssim_window
         terms = {
-            "appearance": appearance_loss(left, recon_l, mask_l, alphas)
-            + appearance_loss(right, recon_r, mask_r, alphas)
+            "appearance": appearance_loss(left, recon_l, mask_l, alphas, window)
+            + appearance_loss(right, recon_r, mask_r, alphas, window)
         }
         dl, dr = disp_left / self.disp_scale, disp_right / self.disp_scale
         terms["smoothness"] = smoothness_loss(dl, left, cfg.edge_gain) + smoothness_loss(dr, right, cfg.edge_gain)

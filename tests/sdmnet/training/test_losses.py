@@ -7,6 +7,7 @@ import pytest
 import torch
 from skimage.metrics import structural_similarity
 
+from phantom.common.config import ConfigError
 from sdmnet.config import LossConfig
 from sdmnet.nn.vgg import border_reach_cells, random_vgg16
 from sdmnet.nn.warp import warp_left_to_right, warp_right_to_left
@@ -26,21 +27,40 @@ def rand(shape, seed: int, dtype=torch.float64) -> torch.Tensor:
     return torch.rand(*shape, generator=torch.Generator().manual_seed(seed), dtype=dtype)
 
 
-def test_ssim_agrees_with_scikit_image() -> None:
+@pytest.mark.parametrize("window", [3, 7])
+def test_ssim_agrees_with_scikit_image(window: int) -> None:
     x = rand((1, 1, 24, 30), 0)
     y = (x + 0.2 * rand((1, 1, 24, 30), 1)).clamp(0, 1)
-    ours = ssim_map(x, y)[0, 0].numpy()
+    ours = ssim_map(x, y, window)[0, 0].numpy()
     _, ref = structural_similarity(
         x[0, 0].numpy(),
         y[0, 0].numpy(),
-        win_size=3,
+        win_size=window,
         gaussian_weights=False,
         data_range=1.0,
         use_sample_covariance=False,
         full=True,
     )
-    np.testing.assert_allclose(ours[1:-1, 1:-1], ref[1:-1, 1:-1], atol=1e-3)
-    assert abs(ours[1:-1, 1:-1].mean() - ref[1:-1, 1:-1].mean()) < 1e-3
+    r = window // 2
+    np.testing.assert_allclose(ours[r:-r, r:-r], ref[r:-r, r:-r], atol=1e-3)
+    assert abs(ours[r:-r, r:-r].mean() - ref[r:-r, r:-r].mean()) < 1e-3
+
+
+def test_the_loss_takes_its_ssim_window_from_the_config() -> None:
+    left, right = rand((1, 1, 16, 24), 2), rand((1, 1, 16, 24), 3)
+    disp = torch.full((1, 1, 16, 24), 2.0, dtype=torch.float64)
+    alphas = (0.85, 0.15, 0.15)
+    loss = SelfSupervisedLoss(LossConfig(ssim_window=7, w_p=0.0, perceptual="off"), margin_px=4, disp_scale=8.0)
+    mask_l, mask_r = loss.masks(left, right, disp, disp)
+    expected = appearance_loss(left, warp_right_to_left(right, disp), mask_l, alphas, 7) + appearance_loss(
+        right, warp_left_to_right(left, disp), mask_r, alphas, 7
+    )
+    got = loss(left, right, disp, disp)["appearance"]
+    torch.testing.assert_close(got, expected, atol=1e-12, rtol=0)
+    three = appearance_loss(left, warp_right_to_left(right, disp), mask_l, alphas, 3)
+    assert abs(float(three) - float(appearance_loss(left, warp_right_to_left(right, disp), mask_l, alphas, 7))) > 1e-3
+    with pytest.raises(ConfigError, match="ssim_window"):
+        LossConfig(ssim_window=4)
 
 
 def test_appearance_by_hand_for_a_constant_offset() -> None:
