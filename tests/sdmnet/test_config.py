@@ -50,7 +50,7 @@ def test_paper_presets_keep_the_papers_losses_and_network() -> None:
         assert (loss.proxy, loss.region, loss.region_mode, loss.edge_gain) == ("off", True, "fixed", 1.0)
         assert (loss.w_a, loss.w_s, loss.w_c, loss.w_p) == (1.0, 0.1, 1.5, 0.3)
         assert (model.feature_width, model.feature_blocks, model.aggregation) == (32, (3, 16, 3, 3), "hourglass")
-        assert model.batch_norm == "running"
+        assert (model.batch_norm, model.border_fill, loss.ssim_window) == ("running", "off", 3)
     # the loss defaults are the paper's, so a preset that names none of the new keys trains the paper's loss
     assert (LossConfig().proxy, LossConfig().region_mode, ModelConfig().batch_norm) == ("off", "fixed", "running")
 
@@ -60,5 +60,6 @@ def test_cpu_preset_is_our_recipe() -> None:
     cfg = load_run_config("cpu")
     assert (cfg.loss.proxy, cfg.loss.region_mode, cfg.loss.w_p, cfg.loss.perceptual) == ("sgbm", "fixed", 0, "off")
     assert (cfg.model.feature_width, cfg.model.feature_blocks, cfg.model.aggregation) == (16, (1, 1, 1, 1), "basic")
-    assert (cfg.model.batch_norm, cfg.model.mirror) == ("batch", "features")
+    assert (cfg.model.batch_norm, cfg.model.mirror, cfg.model.border_fill) == ("batch", "features", "row")
+    assert (cfg.loss.proxy_fill, cfg.loss.ssim_window) == ("surface", 3)
     assert (cfg.train.iterations, cfg.train.lr_drop_at) == (1200, 975)
