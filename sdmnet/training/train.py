@@ -51,8 +51,7 @@ log = logging.getLogger("veinstereo.sdmnet")
 
 # A resumed run may extend its budget and change how often it writes; everything else must match.
 RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every", "val_every")
-# Activation checkpointing changes memory and time only (the gradients are the same), and the border fill changes
-# inference only, so they may change too.
+# Recompute changes memory and time only (the same gradients), border_fill inference only: both may change too.
 RESUME_MAY_CHANGE_MODEL = ("recompute", "border_fill")
 
 
