@@ -188,14 +188,14 @@ def load_predictor(
         CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown
             precision (one line).
     """
+    if border_fill not in ("checkpoint", *BORDER_FILLS):
+        raise CheckpointError(f"border_fill {border_fill!r}: allowed checkpoint, {', '.join(BORDER_FILLS)}")
     path = Path(checkpoint)
     dev = resolve_device(device)
     config = load_checkpoint_config(path)
     trained = config.model.precision
     used = inference_precision(trained, precision, dev)
     ckpt = read_checkpoint(path)
-    if border_fill not in ("checkpoint", *BORDER_FILLS):
-        raise CheckpointError(f"border_fill {border_fill!r}: allowed checkpoint, {', '.join(BORDER_FILLS)}")
     fill = config.model.border_fill if border_fill == "checkpoint" else border_fill
     model = SDMNet(replace(config.model, precision=used, border_fill=fill))
     try:
