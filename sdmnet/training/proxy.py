@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 
 from sdmnet.matching import SGBMMatcher, SGBMParams
 
@@ -79,13 +80,19 @@ def fill_border(proxy: np.ndarray) -> np.ndarray:
     return out
 
 
+# NumPy's BLAS, for :func:`surface_fit`'s solves. OpenBLAS's threads keep spinning for a while after each call and
+# take the cores from torch's threads: on 2 cores the `cpu` preset's training step took 0.11 s with them against
+# 0.06 s on one BLAS thread, which gives the same fit to the bit (the fit's test checks it).
+_BLAS = ThreadpoolController()
+
+
 def surface_fit(proxy: np.ndarray, huber_px: float = 1.0, iterations: int = 10) -> np.ndarray:
     """(H, W) float32 quadratic surface ``d(x, y)`` fitted to the finite labels of ``proxy`` by Huber regression.
 
     Six terms (1, x, y, x^2, xy, y^2, coordinates scaled by the width), solved by iteratively reweighted least
     squares with the Huber weight ``min(1, huber_px / |r|)``: a label more than ``huber_px`` from the surface
     counts by its absolute, not its squared, residual, so a vessel's relief and SGBM's gross mismatches pull the
-    surface little. Fewer than 6 labels give NaN everywhere.
+    surface little. Fewer than 6 labels give NaN everywhere. The solves run on one BLAS thread.
     """
     h, w = proxy.shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
@@ -96,10 +103,11 @@ def surface_fit(proxy: np.ndarray, huber_px: float = 1.0, iterations: int = 10) 
         return np.full((h, w), np.nan, np.float32)
     a, b = design[ok], proxy.ravel()[ok].astype(np.float64)
     sqrt_w = np.ones_like(b)
-    for _ in range(iterations):
-        coef = np.linalg.lstsq(a * sqrt_w[:, None], b * sqrt_w, rcond=None)[0]
-        resid = np.abs(a @ coef - b)
-        sqrt_w = np.sqrt(np.minimum(1.0, huber_px / np.maximum(resid, 1e-12)))
+    with _BLAS.limit(limits=1, user_api="blas"):
+        for _ in range(iterations):
+            coef = np.linalg.lstsq(a * sqrt_w[:, None], b * sqrt_w, rcond=None)[0]
+            resid = np.abs(a @ coef - b)
+            sqrt_w = np.sqrt(np.minimum(1.0, huber_px / np.maximum(resid, 1e-12)))
     return (design @ coef).reshape(h, w).astype(np.float32)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 import torch
@@ -10,6 +12,7 @@ from scipy.ndimage import gaussian_filter
 from phantom.common.config import ConfigError
 from sdmnet.config import LossConfig
 from sdmnet.matching import SGBMMatcher
+from sdmnet.training import proxy as proxy_module
 from sdmnet.training.proxy import (
     confident_disparity,
     fill_border,
@@ -135,6 +138,27 @@ def test_surface_fit_bounds_the_pull_of_gross_outliers_as_huber_regression_does(
     assert 0.9 * share * 6 < least_squares < 1.1 * share * 6
     assert huber < 1.2 * share * 1.0
     assert np.isnan(surface_fit(np.full((4, 4), np.nan, np.float32))).all()
+
+
+def test_surface_fit_on_one_blas_thread_gives_the_bits_of_the_default_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fit's solves run on one BLAS thread (for speed beside torch); that changes no bit of a 64x256 fit.
+
+    The reference is the same fit with the thread limit taken away (NumPy's BLAS on its own thread count), and the
+    limit is undone after the fit.
+    """
+    rng = np.random.default_rng(5)
+    labels = (quadratic(64, 256) + rng.normal(0.0, 0.5, (64, 256))).astype(np.float32)
+    labels[rng.random(labels.shape) < 0.3] = np.nan
+    before = [lib["num_threads"] for lib in proxy_module._BLAS.info()]
+    limited = surface_fit(labels)
+    assert [lib["num_threads"] for lib in proxy_module._BLAS.info()] == before
+
+    class NoLimit:
+        def limit(self, **_: object) -> contextlib.nullcontext:
+            return contextlib.nullcontext()
+
+    monkeypatch.setattr(proxy_module, "_BLAS", NoLimit())
+    assert np.array_equal(limited, surface_fit(labels))
 
 
 def test_fill_proxy_modes_keep_or_replace_the_labels_as_named() -> None:
