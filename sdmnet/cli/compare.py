@@ -34,6 +34,7 @@ def compare_command(args: argparse.Namespace) -> int:
         fmt=args.format,
         device=args.device,
         precision=args.precision,
+        border_fill=args.border_fill,
         sgbm_params=args.sgbm_params,
         tune_data=args.tune_data,
         store_with_data=args.store_tuning,

@@ -40,6 +40,7 @@ def eval_command(args: argparse.Namespace) -> int:
             out=args.out,
             device=args.device,
             precision=args.precision,
+            border_fill=args.border_fill,
             split=args.split,
             tune_data=args.tune_data,
             store_with_data=args.store_tuning,

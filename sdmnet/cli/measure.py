@@ -34,6 +34,7 @@ def measure_command(args: argparse.Namespace) -> int:
         sgbm_params=args.sgbm_params,
         device=args.device,
         precision=args.precision,
+        border_fill=args.border_fill,
     )
     interval = None
     if measured.spread is not None:

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from phantom.common.cli import float_range, int_range
 from phantom.common.config import UserError
-from sdmnet.config import INFERENCE_PRECISIONS
+from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS
 from sdmnet.data.pairs import FORMATS
 from sdmnet.evaluation.intervals import Bootstrap
 
@@ -40,7 +40,8 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the checkpoint") -> None:
-    """``--device`` and ``--precision``: where and at what autocast precision checkpoints run."""
+    """``--device``, ``--precision`` and ``--border-fill``: where, at what autocast precision and with which
+    border fill checkpoints run."""
     parser.add_argument("--device", default="cpu", help=f"torch device of {whose} (cpu, cuda)")
     parser.add_argument(
         "--precision",
@@ -49,6 +50,14 @@ def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the chec
         help=f"autocast precision of {whose}: 'checkpoint' (default) the one it was trained at; 'auto' bfloat16 "
         "where the device computes it natively (AMX or AVX512-BF16 CPUs, CUDA), else float32. Another precision "
         "than the training's moves disparities by rounding",
+    )
+    parser.add_argument(
+        "--border-fill",
+        default="checkpoint",
+        choices=("checkpoint", *BORDER_FILLS),
+        help=f"what {whose} give where a pixel's match lies outside the other image (x < d): 'checkpoint' "
+        "(default) as the run's model.border_fill says; 'row' the row's first matched disparity; 'off' the "
+        "network's own guess",
     )
 
 

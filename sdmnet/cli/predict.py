@@ -29,6 +29,7 @@ def predict_command(args: argparse.Namespace) -> int:
         sgbm_params=args.sgbm_params,
         device=args.device,
         precision=args.precision,
+        border_fill=args.border_fill,
     )
     for target in predict_all(method, jobs, args.vessel_mask, args.calibration):
         print(target)

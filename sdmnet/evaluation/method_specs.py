@@ -51,6 +51,7 @@ def method_from_spec(
     tune_data: str | Path | None = None,
     store_with_data: bool = False,
     precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
 ) -> Callable:
     """The method a ``--method`` spec names (see :data:`SPEC_FORMS`).
 
@@ -67,11 +68,12 @@ def method_from_spec(
         tune_data: a folder to tune plain ``sgbm`` on instead of ``DATA/val``.
         store_with_data: store tuned parameters as ``DATA/sgbm_params.json`` instead of under ``out``.
         precision: inference precision of a checkpoint (``sdmnet.evaluation.inference.load_predictor``).
+        border_fill: a checkpoint's border fill at inference (``load_predictor``; ``checkpoint``: the run's own).
     """
     spec_name, kind, value = parse_spec(spec)
     name = name or spec_name
     if kind == "ckpt":
-        return load_checkpoint_method(value, device, name, precision)
+        return load_checkpoint_method(value, device, name, precision, border_fill)
     if kind == "predictions":
         return PredictionFolder(value, name)
     from sdmnet.evaluation.sgbm import sgbm_for_split
@@ -137,6 +139,7 @@ def comparison_methods(
     fmt: str | None = None,
     device: str = "cpu",
     precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
     sgbm_params: str | Path | None = None,
     tune_data: str | Path | None = None,
     store_with_data: bool = False,
@@ -159,6 +162,7 @@ def comparison_methods(
         fmt: the dataset format, or None to detect it.
         device: torch device of the checkpoints.
         precision: autocast precision of the checkpoints.
+        border_fill: the checkpoints' border fill at inference (``checkpoint``: each run's own).
         sgbm_params: an SGBM parameter JSON to use as it is (None: tuned).
         tune_data: tune SGBM on this folder instead.
         store_with_data: store tuned parameters as ``DATA/sgbm_params.json``.
@@ -169,7 +173,8 @@ def comparison_methods(
     from sdmnet.evaluation.sgbm import sgbm_for_split
 
     makers: list[tuple[bool, Callable[[], Callable]]] = [
-        (False, lambda run=run: load_checkpoint_method(run, device, precision=precision)) for run in runs
+        (False, lambda run=run: load_checkpoint_method(run, device, precision=precision, border_fill=border_fill))
+        for run in runs
     ]
     if sgbm:
         options = {
@@ -191,6 +196,7 @@ def comparison_methods(
                     out=out,
                     device=device,
                     precision=precision,
+                    border_fill=border_fill,
                     sgbm_params=sgbm_params,
                     split=split,
                     tune_data=tune_data,

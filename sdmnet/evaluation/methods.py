@@ -71,7 +71,11 @@ def checkpoint_file(path: str | Path) -> Path:
 
 
 def load_checkpoint_method(
-    checkpoint: str | Path, device: str = "cpu", name: str | None = None, precision: str = "checkpoint"
+    checkpoint: str | Path,
+    device: str = "cpu",
+    name: str | None = None,
+    precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
 ) -> CheckpointMethod:
     """Wrap :func:`sdmnet.evaluation.inference.load_predictor` (same arguments) as a method named after its run."""
     path = checkpoint_file(checkpoint)
@@ -79,7 +83,7 @@ def load_checkpoint_method(
         from sdmnet.evaluation.inference import load_predictor
     except ImportError as exc:
         raise EvalError(f"SDMNet inference is not available ({exc}); use --method sgbm") from None
-    predictor = load_predictor(path, device=device, precision=precision)
+    predictor = load_predictor(path, device=device, precision=precision, border_fill=border_fill)
     config = dict(getattr(predictor, "config", {}) or {})
     name = name or path.parent.name or "sdmnet"
     training = getattr(predictor, "training_pairs", None)
@@ -100,6 +104,7 @@ def load_method(
     store_with_data: bool = False,
     skip_bad: bool = False,
     precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
 ) -> Callable:
     """The method a command line asks for: ``--checkpoint`` or ``--method sgbm``.
 
@@ -109,7 +114,7 @@ def load_method(
     if (checkpoint is None) == (method is None):
         raise EvalError("give exactly one of --checkpoint RUN/ckpt.pt and --method sgbm")
     if checkpoint is not None:
-        return load_checkpoint_method(checkpoint, device, precision=precision)
+        return load_checkpoint_method(checkpoint, device, precision=precision, border_fill=border_fill)
     if method != "sgbm":
         raise EvalError(f"--method {method!r} is unknown; allowed: sgbm")
     from sdmnet.evaluation.sgbm import SGBMParams, load_params, sgbm_for_split

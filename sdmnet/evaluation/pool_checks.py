@@ -5,7 +5,7 @@
 must not pair sample by sample: fewer than two, one given twice, a missing method, another split, other samples or
 another order, a folder without content hashes of its samples (``comparison.json`` ``samples``, PairRecord dicts of
 :mod:`sdmnet.provenance`), a sample of other pixels under the same name, or a method run at another precision
-(``methods[NAME].config.precision.used``).
+(``methods[NAME].config.precision.used``) or with another border fill (``methods[NAME].config.model.border_fill``).
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ class Comparison:
 
     ``records``: the scored pairs with their content hashes (``comparison.json`` ``samples``), None for a folder
     written before compare recorded them; ``precisions``: per method, the inference precision it ran at
-    (``config.precision.used``; None for a method without one, such as SGBM).
+    (``config.precision.used``; None for a method without one, such as SGBM); ``border_fills``: per checkpoint
+    method, the border fill it ran with (``config.model.border_fill``; ``off`` where a comparison predates the
+    option, None for a method without a model).
     """
 
     folder: Path
@@ -38,6 +40,7 @@ class Comparison:
     scores: dict[str, list[dict]]
     records: tuple[PairRecord, ...] | None = None
     precisions: dict[str, str | None] = field(default_factory=dict)
+    border_fills: dict[str, str | None] = field(default_factory=dict)
 
 
 def read_comparison(folder: str | Path) -> Comparison:
@@ -66,6 +69,7 @@ def read_comparison(folder: str | Path) -> Comparison:
     assert names is not None
     records = _sample_records(folder / "comparison.json", doc.get("samples"), names)
     precisions = {name: _precision_used(entry) for name, entry in methods.items()}
+    border_fills = {name: _border_fill_used(entry) for name, entry in methods.items()}
     return Comparison(
         folder=folder,
         data=str(doc.get("data")),
@@ -74,6 +78,7 @@ def read_comparison(folder: str | Path) -> Comparison:
         scores=scores,
         records=records,
         precisions=precisions,
+        border_fills=border_fills,
     )
 
 
@@ -98,6 +103,15 @@ def _precision_used(entry: object) -> str | None:
     return None if used is None else str(used)
 
 
+def _border_fill_used(entry: object) -> str | None:
+    """``config.model.border_fill`` of one ``comparison.json`` method: ``off`` for a model that predates the option
+    (it filled nothing), None for a method without a model."""
+    model = ((entry or {}).get("config") or {}).get("model") if isinstance(entry, dict) else None
+    if not isinstance(model, dict):
+        return None
+    return str(model.get("border_fill", "off"))
+
+
 def _read_json(path: Path, what: str) -> dict:
     if not path.is_file():
         raise UserError(f"{path}: no such file ({what})")
@@ -113,11 +127,11 @@ def _read_json(path: Path, what: str) -> dict:
 def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | None) -> list[str]:
     """The methods to pool (``methods``, or all of the first comparison's), after checking that every comparison
     has them, scored the same pairs (by content) of the same split in the same order, and ran each method at the
-    same precision.
+    same precision and border fill.
 
     Raises:
         UserError: fewer than two comparisons, one given twice, a missing method, another split, other samples,
-            a folder without content hashes, a sample of other content, or a method at another precision.
+            a folder without content hashes, a sample of other content, or a method at another precision or border fill.
     """
     if len(comparisons) < 2:
         raise UserError("pool needs two or more comparison folders (one per training seed)")
@@ -150,6 +164,11 @@ def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | N
                 raise UserError(
                     f"{cmp.folder}: method {name!r} ran at {_precision_text(cmp.precisions.get(name))}, but at "
                     f"{_precision_text(first.precisions.get(name))} in {first.folder}; pool runs of one precision"
+                )
+            if cmp.border_fills.get(name) != first.border_fills.get(name):
+                raise UserError(
+                    f"{cmp.folder}: method {name!r} ran with border_fill {cmp.border_fills.get(name)!r}, but with "
+                    f"{first.border_fills.get(name)!r} in {first.folder}; pool runs of one border fill (--border-fill)"
                 )
         if cmp.data != first.data:
             log.info(

@@ -310,6 +310,7 @@ def sample_prediction(
     sgbm_params: str | Path | None = None,
     device: str = "cpu",
     precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
     uncertain: bool = True,
 ) -> Measured:
     """The disparity to measure (the label, a PFM, or a method's prediction) and, with ``uncertain``, its spread:
@@ -337,7 +338,9 @@ def sample_prediction(
     if method == "sgbm":
         matcher = sgbm_matcher(sample_dir, sgbm_params)
     else:
-        matcher = load_method(checkpoint=checkpoint, method=method, device=device, precision=precision)
+        matcher = load_method(
+            checkpoint=checkpoint, method=method, device=device, precision=precision, border_fill=border_fill
+        )
     sample = load_sample(sample_dir, labels=False)
     return predict_spread(matcher, sample.im0, sample.im1, sample.calib, uncertain)
 

@@ -150,3 +150,35 @@ def test_precision_reaches_compare_and_the_python_api(tmp_path: Path, one_thread
     doc = api.evaluate(data, f"ckpt:{ckpt}", tmp_path / "a", precision="auto")
     assert doc["method_config"]["precision"]["trained"] == "bfloat16"
     assert api.evaluate(data, f"ckpt:{ckpt}", tmp_path / "k")["method_config"]["precision"]["used"] == "bfloat16"
+
+
+def test_border_fill_flag_applies_to_any_checkpoint_and_is_recorded(
+    tmp_path: Path, one_thread: None, capsys: pytest.CaptureFixture
+) -> None:
+    """``eval --border-fill row`` writes the row-filled map of a checkpoint trained without the fill (what
+    ``load_predictor(..., border_fill="row")`` gives), ``compare`` records the fill per method, and a bad value stops
+    at the parser."""
+    from sdmnet.evaluation.inference import load_predictor
+
+    write_ours_dataset(tmp_path / "data", (0, 0, 1))
+    write_checkpoint(tmp_path / "ckpt.pt", TINY_MODEL, TINY_MODEL)
+    data = str(tmp_path / "data")
+    args = ["eval", "--data", data, "--checkpoint", str(tmp_path), "--border-fill", "row", "--out", str(tmp_path / "e")]
+    assert main(args) == 0
+    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["method_config"]["model"]["border_fill"] == "row"
+    sample = load_sample(tmp_path / "data" / "test" / "00000")
+    filled = load_predictor(tmp_path / "ckpt.pt", border_fill="row")(sample.im0, sample.im1, sample.calib)
+    plain = load_predictor(tmp_path / "ckpt.pt")(sample.im0, sample.im1, sample.calib)
+    written = read_pfm(tmp_path / "e" / "samples" / "00000" / "disp0.pfm")
+    np.testing.assert_allclose(written, filled, atol=1e-5)
+    assert np.abs(filled - plain).max() > 0.0  # the tiny network's guesses do leave pixels to fill
+    out = tmp_path / "c"
+    assert main(["compare", "--data", data, "--runs", str(tmp_path), "--border-fill", "off", "--out", str(out)]) == 0
+    methods = json.loads((out / "comparison.json").read_text())["methods"]
+    assert [m["config"]["model"]["border_fill"] for m in methods.values()] == ["off"]
+    capsys.readouterr()
+    assert main(["eval", "--data", data, "--checkpoint", str(tmp_path), "--border-fill", "linear"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert (
+        len(err) == 1 and "--border-fill: invalid choice: 'linear' (choose from 'checkpoint', 'off', 'row')" in err[0]
+    )

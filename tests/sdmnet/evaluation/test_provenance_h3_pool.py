@@ -1,4 +1,4 @@
-"""``sdmnet pool`` pools samples by content (not by name) and each method at one precision."""
+"""``sdmnet pool`` pools samples by content (not by name) and each method at one precision and border fill."""
 
 from __future__ import annotations
 
@@ -131,3 +131,27 @@ def test_a_method_at_another_precision_is_refused(
     assert json.loads((out / "pooled.json").read_text())["methods"]["a"]["all"]["mae_px"]["mean"] == pytest.approx(
         0.0, abs=1e-5
     )
+
+
+def test_a_checkpoint_with_another_border_fill_is_refused(
+    rerendered: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """Pooling 'row' with 'off' would pass the fill's effect off as a seed difference; a comparison that predates the
+    option (a model without ``border_fill``) counts as 'off', which it was."""
+    c0, _ = rerendered
+    copies = []
+    for k, fill in enumerate(("row", "off")):
+        copy = tmp_path / f"seed{k}"
+        shutil.copytree(c0, copy)
+        edit(copy, lambda doc, fill=fill: doc["methods"]["a"]["config"].update(model={"border_fill": fill}))
+        copies.append(copy)
+    out = tmp_path / "out"
+    assert main(["pool", *map(str, copies), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].endswith(
+        f"{copies[1]}: method 'a' ran with border_fill 'off', but with 'row' in {copies[0]}; "
+        "pool runs of one border fill (--border-fill)"
+    ), err
+    assert not out.exists()
+    edit(copies[0], lambda doc: doc["methods"]["a"]["config"].update(model={}))
+    assert main(["pool", *map(str, copies), "--out", str(out)]) == 0
