@@ -32,9 +32,7 @@ def measure_command(args: argparse.Namespace) -> int:
         label=args.label,
         uncertainty=args.uncertainty,
         sgbm_params=args.sgbm_params,
-        device=args.device,
-        precision=args.precision,
-        border_fill=args.border_fill,
+        inference={"device": args.device, "precision": args.precision, "border_fill": args.border_fill},
     )
     interval = None
     if measured.spread is not None:

@@ -308,14 +308,13 @@ def sample_prediction(
     label: bool = False,
     uncertainty: str | Path | None = None,
     sgbm_params: str | Path | None = None,
-    device: str = "cpu",
-    precision: str = "checkpoint",
-    border_fill: str = "checkpoint",
+    inference: dict[str, str] | None = None,
     uncertain: bool = True,
 ) -> Measured:
     """The disparity to measure (the label, a PFM, or a method's prediction) and, with ``uncertain``, its spread:
     a method's first interval measure (:meth:`predict_uncertain`), or the ``uncertainty`` PFM (px) given with
-    ``disparity`` or ``label``.
+    ``disparity`` or ``label``. ``inference``: how a checkpoint runs (``device``, ``precision``, ``border_fill``
+    of :func:`sdmnet.evaluation.methods.load_method`).
 
     Raises:
         MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``; ``uncertainty``
@@ -338,9 +337,7 @@ def sample_prediction(
     if method == "sgbm":
         matcher = sgbm_matcher(sample_dir, sgbm_params)
     else:
-        matcher = load_method(
-            checkpoint=checkpoint, method=method, device=device, precision=precision, border_fill=border_fill
-        )
+        matcher = load_method(checkpoint=checkpoint, method=method, **(inference or {}))
     sample = load_sample(sample_dir, labels=False)
     return predict_spread(matcher, sample.im0, sample.im1, sample.calib, uncertain)
 
