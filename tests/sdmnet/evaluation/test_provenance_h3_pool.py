@@ -104,28 +104,53 @@ def test_a_folder_without_content_hashes_is_refused(
     assert not out.exists()
 
 
-def test_a_method_at_another_precision_is_refused(
-    rerendered: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture
-) -> None:
-    c0, _ = rerendered
+def config_copies(c0: Path, tmp_path: Path, settings: list[dict]) -> list[Path]:
+    """Copies of comparison ``c0``, the k-th with method a's config updated by ``settings[k]``."""
     copies = []
-    for k, used in enumerate(("float32", "bfloat16")):
+    for k, setting in enumerate(settings):
         copy = tmp_path / f"seed{k}"
         shutil.copytree(c0, copy)
-        edit(copy, lambda doc, used=used: doc["methods"]["a"]["config"].update(precision={"used": used}))
+        edit(copy, lambda doc, setting=setting: doc["methods"]["a"]["config"].update(setting))
         copies.append(copy)
-    out = tmp_path / "out"
+    return copies
+
+
+def refusal(copies: list[Path], out: Path, capsys: pytest.CaptureFixture) -> str:
+    """The one error line of ``sdmnet pool`` refusing ``copies``, which writes nothing."""
     assert main(["pool", *map(str, copies), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].endswith(
-        f"{copies[1]}: method 'a' ran at precision bfloat16, but at precision float32 in {copies[0]}; "
-        "pool runs of one precision"
-    ), err
-    assert not out.exists()
-    # A method with a precision in one folder and none in the other is refused too; one precision pools.
-    edit(copies[1], lambda doc: doc["methods"]["a"]["config"].pop("precision"))
-    assert main(["pool", *map(str, copies), "--out", str(out)]) == 2
-    assert "method 'a' ran at no recorded precision, but at precision float32" in capsys.readouterr().err
+    assert len(err) == 1 and not out.exists(), err
+    return err[0]
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        (
+            [{"precision": {"used": "float32"}}, {"precision": {"used": "bfloat16"}}],
+            "ran at precision bfloat16, but at precision float32 in {first}; pool runs of one precision",
+        ),
+        (  # 'row' pooled with 'off' would pass the fill's effect off as a seed difference
+            [{"model": {"border_fill": "row"}}, {"model": {"border_fill": "off"}}],
+            "ran with border_fill 'off', but with 'row' in {first}; pool runs of one border fill (--border-fill)",
+        ),
+    ],
+)
+def test_a_method_run_another_way_is_refused(
+    rerendered: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture, settings: list[dict], message: str
+) -> None:
+    copies = config_copies(rerendered[0], tmp_path, settings)
+    assert refusal(copies, tmp_path / "out", capsys).endswith(
+        f"{copies[1]}: method 'a' " + message.format(first=copies[0])
+    )
+
+
+def test_a_missing_precision_is_refused_and_one_precision_pools(
+    rerendered: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    copies = config_copies(rerendered[0], tmp_path, [{"precision": {"used": "float32"}}, {}])
+    out = tmp_path / "out"
+    assert "method 'a' ran at no recorded precision, but at precision float32" in refusal(copies, out, capsys)
     edit(copies[1], lambda doc: doc["methods"]["a"]["config"].update(precision={"used": "float32"}))
     assert main(["pool", *map(str, copies), "--out", str(out)]) == 0
     assert json.loads((out / "pooled.json").read_text())["methods"]["a"]["all"]["mae_px"]["mean"] == pytest.approx(
@@ -133,25 +158,7 @@ def test_a_method_at_another_precision_is_refused(
     )
 
 
-def test_a_checkpoint_with_another_border_fill_is_refused(
-    rerendered: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture
-) -> None:
-    """Pooling 'row' with 'off' would pass the fill's effect off as a seed difference; a comparison that predates the
-    option (a model without ``border_fill``) counts as 'off', which it was."""
-    c0, _ = rerendered
-    copies = []
-    for k, fill in enumerate(("row", "off")):
-        copy = tmp_path / f"seed{k}"
-        shutil.copytree(c0, copy)
-        edit(copy, lambda doc, fill=fill: doc["methods"]["a"]["config"].update(model={"border_fill": fill}))
-        copies.append(copy)
-    out = tmp_path / "out"
-    assert main(["pool", *map(str, copies), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].endswith(
-        f"{copies[1]}: method 'a' ran with border_fill 'off', but with 'row' in {copies[0]}; "
-        "pool runs of one border fill (--border-fill)"
-    ), err
-    assert not out.exists()
-    edit(copies[0], lambda doc: doc["methods"]["a"]["config"].update(model={}))
-    assert main(["pool", *map(str, copies), "--out", str(out)]) == 0
+def test_a_comparison_that_predates_the_border_fill_pools_as_off(rerendered: tuple[Path, Path], tmp_path: Path) -> None:
+    """A model config without ``border_fill`` (a comparison written before the option) filled nothing: 'off'."""
+    copies = config_copies(rerendered[0], tmp_path, [{"model": {}}, {"model": {"border_fill": "off"}}])
+    assert main(["pool", *map(str, copies), "--out", str(tmp_path / "out")]) == 0
