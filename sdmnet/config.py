@@ -30,6 +30,7 @@ RECOMPUTE_CHOICES = ("off", "volume", "all")
 MIRROR_CHOICES = ("images", "features")
 BATCH_NORM_CHOICES = ("running", "batch")
 BORDER_FILLS = ("off", "row")
+VIEW_FUSIONS = ("off", "mean")
 # 'auto' is resolved where a run starts on its device (sdmnet.nn.precision): a checkpoint stores float32 or bfloat16
 PRECISION_CHOICES = ("float32", "bfloat16", "auto")
 TRAIN_PRECISION_HELP = (
@@ -85,6 +86,13 @@ class ModelConfig:
         help="inference: 'row' = in each row, the pixels whose predicted match lies outside the other image take "
         "the disparity of the row's first pixel whose match lies inside (KITTI's background fill); 'off' = the "
         "network's own guess there. Training is not changed",
+    )
+    view_fusion: str = param(
+        "off",
+        choices=VIEW_FUSIONS,
+        help="inference: 'mean' = each view's disparity is averaged with the other view's at the matched pixel "
+        "wherever the match lies inside the other image (two passes); 'off' = each view on its own. Training is "
+        "not changed",
     )
     recompute: str = param(
         "off",

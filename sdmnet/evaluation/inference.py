@@ -17,7 +17,7 @@ import torch
 
 from phantom.common.config import UserError
 from render.formats import Calib
-from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS, to_dict
+from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS, VIEW_FUSIONS, to_dict
 from sdmnet.evaluation.stereo_confidence import left_right_difference
 from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config, read_checkpoint, stored_pairs
 from sdmnet.nn.device import resolve_device
@@ -170,7 +170,11 @@ def inference_precision(trained: str, requested: str, device: torch.device) -> s
 
 
 def load_predictor(
-    checkpoint: str | Path, device: str = "cpu", precision: str = "checkpoint", border_fill: str = "checkpoint"
+    checkpoint: str | Path,
+    device: str = "cpu",
+    precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
+    view_fusion: str = "checkpoint",
 ) -> Predictor:
     """Load an SDMNet checkpoint written by ``sdmnet train`` for inference.
 
@@ -183,13 +187,16 @@ def load_predictor(
             moves the disparities by rounding.
         border_fill: ``checkpoint`` (the run's ``model.border_fill``), ``off`` or ``row``
             (:func:`sdmnet.nn.model.fill_unmatched`); it changes inference only, so any checkpoint can take either.
+        view_fusion: ``checkpoint`` (the run's ``model.view_fusion``), ``off`` or ``mean``
+            (:func:`sdmnet.nn.model.fuse_views`); inference only as well.
 
     Raises:
         CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown
             precision (one line).
     """
-    if border_fill not in ("checkpoint", *BORDER_FILLS):
-        raise CheckpointError(f"border_fill {border_fill!r}: allowed checkpoint, {', '.join(BORDER_FILLS)}")
+    for key, value, allowed in (("border_fill", border_fill, BORDER_FILLS), ("view_fusion", view_fusion, VIEW_FUSIONS)):
+        if value not in ("checkpoint", *allowed):
+            raise CheckpointError(f"{key} {value!r}: allowed checkpoint, {', '.join(allowed)}")
     path = Path(checkpoint)
     dev = resolve_device(device)
     config = load_checkpoint_config(path)
@@ -197,7 +204,8 @@ def load_predictor(
     used = inference_precision(trained, precision, dev)
     ckpt = read_checkpoint(path)
     fill = config.model.border_fill if border_fill == "checkpoint" else border_fill
-    model = SDMNet(replace(config.model, precision=used, border_fill=fill))
+    fusion = config.model.view_fusion if view_fusion == "checkpoint" else view_fusion
+    model = SDMNet(replace(config.model, precision=used, border_fill=fill, view_fusion=fusion))
     try:
         model.load_state_dict(ckpt["ema"]["weights"] if "ema" in ckpt else ckpt["model"])
     except RuntimeError as exc:
@@ -217,7 +225,7 @@ def load_predictor(
     if used != trained:
         log.info("%s was trained in %s and runs in %s", path, trained, used)
     info = to_dict(config)
-    info["model"]["border_fill"] = fill  # what this predictor does, which an override may change
+    info["model"].update(border_fill=fill, view_fusion=fusion)  # what this predictor does, overrides included
     info.update(
         checkpoint=str(path),
         iteration=int(ckpt["iteration"]),

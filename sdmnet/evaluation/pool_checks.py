@@ -5,7 +5,8 @@
 must not pair sample by sample: fewer than two, one given twice, a missing method, another split, other samples or
 another order, a folder without content hashes of its samples (``comparison.json`` ``samples``, PairRecord dicts of
 :mod:`sdmnet.provenance`), a sample of other pixels under the same name, or a method run at another precision
-(``methods[NAME].config.precision.used``) or with another border fill (``methods[NAME].config.model.border_fill``).
+(``methods[NAME].config.precision.used``) or with another inference-only model setting (``border_fill``,
+``view_fusion`` of ``methods[NAME].config.model``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from phantom.common.config import UserError
 from sdmnet.provenance import PairRecord
 
 log = logging.getLogger("sdmnet.evaluation.pool")  # the log of ``sdmnet pool``, whose step these checks are
+# Model settings that change inference only (a checkpoint can run either way): each, and how to set it.
+INFERENCE_SETTINGS = {"border_fill": "--border-fill", "view_fusion": "model.view_fusion, load_predictor"}
 
 
 @dataclass(frozen=True)
@@ -28,9 +31,9 @@ class Comparison:
 
     ``records``: the scored pairs with their content hashes (``comparison.json`` ``samples``), None for a folder
     written before compare recorded them; ``precisions``: per method, the inference precision it ran at
-    (``config.precision.used``; None for a method without one, such as SGBM); ``border_fills``: per checkpoint
-    method, the border fill it ran with (``config.model.border_fill``; ``off`` where a comparison predates the
-    option, None for a method without a model).
+    (``config.precision.used``; None for a method without one, such as SGBM); ``inference``: per method, its
+    inference-only model settings (:data:`INFERENCE_SETTINGS` of ``config.model``; ``off`` where a comparison
+    predates a setting, None for a method without a model).
     """
 
     folder: Path
@@ -40,7 +43,7 @@ class Comparison:
     scores: dict[str, list[dict]]
     records: tuple[PairRecord, ...] | None = None
     precisions: dict[str, str | None] = field(default_factory=dict)
-    border_fills: dict[str, str | None] = field(default_factory=dict)
+    inference: dict[str, dict[str, str] | None] = field(default_factory=dict)
 
 
 def read_comparison(folder: str | Path) -> Comparison:
@@ -69,7 +72,7 @@ def read_comparison(folder: str | Path) -> Comparison:
     assert names is not None
     records = _sample_records(folder / "comparison.json", doc.get("samples"), names)
     precisions = {name: _precision_used(entry) for name, entry in methods.items()}
-    border_fills = {name: _border_fill_used(entry) for name, entry in methods.items()}
+    inference = {name: _inference_settings(entry) for name, entry in methods.items()}
     return Comparison(
         folder=folder,
         data=str(doc.get("data")),
@@ -78,7 +81,7 @@ def read_comparison(folder: str | Path) -> Comparison:
         scores=scores,
         records=records,
         precisions=precisions,
-        border_fills=border_fills,
+        inference=inference,
     )
 
 
@@ -103,13 +106,13 @@ def _precision_used(entry: object) -> str | None:
     return None if used is None else str(used)
 
 
-def _border_fill_used(entry: object) -> str | None:
-    """``config.model.border_fill`` of one ``comparison.json`` method: ``off`` for a model that predates the option
-    (it filled nothing), None for a method without a model."""
+def _inference_settings(entry: object) -> dict[str, str] | None:
+    """The :data:`INFERENCE_SETTINGS` of one ``comparison.json`` method's ``config.model``: ``off`` for a model that
+    predates one (it did not have it), None for a method without a model."""
     model = ((entry or {}).get("config") or {}).get("model") if isinstance(entry, dict) else None
     if not isinstance(model, dict):
         return None
-    return str(model.get("border_fill", "off"))
+    return {key: str(model.get(key, "off")) for key in INFERENCE_SETTINGS}
 
 
 def _read_json(path: Path, what: str) -> dict:
@@ -165,11 +168,13 @@ def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | N
                     f"{cmp.folder}: method {name!r} ran at {_precision_text(cmp.precisions.get(name))}, but at "
                     f"{_precision_text(first.precisions.get(name))} in {first.folder}; pool runs of one precision"
                 )
-            if cmp.border_fills.get(name) != first.border_fills.get(name):
-                raise UserError(
-                    f"{cmp.folder}: method {name!r} ran with border_fill {cmp.border_fills.get(name)!r}, but with "
-                    f"{first.border_fills.get(name)!r} in {first.folder}; pool runs of one border fill (--border-fill)"
-                )
+            mine, theirs = cmp.inference.get(name) or {}, first.inference.get(name) or {}
+            for key, flag in INFERENCE_SETTINGS.items():
+                if mine.get(key) != theirs.get(key):
+                    raise UserError(
+                        f"{cmp.folder}: method {name!r} ran with {key} {mine.get(key)!r}, but with "
+                        f"{theirs.get(key)!r} in {first.folder}; pool runs of one {key} ({flag})"
+                    )
         if cmp.data != first.data:
             log.info(
                 "%s scored %s, %s scored %s: the same pairs by content", cmp.folder, cmp.data, first.folder, first.data

@@ -147,6 +147,25 @@ def fill_unmatched_right(disp: torch.Tensor) -> torch.Tensor:
     return fill_unmatched(disp.flip(-1)).flip(-1)
 
 
+def fuse_views(d_left: torch.Tensor, d_right: torch.Tensor) -> torch.Tensor:
+    """Left-view disparity (B, 1, H, W) px averaged with the right view's at each pixel's match; a new tensor.
+
+    ``(d_L(x) + d_R(x - d_L(x))) / 2``, ``d_R`` sampled linearly between its two neighbouring columns, wherever the
+    match ``x - d_L`` lies inside the right image; elsewhere ``d_L``. The two views are two estimates of one
+    surface from two passes whose errors are partly their own, so their mean errs less where both see it; where
+    the right view sees an occluder instead, the mean mixes the two depths. For the right view, mirror both maps.
+    """
+    w = d_left.shape[-1]
+    cols = torch.arange(w, device=d_left.device, dtype=d_left.dtype).view(1, 1, 1, w)
+    x = cols - d_left
+    inside = (x >= 0) & (x <= w - 1)
+    x = x.clamp(0, w - 1)
+    x0 = x.floor().long()
+    frac = x - x0
+    sampled = (1 - frac) * d_right.gather(-1, x0) + frac * d_right.gather(-1, (x0 + 1).clamp(max=w - 1))
+    return torch.where(inside, 0.5 * (d_left + sampled), d_left)
+
+
 class SDMNet(nn.Module):
     """The self-supervised disparity network of the paper (PSMNet backbone, both views, one set of weights)."""
 
@@ -210,12 +229,19 @@ class SDMNet(nn.Module):
         out = {key: value[..., :h, :w] for key, value in out.items()}
         if self.fills_border:
             out["mean"] = fill_unmatched(out["mean"])
+        if self.fuses_views:
+            out["mean"] = fuse_views(out["mean"], self._single(right.flip(-1), left.flip(-1)).flip(-1))
         return out
 
     @property
     def fills_border(self) -> bool:
         """Whether outputs get :func:`fill_unmatched`: ``border_fill = "row"`` and eval mode (never in training)."""
         return self.config.border_fill == "row" and not self.training
+
+    @property
+    def fuses_views(self) -> bool:
+        """Whether outputs get :func:`fuse_views`: ``view_fusion = "mean"`` and eval mode (never in training)."""
+        return self.config.view_fusion == "mean" and not self.training
 
     def forward(
         self, left: torch.Tensor, right: torch.Tensor, both: bool = False
@@ -226,9 +252,21 @@ class SDMNet(nn.Module):
         """
         if both:
             return self.both_views(left, right)
+        if self.fuses_views:
+            return self._fused(left, right)[0]
+        return self._single(left, right)
+
+    def _single(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """The left view's disparity from a pass of the pair alone (filled where :attr:`fills_border`)."""
         h, w = left.shape[-2:]
         disp = self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
         return fill_unmatched(disp) if self.fills_border else disp
+
+    def _fused(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Both views, each from its own pass as inference matches it (the right view on the mirrored pair),
+        each fused with the other (:func:`fuse_views`)."""
+        d_left, d_right = self._single(left, right), self._single(right.flip(-1), left.flip(-1)).flip(-1)
+        return fuse_views(d_left, d_right), fuse_views(d_right.flip(-1), d_left.flip(-1)).flip(-1)
 
     def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair.
@@ -238,8 +276,11 @@ class SDMNet(nn.Module):
         are computed once and the right view is matched on their mirrored maps, ``flip(F_r)`` against
         ``flip(F_l)``; the 3D network and the regression are the same. The left view's disparity, the one
         inference returns, is the same function of the pair either way. In eval mode with ``border_fill = "row"``
-        each view's unmatched band is filled (:func:`fill_unmatched`), as ``forward`` fills the left view's.
+        each view's unmatched band is filled (:func:`fill_unmatched`), as ``forward`` fills the left view's. With
+        ``view_fusion = "mean"`` in eval mode both views come from their own passes, fused (:meth:`_fused`).
         """
+        if self.fuses_views:
+            return self._fused(left, right)
         h, w = left.shape[-2:]
         b = left.shape[0]
         images = self.encoded_images(left, right)

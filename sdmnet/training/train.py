@@ -51,8 +51,8 @@ log = logging.getLogger("veinstereo.sdmnet")
 
 # A resumed run may extend its budget and change how often it writes; everything else must match.
 RESUME_MAY_CHANGE = ("iterations", "log_every", "curve_every", "checkpoint_every", "val_every")
-# Recompute changes memory and time only (the same gradients), border_fill inference only: both may change too.
-RESUME_MAY_CHANGE_MODEL = ("recompute", "border_fill")
+# Recompute changes memory and time only (the same gradients), border_fill and view_fusion inference only.
+RESUME_MAY_CHANGE_MODEL = ("recompute", "border_fill", "view_fusion")
 
 
 class TrainingDivergedError(UserError):

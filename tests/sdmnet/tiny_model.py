@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
+import torch
+
 from sdmnet.config import LossConfig, ModelConfig, RunConfig, TrainConfig
 
 TINY_MODEL = ModelConfig(
     max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4
 )
+
+
+def as_map(rows: list[list[float]]) -> torch.Tensor:
+    """A (1, 1, H, W) float32 disparity map written out row by row."""
+    return torch.tensor(rows, dtype=torch.float32)[None, None]
+
+
+def random_pair(h: int = 20, w: int = 36) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two (1, 1, h, w) noise images in [0, 1], the same on every run."""
+    gen = torch.Generator().manual_seed(5)
+    return torch.rand(1, 1, h, w, generator=gen), torch.rand(1, 1, h, w, generator=gen)
 
 
 def tiny_config(**train) -> RunConfig:

@@ -82,3 +82,20 @@ def test_border_fill_override_fills_any_checkpoint_and_is_recorded(run: Trainer)
     np.testing.assert_array_equal(filled(left, right), expected)
     with pytest.raises(CheckpointError, match="border_fill 'linear': allowed checkpoint, off, row"):
         load_predictor(run.ckpt_path, border_fill="linear")
+
+
+def test_view_fusion_override_fuses_any_checkpoint_and_is_recorded(run: Trainer) -> None:
+    from sdmnet.nn.model import fuse_views
+
+    left, right, _ = shifted_pair(27, 45, 6.0, 0.0, seed=2)
+    plain = load_predictor(run.ckpt_path)
+    fused = load_predictor(run.ckpt_path, view_fusion="mean")
+    assert plain.config["model"]["view_fusion"] == "off" and fused.config["model"]["view_fusion"] == "mean"
+    as_t = lambda a: torch.from_numpy(np.ascontiguousarray(a))[None, None]  # noqa: E731
+    d_right = plain(right[:, ::-1], left[:, ::-1])[:, ::-1]  # the right view, matched on the mirrored pair
+    expected = fuse_views(as_t(plain(left, right)), as_t(d_right))[0, 0].numpy()
+    np.testing.assert_allclose(fused(left, right), expected, atol=1e-5, rtol=0)
+    disp, _ = fused.predict_uncertain(left, right)
+    np.testing.assert_allclose(disp, expected, atol=1e-4, rtol=0)
+    with pytest.raises(CheckpointError, match="view_fusion 'median': allowed checkpoint, off, mean"):
+        load_predictor(run.ckpt_path, view_fusion="median")

@@ -132,7 +132,12 @@ def refusal(copies: list[Path], out: Path, capsys: pytest.CaptureFixture) -> str
         ),
         (  # 'row' pooled with 'off' would pass the fill's effect off as a seed difference
             [{"model": {"border_fill": "row"}}, {"model": {"border_fill": "off"}}],
-            "ran with border_fill 'off', but with 'row' in {first}; pool runs of one border fill (--border-fill)",
+            "ran with border_fill 'off', but with 'row' in {first}; pool runs of one border_fill (--border-fill)",
+        ),
+        (
+            [{"model": {"view_fusion": "mean"}}, {"model": {}}],
+            "ran with view_fusion 'off', but with 'mean' in {first}; pool runs of one view_fusion "
+            "(model.view_fusion, load_predictor)",
         ),
     ],
 )

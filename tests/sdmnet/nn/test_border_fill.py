@@ -7,18 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from tiny_model import TINY_MODEL, as_map, random_pair
 
 from phantom.common.config import ConfigError
 from sdmnet.config import ModelConfig
 from sdmnet.nn.model import SDMNet, fill_unmatched, fill_unmatched_right
-
-TINY = ModelConfig(
-    max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4
-)
-
-
-def as_map(rows: list[list[float]]) -> torch.Tensor:
-    return torch.tensor(rows, dtype=torch.float32)[None, None]
 
 
 def test_unmatched_pixels_take_the_first_matched_pixel_of_their_row() -> None:
@@ -61,19 +54,14 @@ def test_fill_matches_a_numpy_loop_on_random_maps() -> None:
             np.testing.assert_array_equal(out[b, 0, r], want)
 
 
-def pair(h: int = 20, w: int = 36) -> tuple[torch.Tensor, torch.Tensor]:
-    gen = torch.Generator().manual_seed(5)
-    return torch.rand(1, 1, h, w, generator=gen), torch.rand(1, 1, h, w, generator=gen)
-
-
 @pytest.mark.parametrize("mirror", ["images", "features"])
 def test_model_fills_in_eval_mode_only(mirror: str) -> None:
-    config = dataclasses.replace(TINY, mirror=mirror)
+    config = dataclasses.replace(TINY_MODEL, mirror=mirror)
     torch.manual_seed(0)
     plain = SDMNet(config)
     filled = SDMNet(dataclasses.replace(config, border_fill="row"))
     filled.load_state_dict(plain.state_dict())
-    left, right = pair()
+    left, right = random_pair()
     with torch.no_grad():
         plain.train(), filled.train()
         for a, b in zip(plain(left, right, both=True), filled(left, right, both=True), strict=True):
