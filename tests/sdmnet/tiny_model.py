@@ -22,6 +22,25 @@ def random_pair(h: int = 20, w: int = 36) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.rand(1, 1, h, w, generator=gen), torch.rand(1, 1, h, w, generator=gen)
 
 
+def inference_twins(config: ModelConfig, **settings: str):
+    """A seeded network of ``config`` and its twin with the same weights and ``settings`` changed, both returned in
+    eval mode after checking that in training mode the two give both views bit for bit alike on
+    :func:`random_pair` (the settings change inference only)."""
+    import dataclasses
+
+    from sdmnet.nn.model import SDMNet
+
+    torch.manual_seed(0)
+    plain = SDMNet(config)
+    twin = SDMNet(dataclasses.replace(config, **settings))
+    twin.load_state_dict(plain.state_dict())
+    left, right = random_pair()
+    with torch.no_grad():
+        for a, b in zip(plain.train()(left, right, both=True), twin.train()(left, right, both=True), strict=True):
+            torch.testing.assert_close(a, b, atol=0, rtol=0)
+    return plain.eval(), twin.eval()
+
+
 def tiny_config(**train) -> RunConfig:
     """A run of 4 iterations on 32x64 crops, without the perceptual term; ``train`` overrides TrainConfig keys."""
     base = {"iterations": 4, "crop_height": 32, "crop_width": 64, "log_every": 1, "curve_every": 2}

@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from tiny_model import TINY_MODEL, as_map, random_pair
+from tiny_model import TINY_MODEL, as_map, inference_twins, random_pair
 
 from phantom.common.config import ConfigError
 from sdmnet.config import ModelConfig
-from sdmnet.nn.model import SDMNet, fill_unmatched, fill_unmatched_right
+from sdmnet.nn.model import fill_unmatched, fill_unmatched_right
 
 
 def test_unmatched_pixels_take_the_first_matched_pixel_of_their_row() -> None:
@@ -56,17 +56,10 @@ def test_fill_matches_a_numpy_loop_on_random_maps() -> None:
 
 @pytest.mark.parametrize("mirror", ["images", "features"])
 def test_model_fills_in_eval_mode_only(mirror: str) -> None:
-    config = dataclasses.replace(TINY_MODEL, mirror=mirror)
-    torch.manual_seed(0)
-    plain = SDMNet(config)
-    filled = SDMNet(dataclasses.replace(config, border_fill="row"))
-    filled.load_state_dict(plain.state_dict())
+    # training sees the network's own band (checked by the twins)
+    plain, filled = inference_twins(dataclasses.replace(TINY_MODEL, mirror=mirror), border_fill="row")
     left, right = random_pair()
     with torch.no_grad():
-        plain.train(), filled.train()
-        for a, b in zip(plain(left, right, both=True), filled(left, right, both=True), strict=True):
-            torch.testing.assert_close(a, b, atol=0, rtol=0)  # training sees the network's own band
-        plain.eval(), filled.eval()
         raw_l, raw_r = plain(left, right, both=True)
         got_l, got_r = filled(left, right, both=True)
         torch.testing.assert_close(got_l, fill_unmatched(raw_l), atol=0, rtol=0)

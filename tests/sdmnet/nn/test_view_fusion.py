@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from tiny_model import TINY_MODEL, as_map, random_pair
+from tiny_model import TINY_MODEL, as_map, inference_twins, random_pair
 
 from phantom.common.config import ConfigError
 from sdmnet.config import ModelConfig
-from sdmnet.nn.model import SDMNet, fuse_views
+from sdmnet.nn.model import fuse_views
 
 
 def test_each_pixel_is_averaged_with_the_right_view_at_its_match() -> None:
@@ -40,17 +40,11 @@ def test_fusion_matches_a_numpy_loop_on_random_maps() -> None:
 
 @pytest.mark.parametrize("mirror", ["images", "features"])
 def test_model_fuses_in_eval_mode_only(mirror: str) -> None:
+    # training sees each view on its own (checked by the twins)
     config = dataclasses.replace(TINY_MODEL, mirror=mirror, border_fill="row")
-    torch.manual_seed(0)
-    plain = SDMNet(config)
-    fused = SDMNet(dataclasses.replace(config, view_fusion="mean"))
-    fused.load_state_dict(plain.state_dict())
+    plain, fused = inference_twins(config, view_fusion="mean")
     left, right = random_pair()
     with torch.no_grad():
-        plain.train(), fused.train()
-        for a, b in zip(plain(left, right, both=True), fused(left, right, both=True), strict=True):
-            torch.testing.assert_close(a, b, atol=0, rtol=0)  # training sees each view on its own
-        plain.eval(), fused.eval()
         # each view from its own pass, as inference matches it (the right view on the mirrored pair), filled
         raw_l, raw_r = plain(left, right), plain(right.flip(-1), left.flip(-1)).flip(-1)
         got_l, got_r = fused(left, right, both=True)
