@@ -130,11 +130,12 @@ def _read_json(path: Path, what: str) -> dict:
 def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | None) -> list[str]:
     """The methods to pool (``methods``, or all of the first comparison's), after checking that every comparison
     has them, scored the same pairs (by content) of the same split in the same order, and ran each method at the
-    same precision and border fill.
+    same precision and inference-only model settings (:data:`INFERENCE_SETTINGS`).
 
     Raises:
         UserError: fewer than two comparisons, one given twice, a missing method, another split, other samples,
-            a folder without content hashes, a sample of other content, or a method at another precision or border fill.
+            a folder without content hashes, a sample of other content, or a method at another precision or
+            inference-only setting.
     """
     if len(comparisons) < 2:
         raise UserError("pool needs two or more comparison folders (one per training seed)")

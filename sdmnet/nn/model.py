@@ -28,6 +28,7 @@ from sdmnet.nn.features import FeatureExtractor
 from sdmnet.nn.kernels import ConvReLU, ReLU, lone_conv
 from sdmnet.nn.precision import autocast
 from sdmnet.nn.recompute import checkpointed
+from sdmnet.nn.warp import warp_right_to_left
 
 PAD_MULTIPLE = 16
 
@@ -156,14 +157,9 @@ def fuse_views(d_left: torch.Tensor, d_right: torch.Tensor) -> torch.Tensor:
     the right view sees an occluder instead, the mean mixes the two depths. For the right view, mirror both maps.
     """
     w = d_left.shape[-1]
-    cols = torch.arange(w, device=d_left.device, dtype=d_left.dtype).view(1, 1, 1, w)
-    x = cols - d_left
+    x = torch.arange(w, device=d_left.device, dtype=d_left.dtype).view(1, 1, 1, w) - d_left
     inside = (x >= 0) & (x <= w - 1)
-    x = x.clamp(0, w - 1)
-    x0 = x.floor().long()
-    frac = x - x0
-    sampled = (1 - frac) * d_right.gather(-1, x0) + frac * d_right.gather(-1, (x0 + 1).clamp(max=w - 1))
-    return torch.where(inside, 0.5 * (d_left + sampled), d_left)
+    return torch.where(inside, 0.5 * (d_left + warp_right_to_left(d_right, d_left)), d_left)
 
 
 class SDMNet(nn.Module):
