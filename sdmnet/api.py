@@ -121,7 +121,9 @@ def as_method(
             if Path(method).is_dir():  # a plain folder name: a prediction folder
                 return PredictionFolder(method, name)
             raise
-        return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name, precision=precision)
+        return method_from_spec(
+            method, data=data, fmt=fmt, out=out, device=device, name=name, inference={"precision": precision}
+        )
     if hasattr(method, "predict_sample") or (hasattr(method, "name") and hasattr(method, "config")):
         if name:
             method.name = name

@@ -13,6 +13,7 @@ from sdmnet.cli.options import (
     add_device_arguments,
     add_tuning_arguments,
     bootstrap_from_args,
+    inference_options,
 )
 from sdmnet.evaluation.compare import compare
 from sdmnet.evaluation.intervals import flat_map_warnings
@@ -33,8 +34,7 @@ def compare_command(args: argparse.Namespace) -> int:
         specs=args.method_specs,
         fmt=args.format,
         device=args.device,
-        precision=args.precision,
-        border_fill=args.border_fill,
+        inference=inference_options(args),
         sgbm_params=args.sgbm_params,
         tune_data=args.tune_data,
         store_with_data=args.store_tuning,

@@ -13,6 +13,7 @@ from sdmnet.cli.options import (
     add_method_arguments,
     add_tuning_arguments,
     bootstrap_from_args,
+    inference_options,
 )
 from sdmnet.evaluation.intervals import flat_map_warning
 from sdmnet.evaluation.methods import EvalError, load_method
@@ -39,8 +40,7 @@ def eval_command(args: argparse.Namespace) -> int:
             sgbm_params=args.sgbm_params,
             out=args.out,
             device=args.device,
-            precision=args.precision,
-            border_fill=args.border_fill,
+            inference=inference_options(args),
             split=args.split,
             tune_data=args.tune_data,
             store_with_data=args.store_tuning,

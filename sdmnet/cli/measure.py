@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.cli import add_command
-from sdmnet.cli.options import add_device_arguments
+from sdmnet.cli.options import add_device_arguments, inference_options
 from sdmnet.reconstruction.intervals import sample_scale
-from sdmnet.reconstruction.measure import MeasureError, measure_sample, sample_prediction
+from sdmnet.reconstruction.measure import MeasureError, measure_sample
+from sdmnet.reconstruction.sources import sample_prediction
 
 log = logging.getLogger("sdmnet.reconstruction.measure")
 
@@ -32,7 +33,7 @@ def measure_command(args: argparse.Namespace) -> int:
         label=args.label,
         uncertainty=args.uncertainty,
         sgbm_params=args.sgbm_params,
-        inference={"device": args.device, "precision": args.precision, "border_fill": args.border_fill},
+        inference={"device": args.device, **inference_options(args)},
     )
     interval = None
     if measured.spread is not None:

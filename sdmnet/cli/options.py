@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from phantom.common.cli import float_range, int_range
 from phantom.common.config import UserError
-from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS
+from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS, VIEW_FUSIONS
 from sdmnet.data.pairs import FORMATS
 from sdmnet.evaluation.intervals import Bootstrap
 
@@ -40,8 +40,8 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the checkpoint") -> None:
-    """``--device``, ``--precision`` and ``--border-fill``: where, at what autocast precision and with which
-    border fill checkpoints run."""
+    """``--device``, ``--precision``, ``--border-fill`` and ``--view-fusion``: where, at what autocast precision and
+    with which inference-only model settings checkpoints run (:func:`inference_options` gathers the last three)."""
     parser.add_argument("--device", default="cpu", help=f"torch device of {whose} (cpu, cuda)")
     parser.add_argument(
         "--precision",
@@ -59,6 +59,19 @@ def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the chec
         "(default) as the run's model.border_fill says; 'row' the row's first matched disparity; 'off' the "
         "network's own guess",
     )
+    parser.add_argument(
+        "--view-fusion",
+        default="checkpoint",
+        choices=("checkpoint", *VIEW_FUSIONS),
+        help=f"how {whose} combine their two views' maps: 'checkpoint' (default) as the run's model.view_fusion "
+        "says; 'mean' each view averaged with the other at its match; 'off' each view alone",
+    )
+
+
+def inference_options(args: argparse.Namespace) -> dict[str, str]:
+    """The keyword arguments of :func:`sdmnet.evaluation.inference.load_predictor` that the device arguments give,
+    ``device`` apart: ``precision``, ``border_fill`` and ``view_fusion``."""
+    return {"precision": args.precision, "border_fill": args.border_fill, "view_fusion": args.view_fusion}
 
 
 def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyExclusiveGroup:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from phantom.common.cli import add_command
-from sdmnet.cli.options import add_method_arguments
+from sdmnet.cli.options import add_method_arguments, inference_options
 from sdmnet.evaluation.methods import load_method
 from sdmnet.reconstruction.predict import predict_all, prediction_jobs
 
@@ -28,8 +28,7 @@ def predict_command(args: argparse.Namespace) -> int:
         method=args.method,
         sgbm_params=args.sgbm_params,
         device=args.device,
-        precision=args.precision,
-        border_fill=args.border_fill,
+        inference=inference_options(args),
     )
     for target in predict_all(method, jobs, args.vessel_mask, args.calibration):
         print(target)

@@ -14,7 +14,7 @@ refused for seen pairs tunes and writes nothing.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from sdmnet.data.pairs import find_pairs
@@ -50,8 +50,7 @@ def method_from_spec(
     split: str = "test",
     tune_data: str | Path | None = None,
     store_with_data: bool = False,
-    precision: str = "checkpoint",
-    border_fill: str = "checkpoint",
+    inference: Mapping[str, str] | None = None,
 ) -> Callable:
     """The method a ``--method`` spec names (see :data:`SPEC_FORMS`).
 
@@ -67,13 +66,13 @@ def method_from_spec(
         split: the scored split (SGBM never tunes on it).
         tune_data: a folder to tune plain ``sgbm`` on instead of ``DATA/val``.
         store_with_data: store tuned parameters as ``DATA/sgbm_params.json`` instead of under ``out``.
-        precision: inference precision of a checkpoint (``sdmnet.evaluation.inference.load_predictor``).
-        border_fill: a checkpoint's border fill at inference (``load_predictor``; ``checkpoint``: the run's own).
+        inference: a checkpoint's inference options (``precision``, ``border_fill``, ``view_fusion`` of
+            ``sdmnet.evaluation.inference.load_predictor``; missing: the run's own).
     """
     spec_name, kind, value = parse_spec(spec)
     name = name or spec_name
     if kind == "ckpt":
-        return load_checkpoint_method(value, device, name, precision, border_fill)
+        return load_checkpoint_method(value, device, name, inference)
     if kind == "predictions":
         return PredictionFolder(value, name)
     from sdmnet.evaluation.sgbm import sgbm_for_split
@@ -138,8 +137,7 @@ def comparison_methods(
     specs: Sequence[str] = (),
     fmt: str | None = None,
     device: str = "cpu",
-    precision: str = "checkpoint",
-    border_fill: str = "checkpoint",
+    inference: Mapping[str, str] | None = None,
     sgbm_params: str | Path | None = None,
     tune_data: str | Path | None = None,
     store_with_data: bool = False,
@@ -161,8 +159,7 @@ def comparison_methods(
         specs: named methods (:func:`sdmnet.evaluation.method_specs.method_from_spec`).
         fmt: the dataset format, or None to detect it.
         device: torch device of the checkpoints.
-        precision: autocast precision of the checkpoints.
-        border_fill: the checkpoints' border fill at inference (``checkpoint``: each run's own).
+        inference: the checkpoints' inference options (:func:`method_from_spec`).
         sgbm_params: an SGBM parameter JSON to use as it is (None: tuned).
         tune_data: tune SGBM on this folder instead.
         store_with_data: store tuned parameters as ``DATA/sgbm_params.json``.
@@ -173,8 +170,7 @@ def comparison_methods(
     from sdmnet.evaluation.sgbm import sgbm_for_split
 
     makers: list[tuple[bool, Callable[[], Callable]]] = [
-        (False, lambda run=run: load_checkpoint_method(run, device, precision=precision, border_fill=border_fill))
-        for run in runs
+        (False, lambda run=run: load_checkpoint_method(run, device, inference=inference)) for run in runs
     ]
     if sgbm:
         options = {
@@ -195,8 +191,7 @@ def comparison_methods(
                     fmt=fmt,
                     out=out,
                     device=device,
-                    precision=precision,
-                    border_fill=border_fill,
+                    inference=inference,
                     sgbm_params=sgbm_params,
                     split=split,
                     tune_data=tune_data,

@@ -7,7 +7,7 @@ The right view's disparity, needed for the right view's reconstruction score, co
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,16 +74,17 @@ def load_checkpoint_method(
     checkpoint: str | Path,
     device: str = "cpu",
     name: str | None = None,
-    precision: str = "checkpoint",
-    border_fill: str = "checkpoint",
+    inference: Mapping[str, str] | None = None,
 ) -> CheckpointMethod:
-    """Wrap :func:`sdmnet.evaluation.inference.load_predictor` (same arguments) as a method named after its run."""
+    """Wrap :func:`sdmnet.evaluation.inference.load_predictor` as a method named after its run; ``inference``
+    holds the predictor's other keyword arguments (``precision``, ``border_fill``, ``view_fusion``; missing: the
+    checkpoint's own)."""
     path = checkpoint_file(checkpoint)
     try:
         from sdmnet.evaluation.inference import load_predictor
     except ImportError as exc:
         raise EvalError(f"SDMNet inference is not available ({exc}); use --method sgbm") from None
-    predictor = load_predictor(path, device=device, precision=precision, border_fill=border_fill)
+    predictor = load_predictor(path, device=device, **(inference or {}))
     config = dict(getattr(predictor, "config", {}) or {})
     name = name or path.parent.name or "sdmnet"
     training = getattr(predictor, "training_pairs", None)
@@ -103,18 +104,18 @@ def load_method(
     tune_data: str | Path | None = None,
     store_with_data: bool = False,
     skip_bad: bool = False,
-    precision: str = "checkpoint",
-    border_fill: str = "checkpoint",
+    inference: Mapping[str, str] | None = None,
 ) -> Callable:
     """The method a command line asks for: ``--checkpoint`` or ``--method sgbm``.
 
     With ``data``, SGBM is tuned on samples that ``split`` does not hold
-    (:func:`sdmnet.evaluation.sgbm.sgbm_for_split`).
+    (:func:`sdmnet.evaluation.sgbm.sgbm_for_split`). ``inference``: a checkpoint's inference options
+    (:func:`load_checkpoint_method`).
     """
     if (checkpoint is None) == (method is None):
         raise EvalError("give exactly one of --checkpoint RUN/ckpt.pt and --method sgbm")
     if checkpoint is not None:
-        return load_checkpoint_method(checkpoint, device, precision=precision, border_fill=border_fill)
+        return load_checkpoint_method(checkpoint, device, inference=inference)
     if method != "sgbm":
         raise EvalError(f"--method {method!r} is unknown; allowed: sgbm")
     from sdmnet.evaluation.sgbm import SGBMParams, load_params, sgbm_for_split

@@ -22,7 +22,7 @@ from sdmnet.provenance import PairRecord
 
 log = logging.getLogger("sdmnet.evaluation.pool")  # the log of ``sdmnet pool``, whose step these checks are
 # Model settings that change inference only (a checkpoint can run either way): each, and how to set it.
-INFERENCE_SETTINGS = {"border_fill": "--border-fill", "view_fusion": "model.view_fusion, load_predictor"}
+INFERENCE_SETTINGS = {"border_fill": "--border-fill", "view_fusion": "--view-fusion"}
 
 
 @dataclass(frozen=True)

@@ -15,12 +15,6 @@ Per vessel: mean and 95th percentile of ``|Z_rec - Z_true|`` in mm, the signed m
 reconstruction lies behind the true surface), and the pixels whose straight ray misses the true tube (a mask
 edge, or refraction moving the vessel's image), which are not scored.
 
-With ``--method sgbm`` and no ``--sgbm-params``, the dataset's ``DATA/sgbm_params.json`` (``DATA`` = the sample's
-grandparent folder) is used only when its content hash is that of ``DATA/val`` as it is now
-(:func:`sdmnet.evaluation.sgbm.stored_matches`); a file tuned on other images, or written before content hashes, is
-stale: it is not used and SGBM runs with its documented defaults, with one warning line. ``measure.json`` records the
-method's config, for SGBM its ``tuning`` (``tuned_on_hash``, ``tuned_on_matches``).
-
 **Error bars.** With a spread in px (an SDMNet checkpoint's ``spread_lr``, or ``--uncertainty FILE.pfm`` with
 ``--disparity``/``--label``), each pixel gets the 95 % depth interval ``[Z(d + h), Z(d - h)]``, ``h = s * spread``,
 and each vessel its depth with an interval, coverage and half-width (:mod:`sdmnet.reconstruction.intervals`,
@@ -40,19 +34,15 @@ import numpy as np
 
 from phantom.common.config import UserError
 from phantom.common.files import atomic_write_json, atomic_write_text
-from render.formats import Calib, check_label, load_sample, read_pfm
+from render.formats import Calib, load_sample
 from sdmnet.evaluation.figures import colorize_error, colour_bar, grid, write_rgb
-from sdmnet.evaluation.methods import load_method
 from sdmnet.reconstruction.intervals import (
     INTERVAL_HEADER,
     VESSEL_INTERVAL,
-    Measured,
     depth_interval,
     interval_columns,
     interval_figures,
     interval_note,
-    predict_spread,
-    read_spread,
     scale_for,
 )
 
@@ -281,119 +271,12 @@ def measure_sample(
     return doc
 
 
-def refuse_tuned_on(params_file: Path, sample_dir: Path) -> None:
-    """One line if the SGBM parameters in ``params_file`` were tuned on the sample being measured."""
-    from sdmnet.evaluation.sgbm import tuning_record  # an unreadable file is load_params' to report, in its own words
-
-    if str(sample_dir.resolve()) in tuning_record(params_file).get("sample_paths", []):
-        raise MeasureError(
-            f"{params_file}: these SGBM parameters were tuned on {sample_dir}, the sample being measured; "
-            "measure a sample they were not tuned on, or give --sgbm-params tuned elsewhere"
-        )
-
-
-def sample_disparity(sample_dir: Path, **kwargs: Any) -> tuple[np.ndarray, str, dict | None]:
-    """The left-view disparity (H, W) px to measure, its name and the config of the method that made it (None
-    for a label or a PFM): :func:`sample_prediction` (same arguments) without the spread."""
-    measured = sample_prediction(sample_dir, uncertain=False, **kwargs)
-    return measured.disp, measured.name, measured.config
-
-
-def sample_prediction(
-    sample_dir: Path,
-    *,
-    checkpoint: str | None = None,
-    method: str | None = None,
-    disparity: str | Path | None = None,
-    label: bool = False,
-    uncertainty: str | Path | None = None,
-    sgbm_params: str | Path | None = None,
-    inference: dict[str, str] | None = None,
-    uncertain: bool = True,
-) -> Measured:
-    """The disparity to measure (the label, a PFM, or a method's prediction) and, with ``uncertain``, its spread:
-    a method's first interval measure (:meth:`predict_uncertain`), or the ``uncertainty`` PFM (px) given with
-    ``disparity`` or ``label``. ``inference``: how a checkpoint runs (``device``, ``precision``, ``border_fill``
-    of :func:`sdmnet.evaluation.methods.load_method`).
-
-    Raises:
-        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``; ``uncertainty``
-            with a method, or of another size than the disparity; SGBM parameters tuned on the sample being measured.
-    """
-    chosen = [x is not None for x in (checkpoint, method, disparity)] + [label]
-    if sum(chosen) != 1:
-        raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
-    if uncertainty is not None and not (label or disparity is not None):
-        raise MeasureError(f"--uncertainty {uncertainty}: goes with --disparity or --label (a method gives its own)")
-    if label or disparity is not None:
-        if label:
-            name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
-            disp, title = check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})"
-        else:
-            disp, title = check_label(read_pfm(disparity), disparity), str(disparity)
-        if uncertainty is None or not uncertain:
-            return Measured(disp, title, None)
-        return Measured(disp, title, None, read_spread(uncertainty, disp.shape), "spread")
-    if method == "sgbm":
-        matcher = sgbm_matcher(sample_dir, sgbm_params)
-    else:
-        matcher = load_method(checkpoint=checkpoint, method=method, **(inference or {}))
-    sample = load_sample(sample_dir, labels=False)
-    return predict_spread(matcher, sample.im0, sample.im1, sample.calib, uncertain)
-
-
-def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
-    """SGBM for one sample of ``DATA/SPLIT/SAMPLE``: with ``sgbm_params`` (as given), else with
-    ``DATA/sgbm_params.json`` where it was tuned on ``DATA/val`` as it is now, else with the documented defaults.
-    ``matcher.config["tuning"]`` says which and, for a file, ``tuned_on_hash`` and ``tuned_on_matches``."""
-    from sdmnet.data.pairs import has_split
-    from sdmnet.evaluation.sgbm import (
-        SGBMMatcher,
-        SGBMParams,
-        given_file_tuning,
-        load_params,
-        split_record,
-        stored_matches,
-    )
-
-    data = sample_dir.parent.parent
-    params_file = Path(sgbm_params) if sgbm_params is not None else None
-    implicit = data / "sgbm_params.json"
-    current = None  # DATA/val as it is now, read only where there is a file to check against it
-    if (params_file is not None or implicit.is_file()) and has_split(data, "val") and sample_dir.parent.name != "val":
-        current = split_record(data, "val")
-    tuning: dict = {"tuned": False, "reason": "no --sgbm-params and no DATA/sgbm_params.json", "samples": []}
-    if params_file is None and implicit.is_file():
-        if current is not None and stored_matches(implicit, current):
-            params_file = implicit
-        else:
-            reason = (
-                f"{implicit}: tuned on other images than {data / 'val'} holds now, or before content hashes"
-                if current is not None
-                else f"{implicit}: {data} has no val split, apart from the measured sample's, to check it against"
-            )
-            log.warning(
-                "%s; not used: SGBM runs with its documented defaults (give --sgbm-params FILE to use it)", reason
-            )
-            tuning = {"tuned": False, "reason": f"{reason}; not used", "samples": []}
-    if params_file is None:
-        matcher = SGBMMatcher(SGBMParams())
-    else:
-        refuse_tuned_on(params_file, sample_dir)
-        matcher = SGBMMatcher(load_params(params_file))
-        tuning = given_file_tuning(params_file, current)
-    matcher.config["tuning"] = tuning
-    return matcher
-
-
 __all__ = [
     "DEFINITION",
     "MeasureError",
     "measure_sample",
     "measure_vessels",
     "pixel_rays",
-    "sample_disparity",
-    "sample_prediction",
     "sphere_samples",
     "true_top_depth",
     "vessel_tubes",

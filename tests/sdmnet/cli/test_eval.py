@@ -152,33 +152,51 @@ def test_precision_reaches_compare_and_the_python_api(tmp_path: Path, one_thread
     assert api.evaluate(data, f"ckpt:{ckpt}", tmp_path / "k")["method_config"]["precision"]["used"] == "bfloat16"
 
 
-def test_border_fill_flag_applies_to_any_checkpoint_and_is_recorded(
-    tmp_path: Path, one_thread: None, capsys: pytest.CaptureFixture
+# the inference-only model settings a scoring command can set for any checkpoint: flag, key, the setting that is
+# not the tiny checkpoint's, a value outside the choices, the choices as argparse lists them
+INFERENCE_FLAGS = [
+    ("--border-fill", "border_fill", "row", "linear", "'checkpoint', 'off', 'row'"),
+    ("--view-fusion", "view_fusion", "mean", "median", "'checkpoint', 'off', 'mean'"),
+]
+
+
+@pytest.mark.parametrize(("flag", "key", "on", "bad", "choices"), INFERENCE_FLAGS)
+def test_inference_flag_applies_to_any_checkpoint_and_is_recorded(
+    tmp_path: Path,
+    one_thread: None,
+    capsys: pytest.CaptureFixture,
+    flag: str,
+    key: str,
+    on: str,
+    bad: str,
+    choices: str,
 ) -> None:
-    """``eval --border-fill row`` writes the row-filled map of a checkpoint trained without the fill (what
-    ``load_predictor(..., border_fill="row")`` gives), ``compare`` records the fill per method, and a bad value stops
-    at the parser."""
+    """``eval FLAG ON`` and ``predict FLAG ON`` write the map that ``load_predictor(..., KEY=ON)`` gives of a
+    checkpoint trained with the setting off, ``eval`` and ``compare`` record the setting per method, and a bad value
+    stops at the parser in one line."""
     from sdmnet.evaluation.inference import load_predictor
 
     write_ours_dataset(tmp_path / "data", (0, 0, 1))
     write_checkpoint(tmp_path / "ckpt.pt", TINY_MODEL, TINY_MODEL)
     data = str(tmp_path / "data")
-    args = ["eval", "--data", data, "--checkpoint", str(tmp_path), "--border-fill", "row", "--out", str(tmp_path / "e")]
-    assert main(args) == 0
-    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["method_config"]["model"]["border_fill"] == "row"
+    assert main(["eval", "--data", data, "--checkpoint", str(tmp_path), flag, on, "--out", str(tmp_path / "e")]) == 0
+    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["method_config"]["model"][key] == on
     sample = load_sample(tmp_path / "data" / "test" / "00000")
-    filled = load_predictor(tmp_path / "ckpt.pt", border_fill="row")(sample.im0, sample.im1, sample.calib)
+    switched = load_predictor(tmp_path / "ckpt.pt", **{key: on})(sample.im0, sample.im1, sample.calib)
     plain = load_predictor(tmp_path / "ckpt.pt")(sample.im0, sample.im1, sample.calib)
-    written = read_pfm(tmp_path / "e" / "samples" / "00000" / "disp0.pfm")
-    np.testing.assert_allclose(written, filled, atol=1e-5)
-    assert np.abs(filled - plain).max() > 0.0  # the tiny network's guesses do leave pixels to fill
-    out = tmp_path / "c"
-    assert main(["compare", "--data", data, "--runs", str(tmp_path), "--border-fill", "off", "--out", str(out)]) == 0
-    methods = json.loads((out / "comparison.json").read_text())["methods"]
-    assert [m["config"]["model"]["border_fill"] for m in methods.values()] == ["off"]
-    capsys.readouterr()
-    assert main(["eval", "--data", data, "--checkpoint", str(tmp_path), "--border-fill", "linear"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    assert np.abs(switched - plain).max() > 0.0  # the tiny network's two views leave something to fill or fuse
+    np.testing.assert_allclose(read_pfm(tmp_path / "e" / "samples" / "00000" / "disp0.pfm"), switched, atol=1e-5)
+    pair = str(tmp_path / "data" / "test" / "00000")
     assert (
-        len(err) == 1 and "--border-fill: invalid choice: 'linear' (choose from 'checkpoint', 'off', 'row')" in err[0]
+        main(["predict", "--input", pair, "--checkpoint", str(tmp_path), flag, on, "--out", str(tmp_path / "p")]) == 0
     )
+    np.testing.assert_allclose(read_pfm(tmp_path / "p" / "disp0.pfm"), switched, atol=1e-5)
+    for value in (on, "off"):
+        out = tmp_path / f"c-{value}"
+        assert main(["compare", "--data", data, "--runs", str(tmp_path), flag, value, "--out", str(out)]) == 0
+        methods = json.loads((out / "comparison.json").read_text())["methods"]
+        assert [m["config"]["model"][key] for m in methods.values()] == [value]
+    capsys.readouterr()
+    assert main(["eval", "--data", data, "--checkpoint", str(tmp_path), flag, bad]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{flag}: invalid choice: '{bad}' (choose from {choices})" in err[0]

@@ -136,8 +136,7 @@ def refusal(copies: list[Path], out: Path, capsys: pytest.CaptureFixture) -> str
         ),
         (
             [{"model": {"view_fusion": "mean"}}, {"model": {}}],
-            "ran with view_fusion 'off', but with 'mean' in {first}; pool runs of one view_fusion "
-            "(model.view_fusion, load_predictor)",
+            "ran with view_fusion 'off', but with 'mean' in {first}; pool runs of one view_fusion (--view-fusion)",
         ),
     ],
 )

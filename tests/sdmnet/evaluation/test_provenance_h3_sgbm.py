@@ -16,7 +16,7 @@ from sdmnet.evaluation import sgbm
 from sdmnet.evaluation.method_specs import method_from_spec
 from sdmnet.evaluation.sgbm import SGBMParams, TuningError, save_params, sgbm_for_split
 from sdmnet.provenance import pair_hash, set_hash
-from sdmnet.reconstruction.measure import sample_disparity
+from sdmnet.reconstruction.sources import sample_disparity
 
 
 @pytest.fixture

@@ -267,6 +267,37 @@ def hand_conformal_scale(predictor, samples: list[Path], vessels: bool = False) 
     return float(r[math.ceil((r.size + 1) * 0.95) - 1])
 
 
+def test_measure_takes_the_inference_flags(tmp_path: Path, one_thread: None) -> None:
+    """``measure --border-fill row --view-fusion mean`` measures the map ``load_predictor`` gives with those
+    settings (the vessel's mean depth error by hand) and records them in ``measure.json``."""
+    from render.formats import load_sample
+    from sdmnet.evaluation.inference import load_predictor
+    from sdmnet.reconstruction.measure import pixel_rays, true_top_depth, vessel_tubes
+
+    data = tmp_path / "data"
+    write_ours_dataset(data, (0, 0, 1))
+    sample = data / "test" / "00000"
+    add_phantom(sample)
+    write_checkpoint(tmp_path / "ckpt.pt")
+    flags = ["--border-fill", "row", "--view-fusion", "mean"]
+    args = ["measure", "--sample", str(sample), "--checkpoint", str(tmp_path / "ckpt.pt"), *flags]
+    assert main([*args, "--out", str(tmp_path / "m")]) == 0
+    doc = json.loads((tmp_path / "m" / "measure.json").read_text())
+    assert {k: doc["method_config"]["model"][k] for k in ("border_fill", "view_fusion")} == {
+        "border_fill": "row",
+        "view_fusion": "mean",
+    }
+    s = load_sample(sample)
+    disp = load_predictor(tmp_path / "ckpt.pt", border_fill="row", view_fusion="mean")(s.im0, s.im1, s.calib)
+    rows, cols = np.nonzero(s.vessel0 == 1)
+    tube = vessel_tubes(json.loads((sample / "phantom.json").read_text())["vessels"][0])
+    z_true = true_top_depth(pixel_rays(rows, cols, s.calib), tube)
+    d = disp[rows, cols].astype(np.float64)
+    ok = np.isfinite(z_true) & (d + DOFFS > 0)
+    z_rec = FB / (d[ok] + DOFFS)
+    assert doc["vessels"][0]["mean_abs_mm"] == pytest.approx(np.abs(z_rec - z_true[ok]).mean(), rel=1e-4)
+
+
 def test_checkpoint_measure_and_predict(tmp_path: Path, one_thread: None) -> None:
     from sdmnet.evaluation.inference import load_predictor
 

@@ -69,7 +69,8 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
 def test_sgbm_tuned_on_the_measured_sample_is_refused(tmp_path):
     """Measuring a sample with SGBM parameters tuned on that very sample is one clear error, before any matching."""
     from sdmnet.evaluation.sgbm import SGBMParams, save_params
-    from sdmnet.reconstruction.measure import MeasureError, sample_disparity
+    from sdmnet.reconstruction.measure import MeasureError
+    from sdmnet.reconstruction.sources import sample_disparity
 
     sample = tmp_path / "data" / "val" / "00001"
     other = tmp_path / "data" / "val" / "00002"
