@@ -109,9 +109,11 @@ def as_method(
     out: str | Path = ".",
     device: str = "cpu",
     right_view: bool = True,
-    precision: str = "checkpoint",
+    inference: Mapping[str, str] | None = None,
 ) -> Callable:
-    """Any method-like value (see the module docstring) as a method with a ``name`` and a ``config``."""
+    """Any method-like value (see the module docstring) as a method with a ``name`` and a ``config``;
+    ``inference``: a checkpoint spec's ``precision``, ``border_fill`` and ``view_fusion``
+    (``sdmnet.evaluation.inference.load_predictor``; missing: the checkpoint's own)."""
     if isinstance(method, Path):
         return PredictionFolder(method, name)
     if isinstance(method, str):
@@ -121,9 +123,7 @@ def as_method(
             if Path(method).is_dir():  # a plain folder name: a prediction folder
                 return PredictionFolder(method, name)
             raise
-        return method_from_spec(
-            method, data=data, fmt=fmt, out=out, device=device, name=name, inference={"precision": precision}
-        )
+        return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name, inference=inference)
     if hasattr(method, "predict_sample") or (hasattr(method, "name") and hasattr(method, "config")):
         if name:
             method.name = name
@@ -144,6 +144,8 @@ def evaluate(
     right_view: bool = True,
     device: str = "cpu",
     precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
+    view_fusion: str = "checkpoint",
     allow_seen: bool = False,
 ) -> dict:
     """Score one method on a split and write what ``sdmnet eval`` writes.
@@ -162,6 +164,8 @@ def evaluate(
         device: torch device of a checkpoint spec.
         precision: its inference precision: ``checkpoint`` (the one it was trained at), ``float32``,
             ``bfloat16`` or ``auto`` (``sdmnet.evaluation.inference.load_predictor``).
+        border_fill: its border fill: ``checkpoint`` (the run's ``model.border_fill``), ``off`` or ``row``.
+        view_fusion: its view fusion: ``checkpoint`` (the run's ``model.view_fusion``), ``off`` or ``mean``.
         allow_seen: let a checkpoint score pairs it trained on, or a folder without split folders.
 
     Returns:
@@ -170,9 +174,9 @@ def evaluate(
     Raises:
         SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
-    method = as_method(
-        predict, name, data=dataset, fmt=fmt, out=out or ".", device=device, right_view=right_view, precision=precision
-    )
+    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
+    options = {"data": dataset, "fmt": fmt, "out": out or ".", "device": device, "right_view": right_view}
+    method = as_method(predict, name, inference=inference, **options)
     out = Path(out) if out is not None else Path("runs") / f"eval-{method.name}"
     return evaluate_method(
         dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen
@@ -191,6 +195,8 @@ def compare(
     right_view: bool = True,
     device: str = "cpu",
     precision: str = "checkpoint",
+    border_fill: str = "checkpoint",
+    view_fusion: str = "checkpoint",
     allow_seen: bool = False,
 ) -> dict[str, dict]:
     """Score several methods side by side and write what ``sdmnet compare`` writes.
@@ -199,14 +205,16 @@ def compare(
         dataset: the dataset folder.
         methods: ``{name: method-like}`` (or a list of them, named by themselves), see the module docstring.
         out: output folder (``comparison.md``, ``comparison.json``, ``comparison.png``, ``methods/NAME/``).
-        split, fmt, error_max, limit, right_view, device, precision, allow_seen: as for :func:`evaluate`.
+        split, fmt, error_max, limit, right_view, device, precision, border_fill, view_fusion, allow_seen: as for
+            :func:`evaluate`.
 
     Returns:
         ``{method name: its metrics.json document}``.
     """
     items = list(methods.items()) if isinstance(methods, Mapping) else [(None, m) for m in methods]
+    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out, "device": device, "right_view": right_view}
-    makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, precision=precision, **options)) for n, m in items]
+    makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, inference=inference, **options)) for n, m in items]
     made = build_checked(
         makers,
         lambda built: check_before_scoring(dataset, split, built, fmt=fmt, limit=limit, allow_seen=allow_seen),

@@ -173,7 +173,8 @@ def test_inference_flag_applies_to_any_checkpoint_and_is_recorded(
 ) -> None:
     """``eval FLAG ON`` and ``predict FLAG ON`` write the map that ``load_predictor(..., KEY=ON)`` gives of a
     checkpoint trained with the setting off, ``eval`` and ``compare`` record the setting per method, and a bad value
-    stops at the parser in one line."""
+    stops at the parser in one line; the Python API's ``evaluate`` and ``compare`` take the setting by its key."""
+    from sdmnet import api
     from sdmnet.evaluation.inference import load_predictor
 
     write_ours_dataset(tmp_path / "data", (0, 0, 1))
@@ -196,6 +197,12 @@ def test_inference_flag_applies_to_any_checkpoint_and_is_recorded(
         assert main(["compare", "--data", data, "--runs", str(tmp_path), flag, value, "--out", str(out)]) == 0
         methods = json.loads((out / "comparison.json").read_text())["methods"]
         assert [m["config"]["model"][key] for m in methods.values()] == [value]
+    # the Python API takes the same setting by its key
+    doc = api.evaluate(data, f"ckpt:{tmp_path}", tmp_path / "a", **{key: on})
+    assert doc["method_config"]["model"][key] == on
+    np.testing.assert_allclose(read_pfm(tmp_path / "a" / "samples" / "00000" / "disp0.pfm"), switched, atol=1e-5)
+    docs = api.compare(data, {"plain": f"ckpt:{tmp_path}"}, tmp_path / "ac", **{key: on})
+    assert docs["plain"]["method_config"]["model"][key] == on
     capsys.readouterr()
     assert main(["eval", "--data", data, "--checkpoint", str(tmp_path), flag, bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
