@@ -91,6 +91,18 @@ class Predictor:
             disp = self.model(left_t, right_t)
         return disp[0, 0].float().cpu().numpy().astype(np.float32)
 
+    def predict_both_views(
+        self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Both views' disparities, (H, W) float32 each: the left one ``__call__`` gives and the right one it gives on
+        the mirrored pair, ``flip(self(flip(I_r), flip(I_l)))``, from two passes together
+        (:meth:`sdmnet.nn.model.SDMNet.inference_views`); with the view fusion the two calls would take four."""
+        left_t, right_t = self._inputs(left, right, calib)
+        with torch.inference_mode():
+            views = self.model.inference_views(left_t, right_t)
+        d_left, d_right = (view[0, 0].float().cpu().numpy().astype(np.float32) for view in views)
+        return d_left, d_right
+
     def predict_uncertain(
         self,
         left: np.ndarray,

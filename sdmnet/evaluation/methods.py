@@ -48,6 +48,13 @@ class CheckpointMethod:
     def interval_measures(self) -> tuple[str, ...]:
         return tuple(getattr(self.predictor, "interval_measures", ()))
 
+    def predict_both_views(
+        self, left: np.ndarray, right: np.ndarray, calib: Calib | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Both views' disparities at once (:meth:`Predictor.predict_both_views`)."""
+        d_left, d_right = self.predictor.predict_both_views(left, right, calib)
+        return np.asarray(d_left, dtype=np.float32), np.asarray(d_right, dtype=np.float32)
+
     def predict_uncertain(
         self,
         left: np.ndarray,
@@ -161,10 +168,12 @@ def predict_views(
     A method with ``predict_uncertain(left, right, calib) -> (disparity, {measure: (H, W) map})`` is asked for
     the left view (with ``uncertain``); any other gives no maps (``{}``). ``right_disparity``, the right view's
     disparity already at hand, is handed to ``predict_uncertain`` (keyword ``right_disparity``) for a method that
-    needs it for its maps.
+    needs it for its maps. A method with ``predict_both_views(left, right, calib) -> (d_left, d_right)`` gives
+    both views in one call where no maps are asked for.
     """
     where = getattr(method, "name", "method")
     maps: dict[str, np.ndarray] = {}
+    d_right = None
     if uncertain and hasattr(method, "predict_uncertain"):
         known = {} if right_disparity is None else {"right_disparity": right_disparity}
         d_left, maps = method.predict_uncertain(left, right, calib, **known)
@@ -172,6 +181,8 @@ def predict_views(
         for name, m in maps.items():
             if m.shape != left.shape:
                 raise EvalError(f"{where} returned an uncertainty map {name!r} of shape {m.shape} for {left.shape}")
+    elif right_view and hasattr(method, "predict_both_views"):
+        d_left, d_right = method.predict_both_views(left, right, calib)
     else:
         d_left = method(left, right, calib)
     d_left = np.asarray(d_left, dtype=np.float32)
@@ -179,5 +190,6 @@ def predict_views(
         raise EvalError(f"{where} returned shape {d_left.shape} for images {left.shape}")
     if not right_view:
         return d_left, None, maps
-    d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
+    if d_right is None:
+        d_right = np.fliplr(np.asarray(method(np.fliplr(right).copy(), np.fliplr(left).copy(), calib), np.float32))
     return d_left, np.ascontiguousarray(d_right), maps

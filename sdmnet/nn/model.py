@@ -249,7 +249,7 @@ class SDMNet(nn.Module):
         if both:
             return self.both_views(left, right)
         if self.fuses_views:
-            return self._fused(left, right)[0]
+            return self.inference_views(left, right)[0]
         return self._single(left, right)
 
     def _single(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
@@ -258,10 +258,14 @@ class SDMNet(nn.Module):
         disp = self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
         return fill_unmatched(disp) if self.fills_border else disp
 
-    def _fused(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Both views, each from its own pass as inference matches it (the right view on the mirrored pair),
-        each fused with the other (:func:`fuse_views`)."""
+    def inference_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(d_l, d_r)`` as inference gives them, from two passes: the left view as ``forward`` matches it and the
+        right view as ``forward`` of the mirrored pair does, ``flip(forward(flip(I_r), flip(I_l)))``. Each pass is
+        filled where :attr:`fills_border`; where :attr:`fuses_views` each view is then fused with the other
+        (:func:`fuse_views`), which ``forward`` alone would take two passes for each view to do."""
         d_left, d_right = self._single(left, right), self._single(right.flip(-1), left.flip(-1)).flip(-1)
+        if not self.fuses_views:
+            return d_left, d_right
         return fuse_views(d_left, d_right), fuse_views(d_right.flip(-1), d_left.flip(-1)).flip(-1)
 
     def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -273,10 +277,10 @@ class SDMNet(nn.Module):
         ``flip(F_l)``; the 3D network and the regression are the same. The left view's disparity, the one
         inference returns, is the same function of the pair either way. In eval mode with ``border_fill = "row"``
         each view's unmatched band is filled (:func:`fill_unmatched`), as ``forward`` fills the left view's. With
-        ``view_fusion = "mean"`` in eval mode both views come from their own passes, fused (:meth:`_fused`).
+        ``view_fusion = "mean"`` in eval mode both views come from their own passes, fused (:meth:`inference_views`).
         """
         if self.fuses_views:
-            return self._fused(left, right)
+            return self.inference_views(left, right)
         h, w = left.shape[-2:]
         b = left.shape[0]
         images = self.encoded_images(left, right)

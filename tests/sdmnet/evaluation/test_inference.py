@@ -99,3 +99,18 @@ def test_view_fusion_override_fuses_any_checkpoint_and_is_recorded(run: Trainer)
     np.testing.assert_allclose(disp, expected, atol=1e-4, rtol=0)
     with pytest.raises(CheckpointError, match="view_fusion 'median': allowed checkpoint, off, mean"):
         load_predictor(run.ckpt_path, view_fusion="median")
+
+
+@pytest.mark.parametrize("view_fusion", ["off", "mean"])
+def test_both_views_at_once_are_the_two_calls(run: Trainer, view_fusion: str) -> None:
+    """``predict_both_views`` gives, bit for bit, the left view of a call and the right view of the call on the
+    mirrored pair, with the view fusion or without."""
+    from sdmnet.evaluation.methods import predict_both
+
+    predictor = load_predictor(run.ckpt_path, border_fill="row", view_fusion=view_fusion)
+    left, right, _ = shifted_pair(27, 45, 6.0, 0.0, seed=3)
+    d_left, d_right = predictor.predict_both_views(left, right)
+    np.testing.assert_array_equal(d_left, predictor(left, right))
+    np.testing.assert_array_equal(d_right, predictor(right[:, ::-1].copy(), left[:, ::-1].copy())[:, ::-1])
+    for got, want in zip(predict_both(predictor, left, right, None), (d_left, d_right), strict=True):
+        np.testing.assert_array_equal(got, want)  # the scoring's both views come from the one call
