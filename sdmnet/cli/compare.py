@@ -79,7 +79,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="[NAME=]KIND[:VALUE]",
-        help="a named method, repeatable, shown in the order given: NAME=ckpt:RUN, "
+        help="a named method, repeatable, shown in the order given: NAME=ckpt:RUN (or "
+        "NAME=ckpt:RUN,KEY=VALUE,... with its own precision, border_fill or view_fusion over the command's), "
         "NAME=sgbm (tuned on DATA/val, never on --split), NAME=sgbm:PARAMS.json, "
         "NAME=predictions:DIR (a folder of disparities, see sdmnet eval --predictions)",
     )

@@ -1,6 +1,8 @@
 """Method specs, as ``sdmnet compare --method`` and :mod:`sdmnet.api` take them: ``[NAME=]KIND[:VALUE]``.
 
-``ckpt:RUN`` (an SDMNet run folder or ``ckpt.pt``), ``sgbm`` (tuned on ``DATA/val``, never on the scored split;
+``ckpt:RUN`` (an SDMNet run folder or ``ckpt.pt``; ``ckpt:RUN,KEY=VALUE,...`` sets that checkpoint's own inference
+options, :data:`CHECKPOINT_OPTIONS`, over the command's: ``nofusion=ckpt:RUN,view_fusion=off`` beside
+``ckpt:RUN`` scores one run both ways in one comparison), ``sgbm`` (tuned on ``DATA/val``, never on the scored split;
 stored parameters reused only while ``DATA/val``'s content hash is the one they were tuned on),
 ``sgbm:PARAMS.json`` (used as asked; its ``tuning`` record says ``tuned_on_hash`` and whether it is that of
 ``DATA/val``, ``tuned_on_matches``, with one warning line when not),
@@ -23,13 +25,15 @@ from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.scoring import check_unseen, is_checkpoint_method, scored_records
 
 KINDS = ("ckpt", "sgbm", "predictions")
-SPEC_FORMS = "[NAME=]ckpt:RUN, [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
+SPEC_FORMS = "[NAME=]ckpt:RUN[,KEY=VALUE...], [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
+CHECKPOINT_OPTIONS = ("precision", "border_fill", "view_fusion")
 
 
 def parse_spec(spec: str) -> tuple[str | None, str, str | None]:
-    """``[NAME=]KIND[:VALUE]`` as ``(name or None, kind, value or None)``; one line for a bad spec."""
+    """``[NAME=]KIND[:VALUE]`` as ``(name or None, kind, value or None)``; one line for a bad spec. A name holds
+    no ``:``, so in ``ckpt:RUN,view_fusion=off`` the ``=`` is the option's."""
     name, sep, rest = spec.partition("=")
-    if not sep:
+    if not sep or ":" in name:
         name, rest = None, spec
     kind, _, value = rest.partition(":")
     kind = {"checkpoint": "ckpt", "pred": "predictions"}.get(kind, kind)
@@ -67,12 +71,14 @@ def method_from_spec(
         tune_data: a folder to tune plain ``sgbm`` on instead of ``DATA/val``.
         store_with_data: store tuned parameters as ``DATA/sgbm_params.json`` instead of under ``out``.
         inference: a checkpoint's inference options (``precision``, ``border_fill``, ``view_fusion`` of
-            ``sdmnet.evaluation.inference.load_predictor``; missing: the run's own).
+            ``sdmnet.evaluation.inference.load_predictor``; missing: the run's own). A ``ckpt:RUN,KEY=VALUE`` spec's
+            own options (:func:`checkpoint_spec`) take precedence.
     """
     spec_name, kind, value = parse_spec(spec)
     name = name or spec_name
     if kind == "ckpt":
-        return load_checkpoint_method(value, device, name, inference)
+        run, own = checkpoint_spec(value, spec)
+        return load_checkpoint_method(run, device, name, {**(inference or {}), **own})
     if kind == "predictions":
         return PredictionFolder(value, name)
     from sdmnet.evaluation.sgbm import sgbm_for_split
@@ -89,6 +95,25 @@ def method_from_spec(
     if name:
         matcher.name = name
     return matcher
+
+
+def checkpoint_spec(value: str, spec: str | None = None) -> tuple[str, dict[str, str]]:
+    """A ``ckpt:`` spec's value ``RUN[,KEY=VALUE...]`` as ``(RUN, {KEY: VALUE})``, KEY one of
+    :data:`CHECKPOINT_OPTIONS` (each once); one line naming the spec otherwise. A value that is an existing path as a
+    whole is that path, commas and all. The values are checked where the checkpoint loads
+    (:func:`sdmnet.evaluation.inference.load_predictor`)."""
+    if "," not in value or Path(value).exists():
+        return value, {}
+    run, *pieces = value.split(",")
+    options: dict[str, str] = {}
+    for piece in pieces:
+        key, sep, option = piece.partition("=")
+        if not sep or key not in CHECKPOINT_OPTIONS or not option or key in options:
+            allowed = ", ".join(f"{k}=VALUE" for k in CHECKPOINT_OPTIONS)
+            why = f"{piece!r} is no checkpoint option; allowed, each once: {allowed}"
+            raise EvalError(f"--method {spec or value!r}: {why}")
+        options[key] = option
+    return run, options
 
 
 def predictions_spec(value: str) -> str:
@@ -204,10 +229,12 @@ def comparison_methods(
 
 
 __all__ = [
+    "CHECKPOINT_OPTIONS",
     "KINDS",
     "SPEC_FORMS",
     "build_checked",
     "check_before_scoring",
+    "checkpoint_spec",
     "comparison_methods",
     "method_from_spec",
     "parse_spec",

@@ -207,3 +207,46 @@ def test_inference_flag_applies_to_any_checkpoint_and_is_recorded(
     assert main(["eval", "--data", data, "--checkpoint", str(tmp_path), flag, bad]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"{flag}: invalid choice: '{bad}' (choose from {choices})" in err[0]
+
+
+@pytest.mark.parametrize(("flag", "key", "on", "bad", "choices"), INFERENCE_FLAGS)
+def test_a_checkpoint_spec_sets_its_own_inference_option(
+    tmp_path: Path,
+    one_thread: None,
+    capsys: pytest.CaptureFixture,
+    flag: str,
+    key: str,
+    on: str,
+    bad: str,
+    choices: str,
+) -> None:
+    """``--method NAME=ckpt:RUN,KEY=VALUE`` scores one checkpoint with its own setting beside the same run with the
+    command's, in one comparison: each method writes the map ``load_predictor(..., KEY=VALUE)`` gives and records its
+    setting; the spec's option wins over the command's flag; an unknown key or a bad value is one line."""
+    from sdmnet.evaluation.inference import load_predictor
+
+    write_ours_dataset(tmp_path / "data", (0, 0, 1))
+    write_checkpoint(tmp_path / "ckpt.pt", TINY_MODEL, TINY_MODEL)
+    data, run, out = str(tmp_path / "data"), str(tmp_path), tmp_path / "c"
+    args = ["compare", "--data", data, "--out", str(out), flag, on]
+    assert main([*args, "--method", f"cmd=ckpt:{run}", "--method", f"own=ckpt:{run},{key}=off"]) == 0
+    methods = json.loads((out / "comparison.json").read_text())["methods"]
+    assert {name: m["config"]["model"][key] for name, m in methods.items()} == {"cmd": on, "own": "off"}
+    sample = load_sample(tmp_path / "data" / "test" / "00000")
+    for name, value in (("cmd", on), ("own", "off")):
+        expected = load_predictor(tmp_path / "ckpt.pt", **{key: value})(sample.im0, sample.im1, sample.calib)
+        written = read_pfm(out / "methods" / name / "samples" / "00000" / "disp0.pfm")
+        np.testing.assert_allclose(written, expected, atol=1e-5)
+    cmd, own = (read_pfm(out / "methods" / n / "samples" / "00000" / "disp0.pfm") for n in ("cmd", "own"))
+    assert np.abs(cmd - own).max() > 0.0  # the two settings give two maps here
+    capsys.readouterr()
+    for spec, says in (
+        (f"ckpt:{run},{key}", f"'{key}' is no checkpoint option; allowed, each once: precision=VALUE"),
+        (f"ckpt:{run},colour=red", "'colour=red' is no checkpoint option"),
+        (f"ckpt:{run},{key}=off,{key}=off", f"'{key}=off' is no checkpoint option; allowed, each once"),
+        (f"ckpt:{run},{key}={bad}", f"{key} '{bad}': allowed checkpoint, off, "),
+    ):
+        assert main(["compare", "--data", data, "--out", str(tmp_path / "x"), "--method", spec]) == 2
+        lines = error_lines(capsys)
+        assert len(lines) == 1 and says in lines[0], lines
+    assert not (tmp_path / "x" / "comparison.json").exists()

@@ -12,6 +12,7 @@ from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, write_kitti, write_our
 from render.formats import read_pfm, write_pfm, write_png
 from sdmnet.api import CallableMethod, compare, evaluate, parse_spec
 from sdmnet.cli import main
+from sdmnet.evaluation.method_specs import checkpoint_spec
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.prediction_folder import PredictionFolder, read_prediction
 from sdmnet.evaluation.sgbm import SGBMParams, save_params
@@ -209,11 +210,22 @@ def test_compare_mixes_named_methods(data: Path, tmp_path: Path, capsys: pytest.
     assert len(lines) == 1 and "expected [NAME=]ckpt:RUN" in lines[0]
 
 
-def test_parse_spec() -> None:
+def test_parse_spec(tmp_path: Path) -> None:
     assert CallableMethod(lambda left, right, calib: left).name == "callable"  # not "<lambda>"
     assert parse_spec("a=ckpt:runs/x") == ("a", "ckpt", "runs/x")
     assert parse_spec("sgbm") == (None, "sgbm", None)
     assert parse_spec("predictions:p") == (None, "predictions", "p")
+    # a name holds no ':', so an option's '=' is not read as the name's
+    assert parse_spec("ckpt:runs/x,view_fusion=off") == (None, "ckpt", "runs/x,view_fusion=off")
+    assert parse_spec("a=ckpt:runs/x,view_fusion=off") == ("a", "ckpt", "runs/x,view_fusion=off")
+    assert checkpoint_spec("runs/x,view_fusion=off,precision=float32") == (
+        "runs/x",
+        {"view_fusion": "off", "precision": "float32"},
+    )
+    assert checkpoint_spec("runs/x") == ("runs/x", {})
+    odd = tmp_path / "run,view_fusion=off"  # an existing path is taken whole, commas and all
+    odd.mkdir()
+    assert checkpoint_spec(str(odd)) == (str(odd), {})
     for bad in ("=sgbm", "a=ckpt", "tool:x", "a=predictions:"):
         with pytest.raises(EvalError):
             parse_spec(bad)
