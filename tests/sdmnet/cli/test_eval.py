@@ -209,22 +209,16 @@ def test_inference_flag_applies_to_any_checkpoint_and_is_recorded(
     assert len(err) == 1 and f"{flag}: invalid choice: '{bad}' (choose from {choices})" in err[0]
 
 
-@pytest.mark.parametrize(("flag", "key", "on", "bad", "choices"), INFERENCE_FLAGS)
+@pytest.mark.parametrize("setting", INFERENCE_FLAGS, ids=[row[1] for row in INFERENCE_FLAGS])
 def test_a_checkpoint_spec_sets_its_own_inference_option(
-    tmp_path: Path,
-    one_thread: None,
-    capsys: pytest.CaptureFixture,
-    flag: str,
-    key: str,
-    on: str,
-    bad: str,
-    choices: str,
+    tmp_path: Path, one_thread: None, capsys: pytest.CaptureFixture, setting: tuple[str, ...]
 ) -> None:
     """``--method NAME=ckpt:RUN,KEY=VALUE`` scores one checkpoint with its own setting beside the same run with the
     command's, in one comparison: each method writes the map ``load_predictor(..., KEY=VALUE)`` gives and records its
     setting; the spec's option wins over the command's flag; an unknown key or a bad value is one line."""
     from sdmnet.evaluation.inference import load_predictor
 
+    flag, key, on, bad, _ = setting
     write_ours_dataset(tmp_path / "data", (0, 0, 1))
     write_checkpoint(tmp_path / "ckpt.pt", TINY_MODEL, TINY_MODEL)
     data, run, out = str(tmp_path / "data"), str(tmp_path), tmp_path / "c"
