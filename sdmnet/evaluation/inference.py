@@ -115,19 +115,17 @@ class Predictor:
         The disparity is the mean of the network's distribution, the one ``__call__`` returns (to float rounding);
         ``spread`` is its standard deviation in px and ``entropy`` its entropy in nats
         (:mod:`sdmnet.nn.distribution`); ``spread_lr`` adds the two views' disagreement to the spread, which costs
-        one more pass (the mirrored pair). A spread alone misses where the network is sure and wrong (a smooth
-        surface matched at the wrong depth); the two views disagree there, since each view's error is its own.
-        ``right_disparity``, the right view's disparity where the caller already has it (the scoring does), saves
-        that pass.
+        one more pass (the mirrored pair; none more with the view fusion, which makes that pass anyway,
+        :meth:`sdmnet.nn.model.SDMNet.distribution`). A spread alone misses where the network is sure and wrong (a
+        smooth surface matched at the wrong depth); the two views disagree there, since each view's error is its
+        own. ``right_disparity``, the right view's disparity where the caller already has it (the scoring does),
+        saves that pass.
         """
         left_t, right_t = self._inputs(left, right, calib)
         with torch.inference_mode():
-            dist = self.model.distribution(left_t, right_t)
-            if right_disparity is None:
-                d_right = self.model(right_t.flip(-1), left_t.flip(-1)).flip(-1)[0, 0].float().cpu().numpy()
+            dist = self.model.distribution(left_t, right_t, right_view=right_disparity is None)
         as_numpy = {key: value[0, 0].float().cpu().numpy().astype(np.float32) for key, value in dist.items()}
-        if right_disparity is not None:
-            d_right = np.asarray(right_disparity, dtype=np.float32)
+        d_right = as_numpy.pop("right") if right_disparity is None else np.asarray(right_disparity, dtype=np.float32)
         disagreement = left_right_difference(as_numpy["mean"], d_right)
         finite = np.isfinite(disagreement)
         worst = float(disagreement[finite].max()) if finite.any() else 0.0

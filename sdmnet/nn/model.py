@@ -214,10 +214,17 @@ class SDMNet(nn.Module):
                 return agg(self._volume(feats))
             return agg.head(checkpointed(lambda f: agg.stem(self._volume(f)), agg, feats), recompute=True)
 
-    def distribution(self, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+    def distribution(
+        self, left: torch.Tensor, right: torch.Tensor, right_view: bool = False
+    ) -> dict[str, torch.Tensor]:
         """The left view's disparity distribution (:func:`sdmnet.nn.distribution.distribution_of_scores`): its
         ``mean`` (the disparity ``forward`` returns, to float rounding), ``std`` in px and ``entropy`` in nats,
-        each (B, 1, H, W). Inference only (no autograd through the band loop)."""
+        each (B, 1, H, W). Inference only (no autograd through the band loop).
+
+        ``right_view`` adds ``right``, the right view's disparity as ``forward`` of the mirrored pair gives it (to
+        float rounding). With :attr:`fuses_views` the pass of the mirrored pair is made anyway, so the right view
+        costs nothing more: two passes in all, where the distribution and then ``forward`` would take four.
+        """
         h, w = left.shape[-2:]
         padded = pad_to_multiple(left), pad_to_multiple(right)
         score = self._scores(self.features_of(torch.cat(padded, dim=0)))
@@ -225,8 +232,15 @@ class SDMNet(nn.Module):
         out = {key: value[..., :h, :w] for key, value in out.items()}
         if self.fills_border:
             out["mean"] = fill_unmatched(out["mean"])
+        if not (self.fuses_views or right_view):
+            return out
+        d_right = self._single(right.flip(-1), left.flip(-1)).flip(-1)
         if self.fuses_views:
-            out["mean"] = fuse_views(out["mean"], self._single(right.flip(-1), left.flip(-1)).flip(-1))
+            d_left = out["mean"]
+            out["mean"] = fuse_views(d_left, d_right)
+            d_right = fuse_views(d_right.flip(-1), d_left.flip(-1)).flip(-1)
+        if right_view:
+            out["right"] = d_right
         return out
 
     @property

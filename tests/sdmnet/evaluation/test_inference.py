@@ -114,3 +114,24 @@ def test_both_views_at_once_are_the_two_calls(run: Trainer, view_fusion: str) ->
     np.testing.assert_array_equal(d_right, predictor(right[:, ::-1].copy(), left[:, ::-1].copy())[:, ::-1])
     for got, want in zip(predict_both(predictor, left, right, None), (d_left, d_right), strict=True):
         np.testing.assert_array_equal(got, want)  # the scoring's both views come from the one call
+
+
+@pytest.mark.parametrize("view_fusion", ["off", "mean"])
+def test_uncertainty_without_the_right_view_takes_two_passes(
+    run: Trainer, view_fusion: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``predict_uncertain`` without the right view's map gives the maps it gives when handed the right view of the
+    call on the mirrored pair, from two passes of the 2D features with the view fusion or without."""
+    predictor = load_predictor(run.ckpt_path, border_fill="row", view_fusion=view_fusion)
+    left, right, _ = shifted_pair(27, 45, 6.0, 0.0, seed=4)
+    d_right = predictor(right[:, ::-1].copy(), left[:, ::-1].copy())[:, ::-1]
+    given, given_maps = predictor.predict_uncertain(left, right, right_disparity=d_right)
+    passes = []
+    features_of = predictor.model.features_of
+    monkeypatch.setattr(predictor.model, "features_of", lambda images: passes.append(1) or features_of(images))
+    disp, maps = predictor.predict_uncertain(left, right)
+    assert len(passes) == 2
+    np.testing.assert_allclose(disp, given, atol=1e-5, rtol=0)
+    assert list(maps) == list(given_maps)
+    for key in maps:
+        np.testing.assert_allclose(maps[key], given_maps[key], atol=1e-4, rtol=0)
