@@ -14,10 +14,11 @@ A notebook or a training loop hands over its own function; the outputs are those
     compare("data/acrylic-cpu", {"mine": predict, "bm": "predictions:runs/bm", "sgbm": "sgbm"}, "runs/cmp")
 
 A *method* here is any of: a callable ``(left, right, calib) -> disparity``; a method spec string as
-``sdmnet compare --method`` takes it (``ckpt:RUN``, ``sgbm``, ``sgbm:PARAMS.json``, ``predictions:DIR``, each
-optionally ``NAME=...``); a :class:`pathlib.Path` (or a string that is no spec) of a prediction folder; or a
-ready method object (:class:`~sdmnet.evaluation.prediction_folder.PredictionFolder`,
-:class:`~sdmnet.evaluation.sgbm.SGBMMatcher`, a checkpoint method).
+``sdmnet compare --method`` takes it (``ckpt:RUN``, ``ckpt:RUN,view_fusion=off`` with that checkpoint's own
+inference options, ``sgbm``, ``sgbm:PARAMS.json``, ``predictions:DIR``, each optionally ``NAME=...``); a
+:class:`pathlib.Path` (or a string that is no spec) of a prediction folder; or a ready method object
+(:class:`~sdmnet.evaluation.prediction_folder.PredictionFolder`, :class:`~sdmnet.evaluation.sgbm.SGBMMatcher`, a
+checkpoint method).
 
 A plain callable runs twice per pair, on the pair and on the mirrored pair, for the right view's reconstruction
 score (like our methods); ``right_view=False`` runs it once and scores the left view's reconstruction only,
