@@ -162,6 +162,11 @@ def fuse_views(d_left: torch.Tensor, d_right: torch.Tensor) -> torch.Tensor:
     return torch.where(inside, 0.5 * (d_left + warp_right_to_left(d_right, d_left)), d_left)
 
 
+def fuse_both_views(d_left: torch.Tensor, d_right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(d_l, d_r)`` each fused with the other at its match (:func:`fuse_views`, the right view on mirrored maps)."""
+    return fuse_views(d_left, d_right), fuse_views(d_right.flip(-1), d_left.flip(-1)).flip(-1)
+
+
 class SDMNet(nn.Module):
     """The self-supervised disparity network of the paper (PSMNet backbone, both views, one set of weights)."""
 
@@ -234,11 +239,9 @@ class SDMNet(nn.Module):
             out["mean"] = fill_unmatched(out["mean"])
         if not (self.fuses_views or right_view):
             return out
-        d_right = self._single(right.flip(-1), left.flip(-1)).flip(-1)
+        d_right = self._single_right(left, right)
         if self.fuses_views:
-            d_left = out["mean"]
-            out["mean"] = fuse_views(d_left, d_right)
-            d_right = fuse_views(d_right.flip(-1), d_left.flip(-1)).flip(-1)
+            out["mean"], d_right = fuse_both_views(out["mean"], d_right)
         if right_view:
             out["right"] = d_right
         return out
@@ -272,15 +275,17 @@ class SDMNet(nn.Module):
         disp = self._match(pad_to_multiple(left), pad_to_multiple(right))[..., :h, :w]
         return fill_unmatched(disp) if self.fills_border else disp
 
+    def _single_right(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """The right view's disparity from a pass of the mirrored pair, ``flip(_single(flip(I_r), flip(I_l)))``."""
+        return self._single(right.flip(-1), left.flip(-1)).flip(-1)
+
     def inference_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(d_l, d_r)`` as inference gives them, from two passes: the left view as ``forward`` matches it and the
         right view as ``forward`` of the mirrored pair does, ``flip(forward(flip(I_r), flip(I_l)))``. Each pass is
         filled where :attr:`fills_border`; where :attr:`fuses_views` each view is then fused with the other
         (:func:`fuse_views`), which ``forward`` alone would take two passes for each view to do."""
-        d_left, d_right = self._single(left, right), self._single(right.flip(-1), left.flip(-1)).flip(-1)
-        if not self.fuses_views:
-            return d_left, d_right
-        return fuse_views(d_left, d_right), fuse_views(d_right.flip(-1), d_left.flip(-1)).flip(-1)
+        d_left, d_right = self._single(left, right), self._single_right(left, right)
+        return fuse_both_views(d_left, d_right) if self.fuses_views else (d_left, d_right)
 
     def both_views(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(d_l, d_r)``, each (B, 1, H, W) px, from one batched pass with the mirrored pair.
