@@ -40,6 +40,9 @@ TRAIN_PRECISION_HELP = (
 # inference (eval, compare, predict, measure) may also keep the checkpoint's own
 # (sdmnet.evaluation.inference.load_predictor)
 INFERENCE_PRECISIONS = ("checkpoint", *PRECISION_CHOICES)
+# How a trained checkpoint may run without retraining: the keyword options of load_predictor, --precision,
+# --border-fill and --view-fusion on the scoring commands, and the KEY of a ckpt:RUN,KEY=VALUE method spec.
+INFERENCE_OPTIONS = ("precision", "border_fill", "view_fusion")
 
 
 @dataclass(frozen=True)

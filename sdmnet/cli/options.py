@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from phantom.common.cli import float_range, int_range
 from phantom.common.config import UserError
-from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS, VIEW_FUSIONS
+from sdmnet.config import BORDER_FILLS, INFERENCE_OPTIONS, INFERENCE_PRECISIONS, VIEW_FUSIONS
 from sdmnet.data.pairs import FORMATS
 from sdmnet.evaluation.intervals import Bootstrap
 
@@ -70,8 +70,8 @@ def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the chec
 
 def inference_options(args: argparse.Namespace) -> dict[str, str]:
     """The keyword arguments of :func:`sdmnet.evaluation.inference.load_predictor` that the device arguments give,
-    ``device`` apart: ``precision``, ``border_fill`` and ``view_fusion``."""
-    return {"precision": args.precision, "border_fill": args.border_fill, "view_fusion": args.view_fusion}
+    ``device`` apart: :data:`sdmnet.config.INFERENCE_OPTIONS`."""
+    return {key: getattr(args, key) for key in INFERENCE_OPTIONS}
 
 
 def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyExclusiveGroup:

@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+from sdmnet.config import INFERENCE_OPTIONS
 from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.methods import EvalError, load_checkpoint_method
 from sdmnet.evaluation.prediction_folder import PredictionFolder
@@ -26,7 +27,7 @@ from sdmnet.evaluation.scoring import check_unseen, is_checkpoint_method, scored
 
 KINDS = ("ckpt", "sgbm", "predictions")
 SPEC_FORMS = "[NAME=]ckpt:RUN[,KEY=VALUE...], [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
-CHECKPOINT_OPTIONS = ("precision", "border_fill", "view_fusion")
+CHECKPOINT_OPTIONS = INFERENCE_OPTIONS
 
 
 def parse_spec(spec: str) -> tuple[str | None, str, str | None]:
