@@ -40,9 +40,12 @@ TRAIN_PRECISION_HELP = (
 # inference (eval, compare, predict, measure) may also keep the checkpoint's own
 # (sdmnet.evaluation.inference.load_predictor)
 INFERENCE_PRECISIONS = ("checkpoint", *PRECISION_CHOICES)
+# The model settings that change inference only (a trained checkpoint can run either way), with their values;
+# each has the command flag --KEY (underscores as hyphens).
+INFERENCE_SETTINGS = {"border_fill": BORDER_FILLS, "view_fusion": VIEW_FUSIONS}
 # How a trained checkpoint may run without retraining: the keyword options of load_predictor, --precision,
 # --border-fill and --view-fusion on the scoring commands, and the KEY of a ckpt:RUN,KEY=VALUE method spec.
-INFERENCE_OPTIONS = ("precision", "border_fill", "view_fusion")
+INFERENCE_OPTIONS = ("precision", *INFERENCE_SETTINGS)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ import torch
 
 from phantom.common.config import UserError
 from render.formats import Calib
-from sdmnet.config import BORDER_FILLS, INFERENCE_PRECISIONS, VIEW_FUSIONS, to_dict
+from sdmnet.config import INFERENCE_PRECISIONS, INFERENCE_SETTINGS, to_dict
 from sdmnet.evaluation.stereo_confidence import left_right_difference
 from sdmnet.nn.checkpoint import CheckpointError, load_checkpoint_config, read_checkpoint, stored_pairs
 from sdmnet.nn.device import resolve_device
@@ -204,18 +204,19 @@ def load_predictor(
         CheckpointError: a missing file, not an SDMNet checkpoint, one of another configuration, or an unknown
             precision (one line).
     """
-    for key, value, allowed in (("border_fill", border_fill, BORDER_FILLS), ("view_fusion", view_fusion, VIEW_FUSIONS)):
-        if value not in ("checkpoint", *allowed):
-            raise CheckpointError(f"{key} {value!r}: allowed checkpoint, {', '.join(allowed)}")
+    requested = {"border_fill": border_fill, "view_fusion": view_fusion}
+    for key, allowed in INFERENCE_SETTINGS.items():
+        if requested[key] not in ("checkpoint", *allowed):
+            raise CheckpointError(f"{key} {requested[key]!r}: allowed checkpoint, {', '.join(allowed)}")
     path = Path(checkpoint)
     dev = resolve_device(device)
     config = load_checkpoint_config(path)
     trained = config.model.precision
     used = inference_precision(trained, precision, dev)
     ckpt = read_checkpoint(path)
-    fill = config.model.border_fill if border_fill == "checkpoint" else border_fill
-    fusion = config.model.view_fusion if view_fusion == "checkpoint" else view_fusion
-    model = SDMNet(replace(config.model, precision=used, border_fill=fill, view_fusion=fusion))
+    # what this predictor does: the run's own settings where the caller keeps them, overrides included
+    settings = {key: getattr(config.model, key) if value == "checkpoint" else value for key, value in requested.items()}
+    model = SDMNet(replace(config.model, precision=used, **settings))
     try:
         model.load_state_dict(ckpt["ema"]["weights"] if "ema" in ckpt else ckpt["model"])
     except RuntimeError as exc:
@@ -235,7 +236,7 @@ def load_predictor(
     if used != trained:
         log.info("%s was trained in %s and runs in %s", path, trained, used)
     info = to_dict(config)
-    info["model"].update(border_fill=fill, view_fusion=fusion)  # what this predictor does, overrides included
+    info["model"].update(settings)
     info.update(
         checkpoint=str(path),
         iteration=int(ckpt["iteration"]),

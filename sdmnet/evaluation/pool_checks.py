@@ -18,11 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from phantom.common.config import UserError
+from sdmnet.config import INFERENCE_SETTINGS
 from sdmnet.provenance import PairRecord
 
 log = logging.getLogger("sdmnet.evaluation.pool")  # the log of ``sdmnet pool``, whose step these checks are
-# Model settings that change inference only (a checkpoint can run either way): each, and how to set it.
-INFERENCE_SETTINGS = {"border_fill": "--border-fill", "view_fusion": "--view-fusion"}
 
 
 @dataclass(frozen=True)
@@ -170,11 +169,11 @@ def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | N
                     f"{_precision_text(first.precisions.get(name))} in {first.folder}; pool runs of one precision"
                 )
             mine, theirs = cmp.inference.get(name) or {}, first.inference.get(name) or {}
-            for key, flag in INFERENCE_SETTINGS.items():
+            for key in INFERENCE_SETTINGS:
                 if mine.get(key) != theirs.get(key):
                     raise UserError(
                         f"{cmp.folder}: method {name!r} ran with {key} {mine.get(key)!r}, but with "
-                        f"{theirs.get(key)!r} in {first.folder}; pool runs of one {key} ({flag})"
+                        f"{theirs.get(key)!r} in {first.folder}; pool runs of one {key} (--{key.replace('_', '-')})"
                     )
         if cmp.data != first.data:
             log.info(
