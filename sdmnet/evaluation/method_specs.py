@@ -1,7 +1,7 @@
 """Method specs, as ``sdmnet compare --method`` and :mod:`sdmnet.api` take them: ``[NAME=]KIND[:VALUE]``.
 
 ``ckpt:RUN`` (an SDMNet run folder or ``ckpt.pt``; ``ckpt:RUN,KEY=VALUE,...`` sets that checkpoint's own inference
-options, :data:`CHECKPOINT_OPTIONS`, over the command's: ``nofusion=ckpt:RUN,view_fusion=off`` beside
+options, :data:`sdmnet.config.INFERENCE_OPTIONS`, over the command's: ``nofusion=ckpt:RUN,view_fusion=off`` beside
 ``ckpt:RUN`` scores one run both ways in one comparison), ``sgbm`` (tuned on ``DATA/val``, never on the scored split;
 stored parameters reused only while ``DATA/val``'s content hash is the one they were tuned on),
 ``sgbm:PARAMS.json`` (used as asked; its ``tuning`` record says ``tuned_on_hash`` and whether it is that of
@@ -27,7 +27,6 @@ from sdmnet.evaluation.scoring import check_unseen, is_checkpoint_method, scored
 
 KINDS = ("ckpt", "sgbm", "predictions")
 SPEC_FORMS = "[NAME=]ckpt:RUN[,KEY=VALUE...], [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
-CHECKPOINT_OPTIONS = INFERENCE_OPTIONS
 
 
 def parse_spec(spec: str) -> tuple[str | None, str, str | None]:
@@ -100,8 +99,8 @@ def method_from_spec(
 
 def checkpoint_spec(value: str, spec: str | None = None) -> tuple[str, dict[str, str]]:
     """A ``ckpt:`` spec's value ``RUN[,KEY=VALUE...]`` as ``(RUN, {KEY: VALUE})``, KEY one of
-    :data:`CHECKPOINT_OPTIONS` (each once); one line naming the spec otherwise. A value that is an existing path as a
-    whole is that path, commas and all. The values are checked where the checkpoint loads
+    :data:`sdmnet.config.INFERENCE_OPTIONS` (each once); one line naming the spec otherwise. A value that is an
+    existing path as a whole is that path, commas and all. The values are checked where the checkpoint loads
     (:func:`sdmnet.evaluation.inference.load_predictor`)."""
     if "," not in value or Path(value).exists():
         return value, {}
@@ -109,8 +108,8 @@ def checkpoint_spec(value: str, spec: str | None = None) -> tuple[str, dict[str,
     options: dict[str, str] = {}
     for piece in pieces:
         key, sep, option = piece.partition("=")
-        if not sep or key not in CHECKPOINT_OPTIONS or not option or key in options:
-            allowed = ", ".join(f"{k}=VALUE" for k in CHECKPOINT_OPTIONS)
+        if not sep or key not in INFERENCE_OPTIONS or not option or key in options:
+            allowed = ", ".join(f"{k}=VALUE" for k in INFERENCE_OPTIONS)
             why = f"{piece!r} is no checkpoint option; allowed, each once: {allowed}"
             raise EvalError(f"--method {spec or value!r}: {why}")
         options[key] = option
@@ -230,7 +229,6 @@ def comparison_methods(
 
 
 __all__ = [
-    "CHECKPOINT_OPTIONS",
     "KINDS",
     "SPEC_FORMS",
     "build_checked",
