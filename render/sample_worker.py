@@ -22,6 +22,7 @@ import numpy as np
 from phantom.common.config import UserError, resolve_preset, to_dict
 from phantom.common.files import atomic_write_json
 from phantom.common.versions import software_versions
+from phantom.scene_config import PhantomConfig
 from render.formats import Calib, write_sample
 from render.provenance import renderer_record
 from render.rig import RigConfig, load_rig
@@ -30,7 +31,13 @@ from render.scene.camera_model import apply_camera
 from render.scene.denoise import denoise_view, resolve_method
 from render.scene.materials import SceneRenderConfig, load_scene_render_config
 from render.scene.quality import QualityConfig, load_quality
-from render.scene.variation import labels_tissue_ior, load_variation, search_range_check, vary_render_config
+from render.scene.variation import (
+    VariationConfig,
+    labels_tissue_ior,
+    load_variation,
+    search_range_check,
+    vary_render_config,
+)
 from render.variant import set_variant, variant_versions
 
 log = logging.getLogger("veinstereo.render")
@@ -192,6 +199,25 @@ def _as_grey(image: Any) -> np.ndarray:
     return data.astype(np.float64).mean(axis=2).astype(np.float32) if data.ndim == 3 else data
 
 
+def load_scene_tables(scene: str | Path) -> tuple[PhantomConfig, SceneRenderConfig, VariationConfig | None]:
+    """Every table of a scene preset that a sample reads: ``[phantom]``, the render tables, ``[variation]``.
+
+    The dataset factory calls it before it writes anything, so that a bad key or value stops the run with one
+    line while the output folder is still untouched, not in the first worker after the manifest is written.
+
+    Returns:
+        the phantom config, the scene's render config (materials, lights, camera model) and its variation table
+        (None where it has none).
+
+    Raises:
+        ConfigError: an unknown key, a wrong type or a value out of range (one line naming file and key).
+    """
+    from phantom.generate import load_phantom_config
+
+    path = resolve_preset(scene)
+    return load_phantom_config(path), load_scene_render_config(path), load_variation(path)
+
+
 def render_sample(
     scene: str | Path,
     rig: str,
@@ -220,20 +246,19 @@ def render_sample(
     Raises:
         UserError: a bad preset, or a phantom outside the field of view (one line).
     """
-    from phantom.generate import load_phantom_config, make_phantom, write_phantom_files
+    from phantom.generate import make_phantom, write_phantom_files
     from render.labels.disparity import labels_for_phantom
 
     t_start = time.perf_counter()
     scene_path = resolve_preset(scene)
-    rig_cfg, quality_cfg, variation = load_rig(rig), load_quality(quality), load_variation(scene_path)
-    scene_cfg, drawn = vary_render_config(variation, load_scene_render_config(scene_path), int(seed))
+    rig_cfg, quality_cfg = load_rig(rig), load_quality(quality)
+    phantom_cfg, base_cfg, variation = load_scene_tables(scene_path)
+    scene_cfg, drawn = vary_render_config(variation, base_cfg, int(seed))
     choice = _start_renderer(threads)
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
-    phantom = make_phantom(
-        load_phantom_config(scene_path), int(seed), accept=search_range_check(rig_cfg, scene_cfg, variation)
-    )
+    phantom = make_phantom(phantom_cfg, int(seed), accept=search_range_check(rig_cfg, scene_cfg, variation))
     check_field_of_view(phantom, rig_cfg)
     timings["phantom"] = time.perf_counter() - start
 

@@ -104,11 +104,18 @@ def _resolve_quality(name: str) -> dict[str, Any]:
 
 
 def resolve_spec(spec: DatasetSpec) -> dict[str, Any]:
-    """The dataset's resolved configuration as written into the manifest (raises on a bad preset)."""
+    """The dataset's resolved configuration as written into the manifest.
+
+    Raises:
+        UserError: a preset that is not found, or any of its tables with a bad key or value (one line), checked
+            here so that nothing is written for a configuration that cannot render.
+    """
     from render.rig import load_rig
+    from render.sample_worker import load_scene_tables
 
     scene_path = resolve_preset(spec.scene).resolve()
     rig = load_rig(spec.rig)
+    load_scene_tables(scene_path)
     return {
         "scene": {"path": str(scene_path), "resolved": load_toml(scene_path)},
         "rig": {"name": spec.rig, "resolved": to_dict(rig)},

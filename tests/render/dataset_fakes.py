@@ -158,7 +158,7 @@ def manifest_without_meta(root: Path, *, images: bool = True) -> dict:
 def write_scene(folder: Path) -> str:
     """A scene preset file for the fake renderer (its content is what the manifest records)."""
     path = Path(folder) / "scene.toml"
-    path.write_text('[phantom]\nkind = "acrylic"\n')
+    path.write_text('[phantom]\nscene = "acrylic"\n')
     return str(path)
 
 

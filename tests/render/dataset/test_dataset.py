@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -75,6 +76,28 @@ def test_bad_split_shard_and_preset_are_one_line_errors(tmp_path, scene) -> None
     with pytest.raises(UserError, match="preset not found"):
         generate(make(str(tmp_path / "missing.toml")), out, sample_fn=fake_sample, progress=False)
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("table", "expected"),
+    [
+        ("[phantom.vessels]\ndiameter_mm = -3.0\n", "key 'phantom.vessels.diameter_mm' = -3.0 is out of range"),
+        ("[materials]\nslab_roughness = 1.5\n", "key 'materials.slab_roughness' = 1.5 is out of range"),
+        ("[variation]\nlight_gian = [0.9, 1.1]\n", "unknown key 'variation.light_gian'"),
+    ],
+)
+def test_bad_scene_value_stops_before_the_folder_is_made_and_the_fix_then_runs_there(
+    tmp_path, scene, table, expected
+) -> None:
+    good = Path(scene).read_text()
+    Path(scene).write_text(good + table)
+    out = tmp_path / "ds"
+    with pytest.raises(UserError, match=re.escape(expected)):
+        generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert not out.exists()  # no manifest of a config that cannot render, which the fixed run would then refuse
+    Path(scene).write_text(good)
+    report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered, report.complete) == (0, 4, True)
 
 
 def test_layout_manifest_checksums_and_per_sample_seeds(tmp_path, scene) -> None:
