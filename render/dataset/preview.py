@@ -16,6 +16,7 @@ import numpy as np
 from phantom.common.config import DatasetError
 from render.formats import image_to_float, load_sample, read_manifest, write_png
 from render.formats.colour import colorize_disparity
+from render.formats.manifest import check_dataset_folder
 
 COLUMNS = ("left", "right", "disparity", "vessels", "occlusion")
 HEADER_PX = 22
@@ -125,6 +126,7 @@ def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
 def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLayout:
     """Write the contact sheet of up to ``count`` samples of the dataset ``root`` as a PNG at ``out``."""
     root = Path(root)
+    check_dataset_folder(root)
     folders = pick_samples(root, count)
     if not folders:
         raise DatasetError(f"{root}: no finished sample to preview")

@@ -32,7 +32,7 @@ from render.formats import (
     read_sample_checksums,
     sha256_file,
 )
-from render.formats.manifest import verify_files
+from render.formats.manifest import check_dataset_folder, verify_files
 
 REQUIRED_FILES = (*SAMPLE_IMAGES, *SAMPLE_LABELS, "calib.txt", "meta.json", "phantom.json")
 MASK_VALUES = (0, 128, 255)
@@ -273,12 +273,7 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
         a :class:`ValidationReport`; ``report.ok`` is True when nothing is wrong.
     """
     root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: dataset folder not found; allowed: a folder made by vein-factory dataset")
-    if not (root / "manifest.json").exists() and not any(root.glob(f"*/*/{SAMPLE_CHECKSUMS}")):
-        raise DatasetError(
-            f"{root}: holds no manifest.json and no sample folders; allowed: a folder made by vein-factory dataset"
-        )
+    check_dataset_folder(root)
     report = ValidationReport(root=root)
     try:
         manifest = read_manifest(root / "manifest.json")

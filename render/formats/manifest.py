@@ -46,6 +46,18 @@ def checksum_tree(folder: Path) -> dict[str, str]:
     return {p.relative_to(folder).as_posix(): sha256_file(p) for p in files}
 
 
+def check_dataset_folder(root: Path) -> None:
+    """Refuse, in one line, a ``root`` that is not a folder or holds neither a manifest nor a sample folder.
+
+    What ``validate`` and ``preview`` say when they are pointed at the wrong folder, before any other reading.
+    """
+    allowed = "allowed: a folder made by vein-factory dataset"
+    if not root.is_dir():
+        raise DatasetError(f"{root}: dataset folder not found; {allowed}")
+    if not (root / "manifest.json").exists() and not any(root.glob(f"*/*/{SAMPLE_CHECKSUMS}")):
+        raise DatasetError(f"{root}: holds no manifest.json and no sample folders; {allowed}")
+
+
 def read_manifest(path: Path) -> dict[str, Any]:
     """Read a manifest (or shard manifest); an unreadable one is a one-line :class:`DatasetError`."""
     try:

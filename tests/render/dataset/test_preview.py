@@ -63,5 +63,16 @@ def test_preview_command_writes_the_sheet(tmp_path, scene, capsys) -> None:
     assert main(["preview", str(root), "--out", str(tmp_path / "sheet.png"), "--count", "5"]) == 0
     sheet = read_png(tmp_path / "sheet.png")
     assert sheet.ndim == 3 and "2 samples" in capsys.readouterr().out
-    assert main(["preview", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.png")]) == 2
+    (tmp_path / "empty").mkdir()
+    for folder, said in [
+        ("nothing", "dataset folder not found"),
+        ("empty", "holds no manifest.json and no sample folders"),
+    ]:
+        assert main(["preview", str(tmp_path / folder), "--out", str(tmp_path / "x.png")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()  # the same line as validate's for the same folder
+        assert err == [
+            f"vein-factory: error: {tmp_path / folder}: {said}; allowed: a folder made by vein-factory dataset"
+        ]
+        assert main(["validate", str(tmp_path / folder)]) == 2
+        assert capsys.readouterr().err.strip().splitlines() == err
     assert not (tmp_path / "x.png").exists()
