@@ -40,7 +40,16 @@ class CommandParser(argparse.ArgumentParser):
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Keeps the example block of the epilog as written and shows defaults."""
+    """Keeps the example block of the epilog as written and shows defaults.
+
+    A help text that says its own default in words (``(default: all cores)``) keeps it, without argparse's
+    ``(default: None)`` after it.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.help and "(default:" in action.help:
+            return action.help
+        return super()._get_help_string(action)
 
 
 def int_range(low: int | None = None, high: int | None = INT_MAX) -> Callable[[str], int]:
