@@ -63,8 +63,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{DATASET} --out {{file}}/ds", ("--out {file}/ds", REGULAR_FILE)),
     (f"{DATASET} --n 4 --out {{data}}", ("{data}/manifest.json", "checksums.json", "--overwrite")),
     # vein-factory preview
-    ("preview {missing} --out {out}/sheet.png", ("{missing}/manifest.json",)),
-    ("preview {empty} --out {out}/sheet.png", ("{empty}/manifest.json",)),
+    ("preview {missing} --out {out}/sheet.png", ("{missing}", "dataset folder not found")),
+    ("preview {empty} --out {out}/sheet.png", ("{empty}", "holds no manifest.json and no sample folders")),
     ("preview {factory} --count 0 --out {out}/sheet.png", ("--count", "0", ">= 1")),
     ("preview {factory_trunc} --out {out}/sheet.png", ("{factory_trunc}/train/00000/im0.png",)),
     ("preview {factory} --out {file}/sheet.png", ("--out {file}/sheet.png", REGULAR_FILE)),
