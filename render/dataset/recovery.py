@@ -4,7 +4,8 @@ A manifest that cannot be read (cut short, garbage) or is gone is rebuilt from t
 carries its own ``checksums.json`` (its index, seed, the digest of the dataset configuration and the sha256 of
 its files). Samples that verify against it are kept, the others are rendered again; the unreadable manifest is
 kept as ``manifest.json.damaged`` and ``DIR/recovery.json`` says what was rebuilt. A manifest or sample record
-of another configuration stops the command (nothing is thrown away); ``--overwrite`` clears the folder first,
+of another configuration stops the command (nothing is thrown away), unless the folder holds no finished sample
+at all (a first sample that failed on its scene); ``--overwrite`` clears the folder first,
 files derived from the old images included (:data:`DERIVED_FILES`). What a rebuild writes waits for
 :meth:`Reopened.commit`, so the checks the factory makes after reopening still stop it with nothing written.
 """
@@ -106,12 +107,7 @@ def prepare_root(root: Path, config: dict[str, Any], spec: DatasetSpec, overwrit
         else:
             return Reopened()
     if overwrite:
-        for name in ("manifest.json", *DATASET_ENTRIES):
-            target = root / name
-            if target.is_dir():
-                shutil.rmtree(target)
-            elif target.exists():
-                target.unlink()
+        _clear(root)
         log.info("%s: --overwrite: removed the previous dataset and the files derived from it", root)
         return Reopened()
     done: dict[int, dict[str, Any]] = {}
@@ -124,6 +120,14 @@ def prepare_root(root: Path, config: dict[str, Any], spec: DatasetSpec, overwrit
             unreadable.append((path, str(exc)))
             continue
         diff = first_difference(config_identity(data["config"]), config_identity(config))
+        if diff and _nothing_finished(root, manifests):
+            log.warning(
+                "%s: no sample of the configuration it records was finished (%s); starting this one in its place",
+                path,
+                _there_now(diff),
+            )
+            _clear(root)
+            return Reopened()
         if diff:
             raise DatasetError(
                 f"{path}: this folder holds a dataset made with another configuration ({_there_now(diff)}); "
@@ -152,6 +156,37 @@ def prepare_root(root: Path, config: dict[str, Any], spec: DatasetSpec, overwrit
         reopened.renderer = renderer
         return reopened
     return Reopened(list(done.values()), None, renderer)
+
+
+def _clear(root: Path) -> None:
+    """Remove the manifest and everything else the factory or the commands deriving from it store in ``root``."""
+    for name in ("manifest.json", *DATASET_ENTRIES):
+        target = root / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()
+
+
+def _nothing_finished(root: Path, manifests: list[Path]) -> bool:
+    """True when a folder's one manifest records no finished sample and the folder holds no sample or derived file.
+
+    That is what a run leaves when its first sample fails on the scene itself (a phantom that cannot be placed, or
+    one outside the field of view), which no key check can tell before rendering: nothing in it was rendered, so
+    the corrected scene may start in its place rather than be refused as another configuration. Shard progress
+    files are never taken over (another shard's job may still be running with them).
+    """
+    if manifests != [root / "manifest.json"]:
+        return False
+    if not {p.name for p in root.iterdir()} <= {"manifest.json", ".work", *SPLITS}:
+        return False
+    if any((root / split).is_dir() and any((root / split).iterdir()) for split in SPLITS):
+        return False
+    try:
+        samples = read_manifest(root / "manifest.json")["samples"]
+    except ManifestUnreadableError:
+        return False
+    return not any(entry.get("status") == "done" for entry in samples)
 
 
 def _looks_like_dataset(root: Path) -> bool:

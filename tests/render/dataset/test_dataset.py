@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from dataset_fakes import (
     RENDEZVOUS,
+    SCENES,
     current_rule_sample,
     failing_sample,
     fake_sample,
@@ -98,6 +99,31 @@ def test_bad_scene_value_stops_before_the_folder_is_made_and_the_fix_then_runs_t
     Path(scene).write_text(good)
     report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
     assert (report.kept, report.rendered, report.complete) == (0, 4, True)
+
+
+def test_a_scene_whose_first_sample_fails_leaves_a_folder_the_fixed_scene_takes_over(tmp_path, caplog) -> None:
+    # No key check can tell that vessels do not fit their region; the first real sample finds out, after the
+    # manifest is written. Nothing was rendered, so the fixed scene must not be refused as another configuration.
+    good = (SCENES / "acrylic.toml").read_text()
+    scene = tmp_path / "scene.toml"
+    scene.write_text(good.replace("region_x_mm = [-25.0, 75.0]", "region_x_mm = [140.0, 185.0]"))
+    out = tmp_path / "ds"
+    spec = make(str(scene), n=3, split=(1, 1, 1))
+    with pytest.raises(UserError, match=r"cannot place 4 vessels.*region_x_mm \(140.0, 185.0\)"):
+        generate(spec, out, progress=False)
+    assert (out / "manifest.json").exists()
+    scene.write_text(good)
+    report = generate(spec, out, sample_fn=fake_sample, progress=False)
+    assert (report.kept, report.rendered, report.complete) == (0, 3, True)
+    assert "region_x_mm: [140.0, 185.0] there, [-25.0, 75.0] now); starting this one in its place" in caplog.text
+    recorded = json.loads((out / "manifest.json").read_text())["config"]["scene"]["resolved"]
+    assert recorded["phantom"]["region_x_mm"] == [-25, 75]
+    # Once a sample is finished, another configuration is refused again and the folder is left as it is.
+    before = labels_of(out), (out / "manifest.json").read_bytes()
+    scene.write_text(good.replace("region_x_mm = [-25.0, 75.0]", "region_x_mm = [-20.0, 70.0]"))
+    with pytest.raises(DatasetError, match=r"another configuration \(scene.phantom.region_x_mm: \[-25.0, 75.0\]"):
+        generate(spec, out, sample_fn=fake_sample, progress=False)
+    assert (labels_of(out), (out / "manifest.json").read_bytes()) == before
 
 
 def test_layout_manifest_checksums_and_per_sample_seeds(tmp_path, scene) -> None:
