@@ -24,7 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.common.config import ConfigError, UserError, from_table, load_toml, param, repo_root, validate
+from phantom.common.config import (
+    ConfigError,
+    UserError,
+    from_table,
+    load_toml,
+    own_preset_table,
+    param,
+    repo_root,
+    validate,
+)
 from render.formats import Calib
 
 RIGS_FILE = "rigs.toml"
@@ -199,15 +208,7 @@ def load_rig(name_or_path: str | Path) -> RigConfig:
     """
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.is_file():
-        data = load_toml(path)
-        tables = {k: v for k, v in data.items() if isinstance(v, dict)}
-        if "rig" in tables:
-            key = "rig"
-        elif len(tables) == 1:
-            key = next(iter(tables))
-        else:
-            raise RigError(f"{path}: needs a [rig] table or exactly one table, found {sorted(tables) or 'none'}")
-        table = dict(tables[key])
+        key, table = own_preset_table(path, "rig")
         table.setdefault("name", path.stem if key == "rig" else key)
         return from_table(RigConfig, table, source=str(path), section=key)
     source = repo_root() / "scenes" / RIGS_FILE

@@ -232,6 +232,21 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
 
 
+def own_preset_table(path: str | Path, section: str) -> tuple[str, dict[str, Any]]:
+    """The table of a user's own preset file: ``[section]``, or the file's only table, with its name.
+
+    Raises:
+        ConfigError: a missing or unparsable file, or one with neither ``[section]`` nor exactly one table.
+    """
+    tables = {k: v for k, v in load_toml(path).items() if isinstance(v, dict)}
+    if section in tables:
+        return section, dict(tables[section])
+    if len(tables) == 1:
+        key = next(iter(tables))
+        return key, dict(tables[key])
+    raise ConfigError(f"{path}: needs a [{section}] table or exactly one table, found {sorted(tables) or 'none'}")
+
+
 def load_section(cls: type[T], path: str | Path, section: str, *, required: bool = False) -> T:
     """Load ``[section]`` of a TOML file as ``cls`` (defaults if the section is absent and not required)."""
     data = load_toml(path)

@@ -13,7 +13,7 @@ from phantom.common.cli import int_range
 
 SCENE_HELP = "scene preset (a TOML file or a name in scenes/)"
 RIG_HELP = "rig preset in scenes/rigs.toml (paper, cpu, tiny) or a TOML file with a [rig] table"
-QUALITY_HELP = "quality preset in scenes/quality.toml (test, quick, draft, final)"
+QUALITY_HELP = "quality preset in scenes/quality.toml (test, quick, draft, final) or a TOML file with a [quality] table"
 
 
 def _default(default: Any, nargs: str | None) -> dict[str, Any]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from phantom.common.config import ConfigError, from_table, load_toml, param, repo_root, validate
+from phantom.common.config import ConfigError, from_table, load_toml, own_preset_table, param, repo_root, validate
 from render.scene.build import IntegratorSettings
 from render.scene.denoise import METHODS
 
@@ -47,15 +47,28 @@ def quality_names(path: str | Path | None = None) -> list[str]:
     return sorted(k for k, v in load_toml(path or repo_root() / "scenes" / QUALITY_FILE).items() if isinstance(v, dict))
 
 
-def load_quality(name: str, **overrides: object) -> QualityConfig:
-    """A quality preset by name, with optional overrides (e.g. ``spp=64``), validated.
+def load_quality(name: str | Path, **overrides: object) -> QualityConfig:
+    """A quality preset by name (a table of ``scenes/quality.toml``) or from a TOML file, with optional overrides.
+
+    Args:
+        name: ``"test"``, ``"quick"``, ``"draft"``, ``"final"`` (or any other table of quality.toml); or the path
+            of a TOML file holding a ``[quality]`` table, or exactly one table (its name becomes the preset's name).
+        overrides: keys to set over the preset's (e.g. ``spp=64``); None leaves a key as it is.
 
     Raises:
-        ConfigError: an unknown preset (naming the allowed ones), an unknown key or a value out of range.
+        ConfigError: an unknown preset (naming the allowed ones), an unusable file, an unknown key or a value out
+            of range.
     """
-    source = repo_root() / "scenes" / QUALITY_FILE
-    tables = {k: v for k, v in load_toml(source).items() if isinstance(v, dict)}
-    if name not in tables:
-        raise ConfigError(f"unknown quality '{name}'; allowed: {', '.join(sorted(tables))} (in {source})")
-    table = {**tables[name], "name": name, **{k: v for k, v in overrides.items() if v is not None}}
-    return from_table(QualityConfig, table, source=str(source), section=name)
+    path = Path(name)
+    if path.suffix == ".toml" or path.is_file():
+        key, table = own_preset_table(path, "quality")
+        table.setdefault("name", path.stem if key == "quality" else key)
+        source = path
+    else:
+        source = repo_root() / "scenes" / QUALITY_FILE
+        tables = {k: v for k, v in load_toml(source).items() if isinstance(v, dict)}
+        if str(name) not in tables:
+            raise ConfigError(f"unknown quality '{name}'; allowed: {', '.join(sorted(tables))} (in {source})")
+        key, table = str(name), {**tables[str(name)], "name": str(name)}
+    table.update({k: v for k, v in overrides.items() if v is not None})
+    return from_table(QualityConfig, table, source=str(source), section=key)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -270,6 +271,30 @@ def test_quality_presets_and_bad_spp():
         load_quality("test", spp=0)
     with pytest.raises(ConfigError, match="unknown quality 'best'"):
         load_quality("best")
+
+
+def test_a_quality_file_of_ones_own_is_read_like_the_preset_it_copies(tmp_path) -> None:
+    import tomllib
+
+    from phantom.common.config import repo_root
+
+    presets = tomllib.loads((repo_root() / "scenes" / "quality.toml").read_text())
+    own = tmp_path / "mine.toml"
+    own.write_text("[quality]\n" + "".join(f"{k} = {v!r}\n" for k, v in presets["quick"].items()).replace("'", '"'))
+    assert load_quality(own) == dataclasses.replace(load_quality("quick"), name="mine")
+    assert load_quality(own, spp=8).spp == 8
+    (tmp_path / "one.toml").write_text("[fast]\nspp = 16\n")
+    assert (load_quality(tmp_path / "one.toml").name, load_quality(tmp_path / "one.toml").spp) == ("fast", 16)
+    (tmp_path / "two.toml").write_text("[a]\nspp = 16\n[b]\nspp = 8\n")
+    with pytest.raises(
+        ConfigError, match=r"two.toml: needs a \[quality\] table or exactly one table, found \['a', 'b'\]"
+    ):
+        load_quality(tmp_path / "two.toml")
+    (tmp_path / "odd.toml").write_text("[quality]\nspp = 7\n")
+    with pytest.raises(ConfigError, match="odd.toml: key 'quality.spp' = 7 must be even"):
+        load_quality(tmp_path / "odd.toml")
+    with pytest.raises(ConfigError, match="gone.toml: file not found"):
+        load_quality(tmp_path / "gone.toml")
 
 
 def test_the_report_line_names_the_fallback_and_the_fix() -> None:
