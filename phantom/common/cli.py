@@ -43,11 +43,11 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefau
     """Keeps the example block of the epilog as written and shows defaults.
 
     A help text that says its own default in words (``(default: all cores)``) keeps it, without argparse's
-    ``(default: None)`` after it.
+    ``(default: None)`` after it; a required option has no default to show.
     """
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        if action.help and "(default:" in action.help:
+        if action.required or (action.help and "(default:" in action.help):
             return action.help
         return super()._get_help_string(action)
 

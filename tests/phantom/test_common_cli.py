@@ -46,13 +46,17 @@ def test_every_option_states_one_default_in_help() -> None:
 
     parsers = _every_parser(render.cli.build_parser()) + _every_parser(sdmnet.cli.build_parser())
     assert len(parsers) > 20
-    worded = 0
+    worded = required = 0
     for parser in parsers:
         text = " ".join(parser.format_help().split())
         assert not re.search(r"\(default: [^)]*\) \(default:", text), parser.prog
         for action in parser._actions:
             shown = action.help and " ".join(action.help.replace("%%", "%").split())
+            if action.required and action.option_strings and shown:
+                required += 1
+                assert f"{shown} (default:" not in text, (parser.prog, action.dest)  # nothing to default to
             if shown and "(default:" in shown:
                 worded += 1
                 assert shown in text and f"{shown} (default:" not in text, (parser.prog, action.dest)
     assert worded >= 5  # the options whose help says its default in words, e.g. --threads (default: all cores)
+    assert required >= 10  # e.g. sdmnet eval --out, vein-factory dataset --out
