@@ -52,7 +52,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
 
 def register(bench_targets) -> None:
     """Register ``bench optics``."""
-    from phantom.common.cli import add_command, int_range
+    from phantom.common.cli import SEED, add_command, int_range
     from render.cli.options import add_quality, add_rig, add_scene, add_threads
 
     bench = add_command(
@@ -79,19 +79,19 @@ def register(bench_targets) -> None:
         help="acrylic: GGX alpha of the plate's faces (default: 0, the scene's slab_roughness and the two ends of "
         "its slab_roughness_range)",
     )
-    bench.add_argument("--mc-photons", type=int, default=0, help="also run the photon Monte Carlo (0 = off)")
+    bench.add_argument("--mc-photons", type=int_range(0), default=0, help="also run the photon Monte Carlo (0 = off)")
     bench.add_argument("--all-plates", action="store_true", help="run the presets at every plate roughness")
     bench.add_argument("--size", default="full", help="full (the rig), tiny (a 64x8 strip on the vessel) or WxH")
     bench.add_argument(
-        "--ref-spp", type=int, default=None, help="reference samples per pixel (default 4096; tiny 2048)"
+        "--ref-spp", type=int_range(1), default=None, help="reference samples per pixel (default 4096; tiny 2048)"
     )
     bench.add_argument(
         "--ref-rows",
-        type=int,
+        type=int_range(0),
         default=0,
         help="central rows of the reference crop, on which the presets are measured too (0: every row of the view)",
     )
-    bench.add_argument("--seed", type=int, default=0, help="render seed")
+    bench.add_argument("--seed", type=SEED, default=0, help="render seed")
     bench.add_argument(
         "--render-seeds",
         type=int_range(1, 64),

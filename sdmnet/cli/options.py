@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.common.cli import float_range, int_range
+from phantom.common.cli import SEED, float_range, int_range
 from phantom.common.config import UserError
 from sdmnet.config import BORDER_FILLS, INFERENCE_OPTIONS, INFERENCE_PRECISIONS, VIEW_FUSIONS
 from sdmnet.data.pairs import FORMATS
@@ -126,7 +126,7 @@ def add_bootstrap_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bootstrap", type=int, default=Bootstrap.resamples, help="bootstrap resamples of the 95 %% intervals"
     )
-    parser.add_argument("--bootstrap-seed", type=int, default=Bootstrap.seed, help="seed of the bootstrap draws")
+    parser.add_argument("--bootstrap-seed", type=SEED, default=Bootstrap.seed, help="seed of the bootstrap draws")
 
 
 def bootstrap_from_args(args: argparse.Namespace) -> Bootstrap:

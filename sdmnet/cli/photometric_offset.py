@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, float_range
 from sdmnet.experiments.photometric_offset import run_photometric_offset
 
 
@@ -41,7 +41,9 @@ def register(inner: argparse._SubParsersAction) -> None:
     parser.add_argument("--split", default="val", help="its split to measure")
     parser.add_argument("--reach", type=float, default=3.0, metavar="PX", help="offsets span [-PX, +PX]")
     parser.add_argument("--step", type=float, default=0.125, metavar="PX", help="spacing of the offsets")
-    parser.add_argument("--sigma", type=float, default=2.0, metavar="PX", help="the low-pass cost's Gaussian blur")
+    parser.add_argument(
+        "--sigma", type=float_range(0.0, 64.0), default=2.0, metavar="PX", help="the low-pass cost's Gaussian blur"
+    )
     parser.add_argument(
         "--checkpoint", metavar="RUN", help="also score this SDMNet run's maps with both costs, against the labels'"
     )

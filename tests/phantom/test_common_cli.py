@@ -60,3 +60,56 @@ def test_every_option_states_one_default_in_help() -> None:
                 assert shown in text and f"{shown} (default:" not in text, (parser.prog, action.dest)
     assert worded >= 5  # the options whose help says its default in words, e.g. --threads (default: all cores)
     assert required >= 10  # e.g. sdmnet eval --out, vein-factory dataset --out
+
+
+# Options typed as a bare int or float whose command checks the value itself, naming its allowed range in one line
+# (the value's range lives with the config it fills: a vessel depth, a plate's GGX alpha, a LossConfig key).
+CHECKED_BY_THE_COMMAND = {
+    ("vein-factory bench optics", "depths"),
+    ("vein-factory bench optics", "plate_depths"),
+    ("vein-factory bench optics", "plate_roughness"),
+    ("sdmnet experiment photometric-offset", "reach"),
+    ("sdmnet experiment photometric-offset", "step"),
+    ("sdmnet experiment proxy-labels", "block"),
+    ("sdmnet experiment proxy-labels", "sigma"),
+}
+
+
+def test_every_numeric_option_is_range_checked() -> None:
+    import render.cli
+    import sdmnet.cli
+
+    bare = set()
+    for parser in _every_parser(render.cli.build_parser()) + _every_parser(sdmnet.cli.build_parser()):
+        bare |= {(parser.prog, a.dest) for a in parser._actions if a.type in (int, float)}
+    # --bootstrap is checked where the resamples are made (Bootstrap), by every command that takes it.
+    bare = {(prog, dest) for prog, dest in bare if dest != "bootstrap"}
+    assert bare <= CHECKED_BY_THE_COMMAND, sorted(bare - CHECKED_BY_THE_COMMAND)
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["vein-factory", "bench", "optics", "--seed", "-1"], "argument --seed: -1 is out of range"),
+        (["vein-factory", "bench", "optics", "--ref-spp", "0"], "argument --ref-spp: 0 is out of range"),
+        (["vein-factory", "bench", "optics", "--ref-rows", "-3"], "argument --ref-rows: -3 is out of range"),
+        (["vein-factory", "bench", "optics", "--mc-photons", "-5"], "argument --mc-photons: -5 is out of range"),
+        (
+            ["sdmnet", "eval", "--data", "D", "--method", "sgbm", "--bootstrap-seed", "-1"],
+            "argument --bootstrap-seed: -1 is out of range",
+        ),
+        (
+            ["sdmnet", "experiment", "photometric-offset", "--data", "D", "--sigma", "nan"],
+            "argument --sigma: nan is out of range",
+        ),
+    ],
+)
+def test_a_bad_number_is_refused_before_anything_runs(argv, needle, capsys, tmp_path) -> None:
+    import render.cli
+    import sdmnet.cli
+
+    main = render.cli.main if argv[0] == "vein-factory" else sdmnet.cli.main
+    assert main([*argv[1:], "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "out").exists()
