@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from phantom.common.config import UserError
-from phantom.common.files import check_output_path
+from phantom.common.files import OUT_KINDS, check_output_path
 
 log = logging.getLogger("veinstereo")
 
@@ -123,16 +123,20 @@ def add_command(
     example: str,
     *,
     keeps_partial_output: bool = False,
+    out_kind: str = "folder",
 ) -> argparse.ArgumentParser:
     """Add a subcommand whose ``--help`` ends with a real example and which runs ``func(args)``.
 
     ``keeps_partial_output``: the command's ``--out`` holds resumable work (finished samples, checkpoints),
-    so a failure must not remove it.
+    so a failure must not remove it. ``out_kind``: what its ``--out`` names, one of
+    :data:`~phantom.common.files.OUT_KINDS` (checked before the command runs, :func:`check_output_path`).
     """
+    if out_kind not in OUT_KINDS:
+        raise ValueError(f"out_kind {out_kind!r}; allowed: {', '.join(OUT_KINDS)}")
     parser = subparsers.add_parser(
         name, help=help, description=help, epilog=f"example:\n  {example}", formatter_class=HelpFormatter
     )
-    parser.set_defaults(func=func, keeps_partial_output=keeps_partial_output)
+    parser.set_defaults(func=func, keeps_partial_output=keeps_partial_output, out_kind=out_kind)
     # Also accepted after the subcommand; SUPPRESS keeps the top-level value when it is not given here.
     parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     return parser
@@ -194,8 +198,8 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
         return EXIT_USAGE
     new_outputs = _new_outputs(args)
     try:
-        if isinstance(getattr(args, "out", None), str):
-            check_output_path(args.out)
+        if isinstance(getattr(args, "out", None), str) and args.out:
+            check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
         code = args.func(args)
     except KeyboardInterrupt:
         print(f"{parser.prog}: interrupted", file=sys.stderr)

@@ -81,17 +81,28 @@ class OutputPathError(UserError, OSError):
     """An output path that cannot be created (a regular file on the way, an unwritable folder), as one line."""
 
 
-def check_output_path(path: str | Path, what: str = "--out") -> None:
-    """Refuse, before any work, an output path that cannot be created.
+# What a command's ``--out`` names: a folder it writes into, a single file, or a dataset the factory makes or resumes.
+OUT_KINDS = ("folder", "file", "dataset")
+# The files that mark a folder as a dataset's root or one of its samples (render.formats.manifest writes them).
+DATASET_MARKERS = {"manifest.json": "a dataset's root", "checksums.json": "a sample of a dataset"}
+
+
+def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder") -> None:
+    """Refuse, before any work, an output path that cannot be created or is of the wrong kind.
 
     The first part of ``path`` that exists must be ``path`` itself or a writable folder (a regular file on the
     way, e.g. ``--out notes.txt/run``, stops everything; root passes ``os.access``, so that check only helps
-    other users).
+    other users). An existing ``path`` must be a folder where ``kind`` is a folder or a dataset, and must not be
+    one where it is a file. A ``folder`` output must not be a dataset's root or sample folder: a sample rendered
+    there overwrites files the dataset's checksums record, and a run's files there make the folder one the factory
+    no longer recognises as its own.
 
     Raises:
         OutputPathError: one line naming the path, the obstacle and what is allowed.
     """
     path = Path(path)
+    if path.exists():
+        _check_existing_output(path, what, kind)
     for existing in (path, *path.absolute().parents):
         if existing.exists():
             break
@@ -106,3 +117,19 @@ def check_output_path(path: str | Path, what: str = "--out") -> None:
         )
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutputPathError(f"{what} {path}: folder {existing} is not writable; allowed: a writable folder")
+
+
+def _check_existing_output(path: Path, what: str, kind: str) -> None:
+    if kind == "file":
+        if path.is_dir():
+            raise OutputPathError(f"{what} {path}: is a folder; allowed: a file name (new, or a file to replace)")
+        return
+    if not path.is_dir():
+        raise OutputPathError(f"{what} {path}: exists and is not a folder; allowed: a folder, or a new path")
+    if kind == "folder":
+        for marker, what_it_is in DATASET_MARKERS.items():
+            if (path / marker).is_file():
+                raise OutputPathError(
+                    f"{what} {path}: is {what_it_is} ({marker}); choose another --out, so that nothing is "
+                    "written among the dataset's files"
+                )

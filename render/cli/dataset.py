@@ -121,6 +121,7 @@ def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
         example="vein-factory dataset --scene scenes/acrylic.toml --rig paper --quality final --n 48 "
         "--split 40/4/4 --seed 1 --out data/acrylic",
         keeps_partial_output=True,
+        out_kind="dataset",
     )
     add_scene(parser, "acrylic")
     add_rig(parser, "paper")
@@ -157,6 +158,7 @@ def _register_preview(subparsers: argparse._SubParsersAction) -> None:
         preview_command,
         help="contact sheet of a few samples: left, right, colour disparity with scale bar, vessels, occlusion",
         example="vein-factory preview data/acrylic --out sheet.png",
+        out_kind="file",
     )
     parser.add_argument("dir", help="dataset folder")
     parser.add_argument("--out", required=True, help="PNG to write")

@@ -51,6 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         bench_command,
         help="time SDMNet's training step and inference beside a PSMNet reference in the same run, with peak memory",
         example="sdmnet bench --presets paper --precision float32 bfloat16 --steps 3",
+        out_kind="file",
     )
     add_preset_argument(parser, "'paper', 'cpu', 'cpu_paper' or preset TOML files", default=("paper", "cpu"), many=True)
     parser.add_argument(

@@ -113,3 +113,37 @@ def test_a_bad_number_is_refused_before_anything_runs(argv, needle, capsys, tmp_
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1, err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "marker", "needle"),
+    [
+        (
+            ["vein-factory", "render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test"],
+            "checksums.json",
+            "is a sample of a dataset (checksums.json)",
+        ),
+        (["vein-factory", "phantom", "--scene", "acrylic"], "manifest.json", "is a dataset's root (manifest.json)"),
+        (["sdmnet", "eval", "--data", "D", "--method", "sgbm"], "manifest.json", "is a dataset's root"),
+        (["vein-factory", "preview", "D"], "", "is a folder; allowed: a file name"),
+        (["sdmnet", "train", "--data", "D"], "FILE", "exists and is not a folder; allowed: a folder, or a new path"),
+        (["vein-factory", "dataset", "--scene", "acrylic", "--rig", "tiny"], "FILE", "exists and is not a folder"),
+    ],
+)
+def test_an_out_of_the_wrong_kind_is_refused_before_anything_runs(argv, marker, needle, capsys, tmp_path) -> None:
+    import render.cli
+    import sdmnet.cli
+
+    out = tmp_path / "out"
+    if marker == "FILE":
+        out.write_text("notes")
+    else:
+        out.mkdir()
+        if marker:
+            (out / marker).write_text("{}")
+    before = sorted((p.name, p.read_bytes()) for p in out.iterdir()) if out.is_dir() else out.read_bytes()
+    main = render.cli.main if argv[0] == "vein-factory" else sdmnet.cli.main
+    assert main([*argv[1:], "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1, err
+    assert (sorted((p.name, p.read_bytes()) for p in out.iterdir()) if out.is_dir() else out.read_bytes()) == before
