@@ -42,7 +42,14 @@ import numpy as np
 
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
-from sdmnet.evaluation.method_specs import SPEC_FORMS, build_checked, check_before_scoring, method_from_spec, parse_spec
+from sdmnet.evaluation.method_specs import (
+    SPEC_FORMS,
+    build_checked,
+    check_before_scoring,
+    check_method_name,
+    method_from_spec,
+    parse_spec,
+)
 from sdmnet.evaluation.methods import EvalError, predict_views
 from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.run import evaluate as evaluate_method
@@ -213,6 +220,9 @@ def compare(
         ``{method name: its metrics.json document}``.
     """
     items = list(methods.items()) if isinstance(methods, Mapping) else [(None, m) for m in methods]
+    for name, _ in items:  # before any method is made (made ones may tune SGBM and store its parameters)
+        if name is not None:
+            check_method_name(str(name))
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out, "device": device, "right_view": right_view}
     makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, inference=inference, **options)) for n, m in items]

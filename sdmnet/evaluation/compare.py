@@ -47,6 +47,7 @@ from sdmnet.evaluation.intervals import (
     paired_markdown,
     warnings_markdown,
 )
+from sdmnet.evaluation.method_specs import check_method_name
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.oracles import ORACLE_TITLES
 from sdmnet.evaluation.report import fmt_figure, seen_cell, thumb, timing_kind, write_evaluation
@@ -281,9 +282,9 @@ def compare(
     if not methods:
         raise EvalError("nothing to compare: give --method NAME=KIND:VALUE ..., --predictions, --runs and/or --sgbm")
     out = Path(out)
+    names = unique_names([check_method_name(getattr(m, "name", "method")) for m in methods])
     scored = checked_split(data, split, fmt, methods, limit=limit, skip_bad=skip_bad, allow_seen=allow_seen)
     fmt, refs, records, held = scored.fmt, scored.refs, scored.records, scored.held_out
-    names = unique_names([getattr(m, "name", "method") for m in methods])
     calibrations = {
         name: calibrate(m, str(data), split, records, fmt=fmt, skip_bad=skip_bad)
         for name, m in zip(names, methods, strict=True)

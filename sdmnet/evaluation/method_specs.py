@@ -26,6 +26,8 @@ from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.scoring import check_unseen, is_checkpoint_method, scored_records
 
 KINDS = ("ckpt", "sgbm", "predictions")
+# Characters a method name may not hold: it names the folder OUT/methods/NAME and a cell of comparison.md.
+NAME_FORBIDDEN = ("/", "\\", "|", "\n", "\r", "\x00")
 SPEC_FORMS = "[NAME=]ckpt:RUN[,KEY=VALUE...], [NAME=]sgbm, [NAME=]sgbm:PARAMS.json or [NAME=]predictions:DIR"
 
 
@@ -39,7 +41,23 @@ def parse_spec(spec: str) -> tuple[str | None, str, str | None]:
     kind = {"checkpoint": "ckpt", "pred": "predictions"}.get(kind, kind)
     if kind not in KINDS or (name is not None and not name) or (kind != "sgbm" and not value):
         raise EvalError(f"--method {spec!r}: expected {SPEC_FORMS}")
+    if name is not None:
+        check_method_name(name, f"--method {spec!r}")
     return name, kind, value or None
+
+
+def check_method_name(name: str, where: str = "method") -> str:
+    """``name`` if it can name a method's folder under ``OUT/methods/`` and a table cell; else one line.
+
+    A name with a path separator or ``..`` would write the method's files outside ``OUT`` (``../x``) or in a
+    folder of another method; ``|`` and line breaks would break comparison.md's table.
+    """
+    if not name.strip() or name in (".", "..") or any(c in name for c in NAME_FORBIDDEN):
+        raise EvalError(
+            f"{where}: method name {name!r} cannot name a folder under OUT/methods/; allowed: a non-empty name "
+            "without / \\ | or line breaks, other than . and .."
+        )
+    return name
 
 
 def method_from_spec(

@@ -229,3 +229,19 @@ def test_parse_spec(tmp_path: Path) -> None:
     for bad in ("=sgbm", "a=ckpt", "tool:x", "a=predictions:"):
         with pytest.raises(EvalError):
             parse_spec(bad)
+    for bad in ("../../out=sgbm", "a/b=sgbm", "..=sgbm", "a|b=predictions:p", " =sgbm"):
+        with pytest.raises(EvalError, match="cannot name a folder under OUT/methods/"):
+            parse_spec(bad)
+
+
+def test_a_method_name_that_would_write_outside_out_is_refused_before_anything_is_written(tmp_path, capsys) -> None:
+    data = tmp_path / "data"
+    write_ours_dataset(data)
+    out = tmp_path / "cmp" / "out"
+    assert main(["compare", "--data", str(data), "--out", str(out), "--method", "../escaped=sgbm"]) == 2
+    assert "method name '../escaped' cannot name a folder" in error_lines(capsys)[0]
+    with pytest.raises(EvalError, match="method name 'a/b' cannot name a folder"):
+        compare(data, {"a/b": lambda left, right, calib: left}, out)
+    with pytest.raises(EvalError, match="method name 'x|y' cannot name a folder"):
+        compare(data, [CallableMethod(lambda left, right, calib: left, name="x|y")], out)
+    assert not (tmp_path / "cmp").exists()
