@@ -15,7 +15,6 @@ For each sample (``vein-factory stats DATASET``, :mod:`render.cli.dataset`):
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +22,7 @@ import numpy as np
 from scipy.ndimage import binary_dilation
 
 from render.formats import load_sample
+from render.formats.manifest import check_dataset_folder, read_manifest
 
 MIN_VESSEL_PX = 30
 RING_PX = 4
@@ -91,9 +91,14 @@ def sample_stats(folder: str | Path) -> SampleStats:
 
 
 def dataset_stats(root: str | Path) -> list[SampleStats]:
-    """The figures of every finished sample of a dataset (manifest order)."""
+    """The figures of every finished sample of a dataset (manifest order).
+
+    Raises:
+        DatasetError: a folder that is not a dataset, or whose manifest cannot be read (one line, as ``validate``).
+    """
     root = Path(root)
-    manifest = json.loads((root / "manifest.json").read_text())
+    check_dataset_folder(root)
+    manifest = read_manifest(root / "manifest.json")
     return [sample_stats(root / e["path"]) for e in manifest["samples"] if e.get("status") == "done"]
 
 

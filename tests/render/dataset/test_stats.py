@@ -55,6 +55,12 @@ def test_the_stats_command_refuses_a_folder_without_a_manifest_in_one_line(tmp_p
     assert main(["stats", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert "manifest.json" in err and len(err.splitlines()) == 1
+    out = tmp_path / "ds"
+    generate(make(write_scene(tmp_path)), out, sample_fn=fake_sample, progress=False)
+    (out / "manifest.json").write_text("{bad")  # validate and preview say the same of this folder
+    assert main(["stats", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{out / 'manifest.json'}: cannot read the manifest" in err and len(err.splitlines()) == 1
 
 
 @pytest.mark.slow
