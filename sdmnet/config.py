@@ -73,7 +73,9 @@ class ModelConfig:
         help="autocast dtype of the convolutions (regression in fp32); 'auto': bfloat16 where the device computes "
         "it natively (AMX or AVX512-BF16 CPUs, CUDA), else float32, fixed when training starts",
     )
-    prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of the inputs (paper 5.4); 0 = off")
+    prefilter_sigma_px: float = param(
+        0.0, ge=0.0, le=16.0, help="Gaussian pre-filter of the inputs (paper 5.4); 0 = off"
+    )
     mirror: str = param(
         "images",
         choices=MIRROR_CHOICES,

@@ -121,6 +121,10 @@ def add_vgg_argument(parser: argparse.ArgumentParser, help: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------- intervals
+# The most bootstrap resamples a command takes: 50 times the default; the draws of 100 samples then take 80 MB.
+MAX_RESAMPLES = 100_000
+
+
 def add_bootstrap_arguments(parser: argparse.ArgumentParser) -> None:
     """``--bootstrap N`` (resamples) and ``--bootstrap-seed S`` of the confidence intervals."""
     parser.add_argument(
@@ -131,6 +135,6 @@ def add_bootstrap_arguments(parser: argparse.ArgumentParser) -> None:
 
 def bootstrap_from_args(args: argparse.Namespace) -> Bootstrap:
     """The :class:`Bootstrap` of a command line; one line (exit 2) for a bad value."""
-    if args.bootstrap < 1:
-        raise UserError(f"--bootstrap {args.bootstrap}: the number of resamples must be >= 1")
+    if not 1 <= args.bootstrap <= MAX_RESAMPLES:
+        raise UserError(f"--bootstrap {args.bootstrap}: the number of resamples must be >= 1 and <= {MAX_RESAMPLES}")
     return Bootstrap(resamples=args.bootstrap, seed=args.bootstrap_seed)

@@ -104,7 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--augment", action="store_true", help="photometric augmentation (the preset's [augment])")
     parser.add_argument(
         "--prefilter-sigma",
-        type=float_range(0.0),
+        type=float_range(0.0, 16.0),
         default=None,
         help="Gaussian pre-filter of the inputs in px (paper 5.4)",
     )

@@ -50,6 +50,7 @@ MASKS = ("all", "vessel", "background")
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 COLOURS += [(227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 MIN_PIXELS = 50  # a mask with fewer matchable pixels gets no offset
+MAX_OFFSETS = 2001  # offsets per curve; each costs a warp of every pair
 
 
 def cost_curves(
@@ -155,6 +156,11 @@ def measure_offsets(
         predictor = load_predictor(checkpoint_file(checkpoint))
     if not 0 < step_px <= reach_px:
         raise ConfigError(f"photometric offset: step {step_px} px must lie in (0, reach {reach_px} px]")
+    if 2 * reach_px / step_px + 1 > MAX_OFFSETS:
+        raise ConfigError(
+            f"photometric offset: reach {reach_px} px in steps of {step_px} px gives more than {MAX_OFFSETS} offsets; "
+            f"allowed: step >= reach / {(MAX_OFFSETS - 1) // 2}"
+        )
     offsets = np.arange(-reach_px, reach_px + 0.5 * step_px, step_px)
     rows = []
     for ref in find_pairs(data, split).pairs:

@@ -102,6 +102,15 @@ def test_every_numeric_option_is_range_checked() -> None:
             ["sdmnet", "experiment", "photometric-offset", "--data", "D", "--sigma", "nan"],
             "argument --sigma: nan is out of range",
         ),
+        (["sdmnet", "train", "--data", "D", "--prefilter-sigma", "1e308"], "argument --prefilter-sigma: 1e+308 is out"),
+        (
+            ["sdmnet", "eval", "--data", "D", "--method", "sgbm", "--bootstrap", "100000000000"],
+            "--bootstrap 100000000000: the number of resamples must be >= 1 and <= 100000",
+        ),
+        (
+            ["sdmnet", "experiment", "photometric-offset", "--data", "D", "--step", "1e-9"],
+            "gives more than 2001 offsets; allowed: step >= reach / 1000",
+        ),
     ],
 )
 def test_a_bad_number_is_refused_before_anything_runs(argv, needle, capsys, tmp_path) -> None:
