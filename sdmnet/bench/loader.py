@@ -118,6 +118,25 @@ def run_worker(kind: str, **kwargs: Any) -> dict[str, Any]:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def check_loader_bench(height: int, width: int, crop: tuple[int, int], preset: str) -> None:
+    """Refuse, before anything is generated or measured, a crop larger than the pairs or a preset that cannot load.
+
+    The speed workers load the preset only after the memory measurement, minutes in; a bad one is one line here.
+
+    Raises:
+        UserError: one line naming the option and what is allowed.
+    """
+    from phantom.common.config import UserError
+    from sdmnet.config import load_run_config
+
+    if crop[0] > height or crop[1] > width:
+        raise UserError(
+            f"--crop {crop[0]} {crop[1]}: larger than the generated pairs ({height} x {width} px); allowed: a crop "
+            "height <= --height and width <= --width"
+        )
+    load_run_config(preset)
+
+
 def bench_loaders(
     folder: Path,
     pair_counts: list[int],
@@ -131,7 +150,12 @@ def bench_loaders(
     iterations: int,
     rounds: int,
 ) -> dict[str, Any]:
-    """Every figure of the module docstring; prints them as it goes."""
+    """Every figure of the module docstring; prints them as it goes.
+
+    Raises:
+        UserError: a crop larger than the generated pairs, or a bad preset (:func:`check_loader_bench`).
+    """
+    check_loader_bench(height, width, crop, preset)
     results: dict[str, Any] = {"memory": [], "speed": {}}
     print(f"pairs of {width} x {height} px (8-bit grey PNG), crop {crop[1]} x {crop[0]}, {workers} workers")
     print(

@@ -7,12 +7,16 @@ import tempfile
 from pathlib import Path
 
 from phantom.common.cli import add_command, int_range
-from sdmnet.bench.loader import bench_loaders
+from phantom.common.files import check_output_path
+from sdmnet.bench.loader import bench_loaders, check_loader_bench
 from sdmnet.cli.options import add_preset_argument
 
 
 def bench_loader_command(args: argparse.Namespace) -> int:
     """``sdmnet bench-loader``: measure and print the figures (and write them as JSON with ``--json``)."""
+    if args.json:
+        check_output_path(args.json, "--json", kind="file")  # before the measurement, not after it
+    check_loader_bench(args.height, args.width, (args.crop[0], args.crop[1]), args.preset)
     folder = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="sdmnet-bench-loader-"))
     results = bench_loaders(
         folder,

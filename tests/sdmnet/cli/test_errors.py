@@ -106,6 +106,12 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("bench-loader --pairs 2 --workers -1", ("--workers", "-1", ">= 0")),
     ("bench-loader --pairs 2 --iterations 0", ("--iterations", "0", ">= 1")),
     ("bench-loader --pairs 2 --crop 64", ("--crop", "2 arguments")),
+    (
+        "bench-loader --pairs 2 --height 32 --width 64 --crop 64 128",
+        ("--crop 64 128", "larger than the generated pairs"),
+    ),
+    ("bench-loader --pairs 2 --preset {missing}.toml", ("{missing}.toml", "preset file not found")),
+    ("bench-loader --pairs 2 --json {file}/x.json", ("--json {file}/x.json", REGULAR_FILE)),
     # sdmnet eval
     ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
     ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
