@@ -17,6 +17,7 @@ there is no ``val`` folder, when a ``val`` pair has the pixels of a scored pair,
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -123,10 +124,15 @@ CALIBRATION_FILE = "calibration.json"
 def read_calibration(path: str | Path, measure: str) -> dict[str, Any]:
     """A ``calibration.json`` that ``eval`` or ``compare`` wrote (``EVAL/calibration.json``,
     ``CMP/methods/NAME/calibration.json``), checked to hold fitted scales of ``measure`` (``scales[measure]``, a
-    95 % one among them; ``mask_scales`` where fitted per mask).
+    finite positive 95 % one among them; ``mask_scales`` where fitted per mask).
+
+    Its structure is checked whole (:func:`check_scales`): ``scales`` maps each measure to its levels,
+    ``mask_scales`` each measure to its masks and their levels; a level is a coverage in (0, 1) and its scale a
+    number >= 0, or null (inf: too few val pixels for the level's rank).
 
     Raises:
-        EvalError: a missing or unreadable file, one without a fitted calibration, or none for ``measure``.
+        EvalError: a missing or unreadable file, one without a fitted calibration, none for ``measure``, no finite
+            positive 95 % scale of ``measure``, or an entry of the wrong type or out of range (its key path named).
     """
     path = Path(path)
     try:
@@ -136,11 +142,78 @@ def read_calibration(path: str | Path, measure: str) -> dict[str, Any]:
         raise EvalError(f"{path}: calibration file not found ({written})") from None
     except (OSError, ValueError) as exc:
         raise EvalError(f"{path}: unreadable calibration ({str(exc).splitlines()[0]})") from None
-    if not isinstance(doc, dict) or not doc.get("fitted"):
-        why = doc.get("why", "no 'fitted' entry") if isinstance(doc, dict) else "not a JSON object"
+    if not isinstance(doc, dict):
+        raise EvalError(f"{path}: holds no fitted calibration (not a JSON object)")
+    if doc.get("fitted", False) is False:
+        why = doc.get("why", "no 'fitted' entry")
         raise EvalError(f"{path}: holds no fitted calibration ({why})")
-    scales = (doc.get("scales") or {}).get(measure)
-    if not isinstance(scales, dict) or "0.95" not in scales:
-        known = ", ".join(doc.get("scales") or {}) or "none"
+    if doc["fitted"] is not True:
+        raise EvalError(f"{path}: fitted is {shown(doc['fitted'])}; allowed: true or false")
+    if "scales" not in doc:
+        raise EvalError(f"{path}: no calibration of measure {measure!r} (it has no 'scales' entry)")
+    check_scales(path, "scales", doc["scales"], 1)
+    if doc.get("mask_scales") is not None:  # absent or null: no per-mask scales
+        check_scales(path, "mask_scales", doc["mask_scales"], 2)
+    scales = doc["scales"].get(measure)
+    if scales is None or LEVEL_95 not in scales:
+        known = ", ".join(doc["scales"]) or "none"
         raise EvalError(f"{path}: no calibration of measure {measure!r} (it has: {known})")
+    s95 = scales[LEVEL_95]
+    if s95 is None or not 0 < s95 < math.inf:
+        raise EvalError(
+            f"{path}: {key_path('scales', measure, LEVEL_95)} is {shown(s95)}; allowed: a finite number > 0, the 95 % "
+            "interval's scale (null: too few val pixels to fit one)"
+        )
     return doc
+
+
+LEVEL_95 = "0.95"
+SCALE_ALLOWED = "a number >= 0, or null (too few val pixels)"
+
+
+def key_path(*keys: str) -> str:
+    """``scales["spread"]["0.95"]``: where an entry sits in the file."""
+    return keys[0] + "".join(f"[{json.dumps(k)}]" for k in keys[1:])
+
+
+def shown(value: Any) -> str:
+    """A JSON value as the file spells it (NaN and Infinity as Python's json reads them), cut to 40 characters."""
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def check_scales(path: Path, key: str, value: Any, depth: int) -> None:
+    """Refuse, in one line naming the key path, a ``scales`` (``depth`` 1: ``{measure: {level: s}}``) or
+    ``mask_scales`` (``depth`` 2: ``{measure: {mask: {level: s}}}``) entry of the wrong type or out of range."""
+    what = "{measure: {level: scale}}" if depth == 1 else "{measure: {mask: {level: scale}}}"
+    if not isinstance(value, dict):
+        raise EvalError(f"{path}: {key} is {shown(value)}; allowed: an object {what}")
+    for name, inner in value.items():
+        if depth == 2:
+            if not isinstance(inner, dict):
+                raise EvalError(
+                    f"{path}: {key_path(key, name)} is {shown(inner)}; allowed: an object {{mask: {{level: scale}}}}"
+                )
+            for mask, levels in inner.items():
+                check_levels(path, (key, name, mask), levels)
+        else:
+            check_levels(path, (key, name), inner)
+
+
+def check_levels(path: Path, keys: tuple[str, ...], levels: Any) -> None:
+    """One measure's (or mask's) ``{level: scale}``: levels in (0, 1), scales ``>= 0`` or null (inf)."""
+    if not isinstance(levels, dict):
+        raise EvalError(f"{path}: {key_path(*keys)} is {shown(levels)}; allowed: an object {{level: scale}}")
+    for level, scale in levels.items():
+        try:
+            p = float(level)
+        except ValueError:
+            p = math.nan
+        if not 0.0 < p < 1.0:
+            raise EvalError(
+                f"{path}: {key_path(*keys)} has level {json.dumps(level)}; allowed: coverage levels in (0, 1), "
+                'such as "0.95"'
+            )
+        ok = scale is None or (isinstance(scale, (int, float)) and not isinstance(scale, bool) and scale >= 0)
+        if not ok:  # NaN fails scale >= 0
+            raise EvalError(f"{path}: {key_path(*keys, level)} is {shown(scale)}; allowed: {SCALE_ALLOWED}")

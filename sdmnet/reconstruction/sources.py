@@ -61,7 +61,8 @@ def sample_prediction(
 
     Raises:
         MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``; ``uncertainty``
-            with a method, or of another size than the disparity; SGBM parameters tuned on the sample being measured.
+            with a method, or of another size than the disparity, or NaN, infinite or negative where the disparity is
+            finite, or all NaN (:func:`check_spread`); SGBM parameters tuned on the sample being measured.
     """
     chosen = [x is not None for x in (checkpoint, method, disparity)] + [label]
     if sum(chosen) != 1:
@@ -76,7 +77,8 @@ def sample_prediction(
             disp, title = check_label(read_pfm(disparity), disparity), str(disparity)
         if uncertainty is None or not uncertain:
             return Measured(disp, title, None)
-        return Measured(disp, title, None, read_spread(uncertainty, disp.shape), "spread")
+        spread = check_spread(read_spread(uncertainty, disp.shape), disp, uncertainty)
+        return Measured(disp, title, None, spread, "spread")
     if method == "sgbm":
         matcher = sgbm_matcher(sample_dir, sgbm_params)
     else:
@@ -86,6 +88,29 @@ def sample_prediction(
         )
     sample = load_sample(sample_dir, labels=False)
     return predict_spread(matcher, sample.im0, sample.im1, sample.calib, uncertain)
+
+
+SPREAD_ALLOWED = "allowed: a spread in px, finite and >= 0 wherever the disparity is finite"
+
+
+def check_spread(spread: np.ndarray, disp: np.ndarray, path: str | Path) -> np.ndarray:
+    """Return a given spread map (px) unchanged, or refuse in one line naming ``path`` a map without a single
+    finite value, or one that is NaN, infinite or negative on a pixel whose disparity is finite (where the
+    disparity is not finite, nothing is measured and the spread is not read).
+
+    Raises:
+        MeasureError: the count of bad pixels, the first one and its value, and what is allowed.
+    """
+    if not np.isfinite(spread).any():
+        raise MeasureError(f"{path}: no pixel of the uncertainty map is finite (all NaN or inf); {SPREAD_ALLOWED}")
+    bad = np.isfinite(disp) & ~(np.isfinite(spread) & (spread >= 0))
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        raise MeasureError(
+            f"{path}: {int(bad.sum())} pixels of the uncertainty map are NaN, infinite or negative where the "
+            f"disparity is finite (first at row {row}, col {col}: {float(spread[row, col])}); {SPREAD_ALLOWED}"
+        )
+    return spread
 
 
 def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
@@ -132,4 +157,4 @@ def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
     return matcher
 
 
-__all__ = ["refuse_tuned_on", "sample_disparity", "sample_prediction", "sgbm_matcher"]
+__all__ = ["check_spread", "refuse_tuned_on", "sample_disparity", "sample_prediction", "sgbm_matcher"]
