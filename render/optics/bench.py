@@ -22,7 +22,15 @@ import numpy as np
 
 from phantom.common.config import ConfigError, resolve_preset
 from phantom.generate import load_phantom_config
-from render.optics.phantom import OpticsCase, bench_phantom, combine, measure_view, scene_for_case, strip_rig
+from render.optics.phantom import (
+    OpticsCase,
+    bench_phantom,
+    check_coverage,
+    combine,
+    measure_view,
+    scene_for_case,
+    strip_rig,
+)
 from render.optics.reference import (
     REFERENCE_SETTINGS,
     cache_key,
@@ -75,6 +83,7 @@ def run_case(
     from render.scene.materials import load_scene_render_config
 
     phantom = bench_phantom(scene_path, case)
+    check_coverage(rig, phantom)
     scene_cfg = scene_for_case(load_scene_render_config(scene_path), case)
     crop = reference_crop(rig, phantom, ref_rows)
     key = reference_cache_key(case, phantom, scene_cfg, rig, crop=crop, spp=ref_spp, seed=seed)

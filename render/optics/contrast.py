@@ -65,6 +65,14 @@ def _crossing(x: np.ndarray, y: np.ndarray, level: float, start: int, step: int)
     return float("nan")
 
 
+def covers_vessel(x_mm: np.ndarray, x0_mm: float, diameter_mm: float, band_mm: tuple[float, float] = BAND_MM) -> bool:
+    """Whether columns at ``x_mm`` hold the vessel's centre (within a quarter diameter of ``x0_mm``) and at least
+    two columns of the background band, as :func:`measure_profile` needs."""
+    distance = np.abs(np.asarray(x_mm, np.float64) - x0_mm)
+    band = (distance >= band_mm[0]) & (distance <= band_mm[1])
+    return bool((distance < 0.25 * diameter_mm).any() and band.sum() >= 2)
+
+
 def measure_profile(
     profile: np.ndarray,
     x_mm: np.ndarray,
@@ -89,7 +97,7 @@ def measure_profile(
     distance = np.abs(offset)
     centre = distance < 0.25 * diameter_mm
     band = (distance >= band_mm[0]) & (distance <= band_mm[1])
-    if not centre.any() or band.sum() < 2:
+    if not covers_vessel(x_mm, x0_mm, diameter_mm, band_mm):
         raise ValueError("the profile does not cover the vessel's centre and its background band")
     background = float(np.median(profile[band]))
     vessel = float(np.median(profile[centre]))

@@ -27,7 +27,7 @@ from phantom.generate import load_phantom_config, make_slab
 from phantom.heightfield import HeightField, block_mesh, sheet_mesh
 from phantom.model import Background, Phantom, Tissue, Vessel
 from phantom.vessels import sweep_tube
-from render.optics.contrast import VesselMeasure, column_x_mm, measure_profile
+from render.optics.contrast import BAND_MM, VesselMeasure, column_x_mm, covers_vessel, measure_profile
 from render.rig import RigConfig
 from render.scene.materials import SceneRenderConfig
 
@@ -123,6 +123,25 @@ def row_profile(image: np.ndarray) -> np.ndarray:
     """(W,) the median over rows of each column: one firefly (a pixel 10-30x its neighbours at 128-512 spp in the
     hand scene) cannot move a column, nor, once a denoiser has spread it into a blob, the vessel's few columns."""
     return np.median(image, axis=0)
+
+
+def check_coverage(rig: RigConfig, phantom: Phantom, size_text: str = "") -> None:
+    """Refuse, before anything renders, a rig (or strip of it) whose views miss the vessel or its background band.
+
+    Raises:
+        ConfigError: one line with what each view spans at the vessel and what the measurement needs.
+    """
+    z_mm, diameter = profile_plane_z(phantom), phantom.vessels[0].diameter_mm
+    for view in (0, 1):
+        x_mm = view_columns_mm(rig, view, z_mm)
+        if not covers_vessel(x_mm, VESSEL_X_MM, diameter):
+            pitch = float(np.median(np.abs(np.diff(x_mm)))) if x_mm.size > 1 else float("inf")
+            raise ConfigError(
+                f"rig '{rig.name}'{size_text}: view {view} spans x {x_mm.min():.1f} .. {x_mm.max():.1f} mm at the "
+                f"vessel with columns {pitch:.2f} mm apart, so it misses a column within {0.25 * diameter:g} mm of "
+                f"the vessel's axis (x {VESSEL_X_MM:g} mm) or two columns {BAND_MM[0]:g}-{BAND_MM[1]:g} mm from it; "
+                "allowed: a rig with finer columns (e.g. cpu or paper) and a --size that spans the band"
+            )
 
 
 def measure_view(image: np.ndarray, rig: RigConfig, view: int, phantom: Phantom, rows: tuple[int, int]):

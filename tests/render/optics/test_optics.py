@@ -163,6 +163,9 @@ def test_preset_contrast_agrees_with_a_higher_spp_render():
         (["--size", "8x2"], "--size '8x2': width must be 16-4096"),
         (["--depths", "20"], "depth 20.0 mm is out of range; allowed: (0, 10] mm"),
         (["--plate-roughness", "1.5"], "--plate-roughness 1.5 is out of range"),
+        # the tiny rig's columns are Z / f = 2.8 mm apart at the vessel: none near its axis, found before a render
+        (["--rig", "tiny", "--scene", "acrylic"], "rig 'tiny-strip': view 0 spans x"),
+        (["--rig", "cpu", "--scene", "acrylic", "--size", "16x4"], "so it misses a column within 0.875 mm"),
     ],
 )
 def test_bench_optics_bad_input_is_one_line(extra, message, tmp_path, capsys):
