@@ -10,7 +10,9 @@ Images may be PNG or JPEG (also TIFF, BMP, PGM/PPM), 8 or 16 bit, grey or colour
 OpenCV's luma weights). Discovery reads only file names and image headers (:mod:`sdmnet.data.headers`), so
 listing thousands of pairs costs milliseconds per pair and no image memory. A pair whose views differ in size,
 an image that cannot be read or a name without its partner stops with one line naming the file; with
-``skip_bad`` such pairs are left out, each logged, and counted in :attr:`Discovery.skipped`.
+``skip_bad`` such pairs are left out, each logged, and counted in :attr:`Discovery.skipped`. A header can be whole
+while the pixels after it are cut short, so ``skip_bad`` also decodes both views of every pair once (a full read of
+the images, only when asked for); without it a truncated image stops the command when it is read.
 """
 
 from __future__ import annotations
@@ -109,6 +111,19 @@ def _check_sizes(refs: list[PairRef], problems: list[str]) -> list[PairRef]:
     return kept
 
 
+def _check_pixels(refs: list[PairRef], problems: list[str]) -> list[PairRef]:
+    """Decode both views of every pair; keep the pairs whose pixels read (a truncated file's header may be whole)."""
+    kept = []
+    for ref in refs:
+        try:
+            ref.load_images()
+        except (FormatError, ReaderError) as exc:
+            problems.append(str(exc))
+            continue
+        kept.append(ref)
+    return kept
+
+
 def find_pairs(
     root: str | Path | None = None,
     split: str = "train",
@@ -127,7 +142,8 @@ def find_pairs(
         fmt: one of :data:`FORMATS` (the layouts), or None to detect it.
         left, right: two image folders matched by file name (the ``folders`` layout); ``root`` then only
             supplies ``calib.txt`` and ``disp/`` if given.
-        skip_bad: leave out (and log) pairs with a problem instead of stopping at the first.
+        skip_bad: leave out (and log) pairs with a problem instead of stopping at the first; their images are
+            then decoded once here, so that a truncated one is found too.
 
     Returns:
         The :class:`Discovery` (``pairs`` each with its (H, W) from the headers; ``split`` the split read, ``""``
@@ -168,6 +184,8 @@ def find_pairs(
         read = split if folder != root else ""
         refs = layout.list_pairs(folder, problems)
     refs = _check_sizes(refs, problems)
+    if skip_bad:
+        refs = _check_pixels(refs, problems)
     if problems and not skip_bad:
         more = f" ({len(problems) - 1} more problems)" if len(problems) > 1 else ""
         raise FormatError(f"{problems[0]}{more}; --skip-bad leaves such pairs out and goes on")

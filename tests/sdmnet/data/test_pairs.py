@@ -109,6 +109,21 @@ def test_bad_pairs_are_one_line_or_skipped_and_counted(tmp_path: Path, problem: 
     assert found.skipped[0].startswith(f"{bad}: ") and all(fact in found.skipped[0] for fact in facts)
 
 
+def test_skip_bad_also_leaves_out_an_image_cut_short_after_its_header(tmp_path: Path) -> None:
+    write_folders(tmp_path)
+    bad = tmp_path / "left" / "d_bad.png"
+    write_png(bad, np.random.default_rng(0).integers(0, 256, (40, 72), dtype=np.uint8))
+    write_png(tmp_path / "right" / "d_bad.png", np.zeros((40, 72), np.uint8))
+    bad.write_bytes(bad.read_bytes()[:200])  # the header (and its size) whole, most of the pixels gone
+    found = find_pairs(tmp_path)  # headers only: the pair is listed, and stops the command when it is read
+    assert len(found.pairs) == 4
+    with pytest.raises(FormatError, match=f"{bad}: not a readable image"):
+        next(ref for ref in found.pairs if ref.left == bad).load_images()
+    kept = find_pairs(tmp_path, skip_bad=True)
+    assert len(kept.pairs) == 3 and bad not in [ref.left for ref in kept.pairs]
+    assert kept.skipped == [f"{bad}: not a readable image"]
+
+
 def test_kitti_raw_matches_left_and_right_by_frame(tmp_path: Path) -> None:
     date = tmp_path / "raw" / "2011_09_26"
     frames = {"0000000000": 0, "0000000001": 1, "0000000002": 2}
