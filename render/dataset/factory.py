@@ -144,7 +144,7 @@ def generate(
     start = time.perf_counter()
     root = Path(out).absolute()
     config = resolve_spec(spec)
-    threads = _check_backend(backend, workers, threads)
+    threads = _check_backend(backend, workers, threads, address)
     reopened = prepare_root(root, config, spec, overwrite)
     recovery = reopened.recovery
     done = {e["index"]: e for e in reopened.done}
@@ -220,16 +220,24 @@ def generate(
     return report
 
 
-def _check_backend(backend: str, workers: int, threads: int | None) -> int:
-    """The renderer threads per sample (``threads`` or the backend's default); a bad backend is one line."""
+def _check_backend(backend: str, workers: int, threads: int | None, address: str | None = None) -> int:
+    """The renderer threads per sample (``threads`` or the backend's default); a bad backend, or an option of the
+    other backend (which would be ignored), is one line."""
+    if backend not in parallel.BACKENDS:
+        raise parallel.BackendError(f"--backend {backend!r} is not known; allowed: {', '.join(parallel.BACKENDS)}")
+    if backend == "local" and address is not None:
+        raise parallel.BackendError(f"--address {address!r} joins a Ray cluster, which only --backend ray uses; add it")
+    if backend == "ray" and workers != 1:
+        raise parallel.BackendError(
+            f"--workers {workers} sets local worker processes; with --backend ray each sample is a Ray task, and "
+            "--threads sets the CPUs each task reserves"
+        )
     if threads is None:
         threads = parallel.threads_per_worker(workers) if backend == "local" else 1
     if backend == "local" and workers * threads > parallel.available_cores():
         log.warning(
             "%d workers x %d threads oversubscribe the %d cores here", workers, threads, parallel.available_cores()
         )
-    if backend not in parallel.BACKENDS:
-        raise parallel.BackendError(f"--backend {backend!r} is not known; allowed: {', '.join(parallel.BACKENDS)}")
     if backend == "ray":
         parallel.import_ray()
     return threads

@@ -43,6 +43,8 @@ class DatasetSpec:
         for name in self.formats:
             if name not in FORMATS:
                 raise DatasetError(f"--format {name!r} is not known; allowed: {', '.join(FORMATS)}")
+        if self.kitti_grey and "kitti" not in self.formats:
+            raise DatasetError("--kitti-grey shapes the KITTI export, which only --format kitti writes; add it")
 
 
 def parse_split(text: str) -> tuple[int, int, int]:

@@ -76,6 +76,13 @@ def test_bad_split_shard_and_preset_are_one_line_errors(tmp_path, scene) -> None
         generate(make(scene, quality="nope"), out, sample_fn=fake_sample, progress=False)
     with pytest.raises(UserError, match="preset not found"):
         generate(make(str(tmp_path / "missing.toml")), out, sample_fn=fake_sample, progress=False)
+    # an option that the run would ignore is refused, not dropped
+    with pytest.raises(DatasetError, match="--kitti-grey shapes the KITTI export, which only --format kitti writes"):
+        make(scene, kitti_grey=True)
+    with pytest.raises(UserError, match="--address 'auto' joins a Ray cluster, which only --backend ray uses"):
+        generate(make(scene), out, sample_fn=fake_sample, address="auto", progress=False)
+    with pytest.raises(UserError, match="--workers 2 sets local worker processes; with --backend ray"):
+        generate(make(scene), out, sample_fn=fake_sample, backend="ray", workers=2, progress=False)
     assert not out.exists()
 
 
