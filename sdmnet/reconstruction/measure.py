@@ -253,6 +253,11 @@ def measure_sample(
         raise MeasureError(f"{sample_dir / 'vessel0.png'}: not found (the vessel mask of the left view)")
     if (spread is None) != (interval is None):
         raise ValueError("measure_sample needs both a spread map and its interval scale, or neither")
+    if disp.shape != sample.vessel0.shape:  # named here, where the disparity's source is known
+        raise MeasureError(
+            f"{method}: disparity {disp.shape[1]} x {disp.shape[0]} px and the sample's vessel mask "
+            f"{sample_dir / 'vessel0.png'} {sample.vessel0.shape[1]} x {sample.vessel0.shape[0]} px differ in size"
+        )
     scale = None if interval is None else scale_for(interval, vessels=True)
     result = measure_vessels(disp, sample.vessel0, sample.calib, read_phantom(phantom_file), spread=spread, scale=scale)
     error_map = result.pop("error_map")

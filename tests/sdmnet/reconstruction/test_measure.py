@@ -10,7 +10,7 @@ import pytest
 from cylinder_sample import Y0, Z0, H, R, W, cylinder_depth, write_sample
 from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, calib_for
 
-from render.formats import FormatError
+from render.formats import FormatError, write_pfm
 from sdmnet.cli import main
 from sdmnet.reconstruction.measure import measure_vessels, true_top_depth
 
@@ -64,6 +64,18 @@ def test_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert main(["measure", "--sample", str(tmp_path), "--out", str(tmp_path / "m")]) == 2
     err = capsys.readouterr().err
     assert all(option in err for option in ("--checkpoint", "--method sgbm", "--disparity", "--label")), err
+
+
+def test_a_disparity_of_another_size_is_named_with_its_file(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    write_sample(tmp_path / "s", np.ones((H, W), np.float32), np.isfinite(cylinder_depth()).astype(np.uint8))
+    small = tmp_path / "small.pfm"
+    write_pfm(small, np.ones((10, 12), np.float32))
+    argv = ["measure", "--sample", str(tmp_path / "s"), "--disparity", str(small), "--out", str(tmp_path / "m")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and not (tmp_path / "m").exists()
+    assert f"{small}: disparity 12 x 10 px and the sample's vessel mask" in err
+    assert f"vessel0.png {W} x {H} px differ in size" in err, err
 
 
 def test_sgbm_tuned_on_the_measured_sample_is_refused(tmp_path):
