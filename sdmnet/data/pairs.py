@@ -60,11 +60,18 @@ class Discovery:
         return bool(self.split)
 
 
+def check_folder(root: Path) -> None:
+    """Refuse, in one line, a dataset path that is missing or a file (a file says so: an image or a zip, say)."""
+    if root.is_file():
+        raise ReaderError(f"{root}: is a file, not a dataset folder; allowed: a folder of stereo pairs in any layout")
+    if not root.is_dir():
+        raise ReaderError(f"{root}: dataset folder not found")
+
+
 def detect_format(root: str | Path) -> str:
     """Name the layout of a folder (see :mod:`sdmnet.data.layouts`); a one-line error if none fits."""
     root = Path(root)
-    if not root.is_dir():
-        raise ReaderError(f"{root}: dataset folder not found")
+    check_folder(root)
     for layout in LAYOUTS.values():
         if layout.detect(root):
             return layout.name
@@ -166,8 +173,7 @@ def find_pairs(
         if root is None:
             raise ReaderError("give a dataset folder (--data) or --left and --right")
         root = Path(root)
-        if not root.is_dir():
-            raise ReaderError(f"{root}: dataset folder not found")
+        check_folder(root)
         fmt = fmt or detect_format(root)
         if fmt not in LAYOUTS:
             raise ReaderError(f"{root}: unknown format '{fmt}'; allowed: {', '.join(LAYOUTS)}")
@@ -193,6 +199,10 @@ def find_pairs(
         log.warning("skipped: %s", problem)
     if problems:
         log.warning("skipped %d bad pairs or files in %s, kept %d pairs", len(problems), folder, len(refs))
+    if not refs and fmt == "folders" and left is not None:
+        raise ReaderError(
+            f"{left} and {right}: no images matched by file name (both folders hold none, or none in common)"
+        )
     if not refs:
         raise ReaderError(f"{folder}: no {fmt} stereo pairs found for split '{split}'")
     return Discovery(refs, fmt, folder, problems, read)

@@ -115,6 +115,11 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     # sdmnet eval
     ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
     ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
+    ("eval --data {file} --method sgbm --out {out}", ("{file}: is a file, not a dataset folder",)),
+    (
+        f"train --left {{empty}} --right {{empty}} --preset cpu {RANDOM} --out {{out}}",
+        ("{empty} and {empty}: no images matched by file name",),
+    ),
     ("eval --data {data} --checkpoint {missing} --out {out}", ("{missing}", "checkpoint not found")),
     ("eval --data {data} --checkpoint {garbage} --out {out}", ("{garbage}", "checkpoint")),
     ("eval --data {data} --method nosuch --out {out}", ("--method", "'nosuch'", "'sgbm'")),
