@@ -98,6 +98,11 @@ def prepare_root(root: Path, config: dict[str, Any], spec: DatasetSpec, overwrit
     manifests = existing_manifests(root) if root.exists() else []
     if root.exists() and not root.is_dir():
         raise DatasetError(f"{root}: exists and is not a folder")
+    for name in (*SPLITS, ".work", "shards"):  # folders the factory writes into, found before any render
+        if (root / name).exists() and not (root / name).is_dir() and not overwrite:
+            raise DatasetError(
+                f"{root / name}: is a file where the dataset keeps a folder; move it away, or --overwrite to replace it"
+            )
     if not manifests:
         if root.exists() and any(root.iterdir()):
             if not overwrite and _looks_like_dataset(root):

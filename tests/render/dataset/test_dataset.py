@@ -133,6 +133,23 @@ def test_a_scene_whose_first_sample_fails_leaves_a_folder_the_fixed_scene_takes_
     assert (labels_of(out), (out / "manifest.json").read_bytes()) == before
 
 
+def test_a_file_where_a_split_folder_goes_stops_the_run_before_any_render(tmp_path, scene) -> None:
+    out = tmp_path / "ds"
+    generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    for folder in (out / "test").iterdir():
+        for file in folder.iterdir():
+            file.unlink()
+        folder.rmdir()
+    (out / "test").rmdir()
+    (out / "test").write_text("notes")
+    before = labels_of(out, images=False)
+    with pytest.raises(DatasetError, match=r"ds/test: is a file where the dataset keeps a folder"):
+        generate(make(scene), out, sample_fn=fake_sample, progress=False)
+    assert labels_of(out, images=False) == before and (out / "test").read_text() == "notes"
+    report = generate(make(scene), out, sample_fn=fake_sample, overwrite=True, progress=False)
+    assert report.rendered == 4 and (out / "test").is_dir()
+
+
 def test_layout_manifest_checksums_and_per_sample_seeds(tmp_path, scene) -> None:
     out = tmp_path / "ds"
     report = generate(make(scene), out, sample_fn=fake_sample, progress=False)
