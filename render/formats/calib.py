@@ -1,7 +1,15 @@
-"""Middlebury 2014 ``calib.txt``: the :class:`Calib` of a rectified pair, read and written."""
+"""Middlebury 2014 ``calib.txt``: the :class:`Calib` of a rectified pair, read and written.
+
+:func:`read_calib` refuses, in one line naming the file, the field, the value and the allowed range, any value
+that is not a finite number or lies outside :data:`CALIB_LIMITS`. The ranges hold every calib this project
+writes (``scenes/rigs.toml``: 64-512 px wide, focal 142-1138 px, baseline 50 mm, ndisp 16-160) and the real
+ones with room to spare: Middlebury 2014 (full size up to ~3000 px wide, focal ~3000-7000 px, baseline up to
+~200 mm, doffs up to a few hundred px, ndisp up to ~800) and KITTI (focal ~720 px, baseline ~540 mm).
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -9,6 +17,76 @@ import numpy as np
 
 from phantom.common.files import atomic_write_text
 from render.formats.images import FormatError
+
+# -------------------------------------------------------------------------------------------- ranges
+MAX_SIZE_PX = 16384
+"""Largest width, height and ndisp (and largest |doffs|, |cx|, |cy|, |vmin|, |vmax|) in px: the cap on a rig's
+image size in :class:`render.rig.RigConfig`."""
+MAX_FOCAL_PX = 100_000.0
+"""Largest focal length in px (Middlebury 2014 full size ~3000-7000 px, our rigs up to 4266 px at full size)."""
+MAX_BASELINE_MM = 10_000.0
+"""Largest baseline in mm (Middlebury 2014 up to ~200 mm, KITTI ~540 mm, our rigs 50 mm)."""
+
+
+@dataclass(frozen=True)
+class Limit:
+    """The allowed range of one calib value: ``low <= v <= high`` (``low < v`` where ``low_open``).
+
+    Attributes:
+        low, high: the bounds.
+        unit: shown after the range ("px", "mm", or "" for a count).
+        low_open: the low bound itself is not allowed (focal length, baseline: must be > 0).
+        integer: the value must be a whole number (sizes, ndisp, isint).
+    """
+
+    low: float
+    high: float
+    unit: str = "px"
+    low_open: bool = False
+    integer: bool = False
+
+    def allowed(self) -> str:
+        """The range as text, e.g. ``> 0 and <= 10000 mm`` or ``a whole number >= 1 and <= 16384``."""
+        text = f"{'>' if self.low_open else '>='} {self.low:g} and <= {self.high:g}"
+        text = f"a whole number {text}" if self.integer else text
+        return f"{text} {self.unit}".rstrip()
+
+    def check(self, where: str | Path, label: str, value: float, shown: str | None = None) -> float:
+        """Return ``value`` if it is allowed, else raise a one-line :class:`FormatError`.
+
+        Args:
+            where: the file, first in the message.
+            label: what the value is, e.g. ``field 'baseline'``.
+            value: the number read.
+            shown: the value as the file wrote it (default: ``value`` itself).
+        """
+        shown = f"{value:g}" if shown is None else shown
+        if not math.isfinite(value):
+            problem = "is not a finite number"
+        elif self.integer and value != int(value):
+            problem = "is not a whole number"
+        elif value < self.low or (self.low_open and value == self.low) or value > self.high:
+            problem = "is out of range"
+        else:
+            return value
+        raise FormatError(f"{where}: {label} = {shown} {problem}; allowed: {self.allowed()}")
+
+
+CALIB_LIMITS: dict[str, Limit] = {
+    "focal": Limit(0.0, MAX_FOCAL_PX, low_open=True),  # fx and fy of cam0 and cam1
+    "principal": Limit(-MAX_SIZE_PX, MAX_SIZE_PX),  # cx and cy of cam0 and cam1
+    "doffs": Limit(-MAX_SIZE_PX, MAX_SIZE_PX),
+    "baseline": Limit(0.0, MAX_BASELINE_MM, unit="mm", low_open=True),
+    "width": Limit(1, MAX_SIZE_PX, integer=True),
+    "height": Limit(1, MAX_SIZE_PX, integer=True),
+    "ndisp": Limit(1, MAX_SIZE_PX, integer=True),
+    "isint": Limit(0, 1, unit="", integer=True),
+    "vmin": Limit(-MAX_SIZE_PX, MAX_SIZE_PX),
+    "vmax": Limit(-MAX_SIZE_PX, MAX_SIZE_PX),
+    "dyavg": Limit(0.0, MAX_SIZE_PX),
+    "dymax": Limit(0.0, MAX_SIZE_PX),
+}
+"""The allowed range of each ``calib.txt`` field (``focal``/``principal``: the entries of ``cam0`` and ``cam1``)."""
 
 
 # --------------------------------------------------------------------------------------------- calib
@@ -86,8 +164,41 @@ def write_calib(path: str | Path, calib: Calib) -> Path:
     return atomic_write_text(path, "\n".join(lines) + "\n")
 
 
+def check_intrinsics(where: str | Path, key: str, matrix: np.ndarray, shown: str | None = None) -> np.ndarray:
+    """Return a 3x3 intrinsic matrix whose entries are finite with focal lengths and principal point in range.
+
+    Args:
+        where: the file, first in the message.
+        key: the matrix's name in the file (``cam0``, ``P_rect_02``).
+        matrix: the 3x3 matrix read (or the 3x3 left block of a projection matrix).
+        shown: the matrix as the file wrote it, for the message (default: the numbers read).
+
+    Raises:
+        FormatError: a non-finite entry, or fx, fy, cx or cy out of :data:`CALIB_LIMITS`, in one line.
+    """
+    if not np.isfinite(matrix).all():
+        text = shown if shown is not None else _matrix_text(matrix)
+        raise FormatError(
+            f"{where}: field '{key}' = {text} has an entry that is not a finite number; allowed: finite numbers"
+        )
+    for name, (row, col), limit in (
+        ("fx", (0, 0), "focal"),
+        ("fy", (1, 1), "focal"),
+        ("cx", (0, 2), "principal"),
+        ("cy", (1, 2), "principal"),
+    ):
+        CALIB_LIMITS[limit].check(where, f"field '{key}' {name}", float(matrix[row, col]))
+    return matrix
+
+
 def read_calib(path: str | Path) -> Calib:
-    """Read a Middlebury 2014 ``calib.txt``; a missing required field is a one-line :class:`FormatError`."""
+    """Read a Middlebury 2014 ``calib.txt``.
+
+    A missing required field, a value that is not a number and a value outside :data:`CALIB_LIMITS` (inf and
+    nan included) are each a one-line :class:`FormatError` naming the file, the field, the value and the
+    allowed range: a calib that reads is one whose depth, search range and JSON records can be computed.
+    ``ndisp`` may be left out (0: no search range given, as for KITTI), but a given one must be >= 1.
+    """
     path = Path(path)
     if not path.exists():
         raise FormatError(f"{path}: file not found")
@@ -110,25 +221,36 @@ def read_calib(path: str | Path) -> Calib:
             raise FormatError(f"{path}: field '{key}' is not a 3x3 matrix: {values[key]}") from None
         if out.shape != (3, 3):
             raise FormatError(f"{path}: field '{key}' is not a 3x3 matrix: {values[key]}")
-        return out
+        return check_intrinsics(path, key, out, values[key])
 
     def number(key: str, default: float = 0.0) -> float:
+        if key not in values:
+            return default
         try:
-            return float(values.get(key, default))
+            value = float(values[key])
         except ValueError:
             raise FormatError(f"{path}: field '{key}' is not a number: {values[key]}") from None
+        return CALIB_LIMITS[key].check(path, f"field '{key}'", value, values[key])
 
+    cam0, cam1 = matrix("cam0"), matrix("cam1")
+    doffs, baseline = number("doffs"), number("baseline")
+    width, height, ndisp = int(number("width")), int(number("height")), int(number("ndisp", 0))
+    vmin, vmax = number("vmin"), number("vmax")
+    if vmin > vmax:
+        raise FormatError(
+            f"{path}: field 'vmin' = {values['vmin']} is above field 'vmax' = {values['vmax']}; allowed: vmin <= vmax"
+        )
     known = {*required, "ndisp", "vmin", "vmax", "isint", "dyavg", "dymax"}
     return Calib(
-        cam0=matrix("cam0"),
-        cam1=matrix("cam1"),
-        doffs=number("doffs"),
-        baseline_mm=number("baseline"),
-        width=int(number("width")),
-        height=int(number("height")),
-        ndisp=int(number("ndisp", 0)),
-        vmin=number("vmin"),
-        vmax=number("vmax"),
+        cam0=cam0,
+        cam1=cam1,
+        doffs=doffs,
+        baseline_mm=baseline,
+        width=width,
+        height=height,
+        ndisp=ndisp,
+        vmin=vmin,
+        vmax=vmax,
         isint=int(number("isint", 0)),
         dyavg=number("dyavg"),
         dymax=number("dymax"),

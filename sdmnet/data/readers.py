@@ -18,6 +18,10 @@ images in [0, 1], a disparity label with inf where there is none, and the evalua
 KITTI calibration comes from ``calib_cam_to_cam/NNNNNN.txt`` (``P_rect_02/03``) when present (the scene-flow
 calib download, and our KITTI export), else a ``calib.txt`` beside the image folders; without either, depth
 figures are skipped.
+
+Every calibration read here is checked the way ``sdmnet predict`` checks it: values in the ranges of
+:data:`render.formats.calib.CALIB_LIMITS` (finite, focal length and baseline > 0) and, for a Middlebury
+``calib.txt``, a width x height equal to the images' (:func:`check_calib_size`), each failure one line.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from render.formats import (
     read_pfm,
     read_png,
 )
+from render.formats.calib import CALIB_LIMITS, check_intrinsics
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.data.masks import label_masks
 
@@ -92,40 +97,78 @@ def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
         raise FormatError(f"{where}: left image {left.shape[::-1]} and right image {right.shape[::-1]} differ in size")
 
 
+KITTI_PROJECTIONS = (("P_rect_02", "P_rect_03"), ("P_rect_00", "P_rect_01"))
+"""The (left, right) projection-matrix keys of a KITTI ``calib_cam_to_cam`` file, in order of preference."""
+
+
 def read_kitti_calib(path: Path, width: int, height: int) -> Calib:
     """A Middlebury :class:`Calib` from KITTI's ``calib_cam_to_cam`` (``P_rect_02/03`` or ``00/01``, metres).
 
     ``P_rect_0i = K_i [I | -t_i]``: the baseline is ``(P_left[0, 3] - P_right[0, 3]) / f`` and
     ``doffs = cx_right - cx_left``. KITTI gives no search range, so ``ndisp`` is 0 (the matcher's default).
+
+    Raises:
+        FormatError: no usable pair of ``P_rect_`` lines, a non-finite entry, or a focal length, baseline or
+            doffs outside :data:`render.formats.calib.CALIB_LIMITS` (one line naming the file and the key).
     """
     values: dict[str, np.ndarray] = {}
-    for line in path.read_text().splitlines():
+    for line in path.read_text(errors="replace").splitlines():
         key, _, rest = line.partition(":")
         try:
             values[key.strip()] = np.array([float(v) for v in rest.split()])
         except ValueError:
             continue
-    for left_key, right_key in (("P_rect_02", "P_rect_03"), ("P_rect_00", "P_rect_01")):
+    for left_key, right_key in KITTI_PROJECTIONS:
         if values.get(left_key, np.empty(0)).size == 12 and values.get(right_key, np.empty(0)).size == 12:
             p0, p1 = values[left_key].reshape(3, 4), values[right_key].reshape(3, 4)
             break
     else:
-        raise FormatError(f"{path}: KITTI calib needs P_rect_02 and P_rect_03 (or P_rect_00 and P_rect_01)")
+        raise FormatError(
+            f"{path}: KITTI calib needs lines P_rect_02 and P_rect_03 (or P_rect_00 and P_rect_01), "
+            "12 numbers each (a Middlebury calib.txt needs cam0=, cam1=, doffs=, baseline=, width=, height=)"
+        )
+    for key, p in ((left_key, p0), (right_key, p1)):
+        shown = " ".join(f"{v:g}" for v in p.ravel())
+        if not np.isfinite(p).all():
+            raise FormatError(
+                f"{path}: {key} = {shown} has an entry that is not a finite number; allowed: 12 finite numbers"
+            )
+        check_intrinsics(path, key, p[:, :3], shown)
     focal = p0[0, 0]
+    doffs = CALIB_LIMITS["doffs"].check(path, f"doffs ({right_key} cx - {left_key} cx)", float(p1[0, 2] - p0[0, 2]))
+    baseline = CALIB_LIMITS["baseline"].check(
+        path,
+        f"baseline in mm (1000 * ({left_key} tx - {right_key} tx) / fx)",
+        float((p0[0, 3] - p1[0, 3]) / focal * 1000.0),
+    )
     return Calib(
         cam0=p0[:, :3].copy(),
         cam1=p1[:, :3].copy(),
-        doffs=float(p1[0, 2] - p0[0, 2]),
-        baseline_mm=float((p0[0, 3] - p1[0, 3]) / focal * 1000.0),
+        doffs=doffs,
+        baseline_mm=baseline,
         width=width,
         height=height,
         ndisp=0,
     )
 
 
+def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | Path | None) -> None:
+    """A one-line :class:`FormatError` when the calib's width x height is not the images' (H, W).
+
+    A calib of another size has another focal length and principal point in px, so depth and points from it
+    would be wrong without any sign; ``sdmnet predict`` and every reader of this module refuse it.
+    """
+    if calib is not None and (calib.width, calib.height) != (shape[1], shape[0]):
+        raise FormatError(
+            f"{where}: width x height = {calib.width} x {calib.height} but the images are "
+            f"{shape[1]} x {shape[0]} (rescaled images need a rescaled calib)"
+        )
+
+
 def read_ours(folder: Path) -> EvalSample:
     """One of our samples (``render.formats`` layout) in the common form."""
     sample = load_sample(folder)
+    check_calib_size(sample.calib, sample.im0.shape, folder / "calib.txt")
     disp = None if sample.disp0 is None else np.where(np.isfinite(sample.disp0), sample.disp0, np.inf)
     masks = {} if disp is None else label_masks(disp, mask_nocc=sample.mask0nocc, vessel=sample.vessel0)
     return EvalSample(
@@ -146,6 +189,7 @@ def read_middlebury(folder: Path) -> EvalSample:
     left, right = read_grey(folder / "im0.png"), read_grey(folder / "im1.png")
     check_pair(left, right, folder)
     calib = read_calib(folder / "calib.txt")
+    check_calib_size(calib, left.shape, folder / "calib.txt")
     disp = None
     for name in ("disp0GT.pfm", "disp0.pfm"):
         if (folder / name).exists():
@@ -177,15 +221,38 @@ def read_kitti(left: Path, right: Path, occ: Path, noc: Path, fmt: str, calib: P
 
 
 def read_any_calib(path: Path, shape: tuple[int, int]) -> Calib:
-    """A KITTI ``calib_cam_to_cam`` file (one with ``P_rect_`` lines) or else a Middlebury ``calib.txt``.
+    """A KITTI ``calib_cam_to_cam`` file or else a Middlebury ``calib.txt``, checked against the images' size.
+
+    A file is KITTI's when it has ``P_rect_`` lines, lies under a ``calib_cam_to_cam`` name, or has
+    ``key: values`` lines and no ``key=value`` one (so a KITTI file without the projections is told which
+    KITTI keys it needs, not Middlebury's).
 
     Args:
         path: the calibration file.
-        shape: (H, W) of the images (KITTI files do not hold it).
+        shape: (H, W) of the images (KITTI files do not hold it; a Middlebury one must match it).
+
+    Raises:
+        FormatError: a missing or unreadable file, a value out of range, or a Middlebury width x height other
+            than the images' (:func:`check_calib_size`), in one line.
     """
-    if "P_rect_" not in Path(path).read_text(errors="replace"):
-        return read_calib(path)
-    return read_kitti_calib(Path(path), shape[1], shape[0])
+    path = Path(path)
+    try:
+        text = path.read_text(errors="replace")
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except OSError as exc:
+        raise FormatError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    lines = [line for line in text.splitlines() if line.strip()]
+    kitti = (
+        "P_rect_" in text
+        or "calib_cam_to_cam" in (path.name, path.stem, path.parent.name)
+        or (any(":" in line for line in lines) and not any("=" in line for line in lines))
+    )
+    if kitti:
+        return read_kitti_calib(path, shape[1], shape[0])
+    calib = read_calib(path)
+    check_calib_size(calib, shape, path)
+    return calib
 
 
 def read_plain_pair(left: Path, right: Path, calib: Path | None, label: Path | None) -> EvalSample:
@@ -208,8 +275,10 @@ def read_plain_pair(left: Path, right: Path, calib: Path | None, label: Path | N
 
 
 __all__ = [
+    "KITTI_PROJECTIONS",
     "EvalSample",
     "ReaderError",
+    "check_calib_size",
     "check_pair",
     "read_any_calib",
     "read_grey",

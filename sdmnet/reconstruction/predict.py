@@ -38,8 +38,8 @@ import numpy as np
 
 from phantom.common.files import atomic_path, atomic_write_json
 from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, write_png
-from sdmnet.data.pairs import PairRef, find_pairs
-from sdmnet.data.readers import check_pair, read_any_calib, read_grey
+from sdmnet.data.pairs import PairRef, find_pairs, image_header
+from sdmnet.data.readers import check_calib_size, check_pair, read_any_calib, read_grey
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, write_rgb
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.uncertainty import interval_measures
@@ -151,15 +151,6 @@ def read_pair(left: str | Path, right: str | Path, calib: str | Path) -> tuple[n
     cal = read_calib(calib)
     check_calib_size(cal, left_im.shape, calib)
     return left_im, right_im, cal
-
-
-def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | Path | None) -> None:
-    """A one-line :class:`FormatError` when the calib's width x height is not the images' (H, W)."""
-    if calib is not None and (calib.width, calib.height) != (shape[1], shape[0]):
-        raise FormatError(
-            f"{where}: width x height = {calib.width} x {calib.height} but the images are "
-            f"{shape[1]} x {shape[0]} (rescaled images need a rescaled calib)"
-        )
 
 
 def predict_pair(
@@ -330,6 +321,22 @@ def prediction_jobs(
     return [(ref, calib or ref.calib, out / ref.name) for ref in pairs]
 
 
+def read_job_calib(ref: PairRef, calib_path: str | Path | None) -> Calib | None:
+    """The checked calib of one job of :func:`prediction_jobs` (None without one), sized by the image headers.
+
+    Read before any image is decoded so that :func:`predict_all` refuses a bad calib before writing anything.
+    A pair given by its files (no size from :func:`sdmnet.data.pairs.find_pairs`) has its two headers compared
+    first, so that views of unequal size are named as such rather than as a calib of the wrong size.
+    """
+    if calib_path is None:
+        return None
+    shape = ref.shape
+    if shape == (0, 0):
+        shape, other = image_header(Path(ref.left)), image_header(Path(ref.right))
+        check_pair(np.broadcast_to(False, shape), np.broadcast_to(False, other), ref.left)  # compares shapes only
+    return read_any_calib(Path(calib_path), shape)
+
+
 def predict_all(
     method: Callable,
     jobs: list,
@@ -344,12 +351,15 @@ def predict_all(
         vessel_mask: one vessel mask PNG for every pair (None: each pair's vessel label, else segmented).
         calibration: a ``calibration.json`` whose 95 % scale makes the depth intervals (None: Gaussian); read
             before any pair is predicted.
+
+    Every pair's calib is read and checked (:func:`sdmnet.data.readers.read_any_calib`: values in range, size
+    of the images) before the first pair is predicted, so a bad one stops the run with nothing written.
     """
     interval = method_scale(method, calibration)
+    calibs = [read_job_calib(ref, calib_path) for ref, calib_path, _ in jobs]
     written = []
-    for ref, calib_path, target in jobs:
+    for (ref, calib_path, target), calib in zip(jobs, calibs, strict=True):
         left, right = ref.load_images()
-        calib = None if calib_path is None else read_any_calib(calib_path, left.shape)
         check_calib_size(calib, left.shape, calib_path)
         label = ref.folder / "vessel0.png" if ref.folder is not None else None
         mask_file = Path(vessel_mask) if vessel_mask else label
@@ -370,6 +380,7 @@ __all__ = [
     "predict_all",
     "predict_pair",
     "prediction_jobs",
+    "read_job_calib",
     "read_pair",
     "segment_vessels",
     "write_ply",
