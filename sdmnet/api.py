@@ -33,6 +33,7 @@ your own may take part in that check: give it a ``training_pairs`` attribute, a 
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -40,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from phantom.common.files import check_output_path
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
 from sdmnet.evaluation.method_specs import (
@@ -182,10 +184,14 @@ def evaluate(
     Raises:
         SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
+    check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
+    if name is not None:
+        check_method_name(str(name), "name")
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out or ".", "device": device, "right_view": right_view}
     method = as_method(predict, name, inference=inference, **options)
-    out = Path(out) if out is not None else Path("runs") / f"eval-{method.name}"
+    out = Path(out) if out is not None else Path("runs") / f"eval-{check_method_name(method.name, 'name')}"
+    check_output_path(out, "out")
     return evaluate_method(
         dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen
     )
@@ -219,10 +225,20 @@ def compare(
     Returns:
         ``{method name: its metrics.json document}``.
     """
+    check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
+    if out is None:
+        raise EvalError("out: compare needs an output folder")
+    if methods is None or isinstance(methods, str | Path) or not isinstance(methods, Mapping | Sequence):
+        raise EvalError(
+            f"methods = {methods!r}: allowed: a mapping {{name: method}} or a list of methods (for one method, "
+            "a list of one, or evaluate)"
+        )
     items = list(methods.items()) if isinstance(methods, Mapping) else [(None, m) for m in methods]
     for name, _ in items:  # before any method is made (made ones may tune SGBM and store its parameters)
+        if name is not None and not isinstance(name, str):
+            raise EvalError(f"methods: key {name!r} is not a name; allowed: str keys, each naming one method")
         if name is not None:
-            check_method_name(str(name))
+            check_method_name(name)
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out, "device": device, "right_view": right_view}
     makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, inference=inference, **options)) for n, m in items]
@@ -231,6 +247,24 @@ def compare(
         lambda built: check_before_scoring(dataset, split, built, fmt=fmt, limit=limit, allow_seen=allow_seen),
     )
     return compare_methods(dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen)
+
+
+def check_arguments(dataset: Any, out: Any, *, split: Any, limit: Any, error_max: Any) -> None:
+    """Refuse, in one :class:`EvalError` line, the arguments of :func:`evaluate` and :func:`compare` that the
+    command line's types would have refused, before anything is read or written: ``out`` checked as the CLI
+    checks ``--out`` (not a file, not a dataset's root or sample folder)."""
+    if not isinstance(dataset, str | Path):
+        raise EvalError(f"dataset = {dataset!r}: allowed: a folder path (str or pathlib.Path)")
+    if out is not None and not isinstance(out, str | Path):
+        raise EvalError(f"out = {out!r}: allowed: a folder path (str or pathlib.Path)")
+    if not isinstance(split, str):
+        raise EvalError(f"split = {split!r}: allowed: a split name such as 'test' (a str)")
+    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+        raise EvalError(f"limit = {limit!r}: allowed: None (every sample) or an integer >= 1")
+    if isinstance(error_max, bool) or not isinstance(error_max, int | float) or not 0 < error_max < math.inf:
+        raise EvalError(f"error_max = {error_max!r}: allowed: a finite number of px > 0")
+    if out is not None:
+        check_output_path(out, "out")
 
 
 def _tunes(method: Any) -> bool:

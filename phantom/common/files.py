@@ -130,6 +130,6 @@ def _check_existing_output(path: Path, what: str, kind: str) -> None:
         for marker, what_it_is in DATASET_MARKERS.items():
             if (path / marker).is_file():
                 raise OutputPathError(
-                    f"{what} {path}: is {what_it_is} ({marker}); choose another --out, so that nothing is "
+                    f"{what} {path}: is {what_it_is} ({marker}); choose another {what}, so that nothing is "
                     "written among the dataset's files"
                 )

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, write_kitti, write_ours_dataset
 
+from phantom.common.config import UserError
 from render.formats import read_pfm, write_pfm, write_png
 from sdmnet.api import CallableMethod, compare, evaluate, parse_spec
 from sdmnet.cli import main
@@ -245,3 +247,28 @@ def test_a_method_name_that_would_write_outside_out_is_refused_before_anything_i
     with pytest.raises(EvalError, match="method name 'x|y' cannot name a folder"):
         compare(data, [CallableMethod(lambda left, right, calib: left, name="x|y")], out)
     assert not (tmp_path / "cmp").exists()
+
+
+def test_the_python_calls_refuse_what_the_command_line_refuses_before_writing(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    write_ours_dataset(data)
+    sample = next((data / "test").iterdir())
+    (sample / "checksums.json").write_text("{}")  # the factory's sample record (these fixtures write none)
+    before = sorted(str(p.relative_to(data)) for p in data.rglob("*"))
+    flat = CallableMethod(lambda left, right, calib: np.full(left.shape, 7.0), name="flat")
+    bad = [
+        ({"out": sample}, "is a sample of a dataset (checksums.json); choose another out"),
+        ({"out": data}, "is a dataset's root (manifest.json); choose another out"),
+        ({"out": tmp_path / "o", "split": Path("test")}, "split = PosixPath('test'): allowed: a split name"),
+        ({"out": tmp_path / "o", "limit": 0}, "limit = 0: allowed: None (every sample) or an integer >= 1"),
+        ({"out": tmp_path / "o", "error_max": float("nan")}, "error_max = nan: allowed: a finite number of px > 0"),
+        ({"out": tmp_path / "o", "name": "a/b"}, "method name 'a/b' cannot name a folder"),
+        ({"out": 5}, "out = 5: allowed: a folder path"),
+    ]
+    for kwargs, message in bad:
+        with pytest.raises(UserError, match=re.escape(message)):
+            evaluate(data, flat, **kwargs)
+    for methods, message in ((None, "methods = None"), ("sgbm", "methods = 'sgbm'"), ({1: "sgbm"}, "key 1 is not")):
+        with pytest.raises(EvalError, match=re.escape(message)):
+            compare(data, methods, tmp_path / "o")
+    assert sorted(str(p.relative_to(data)) for p in data.rglob("*")) == before and not (tmp_path / "o").exists()
