@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from phantom.background import make_background
-from phantom.common.config import ConfigError, from_table, load_toml, resolve_preset
+from phantom.common.config import ConfigError, check_seed, from_table, load_toml, resolve_preset
 from phantom.common.files import atomic_write_bytes, atomic_write_json, atomic_write_text, atomic_write_with
 from phantom.hand import back_surface, make_tissue
 from phantom.heightfield import HeightField
@@ -138,6 +138,9 @@ def make_phantom(config: PhantomConfig, seed: int, accept: Callable[[Phantom], s
         accept: for a posed phantom, refuses a drawn pose by returning a reason (the next draw is tried, see
             :func:`phantom.pose.pose_phantom`); None takes the first draw.
     """
+    if not isinstance(config, PhantomConfig):
+        raise ConfigError(f"config = {config!r}: allowed: a PhantomConfig (load_phantom_config(scene) gives one)")
+    seed = check_seed(seed)
     phantom = generate_phantom(config, np.random.default_rng(seed), seed)
     if config.pose is None:
         return phantom

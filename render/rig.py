@@ -206,6 +206,8 @@ def load_rig(name_or_path: str | Path) -> RigConfig:
         RigError: an unknown name (the message lists the allowed names) or an unusable file.
         ConfigError: an unknown key or a value out of range in the table.
     """
+    if not isinstance(name_or_path, str | Path):
+        raise RigError(f"rig {name_or_path!r}: allowed: a rig name or a TOML file's path (str or Path)")
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.is_file():
         key, table = own_preset_table(path, "rig")

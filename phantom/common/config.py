@@ -18,6 +18,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import tomllib
 import types
 import typing
@@ -127,6 +128,28 @@ def validate(instance: Any, prefix: str = "") -> None:
                 )
 
 
+SEED_MAX = 2**63 - 1
+
+
+def check_seed(seed: Any, name: str = "seed") -> int:
+    """``seed`` if it is an integer in [0, 2**63 - 1] (what NumPy's ``SeedSequence`` and our records take), else
+    one :class:`ConfigError` line: a float would be truncated without a word, a negative one is NumPy's error."""
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or not 0 <= int(seed) <= SEED_MAX:
+        raise ConfigError(f"{name} = {seed!r}: allowed: an integer >= 0 and <= {SEED_MAX}")
+    return int(seed)
+
+
+def check_types(instance: Any, source: str) -> None:
+    """Raise :class:`ConfigError` for a field of a config dataclass whose value is not of its annotated type.
+
+    For configs built in Python rather than read from TOML (:func:`from_table` checks those as it converts):
+    the same rules, e.g. an integer field refuses ``"1"`` and ``1.5``, a 3-tuple field a pair.
+    """
+    hints = typing.get_type_hints(type(instance))
+    for field in dataclasses.fields(instance):
+        _coerce(hints[field.name], getattr(instance, field.name), field.name, source)
+
+
 def check_ranges(instance: Any, *names: str) -> None:
     """Raise :class:`ConfigError` for a ``(low, high)`` field whose low end exceeds its high end (None is skipped)."""
     for name in names:
@@ -230,6 +253,8 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not valid TOML (not UTF-8 text; is it the file you meant?)") from None
 
 
 def own_preset_table(path: str | Path, section: str) -> tuple[str, dict[str, Any]]:
@@ -284,6 +309,8 @@ def repo_root() -> Path:
 
 def resolve_preset(name_or_path: str | Path, default_dir: str = "scenes") -> Path:
     """Find a preset given as a path, or as a bare name looked up in the project's ``scenes/`` folder."""
+    if not isinstance(name_or_path, str | Path):
+        raise ConfigError(f"preset {name_or_path!r}: allowed: a preset name or a TOML file's path (str or Path)")
     path = Path(name_or_path)
     if path.exists():
         return path

@@ -143,6 +143,9 @@ def generate(
     """
     start = time.perf_counter()
     root = Path(out).absolute()
+    if not isinstance(spec, DatasetSpec):
+        raise DatasetError(f"spec = {spec!r}: allowed: a render.dataset.spec.DatasetSpec")
+    _check_counts(workers, threads, shard)
     config = resolve_spec(spec)
     threads = _check_backend(backend, workers, threads, address)
     reopened = prepare_root(root, config, spec, overwrite)
@@ -218,6 +221,26 @@ def generate(
         (root / ".work").rmdir()
     report.complete = all(e["status"] == "done" for e in entries.values())
     return report
+
+
+def _is_count(value: Any, low: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= low
+
+
+def _check_counts(workers: Any, threads: Any, shard: Any) -> None:
+    """One line for a worker count, thread count or shard that the command line's types would have refused."""
+    if not _is_count(workers, 1):
+        raise DatasetError(f"workers = {workers!r}: allowed: an integer >= 1")
+    if threads is not None and not _is_count(threads, 1):
+        raise DatasetError(f"threads = {threads!r}: allowed: None (the backend's default) or an integer >= 1")
+    if shard is not None and not (
+        isinstance(shard, tuple)
+        and len(shard) == 2
+        and _is_count(shard[1], 1)
+        and _is_count(shard[0], 0)
+        and shard[0] < shard[1]
+    ):
+        raise DatasetError(f"shard = {shard!r}: allowed: None or (i, n) with integers 0 <= i < n (see parse_shard)")
 
 
 def _check_backend(backend: str, workers: int, threads: int | None, address: str | None = None) -> int:

@@ -8,11 +8,12 @@ any work starts (:func:`plan_samples`); :func:`resolve_spec` is the configuratio
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from phantom.common.config import DatasetError, load_toml, param, resolve_preset, to_dict, validate
+from phantom.common.config import DatasetError, check_types, load_toml, param, resolve_preset, to_dict, validate
 
 SPLITS = ("train", "val", "test")
 FORMATS = ("middlebury", "kitti")
@@ -35,6 +36,12 @@ class DatasetSpec:
     keep_meshes: bool = param(False, help="also write each sample's PLY meshes")
 
     def __post_init__(self) -> None:
+        for name in ("scene", "rig", "quality"):  # a path is as good as its text
+            if isinstance(getattr(self, name), Path):
+                object.__setattr__(self, name, str(getattr(self, name)))
+        if isinstance(self.split, list):
+            object.__setattr__(self, "split", tuple(self.split))
+        check_types(self, "DatasetSpec")
         validate(self)
         if sum(self.split) != self.n:
             raise DatasetError(

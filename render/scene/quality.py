@@ -59,6 +59,8 @@ def load_quality(name: str | Path, **overrides: object) -> QualityConfig:
         ConfigError: an unknown preset (naming the allowed ones), an unusable file, an unknown key or a value out
             of range.
     """
+    if not isinstance(name, str | Path):
+        raise ConfigError(f"quality {name!r}: allowed: a quality name or a TOML file's path (str or Path)")
     path = Path(name)
     if path.suffix == ".toml" or path.is_file():
         key, table = own_preset_table(path, "quality")

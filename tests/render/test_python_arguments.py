@@ -1,0 +1,92 @@
+"""The library calls a user makes from Python refuse, in one :class:`UserError` line, what the CLI's types refuse.
+
+Each case is a value the command line could never pass (a float seed, a shard of (2, 2), a str count), so the
+check has to live in the call itself; none of them may write anything.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+from dataset_fakes import fake_sample, make, write_scene
+
+from phantom.common.config import UserError, check_seed, load_toml
+from phantom.generate import load_phantom_config, make_phantom
+from render.dataset.factory import generate
+from render.dataset.spec import DatasetSpec
+from render.rig import load_rig
+from render.sample_worker import render_sample
+from render.scene.quality import load_quality
+
+SPEC = {"scene": "acrylic", "rig": "tiny", "quality": "test", "n": 3, "split": (1, 1, 1), "seed": 1}
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"n": "3"}, "DatasetSpec: key 'n' = '3' must be an integer"),
+        ({"split": "1/1/1"}, "DatasetSpec: key 'split' = '1/1/1' must be a list"),
+        ({"split": (1, 1)}, "DatasetSpec: key 'split' = (1, 1) must have 3 elements"),
+        ({"seed": 1.5}, "DatasetSpec: key 'seed' = 1.5 must be an integer"),
+        ({"rig": None}, "DatasetSpec: key 'rig' = None must be a string"),
+    ],
+)
+def test_a_dataset_spec_of_the_wrong_types_is_one_line(change, message) -> None:
+    with pytest.raises(UserError, match=re.escape(message)):
+        DatasetSpec(**{**SPEC, **change})
+
+
+def test_a_dataset_spec_takes_paths_and_lists_as_the_cli_gives_text_and_tuples() -> None:
+    spec = DatasetSpec(**{**SPEC, "scene": Path("scenes/acrylic.toml"), "split": [1, 1, 1]})
+    assert (spec.scene, spec.split) == ("scenes/acrylic.toml", (1, 1, 1))
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"threads": -1}, "threads = -1: allowed: None"),
+        ({"workers": "1"}, "workers = '1': allowed: an integer >= 1"),
+        ({"shard": (2, 2)}, "shard = (2, 2): allowed: None or (i, n) with integers 0 <= i < n"),
+        ({"shard": (0, 0)}, "shard = (0, 0)"),
+        ({"shard": "0/2"}, "shard = '0/2'"),
+    ],
+)
+def test_generate_refuses_counts_the_cli_would_refuse_before_the_folder_is_made(tmp_path, options, message) -> None:
+    out = tmp_path / "ds"
+    with pytest.raises(UserError, match=re.escape(message)):
+        generate(make(write_scene(tmp_path)), out, sample_fn=fake_sample, progress=False, **options)
+    with pytest.raises(UserError, match="spec = {'n': 3}: allowed: a render.dataset.spec.DatasetSpec"):
+        generate({"n": 3}, out)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "7", None, True, 2**63])
+def test_a_seed_outside_the_integers_numpy_takes_is_refused(seed, tmp_path) -> None:
+    with pytest.raises(UserError, match=re.escape(f"seed = {seed!r}: allowed: an integer >= 0")):
+        check_seed(seed)
+    with pytest.raises(UserError, match=re.escape(f"seed = {seed!r}")):
+        make_phantom(load_phantom_config("acrylic"), seed)
+    with pytest.raises(UserError, match=re.escape(f"seed = {seed!r}")):
+        render_sample("acrylic", "tiny", "test", seed, tmp_path / "s")
+    assert not (tmp_path / "s").exists()
+    assert check_seed(2**63 - 1) == 2**63 - 1
+
+
+def test_presets_and_configs_of_the_wrong_kind_are_one_line(tmp_path) -> None:
+    with pytest.raises(UserError, match=re.escape("rig None: allowed: a rig name or a TOML file's path")):
+        load_rig(None)
+    with pytest.raises(UserError, match=re.escape("quality 3: allowed: a quality name or a TOML file's path")):
+        load_quality(3)
+    with pytest.raises(UserError, match=re.escape("preset 3: allowed: a preset name or a TOML file's path")):
+        load_phantom_config(3)
+    with pytest.raises(UserError, match=re.escape("config = 'acrylic': allowed: a PhantomConfig")):
+        make_phantom("acrylic", 1)
+    binary = tmp_path / "im0.png"
+    binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00")
+    with pytest.raises(UserError, match=re.escape(f"{binary}: not valid TOML (not UTF-8 text")):
+        load_toml(binary)
+    with pytest.raises(UserError, match=re.escape("threads = 0: allowed: None (all cores) or an integer >= 1")):
+        render_sample("acrylic", "tiny", "test", 1, tmp_path / "s", threads=0)
+    assert not (tmp_path / "s").exists()
