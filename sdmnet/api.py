@@ -33,6 +33,7 @@ your own may take part in that check: give it a ``training_pairs`` attribute, a 
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -77,6 +78,15 @@ class CallableMethod:
         if not callable(predict):
             kind = type(predict).__name__
             raise EvalError(f"predict must be a callable (left, right, calib) -> disparity, got {kind}")
+        try:
+            inspect.signature(predict).bind(None, None, None)
+        except TypeError:
+            raise EvalError(
+                f"predict{inspect.signature(predict)} cannot be called as predict(left, right, calib); "
+                "allowed: a callable taking the two images and the calibration (calib may be ignored)"
+            ) from None
+        except ValueError:  # no signature to read (some builtins): the call itself will tell
+            pass
         self.predict = predict
         own = getattr(predict, "name", None) or getattr(predict, "__name__", None) or ""
         self.name = name or (own if own and not own.startswith("<") else "callable")  # "<lambda>" is no name
@@ -99,8 +109,23 @@ class CallableMethod:
             if len(out) != 2:
                 allowed = "disparity or (disparity, uncertainty)"
                 raise EvalError(f"{self.name} returned {len(out)} values; allowed: {allowed}")
-            return np.asarray(out[0], dtype=np.float32), {"uncertainty": np.asarray(out[1], dtype=np.float32)}
-        return np.asarray(out, dtype=np.float32), {}
+            return self._as_map(out[0], "disparity"), {"uncertainty": self._as_map(out[1], "uncertainty")}
+        return self._as_map(out, "disparity"), {}
+
+    def _as_map(self, value: Any, what: str) -> np.ndarray:
+        """``value`` as float32, or one line where it is not a map of real numbers (text, objects, complex, bool).
+
+        Complex values would lose their imaginary part and booleans read as 0 / 1 px without a word.
+        """
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError) as exc:
+            raise EvalError(f"{self.name} returned a {what} numpy cannot read ({exc})") from None
+        if array.dtype.kind not in "iuf":
+            raise EvalError(
+                f"{self.name} returned a {what} of dtype {array.dtype}; allowed: real numbers (float or integer)"
+            )
+        return array.astype(np.float32)
 
     def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, np.ndarray | None, float, dict]:
         """Both views' disparities (the right one None with ``right_view=False``), the seconds they took and the

@@ -100,7 +100,10 @@ def calibrate(
     }
     scales = {name: per_mask["all"] for name, per_mask in fits.items() if "all" in per_mask}
     if not scales:
-        return not_fitted(f"the val pairs of {data} have no labels, or the method gave no map on them")
+        return not_fitted(
+            f"the val pairs of {data} have no labels, or the method gave no map on them that is finite and > 0 on "
+            f"{MIN_MASK_PIXELS} labelled pixels"
+        )
     first = residuals[names[0]]
     return {
         "fitted": True,
@@ -114,8 +117,12 @@ def calibrate(
 
 
 def usable(kept: tuple[list, list]) -> bool:
-    """Enough val pixels on a mask (:data:`MIN_MASK_PIXELS`) to fit its own scales."""
-    return sum(int(e.size) for e in kept[0]) >= MIN_MASK_PIXELS
+    """Enough val pixels on a mask (:data:`MIN_MASK_PIXELS`) to fit its own scales: pixels with a finite error
+    and a finite uncertainty > 0 (a map that is NaN, inf or 0 everywhere leaves none)."""
+    fit = sum(
+        int((np.isfinite(e) & np.isfinite(u) & (np.asarray(u) > 0)).sum()) for e, u in zip(*kept, strict=True)
+    )
+    return fit >= MIN_MASK_PIXELS
 
 
 CALIBRATION_FILE = "calibration.json"

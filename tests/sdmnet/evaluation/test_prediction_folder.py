@@ -272,3 +272,38 @@ def test_the_python_calls_refuse_what_the_command_line_refuses_before_writing(tm
         with pytest.raises(EvalError, match=re.escape(message)):
             compare(data, methods, tmp_path / "o")
     assert sorted(str(p.relative_to(data)) for p in data.rglob("*")) == before and not (tmp_path / "o").exists()
+
+
+def test_a_callable_of_the_wrong_form_or_output_type_is_one_line_and_writes_nothing(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    write_ours_dataset(data)
+    with pytest.raises(
+        EvalError, match=re.escape("predict(left, right) cannot be called as predict(left, right, calib)")
+    ):
+        CallableMethod(lambda left, right: left)
+    assert CallableMethod(lambda left, right, calib=None: left).name == "callable"
+    outputs = {
+        "text": lambda left, right, calib: np.full(left.shape, "a"),
+        "complex": lambda left, right, calib: left.astype(complex),  # the imaginary part would be dropped
+        "bool": lambda left, right, calib: left > 0.5,  # would read as 0 and 1 px
+        "object": lambda left, right, calib: object(),
+    }
+    for name, predict in outputs.items():
+        with pytest.raises(EvalError, match=rf"{name} returned a disparity of dtype \S+; allowed: real numbers"):
+            evaluate(data, predict, tmp_path / name, name=name)
+        assert not (tmp_path / name).exists()
+    as_list = evaluate(data, lambda left, right, calib: np.full(left.shape, 7.0).tolist(), tmp_path / "list")
+    assert as_list["mean"]["masks"]["all"]["mae_px"] is not None
+
+
+def test_an_uncertainty_map_with_no_usable_pixel_leaves_the_intervals_uncalibrated(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    write_ours_dataset(data)
+    for name, value in (("nan", np.nan), ("zero", 0.0), ("negative", -1.0)):
+
+        def predict(left, right, calib, value=value):
+            return np.full(left.shape, 7.0), np.full(left.shape, value)
+
+        doc = evaluate(data, predict, tmp_path / name, name=name)
+        calibration = doc["confidence"]["calibration"]
+        assert calibration["fitted"] is False and "finite and > 0 on" in calibration["why"], calibration
