@@ -9,22 +9,27 @@
 Usage::
 
     python examples/external_methods.py --data runs/d6 --checkpoint runs/d6-sdmnet --out runs/d6-compare
+
+The StereoBM folder is written beside ``--out``, as ``OUT-bm-predictions/``; the comparison goes to ``OUT``.
+Bad input (a split the data lacks, a missing checkpoint) is one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import uniform_filter
 
-from render.formats import Calib, load_sample, write_png
+from phantom.common.config import UserError
+from render.formats import Calib, write_png
 from render.formats.kitti import disparity_to_kitti
 from sdmnet.api import compare
-from sdmnet.data.pairs import split_dir
+from sdmnet.data.pairs import find_pairs
 
 
 def search_range(calib: Calib | None, default: int = 64) -> int:
@@ -44,14 +49,18 @@ def stereo_bm(left: np.ndarray, right: np.ndarray, calib: Calib | None, block: i
 
 
 def write_bm_folder(data: Path, split: str, folder: Path) -> Path:
-    """StereoBM on every sample of ``DATA/SPLIT``: ``FOLDER/NAME.png`` (KITTI uint16 / 256) and ``timings.json``."""
+    """StereoBM on every pair of ``DATA/SPLIT``: ``FOLDER/NAME.png`` (KITTI uint16 / 256) and ``timings.json``.
+
+    The pairs are found as every command finds them (:func:`sdmnet.data.pairs.find_pairs`), so a split the
+    folder lacks is the same one-line error.
+    """
     timings = {}
-    for sample_dir in sorted(p for p in split_dir(data, split).iterdir() if (p / "im0.png").exists()):
-        sample = load_sample(sample_dir)
+    for ref in find_pairs(data, split).pairs:
+        sample = ref.load()
         start = time.perf_counter()
-        disp = stereo_bm(sample.im0, sample.im1, sample.calib)
-        timings[sample_dir.name] = time.perf_counter() - start
-        write_png(folder / f"{sample_dir.name}.png", disparity_to_kitti(disp))
+        disp = stereo_bm(sample.left, sample.right, sample.calib)
+        timings[ref.name] = time.perf_counter() - start
+        write_png(folder / f"{ref.name}.png", disparity_to_kitti(disp))
     (folder / "timings.json").write_text(json.dumps(timings, indent=1))
     return folder
 
@@ -91,6 +100,15 @@ def main() -> None:
     parser.add_argument("--checkpoint", required=True, help="an SDMNet run folder or ckpt.pt")
     parser.add_argument("--out", required=True, type=Path)
     args = parser.parse_args()
+    try:
+        run(args)
+    except UserError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def run(args: argparse.Namespace) -> None:
+    """Write the StereoBM folder, compare the four methods and print the table."""
     folder = write_bm_folder(args.data, args.split, args.out.parent / f"{args.out.name}-bm-predictions")
     methods = {
         "sdmnet": f"ckpt:{args.checkpoint}",

@@ -307,3 +307,20 @@ def test_an_uncertainty_map_with_no_usable_pixel_leaves_the_intervals_uncalibrat
         doc = evaluate(data, predict, tmp_path / name, name=name)
         calibration = doc["confidence"]["calibration"]
         assert calibration["fitted"] is False and "finite and > 0 on" in calibration["why"], calibration
+
+
+def test_the_examples_stereobm_folder_names_the_pairs_and_refuses_a_missing_split(tmp_path: Path) -> None:
+    import importlib.util
+
+    path = Path(__file__).parents[3] / "examples" / "external_methods.py"
+    spec = importlib.util.spec_from_file_location("external_methods", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    data = tmp_path / "data"
+    write_ours_dataset(data)
+    folder = example.write_bm_folder(data, "test", tmp_path / "bm")
+    names = sorted(p.name for p in (data / "test").iterdir())
+    assert sorted(p.stem for p in folder.glob("*.png")) == names
+    assert sorted(json.loads((folder / "timings.json").read_text())) == names
+    with pytest.raises(UserError, match=re.escape(f"{data}: no 'nope' folder")):
+        example.write_bm_folder(data, "nope", tmp_path / "bm2")
