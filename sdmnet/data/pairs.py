@@ -60,6 +60,13 @@ class Discovery:
         return bool(self.split)
 
 
+def as_path(value: object, name: str) -> Path:
+    """``value`` as a :class:`~pathlib.Path` if it is a str or a path, else one :class:`ReaderError` line."""
+    if not isinstance(value, str | Path):
+        raise ReaderError(f"{name} = {value!r}: allowed: a path (str or pathlib.Path)")
+    return Path(value)
+
+
 def check_folder(root: Path) -> None:
     """Refuse, in one line, a dataset path that is missing or a file (a file says so: an image or a zip, say)."""
     if root.is_file():
@@ -70,7 +77,7 @@ def check_folder(root: Path) -> None:
 
 def detect_format(root: str | Path) -> str:
     """Name the layout of a folder (see :mod:`sdmnet.data.layouts`); a one-line error if none fits."""
-    root = Path(root)
+    root = as_path(root, "root")
     check_folder(root)
     for layout in LAYOUTS.values():
         if layout.detect(root):
@@ -86,8 +93,10 @@ def detect_format(root: str | Path) -> str:
     )
 
 
-def split_dir(root: Path, split: str) -> Path:
-    """The folder of ``split`` under ``root`` (``test`` also finds KITTI's ``testing``); ``root`` if none."""
+def split_dir(root: str | Path, split: str) -> Path:
+    """The folder of ``split`` under ``root`` (``test`` also finds KITTI's ``testing``); ``root`` if none (a folder
+    without splits is read whole, :func:`find_pairs`)."""
+    root = as_path(root, "root")
     for name in SPLIT_ALIASES.get(split, (split,)):
         if name and (root / name).is_dir():
             return root / name
@@ -165,14 +174,14 @@ def find_pairs(
     problems: list[str] = []
     read = ""  # the split folder read; "" = the folder read whole
     if left is not None:
-        left, right = Path(left), Path(right)
+        left, right = as_path(left, "left"), as_path(right, "right")
         base = Path(root) if root is not None else left.parent
         folder, fmt = base, "folders"
         refs = Folders().list_dirs(base, left, right, problems)
     else:
         if root is None:
             raise ReaderError("give a dataset folder (--data) or --left and --right")
-        root = Path(root)
+        root = as_path(root, "root")
         check_folder(root)
         fmt = fmt or detect_format(root)
         if fmt not in LAYOUTS:

@@ -165,8 +165,9 @@ def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | P
         )
 
 
-def read_ours(folder: Path) -> EvalSample:
+def read_ours(folder: str | Path) -> EvalSample:
     """One of our samples (``render.formats`` layout) in the common form."""
+    folder = Path(folder)
     sample = load_sample(folder)
     check_calib_size(sample.calib, sample.im0.shape, folder / "calib.txt")
     disp = None if sample.disp0 is None else np.where(np.isfinite(sample.disp0), sample.disp0, np.inf)
@@ -255,11 +256,15 @@ def read_any_calib(path: Path, shape: tuple[int, int]) -> Calib:
     return calib
 
 
-def read_plain_pair(left: Path, right: Path, calib: Path | None, label: Path | None) -> EvalSample:
+def read_plain_pair(
+    left: str | Path, right: str | Path, calib: str | Path | None, label: str | Path | None
+) -> EvalSample:
     """Two image files, with a Middlebury ``calib.txt`` or KITTI ``calib_cam_to_cam.txt`` and a label if given.
 
     The label is a PFM in px (inf = none) or a KITTI uint16 PNG (disparity * 256, 0 = none).
     """
+    left, right = Path(left), Path(right)
+    calib, label = (None if v is None else Path(v) for v in (calib, label))
     im0, im1 = read_grey(left), read_grey(right)
     check_pair(im0, im1, left)
     disp = None

@@ -14,7 +14,7 @@ from render.formats import FormatError, write_calib, write_pfm, write_png
 from sdmnet.cli import main
 from sdmnet.data import readers
 from sdmnet.data.layouts import LAYOUTS, Layout, PairRef
-from sdmnet.data.pairs import FORMATS, detect_format, find_pairs, image_header
+from sdmnet.data.pairs import FORMATS, detect_format, find_pairs, image_header, split_dir
 from sdmnet.data.readers import EvalSample, ReaderError
 
 
@@ -242,3 +242,12 @@ def test_cli_train_on_a_bad_folder_is_one_line_and_skip_bad_counts(tmp_path: Pat
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
     assert len(stored["skipped"]) == 1 and stored["samples"] == 2  # 3 pairs, one held out for validation
     assert "1 of 3" in stored["validation"]["source"]  # one of the three pairs held out
+
+
+def test_paths_may_be_text_and_anything_else_is_one_line(tmp_path: Path) -> None:
+    write_folders(tmp_path)
+    assert split_dir(str(tmp_path), "test") == tmp_path  # no split folder: the folder itself, read whole
+    assert len(find_pairs(str(tmp_path)).pairs) == len(find_pairs(tmp_path).pairs)
+    for call in (lambda: find_pairs(5), lambda: detect_format(3), lambda: split_dir(None, "test")):
+        with pytest.raises(ReaderError, match=r"root = \S+: allowed: a path \(str or pathlib.Path\)"):
+            call()
