@@ -29,8 +29,8 @@ from phantom.common.config import (
     UserError,
     from_table,
     load_toml,
-    own_preset_table,
     param,
+    preset_file_table,
     repo_root,
     validate,
 )
@@ -206,12 +206,9 @@ def load_rig(name_or_path: str | Path) -> RigConfig:
         RigError: an unknown name (the message lists the allowed names) or an unusable file.
         ConfigError: an unknown key or a value out of range in the table.
     """
-    if not isinstance(name_or_path, str | Path):
-        raise RigError(f"rig {name_or_path!r}: allowed: a rig name or a TOML file's path (str or Path)")
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.is_file():
-        key, table = own_preset_table(path, "rig")
-        table.setdefault("name", path.stem if key == "rig" else key)
+    own = preset_file_table(name_or_path, "rig")
+    if own is not None:
+        key, table, path = own
         return from_table(RigConfig, table, source=str(path), section=key)
     source = repo_root() / "scenes" / RIGS_FILE
     data = load_toml(source)

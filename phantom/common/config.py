@@ -257,6 +257,24 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML (not UTF-8 text; is it the file you meant?)") from None
 
 
+def preset_file_table(name_or_path: Any, section: str) -> tuple[str, dict[str, Any], Path] | None:
+    """A preset given as a TOML file of one's own: ``(table name, table with its ``name``, path)``; None for a name.
+
+    The table's ``name`` defaults to the file's stem for a ``[section]`` table, else to the table's own name.
+
+    Raises:
+        ConfigError: ``name_or_path`` neither a str nor a path, or a file :func:`own_preset_table` refuses.
+    """
+    if not isinstance(name_or_path, str | Path):
+        raise ConfigError(f"{section} {name_or_path!r}: allowed: a {section} name or a TOML file's path (str or Path)")
+    path = Path(name_or_path)
+    if not (path.suffix == ".toml" or path.is_file()):
+        return None
+    key, table = own_preset_table(path, section)
+    table.setdefault("name", path.stem if key == section else key)
+    return key, table, path
+
+
 def own_preset_table(path: str | Path, section: str) -> tuple[str, dict[str, Any]]:
     """The table of a user's own preset file: ``[section]``, or the file's only table, with its name.
 

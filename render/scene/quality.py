@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from phantom.common.config import ConfigError, from_table, load_toml, own_preset_table, param, repo_root, validate
+from phantom.common.config import ConfigError, from_table, load_toml, param, preset_file_table, repo_root, validate
 from render.scene.build import IntegratorSettings
 from render.scene.denoise import METHODS
 
@@ -59,13 +59,9 @@ def load_quality(name: str | Path, **overrides: object) -> QualityConfig:
         ConfigError: an unknown preset (naming the allowed ones), an unusable file, an unknown key or a value out
             of range.
     """
-    if not isinstance(name, str | Path):
-        raise ConfigError(f"quality {name!r}: allowed: a quality name or a TOML file's path (str or Path)")
-    path = Path(name)
-    if path.suffix == ".toml" or path.is_file():
-        key, table = own_preset_table(path, "quality")
-        table.setdefault("name", path.stem if key == "quality" else key)
-        source = path
+    own = preset_file_table(name, "quality")
+    if own is not None:
+        key, table, source = own
     else:
         source = repo_root() / "scenes" / QUALITY_FILE
         tables = {k: v for k, v in load_toml(source).items() if isinstance(v, dict)}
