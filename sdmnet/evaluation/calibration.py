@@ -119,9 +119,7 @@ def calibrate(
 def usable(kept: tuple[list, list]) -> bool:
     """Enough val pixels on a mask (:data:`MIN_MASK_PIXELS`) to fit its own scales: pixels with a finite error
     and a finite uncertainty > 0 (a map that is NaN, inf or 0 everywhere leaves none)."""
-    fit = sum(
-        int((np.isfinite(e) & np.isfinite(u) & (np.asarray(u) > 0)).sum()) for e, u in zip(*kept, strict=True)
-    )
+    fit = sum(int((np.isfinite(e) & np.isfinite(u) & (np.asarray(u) > 0)).sum()) for e, u in zip(*kept, strict=True))
     return fit >= MIN_MASK_PIXELS
 
 
