@@ -64,6 +64,23 @@ CALLABLE_UNCERTAINTY = (
 CALLABLE_MEASURES = {"uncertainty": CALLABLE_UNCERTAINTY}
 
 
+def _signature(predict: Callable) -> inspect.Signature | None:
+    """``predict``'s signature, or None where Python cannot read one (some builtins; the call itself will tell)."""
+    try:
+        return inspect.signature(predict)
+    except ValueError:
+        return None
+
+
+def _binds_three(signature: inspect.Signature) -> bool:
+    """Whether a call with three positional arguments (left, right, calib) fits ``signature``."""
+    try:
+        signature.bind(None, None, None)
+    except TypeError:
+        return False
+    return True
+
+
 class CallableMethod:
     """A user's ``predict(left, right, calib) -> disparity`` as a method, timed per sample.
 
@@ -78,15 +95,12 @@ class CallableMethod:
         if not callable(predict):
             kind = type(predict).__name__
             raise EvalError(f"predict must be a callable (left, right, calib) -> disparity, got {kind}")
-        try:
-            inspect.signature(predict).bind(None, None, None)
-        except TypeError:
+        signature = _signature(predict)
+        if signature is not None and not _binds_three(signature):
             raise EvalError(
-                f"predict{inspect.signature(predict)} cannot be called as predict(left, right, calib); "
+                f"predict{signature} cannot be called as predict(left, right, calib); "
                 "allowed: a callable taking the two images and the calibration (calib may be ignored)"
-            ) from None
-        except ValueError:  # no signature to read (some builtins): the call itself will tell
-            pass
+            )
         self.predict = predict
         own = getattr(predict, "name", None) or getattr(predict, "__name__", None) or ""
         self.name = name or (own if own and not own.startswith("<") else "callable")  # "<lambda>" is no name
