@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.config import UserError, check_seed, resolve_preset, to_dict
+from phantom.common.config import UserError, check_seed, is_count, resolve_preset, to_dict
 from phantom.common.files import atomic_write_json
 from phantom.common.versions import software_versions
 from phantom.scene_config import PhantomConfig
@@ -251,19 +251,19 @@ def render_sample(
 
     t_start = time.perf_counter()
     seed = check_seed(seed)
-    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+    if threads is not None and not is_count(threads):
         raise RenderError(f"threads = {threads!r}: allowed: None (all cores) or an integer >= 1")
     if not isinstance(out_dir, str | Path):
         raise RenderError(f"out_dir = {out_dir!r}: allowed: a folder path (str or Path)")
     scene_path = resolve_preset(scene)
     rig_cfg, quality_cfg = load_rig(rig), load_quality(quality)
     phantom_cfg, base_cfg, variation = load_scene_tables(scene_path)
-    scene_cfg, drawn = vary_render_config(variation, base_cfg, int(seed))
+    scene_cfg, drawn = vary_render_config(variation, base_cfg, seed)
     choice = _start_renderer(threads)
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
-    phantom = make_phantom(phantom_cfg, int(seed), accept=search_range_check(rig_cfg, scene_cfg, variation))
+    phantom = make_phantom(phantom_cfg, seed, accept=search_range_check(rig_cfg, scene_cfg, variation))
     check_field_of_view(phantom, rig_cfg)
     timings["phantom"] = time.perf_counter() - start
 

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from phantom.common.config import is_count
 from phantom.common.files import check_output_path
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
@@ -229,8 +230,9 @@ def evaluate(
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out or ".", "device": device, "right_view": right_view}
     method = as_method(predict, name, inference=inference, **options)
-    out = Path(out) if out is not None else Path("runs") / f"eval-{check_method_name(method.name, 'name')}"
-    check_output_path(out, "out")
+    if out is None:  # a given out was checked with the other arguments
+        out = Path("runs") / f"eval-{check_method_name(method.name, 'name')}"
+        check_output_path(out, "out")
     return evaluate_method(
         dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen
     )
@@ -298,7 +300,7 @@ def check_arguments(dataset: Any, out: Any, *, split: Any, limit: Any, error_max
         raise EvalError(f"out = {out!r}: allowed: a folder path (str or pathlib.Path)")
     if not isinstance(split, str):
         raise EvalError(f"split = {split!r}: allowed: a split name such as 'test' (a str)")
-    if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
+    if limit is not None and not is_count(limit):
         raise EvalError(f"limit = {limit!r}: allowed: None (every sample) or an integer >= 1")
     if isinstance(error_max, bool) or not isinstance(error_max, int | float) or not 0 < error_max < math.inf:
         raise EvalError(f"error_max = {error_max!r}: allowed: a finite number of px > 0")

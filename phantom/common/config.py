@@ -131,6 +131,11 @@ def validate(instance: Any, prefix: str = "") -> None:
 SEED_MAX = 2**63 - 1
 
 
+def is_count(value: Any, low: int = 1) -> bool:
+    """Whether ``value`` is an integer (not a bool) >= ``low``: a worker, thread or sample count."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= low
+
+
 def check_seed(seed: Any, name: str = "seed") -> int:
     """``seed`` if it is an integer in [0, 2**63 - 1] (what NumPy's ``SeedSequence`` and our records take), else
     one :class:`ConfigError` line: a float would be truncated without a word, a negative one is NumPy's error."""

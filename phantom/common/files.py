@@ -83,8 +83,11 @@ class OutputPathError(UserError, OSError):
 
 # What a command's ``--out`` names: a folder it writes into, a single file, or a dataset the factory makes or resumes.
 OUT_KINDS = ("folder", "file", "dataset")
-# The files that mark a folder as a dataset's root or one of its samples (render.formats.manifest writes them).
-DATASET_MARKERS = {"manifest.json": "a dataset's root", "checksums.json": "a sample of a dataset"}
+# The files that mark a folder as a dataset's root or one of its samples (render.formats.manifest writes them under
+# these names, which it takes from here).
+MANIFEST_FILE = "manifest.json"
+SAMPLE_CHECKSUMS_FILE = "checksums.json"
+DATASET_MARKERS = {MANIFEST_FILE: "a dataset's root", SAMPLE_CHECKSUMS_FILE: "a sample of a dataset"}
 
 
 def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder") -> None:

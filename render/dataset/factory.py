@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from phantom.common.config import DatasetError
+from phantom.common.config import DatasetError, is_count
 from phantom.common.files import atomic_write_json
 from phantom.common.versions import software_versions
 from render.dataset import parallel
@@ -223,21 +223,17 @@ def generate(
     return report
 
 
-def _is_count(value: Any, low: int) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= low
-
-
 def _check_counts(workers: Any, threads: Any, shard: Any) -> None:
     """One line for a worker count, thread count or shard that the command line's types would have refused."""
-    if not _is_count(workers, 1):
+    if not is_count(workers, 1):
         raise DatasetError(f"workers = {workers!r}: allowed: an integer >= 1")
-    if threads is not None and not _is_count(threads, 1):
+    if threads is not None and not is_count(threads, 1):
         raise DatasetError(f"threads = {threads!r}: allowed: None (the backend's default) or an integer >= 1")
     if shard is not None and not (
         isinstance(shard, tuple)
         and len(shard) == 2
-        and _is_count(shard[1], 1)
-        and _is_count(shard[0], 0)
+        and is_count(shard[1], 1)
+        and is_count(shard[0], 0)
         and shard[0] < shard[1]
     ):
         raise DatasetError(f"shard = {shard!r}: allowed: None or (i, n) with integers 0 <= i < n (see parse_shard)")

@@ -20,10 +20,11 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import DatasetError
+from phantom.common.files import SAMPLE_CHECKSUMS_FILE
 
 FORMAT_NAME = "veinstereo-dataset"
 FORMAT_VERSION = 1
-SAMPLE_CHECKSUMS = "checksums.json"
+SAMPLE_CHECKSUMS = SAMPLE_CHECKSUMS_FILE
 SAMPLE_CHECKSUMS_FORMAT = "veinstereo-sample-checksums"
 
 

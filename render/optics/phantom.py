@@ -125,7 +125,7 @@ def row_profile(image: np.ndarray) -> np.ndarray:
     return np.median(image, axis=0)
 
 
-def check_coverage(rig: RigConfig, phantom: Phantom, size_text: str = "") -> None:
+def check_coverage(rig: RigConfig, phantom: Phantom) -> None:
     """Refuse, before anything renders, a rig (or strip of it) whose views miss the vessel or its background band.
 
     Raises:
@@ -137,7 +137,7 @@ def check_coverage(rig: RigConfig, phantom: Phantom, size_text: str = "") -> Non
         if not covers_vessel(x_mm, VESSEL_X_MM, diameter):
             pitch = float(np.median(np.abs(np.diff(x_mm)))) if x_mm.size > 1 else float("inf")
             raise ConfigError(
-                f"rig '{rig.name}'{size_text}: view {view} spans x {x_mm.min():.1f} .. {x_mm.max():.1f} mm at the "
+                f"rig '{rig.name}': view {view} spans x {x_mm.min():.1f} .. {x_mm.max():.1f} mm at the "
                 f"vessel with columns {pitch:.2f} mm apart, so it misses a column within {0.25 * diameter:g} mm of "
                 f"the vessel's axis (x {VESSEL_X_MM:g} mm) or two columns {BAND_MM[0]:g}-{BAND_MM[1]:g} mm from it; "
                 "allowed: a rig with finer columns (e.g. cpu or paper) and a --size that spans the band"

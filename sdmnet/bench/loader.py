@@ -138,7 +138,7 @@ def check_loader_bench(height: int, width: int, crop: tuple[int, int], preset: s
 
 
 def bench_loaders(
-    folder: Path,
+    folder: Path | None,
     pair_counts: list[int],
     *,
     height: int,
@@ -152,10 +152,13 @@ def bench_loaders(
 ) -> dict[str, Any]:
     """Every figure of the module docstring; prints them as it goes.
 
+    ``folder`` receives the generated pairs (None: a new temporary folder, made once the arguments are checked).
+
     Raises:
         UserError: a crop larger than the generated pairs, or a bad preset (:func:`check_loader_bench`).
     """
     check_loader_bench(height, width, crop, preset)
+    folder = Path(tempfile.mkdtemp(prefix="sdmnet-bench-loader-")) if folder is None else folder
     results: dict[str, Any] = {"memory": [], "speed": {}}
     print(f"pairs of {width} x {height} px (8-bit grey PNG), crop {crop[1]} x {crop[0]}, {workers} workers")
     print(

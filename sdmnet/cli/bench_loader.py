@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
 from phantom.common.cli import add_command, int_range
 from phantom.common.files import check_output_path
-from sdmnet.bench.loader import bench_loaders, check_loader_bench
+from sdmnet.bench.loader import bench_loaders
 from sdmnet.cli.options import add_preset_argument
 
 
@@ -16,10 +15,8 @@ def bench_loader_command(args: argparse.Namespace) -> int:
     """``sdmnet bench-loader``: measure and print the figures (and write them as JSON with ``--json``)."""
     if args.json:
         check_output_path(args.json, "--json", kind="file")  # before the measurement, not after it
-    check_loader_bench(args.height, args.width, (args.crop[0], args.crop[1]), args.preset)
-    folder = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="sdmnet-bench-loader-"))
     results = bench_loaders(
-        folder,
+        Path(args.work) if args.work else None,
         args.pairs,
         height=args.height,
         width=args.width,
