@@ -18,7 +18,13 @@ import trimesh
 
 from phantom.background import make_background
 from phantom.common.config import ConfigError, check_seed, from_table, load_toml, resolve_preset
-from phantom.common.files import atomic_write_bytes, atomic_write_json, atomic_write_text, atomic_write_with
+from phantom.common.files import (
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+    atomic_write_with,
+    check_output_path,
+)
 from phantom.hand import back_surface, make_tissue
 from phantom.heightfield import HeightField
 from phantom.layout import Bounds, place_vessels
@@ -200,7 +206,12 @@ def write_phantom_files(phantom: Phantom, out_dir: str | Path) -> Path:
 
     Returns:
         ``out_dir``.
+
+    Raises:
+        OutputPathError: ``out_dir`` cannot be a folder (a file there or on the way, a dataset's root or sample),
+            before anything is written.
     """
+    check_output_path(out_dir, "out_dir")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _write_ply(out / "vessels.ply", phantom.vessels_mesh())
@@ -218,6 +229,7 @@ def write_phantom_files(phantom: Phantom, out_dir: str | Path) -> Path:
 
 def write_phantom(config: PhantomConfig, seed: int, out_dir: str | Path) -> Path:
     """Build the phantom of ``seed`` and write it into ``out_dir`` (see :func:`write_phantom_files`)."""
+    check_output_path(out_dir, "out_dir")  # before the build, not only before the first file
     phantom = make_phantom(config, seed)
     log.debug("phantom %s seed %d: %d vessels", phantom.scene, seed, len(phantom.vessels))
     return write_phantom_files(phantom, out_dir)

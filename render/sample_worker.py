@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.config import UserError, check_seed, is_count, resolve_preset, to_dict
-from phantom.common.files import atomic_write_json
+from phantom.common.files import atomic_write_json, check_output_path
 from phantom.common.versions import software_versions
 from phantom.scene_config import PhantomConfig
 from render.formats import Calib, write_sample
@@ -244,7 +244,8 @@ def render_sample(
         the meta dict written to meta.json.
 
     Raises:
-        UserError: a bad preset, or a phantom outside the field of view (one line).
+        UserError: a bad preset, an ``out_dir`` that cannot be a folder (a file there or on the way, a dataset's
+            root or sample), or a phantom outside the field of view (one line), each before any render.
     """
     from phantom.generate import make_phantom, write_phantom_files
     from render.labels.disparity import labels_for_phantom
@@ -255,6 +256,7 @@ def render_sample(
         raise RenderError(f"threads = {threads!r}: allowed: None (all cores) or an integer >= 1")
     if not isinstance(out_dir, str | Path):
         raise RenderError(f"out_dir = {out_dir!r}: allowed: a folder path (str or Path)")
+    check_output_path(out_dir, "out_dir")
     scene_path = resolve_preset(scene)
     rig_cfg, quality_cfg = load_rig(rig), load_quality(quality)
     phantom_cfg, base_cfg, variation = load_scene_tables(scene_path)

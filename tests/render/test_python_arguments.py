@@ -13,7 +13,7 @@ import pytest
 from dataset_fakes import fake_sample, make, write_scene
 
 from phantom.common.config import UserError, check_seed, load_toml
-from phantom.generate import load_phantom_config, make_phantom
+from phantom.generate import load_phantom_config, make_phantom, write_phantom
 from render.dataset.factory import generate
 from render.dataset.spec import DatasetSpec
 from render.rig import load_rig
@@ -90,3 +90,23 @@ def test_presets_and_configs_of_the_wrong_kind_are_one_line(tmp_path) -> None:
     with pytest.raises(UserError, match=re.escape("threads = 0: allowed: None (all cores) or an integer >= 1")):
         render_sample("acrylic", "tiny", "test", 1, tmp_path / "s", threads=0)
     assert not (tmp_path / "s").exists()
+
+
+def test_an_output_folder_that_cannot_be_one_is_refused_before_the_phantom_or_the_render(tmp_path) -> None:
+    taken = tmp_path / "notes.txt"
+    taken.write_text("mine\n")
+    sample = tmp_path / "data" / "test" / "00000"
+    sample.mkdir(parents=True)
+    (sample / "checksums.json").write_text("{}\n")
+    config = load_phantom_config("acrylic")
+    for out, obstacle in [
+        (taken, "exists and is not a folder"),
+        (taken / "s", f"{taken} is a regular file, so nothing can be created under it"),
+        (sample, "is a sample of a dataset (checksums.json)"),
+    ]:
+        with pytest.raises(UserError, match=re.escape(f"out_dir {out}: {obstacle}")):
+            write_phantom(config, 1, out)
+        with pytest.raises(UserError, match=re.escape(f"out_dir {out}: {obstacle}")):
+            render_sample("acrylic", "tiny", "test", 1, out)
+    assert taken.read_text() == "mine\n"
+    assert sorted(p.name for p in sample.iterdir()) == ["checksums.json"]
