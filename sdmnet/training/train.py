@@ -113,16 +113,18 @@ class Trainer:
         t = config.train
         found = find_pairs(data_dir, "train", left=left, right=right, skip_bad=skip_bad)
         self.skipped = found.skipped
+        # With --left/--right, --data only supplies calib.txt and disp/: its splits are not these pairs' splits.
+        pairs_root = data_dir if left is None else None
         self.split = split_validation(
             found,
-            data=data_dir,
+            data=pairs_root,
             val_dir=val_dir,
             seed=t.seed,
             fraction=t.val_fraction,
             max_pairs=t.val_pairs,
             skip_bad=skip_bad,
         )
-        self.provenance = split_records(self.split, data_dir if left is None else None)
+        self.provenance = split_records(self.split, pairs_root)
         self.loader, self.data = open_pairs(self.split.train, loader, cache_pairs, workers)
         self.crop = crop_size(self.data.min_shape, t.crop_height, t.crop_width)
         val_h, val_w = t.val_crop_height or t.crop_height, t.val_crop_width or t.crop_width

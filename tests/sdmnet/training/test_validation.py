@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import torch
 from sdm_synthetic import shifted_pair, write_dataset, write_sample
 from tiny_model import tiny_config
 
+from render.formats import write_png
 from sdmnet.data.pairs import find_pairs
 from sdmnet.nn.checkpoint import read_checkpoint
 from sdmnet.training.train import Trainer
@@ -95,3 +97,17 @@ def test_held_out_pairs_are_seeded_and_left_out_of_training(tmp_path: Path) -> N
     given = split_validation(found, seed=1, **{**kw, "val_dir": tmp_path / "data" / "train"})
     assert len(given.val) == 2 and len(given.train) == 12  # a --val folder, thinned evenly
     assert [p.name for p in given.val] == ["00000", "00011"]
+
+
+def test_left_and_right_folders_hold_out_their_own_pairs_not_the_data_folders_val_split(tmp_path: Path) -> None:
+    data = dataset_with_val(tmp_path / "data")  # --data here only supplies calib.txt
+    shutil.copy(data / "train" / "00000" / "calib.txt", data / "calib.txt")
+    for side in ("left", "right"):
+        (tmp_path / side).mkdir()
+    for k in range(4):
+        left, right, _ = shifted_pair(32, 64, 5.0, 0.0, seed=70 + k)
+        write_png(tmp_path / "left" / f"p{k}.png", np.round(left * 65535).astype(np.uint16))
+        write_png(tmp_path / "right" / f"p{k}.png", np.round(right * 65535).astype(np.uint16))
+    trainer = Trainer(config(), data, tmp_path / "run", left=tmp_path / "left", right=tmp_path / "right")
+    assert trainer.split.source == "1 of 4 training pairs held out (val_fraction 0.1)"
+    assert {p.name for p in trainer.split.val} | {p.name for p in trainer.split.train} == {f"p{k}" for k in range(4)}
