@@ -43,11 +43,12 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefau
     """Keeps the example block of the epilog as written and shows defaults.
 
     A help text that says its own default in words (``(default: all cores)``) keeps it, without argparse's
-    ``(default: None)`` after it; a required option has no default to show.
+    ``(default: None)`` after it; a required option has no default to show, and neither has an option whose
+    default is None (not given: its help says what happens then, e.g. "override the preset's seed").
     """
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        if action.required or (action.help and "(default:" in action.help):
+        if action.required or action.default is None or (action.help and "(default:" in action.help):
             return action.help
         return super()._get_help_string(action)
 

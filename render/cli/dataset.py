@@ -128,7 +128,7 @@ def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
     add_quality(parser, "final")
     parser.add_argument("--n", type=int_range(1, 10_000_000), default=48, help="number of stereo pairs")
     parser.add_argument(
-        "--split", default=None, help="TRAIN/VAL/TEST counts summing to --n; None: the paper's 40/4/4 shares of --n"
+        "--split", default=None, help="TRAIN/VAL/TEST counts summing to --n (default: the paper's 40/4/4 shares of --n)"
     )
     parser.add_argument("--seed", type=SEED, default=1, help="dataset seed (sample k gets SeedSequence([seed, k]))")
     parser.add_argument("--out", required=True, help="dataset folder (an existing one is resumed)")
@@ -138,7 +138,7 @@ def _register_dataset(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--workers", type=int_range(1, 1024), default=1, help="local worker processes, each rendering whole samples"
     )
-    add_threads(parser, help="renderer threads per sample; None: cores // workers (1 per Ray task)")
+    add_threads(parser, help="renderer threads per sample (default: cores // workers; 1 per Ray task)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where samples render")
     parser.add_argument("--address", default=None, help="Ray cluster to join (auto, HOST:PORT, ray://HOST:PORT)")
     parser.add_argument("--shard", default=None, help="I/N: render only samples with index = I mod N (job arrays)")

@@ -76,7 +76,12 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
         parser, ("imagenet", "random"), "perceptual weights where the term is on (default: preset's)"
     )
     seeds = parser.add_mutually_exclusive_group()
-    seeds.add_argument("--seeds", type=SEED, nargs="+", help="training seeds; every variant trains once per seed")
+    seeds.add_argument(
+        "--seeds",
+        type=SEED,
+        nargs="+",
+        help="training seeds; every variant trains once per seed (default: the preset's seed)",
+    )
     seeds.add_argument("--seed", type=SEED, help="one training seed (same as --seeds S)")
     parser.add_argument(
         "--variants",

@@ -99,14 +99,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--val", help="folder of validation pairs (any layout); default: the data's val split, else held-out pairs"
     )
-    parser.add_argument("--val-every", type=int_range(0), default=None, help="validate every N iterations (0 = never)")
+    parser.add_argument(
+        "--val-every",
+        type=int_range(0),
+        default=None,
+        help="validate every N iterations (0 = never; default: the preset's)",
+    )
     parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable/unmatched pairs (logged)")
     parser.add_argument("--augment", action="store_true", help="photometric augmentation (the preset's [augment])")
     parser.add_argument(
         "--prefilter-sigma",
         type=float_range(0.0, 16.0),
         default=None,
-        help="Gaussian pre-filter of the inputs in px (paper 5.4)",
+        help="Gaussian pre-filter of the inputs in px, paper 5.4 (default: the preset's)",
     )
     parser.add_argument("--precision", choices=PRECISION_CHOICES, default=None, help=TRAIN_PRECISION_HELP)
     parser.add_argument(
