@@ -71,11 +71,10 @@ class Trainer:
         resume: continue from ``out_dir/ckpt.pt``.
         progress: show a tqdm bar (rank 0 only).
         val_dir: a folder of validation pairs (default: the data's ``val`` split, else a held-out share).
-        left, right: two image folders matched by file name, instead of (or inside) ``data_dir``.
+        left, right: two image folders matched by file name; ``data_dir`` then only gives calib.txt and disp/.
         skip_bad: leave out unreadable, unmatched or unequal pairs (logged and counted) instead of stopping.
         loader: ``stream`` (read on demand, bounded memory), ``memory`` (every pair decoded once) or ``auto``
-            (``memory`` when the pairs' float32 size, from the image headers, is under
-            :data:`sdmnet.training.loading.MEMORY_LOADER_BYTES`).
+            (``memory`` when the pairs' float32 size from the headers is under ``loading.MEMORY_LOADER_BYTES``).
         workers: worker processes of the streaming loader (0 = read in the training process).
         cache_pairs: decoded pairs the streaming loader keeps per process.
     """
@@ -113,8 +112,7 @@ class Trainer:
         t = config.train
         found = find_pairs(data_dir, "train", left=left, right=right, skip_bad=skip_bad)
         self.skipped = found.skipped
-        # With --left/--right, --data only supplies calib.txt and disp/: its splits are not these pairs' splits.
-        pairs_root = data_dir if left is None else None
+        pairs_root = data_dir if left is None else None  # beside --left/--right: calib.txt, disp/
         self.split = split_validation(
             found,
             data=pairs_root,
