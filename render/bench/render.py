@@ -171,11 +171,18 @@ def bench_render(
         qualities: quality presets to measure.
         seed: phantom (and render) seed.
         spp, max_depth: overrides of the presets' samples per pixel and path depth (None: the presets').
-        ref_spp: samples per pixel of the reference crop.
+        ref_spp: samples per pixel of the reference crop: a multiple of 2048, for an even number of 1024-spp passes
+            whose two halves give the reference's own noise.
         crop_text: size of the central reference crop, ``WxH``.
         repeat: time a second pair (kernels already compiled) instead of the first.
         threads: Dr.Jit threads (None: all cores).
     """
+    step = 2 * REFERENCE_PASS_SPP
+    if ref_spp < step or ref_spp % step:
+        raise ConfigError(
+            f"--ref-spp {ref_spp}: allowed: a multiple of {step} (an even number of {REFERENCE_PASS_SPP}-spp "
+            f"passes), e.g. {step * max(1, round(ref_spp / step))}"
+        )
     choice = set_variant()
     if threads is not None:
         import drjit as dr

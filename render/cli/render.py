@@ -83,7 +83,10 @@ def register(subparsers: argparse._SubParsersAction, bench_targets: argparse._Su
     bench.add_argument("--spp", type=int_range(2, 1_048_576), default=None, help="override the presets' spp")
     bench.add_argument("--max-depth", type=int_range(2, 1024), default=None, help="override the presets' max_depth")
     bench.add_argument(
-        "--ref-spp", type=int_range(2, 1 << 24), default=65536, help="samples per pixel of the reference crop"
+        "--ref-spp",
+        type=int_range(2048, 1 << 24),
+        default=65536,
+        help="samples per pixel of the reference crop, a multiple of 2048 (an even number of 1024-spp passes)",
     )
     bench.add_argument("--crop", default="64x32", help="size of the central reference crop, WxH")
     bench.add_argument("--repeat", action="store_true", help="time a second pair (kernels already compiled)")

@@ -48,3 +48,12 @@ def test_bench_caches_its_reference_and_prints_the_same_figures(tmp_path, monkey
     ref_mse = 10.0 ** (-(halves_db + 10.0 * np.log10(4.0)) / 10.0)
     psnr = float(figures.split("PSNR")[1].split("dB")[0])
     assert psnr == pytest.approx(-10.0 * np.log10(raw_mse + ref_mse), abs=2.0)
+
+
+def test_a_reference_spp_the_passes_cannot_give_is_refused_before_any_render(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(bench_render, "CACHE_DIR", tmp_path)
+    args = ["bench", "render", "--scene", "acrylic", "--rig", "tiny", "--quality", "test", "--ref-spp"]
+    assert main([*args, "5000"]) == 2
+    err = capsys.readouterr().err
+    assert "--ref-spp 5000: allowed: a multiple of 2048 (an even number of 1024-spp passes), e.g. 4096" in err
+    assert not list(tmp_path.iterdir())  # no reference was rendered
