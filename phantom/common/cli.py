@@ -44,12 +44,12 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefau
 
     A help text that says its own default in words (``(default: all cores)``) keeps it, without argparse's
     ``(default: None)`` after it; a required option has no default to show, and neither has an option whose
-    default is None (not given: its help says what happens then, e.g. "override the preset's seed"), nor a flag
-    (``--resume``: off unless given, as every flag).
+    default is None or empty (not given: its help says what happens then, e.g. "override the preset's seed"), nor a
+    flag (``--resume``: off unless given, as every flag).
     """
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
-        quiet = action.required or action.default is None or action.nargs == 0
+        quiet = action.required or action.default in (None, "", []) or action.nargs == 0
         if quiet or (action.help and "(default:" in action.help):
             return action.help
         return super()._get_help_string(action)

@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--input", help="a folder of pairs in any layout (ours, left/ + right/, KITTI, KITTI raw, Middlebury)"
     )
-    parser.add_argument("--split", default="", help="with --input: only this split (train, val, test); default all")
+    parser.add_argument("--split", default="", help="with --input: only this split (train, val, test; default: all)")
     parser.add_argument("--skip-bad", action="store_true", help="leave out unreadable or unmatched pairs (logged)")
     parser.add_argument("--vessel-mask", help="vessel mask PNG (nonzero = vessel); default: segmented (Sato + Otsu)")
     add_method_arguments(parser)

@@ -52,6 +52,7 @@ def test_every_option_states_one_default_in_help() -> None:
         assert not re.search(r"\(default: [^)]*\) \(default:", text), parser.prog
         assert "(default: None)" not in text, parser.prog  # "not given" is said in words, or needs no words
         assert "(default: False)" not in text, parser.prog  # a flag is off unless given
+        assert not re.search(r"\(default: (\[\])?\)", text), parser.prog  # nor "(default: )" for an empty one
         for action in parser._actions:
             shown = action.help and " ".join(action.help.replace("%%", "%").split())
             if action.required and action.option_strings and shown:
