@@ -1,4 +1,4 @@
-"""Two methods that are not ours, scored and compared beside SDMNet and SGBM (the README's benchmark example).
+"""Two methods that are not ours, scored and compared beside SDMNet and SGBM (docs/benchmark.md's example).
 
 1. OpenCV's StereoBM run "elsewhere": its disparities are written as a KITTI-style prediction folder
    (``NAME.png``, uint16 = disparity * 256, 0 = no match) with a ``timings.json``, the way a user hands over the
@@ -11,7 +11,8 @@ Usage::
     python examples/external_methods.py --data runs/d6 --checkpoint runs/d6-sdmnet --out runs/d6-compare
 
 The StereoBM folder is written beside ``--out``, as ``OUT-bm-predictions/``; the comparison goes to ``OUT``.
-Bad input (a split the data lacks, a missing checkpoint) is one line on stderr and exit code 2.
+Bad input (a split the data lacks, a missing checkpoint) is one line on stderr and exit code 2, before StereoBM
+runs or anything is written.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from render.formats import Calib, write_png
 from render.formats.kitti import disparity_to_kitti
 from sdmnet.api import compare
 from sdmnet.data.pairs import find_pairs
+from sdmnet.evaluation.methods import checkpoint_file
 
 
 def search_range(calib: Calib | None, default: int = 64) -> int:
@@ -109,6 +111,8 @@ def main() -> None:
 
 def run(args: argparse.Namespace) -> None:
     """Write the StereoBM folder, compare the four methods and print the table."""
+    checkpoint_file(args.checkpoint)  # a missing checkpoint stops here, not after StereoBM has run
+    find_pairs(args.data, args.split)  # and so does a split the data lacks
     folder = write_bm_folder(args.data, args.split, args.out.parent / f"{args.out.name}-bm-predictions")
     methods = {
         "sdmnet": f"ckpt:{args.checkpoint}",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import re
 from pathlib import Path
@@ -324,3 +325,7 @@ def test_the_examples_stereobm_folder_names_the_pairs_and_refuses_a_missing_spli
     assert sorted(json.loads((folder / "timings.json").read_text())) == names
     with pytest.raises(UserError, match=re.escape(f"{data}: no 'nope' folder")):
         example.write_bm_folder(data, "nope", tmp_path / "bm2")
+    args = argparse.Namespace(data=data, split="test", checkpoint=tmp_path / "no-run", out=tmp_path / "cmp")
+    with pytest.raises(UserError, match=re.escape(f"{tmp_path / 'no-run'}: checkpoint not found")):
+        example.run(args)
+    assert not (tmp_path / "cmp-bm-predictions").exists() and not (tmp_path / "cmp").exists()  # StereoBM never ran
