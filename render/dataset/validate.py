@@ -186,8 +186,8 @@ def check_sample(
     shape = im0.shape[:2]
     problems += [f"{name}/calib.txt: {p}" for p in check_calib(calib, shape)]
     for f, value in data.items():
-        if isinstance(value, np.ndarray) and value.shape[:2] != shape:
-            problems.append(f"{name}/{f}: shape {value.shape} differs from im0.png's {shape}")
+        if isinstance(value, np.ndarray) and value.shape != shape:  # another size, or more than one channel
+            problems.append(f"{name}/{f}: shape {value.shape}; allowed: {shape} (one channel, im0.png's size)")
             data[f] = None
     for view in (0, 1):
         disp = data.get(f"disp{view}.pfm")

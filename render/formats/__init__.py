@@ -27,7 +27,15 @@ from render.formats.manifest import (
     verify_entry,
     write_sample_checksums,
 )
-from render.formats.sample import SAMPLE_IMAGES, SAMPLE_LABELS, Sample, check_label, load_sample, write_sample
+from render.formats.sample import (
+    SAMPLE_IMAGES,
+    SAMPLE_LABELS,
+    Sample,
+    check_label,
+    check_plane,
+    load_sample,
+    write_sample,
+)
 
 __all__ = [
     "FORMAT_NAME",
@@ -41,6 +49,7 @@ __all__ = [
     "Sample",
     "atomic_path",
     "check_label",
+    "check_plane",
     "checksum_tree",
     "config_digest",
     "image_to_float",

@@ -78,8 +78,8 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
     path = Path(path)
     if not path.is_dir():
         raise FormatError(f"{path}: not a sample folder")
-    im0 = image_to_float(read_png(path / "im0.png"))
-    im1 = image_to_float(read_png(path / "im1.png"))
+    im0 = image_to_float(check_plane(read_png(path / "im0.png"), path / "im0.png"))
+    im1 = image_to_float(check_plane(read_png(path / "im1.png"), path / "im1.png"))
     if im0.shape != im1.shape:
         raise FormatError(f"{path}: im0.png {im0.shape} and im1.png {im1.shape} differ in size")
     sample = Sample(path=path, im0=im0, im1=im1, calib=read_calib(path / "calib.txt"))
@@ -88,8 +88,9 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
             file = path / name
             if file.exists():
                 value = check_label(read_pfm(file), file) if name.endswith(".pfm") else read_png(file)
-                if value.shape[:2] != im0.shape:
-                    raise FormatError(f"{file}: shape {value.shape[:2]} differs from im0.png's {im0.shape}")
+                check_plane(value, file, im0.shape)
+                if name.startswith("mask") and value.dtype != np.uint8:
+                    raise FormatError(f"{file}: {value.dtype} pixels; allowed: 8-bit (255 visible, 128 occluded, 0)")
                 setattr(sample, name.split(".")[0], value)
     meta = path / "meta.json"
     if meta.exists():
@@ -98,6 +99,27 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
         except ValueError as exc:
             raise FormatError(f"{meta}: not JSON ({exc})") from None
     return sample
+
+
+def check_plane(values: np.ndarray, path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Return a one-channel (H, W) image or map unchanged, or refuse other channels or another size in one line.
+
+    Args:
+        values: the array read from ``path``.
+        path: the file (named in the message).
+        shape: the (H, W) it must have (that of ``im0.png``), or None for any size.
+
+    Raises:
+        FormatError: a colour or multi-channel file (the format's images, labels and masks are one channel), or
+            one of another size than ``shape``.
+    """
+    if values.ndim != 2:
+        channels = values.shape[2] if values.ndim == 3 else values.shape
+        raise FormatError(f"{path}: {channels} channels; allowed: one channel (grey image, label or mask)")
+    if shape is not None and values.shape != tuple(shape):
+        h, w = values.shape
+        raise FormatError(f"{path}: {w} x {h} px but im0.png is {shape[1]} x {shape[0]}; allowed: the images' size")
+    return values
 
 
 def check_label(values: np.ndarray, path: str | Path) -> np.ndarray:

@@ -37,6 +37,7 @@ from render.formats import (
     Calib,
     FormatError,
     check_label,
+    check_plane,
     image_to_float,
     load_sample,
     read_calib,
@@ -202,7 +203,8 @@ def read_middlebury(folder: Path) -> EvalSample:
             raise FormatError(f"{folder}: disparity {disp.shape[::-1]} and im0.png {left.shape[::-1]} differ in size")
         disp = np.where(np.isfinite(disp), disp, np.inf).astype(np.float32)
         mask_file = folder / "mask0nocc.png"
-        masks = label_masks(disp, mask_nocc=read_png(mask_file) if mask_file.exists() else None)
+        mask = check_plane(read_png(mask_file), mask_file, left.shape) if mask_file.exists() else None
+        masks = label_masks(disp, mask_nocc=mask)
     return EvalSample(folder.name, left, right, calib, disp, masks, None, folder, "middlebury2014")
 
 
@@ -216,6 +218,8 @@ def read_kitti(left: Path, right: Path, occ: Path, noc: Path, fmt: str, calib: P
         if disp.shape != im0.shape:
             raise FormatError(f"{occ}: disparity {disp.shape[::-1]} and image {im0.shape[::-1]} differ in size")
         nocc = np.isfinite(read_kitti_disparity(noc)) if noc.exists() else None
+        if nocc is not None and nocc.shape != im0.shape:
+            raise FormatError(f"{noc}: disparity {nocc.shape[::-1]} and image {im0.shape[::-1]} differ in size")
         masks = label_masks(disp, nocc_bool=nocc)
     cal = read_any_calib(calib, im0.shape) if calib.exists() else None
     return EvalSample(left.stem, im0, im1, cal, disp, masks, None, left, fmt)

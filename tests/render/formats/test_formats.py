@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -70,3 +72,39 @@ def test_calib_without_doffs_is_one_clear_error(tmp_path) -> None:
     path.write_text("cam0=[1 0 0; 0 1 0; 0 0 1]\ncam1=[1 0 0; 0 1 0; 0 0 1]\nbaseline=1\nwidth=4\nheight=4\n")
     with pytest.raises(FormatError, match="calib.txt: missing field 'doffs'"):
         read_calib(path)
+
+
+def _sample(folder, h: int = 8, w: int = 12):
+    """A minimal sample folder: two grey 16-bit images, a label, an occlusion mask, calib.txt."""
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for name in ("im0.png", "im1.png"):
+        write_png(folder / name, rng.integers(0, 65535, (h, w), dtype=np.uint16))
+    write_pfm(folder / "disp0.pfm", np.full((h, w), 3.0, np.float32))
+    write_png(folder / "mask0nocc.png", np.full((h, w), 255, np.uint8))
+    cam = np.array([[10.0, 0, w / 2], [0, 10.0, h / 2], [0, 0, 1]])
+    write_calib(folder / "calib.txt", Calib(cam0=cam, cam1=cam, doffs=0.0, baseline_mm=1.0, width=w, height=h, ndisp=8))
+    return folder
+
+
+@pytest.mark.parametrize(
+    "name, value, message",
+    [
+        ("disp0.pfm", np.full((8, 12, 3), 3.0, np.float32), "disp0.pfm: 3 channels; allowed: one channel"),
+        ("mask0nocc.png", np.full((8, 12, 3), 255, np.uint8), "mask0nocc.png: 3 channels; allowed: one channel"),
+        ("vessel0.png", np.ones((8, 12, 3), np.uint8), "vessel0.png: 3 channels; allowed: one channel"),
+        ("im1.png", np.ones((8, 12, 3), np.uint8), "im1.png: 3 channels; allowed: one channel"),
+        ("disp0.pfm", np.full((8, 10), 3.0, np.float32), "disp0.pfm: 10 x 8 px but im0.png is 12 x 8"),
+        ("mask0nocc.png", np.full((8, 12), 65535, np.uint16), "mask0nocc.png: uint16 pixels; allowed: 8-bit"),
+    ],
+)
+def test_a_sample_file_of_other_channels_size_or_depth_is_one_line(tmp_path, name, value, message) -> None:
+    """A 3-channel label used to fail at the masks' broadcast, and a 16-bit mask scored nocc on 0 pixels."""
+    from render.formats import load_sample
+
+    folder = _sample(tmp_path / "s")
+    sample = load_sample(folder)
+    assert sample.disp0.shape == sample.mask0nocc.shape == (8, 12)  # the untouched folder reads
+    (write_pfm if name.endswith(".pfm") else write_png)(folder / name, value)
+    with pytest.raises(FormatError, match=re.escape(f"{folder}/{message}")):
+        load_sample(folder)
