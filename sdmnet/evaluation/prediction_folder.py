@@ -43,6 +43,7 @@ from render.formats import FormatError, read_pfm
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.methods import EvalError
+from sdmnet.evaluation.uncertainty import check_spread
 
 SUFFIXES = (".pfm", ".png", ".npy")
 FORMS = "NAME/disp0.pfm, NAME.pfm, NAME.png (KITTI uint16 / 256) or NAME.npy"
@@ -215,6 +216,8 @@ class PredictionFolder:
         Args:
             names: every sample name of the split (a prediction for any other name is an extra file).
             scored: the names actually scored (``--limit``); default all of ``names``.
+
+        Also one line where some scored samples have an ``unc0.pfm`` and others do not.
         """
         known = set(names)
         extra = [n for n in self.files if n not in known]
@@ -233,6 +236,14 @@ class PredictionFolder:
         late = [n for n in (names if scored is None else scored) if self.timings and n not in self.timings]
         if late:
             raise EvalError(f"{self.timing_source}: no time for sample {late[0]} ({len(late)} missing)")
+        with_unc = {n: (self.files[n].parent / UNCERTAINTY_FILE).is_file() for n in (scored or names)}
+        if any(with_unc.values()) and not all(with_unc.values()):  # scored on some samples would read as on all
+            lacking = [n for n, has in with_unc.items() if not has]
+            raise EvalError(
+                f"{self.folder}: {UNCERTAINTY_FILE} for {len(with_unc) - len(lacking)} of the {len(with_unc)} scored "
+                f"samples, none for {lacking[0]} ({len(lacking)} lacking); allowed: one beside every "
+                "NAME/disp0.pfm, or none"
+            )
 
     def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, None, float | None, dict[str, np.ndarray]]:
         """The sample's left-view disparity read from its file, no right view, its seconds (None if untimed) and
@@ -244,7 +255,8 @@ class PredictionFolder:
         unc_path = path.parent / UNCERTAINTY_FILE
         maps = {}
         if path.parent != self.folder and unc_path.is_file():
-            maps["uncertainty"] = self._sized(read_prediction(unc_path), unc_path, sample, "uncertainty map")
+            spread = self._sized(read_prediction(unc_path), unc_path, sample, "uncertainty map")
+            maps["uncertainty"] = check_spread(spread, disp, unc_path, EvalError)
         return disp, None, self.timings.get(sample.name), maps
 
     @staticmethod

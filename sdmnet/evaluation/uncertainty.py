@@ -14,6 +14,7 @@ The intervals of the measures a method names in ``interval_measures`` are calibr
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -84,3 +85,29 @@ def sample_confidence(
             kept = {key: values.pop(key, []) for key in CURVE_KEYS}
             curves.setdefault(measure, {})[mask] = kept
     return figures, curves
+
+
+SPREAD_ALLOWED = "allowed: a spread in px, finite and >= 0 wherever the disparity is finite"
+
+
+def check_spread(
+    spread: np.ndarray, disp: np.ndarray, path: str | Path, error: type[Exception] = ValueError
+) -> np.ndarray:
+    """Return a given spread map (px) unchanged, or refuse in one line naming ``path`` a map without a single
+    finite value, or one that is NaN, infinite or negative on a pixel whose disparity is finite (where the
+    disparity is not finite, nothing is measured and the spread is not read).
+
+    Raises:
+        error: the class raised (``sdmnet measure``'s MeasureError, the evaluation's EvalError), with the count
+            of bad pixels, the first one and its value, and what is allowed.
+    """
+    if not np.isfinite(spread).any():
+        raise error(f"{path}: no pixel of the uncertainty map is finite (all NaN or inf); {SPREAD_ALLOWED}")
+    bad = np.isfinite(disp) & ~(np.isfinite(spread) & (spread >= 0))
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        raise error(
+            f"{path}: {int(bad.sum())} pixels of the uncertainty map are NaN, infinite or negative where the "
+            f"disparity is finite (first at row {row}, col {col}: {float(spread[row, col])}); {SPREAD_ALLOWED}"
+        )
+    return spread

@@ -18,6 +18,7 @@ import numpy as np
 
 from render.formats import check_label, load_sample, read_pfm
 from sdmnet.evaluation.methods import load_method
+from sdmnet.evaluation.uncertainty import check_spread
 from sdmnet.reconstruction.intervals import Measured, predict_spread, read_spread
 from sdmnet.reconstruction.measure import MeasureError
 
@@ -77,7 +78,7 @@ def sample_prediction(
             disp, title = check_label(read_pfm(disparity), disparity), str(disparity)
         if uncertainty is None or not uncertain:
             return Measured(disp, title, None)
-        spread = check_spread(read_spread(uncertainty, disp.shape), disp, uncertainty)
+        spread = check_spread(read_spread(uncertainty, disp.shape), disp, uncertainty, MeasureError)
         return Measured(disp, title, None, spread, "spread")
     if method == "sgbm":
         matcher = sgbm_matcher(sample_dir, sgbm_params)
@@ -88,29 +89,6 @@ def sample_prediction(
         )
     sample = load_sample(sample_dir, labels=False)
     return predict_spread(matcher, sample.im0, sample.im1, sample.calib, uncertain)
-
-
-SPREAD_ALLOWED = "allowed: a spread in px, finite and >= 0 wherever the disparity is finite"
-
-
-def check_spread(spread: np.ndarray, disp: np.ndarray, path: str | Path) -> np.ndarray:
-    """Return a given spread map (px) unchanged, or refuse in one line naming ``path`` a map without a single
-    finite value, or one that is NaN, infinite or negative on a pixel whose disparity is finite (where the
-    disparity is not finite, nothing is measured and the spread is not read).
-
-    Raises:
-        MeasureError: the count of bad pixels, the first one and its value, and what is allowed.
-    """
-    if not np.isfinite(spread).any():
-        raise MeasureError(f"{path}: no pixel of the uncertainty map is finite (all NaN or inf); {SPREAD_ALLOWED}")
-    bad = np.isfinite(disp) & ~(np.isfinite(spread) & (spread >= 0))
-    if bad.any():
-        row, col = (int(v) for v in np.argwhere(bad)[0])
-        raise MeasureError(
-            f"{path}: {int(bad.sum())} pixels of the uncertainty map are NaN, infinite or negative where the "
-            f"disparity is finite (first at row {row}, col {col}: {float(spread[row, col])}); {SPREAD_ALLOWED}"
-        )
-    return spread
 
 
 def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
@@ -157,4 +135,4 @@ def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
     return matcher
 
 
-__all__ = ["check_spread", "refuse_tuned_on", "sample_disparity", "sample_prediction", "sgbm_matcher"]
+__all__ = ["refuse_tuned_on", "sample_disparity", "sample_prediction", "sgbm_matcher"]

@@ -142,6 +142,28 @@ def bad_folders(data: Path, root: Path) -> dict[str, tuple[Path, str]]:
     (folder / "timings.json").write_text(json.dumps({"00001": 0.1}))
     cases["timings"] = (folder, "timings.json: no time for sample 00002")
     cases["no-folder"] = (root / "nope", "nope: prediction folder not found")
+
+    def with_spread(name: str, spread: dict[str, float]) -> Path:  # NAME/disp0.pfm, and NAME/unc0.pfm where given
+        folder = root / name
+        for sample in TEST_NAMES:
+            write_pfm(folder / sample / "disp0.pfm", label_plus(data, sample, 0.0))
+            if sample in spread:
+                write_pfm(folder / sample / "unc0.pfm", np.full((48, 96), spread[sample], np.float32))
+        return folder
+
+    cases["spread-missing"] = (
+        with_spread("spread-missing", {TEST_NAMES[0]: 1.0}),
+        f"unc0.pfm for 1 of the 2 scored samples, none for {TEST_NAMES[1]}",
+    )
+    both = dict.fromkeys(TEST_NAMES, 1.0)
+    cases["spread-negative"] = (
+        with_spread("spread-negative", {**both, TEST_NAMES[1]: -1.0}),
+        f"{TEST_NAMES[1]}/unc0.pfm: 4608 pixels of the uncertainty map are NaN, infinite or negative",
+    )
+    cases["spread-nan"] = (
+        with_spread("spread-nan", {**both, TEST_NAMES[0]: np.nan}),
+        f"{TEST_NAMES[0]}/unc0.pfm: no pixel of the uncertainty map is finite",
+    )
     return cases
 
 
