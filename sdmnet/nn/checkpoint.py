@@ -31,7 +31,9 @@ class CheckpointError(UserError):
 
 
 def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load an SDMNet checkpoint on the CPU; one-line :class:`CheckpointError` for anything else."""
+    """Load an SDMNet checkpoint on the CPU; one-line :class:`CheckpointError` for anything else: not ours, without
+    its ``config`` or ``model``, or with weights that are not finite (a run that diverged predicts NaN maps, which
+    would be scored as a method's output)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
@@ -41,6 +43,20 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__})") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not an SDMNet checkpoint (expected format '{CHECKPOINT_FORMAT}')")
+    for key in ("config", "model"):
+        if not isinstance(ckpt.get(key), dict):
+            raise CheckpointError(f"{path}: no '{key}' table; allowed: a checkpoint as sdmnet train writes it")
+    weights = {"model": ckpt["model"]}
+    if isinstance(ckpt.get("ema"), dict) and isinstance(ckpt["ema"].get("weights"), dict):
+        weights["ema"] = ckpt["ema"]["weights"]
+    for table, state in weights.items():
+        for name, value in state.items():
+            if torch.is_tensor(value) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+                bad = int((~torch.isfinite(value)).sum())
+                raise CheckpointError(
+                    f"{path}: {table} weight {name} has {bad} NaN or infinite values (the run diverged); "
+                    "allowed: finite weights (an earlier checkpoint, e.g. best.pt)"
+                )
     return ckpt
 
 

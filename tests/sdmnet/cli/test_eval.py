@@ -74,6 +74,30 @@ def test_checkpoint_of_another_config_one_line(tmp_path: Path, capsys: pytest.Ca
     assert len(error_lines(capsys)) == 1
 
 
+def test_a_checkpoint_without_its_config_or_with_nan_weights_is_one_line(tmp_path: Path, capsys, one_thread) -> None:
+    """Without a config it was a KeyError traceback; with NaN weights, all-NaN maps scored as the method's output."""
+    import torch
+
+    write_ours_dataset(tmp_path / "data", (0, 0, 1))
+    write_checkpoint(tmp_path / "ckpt.pt", TINY_MODEL, TINY_MODEL)
+    good = torch.load(tmp_path / "ckpt.pt", weights_only=False)
+    name = next(k for k, v in good["model"].items() if v.is_floating_point())
+    broken = {
+        "nocfg.pt": ({k: v for k, v in good.items() if k != "config"}, "no 'config' table"),
+        "nan.pt": (
+            {**good, "model": {**good["model"], name: good["model"][name] * np.nan}},
+            f"model weight {name} has",
+        ),
+    }
+    for file, (state, words) in broken.items():
+        torch.save(state, tmp_path / file)
+        args = ["--checkpoint", str(tmp_path / file), "--out", str(tmp_path / "o")]
+        assert main(["eval", "--data", str(tmp_path / "data"), *args]) == 2
+        lines = error_lines(capsys)
+        assert len(lines) == 1 and f"{tmp_path / file}: {words}" in lines[0], lines
+        assert not (tmp_path / "o").exists()
+
+
 def test_precision_runs_a_bfloat16_checkpoint_in_float32(tmp_path: Path, one_thread: None, monkeypatch) -> None:
     """``--precision float32`` gives the disparities of a plain float32 network with the checkpoint's weights."""
     import torch
