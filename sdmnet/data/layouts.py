@@ -25,7 +25,7 @@ A layout is recognised in two passes over the table: first by a structure that n
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
 
@@ -241,6 +241,11 @@ class Kitti(Layout):
     def detect(self, root: Path) -> bool:
         return kitti_format(root) == self.name
 
+    def _holds_images(self, folder: Path) -> bool:
+        return any(
+            (folder / a).is_dir() and (folder / b).is_dir() for a, b in zip(self.lefts, self.rights, strict=True)
+        )
+
     def dataset_root(self, root: Path) -> Path:
         if (root / "manifest.json").exists() and (root / "kitti").is_dir():
             return root / "kitti"  # our factory's KITTI export of the same dataset
@@ -249,6 +254,13 @@ class Kitti(Layout):
     def list_pairs(self, folder: Path, problems: list[str]) -> list[PairRef]:
         found = [(folder / a, folder / b) for a, b in zip(self.lefts, self.rights, strict=True)]
         found = [(a, b) for a, b in found if a.is_dir() and b.is_dir()]
+        splits = [] if found else [d for d in sorted(folder.iterdir()) if d.is_dir() and self._holds_images(d)]
+        if splits:  # a folder read whole whose splits (training/, testing/, or ours: train/ val/ test/) hold the frames
+            return [
+                replace(ref, name=f"{split.name}/{ref.name}")
+                for split in splits
+                for ref in self.list_pairs(split, problems)
+            ]
         if not found:
             options = " or ".join(f"{a}/{b}" for a, b in zip(self.lefts, self.rights, strict=True))
             raise ReaderError(f"{folder}: {self.name} needs image folders {options}")

@@ -183,6 +183,12 @@ def test_every_layout_is_detected_and_listed(tmp_path: Path) -> None:
         "train/00001",
         "val/00002",
     ]
+    # A KITTI folder read whole reads its splits as ours does (sdmnet predict --input without --split): before,
+    # it asked for image_2/ at the top.
+    write_kitti(tmp_path / "k15" / "testing", 2015, frames=1)
+    found = find_pairs(tmp_path / "k15", "")
+    assert [p.name for p in found.pairs] == ["testing/000000_10", "training/000000_10", "training/000001_10"]
+    assert found.pairs[0].left == tmp_path / "k15" / "testing" / "image_2" / "000000_10.png"
     with pytest.raises(ReaderError, match="no 'test' split"):
         find_pairs(tmp_path / "rig", "test")
 
