@@ -186,7 +186,9 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
     """Parse ``argv`` and run the chosen subcommand; returns the exit code.
 
     Bad input (:class:`UserError`, a bad command line), a missing or unreadable file or a full disk
-    (:class:`OSError`) prints one line and returns 2; the traceback is shown only with ``--debug``.
+    (:class:`OSError`) prints one line and returns 2; the traceback is shown only with ``--debug``. A new
+    ``--out`` of a command without resumable work is removed again after such an error, after Ctrl-C and after
+    any other exception (a bug: its traceback is kept), so that no half-written results folder is left.
     """
     parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
     try:
@@ -205,6 +207,7 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
             check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
         code = args.func(args)
     except KeyboardInterrupt:
+        _remove_new_outputs(new_outputs)
         print(f"{parser.prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except (UserError, OSError) as exc:
@@ -213,6 +216,9 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
             raise
         print(f"{parser.prog}: error: {error_text(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    except Exception:
+        _remove_new_outputs(new_outputs)
+        raise
     return int(code or 0)
 
 

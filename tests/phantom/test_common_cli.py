@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import re
+from pathlib import Path
 
 import pytest
 
@@ -159,3 +160,35 @@ def test_an_out_of_the_wrong_kind_is_refused_before_anything_runs(argv, marker, 
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1, err
     assert (sorted((p.name, p.read_bytes()) for p in out.iterdir()) if out.is_dir() else out.read_bytes()) == before
+
+
+@pytest.mark.parametrize("raised, code", [(KeyboardInterrupt, 130), (RuntimeError, None)])
+@pytest.mark.parametrize("resumable", [False, True])
+def test_an_interrupted_or_crashed_command_removes_its_new_out_unless_it_resumes(tmp_path, raised, code, resumable):
+    """Ctrl-C in sdmnet eval used to leave a new --out with a few maps and no metrics.json."""
+    from phantom.common.cli import add_command, run_main
+
+    def half_written(args: argparse.Namespace) -> int:
+        Path(args.out, "samples").mkdir(parents=True)
+        Path(args.out, "samples", "disp0.pfm").write_bytes(b"PF\n")
+        raise raised("stopped")
+
+    def parser() -> argparse.ArgumentParser:
+        top = argparse.ArgumentParser(prog="tool")
+        job = add_command(
+            top.add_subparsers(), "job", half_written, "a job", "tool job --out X", keeps_partial_output=resumable
+        )
+        job.add_argument("--out", required=True)
+        return top
+
+    out, kept = tmp_path / "new", tmp_path / "old"
+    kept.mkdir()
+    (kept / "metrics.json").write_text("{}")
+    for folder in (out, kept):
+        if code is None:
+            with pytest.raises(RuntimeError, match="stopped"):  # a bug keeps its traceback
+                run_main(parser(), ["job", "--out", str(folder)])
+        else:
+            assert run_main(parser(), ["job", "--out", str(folder)]) == code
+    assert out.exists() == resumable  # a new folder goes, unless it holds resumable work
+    assert (kept / "metrics.json").read_text() == "{}"  # an existing one is never removed
