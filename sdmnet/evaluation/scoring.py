@@ -100,6 +100,8 @@ def score_split(
         tqdm(samples, desc=f"eval {getattr(method, 'name', 'method')}", unit="pair", disable=None)
     ):
         sample = item.load() if hasattr(item, "load") else item
+        if results:
+            check_same_labels(results[0].sample, sample)
         if hasattr(method, "predict_sample"):  # a method that reads or computes per sample, e.g. a prediction folder
             d_left, d_right, seconds, *rest = method.predict_sample(sample)
             maps = rest[0] if rest else {}
@@ -137,6 +139,27 @@ def score_split(
             scores["confidence"] = confidence
         results.append(Scored(sample, d_left, d_right, seconds, scores, maps, curves))
     return results
+
+
+def _label_files(sample: EvalSample) -> set[str]:
+    have = {f"{name} mask" for name in sample.masks if name != "all"}
+    given = {"disparity label": sample.disp, "calibration": sample.calib}
+    return have | {what for what, value in given.items() if value is not None}
+
+
+def check_same_labels(first: EvalSample, sample: EvalSample) -> None:
+    """One line where ``sample`` lacks a label, mask or calibration that the split's first scored sample has, or
+    has one it lacks: a mean over the samples that have it would be reported as the split's (a missing
+    ``disp0.pfm`` scored 7 of 8 samples under "8 samples")."""
+    mine, theirs = _label_files(sample), _label_files(first)
+    if mine != theirs:
+        lacking = sorted(theirs - mine)
+        said = f"no {', '.join(lacking)}, which {first.name} has" if lacking else None
+        said = said or f"a {', '.join(sorted(mine - theirs))}, which {first.name} has not"
+        raise EvalError(
+            f"{sample.path}: {said}; allowed: the same labels, masks and calibration for every scored sample "
+            "(repair or remove the sample)"
+        )
 
 
 def uncertainty_maps(

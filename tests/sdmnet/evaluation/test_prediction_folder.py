@@ -351,3 +351,21 @@ def test_the_examples_stereobm_folder_names_the_pairs_and_refuses_a_missing_spli
     with pytest.raises(UserError, match=re.escape(f"{tmp_path / 'no-run'}: checkpoint not found")):
         example.run(args)
     assert not (tmp_path / "cmp-bm-predictions").exists() and not (tmp_path / "cmp").exists()  # StereoBM never ran
+
+
+@pytest.mark.parametrize(
+    "sample, removed, words",
+    [
+        ("00002", "mask0nocc.png", "00002: no nocc mask, which 00001 has"),
+        ("00002", "disp0.pfm", "00002: no disparity label, nocc mask, vessel mask, which 00001 has"),
+        ("00001", "mask0nocc.png", "00002: a nocc mask, which 00001 has not"),
+    ],
+)
+def test_samples_with_other_labels_than_the_first_are_one_line(data, tmp_path, capsys, sample, removed, words):
+    """A sample without disp0.pfm or mask0nocc.png was left out of that mean while the summary counted it."""
+    (data / "test" / sample / removed).unlink()
+    out = tmp_path / "out"
+    assert main(["eval", "--data", str(data), "--method", "sgbm", "--out", str(out)]) == 2
+    lines = error_lines(capsys)
+    assert len(lines) == 1 and f"{data / 'test'}/{words}; allowed: the same labels" in lines[0], lines
+    assert not out.exists()
