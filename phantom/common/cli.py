@@ -5,7 +5,8 @@ Every expected failure ends the same way, whatever the command: one line on stde
 are :class:`UserError` (bad input, worded where the input enters), :class:`OSError` (a missing or unreadable
 file, an output path under a regular file, a full disk) and a bad command line (argparse). ``--debug`` shows the
 traceback instead. An output folder (``--out``) that the failed command created itself is removed again, so a
-refused command leaves nothing behind; commands that keep resumable work (``dataset``, ``train``) opt out.
+refused command leaves nothing behind; commands that keep resumable work (``dataset``, ``train``) opt out. The
+results folder of any other command is filled afresh on every run (:mod:`phantom.common.replace_out`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 
 from phantom.common.config import UserError
 from phantom.common.files import OUT_KINDS, check_output_path
+from phantom.common.replace_out import finish, restore, set_aside
 
 log = logging.getLogger("veinstereo")
 
@@ -171,6 +173,14 @@ def _new_outputs(args: argparse.Namespace) -> list[Path]:
         return []
 
 
+def _replaced_output(args: argparse.Namespace) -> Path | None:
+    """The ``--out`` folder of a command without resumable work (:mod:`phantom.common.replace_out`), else None."""
+    out = getattr(args, "out", None)
+    if not isinstance(out, str) or not out or getattr(args, "keeps_partial_output", False):
+        return None
+    return Path(out) if getattr(args, "out_kind", "folder") == "folder" else None
+
+
 def _remove_new_outputs(paths: list[Path]) -> None:
     for path in paths:
         try:
@@ -202,23 +212,32 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
         parser.print_help()
         return EXIT_USAGE
     new_outputs = _new_outputs(args)
+    replaced = _replaced_output(args)  # a results folder: filled afresh, an earlier result set aside meanwhile
+    command = f"{args.func.__module__}.{args.func.__name__}"
+    aside = None
     try:
         if isinstance(getattr(args, "out", None), str) and args.out:
             check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
+        aside = set_aside(replaced, command) if replaced else None
         code = args.func(args)
     except KeyboardInterrupt:
         _remove_new_outputs(new_outputs)
+        restore(replaced, aside)
         print(f"{parser.prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except (UserError, OSError) as exc:
         _remove_new_outputs(new_outputs)
+        restore(replaced, aside)
         if args.debug:
             raise
         print(f"{parser.prog}: error: {error_text(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except Exception:
         _remove_new_outputs(new_outputs)
+        restore(replaced, aside)
         raise
+    if replaced:
+        finish(replaced, command, aside)
     return int(code or 0)
 
 

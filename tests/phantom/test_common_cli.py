@@ -7,6 +7,7 @@ The commands' own error tables live beside each package: ``tests/phantom/test_cl
 from __future__ import annotations
 
 import argparse
+import json
 import re
 from pathlib import Path
 
@@ -162,33 +163,82 @@ def test_an_out_of_the_wrong_kind_is_refused_before_anything_runs(argv, marker, 
     assert (sorted((p.name, p.read_bytes()) for p in out.iterdir()) if out.is_dir() else out.read_bytes()) == before
 
 
+def _job_parser(job, resumable: bool = False, raised: type[BaseException] | None = None) -> argparse.ArgumentParser:
+    from phantom.common.cli import add_command
+
+    top = argparse.ArgumentParser(prog="tool")
+    command = add_command(top.add_subparsers(), "job", job, "a job", "tool job --out X", keeps_partial_output=resumable)
+    command.add_argument("--out", required=True)
+    command.add_argument("--samples", type=int, default=3)
+    command.set_defaults(raised=raised)
+    return top
+
+
+def _scores(args: argparse.Namespace) -> int:
+    """A results command: one file per sample, then the summary; ``args.raised`` stops it after the first file."""
+    for k in range(args.samples):
+        Path(args.out, "samples", f"{k}.txt").parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out, "samples", f"{k}.txt").write_text(f"{k} of {args.samples}")
+        if args.raised:
+            raise args.raised("stopped")
+    Path(args.out, "summary.md").write_text(f"{args.samples} samples")
+    return 0
+
+
+def _tree(folder: Path) -> dict[str, str]:
+    return {p.relative_to(folder).as_posix(): p.read_text() for p in folder.rglob("*") if p.is_file()}
+
+
 @pytest.mark.parametrize("raised, code", [(KeyboardInterrupt, 130), (RuntimeError, None)])
 @pytest.mark.parametrize("resumable", [False, True])
-def test_an_interrupted_or_crashed_command_removes_its_new_out_unless_it_resumes(tmp_path, raised, code, resumable):
-    """Ctrl-C in sdmnet eval used to leave a new --out with a few maps and no metrics.json."""
-    from phantom.common.cli import add_command, run_main
+def test_an_interrupted_or_crashed_command_leaves_no_half_written_out(tmp_path, raised, code, resumable):
+    """Ctrl-C in sdmnet eval used to leave a new --out with a few maps and no metrics.json, and an earlier
+    --out with some of its maps overwritten."""
+    from phantom.common.cli import run_main
 
-    def half_written(args: argparse.Namespace) -> int:
-        Path(args.out, "samples").mkdir(parents=True)
-        Path(args.out, "samples", "disp0.pfm").write_bytes(b"PF\n")
-        raise raised("stopped")
-
-    def parser() -> argparse.ArgumentParser:
-        top = argparse.ArgumentParser(prog="tool")
-        job = add_command(
-            top.add_subparsers(), "job", half_written, "a job", "tool job --out X", keeps_partial_output=resumable
-        )
-        job.add_argument("--out", required=True)
-        return top
-
-    out, kept = tmp_path / "new", tmp_path / "old"
-    kept.mkdir()
-    (kept / "metrics.json").write_text("{}")
-    for folder in (out, kept):
+    def run(folder: Path) -> int | None:
+        parser = _job_parser(_scores, resumable, raised)
         if code is None:
             with pytest.raises(RuntimeError, match="stopped"):  # a bug keeps its traceback
-                run_main(parser(), ["job", "--out", str(folder)])
-        else:
-            assert run_main(parser(), ["job", "--out", str(folder)]) == code
-    assert out.exists() == resumable  # a new folder goes, unless it holds resumable work
-    assert (kept / "metrics.json").read_text() == "{}"  # an existing one is never removed
+                run_main(parser, ["job", "--out", str(folder)])
+            return None
+        return run_main(parser, ["job", "--out", str(folder)])
+
+    new = tmp_path / "new"
+    assert run(new) == code
+    assert new.exists() == resumable  # a new folder goes, unless it holds resumable work
+    if resumable:
+        return
+    earlier = tmp_path / "earlier"
+    assert run_main(_job_parser(_scores), ["job", "--out", str(earlier)]) == 0
+    before = _tree(earlier)
+    assert run(earlier) == code
+    assert _tree(earlier) == before  # the earlier result is back, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["earlier"]  # nothing set aside is left over
+
+
+def test_a_rerun_replaces_its_results_whole_and_refuses_a_folder_it_did_not_fill(tmp_path, capsys) -> None:
+    """eval --limit 3 after a full eval kept the other samples' maps beside the new summary."""
+    from phantom.common.cli import run_main
+    from phantom.common.replace_out import RECORD_FILE
+
+    out = tmp_path / "scores"
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out), "--samples", "5"]) == 0
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out), "--samples", "2"]) == 0
+    tree = _tree(out)
+    assert {k: v for k, v in tree.items() if k != RECORD_FILE} == {
+        "samples/0.txt": "0 of 2",
+        "samples/1.txt": "1 of 2",
+        "summary.md": "2 samples",
+    }
+    assert json.loads(tree[RECORD_FILE])["files"] == ["samples/0.txt", "samples/1.txt", "summary.md"]
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep")
+    (out / "notes.txt").write_text("added by hand")
+    for folder in (mine, out):
+        assert run_main(_job_parser(_scores), ["job", "--out", str(folder)]) == 2
+        assert f"--out {folder}: holds files that no earlier run of this command wrote there (e.g. notes.txt)" in (
+            capsys.readouterr().err
+        )
+    assert _tree(mine) == {"notes.txt": "keep"} and _tree(out)["summary.md"] == "2 samples"  # nothing moved
