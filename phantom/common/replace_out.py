@@ -46,6 +46,8 @@ def set_aside(out: Path, command: str) -> Path | None:
     """
     if not out.is_dir() or not any(out.iterdir()):
         return None
+    if out.resolve() in (Path.cwd(), *Path.cwd().parents):  # moving it would move the working folder with it
+        raise OutputPathError(f"--out {out}: is the working folder or one above it; allowed: a folder of its own")
     record, present = _record(out), _files(out)
     if record is None or record.get("command") != command or not present <= set(record["files"]):
         foreign = sorted(present - set(record["files"])) if record and record.get("command") == command else None

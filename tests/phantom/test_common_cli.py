@@ -217,7 +217,7 @@ def test_an_interrupted_or_crashed_command_leaves_no_half_written_out(tmp_path, 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["earlier"]  # nothing set aside is left over
 
 
-def test_a_rerun_replaces_its_results_whole_and_refuses_a_folder_it_did_not_fill(tmp_path, capsys) -> None:
+def test_a_rerun_replaces_its_results_whole_and_refuses_a_folder_it_did_not_fill(tmp_path, capsys, monkeypatch):
     """eval --limit 3 after a full eval kept the other samples' maps beside the new summary."""
     from phantom.common.cli import run_main
     from phantom.common.replace_out import RECORD_FILE
@@ -242,3 +242,8 @@ def test_a_rerun_replaces_its_results_whole_and_refuses_a_folder_it_did_not_fill
             capsys.readouterr().err
         )
     assert _tree(mine) == {"notes.txt": "keep"} and _tree(out)["summary.md"] == "2 samples"  # nothing moved
+    (out / "notes.txt").unlink()
+    monkeypatch.chdir(out)  # the working folder is never moved aside
+    assert run_main(_job_parser(_scores), ["job", "--out", "."]) == 2
+    assert "--out .: is the working folder or one above it" in capsys.readouterr().err
+    assert _tree(out)["summary.md"] == "2 samples"
