@@ -89,6 +89,8 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
             if file.exists():
                 value = check_label(read_pfm(file), file) if name.endswith(".pfm") else read_png(file)
                 check_plane(value, file, im0.shape)
+                if name.startswith("disp"):
+                    check_disparity_span(value, file)
                 if name.startswith("mask") and value.dtype != np.uint8:
                     raise FormatError(f"{file}: {value.dtype} pixels; allowed: 8-bit (255 visible, 128 occluded, 0)")
                 setattr(sample, name.split(".")[0], value)
@@ -140,6 +142,25 @@ def check_label(values: np.ndarray, path: str | Path) -> np.ndarray:
             "allowed: finite values, or +inf for no label"
         )
     return values
+
+
+def check_disparity_span(disp: np.ndarray, path: str | Path) -> np.ndarray:
+    """Return an (H, W) disparity label unchanged, or refuse in one line a finite value of W px or more either way:
+    its match would lie outside the other image, so the file cannot be a disparity of these images (a label
+    scaled wrongly, or written in another unit, scores an MAE of that size without a word).
+
+    Raises:
+        FormatError: the count of such pixels, the first one and its value, and the allowed span.
+    """
+    width = disp.shape[1]
+    bad = np.isfinite(disp) & (np.abs(disp) >= width)
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        raise FormatError(
+            f"{path}: {int(bad.sum())} pixels with |disparity| >= {width} px, the image width (first at row {row}, "
+            f"col {col}: {float(disp[row, col]):g}); allowed: |d| < {width} px, or +inf for no label"
+        )
+    return disp
 
 
 def write_sample(

@@ -36,6 +36,7 @@ from phantom.common.config import UserError
 from render.formats import (
     Calib,
     FormatError,
+    check_disparity_span,
     check_label,
     check_plane,
     image_to_float,
@@ -195,7 +196,7 @@ def read_middlebury(folder: Path) -> EvalSample:
     disp = None
     for name in ("disp0GT.pfm", "disp0.pfm"):
         if (folder / name).exists():
-            disp = check_label(read_pfm(folder / name), folder / name)
+            disp = check_disparity_span(check_label(read_pfm(folder / name), folder / name), folder / name)
             break
     masks: dict[str, np.ndarray] = {}
     if disp is not None:

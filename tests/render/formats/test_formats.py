@@ -108,3 +108,20 @@ def test_a_sample_file_of_other_channels_size_or_depth_is_one_line(tmp_path, nam
     (write_pfm if name.endswith(".pfm") else write_png)(folder / name, value)
     with pytest.raises(FormatError, match=re.escape(f"{folder}/{message}")):
         load_sample(folder)
+
+
+def test_a_disparity_label_beyond_the_image_width_is_one_line(tmp_path) -> None:
+    """A label of 1e30 px was scored (an MAE of 1.25e29 px); -5 px is a disparity a verged rig can have."""
+    from render.formats import load_sample
+
+    folder = _sample(tmp_path / "s")
+    label = np.full((8, 12), 3.0, np.float32)
+    label[2, 5], label[3, 1] = -5.0, np.inf
+    write_pfm(folder / "disp0.pfm", label)
+    np.testing.assert_array_equal(load_sample(folder).disp0, label)
+    label[4, 7] = 12.0  # the image is 12 px wide: the match would lie outside the right image
+    write_pfm(folder / "disp0.pfm", label)
+    with pytest.raises(
+        FormatError, match=re.escape("1 pixels with |disparity| >= 12 px, the image width (first at row 4, col 7: 12)")
+    ):
+        load_sample(folder)
