@@ -21,7 +21,10 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from phantom.common.config import DatasetError
+from phantom.common.files import MANIFEST_FILE
 from render.formats import FormatError
+from render.formats.manifest import read_manifest
 from sdmnet.data.headers import IMAGE_SUFFIXES, image_header
 from sdmnet.data.layouts import LAYOUTS, Folders, PairRef, sample_dirs
 from sdmnet.data.readers import ReaderError
@@ -140,6 +143,22 @@ def _check_pixels(refs: list[PairRef], problems: list[str]) -> list[PairRef]:
     return kept
 
 
+def planned_samples(root: Path, split: str) -> int | None:
+    """How many samples of ``split`` our factory's ``manifest.json`` in ``root`` plans; None without one (or for a
+    shard's manifest, which plans only its share; an unreadable manifest is ``vein-factory validate``'s to report).
+    """
+    if not (root / MANIFEST_FILE).is_file():
+        return None
+    try:
+        manifest = read_manifest(root / MANIFEST_FILE)
+    except DatasetError:
+        return None
+    if manifest.get("shard"):
+        return None
+    names = SPLIT_ALIASES.get(split, (split,))
+    return sum(1 for entry in manifest["samples"] if isinstance(entry, dict) and entry.get("split") in names)
+
+
 def find_pairs(
     root: str | Path | None = None,
     split: str = "train",
@@ -191,13 +210,28 @@ def find_pairs(
         folder = split_dir(root, split)
         if folder == root and split not in ("", ".", *SPLIT_ALIASES):
             raise ReaderError(f"{root}: no '{split}' folder; allowed: train, val, test (or a folder name under {root})")
+        planned = planned_samples(root, split) if fmt == "veinstereo" and split not in ("", ".") else None
         if folder == root and split not in ("", "."):
             others = [name for names in SPLIT_ALIASES.values() for name in names if (root / name).is_dir()]
+            if planned:
+                raise ReaderError(
+                    f"{root}: no '{split}' sample yet, of {planned} planned: the dataset is unfinished (run the same "
+                    "vein-factory dataset command again to finish it)"
+                )
             if others:  # never read another split in place of the one asked for
                 raise ReaderError(f"{root}: no '{split}' split (it has {', '.join(others)})")
             log.info("%s has no '%s' folder: reading the whole folder", root, split)
         read = split if folder != root else ""
         refs = layout.list_pairs(folder, problems)
+        if planned and len(refs) < planned:
+            log.warning(
+                "%s: the dataset is unfinished: %d of the %d planned '%s' samples are there, and only they are read "
+                "(run the same vein-factory dataset command again to finish it)",
+                root,
+                len(refs),
+                planned,
+                split,
+            )
     refs = _check_sizes(refs, problems)
     if skip_bad:
         refs = _check_pixels(refs, problems)

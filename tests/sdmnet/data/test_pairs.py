@@ -257,3 +257,18 @@ def test_paths_may_be_text_and_anything_else_is_one_line(tmp_path: Path) -> None
     for call in (lambda: find_pairs(5), lambda: detect_format(3), lambda: split_dir(None, "test")):
         with pytest.raises(ReaderError, match=r"root = \S+: allowed: a path \(str or pathlib.Path\)"):
             call()
+
+
+def test_an_unfinished_dataset_says_so(tmp_path: Path, caplog) -> None:
+    """Training on an interrupted factory run read its 4 finished pairs as the whole split without a word, and
+    its missing test split read as a dataset without one."""
+    from render.formats.manifest import FORMAT_NAME, FORMAT_VERSION
+
+    write_ours_dataset(tmp_path / "d", (2, 0, 0))  # train/00000 and train/00001 finished
+    plan = [{"index": k, "split": split, "status": "pending"} for k, split in enumerate(["train"] * 3 + ["test"])]
+    manifest = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "shard": None, "samples": plan}
+    (tmp_path / "d" / "manifest.json").write_text(json.dumps(manifest))
+    assert len(find_pairs(tmp_path / "d", "train").pairs) == 2
+    assert "the dataset is unfinished: 2 of the 3 planned 'train' samples are there" in caplog.text
+    with pytest.raises(ReaderError, match="no 'test' sample yet, of 1 planned: the dataset is unfinished"):
+        find_pairs(tmp_path / "d", "test")
