@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.config import UserError
-from render.formats import Calib, read_pfm
+from render.formats import Calib, check_plane, read_pfm
 from sdmnet.evaluation.calibration import calibrate, read_calibration
 from sdmnet.evaluation.confidence import gaussian_z
 from sdmnet.evaluation.methods import EvalError
@@ -75,7 +75,7 @@ class Measured:
 
 def read_spread(path: str | Path, shape: tuple[int, ...]) -> np.ndarray:
     """A spread map in px from a PFM, or one line when it is not the disparity's (H, W)."""
-    spread = read_pfm(path)
+    spread = check_plane(read_pfm(path), path)
     if spread.shape != tuple(shape):
         raise EvalError(
             f"{path}: uncertainty map {spread.shape[1]} x {spread.shape[0]} but the disparity is "

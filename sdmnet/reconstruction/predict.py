@@ -316,8 +316,15 @@ def prediction_jobs(
         pairs = find_pairs(input, split, skip_bad=skip_bad).pairs
     if len(pairs) == 1 and input is not None and pairs[0].folder == Path(input):
         return [(pairs[0], calib or pairs[0].calib, out)]
-    if calib is None and any(ref.calib is None for ref in pairs):
-        log.warning("pairs without a calibration get the disparity only (give --calib for depth and points)")
+    lacking = [ref.name for ref in pairs if ref.calib is None] if calib is None else []
+    if lacking:
+        shown = ", ".join(lacking[:4]) + (", ..." if len(lacking) > 4 else "")
+        log.warning(
+            "%d of %d pairs have no calibration and get the disparity only (%s; give --calib for depth and points)",
+            len(lacking),
+            len(pairs),
+            shown,
+        )
     return [(ref, calib or ref.calib, out / ref.name) for ref in pairs]
 
 

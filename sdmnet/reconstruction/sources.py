@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from render.formats import check_label, load_sample, read_pfm
+from render.formats import check_label, check_plane, load_sample, read_pfm
 from sdmnet.evaluation.methods import load_method
 from sdmnet.evaluation.uncertainty import check_spread
 from sdmnet.reconstruction.intervals import Measured, predict_spread, read_spread
@@ -75,7 +75,7 @@ def sample_prediction(
             name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
             disp, title = check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})"
         else:
-            disp, title = check_label(read_pfm(disparity), disparity), str(disparity)
+            disp, title = check_label(check_plane(read_pfm(disparity), disparity), disparity), str(disparity)
         if uncertainty is None or not uncertain:
             return Measured(disp, title, None)
         spread = check_spread(read_spread(uncertainty, disp.shape), disp, uncertainty, MeasureError)

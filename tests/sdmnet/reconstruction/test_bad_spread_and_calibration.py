@@ -41,6 +41,8 @@ def spread_map(problem: str) -> tuple[np.ndarray, str]:
     """A damaged spread map and the message it gets (after the file name)."""
     if problem == "all-nan":
         return np.full((H, W), np.nan, np.float32), NONE_FINITE
+    if problem == "3-channel":  # was "uncertainty map W x H but the disparity is W x H"
+        return np.full((H, W, 3), 0.3, np.float32), "3 channels; allowed: one channel (grey image, label or mask)"
     spread = np.full((H, W), 0.3, np.float32)
     spread[5, 7] = {"nan": np.nan, "inf": np.inf, "negative": -0.5}[problem]
     spread[30, 40] = -np.inf
@@ -49,7 +51,7 @@ def spread_map(problem: str) -> tuple[np.ndarray, str]:
     return spread, f"{what} (first at row 5, col 7: {first}); {ALLOWED}"
 
 
-@pytest.mark.parametrize("problem", ["all-nan", "nan", "inf", "negative"])
+@pytest.mark.parametrize("problem", ["all-nan", "nan", "inf", "negative", "3-channel"])
 @pytest.mark.parametrize("source", ["--label", "--disparity"])
 def test_bad_spread_map_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture, problem: str, source: str) -> None:
     sample = tmp_path / "s"
