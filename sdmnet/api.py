@@ -44,6 +44,7 @@ import numpy as np
 
 from phantom.common.config import is_count
 from phantom.common.files import check_output_path
+from phantom.common.replace_out import replaced
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
 from sdmnet.evaluation.method_specs import (
@@ -228,14 +229,17 @@ def evaluate(
     if name is not None:
         check_method_name(str(name), "name")
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
-    options = {"data": dataset, "fmt": fmt, "out": out or ".", "device": device, "right_view": right_view}
-    method = as_method(predict, name, inference=inference, **options)
-    if out is None:  # a given out was checked with the other arguments
-        out = Path("runs") / f"eval-{check_method_name(method.name, 'name')}"
-        check_output_path(out, "out")
-    return evaluate_method(
-        dataset, split, method, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen
-    )
+    options = {"data": dataset, "fmt": fmt, "device": device, "right_view": right_view}
+    scoring = {"fmt": fmt, "error_max": error_max, "limit": limit, "allow_seen": allow_seen}
+    if out is not None:  # checked with the other arguments; filled afresh as the command fills its --out
+        with replaced(out, "sdmnet eval"):  # (SGBM's tuned parameters, written while the method is made, too)
+            method = as_method(predict, name, inference=inference, out=out, **options)
+            return evaluate_method(dataset, split, method, out, **scoring)
+    method = as_method(predict, name, inference=inference, out=".", **options)
+    out = Path("runs") / f"eval-{check_method_name(method.name, 'name')}"
+    check_output_path(out, "out")
+    with replaced(out, "sdmnet eval"):
+        return evaluate_method(dataset, split, method, out, **scoring)
 
 
 def compare(
@@ -283,11 +287,14 @@ def compare(
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out, "device": device, "right_view": right_view}
     makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, inference=inference, **options)) for n, m in items]
-    made = build_checked(
-        makers,
-        lambda built: check_before_scoring(dataset, split, built, fmt=fmt, limit=limit, allow_seen=allow_seen),
-    )
-    return compare_methods(dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen)
+    with replaced(out, "sdmnet compare"):  # as the command fills its --out (SGBM's tuned parameters included)
+        made = build_checked(
+            makers,
+            lambda built: check_before_scoring(dataset, split, built, fmt=fmt, limit=limit, allow_seen=allow_seen),
+        )
+        return compare_methods(
+            dataset, split, made, out, fmt=fmt, error_max=error_max, limit=limit, allow_seen=allow_seen
+        )
 
 
 def check_arguments(dataset: Any, out: Any, *, split: Any, limit: Any, error_max: Any) -> None:

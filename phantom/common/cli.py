@@ -141,7 +141,7 @@ def add_command(
     parser = subparsers.add_parser(
         name, help=help, description=help, epilog=f"example:\n  {example}", formatter_class=HelpFormatter
     )
-    parser.set_defaults(func=func, keeps_partial_output=keeps_partial_output, out_kind=out_kind)
+    parser.set_defaults(func=func, keeps_partial_output=keeps_partial_output, out_kind=out_kind, command=parser.prog)
     # Also accepted after the subcommand; SUPPRESS keeps the top-level value when it is not given here.
     parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks")
     return parser
@@ -213,7 +213,7 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
         return EXIT_USAGE
     new_outputs = _new_outputs(args)
     replaced = _replaced_output(args)  # a results folder: filled afresh, an earlier result set aside meanwhile
-    command = f"{args.func.__module__}.{args.func.__name__}"
+    command = getattr(args, "command", args.func.__name__)  # "sdmnet eval": what the folder's record names
     aside = None
     try:
         if isinstance(getattr(args, "out", None), str) and args.out:

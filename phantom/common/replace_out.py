@@ -17,6 +17,8 @@ from __future__ import annotations
 import json
 import secrets
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from phantom.common.files import OutputPathError, atomic_write_json
@@ -78,4 +80,18 @@ def finish(out: Path, command: str, aside: Path | None) -> None:
         atomic_write_json(out / RECORD_FILE, {"command": command, "files": sorted(_files(out))})
 
 
-__all__ = ["RECORD_FILE", "finish", "restore", "set_aside"]
+@contextmanager
+def replaced(out: str | Path, command: str) -> Iterator[Path]:
+    """``with replaced(out, "sdmnet eval"):`` the Python calls' form of what the command line does around a
+    command (:func:`set_aside`, then :func:`finish`, or :func:`restore` on any exception)."""
+    out = Path(out)
+    aside = set_aside(out, command)
+    try:
+        yield out
+    except BaseException:
+        restore(out, aside)
+        raise
+    finish(out, command, aside)
+
+
+__all__ = ["RECORD_FILE", "finish", "replaced", "restore", "set_aside"]

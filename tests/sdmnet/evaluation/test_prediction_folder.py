@@ -369,3 +369,21 @@ def test_samples_with_other_labels_than_the_first_are_one_line(data, tmp_path, c
     lines = error_lines(capsys)
     assert len(lines) == 1 and f"{data / 'test'}/{words}; allowed: the same labels" in lines[0], lines
     assert not out.exists()
+
+
+def test_the_python_calls_fill_their_out_afresh_as_the_commands_do(data: Path, tmp_path: Path) -> None:
+    """evaluate(limit=1) after a full evaluate kept the other sample's maps beside the new metrics."""
+    from phantom.common.files import OutputPathError
+    from sdmnet.api import compare, evaluate
+
+    def flat(left, right, calib):
+        return np.full(left.shape, 7.0, np.float32)
+
+    out = tmp_path / "flat"
+    evaluate(data, flat, out, name="flat")
+    assert sorted(p.name for p in (out / "samples").iterdir()) == list(TEST_NAMES)
+    evaluate(data, flat, out, name="flat", limit=1)
+    assert sorted(p.name for p in (out / "samples").iterdir()) == [TEST_NAMES[0]]
+    with pytest.raises(OutputPathError, match=re.escape(f"--out {out}: holds files that no earlier run")):
+        compare(data, {"flat": flat}, out)  # another command's results are not replaced
+    assert sorted(p.name for p in (out / "samples").iterdir()) == [TEST_NAMES[0]]
