@@ -34,6 +34,7 @@ from render.formats.sample import (
     check_disparity_span,
     check_label,
     check_plane,
+    first_bad,
     load_sample,
     write_sample,
 )
@@ -54,6 +55,7 @@ __all__ = [
     "check_plane",
     "checksum_tree",
     "config_digest",
+    "first_bad",
     "image_to_float",
     "load_sample",
     "read_calib",

@@ -124,6 +124,15 @@ def check_plane(values: np.ndarray, path: str | Path, shape: tuple[int, int] | N
     return values
 
 
+def first_bad(bad: np.ndarray) -> tuple[int, int, int] | None:
+    """``(count, row, col)`` of the True pixels of an (H, W) mask and the first of them in row order; None if none:
+    what a one-line refusal of a map names."""
+    if not bad.any():
+        return None
+    row, col = (int(v) for v in np.argwhere(bad)[0])
+    return int(bad.sum()), row, col
+
+
 def check_label(values: np.ndarray, path: str | Path) -> np.ndarray:
     """Return a disparity or depth label unchanged, or refuse NaN and -inf in one line (+inf = no label).
 
@@ -134,11 +143,11 @@ def check_label(values: np.ndarray, path: str | Path) -> np.ndarray:
     Raises:
         FormatError: NaN or -inf values, with their count and the first pixel.
     """
-    bad = np.isnan(values) | np.isneginf(values)
-    if bad.any():
-        row, col = (int(v) for v in np.argwhere(bad)[0])
+    bad = first_bad(np.isnan(values) | np.isneginf(values))
+    if bad:
+        count, row, col = bad
         raise FormatError(
-            f"{path}: {int(bad.sum())} pixels are NaN or -inf (first at row {row}, col {col}); "
+            f"{path}: {count} pixels are NaN or -inf (first at row {row}, col {col}); "
             "allowed: finite values, or +inf for no label"
         )
     return values
@@ -153,11 +162,11 @@ def check_disparity_span(disp: np.ndarray, path: str | Path) -> np.ndarray:
         FormatError: the count of such pixels, the first one and its value, and the allowed span.
     """
     width = disp.shape[1]
-    bad = np.isfinite(disp) & (np.abs(disp) >= width)
-    if bad.any():
-        row, col = (int(v) for v in np.argwhere(bad)[0])
+    bad = first_bad(np.isfinite(disp) & (np.abs(disp) >= width))
+    if bad:
+        count, row, col = bad
         raise FormatError(
-            f"{path}: {int(bad.sum())} pixels with |disparity| >= {width} px, the image width (first at row {row}, "
+            f"{path}: {count} pixels with |disparity| >= {width} px, the image width (first at row {row}, "
             f"col {col}: {float(disp[row, col]):g}); allowed: |d| < {width} px, or +inf for no label"
         )
     return disp

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from render.formats import first_bad
 from sdmnet.data.masks import label_masks
 from sdmnet.evaluation.confidence import confidence_scores
 from sdmnet.evaluation.stereo_confidence import left_right_difference
@@ -103,11 +104,11 @@ def check_spread(
     """
     if not np.isfinite(spread).any():
         raise error(f"{path}: no pixel of the uncertainty map is finite (all NaN or inf); {SPREAD_ALLOWED}")
-    bad = np.isfinite(disp) & ~(np.isfinite(spread) & (spread >= 0))
-    if bad.any():
-        row, col = (int(v) for v in np.argwhere(bad)[0])
+    bad = first_bad(np.isfinite(disp) & ~(np.isfinite(spread) & (spread >= 0)))
+    if bad:
+        count, row, col = bad
         raise error(
-            f"{path}: {int(bad.sum())} pixels of the uncertainty map are NaN, infinite or negative where the "
+            f"{path}: {count} pixels of the uncertainty map are NaN, infinite or negative where the "
             f"disparity is finite (first at row {row}, col {col}: {float(spread[row, col])}); {SPREAD_ALLOWED}"
         )
     return spread
