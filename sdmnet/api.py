@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import inspect
 import math
+import shutil
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -235,11 +237,15 @@ def evaluate(
         with replaced(out, "sdmnet eval"):  # (SGBM's tuned parameters, written while the method is made, too)
             method = as_method(predict, name, inference=inference, out=out, **options)
             return evaluate_method(dataset, split, method, out, **scoring)
-    method = as_method(predict, name, inference=inference, out=".", **options)
-    out = Path("runs") / f"eval-{check_method_name(method.name, 'name')}"
-    check_output_path(out, "out")
-    with replaced(out, "sdmnet eval"):
-        return evaluate_method(dataset, split, method, out, **scoring)
+    with tempfile.TemporaryDirectory() as made_in:  # the name, hence the folder, is known once the method is made
+        method = as_method(predict, name, inference=inference, out=made_in, **options)
+        out = Path("runs") / f"eval-{check_method_name(method.name, 'name')}"
+        check_output_path(out, "out")
+        with replaced(out, "sdmnet eval"):
+            out.mkdir(parents=True, exist_ok=True)
+            for made in Path(made_in).iterdir():  # SGBM's tuned parameters, written while the method was made
+                shutil.move(made, out / made.name)
+            return evaluate_method(dataset, split, method, out, **scoring)
 
 
 def compare(

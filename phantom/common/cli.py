@@ -14,13 +14,16 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import os
 import shutil
+import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 from phantom.common.config import UserError
-from phantom.common.files import OUT_KINDS, check_output_path
+from phantom.common.files import OUT_KINDS, OutputPathError, check_output_path
 from phantom.common.replace_out import finish, restore, set_aside
 
 log = logging.getLogger("veinstereo")
@@ -173,6 +176,36 @@ def _new_outputs(args: argparse.Namespace) -> list[Path]:
         return []
 
 
+@contextmanager
+def _terminate_as_interrupt(active: bool) -> Iterator[None]:
+    """While ``active``: SIGTERM and SIGHUP (a job scheduler's stop, a closed terminal) end the command as Ctrl-C
+    does, so that a results folder set aside is put back; in this process only, not in workers it forks."""
+    if not active:
+        yield
+        return
+    pid = os.getpid()
+
+    def interrupt(signum: int, frame: object) -> None:
+        if os.getpid() != pid:  # a forked worker: die as the signal says
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+        raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _input_paths(args: argparse.Namespace) -> list[str]:
+    """The command's arguments that name existing files or folders, but ``--out``: what the run may read."""
+    values = [v for key, v in vars(args).items() if key not in ("out", "func", "command")]
+    flat = [v for value in values for v in (value if isinstance(value, list | tuple) else [value])]
+    return [v for v in flat if isinstance(v, str | Path) and str(v) and Path(v).exists()]
+
+
 def _replaced_output(args: argparse.Namespace) -> Path | None:
     """The ``--out`` folder of a command without resumable work (:mod:`phantom.common.replace_out`), else None."""
     out = getattr(args, "out", None)
@@ -216,28 +249,34 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
     command = getattr(args, "command", args.func.__name__)  # "sdmnet eval": what the folder's record names
     aside = None
     try:
-        if isinstance(getattr(args, "out", None), str) and args.out:
-            check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
-        aside = set_aside(replaced, command) if replaced else None
-        code = args.func(args)
+        with _terminate_as_interrupt(replaced is not None):
+            if getattr(args, "out", None) == "" and getattr(args, "out_kind", "folder") != "file":
+                raise OutputPathError("--out '': an empty path names the working folder; allowed: a folder path")
+            if isinstance(getattr(args, "out", None), str) and args.out:
+                check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
+            aside = set_aside(replaced, command, _input_paths(args)) if replaced else None
+            code = args.func(args)
     except KeyboardInterrupt:
         _remove_new_outputs(new_outputs)
-        restore(replaced, aside)
+        if aside is not None:
+            restore(aside)
         print(f"{parser.prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except (UserError, OSError) as exc:
         _remove_new_outputs(new_outputs)
-        restore(replaced, aside)
+        if aside is not None:
+            restore(aside)
         if args.debug:
             raise
         print(f"{parser.prog}: error: {error_text(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except Exception:
         _remove_new_outputs(new_outputs)
-        restore(replaced, aside)
+        if aside is not None:
+            restore(aside)
         raise
-    if replaced:
-        finish(replaced, command, aside)
+    if aside is not None:  # the new result is complete: its record first, then the earlier result goes
+        finish(aside, command)
     return int(code or 0)
 
 

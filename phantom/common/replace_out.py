@@ -4,94 +4,164 @@ Run twice into one ``--out`` (``sdmnet eval --limit 3`` after a full run, ``comp
 of another seed), a command that writes into the folder as it is would leave the earlier run's other files beside
 its own: maps of samples it no longer scored, a method it no longer compared, meshes of another phantom. ``pool``
 then reads the mixture as one run. So :func:`set_aside` moves an earlier result out of the way before the command
-runs, :func:`restore` puts it back if the command fails or is interrupted, and :func:`finish` removes it once the
-new result is complete and records what the folder holds (:data:`RECORD_FILE`).
+runs, :func:`restore` puts it back if the command fails or is interrupted (and empties or removes a folder the run
+found empty or absent), and :func:`finish` records what the folder holds (:data:`RECORD_FILE`) and removes the
+earlier result once the new one is complete.
 
-Only a folder this same command filled, and that holds nothing else, is set aside: anything else in a non-empty
-``--out`` (a dataset, a training run, the user's own files, another command's results) is refused in one line
-before the command runs, so nothing of the user's is moved or lost.
+Only a folder this same command filled, holding nothing else (no other file, folder or link), is set aside. Anything
+else in a non-empty ``--out`` (a dataset, a training run, the user's own files, another command's results, an input
+of this very run) is refused in one line before the command runs, so nothing of the user's is moved or lost.
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import os
 import secrets
 import shutil
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from phantom.common.files import OutputPathError, atomic_write_json
 
+log = logging.getLogger("veinstereo")
+
 RECORD_FILE = ".veinstereo-output.json"
 """What a results folder holds: ``{"command": ..., "files": [relative paths]}``, written when the command ends."""
+ASIDE_TAG = ".previous-"
 
 
-def _files(folder: Path) -> set[str]:
-    return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if not p.is_dir()} - {RECORD_FILE}
+@dataclass(frozen=True)
+class Aside:
+    """Where an earlier result went (``path``, None if there was none) and what ``out`` was before the run."""
+
+    out: Path
+    path: Path | None
+    existed: bool
 
 
-def _record(folder: Path) -> dict | None:
+def _entries(folder: Path) -> tuple[set[str], set[str]]:
+    """(files, everything else: folders and links) under ``folder``, relative, without following links."""
+    files, others = set(), set()
+    for top, dirs, names in os.walk(folder):
+        base = Path(top)
+        for name in dirs:
+            others.add((base / name).relative_to(folder).as_posix())
+        for name in names:
+            path = base / name
+            (others if path.is_symlink() else files).add(path.relative_to(folder).as_posix())
+    return files - {RECORD_FILE}, others
+
+
+def _recorded(folder: Path, command: str) -> set[str] | None:
+    """The files an earlier run of ``command`` recorded in ``folder``; None without a usable record of it."""
     try:
         record = json.loads((folder / RECORD_FILE).read_text())
     except (OSError, ValueError):
         return None
-    return record if isinstance(record, dict) and isinstance(record.get("files"), list) else None
+    if not isinstance(record, dict) or record.get("command") != command:
+        return None
+    files = record.get("files")
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        return None
+    return set(files)
 
 
-def set_aside(out: Path, command: str) -> Path | None:
-    """Move an earlier result of ``command`` in ``out`` to a hidden sibling; None where ``out`` is new or empty.
+def _refuse(out: Path, why: str) -> OutputPathError:
+    earlier = sorted(out.parent.glob(f".{out.name}{ASIDE_TAG}*")) if out.name else []
+    note = f"; an earlier result set aside by a run that was killed is in {earlier[0]}" if earlier else ""
+    return OutputPathError(f"--out {out}: {why}{note}")
+
+
+def set_aside(out: Path, command: str, inputs: Iterable[str | Path] = ()) -> Aside:
+    """Move an earlier result of ``command`` in ``out`` to a hidden sibling, after checking that it may be moved.
+
+    Args:
+        out: the results folder.
+        command: the command as the command line spells it (``sdmnet eval``): only its own folders are replaced.
+        inputs: paths the run reads; none may lie inside a folder that is set aside.
 
     Raises:
-        OutputPathError: ``out`` holds files that are not all of one earlier run of ``command`` (one line naming
-            a file), before anything is moved.
+        OutputPathError: ``out`` holds anything that is not one earlier run of ``command``, is a symbolic link, the
+            working folder or one above it, holds one of ``inputs``, or cannot be renamed (one line), before
+            anything is moved.
     """
     if not out.is_dir() or not any(out.iterdir()):
-        return None
-    if out.resolve() in (Path.cwd(), *Path.cwd().parents):  # moving it would move the working folder with it
-        raise OutputPathError(f"--out {out}: is the working folder or one above it; allowed: a folder of its own")
-    record, present = _record(out), _files(out)
-    if record is None or record.get("command") != command or not present <= set(record["files"]):
-        foreign = sorted(present - set(record["files"])) if record and record.get("command") == command else None
-        example = (foreign or sorted(present) or [RECORD_FILE])[0]
-        raise OutputPathError(
-            f"--out {out}: holds files that no earlier run of this command wrote there (e.g. {example}); "
-            "allowed: a new or empty folder, or an earlier --out of the same command, which is then replaced whole"
+        return Aside(out, None, out.is_dir())
+    if out.is_symlink():
+        raise _refuse(out, f"is a link to {out.resolve()}; allowed: the folder itself (give that path)")
+    where = out.resolve()
+    if where in (Path.cwd(), *Path.cwd().parents):  # moving it would move the working folder with it
+        raise _refuse(out, "is the working folder or one above it; allowed: a folder of its own")
+    files, others = _entries(out)
+    recorded = _recorded(out, command)
+    if recorded is None:
+        example = sorted(files | others)[0] if files | others else RECORD_FILE
+        raise _refuse(
+            out,
+            f"holds files that no earlier run of this command wrote there (e.g. {example}); allowed: a new or empty "
+            "folder, or an earlier --out of the same command, which is then replaced whole",
         )
-    aside = out.with_name(f".{out.name}.previous-{secrets.token_hex(3)}")
-    out.rename(aside)
-    return aside
+    folders = {parent.as_posix() for f in recorded for parent in Path(f).parents if parent != Path(".")}
+    foreign = sorted((files - recorded) | (others - folders))
+    if foreign:
+        raise _refuse(out, f"holds {foreign[0]}, which its earlier run did not write; move it out, or use a new --out")
+    for path in inputs:
+        if Path(path).exists() and Path(path).resolve().is_relative_to(where):
+            raise _refuse(out, f"holds {path}, an input of this run; allowed: inputs outside the folder it replaces")
+    aside = out.with_name(f".{out.name}{ASIDE_TAG}{secrets.token_hex(3)}")
+    try:
+        out.rename(aside)
+    except OSError as exc:
+        raise _refuse(
+            out,
+            f"cannot be set aside while the run replaces it ({exc.strerror or exc}: a mount point, or a parent "
+            "folder that is not writable); allowed: a new folder, or empty this one first",
+        ) from None
+    return Aside(out, aside, True)
 
 
-def restore(out: Path, aside: Path | None) -> None:
-    """After a failed or interrupted run: remove what it wrote into ``out`` and put the earlier result back."""
-    if aside is None:
-        return
-    if out.exists():
-        shutil.rmtree(out, ignore_errors=True)
-    aside.rename(out)
+def restore(aside: Aside) -> None:
+    """After a failed or interrupted run: remove what it wrote and put ``out`` back as it was before the run."""
+    out = aside.out
+    if aside.path is not None or not aside.existed:
+        if out.is_dir() and not out.is_symlink():
+            shutil.rmtree(out, ignore_errors=True)
+    else:  # an empty folder: empty again
+        for child in out.iterdir() if out.is_dir() else ():
+            shutil.rmtree(child, ignore_errors=True) if child.is_dir() and not child.is_symlink() else child.unlink()
+    if aside.path is not None:
+        aside.path.rename(out)
 
 
-def finish(out: Path, command: str, aside: Path | None) -> None:
-    """After a complete run: remove the earlier result and record what ``out`` now holds."""
-    if aside is not None:
-        shutil.rmtree(aside, ignore_errors=True)
-    if out.is_dir():
-        atomic_write_json(out / RECORD_FILE, {"command": command, "files": sorted(_files(out))})
+def finish(aside: Aside, command: str) -> None:
+    """After a complete run: record what ``out`` now holds, then remove the earlier result."""
+    if aside.out.is_dir():
+        atomic_write_json(aside.out / RECORD_FILE, {"command": command, "files": sorted(_entries(aside.out)[0])})
+    if aside.path is not None:
+        shutil.rmtree(aside.path, ignore_errors=True)
+        if aside.path.exists():
+            log.warning("%s: the earlier result could not be removed completely; remove it by hand", aside.path)
 
 
 @contextmanager
-def replaced(out: str | Path, command: str) -> Iterator[Path]:
+def replaced(out: str | Path, command: str, what: str = "out") -> Iterator[Path]:
     """``with replaced(out, "sdmnet eval"):`` the Python calls' form of what the command line does around a
     command (:func:`set_aside`, then :func:`finish`, or :func:`restore` on any exception)."""
     out = Path(out)
-    aside = set_aside(out, command)
+    try:
+        aside = set_aside(out, command)
+    except OutputPathError as exc:
+        raise OutputPathError(str(exc).replace("--out ", f"{what} ", 1)) from None
     try:
         yield out
     except BaseException:
-        restore(out, aside)
+        restore(aside)
         raise
-    finish(out, command, aside)
+    finish(aside, command)
 
 
-__all__ = ["RECORD_FILE", "finish", "replaced", "restore", "set_aside"]
+__all__ = ["RECORD_FILE", "Aside", "finish", "replaced", "restore", "set_aside"]

@@ -362,6 +362,8 @@ def predict_all(
     Every pair's calib is read and checked (:func:`sdmnet.data.readers.read_any_calib`: values in range, size
     of the images) before the first pair is predicted, so a bad one stops the run with nothing written.
     """
+    if vessel_mask and not Path(vessel_mask).is_file():  # it would silently be segmented instead
+        raise EvalError(f"--vessel-mask {vessel_mask}: file not found; allowed: a PNG, nonzero = vessel")
     interval = method_scale(method, calibration)
     calibs = [read_job_calib(ref, calib_path) for ref, calib_path, _ in jobs]
     written = []

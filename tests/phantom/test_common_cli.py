@@ -170,6 +170,7 @@ def _job_parser(job, resumable: bool = False, raised: type[BaseException] | None
     command = add_command(top.add_subparsers(), "job", job, "a job", "tool job --out X", keeps_partial_output=resumable)
     command.add_argument("--out", required=True)
     command.add_argument("--samples", type=int, default=3)
+    command.add_argument("--input", help="a file the job reads")
     command.set_defaults(raised=raised)
     return top
 
@@ -236,14 +237,76 @@ def test_a_rerun_replaces_its_results_whole_and_refuses_a_folder_it_did_not_fill
     mine.mkdir()
     (mine / "notes.txt").write_text("keep")
     (out / "notes.txt").write_text("added by hand")
-    for folder in (mine, out):
+    for folder, words in [
+        (mine, "holds files that no earlier run of this command wrote there (e.g. notes.txt)"),
+        (out, "holds notes.txt, which its earlier run did not write"),
+    ]:
         assert run_main(_job_parser(_scores), ["job", "--out", str(folder)]) == 2
-        assert f"--out {folder}: holds files that no earlier run of this command wrote there (e.g. notes.txt)" in (
-            capsys.readouterr().err
-        )
+        assert f"--out {folder}: {words}" in capsys.readouterr().err
     assert _tree(mine) == {"notes.txt": "keep"} and _tree(out)["summary.md"] == "2 samples"  # nothing moved
     (out / "notes.txt").unlink()
     monkeypatch.chdir(out)  # the working folder is never moved aside
     assert run_main(_job_parser(_scores), ["job", "--out", "."]) == 2
     assert "--out .: is the working folder or one above it" in capsys.readouterr().err
     assert _tree(out)["summary.md"] == "2 samples"
+
+
+def test_what_a_results_folder_may_not_hold_or_be_is_refused_with_nothing_moved(tmp_path, capsys) -> None:
+    """Found by probing the replacement: an empty folder or a link inside, a symlinked --out, an input inside it,
+    --out '' (the working folder), and an earlier result left aside by a killed run that the refusal must name."""
+    from phantom.common.cli import run_main
+
+    def rerun(out: str | Path, *extra: str) -> str:
+        assert run_main(_job_parser(_scores), ["job", "--out", str(out), *extra]) == 2
+        return capsys.readouterr().err
+
+    out = tmp_path / "scores"
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out)]) == 0
+    before = _tree(out)
+    (out / "my_notes").mkdir()
+    assert "holds my_notes, which its earlier run did not write" in rerun(out)
+    (out / "my_notes").rmdir()
+    (out / "link").symlink_to(tmp_path)
+    assert "holds link, which its earlier run did not write" in rerun(out)
+    (out / "link").unlink()
+    (tmp_path / "alias").symlink_to(out)
+    assert f"--out {tmp_path / 'alias'}: is a link to {out}" in rerun(tmp_path / "alias")
+    assert f"holds {out / 'summary.md'}, an input of this run" in rerun(out, "--input", str(out / "summary.md"))
+    assert "--out '': an empty path names the working folder" in rerun("")
+    assert _tree(out) == before
+    (tmp_path / ".scores.previous-abc123").mkdir()  # what a SIGKILLed rerun leaves
+    (out / "notes.txt").write_text("mine")
+    assert f"is in {tmp_path / '.scores.previous-abc123'}" in rerun(out)
+
+
+def test_an_interrupted_run_into_an_empty_folder_empties_it_again(tmp_path) -> None:
+    """It left its partial files, and the folder then refused every rerun."""
+    from phantom.common.cli import run_main
+
+    out = tmp_path / "empty"
+    out.mkdir()
+    assert run_main(_job_parser(_scores, raised=KeyboardInterrupt), ["job", "--out", str(out)]) == 130
+    assert out.is_dir() and not any(out.iterdir())
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out)]) == 0
+
+
+def test_sigterm_ends_a_results_command_as_ctrl_c_does(tmp_path) -> None:
+    """A job scheduler's stop (SIGTERM) left the earlier result in its hidden aside folder."""
+    import os
+    import signal
+
+    from phantom.common.cli import run_main
+
+    out = tmp_path / "scores"
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out)]) == 0
+    before = _tree(out)
+
+    def terminated(args: argparse.Namespace) -> int:
+        Path(args.out).mkdir()
+        Path(args.out, "summary.md").write_text("half")
+        os.kill(os.getpid(), signal.SIGTERM)
+        return 0
+
+    assert run_main(_job_parser(terminated), ["job", "--out", str(out)]) == 130
+    assert _tree(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["scores"]
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the handler is the command's only

@@ -384,6 +384,18 @@ def test_the_python_calls_fill_their_out_afresh_as_the_commands_do(data: Path, t
     assert sorted(p.name for p in (out / "samples").iterdir()) == list(TEST_NAMES)
     evaluate(data, flat, out, name="flat", limit=1)
     assert sorted(p.name for p in (out / "samples").iterdir()) == [TEST_NAMES[0]]
-    with pytest.raises(OutputPathError, match=re.escape(f"--out {out}: holds files that no earlier run")):
+    with pytest.raises(OutputPathError, match=re.escape(f"out {out}: holds files that no earlier run")):
         compare(data, {"flat": flat}, out)  # another command's results are not replaced
     assert sorted(p.name for p in (out / "samples").iterdir()) == [TEST_NAMES[0]]
+
+
+def test_evaluate_without_out_keeps_its_tuning_in_its_own_folder(data: Path, tmp_path: Path, monkeypatch) -> None:
+    """It wrote SGBM's tuned parameters over ./sgbm_params.json, the user's own file."""
+    from sdmnet.api import evaluate
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sgbm_params.json").write_text('{"mine": 1}')
+    evaluate(data, "sgbm", limit=1)
+    assert (tmp_path / "sgbm_params.json").read_text() == '{"mine": 1}'
+    assert (tmp_path / "runs" / "eval-sgbm" / "sgbm_params.json").is_file()
+    assert (tmp_path / "runs" / "eval-sgbm" / "metrics.json").is_file()
