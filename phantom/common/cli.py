@@ -199,11 +199,12 @@ def _terminate_as_interrupt(active: bool) -> Iterator[None]:
             signal.signal(sig, handler)
 
 
-def _input_paths(args: argparse.Namespace) -> list[str]:
-    """The command's arguments that name existing files or folders, but ``--out``: what the run may read."""
+def _input_paths(args: argparse.Namespace) -> list[str | Path]:
+    """The command's path-like arguments but ``--out``: what the run may read (:func:`set_aside` keeps those that
+    exist)."""
     values = [v for key, v in vars(args).items() if key not in ("out", "func", "command")]
     flat = [v for value in values for v in (value if isinstance(value, list | tuple) else [value])]
-    return [v for v in flat if isinstance(v, str | Path) and str(v) and Path(v).exists()]
+    return [v for v in flat if isinstance(v, str | Path) and str(v)]
 
 
 def _replaced_output(args: argparse.Namespace) -> Path | None:
@@ -256,25 +257,17 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
                 check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
             aside = set_aside(replaced, command, _input_paths(args)) if replaced else None
             code = args.func(args)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Exception) as exc:
         _remove_new_outputs(new_outputs)
         if aside is not None:
             restore(aside)
-        print(f"{parser.prog}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except (UserError, OSError) as exc:
-        _remove_new_outputs(new_outputs)
-        if aside is not None:
-            restore(aside)
-        if args.debug:
+        if isinstance(exc, KeyboardInterrupt):
+            print(f"{parser.prog}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        if not isinstance(exc, UserError | OSError) or args.debug:
             raise
         print(f"{parser.prog}: error: {error_text(exc)}", file=sys.stderr)
         return EXIT_USAGE
-    except Exception:
-        _remove_new_outputs(new_outputs)
-        if aside is not None:
-            restore(aside)
-        raise
     if aside is not None:  # the new result is complete: its record first, then the earlier result goes
         finish(aside, command)
     return int(code or 0)

@@ -70,54 +70,53 @@ def _recorded(folder: Path, command: str) -> set[str] | None:
     return set(files)
 
 
-def _refuse(out: Path, why: str) -> OutputPathError:
-    earlier = sorted(out.parent.glob(f".{out.name}{ASIDE_TAG}*")) if out.name else []
-    note = f"; an earlier result set aside by a run that was killed is in {earlier[0]}" if earlier else ""
-    return OutputPathError(f"--out {out}: {why}{note}")
-
-
-def set_aside(out: Path, command: str, inputs: Iterable[str | Path] = ()) -> Aside:
+def set_aside(out: Path, command: str, inputs: Iterable[str | Path] = (), what: str = "--out") -> Aside:
     """Move an earlier result of ``command`` in ``out`` to a hidden sibling, after checking that it may be moved.
 
     Args:
         out: the results folder.
         command: the command as the command line spells it (``sdmnet eval``): only its own folders are replaced.
-        inputs: paths the run reads; none may lie inside a folder that is set aside.
+        inputs: paths the run reads; none that exists may lie inside a folder that is set aside.
+        what: how the messages name ``out`` (``--out``; the Python calls: ``out``).
 
     Raises:
         OutputPathError: ``out`` holds anything that is not one earlier run of ``command``, is a symbolic link, the
             working folder or one above it, holds one of ``inputs``, or cannot be renamed (one line), before
             anything is moved.
     """
+
+    def refuse(why: str) -> OutputPathError:
+        earlier = sorted(out.parent.glob(f".{out.name}{ASIDE_TAG}*")) if out.name else []
+        note = f"; an earlier result set aside by a run that was killed is in {earlier[0]}" if earlier else ""
+        return OutputPathError(f"{what} {out}: {why}{note}")
+
     if not out.is_dir() or not any(out.iterdir()):
         return Aside(out, None, out.is_dir())
     if out.is_symlink():
-        raise _refuse(out, f"is a link to {out.resolve()}; allowed: the folder itself (give that path)")
+        raise refuse(f"is a link to {out.resolve()}; allowed: the folder itself (give that path)")
     where = out.resolve()
     if where in (Path.cwd(), *Path.cwd().parents):  # moving it would move the working folder with it
-        raise _refuse(out, "is the working folder or one above it; allowed: a folder of its own")
+        raise refuse("is the working folder or one above it; allowed: a folder of its own")
     files, others = _entries(out)
     recorded = _recorded(out, command)
     if recorded is None:
         example = sorted(files | others)[0] if files | others else RECORD_FILE
-        raise _refuse(
-            out,
+        raise refuse(
             f"holds files that no earlier run of this command wrote there (e.g. {example}); allowed: a new or empty "
             "folder, or an earlier --out of the same command, which is then replaced whole",
         )
     folders = {parent.as_posix() for f in recorded for parent in Path(f).parents if parent != Path(".")}
     foreign = sorted((files - recorded) | (others - folders))
     if foreign:
-        raise _refuse(out, f"holds {foreign[0]}, which its earlier run did not write; move it out, or use a new --out")
+        raise refuse(f"holds {foreign[0]}, which its earlier run did not write; move it out, or use a new --out")
     for path in inputs:
         if Path(path).exists() and Path(path).resolve().is_relative_to(where):
-            raise _refuse(out, f"holds {path}, an input of this run; allowed: inputs outside the folder it replaces")
+            raise refuse(f"holds {path}, an input of this run; allowed: inputs outside the folder it replaces")
     aside = out.with_name(f".{out.name}{ASIDE_TAG}{secrets.token_hex(3)}")
     try:
         out.rename(aside)
     except OSError as exc:
-        raise _refuse(
-            out,
+        raise refuse(
             f"cannot be set aside while the run replaces it ({exc.strerror or exc}: a mount point, or a parent "
             "folder that is not writable); allowed: a new folder, or empty this one first",
         ) from None
@@ -130,9 +129,12 @@ def restore(aside: Aside) -> None:
     if aside.path is not None or not aside.existed:
         if out.is_dir() and not out.is_symlink():
             shutil.rmtree(out, ignore_errors=True)
-    else:  # an empty folder: empty again
-        for child in out.iterdir() if out.is_dir() else ():
-            shutil.rmtree(child, ignore_errors=True) if child.is_dir() and not child.is_symlink() else child.unlink()
+    elif out.is_dir():  # an empty folder: empty again
+        for child in out.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child, ignore_errors=True)
+            else:
+                child.unlink()
     if aside.path is not None:
         aside.path.rename(out)
 
@@ -152,10 +154,7 @@ def replaced(out: str | Path, command: str, what: str = "out") -> Iterator[Path]
     """``with replaced(out, "sdmnet eval"):`` the Python calls' form of what the command line does around a
     command (:func:`set_aside`, then :func:`finish`, or :func:`restore` on any exception)."""
     out = Path(out)
-    try:
-        aside = set_aside(out, command)
-    except OutputPathError as exc:
-        raise OutputPathError(str(exc).replace("--out ", f"{what} ", 1)) from None
+    aside = set_aside(out, command, what=what)
     try:
         yield out
     except BaseException:

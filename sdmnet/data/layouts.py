@@ -241,10 +241,10 @@ class Kitti(Layout):
     def detect(self, root: Path) -> bool:
         return kitti_format(root) == self.name
 
-    def _holds_images(self, folder: Path) -> bool:
-        return any(
-            (folder / a).is_dir() and (folder / b).is_dir() for a, b in zip(self.lefts, self.rights, strict=True)
-        )
+    def _image_dirs(self, folder: Path) -> list[tuple[Path, Path]]:
+        """The (left, right) image folders of ``folder`` that exist, in order of preference."""
+        found = [(folder / a, folder / b) for a, b in zip(self.lefts, self.rights, strict=True)]
+        return [(a, b) for a, b in found if a.is_dir() and b.is_dir()]
 
     def dataset_root(self, root: Path) -> Path:
         if (root / "manifest.json").exists() and (root / "kitti").is_dir():
@@ -252,9 +252,8 @@ class Kitti(Layout):
         return root
 
     def list_pairs(self, folder: Path, problems: list[str]) -> list[PairRef]:
-        found = [(folder / a, folder / b) for a, b in zip(self.lefts, self.rights, strict=True)]
-        found = [(a, b) for a, b in found if a.is_dir() and b.is_dir()]
-        splits = [] if found else [d for d in sorted(folder.iterdir()) if d.is_dir() and self._holds_images(d)]
+        found = self._image_dirs(folder)
+        splits = [] if found else [d for d in sorted(folder.iterdir()) if d.is_dir() and self._image_dirs(d)]
         if splits:  # a folder read whole whose splits (training/, testing/, or ours: train/ val/ test/) hold the frames
             return [
                 replace(ref, name=f"{split.name}/{ref.name}")

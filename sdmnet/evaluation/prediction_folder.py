@@ -227,16 +227,17 @@ class PredictionFolder:
                 f"{self.files[extra[0]]}: extra prediction, '{extra[0]}' is not a sample of the split "
                 f"({len(extra)} such file(s); the split holds {len(known)}: {shown})"
             )
-        missing = [n for n in (names if scored is None else scored) if n not in self.files]
+        wanted = names if scored is None else scored
+        missing = [n for n in wanted if n not in self.files]
         if missing:
             raise EvalError(
                 f"{self.folder}: no prediction for sample {missing[0]} ({len(missing)} missing; "
                 f"expected {FORMS.replace('NAME', missing[0])})"
             )
-        late = [n for n in (names if scored is None else scored) if self.timings and n not in self.timings]
+        late = [n for n in wanted if self.timings and n not in self.timings]
         if late:
             raise EvalError(f"{self.timing_source}: no time for sample {late[0]} ({len(late)} missing)")
-        with_unc = {n: (self.files[n].parent / UNCERTAINTY_FILE).is_file() for n in (scored or names)}
+        with_unc = {n: self._spread_file(self.files[n]) is not None for n in wanted}
         if any(with_unc.values()) and not all(with_unc.values()):  # scored on some samples would read as on all
             lacking = [n for n, has in with_unc.items() if not has]
             raise EvalError(
@@ -252,12 +253,17 @@ class PredictionFolder:
         if path is None:
             raise EvalError(f"{self.folder}: no prediction for sample {sample.name} (expected {FORMS})")
         disp = self._sized(read_prediction(path), path, sample)
-        unc_path = path.parent / UNCERTAINTY_FILE
+        unc_path = self._spread_file(path)
         maps = {}
-        if path.parent != self.folder and unc_path.is_file():
+        if unc_path is not None:
             spread = self._sized(read_prediction(unc_path), unc_path, sample, "uncertainty map")
             maps["uncertainty"] = check_spread(spread, disp, unc_path, EvalError)
         return disp, None, self.timings.get(sample.name), maps
+
+    def _spread_file(self, prediction: Path) -> Path | None:
+        """``NAME/unc0.pfm`` beside a ``NAME/disp0.pfm`` prediction, where there is one."""
+        unc = prediction.parent / UNCERTAINTY_FILE
+        return unc if prediction.parent != self.folder and unc.is_file() else None
 
     @staticmethod
     def _sized(image: np.ndarray, path: Path, sample: EvalSample, kind: str = "prediction") -> np.ndarray:
