@@ -78,10 +78,16 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
     path = Path(path)
     if not path.is_dir():
         raise FormatError(f"{path}: not a sample folder")
-    im0 = image_to_float(check_plane(read_png(path / "im0.png"), path / "im0.png"))
-    im1 = image_to_float(check_plane(read_png(path / "im1.png"), path / "im1.png"))
-    if im0.shape != im1.shape:
-        raise FormatError(f"{path}: im0.png {im0.shape} and im1.png {im1.shape} differ in size")
+    raw0 = check_plane(read_png(path / "im0.png"), path / "im0.png")
+    raw1 = check_plane(read_png(path / "im1.png"), path / "im1.png")
+    if raw0.shape != raw1.shape:
+        raise FormatError(f"{path}: im0.png {raw0.shape} and im1.png {raw1.shape} differ in size")
+    if raw0.dtype != raw1.dtype:  # each is scaled by its own type's range: 12-bit counts in 16 bits would be dark
+        raise FormatError(
+            f"{path}: im0.png is {8 * raw0.dtype.itemsize}-bit and im1.png {8 * raw1.dtype.itemsize}-bit; "
+            "allowed: both views of one bit depth"
+        )
+    im0, im1 = image_to_float(raw0), image_to_float(raw1)
     sample = Sample(path=path, im0=im0, im1=im1, calib=read_calib(path / "calib.txt"))
     if labels:
         for name in (*SAMPLE_LABELS, "disp0_vessel.pfm"):

@@ -33,7 +33,7 @@ import numpy as np
 
 from sdmnet.data import readers
 from sdmnet.data.headers import IMAGE_SUFFIXES
-from sdmnet.data.readers import EvalSample, ReaderError, check_pair, read_grey
+from sdmnet.data.readers import EvalSample, ReaderError, read_views
 
 
 @dataclass(frozen=True)
@@ -66,9 +66,7 @@ class PairRef:
 
     def load_images(self) -> tuple[np.ndarray, np.ndarray]:
         """The two views as (H, W) float32 grey in [0, 1] (labels are never opened)."""
-        left, right = read_grey(self.left), read_grey(self.right)
-        check_pair(left, right, self.left)
-        return left, right
+        return read_views(self.left, self.right, self.left)
 
     def load(self) -> EvalSample:
         """The pair with its calibration and labels in the common evaluation form (read by its layout)."""

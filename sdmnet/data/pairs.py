@@ -11,8 +11,9 @@ OpenCV's luma weights). Discovery reads only file names and image headers (:mod:
 listing thousands of pairs costs milliseconds per pair and no image memory. A pair whose views differ in size,
 an image that cannot be read or a name without its partner stops with one line naming the file; with
 ``skip_bad`` such pairs are left out, each logged, and counted in :attr:`Discovery.skipped`. A header can be whole
-while the pixels after it are cut short, so ``skip_bad`` also decodes both views of every pair once (a full read of
-the images, only when asked for); without it a truncated image stops the command when it is read.
+while the pixels after it are cut short, so ``skip_bad`` also reads every pair once whole: both views, and the
+labels, masks and calibration beside them (a full read, only when asked for). A pair whose label is cut short or of
+another size is then left out too; without ``skip_bad`` such a file stops the command when it is read.
 """
 
 from __future__ import annotations
@@ -131,11 +132,12 @@ def _check_sizes(refs: list[PairRef], problems: list[str]) -> list[PairRef]:
 
 
 def _check_pixels(refs: list[PairRef], problems: list[str]) -> list[PairRef]:
-    """Decode both views of every pair; keep the pairs whose pixels read (a truncated file's header may be whole)."""
+    """Read every pair whole (views, labels, masks, calibration); keep the pairs that read (a truncated file's header
+    may be whole, and a label may be cut short or of another size)."""
     kept = []
     for ref in refs:
         try:
-            ref.load_images()
+            ref.load()
         except (FormatError, ReaderError) as exc:
             problems.append(str(exc))
             continue
@@ -177,8 +179,8 @@ def find_pairs(
         fmt: one of :data:`FORMATS` (the layouts), or None to detect it.
         left, right: two image folders matched by file name (the ``folders`` layout); ``root`` then only
             supplies ``calib.txt`` and ``disp/`` if given.
-        skip_bad: leave out (and log) pairs with a problem instead of stopping at the first; their images are
-            then decoded once here, so that a truncated one is found too.
+        skip_bad: leave out (and log) pairs with a problem instead of stopping at the first; every pair is then
+            read once whole here (views, labels, masks, calibration), so that a truncated file is found too.
 
     Returns:
         The :class:`Discovery` (``pairs`` each with its (H, W) from the headers; ``split`` the split read, ``""``

@@ -83,20 +83,46 @@ class EvalSample:
 
 
 # ------------------------------------------------------------------------------------------- images
-def read_grey(path: Path) -> np.ndarray:
-    """An 8/16-bit grey or colour PNG as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
+def _grey(image: np.ndarray) -> np.ndarray:
+    """A decoded 8/16-bit grey or colour image as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
     import cv2
 
-    image = read_png(path)
     if image.ndim == 3:
         image = cv2.cvtColor(image[..., :3], cv2.COLOR_RGB2GRAY)
     return image_to_float(image)
+
+
+def read_grey(path: Path) -> np.ndarray:
+    """An 8/16-bit grey or colour PNG as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
+    return _grey(read_png(path))
 
 
 def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
     """Raise a one-line :class:`FormatError` if the two views differ in size."""
     if left.shape != right.shape:
         raise FormatError(f"{where}: left image {left.shape[::-1]} and right image {right.shape[::-1]} differ in size")
+
+
+def read_views(left: Path, right: Path, where: Path | str) -> tuple[np.ndarray, np.ndarray]:
+    """Both views of a pair as (H, W) float32 grey in [0, 1], of one size and one bit depth.
+
+    Each view is scaled by its own type's full range, so an 8-bit view beside a 16-bit one would compare a
+    12-bit camera's counts stored in 16 bits (at most 1/16 of full range) with a full-range 8-bit image: the
+    pair is refused instead.
+
+    Raises:
+        FormatError: a view that cannot be read, views of two sizes or two bit depths (one line naming ``where``).
+    """
+    raw = read_png(left), read_png(right)
+    views = _grey(raw[0]), _grey(raw[1])
+    check_pair(*views, where)
+    bits = [8 * image.dtype.itemsize for image in raw]
+    if bits[0] != bits[1]:
+        raise FormatError(
+            f"{where}: left image is {bits[0]}-bit and right image {Path(right).name} {bits[1]}-bit; "
+            "allowed: both views of one bit depth"
+        )
+    return views
 
 
 KITTI_PROJECTIONS = (("P_rect_02", "P_rect_03"), ("P_rect_00", "P_rect_01"))
@@ -189,8 +215,7 @@ def read_ours(folder: str | Path) -> EvalSample:
 
 def read_middlebury(folder: Path) -> EvalSample:
     """A Middlebury 2014 scene folder (MiddEval3 ``disp0GT.pfm`` or full-size ``disp0.pfm``)."""
-    left, right = read_grey(folder / "im0.png"), read_grey(folder / "im1.png")
-    check_pair(left, right, folder)
+    left, right = read_views(folder / "im0.png", folder / "im1.png", folder)
     calib = read_calib(folder / "calib.txt")
     check_calib_size(calib, left.shape, folder / "calib.txt")
     disp = None
@@ -211,8 +236,7 @@ def read_middlebury(folder: Path) -> EvalSample:
 
 def read_kitti(left: Path, right: Path, occ: Path, noc: Path, fmt: str, calib: Path) -> EvalSample:
     """One KITTI frame: images, ``disp_occ`` (all labels) and ``disp_noc`` (non-occluded) if present."""
-    im0, im1 = read_grey(left), read_grey(right)
-    check_pair(im0, im1, left)
+    im0, im1 = read_views(left, right, left)
     disp = read_kitti_disparity(occ) if occ.exists() else None
     masks: dict[str, np.ndarray] = {}
     if disp is not None:
@@ -270,8 +294,7 @@ def read_plain_pair(
     """
     left, right = Path(left), Path(right)
     calib, label = (None if v is None else Path(v) for v in (calib, label))
-    im0, im1 = read_grey(left), read_grey(right)
-    check_pair(im0, im1, left)
+    im0, im1 = read_views(left, right, left)
     disp = None
     masks: dict[str, np.ndarray] = {}
     if label is not None:
@@ -298,4 +321,5 @@ __all__ = [
     "read_middlebury",
     "read_ours",
     "read_plain_pair",
+    "read_views",
 ]

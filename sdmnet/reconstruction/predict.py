@@ -39,7 +39,7 @@ import numpy as np
 from phantom.common.files import atomic_path, atomic_write_json
 from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, write_png
 from sdmnet.data.pairs import PairRef, find_pairs, image_header
-from sdmnet.data.readers import check_calib_size, check_pair, read_any_calib, read_grey
+from sdmnet.data.readers import check_calib_size, check_pair, read_any_calib, read_views
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, write_rgb
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.uncertainty import interval_measures
@@ -146,8 +146,7 @@ def segment_vessels(image: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- pairs
 def read_pair(left: str | Path, right: str | Path, calib: str | Path) -> tuple[np.ndarray, np.ndarray, Calib]:
     """Grey images in [0, 1] and the calib of one pair; sizes are checked against each other and the calib."""
-    left_im, right_im = read_grey(Path(left)), read_grey(Path(right))
-    check_pair(left_im, right_im, f"{left} / {right}")
+    left_im, right_im = read_views(Path(left), Path(right), f"{left} / {right}")
     cal = read_calib(calib)
     check_calib_size(cal, left_im.shape, calib)
     return left_im, right_im, cal

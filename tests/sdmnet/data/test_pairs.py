@@ -124,6 +124,41 @@ def test_skip_bad_also_leaves_out_an_image_cut_short_after_its_header(tmp_path: 
     assert kept.skipped == [f"{bad}: not a readable image"]
 
 
+def test_views_of_two_bit_depths_are_one_line_and_skipped(tmp_path: Path) -> None:
+    # A 12-bit camera's counts in a 16-bit file read at most 4095 / 65535 of full range: beside an 8-bit view of
+    # the same scene they would never match, so the pair is refused rather than scaled each by its own type.
+    write_folders(tmp_path / "rig")
+    bad = tmp_path / "rig" / "right" / "b_png16.png"
+    write_png(bad, np.rint(readers.read_grey(bad) * 255).astype(np.uint8))
+    with pytest.raises(FormatError) as raised:
+        next(ref for ref in find_pairs(tmp_path / "rig").pairs if ref.right == bad).load()
+    left = tmp_path / "rig" / "left" / "b_png16.png"
+    assert str(raised.value) == (
+        f"{left}: left image is 16-bit and right image b_png16.png 8-bit; allowed: both views of one bit depth"
+    )
+    assert [ref.name for ref in find_pairs(tmp_path / "rig", skip_bad=True).pairs] == ["a_png8", "c_jpeg"]
+    write_ours_dataset(tmp_path / "ours", (0, 0, 1))
+    sample = tmp_path / "ours" / "test" / "00000"
+    write_png(sample / "im1.png", np.zeros((48, 96), np.uint8))
+    with pytest.raises(FormatError, match=f"^{sample}: im0.png is 16-bit and im1.png 8-bit; allowed: both views"):
+        find_pairs(tmp_path / "ours", "test").pairs[0].load()
+
+
+def test_skip_bad_also_leaves_out_a_label_cut_short_or_of_another_size(tmp_path: Path) -> None:
+    write_ours_dataset(tmp_path, (0, 0, 4))
+    cut = tmp_path / "test" / "00000" / "disp0.pfm"
+    cut.write_bytes(cut.read_bytes()[:100])  # the PFM header whole, the floats cut short
+    small = tmp_path / "test" / "00002" / "mask0nocc.png"
+    write_png(small, np.full((4, 8), 255, np.uint8))
+    found = find_pairs(tmp_path, "test")  # headers of the views only: all four are listed
+    assert len(found.pairs) == 4
+    with pytest.raises(FormatError, match=f"^{cut}: "):
+        found.pairs[0].load()
+    kept = find_pairs(tmp_path, "test", skip_bad=True)
+    assert [ref.name for ref in kept.pairs] == ["00001", "00003"]
+    assert [problem.split(": ")[0] for problem in kept.skipped] == [str(cut), str(small)]
+
+
 def test_kitti_raw_matches_left_and_right_by_frame(tmp_path: Path) -> None:
     date = tmp_path / "raw" / "2011_09_26"
     frames = {"0000000000": 0, "0000000001": 1, "0000000002": 2}
