@@ -6,6 +6,8 @@ numpy only at import time; OpenCV is imported inside the PNG helpers.
 from __future__ import annotations
 
 import re
+import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -82,14 +84,53 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
     return atomic_write_bytes(path, encoded.tobytes())
 
 
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def check_png_chunks(raw: bytes, path: Path) -> None:
+    """Walk a PNG's chunks (length, type, data, CRC-32) up to ``IEND``; a file cut short or corrupted is one line.
+
+    libpng would find the same faults while decoding, but it prints its own line to stderr before OpenCV gives
+    up, so they are found here first. A chunk's CRC covers its type and data (PNG specification, section 5.3).
+    """
+    offset = len(PNG_SIGNATURE)
+    while True:
+        if offset + 8 > len(raw):
+            raise FormatError(f"{path}: PNG image cut short at byte {len(raw)}, before its IEND chunk")
+        length, kind = struct.unpack(">I4s", raw[offset : offset + 8])
+        end = offset + 12 + length
+        if end > len(raw):
+            name = kind.decode("latin-1")
+            raise FormatError(
+                f"{path}: PNG image cut short: chunk {name} at byte {offset} runs to byte {end}, "
+                f"the file ends at {len(raw)}"
+            )
+        (crc,) = struct.unpack(">I", raw[end - 4 : end])
+        if zlib.crc32(raw[offset + 4 : end - 4]) != crc:
+            raise FormatError(
+                f"{path}: PNG image corrupted: chunk {kind.decode('latin-1')} at byte {offset} fails its CRC"
+            )
+        if kind == b"IEND":
+            return
+        offset = end
+
+
 def read_png(path: str | Path) -> np.ndarray:
     """Read a PNG unchanged (uint8 or uint16; colour comes back in RGB order)."""
     import cv2
 
     path = Path(path)
-    if not path.exists():
-        raise FormatError(f"{path}: file not found")
-    data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise FormatError(f"{path}: is a folder, not an image") from None
+    except OSError as exc:
+        raise FormatError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    if raw.startswith(PNG_SIGNATURE):
+        check_png_chunks(raw, path)
+    data = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
     if data is None:
         raise FormatError(f"{path}: not a readable image")
     if data.ndim == 3:

@@ -11,11 +11,11 @@ from pathlib import Path
 from typing import BinaryIO
 
 from render.formats import FormatError
+from render.formats.images import PNG_SIGNATURE
 from sdmnet.data.readers import read_grey
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_START = b"\xff\xd8"
 
 
@@ -28,7 +28,7 @@ def image_header(path: Path) -> tuple[int, int]:
     try:
         with path.open("rb") as handle:
             head = handle.read(32)
-            if head[:8] == _PNG_SIGNATURE and head[12:16] == b"IHDR":
+            if head[:8] == PNG_SIGNATURE and head[12:16] == b"IHDR":
                 width, height = struct.unpack(">II", head[16:24])
                 return int(height), int(width)
             if head[:2] == _JPEG_START:

@@ -53,6 +53,34 @@ def test_png_round_trip_16bit(tmp_path) -> None:
         write_png(tmp_path / "x.png", image.astype(np.float32))
 
 
+def test_a_png_cut_short_or_corrupted_is_one_line_and_libpng_prints_nothing(tmp_path, capfd) -> None:
+    image = np.random.default_rng(0).integers(0, 65536, (40, 72), dtype=np.uint16)
+    whole = write_png(tmp_path / "whole.png", image).read_bytes()
+    assert whole.endswith(b"IEND\xaeB`\x82")  # the last chunk and its CRC, as the PNG specification gives them
+    np.testing.assert_array_equal(read_png(tmp_path / "whole.png"), cv2.imread(str(tmp_path / "whole.png"), -1))
+    flipped = bytearray(whole)
+    flipped[len(whole) // 2] ^= 0xFF  # inside the image data
+    cases = {
+        "body.png": (
+            whole[: len(whole) // 2],
+            rf"PNG image cut short: chunk IDAT at byte 33 runs to byte \d+, the file ends at {len(whole) // 2}",
+        ),
+        "no_end.png": (whole[:-12], rf"PNG image cut short at byte {len(whole) - 12}, before its IEND chunk"),
+        "crc.png": (bytes(flipped), r"PNG image corrupted: chunk IDAT at byte \d+ fails its CRC"),
+    }
+    capfd.readouterr()
+    for name, (data, message) in cases.items():
+        (tmp_path / name).write_bytes(data)
+        assert cv2.imdecode(np.frombuffer(data, np.uint8), -1) is None  # OpenCV refuses each one too
+        capfd.readouterr()
+        with pytest.raises(FormatError) as raised:
+            read_png(tmp_path / name)
+        assert re.fullmatch(f"{re.escape(str(tmp_path / name))}: {message}", str(raised.value)), raised.value
+        assert capfd.readouterr().err == ""  # no libpng line before the error
+    with pytest.raises(FormatError, match=r": is a folder, not an image$"):
+        read_png(tmp_path)
+
+
 def test_calib_round_trip_and_depth_by_hand(tmp_path) -> None:
     cam0 = np.array([[1138.0, 0, 255.5], [0, 1138.0, 127.5], [0, 0, 1]])
     cam1 = cam0.copy()

@@ -38,7 +38,9 @@ def test_streaming_batches_equal_in_memory_batches_with_and_without_workers(tmp_
     # A file that breaks after discovery (header intact, body cut) is one line naming it, from a worker too.
     for ref in refs:
         ref.left.write_bytes(ref.left.read_bytes()[:60])
-    with pytest.raises(FormatError, match=r"im0.png: not a readable image$"):
+    with pytest.raises(
+        FormatError, match=r"im0.png: PNG image cut short: chunk IDAT at byte 33 runs to byte \d+, the file ends at 60$"
+    ):
         list(StreamingPairs(refs, cache_pairs=0, workers=1).batches(0, 2, plan))
 
 

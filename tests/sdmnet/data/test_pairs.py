@@ -117,11 +117,12 @@ def test_skip_bad_also_leaves_out_an_image_cut_short_after_its_header(tmp_path: 
     bad.write_bytes(bad.read_bytes()[:200])  # the header (and its size) whole, most of the pixels gone
     found = find_pairs(tmp_path)  # headers only: the pair is listed, and stops the command when it is read
     assert len(found.pairs) == 4
-    with pytest.raises(FormatError, match=f"{bad}: not a readable image"):
+    cut = f"{bad}: PNG image cut short: chunk IDAT at byte 33 runs to byte "
+    with pytest.raises(FormatError, match=f"^{cut}"):
         next(ref for ref in found.pairs if ref.left == bad).load_images()
     kept = find_pairs(tmp_path, skip_bad=True)
     assert len(kept.pairs) == 3 and bad not in [ref.left for ref in kept.pairs]
-    assert kept.skipped == [f"{bad}: not a readable image"]
+    assert len(kept.skipped) == 1 and kept.skipped[0].startswith(cut)
 
 
 def test_views_of_two_bit_depths_are_one_line_and_skipped(tmp_path: Path) -> None:
