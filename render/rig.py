@@ -176,7 +176,12 @@ class RigConfig:
         return self.calib().disparity_from_depth(depth_mm)
 
     def calib(self, vmin: float = 0.0, vmax: float = 0.0) -> Calib:
-        """The Middlebury calibration of this rig (vmin/vmax: the sample's label range, if known)."""
+        """The Middlebury calibration of this rig (vmin/vmax: the sample's label range, if known).
+
+        Its ``ndisp`` is the rig's, cut to the image width for a rig narrower than its search range (a strip of
+        :mod:`render.optics`, a test rig): no disparity of the width or more has a partner pixel, and the readers
+        refuse a calib whose ``ndisp`` exceeds its width.
+        """
         return Calib(
             cam0=self.intrinsics(0),
             cam1=self.intrinsics(1),
@@ -184,7 +189,7 @@ class RigConfig:
             baseline_mm=float(self.baseline_mm),
             width=int(self.width),
             height=int(self.height),
-            ndisp=int(self.ndisp),
+            ndisp=int(min(self.ndisp, self.width)),
             vmin=float(vmin),
             vmax=float(vmax),
         )

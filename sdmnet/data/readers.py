@@ -181,7 +181,8 @@ def read_kitti_calib(path: Path, width: int, height: int) -> Calib:
 
 
 def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | Path | None) -> None:
-    """A one-line :class:`FormatError` when the calib's width x height is not the images' (H, W).
+    """A one-line :class:`FormatError` when the calib's width x height is not the images' (H, W), or its search
+    range ``ndisp`` is wider than the images (no disparity of the width or more has a partner pixel).
 
     A calib of another size has another focal length and principal point in px, so depth and points from it
     would be wrong without any sign; ``sdmnet predict`` and every reader of this module refuse it.
@@ -190,6 +191,10 @@ def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | P
         raise FormatError(
             f"{where}: width x height = {calib.width} x {calib.height} but the images are "
             f"{shape[1]} x {shape[0]} (rescaled images need a rescaled calib)"
+        )
+    if calib is not None and calib.ndisp > shape[1]:  # SGBM would search (and pad) that far: minutes, GB
+        raise FormatError(
+            f"{where}: ndisp = {calib.ndisp} exceeds the images' width {shape[1]} px; allowed: at most the width"
         )
 
 

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from phantom.common.config import ConfigError, UserError
 from render.formats import read_calib, write_calib
 from render.rig import RigConfig, RigError, load_rig, rig_names
+from sdmnet.data.readers import check_calib_size
 
 
 def test_presets_follow_the_paper_cameras() -> None:
@@ -96,3 +97,10 @@ def test_rig_file_and_bad_values(tmp_path) -> None:
     path.write_text("[rig]\nfocal = 3.0\n")
     with pytest.raises(ConfigError, match="unknown key 'rig.focal'"):
         load_rig(path)
+
+
+def test_a_rig_narrower_than_its_search_range_writes_a_calib_the_readers_take(tmp_path) -> None:
+    narrow = RigConfig(name="t", width=40, height=8, focal_px=60.0, cx=19.5, cy=3.5, ndisp=160)
+    assert narrow.calib().ndisp == 40 and load_rig("cpu").calib().ndisp == load_rig("cpu").ndisp
+    write_calib(tmp_path / "calib.txt", narrow.calib())
+    check_calib_size(read_calib(tmp_path / "calib.txt"), (8, 40), tmp_path / "calib.txt")

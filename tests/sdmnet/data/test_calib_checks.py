@@ -108,16 +108,27 @@ def test_kitti_layout_refuses_nan_focal(tmp_path: Path) -> None:
 SIZE = "width x height = 999 x 48 but the images are 96 x 48"
 
 
-def test_every_reader_refuses_a_calib_of_another_size(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("width", "999", f"{SIZE} (rescaled images need a rescaled calib)"),
+        # SGBM pads by its window and searches all of it: 16384 px on a 96 px image is minutes and GB, for
+        # disparities that have no partner pixel.
+        ("ndisp", "97", "ndisp = 97 exceeds the images' width 96 px; allowed: at most the width"),
+    ],
+)
+def test_every_reader_refuses_a_calib_of_another_size_or_a_search_wider_than_the_images(
+    tmp_path: Path, key: str, value: str, message: str
+) -> None:
     write_ours_dataset(tmp_path / "ours", (0, 0, 1))
-    damage(tmp_path / "ours" / "test" / "00000" / "calib.txt", "width", "999")
+    damage(tmp_path / "ours" / "test" / "00000" / "calib.txt", key, value)
     write_middlebury(tmp_path / "mb", scenes=1)
-    damage(tmp_path / "mb" / "Scene0" / "calib.txt", "width", "999")
+    damage(tmp_path / "mb" / "Scene0" / "calib.txt", key, value)
     left, right, _ = textured_pair(48, 96, seed=1)
     write_png(tmp_path / "plain" / "left" / "a.png", to16(left))
     write_png(tmp_path / "plain" / "right" / "a.png", to16(right))
     write_calib(tmp_path / "plain" / "calib.txt", calib_for(96, 48))
-    damage(tmp_path / "plain" / "calib.txt", "width", "999")
+    damage(tmp_path / "plain" / "calib.txt", key, value)
     for root, calib in (
         (tmp_path / "ours", tmp_path / "ours" / "test" / "00000" / "calib.txt"),
         (tmp_path / "mb", tmp_path / "mb" / "Scene0" / "calib.txt"),
@@ -126,7 +137,10 @@ def test_every_reader_refuses_a_calib_of_another_size(tmp_path: Path) -> None:
         (ref,) = find_pairs(root, "test").pairs
         with pytest.raises(FormatError) as err:
             ref.load()
-        assert one_line(err) == f"{calib}: {SIZE} (rescaled images need a rescaled calib)"
+        assert one_line(err) == f"{calib}: {message}"
+    damage(tmp_path / "plain" / "calib.txt", "width", "96")
+    damage(tmp_path / "plain" / "calib.txt", "ndisp", "96")  # the width itself is accepted
+    assert find_pairs(tmp_path / "plain", "test").pairs[0].load().calib.ndisp == 96
 
 
 # ------------------------------------------------------------------------------------ commands
@@ -135,7 +149,12 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     """Our dataset with a calib of another size, one with a NaN baseline, and a KITTI folder with a NaN focal."""
     root = tmp_path_factory.mktemp("calib_inputs")
     paths: dict[str, Path] = {}
-    for name, key, value in (("wide", "width", "999"), ("nan", "baseline", "nan"), ("neg", "baseline", "-50")):
+    for name, key, value in (
+        ("wide", "width", "999"),
+        ("nan", "baseline", "nan"),
+        ("neg", "baseline", "-50"),
+        ("ndisp", "ndisp", "4000"),
+    ):
         write_ours_dataset(root / name, (0, 1, 1))
         for calib in (root / name).glob("test/*/calib.txt"):  # val (SGBM tunes on it) stays good
             damage(calib, key, value)
@@ -173,6 +192,10 @@ NAN_SAMPLE = "{nan}/test/00001"
         ),
         ("predict --input {nan} --split test --method sgbm --out {out}", ("field 'baseline' = nan",)),
         ("eval --data {neg} --method sgbm --out {out}", ("field 'baseline' = -50 is out of range",)),
+        (
+            "predict --input {ndisp} --split test --method sgbm --out {out}",
+            ("test/00001/calib.txt: ndisp = 4000 exceeds the images' width 96 px",),
+        ),
         (
             "eval --data {kitti} --split train --method sgbm --out {out}",
             ("calib_cam_to_cam/000000.txt: P_rect_02 = nan", "not a finite number"),
