@@ -4,7 +4,8 @@
 (those that choose ``best.pt``), each a list of :class:`sdmnet.provenance.PairRecord` dicts (name, split, content
 hash), and ``dataset_hash``: :func:`split_records` makes them, :func:`dataset_hash` names the data folder from its
 manifest, :func:`pair_difference` says how two lists of pair records differ, and :func:`check_resume_pairs` refuses
-a resume whose checkpoint trained on other pairs (or predates the records) with one line.
+a resume whose checkpoint trained on other pairs (or predates the records) with one line. :func:`check_run_folder`
+refuses a run folder that is not one (another command's results, a user's own files) before anything is written.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from phantom.common.config import UserError
+from phantom.common.replace_out import RECORD_FILE
 from sdmnet.nn.checkpoint import PAIR_KEYS, CheckpointError, stored_pairs
 from sdmnet.provenance import PairRecord, pair_records
 from sdmnet.training.validation import ValidationSplit
@@ -121,4 +124,59 @@ def pair_difference(now: Sequence[PairRecord], then: Sequence[PairRecord]) -> st
     return None
 
 
-__all__ = ["check_resume_pairs", "dataset_hash", "pair_difference", "split_records"]
+RUN_FILES = ("ckpt.pt", "best.pt", "config.json", "log.jsonl", "loss_curve.png")
+"""What a training run writes into its folder (each atomically, through a hidden ``.NAME.*.tmp*`` first)."""
+
+
+def _run_file(name: str) -> bool:
+    return name in RUN_FILES or any(name.startswith(f".{run}.") and ".tmp" in name for run in RUN_FILES)
+
+
+def check_run_folder(out_dir: Path, resume: bool) -> None:
+    """Refuse, in one line, a run folder that a fresh run (or a resume) must not write into.
+
+    A resume needs ``ckpt.pt``; a fresh run refuses one (it would be overwritten), a folder of another command's
+    results (its :data:`phantom.common.replace_out.RECORD_FILE`) and any file a run does not write (a user's own
+    folder). What a run stopped before its first checkpoint left (``config.json``, ``log.jsonl``, a temporary
+    file) is replaced, with a warning that says so.
+
+    Raises:
+        UserError: one line naming the folder and the file in the way.
+    """
+    ckpt = out_dir / "ckpt.pt"
+    if ckpt.exists() and not resume:
+        raise UserError(f"{ckpt} exists: pass --resume to continue that run or choose another --out")
+    if resume and not ckpt.exists():
+        raise CheckpointError(f"{ckpt}: nothing to resume (no checkpoint in {out_dir})")
+    if resume or not out_dir.is_dir():
+        return
+    names = sorted(path.name for path in out_dir.iterdir())
+    if RECORD_FILE in names:
+        try:
+            command = f"`{json.loads((out_dir / RECORD_FILE).read_text())['command']}`"
+        except (OSError, ValueError, KeyError, TypeError):
+            command = "another command"
+        raise UserError(f"{out_dir}: holds the results of {command}; a training run needs a folder of its own")
+    foreign = [name for name in names if not _run_file(name)]
+    if foreign:
+        more = f" (and {len(foreign) - 1} more)" if len(foreign) > 1 else ""
+        raise UserError(
+            f"{out_dir}: holds {foreign[0]}{more}, which a training run does not write; allowed: a new or empty "
+            "folder, or a run folder with ckpt.pt to --resume"
+        )
+    if names:
+        log.warning(
+            "%s: a run stopped before its first checkpoint left %s; starting afresh over them",
+            out_dir,
+            ", ".join(names),
+        )
+
+
+__all__ = [
+    "RUN_FILES",
+    "check_resume_pairs",
+    "check_run_folder",
+    "dataset_hash",
+    "pair_difference",
+    "split_records",
+]

@@ -44,7 +44,7 @@ from sdmnet.training.curves import draw_loss_curves
 from sdmnet.training.distributed import process_device, setup_distributed, wrap_model
 from sdmnet.training.loading import check_loader, open_pairs
 from sdmnet.training.losses import TERMS, SelfSupervisedLoss
-from sdmnet.training.records import check_resume_pairs, split_records
+from sdmnet.training.records import check_resume_pairs, check_run_folder, split_records
 from sdmnet.training.validation import load_validation, split_validation, validate
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -99,10 +99,7 @@ class Trainer:
         self.config = config
         self.out_dir = Path(out_dir)
         self.ckpt_path = self.out_dir / "ckpt.pt"
-        if self.ckpt_path.exists() and not resume:
-            raise UserError(f"{self.ckpt_path} exists: pass --resume to continue that run or choose another --out")
-        if resume and not self.ckpt_path.exists():
-            raise CheckpointError(f"{self.ckpt_path}: nothing to resume (no checkpoint in {self.out_dir})")
+        check_run_folder(self.out_dir, resume)
         self.dist = setup_distributed(device)
         self.device = process_device(device, self.dist)
         saved = read_checkpoint(self.ckpt_path) if resume else None  # read once: precision, then the state
