@@ -8,6 +8,9 @@ runs, :func:`restore` puts it back if the command fails or is interrupted (and e
 found empty or absent), and :func:`finish` records what the folder holds (:data:`RECORD_FILE`) and removes the
 earlier result once the new one is complete.
 
+A run killed outright (SIGKILL) leaves its aside behind; the next run into the same ``--out`` puts it back or
+removes it where the state tells which is right (:func:`_recover`), and otherwise names it in its refusal.
+
 Only a folder this same command filled, holding nothing else (no other file, folder or link), is set aside. Anything
 else in a non-empty ``--out`` (a dataset, a training run, the user's own files, another command's results, an input
 of this very run) is refused in one line before the command runs, so nothing of the user's is moved or lost.
@@ -70,6 +73,36 @@ def _recorded(folder: Path, command: str) -> set[str] | None:
     return set(files)
 
 
+def _left_aside(out: Path) -> list[Path]:
+    """The hidden siblings ``.NAME.previous-XXXXXX`` that runs into ``out`` killed before their end left."""
+    return sorted(path for path in out.parent.glob(f".{out.name}{ASIDE_TAG}*") if path.is_dir()) if out.name else []
+
+
+def _recover(out: Path, command: str) -> None:
+    """Undo what a run of ``command`` killed outright (SIGKILL, a power cut) left beside ``out``.
+
+    Killed after it set the earlier result aside and before it wrote anything, it left ``out`` absent or empty:
+    the one aside holding a record of ``command`` is renamed back, so this run replaces it as usual (and restores
+    it if it fails). Killed while removing the earlier result after its own was recorded complete, it left a part
+    of that aside: with ``out`` recorded by ``command``, every aside is older and is removed. A killed run's
+    half-written ``out`` (no record) is left alone, and refused with the aside named.
+    """
+    asides = _left_aside(out)
+    if not asides:
+        return
+    if not out.exists() or (out.is_dir() and not out.is_symlink() and not any(out.iterdir())):
+        earlier = [path for path in asides if _recorded(path, command) is not None]
+        if len(earlier) == 1:
+            if out.exists():
+                out.rmdir()
+            earlier[0].rename(out)
+            log.warning("%s: put back the earlier result that a killed run had set aside in %s", out, earlier[0])
+    elif out.is_dir() and not out.is_symlink() and _recorded(out, command) is not None:
+        for path in asides:
+            shutil.rmtree(path, ignore_errors=True)
+            log.warning("%s: removed %s, an earlier result a killed run had not finished removing", out, path)
+
+
 def set_aside(out: Path, command: str, inputs: Iterable[str | Path] = (), what: str = "--out") -> Aside:
     """Move an earlier result of ``command`` in ``out`` to a hidden sibling, after checking that it may be moved.
 
@@ -86,10 +119,16 @@ def set_aside(out: Path, command: str, inputs: Iterable[str | Path] = (), what: 
     """
 
     def refuse(why: str) -> OutputPathError:
-        earlier = sorted(out.parent.glob(f".{out.name}{ASIDE_TAG}*")) if out.name else []
-        note = f"; an earlier result set aside by a run that was killed is in {earlier[0]}" if earlier else ""
+        earlier = _left_aside(out)
+        note = ""
+        if earlier:
+            note = (
+                f"; an earlier result set aside by a run that was killed is in {earlier[0]} (if {out} is only what "
+                "that run began, remove it and rename the earlier result back)"
+            )
         return OutputPathError(f"{what} {out}: {why}{note}")
 
+    _recover(out, command)
     if not out.is_dir() or not any(out.iterdir()):
         return Aside(out, None, out.is_dir())
     if out.is_symlink():

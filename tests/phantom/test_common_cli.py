@@ -255,6 +255,7 @@ def test_what_a_results_folder_may_not_hold_or_be_is_refused_with_nothing_moved(
     """Found by probing the replacement: an empty folder or a link inside, a symlinked --out, an input inside it,
     --out '' (the working folder), and an earlier result left aside by a killed run that the refusal must name."""
     from phantom.common.cli import run_main
+    from phantom.common.replace_out import RECORD_FILE
 
     def rerun(out: str | Path, *extra: str) -> str:
         assert run_main(_job_parser(_scores), ["job", "--out", str(out), *extra]) == 2
@@ -274,8 +275,8 @@ def test_what_a_results_folder_may_not_hold_or_be_is_refused_with_nothing_moved(
     assert f"holds {out / 'summary.md'}, an input of this run" in rerun(out, "--input", str(out / "summary.md"))
     assert "--out '': an empty path names the working folder" in rerun("")
     assert _tree(out) == before
-    (tmp_path / ".scores.previous-abc123").mkdir()  # what a SIGKILLed rerun leaves
-    (out / "notes.txt").write_text("mine")
+    (tmp_path / ".scores.previous-abc123").mkdir()  # what a SIGKILLed rerun leaves, beside its unrecorded --out
+    (out / RECORD_FILE).unlink()
     assert f"is in {tmp_path / '.scores.previous-abc123'}" in rerun(out)
 
 
@@ -310,3 +311,30 @@ def test_sigterm_ends_a_results_command_as_ctrl_c_does(tmp_path) -> None:
     assert run_main(_job_parser(terminated), ["job", "--out", str(out)]) == 130
     assert _tree(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["scores"]
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL  # the handler is the command's only
+
+
+def test_a_rerun_puts_back_or_removes_what_a_killed_run_left_aside(tmp_path, capsys, caplog) -> None:
+    """SIGKILL (or a power cut) ends a run without restore or finish: its hidden aside folder was left for good."""
+    from phantom.common.cli import run_main
+
+    out = tmp_path / "scores"
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out), "--samples", "4"]) == 0
+    complete = _tree(out)
+    # Killed right after setting the earlier result aside: --out is gone, the aside holds the whole result.
+    out.rename(tmp_path / ".scores.previous-0a0a0a")
+    assert run_main(_job_parser(_scores, raised=KeyboardInterrupt), ["job", "--out", str(out)]) == 130
+    assert _tree(out) == complete and sorted(p.name for p in tmp_path.iterdir()) == ["scores"]  # back, and kept
+    assert "put back the earlier result that a killed run had set aside" in caplog.text
+    # Killed while removing the earlier result after the new one was recorded: a part of the aside is left.
+    (tmp_path / ".scores.previous-1b1b1b" / "samples").mkdir(parents=True)
+    (tmp_path / ".scores.previous-1b1b1b" / "samples" / "3.txt").write_text("3 of 4")
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out), "--samples", "2"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scores"] and _tree(out)["summary.md"] == "2 samples"
+    # Killed while writing: a half-written --out without a record is not guessed at; the refusal says what to do.
+    out.rename(tmp_path / ".scores.previous-2c2c2c")
+    out.mkdir()
+    (out / "summary.md").write_text("half")
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"is in {tmp_path / '.scores.previous-2c2c2c'} (if {out} is only what that run began, remove it" in err
+    assert _tree(out) == {"summary.md": "half"}
