@@ -85,7 +85,9 @@ def _grid_faces(nx: int, ny: int, offset: int = 0, towards_camera: bool = True) 
     return faces if towards_camera else faces[:, ::-1]
 
 
-def sheet_mesh(field: HeightField, x_mm: tuple[float, float], y_mm: tuple[float, float], cell_mm: float):
+def sheet_mesh(
+    field: HeightField, x_mm: tuple[float, float], y_mm: tuple[float, float], cell_mm: float
+) -> trimesh.Trimesh:
     """An open grid surface on ``field`` whose face normals point towards the cameras (-z).
 
     Returns:

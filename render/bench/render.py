@@ -19,7 +19,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -35,6 +35,11 @@ from render.scene.build import IntegratorSettings, load_scene, scene_dict, senso
 from render.scene.materials import load_scene_render_config
 from render.scene.quality import load_quality
 from render.variant import set_variant
+
+if TYPE_CHECKING:
+    from phantom.model import Phantom
+    from render.rig import RigConfig
+    from render.scene.materials import SceneRenderConfig
 
 log = logging.getLogger("veinstereo.render")
 
@@ -89,7 +94,15 @@ def reference_path(key: dict[str, Any]) -> Path:
     return CACHE_DIR / f"render_reference_{digest}.npz"
 
 
-def reference_crop(phantom, rig, scene_cfg, crop, spp: int, seed: int, key: dict) -> Reference:
+def reference_crop(
+    phantom: Phantom,
+    rig: RigConfig,
+    scene_cfg: SceneRenderConfig,
+    crop: tuple[int, int, int, int],
+    spp: int,
+    seed: int,
+    key: dict,
+) -> Reference:
     """A converged left-view crop: ``spp`` samples in passes of 1024 (max_depth 64), cached on disk by ``key``.
 
     Even passes sum into half A, odd passes into half B, so the cache also holds the reference's own noise level.

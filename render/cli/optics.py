@@ -50,7 +50,7 @@ def bench_optics_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(bench_targets) -> None:
+def register(bench_targets: argparse._SubParsersAction) -> None:
     """Register ``bench optics``."""
     from phantom.common.cli import SEED, add_command, int_range
     from render.cli.options import add_quality, add_rig, add_scene, add_threads

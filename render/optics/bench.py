@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ BENCH_VERSION = 1  # in the reference cache key, beside the digest of the render
 TINY_SIZE = (64, 8)
 
 
-def time_call(fn, *args, **kwargs) -> tuple[Any, float]:
+def time_call(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float]:
     """(fn(*args, **kwargs), seconds)."""
     start = time.perf_counter()
     out = fn(*args, **kwargs)
@@ -169,7 +170,9 @@ def parse_size(text: str) -> tuple[int, int] | None:
     return w, h
 
 
-def bench_cases(scenes: list[str], depths: list[float], plate_depths: list[float], roughness: list[float]):
+def bench_cases(
+    scenes: list[str], depths: list[float], plate_depths: list[float], roughness: list[float]
+) -> list[tuple[Path, OpticsCase]]:
     """The cases of the benchmark: (scene path, case) per hand depth and per plate depth x plate roughness."""
     out = []
     for name in scenes:
@@ -199,7 +202,7 @@ def run_optics_bench(
     all_plates: bool = False,
     views_dir: Path | None = None,
     render_seeds: int = 1,
-    echo=print,
+    echo: Callable[[str], object] = print,
 ) -> list[CaseResult]:
     """Every case of the benchmark, printed as it finishes (see the module docstring).
 

@@ -144,7 +144,9 @@ def check_coverage(rig: RigConfig, phantom: Phantom) -> None:
             )
 
 
-def measure_view(image: np.ndarray, rig: RigConfig, view: int, phantom: Phantom, rows: tuple[int, int]):
+def measure_view(
+    image: np.ndarray, rig: RigConfig, view: int, phantom: Phantom, rows: tuple[int, int]
+) -> VesselMeasure:
     """:class:`VesselMeasure` of the vessel in one view, rows ``rows`` (first, count) averaged."""
     first, count = rows
     profile = row_profile(np.asarray(image, np.float64)[first : first + count])

@@ -61,7 +61,9 @@ class ReferenceBand:
         return self.parts.mean(axis=0)
 
 
-def reference_crop(rig: RigConfig, phantom: Phantom, rows: int, half_width_mm: float = 16.0):
+def reference_crop(
+    rig: RigConfig, phantom: Phantom, rows: int, half_width_mm: float = 16.0
+) -> tuple[int, int, int, int]:
     """(col0, row0, width, height) of the left view covering the vessel +- ``half_width_mm`` and ``rows`` rows."""
     x_mm = view_columns_mm(rig, 0, profile_plane_z(phantom))
     cols = np.flatnonzero(np.abs(x_mm - VESSEL_X_MM) <= half_width_mm)

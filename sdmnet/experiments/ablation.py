@@ -37,7 +37,7 @@ import json
 import logging
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -74,6 +74,9 @@ from sdmnet.experiments.report import (
 )
 from sdmnet.experiments.reuse import check_held_out, refuse_or_discard_stale
 from sdmnet.provenance import PairHasher
+
+if TYPE_CHECKING:
+    from sdmnet.config import RunConfig
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +126,7 @@ def variant_configs(
     return configs
 
 
-def train_variant(config, data: Path, run_dir: Path, device: str) -> Path:
+def train_variant(config: RunConfig, data: Path, run_dir: Path, device: str) -> Path:
     """Train one variant through :class:`sdmnet.training.train.Trainer`, resuming a run folder that has a checkpoint."""
     from sdmnet.training.train import Trainer
 

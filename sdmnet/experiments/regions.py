@@ -57,7 +57,9 @@ def abs_error(pred: np.ndarray, disp_gt: np.ndarray) -> np.ndarray:
         return np.where(np.isfinite(disp_gt), np.abs(pred - disp_gt), np.inf)
 
 
-def region_figure(name: str, errors: Mapping[str, np.ndarray], regions: Mapping[str, np.ndarray], error_max: float):
+def region_figure(
+    name: str, errors: Mapping[str, np.ndarray], regions: Mapping[str, np.ndarray], error_max: float
+) -> np.ndarray:
     """One sample's figure: rows = variants; columns = |error| on all labels, then on each region only."""
     rows = []
     for err in errors.values():

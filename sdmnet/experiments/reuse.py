@@ -18,12 +18,15 @@ import logging
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from phantom.common.config import UserError, first_difference
 from sdmnet.data.layouts import PairRef
 from sdmnet.data.pairs import find_pairs
 from sdmnet.provenance import PairHasher, PairRecord
+
+if TYPE_CHECKING:
+    from sdmnet.config import RunConfig
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +37,7 @@ class StaleRunError(UserError):
     """A run folder under ``ABL/runs`` trained with another config or on other pairs than this call's run would."""
 
 
-def planned_pairs(config, data: Path, hashes: Callable[[PairRef], str]) -> dict[str, list[PairRecord]]:
+def planned_pairs(config: RunConfig, data: Path, hashes: Callable[[PairRef], str]) -> dict[str, list[PairRecord]]:
     """The pairs a run of ``config`` on ``data`` would record: ``training_pairs`` (its training split less the
     validation hold-out) and ``validation_pairs``, each with its content hash (``hashes``).
 
@@ -54,7 +57,7 @@ def planned_pairs(config, data: Path, hashes: Callable[[PairRef], str]) -> dict[
     }
 
 
-def config_difference(recorded: Any, config) -> str | None:
+def config_difference(recorded: Any, config: RunConfig) -> str | None:
     """How the config a run recorded (its ``config.json`` ``config``) differs from ``config``, or None.
 
     What a resume may change is left out (:data:`sdmnet.training.train.RESUME_MAY_CHANGE`: the budget, the logging

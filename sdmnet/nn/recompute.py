@@ -30,7 +30,7 @@ def kept_batch_norm_stats(module: nn.Module) -> Iterator[None]:
                     buffer.copy_(value)
 
 
-def checkpointed(fn: Callable[..., torch.Tensor], module: nn.Module | None, *args: torch.Tensor):
+def checkpointed(fn: Callable[..., torch.Tensor], module: nn.Module | None, *args: torch.Tensor) -> torch.Tensor:
     """``fn(*args)`` under non-reentrant activation checkpointing; plain ``fn(*args)`` when grad is off.
 
     Args:

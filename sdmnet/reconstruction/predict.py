@@ -153,7 +153,7 @@ def read_pair(left: str | Path, right: str | Path, calib: str | Path) -> tuple[n
 
 
 def predict_pair(
-    method,
+    method: Callable,
     left: np.ndarray,
     right: np.ndarray,
     calib: Calib | None,
@@ -253,7 +253,9 @@ def predict_pair(
     return doc
 
 
-def predicted_maps(method, left: np.ndarray, right: np.ndarray, calib: Calib | None) -> tuple[np.ndarray, dict]:
+def predicted_maps(
+    method: Callable, left: np.ndarray, right: np.ndarray, calib: Calib | None
+) -> tuple[np.ndarray, dict]:
     """The disparity (H, W) float32 and the uncertainty maps ``{measure: (H, W) float32}`` of a method (none for
     a method without ``predict_uncertain``); one line for a map of another size."""
     if not hasattr(method, "predict_uncertain"):
@@ -283,9 +285,9 @@ def prediction_jobs(
     out: Path,
     *,
     input: str | Path | None = None,
-    left=None,
-    right=None,
-    calib=None,
+    left: str | Path | None = None,
+    right: str | Path | None = None,
+    calib: str | Path | None = None,
     split: str = "",
     skip_bad: bool = False,
 ) -> list[tuple[PairRef, Path | None, Path]]:

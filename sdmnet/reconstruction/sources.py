@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,6 +21,9 @@ from sdmnet.evaluation.methods import load_method
 from sdmnet.evaluation.uncertainty import check_spread
 from sdmnet.reconstruction.intervals import Measured, predict_spread, read_spread
 from sdmnet.reconstruction.measure import MeasureError
+
+if TYPE_CHECKING:
+    from sdmnet.evaluation.sgbm import SGBMMatcher
 
 log = logging.getLogger("sdmnet.reconstruction.measure")  # the command's logger, as in sdmnet.cli.measure
 
@@ -91,7 +94,7 @@ def sample_prediction(
     return predict_spread(matcher, sample.im0, sample.im1, sample.calib, uncertain)
 
 
-def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None):
+def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None) -> SGBMMatcher:
     """SGBM for one sample of ``DATA/SPLIT/SAMPLE``: with ``sgbm_params`` (as given), else with
     ``DATA/sgbm_params.json`` where it was tuned on ``DATA/val`` as it is now, else with the documented defaults.
     ``matcher.config["tuning"]`` says which and, for a file, ``tuned_on_hash`` and ``tuned_on_matches``."""

@@ -31,7 +31,7 @@ def running_mean(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def draw_loss_curves(
-    records: Sequence[dict], path: str | Path, terms: Sequence[str] = tuple(COLOURS), size=(900, 520)
+    records: Sequence[dict], path: str | Path, terms: Sequence[str] = tuple(COLOURS), size: tuple[int, int] = (900, 520)
 ) -> Path:
     """Plot every positive term of ``records`` (dicts with 'iteration' and the terms) on a log10 axis.
 

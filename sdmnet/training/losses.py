@@ -68,7 +68,7 @@ def appearance_loss(
     image: torch.Tensor,
     recon: torch.Tensor,
     mask: torch.Tensor | None = None,
-    alphas=(0.85, 0.15, 0.15),
+    alphas: tuple[float, float, float] = (0.85, 0.15, 0.15),
     ssim_window: int = 3,
 ) -> torch.Tensor:
     """Eq. 3 between an image and its reconstruction, (B, 1, H, W) each; ``mask`` (B, 1, H, W) of 0/1.
@@ -171,7 +171,9 @@ def match_masks(disp_left: torch.Tensor, disp_right: torch.Tensor) -> tuple[torc
     return left, right
 
 
-def region_masks(shape: torch.Size, margin: int, device: torch.device, dtype: torch.dtype):
+def region_masks(
+    shape: torch.Size, margin: int, device: torch.device, dtype: torch.dtype
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Left mask ``x >= margin`` and right mask ``x <= W - 1 - margin``, each (1, 1, 1, W) of 0/1."""
     w = shape[-1]
     cols = torch.arange(w, device=device)

@@ -15,6 +15,7 @@ two iterations compare), and kept in memory: at most ``val_pairs`` crops. Its lo
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,7 +128,12 @@ def load_validation(refs: list[PairRef], crop: tuple[int, int]) -> list[Validati
     return pairs
 
 
-def validate(pairs: list[ValidationPair], terms_of, model: torch.nn.Module, device: torch.device) -> dict[str, float]:
+def validate(
+    pairs: list[ValidationPair],
+    terms_of: Callable[[dict, torch.nn.Module], tuple[dict[str, torch.Tensor], torch.Tensor]],
+    model: torch.nn.Module,
+    device: torch.device,
+) -> dict[str, float]:
     """Mean loss terms (``val_<term>``) and, where labels exist, ``val_mae_px`` over the validation pairs.
 
     ``val_mae_px`` pools |d - label| over every labelled pixel of the crops; ``val_vessel_mae_px`` over the
