@@ -99,6 +99,7 @@ def reference_crop(
     rig: RigConfig,
     scene_cfg: SceneRenderConfig,
     crop: tuple[int, int, int, int],
+    *,
     spp: int,
     seed: int,
     key: dict,
@@ -208,7 +209,7 @@ def bench_render(
     check_field_of_view(phantom, rig)
     crop = parse_crop(crop_text, rig.width, rig.height)
     key = reference_key(scene_path, rig, seed, crop, ref_spp, choice.variant)
-    ref = reference_crop(phantom, rig, scene_cfg, crop, ref_spp, seed, key)
+    ref = reference_crop(phantom, rig, scene_cfg, crop, spp=ref_spp, seed=seed, key=key)
     cw, ch = crop[2:]
     halves_db, floor_db = ref.noise_floor_db(float(ref.image.max()))
     print(

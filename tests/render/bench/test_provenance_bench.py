@@ -70,12 +70,12 @@ def test_a_stale_render_reference_is_rendered_again(tmp_path, monkeypatch):
     marker = np.full((8, 16), 7.0, np.float32)
     with bench_render.reference_path(key).open("wb") as handle:
         np.savez(handle, image=marker, half_a=marker, half_b=marker, spp=2048)
-    cached = bench_render.reference_crop(phantom, rig, cfg, crop, 2048, 0, key)
+    cached = bench_render.reference_crop(phantom, rig, cfg, crop, spp=2048, seed=0, key=key)
     np.testing.assert_array_equal(cached.image, marker)  # the key holds: read, not rendered
     real = provenance.installed_version
     monkeypatch.setattr(provenance, "installed_version", lambda p: "0.0.1" if p == "drjit" else real(p))
     stale = bench_render.reference_key(resolve_preset("acrylic"), rig, 0, crop, 2048, variant)
-    fresh = bench_render.reference_crop(phantom, rig, cfg, crop, 2048, 0, stale)
+    fresh = bench_render.reference_crop(phantom, rig, cfg, crop, spp=2048, seed=0, key=stale)
     assert fresh.spp == 2048 and not np.any(fresh.image == 7.0) and fresh.image.shape == (8, 16)
     assert sorted(tmp_path.glob("render_reference_*.npz")) == sorted(
         [bench_render.reference_path(key), bench_render.reference_path(stale)]
