@@ -29,8 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     register_phantom(subparsers)
     bench = subparsers.add_parser(
         "bench",
-        help="benchmarks that print figures (render, dataset)",
-        description="benchmarks that print figures (render, dataset)",
+        help="benchmarks that print figures (render, optics, dataset)",
+        description="benchmarks that print figures (render, optics, dataset)",
         epilog="example:\n  vein-factory bench render --scene scenes/acrylic.toml --rig paper",
         formatter_class=HelpFormatter,
     )

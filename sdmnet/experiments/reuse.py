@@ -60,8 +60,9 @@ def planned_pairs(config: RunConfig, data: Path, hashes: Callable[[PairRef], str
 def config_difference(recorded: Any, config: RunConfig) -> str | None:
     """How the config a run recorded (its ``config.json`` ``config``) differs from ``config``, or None.
 
-    What a resume may change is left out (:data:`sdmnet.training.train.RESUME_MAY_CHANGE`: the budget, the logging
-    intervals; ``recompute``), and the precision where ``config`` asks for ``auto`` (the resume keeps the run's).
+    What a resume may change is left out (:data:`sdmnet.training.train.RESUME_MAY_CHANGE`: the budget, the logging,
+    checkpoint and validation intervals; ``RESUME_MAY_CHANGE_MODEL``: ``recompute``, ``border_fill``,
+    ``view_fusion``), and the precision where ``config`` asks for ``auto`` (the resume keeps the run's).
     The budget may grow but not shrink: a run trained past this call's budget is not a run of it.
     """
     from sdmnet.config import to_dict
