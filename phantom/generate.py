@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from phantom.background import make_background
-from phantom.common.config import ConfigError, check_seed, from_table, load_toml, resolve_preset
+from phantom.common.config import ConfigError, check_seed, check_tables, from_table, load_toml, resolve_preset
 from phantom.common.files import (
     atomic_write_bytes,
     atomic_write_json,
@@ -34,6 +34,7 @@ from phantom.scene_config import PhantomConfig, SlabConfig
 from phantom.vessels import sweep_tube, union_tree
 
 __all__ = [
+    "SCENE_TABLES",
     "PhantomConfig",
     "generate_phantom",
     "load_phantom_config",
@@ -44,6 +45,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+SCENE_TABLES = ("phantom", "materials", "lights", "camera_model", "variation")
+"""The top-level tables of a scene file: ``[phantom]`` read here, the rest by :mod:`render.scene`."""
 
 
 def load_phantom_config(path_or_name: str | Path) -> PhantomConfig:
@@ -60,6 +64,7 @@ def load_phantom_config(path_or_name: str | Path) -> PhantomConfig:
     """
     path = resolve_preset(path_or_name)
     data = load_toml(path)
+    check_tables(data, path, SCENE_TABLES)
     if "phantom" not in data:
         raise ConfigError(f"{path}: missing table [phantom]")
     return from_table(PhantomConfig, data["phantom"], source=str(path), section="phantom").with_source(str(path))

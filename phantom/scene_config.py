@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from phantom.common.config import ConfigError, check_ranges, param, validate
+from phantom.common.config import ConfigError, check_extents, check_ranges, param, validate
 from phantom.pose import PoseConfig
 from phantom.relief import ReliefConfig
 
@@ -50,7 +50,7 @@ class VesselConfig:
         15.0, gt=0.0, le=10000.0, help="tighter bends are rejected; at least the largest diameter"
     )
     spacing_mm: float = param(1.0, ge=0.0, le=100.0, help="least gap between the surfaces of two trees")
-    step_mm: float = param(0.5, gt=0.0, le=5.0, help="centreline sample spacing (rings of the sweep)")
+    step_mm: float = param(0.5, ge=0.05, le=5.0, help="centreline sample spacing (rings of the sweep)")
     segments_around: int = param(48, ge=8, le=256, help="vertices per ring of the sweep")
     branches_max: int = param(1, ge=0, le=4, help="branch slots per tree")
     branch_probability: float = param(0.3, ge=0.0, le=1.0, help="chance that a branch slot is used")
@@ -109,7 +109,7 @@ class SlabConfig:
 
     def __post_init__(self) -> None:
         validate(self)
-        check_ranges(self, "x_mm", "y_mm")
+        check_extents(self, "x_mm", "y_mm")
 
     @property
     def z_far_mm(self) -> float:
@@ -121,8 +121,8 @@ class SlabConfig:
 class TextureConfig:
     """The background's procedural albedo: value noise in octaves plus fibres (``[phantom.background.texture]``)."""
 
-    px_per_mm: float = param(6.0, gt=0.0, le=50.0, help="texture resolution")
-    noise_cell_mm: float = param(12.0, gt=0.0, le=1000.0, help="lattice spacing of the coarsest noise octave")
+    px_per_mm: float = param(6.0, ge=0.1, le=50.0, help="texture resolution")
+    noise_cell_mm: float = param(12.0, ge=0.1, le=1000.0, help="lattice spacing of the coarsest noise octave")
     octaves: int = param(6, ge=1, le=12, help="noise octaves, each with half the lattice spacing")
     persistence: float = param(0.65, gt=0.0, le=1.0, help="amplitude ratio of one octave to the previous")
     fibres_per_cm2: float = param(8.0, ge=0.0, le=1000.0, help="fibre density")
@@ -164,13 +164,14 @@ class BackgroundConfig:
     curvature_per_mm: tuple[float, float] = param(
         (0.0, 0.001), ge=0.0, le=1.0, help="1 / radius of the bulge, per phantom"
     )
-    cell_mm: float = param(2.0, gt=0.0, le=1000.0, help="mesh grid spacing")
+    cell_mm: float = param(2.0, ge=0.1, le=1000.0, help="mesh grid spacing")
     texture: TextureConfig = dataclasses.field(default_factory=TextureConfig)
     relief: ReliefConfig | None = None  # a smooth random relief on top (phantom.relief); None: none
 
     def __post_init__(self) -> None:
         validate(self)
-        check_ranges(self, "x_mm", "y_mm", "tilt_x_deg", "tilt_y_deg", "curvature_per_mm")
+        check_extents(self, "x_mm", "y_mm")
+        check_ranges(self, "tilt_x_deg", "tilt_y_deg", "curvature_per_mm")
 
 
 @dataclass(frozen=True)
@@ -194,11 +195,12 @@ class TissueConfig:
     curvature_y_per_mm: tuple[float, float] = param(
         (0.002, 0.004), ge=0.0, le=1.0, help="1 / radius along y, per phantom"
     )
-    cell_mm: float = param(2.5, gt=0.0, le=1000.0, help="mesh grid spacing")
+    cell_mm: float = param(2.5, ge=0.1, le=1000.0, help="mesh grid spacing")
 
     def __post_init__(self) -> None:
         validate(self)
-        check_ranges(self, "x_mm", "y_mm", "curvature_x_per_mm", "curvature_y_per_mm")
+        check_extents(self, "x_mm", "y_mm")
+        check_ranges(self, "curvature_x_per_mm", "curvature_y_per_mm")
 
 
 @dataclass(frozen=True)

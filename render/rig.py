@@ -35,6 +35,7 @@ from phantom.common.config import (
     validate,
 )
 from render.formats import Calib
+from render.formats.calib import MAX_BASELINE_MM, MAX_FOCAL_PX, MAX_SIZE_PX
 
 RIGS_FILE = "rigs.toml"
 LEVEL_PX = 4  # one quarter-resolution level of SDMNet's cost volume
@@ -77,14 +78,23 @@ class RigConfig:
     """A rectified stereo rig: intrinsics in px (pixel-centre convention, left camera), baseline in mm."""
 
     name: str = param("custom", help="preset name, written into meta.json")
-    width: int = param(512, ge=2, le=16384, help="image width in px")
-    height: int = param(256, ge=2, le=16384, help="image height in px")
-    focal_px: float = param(1137.656427758817, gt=0.0, help="focal length in px (both cameras, square pixels)")
-    cx: float = param(255.5, help="principal point column of the LEFT camera, pixel-centre convention")
-    cy: float = param(127.5, help="principal point row of both cameras, pixel-centre convention")
-    baseline_mm: float = param(50.0, gt=0.0, help="distance between the camera centres along x, mm")
-    doffs: float = param(0.0, help="cx_right - cx_left in px (Middlebury doffs)")
-    ndisp: int = param(160, ge=1, help="disparity search range [0, ndisp) in px")
+    width: int = param(512, ge=2, le=MAX_SIZE_PX, help="image width in px")
+    height: int = param(256, ge=2, le=MAX_SIZE_PX, help="image height in px")
+    focal_px: float = param(
+        1137.656427758817, ge=1.0, le=MAX_FOCAL_PX, help="focal length in px (both cameras, square pixels)"
+    )
+    cx: float = param(
+        255.5,
+        ge=-MAX_SIZE_PX,
+        le=MAX_SIZE_PX,
+        help="principal point column of the LEFT camera, pixel-centre convention",
+    )
+    cy: float = param(
+        127.5, ge=-MAX_SIZE_PX, le=MAX_SIZE_PX, help="principal point row of both cameras, pixel-centre convention"
+    )
+    baseline_mm: float = param(50.0, gt=0.0, le=MAX_BASELINE_MM, help="distance between the camera centres along x, mm")
+    doffs: float = param(0.0, ge=-MAX_SIZE_PX, le=MAX_SIZE_PX, help="cx_right - cx_left in px (Middlebury doffs)")
+    ndisp: int = param(160, ge=1, le=MAX_SIZE_PX, help="disparity search range [0, ndisp) in px")
     range_mm: tuple[float, ...] = param(
         (), gt=0.0, help="working range [near, far] in mm the rig is built for (sets SDMNet's search window)"
     )

@@ -105,6 +105,7 @@ class CallableMethod:
                 f"predict{signature} cannot be called as predict(left, right, calib); "
                 "allowed: a callable taking the two images and the calibration (calib may be ignored)"
             )
+        check_flags(right_view=right_view)
         self.predict = predict
         own = getattr(predict, "name", None) or getattr(predict, "__name__", None) or ""
         self.name = name or (own if own and not own.startswith("<") else "callable")  # "<lambda>" is no name
@@ -228,6 +229,9 @@ def evaluate(
         SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
+    check_flags(right_view=right_view, allow_seen=allow_seen)
+    if not isinstance(device, str):  # the torch device of a checkpoint, checked in full where one is loaded
+        raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
     if name is not None:
         check_method_name(str(name), "name")
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
@@ -277,6 +281,9 @@ def compare(
         ``{method name: its metrics.json document}``.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
+    check_flags(right_view=right_view, allow_seen=allow_seen)
+    if not isinstance(device, str):  # the torch device of a checkpoint, checked in full where one is loaded
+        raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
     if out is None:
         raise EvalError("out: compare needs an output folder")
     if methods is None or isinstance(methods, str | Path) or not isinstance(methods, Mapping | Sequence):
@@ -319,6 +326,14 @@ def check_arguments(dataset: Any, out: Any, *, split: Any, limit: Any, error_max
         raise EvalError(f"error_max = {error_max!r}: allowed: a finite number of px > 0")
     if out is not None:
         check_output_path(out, "out")
+
+
+def check_flags(**flags: Any) -> None:
+    """Refuse a switch that is not a bool (one :class:`EvalError` line): ``allow_seen="no"`` is truthy, and would
+    score a checkpoint on the pairs it trained on."""
+    for key, value in flags.items():
+        if not isinstance(value, bool):
+            raise EvalError(f"{key} = {value!r}: allowed: True or False")
 
 
 def _tunes(method: Any) -> bool:

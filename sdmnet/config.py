@@ -43,6 +43,14 @@ INFERENCE_PRECISIONS = ("checkpoint", *PRECISION_CHOICES)
 # The model settings that change inference only (a trained checkpoint can run either way), with their values;
 # each has the command flag --KEY (underscores as hyphens).
 INFERENCE_SETTINGS = {"border_fill": BORDER_FILLS, "view_fusion": VIEW_FUSIONS}
+
+# Upper bounds of the preset keys: far above any network or budget that trains, so that a typo (1e9 channels, a
+# learning rate of 1e308) is one line instead of an allocation failure, a hang or a NaN at iteration 1.
+MAX_PX = 16384  # image and window sizes, as the rigs' and calibrations' own limit
+MAX_CHANNELS = 1024
+MAX_BLOCKS = 64
+MAX_WEIGHT = 1e6
+MAX_ITERATIONS = 100_000_000  # as the commands' --iterations
 # How a trained checkpoint may run without retraining: the keyword options of load_predictor, --precision,
 # --border-fill and --view-fusion on the scoring commands, and the KEY of a ckpt:RUN,KEY=VALUE method spec.
 INFERENCE_OPTIONS = ("precision", *INFERENCE_SETTINGS)
@@ -52,21 +60,29 @@ INFERENCE_OPTIONS = ("precision", *INFERENCE_SETTINGS)
 class ModelConfig:
     """The network: 2D features, cost volume over a disparity window, 3D aggregation, soft-argmin."""
 
-    max_disp: int = param(160, gt=0, help="D: width of the disparity search window in px (multiple of 4)")
-    min_disp: int = param(0, help="d_min: the window is [min_disp, min_disp + max_disp] px (multiple of 4)")
+    max_disp: int = param(160, gt=0, le=MAX_PX, help="D: width of the disparity search window in px (multiple of 4)")
+    min_disp: int = param(
+        0, ge=-MAX_PX, le=MAX_PX, help="d_min: the window is [min_disp, min_disp + max_disp] px (multiple of 4)"
+    )
     rig: str = param("", help="rig whose working range sets the window when min_disp and max_disp are not given")
-    window_margin_px: int = param(8, ge=0, help="spare px on both sides of the rig's working range (multiple of 4)")
-    feature_channels: int = param(32, gt=0, help="channels of the 2D feature map (32 in the paper)")
-    feature_blocks: tuple[int, ...] = param((3, 16, 3, 3), gt=0, help="residual blocks of the four 2D stages")
-    feature_width: int = param(32, gt=0, help="channels of the first 2D stage w (stages w, 2w, 4w, 4w; PSMNet: 32)")
+    window_margin_px: int = param(
+        8, ge=0, le=1024, help="spare px on both sides of the rig's working range (multiple of 4)"
+    )
+    feature_channels: int = param(32, gt=0, le=MAX_CHANNELS, help="channels of the 2D feature map (32 in the paper)")
+    feature_blocks: tuple[int, ...] = param(
+        (3, 16, 3, 3), gt=0, le=MAX_BLOCKS, help="residual blocks of the four 2D stages"
+    )
+    feature_width: int = param(
+        32, gt=0, le=MAX_CHANNELS, help="channels of the first 2D stage w (stages w, 2w, 4w, 4w; PSMNet: 32)"
+    )
     pool_windows: tuple[int, ...] = param(
         (64, 32, 16, 8),
         gt=0,
         help="spatial pyramid pooling: one branch per window, in feature px (PSMNet: 64, 32, 16, 8; [] for none)",
     )
     aggregation: str = param("hourglass", choices=("hourglass", "basic"), help="3D CNN over the cost volume")
-    volume_channels: int = param(32, gt=0, help="channels of the 3D CNN (PSMNet: 32)")
-    basic_blocks: int = param(4, ge=0, help="residual 3D blocks of the 'basic' aggregation")
+    volume_channels: int = param(32, gt=0, le=MAX_CHANNELS, help="channels of the 3D CNN (PSMNet: 32)")
+    basic_blocks: int = param(4, ge=0, le=MAX_BLOCKS, help="residual 3D blocks of the 'basic' aggregation")
     precision: str = param(
         "float32",
         choices=PRECISION_CHOICES,
@@ -136,13 +152,13 @@ class ModelConfig:
 class LossConfig:
     """Weights and switches of the self-supervised loss (paper equations 1 to 6 and section 3.3)."""
 
-    w_a: float = param(1.0, ge=0.0, help="weight of the appearance term (eq. 3)")
-    w_s: float = param(0.1, ge=0.0, help="weight of the edge-aware second-order smoothness (eq. 4)")
-    w_c: float = param(1.5, ge=0.0, help="weight of the left-right cycle consistency (eq. 5)")
-    w_p: float = param(0.3, ge=0.0, help="weight of the VGG16 conv5_3 perceptual term (eq. 6)")
-    alpha_ssim: float = param(0.85, ge=0.0, help="SSIM share of the appearance term")
-    alpha_l1: float = param(0.15, ge=0.0, help="L1 share of the appearance term")
-    alpha_grad: float = param(0.15, ge=0.0, help="gradient-L1 share of the appearance term")
+    w_a: float = param(1.0, ge=0.0, le=MAX_WEIGHT, help="weight of the appearance term (eq. 3)")
+    w_s: float = param(0.1, ge=0.0, le=MAX_WEIGHT, help="weight of the edge-aware second-order smoothness (eq. 4)")
+    w_c: float = param(1.5, ge=0.0, le=MAX_WEIGHT, help="weight of the left-right cycle consistency (eq. 5)")
+    w_p: float = param(0.3, ge=0.0, le=MAX_WEIGHT, help="weight of the VGG16 conv5_3 perceptual term (eq. 6)")
+    alpha_ssim: float = param(0.85, ge=0.0, le=1.0, help="SSIM share of the appearance term")
+    alpha_l1: float = param(0.15, ge=0.0, le=1.0, help="L1 share of the appearance term")
+    alpha_grad: float = param(0.15, ge=0.0, le=1.0, help="gradient-L1 share of the appearance term")
     ssim_window: int = param(
         3,
         ge=3,
@@ -157,9 +173,9 @@ class LossConfig:
         help="how the region strategy finds those margins: 'fixed' cuts min_disp + D columns (the paper's), "
         "'per_pixel' keeps each pixel whose predicted match lies inside the other image (x - d_l >= 0)",
     )
-    edge_gain: float = param(1.0, gt=0.0, help="smoothness edge weight exp(-edge_gain |dI|) (paper: 1)")
+    edge_gain: float = param(1.0, gt=0.0, le=1000.0, help="smoothness edge weight exp(-edge_gain |dI|) (paper: 1)")
     proxy: str = param("off", choices=PROXY_CHOICES, help="proxy labels: 'sgbm' = SGBM's confident matches")
-    w_x: float = param(1.0, ge=0.0, help="weight of the proxy-label term (used when proxy is not 'off')")
+    w_x: float = param(1.0, ge=0.0, le=MAX_WEIGHT, help="weight of the proxy-label term (used when proxy is not 'off')")
     proxy_fill: str = param(
         "row",
         choices=PROXY_FILLS,
@@ -185,17 +201,17 @@ class LossConfig:
 class TrainConfig:
     """The optimisation schedule and the data sampling."""
 
-    iterations: int = param(8000, gt=0, help="training iterations")
-    lr: float = param(1e-3, gt=0.0, help="initial learning rate")
-    lr_after_drop: float = param(1e-4, gt=0.0, help="learning rate after the drop")
-    lr_drop_at: int = param(4000, ge=0, help="iteration at which the learning rate drops")
+    iterations: int = param(8000, gt=0, le=MAX_ITERATIONS, help="training iterations")
+    lr: float = param(1e-3, gt=0.0, le=1.0, help="initial learning rate")
+    lr_after_drop: float = param(1e-4, gt=0.0, le=1.0, help="learning rate after the drop")
+    lr_drop_at: int = param(4000, ge=0, le=MAX_ITERATIONS, help="iteration at which the learning rate drops")
     beta1: float = param(0.9, ge=0.0, lt=1.0, help="Adam beta1")
     beta2: float = param(0.999, ge=0.0, lt=1.0, help="Adam beta2")
-    batch_size: int = param(1, gt=0, help="pairs per iteration (per process under DDP)")
-    crop_height: int = param(256, gt=0, help="random crop height in px (the full image if smaller)")
-    crop_width: int = param(512, gt=0, help="random crop width in px (the full image if smaller)")
-    val_crop_height: int = param(0, ge=0, help="validation crop height in px, centred (0: crop_height)")
-    val_crop_width: int = param(0, ge=0, help="validation crop width in px, centred (0: crop_width)")
+    batch_size: int = param(1, gt=0, le=1024, help="pairs per iteration (per process under DDP)")
+    crop_height: int = param(256, gt=0, le=MAX_PX, help="random crop height in px (the full image if smaller)")
+    crop_width: int = param(512, gt=0, le=MAX_PX, help="random crop width in px (the full image if smaller)")
+    val_crop_height: int = param(0, ge=0, le=MAX_PX, help="validation crop height in px, centred (0: crop_height)")
+    val_crop_width: int = param(0, ge=0, le=MAX_PX, help="validation crop width in px, centred (0: crop_width)")
     flip_rows: float = param(
         0.0,
         ge=0.0,

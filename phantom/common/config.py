@@ -18,11 +18,12 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 import numbers
 import tomllib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -101,6 +102,8 @@ def _in_range(value: Any, rule: Mapping[str, Any]) -> bool:
         return value in rule["choices"]
     if not isinstance(value, int | float) or isinstance(value, bool):
         return True
+    if isinstance(value, float) and not math.isfinite(value):  # a config built in Python: inf passes "> 0"
+        return False
     checks = (
         ("gt", lambda v, b: v > b),
         ("ge", lambda v, b: v >= b),
@@ -163,6 +166,17 @@ def check_ranges(instance: Any, *names: str) -> None:
             raise ConfigError(f"key '{name}' = {tuple(value)!r} is not a range; allowed: first value <= second value")
 
 
+def check_extents(instance: Any, *names: str) -> None:
+    """Raise :class:`ConfigError` for a ``(low, high)`` extent of a box or surface that is empty (``low >= high``):
+    a plate of zero width renders no plate, a background of zero size leaves the image unlabelled."""
+    for name in names:
+        value = getattr(instance, name)
+        if value[0] >= value[1]:
+            raise ConfigError(
+                f"key '{name}' = {tuple(value)!r} is an empty extent; allowed: first value < second value"
+            )
+
+
 def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
@@ -199,6 +213,8 @@ def _coerce(tp: Any, value: Any, key: str, source: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{source}: key '{key}' = {value!r} must be a number")
+        if not math.isfinite(value):  # TOML has inf and nan literals; no setting of ours means either
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must be a finite number")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -230,6 +246,8 @@ def from_table(cls: type[T], table: Mapping[str, Any], *, source: str = "<config
         ConfigError: on an unknown key, a wrong type or a value out of range, naming file, key and value.
     """
     prefix = f"{section}." if section else ""
+    if not isinstance(table, Mapping):  # `phantom = 5`, or `[[phantom]]` (a list of tables)
+        raise ConfigError(f"{source}: [{section or 'top level'}] must be a table, got {table!r}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(table) - set(fields))
@@ -248,14 +266,26 @@ def from_table(cls: type[T], table: Mapping[str, Any], *, source: str = "<config
         raise ConfigError(f"{source}: {text}") from None
 
 
+def check_tables(data: Mapping[str, Any], path: str | Path, allowed: Sequence[str]) -> None:
+    """Refuse a top-level key of a TOML file that no loader reads: a misspelt ``[material]`` would else be ignored
+    and the defaults rendered without a word (one :class:`ConfigError` line naming the file and the key)."""
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{path}: unknown table [{unknown[0]}]; allowed tables: {', '.join(allowed)}")
+
+
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file, turning a missing file or a syntax error into a one-line :class:`ConfigError`."""
+    if not isinstance(path, str | Path):
+        raise ConfigError(f"{path!r}: allowed: a TOML file's path (str or pathlib.Path)")
     path = Path(path)
     try:
         with path.open("rb") as handle:
             return tomllib.load(handle)
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
     except UnicodeDecodeError:

@@ -20,6 +20,21 @@ class FormatError(UserError, ValueError):
     """A file that does not follow the dataset format, worded as one line naming the file."""
 
 
+def _read_bytes(path: object) -> bytes:
+    """The bytes of an image or label file; a missing or unreadable one, a folder or a non-path is one line."""
+    if not isinstance(path, str | Path):
+        raise FormatError(f"{path!r}: allowed: a file path (str or pathlib.Path)")
+    path = Path(path)
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise FormatError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise FormatError(f"{path}: is a folder, not a file") from None
+    except OSError as exc:
+        raise FormatError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+
+
 # ----------------------------------------------------------------------------------------------- PFM
 def write_pfm(path: str | Path, image: np.ndarray) -> Path:
     """Write a float image as PFM the way Middlebury does: little-endian, rows from bottom to top.
@@ -43,11 +58,7 @@ def write_pfm(path: str | Path, image: np.ndarray) -> Path:
 
 def read_pfm(path: str | Path) -> np.ndarray:
     """Read a PFM file (either byte order) as float32, rows from top to bottom."""
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise FormatError(f"{path}: file not found") from None
+    raw = _read_bytes(path)
     match = re.match(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", raw)
     if match is None:
         raise FormatError(f"{path}: not a PFM file (bad header)")
@@ -119,15 +130,8 @@ def read_png(path: str | Path) -> np.ndarray:
     """Read a PNG unchanged (uint8 or uint16; colour comes back in RGB order)."""
     import cv2
 
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise FormatError(f"{path}: file not found") from None
-    except IsADirectoryError:
-        raise FormatError(f"{path}: is a folder, not an image") from None
-    except OSError as exc:
-        raise FormatError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    path = Path(path) if isinstance(path, str | Path) else path
+    raw = _read_bytes(path)
     if raw.startswith(PNG_SIGNATURE):
         check_png_chunks(raw, path)
     data = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)

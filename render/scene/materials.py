@@ -20,6 +20,8 @@ from phantom.common.config import ConfigError, from_table, load_toml, param, res
 
 SLAB_MODELS = ("rough", "volume", "clear")
 SKIN_BOUNDARIES = ("roughdielectric", "null")
+MAX_COEFF = 1000.0  # 1/mm: a mean free path of 1 um; beyond it a typo, not a material (the image goes black)
+MAX_RADIANCE = 1e6  # arbitrary units, far below float32's overflow through a path's throughput
 
 
 def fresnel_diffuse_reflectance(eta: float) -> float:
@@ -56,26 +58,26 @@ class MaterialsConfig:
     slab_roughness_range: tuple[float, float] = param(
         (0.05, 0.3), ge=0.0, le=1.0, help="plausible [low, high] slab_roughness for varied scenes and the optics bench"
     )
-    slab_sigma_t: float = param(5.0, ge=0.0, help="extinction of the opal plate (volume model), 1/mm")
+    slab_sigma_t: float = param(5.0, ge=0.0, le=MAX_COEFF, help="extinction of the opal plate (volume model), 1/mm")
     slab_albedo: float = param(0.9998, ge=0.0, le=1.0, help="single-scattering albedo of the opal plate")
     slab_g: float = param(0.6, gt=-1.0, lt=1.0, help="Henyey-Greenstein anisotropy of the opal plate")
     # vessel mimics of the acrylic phantom (opaque tubes of a blood-like fluid)
-    vessel_mu_a: float = param(0.51, gt=0.0, help="absorption of the vessel fluid, 1/mm")
-    vessel_mu_s_reduced: float = param(1.1, ge=0.0, help="reduced scattering of the vessel fluid, 1/mm")
-    vessel_ior: float = param(1.38, gt=1.0, help="refractive index of the vessel fluid")
+    vessel_mu_a: float = param(0.51, gt=0.0, le=MAX_COEFF, help="absorption of the vessel fluid, 1/mm")
+    vessel_mu_s_reduced: float = param(1.1, ge=0.0, le=MAX_COEFF, help="reduced scattering of the vessel fluid, 1/mm")
+    vessel_ior: float = param(1.38, gt=1.0, le=3.0, help="refractive index of the vessel fluid")
     background_scale: float = param(1.0, gt=0.0, le=1.0, help="factor on the phantom's albedo texture")
     # hand: tissue and venous blood media
-    tissue_sigma_t: float = param(2.02, gt=0.0, help="extinction of the lumped tissue, 1/mm")
+    tissue_sigma_t: float = param(2.02, gt=0.0, le=MAX_COEFF, help="extinction of the lumped tissue, 1/mm")
     tissue_albedo: float = param(0.9901, ge=0.0, le=1.0, help="single-scattering albedo of the tissue")
     tissue_g: float = param(0.0, gt=-1.0, lt=1.0, help="HG anisotropy of the tissue")
     tissue_ior: float = param(1.40, gt=1.0, le=3.0, help="refractive index of the tissue (skin boundary)")
-    blood_sigma_t: float = param(1.71, gt=0.0, help="extinction of venous blood, 1/mm")
+    blood_sigma_t: float = param(1.71, gt=0.0, le=MAX_COEFF, help="extinction of venous blood, 1/mm")
     blood_albedo: float = param(0.70, ge=0.0, le=1.0, help="single-scattering albedo of venous blood")
     blood_g: float = param(0.0, gt=-1.0, lt=1.0, help="HG anisotropy of venous blood")
     skin_boundary: str = param("roughdielectric", choices=SKIN_BOUNDARIES, help="skin surface: refracting or null")
     skin_roughness: float = param(0.3, gt=0.0, le=1.0, help="GGX alpha of the skin surface")
-    skin_bump_mm: float = param(0.02, ge=0.0, help="amplitude of the skin's bump texture, mm (0 = none)")
-    skin_bump_period_mm: float = param(0.8, gt=0.0, help="typical wavelength of the skin's bump texture, mm")
+    skin_bump_mm: float = param(0.02, ge=0.0, le=10.0, help="amplitude of the skin's bump texture, mm (0 = none)")
+    skin_bump_period_mm: float = param(0.8, ge=0.01, le=100.0, help="typical wavelength of the skin's bump texture, mm")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -97,14 +99,20 @@ class LightsConfig:
     in the plate outside the image; the outer rectangle sets how much of the sky the panels fill.
     """
 
-    ring_center_mm: tuple[float, float, float] = param((25.0, 0.0, -5.0), help="centre of the ring, mm")
-    inner_half_mm: tuple[float, float] = param((250.0, 110.0), gt=0.0, help="half size of the hole (x, y), mm")
-    outer_half_mm: tuple[float, float] = param((500.0, 400.0), gt=0.0, help="half size of the ring (x, y), mm")
-    radiance: float = param(1.0, gt=0.0, help="emitted radiance of the panels (arbitrary units)")
-    panel_gains: tuple[float, float, float, float] = param(
-        (1.0, 1.0, 1.0, 1.0), gt=0.0, help="factor on the radiance of each panel: left, right, top, bottom"
+    ring_center_mm: tuple[float, float, float] = param(
+        (25.0, 0.0, -5.0), ge=-10000.0, le=10000.0, help="centre of the ring, mm"
     )
-    ambient: float = param(0.0, ge=0.0, help="radiance of a constant environment (0 = none)")
+    inner_half_mm: tuple[float, float] = param(
+        (250.0, 110.0), gt=0.0, le=10000.0, help="half size of the hole (x, y), mm"
+    )
+    outer_half_mm: tuple[float, float] = param(
+        (500.0, 400.0), gt=0.0, le=10000.0, help="half size of the ring (x, y), mm"
+    )
+    radiance: float = param(1.0, gt=0.0, le=MAX_RADIANCE, help="emitted radiance of the panels (arbitrary units)")
+    panel_gains: tuple[float, float, float, float] = param(
+        (1.0, 1.0, 1.0, 1.0), gt=0.0, le=1000.0, help="factor on the radiance of each panel: left, right, top, bottom"
+    )
+    ambient: float = param(0.0, ge=0.0, le=MAX_RADIANCE, help="radiance of a constant environment (0 = none)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -136,12 +144,12 @@ class CameraModelConfig:
     """What the sensor does after the light transport: exposure, noise, quantisation."""
 
     exposure: str = param("auto", choices=("auto", "fixed"), help="auto: scale the left view's percentile")
-    exposure_scale: float = param(1.0, gt=0.0, help="radiance-to-[0, 1] factor for exposure 'fixed'")
+    exposure_scale: float = param(1.0, ge=1e-6, le=1e6, help="radiance-to-[0, 1] factor for exposure 'fixed'")
     auto_percentile: float = param(99.5, gt=0.0, le=100.0, help="percentile of the left view mapped to auto_level")
     auto_level: float = param(0.85, gt=0.0, le=1.0, help="grey level of that percentile")
     noise: bool = param(False, help="add shot and read noise")
-    full_well_electrons: float = param(10000.0, gt=0.0, help="electrons at grey level 1.0 (shot noise)")
-    read_noise_electrons: float = param(5.0, ge=0.0, help="read noise standard deviation, electrons")
+    full_well_electrons: float = param(10000.0, ge=1.0, le=1e9, help="electrons at grey level 1.0 (shot noise)")
+    read_noise_electrons: float = param(5.0, ge=0.0, le=1e6, help="read noise standard deviation, electrons")
     bit_depth: int = param(16, choices=(8, 16), help="bits of the written PNG images")
     keep_float: bool = param(False, help="also write the clean float images as im0_clean.pfm, im1_clean.pfm")
 

@@ -139,6 +139,11 @@ class Predictor:
 
     def _inputs(self, left: np.ndarray, right: np.ndarray, calib: Calib | None) -> list[torch.Tensor]:
         """The checked pair as prefiltered (1, 1, H, W) tensors on the device."""
+        if not all(isinstance(im, np.ndarray) for im in (left, right)):
+            kinds = f"{type(left).__name__} and {type(right).__name__}"
+            raise InputError(
+                f"need two (H, W) images as numpy arrays, got {kinds} (read files with sdmnet.data.readers.read_grey)"
+            )
         left = np.asarray(left, dtype=np.float32)
         right = np.asarray(right, dtype=np.float32)
         if left.ndim != 2 or right.shape != left.shape:
@@ -208,6 +213,8 @@ def load_predictor(
     for key, allowed in INFERENCE_SETTINGS.items():
         if requested[key] not in ("checkpoint", *allowed):
             raise CheckpointError(f"{key} {requested[key]!r}: allowed checkpoint, {', '.join(allowed)}")
+    if not isinstance(checkpoint, str | Path):
+        raise CheckpointError(f"checkpoint = {checkpoint!r}: allowed: a checkpoint file's path (str or pathlib.Path)")
     path = Path(checkpoint)
     dev = resolve_device(device)
     config = load_checkpoint_config(path)

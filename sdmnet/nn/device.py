@@ -15,6 +15,8 @@ DEVICE_NAMES = "cpu, cuda, cuda:N"
 
 def resolve_device(name: str) -> torch.device:
     """``cpu``, ``cuda`` or ``cuda:N``; CUDA that is not there is a one-line error."""
+    if not isinstance(name, str):
+        raise UserError(f"device = {name!r}: allowed: {DEVICE_NAMES} (a str)")
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise UserError(f"--device {name}: CUDA is not available on this machine (use --device cpu)")
     if not (name == "cpu" or name.startswith("cuda")):

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from phantom.common.config import ConfigError, from_table, load_section, param, to_dict, validate
+from phantom.common.config import ConfigError, from_table, load_section, load_toml, param, repo_root, to_dict, validate
 
 
 @dataclass(frozen=True)
@@ -62,6 +62,9 @@ def test_defaults_and_values() -> None:
         ),
         ({"inner": {"size": 1}}, "a.toml: unknown key 'inner.size'"),
         ({"inner": 3}, "a.toml: key 'inner' must be a table"),
+        # TOML has inf and nan literals: "> 0" would let inf through, and nan compares false with everything.
+        ({"inner": {"radius_mm": float("inf")}}, "a.toml: key 'inner.radius_mm' = inf must be a finite number"),
+        ({"span_mm": [0.0, float("nan")]}, "a.toml: key 'span_mm' = nan must be a finite number"),
     ],
 )
 def test_bad_values_name_file_key_value_and_range(table: dict, message: str) -> None:
@@ -75,6 +78,31 @@ def test_bad_values_name_file_key_value_and_range(table: dict, message: str) -> 
 def test_direct_construction_is_validated() -> None:
     with pytest.raises(ConfigError, match="'radius_mm' = 9.0"):
         Inner(radius_mm=9.0)
+    for value in (float("inf"), float("nan")):  # built in Python, not read from TOML
+        with pytest.raises(ConfigError, match=f"'radius_mm' = {value} is out of range"):
+            Inner(radius_mm=value)
+    with pytest.raises(ConfigError, match=r"\[outer\] must be a table, got \[\{'count': 2\}\]"):
+        from_table(Outer, [{"count": 2}], source="a.toml", section="outer")  # [[outer]]: a list of tables
+
+
+def test_scene_tables_and_extents(tmp_path) -> None:
+    from phantom.generate import load_phantom_config
+    from phantom.scene_config import SlabConfig
+
+    scene = tmp_path / "scene.toml"
+    text = (repo_root() / "scenes" / "acrylic.toml").read_text()
+    scene.write_text(text.replace("[materials]", "[material]"))
+    with pytest.raises(ConfigError) as info:
+        load_phantom_config(scene)
+    assert str(info.value) == (
+        f"{scene}: unknown table [material]; allowed tables: phantom, materials, lights, camera_model, variation"
+    )
+    with pytest.raises(ConfigError, match=r"key 'x_mm' = \(0.0, 0.0\) is an empty extent; allowed: first value <"):
+        SlabConfig(x_mm=(0.0, 0.0))
+    with pytest.raises(ConfigError, match="is a folder, not a TOML file"):
+        load_toml(tmp_path)
+    with pytest.raises(ConfigError, match=r"^5: allowed: a TOML file's path"):
+        load_toml(5)
 
 
 def test_load_section_reads_file_and_reports_syntax(tmp_path) -> None:

@@ -92,7 +92,10 @@ def test_rig_file_and_bad_values(tmp_path) -> None:
     rig = load_rig(path)
     assert (rig.name, rig.width, rig.focal_px, rig.baseline_mm) == ("mine", 32, 50.0, 50.0)
     path.write_text("[rig]\nfocal_px = -1.0\n")
-    with pytest.raises(ConfigError, match=r"rig\.focal_px.*> 0"):
+    with pytest.raises(ConfigError, match=r"rig\.focal_px' = -1.0 is out of range; allowed: >= 1.0 and <= 100000.0"):
+        load_rig(path)
+    path.write_text("[rig]\ncx = nan\n")  # it was accepted, and the render then blamed the phantom's field of view
+    with pytest.raises(ConfigError, match=r"key 'rig.cx' = nan must be a finite number"):
         load_rig(path)
     path.write_text("[rig]\nfocal = 3.0\n")
     with pytest.raises(ConfigError, match="unknown key 'rig.focal'"):

@@ -77,7 +77,7 @@ def test_a_png_cut_short_or_corrupted_is_one_line_and_libpng_prints_nothing(tmp_
             read_png(tmp_path / name)
         assert re.fullmatch(f"{re.escape(str(tmp_path / name))}: {message}", str(raised.value)), raised.value
         assert capfd.readouterr().err == ""  # no libpng line before the error
-    with pytest.raises(FormatError, match=r": is a folder, not an image$"):
+    with pytest.raises(FormatError, match=r": is a folder, not a file$"):
         read_png(tmp_path)
 
 

@@ -15,6 +15,7 @@ from phantom.common.config import UserError
 from render.formats import read_pfm, write_pfm, write_png
 from sdmnet.api import CallableMethod, compare, evaluate, parse_spec
 from sdmnet.cli import main
+from sdmnet.evaluation.inference import load_predictor
 from sdmnet.evaluation.method_specs import checkpoint_spec
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.prediction_folder import PredictionFolder, read_prediction
@@ -287,10 +288,17 @@ def test_the_python_calls_refuse_what_the_command_line_refuses_before_writing(tm
         ({"out": tmp_path / "o", "error_max": float("nan")}, "error_max = nan: allowed: a finite number of px > 0"),
         ({"out": tmp_path / "o", "name": "a/b"}, "method name 'a/b' cannot name a folder"),
         ({"out": 5}, "out = 5: allowed: a folder path"),
+        # "no" is truthy: it would have scored a checkpoint on the pairs it trained on
+        ({"out": tmp_path / "o", "allow_seen": "no"}, "allow_seen = 'no': allowed: True or False"),
+        ({"out": tmp_path / "o", "right_view": 0}, "right_view = 0: allowed: True or False"),
     ]
     for kwargs, message in bad:
         with pytest.raises(UserError, match=re.escape(message)):
             evaluate(data, flat, **kwargs)
+    with pytest.raises(UserError, match=re.escape("device = 5: allowed: cpu, cuda, cuda:N (a str)")):
+        evaluate(data, "sgbm", out=tmp_path / "o", device=5)
+    with pytest.raises(UserError, match=re.escape("checkpoint = None: allowed: a checkpoint file's path")):
+        load_predictor(None)
     for methods, message in ((None, "methods = None"), ("sgbm", "methods = 'sgbm'"), ({1: "sgbm"}, "key 1 is not")):
         with pytest.raises(EvalError, match=re.escape(message)):
             compare(data, methods, tmp_path / "o")
