@@ -62,18 +62,20 @@ class SGBMParams:
     """StereoSGBM settings (P1 = p1_factor * block_size^2, P2 = p2_factor * block_size^2, grey input)."""
 
     block_size: int = param(5, ge=1, le=31, help="matched block size in px (odd)")
-    p1_factor: int = param(8, ge=0, help="P1 = p1_factor * block_size^2: penalty of a 1 px disparity change")
-    p2_factor: int = param(32, ge=0, help="P2 = p2_factor * block_size^2: penalty of a larger change (> P1)")
+    p1_factor: int = param(8, ge=0, le=10_000, help="P1 = p1_factor * block_size^2: penalty of a 1 px disparity change")
+    p2_factor: int = param(32, ge=0, le=10_000, help="P2 = p2_factor * block_size^2: penalty of a larger change (> P1)")
     uniqueness: int = param(5, ge=0, le=100, help="uniquenessRatio in %")
-    speckle_window: int = param(100, ge=0, help="speckleWindowSize in px (0 = no speckle filter)")
-    speckle_range: int = param(2, ge=0, help="speckleRange in px")
-    disp12_max_diff: int = param(1, ge=-1, help="left-right check tolerance in px (-1 = off)")
+    speckle_window: int = param(100, ge=0, le=1_000_000, help="speckleWindowSize in px (0 = no speckle filter)")
+    speckle_range: int = param(2, ge=0, le=16384, help="speckleRange in px")
+    disp12_max_diff: int = param(1, ge=-1, le=16384, help="left-right check tolerance in px (-1 = off)")
     pre_filter_cap: int = param(63, ge=1, le=63, help="preFilterCap")
     mode: str = param("sgbm_3way", choices=tuple(MODES), help="OpenCV mode")
-    min_disparity: int = param(0, help="d_min: start of the search window in px")
-    ndisp_default: int = param(128, ge=16, help="search width in px where the calib gives none (KITTI)")
+    min_disparity: int = param(0, ge=-16384, le=16384, help="d_min: start of the search window in px")
+    ndisp_default: int = param(128, ge=16, le=16384, help="search width in px where the calib gives none (KITTI)")
     fill: bool = param(True, help="fill invalid pixels (KITTI background interpolation) instead of inf")
-    prefilter_sigma_px: float = param(0.0, ge=0.0, help="Gaussian pre-filter of both images (paper 5.4); 0 = off")
+    prefilter_sigma_px: float = param(
+        0.0, ge=0.0, le=16.0, help="Gaussian pre-filter of both images (paper 5.4); 0 = off"
+    )
 
     def __post_init__(self) -> None:
         validate(self)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.config import ConfigError
+from phantom.common.config import ConfigError, UserError
 from render.rig import WINDOW_MARGIN_PX, window_from_range  # numpy only, no renderer
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -75,6 +75,8 @@ def resolve_model_table(table: Mapping[str, Any], source: str) -> dict[str, Any]
         out["min_disp"], out["max_disp"] = rig_window(rig, margin)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+    except UserError as exc:  # an unknown rig name, or a rig file that cannot be read
+        raise ConfigError(f"{source}: key 'model.rig' = {rig!r}: {exc}") from None
     return out
 
 

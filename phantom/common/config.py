@@ -364,6 +364,8 @@ def resolve_preset(name_or_path: str | Path, default_dir: str = "scenes") -> Pat
     """Find a preset given as a path, or as a bare name looked up in the project's ``scenes/`` folder."""
     if not isinstance(name_or_path, str | Path):
         raise ConfigError(f"preset {name_or_path!r}: allowed: a preset name or a TOML file's path (str or Path)")
+    if not str(name_or_path).strip():  # Path("") is the working folder
+        raise ConfigError(f"preset {str(name_or_path)!r}: an empty name; allowed: a preset name or a TOML file's path")
     path = Path(name_or_path)
     if path.exists():
         return path

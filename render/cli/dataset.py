@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+from pathlib import Path
 
 from phantom.common.cli import SEED, add_command, float_range, int_range
+from phantom.common.config import UserError
 from render.cli.options import add_quality, add_rig, add_scene, add_threads
 
 log = logging.getLogger("veinstereo.dataset")
@@ -65,6 +67,8 @@ def preview_command(args: argparse.Namespace) -> int:
     """Write the contact sheet of a dataset."""
     from render.dataset.preview import write_preview
 
+    if Path(args.out).suffix.lower() != ".png":
+        raise UserError(f"--out {args.out}: the contact sheet is a PNG image; allowed: a path ending in .png")
     layout = write_preview(args.dir, args.out, count=args.count)
     lo, hi = layout.disparity_range
     print(f"{args.out}: {len(layout.samples)} samples, disparity {lo:.2f} .. {hi:.2f} px")

@@ -36,6 +36,11 @@ class QualityConfig:
         validate(self)
         if self.spp % 2:
             raise ConfigError(f"key 'spp' = {self.spp} must be even (two independent halves per view)")
+        if self.rr_depth > self.max_depth:
+            raise ConfigError(
+                f"key 'rr_depth' = {self.rr_depth} exceeds max_depth = {self.max_depth}: Russian roulette would never "
+                "start; allowed: at most max_depth"
+            )
 
     def integrator(self) -> IntegratorSettings:
         """The integrator settings of the scene builder."""

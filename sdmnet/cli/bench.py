@@ -12,12 +12,14 @@ from sdmnet.bench.run import bench_precisions, run_bench
 from sdmnet.cli.options import add_perceptual_argument, add_preset_argument
 from sdmnet.config import MIRROR_CHOICES, RECOMPUTE_CHOICES
 
+MAX_SHAPE_PX = 4096  # a cost volume of 4096 x 4096 px already needs far more memory than these machines have
+
 
 def parse_shape(text: str) -> tuple[int, int]:
     """``HxW`` (e.g. ``256x512``) as (H, W); one line for anything else."""
     parts = text.lower().split("x")
-    if len(parts) != 2 or not all(p.isdigit() and int(p) >= 16 for p in parts):
-        raise UserError(f"--shape {text!r}: give HxW in px, both >= 16 (e.g. 256x512)")
+    if len(parts) != 2 or not all(p.isdigit() and 16 <= int(p) <= MAX_SHAPE_PX for p in parts):
+        raise UserError(f"--shape {text!r}: give HxW in px, both >= 16 and <= {MAX_SHAPE_PX} (e.g. 256x512)")
     return int(parts[0]), int(parts[1])
 
 

@@ -6,7 +6,17 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from phantom.common.config import ConfigError, from_table, load_section, load_toml, param, repo_root, to_dict, validate
+from phantom.common.config import (
+    ConfigError,
+    from_table,
+    load_section,
+    load_toml,
+    param,
+    repo_root,
+    resolve_preset,
+    to_dict,
+    validate,
+)
 
 
 @dataclass(frozen=True)
@@ -103,6 +113,8 @@ def test_scene_tables_and_extents(tmp_path) -> None:
         load_toml(tmp_path)
     with pytest.raises(ConfigError, match=r"^5: allowed: a TOML file's path"):
         load_toml(5)
+    with pytest.raises(ConfigError, match=r"^preset '': an empty name; allowed: a preset name or a TOML file's path"):
+        resolve_preset("")  # Path("") is the working folder: it read as ".: is a folder"
 
 
 def test_load_section_reads_file_and_reports_syntax(tmp_path) -> None:

@@ -10,7 +10,7 @@ import json
 
 import numpy as np
 import pytest
-from cli_errors import check_case, common_inputs, truncate
+from cli_errors import REPO, check_case, common_inputs, truncate
 from dataset_fakes import fake_sample, make, write_scene
 
 from render.cli import main
@@ -31,6 +31,10 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     scene = write_scene(root)
     paths["factory"] = root / "factory"
     generate(make(scene), paths["factory"], sample_fn=fake_sample, progress=False)
+    paths["misspelt"] = root / "misspelt.toml"  # it rendered with the default materials, without a word
+    paths["misspelt"].write_text((REPO / "scenes" / "acrylic.toml").read_text().replace("[materials]", "[material]"))
+    paths["no_roulette"] = root / "no_roulette.toml"
+    paths["no_roulette"].write_text("[quality]\nspp = 4\nmax_depth = 32\nrr_depth = 40\n")
     paths["factory_trunc"] = root / "factory_trunc"
     generate(make(scene), paths["factory_trunc"], sample_fn=fake_sample, progress=False)
     truncate(paths["factory_trunc"] / "train" / "00000" / "im0.png")
@@ -45,6 +49,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     # vein-factory render
     (f"{RENDER} --seed -5 --out {{out}}", ("--seed", "-5", ">= 0")),
     ("render --scene nosuch --rig tiny --quality test --out {out}", ("nosuch", "not found")),
+    ("render --scene {misspelt} --rig tiny --quality test --out {out}", ("{misspelt}", "unknown table [material]")),
+    ("render --scene acrylic --rig tiny --quality {no_roulette} --out {out}", ("rr_depth' = 40", "max_depth = 32")),
     ("render --scene acrylic --rig nosuch --quality test --out {out}", ("rig 'nosuch'", "cpu, paper, tiny")),
     ("render --scene acrylic --rig tiny --quality nosuch --out {out}", ("quality 'nosuch'", "final, quick, test")),
     (f"{RENDER} --threads 0 --out {{out}}", ("--threads", "0", ">= 1", "<= 4096")),
@@ -68,6 +74,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("preview {factory} --count 0 --out {out}/sheet.png", ("--count", "0", ">= 1")),
     ("preview {factory_trunc} --out {out}/sheet.png", ("{factory_trunc}/train/00000/im0.png",)),
     ("preview {factory} --out {file}/sheet.png", ("--out {file}/sheet.png", REGULAR_FILE)),
+    ("preview {factory} --out {out}/sheet.jpg", ("--out {out}/sheet.jpg", "a PNG image", "ending in .png")),
     # vein-factory validate
     ("validate {missing}", ("{missing}", "not found")),
     ("validate {empty}", ("{empty}", "manifest.json")),

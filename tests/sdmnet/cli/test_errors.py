@@ -45,6 +45,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
         paths[kind] = folder
     paths["garbage"] = root / "garbage.bin"
     paths["garbage"].write_bytes(b"\x00\xffPK not a checkpoint, not JSON, not TOML \x01")
+    paths["bogus_rig"] = root / "bogus_rig.toml"
+    paths["bogus_rig"].write_text('[model]\nrig = "bogus"\n')
     paths["bad_calib"] = root / "bad_calib.txt"
     paths["bad_calib"].write_text("cam0=[1 0 0; 0 1 0]\nbaseline=x\n")
     left, right, _ = textured_pair(48, 96, seed=1)
@@ -100,6 +102,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     # sdmnet bench
     ("bench --presets nosuch", ("preset 'nosuch'",)),
     ("bench --presets cpu --steps -1", ("--steps", "-1", ">= 1")),
+    ("bench --presets cpu --shape 99999999x64", ("--shape '99999999x64'", "<= 4096")),  # was an allocation traceback
+    ("bench --presets {bogus_rig}", ("{bogus_rig}", "key 'model.rig' = 'bogus'", "unknown rig", "cpu, paper, tiny")),
     ("bench --presets cpu --out {file}/b.json", ("--out {file}/b.json", REGULAR_FILE)),
     # sdmnet bench-loader
     ("bench-loader --pairs 0", ("--pairs", "0", ">= 1")),
