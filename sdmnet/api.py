@@ -60,6 +60,7 @@ from sdmnet.evaluation.method_specs import (
 from sdmnet.evaluation.methods import EvalError, predict_views
 from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.run import evaluate as evaluate_method
+from sdmnet.evaluation.uncertainty import check_spread
 
 CALLABLE_UNCERTAINTY = (
     "the map a callable returned beside its disparity, ``(disparity, uncertainty)``: larger = less sure, read as "
@@ -128,7 +129,10 @@ class CallableMethod:
             if len(out) != 2:
                 allowed = "disparity or (disparity, uncertainty)"
                 raise EvalError(f"{self.name} returned {len(out)} values; allowed: {allowed}")
-            return self._as_map(out[0], "disparity"), {"uncertainty": self._as_map(out[1], "uncertainty")}
+            disp, spread = self._as_map(out[0], "disparity"), self._as_map(out[1], "uncertainty")
+            if spread.shape == disp.shape:  # a map of another shape is refused, by name, where the maps are read
+                check_spread(spread, disp, f"{self.name} (its returned uncertainty)", EvalError)
+            return disp, {"uncertainty": spread}
         return self._as_map(out, "disparity"), {}
 
     def _as_map(self, value: Any, what: str) -> np.ndarray:

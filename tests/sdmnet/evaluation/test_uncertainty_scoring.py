@@ -220,3 +220,24 @@ def test_spread_lr_is_the_spread_plus_the_two_views_disagreement() -> None:
     assert 0 < finite.mean() < 1  # the border whose match leaves the right image takes the largest disagreement
     expected = maps["spread"] + np.where(finite, lr, lr[finite].max())
     np.testing.assert_allclose(maps["spread_lr"], expected, atol=1e-3)
+
+
+def test_a_callables_negative_or_nan_spread_is_one_line_and_writes_nothing(data: Path, tmp_path: Path) -> None:
+    """It was scored as it was: a spread in px below 0 widens no interval and ranks pixels backwards."""
+    from sdmnet.evaluation.methods import EvalError
+
+    for value, shown in ((-0.5, "-0.5"), (float("nan"), "nan")):
+
+        def predict(left: np.ndarray, right: np.ndarray, calib: object, value: float = value):
+            spread = np.ones(left.shape, np.float32)
+            spread[3, 4] = value
+            return truth(left.shape), spread
+
+        with pytest.raises(EvalError) as raised:
+            evaluate(data, predict, tmp_path / "eval", name="bad")
+        assert str(raised.value) == (
+            "bad (its returned uncertainty): 1 pixels of the uncertainty map are NaN, infinite or negative where the "
+            f"disparity is finite (first at row 3, col 4: {shown}); allowed: a spread in px, finite and >= 0 "
+            "wherever the disparity is finite"
+        )
+        assert not (tmp_path / "eval").exists()
