@@ -330,14 +330,15 @@ def test_a_callable_of_the_wrong_form_or_output_type_is_one_line_and_writes_noth
 def test_an_uncertainty_map_with_no_usable_pixel_leaves_the_intervals_uncalibrated(tmp_path: Path) -> None:
     data = tmp_path / "data"
     write_ours_dataset(data)
-    for name, value in (("nan", np.nan), ("zero", 0.0), ("negative", -1.0)):
 
-        def predict(left, right, calib, value=value):
-            return np.full(left.shape, 7.0), np.full(left.shape, value)
+    # A spread of 0 everywhere is a valid map that scales nothing (NaN or negative maps are refused: see
+    # tests/sdmnet/evaluation/test_uncertainty_scoring.py).
+    def predict(left, right, calib):
+        return np.full(left.shape, 7.0), np.zeros(left.shape)
 
-        doc = evaluate(data, predict, tmp_path / name, name=name)
-        calibration = doc["confidence"]["calibration"]
-        assert calibration["fitted"] is False and "finite and > 0 on" in calibration["why"], calibration
+    doc = evaluate(data, predict, tmp_path / "zero", name="zero")
+    calibration = doc["confidence"]["calibration"]
+    assert calibration["fitted"] is False and "finite and > 0 on" in calibration["why"], calibration
 
 
 def test_the_examples_stereobm_folder_names_the_pairs_and_refuses_a_missing_split(tmp_path: Path) -> None:
