@@ -94,17 +94,9 @@ def reference_path(key: dict[str, Any]) -> Path:
     return CACHE_DIR / f"render_reference_{digest}.npz"
 
 
-def reference_crop(
-    phantom: Phantom,
-    rig: RigConfig,
-    scene_cfg: SceneRenderConfig,
-    crop: tuple[int, int, int, int],
-    *,
-    spp: int,
-    seed: int,
-    key: dict,
-) -> Reference:
-    """A converged left-view crop: ``spp`` samples in passes of 1024 (max_depth 64), cached on disk by ``key``.
+def reference_crop(phantom: Phantom, rig: RigConfig, scene_cfg: SceneRenderConfig, key: dict) -> Reference:
+    """A converged left-view crop, cached on disk by ``key``: its ``crop``, ``spp`` samples in passes of 1024
+    (max_depth 64) from its ``seed``, so that what is rendered is always what the cache file's name says.
 
     Even passes sum into half A, odd passes into half B, so the cache also holds the reference's own noise level.
     ``key`` is :func:`reference_key`'s; a key that changed (another variant, package version or render code)
@@ -112,6 +104,8 @@ def reference_crop(
     """
     set_variant()
     import mitsuba as mi
+
+    crop, spp, seed = tuple(key["crop"]), int(key["spp"]), int(key["seed"])
 
     path = reference_path(key)
     if path.exists():
@@ -209,7 +203,7 @@ def bench_render(
     check_field_of_view(phantom, rig)
     crop = parse_crop(crop_text, rig.width, rig.height)
     key = reference_key(scene_path, rig, seed, crop, ref_spp, choice.variant)
-    ref = reference_crop(phantom, rig, scene_cfg, crop, spp=ref_spp, seed=seed, key=key)
+    ref = reference_crop(phantom, rig, scene_cfg, key)
     cw, ch = crop[2:]
     halves_db, floor_db = ref.noise_floor_db(float(ref.image.max()))
     print(

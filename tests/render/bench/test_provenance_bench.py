@@ -20,10 +20,11 @@ def test_bench_render_prints_the_denoiser_that_ran(tmp_path, monkeypatch, capsys
     monkeypatch.setattr(bench_render, "CACHE_DIR", tmp_path)
     monkeypatch.setattr(denoise, "oidn_available", lambda: False)
 
-    def flat_reference(phantom, rig, scene_cfg, crop, spp, seed, key):  # the lines, not the reference, are tested
+    def flat_reference(phantom, rig, scene_cfg, key):  # the lines, not the reference, are tested
         rng = np.random.default_rng(0)
+        crop = key["crop"]
         halves = [np.float32(0.5) + 0.01 * rng.standard_normal((crop[3], crop[2]), np.float32) for _ in range(2)]
-        return bench_render.Reference(0.5 * (halves[0] + halves[1]), *halves, spp=spp)
+        return bench_render.Reference(0.5 * (halves[0] + halves[1]), *halves, spp=key["spp"])
 
     monkeypatch.setattr(bench_render, "reference_crop", flat_reference)
     args = ["bench", "render", "--scene", "acrylic", "--rig", "tiny", "--quality", "draft", "--spp", "4"]
@@ -70,12 +71,12 @@ def test_a_stale_render_reference_is_rendered_again(tmp_path, monkeypatch):
     marker = np.full((8, 16), 7.0, np.float32)
     with bench_render.reference_path(key).open("wb") as handle:
         np.savez(handle, image=marker, half_a=marker, half_b=marker, spp=2048)
-    cached = bench_render.reference_crop(phantom, rig, cfg, crop, spp=2048, seed=0, key=key)
+    cached = bench_render.reference_crop(phantom, rig, cfg, key)
     np.testing.assert_array_equal(cached.image, marker)  # the key holds: read, not rendered
     real = provenance.installed_version
     monkeypatch.setattr(provenance, "installed_version", lambda p: "0.0.1" if p == "drjit" else real(p))
     stale = bench_render.reference_key(resolve_preset("acrylic"), rig, 0, crop, 2048, variant)
-    fresh = bench_render.reference_crop(phantom, rig, cfg, crop, spp=2048, seed=0, key=stale)
+    fresh = bench_render.reference_crop(phantom, rig, cfg, stale)
     assert fresh.spp == 2048 and not np.any(fresh.image == 7.0) and fresh.image.shape == (8, 16)
     assert sorted(tmp_path.glob("render_reference_*.npz")) == sorted(
         [bench_render.reference_path(key), bench_render.reference_path(stale)]
