@@ -98,7 +98,7 @@ def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder
     other users). An existing ``path`` must be a folder where ``kind`` is a folder or a dataset, and must not be
     one where it is a file. A ``folder`` output must not be a dataset's root or sample folder: a sample rendered
     there overwrites files the dataset's checksums record, and a run's files there make the folder one the factory
-    no longer recognises as its own.
+    no longer recognises as its own. No output may lie inside a sample folder either.
 
     Raises:
         OutputPathError: one line naming the path, the obstacle and what is allowed.
@@ -106,6 +106,12 @@ def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder
     path = Path(path)
     if path.exists():
         _check_existing_output(path, what, kind)
+    for parent in path.absolute().parents:  # a sample folder holds its own files only: validate counts the rest
+        if (parent / SAMPLE_CHECKSUMS_FILE).is_file():
+            raise OutputPathError(
+                f"{what} {path}: is inside {parent}, a sample of a dataset ({SAMPLE_CHECKSUMS_FILE}); choose "
+                f"another {what}, outside the sample folders"
+            )
     for existing in (path, *path.absolute().parents):
         if existing.exists():
             break

@@ -163,6 +163,28 @@ def test_an_out_of_the_wrong_kind_is_refused_before_anything_runs(argv, marker, 
     assert (sorted((p.name, p.read_bytes()) for p in out.iterdir()) if out.is_dir() else out.read_bytes()) == before
 
 
+@pytest.mark.parametrize("inner", ["ev", "ev/deeper", "sheet.png"])
+def test_an_out_inside_a_sample_folder_is_refused_before_anything_runs(inner, capsys, tmp_path) -> None:
+    """It was accepted: the sample folder then held another command's results beside its checksummed files."""
+    import render.cli
+    import sdmnet.cli
+
+    sample = tmp_path / "data" / "test" / "00016"
+    sample.mkdir(parents=True)
+    (sample / "checksums.json").write_text("{}")
+    out = sample / inner
+    argv = ["preview", str(tmp_path / "data")] if inner.endswith(".png") else None
+    code = (
+        render.cli.main([*argv, "--out", str(out)])
+        if argv
+        else sdmnet.cli.main(["eval", "--data", str(tmp_path / "data"), "--method", "sgbm", "--out", str(out)])
+    )
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert f"{out}: is inside {sample}, a sample of a dataset (checksums.json); choose another --out" in err
+    assert sorted(p.name for p in sample.iterdir()) == ["checksums.json"]
+
+
 def _job_parser(job, resumable: bool = False, raised: type[BaseException] | None = None) -> argparse.ArgumentParser:
     from phantom.common.cli import add_command
 
