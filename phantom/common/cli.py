@@ -24,7 +24,7 @@ from pathlib import Path
 
 from phantom.common.config import UserError
 from phantom.common.files import OUT_KINDS, OutputPathError, check_output_path
-from phantom.common.replace_out import finish, restore, set_aside
+from phantom.common.replace_out import finish, recover, restore, set_aside
 
 log = logging.getLogger("veinstereo")
 
@@ -245,9 +245,11 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
     if getattr(args, "func", None) is None:
         parser.print_help()
         return EXIT_USAGE
-    new_outputs = _new_outputs(args)
     replaced = _replaced_output(args)  # a results folder: filled afresh, an earlier result set aside meanwhile
     command = getattr(args, "command", args.func.__name__)  # "sdmnet eval": what the folder's record names
+    if replaced is not None:
+        recover(replaced, command)  # before the new outputs are noted: a folder put back is not new
+    new_outputs = _new_outputs(args)
     aside = None
     try:
         with _terminate_as_interrupt(replaced is not None):

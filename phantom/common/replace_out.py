@@ -9,7 +9,7 @@ found empty or absent), and :func:`finish` records what the folder holds (:data:
 earlier result once the new one is complete.
 
 A run killed outright (SIGKILL) leaves its aside behind; the next run into the same ``--out`` puts it back or
-removes it where the state tells which is right (:func:`_recover`), and otherwise names it in its refusal.
+removes it where the state tells which is right (:func:`recover`), and otherwise names it in its refusal.
 
 Only a folder this same command filled, holding nothing else (no other file, folder or link), is set aside. Anything
 else in a non-empty ``--out`` (a dataset, a training run, the user's own files, another command's results, an input
@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import secrets
 import shutil
 from collections.abc import Iterable, Iterator
@@ -74,33 +75,50 @@ def _recorded(folder: Path, command: str) -> set[str] | None:
 
 
 def _left_aside(out: Path) -> list[Path]:
-    """The hidden siblings ``.NAME.previous-XXXXXX`` that runs into ``out`` killed before their end left."""
-    return sorted(path for path in out.parent.glob(f".{out.name}{ASIDE_TAG}*") if path.is_dir()) if out.name else []
+    """The hidden siblings ``.NAME.previous-XXXXXX`` (six hex digits, as :func:`set_aside` names them) that runs
+    into ``out`` killed before their end left: folders only, matched by name exactly (no glob of ``NAME``)."""
+    if not out.name or not out.parent.is_dir():
+        return []
+    pattern = re.compile(rf"\.{re.escape(out.name)}{re.escape(ASIDE_TAG)}[0-9a-f]{{6}}")
+    found = [path for path in out.parent.iterdir() if pattern.fullmatch(path.name)]
+    return sorted(path for path in found if path.is_dir() and not path.is_symlink())
 
 
-def _recover(out: Path, command: str) -> None:
-    """Undo what a run of ``command`` killed outright (SIGKILL, a power cut) left beside ``out``.
+def _whole(folder: Path, command: str) -> bool:
+    """Whether ``folder`` holds a record of ``command`` and every file it lists (not an aside half removed)."""
+    recorded = _recorded(folder, command)
+    return recorded is not None and recorded <= _entries(folder)[0]
+
+
+def recover(out: Path, command: str) -> None:
+    """Undo what a run of ``command`` killed outright (SIGKILL, a power cut) left beside ``out``; call it before
+    the run looks at ``out`` (the command line does so before it notes which outputs are new).
 
     Killed after it set the earlier result aside and before it wrote anything, it left ``out`` absent or empty:
-    the one aside holding a record of ``command`` is renamed back, so this run replaces it as usual (and restores
-    it if it fails). Killed while removing the earlier result after its own was recorded complete, it left a part
-    of that aside: with ``out`` recorded by ``command``, every aside is older and is removed. A killed run's
-    half-written ``out`` (no record) is left alone, and refused with the aside named.
+    the one aside holding a whole result of ``command`` is renamed back, so this run replaces it as usual (and
+    restores it if it fails). Killed while removing the earlier result after its own was recorded complete, it
+    left a part of that aside: with ``out`` a whole result of ``command``, the asides that still hold a record of
+    ``command`` are older results and are removed. Anything else (a half-written ``out``, an aside of another
+    command or without a record, a user's folder of a similar name) is left alone; a refusal names such an aside.
     """
     asides = _left_aside(out)
-    if not asides:
+    if not asides or out.is_symlink():
         return
-    if not out.exists() or (out.is_dir() and not out.is_symlink() and not any(out.iterdir())):
-        earlier = [path for path in asides if _recorded(path, command) is not None]
-        if len(earlier) == 1:
-            if out.exists():
-                out.rmdir()
-            earlier[0].rename(out)
-            log.warning("%s: put back the earlier result that a killed run had set aside in %s", out, earlier[0])
-    elif out.is_dir() and not out.is_symlink() and _recorded(out, command) is not None:
-        for path in asides:
-            shutil.rmtree(path, ignore_errors=True)
-            log.warning("%s: removed %s, an earlier result a killed run had not finished removing", out, path)
+    try:
+        if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+            earlier = [path for path in asides if _whole(path, command)]
+            if len(earlier) == 1:
+                if out.exists():
+                    out.rmdir()
+                earlier[0].rename(out)
+                log.warning("%s: put back the earlier result that a killed run had set aside in %s", out, earlier[0])
+        elif out.is_dir() and _whole(out, command):
+            for path in asides:
+                if _recorded(path, command) is not None:
+                    shutil.rmtree(path, ignore_errors=True)
+                    log.warning("%s: removed %s, an earlier result a killed run had not finished removing", out, path)
+    except OSError as exc:  # nothing is lost: the aside stays where it is, and a refusal names it
+        log.warning("%s: could not undo what a killed run left (%s)", out, exc)
 
 
 def set_aside(out: Path, command: str, inputs: Iterable[str | Path] = (), what: str = "--out") -> Aside:
@@ -128,7 +146,6 @@ def set_aside(out: Path, command: str, inputs: Iterable[str | Path] = (), what: 
             )
         return OutputPathError(f"{what} {out}: {why}{note}")
 
-    _recover(out, command)
     if not out.is_dir() or not any(out.iterdir()):
         return Aside(out, None, out.is_dir())
     if out.is_symlink():
@@ -193,6 +210,7 @@ def replaced(out: str | Path, command: str, what: str = "out") -> Iterator[Path]
     """``with replaced(out, "sdmnet eval"):`` the Python calls' form of what the command line does around a
     command (:func:`set_aside`, then :func:`finish`, or :func:`restore` on any exception)."""
     out = Path(out)
+    recover(out, command)
     aside = set_aside(out, command, what=what)
     try:
         yield out
@@ -202,4 +220,4 @@ def replaced(out: str | Path, command: str, what: str = "out") -> Iterator[Path]
     finish(aside, command)
 
 
-__all__ = ["RECORD_FILE", "Aside", "finish", "replaced", "restore", "set_aside"]
+__all__ = ["RECORD_FILE", "Aside", "finish", "recover", "replaced", "restore", "set_aside"]

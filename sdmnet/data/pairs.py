@@ -12,8 +12,9 @@ listing thousands of pairs costs milliseconds per pair and no image memory. A pa
 an image that cannot be read or a name without its partner stops with one line naming the file; with
 ``skip_bad`` such pairs are left out, each logged, and counted in :attr:`Discovery.skipped`. A header can be whole
 while the pixels after it are cut short, so ``skip_bad`` also reads every pair once whole: both views, and the
-labels, masks and calibration beside them (a full read, only when asked for). A pair whose label is cut short or of
-another size is then left out too; without ``skip_bad`` such a file stops the command when it is read.
+labels, masks and calibration beside them where the caller reads those (a full read, only when asked for). A pair
+whose label is cut short or of another size is then left out of scoring too; ``predict`` and the training pairs,
+which read no labels, keep it. Without ``skip_bad`` such a file stops the command when it is read.
 """
 
 from __future__ import annotations
@@ -131,13 +132,13 @@ def _check_sizes(refs: list[PairRef], problems: list[str]) -> list[PairRef]:
     return kept
 
 
-def _check_pixels(refs: list[PairRef], problems: list[str]) -> list[PairRef]:
-    """Read every pair whole (views, labels, masks, calibration); keep the pairs that read (a truncated file's header
-    may be whole, and a label may be cut short or of another size)."""
+def _check_pixels(refs: list[PairRef], problems: list[str], labels: bool) -> list[PairRef]:
+    """Read every pair (both views; with ``labels`` also the labels, masks and calibration); keep the pairs that
+    read (a truncated file's header may be whole, and a label may be cut short or of another size)."""
     kept = []
     for ref in refs:
         try:
-            ref.load()
+            ref.load() if labels else ref.load_images()
         except (FormatError, ReaderError) as exc:
             problems.append(str(exc))
             continue
@@ -169,6 +170,7 @@ def find_pairs(
     left: str | Path | None = None,
     right: str | Path | None = None,
     skip_bad: bool = False,
+    labels: bool = True,
 ) -> Discovery:
     """The stereo pairs of one split of a folder, in name order, not read yet.
 
@@ -181,6 +183,8 @@ def find_pairs(
             supplies ``calib.txt`` and ``disp/`` if given.
         skip_bad: leave out (and log) pairs with a problem instead of stopping at the first; every pair is then
             read once whole here (views, labels, masks, calibration), so that a truncated file is found too.
+        labels: whether the caller reads the labels, masks and calibration (scoring, validation); False (``predict``,
+            the training pairs) reads only the views under ``skip_bad``, so that a label nobody reads skips nothing.
 
     Returns:
         The :class:`Discovery` (``pairs`` each with its (H, W) from the headers; ``split`` the split read, ``""``
@@ -236,7 +240,7 @@ def find_pairs(
             )
     refs = _check_sizes(refs, problems)
     if skip_bad:
-        refs = _check_pixels(refs, problems)
+        refs = _check_pixels(refs, problems, labels)
     if problems and not skip_bad:
         more = f" ({len(problems) - 1} more problems)" if len(problems) > 1 else ""
         raise FormatError(f"{problems[0]}{more}; --skip-bad leaves such pairs out and goes on")

@@ -312,9 +312,9 @@ def prediction_jobs(
             )
         return [(PairRef(Path(left).stem, "folders", Path(left), Path(right)), calib, out)]
     if input is None:
-        pairs = find_pairs(left=left, right=right, skip_bad=skip_bad).pairs
+        pairs = find_pairs(left=left, right=right, skip_bad=skip_bad, labels=False).pairs
     else:
-        pairs = find_pairs(input, split, skip_bad=skip_bad).pairs
+        pairs = find_pairs(input, split, skip_bad=skip_bad, labels=False).pairs
     if len(pairs) == 1 and input is not None and pairs[0].folder == Path(input):
         return [(pairs[0], calib or pairs[0].calib, out)]
     lacking = [ref.name for ref in pairs if ref.calib is None] if calib is None else []

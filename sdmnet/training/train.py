@@ -107,7 +107,7 @@ class Trainer:
         self.progress = progress and self.dist.is_main
         check_loader(loader)
         t = config.train
-        found = find_pairs(data_dir, "train", left=left, right=right, skip_bad=skip_bad)
+        found = find_pairs(data_dir, "train", left=left, right=right, skip_bad=skip_bad, labels=False)
         self.skipped = found.skipped
         pairs_root = data_dir if left is None else None  # beside --left/--right: calib.txt, disp/
         self.split = split_validation(

@@ -337,7 +337,10 @@ def test_sigterm_ends_a_results_command_as_ctrl_c_does(tmp_path) -> None:
 
 def test_a_rerun_puts_back_or_removes_what_a_killed_run_left_aside(tmp_path, capsys, caplog) -> None:
     """SIGKILL (or a power cut) ends a run without restore or finish: its hidden aside folder was left for good."""
+    import shutil
+
     from phantom.common.cli import run_main
+    from phantom.common.replace_out import RECORD_FILE
 
     out = tmp_path / "scores"
     assert run_main(_job_parser(_scores), ["job", "--out", str(out), "--samples", "4"]) == 0
@@ -347,11 +350,36 @@ def test_a_rerun_puts_back_or_removes_what_a_killed_run_left_aside(tmp_path, cap
     assert run_main(_job_parser(_scores, raised=KeyboardInterrupt), ["job", "--out", str(out)]) == 130
     assert _tree(out) == complete and sorted(p.name for p in tmp_path.iterdir()) == ["scores"]  # back, and kept
     assert "put back the earlier result that a killed run had set aside" in caplog.text
-    # Killed while removing the earlier result after the new one was recorded: a part of the aside is left.
-    (tmp_path / ".scores.previous-1b1b1b" / "samples").mkdir(parents=True)
-    (tmp_path / ".scores.previous-1b1b1b" / "samples" / "3.txt").write_text("3 of 4")
+    # Killed while removing the earlier result after the new one was recorded: a part of the aside is left, its
+    # record among it. A folder of a similar name that no run of this command set aside stays: a user's own, and
+    # another command's aside.
+    partial = tmp_path / ".scores.previous-1b1b1b"
+    (partial / "samples").mkdir(parents=True)
+    (partial / "samples" / "3.txt").write_text("3 of 4")
+    (partial / RECORD_FILE).write_text((out / RECORD_FILE).read_text())
+    mine = tmp_path / ".scores.previous-final"
+    mine.mkdir()
+    other = tmp_path / ".scores.previous-3d3d3d"
+    other.mkdir()
+    (other / RECORD_FILE).write_text(json.dumps({"command": "tool other", "files": []}))
     assert run_main(_job_parser(_scores), ["job", "--out", str(out), "--samples", "2"]) == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["scores"] and _tree(out)["summary.md"] == "2 samples"
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["scores", mine.name, other.name])
+    assert _tree(out)["summary.md"] == "2 samples"
+    mine.rmdir()
+    shutil.rmtree(other)
+    # Put back, then refused (an input of the run inside it): the earlier result stays, it is not a new --out.
+    before = _tree(out)
+    out.rename(tmp_path / ".scores.previous-4e4e4e")
+    inside = ["--input", str(out / "summary.md")]
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out), *inside]) == 2
+    assert _tree(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["scores"]
+    capsys.readouterr()
+    # An aside cut short while it was removed (its files no longer all there) is not put back as the result.
+    (out / "summary.md").unlink()
+    out.rename(tmp_path / ".scores.previous-5f5f5f")
+    assert run_main(_job_parser(_scores), ["job", "--out", str(out), "--samples", "1"]) == 0
+    assert _tree(out)["summary.md"] == "1 samples" and (tmp_path / ".scores.previous-5f5f5f").is_dir()
+    shutil.rmtree(tmp_path / ".scores.previous-5f5f5f")
     # Killed while writing: a half-written --out without a record is not guessed at; the refusal says what to do.
     out.rename(tmp_path / ".scores.previous-2c2c2c")
     out.mkdir()

@@ -158,6 +158,9 @@ def test_skip_bad_also_leaves_out_a_label_cut_short_or_of_another_size(tmp_path:
     kept = find_pairs(tmp_path, "test", skip_bad=True)
     assert [ref.name for ref in kept.pairs] == ["00001", "00003"]
     assert [problem.split(": ")[0] for problem in kept.skipped] == [str(cut), str(small)]
+    # predict and the training pairs read no labels: a bad label there skips nothing.
+    unread = find_pairs(tmp_path, "test", skip_bad=True, labels=False)
+    assert len(unread.pairs) == 4 and unread.skipped == []
 
 
 def test_kitti_raw_matches_left_and_right_by_frame(tmp_path: Path) -> None:
