@@ -5,7 +5,8 @@
 hash), and ``dataset_hash``: :func:`split_records` makes them, :func:`dataset_hash` names the data folder from its
 manifest, :func:`pair_difference` says how two lists of pair records differ, and :func:`check_resume_pairs` refuses
 a resume whose checkpoint trained on other pairs (or predates the records) with one line. :func:`check_run_folder`
-refuses a run folder that is not one (another command's results, a user's own files) before anything is written.
+refuses a run folder that is not one (another command's results, a config.json of another kind) before anything is
+written.
 """
 
 from __future__ import annotations
@@ -132,13 +133,24 @@ def _run_file(name: str) -> bool:
     return name in RUN_FILES or any(name.startswith(f".{run}.") and ".tmp" in name for run in RUN_FILES)
 
 
+def _run_config(path: Path) -> bool:
+    """Whether ``path`` is the ``config.json`` of a training run (its ``config`` table with ``model`` and ``train``)."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and isinstance(doc.get("config"), dict) and {"model", "train"} <= set(doc["config"])
+
+
 def check_run_folder(out_dir: Path, resume: bool) -> None:
-    """Refuse, in one line, a run folder that a fresh run (or a resume) must not write into.
+    """Refuse, in one line, a run folder that a fresh run (or a resume) must not write into; clear a stopped one.
 
     A resume needs ``ckpt.pt``; a fresh run refuses one (it would be overwritten), a folder of another command's
-    results (its :data:`phantom.common.replace_out.RECORD_FILE`) and any file a run does not write (a user's own
-    folder). What a run stopped before its first checkpoint left (``config.json``, ``log.jsonl``, a temporary
-    file) is replaced, with a warning that says so.
+    results (its :data:`phantom.common.replace_out.RECORD_FILE`), a ``config.json`` that is not a run's, and a
+    run's file without a run's ``config.json`` beside it. What a run stopped before its first checkpoint left
+    (``config.json``, ``log.jsonl``, ``best.pt``, the curve, a temporary file) is removed with a warning naming
+    the files, so that none of it stays beside the new run's (a ``best.pt`` the new run never replaces). Other
+    files (a log that ``tee`` or a scheduler writes there) are left as they are.
 
     Raises:
         UserError: one line naming the folder and the file in the way.
@@ -157,18 +169,23 @@ def check_run_folder(out_dir: Path, resume: bool) -> None:
         except (OSError, ValueError, KeyError, TypeError):
             command = "another command"
         raise UserError(f"{out_dir}: holds the results of {command}; a training run needs a folder of its own")
-    foreign = [name for name in names if not _run_file(name)]
-    if foreign:
-        more = f" (and {len(foreign) - 1} more)" if len(foreign) > 1 else ""
+    stale = [name for name in names if _run_file(name)]
+    if "config.json" in names and not _run_config(out_dir / "config.json"):
         raise UserError(
-            f"{out_dir}: holds {foreign[0]}{more}, which a training run does not write; allowed: a new or empty "
-            "folder, or a run folder with ckpt.pt to --resume"
+            f"{out_dir}: holds a config.json that is not a training run's; allowed: a new or empty folder, or a run "
+            "folder (with ckpt.pt to --resume)"
         )
-    if names:
+    if stale and "config.json" not in names:
+        raise UserError(
+            f"{out_dir}: holds {stale[0]} but no training run's config.json beside it; move it out, or use a new --out"
+        )
+    if stale:
+        for name in stale:
+            (out_dir / name).unlink()
         log.warning(
-            "%s: a run stopped before its first checkpoint left %s; starting afresh over them",
+            "%s: removed %s, left by a run stopped before its first checkpoint; starting afresh",
             out_dir,
-            ", ".join(names),
+            ", ".join(stale),
         )
 
 
