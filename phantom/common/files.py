@@ -107,7 +107,7 @@ def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder
     if path.exists():
         _check_existing_output(path, what, kind)
     for parent in path.absolute().parents:  # a sample folder holds its own files only: validate counts the rest
-        if (parent / SAMPLE_CHECKSUMS_FILE).is_file():
+        if (parent / SAMPLE_CHECKSUMS_FILE).is_file() and (parent / "im0.png").is_file():
             raise OutputPathError(
                 f"{what} {path}: is inside {parent}, a sample of a dataset ({SAMPLE_CHECKSUMS_FILE}); choose "
                 f"another {what}, outside the sample folders"

@@ -96,13 +96,15 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_DECODED_CHUNKS = (b"IHDR", b"PLTE", b"IDAT")  # a bad CRC elsewhere (text, IEND) is only a warning to libpng
 
 
 def check_png_chunks(raw: bytes, path: Path) -> None:
     """Walk a PNG's chunks (length, type, data, CRC-32) up to ``IEND``; a file cut short or corrupted is one line.
 
     libpng would find the same faults while decoding, but it prints its own line to stderr before OpenCV gives
-    up, so they are found here first. A chunk's CRC covers its type and data (PNG specification, section 5.3).
+    up, so they are found here first. A chunk's CRC covers its type and data (PNG specification, section 5.3);
+    only the chunks the pixels are decoded from are checked, as libpng only warns about the others.
     """
     offset = len(PNG_SIGNATURE)
     while True:
@@ -117,7 +119,7 @@ def check_png_chunks(raw: bytes, path: Path) -> None:
                 f"the file ends at {len(raw)}"
             )
         (crc,) = struct.unpack(">I", raw[end - 4 : end])
-        if zlib.crc32(raw[offset + 4 : end - 4]) != crc:
+        if kind in _DECODED_CHUNKS and zlib.crc32(raw[offset + 4 : end - 4]) != crc:
             raise FormatError(
                 f"{path}: PNG image corrupted: chunk {kind.decode('latin-1')} at byte {offset} fails its CRC"
             )

@@ -168,10 +168,12 @@ def test_an_out_inside_a_sample_folder_is_refused_before_anything_runs(inner, ca
     """It was accepted: the sample folder then held another command's results beside its checksummed files."""
     import render.cli
     import sdmnet.cli
+    from phantom.common.files import check_output_path
 
     sample = tmp_path / "data" / "test" / "00016"
     sample.mkdir(parents=True)
     (sample / "checksums.json").write_text("{}")
+    (sample / "im0.png").write_bytes(b"")
     out = sample / inner
     argv = ["preview", str(tmp_path / "data")] if inner.endswith(".png") else None
     code = (
@@ -182,7 +184,10 @@ def test_an_out_inside_a_sample_folder_is_refused_before_anything_runs(inner, ca
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1, err
     assert f"{out}: is inside {sample}, a sample of a dataset (checksums.json); choose another --out" in err
-    assert sorted(p.name for p in sample.iterdir()) == ["checksums.json"]
+    assert sorted(p.name for p in sample.iterdir()) == ["checksums.json", "im0.png"]
+    # A folder that merely holds a file of that name (a download's checksums) is not a sample.
+    (sample / "im0.png").unlink()
+    check_output_path(out)
 
 
 def _job_parser(job, resumable: bool = False, raised: type[BaseException] | None = None) -> argparse.ArgumentParser:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import re
+import struct
+import zlib
 
 import cv2
 import numpy as np
@@ -79,6 +81,11 @@ def test_a_png_cut_short_or_corrupted_is_one_line_and_libpng_prints_nothing(tmp_
         assert capfd.readouterr().err == ""  # no libpng line before the error
     with pytest.raises(FormatError, match=r": is a folder, not a file$"):
         read_png(tmp_path)
+    # A bad CRC in a chunk the pixels do not come from (text) is only libpng's warning: OpenCV reads the image.
+    text = b"tEXt" + b"Comment\x00made elsewhere"
+    chunk = struct.pack(">I", len(text) - 4) + text + struct.pack(">I", (zlib.crc32(text) + 1) & 0xFFFFFFFF)
+    (tmp_path / "text.png").write_bytes(whole[:33] + chunk + whole[33:])  # after IHDR (8 + 25 bytes)
+    np.testing.assert_array_equal(read_png(tmp_path / "text.png"), image)
 
 
 def test_calib_round_trip_and_depth_by_hand(tmp_path) -> None:
