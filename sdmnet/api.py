@@ -233,9 +233,7 @@ def evaluate(
         SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
-    check_flags(right_view=right_view, allow_seen=allow_seen)
-    if not isinstance(device, str):  # the torch device of a checkpoint, checked in full where one is loaded
-        raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
+    check_switches(right_view=right_view, allow_seen=allow_seen, device=device)
     if name is not None:
         check_method_name(str(name), "name")
     inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
@@ -285,9 +283,7 @@ def compare(
         ``{method name: its metrics.json document}``.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
-    check_flags(right_view=right_view, allow_seen=allow_seen)
-    if not isinstance(device, str):  # the torch device of a checkpoint, checked in full where one is loaded
-        raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
+    check_switches(right_view=right_view, allow_seen=allow_seen, device=device)
     if out is None:
         raise EvalError("out: compare needs an output folder")
     if methods is None or isinstance(methods, str | Path) or not isinstance(methods, Mapping | Sequence):
@@ -338,6 +334,14 @@ def check_flags(**flags: Any) -> None:
     for key, value in flags.items():
         if not isinstance(value, bool):
             raise EvalError(f"{key} = {value!r}: allowed: True or False")
+
+
+def check_switches(*, right_view: Any, allow_seen: Any, device: Any) -> None:
+    """The switches of :func:`evaluate` and :func:`compare`: two bools (:func:`check_flags`) and the device's name,
+    a str (checked in full where a checkpoint is loaded)."""
+    check_flags(right_view=right_view, allow_seen=allow_seen)
+    if not isinstance(device, str):
+        raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
 
 
 def _tunes(method: Any) -> bool:

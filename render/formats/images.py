@@ -132,7 +132,6 @@ def read_png(path: str | Path) -> np.ndarray:
     """Read a PNG unchanged (uint8 or uint16; colour comes back in RGB order)."""
     import cv2
 
-    path = Path(path) if isinstance(path, str | Path) else path
     raw = _read_bytes(path)
     if raw.startswith(PNG_SIGNATURE):
         check_png_chunks(raw, path)
@@ -142,6 +141,17 @@ def read_png(path: str | Path) -> np.ndarray:
     if data.ndim == 3:
         data = cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
     return data
+
+
+def check_bit_depths(first: np.ndarray, second: np.ndarray, where: object, names: tuple[str, str]) -> None:
+    """Refuse two views of a pair decoded at two bit depths (one line naming ``where`` and each view's ``names``):
+    each is scaled by its own type's range, so a 12-bit camera's counts in 16 bits beside an 8-bit view would
+    compare an image at most 1/16 of full range with a full-range one."""
+    bits = [8 * image.dtype.itemsize for image in (first, second)]
+    if bits[0] != bits[1]:
+        raise FormatError(
+            f"{where}: {names[0]} is {bits[0]}-bit and {names[1]} {bits[1]}-bit; allowed: both views of one bit depth"
+        )
 
 
 def image_to_float(image: np.ndarray) -> np.ndarray:

@@ -29,7 +29,15 @@ from typing import Any
 import numpy as np
 
 from render.formats.calib import Calib, read_calib, write_calib
-from render.formats.images import FormatError, image_to_float, read_pfm, read_png, write_pfm, write_png
+from render.formats.images import (
+    FormatError,
+    check_bit_depths,
+    image_to_float,
+    read_pfm,
+    read_png,
+    write_pfm,
+    write_png,
+)
 
 # -------------------------------------------------------------------------------------------- sample
 SAMPLE_IMAGES = ("im0.png", "im1.png")
@@ -82,11 +90,7 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
     raw1 = check_plane(read_png(path / "im1.png"), path / "im1.png")
     if raw0.shape != raw1.shape:
         raise FormatError(f"{path}: im0.png {raw0.shape} and im1.png {raw1.shape} differ in size")
-    if raw0.dtype != raw1.dtype:  # each is scaled by its own type's range: 12-bit counts in 16 bits would be dark
-        raise FormatError(
-            f"{path}: im0.png is {8 * raw0.dtype.itemsize}-bit and im1.png {8 * raw1.dtype.itemsize}-bit; "
-            "allowed: both views of one bit depth"
-        )
+    check_bit_depths(raw0, raw1, path, ("im0.png", "im1.png"))
     im0, im1 = image_to_float(raw0), image_to_float(raw1)
     sample = Sample(path=path, im0=im0, im1=im1, calib=read_calib(path / "calib.txt"))
     if labels:

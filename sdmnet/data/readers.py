@@ -46,6 +46,7 @@ from render.formats import (
     read_png,
 )
 from render.formats.calib import CALIB_LIMITS, check_intrinsics
+from render.formats.images import check_bit_depths
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.data.masks import label_masks
 
@@ -104,11 +105,8 @@ def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
 
 
 def read_views(left: Path, right: Path, where: Path | str) -> tuple[np.ndarray, np.ndarray]:
-    """Both views of a pair as (H, W) float32 grey in [0, 1], of one size and one bit depth.
-
-    Each view is scaled by its own type's full range, so an 8-bit view beside a 16-bit one would compare a
-    12-bit camera's counts stored in 16 bits (at most 1/16 of full range) with a full-range 8-bit image: the
-    pair is refused instead.
+    """Both views of a pair as (H, W) float32 grey in [0, 1], of one size and one bit depth
+    (:func:`render.formats.images.check_bit_depths`).
 
     Raises:
         FormatError: a view that cannot be read, views of two sizes or two bit depths (one line naming ``where``).
@@ -116,12 +114,7 @@ def read_views(left: Path, right: Path, where: Path | str) -> tuple[np.ndarray, 
     raw = read_png(left), read_png(right)
     views = _grey(raw[0]), _grey(raw[1])
     check_pair(*views, where)
-    bits = [8 * image.dtype.itemsize for image in raw]
-    if bits[0] != bits[1]:
-        raise FormatError(
-            f"{where}: left image is {bits[0]}-bit and right image {Path(right).name} {bits[1]}-bit; "
-            "allowed: both views of one bit depth"
-        )
+    check_bit_depths(*raw, where, ("left image", f"right image {Path(right).name}"))
     return views
 
 
