@@ -171,6 +171,7 @@ def find_pairs(
     right: str | Path | None = None,
     skip_bad: bool = False,
     labels: bool = True,
+    whole: bool = True,
 ) -> Discovery:
     """The stereo pairs of one split of a folder, in name order, not read yet.
 
@@ -185,6 +186,8 @@ def find_pairs(
             read once whole here (views, labels, masks, calibration), so that a truncated file is found too.
         labels: whether the caller reads the labels, masks and calibration (scoring, validation); False (``predict``,
             the training pairs) reads only the views under ``skip_bad``, so that a label nobody reads skips nothing.
+        whole: whether ``split=""`` may read a folder that has split folders whole (``predict``); False (scoring)
+            refuses it, so that no split's pairs are scored beside another's (training's and tuning's among them).
 
     Returns:
         The :class:`Discovery` (``pairs`` each with its (H, W) from the headers; ``split`` the split read, ``""``
@@ -214,18 +217,23 @@ def find_pairs(
         layout = LAYOUTS[fmt]
         root = layout.dataset_root(root)
         folder = split_dir(root, split)
+        present = [name for names in SPLIT_ALIASES.values() for name in names if (root / name).is_dir()]
+        if not whole and split in ("", ".") and present:
+            raise ReaderError(
+                f"{root}: --split {split!r} would score its {', '.join(present)} folders together; "
+                "allowed: one split (train, val, test)"
+            )
         if folder == root and split not in ("", ".", *SPLIT_ALIASES):
             raise ReaderError(f"{root}: no '{split}' folder; allowed: train, val, test (or a folder name under {root})")
         planned = planned_samples(root, split) if fmt == "veinstereo" and split not in ("", ".") else None
         if folder == root and split not in ("", "."):
-            others = [name for names in SPLIT_ALIASES.values() for name in names if (root / name).is_dir()]
             if planned:
                 raise ReaderError(
                     f"{root}: no '{split}' sample yet, of {planned} planned: the dataset is unfinished (run the same "
                     "vein-factory dataset command again to finish it)"
                 )
-            if others:  # never read another split in place of the one asked for
-                raise ReaderError(f"{root}: no '{split}' split (it has {', '.join(others)})")
+            if present:  # never read another split in place of the one asked for
+                raise ReaderError(f"{root}: no '{split}' split (it has {', '.join(present)})")
             log.info("%s has no '%s' folder: reading the whole folder", root, split)
         read = split if folder != root else ""
         refs = layout.list_pairs(folder, problems)

@@ -154,7 +154,7 @@ def check_before_scoring(
     others are built (SGBM tunes and stores its parameters): a refusal leaves nothing behind."""
     if not any(is_checkpoint_method(m) for m in methods):
         return
-    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad, whole=False)
     records = scored_records(found.pairs[:limit], found.split)
     check_unseen(
         methods, records, held_out=found.held_out, allow_seen=allow_seen, data=str(data), split=split, warn=False

@@ -203,7 +203,7 @@ def checked_split(
     """The pairs of ``split`` to score (the first ``limit``), once every method has checked its files
     (:func:`check_methods`) and no checkpoint trained on them (:func:`check_unseen`): the steps before anything
     runs, shared by ``eval`` and ``compare``."""
-    found = find_pairs(data, split, fmt, skip_bad=skip_bad)
+    found = find_pairs(data, split, fmt, skip_bad=skip_bad, whole=False)
     refs = found.pairs[:limit]
     check_methods(methods, found.pairs, refs)
     records = scored_records(refs, found.split)

@@ -253,7 +253,7 @@ def sgbm_for_split(
     from sdmnet.data.pairs import find_pairs, has_split
 
     data = Path(data)
-    scored_refs = find_pairs(data, split, fmt, skip_bad=skip_bad).pairs
+    scored_refs = find_pairs(data, split, fmt, skip_bad=skip_bad, whole=False).pairs
     scored = {str(Path(ref.path).resolve()) for ref in scored_refs if ref.path is not None}
     hashes = PairHasher()
     scored_content: dict[str, str] = {}

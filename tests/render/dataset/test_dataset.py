@@ -70,6 +70,9 @@ def test_bad_split_shard_and_preset_are_one_line_errors(tmp_path, scene) -> None
     with pytest.raises(DatasetError, match="out of range"):
         parse_shard("3/3")
     out = tmp_path / "ds"
+    with pytest.raises(DatasetError, match=r"^--shard 0/5: more shards than the dataset's 4 samples; allowed: N <= 4$"):
+        generate(make(scene), out, sample_fn=fake_sample, shard=(0, 5), progress=False)
+    assert not out.exists()
     with pytest.raises(UserError, match="unknown rig 'nope'"):
         generate(make(scene, rig="nope"), out, sample_fn=fake_sample, progress=False)
     with pytest.raises(UserError, match="unknown quality 'nope'"):

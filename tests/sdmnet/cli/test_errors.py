@@ -128,6 +128,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("eval --data {data} --checkpoint {garbage} --out {out}", ("{garbage}", "checkpoint")),
     ("eval --data {data} --method nosuch --out {out}", ("--method", "'nosuch'", "'sgbm'")),
     ("eval --data {data} --split nosuch --method sgbm --out {out}", ("{data}", "'nosuch'", "train, val, test")),
+    ("eval --data {data} --split . --method sgbm --out {out}", ("{data}", "--split '.'", "train, test, val folders")),
+    ("compare --data {data} --split . --sgbm --out {out}", ("{data}", "--split '.'", "allowed: one split")),
     (f"{SGBM} --limit 0 --out {{out}}", ("--limit", "0", ">= 1")),
     (f"{SGBM} --error-max -1 --out {{out}}", ("--error-max", "-1.0", "> 0.0")),
     (f"{SGBM} --error-max inf --out {{out}}", ("--error-max", "inf", "> 0.0")),
