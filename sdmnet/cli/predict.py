@@ -8,7 +8,8 @@ from pathlib import Path
 from phantom.common.cli import add_command
 from sdmnet.cli.options import add_method_arguments, inference_options
 from sdmnet.evaluation.methods import load_method
-from sdmnet.reconstruction.predict import predict_all, prediction_jobs
+from sdmnet.reconstruction.jobs import prediction_jobs
+from sdmnet.reconstruction.predict import predict_all
 
 
 def predict_command(args: argparse.Namespace) -> int:
@@ -30,7 +31,7 @@ def predict_command(args: argparse.Namespace) -> int:
         device=args.device,
         inference=inference_options(args),
     )
-    for target in predict_all(method, jobs, args.vessel_mask, args.calibration):
+    for target in predict_all(method, jobs, args.vessel_mask, args.calibration, skip_bad=args.skip_bad):
         print(target)
     return 0
 

@@ -13,8 +13,9 @@ an image that cannot be read or a name without its partner stops with one line n
 ``skip_bad`` such pairs are left out, each logged, and counted in :attr:`Discovery.skipped`. A header can be whole
 while the pixels after it are cut short, so ``skip_bad`` also reads every pair once whole: both views, and the
 labels, masks and calibration beside them where the caller reads those (a full read, only when asked for). A pair
-whose label is cut short or of another size is then left out of scoring too; ``predict`` and the training pairs,
-which read no labels, keep it. Without ``skip_bad`` such a file stops the command when it is read.
+whose label is cut short or of another size is then left out of scoring too; the training pairs, which read no
+labels, keep it (``predict`` checks the calibration and vessel label it reads itself,
+:func:`sdmnet.reconstruction.jobs.readable_jobs`). Without ``skip_bad`` such a file stops the command when it is read.
 """
 
 from __future__ import annotations

@@ -38,12 +38,12 @@ import numpy as np
 
 from phantom.common.files import atomic_path, atomic_write_json
 from render.formats import Calib, FormatError, read_calib, read_png, write_pfm, write_png
-from sdmnet.data.pairs import PairRef, find_pairs, image_header
-from sdmnet.data.readers import check_calib_size, check_pair, read_any_calib, read_views
+from sdmnet.data.readers import check_calib_size, read_views
 from sdmnet.evaluation.figures import colorize_disparity, colorize_error, write_rgb
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.uncertainty import interval_measures
 from sdmnet.reconstruction.intervals import depth_interval, method_scale, scale_for
+from sdmnet.reconstruction.jobs import read_job_calib, readable_jobs
 from sdmnet.window import warn_at_edges, window_of
 
 log = logging.getLogger(__name__)
@@ -281,77 +281,16 @@ def write_maps(out: Path, maps: dict[str, np.ndarray]) -> list[str]:
     return files
 
 
-def prediction_jobs(
-    out: Path,
-    *,
-    input: str | Path | None = None,
-    left: str | Path | None = None,
-    right: str | Path | None = None,
-    calib: str | Path | None = None,
-    split: str = "",
-    skip_bad: bool = False,
-) -> list[tuple[PairRef, Path | None, Path]]:
-    """(pair, calib file or None, output folder) of each pair to predict.
-
-    ``input`` is a folder in any layout of :mod:`sdmnet.data.pairs` (only ``split`` of it if given); ``left`` and
-    ``right`` are two images, or two folders of images matched by file name. ``calib`` applies to every pair
-    (else each pair's own, if its layout has one). Each pair writes into ``out/NAME``; a single pair given by
-    its files, or a sample folder given itself, writes straight into ``out``.
-
-    Raises:
-        EvalError: neither ``input`` nor both ``left`` and ``right``.
-    """
-    calib = Path(calib) if calib else None
-    if input is None and not (left and right):
-        raise EvalError("give --left and --right (two images, or two folders of images), or --input FOLDER")
-    if input is None and not Path(left).is_dir():
-        if calib is None:
-            raise EvalError(
-                "--calib CALIB.txt is needed for a single pair (depth and points need its focal length and "
-                "baseline); for the disparity only, give two folders: --left DIR --right DIR"
-            )
-        return [(PairRef(Path(left).stem, "folders", Path(left), Path(right)), calib, out)]
-    if input is None:
-        pairs = find_pairs(left=left, right=right, skip_bad=skip_bad, labels=False).pairs
-    else:
-        pairs = find_pairs(input, split, skip_bad=skip_bad, labels=False).pairs
-    if len(pairs) == 1 and input is not None and pairs[0].folder == Path(input):
-        return [(pairs[0], calib or pairs[0].calib, out)]
-    lacking = [ref.name for ref in pairs if ref.calib is None] if calib is None else []
-    if lacking:
-        shown = ", ".join(lacking[:4]) + (", ..." if len(lacking) > 4 else "")
-        log.warning(
-            "%d of %d pairs have no calibration and get the disparity only (%s; give --calib for depth and points)",
-            len(lacking),
-            len(pairs),
-            shown,
-        )
-    return [(ref, calib or ref.calib, out / ref.name) for ref in pairs]
-
-
-def read_job_calib(ref: PairRef, calib_path: str | Path | None) -> Calib | None:
-    """The checked calib of one job of :func:`prediction_jobs` (None without one), sized by the image headers.
-
-    Read before any image is decoded so that :func:`predict_all` refuses a bad calib before writing anything.
-    A pair given by its files (no size from :func:`sdmnet.data.pairs.find_pairs`) has its two headers compared
-    first, so that views of unequal size are named as such rather than as a calib of the wrong size.
-    """
-    if calib_path is None:
-        return None
-    shape = ref.shape
-    if shape == (0, 0):
-        shape, other = image_header(Path(ref.left)), image_header(Path(ref.right))
-        check_pair(np.broadcast_to(False, shape), np.broadcast_to(False, other), ref.left)  # compares shapes only
-    return read_any_calib(Path(calib_path), shape)
-
-
 def predict_all(
     method: Callable,
     jobs: list,
     vessel_mask: str | Path | None = None,
     calibration: str | Path | None = None,
+    *,
+    skip_bad: bool = False,
 ) -> list[Path]:
-    """Run :func:`predict_pair` on each job of :func:`prediction_jobs`; returns the output folders.
+    """Run :func:`predict_pair` on each job of :func:`sdmnet.reconstruction.jobs.prediction_jobs`; returns the output
+    folders.
 
     Args:
         method: a callable ``(left, right, calib) -> (H, W) disparity``.
@@ -359,6 +298,8 @@ def predict_all(
         vessel_mask: one vessel mask PNG for every pair (None: each pair's vessel label, else segmented).
         calibration: a ``calibration.json`` whose 95 % scale makes the depth intervals (None: Gaussian); read
             before any pair is predicted.
+        skip_bad: leave out (and log) the pairs whose calib or vessel label does not read (:func:`readable_jobs`)
+            instead of stopping at the first.
 
     Every pair's calib is read and checked (:func:`sdmnet.data.readers.read_any_calib`: values in range, size
     of the images) before the first pair is predicted, so a bad one stops the run with nothing written.
@@ -366,6 +307,8 @@ def predict_all(
     if vessel_mask and not Path(vessel_mask).is_file():  # it would silently be segmented instead
         raise EvalError(f"--vessel-mask {vessel_mask}: file not found; allowed: a PNG, nonzero = vessel")
     interval = method_scale(method, calibration)
+    if skip_bad:
+        jobs = readable_jobs(jobs, vessel_mask)
     calibs = [read_job_calib(ref, calib_path) for ref, calib_path, _ in jobs]
     written = []
     for (ref, calib_path, target), calib in zip(jobs, calibs, strict=True):
@@ -389,8 +332,6 @@ __all__ = [
     "points_from_disparity",
     "predict_all",
     "predict_pair",
-    "prediction_jobs",
-    "read_job_calib",
     "read_pair",
     "segment_vessels",
     "write_ply",

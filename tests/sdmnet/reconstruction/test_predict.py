@@ -115,3 +115,29 @@ def test_bad_input_one_line(tmp_path: Path, capsys: pytest.CaptureFixture, chang
     assert "Traceback" not in err
     lines = [x for x in err.splitlines() if x.startswith("sdmnet: error")]
     assert len(lines) == 1 and message in lines[0]
+
+
+def test_skip_bad_leaves_out_a_pair_whose_calib_or_vessel_label_does_not_read(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    data = tmp_path / "data"
+    for name in ("a", "b", "c"):
+        write_pair(data / name)
+    text = (data / "b" / "calib.txt").read_text()
+    (data / "b" / "calib.txt").write_text("\n".join(x for x in text.splitlines() if not x.startswith("doffs")))
+    write_png(data / "c" / "vessel0.png", np.zeros((40, 96), np.uint8))  # 8 rows short of the views
+    args = ["predict", "--input", str(data), "--method", "sgbm"]
+    assert main([*args, "--out", str(tmp_path / "stop")]) == 2  # without --skip-bad the first bad pair stops it
+    assert not (tmp_path / "stop").exists()
+    assert main([*args, "--skip-bad", "--out", str(tmp_path / "o")]) == 0
+    assert sorted(p.name for p in (tmp_path / "o").iterdir() if p.is_dir()) == ["a"]
+    skipped = [r.getMessage() for r in caplog.records if r.getMessage().startswith("skipped")]
+    assert skipped[0].endswith(
+        "missing field 'doffs' (Middlebury calib.txt needs cam0, cam1, doffs, baseline, width, height)"
+    )
+    assert skipped[1] == f"skipped: {data}/c/vessel0.png: vessel label (96, 40) and images (96, 48) differ in size"
+    assert skipped[2] == "skipped 2 of 3 pairs over their calibration or vessel label"
+    # one mask given for every pair: the pair's own vessel label is not read, so it skips nothing
+    write_png(tmp_path / "mask.png", np.zeros((48, 96), np.uint8))
+    assert main([*args, "--skip-bad", "--vessel-mask", str(tmp_path / "mask.png"), "--out", str(tmp_path / "m")]) == 0
+    assert sorted(p.name for p in (tmp_path / "m").iterdir() if p.is_dir()) == ["a", "c"]
