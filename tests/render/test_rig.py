@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -64,8 +67,13 @@ def test_project_gives_the_middlebury_disparity() -> None:
 @given(st.floats(min_value=50.0, max_value=5000.0))
 def test_depth_disparity_round_trip_through_written_calib(z_mm: float) -> None:
     rig = load_rig("paper")
-    calib = rig.calib()
+    with tempfile.TemporaryDirectory() as folder:  # hypothesis reruns the body: no function-scoped tmp_path
+        calib = read_calib(write_calib(Path(folder) / "calib.txt", rig.calib()))
+    # by hand from the file's own numbers: d = f b / Z - doffs, with doffs the principal points' x difference
+    f, b = calib.cam0[0, 0], calib.baseline_mm
+    assert calib.doffs == pytest.approx(calib.cam1[0, 2] - calib.cam0[0, 2])
     disp = calib.disparity_from_depth(np.array([z_mm]))
+    np.testing.assert_allclose(disp, [f * b / z_mm - calib.doffs], rtol=1e-12)
     np.testing.assert_allclose(calib.depth_from_disparity(disp), [z_mm], rtol=1e-10)
 
 

@@ -36,9 +36,10 @@ def test_rig_working_disparities_follow_the_pinhole_relation() -> None:
         rig = load_rig(name)
         lo, hi = rig.working_disparities()
         near, far = rig.range_mm
-        # Independent: d = f b / Z - doffs through the rig's Middlebury calib.
-        expected = rig.calib().disparity_from_depth(np.array([far, near]))
-        assert (lo, hi) == pytest.approx(tuple(expected), abs=1e-9)
+        # Independent: d = f b / Z - doffs written out with the numbers of the rig's Middlebury calib.
+        calib = rig.calib()
+        f, b, doffs = calib.cam0[0, 0], calib.baseline_mm, calib.doffs
+        assert (lo, hi) == pytest.approx((f * b / far - doffs, f * b / near - doffs), abs=1e-9)
 
 
 def test_presets_take_the_rig_window_unless_set(tmp_path: Path) -> None:

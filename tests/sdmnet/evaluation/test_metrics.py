@@ -10,6 +10,7 @@ import pytest
 from sdmnet.data.masks import label_masks
 from sdmnet.evaluation.metrics import (
     DEFINITIONS,
+    depth_metrics,
     disparity_metrics,
     fill_invalid,
     mean_scores,
@@ -40,6 +41,32 @@ def test_all_mask_hand_values() -> None:
     # KITTI 2015 D1: 3.5 px at d=4 is bad; 4.5 px at d=100 is under 5 % (5 px), so not bad.
     assert m["d1_pct"] == pytest.approx(20.0)
     assert m["density_pct"] == pytest.approx(100.0)
+
+
+def test_each_bad_threshold_counts_its_own_band() -> None:
+    # One error in each band: 0.3 (under every threshold), 0.7, 1.5, 2.5, 3.5 (over every one): bad-t counts
+    # 4, 3, 2 and 1 of the 5 pixels for t = 0.5, 1, 2, 3, so that swapped or shifted thresholds show.
+    gt = np.full(5, 10.0)
+    pred = gt + np.array([0.3, -0.7, 1.5, -2.5, 3.5])
+    m = disparity_metrics(pred, gt, np.ones(5, bool))
+    assert [m[f"bad_{t}_pct"] for t in ("0.5", "1", "2", "3")] == pytest.approx([80.0, 60.0, 40.0, 20.0])
+
+
+def test_depth_metrics_by_hand_leave_out_disparities_behind_the_cameras() -> None:
+    # f b = 1000 px mm, doffs = 2 px: Z = 1000 / (d + 2). Pixel 0: d_gt 8 (Z 100), d_pred 18 (Z 50): 50 mm off.
+    # Pixel 1: d_gt 3 (Z 200), d_pred 2 (Z 250): 50 mm. Pixel 2: d_gt 0.5 (Z 400), d_pred 0.5 exact: 0 mm.
+    # Pixel 3: d_pred = -doffs - 1 (d + doffs < 0: no depth) is left out, so 3 of 4 pixels are valid.
+    pred = np.array([18.0, 2.0, 0.5, -3.0])
+    gt = np.array([8.0, 3.0, 0.5, 6.0])
+    m = depth_metrics(pred, gt, 1000.0, 2.0)
+    assert m["depth_valid_pct"] == pytest.approx(75.0)
+    assert m["depth_mae_mm"] == pytest.approx(100.0 / 3)
+    assert m["depth_rmse_mm"] == pytest.approx(math.sqrt(2 * 50.0**2 / 3))
+    assert depth_metrics(np.array([-5.0]), np.array([1.0]), 1000.0, 2.0) == {
+        "depth_mae_mm": None,
+        "depth_rmse_mm": None,
+        "depth_valid_pct": 0.0,
+    }
 
 
 def test_masks_nocc_and_vessel() -> None:

@@ -72,15 +72,16 @@ def test_train_on_motorcycle_crops_loss_falls_and_eval_reads_the_label(tmp_path:
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["held_out"] is False and doc["seen_in_training"] == 3  # the fourth pair validated, unseen by gradients
     assert [s["name"] for s in doc["samples"]] == ["bl", "br", "tl", "tr"] and doc["format"] == "folders"
+    maes = []
     for sample in doc["samples"]:
         label = labels[sample["name"]]
         pred = read_pfm(out / sample["files"]["disp0"])
         finite = np.isfinite(label)
         assert sample["masks"]["all"]["pixels"] == int(finite.sum())
-        mae = float(np.abs(pred[finite] - label[finite]).mean())  # by hand, from the written prediction
-        assert sample["masks"]["all"]["mae_px"] == pytest.approx(mae, rel=1e-4)
-    # Twenty iterations teach the tiny network little: its best checkpoint scores 3.8 px here (worse than SGBM).
-    assert 0.0 < doc["mean"]["masks"]["all"]["mae_px"] < 5.0
+        maes.append(float(np.abs(pred[finite] - label[finite]).mean()))  # by hand, from the written prediction
+        assert sample["masks"]["all"]["mae_px"] == pytest.approx(maes[-1], rel=1e-4)
+    # The split's MAE is the mean over the pairs (twenty iterations teach the tiny network little: no level claimed)
+    assert doc["mean"]["masks"]["all"]["mae_px"] == pytest.approx(np.mean(maes), rel=1e-4)
     # SGBM (its defaults: the folder has no val split to tune on) matches the real pair to 0.57 px against the
     # label as read; a label read at the wrong scale, flipped or from the other view would be pixels off.
     sgbm_out = tmp_path / "sgbm"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sdmnet.data.masks import label_masks
-from sdmnet.evaluation.metrics import disparity_metrics, score_sample
+from sdmnet.evaluation.metrics import score_sample
 from sdmnet.evaluation.oracles import fit_plane, plane_map
 
 
@@ -46,10 +46,16 @@ def test_score_sample_reports_the_plane_per_mask() -> None:
     vessel[18:22, 10:50] = 1
     masks = label_masks(disp, vessel=vessel)
     scores = score_sample(np.zeros(disp.shape), disp, masks)
-    plane = plane_map(disp)
+    # by hand: one numpy lstsq plane through every label of the sample, its residuals averaged over each mask
+    rows, cols = np.nonzero(np.isfinite(disp))
+    design = np.stack([cols, rows, np.ones_like(cols)], axis=1).astype(np.float64)
+    (a, b, c), *_ = np.linalg.lstsq(design, disp[rows, cols], rcond=None)
+    yy, xx = np.mgrid[0 : disp.shape[0], 0 : disp.shape[1]]
+    residual = np.abs(a * xx + b * yy + c - disp)
+    assert set(masks) == {"all", "vessel"}  # no occlusion mask given
     for name, mask in masks.items():
-        expected = disparity_metrics(plane, disp, mask)
-        assert scores["reference_plane"][name]["mae_px"] == pytest.approx(expected["mae_px"])
-        assert scores["reference_plane"][name]["bad_1_pct"] == pytest.approx(expected["bad_1_pct"])
-        # The plane knows the tilt the flat map does not: it is the stronger reference on all pixels.
+        scored = mask & np.isfinite(disp)
+        assert scores["reference_plane"][name]["mae_px"] == pytest.approx(residual[scored].mean(), rel=1e-9)
+        assert scores["reference_plane"][name]["bad_1_pct"] == pytest.approx(100 * (residual[scored] > 1).mean())
+    # The plane knows the tilt the flat map does not: it is the stronger reference on all pixels.
     assert scores["reference_plane"]["all"]["mae_px"] < scores["reference_flat"]["all"]["mae_px"]

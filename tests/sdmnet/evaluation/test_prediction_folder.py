@@ -324,7 +324,9 @@ def test_a_callable_of_the_wrong_form_or_output_type_is_one_line_and_writes_noth
             evaluate(data, predict, tmp_path / name, name=name)
         assert not (tmp_path / name).exists()
     as_list = evaluate(data, lambda left, right, calib: np.full(left.shape, 7.0).tolist(), tmp_path / "list")
-    assert as_list["mean"]["masks"]["all"]["mae_px"] is not None
+    labels = [read_pfm(folder / "disp0.pfm") for folder in sorted((data / "test").iterdir())]
+    by_hand = np.mean([np.abs(7.0 - label[np.isfinite(label)]).mean() for label in labels])  # a list reads as an array
+    assert as_list["mean"]["masks"]["all"]["mae_px"] == pytest.approx(by_hand, rel=1e-6)
 
 
 def test_an_uncertainty_map_with_no_usable_pixel_leaves_the_intervals_uncalibrated(tmp_path: Path) -> None:

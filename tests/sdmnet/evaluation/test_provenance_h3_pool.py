@@ -166,3 +166,8 @@ def test_a_comparison_that_predates_the_border_fill_pools_as_off(rerendered: tup
     """A model config without ``border_fill`` (a comparison written before the option) filled nothing: 'off'."""
     copies = config_copies(rerendered[0], tmp_path, [{"model": {}}, {"model": {"border_fill": "off"}}])
     assert main(["pool", *map(str, copies), "--out", str(tmp_path / "out")]) == 0
+    pooled = json.loads((tmp_path / "out" / "pooled.json").read_text())
+    assert pooled["comparisons"] == [str(c) for c in copies]  # both pooled, as runs of one setting
+    samples = read_comparison(copies[0]).scores["a"]
+    by_hand = np.mean([sample["masks"]["all"]["mae_px"] for sample in samples])  # the two copies score alike
+    assert pooled["methods"]["a"]["all"]["mae_px"]["mean"] == pytest.approx(by_hand, rel=1e-9, abs=1e-12)

@@ -56,9 +56,19 @@ def test_tuning_picks_the_grid_minimum_and_stores_it(tmp_path: Path) -> None:
     write_ours_dataset(tmp_path, (0, 2, 1))
     samples = [ref.load() for ref in find_pairs(tmp_path, "val").pairs]
     best, rows = tune_sgbm(samples, {"block_size": (3, 7), "uniqueness": (0, 10)})
-    assert len(rows) == 4
+    assert [(r["block_size"], r["uniqueness"]) for r in rows] == [(3, 0), (3, 10), (7, 0), (7, 10)]
+    for row in rows:  # each row's MAE by hand: the matcher's map against the labels, over the labelled pixels
+        matcher = SGBMMatcher(SGBMParams(block_size=row["block_size"], uniqueness=row["uniqueness"]))
+        maes = []
+        for s in samples:
+            scored = s.masks["all"] & np.isfinite(s.disp)
+            error = np.abs(matcher(s.left, s.right, s.calib).astype(np.float64) - s.disp.astype(np.float64))
+            maes.append(error[scored].mean())
+        assert row["mae_px"] == pytest.approx(np.mean(maes), rel=1e-9)
+    assert len({r["mae_px"] for r in rows}) > 1  # the grid's points differ, so the minimum is a choice
     low = min(rows, key=lambda r: r["mae_px"])
     assert (best.block_size, best.uniqueness) == (low["block_size"], low["uniqueness"])
+    assert sgbm.load_params(sgbm.save_params(tmp_path / "tuned.json", best, tuned_on="val")) == best
 
 
 def test_bad_parameters() -> None:

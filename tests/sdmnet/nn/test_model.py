@@ -186,7 +186,7 @@ def test_prefilter_matches_scipy_gaussian() -> None:
     image = torch.rand(1, 1, 30, 40, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
     ours = prefilter(image, 1.5)[0, 0].numpy()
     ref = gaussian_filter(image[0, 0].numpy(), 1.5, mode="nearest", truncate=3.0)
-    assert abs(ours - ref).max() < 1e-3
+    assert abs(ours - ref).max() < 1e-12  # float64: a kernel cut at another radius (truncate=4: 1e-4) shows
     assert torch.equal(prefilter(image, 0.0), image)
 
 

@@ -90,7 +90,9 @@ def test_cli_sgbm_depth_and_folder(tmp_path: Path) -> None:
     assert abs(float(np.median(depth)) - 625.0) < 10.0
     assert read_png(tmp_path / "o" / "vessel_mask.png").dtype == np.uint8
     assert main(["predict", "--input", str(tmp_path), "--method", "sgbm", "--out", str(tmp_path / "f")]) == 0
-    assert (tmp_path / "f" / "pair" / "points.ply").exists()
+    for name in ("disp0.pfm", "depth0.pfm"):  # the folder's pair is predicted as the pair given by its files
+        np.testing.assert_array_equal(read_pfm(tmp_path / "f" / "pair" / name), read_pfm(tmp_path / "o" / name))
+    assert (tmp_path / "f" / "pair" / "points.ply").read_bytes() == (tmp_path / "o" / "points.ply").read_bytes()
 
 
 @pytest.mark.parametrize(

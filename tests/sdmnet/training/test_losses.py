@@ -42,8 +42,8 @@ def test_ssim_agrees_with_scikit_image(window: int) -> None:
         full=True,
     )
     r = window // 2
-    np.testing.assert_allclose(ours[r:-r, r:-r], ref[r:-r, r:-r], atol=1e-3)
-    assert abs(ours[r:-r, r:-r].mean() - ref[r:-r, r:-r].mean()) < 1e-3
+    # float64 both: they agree to rounding, so that a sample covariance (a change of about 1e-5 at 7x7) shows
+    np.testing.assert_allclose(ours[r:-r, r:-r], ref[r:-r, r:-r], atol=1e-10, rtol=0)
 
 
 def test_the_loss_takes_its_ssim_window_from_the_config() -> None:

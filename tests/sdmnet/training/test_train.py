@@ -110,7 +110,10 @@ def test_training_reads_only_the_images(tmp_path: Path) -> None:
     y, x = match[0]
     right = read_png(sample / "im1.png").astype(np.float32) / 65535
     assert np.array_equal(batch["right"][0, 0].numpy(), right[y : y + 16, x : x + 40])
-    Trainer(tiny_config(iterations=1), data, tmp_path / "run", progress=False).train()
+    trainer = Trainer(tiny_config(iterations=1), data, tmp_path / "run", progress=False)
+    trainer.train()  # with the corrupt label beside the images: one iteration with a finite loss, a checkpoint
+    assert [r["iteration"] for r in trainer.records] == [0] and np.isfinite(trainer.records[0]["total"])
+    assert (tmp_path / "run" / "ckpt.pt").is_file()
 
 
 def test_nan_loss_stops_with_iteration_and_term(tmp_path: Path, monkeypatch) -> None:
@@ -214,3 +217,18 @@ def test_validation_crop_is_its_own_and_leaves_the_training_crops_alone(tmp_path
     whole.write_config()
     written = json.loads((tmp_path / "b" / "config.json").read_text())
     assert (written["crop"], written["val_crop"]) == ([16, 64], [48, 64])
+
+
+def test_the_loss_takes_its_scale_margin_and_window_from_a_window_that_starts_above_zero(tmp_path: Path) -> None:
+    """A window [8, 24] px (``min_disp = 8``, D = 16): the smoothness, consistency and proxy terms divide the
+    disparities by the window's top, 24 px (not by D = 16), the region margin is 8 + 16 = 24 columns, and the
+    proxy matcher searches 8-24 px."""
+    import dataclasses
+
+    data = write_dataset(tmp_path / "data", n=1)
+    config = tiny_config()
+    config = dataclasses.replace(config, model=dataclasses.replace(config.model, min_disp=8, max_disp=16))
+    trainer = Trainer(config, data, tmp_path / "run", progress=False)
+    assert trainer.loss.disp_scale == 24.0
+    assert trainer.loss.margin_px == 24
+    assert trainer.loss.window == (8.0, 24.0)
