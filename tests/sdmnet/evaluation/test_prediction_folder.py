@@ -7,12 +7,13 @@ import json
 import re
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from stereo_fixtures import BASELINE_MM, DOFFS, FOCAL_PX, write_kitti, write_ours_dataset
 
 from phantom.common.config import UserError
-from render.formats import read_pfm, write_pfm, write_png
+from render.formats import read_pfm, read_png, write_pfm, write_png
 from sdmnet.api import CallableMethod, compare, evaluate, parse_spec
 from sdmnet.cli import main
 from sdmnet.evaluation.inference import load_predictor
@@ -69,7 +70,14 @@ def test_label_plus_offset_scores_that_mae_on_every_mask(data: Path, tmp_path: P
     assert doc["mean"]["seconds"] is None
     summary = (tmp_path / "eval" / "summary.md").read_text()
     assert "left view only" in summary and "| all | " in summary
-    assert (tmp_path / "eval" / "samples" / "00002" / "error0.png").exists()
+    # The error map: 0.75 px of the default 3 px scale is OpenCV's inferno at index rint(255 / 4) = 64 on every
+    # labelled pixel, and grey where there is no label.
+    error_map = read_png(tmp_path / "eval" / "samples" / "00002" / "error0.png")
+    label = read_pfm(data / "test" / "00002" / "disp0.pfm")
+    assert error_map.shape == (*label.shape, 3)
+    inferno = cv2.applyColorMap(np.array([[64]], np.uint8), cv2.COLORMAP_INFERNO)[0, 0, ::-1]
+    assert (error_map[np.isfinite(label)] == inferno).all()
+    assert (error_map[~np.isfinite(label)] == 96).all() and (~np.isfinite(label)).any()
 
 
 def test_kitti_png_predictions_round_trip_within_a_256th(tmp_path: Path) -> None:
