@@ -96,21 +96,21 @@ def test_acrylic_vessel_contrast_matches_reflectance_ratio():
         assert predicted - 0.08 <= contrast <= predicted + 0.02
 
 
-# This render (seed 2, both views) reads 0.238 / 0.252 at 1 mm and 0.081 / 0.088 at 2 mm; other seeds read up
-# to 0.31 and 0.12. The bands around them are disjoint, so a render that lost the depth dependence fails.
-HAND_CONTRAST_BANDS = {1.0: (0.245, 0.07), 2.0: (0.084, 0.04)}
-
-
-def test_the_hand_contrast_bands_are_disjoint():
-    (c1, m1), (c2, m2) = HAND_CONTRAST_BANDS[1.0], HAND_CONTRAST_BANDS[2.0]
-    assert c2 + m2 < c1 - m1
+# The independent photon Monte Carlo (render/optics/photon_mc.py, MCML-style, no Mitsuba) of this tissue, blood
+# and smooth Fresnel boundary under diffuse light gives 0.273 +- 0.002 at 1 mm and 0.100 +- 0.008 at 2 mm
+# (docs/rendering.md). The render's skin keeps its GGX roughness (alpha 0.3) and loses 0.03-0.045 to it; 512 spp
+# over 8 rows add noise of a few hundredths. Each band is [MC - 0.045 - noise, MC + noise]: 0.188-0.313 at 1 mm and
+# 0.025-0.130 at 2 mm, apart from each other, so a render that lost the depth dependence fails one of them.
+HAND_MC_CONTRAST = {1.0: 0.273, 2.0: 0.100}
+ROUGH_SKIN_LOSS = 0.045
+HAND_NOISE = {1.0: 0.04, 2.0: 0.03}
 
 
 @pytest.mark.parametrize("depth_mm", [1.0, 2.0])
 def test_hand_vessel_contrast_follows_the_reference_table(depth_mm):
-    """A 3.5 mm vein under tissue (mu_s' 2, mu_a 0.02 /mm) at 1 / 2 mm: the photon Monte Carlo gives 0.28 / 0.11
-    (docs/rendering.md); the render, with its rough skin, a little less, inside disjoint bands per depth."""
-    expected, margin = HAND_CONTRAST_BANDS[depth_mm]
+    """A 3.5 mm vein under tissue (mu_s' 2, mu_a 0.02 /mm) at 1 / 2 mm: the photon Monte Carlo's contrast, less
+    what the rough skin costs, within the render's noise (:data:`HAND_MC_CONTRAST`)."""
+    mc, noise = HAND_MC_CONTRAST[depth_mm], HAND_NOISE[depth_mm]
     cfg = load_scene_render_config("hand")
     materials = MaterialsConfig(**{**cfg.materials.__dict__, "skin_bump_mm": 0.0})
     cfg = type(cfg)(materials=materials, lights=cfg.lights, camera_model=cfg.camera_model)
@@ -124,7 +124,7 @@ def test_hand_vessel_contrast_follows_the_reference_table(depth_mm):
         profile = image.mean(axis=0)
         centre = profile[np.argmin(np.convolve(profile, np.ones(3) / 3, "same")[2:-2]) + 2]
         background = 0.5 * (profile[:4].mean() + profile[-4:].mean())
-        assert 1.0 - centre / background == pytest.approx(expected, abs=margin)
+        assert mc - ROUGH_SKIN_LOSS - noise <= 1.0 - centre / background <= mc + noise
 
 
 def test_scene_order_is_the_same_on_every_load():
