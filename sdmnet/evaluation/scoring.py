@@ -162,21 +162,30 @@ def check_same_labels(first: EvalSample, sample: EvalSample) -> None:
         )
 
 
+UNCERTAIN_FLIP_SHARE = 0.005  # pixels where predict_uncertain's disparity may differ from the scored one
+
+
 def uncertainty_maps(
     method: Callable, sample: EvalSample, d_left: np.ndarray, d_right: np.ndarray | None
 ) -> dict[str, np.ndarray]:
     """The left view's uncertainty maps of a method with ``predict_uncertain``, asked after the timed prediction
     (so ``s / pair`` times the disparities alone) and handed the right view's disparity already predicted;
-    ``{}`` for any other method. Its disparity must be the one scored (to 1e-3 px: the same network through
-    another regression pass)."""
+    ``{}`` for any other method. Its disparity must be the one scored: the same network through another
+    regression pass, so to 1e-3 px on all but :data:`UNCERTAIN_FLIP_SHARE` of the pixels. Those few are where the
+    border fill's first matched column (``x >= d``) or the view fusion's ``x - d >= 0`` lies within rounding of a
+    pixel, so that the two passes' float rounding moves the fill's source or the fusion's edge by a column."""
     if not hasattr(method, "predict_uncertain"):
         return {}
     views = predict_views(method, sample.left, sample.right, sample.calib, right_view=False, right_disparity=d_right)
     disp, maps = views[0], views[2]
     both = np.isfinite(disp) & np.isfinite(d_left)
-    if both.any() and float(np.abs(disp[both] - d_left[both]).max()) > 1e-3:
+    off = float((np.abs(disp[both] - d_left[both]) > 1e-3).mean()) if both.any() else 0.0
+    if off > UNCERTAIN_FLIP_SHARE:
         name = getattr(method, "name", "method")
-        raise EvalError(f"{name}: predict_uncertain gives another disparity than the method on {sample.name}")
+        raise EvalError(
+            f"{name}: predict_uncertain gives another disparity than the method on {sample.name} "
+            f"({100 * off:.2f} % of the pixels differ by more than 1e-3 px; allowed: {100 * UNCERTAIN_FLIP_SHARE:g} %)"
+        )
     return maps
 
 

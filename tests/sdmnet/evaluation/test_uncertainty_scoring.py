@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from tiny_model import TINY_MODEL
 from render.formats import read_pfm, write_pfm
 from sdmnet.api import compare, evaluate
 from sdmnet.cli import main
+from sdmnet.evaluation.methods import EvalError
 from sdmnet.nn.distribution import distribution_of_scores
 from sdmnet.nn.model import SDMNet
 
@@ -241,3 +243,39 @@ def test_a_callables_negative_or_nan_spread_is_one_line_and_writes_nothing(data:
             "wherever the disparity is finite"
         )
         assert not (tmp_path / "eval").exists()
+
+
+class Shifted:
+    """A flat 10 px map whose ``predict_uncertain`` pass gives ``shift`` px more on its first ``n`` pixels (row
+    order): as a second regression pass whose rounding moves the border fill's source by a column there."""
+
+    name = "shifted"
+
+    def __init__(self, n: int, shift: float = 0.07) -> None:
+        self.n, self.shift = n, shift
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, calib: object = None) -> np.ndarray:
+        return np.full(left.shape, 10.0, np.float32)
+
+    def predict_uncertain(self, left, right, calib=None, right_disparity=None):
+        disp = self(left, right).ravel()
+        disp[: self.n] += self.shift
+        return disp.reshape(left.shape), {"spread": np.ones(left.shape, np.float32)}
+
+
+def test_the_uncertain_pass_may_differ_on_a_few_pixels_only() -> None:
+    from types import SimpleNamespace
+
+    from sdmnet.evaluation.scoring import UNCERTAIN_FLIP_SHARE, uncertainty_maps
+
+    image = np.zeros((20, 50), np.float32)  # 1000 pixels: 0.5 % of them is 5
+    sample = SimpleNamespace(left=image, right=image, calib=None, name="s")
+    scored = np.full(image.shape, 10.0, np.float32)
+    assert UNCERTAIN_FLIP_SHARE == 0.005
+    maps = uncertainty_maps(Shifted(5), sample, scored, None)  # 5 of 1000 flipped: the same network
+    np.testing.assert_array_equal(maps["spread"], 1.0)
+    with pytest.raises(EvalError, match=re.escape("shifted: predict_uncertain gives another disparity than the method "
+                                                  "on s (0.60 % of the pixels differ by more than 1e-3 px; allowed: "
+                                                  "0.5 %)")):  # fmt: skip
+        uncertainty_maps(Shifted(6), sample, scored, None)
+    assert uncertainty_maps(Shifted(1000, shift=9e-4), sample, scored, None)  # rounding everywhere is the same map
