@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import binary_dilation
 
+from phantom.common.config import DatasetError
 from render.formats import load_sample
 from render.formats.manifest import check_dataset_folder, read_manifest
 
@@ -94,16 +95,24 @@ def dataset_stats(root: str | Path) -> list[SampleStats]:
     """The figures of every finished sample of a dataset (manifest order).
 
     Raises:
-        DatasetError: a folder that is not a dataset, or whose manifest cannot be read (one line, as ``validate``).
+        DatasetError: a folder that is not a dataset, or whose manifest cannot be read (one line, as ``validate``);
+            a dataset without a finished sample (as ``preview``).
     """
     root = Path(root)
     check_dataset_folder(root)
     manifest = read_manifest(root / "manifest.json")
-    return [sample_stats(root / e["path"]) for e in manifest["samples"] if e.get("status") == "done"]
+    done = [e for e in manifest["samples"] if e.get("status") == "done"]
+    if not done:
+        raise DatasetError(
+            f"{root}: no finished sample to report on, of {len(manifest['samples'])} planned (run the same "
+            "vein-factory dataset command again to finish the dataset)"
+        )
+    return [sample_stats(root / e["path"]) for e in done]
 
 
 def report(stats: list[SampleStats]) -> str:
-    """A table, one line per sample, and the summary line."""
+    """A table, one line per sample, and the summary line (``stats`` not empty: :func:`dataset_stats` refuses a
+    dataset without a finished sample)."""
     lines = ["sample  disparity px     relief rms / p1-p99 px  vessels visible  contrasts                 s/pair"]
     for s in stats:
         contrasts = " ".join(f"{c:.3f}" for c in s.contrasts)

@@ -38,6 +38,11 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     paths["factory_trunc"] = root / "factory_trunc"
     generate(make(scene), paths["factory_trunc"], sample_fn=fake_sample, progress=False)
     truncate(paths["factory_trunc"] / "train" / "00000" / "im0.png")
+    paths["factory_pending"] = root / "factory_pending"  # planned, nothing finished yet
+    paths["factory_pending"].mkdir()
+    manifest = json.loads((paths["factory"] / "manifest.json").read_text())
+    manifest["samples"] = [{**e, "status": "pending"} for e in manifest["samples"]]
+    (paths["factory_pending"] / "manifest.json").write_text(json.dumps(manifest))
     return {name: str(path) for name, path in paths.items()}
 
 
@@ -80,6 +85,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("validate {empty}", ("{empty}", "manifest.json")),
     ("validate {factory} --lr-tol -1", ("--lr-tol", "-1.0", ">= 0.0")),
     ("validate {factory} --depth-tol nan", ("--depth-tol", "nan", ">= 0.0")),
+    # vein-factory stats
+    ("stats {factory_pending}", ("{factory_pending}: no finished sample", "of 4 planned")),
     # vein-factory bench
     ("bench render --scene nosuch --rig tiny", ("nosuch", "not found")),
     ("bench render --scene acrylic --rig tiny --quality test --spp 0", ("--spp", "0", ">= 2")),
