@@ -16,7 +16,7 @@ import numpy as np
 from phantom.common.config import DatasetError
 from render.formats import image_to_float, load_sample, read_manifest, write_png
 from render.formats.colour import colorize_disparity
-from render.formats.manifest import check_dataset_folder
+from render.formats.manifest import check_dataset_folder, sample_folder
 
 COLUMNS = ("left", "right", "disparity", "vessels", "occlusion")
 HEADER_PX = 22
@@ -64,11 +64,11 @@ def _text(sheet: np.ndarray, text: str, origin: tuple[int, int], scale: float = 
 
 def pick_samples(root: Path, count: int) -> list[Path]:
     """Up to ``count`` finished samples spread evenly over the dataset (manifest order)."""
-    done = [e["path"] for e in read_manifest(root / "manifest.json")["samples"] if e.get("status") == "done"]
+    done = [e for e in read_manifest(root / "manifest.json")["samples"] if e.get("status") == "done"]
     if not done:
         return []
     picks = np.unique(np.linspace(0, len(done) - 1, min(count, len(done))).round().astype(int))
-    return [root / done[i] for i in picks]
+    return [sample_folder(root, done[i]) for i in picks]
 
 
 def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
@@ -125,8 +125,7 @@ def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
 
 def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLayout:
     """Write the contact sheet of up to ``count`` samples of the dataset ``root`` as a PNG at ``out``."""
-    root = Path(root)
-    check_dataset_folder(root)
+    root = check_dataset_folder(root)
     folders = pick_samples(root, count)
     if not folders:
         raise DatasetError(f"{root}: no finished sample to preview")

@@ -23,7 +23,7 @@ from scipy.ndimage import binary_dilation
 
 from phantom.common.config import DatasetError
 from render.formats import load_sample
-from render.formats.manifest import check_dataset_folder, read_manifest
+from render.formats.manifest import check_dataset_folder, read_manifest, sample_folder
 
 MIN_VESSEL_PX = 30
 RING_PX = 4
@@ -96,10 +96,9 @@ def dataset_stats(root: str | Path) -> list[SampleStats]:
 
     Raises:
         DatasetError: a folder that is not a dataset, or whose manifest cannot be read (one line, as ``validate``);
-            a dataset without a finished sample (as ``preview``).
+            a dataset without a finished sample (as ``preview``), or one whose finished sample folder is gone.
     """
-    root = Path(root)
-    check_dataset_folder(root)
+    root = check_dataset_folder(root)
     manifest = read_manifest(root / "manifest.json")
     done = [e for e in manifest["samples"] if e.get("status") == "done"]
     if not done:
@@ -107,7 +106,7 @@ def dataset_stats(root: str | Path) -> list[SampleStats]:
             f"{root}: no finished sample to report on, of {len(manifest['samples'])} planned (run the same "
             "vein-factory dataset command again to finish the dataset)"
         )
-    return [sample_stats(root / e["path"]) for e in done]
+    return [sample_stats(sample_folder(root, e)) for e in done]
 
 
 def report(stats: list[SampleStats]) -> str:

@@ -272,8 +272,7 @@ def validate_dataset(root: str | Path, **checks: float) -> ValidationReport:
     Returns:
         a :class:`ValidationReport`; ``report.ok`` is True when nothing is wrong.
     """
-    root = Path(root)
-    check_dataset_folder(root)
+    root = check_dataset_folder(root)
     report = ValidationReport(root=root)
     try:
         manifest = read_manifest(root / "manifest.json")

@@ -47,16 +47,69 @@ def checksum_tree(folder: Path) -> dict[str, str]:
     return {p.relative_to(folder).as_posix(): sha256_file(p) for p in files}
 
 
-def check_dataset_folder(root: Path) -> None:
-    """Refuse, in one line, a ``root`` that is not a folder or holds neither a manifest nor a sample folder.
+def check_dataset_folder(root: str | Path) -> Path:
+    """Refuse, in one line, a ``root`` that is not a dataset's root folder; return it as a Path.
 
-    What ``validate`` and ``preview`` say when they are pointed at the wrong folder, before any other reading.
+    What ``validate``, ``preview`` and ``stats`` say when they are pointed at the wrong path, before any other
+    reading: an empty argument (which would name the working folder), a path that is missing or a file, a split
+    folder (``DATA/val``) or a sample folder (``DATA/val/00012``) of a dataset, whose root is what they read, and a
+    folder that holds neither a manifest nor a sample folder.
     """
     allowed = "allowed: a folder made by vein-factory dataset"
+    if str(root) == "":
+        raise DatasetError(f"dataset folder '': an empty path; {allowed} (give its path)")
+    root = Path(root)
+    if root.is_file():
+        raise DatasetError(f"{root}: is a file, not a dataset folder; {allowed}")
     if not root.is_dir():
         raise DatasetError(f"{root}: dataset folder not found; {allowed}")
-    if not (root / "manifest.json").exists() and not any(root.glob(f"*/*/{SAMPLE_CHECKSUMS}")):
+    if (root / "manifest.json").exists():
+        return root
+    if (root / SAMPLE_CHECKSUMS).is_file():
+        raise DatasetError(
+            f"{root}: is a sample folder of a dataset ({SAMPLE_CHECKSUMS}), not the dataset's root; allowed: the "
+            f"dataset's root, the folder with manifest.json{_root_hint(root.absolute().parent.parent)}"
+        )
+    if any(root.glob(f"*/{SAMPLE_CHECKSUMS}")):
+        raise DatasetError(
+            f"{root}: is a split folder of a dataset (its sample folders hold {SAMPLE_CHECKSUMS}), not the "
+            f"dataset's root; allowed: the dataset's root, the folder with manifest.json"
+            f"{_root_hint(root.absolute().parent)}"
+        )
+    if not any(root.glob(f"*/*/{SAMPLE_CHECKSUMS}")):
+        for parent in root.absolute().parents[:2]:  # a split or sample folder without a finished sample yet
+            if (parent / "manifest.json").is_file():
+                raise DatasetError(
+                    f"{root}: is a folder inside the dataset {parent}, not its root; allowed: the dataset's root, "
+                    "the folder with manifest.json"
+                )
         raise DatasetError(f"{root}: holds no manifest.json and no sample folders; {allowed}")
+    return root
+
+
+def _root_hint(folder: Path) -> str:
+    """`` (here: FOLDER)`` where ``folder`` holds a manifest, so the refusal names the path to give instead."""
+    return f" (here: {folder})" if (folder / "manifest.json").is_file() else ""
+
+
+def sample_folder(root: Path, entry: dict[str, Any]) -> Path:
+    """The folder of a sample the manifest lists as finished; one line where it is gone.
+
+    A finished sample whose folder was removed (or never copied) makes the dataset unfinished, which the factory
+    mends: a rerun of the same ``vein-factory dataset`` command renders it again. Readers say so, as ``sdmnet``'s
+    do, rather than that a path is "not a sample folder".
+
+    Raises:
+        DatasetError: the folder is missing.
+    """
+    folder = root / entry["path"]
+    if not folder.is_dir():
+        raise DatasetError(
+            f"{root}: sample {entry['path']} is missing, though the manifest lists it as finished: the dataset is "
+            "unfinished (run the same vein-factory dataset command again to render it; vein-factory validate "
+            f"{root} lists every problem)"
+        )
+    return folder
 
 
 def read_manifest(path: Path) -> dict[str, Any]:

@@ -62,11 +62,12 @@ def check_one_line_error(
 ) -> str:
     """Run ``PROG LINE`` in ``work`` and check the one error line; returns it.
 
-    ``line`` and ``facts`` may hold ``{placeholders}``: the inputs of ``world``, ``{out}`` (a new path in ``work``)
-    and ``{missing}`` (a path that does not exist). With ``module`` the command also runs as a real process
-    (``python -m MODULE``): the same one line and exit 2 on the console, and the traceback only with ``--debug``.
+    ``line`` and ``facts`` may hold ``{placeholders}``: the inputs of ``world``, ``{out}`` (a new path in ``work``),
+    ``{missing}`` (a path that does not exist) and ``{blank}`` (an empty argument, ``''`` on a shell's line).
+    With ``module`` the command also runs as a real process (``python -m MODULE``): the same one line and exit 2
+    on the console, and the traceback only with ``--debug``.
     """
-    names = {**world, "out": str(work / "out"), "missing": str(work / "missing")}
+    names = {**world, "out": str(work / "out"), "missing": str(work / "missing"), "blank": ""}
     argv = [part.format(**names) for part in line.split()]
     before = {name: files_under(Path(path)) for name, path in world.items() if Path(path).is_dir()}
     code = main(argv)

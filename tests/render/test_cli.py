@@ -7,6 +7,7 @@ the shared check :func:`cli_errors.check_one_line_error`; and a full disk in the
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -38,6 +39,9 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     paths["factory_trunc"] = root / "factory_trunc"
     generate(make(scene), paths["factory_trunc"], sample_fn=fake_sample, progress=False)
     truncate(paths["factory_trunc"] / "train" / "00000" / "im0.png")
+    paths["factory_noval"] = root / "factory_noval"  # its manifest lists val/00002 as done; the folder is gone
+    generate(make(scene), paths["factory_noval"], sample_fn=fake_sample, progress=False)
+    shutil.rmtree(paths["factory_noval"] / "val")
     paths["factory_pending"] = root / "factory_pending"  # planned, nothing finished yet
     paths["factory_pending"].mkdir()
     manifest = json.loads((paths["factory"] / "manifest.json").read_text())
@@ -85,8 +89,16 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("validate {empty}", ("{empty}", "manifest.json")),
     ("validate {factory} --lr-tol -1", ("--lr-tol", "-1.0", ">= 0.0")),
     ("validate {factory} --depth-tol nan", ("--depth-tol", "nan", ">= 0.0")),
-    # vein-factory stats
+    # vein-factory stats, and the dataset argument of preview and validate
+    ("stats {blank}", ("dataset folder ''", "an empty path")),
+    ("stats {file}", ("{file}: is a file, not a dataset folder",)),
+    ("stats {factory}/val", ("{factory}/val: is a split folder", "not the dataset's root", "(here: {factory})")),
+    ("validate {factory}/val/00002", ("{factory}/val/00002: is a sample folder", "(here: {factory})")),
+    ("preview {factory}/val --out {out}/sheet.png", ("{factory}/val: is a split folder", "(here: {factory})")),
+    ("preview {blank} --out {out}/sheet.png", ("dataset folder ''", "an empty path")),
     ("stats {factory_pending}", ("{factory_pending}: no finished sample", "of 4 planned")),
+    ("stats {factory_noval}", ("{factory_noval}: sample val/00002 is missing", "unfinished", "vein-factory dataset")),
+    ("preview {factory_noval} --out {out}/sheet.png", ("{factory_noval}: sample val/00002 is missing",)),
     # vein-factory bench
     ("bench render --scene nosuch --rig tiny", ("nosuch", "not found")),
     ("bench render --scene acrylic --rig tiny --quality test --spp 0", ("--spp", "0", ">= 2")),
