@@ -33,7 +33,7 @@ from render.rig import load_rig
 from render.sample_worker import check_field_of_view, render_pair
 from render.scene.build import IntegratorSettings, load_scene, scene_dict, sensor_dict
 from render.scene.materials import load_scene_render_config
-from render.scene.quality import load_quality
+from render.scene.quality import QualityConfig, load_quality
 from render.variant import set_variant
 
 if TYPE_CHECKING:
@@ -191,6 +191,7 @@ def bench_render(
             f"--ref-spp {ref_spp}: allowed: a multiple of {step} (an even number of {REFERENCE_PASS_SPP}-spp "
             f"passes), e.g. {step * max(1, round(ref_spp / step))}"
         )
+    presets = bench_qualities(qualities, spp, max_depth)  # before the reference, which may render for minutes
     choice = set_variant()
     if threads is not None:
         import drjit as dr
@@ -214,10 +215,38 @@ def bench_render(
         f"  reference: {ref.spp} spp, max_depth {REFERENCE_DEPTH.max_depth}, central {cw}x{ch} crop of the left view; "
         f"half vs half {halves_db:.2f} dB, so its own PSNR against the truth is about {floor_db:.1f} dB"
     )
-    for name in qualities:
-        quality = load_quality(name, spp=spp, max_depth=max_depth)
+    for name, quality in presets:
         _print_quality(name, quality, phantom, rig, scene_cfg, ref, crop, seed=seed, repeat=repeat)
     return 0
+
+
+def bench_qualities(
+    qualities: Sequence[str], spp: int | None, max_depth: int | None
+) -> list[tuple[str, QualityConfig]]:
+    """Every quality preset of the bench with the ``--spp`` and ``--max-depth`` overrides, each name and its config.
+
+    Called before the reference crop is rendered (minutes at the default ``--ref-spp``), so an unknown preset or
+    an override no preset can take is one line at once. An override's fault is the option's, not the preset file's:
+    an odd ``--spp`` (each view renders two independent halves), a ``--max-depth`` below a preset's ``rr_depth``.
+
+    Raises:
+        ConfigError: one line naming the option or preset, its value and what is allowed.
+    """
+    if spp is not None and spp % 2:
+        raise ConfigError(
+            f"--spp {spp}: must be even (each view renders two independent halves); allowed: an even number, e.g. "
+            f"{spp + 1}"
+        )
+    presets = []
+    for name in qualities:
+        own = load_quality(name)  # the preset's own faults name its file
+        if max_depth is not None and own.rr_depth > max_depth:
+            raise ConfigError(
+                f"--max-depth {max_depth}: below the rr_depth {own.rr_depth} of quality '{name}', where Russian "
+                f"roulette starts; allowed: >= {own.rr_depth}"
+            )
+        presets.append((name, load_quality(name, spp=spp, max_depth=max_depth)))
+    return presets
 
 
 def _print_quality(

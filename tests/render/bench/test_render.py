@@ -57,3 +57,28 @@ def test_a_reference_spp_the_passes_cannot_give_is_refused_before_any_render(tmp
     err = capsys.readouterr().err
     assert "--ref-spp 5000: allowed: a multiple of 2048 (an even number of 1024-spp passes), e.g. 4096" in err
     assert not list(tmp_path.iterdir())  # no reference was rendered
+
+
+@pytest.mark.parametrize(
+    ("extra", "said"),
+    [
+        (["--quality", "test", "nosuch"], "unknown quality 'nosuch'; allowed: draft, final, quick, test"),
+        (["--quality", "test", "--spp", "3"], "--spp 3: must be even (each view renders two independent halves)"),
+        (["--quality", "test", "--max-depth", "4"], "--max-depth 4: below the rr_depth 8 of quality 'test'"),
+    ],
+)
+def test_a_quality_or_override_no_preset_can_take_is_refused_before_the_reference(
+    extra, said, tmp_path, monkeypatch, capsys
+):
+    """The reference crop renders for minutes at the default --ref-spp (80 s on the tiny rig); the presets and the
+    overrides were read only after it, and an odd --spp was blamed on scenes/quality.toml."""
+
+    def no_reference(*args, **kwargs):
+        raise AssertionError("the reference was rendered before the presets were checked")
+
+    monkeypatch.setattr(bench_render, "CACHE_DIR", tmp_path)
+    monkeypatch.setattr(bench_render, "reference_crop", no_reference)
+    assert main(["bench", "render", "--scene", "acrylic", "--rig", "tiny", *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and said in err[0], err
+    assert not list(tmp_path.iterdir())
