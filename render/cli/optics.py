@@ -12,6 +12,8 @@ def bench_optics_command(args: argparse.Namespace) -> int:
     from render.optics.report import header_lines, mc_lines, plate_lines, write_report
     from render.variant import set_variant
 
+    if not args.no_cache:
+        check_cache_dir(args.cache_dir)
     choice = set_variant()
     if args.threads is not None:
         import drjit as dr
@@ -48,6 +50,24 @@ def bench_optics_command(args: argparse.Namespace) -> int:
     json_path, png_path = write_report(results, Path(args.out), args.rig, args.size, variant=choice.variant)
     print(f"  written: {json_path}, {png_path}")
     return 0
+
+
+def check_cache_dir(path: str) -> None:
+    """Refuse, before anything renders, a ``--cache-dir`` the references cannot be written to.
+
+    The references are written there only once rendered, minutes in; an empty path would put them in the working
+    folder, and a file in the way failed as ``file.txt: File exists``, without naming the option.
+
+    Raises:
+        OutputPathError: one line naming ``--cache-dir``, the path and what is allowed.
+    """
+    from phantom.common.files import OutputPathError, check_output_path
+
+    if path == "":
+        raise OutputPathError(
+            "--cache-dir '': an empty path names the working folder; allowed: a folder path, or --no-cache"
+        )
+    check_output_path(path, "--cache-dir", kind="folder")
 
 
 def register(bench_targets: argparse._SubParsersAction) -> None:

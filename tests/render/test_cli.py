@@ -106,6 +106,15 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("bench render --scene acrylic --rig tiny --quality test nosuch", ("quality 'nosuch'", "final, quick, test")),
     ("bench render --scene acrylic --rig tiny --quality test --spp 3", ("--spp 3", "must be even")),
     ("bench render --scene acrylic --rig tiny --quality test --max-depth 4", ("--max-depth 4", "rr_depth 8", ">= 8")),
+    (
+        "bench optics --scene acrylic --quality test --cache-dir {blank} --out {out}",
+        ("--cache-dir ''", "working folder"),
+    ),
+    (
+        "bench optics --scene acrylic --quality test --cache-dir {file} --out {out}",
+        ("--cache-dir {file}", "not a folder"),
+    ),
+    ("bench optics --scene acrylic --cache-dir {factory} --out {out}", ("--cache-dir {factory}", "a dataset's root")),
     ("bench dataset --rig tiny --quality test --pairs 0", ("--pairs", "0", ">= 1")),
     ("bench dataset --rig nosuch --quality test --pairs 2", ("rig 'nosuch'", "cpu, paper, tiny")),
     ("bench nosuch", ("'nosuch'", "'render', 'optics', 'dataset'")),
