@@ -88,9 +88,46 @@ OUT_KINDS = ("folder", "file", "dataset")
 MANIFEST_FILE = "manifest.json"
 SAMPLE_CHECKSUMS_FILE = "checksums.json"
 DATASET_MARKERS = {MANIFEST_FILE: "a dataset's root", SAMPLE_CHECKSUMS_FILE: "a sample of a dataset"}
+DATASET_FORMAT = "veinstereo-dataset"  # the manifest's "format" (render.formats.manifest.FORMAT_NAME)
 
 
-def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder") -> None:
+def dataset_holding(path: str | Path) -> Path | None:
+    """The root of the dataset that ``path`` is or lies in (``path`` or a folder above it with a veinstereo
+    ``manifest.json``), or None. A manifest that does not parse still marks a dataset where sample folders lie
+    beside it (the factory rebuilds such a manifest from them); another program's ``manifest.json`` does not."""
+    path = Path(path).absolute()
+    for parent in (path, *path.parents):
+        manifest = parent / MANIFEST_FILE
+        if not manifest.is_file():
+            continue
+        try:
+            data = json.loads(manifest.read_text())
+        except (OSError, ValueError):
+            if any(parent.glob(f"*/*/{SAMPLE_CHECKSUMS_FILE}")):
+                return parent
+            continue
+        if isinstance(data, dict) and data.get("format") == DATASET_FORMAT:
+            return parent
+    return None
+
+
+def json_with_keys(*keys: str) -> Callable[[Path], bool]:
+    """A test of ``check_output_path(..., earlier=)``: a file holding a JSON object with all of ``keys`` (what the
+    command writes), so that an earlier output of it may be replaced and nothing else is."""
+
+    def test(path: Path) -> bool:
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return False
+        return isinstance(data, dict) and all(key in data for key in keys)
+
+    return test
+
+
+def check_output_path(
+    path: str | Path, what: str = "--out", kind: str = "folder", earlier: Callable[[Path], bool] | None = None
+) -> None:
     """Refuse, before any work, an output path that cannot be created or is of the wrong kind.
 
     The first part of ``path`` that exists must be ``path`` itself or a writable folder (a regular file on the
@@ -98,7 +135,13 @@ def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder
     other users). An existing ``path`` must be a folder where ``kind`` is a folder or a dataset, and must not be
     one where it is a file. A ``folder`` output must not be a dataset's root or sample folder: a sample rendered
     there overwrites files the dataset's checksums record, and a run's files there make the folder one the factory
-    no longer recognises as its own. No output may lie inside a sample folder either.
+    no longer recognises as its own. No output may lie inside a sample folder either, and no ``file`` output
+    inside a dataset at all (``--out DATA/manifest.json`` replaced the manifest; :func:`dataset_holding`).
+
+    Args:
+        path, what, kind: the output, how messages name it (``--out``), and one of :data:`OUT_KINDS`.
+        earlier: for a ``file`` output, a test that an existing file at ``path`` is an earlier output of the same
+            command (e.g. :func:`json_with_keys`); any other existing file is refused rather than replaced.
 
     Raises:
         OutputPathError: one line naming the path, the obstacle and what is allowed.
@@ -112,6 +155,17 @@ def check_output_path(path: str | Path, what: str = "--out", kind: str = "folder
                 f"{what} {path}: is inside {parent}, a sample of a dataset ({SAMPLE_CHECKSUMS_FILE}); choose "
                 f"another {what}, outside the sample folders"
             )
+    root = dataset_holding(path) if kind == "file" else None
+    if root is not None:
+        raise OutputPathError(
+            f"{what} {path}: is inside {root}, a dataset ({MANIFEST_FILE}); choose another {what}, outside the "
+            "dataset, so that none of its files is replaced"
+        )
+    if kind == "file" and earlier is not None and path.is_file() and not earlier(path):
+        raise OutputPathError(
+            f"{what} {path}: exists and is not an earlier output of this command, so it is not replaced; "
+            f"allowed: a new file, or an earlier {what} of the same command"
+        )
     for existing in (path, *path.absolute().parents):
         if existing.exists():
             break

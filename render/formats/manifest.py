@@ -20,9 +20,9 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import DatasetError
-from phantom.common.files import SAMPLE_CHECKSUMS_FILE
+from phantom.common.files import DATASET_FORMAT, SAMPLE_CHECKSUMS_FILE
 
-FORMAT_NAME = "veinstereo-dataset"
+FORMAT_NAME = DATASET_FORMAT
 FORMAT_VERSION = 1
 SAMPLE_CHECKSUMS = SAMPLE_CHECKSUMS_FILE
 SAMPLE_CHECKSUMS_FORMAT = "veinstereo-sample-checksums"

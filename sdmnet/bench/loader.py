@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+RESULT_KEYS = ("memory", "speed")  # the figures :func:`bench_loaders` returns (the JSON of --json)
+
 
 def write_pairs(root: Path, count: int, height: int, width: int, seed: int = 0) -> Path:
     """``root/left`` and ``root/right`` with ``count`` generated 8-bit pairs (kept if already there)."""

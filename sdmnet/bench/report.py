@@ -18,6 +18,7 @@ from sdmnet.bench.timing import timed_rounds
 
 ASSUMED_GHZ = 3.0  # the clock where /proc/cpuinfo gives none
 NAMES = {"sdmnet": "SDMNet", "psmnet": "PSMNet"}
+REPORT_KEYS = ("rows", "table", "cpu_peak")  # the JSON of --out (:func:`report`)
 
 
 def step_label(row: dict[str, Any]) -> str:
@@ -228,5 +229,5 @@ def report(rows: list[dict[str, Any]], steps: int, perceptual: str, out: str | P
         if any("flops" in row[name] for name in NETWORKS):
             print(flops_line(row, peak))
     if out:
-        atomic_write_json(out, {"rows": rows, "table": table, "cpu_peak": peak})
+        atomic_write_json(out, dict(zip(REPORT_KEYS, (rows, table, peak), strict=True)))
     return table

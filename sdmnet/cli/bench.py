@@ -7,7 +7,7 @@ import argparse
 from phantom.common.cli import add_command, int_range
 from phantom.common.config import UserError
 from sdmnet.bench.heap import HEAP_POLICIES
-from sdmnet.bench.report import report
+from sdmnet.bench.report import REPORT_KEYS, report
 from sdmnet.bench.run import bench_precisions, run_bench
 from sdmnet.cli.options import add_perceptual_argument, add_preset_argument
 from sdmnet.config import MIRROR_CHOICES, RECOMPUTE_CHOICES
@@ -25,8 +25,11 @@ def parse_shape(text: str) -> tuple[int, int]:
 
 def bench_command(args: argparse.Namespace) -> int:
     """``sdmnet bench``: measure and print the table (and write it as JSON with ``--out``)."""
+    from phantom.common.files import check_output_path, json_with_keys
     from sdmnet.nn.device import resolve_device
 
+    if args.out:  # an existing file is replaced only where it is an earlier --out of this command
+        check_output_path(args.out, "--out", kind="file", earlier=json_with_keys(*REPORT_KEYS))
     device = str(resolve_device(args.device))  # no CUDA here is one line before any worker starts
     rows = run_bench(
         args.presets,

@@ -6,15 +6,15 @@ import argparse
 from pathlib import Path
 
 from phantom.common.cli import add_command, int_range
-from phantom.common.files import check_output_path
-from sdmnet.bench.loader import bench_loaders
+from phantom.common.files import check_output_path, json_with_keys
+from sdmnet.bench.loader import RESULT_KEYS, bench_loaders
 from sdmnet.cli.options import add_preset_argument
 
 
 def bench_loader_command(args: argparse.Namespace) -> int:
     """``sdmnet bench-loader``: measure and print the figures (and write them as JSON with ``--json``)."""
-    if args.json:
-        check_output_path(args.json, "--json", kind="file")  # before the measurement, not after it
+    if args.json:  # before the measurement, not after it; only an earlier --json of this command is replaced
+        check_output_path(args.json, "--json", kind="file", earlier=json_with_keys(*RESULT_KEYS))
     results = bench_loaders(
         Path(args.work) if args.work else None,
         args.pairs,

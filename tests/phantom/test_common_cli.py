@@ -190,6 +190,34 @@ def test_an_out_inside_a_sample_folder_is_refused_before_anything_runs(inner, ca
     check_output_path(out)
 
 
+def test_a_file_output_replaces_only_an_earlier_output_of_its_command_and_nothing_in_a_dataset(tmp_path) -> None:
+    """sdmnet bench --out DATA/manifest.json and bench-loader --json DATA/manifest.json replaced the manifest."""
+    import json
+
+    from phantom.common.files import OutputPathError, check_output_path, json_with_keys
+
+    earlier = json_with_keys("rows", "table")
+    data = tmp_path / "data"
+    (data / "val" / "00012").mkdir(parents=True)
+    (data / "manifest.json").write_text(json.dumps({"format": "veinstereo-dataset", "samples": []}))
+    for inside in ("manifest.json", "notes.json", "val/b.json", "val/00012/b.json"):
+        with pytest.raises(OutputPathError, match=f"^--out {data / inside}: is inside {data}, a dataset"):
+            check_output_path(data / inside, kind="file", earlier=earlier)
+    (tmp_path / "other").mkdir()  # another program's manifest.json does not make a dataset
+    (tmp_path / "other" / "manifest.json").write_text('{"name": "web app"}')
+    check_output_path(tmp_path / "other" / "b.json", kind="file", earlier=earlier)
+    mine, notes = tmp_path / "b.json", tmp_path / "notes.json"
+    mine.write_text(json.dumps({"rows": [], "table": ""}))
+    notes.write_text(json.dumps({"rows": []}))
+    check_output_path(mine, kind="file", earlier=earlier)  # an earlier output of the command: replaced
+    with pytest.raises(OutputPathError, match="not an earlier output of this command"):
+        check_output_path(notes, "--json", kind="file", earlier=earlier)
+    (data / "manifest.json").write_text("{broken")  # still a dataset while sample folders lie beside it
+    (data / "val" / "00012" / "checksums.json").write_text("{}")
+    with pytest.raises(OutputPathError, match="a dataset"):
+        check_output_path(data / "x.json", kind="file")
+
+
 def _job_parser(job, resumable: bool = False, raised: type[BaseException] | None = None) -> argparse.ArgumentParser:
     from phantom.common.cli import add_command
 

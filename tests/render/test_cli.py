@@ -84,6 +84,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("preview {factory_trunc} --out {out}/sheet.png", ("{factory_trunc}/train/00000/im0.png",)),
     ("preview {factory} --out {file}/sheet.png", ("--out {file}/sheet.png", REGULAR_FILE)),
     ("preview {factory} --out {out}/sheet.jpg", ("--out {out}/sheet.jpg", "a PNG image", "ending in .png")),
+    ("preview {factory} --out {factory}/sheet.png", ("--out {factory}/sheet.png", "inside {factory}, a dataset")),
     # vein-factory validate
     ("validate {missing}", ("{missing}", "not found")),
     ("validate {empty}", ("{empty}", "manifest.json")),

@@ -105,6 +105,11 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("bench --presets cpu --shape 99999999x64", ("--shape '99999999x64'", "<= 4096")),  # was an allocation traceback
     ("bench --presets {bogus_rig}", ("{bogus_rig}", "key 'model.rig' = 'bogus'", "unknown rig", "cpu, paper, tiny")),
     ("bench --presets cpu --out {file}/b.json", ("--out {file}/b.json", REGULAR_FILE)),
+    (
+        "bench --presets cpu --out {factory}/manifest.json",
+        ("--out {factory}/manifest.json", "inside {factory}, a dataset"),
+    ),
+    ("bench --presets cpu --out {file}", ("--out {file}", "not an earlier output of this command")),
     # sdmnet bench-loader
     ("bench-loader --pairs 0", ("--pairs", "0", ">= 1")),
     ("bench-loader --pairs 2 --workers -1", ("--workers", "-1", ">= 0")),
@@ -116,6 +121,9 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ),
     ("bench-loader --pairs 2 --preset {missing}.toml", ("{missing}.toml", "preset file not found")),
     ("bench-loader --pairs 2 --json {file}/x.json", ("--json {file}/x.json", REGULAR_FILE)),
+    ("bench-loader --pairs 2 --json {factory}/manifest.json", ("--json {factory}/manifest.json", "a dataset")),
+    ("bench-loader --pairs 2 --json {factory}/val/b.json", ("--json {factory}/val/b.json", "inside {factory}")),
+    ("bench-loader --pairs 2 --json {file}", ("--json {file}", "not an earlier output of this command")),
     # sdmnet eval
     ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
     ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
