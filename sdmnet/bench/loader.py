@@ -121,9 +121,12 @@ def run_worker(kind: str, **kwargs: Any) -> dict[str, Any]:
 
 
 def check_loader_bench(height: int, width: int, crop: tuple[int, int], preset: str) -> None:
-    """Refuse, before anything is generated or measured, a crop larger than the pairs or a preset that cannot load.
+    """Refuse, before anything is generated or measured, a crop larger than the pairs or a preset that cannot load
+    or cannot train on them.
 
     The speed workers load the preset only after the memory measurement, minutes in; a bad one is one line here.
+    They train at the preset's own crop, reduced to the pairs' size as ``sdmnet train`` does, so a preset whose
+    region margin (min_disp + max_disp) is as wide as that crop has nothing left to train on.
 
     Raises:
         UserError: one line naming the option and what is allowed.
@@ -136,7 +139,14 @@ def check_loader_bench(height: int, width: int, crop: tuple[int, int], preset: s
             f"--crop {crop[0]} {crop[1]}: larger than the generated pairs ({height} x {width} px); allowed: a crop "
             "height <= --height and width <= --width"
         )
-    load_run_config(preset)
+    cfg = load_run_config(preset)
+    trained = min(cfg.train.crop_width, width)
+    if cfg.loss.region and cfg.model.margin_px >= trained:
+        raise UserError(
+            f"--preset {preset}: its training crop on the generated pairs is {trained} px wide, which leaves nothing "
+            f"after its region margin of {cfg.model.margin_px} px (min_disp + max_disp); allowed: --width > "
+            f"{cfg.model.margin_px} with a preset crop as wide, or a preset with a smaller window (e.g. cpu)"
+        )
 
 
 def bench_loaders(

@@ -6,17 +6,43 @@ import argparse
 from pathlib import Path
 
 from phantom.common.cli import add_command, int_range
-from phantom.common.files import check_output_path, json_with_keys
+from phantom.common.files import OutputPathError, check_output_path, dataset_holding, json_with_keys
 from sdmnet.bench.loader import RESULT_KEYS, bench_loaders
 from sdmnet.cli.options import add_preset_argument
 
 
+def check_work_folder(work: str | None) -> None:
+    """Refuse, before anything is generated, a ``--work`` the pairs cannot go to, as an ``--out`` is refused.
+
+    The pairs go to ``WORK/pairsN/left`` and ``right``: a file in the way failed as ``WORK/pairs2/left: Not a
+    directory`` once measuring began, and a dataset's root, split or sample folder was filled with generated pairs
+    among its own files (a dataset's pairs are never what this command measures: it generates its own).
+
+    Raises:
+        OutputPathError: one line naming ``--work``, the path and what is allowed.
+    """
+    if work is None:
+        return
+    if work == "":
+        raise OutputPathError(
+            "--work '': an empty path; allowed: a folder path (leave --work out for a new temporary folder)"
+        )
+    check_output_path(work, "--work", kind="folder")
+    root = dataset_holding(work)
+    if root is not None:
+        raise OutputPathError(
+            f"--work {work}: is inside {root}, a dataset (manifest.json); choose another --work, outside the dataset, "
+            "so that the generated pairs are not written among its files"
+        )
+
+
 def bench_loader_command(args: argparse.Namespace) -> int:
     """``sdmnet bench-loader``: measure and print the figures (and write them as JSON with ``--json``)."""
+    check_work_folder(args.work)
     if args.json:  # before the measurement, not after it; only an earlier --json of this command is replaced
         check_output_path(args.json, "--json", kind="file", earlier=json_with_keys(*RESULT_KEYS))
     results = bench_loaders(
-        Path(args.work) if args.work else None,
+        Path(args.work) if args.work is not None else None,
         args.pairs,
         height=args.height,
         width=args.width,

@@ -124,6 +124,15 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("bench-loader --pairs 2 --json {factory}/manifest.json", ("--json {factory}/manifest.json", "a dataset")),
     ("bench-loader --pairs 2 --json {factory}/val/b.json", ("--json {factory}/val/b.json", "inside {factory}")),
     ("bench-loader --pairs 2 --json {file}", ("--json {file}", "not an earlier output of this command")),
+    ("bench-loader --pairs 2 --work {blank}", ("--work ''", "an empty path")),
+    ("bench-loader --pairs 2 --work {file}", ("--work {file}", "not a folder")),
+    ("bench-loader --pairs 2 --work {factory}", ("--work {factory}", "a dataset's root")),
+    ("bench-loader --pairs 2 --work {factory}/val", ("--work {factory}/val", "inside {factory}, a dataset")),
+    ("bench-loader --pairs 2 --work {factory}/val/00002", ("--work {factory}/val/00002", "a sample of a dataset")),
+    (
+        "bench-loader --pairs 2 --height 64 --width 128 --crop 32 64 --preset paper",
+        ("--preset paper", "128 px wide", "region margin of 168 px", "--width > 168"),
+    ),
     # sdmnet eval
     ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
     ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
