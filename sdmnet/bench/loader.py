@@ -1,7 +1,8 @@
 """``sdmnet bench-loader``: peak memory of the training loaders against the number of pairs, and training speed.
 
 Generated pairs (a smooth random texture, shifted by a few px, one 8-bit grey PNG per view, KITTI's 1242 x 375
-by default) are written once into a folder; every figure is then measured in a fresh subprocess
+by default) are written once into a folder, checked when kept
+(:mod:`sdmnet.bench.loader_pairs`); every figure is then measured in a fresh subprocess
 (``python -m sdmnet.bench.loader --worker ...``), so its peak resident memory belongs to that measurement alone:
 ``ru_maxrss`` of the process (``RUSAGE_SELF``) and of its largest worker (``RUSAGE_CHILDREN``, once the workers
 have exited), beside the process's resident memory after the imports (torch alone), so the loader's own share
@@ -26,29 +27,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from phantom.common.config import UserError
+from sdmnet.bench.loader_pairs import damaged, write_pairs
 
+EXIT_BAD_PAIRS = 3  # a worker's exit status where its pairs do not read (the readers' FormatError, ReaderError)
 RESULT_KEYS = ("memory", "speed")  # the figures :func:`bench_loaders` returns (the JSON of --json)
-
-
-def write_pairs(root: Path, count: int, height: int, width: int, seed: int = 0) -> Path:
-    """``root/left`` and ``root/right`` with ``count`` generated 8-bit pairs (kept if already there)."""
-    from scipy.ndimage import gaussian_filter
-
-    from render.formats import write_png
-
-    marker = root / f".pairs-{count}-{height}x{width}-{seed}"
-    if marker.exists():
-        return root
-    rng = np.random.default_rng(seed)
-    base = gaussian_filter(rng.uniform(size=(height + count, width + 64)), 2.0)
-    base = np.rint(255 * (base - base.min()) / np.ptp(base)).astype(np.uint8)
-    for k in range(count):
-        view = base[k : k + height]
-        write_png(root / "left" / f"{k:06d}.png", view[:, 16 : 16 + width])
-        write_png(root / "right" / f"{k:06d}.png", view[:, 16 + 4 + k % 24 : 16 + 4 + k % 24 + width])
-    marker.write_text("")
-    return root
 
 
 def rss_mib() -> float:
@@ -112,11 +95,19 @@ def speed_worker(data: str, loader: str, workers: int, preset: str, iterations: 
 
 
 def run_worker(kind: str, **kwargs: Any) -> dict[str, Any]:
-    """Run one measurement in a fresh interpreter and return its figures."""
+    """Run one measurement in a fresh interpreter and return its figures.
+
+    Raises:
+        DamagedPairsError: the worker could not read its pairs (its one line, :data:`EXIT_BAD_PAIRS`).
+        RuntimeError: any other failure, with the worker's last line of stderr.
+    """
     cmd = [sys.executable, "-m", "sdmnet.bench.loader", "--worker", json.dumps({"kind": kind, **kwargs})]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    last = (done.stderr.strip().splitlines() or ["no output"])[-1]
+    if done.returncode == EXIT_BAD_PAIRS:  # the pairs on disk, not the code: no traceback, and no --skip-bad here
+        raise damaged(Path(kwargs["data"]), last.split("; --skip-bad")[0])
     if done.returncode != 0:
-        raise RuntimeError(f"bench worker failed: {done.stderr.strip().splitlines()[-1:]}")
+        raise RuntimeError(f"bench worker failed: {last}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -131,7 +122,6 @@ def check_loader_bench(height: int, width: int, crop: tuple[int, int], preset: s
     Raises:
         UserError: one line naming the option and what is allowed.
     """
-    from phantom.common.config import UserError
     from sdmnet.config import load_run_config
 
     if crop[0] > height or crop[1] > width:
@@ -168,6 +158,7 @@ def bench_loaders(
 
     Raises:
         UserError: a crop larger than the generated pairs, or a bad preset (:func:`check_loader_bench`).
+        DamagedPairsError: pairs kept in ``folder`` by an earlier run that no longer read (:func:`write_pairs`).
     """
     check_loader_bench(height, width, crop, preset)
     folder = Path(tempfile.mkdtemp(prefix="sdmnet-bench-loader-")) if folder is None else folder
@@ -240,12 +231,19 @@ def _main(argv: list[str]) -> int:
             f"sdmnet.bench.loader: the worker job needs a 'kind' of 'memory' or 'speed': {argv[1]!r}", file=sys.stderr
         )
         return 2
+    from render.formats.images import FormatError
+    from sdmnet.data.readers import ReaderError
+
     kind = job.pop("kind")
-    if kind == "memory":
-        job["crop"] = tuple(job["crop"])
-        print(json.dumps(memory_worker(**job)))
-    else:
-        print(json.dumps(speed_worker(**job)))
+    try:
+        if kind == "memory":
+            job["crop"] = tuple(job["crop"])
+            print(json.dumps(memory_worker(**job)))
+        else:
+            print(json.dumps(speed_worker(**job)))
+    except (FormatError, ReaderError) as exc:  # a pair that does not read: one line for the parent (run_worker)
+        print(" ".join(str(exc).split()), file=sys.stderr)
+        return EXIT_BAD_PAIRS
     return 0
 
 
