@@ -1,7 +1,7 @@
 """``sdmnet bench-loader``: peak memory of the training loaders against the number of pairs, and training speed.
 
 Generated pairs (a smooth random texture, shifted by a few px, one 8-bit grey PNG per view, KITTI's 1242 x 375
-by default) are written once into a folder, checked when kept
+by default) are written once into a folder, checked when kept and costed before they exist
 (:mod:`sdmnet.bench.loader_pairs`); every figure is then measured in a fresh subprocess
 (``python -m sdmnet.bench.loader --worker ...``), so its peak resident memory belongs to that measurement alone:
 ``ru_maxrss`` of the process (``RUSAGE_SELF``) and of its largest worker (``RUSAGE_CHILDREN``, once the workers
@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import UserError
-from sdmnet.bench.loader_pairs import damaged, write_pairs
+from sdmnet.bench.loader_pairs import check_loader_resources, damaged, write_pairs
 
 EXIT_BAD_PAIRS = 3  # a worker's exit status where its pairs do not read (the readers' FormatError, ReaderError)
 RESULT_KEYS = ("memory", "speed")  # the figures :func:`bench_loaders` returns (the JSON of --json)
@@ -157,10 +157,12 @@ def bench_loaders(
     ``folder`` receives the generated pairs (None: a new temporary folder, made once the arguments are checked).
 
     Raises:
-        UserError: a crop larger than the generated pairs, or a bad preset (:func:`check_loader_bench`).
+        UserError: a crop larger than the generated pairs, or a bad preset (:func:`check_loader_bench`); more pairs
+            than memory or disk can hold (:func:`check_loader_resources`).
         DamagedPairsError: pairs kept in ``folder`` by an earlier run that no longer read (:func:`write_pairs`).
     """
     check_loader_bench(height, width, crop, preset)
+    check_loader_resources(folder, pair_counts, height, width)
     folder = Path(tempfile.mkdtemp(prefix="sdmnet-bench-loader-")) if folder is None else folder
     results: dict[str, Any] = {"memory": [], "speed": {}}
     print(f"pairs of {width} x {height} px (8-bit grey PNG), crop {crop[1]} x {crop[0]}, {workers} workers")

@@ -1,13 +1,15 @@
-"""The pairs ``sdmnet bench-loader`` generates (:mod:`sdmnet.bench.loader`).
+"""The pairs ``sdmnet bench-loader`` generates (:mod:`sdmnet.bench.loader`), and what they cost before they exist.
 
 :func:`write_pairs` writes them once into the work folder and records each file's size in its marker, so that a
 later run keeps them only as they were written (:func:`check_kept_pairs`): a pair deleted or replaced by junk is
-one line naming the folder, not a worker's traceback.
+one line naming the folder, not a worker's traceback. :func:`check_loader_resources` refuses, before anything is
+generated, pair counts whose in-memory measurement or files this machine cannot hold.
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -86,3 +88,61 @@ def damaged(root: Path, why: str) -> DamagedPairsError:
         f"--work: the generated pairs kept in {root} are damaged ({why}); remove {root} to generate them again, or "
         "give another --work"
     )
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new process here (``MemAvailable`` of ``/proc/meminfo``, else all of it)."""
+    import os
+
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def _gib(size: float) -> str:
+    return f"{size / 2**30:.1f} GiB"
+
+
+def check_loader_resources(folder: Path | None, pair_counts: list[int], height: int, width: int) -> None:
+    """Refuse, before anything is generated, pair counts this machine cannot hold in memory or on disk.
+
+    The in-memory loader's measurement decodes every pair as float32 (``8 H W`` bytes per pair), and generating
+    them draws one smooth texture of ``(H + N) x (W + 64)`` float64 values (about four such arrays at its peak):
+    ``--pairs 1000000`` of KITTI's size asked for terabytes and reached 20 GB before writing a file. On disk each
+    new pair takes up to ``2 H W`` bytes (8-bit PNG; these textures compress to about two thirds of that); pairs
+    kept in ``folder`` take nothing more.
+
+    Raises:
+        UserError: one line naming ``--pairs``, the bytes needed, the bytes there are and the largest count allowed.
+    """
+    import shutil
+
+    largest = max(pair_counts)
+    per_pair, texture_row = 8 * height * width, 32 * (width + 64)
+    loader, texture = largest * per_pair, (height + largest) * texture_row
+    memory = available_memory()
+    if max(loader, texture) > memory:
+        allowed = max(0, min(memory // per_pair, memory // texture_row - height))
+        what = "the in-memory loader holds every pair as float32" if loader >= texture else "generating them takes"
+        raise UserError(
+            f"--pairs {largest}: {what}, about {_gib(max(loader, texture))} for {largest} pairs of {width} x {height} "
+            f"px, more than the {_gib(memory)} of memory available here; allowed: at most {allowed} pairs of this "
+            "size (or a smaller --height / --width)"
+        )
+    where = folder if folder is not None else Path(tempfile.gettempdir())
+    new = [
+        n for n in pair_counts if folder is None or not pairs_marker(folder / f"pairs{n}", n, height, width).exists()
+    ]
+    disk = sum(new) * 2 * height * width
+    existing = next(p for p in (where.absolute(), *where.absolute().parents) if p.exists())
+    free = shutil.disk_usage(existing).free
+    if disk > free:
+        raise UserError(
+            f"--pairs {' '.join(map(str, pair_counts))}: the {sum(new)} new pairs of {width} x {height} px take up to "
+            f"{_gib(disk)} on disk in {existing}, which has {_gib(free)} free; allowed: fewer or smaller pairs, or "
+            "--work on a larger disk"
+        )

@@ -1,14 +1,15 @@
 """The pairs of ``sdmnet bench-loader`` (:mod:`sdmnet.bench.loader_pairs`): kept pairs are checked before they are
-measured."""
+measured, and pair counts this machine cannot hold are refused before anything is generated."""
 
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 
-from sdmnet.bench import loader
-from sdmnet.bench.loader_pairs import DamagedPairsError, pairs_marker, write_pairs
+from sdmnet.bench import loader, loader_pairs
+from sdmnet.bench.loader_pairs import DamagedPairsError, check_loader_resources, pairs_marker, write_pairs
 
 
 def test_kept_pairs_are_reused_and_a_deleted_or_junk_pair_is_one_line_saying_how_to_regenerate(tmp_path) -> None:
@@ -44,3 +45,26 @@ def test_a_pair_the_worker_cannot_read_is_the_same_one_line(tmp_path) -> None:
     text = str(failed.value)
     assert text.startswith(f"--work: the generated pairs kept in {root} are damaged ({root}/right/000001.png")
     assert "--skip-bad" not in text and text.endswith("to generate them again, or give another --work")
+
+
+def test_pairs_beyond_memory_or_disk_are_refused_with_the_figures(tmp_path, monkeypatch) -> None:
+    """--pairs 1000000 (the largest allowed) reached 20 GB of memory before it wrote a file."""
+    monkeypatch.setattr(loader_pairs, "available_memory", lambda: 8 * 2**30)
+    with pytest.raises(loader_pairs.UserError) as memory:
+        check_loader_resources(tmp_path, [100, 1_000_000], 375, 1242)
+    per_pair = 8 * 375 * 1242
+    assert str(memory.value) == (
+        f"--pairs 1000000: the in-memory loader holds every pair as float32, about {1_000_000 * per_pair / 2**30:.1f} "
+        f"GiB for 1000000 pairs of 1242 x 375 px, more than the 8.0 GiB of memory available here; allowed: at most "
+        f"{8 * 2**30 // per_pair} pairs of this size (or a smaller --height / --width)"
+    )
+    check_loader_resources(tmp_path, [8 * 2**30 // per_pair], 375, 1242)  # the count it names passes
+
+    class Usage:
+        free = 2**29
+
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: Usage)
+    with pytest.raises(loader_pairs.UserError, match=r"--pairs 1000: the 1000 new pairs .* up to 0\.9 GiB .* 0\.5 GiB"):
+        check_loader_resources(tmp_path, [1000], 375, 1242)
+    write_pairs(tmp_path / "pairs2", 2, 32, 64)  # kept pairs take no more disk
+    check_loader_resources(tmp_path, [2], 32, 64)

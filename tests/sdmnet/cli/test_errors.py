@@ -133,6 +133,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
         "bench-loader --pairs 2 --height 64 --width 128 --crop 32 64 --preset paper",
         ("--preset paper", "128 px wide", "region margin of 168 px", "--width > 168"),
     ),
+    ("bench-loader --pairs 1000000", ("--pairs 1000000", "float32", "GiB", "memory available", "at most")),
     # sdmnet eval
     ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
     ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
