@@ -89,6 +89,7 @@ def run_bench(
 
     for preset in presets:  # a bad preset is one line here, not a failed worker
         load_run_config(preset)
+        check_psmnet_max_disp(psmnet_max_disp, str(preset), shape)
     jobs = []
     for preset in presets:
         for precision in precisions:
@@ -126,6 +127,30 @@ def run_bench(
             where = f"({preset}, {precision} {step_label(rows[-1])}), {time.perf_counter() - start:.0f} s so far"
             log.info("bench: row %d of %d done %s", len(rows), len(jobs), where)
     return rows
+
+
+def check_psmnet_max_disp(max_disp: int, preset: str, shape: tuple[int, int] | None) -> None:
+    """Refuse a PSMNet D that its network cannot be built with or that is wider than the images it is timed on.
+
+    PSMNet searches disparities ``[0, D)`` in steps of 4 px (its quarter-resolution volume), so D is a multiple of
+    4 (else the worker failed with a traceback); and a disparity wider than the image matches nothing, while the
+    volume grows with D: ``--psmnet-max-disp 100000`` on 64 px wide images took 15 GB and minutes before any figure.
+    0 (the rig's own ``ndisp``, :func:`sdmnet.bench.steps.reference_max_disp`) is always allowed.
+
+    Raises:
+        ConfigError: one line naming the option, the value, the images' width and what is allowed.
+    """
+    from phantom.common.config import ConfigError
+
+    if max_disp == 0:
+        return
+    width = (shape or preset_shape(preset))[1]
+    source = f"--shape {shape[0]}x{shape[1]}" if shape else f"the training crop of preset '{preset}'"
+    if max_disp % 4 or max_disp > width:
+        raise ConfigError(
+            f"--psmnet-max-disp {max_disp}: PSMNet searches [0, D) in steps of 4 px over images {width} px wide "
+            f"({source}); allowed: 0 (the rig's ndisp) or a multiple of 4 from 4 to {width // 4 * 4}"
+        )
 
 
 def bench_precisions(requested: Sequence[str] | None, device: str) -> list[str]:

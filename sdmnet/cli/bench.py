@@ -92,9 +92,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--psmnet-max-disp",
-        type=int_range(0, 100_000),
+        type=int_range(0, MAX_SHAPE_PX),
         default=0,
-        help="PSMNet's D (0: the preset rig's ndisp: paper 160, cpu 48)",
+        help="PSMNet's D, a multiple of 4 up to the bench images' width (0: the preset rig's ndisp: paper 160, cpu 48)",
     )
     add_perceptual_argument(parser, ("random", "off"), "perceptual network", default="random")
     parser.add_argument("--threads", type=int_range(0, 4096), default=0, help="torch threads (0: torch's default)")

@@ -105,6 +105,12 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("bench --presets cpu --shape 99999999x64", ("--shape '99999999x64'", "<= 4096")),  # was an allocation traceback
     ("bench --presets {bogus_rig}", ("{bogus_rig}", "key 'model.rig' = 'bogus'", "unknown rig", "cpu, paper, tiny")),
     ("bench --presets cpu --out {file}/b.json", ("--out {file}/b.json", REGULAR_FILE)),
+    ("bench --presets cpu --psmnet-max-disp 100000", ("--psmnet-max-disp", "100000", "<= 4096")),  # was 15 GB
+    (
+        "bench --presets cpu --shape 32x64 --psmnet-max-disp 68",
+        ("--psmnet-max-disp 68", "64 px wide", "--shape 32x64", "a multiple of 4 from 4 to 64"),
+    ),
+    ("bench --presets cpu --psmnet-max-disp 6", ("--psmnet-max-disp 6", "256 px wide", "preset 'cpu'")),  # a traceback
     (
         "bench --presets cpu --out {factory}/manifest.json",
         ("--out {factory}/manifest.json", "inside {factory}, a dataset"),
