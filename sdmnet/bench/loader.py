@@ -69,7 +69,7 @@ def memory_worker(data: str, loader: str, workers: int, batches: int, crop: tupl
 
     baseline = rss_mib()
     start = time.perf_counter()
-    refs = find_pairs(data).pairs
+    refs = find_pairs(data, skip_hint=False).pairs
     source = StereoPairs(refs) if loader == "memory" else StreamingPairs(refs, workers=workers)
     setup_s = time.perf_counter() - start
     plan = BatchPlan(seed=0, batch_size=1, crop=crop)

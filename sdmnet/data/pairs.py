@@ -173,6 +173,7 @@ def find_pairs(
     skip_bad: bool = False,
     labels: bool = True,
     whole: bool = True,
+    skip_hint: bool = True,
 ) -> Discovery:
     """The stereo pairs of one split of a folder, in name order, not read yet.
 
@@ -189,6 +190,9 @@ def find_pairs(
             the training pairs) reads only the views under ``skip_bad``, so that a label nobody reads skips nothing.
         whole: whether ``split=""`` may read a folder that has split folders whole (``predict``); False (scoring)
             refuses it, so that no split's pairs are scored beside another's (training's and tuning's among them).
+        skip_hint: whether the error on a bad pair says that ``--skip-bad`` leaves such pairs out; False for the
+            callers whose command has no ``--skip-bad`` (the experiments, the loader bench), so that the one line
+            never names an option the command lacks.
 
     Returns:
         The :class:`Discovery` (``pairs`` each with its (H, W) from the headers; ``split`` the split read, ``""``
@@ -252,7 +256,8 @@ def find_pairs(
         refs = _check_pixels(refs, problems, labels)
     if problems and not skip_bad:
         more = f" ({len(problems) - 1} more problems)" if len(problems) > 1 else ""
-        raise FormatError(f"{problems[0]}{more}; --skip-bad leaves such pairs out and goes on")
+        hint = "; --skip-bad leaves such pairs out and goes on" if skip_hint else ""
+        raise FormatError(f"{problems[0]}{more}{hint}")
     for problem in problems:
         log.warning("skipped: %s", problem)
     if problems:

@@ -201,7 +201,7 @@ def run_ablation(
     seed_list = [c["full"].train.seed for c in configs_by_seed]
     first = configs_by_seed[0]["full"]
     for folder in (data, *(() if hand is None else (hand,))):  # refuse unusable data before any training
-        find_pairs(folder, "test")
+        find_pairs(folder, "test", skip_hint=False)
     doc: dict[str, Any] = {
         "data": str(data),
         "hand": None if hand is None else str(hand),
@@ -212,7 +212,7 @@ def run_ablation(
         "definitions": {**INTERVAL_DEFINITIONS, **{f"region {k}": v for k, v in REGION_DEFINITIONS.items()}},
         "variants": {},
     }
-    samples = [ref.load() for ref in find_pairs(data, "test").pairs]
+    samples = [ref.load() for ref in find_pairs(data, "test", skip_hint=False).pairs]
     unlabelled = [s.name for s in samples if s.disp is None]
     if not samples or unlabelled:
         raise UserError(f"{data}/test: the ablation needs labelled test samples (none or unlabelled: {unlabelled})")

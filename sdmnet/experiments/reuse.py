@@ -47,9 +47,15 @@ def planned_pairs(config: RunConfig, data: Path, hashes: Callable[[PairRef], str
     from sdmnet.training.validation import split_validation
 
     t = config.train
-    found = find_pairs(data, "train")
+    found = find_pairs(data, "train", skip_hint=False)
     split = split_validation(
-        found, data=data, val_dir=None, seed=t.seed, fraction=t.val_fraction, max_pairs=t.val_pairs
+        found,
+        data=data,
+        val_dir=None,
+        seed=t.seed,
+        fraction=t.val_fraction,
+        max_pairs=t.val_pairs,
+        skip_hint=False,
     )
     return {
         "training_pairs": [PairRecord(r.name, split.train_split, hashes(r)) for r in split.train],
@@ -128,13 +134,13 @@ def check_held_out(
     folder without split folders (its test split is the whole folder, the training pairs too), or a test pair (of
     ``data`` or of ``hand``) whose pixels are those of a training pair of some run of ``plan``.
     """
-    scored = find_pairs(data, "test")
+    scored = find_pairs(data, "test", skip_hint=False)
     if not scored.held_out:
         raise UserError(
             f"{data}: no split folders, so the runs would train on the pairs they are scored on; the ablation needs "
             "a train and a test split"
         )
-    tests = list(scored.pairs) + ([] if hand is None else list(find_pairs(hand, "test").pairs))
+    tests = list(scored.pairs) + ([] if hand is None else list(find_pairs(hand, "test", skip_hint=False).pairs))
     by_hash = {hashes(ref): ref.name for ref in tests}
     seen: dict[str, PairRecord] = {}
     draws = {(c.train.seed, c.train.val_fraction, c.train.val_pairs): c for _, c in plan}  # what picks the pairs

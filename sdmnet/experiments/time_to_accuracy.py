@@ -147,7 +147,7 @@ def check_pairs(runs: Sequence[RunLog], data: str | Path) -> list[PairRef]:
                 f"{run.folder / 'config.json'}: key crop = {list(run.crop)} differs from {list(first.crop)} of "
                 f"{first.folder / 'config.json'}; compare runs validated on the same crop"
             )
-    refs = {ref.name: ref for ref in find_pairs(data, "val").pairs}
+    refs = {ref.name: ref for ref in find_pairs(data, "val", skip_hint=False).pairs}
     missing = [name for name in first.pairs if name not in refs]
     if missing:
         raise ConfigError(

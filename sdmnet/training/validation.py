@@ -69,6 +69,7 @@ def split_validation(
     fraction: float,
     max_pairs: int,
     skip_bad: bool = False,
+    skip_hint: bool = True,
 ) -> ValidationSplit:
     """Choose the validation pairs of a run (see the module docstring).
 
@@ -80,13 +81,14 @@ def split_validation(
         fraction: share of the training pairs held out when there is no validation folder; 0 = no validation.
         max_pairs: at most this many validation pairs.
         skip_bad: leave out bad validation pairs instead of stopping.
+        skip_hint: whether a bad pair's error names ``--skip-bad`` (False: a caller without it, the ablation).
     """
     train, split = list(found.pairs), found.split
     if val_dir is not None:
-        listed = find_pairs(val_dir, "val" if has_split(val_dir, "val") else "", skip_bad=skip_bad)
+        listed = find_pairs(val_dir, "val" if has_split(val_dir, "val") else "", skip_bad=skip_bad, skip_hint=skip_hint)
         return ValidationSplit(train, evenly(listed.pairs, max_pairs), f"--val {val_dir}", split, listed.split)
     if data is not None and has_split(data, "val"):
-        val = find_pairs(data, "val", found.fmt, skip_bad=skip_bad).pairs
+        val = find_pairs(data, "val", found.fmt, skip_bad=skip_bad, skip_hint=skip_hint).pairs
         return ValidationSplit(train, evenly(val, max_pairs), f"the val split of {data}", split, "val")
     if fraction <= 0:
         return ValidationSplit(train, [], "none (val_fraction = 0 and no val split)", split, split)

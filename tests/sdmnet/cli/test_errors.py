@@ -8,6 +8,8 @@ disk on any write.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from cli_errors import check_case, common_inputs, files_under, truncate
@@ -66,6 +68,10 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     write_pfm(paths["nan_pfm"], np.full((32, 64), np.nan, np.float32))  # the tiny rig of the factory samples
     paths["factory"] = root / "factory"
     generate(make(write_scene(root)), paths["factory"], sample_fn=fake_sample, progress=False)
+    paths["tta_run"] = root / "tta_run"  # a run folder as time-to-accuracy reads it, validated on val pair 00001
+    paths["tta_run"].mkdir()
+    (paths["tta_run"] / "config.json").write_text(json.dumps({"crop": [40, 80], "validation": {"pairs": ["00001"]}}))
+    (paths["tta_run"] / "log.jsonl").write_text(json.dumps({"iteration": 0, "time_s": 1.0, "val_mae_px": 2.0}) + "\n")
     return {name: str(path) for name, path in paths.items()}
 
 
@@ -77,6 +83,7 @@ CALIB = "--right {pair}/im1.png --calib {pair}/calib.txt --method sgbm --out {ou
 SAMPLE = "measure --sample {factory}/train/00000"
 REGULAR_FILE = "{file} is a regular file"
 NO_LAYOUT = ("no pair found", "--left", "--right", "--format")
+SKIP = "--skip-bad leaves such pairs out"  # the hint of a bad pair, where the command has --skip-bad
 PFM_BYTES = str(48 * 96 * 4)  # the body a 96 x 48 float PFM header promises
 # (command line with {placeholders}, the facts the one error line must hold)
 CASES: list[tuple[str, tuple[str, ...]]] = [
@@ -88,7 +95,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{TRAIN} --iterations 0 --out {{out}}", ("--iterations", "0", ">= 1")),
     (f"{TRAIN} --seed -5 --out {{out}}", ("--seed", "-5", ">= 0")),
     (f"train --data {{trunc_png}} --preset cpu {RANDOM} --out {{out}}", ("{trunc_png}/", "im1.png")),
-    (f"train --data {{unequal}} --preset cpu {RANDOM} --out {{out}}", ("{unequal}/", "96 x 48", "96 x 40")),
+    (f"train --data {{unequal}} --preset cpu {RANDOM} --out {{out}}", ("{unequal}/", "96 x 48", "96 x 40", SKIP)),
     (f"{TRAIN} {RANDOM} --device nosuch --out {{out}}", ("--device nosuch", "cpu, cuda, cuda:N")),
     (f"{TRAIN} {RANDOM} --out {{file}}/run", ("--out {file}/run", REGULAR_FILE)),
     (f"train --left {{missing}} --right {{empty}} --preset cpu {RANDOM} --out {{out}}", ("{missing}", "not found")),
@@ -135,7 +142,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{SGBM} --error-max inf --out {{out}}", ("--error-max", "inf", "> 0.0")),
     ("eval --data {trunc_png} --method sgbm --out {out}", ("{trunc_png}/", "im1.png")),
     ("eval --data {trunc_pfm} --method sgbm --out {out}", ("{trunc_pfm}/", "disp0.pfm", PFM_BYTES)),
-    ("eval --data {unequal} --method sgbm --out {out}", ("{unequal}/", "96 x 48", "96 x 40")),
+    ("eval --data {unequal} --method sgbm --out {out}", ("{unequal}/", "96 x 48", "96 x 40", SKIP)),
     ("eval --data {nan} --method sgbm --out {out}", ("{nan}/", "disp0.pfm", "10 pixels", "row 10, col 10")),
     ("eval --data {neginf} --method sgbm --out {out}", ("{neginf}/", "disp0.pfm", "10 pixels", "row 10, col 10")),
     (f"{SGBM} --sgbm-params {{garbage}} --out {{out}}", ("{garbage}", "JSON")),
@@ -193,6 +200,22 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(line, facts, world, tmp
     check_case(
         main, PROG, line, facts, world, tmp_path, capsys, monkeypatch, console_lines=CONSOLE, module="sdmnet.cli"
     )
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "experiment proxy-labels --data {unequal} --out {out}",
+        "experiment photometric-offset --data {unequal} --out {out}",
+        "experiment time-to-accuracy {tta_run} --data {unequal} --out {out}",
+        f"experiment ablation --data {{unequal}} --preset cpu {RANDOM} --out {{out}}",
+    ],
+)
+def test_a_bad_pair_is_named_without_advising_an_option_the_command_lacks(line, world, tmp_path, capsys, monkeypatch):
+    """These commands have no --skip-bad: the line names the pair and its problem, and no option to skip it."""
+    facts = ("{unequal}/", "96 x 48", "96 x 40")
+    error = check_case(main, PROG, line, facts, world, tmp_path, capsys, monkeypatch, console_lines=set(), module="")
+    assert "--skip-bad" not in error, error
 
 
 @pytest.mark.parametrize(
