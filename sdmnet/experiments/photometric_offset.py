@@ -163,7 +163,7 @@ def measure_offsets(
         )
     offsets = np.arange(-reach_px, reach_px + 0.5 * step_px, step_px)
     rows = []
-    for ref in find_pairs(data, split, skip_hint=False).pairs:
+    for ref in find_pairs(data, split, whole=False, skip_hint=False).pairs:
         sample = ref.load()
         if sample.disp is None:
             raise ConfigError(f"photometric offset: pair {sample.name} of {data} ({split}) has no label")

@@ -83,7 +83,7 @@ def measure_proxy_labels(
                 raise ConfigError(f"proxy labels: block {block} px, pre-filter {sigma:g} px: {exc}") from None
     lo, hi = float(model.min_disp), float(model.min_disp + model.max_disp)
     samples = []
-    for ref in find_pairs(data, split, skip_hint=False).pairs:
+    for ref in find_pairs(data, split, whole=False, skip_hint=False).pairs:
         sample = ref.load()
         if sample.disp is None:
             raise ConfigError(f"proxy labels: pair {sample.name} of {data} ({split}) has no label")

@@ -166,6 +166,9 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("experiment ablation --data {data} --preset cpu --seed -1 --out {out}", ("--seed", "-1", ">= 0")),
     (f"experiment ablation --data {{data}} --hand {{missing}} {RANDOM} --out {{out}}", ("{missing}", "not found")),
     ("experiment nosuch", ("'nosuch'", "'ablation'")),
+    # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
+    ("experiment photometric-offset --data {data} --split . --out {out}", ("{data}", "--split '.'", "one split")),
+    ("experiment proxy-labels --data {data} --split= --out {out}", ("{data}", "--split ''", "one split")),
     # sdmnet predict
     (f"predict --left {{missing}} {CALIB}", ("{missing}", "not found")),
     (f"predict --left {{short_png}} {CALIB}", ("{short_png}", "image")),
