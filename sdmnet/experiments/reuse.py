@@ -131,8 +131,9 @@ def check_held_out(
     """One line, before anything trains, unless every scored pair is held out from the runs' training pairs.
 
     Scoring would refuse such a run only after it trained (:func:`sdmnet.evaluation.scoring.check_unseen`): a data
-    folder without split folders (its test split is the whole folder, the training pairs too), or a test pair (of
-    ``data`` or of ``hand``) whose pixels are those of a training pair of some run of ``plan``.
+    folder without split folders (its test split is the whole folder, the training pairs too), a ``hand`` folder
+    without split folders (read whole, nothing marks its pairs held out), or a test pair (of ``data`` or of
+    ``hand``) whose pixels are those of a training pair of some run of ``plan``.
     """
     scored = find_pairs(data, "test", skip_hint=False)
     if not scored.held_out:
@@ -140,7 +141,14 @@ def check_held_out(
             f"{data}: no split folders, so the runs would train on the pairs they are scored on; the ablation needs "
             "a train and a test split"
         )
-    tests = list(scored.pairs) + ([] if hand is None else list(find_pairs(hand, "test", skip_hint=False).pairs))
+    hand_pairs = None if hand is None else find_pairs(hand, "test", skip_hint=False)
+    if hand_pairs is not None and not hand_pairs.held_out:
+        raise UserError(
+            f"--hand {hand}: no split folders, so its test split is the whole folder, which the runs' evaluation "
+            "refuses to score (nothing marks it held out); allowed: a hand dataset with a test folder (as vein-factory "
+            "dataset writes it)"
+        )
+    tests = list(scored.pairs) + ([] if hand_pairs is None else list(hand_pairs.pairs))
     by_hash = {hashes(ref): ref.name for ref in tests}
     seen: dict[str, PairRecord] = {}
     draws = {(c.train.seed, c.train.val_fraction, c.train.val_pairs): c for _, c in plan}  # what picks the pairs

@@ -165,6 +165,10 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("experiment ablation --data {data} --preset cpu --iterations 0 --out {out}", ("--iterations", "0", ">= 1")),
     ("experiment ablation --data {data} --preset cpu --seed -1 --out {out}", ("--seed", "-1", ">= 0")),
     (f"experiment ablation --data {{data}} --hand {{missing}} {RANDOM} --out {{out}}", ("{missing}", "not found")),
+    (  # before any run trains: the evaluation of a hand folder read whole would refuse it after training
+        f"experiment ablation --data {{data}} --hand {{pair}} --preset cpu {RANDOM} --out {{out}}",
+        ("--hand {pair}", "no split folders", "a hand dataset with a test folder"),
+    ),
     ("experiment nosuch", ("'nosuch'", "'ablation'")),
     # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
     ("experiment photometric-offset --data {data} --split . --out {out}", ("{data}", "--split '.'", "one split")),
