@@ -19,7 +19,9 @@ variant, the |error| (mean over seeds) on each region.
 
 Writes ``ABL/runs/VARIANT-seedS/`` (the runs), ``ABL/eval/VARIANT-seedS[-hand]/`` (the evaluations),
 ``ABL/ablation.md`` (the 2x2 tables, the paired differences), ``ABL/table3.md`` (full against baseline beside the
-paper's figures), ``ABL/ablation.json`` and ``ABL/error_regions/``. A second call resumes unfinished runs and
+paper's figures), ``ABL/ablation.json``, ``ABL/error_regions/`` and the record of the folder (what the other commands
+write too, so that they refuse it); an ``ABL`` that holds anything else (another command's results, a training run,
+the user's files) is refused before anything trains. A second call resumes unfinished runs and
 reuses finished ones, but only a run whose ``config.json`` records this call's config (the budget may grow, the
 logging intervals and ``recompute`` may change, ``precision = "auto"`` keeps the run's) and, in ``training_pairs``
 and ``validation_pairs``, the pairs ``--data`` gives now (its training split after the same validation hold-out),
@@ -72,7 +74,7 @@ from sdmnet.experiments.report import (
     table3_markdown,
     variant_summary,
 )
-from sdmnet.experiments.reuse import check_held_out, refuse_or_discard_stale
+from sdmnet.experiments.reuse import check_held_out, check_out, record_out, refuse_or_discard_stale
 from sdmnet.provenance import PairHasher
 
 if TYPE_CHECKING:
@@ -196,6 +198,7 @@ def run_ablation(
         raise UserError(f"--variants {' '.join(variants)}: allowed are {', '.join(VARIANTS)}")
     if seeds is not None and len(set(seeds)) != len(seeds):
         raise UserError(f"--seeds {' '.join(map(str, seeds))}: every seed must appear once")
+    check_out(out)
     seed_list = list(seeds) if seeds else [None]
     configs_by_seed = [variant_configs(preset, iterations, perceptual, s, vgg_path, precision) for s in seed_list]
     seed_list = [c["full"].train.seed for c in configs_by_seed]
@@ -224,6 +227,7 @@ def run_ablation(
     hashes = PairHasher()
     check_held_out(plan, data, None if hand is None else Path(hand), hashes)
     refuse_or_discard_stale(plan, data, out, overwrite, hashes)
+    record_out(out)  # from here on the folder is an ablation's, resumable
     scores: dict[str, list[list[dict]]] = {}
     mean_errors: dict[str, list[np.ndarray]] = {}
     for name in variants:
@@ -299,6 +303,7 @@ def run_ablation(
     atomic_write_json(out / "ablation.json", doc)
     atomic_write_text(out / "ablation.md", ablation_markdown(doc))
     atomic_write_text(out / "table3.md", table3_markdown(doc))
+    record_out(out)
     return doc
 
 

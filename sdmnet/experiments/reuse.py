@@ -8,6 +8,11 @@ and in order, as a resume checks them). :func:`stale_runs` lists the others, :fu
 the first (:class:`StaleRunError`) or, with ``--overwrite``, removes them and their evaluations; before any of that,
 :func:`check_held_out` refuses a plan whose scored pairs are not held out from the runs' training pairs.
 
+The folder itself (``--out``) is checked first, by :func:`check_out`: it is resumed, so unlike the results folders of
+the other commands (:mod:`phantom.common.replace_out`) it is never replaced, and it may hold only what an ablation
+writes there. :func:`record_out` marks it as the ablation's (the same record file the other commands write), so
+that ``train``, ``eval`` and the rest refuse it in turn.
+
 Nothing here trains or scores: :mod:`sdmnet.experiments.ablation` calls these checks before it does.
 """
 
@@ -15,12 +20,15 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from phantom.common.config import UserError, first_difference
+from phantom.common.files import atomic_write_json
+from phantom.common.replace_out import RECORD_FILE
 from sdmnet.data.layouts import PairRef
 from sdmnet.data.pairs import find_pairs
 from sdmnet.provenance import PairHasher, PairRecord
@@ -31,6 +39,9 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 STALE_HINT = "pass --overwrite to discard the stale runs or choose another --out"
+COMMAND = "sdmnet experiment ablation"  # as the record file names the command (the command line's prog)
+OUT_NAMES = ("runs", "eval", "error_regions", "ablation.json", "ablation.md", "table3.md", RECORD_FILE)
+"""What an ablation writes at the top of its ``--out`` (and nothing else may be there)."""
 
 
 class StaleRunError(UserError):
@@ -125,6 +136,53 @@ def pairs_difference(recorded: dict, planned: dict[str, list[PairRecord]], data:
     return None
 
 
+def _recorded_command(out: Path) -> str | None:
+    """The command the record file of ``out`` names; None without a readable record."""
+    try:
+        record = json.loads((out / RECORD_FILE).read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return None
+    return str(record.get("command")) if isinstance(record, dict) else None
+
+
+def _ours(name: str) -> bool:
+    """Whether a top-level name of ``--out`` is an ablation's: :data:`OUT_NAMES`, or the temporary file of one of
+    its atomic writes that a killed call left (``.ablation.json.XXXX.tmp.json``)."""
+    return name in OUT_NAMES or any(name.startswith(f".{ours}.") and ".tmp" in name for ours in OUT_NAMES)
+
+
+def check_out(out: Path) -> None:
+    """One line, before anything trains or is written, unless ``out`` is new, empty or an earlier ablation's folder.
+
+    An earlier ablation's folder holds only :data:`OUT_NAMES` at its top (a record of this command, or none: a folder
+    of a call made before the record); anything else (a comparison, a training run, another command's results, the
+    user's own files) is refused, so that no ablation file is mixed into it and nothing of it is overwritten.
+    """
+    if not out.is_dir():
+        return
+    names = sorted(path.name for path in out.iterdir())
+    command = _recorded_command(out) if RECORD_FILE in names else None
+    foreign = [name for name in names if not _ours(name)]
+    if command not in (None, COMMAND) or foreign:
+        example = foreign[0] if foreign else f"{RECORD_FILE} of `{command}`"
+        raise UserError(
+            f"--out {out}: holds files that no earlier run of this command wrote there (e.g. {example}); allowed: a "
+            "new or empty folder, or an earlier --out of the ablation, whose runs it resumes"
+        )
+
+
+def record_out(out: Path) -> None:
+    """Write the record file of ``out``: this command and the files it holds now (relative paths), as the other
+    commands record their results folders, so that they refuse it as another command's."""
+    files = sorted(
+        (Path(top) / name).relative_to(out).as_posix()
+        for top, _, names in os.walk(out)
+        for name in names
+        if not (Path(top) == out and name == RECORD_FILE)
+    )
+    atomic_write_json(out / RECORD_FILE, {"command": COMMAND, "files": files})
+
+
 def check_held_out(
     plan: Sequence[tuple[Path, Any]], data: Path, hand: Path | None, hashes: Callable[[PairRef], str]
 ) -> None:
@@ -215,12 +273,16 @@ def refuse_or_discard_stale(
 
 
 __all__ = [
+    "COMMAND",
+    "OUT_NAMES",
     "STALE_HINT",
     "StaleRunError",
     "check_held_out",
+    "check_out",
     "config_difference",
     "pairs_difference",
     "planned_pairs",
+    "record_out",
     "refuse_or_discard_stale",
     "stale_runs",
 ]

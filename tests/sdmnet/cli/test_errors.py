@@ -169,6 +169,10 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
         f"experiment ablation --data {{data}} --hand {{pair}} --preset cpu {RANDOM} --out {{out}}",
         ("--hand {pair}", "no split folders", "a hand dataset with a test folder"),
     ),
+    (  # another command's folder (a training run): the ablation resumes only its own
+        f"experiment ablation --data {{data}} --preset cpu {RANDOM} --out {{tta_run}}",
+        ("--out {tta_run}", "holds files that no earlier run of this command wrote there", "config.json"),
+    ),
     ("experiment nosuch", ("'nosuch'", "'ablation'")),
     # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
     ("experiment photometric-offset --data {data} --split . --out {out}", ("{data}", "--split '.'", "one split")),

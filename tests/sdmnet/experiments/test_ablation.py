@@ -10,6 +10,7 @@ import pytest
 from stereo_fixtures import write_ours_dataset
 from tiny_model import ABLATION_PRESET as TINY
 
+from phantom.common.replace_out import RECORD_FILE
 from render.formats import read_pfm, read_png
 from sdmnet.cli import main
 from sdmnet.data.pairs import find_pairs
@@ -60,7 +61,7 @@ def test_region_masks_split_the_labels() -> None:
 
 
 @pytest.mark.slow
-def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
+def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None, capsys: pytest.CaptureFixture) -> None:
     (tmp_path / "tiny.toml").write_text(TINY)
     write_ours_dataset(tmp_path / "data", (2, 0, 2))
     write_ours_dataset(tmp_path / "hand", (0, 0, 1))
@@ -134,6 +135,12 @@ def test_end_to_end_tiny_two_seeds(tmp_path: Path, one_thread: None) -> None:
     args += ["--precision", "auto", "--iterations", "1", "--seeds", "3", "4"]
     assert main(["experiment", "ablation", *args, "--out", str(abl)]) == 0
     assert (abl / "ablation.md").read_text() == table
+    # The folder is recorded as the ablation's, with what it holds: other commands refuse it as such.
+    record = json.loads((abl / RECORD_FILE).read_text())
+    assert record["command"] == "sdmnet experiment ablation" and "ablation.json" in record["files"]
+    assert "runs/full-seed3/ckpt.pt" in record["files"]
+    assert main(["train", "--data", str(tmp_path / "data"), "--preset", str(tmp_path / "tiny.toml"), "--out", str(abl)])
+    assert "holds the results of `sdmnet experiment ablation`" in capsys.readouterr().err
 
 
 def test_bad_variant_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -143,3 +150,51 @@ def test_bad_variant_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) 
     err = capsys.readouterr().err
     assert "--variants nope" in err, err
     assert all(variant in err for variant in ("full", "no-region", "no-perceptual", "baseline")), err
+
+
+@pytest.mark.parametrize(
+    ("files", "named"),
+    [
+        ({"comparison.json": "{}", "methods/sgbm/metrics.json": "{}"}, "comparison.json"),  # a compare folder
+        ({"config.json": "{}", "log.jsonl": "", "ckpt.pt": "x"}, "ckpt.pt"),  # a training run
+        (
+            {"photometric_offset.json": "{}", RECORD_FILE: '{"command": "sdmnet experiment photometric-offset"}'},
+            "photometric_offset.json",
+        ),
+        ({"ablation.json": "{}", RECORD_FILE: '{"command": "sdmnet compare", "files": []}'}, RECORD_FILE),
+        ({"runs/full-seed3/ckpt.pt": "x", "notes.txt": "mine"}, "notes.txt"),  # an ablation's, and a user's file
+    ],
+)
+def test_an_out_that_is_not_an_ablation_folder_is_refused_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture, files: dict[str, str], named: str
+) -> None:
+    """Another command's results, a training run or the user's own files: one line, the folder as it was."""
+    write_ours_dataset(tmp_path / "data", (1, 0, 1))
+    out = tmp_path / "out"
+    for name, text in files.items():
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        (out / name).write_text(text)
+    before = sorted((str(p), p.read_bytes()) for p in out.rglob("*") if p.is_file())
+    argv = ["experiment", "ablation", "--data", str(tmp_path / "data"), "--perceptual", "random", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--out {out}: holds files that no earlier run of this command wrote there" in err[0]
+    assert f"(e.g. {named}" in err[0] and "an earlier --out of the ablation, whose runs it resumes" in err[0], err
+    assert sorted((str(p), p.read_bytes()) for p in out.rglob("*") if p.is_file()) == before
+
+
+def test_an_earlier_ablation_folder_is_accepted_with_or_without_its_record(tmp_path: Path) -> None:
+    from sdmnet.experiments.reuse import check_out, record_out
+
+    out = tmp_path / "abl"
+    (out / "runs" / "full-seed3").mkdir(parents=True)
+    (out / "runs" / "full-seed3" / "ckpt.pt").write_text("x")
+    (out / ".ablation.json.k2j3.tmp.json").write_text("")  # left by a call killed while writing
+    check_out(out)  # a call made before the record: only what an ablation writes
+    record_out(out)
+    record = json.loads((out / RECORD_FILE).read_text())
+    assert record == {
+        "command": "sdmnet experiment ablation",
+        "files": [".ablation.json.k2j3.tmp.json", "runs/full-seed3/ckpt.pt"],
+    }
+    check_out(out)
