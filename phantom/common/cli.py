@@ -20,6 +20,7 @@ import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from phantom.common.config import UserError
@@ -121,6 +122,33 @@ def _range_text(low: float | None, high: float | None, *, low_open: bool = False
     if high is not None:
         parts.append(f"{'<' if high_open else '<='} {high}")
     return " and ".join(parts) if parts else "a finite number"
+
+
+SUBCOMMANDS = "subcommands"  # the default of a parser with subcommands: what run_main names when none is given
+
+
+@dataclass(frozen=True)
+class _Subcommands:
+    """A parser's subcommands, as :func:`run_main` names them when none was given (not a path: ``_input_paths``
+    skips it)."""
+
+    prog: str
+    metavar: str
+    action: argparse._SubParsersAction
+
+    def error(self) -> str:
+        """The one line: the missing subcommand and the choices."""
+        choices = ", ".join(self.action.choices)
+        return f"{self.prog}: error: no {self.metavar} given; allowed: {choices}; see {self.prog} --help"
+
+
+def add_subcommands(parser: argparse.ArgumentParser, title: str, metavar: str) -> argparse._SubParsersAction:
+    """``parser.add_subparsers(title=..., metavar=...)`` whose absence on the command line (``sdmnet``,
+    ``sdmnet experiment``, ``vein-factory bench``) is one error line naming the missing ``metavar`` and its choices,
+    exit 2, rather than the help on stdout."""
+    subparsers = parser.add_subparsers(title=title, metavar=metavar)
+    parser.set_defaults(**{SUBCOMMANDS: _Subcommands(parser.prog, metavar, subparsers)})
+    return subparsers
 
 
 def add_command(
@@ -242,8 +270,12 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
     logging.basicConfig(
         level=logging.DEBUG if args.debug else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    if getattr(args, "func", None) is None:
-        parser.print_help()
+    if getattr(args, "func", None) is None:  # a group of commands without one of them (``sdmnet experiment``)
+        missing = getattr(args, SUBCOMMANDS, None)
+        if missing is None:
+            parser.print_help(sys.stderr)
+        else:
+            print(missing.error(), file=sys.stderr)
         return EXIT_USAGE
     replaced = _replaced_output(args)  # a results folder: filled afresh, an earlier result set aside meanwhile
     command = getattr(args, "command", args.func.__name__)  # "sdmnet eval": what the folder's record names

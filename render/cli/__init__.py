@@ -14,7 +14,7 @@ import argparse
 from collections.abc import Sequence
 
 from phantom.cli import register_phantom
-from phantom.common.cli import CommandParser, HelpFormatter, run_main
+from phantom.common.cli import CommandParser, HelpFormatter, add_subcommands, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example:\n  vein-factory phantom --scene scenes/acrylic.toml --seed 7 --out runs/phantom7",
         formatter_class=HelpFormatter,
     )
-    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
+    subparsers = add_subcommands(parser, "commands", "COMMAND")
     register_phantom(subparsers)
     bench = subparsers.add_parser(
         "bench",
@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example:\n  vein-factory bench render --scene scenes/acrylic.toml --rig paper",
         formatter_class=HelpFormatter,
     )
-    bench_targets = bench.add_subparsers(title="targets", metavar="TARGET")
+    bench_targets = add_subcommands(bench, "targets", "TARGET")
     from render.cli import dataset as dataset_cli
     from render.cli import optics as optics_cli
     from render.cli import render as render_cli

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.common.cli import CommandParser, HelpFormatter, run_main
+from phantom.common.cli import CommandParser, HelpFormatter, add_subcommands, run_main
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -25,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="example:\n  sdmnet train --data data/acrylic --preset cpu --out runs/sdmnet-cpu",
         formatter_class=HelpFormatter,
     )
-    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
+    subparsers = add_subcommands(parser, "commands", "COMMAND")
     from sdmnet.cli import (
         ablation,
         bench,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import SEED, HelpFormatter, add_command, int_range
+from phantom.common.cli import SEED, HelpFormatter, add_command, add_subcommands, int_range
 from sdmnet.cli.options import (
     add_bootstrap_arguments,
     add_perceptual_argument,
@@ -53,7 +53,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
         epilog=f"example:\n  {example}",
         formatter_class=HelpFormatter,
     )
-    inner = group.add_subparsers(title="experiments", metavar="EXPERIMENT")
+    inner = add_subcommands(group, "experiments", "EXPERIMENT")
     parser = add_command(
         inner,
         "ablation",

@@ -93,6 +93,34 @@ def test_every_numeric_option_is_range_checked() -> None:
 
 
 @pytest.mark.parametrize(
+    ("argv", "missing", "choices"),
+    [
+        (["sdmnet"], "COMMAND", ("train", "eval", "experiment", "measure")),
+        (
+            ["sdmnet", "experiment"],
+            "EXPERIMENT",
+            ("ablation", "time-to-accuracy", "photometric-offset", "proxy-labels"),
+        ),
+        (["vein-factory"], "COMMAND", ("phantom", "render", "dataset", "bench")),
+        (["vein-factory", "bench"], "TARGET", ("render", "optics", "dataset")),
+    ],
+)
+def test_a_missing_subcommand_is_one_line_naming_it_and_the_choices(argv, missing, choices, capsys) -> None:
+    """Not the help on stdout with no error line: the missing subcommand and what it may be, exit 2."""
+    import render.cli
+    import sdmnet.cli
+
+    main = render.cli.main if argv[0] == "vein-factory" else sdmnet.cli.main
+    assert main(argv[1:]) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert out == "" and len(lines) == 1, (out, err)
+    prog = " ".join(argv)
+    assert lines[0].startswith(f"{prog}: error: no {missing} given; allowed: ") and f"see {prog} --help" in lines[0]
+    assert all(choice in lines[0] for choice in choices), lines[0]
+
+
+@pytest.mark.parametrize(
     ("argv", "needle"),
     [
         (["vein-factory", "bench", "optics", "--seed", "-1"], "argument --seed: -1 is out of range"),

@@ -174,6 +174,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
         ("--out {tta_run}", "holds files that no earlier run of this command wrote there", "config.json"),
     ),
     ("experiment nosuch", ("'nosuch'", "'ablation'")),
+    ("experiment", ("sdmnet experiment: error: no EXPERIMENT given", "ablation", "proxy-labels")),
     # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
     ("experiment photometric-offset --data {data} --split . --out {out}", ("{data}", "--split '.'", "one split")),
     ("experiment proxy-labels --data {data} --split= --out {out}", ("{data}", "--split ''", "one split")),
