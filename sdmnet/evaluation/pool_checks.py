@@ -1,8 +1,11 @@
 """The ``sdmnet compare`` folders ``sdmnet pool`` reads, and the checks that they may be pooled.
 
 :func:`read_comparison` reads one folder (``comparison.json`` and each method's per-sample scores) into a
-:class:`Comparison`; :func:`check_poolable` refuses, with one line, comparisons that :func:`sdmnet.evaluation.pool.pool`
-must not pair sample by sample: fewer than two, one given twice, a missing method, another split, other samples or
+:class:`Comparison` (a per-sample figure that is not a number is one line naming the file, the sample and the key);
+:func:`check_poolable` refuses, with one line, comparisons that :func:`sdmnet.evaluation.pool.pool` must not pair
+sample by sample: fewer than two, one given twice (the same folder, or a copy whose checkpoint method is the same
+training run: the same config, seed, iteration and training pairs), a method named twice, a missing method, another
+split, other samples or
 another order, a folder without content hashes of its samples (``comparison.json`` ``samples``, PairRecord dicts of
 :mod:`sdmnet.provenance`), a sample of other pixels under the same name, or a method run at another precision
 (``methods[NAME].config.precision.used``) or with another inference-only model setting (``border_fill``,
@@ -32,7 +35,8 @@ class Comparison:
     written before compare recorded them; ``precisions``: per method, the inference precision it ran at
     (``config.precision.used``; None for a method without one, such as SGBM); ``inference``: per method, its
     inference-only model settings (:data:`INFERENCE_SETTINGS` of ``config.model``; ``off`` where a comparison
-    predates a setting, None for a method without a model).
+    predates a setting, None for a method without a model); ``runs``: per checkpoint method, what identifies its
+    training run (:func:`_training_run`; None for a method that was not trained, such as SGBM).
     """
 
     folder: Path
@@ -43,6 +47,7 @@ class Comparison:
     records: tuple[PairRecord, ...] | None = None
     precisions: dict[str, str | None] = field(default_factory=dict)
     inference: dict[str, dict[str, str] | None] = field(default_factory=dict)
+    runs: dict[str, str | None] = field(default_factory=dict)
 
 
 def read_comparison(folder: str | Path) -> Comparison:
@@ -64,6 +69,7 @@ def read_comparison(folder: str | Path) -> Comparison:
         samples = _read_json(path, f"the evaluation of method {name!r}").get("samples")
         if not isinstance(samples, list) or not samples:
             raise UserError(f"{path}: no per-sample scores ('samples')")
+        _check_figures(path, samples)
         these = tuple(str(s.get("name")) for s in samples)
         if names is not None and these != names:
             raise UserError(f"{path}: its samples differ from those of the other methods of {folder}")
@@ -72,6 +78,7 @@ def read_comparison(folder: str | Path) -> Comparison:
     records = _sample_records(folder / "comparison.json", doc.get("samples"), names)
     precisions = {name: _precision_used(entry) for name, entry in methods.items()}
     inference = {name: _inference_settings(entry) for name, entry in methods.items()}
+    runs = {name: _training_run(entry) for name, entry in methods.items()}
     return Comparison(
         folder=folder,
         data=str(doc.get("data")),
@@ -81,7 +88,52 @@ def read_comparison(folder: str | Path) -> Comparison:
         records=records,
         precisions=precisions,
         inference=inference,
+        runs=runs,
     )
+
+
+FIGURE_GROUPS = ("masks", "reference_flat", "reference_plane", "confidence")
+"""The per-sample groups of figures that pooling reads: tables of tables of numbers (None where there is none)."""
+
+
+def _not_a_number(value: object, key: str) -> tuple[str, object] | None:
+    """The first key under ``value`` (a table of tables of numbers) whose value is not a number, and that value."""
+    if isinstance(value, dict):
+        for inner, item in value.items():
+            found = _not_a_number(item, f"{key}.{inner}")
+            if found is not None:
+                return found
+        return None
+    if value is None or (isinstance(value, int | float) and not isinstance(value, bool)):
+        return None
+    return key, value
+
+
+def _check_figures(path: Path, samples: list) -> None:
+    """One line naming the file, the sample and the key unless every figure :data:`FIGURE_GROUPS` holds is a number
+    (a hand-edited or damaged metrics.json would otherwise stop the pooling with a traceback)."""
+    for k, sample in enumerate(samples):
+        if not isinstance(sample, dict):
+            raise UserError(f"{path}: samples[{k}] is not a JSON object (a per-sample entry of sdmnet eval)")
+        for group in FIGURE_GROUPS:
+            found = _not_a_number(sample.get(group), group)
+            if found is not None:
+                key, value = found
+                raise UserError(
+                    f"{path}: sample {sample.get('name', k)}: key '{key}' = {value!r} is not a number; allowed: "
+                    "numbers (null where there is none) in tables, as sdmnet eval writes them"
+                )
+
+
+def _training_run(entry: object) -> str | None:
+    """What identifies the training run of one ``comparison.json`` checkpoint method: its recorded ``model``, ``loss``,
+    ``train`` (the seed among them) and ``augment`` config, the ``iteration`` and the training pairs' hash
+    (``trained_on``), as one JSON text; None for a method without a training config (SGBM, a prediction folder)."""
+    config = (entry or {}).get("config") if isinstance(entry, dict) else None
+    if not isinstance(config, dict) or not isinstance(config.get("train"), dict):
+        return None
+    keys = ("model", "loss", "train", "augment", "iteration", "trained_on")
+    return json.dumps({key: config.get(key) for key in keys}, sort_keys=True)
 
 
 def _sample_records(path: Path, samples: object, names: tuple[str, ...]) -> tuple[PairRecord, ...] | None:
@@ -143,6 +195,9 @@ def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | N
         if cmp.folder.resolve() in seen:
             raise UserError(f"{cmp.folder}: given twice; each comparison must stand for another training seed")
         seen.add(cmp.folder.resolve())
+    if methods is not None and len(set(methods)) != len(methods):
+        twice = next(name for k, name in enumerate(methods) if name in methods[:k])
+        raise UserError(f"--methods {' '.join(methods)}: {twice!r} is named twice; name each method once")
     first = comparisons[0]
     names = list(methods) if methods else list(first.scores)
     for cmp in comparisons:
@@ -179,7 +234,24 @@ def check_poolable(comparisons: Sequence[Comparison], methods: Sequence[str] | N
             log.info(
                 "%s scored %s, %s scored %s: the same pairs by content", cmp.folder, cmp.data, first.folder, first.data
             )
+    _check_other_runs(comparisons, names)
     return names
+
+
+def _check_other_runs(comparisons: Sequence[Comparison], names: Sequence[str]) -> None:
+    """One line if two comparisons score the same training run under one of ``names`` (a copy of a comparison folder,
+    or a compare run twice on one checkpoint): pooled, it would pass for two seeds that agree to the last digit."""
+    for k, cmp in enumerate(comparisons):
+        for other in comparisons[:k]:
+            for name in names:
+                run = cmp.runs.get(name)
+                if run is not None and run == other.runs.get(name):
+                    seed = (json.loads(run).get("train") or {}).get("seed")
+                    raise UserError(
+                        f"{cmp.folder}: method {name!r} is the same training run as in {other.folder} (seed {seed}, "
+                        "the same config, iteration and training pairs); each comparison must stand for another "
+                        "training seed"
+                    )
 
 
 def _precision_text(used: str | None) -> str:

@@ -126,11 +126,48 @@ def test_bad_input_is_one_line_and_writes_nothing(
     shutil.copytree(two_seeds / "cmp1", broken)
     (broken / "methods" / "b" / "metrics.json").write_text("{not json")
     cases.append(([cmp0, str(broken)], (f"{broken / 'methods' / 'b' / 'metrics.json'}: not valid JSON",)))
+    cases.append(([cmp0, cmp1, "--methods", "b", "a", "b"], ("--methods b a b: 'b' is named twice",)))
+    damaged = tmp_path / "damaged"
+    shutil.copytree(two_seeds / "cmp1", damaged)
+    metrics = damaged / "methods" / "a" / "metrics.json"
+    doc = json.loads(metrics.read_text())
+    doc["samples"][1]["masks"]["vessel"]["mae_px"] = "abc"  # was a ValueError traceback
+    metrics.write_text(json.dumps(doc))
+    facts = (f"{metrics}: sample 00002: key 'masks.vessel.mae_px' = 'abc' is not a number",)
+    cases.append(([cmp0, str(damaged)], facts))
     for folders, facts in cases:
         assert main(["pool", *folders, "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert all(fact in err for fact in facts) and len(err.strip().splitlines()) == 1, err
         assert not out.exists()
+
+
+def test_two_comparisons_of_one_training_run_are_refused(two_seeds: Path, tmp_path: Path, capsys) -> None:
+    """A copy of a comparison, or two of one checkpoint: the same config, seed, iteration and training pairs of a
+    checkpoint method would pool as two seeds with sd 0. Another seed of the same config pools."""
+    run = {"model": {"max_disp": 16}, "loss": {"w_a": 1.0}, "train": {"seed": 7, "iterations": 10}, "augment": {}}
+    run.update(iteration=10, trained_on={"pairs": 2, "dataset_hash": "ab12"})
+    copies = []
+    for k, seed in enumerate((7, 7)):
+        copy = tmp_path / f"cmp{k}"
+        shutil.copytree(two_seeds / f"cmp{k}", copy)
+        doc = json.loads((copy / "comparison.json").read_text())
+        doc["methods"]["a"]["config"] = {**run, "train": {**run["train"], "seed": seed}, "checkpoint": f"r{k}/ckpt.pt"}
+        (copy / "comparison.json").write_text(json.dumps(doc))
+        copies.append(copy)
+    out = tmp_path / "out"
+    assert main(["pool", *map(str, copies), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and not out.exists(), err
+    assert err[0].endswith(
+        f"{copies[1]}: method 'a' is the same training run as in {copies[0]} (seed 7, the same config, iteration and "
+        "training pairs); each comparison must stand for another training seed"
+    ), err
+    assert main(["pool", *map(str, copies), "--methods", "b", "--out", str(out)]) == 0  # b has no training run
+    doc = json.loads((copies[1] / "comparison.json").read_text())
+    doc["methods"]["a"]["config"]["train"]["seed"] = 8
+    (copies[1] / "comparison.json").write_text(json.dumps(doc))
+    assert main(["pool", *map(str, copies), "--out", str(tmp_path / "out2")]) == 0
 
 
 def test_nice_step() -> None:
