@@ -125,6 +125,40 @@ def _range_text(low: float | None, high: float | None, *, low_open: bool = False
 
 
 SUBCOMMANDS = "subcommands"  # the default of a parser with subcommands: what run_main names when none is given
+PATH_ARGUMENTS = "path_arguments"  # the default of a command that lists its path arguments (dest: (shown, allowed))
+
+
+class EmptyPathError(UserError, ValueError):
+    """An empty string given for a path the command reads: it would name the working folder, or a bare file in it."""
+
+
+def empty_path_text(option: str, allowed: str) -> str:
+    """The one line of an empty path given for ``option`` (``--out ''``, ``--preset ''``, ``CMP ''``)."""
+    return f"{option} '': an empty path names the working folder; allowed: {allowed}"
+
+
+def path_arguments(parser: argparse.ArgumentParser, **allowed: str) -> None:
+    """Name, by ``dest``, the arguments of a command that are paths it reads, each with what it takes
+    (``path_arguments(parser, checkpoint="a checkpoint file or run folder")``): :func:`run_main` refuses an empty one
+    in one line (:func:`empty_path_text`) before the command runs, where it would otherwise read the working folder
+    and be named as something else (``.: is a folder, not a TOML file``, ``ckpt.pt: checkpoint not found``)."""
+    marked = dict(parser.get_default(PATH_ARGUMENTS) or {})
+    for dest, text in allowed.items():
+        action = next((a for a in parser._actions if a.dest == dest), None)
+        if action is None:
+            raise ValueError(f"{parser.prog}: no argument with dest {dest!r}")
+        marked[dest] = (action.option_strings[0] if action.option_strings else str(action.metavar or dest), text)
+    parser.set_defaults(**{PATH_ARGUMENTS: marked})
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse an empty value of the command's :func:`path_arguments` (one of a list too) and an empty ``--out``."""
+    for dest, (shown, allowed) in (getattr(args, PATH_ARGUMENTS, None) or {}).items():
+        value = getattr(args, dest, None)
+        if value == "" or (isinstance(value, list | tuple) and "" in value):
+            raise EmptyPathError(empty_path_text(shown, allowed))
+    if getattr(args, "out", None) == "" and getattr(args, "out_kind", "folder") != "file":
+        raise OutputPathError(empty_path_text("--out", "a folder path"))
 
 
 @dataclass(frozen=True)
@@ -285,8 +319,7 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
     aside = None
     try:
         with _terminate_as_interrupt(replaced is not None):
-            if getattr(args, "out", None) == "" and getattr(args, "out_kind", "folder") != "file":
-                raise OutputPathError("--out '': an empty path names the working folder; allowed: a folder path")
+            _check_paths(args)
             if isinstance(getattr(args, "out", None), str) and args.out:
                 check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
             aside = set_aside(replaced, command, _input_paths(args)) if replaced else None

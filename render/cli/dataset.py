@@ -6,9 +6,11 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import SEED, add_command, float_range, int_range
+from phantom.common.cli import SEED, add_command, float_range, int_range, path_arguments
 from phantom.common.config import UserError
 from render.cli.options import add_quality, add_rig, add_scene, add_threads
+
+DATASET = "a folder made by vein-factory dataset"  # what an empty dir argument is refused with (path_arguments)
 
 log = logging.getLogger("veinstereo.dataset")
 
@@ -165,6 +167,7 @@ def _register_preview(subparsers: argparse._SubParsersAction) -> None:
         out_kind="file",
     )
     parser.add_argument("dir", help="dataset folder")
+    path_arguments(parser, dir=DATASET)
     parser.add_argument("--out", required=True, help="PNG to write")
     parser.add_argument("--count", type=int_range(1, 1000), default=4, help="number of samples shown")
 
@@ -178,6 +181,7 @@ def _register_validate(subparsers: argparse._SubParsersAction) -> None:
         example="vein-factory validate data/acrylic",
     )
     parser.add_argument("dir", help="dataset folder")
+    path_arguments(parser, dir=DATASET)
     parser.add_argument("--lr-tol", type=float_range(0.0), default=0.1, help="left-right consistency tolerance, px")
     parser.add_argument(
         "--lr-max-fraction",
@@ -202,6 +206,7 @@ def _register_stats(subparsers: argparse._SubParsersAction) -> None:
         example="vein-factory stats data/acrylic_varied",
     )
     parser.add_argument("dir", help="dataset folder (with manifest.json)")
+    path_arguments(parser, dir=DATASET)
 
 
 def _register_bench_dataset(bench_targets: argparse._SubParsersAction) -> None:

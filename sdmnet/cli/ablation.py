@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import SEED, HelpFormatter, add_command, add_subcommands, int_range
+from phantom.common.cli import SEED, HelpFormatter, add_command, add_subcommands, int_range, path_arguments
 from sdmnet.cli.options import (
     add_bootstrap_arguments,
     add_perceptual_argument,
@@ -69,6 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse._SubParsersActi
         default="cpu_paper",
     )
     parser.add_argument("--hand", help="a hand dataset whose test split gives the SSIM and L1 columns")
+    path_arguments(parser, data="a dataset folder", hand="a dataset folder")
     parser.add_argument(
         "--iterations", type=int_range(1, 100_000_000), help="override the preset's budget (the same for every run)"
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import add_command, int_range
+from phantom.common.cli import add_command, int_range, path_arguments
 from phantom.common.files import check_output_path
 from sdmnet.bench.loader import bench_loaders
 from sdmnet.cli.options import add_preset_argument
@@ -67,3 +67,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--rounds", type=int_range(1, 1000), default=2, help="rounds per loader (alternating)")
     parser.add_argument("--work", help="folder for the generated pairs (kept; default: a new temporary folder)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    path_arguments(parser, work="a folder for the generated pairs")

@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, path_arguments
 from sdmnet.cli.options import (
     add_bootstrap_arguments,
     add_data_arguments,
@@ -122,3 +122,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_tuning_arguments(parser)
     add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
+    path_arguments(parser, predictions="a folder of predicted disparities", timings="a JSON file")

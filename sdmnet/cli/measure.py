@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.common.cli import add_command
-from sdmnet.cli.options import add_device_arguments, inference_options
+from phantom.common.cli import add_command, path_arguments
+from sdmnet.cli.options import CHECKPOINT, SGBM_PARAMS, add_device_arguments, inference_options
 from sdmnet.reconstruction.intervals import sample_scale
 from sdmnet.reconstruction.measure import MeasureError, measure_sample
 from sdmnet.reconstruction.sources import sample_prediction
@@ -97,3 +97,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_device_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
+    path_arguments(
+        parser,
+        sample="a sample folder of a simulated dataset",
+        checkpoint=CHECKPOINT,
+        disparity="a PFM file",
+        uncertainty="a PFM file",
+        calibration="a calibration.json of sdmnet eval or compare",
+        sgbm_params=SGBM_PARAMS,
+    )

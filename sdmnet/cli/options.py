@@ -11,11 +11,16 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from phantom.common.cli import SEED, float_range, int_range
+from phantom.common.cli import SEED, float_range, int_range, path_arguments
 from phantom.common.config import UserError
 from sdmnet.config import BORDER_FILLS, INFERENCE_OPTIONS, INFERENCE_PRECISIONS, VIEW_FUSIONS
 from sdmnet.data.pairs import FORMATS
 from sdmnet.evaluation.intervals import Bootstrap
+
+# What an empty path argument is refused with (phantom.common.cli.path_arguments): what the option takes.
+CHECKPOINT = "a checkpoint file or run folder"
+PRESET = "a preset name (paper, cpu, cpu_paper) or a TOML file"
+SGBM_PARAMS = "an SGBM parameter JSON file"
 
 
 # ------------------------------------------------------------------------------------------ scoring
@@ -37,6 +42,7 @@ def add_data_arguments(parser: argparse.ArgumentParser) -> None:
         help="score a checkpoint on pairs it trained on (matched by content) or on a folder without split folders "
         "(a transductive setting); the count is still recorded as seen_in_training",
     )
+    path_arguments(parser, data="a dataset folder")
 
 
 def add_device_arguments(parser: argparse.ArgumentParser, whose: str = "the checkpoint") -> None:
@@ -80,6 +86,7 @@ def add_method_arguments(parser: argparse.ArgumentParser) -> argparse._MutuallyE
     group.add_argument("--checkpoint", help="SDMNet checkpoint (RUN/ckpt.pt or the run folder)")
     group.add_argument("--method", choices=("sgbm",), help="a classical baseline instead of a checkpoint")
     add_device_arguments(parser)
+    path_arguments(parser, checkpoint=CHECKPOINT)
     return group
 
 
@@ -94,6 +101,7 @@ def add_tuning_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--store-tuning", action="store_true", help="store tuned parameters as DATA/sgbm_params.json (default: --out)"
     )
+    path_arguments(parser, sgbm_params=SGBM_PARAMS, tune_data="a dataset folder")
 
 
 # ----------------------------------------------------------------------------------------- training
@@ -104,8 +112,10 @@ def add_preset_argument(
     if many:
         presets = [default] if isinstance(default, str) else list(default)
         parser.add_argument("--presets", nargs="+", default=presets, help=help)
+        path_arguments(parser, presets=PRESET)
     else:
         parser.add_argument("--preset", default=default, help=help)
+        path_arguments(parser, preset=PRESET)
 
 
 def add_perceptual_argument(

@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import add_command, float_range
+from phantom.common.cli import add_command, float_range, path_arguments
+from sdmnet.cli.options import CHECKPOINT
 from sdmnet.experiments.photometric_offset import run_photometric_offset
 
 
@@ -48,3 +49,4 @@ def register(inner: argparse._SubParsersAction) -> None:
         "--checkpoint", metavar="RUN", help="also score this SDMNet run's maps with both costs, against the labels'"
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    path_arguments(parser, data="a dataset folder", checkpoint=CHECKPOINT)

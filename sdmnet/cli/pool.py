@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, path_arguments
 from sdmnet.cli.options import add_bootstrap_arguments, bootstrap_from_args
 from sdmnet.evaluation.pool import pool, pool_warnings, write_pooled
 from sdmnet.evaluation.pool_checks import read_comparison
@@ -45,3 +45,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_bootstrap_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
+    path_arguments(parser, comparisons="a folder written by sdmnet compare")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import add_command
-from sdmnet.cli.options import add_method_arguments, inference_options
+from phantom.common.cli import add_command, path_arguments
+from sdmnet.cli.options import SGBM_PARAMS, add_method_arguments, inference_options
 from sdmnet.evaluation.methods import load_method
 from sdmnet.reconstruction.jobs import prediction_jobs
 from sdmnet.reconstruction.predict import predict_all
@@ -65,3 +65,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--sgbm-params", help="SGBM parameter JSON (default: SGBMParams defaults)")
     parser.add_argument("--out", required=True, help="output folder")
+    path_arguments(
+        parser,
+        left="an image or a folder of images",
+        right="an image or a folder of images",
+        calib="a calib.txt file",
+        input="a folder of pairs",
+        vessel_mask="a PNG file",
+        calibration="a calibration.json of sdmnet eval or compare",
+        sgbm_params=SGBM_PARAMS,
+    )

@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, path_arguments
+from sdmnet.cli.options import PRESET
 from sdmnet.experiments.proxy_labels import run_proxy_labels
 
 
@@ -38,3 +39,4 @@ def register(inner: argparse._SubParsersAction) -> None:
         "--sigma", type=float, nargs="+", metavar="PX", help="pre-filters to score (default: the preset's)"
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    path_arguments(parser, data="a dataset folder", preset=PRESET)

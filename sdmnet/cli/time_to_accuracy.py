@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from phantom.common.cli import add_command
+from phantom.common.cli import add_command, path_arguments
+from sdmnet.cli.options import SGBM_PARAMS
 from sdmnet.experiments.time_to_accuracy import run_time_to_accuracy
 
 
@@ -43,3 +44,4 @@ def register(inner: argparse._SubParsersAction) -> None:
         "--sgbm-params", metavar="FILE", help="SGBM parameter JSON (else SGBM's defaults, each pair with its calib)"
     )
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    path_arguments(parser, runs="a run folder of sdmnet train", data="a dataset folder", sgbm_params=SGBM_PARAMS)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from phantom.common.cli import SEED, add_command, float_range, int_range
+from phantom.common.cli import SEED, add_command, float_range, int_range, path_arguments
 from sdmnet.cli.options import add_perceptual_argument, add_preset_argument, add_vgg_argument
 from sdmnet.config import PRECISION_CHOICES, RECOMPUTE_CHOICES, TRAIN_PRECISION_HELP
 
@@ -127,6 +127,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_preset_argument(parser, "'paper', 'cpu' (our recipe), 'cpu_paper' or a TOML file with [model] [loss] [train]")
     parser.add_argument("--out", required=True, help="run folder: ckpt.pt, config.json, log.jsonl, loss_curve.png")
+    images = "a folder of images"
+    path_arguments(parser, data="a dataset folder", left=images, right=images, val="a folder of validation pairs")
     parser.add_argument("--no-perceptual", action="store_true", help="ablation: drop the perceptual term")
     parser.add_argument("--no-region", action="store_true", help="ablation: constrain all pixels (no region strategy)")
     add_perceptual_argument(

@@ -121,6 +121,39 @@ def test_a_missing_subcommand_is_one_line_naming_it_and_the_choices(argv, missin
 
 
 @pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["vein-factory", "validate", ""], "dir '': an empty path names the working folder; allowed: a folder made by"),
+        (["vein-factory", "stats", ""], "dir '': an empty path"),
+        (["sdmnet", "pool", "", "x", "--out", "o"], "CMP '': an empty path"),
+        (["sdmnet", "experiment", "time-to-accuracy", "", "--data", "d", "--out", "o"], "RUN '': an empty path"),
+        (["sdmnet", "bench", "--presets", "cpu", ""], "--presets '': an empty path"),  # one of a list
+        (["sdmnet", "train", "--left", "", "--right", "r", "--out", "o"], "--left '': an empty path"),
+    ],
+)
+def test_an_empty_path_argument_is_named_as_itself_before_anything_runs(argv, named, capsys, tmp_path, monkeypatch):
+    """'' would read the working folder and be named as something else (``.: is a folder``, ``ckpt.pt: not found``)."""
+    import render.cli
+    import sdmnet.cli
+
+    monkeypatch.chdir(tmp_path)
+    main = render.cli.main if argv[0] == "vein-factory" else sdmnet.cli.main
+    assert main(argv[1:]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{argv[0]}: error: {named}"), lines
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_path_arguments_names_only_arguments_the_parser_has() -> None:
+    from phantom.common.cli import path_arguments
+
+    parser = argparse.ArgumentParser(prog="x")
+    parser.add_argument("--data")
+    with pytest.raises(ValueError, match="x: no argument with dest 'nosuch'"):
+        path_arguments(parser, nosuch="a folder")
+
+
+@pytest.mark.parametrize(
     ("argv", "needle"),
     [
         (["vein-factory", "bench", "optics", "--seed", "-1"], "argument --seed: -1 is out of range"),

@@ -83,7 +83,9 @@ CALIB = "--right {pair}/im1.png --calib {pair}/calib.txt --method sgbm --out {ou
 SAMPLE = "measure --sample {factory}/train/00000"
 REGULAR_FILE = "{file} is a regular file"
 NO_LAYOUT = ("no pair found", "--left", "--right", "--format")
-SKIP = "--skip-bad leaves such pairs out"  # the hint of a bad pair, where the command has --skip-bad
+SKIP = "--skip-bad leaves such pairs out"
+EMPTY = "an empty path names the working folder"  # a path argument given as '' (--preset=): named as itself
+PRESET = ("a preset name", "or a TOML file")  # the hint of a bad pair, where the command has --skip-bad
 PFM_BYTES = str(48 * 96 * 4)  # the body a 96 x 48 float PFM header promises
 # (command line with {placeholders}, the facts the one error line must hold)
 CASES: list[tuple[str, tuple[str, ...]]] = [
@@ -112,6 +114,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("bench --presets cpu --shape 99999999x64", ("--shape '99999999x64'", "<= 4096")),  # was an allocation traceback
     ("bench --presets {bogus_rig}", ("{bogus_rig}", "key 'model.rig' = 'bogus'", "unknown rig", "cpu, paper, tiny")),
     ("bench --presets cpu --out {file}/b.json", ("--out {file}/b.json", REGULAR_FILE)),
+    ("bench --presets=", ("--presets ''", EMPTY, *PRESET)),  # was ".: is a folder, not a TOML file"
     # sdmnet bench-loader
     ("bench-loader --pairs 0", ("--pairs", "0", ">= 1")),
     ("bench-loader --pairs 2 --workers -1", ("--workers", "-1", ">= 0")),
@@ -123,6 +126,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ),
     ("bench-loader --pairs 2 --preset {missing}.toml", ("{missing}.toml", "preset file not found")),
     ("bench-loader --pairs 2 --json {file}/x.json", ("--json {file}/x.json", REGULAR_FILE)),
+    ("bench-loader --pairs 2 --preset=", ("--preset ''", EMPTY, *PRESET)),
     # sdmnet eval
     ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
     ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
@@ -150,6 +154,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{SGBM} --sgbm-params {{empty}} --out {{out}}", ("{empty}", "directory")),
     (f"{SGBM} --error-max 1e400 --out {{out}}", ("--error-max", "inf", "> 0.0")),
     ("eval --data {data} --checkpoint {empty} --out {out}", ("{empty}/ckpt.pt", "checkpoint not found")),
+    ("eval --data {data} --checkpoint= --out {out}", ("--checkpoint ''", EMPTY, "a checkpoint file or run folder")),
+    ("eval --data= --method sgbm --out {out}", ("--data ''", EMPTY, "a dataset folder")),
     (f"{SGBM} --tune-data {{missing}} --out {{out}}", ("{missing}", "not found")),
     (f"{SGBM} --out {{file}}/eval", ("--out {file}/eval", REGULAR_FILE)),
     # sdmnet compare
@@ -173,6 +179,9 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
         f"experiment ablation --data {{data}} --preset cpu {RANDOM} --out {{tta_run}}",
         ("--out {tta_run}", "holds files that no earlier run of this command wrote there", "config.json"),
     ),
+    (f"experiment ablation --data {{data}} --preset= {RANDOM} --out {{out}}", ("--preset ''", EMPTY, *PRESET)),
+    ("experiment proxy-labels --data {data} --preset= --out {out}", ("--preset ''", EMPTY, *PRESET)),
+    ("experiment photometric-offset --data {data} --checkpoint= --out {out}", ("--checkpoint ''", EMPTY)),
     ("experiment nosuch", ("'nosuch'", "'ablation'")),
     ("experiment", ("sdmnet experiment: error: no EXPERIMENT given", "ablation", "proxy-labels")),
     # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
@@ -192,6 +201,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     # sdmnet measure
     ("measure --sample {missing} --label --out {out}", ("{missing}/disp0.pfm", "not found")),
     ("measure --sample {pair} --label --out {out}", ("{pair}/disp0.pfm", "not found")),
+    ("measure --sample= --label --out {out}", ("--sample ''", EMPTY, "a sample folder")),  # was "disp0.pfm: not found"
+    (f"{SAMPLE} --checkpoint= --out {{out}}", ("--checkpoint ''", EMPTY, "a checkpoint file or run folder")),
     (f"{SAMPLE} --disparity {{short_pfm}} --out {{out}}", ("{short_pfm}", PFM_BYTES)),
     (f"{SAMPLE} --disparity {{nan_pfm}} --out {{out}}", ("{nan_pfm}", "2048 pixels", "row 0, col 0")),
     (f"{SAMPLE} --disparity {{missing}} --out {{out}}", ("{missing}", "not found")),

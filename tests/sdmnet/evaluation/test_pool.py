@@ -116,6 +116,7 @@ def test_bad_input_is_one_line_and_writes_nothing(
         ([cmp0, cmp1, cmp0], (f"{cmp0}: given twice",)),
         ([cmp0, cmp1, "--methods", "a", "c"], (cmp0, "no method 'c'", "it has: a, b", "--methods")),
         ([cmp0, str(tmp_path)], (f"{tmp_path / 'comparison.json'}: no such file",)),
+        ([cmp0, ""], ("CMP '': an empty path names the working folder; allowed: a folder written by sdmnet compare",)),
     ]
     fewer = tmp_path / "fewer"
     write_ours_dataset(fewer / "data", (0, 1, 3))
