@@ -34,6 +34,7 @@ def measure_command(args: argparse.Namespace) -> int:
         uncertainty=args.uncertainty,
         sgbm_params=args.sgbm_params,
         inference={"device": args.device, **inference_options(args)},
+        phantom=True,
     )
     interval = None
     if measured.spread is not None:

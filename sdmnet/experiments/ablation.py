@@ -203,6 +203,10 @@ def run_ablation(
     configs_by_seed = [variant_configs(preset, iterations, perceptual, s, vgg_path, precision) for s in seed_list]
     seed_list = [c["full"].train.seed for c in configs_by_seed]
     first = configs_by_seed[0]["full"]
+    weights = [configs_by_seed[0][v].loss.perceptual for v in variants if VARIANTS[v][0]]  # where the term is on
+    if vgg_path and "imagenet" not in weights:
+        has = f"--perceptual {weights[0]}" if weights else "the perceptual term off in every variant of --variants"
+        raise UserError(f"--vgg {vgg_path}: ImageNet VGG16 weights, which only --perceptual imagenet loads ({has})")
     for folder in (data, *(() if hand is None else (hand,))):  # refuse unusable data before any training
         find_pairs(folder, "test", skip_hint=False)
     doc: dict[str, Any] = {

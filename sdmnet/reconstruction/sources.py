@@ -27,6 +27,50 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("sdmnet.reconstruction.measure")  # the command's logger, as in sdmnet.cli.measure
 
+SAMPLE_FOLDER = "a sample folder of a simulated dataset (DATA/SPLIT/NNNNN, with phantom.json)"
+CHECKPOINT_ONLY = {"device": "cpu", "precision": "checkpoint", "border_fill": "checkpoint", "view_fusion": "checkpoint"}
+"""The options of how a checkpoint runs (``inference``), with the defaults that mean "not given"."""
+
+
+def check_sample_folder(sample_dir: Path, phantom: bool = True) -> None:
+    """One line unless ``sample_dir`` is a simulated sample folder: missing, a file, a dataset or a split folder of
+    one (naming a sample of it), or, with ``phantom``, a folder without ``phantom.json``. Checked before anything is
+    read or loaded, where the first file read (``disp0.pfm`` of ``--label``) would be named instead."""
+    if not sample_dir.exists():
+        raise MeasureError(f"--sample {sample_dir}: no such folder; allowed: {SAMPLE_FOLDER}")
+    if not sample_dir.is_dir():
+        raise MeasureError(f"--sample {sample_dir}: is a file, not a sample folder; allowed: {SAMPLE_FOLDER}")
+    if (sample_dir / "phantom.json").exists():
+        return
+    inside = sorted(sample_dir.glob("*/phantom.json")) or sorted(sample_dir.glob("*/*/phantom.json"))
+    if inside:
+        raise MeasureError(
+            f"--sample {sample_dir}: is a dataset or a split folder, not a sample folder; allowed: one of its "
+            f"samples, such as {inside[0].parent}"
+        )
+    if phantom:
+        raise MeasureError(
+            f"{sample_dir / 'phantom.json'}: not found (measure needs a simulated sample with its phantom); allowed: "
+            f"--sample {SAMPLE_FOLDER}"
+        )
+
+
+def refuse_ignored(checkpoint: str | None, method: str | None, sgbm_params: object, inference: dict | None) -> None:
+    """One line for an option that the chosen disparity would ignore: ``--sgbm-params`` without ``--method sgbm``,
+    and ``--device``, ``--precision``, ``--border-fill`` or ``--view-fusion`` (other than their defaults) without
+    ``--checkpoint``."""
+    if sgbm_params is not None and method != "sgbm":
+        raise MeasureError(
+            f"--sgbm-params {sgbm_params}: sets SGBM's parameters, which only --method sgbm runs; drop it"
+        )
+    if checkpoint is None:
+        for key, value in (inference or {}).items():
+            if key in CHECKPOINT_ONLY and value != CHECKPOINT_ONLY[key]:
+                option = "--" + key.replace("_", "-")
+                raise MeasureError(
+                    f"{option} {value}: sets how a checkpoint runs, which only --checkpoint gives; drop it"
+                )
+
 
 def refuse_tuned_on(params_file: Path, sample_dir: Path) -> None:
     """One line if the SGBM parameters in ``params_file`` were tuned on the sample being measured."""
@@ -57,22 +101,28 @@ def sample_prediction(
     sgbm_params: str | Path | None = None,
     inference: dict[str, str] | None = None,
     uncertain: bool = True,
+    phantom: bool = False,
 ) -> Measured:
     """The disparity to measure (the label, a PFM, or a method's prediction) and, with ``uncertain``, its spread:
     a method's first interval measure (:meth:`predict_uncertain`), or the ``uncertainty`` PFM (px) given with
     ``disparity`` or ``label``. ``inference``: how a checkpoint runs (``device``, and ``load_predictor``'s options
     that :func:`sdmnet.evaluation.methods.load_method` passes on: ``precision``, ``border_fill``, ``view_fusion``).
+    ``phantom``: the sample must hold its ``phantom.json`` (``sdmnet measure``), checked with the folder first.
 
     Raises:
-        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``; ``uncertainty``
-            with a method, or of another size than the disparity, or NaN, infinite or negative where the disparity is
-            finite, or all NaN (:func:`check_spread`); SGBM parameters tuned on the sample being measured.
+        MeasureError: not exactly one of ``checkpoint``, ``method``, ``disparity`` and ``label``; an option the
+            chosen one would ignore (:func:`refuse_ignored`); a ``sample_dir`` that is not a (simulated) sample
+            folder (:func:`check_sample_folder`); ``uncertainty`` with a method, or of another size than
+            the disparity, or NaN, infinite or negative where the disparity is finite, or all NaN
+            (:func:`check_spread`); SGBM parameters tuned on the sample being measured.
     """
     chosen = [x is not None for x in (checkpoint, method, disparity)] + [label]
     if sum(chosen) != 1:
         raise MeasureError("give exactly one of --checkpoint, --method sgbm, --disparity FILE.pfm, --label")
     if uncertainty is not None and not (label or disparity is not None):
         raise MeasureError(f"--uncertainty {uncertainty}: goes with --disparity or --label (a method gives its own)")
+    refuse_ignored(checkpoint, method, sgbm_params, inference)
+    check_sample_folder(Path(sample_dir), phantom)
     if label or disparity is not None:
         if label:
             name = "disp0_vessel.pfm" if (sample_dir / "disp0_vessel.pfm").exists() else "disp0.pfm"
@@ -138,4 +188,11 @@ def sgbm_matcher(sample_dir: Path, sgbm_params: str | Path | None) -> SGBMMatche
     return matcher
 
 
-__all__ = ["refuse_tuned_on", "sample_disparity", "sample_prediction", "sgbm_matcher"]
+__all__ = [
+    "check_sample_folder",
+    "refuse_ignored",
+    "refuse_tuned_on",
+    "sample_disparity",
+    "sample_prediction",
+    "sgbm_matcher",
+]

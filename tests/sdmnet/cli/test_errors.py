@@ -182,6 +182,10 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"experiment ablation --data {{data}} --preset= {RANDOM} --out {{out}}", ("--preset ''", EMPTY, *PRESET)),
     ("experiment proxy-labels --data {data} --preset= --out {out}", ("--preset ''", EMPTY, *PRESET)),
     ("experiment photometric-offset --data {data} --checkpoint= --out {out}", ("--checkpoint ''", EMPTY)),
+    (  # the weights would be ignored: the perceptual term is random
+        f"experiment ablation --data {{data}} --preset cpu {RANDOM} --vgg {{garbage}} --out {{out}}",
+        ("--vgg {garbage}", "only --perceptual imagenet loads", "(--perceptual random)"),
+    ),
     ("experiment nosuch", ("'nosuch'", "'ablation'")),
     ("experiment", ("sdmnet experiment: error: no EXPERIMENT given", "ablation", "proxy-labels")),
     # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
@@ -199,8 +203,14 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("predict --input {pair} --checkpoint {garbage} --out {out}", ("{garbage}", "checkpoint")),
     ("predict --input {pair} --method sgbm --out {file}/p", ("--out {file}/p", REGULAR_FILE)),
     # sdmnet measure
-    ("measure --sample {missing} --label --out {out}", ("{missing}/disp0.pfm", "not found")),
-    ("measure --sample {pair} --label --out {out}", ("{pair}/disp0.pfm", "not found")),
+    ("measure --sample {missing} --label --out {out}", ("--sample {missing}", "no such folder", "a sample folder")),
+    ("measure --sample {pair} --label --out {out}", ("{pair}/phantom.json", "not found", "a simulated sample")),
+    ("measure --sample {file} --label --out {out}", ("--sample {file}", "is a file, not a sample folder")),
+    ("measure --sample {factory} --label --out {out}", ("--sample {factory}", "a dataset or a split", "{factory}/")),
+    ("measure --sample {factory}/train --label --out {out}", ("{factory}/train", "such as {factory}/train/0000")),
+    (f"{SAMPLE} --label --device nosuch --out {{out}}", ("--device nosuch", "which only --checkpoint gives")),
+    (f"{SAMPLE} --method sgbm --precision float32 --out {{out}}", ("--precision float32", "only --checkpoint")),
+    (f"{SAMPLE} --label --sgbm-params {{garbage}} --out {{out}}", ("--sgbm-params {garbage}", "only --method sgbm")),
     ("measure --sample= --label --out {out}", ("--sample ''", EMPTY, "a sample folder")),  # was "disp0.pfm: not found"
     (f"{SAMPLE} --checkpoint= --out {{out}}", ("--checkpoint ''", EMPTY, "a checkpoint file or run folder")),
     (f"{SAMPLE} --disparity {{short_pfm}} --out {{out}}", ("{short_pfm}", PFM_BYTES)),
