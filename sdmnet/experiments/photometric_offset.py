@@ -30,6 +30,7 @@ offset, each pair's curve divided by its value at 0).
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -148,19 +149,26 @@ def measure_offsets(
         sigma_px: the low-pass cost's blur.
         checkpoint: an SDMNet run or ``ckpt.pt`` whose maps are scored too (:func:`model_cost_ratio`).
     """
+    if not (math.isfinite(reach_px) and reach_px > 0):  # before the checkpoint loads
+        raise ConfigError(
+            f"photometric offset: --reach {reach_px} px is out of range (the offsets span [-reach, +reach]); "
+            "allowed: a finite number > 0"
+        )
+    if not 0 < step_px <= reach_px:
+        raise ConfigError(
+            f"photometric offset: --step {step_px} px is out of range; allowed: > 0 and <= --reach ({reach_px} px)"
+        )
+    if 2 * reach_px / step_px + 1 > MAX_OFFSETS:
+        raise ConfigError(
+            f"photometric offset: reach {reach_px} px in steps of {step_px} px gives more than {MAX_OFFSETS} offsets; "
+            f"allowed: step >= reach / {(MAX_OFFSETS - 1) // 2}"
+        )
     predictor = None
     if checkpoint is not None:
         from sdmnet.evaluation.inference import load_predictor
         from sdmnet.evaluation.methods import checkpoint_file
 
         predictor = load_predictor(checkpoint_file(checkpoint))
-    if not 0 < step_px <= reach_px:
-        raise ConfigError(f"photometric offset: step {step_px} px must lie in (0, reach {reach_px} px]")
-    if 2 * reach_px / step_px + 1 > MAX_OFFSETS:
-        raise ConfigError(
-            f"photometric offset: reach {reach_px} px in steps of {step_px} px gives more than {MAX_OFFSETS} offsets; "
-            f"allowed: step >= reach / {(MAX_OFFSETS - 1) // 2}"
-        )
     offsets = np.arange(-reach_px, reach_px + 0.5 * step_px, step_px)
     rows = []
     for ref in find_pairs(data, split, whole=False, skip_hint=False).pairs:

@@ -190,6 +190,10 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("experiment", ("sdmnet experiment: error: no EXPERIMENT given", "ablation", "proxy-labels")),
     # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
     ("experiment photometric-offset --data {data} --split . --out {out}", ("{data}", "--split '.'", "one split")),
+    ("experiment photometric-offset --data {data} --reach 0 --out {out}", ("--reach 0.0 px", "allowed: a finite")),
+    ("experiment photometric-offset --data {data} --reach -1 --out {out}", ("--reach -1.0 px", "> 0")),
+    ("experiment photometric-offset --data {data} --reach nan --out {out}", ("--reach nan px", "out of range")),
+    ("experiment photometric-offset --data {data} --step nan --out {out}", ("--step nan px", "<= --reach (3.0 px)")),
     ("experiment proxy-labels --data {data} --split= --out {out}", ("{data}", "--split ''", "one split")),
     # sdmnet predict
     (f"predict --left {{missing}} {CALIB}", ("{missing}", "not found")),

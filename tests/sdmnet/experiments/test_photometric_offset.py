@@ -66,7 +66,7 @@ def test_command_writes_the_table_json_and_figure_and_refuses_a_bad_step(tmp_pat
     from render.formats import read_png
 
     assert read_png(out / "photometric_offset.png").shape[1] == 2 * 520
-    with pytest.raises(ConfigError, match="step 2.0 px must lie in"):
+    with pytest.raises(ConfigError, match=r"--step 2.0 px is out of range; allowed: > 0 and <= --reach \(1.0 px\)"):
         measure_offsets(data, "val", reach_px=1.0, step_px=2.0)
 
 
