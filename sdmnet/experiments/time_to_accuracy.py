@@ -2,12 +2,14 @@
 
 A run folder of ``sdmnet train`` holds ``log.jsonl`` (one record per iteration: ``iteration``, ``time_s`` in s since
 training started in that process and, on validation iterations, ``val_mae_px`` and, in newer runs,
-``val_vessel_mae_px``) and ``config.json`` (``validation.pairs``, ``val_crop`` [h, w] px, or ``crop`` in older runs).
-A resumed run restarts ``time_s`` at 0, so the minutes are cumulative: wherever ``time_s`` drops, the previous
-segment's last value is added to everything after it (training time only; pauses between segments do not count).
+``val_vessel_mae_px``) and ``config.json`` (``validation.pairs``, ``val_crop`` [h, w] px, or ``crop`` in older runs),
+read by :mod:`sdmnet.experiments.run_logs`. A resumed run restarts ``time_s`` at 0, so the minutes are cumulative:
+wherever ``time_s`` drops, the previous segment's last value is added to everything after it (training time only;
+pauses between segments do not count).
 
 SGBM's level is its MAE on the runs' validation pairs (all runs must have used the same pairs and crop; every pair
-must be in the val split of ``--data``: all of it, or the evenly spaced ``train.val_pairs`` of it), cut to the same
+must be in the val split of ``--data``: all of it, or the evenly spaced ``train.val_pairs`` of it, and hold the
+pixels the run recorded in ``validation_pairs`` where it did), cut to the same
 centred crop by :func:`sdmnet.training.validation.load_validation` and pooled as
 :func:`sdmnet.training.validation.validate` pools the network's: the sum of |d - label| over the labelled pixels of
 every crop divided by their count; vessel pixels likewise. Non-finite SGBM pixels (``fill = false``) are filled as
@@ -19,11 +21,9 @@ Writes ``OUT/time_to_accuracy.png`` (all-pixel and vessel panels), ``.md`` (the 
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,13 +35,13 @@ from render.formats import write_png
 from sdmnet.data.pairs import PairRef, find_pairs
 from sdmnet.evaluation.report import fmt_figure
 from sdmnet.evaluation.sgbm import load_params, tuning_record
+from sdmnet.experiments.run_logs import METRICS, RunLog, cumulative_minutes, read_run
 from sdmnet.matching import SGBMMatcher, SGBMParams, fill_invalid
-from sdmnet.provenance import pair_hash
+from sdmnet.provenance import PairHasher, pair_hash
 from sdmnet.training.validation import load_validation
 
 log = logging.getLogger(__name__)
 
-METRICS = {"all": "val_mae_px", "vessel": "val_vessel_mae_px"}  # metric -> its key in log.jsonl
 LEVELS = {"all": "mae_px", "vessel": "vessel_mae_px"}  # metric -> SGBM's key in the document
 TITLES = {"all": "all labelled pixels", "vessel": "vessel pixels"}
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
@@ -49,89 +49,9 @@ COLOURS += [(227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 Matcher = Callable[..., np.ndarray]
 
 
-@dataclass
-class RunLog:
-    """One run read back: its validation pairs, crop (h, w) px, iterations trained, minutes trained and the curve.
-
-    ``curve`` holds one dict per validation record: ``iteration``, ``minutes`` (cumulative) and the MAE keys of
-    :data:`METRICS` (px) that the record has.
-    """
-
-    label: str
-    folder: Path
-    pairs: list[str]
-    crop: tuple[int, int]
-    iterations: int
-    minutes: float
-    resumes: int
-    curve: list[dict[str, float]]
-
-
-def cumulative_minutes(times_s: Sequence[float]) -> tuple[list[float], int]:
-    """Cumulative minutes of a log's ``time_s`` values (s) and how many restarts (drops of ``time_s``) it holds."""
-    minutes, offset, previous, restarts = [], 0.0, None, 0
-    for t in times_s:
-        if previous is not None and t < previous:
-            offset += previous
-            restarts += 1
-        minutes.append((offset + t) / 60.0)
-        previous = t
-    return minutes, restarts
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: not found (not a run folder of sdmnet train)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: not JSON ({exc})") from None
-
-
-def read_run(folder: str | Path, label: str | None = None) -> RunLog:
-    """Read ``log.jsonl`` and ``config.json`` of a run folder (see the module docstring)."""
-    folder = Path(folder)
-    config_path, log_path = folder / "config.json", folder / "log.jsonl"
-    config = _read_json(config_path)
-    pairs = (config.get("validation") or {}).get("pairs") if isinstance(config, dict) else None
-    if not isinstance(pairs, list) or not all(isinstance(name, str) for name in pairs):
-        raise ConfigError(f"{config_path}: key validation.pairs missing or not a list of names")
-    if not pairs:
-        raise ConfigError(f"{config_path}: key validation.pairs is empty (the run had no validation)")
-    crop = config.get(key := "val_crop" if "val_crop" in config else "crop")  # older runs validated on the crop
-    if not (isinstance(crop, list) and len(crop) == 2 and all(isinstance(v, int) and v > 0 for v in crop)):
-        raise ConfigError(f"{config_path}: key {key} = {crop!r}; expected [h, w] in px")
-    try:
-        lines = log_path.read_text().splitlines()
-    except FileNotFoundError:
-        raise ConfigError(f"{log_path}: not found (not a run folder of sdmnet train)") from None
-    records = []
-    for number, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"{log_path}: line {number}: not JSON ({exc.msg})") from None
-        for key in ("iteration", "time_s"):
-            if not isinstance(record, dict) or not isinstance(record.get(key), int | float):
-                raise ConfigError(f"{log_path}: line {number}: no number under key '{key}'")
-        records.append(record)
-    minutes, restarts = cumulative_minutes([float(r["time_s"]) for r in records])
-    curve = []
-    for record, minute in zip(records, minutes, strict=True):
-        values = {k: float(record[k]) for k in METRICS.values() if isinstance(record.get(k), int | float)}
-        values = {k: v for k, v in values.items() if math.isfinite(v)}
-        if values:
-            curve.append({"iteration": int(record["iteration"]), "minutes": minute, **values})
-    if not any(METRICS["all"] in point for point in curve):
-        raise ConfigError(f"{log_path}: no record has key '{METRICS['all']}' (no labelled validation in this run)")
-    name, done = label or folder.resolve().name, int(records[-1]["iteration"]) + 1  # iterations count from 0
-    return RunLog(name, folder, pairs, (crop[0], crop[1]), done, minutes[-1], restarts, curve)
-
-
 def check_pairs(runs: Sequence[RunLog], data: str | Path) -> list[PairRef]:
-    """The val-split pairs of ``data`` the runs validated on, in the runs' order; one error if the runs disagree."""
+    """The val-split pairs of ``data`` the runs validated on, in the runs' order; one error if the runs disagree, or
+    a pair of ``data`` has other pixels than the run recorded (``validation_pairs``, compared by content hash)."""
     first = runs[0]
     for run in runs[1:]:
         if run.pairs != first.pairs:
@@ -154,6 +74,16 @@ def check_pairs(runs: Sequence[RunLog], data: str | Path) -> list[PairRef]:
             f"{first.folder / 'config.json'}: validation pair {missing[0]!r} is not in the val split of {data} "
             f"({len(missing)} of {len(first.pairs)} missing); give the --data the runs were validated on"
         )
+    hashes = PairHasher()  # by content: a pair of that name with other pixels is another pair
+    for run in runs:
+        for name, then in (run.hashes or {}).items():
+            now = hashes(refs[name]) if name in refs else then
+            if now != then:
+                raise ConfigError(
+                    f"{run.folder / 'config.json'}: validation pair {name!r} has other pixels in the val split of "
+                    f"{data} (sha256 {now[:12]}) than the run validated on ({then[:12]}); give the --data the runs "
+                    "were validated on"
+                )
     return [refs[name] for name in first.pairs]
 
 

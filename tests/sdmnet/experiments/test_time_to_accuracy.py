@@ -192,6 +192,49 @@ def test_pairs_outside_the_val_split_are_refused(tmp_path: Path, data: Path) -> 
         run_time_to_accuracy(runs, data, tmp_path / "out", matcher=ConstantMatcher())
 
 
+def test_a_validation_pair_of_other_pixels_under_its_name_is_refused(tmp_path: Path, data: Path, capsys) -> None:
+    """config.json records each validation pair's content hash: the same names with other pixels are refused by name,
+    before SGBM runs; the recorded pixels pass, and so does a run that predates the hashes."""
+    refs = find_pairs(data, "val").pairs
+    records = [{"name": ref.name, "split": "val", "sha256": pair_hash(ref.left, ref.right)} for ref in refs]
+    run = write_run(tmp_path / "a", FAST)
+    config = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps({**config, "validation_pairs": records}))
+    run_time_to_accuracy([run], data, tmp_path / "ok", matcher=ConstantMatcher())
+    swapped = list(reversed(records))  # each name now with the other pair's pixels
+    swapped = [{**entry, "name": other["name"]} for entry, other in zip(swapped, records, strict=True)]
+    (run / "config.json").write_text(json.dumps({**config, "validation_pairs": swapped}))
+    out = tmp_path / "out"
+    assert main(["experiment", "time-to-accuracy", str(run), "--data", str(data), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and not out.exists(), err
+    assert err[0].endswith(
+        f"{run / 'config.json'}: validation pair '00000' has other pixels in the val split of {data} (sha256 "
+        f"{records[0]['sha256'][:12]}) than the run validated on ({records[1]['sha256'][:12]}); give the --data the "
+        "runs were validated on"
+    ), err
+    (run / "config.json").write_text(json.dumps({**config, "validation_pairs": [{"name": "00000"}]}))
+    with pytest.raises(
+        ConfigError, match=r"a/config.json: key validation_pairs is not a list of \{name, split, sha256"
+    ):
+        read_run(run)
+
+
+def test_a_figure_that_is_not_a_number_is_named_with_its_line(tmp_path: Path) -> None:
+    """Was "no record has key 'val_mae_px'": the key is there, its value is not a number."""
+    records = [{"iteration": 1, "time_s": 3.0}, {"iteration": 2, "time_s": 6.0, "val_mae_px": "0.8"}]
+    run = write_run(tmp_path / "a", records)
+    with pytest.raises(ConfigError, match=r"a/log.jsonl: line 2: key 'val_mae_px' = '0.8' is not a number"):
+        read_run(run)
+    records[1].update(val_mae_px=0.8, val_vessel_mae_px=[0.5])
+    (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    with pytest.raises(ConfigError, match=r"line 2: key 'val_vessel_mae_px' = \[0.5\] is not a number"):
+        read_run(run)
+    records[1].update(val_vessel_mae_px=None)  # null: no vessel figure on that line
+    (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert read_run(run).curve == [{"iteration": 2, "minutes": 0.1, "val_mae_px": 0.8}]
+
+
 def test_bad_run_folders_and_labels_are_named(tmp_path: Path, data: Path) -> None:
     run = write_run(tmp_path / "a", [{"iteration": 1, "time_s": 3.0}])
     with pytest.raises(ConfigError, match=r"a/log.jsonl: no record has key 'val_mae_px'"):
