@@ -6,6 +6,7 @@ import argparse
 import logging
 
 from phantom.common.cli import SEED, add_command, float_range, int_range, path_arguments
+from phantom.common.config import UserError
 from sdmnet.cli.options import add_perceptual_argument, add_preset_argument, add_vgg_argument
 from sdmnet.config import PRECISION_CHOICES, RECOMPUTE_CHOICES, TRAIN_PRECISION_HELP
 
@@ -43,6 +44,11 @@ def train_command(args: argparse.Namespace) -> int:
     if args.seed is not None:
         train["seed"] = args.seed
     config = with_overrides(config, loss=loss, train=train, model=model, augment=augment)
+    if args.vgg and config.loss.perceptual != "imagenet":  # the file would be ignored
+        raise UserError(
+            f"--vgg {args.vgg}: ImageNet VGG16 weights, which only --perceptual imagenet loads "
+            f"(--perceptual {config.loss.perceptual})"
+        )
     trainer = Trainer(
         config,
         args.data,
