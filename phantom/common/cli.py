@@ -20,6 +20,7 @@ import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 from phantom.common.config import UserError
@@ -121,6 +122,67 @@ def _range_text(low: float | None, high: float | None, *, low_open: bool = False
     if high is not None:
         parts.append(f"{'<' if high_open else '<='} {high}")
     return " and ".join(parts) if parts else "a finite number"
+
+
+SUBCOMMANDS = "subcommands"  # the default of a parser with subcommands: what run_main names when none is given
+PATH_ARGUMENTS = "path_arguments"  # the default of a command that lists its path arguments (dest: (shown, allowed))
+
+
+class EmptyPathError(UserError, ValueError):
+    """An empty string given for a path the command reads: it would name the working folder, or a bare file in it."""
+
+
+def empty_path_text(option: str, allowed: str) -> str:
+    """The one line of an empty path given for ``option`` (``--out ''``, ``--preset ''``, ``CMP ''``)."""
+    return f"{option} '': an empty path names the working folder; allowed: {allowed}"
+
+
+def path_arguments(parser: argparse.ArgumentParser, **allowed: str) -> None:
+    """Name, by ``dest``, the arguments of a command that are paths it reads, each with what it takes
+    (``path_arguments(parser, checkpoint="a checkpoint file or run folder")``): :func:`run_main` refuses an empty one
+    in one line (:func:`empty_path_text`) before the command runs, where it would otherwise read the working folder
+    and be named as something else (``.: is a folder, not a TOML file``, ``ckpt.pt: checkpoint not found``)."""
+    marked = dict(parser.get_default(PATH_ARGUMENTS) or {})
+    for dest, text in allowed.items():
+        action = next((a for a in parser._actions if a.dest == dest), None)
+        if action is None:
+            raise ValueError(f"{parser.prog}: no argument with dest {dest!r}")
+        marked[dest] = (action.option_strings[0] if action.option_strings else str(action.metavar or dest), text)
+    parser.set_defaults(**{PATH_ARGUMENTS: marked})
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse an empty value of the command's :func:`path_arguments` (one of a list too) and an empty ``--out``."""
+    for dest, (shown, allowed) in (getattr(args, PATH_ARGUMENTS, None) or {}).items():
+        value = getattr(args, dest, None)
+        if value == "" or (isinstance(value, list | tuple) and "" in value):
+            raise EmptyPathError(empty_path_text(shown, allowed))
+    if getattr(args, "out", None) == "" and getattr(args, "out_kind", "folder") != "file":
+        raise OutputPathError(empty_path_text("--out", "a folder path"))
+
+
+@dataclass(frozen=True)
+class _Subcommands:
+    """A parser's subcommands, as :func:`run_main` names them when none was given (not a path: ``_input_paths``
+    skips it)."""
+
+    prog: str
+    metavar: str
+    action: argparse._SubParsersAction
+
+    def error(self) -> str:
+        """The one line: the missing subcommand and the choices."""
+        choices = ", ".join(self.action.choices)
+        return f"{self.prog}: error: no {self.metavar} given; allowed: {choices}; see {self.prog} --help"
+
+
+def add_subcommands(parser: argparse.ArgumentParser, title: str, metavar: str) -> argparse._SubParsersAction:
+    """``parser.add_subparsers(title=..., metavar=...)`` whose absence on the command line (``sdmnet``,
+    ``sdmnet experiment``, ``vein-factory bench``) is one error line naming the missing ``metavar`` and its choices,
+    exit 2, rather than the help on stdout."""
+    subparsers = parser.add_subparsers(title=title, metavar=metavar)
+    parser.set_defaults(**{SUBCOMMANDS: _Subcommands(parser.prog, metavar, subparsers)})
+    return subparsers
 
 
 def add_command(
@@ -242,8 +304,12 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
     logging.basicConfig(
         level=logging.DEBUG if args.debug else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )
-    if getattr(args, "func", None) is None:
-        parser.print_help()
+    if getattr(args, "func", None) is None:  # a group of commands without one of them (``sdmnet experiment``)
+        missing = getattr(args, SUBCOMMANDS, None)
+        if missing is None:
+            parser.print_help(sys.stderr)
+        else:
+            print(missing.error(), file=sys.stderr)
         return EXIT_USAGE
     replaced = _replaced_output(args)  # a results folder: filled afresh, an earlier result set aside meanwhile
     command = getattr(args, "command", args.func.__name__)  # "sdmnet eval": what the folder's record names
@@ -253,8 +319,7 @@ def run_main(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None)
     aside = None
     try:
         with _terminate_as_interrupt(replaced is not None):
-            if getattr(args, "out", None) == "" and getattr(args, "out_kind", "folder") != "file":
-                raise OutputPathError("--out '': an empty path names the working folder; allowed: a folder path")
+            _check_paths(args)
             if isinstance(getattr(args, "out", None), str) and args.out:
                 check_output_path(args.out, kind=getattr(args, "out_kind", "folder"))
             aside = set_aside(replaced, command, _input_paths(args)) if replaced else None

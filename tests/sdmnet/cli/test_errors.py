@@ -8,6 +8,8 @@ disk on any write.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from cli_errors import check_case, common_inputs, files_under, truncate
@@ -66,6 +68,10 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     write_pfm(paths["nan_pfm"], np.full((32, 64), np.nan, np.float32))  # the tiny rig of the factory samples
     paths["factory"] = root / "factory"
     generate(make(write_scene(root)), paths["factory"], sample_fn=fake_sample, progress=False)
+    paths["tta_run"] = root / "tta_run"  # a run folder as time-to-accuracy reads it, validated on val pair 00001
+    paths["tta_run"].mkdir()
+    (paths["tta_run"] / "config.json").write_text(json.dumps({"crop": [40, 80], "validation": {"pairs": ["00001"]}}))
+    (paths["tta_run"] / "log.jsonl").write_text(json.dumps({"iteration": 0, "time_s": 1.0, "val_mae_px": 2.0}) + "\n")
     return {name: str(path) for name, path in paths.items()}
 
 
@@ -77,6 +83,9 @@ CALIB = "--right {pair}/im1.png --calib {pair}/calib.txt --method sgbm --out {ou
 SAMPLE = "measure --sample {factory}/train/00000"
 REGULAR_FILE = "{file} is a regular file"
 NO_LAYOUT = ("no pair found", "--left", "--right", "--format")
+SKIP = "--skip-bad leaves such pairs out"
+EMPTY = "an empty path names the working folder"  # a path argument given as '' (--preset=): named as itself
+PRESET = ("a preset name", "or a TOML file")  # the hint of a bad pair, where the command has --skip-bad
 PFM_BYTES = str(48 * 96 * 4)  # the body a 96 x 48 float PFM header promises
 # (command line with {placeholders}, the facts the one error line must hold)
 CASES: list[tuple[str, tuple[str, ...]]] = [
@@ -88,7 +97,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{TRAIN} --iterations 0 --out {{out}}", ("--iterations", "0", ">= 1")),
     (f"{TRAIN} --seed -5 --out {{out}}", ("--seed", "-5", ">= 0")),
     (f"train --data {{trunc_png}} --preset cpu {RANDOM} --out {{out}}", ("{trunc_png}/", "im1.png")),
-    (f"train --data {{unequal}} --preset cpu {RANDOM} --out {{out}}", ("{unequal}/", "96 x 48", "96 x 40")),
+    (f"train --data {{unequal}} --preset cpu {RANDOM} --out {{out}}", ("{unequal}/", "96 x 48", "96 x 40", SKIP)),
     (f"{TRAIN} {RANDOM} --device nosuch --out {{out}}", ("--device nosuch", "cpu, cuda, cuda:N")),
     (f"{TRAIN} {RANDOM} --out {{file}}/run", ("--out {file}/run", REGULAR_FILE)),
     (f"train --left {{missing}} --right {{empty}} --preset cpu {RANDOM} --out {{out}}", ("{missing}", "not found")),
@@ -99,6 +108,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{TRAIN} --cache-pairs 0 --out {{out}}", ("--cache-pairs", "0", ">= 1")),
     (f"{TRAIN} --prefilter-sigma -1 --out {{out}}", ("--prefilter-sigma", "-1.0", ">= 0.0")),
     (f"{TRAIN} --loader nosuch --out {{out}}", ("--loader", "'nosuch'", "'auto', 'stream', 'memory'")),
+    (f"{TRAIN} {RANDOM} --vgg {{garbage}} --out {{out}}", ("--vgg {garbage}", "only --perceptual imagenet loads")),
     # sdmnet bench
     ("bench --presets nosuch", ("preset 'nosuch'",)),
     ("bench --presets cpu --steps -1", ("--steps", "-1", ">= 1")),
@@ -116,6 +126,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
         ("--out {factory}/manifest.json", "inside {factory}, a dataset"),
     ),
     ("bench --presets cpu --out {file}", ("--out {file}", "not an earlier output of this command")),
+    ("bench --presets=", ("--presets ''", EMPTY, *PRESET)),  # was ".: is a folder, not a TOML file"
     # sdmnet bench-loader
     ("bench-loader --pairs 0", ("--pairs", "0", ">= 1")),
     ("bench-loader --pairs 2 --workers -1", ("--workers", "-1", ">= 0")),
@@ -140,6 +151,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
         ("--preset paper", "128 px wide", "region margin of 168 px", "--width > 168"),
     ),
     ("bench-loader --pairs 1000000", ("--pairs 1000000", "float32", "GiB", "memory available", "at most")),
+    ("bench-loader --pairs 2 --preset=", ("--preset ''", EMPTY, *PRESET)),
     # sdmnet eval
     ("eval --data {missing} --method sgbm --out {out}", ("{missing}", "not found")),
     ("eval --data {empty} --method sgbm --out {out}", ("{empty}", *NO_LAYOUT)),
@@ -159,7 +171,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{SGBM} --error-max inf --out {{out}}", ("--error-max", "inf", "> 0.0")),
     ("eval --data {trunc_png} --method sgbm --out {out}", ("{trunc_png}/", "im1.png")),
     ("eval --data {trunc_pfm} --method sgbm --out {out}", ("{trunc_pfm}/", "disp0.pfm", PFM_BYTES)),
-    ("eval --data {unequal} --method sgbm --out {out}", ("{unequal}/", "96 x 48", "96 x 40")),
+    ("eval --data {unequal} --method sgbm --out {out}", ("{unequal}/", "96 x 48", "96 x 40", SKIP)),
     ("eval --data {nan} --method sgbm --out {out}", ("{nan}/", "disp0.pfm", "10 pixels", "row 10, col 10")),
     ("eval --data {neginf} --method sgbm --out {out}", ("{neginf}/", "disp0.pfm", "10 pixels", "row 10, col 10")),
     (f"{SGBM} --sgbm-params {{garbage}} --out {{out}}", ("{garbage}", "JSON")),
@@ -167,6 +179,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{SGBM} --sgbm-params {{empty}} --out {{out}}", ("{empty}", "directory")),
     (f"{SGBM} --error-max 1e400 --out {{out}}", ("--error-max", "inf", "> 0.0")),
     ("eval --data {data} --checkpoint {empty} --out {out}", ("{empty}/ckpt.pt", "checkpoint not found")),
+    ("eval --data {data} --checkpoint= --out {out}", ("--checkpoint ''", EMPTY, "a checkpoint file or run folder")),
+    ("eval --data= --method sgbm --out {out}", ("--data ''", EMPTY, "a dataset folder")),
     (f"{SGBM} --tune-data {{missing}} --out {{out}}", ("{missing}", "not found")),
     (f"{SGBM} --out {{file}}/eval", ("--out {file}/eval", REGULAR_FILE)),
     # sdmnet compare
@@ -182,7 +196,30 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("experiment ablation --data {data} --preset cpu --iterations 0 --out {out}", ("--iterations", "0", ">= 1")),
     ("experiment ablation --data {data} --preset cpu --seed -1 --out {out}", ("--seed", "-1", ">= 0")),
     (f"experiment ablation --data {{data}} --hand {{missing}} {RANDOM} --out {{out}}", ("{missing}", "not found")),
+    (  # before any run trains: the evaluation of a hand folder read whole would refuse it after training
+        f"experiment ablation --data {{data}} --hand {{pair}} --preset cpu {RANDOM} --out {{out}}",
+        ("--hand {pair}", "no split folders", "a hand dataset with a test folder"),
+    ),
+    (  # another command's folder (a training run): the ablation resumes only its own
+        f"experiment ablation --data {{data}} --preset cpu {RANDOM} --out {{tta_run}}",
+        ("--out {tta_run}", "holds files that no earlier run of this command wrote there", "config.json"),
+    ),
+    (f"experiment ablation --data {{data}} --preset= {RANDOM} --out {{out}}", ("--preset ''", EMPTY, *PRESET)),
+    ("experiment proxy-labels --data {data} --preset= --out {out}", ("--preset ''", EMPTY, *PRESET)),
+    ("experiment photometric-offset --data {data} --checkpoint= --out {out}", ("--checkpoint ''", EMPTY)),
+    (  # the weights would be ignored: the perceptual term is random
+        f"experiment ablation --data {{data}} --preset cpu {RANDOM} --vgg {{garbage}} --out {{out}}",
+        ("--vgg {garbage}", "only --perceptual imagenet loads", "(--perceptual random)"),
+    ),
     ("experiment nosuch", ("'nosuch'", "'ablation'")),
+    ("experiment", ("sdmnet experiment: error: no EXPERIMENT given", "ablation", "proxy-labels")),
+    # sdmnet experiment photometric-offset, proxy-labels: one split at a time, never all of them together
+    ("experiment photometric-offset --data {data} --split . --out {out}", ("{data}", "--split '.'", "one split")),
+    ("experiment photometric-offset --data {data} --reach 0 --out {out}", ("--reach 0.0 px", "allowed: a finite")),
+    ("experiment photometric-offset --data {data} --reach -1 --out {out}", ("--reach -1.0 px", "> 0")),
+    ("experiment photometric-offset --data {data} --reach nan --out {out}", ("--reach nan px", "out of range")),
+    ("experiment photometric-offset --data {data} --step nan --out {out}", ("--step nan px", "<= --reach (3.0 px)")),
+    ("experiment proxy-labels --data {data} --split= --out {out}", ("{data}", "--split ''", "one split")),
     # sdmnet predict
     (f"predict --left {{missing}} {CALIB}", ("{missing}", "not found")),
     (f"predict --left {{short_png}} {CALIB}", ("{short_png}", "image")),
@@ -195,8 +232,16 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("predict --input {pair} --checkpoint {garbage} --out {out}", ("{garbage}", "checkpoint")),
     ("predict --input {pair} --method sgbm --out {file}/p", ("--out {file}/p", REGULAR_FILE)),
     # sdmnet measure
-    ("measure --sample {missing} --label --out {out}", ("{missing}/disp0.pfm", "not found")),
-    ("measure --sample {pair} --label --out {out}", ("{pair}/disp0.pfm", "not found")),
+    ("measure --sample {missing} --label --out {out}", ("--sample {missing}", "no such folder", "a sample folder")),
+    ("measure --sample {pair} --label --out {out}", ("{pair}/phantom.json", "not found", "a simulated sample")),
+    ("measure --sample {file} --label --out {out}", ("--sample {file}", "is a file, not a sample folder")),
+    ("measure --sample {factory} --label --out {out}", ("--sample {factory}", "a dataset or a split", "{factory}/")),
+    ("measure --sample {factory}/train --label --out {out}", ("{factory}/train", "such as {factory}/train/0000")),
+    (f"{SAMPLE} --label --device nosuch --out {{out}}", ("--device nosuch", "which only --checkpoint gives")),
+    (f"{SAMPLE} --method sgbm --precision float32 --out {{out}}", ("--precision float32", "only --checkpoint")),
+    (f"{SAMPLE} --label --sgbm-params {{garbage}} --out {{out}}", ("--sgbm-params {garbage}", "only --method sgbm")),
+    ("measure --sample= --label --out {out}", ("--sample ''", EMPTY, "a sample folder")),  # was "disp0.pfm: not found"
+    (f"{SAMPLE} --checkpoint= --out {{out}}", ("--checkpoint ''", EMPTY, "a checkpoint file or run folder")),
     (f"{SAMPLE} --disparity {{short_pfm}} --out {{out}}", ("{short_pfm}", PFM_BYTES)),
     (f"{SAMPLE} --disparity {{nan_pfm}} --out {{out}}", ("{nan_pfm}", "2048 pixels", "row 0, col 0")),
     (f"{SAMPLE} --disparity {{missing}} --out {{out}}", ("{missing}", "not found")),
@@ -217,6 +262,22 @@ def test_bad_input_is_one_line_exit_2_and_leaves_nothing(line, facts, world, tmp
     check_case(
         main, PROG, line, facts, world, tmp_path, capsys, monkeypatch, console_lines=CONSOLE, module="sdmnet.cli"
     )
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        "experiment proxy-labels --data {unequal} --out {out}",
+        "experiment photometric-offset --data {unequal} --out {out}",
+        "experiment time-to-accuracy {tta_run} --data {unequal} --out {out}",
+        f"experiment ablation --data {{unequal}} --preset cpu {RANDOM} --out {{out}}",
+    ],
+)
+def test_a_bad_pair_is_named_without_advising_an_option_the_command_lacks(line, world, tmp_path, capsys, monkeypatch):
+    """These commands have no --skip-bad: the line names the pair and its problem, and no option to skip it."""
+    facts = ("{unequal}/", "96 x 48", "96 x 40")
+    error = check_case(main, PROG, line, facts, world, tmp_path, capsys, monkeypatch, console_lines=set(), module="")
+    assert "--skip-bad" not in error, error
 
 
 @pytest.mark.parametrize(
