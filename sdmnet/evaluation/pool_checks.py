@@ -128,12 +128,17 @@ def _check_figures(path: Path, samples: list) -> None:
 def _training_run(entry: object) -> str | None:
     """What identifies the training run of one ``comparison.json`` checkpoint method: its recorded ``model``, ``loss``,
     ``train`` (the seed among them) and ``augment`` config, the ``iteration`` and the training pairs' hash
-    (``trained_on``), as one JSON text; None for a method without a training config (SGBM, a prediction folder)."""
+    (``trained_on``), as one JSON text; None for a method without a training config (SGBM, a prediction folder).
+    The model's inference-only settings (:data:`INFERENCE_SETTINGS`) are left out: they change how a checkpoint is
+    run, not which run it is, and a comparison written before them records none where a later one records 'off'."""
     config = (entry or {}).get("config") if isinstance(entry, dict) else None
     if not isinstance(config, dict) or not isinstance(config.get("train"), dict):
         return None
     keys = ("model", "loss", "train", "augment", "iteration", "trained_on")
-    return json.dumps({key: config.get(key) for key in keys}, sort_keys=True)
+    run = {key: config.get(key) for key in keys}
+    if isinstance(run["model"], dict):
+        run["model"] = {k: v for k, v in run["model"].items() if k not in INFERENCE_SETTINGS}
+    return json.dumps(run, sort_keys=True)
 
 
 def _sample_records(path: Path, samples: object, names: tuple[str, ...]) -> tuple[PairRecord, ...] | None:

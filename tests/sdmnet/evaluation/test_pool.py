@@ -154,6 +154,8 @@ def test_two_comparisons_of_one_training_run_are_refused(two_seeds: Path, tmp_pa
         shutil.copytree(two_seeds / f"cmp{k}", copy)
         doc = json.loads((copy / "comparison.json").read_text())
         doc["methods"]["a"]["config"] = {**run, "train": {**run["train"], "seed": seed}, "checkpoint": f"r{k}/ckpt.pt"}
+        if k == 1:  # compared again by a later version, which records the inference settings the first lacks
+            doc["methods"]["a"]["config"]["model"] = {**run["model"], "border_fill": "off", "view_fusion": "off"}
         (copy / "comparison.json").write_text(json.dumps(doc))
         copies.append(copy)
     out = tmp_path / "out"
