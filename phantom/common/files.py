@@ -95,7 +95,7 @@ def dataset_holding(path: str | Path) -> Path | None:
     """The root of the dataset that ``path`` is or lies in (``path`` or a folder above it with a veinstereo
     ``manifest.json``), or None. A manifest that does not parse still marks a dataset where sample folders lie
     beside it (the factory rebuilds such a manifest from them); another program's ``manifest.json`` does not."""
-    path = Path(path).absolute()
+    path = Path(path).resolve()  # through links: a link to a split folder lies in that dataset
     for parent in (path, *path.parents):
         manifest = parent / MANIFEST_FILE
         if not manifest.is_file():
@@ -149,7 +149,7 @@ def check_output_path(
     path = Path(path)
     if path.exists():
         _check_existing_output(path, what, kind)
-    for parent in path.absolute().parents:  # a sample folder holds its own files only: validate counts the rest
+    for parent in path.resolve().parents:  # a sample folder holds its own files only (a link to one included)
         if (parent / SAMPLE_CHECKSUMS_FILE).is_file() and (parent / "im0.png").is_file():
             raise OutputPathError(
                 f"{what} {path}: is inside {parent}, a sample of a dataset ({SAMPLE_CHECKSUMS_FILE}); choose "

@@ -277,6 +277,14 @@ def test_a_file_output_replaces_only_an_earlier_output_of_its_command_and_nothin
     (data / "val" / "00012" / "checksums.json").write_text("{}")
     with pytest.raises(OutputPathError, match="a dataset"):
         check_output_path(data / "x.json", kind="file")
+    # through a link: a link to a split or sample folder lies in the dataset all the same
+    (tmp_path / "split_link").symlink_to(data / "val")
+    with pytest.raises(OutputPathError, match=f"is inside {data.resolve()}, a dataset"):
+        check_output_path(tmp_path / "split_link" / "x.png", kind="file")
+    (data / "val" / "00012" / "im0.png").write_bytes(b"")
+    (tmp_path / "sample_link").symlink_to(data / "val" / "00012")
+    with pytest.raises(OutputPathError, match="a sample of a dataset"):
+        check_output_path(tmp_path / "sample_link" / "eval")
 
 
 def _job_parser(job, resumable: bool = False, raised: type[BaseException] | None = None) -> argparse.ArgumentParser:
