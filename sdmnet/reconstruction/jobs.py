@@ -83,27 +83,33 @@ def read_job_calib(ref: PairRef, calib_path: str | Path | None) -> Calib | None:
 
 
 def readable_jobs(jobs: list, vessel_mask: str | Path | None = None) -> list:
-    """The jobs of :func:`prediction_jobs` whose calib (and, without one ``vessel_mask`` for all, vessel label)
-    reads and fits the images; each other one is logged and left out (``--skip-bad``)."""
+    """The jobs of :func:`prediction_jobs` whose views' headers, calib and (without one ``vessel_mask`` for all)
+    vessel label read and fit together, as :func:`sdmnet.reconstruction.predict.predict_pair` will need them; each
+    other one is logged with its problem and left out (``--skip-bad``)."""
     kept = []
     for ref, calib_path, target in jobs:
         try:
             read_job_calib(ref, calib_path)
+            shape = ref.shape if ref.shape != (0, 0) else image_header(Path(ref.left))
             label = ref.folder / "vessel0.png" if ref.folder is not None and not vessel_mask else None
             if label is not None and label.exists():
-                shape = read_png(label).shape[:2]
-                if ref.shape != (0, 0) and shape != ref.shape:
-                    raise FormatError(
-                        f"{label}: vessel label {shape[::-1]} and images {ref.shape[::-1]} differ in size"
-                    )
-        except (FormatError, ReaderError) as exc:
+                found = read_png(label).shape
+                if found != shape:  # an RGB label too: the mask must be one grey (H, W) plane
+                    raise FormatError(f"{label}: vessel label {found[::-1]} and images {shape[::-1]} differ in shape")
+        except (FormatError, ReaderError, OSError) as exc:
             log.warning("skipped: %s", exc)
             continue
         kept.append((ref, calib_path, target))
     if len(kept) < len(jobs):
-        log.warning("skipped %d of %d pairs over their calibration or vessel label", len(jobs) - len(kept), len(jobs))
+        log.warning(
+            "skipped %d of %d pairs whose views, calibration or vessel label do not read (lines above)",
+            len(jobs) - len(kept),
+            len(jobs),
+        )
     if jobs and not kept:
-        raise EvalError(f"none of the {len(jobs)} pairs has a readable calibration and vessel label")
+        raise EvalError(
+            f"none of the {len(jobs)} pairs has views, a calibration and a vessel label that read (lines above)"
+        )
     return kept
 
 

@@ -137,8 +137,15 @@ def test_skip_bad_leaves_out_a_pair_whose_calib_or_vessel_label_does_not_read(
     assert skipped[0].endswith(
         "missing field 'doffs' (Middlebury calib.txt needs cam0, cam1, doffs, baseline, width, height)"
     )
-    assert skipped[1] == f"skipped: {data}/c/vessel0.png: vessel label (96, 40) and images (96, 48) differ in size"
-    assert skipped[2] == "skipped 2 of 3 pairs over their calibration or vessel label"
+    assert skipped[1] == f"skipped: {data}/c/vessel0.png: vessel label (96, 40) and images (96, 48) differ in shape"
+    assert skipped[2] == "skipped 2 of 3 pairs whose views, calibration or vessel label do not read (lines above)"
+    # an RGB label of the views' size is no mask either: skipped, where predicting it stopped the run
+    write_png(data / "c" / "vessel0.png", np.zeros((48, 96, 3), np.uint8))
+    caplog.clear()
+    assert main([*args, "--skip-bad", "--out", str(tmp_path / "rgb")]) == 0
+    assert sorted(p.name for p in (tmp_path / "rgb").iterdir() if p.is_dir()) == ["a"]
+    assert any("vessel label (3, 96, 48) and images (96, 48) differ in shape" in r.getMessage() for r in caplog.records)
+    write_png(data / "c" / "vessel0.png", np.zeros((40, 96), np.uint8))
     # one mask given for every pair: the pair's own vessel label is not read, so it skips nothing
     write_png(tmp_path / "mask.png", np.zeros((48, 96), np.uint8))
     assert main([*args, "--skip-bad", "--vessel-mask", str(tmp_path / "mask.png"), "--out", str(tmp_path / "m")]) == 0
