@@ -162,7 +162,8 @@ def check_same_labels(first: EvalSample, sample: EvalSample) -> None:
         )
 
 
-UNCERTAIN_FLIP_SHARE = 0.005  # pixels where predict_uncertain's disparity may differ from the scored one
+UNCERTAIN_FLIP_SHARE = 0.005  # pixels where predict_uncertain's disparity may differ from the scored one,
+UNCERTAIN_FLIP_PX = 1.0  # and by how much there at most (a column's step of the fill's source)
 
 
 def uncertainty_maps(
@@ -171,7 +172,8 @@ def uncertainty_maps(
     """The left view's uncertainty maps of a method with ``predict_uncertain``, asked after the timed prediction
     (so ``s / pair`` times the disparities alone) and handed the right view's disparity already predicted;
     ``{}`` for any other method. Its disparity must be the one scored: the same network through another
-    regression pass, so to 1e-3 px on all but :data:`UNCERTAIN_FLIP_SHARE` of the pixels. Those few are where the
+    regression pass, so to 1e-3 px on all but :data:`UNCERTAIN_FLIP_SHARE` of the pixels, and on those to
+    :data:`UNCERTAIN_FLIP_PX`. Those few are where the
     border fill's first matched column (``x >= d``) or the view fusion's ``x - d >= 0`` lies within rounding of a
     pixel, so that the two passes' float rounding moves the fill's source or the fusion's edge by a column."""
     if not hasattr(method, "predict_uncertain"):
@@ -179,12 +181,15 @@ def uncertainty_maps(
     views = predict_views(method, sample.left, sample.right, sample.calib, right_view=False, right_disparity=d_right)
     disp, maps = views[0], views[2]
     both = np.isfinite(disp) & np.isfinite(d_left)
-    off = float((np.abs(disp[both] - d_left[both]) > 1e-3).mean()) if both.any() else 0.0
-    if off > UNCERTAIN_FLIP_SHARE:
+    diff = np.abs(disp[both] - d_left[both])
+    off = float((diff > 1e-3).mean()) if both.any() else 0.0
+    worst = float(diff.max()) if both.any() else 0.0
+    if off > UNCERTAIN_FLIP_SHARE or worst > UNCERTAIN_FLIP_PX:
         name = getattr(method, "name", "method")
         raise EvalError(
             f"{name}: predict_uncertain gives another disparity than the method on {sample.name} "
-            f"({100 * off:.2f} % of the pixels differ by more than 1e-3 px; allowed: {100 * UNCERTAIN_FLIP_SHARE:g} %)"
+            f"({100 * off:.2f} % of the pixels differ by more than 1e-3 px, by up to {worst:.3g} px; allowed: "
+            f"{100 * UNCERTAIN_FLIP_SHARE:g} %, by up to {UNCERTAIN_FLIP_PX:g} px)"
         )
     return maps
 

@@ -266,16 +266,17 @@ class Shifted:
 def test_the_uncertain_pass_may_differ_on_a_few_pixels_only() -> None:
     from types import SimpleNamespace
 
-    from sdmnet.evaluation.scoring import UNCERTAIN_FLIP_SHARE, uncertainty_maps
+    from sdmnet.evaluation.scoring import uncertainty_maps
 
     image = np.zeros((20, 50), np.float32)  # 1000 pixels: 0.5 % of them is 5
     sample = SimpleNamespace(left=image, right=image, calib=None, name="s")
     scored = np.full(image.shape, 10.0, np.float32)
-    assert UNCERTAIN_FLIP_SHARE == 0.005
-    maps = uncertainty_maps(Shifted(5), sample, scored, None)  # 5 of 1000 flipped: the same network
+    maps = uncertainty_maps(Shifted(5), sample, scored, None)  # 5 of 1000 flipped by 0.07 px: the same network
     np.testing.assert_array_equal(maps["spread"], 1.0)
     with pytest.raises(EvalError, match=re.escape("shifted: predict_uncertain gives another disparity than the method "
-                                                  "on s (0.60 % of the pixels differ by more than 1e-3 px; allowed: "
-                                                  "0.5 %)")):  # fmt: skip
+                                                  "on s (0.60 % of the pixels differ by more than 1e-3 px, by up to "
+                                                  "0.07 px; allowed: 0.5 %, by up to 1 px)")):  # fmt: skip
         uncertainty_maps(Shifted(6), sample, scored, None)
+    with pytest.raises(EvalError, match=re.escape("(0.10 % of the pixels differ by more than 1e-3 px, by up to 50 px")):
+        uncertainty_maps(Shifted(1, shift=50.0), sample, scored, None)  # one pixel, but far off: another map
     assert uncertainty_maps(Shifted(1000, shift=9e-4), sample, scored, None)  # rounding everywhere is the same map
