@@ -138,10 +138,11 @@ def empty_path_text(option: str, allowed: str) -> str:
 
 
 def path_arguments(parser: argparse.ArgumentParser, **allowed: str) -> None:
-    """Name, by ``dest``, the arguments of a command that are paths it reads, each with what it takes
-    (``path_arguments(parser, checkpoint="a checkpoint file or run folder")``): :func:`run_main` refuses an empty one
-    in one line (:func:`empty_path_text`) before the command runs, where it would otherwise read the working folder
-    and be named as something else (``.: is a folder, not a TOML file``, ``ckpt.pt: checkpoint not found``)."""
+    """Name, by ``dest``, the arguments of a command that are paths it reads (or a file it writes), each with what
+    it takes (``path_arguments(parser, checkpoint="a checkpoint file or run folder")``): :func:`run_main` refuses
+    an empty one in one line (:func:`empty_path_text`) before the command runs, where it would otherwise read the
+    working folder and be named as something else (``.: is a folder, not a TOML file``, ``ckpt.pt: checkpoint not
+    found``), or write nothing after the whole run."""
     marked = dict(parser.get_default(PATH_ARGUMENTS) or {})
     for dest, text in allowed.items():
         action = next((a for a in parser._actions if a.dest == dest), None)
@@ -157,8 +158,9 @@ def _check_paths(args: argparse.Namespace) -> None:
         value = getattr(args, dest, None)
         if value == "" or (isinstance(value, list | tuple) and "" in value):
             raise EmptyPathError(empty_path_text(shown, allowed))
-    if getattr(args, "out", None) == "" and getattr(args, "out_kind", "folder") != "file":
-        raise OutputPathError(empty_path_text("--out", "a folder path"))
+    if getattr(args, "out", None) == "":  # a file output too: '' wrote nothing after the whole run
+        kind = "a file path" if getattr(args, "out_kind", "folder") == "file" else "a folder path"
+        raise OutputPathError(empty_path_text("--out", kind))
 
 
 @dataclass(frozen=True)

@@ -113,4 +113,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="torch device of both networks: cpu, cuda or cuda:N (timed steps synchronised, memory from CUDA's "
         "allocator)",
     )
-    parser.add_argument("--out", default="", help="also write the figures as JSON here")
+    parser.add_argument("--out", help="also write the figures as JSON here")

@@ -93,4 +93,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--rounds", type=int_range(1, 1000), default=2, help="rounds per loader (alternating)")
     parser.add_argument("--work", help="folder for the generated pairs (kept; default: a new temporary folder)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
-    path_arguments(parser, work="a folder for the generated pairs")
+    path_arguments(parser, work="a folder for the generated pairs", json="a JSON file to write")

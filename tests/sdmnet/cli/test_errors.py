@@ -126,6 +126,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
         ("--out {factory}/manifest.json", "inside {factory}, a dataset"),
     ),
     ("bench --presets cpu --out {file}", ("--out {file}", "not an earlier output of this command")),
+    ("bench --presets cpu --out=", ("--out ''", "an empty path", "a file path")),  # ran, then wrote nothing
     ("bench --presets=", ("--presets ''", EMPTY, *PRESET)),  # was ".: is a folder, not a TOML file"
     # sdmnet bench-loader
     ("bench-loader --pairs 0", ("--pairs", "0", ">= 1")),
@@ -141,6 +142,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("bench-loader --pairs 2 --json {factory}/manifest.json", ("--json {factory}/manifest.json", "a dataset")),
     ("bench-loader --pairs 2 --json {factory}/val/b.json", ("--json {factory}/val/b.json", "inside {factory}")),
     ("bench-loader --pairs 2 --json {file}", ("--json {file}", "not an earlier output of this command")),
+    ("bench-loader --pairs 2 --json=", ("--json ''", "an empty path", "a JSON file to write")),
     ("bench-loader --pairs 2 --work {blank}", ("--work ''", "an empty path")),
     ("bench-loader --pairs 2 --work {file}", ("--work {file}", "not a folder")),
     ("bench-loader --pairs 2 --work {factory}", ("--work {factory}", "a dataset's root")),
