@@ -13,6 +13,13 @@ from sdmnet.config import PRECISION_CHOICES, RECOMPUTE_CHOICES, TRAIN_PRECISION_
 log = logging.getLogger("veinstereo.sdmnet")
 
 
+def _perceptual_source(args: argparse.Namespace) -> str:
+    """Where the run's perceptual setting came from, as a refusal names it."""
+    if args.no_perceptual:
+        return "--no-perceptual"
+    return "--perceptual" if args.perceptual else f"the preset's loss.perceptual ({args.preset})"
+
+
 def train_command(args: argparse.Namespace) -> int:
     """Build the run config from the preset and the overrides, then train."""
     from sdmnet.config import load_run_config, with_overrides
@@ -47,7 +54,7 @@ def train_command(args: argparse.Namespace) -> int:
     if args.vgg and config.loss.perceptual != "imagenet":  # the file would be ignored
         raise UserError(
             f"--vgg {args.vgg}: ImageNet VGG16 weights, which only --perceptual imagenet loads "
-            f"(--perceptual {config.loss.perceptual})"
+            f"({_perceptual_source(args)}: {config.loss.perceptual!r})"
         )
     trainer = Trainer(
         config,

@@ -108,7 +108,15 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     (f"{TRAIN} --cache-pairs 0 --out {{out}}", ("--cache-pairs", "0", ">= 1")),
     (f"{TRAIN} --prefilter-sigma -1 --out {{out}}", ("--prefilter-sigma", "-1.0", ">= 0.0")),
     (f"{TRAIN} --loader nosuch --out {{out}}", ("--loader", "'nosuch'", "'auto', 'stream', 'memory'")),
-    (f"{TRAIN} {RANDOM} --vgg {{garbage}} --out {{out}}", ("--vgg {garbage}", "only --perceptual imagenet loads")),
+    (
+        f"{TRAIN} {RANDOM} --vgg {{garbage}} --out {{out}}",
+        ("--vgg {garbage}", "only --perceptual imagenet loads", "(--perceptual: 'random')"),
+    ),
+    (f"{TRAIN} --no-perceptual --vgg {{garbage}} --out {{out}}", ("(--no-perceptual: 'off')",)),
+    (
+        "train --data {data} --preset cpu --vgg {garbage} --out {out}",
+        ("--vgg {garbage}", "(the preset's loss.perceptual (cpu): 'off')"),
+    ),
     # sdmnet bench
     ("bench --presets nosuch", ("preset 'nosuch'",)),
     ("bench --presets cpu --steps -1", ("--steps", "-1", ">= 1")),
