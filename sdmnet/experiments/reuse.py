@@ -151,18 +151,30 @@ def _ours(name: str) -> bool:
     return name in OUT_NAMES or any(name.startswith(f".{ours}.") and ".tmp" in name for ours in OUT_NAMES)
 
 
+LOG_SUFFIXES = (".log", ".out", ".err", ".txt")
+"""Files at the top of ``--out`` that are kept as they are: a ``tee`` or scheduler log, and hidden files (a file
+manager's ``.DS_Store``, an NFS ``.nfs*`` leftover). No command's results are named so."""
+
+
+def _kept(name: str) -> bool:
+    """Whether a top-level name of ``--out`` that no ablation wrote may stay beside its files (:data:`LOG_SUFFIXES`,
+    hidden files other than another command's record)."""
+    return name != RECORD_FILE and (name.startswith(".") or name.endswith(LOG_SUFFIXES))
+
+
 def check_out(out: Path) -> None:
     """One line, before anything trains or is written, unless ``out`` is new, empty or an earlier ablation's folder.
 
     An earlier ablation's folder holds only :data:`OUT_NAMES` at its top (a record of this command, or none: a folder
-    of a call made before the record); anything else (a comparison, a training run, another command's results, the
-    user's own files) is refused, so that no ablation file is mixed into it and nothing of it is overwritten.
+    of a call made before the record), beside logs and hidden files (:func:`_kept`: ``... | tee OUT/abl.log``
+    makes its log before the call looks); anything else (a comparison, a training run, another command's results,
+    the user's own files) is refused, so that no ablation file is mixed into it and nothing of it is overwritten.
     """
     if not out.is_dir():
         return
     names = sorted(path.name for path in out.iterdir())
     command = _recorded_command(out) if RECORD_FILE in names else None
-    foreign = [name for name in names if not _ours(name)]
+    foreign = [name for name in names if not _ours(name) and not _kept(name)]
     if command not in (None, COMMAND) or foreign:
         example = foreign[0] if foreign else f"{RECORD_FILE} of `{command}`"
         raise UserError(

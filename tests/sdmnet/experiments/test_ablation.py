@@ -162,7 +162,7 @@ def test_bad_variant_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) 
             "photometric_offset.json",
         ),
         ({"ablation.json": "{}", RECORD_FILE: '{"command": "sdmnet compare", "files": []}'}, RECORD_FILE),
-        ({"runs/full-seed3/ckpt.pt": "x", "notes.txt": "mine"}, "notes.txt"),  # an ablation's, and a user's file
+        ({"runs/full-seed3/ckpt.pt": "x", "notes.md": "mine"}, "notes.md"),  # an ablation's, and a user's file
     ],
 )
 def test_an_out_that_is_not_an_ablation_folder_is_refused_before_anything_runs(
@@ -190,7 +190,11 @@ def test_an_earlier_ablation_folder_is_accepted_with_or_without_its_record(tmp_p
     (out / "runs" / "full-seed3").mkdir(parents=True)
     (out / "runs" / "full-seed3" / "ckpt.pt").write_text("x")
     (out / ".ablation.json.k2j3.tmp.json").write_text("")  # left by a call killed while writing
-    check_out(out)  # a call made before the record: only what an ablation writes
+    (out / "abl.log").write_text("")  # `... | tee abl/abl.log` makes it before the call looks
+    (out / ".DS_Store").write_text("")
+    check_out(out)  # a call made before the record: what an ablation writes, beside a log and a hidden file
+    (out / "abl.log").unlink()
+    (out / ".DS_Store").unlink()
     record_out(out)
     record = json.loads((out / RECORD_FILE).read_text())
     assert record == {
