@@ -146,10 +146,8 @@ def generate(
     if not isinstance(spec, DatasetSpec):
         raise DatasetError(f"spec = {spec!r}: allowed: a render.dataset.spec.DatasetSpec")
     _check_counts(workers, threads, shard)
-    if shard is not None and shard[1] > spec.n:  # shards past the last sample would render nothing
-        raise DatasetError(
-            f"--shard {shard[0]}/{shard[1]}: more shards than the dataset's {spec.n} samples; allowed: N <= {spec.n}"
-        )
+    if shard is not None and shard[0] >= spec.n:  # a job array wider than the dataset: its last jobs are idle
+        log.warning("--shard %d/%d holds no sample of the dataset's %d: nothing to render", shard[0], shard[1], spec.n)
     config = resolve_spec(spec)
     threads = _check_backend(backend, workers, threads, address)
     reopened = prepare_root(root, config, spec, overwrite)

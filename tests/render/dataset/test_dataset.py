@@ -70,9 +70,6 @@ def test_bad_split_shard_and_preset_are_one_line_errors(tmp_path, scene) -> None
     with pytest.raises(DatasetError, match="out of range"):
         parse_shard("3/3")
     out = tmp_path / "ds"
-    with pytest.raises(DatasetError, match=r"^--shard 0/5: more shards than the dataset's 4 samples; allowed: N <= 4$"):
-        generate(make(scene), out, sample_fn=fake_sample, shard=(0, 5), progress=False)
-    assert not out.exists()
     with pytest.raises(UserError, match="unknown rig 'nope'"):
         generate(make(scene, rig="nope"), out, sample_fn=fake_sample, progress=False)
     with pytest.raises(UserError, match="unknown quality 'nope'"):
@@ -373,6 +370,21 @@ def test_shards_together_make_the_same_dataset_as_one_run(tmp_path, scene) -> No
     assert second.complete
     assert {k: v for k, v in labels_of(out).items() if not k.startswith("shards/")} == labels_of(local)
     assert manifest_without_meta(out) == manifest_without_meta(local)
+
+
+def test_a_job_array_wider_than_the_dataset_finishes_it_and_its_idle_jobs_warn(tmp_path, scene, caplog) -> None:
+    local = tmp_path / "local"
+    generate(make(scene, n=5, split=(3, 1, 1)), local, sample_fn=fake_sample, progress=False)
+    out = tmp_path / "array"
+    reports = [
+        generate(make(scene, n=5, split=(3, 1, 1)), out, sample_fn=fake_sample, shard=(i, 7), progress=False)
+        for i in range(7)
+    ]
+    assert [sorted(r["index"] for r in report.results) for report in reports] == [[0], [1], [2], [3], [4], [], []]
+    assert reports[-1].complete
+    assert {k: v for k, v in labels_of(out).items() if not k.startswith("shards/")} == labels_of(local)
+    idle = [r.getMessage() for r in caplog.records if "holds no sample" in r.getMessage()]
+    assert idle == [f"--shard {i}/7 holds no sample of the dataset's 5: nothing to render" for i in (5, 6)]
 
 
 @pytest.mark.slow
