@@ -57,7 +57,7 @@ def write_bm_folder(data: Path, split: str, folder: Path) -> Path:
     folder lacks is the same one-line error.
     """
     timings = {}
-    for ref in find_pairs(data, split).pairs:
+    for ref in find_pairs(data, split, whole=False).pairs:
         sample = ref.load()
         start = time.perf_counter()
         disp = stereo_bm(sample.left, sample.right, sample.calib)
@@ -112,7 +112,7 @@ def main() -> None:
 def run(args: argparse.Namespace) -> None:
     """Write the StereoBM folder, compare the four methods and print the table."""
     checkpoint_file(args.checkpoint)  # a missing checkpoint stops here, not after StereoBM has run
-    find_pairs(args.data, args.split)  # and so does a split the data lacks
+    find_pairs(args.data, args.split, whole=False)  # and so does a split the data lacks (or mixes)
     folder = write_bm_folder(args.data, args.split, args.out.parent / f"{args.out.name}-bm-predictions")
     methods = {
         "sdmnet": f"ckpt:{args.checkpoint}",
