@@ -196,6 +196,8 @@ def run_ablation(
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown or not variants:
         raise UserError(f"--variants {' '.join(variants)}: allowed are {', '.join(VARIANTS)}")
+    if len(set(variants)) != len(variants):  # a variant twice would be one run scored as two
+        raise UserError(f"--variants {' '.join(variants)}: every variant must appear once")
     if seeds is not None and len(set(seeds)) != len(seeds):
         raise UserError(f"--seeds {' '.join(map(str, seeds))}: every seed must appear once")
     check_out(out)

@@ -203,6 +203,10 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     # sdmnet experiment ablation
     (f"experiment ablation --data {{missing}} --preset cpu {RANDOM} --out {{out}}", ("{missing}", "not found")),
     (f"experiment ablation --data {{data}} --preset nosuch {RANDOM} --out {{out}}", ("preset 'nosuch'",)),
+    (
+        f"experiment ablation --data {{data}} --preset cpu {RANDOM} --variants full full --out {{out}}",
+        ("--variants full full", "every variant must appear once"),
+    ),
     ("experiment ablation --data {data} --preset cpu --iterations 0 --out {out}", ("--iterations", "0", ">= 1")),
     ("experiment ablation --data {data} --preset cpu --seed -1 --out {out}", ("--seed", "-1", ">= 0")),
     (f"experiment ablation --data {{data}} --hand {{missing}} {RANDOM} --out {{out}}", ("{missing}", "not found")),
