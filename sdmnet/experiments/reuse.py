@@ -55,19 +55,9 @@ def planned_pairs(config: RunConfig, data: Path, hashes: Callable[[PairRef], str
     The same choice as :class:`sdmnet.training.train.Trainer` (:func:`sdmnet.training.validation.split_validation`
     with the run's seed, ``val_fraction`` and ``val_pairs``), named by the split each list was read from.
     """
-    from sdmnet.training.validation import split_validation
+    from sdmnet.training.validation import run_validation_split
 
-    t = config.train
-    found = find_pairs(data, "train", skip_hint=False)
-    split = split_validation(
-        found,
-        data=data,
-        val_dir=None,
-        seed=t.seed,
-        fraction=t.val_fraction,
-        max_pairs=t.val_pairs,
-        skip_hint=False,
-    )
+    split = run_validation_split(find_pairs(data, "train", skip_hint=False), config.train, data, skip_hint=False)
     return {
         "training_pairs": [PairRecord(r.name, split.train_split, hashes(r)) for r in split.train],
         "validation_pairs": [PairRecord(r.name, split.val_split, hashes(r)) for r in split.val],

@@ -45,7 +45,7 @@ from sdmnet.training.distributed import process_device, setup_distributed, wrap_
 from sdmnet.training.loading import check_loader, open_pairs
 from sdmnet.training.losses import TERMS, SelfSupervisedLoss
 from sdmnet.training.records import check_resume_pairs, check_run_folder, split_records
-from sdmnet.training.validation import load_validation, split_validation, validate
+from sdmnet.training.validation import load_validation, run_validation_split, validate
 
 log = logging.getLogger("veinstereo.sdmnet")
 
@@ -110,15 +110,7 @@ class Trainer:
         found = find_pairs(data_dir, "train", left=left, right=right, skip_bad=skip_bad, labels=False)
         self.skipped = found.skipped
         pairs_root = data_dir if left is None else None  # beside --left/--right: calib.txt, disp/
-        self.split = split_validation(
-            found,
-            data=pairs_root,
-            val_dir=val_dir,
-            seed=t.seed,
-            fraction=t.val_fraction,
-            max_pairs=t.val_pairs,
-            skip_bad=skip_bad,
-        )
+        self.split = run_validation_split(found, t, pairs_root, val_dir, skip_bad=skip_bad)
         self.provenance = split_records(self.split, pairs_root)
         self.loader, self.data = open_pairs(self.split.train, loader, cache_pairs, workers)
         self.crop = crop_size(self.data.min_shape, t.crop_height, t.crop_width)

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from render.formats import FormatError
+from sdmnet.config import TrainConfig
 from sdmnet.data.pairs import Discovery, PairRef, find_pairs, has_split
 
 log = logging.getLogger("veinstereo.sdmnet")
@@ -101,6 +102,29 @@ def split_validation(
     rest = [ref for i, ref in enumerate(train) if i not in held]
     source = f"{count} of {len(train)} training pairs held out (val_fraction {fraction})"
     return ValidationSplit(rest, val, source, split, split)
+
+
+def run_validation_split(
+    found: Discovery,
+    train: TrainConfig,
+    data: str | Path | None,
+    val_dir: str | Path | None = None,
+    *,
+    skip_bad: bool = False,
+    skip_hint: bool = True,
+) -> ValidationSplit:
+    """:func:`split_validation` with the seed, ``val_fraction`` and ``val_pairs`` of a run's ``train`` config (a
+    :class:`sdmnet.config.TrainConfig`): the one choice that training and the ablation's staleness check share."""
+    return split_validation(
+        found,
+        data=data,
+        val_dir=val_dir,
+        seed=train.seed,
+        fraction=train.val_fraction,
+        max_pairs=train.val_pairs,
+        skip_bad=skip_bad,
+        skip_hint=skip_hint,
+    )
 
 
 def centre_crop(array: np.ndarray, crop: tuple[int, int]) -> np.ndarray:
@@ -187,6 +211,7 @@ __all__ = [
     "centre_crop",
     "evenly",
     "load_validation",
+    "run_validation_split",
     "split_validation",
     "validate",
 ]
