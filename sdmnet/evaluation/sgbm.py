@@ -98,7 +98,13 @@ def load_params(path: str | Path) -> SGBMParams:
         raise ConfigError(f"{path}: not JSON (not UTF-8 text)") from None
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: not an SGBM parameter file (a JSON object with 'params')")
-    return from_table(SGBMParams, table.get("params", table), source=str(path), section="params")
+    params = table.get("params", table)
+    if isinstance(params, dict) and not params:  # read as every default: a file that names none is no choice
+        raise ConfigError(f"{path}: names no SGBM parameter; allowed: 'params' with keys of {', '.join(SGBM_KEYS)}")
+    return from_table(SGBMParams, params, source=str(path), section="params")
+
+
+SGBM_KEYS = tuple(f.name for f in fields(SGBMParams))
 
 
 class TuningError(ConfigError):

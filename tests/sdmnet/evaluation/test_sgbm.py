@@ -71,6 +71,16 @@ def test_tuning_picks_the_grid_minimum_and_stores_it(tmp_path: Path) -> None:
     assert sgbm.load_params(sgbm.save_params(tmp_path / "tuned.json", best, tuned_on="val")) == best
 
 
+def test_a_parameter_file_that_names_no_parameter_is_refused(tmp_path: Path) -> None:
+    """``{}`` and ``{"params": {}}`` read as every default, which no one chose: refused; one key is enough."""
+    for text in ("{}", '{"params": {}}'):
+        (tmp_path / "p.json").write_text(text)
+        with pytest.raises(ConfigError, match=f"^{tmp_path / 'p.json'}: names no SGBM parameter; allowed: 'params'"):
+            sgbm.load_params(tmp_path / "p.json")
+    (tmp_path / "p.json").write_text('{"params": {"block_size": 7}}')
+    assert sgbm.load_params(tmp_path / "p.json") == SGBMParams(block_size=7)
+
+
 def test_bad_parameters() -> None:
     with pytest.raises(ConfigError, match="block_size"):
         SGBMParams(block_size=4)
