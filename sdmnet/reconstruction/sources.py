@@ -129,6 +129,11 @@ def sample_prediction(
             disp, title = check_label(read_pfm(sample_dir / name), sample_dir / name), f"label ({name})"
         else:
             disp, title = check_label(check_plane(read_pfm(disparity), disparity), disparity), str(disparity)
+            if not np.isfinite(disp).any():  # it measured "mean None mm over 0 px" and exited 0
+                raise MeasureError(
+                    f"--disparity {disparity}: no pixel has a finite disparity (all +inf: no value); allowed: a map "
+                    "with finite disparities on the vessels"
+                )
         if uncertainty is None or not uncertain:
             return Measured(disp, title, None)
         spread = check_spread(read_spread(uncertainty, disp.shape), disp, uncertainty, MeasureError)

@@ -66,6 +66,8 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     truncate(paths["short_pfm"], 0.6)
     paths["nan_pfm"] = root / "nan.pfm"
     write_pfm(paths["nan_pfm"], np.full((32, 64), np.nan, np.float32))  # the tiny rig of the factory samples
+    paths["inf_pfm"] = root / "inf.pfm"
+    write_pfm(paths["inf_pfm"], np.full((32, 64), np.inf, np.float32))  # +inf everywhere: no value at all
     paths["factory"] = root / "factory"
     generate(make(write_scene(root)), paths["factory"], sample_fn=fake_sample, progress=False)
     paths["tta_run"] = root / "tta_run"  # a run folder as time-to-accuracy reads it, validated on val pair 00001
@@ -247,6 +249,7 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("predict --input {pair} --method sgbm --out {file}/p", ("--out {file}/p", REGULAR_FILE)),
     # sdmnet measure
     ("measure --sample {missing} --label --out {out}", ("--sample {missing}", "no such folder", "a sample folder")),
+    (f"{SAMPLE} --disparity {{inf_pfm}} --out {{out}}", ("--disparity {inf_pfm}", "no pixel has a finite disparity")),
     ("measure --sample {pair} --label --out {out}", ("{pair}/phantom.json", "not found", "a simulated sample")),
     ("measure --sample {file} --label --out {out}", ("--sample {file}", "is a file, not a sample folder")),
     ("measure --sample {factory} --label --out {out}", ("--sample {factory}", "a dataset or a split", "{factory}/")),
