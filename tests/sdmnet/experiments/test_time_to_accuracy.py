@@ -255,11 +255,11 @@ def test_sgbm_parameters_tuned_on_a_copy_of_the_validation_pairs_are_called_opti
     hashes = [pair_hash(ref.left, ref.right) for ref in find_pairs(data, "val").pairs]
     params = tmp_path / "sgbm_params.json"
     tuned_on = {"sample_paths": ["/elsewhere/val/00000"], "pairs": [{"name": "x", "split": "val", "sha256": hashes[1]}]}
-    params.write_text(json.dumps({"params": {}, "tuned_on": tuned_on}))
+    params.write_text(json.dumps({"params": {"block_size": 5}, "tuned_on": tuned_on}))
     run = [write_run(tmp_path / "a", FAST)]
     doc, _ = run_time_to_accuracy(run, data, tmp_path / "out", sgbm_params=params)
     assert doc["sgbm"]["params"] == f"{params}, tuned on these pairs"
     tuned_on["pairs"][0]["sha256"] = "0" * 64  # other images: not marked
-    params.write_text(json.dumps({"params": {}, "tuned_on": tuned_on}))
+    params.write_text(json.dumps({"params": {"block_size": 5}, "tuned_on": tuned_on}))
     doc, _ = run_time_to_accuracy(run, data, tmp_path / "out2", sgbm_params=params)
     assert doc["sgbm"]["params"] == str(params)
