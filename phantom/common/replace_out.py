@@ -60,6 +60,21 @@ def _entries(folder: Path) -> tuple[set[str], set[str]]:
     return files - {RECORD_FILE}, others
 
 
+def recorded_command(folder: Path) -> str | None:
+    """The command that the record of ``folder`` names (``sdmnet eval``); None without a readable record."""
+    try:
+        record = json.loads((folder / RECORD_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    command = record.get("command") if isinstance(record, dict) else None
+    return None if command is None else str(command)
+
+
+def write_record(folder: Path, command: str) -> None:
+    """Record that ``folder`` holds ``command``'s results: the command and the files it holds now."""
+    atomic_write_json(folder / RECORD_FILE, {"command": command, "files": sorted(_entries(folder)[0])})
+
+
 def _recorded(folder: Path, command: str) -> set[str] | None:
     """The files an earlier run of ``command`` recorded in ``folder``; None without a usable record of it."""
     try:
@@ -198,7 +213,7 @@ def restore(aside: Aside) -> None:
 def finish(aside: Aside, command: str) -> None:
     """After a complete run: record what ``out`` now holds, then remove the earlier result."""
     if aside.out.is_dir():
-        atomic_write_json(aside.out / RECORD_FILE, {"command": command, "files": sorted(_entries(aside.out)[0])})
+        write_record(aside.out, command)
     if aside.path is not None:
         shutil.rmtree(aside.path, ignore_errors=True)
         if aside.path.exists():
@@ -220,4 +235,14 @@ def replaced(out: str | Path, command: str, what: str = "out") -> Iterator[Path]
     finish(aside, command)
 
 
-__all__ = ["RECORD_FILE", "Aside", "finish", "recover", "replaced", "restore", "set_aside"]
+__all__ = [
+    "RECORD_FILE",
+    "Aside",
+    "finish",
+    "recorded_command",
+    "recover",
+    "replaced",
+    "restore",
+    "set_aside",
+    "write_record",
+]

@@ -20,15 +20,13 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from phantom.common.config import UserError, first_difference
-from phantom.common.files import atomic_write_json
-from phantom.common.replace_out import RECORD_FILE
+from phantom.common.replace_out import RECORD_FILE, recorded_command, write_record
 from sdmnet.data.layouts import PairRef
 from sdmnet.data.pairs import find_pairs
 from sdmnet.provenance import PairHasher, PairRecord
@@ -126,15 +124,6 @@ def pairs_difference(recorded: dict, planned: dict[str, list[PairRecord]], data:
     return None
 
 
-def _recorded_command(out: Path) -> str | None:
-    """The command the record file of ``out`` names; None without a readable record."""
-    try:
-        record = json.loads((out / RECORD_FILE).read_text())
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None
-    return str(record.get("command")) if isinstance(record, dict) else None
-
-
 def _ours(name: str) -> bool:
     """Whether a top-level name of ``--out`` is an ablation's: :data:`OUT_NAMES`, or the temporary file of one of
     its atomic writes that a killed call left (``.ablation.json.XXXX.tmp.json``)."""
@@ -163,7 +152,7 @@ def check_out(out: Path) -> None:
     if not out.is_dir():
         return
     names = sorted(path.name for path in out.iterdir())
-    command = _recorded_command(out) if RECORD_FILE in names else None
+    command = recorded_command(out) if RECORD_FILE in names else None
     foreign = [name for name in names if not _ours(name) and not _kept(name)]
     if command not in (None, COMMAND) or foreign:
         example = foreign[0] if foreign else f"{RECORD_FILE} of `{command}`"
@@ -174,15 +163,9 @@ def check_out(out: Path) -> None:
 
 
 def record_out(out: Path) -> None:
-    """Write the record file of ``out``: this command and the files it holds now (relative paths), as the other
-    commands record their results folders, so that they refuse it as another command's."""
-    files = sorted(
-        (Path(top) / name).relative_to(out).as_posix()
-        for top, _, names in os.walk(out)
-        for name in names
-        if not (Path(top) == out and name == RECORD_FILE)
-    )
-    atomic_write_json(out / RECORD_FILE, {"command": COMMAND, "files": files})
+    """Write the record file of ``out`` (:func:`phantom.common.replace_out.write_record`), as the other commands
+    record their results folders, so that they refuse it as another command's."""
+    write_record(out, COMMAND)
 
 
 def check_held_out(

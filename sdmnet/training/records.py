@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import UserError
-from phantom.common.replace_out import RECORD_FILE
+from phantom.common.replace_out import RECORD_FILE, recorded_command
 from sdmnet.nn.checkpoint import PAIR_KEYS, CheckpointError, stored_pairs
 from sdmnet.provenance import PairRecord, pair_records
 from sdmnet.training.validation import ValidationSplit
@@ -164,10 +164,8 @@ def check_run_folder(out_dir: Path, resume: bool) -> None:
         return
     names = sorted(path.name for path in out_dir.iterdir())
     if RECORD_FILE in names:
-        try:
-            command = f"`{json.loads((out_dir / RECORD_FILE).read_text())['command']}`"
-        except (OSError, ValueError, KeyError, TypeError):
-            command = "another command"
+        recorded = recorded_command(out_dir)
+        command = "another command" if recorded is None else f"`{recorded}`"
         raise UserError(f"{out_dir}: holds the results of {command}; a training run needs a folder of its own")
     stale = [name for name in names if _run_file(name)]
     if "config.json" in names and not _run_config(out_dir / "config.json"):
