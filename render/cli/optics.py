@@ -61,12 +61,11 @@ def check_cache_dir(path: str) -> None:
     Raises:
         OutputPathError: one line naming ``--cache-dir``, the path and what is allowed.
     """
+    from phantom.common.cli import empty_path_text
     from phantom.common.files import OutputPathError, check_output_path
 
     if path == "":
-        raise OutputPathError(
-            "--cache-dir '': an empty path names the working folder; allowed: a folder path, or --no-cache"
-        )
+        raise OutputPathError(empty_path_text("--cache-dir", "a folder path, or --no-cache"))
     check_output_path(path, "--cache-dir", kind="folder")
 
 
