@@ -21,12 +21,8 @@ def check_work_folder(work: str | None) -> None:
     Raises:
         OutputPathError: one line naming ``--work``, the path and what is allowed.
     """
-    if work is None:
+    if work is None:  # an empty one never reaches here: run_main refuses it (path_arguments)
         return
-    if work == "":
-        raise OutputPathError(
-            "--work '': an empty path; allowed: a folder path (leave --work out for a new temporary folder)"
-        )
     check_output_path(work, "--work", kind="folder")
     root = dataset_holding(work)
     if root is not None:
