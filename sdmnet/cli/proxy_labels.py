@@ -4,18 +4,34 @@
 from __future__ import annotations
 
 import argparse
+import logging
 from pathlib import Path
 
 from phantom.common.cli import add_command, path_arguments
 from sdmnet.cli.options import PRESET
+from sdmnet.evaluation.report import fmt_figure
 from sdmnet.experiments.proxy_labels import run_proxy_labels
+
+log = logging.getLogger("sdmnet.experiments.proxy_labels")
 
 
 def proxy_labels_command(args: argparse.Namespace) -> int:
     """``sdmnet experiment proxy-labels``: write the table and JSON, print the table and the paths."""
-    _, table = run_proxy_labels(
+    doc, table = run_proxy_labels(
         args.data, args.out, args.split, preset=args.preset, blocks=args.block, sigmas=args.sigma
     )
+    outside = doc["outside_window"]["outside_pct"]
+    if outside:
+        lo, hi = doc["window_px"]
+        log.warning(
+            "%s %% of the labelled pixels of %s lie outside preset %s's window [%.0f, %.0f] px, where the proxy "
+            "keeps no match: is the preset made for this dataset's rig?",
+            fmt_figure(outside),
+            args.data,
+            args.preset,
+            lo,
+            hi,
+        )
     print(table, end="")
     for name in ("proxy_labels.md", "proxy_labels.json"):
         print(Path(args.out) / name)

@@ -11,6 +11,10 @@ training does, on the whole image, and scores it against the label map:
   ``x < min_disp + D`` (the columns the fixed region cut leaves out of the photometric loss, where the proxy is
   the only label the network gets) after the preset's fill (``proxy_fill``).
 
+The document also gives the share of the split's labelled pixels outside the preset's window
+(:func:`sdmnet.window.outside_share`): the proxy keeps no match there, so a preset made for another rig (the
+``paper`` preset on ``cpu``-rig data) keeps few pixels or none, and the command warns.
+
 The labels are read here only to score; training never reads them. Choose settings on a validation split.
 Writes ``OUT/proxy_labels.md`` and ``OUT/proxy_labels.json``.
 """
@@ -31,6 +35,7 @@ from sdmnet.data.pairs import find_pairs
 from sdmnet.evaluation.report import fmt_figure
 from sdmnet.matching import SGBMMatcher
 from sdmnet.training.proxy import confident_disparity, fill_proxy, proxy_params
+from sdmnet.window import outside_share
 
 FIGURES = ("kept_pct", "mae_px", "bias_px", "border_mae_px", "border_bias_px")
 
@@ -88,6 +93,8 @@ def measure_proxy_labels(
         if sample.disp is None:
             raise ConfigError(f"proxy labels: pair {sample.name} of {data} ({split}) has no label")
         samples.append(sample)
+    shares = [outside_share(sample.disp, (model.min_disp, model.min_disp + model.max_disp)) for sample in samples]
+    labelled, outside = sum(s["labelled"] for s in shares), sum(s["outside"] for s in shares)
     scored = []
     for variant in variants:
         matcher = SGBMMatcher(proxy_params(int(np.ceil(hi)), variant.proxy_block, variant.proxy_sigma_px))
@@ -106,6 +113,11 @@ def measure_proxy_labels(
         "split": split,
         "preset": str(preset),
         "window_px": [lo, hi],
+        "outside_window": {
+            "labelled": labelled,
+            "outside": outside,
+            "outside_pct": 100.0 * outside / labelled if labelled else None,
+        },
         "border_px": model.margin_px,
         "fill": loss.proxy_fill,
         "variants": scored,
@@ -119,6 +131,7 @@ def markdown(doc: dict[str, Any]) -> str:
         "",
         f"Left view, window [{doc['window_px'][0]:.0f}, {doc['window_px'][1]:.0f}] px; border band x < "
         f"{doc['border_px']} px after the '{doc['fill']}' fill. Means over {len(doc['variants'][0]['pairs'])} pairs.",
+        f"{fmt_figure(doc['outside_window']['outside_pct'])} % of the labelled pixels lie outside the window.",
         "",
         "| block px | pre-filter px | kept % | MAE px (kept) | bias px (kept) | MAE px (border) | bias px (border) |",
         "|---|---|---|---|---|---|---|",

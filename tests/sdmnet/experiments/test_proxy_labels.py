@@ -40,6 +40,7 @@ def test_cli_scores_a_known_shift_and_each_setting(tmp_path: Path, capsys: pytes
     doc = json.loads((tmp_path / "out" / "proxy_labels.json").read_text())
     assert [(v["block"], v["sigma_px"]) for v in doc["variants"]] == [(5, 1.0), (9, 1.0)]  # the preset's pre-filter
     assert doc["border_px"] == 16 and doc["window_px"] == [0.0, 16.0]
+    assert doc["outside_window"] == {"labelled": 2 * 40 * 96, "outside": 0, "outside_pct": 0.0}
     for variant in doc["variants"]:
         mean = variant["mean"]
         assert mean["kept_pct"] > 70.0
@@ -50,3 +51,20 @@ def test_cli_scores_a_known_shift_and_each_setting(tmp_path: Path, capsys: pytes
     err = capsys.readouterr().err
     assert "block 8" in err and "odd" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bad" / "proxy_labels.json").exists()
+
+
+def test_labels_outside_the_window_are_counted_and_warned(
+    tmp_path: Path, capsys: pytest.CaptureFixture, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A preset whose window [0, 16] px misses the data's d = 20 px keeps no pixel: 100 % outside, one warning."""
+    left, right, disp = shifted_pair(40, 96, 20.0, 0.0, seed=0)
+    disp[:10] = 12.0  # a quarter of the labels inside the window
+    write_sample(tmp_path / "data" / "val" / "00000", left, right, disp)
+    (tmp_path / "p.toml").write_text(PRESET)
+    args = ["experiment", "proxy-labels", "--data", str(tmp_path / "data"), "--preset", str(tmp_path / "p.toml")]
+    assert main([*args, "--out", str(tmp_path / "out")]) == 0
+    doc = json.loads((tmp_path / "out" / "proxy_labels.json").read_text())
+    assert doc["outside_window"] == {"labelled": 40 * 96, "outside": 30 * 96, "outside_pct": 75.0}
+    assert "75.000 % of the labelled pixels lie outside the window" in capsys.readouterr().out
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1 and "75.000 %" in warned[0] and "[0, 16] px" in warned[0]
