@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.config import DatasetError
-from render.formats import image_to_float, load_sample, read_manifest, write_png
+from render.formats import image_to_float, load_sample, png_text, read_manifest, write_png
 from render.formats.colour import colorize_disparity
 from render.formats.manifest import check_dataset_folder, sample_folder
 
@@ -24,6 +24,7 @@ LABEL_PX = 90
 BAR_PX = 44
 GAP_PX = 4
 MIN_TILE_WIDTH = 192
+SHEET_TEXT = {"Software": "vein-factory preview"}  # stored in the sheet, so a rerun knows its own earlier sheet
 
 
 @dataclass
@@ -130,16 +131,23 @@ def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLay
     if not folders:
         raise DatasetError(f"{root}: no finished sample to preview")
     sheet, layout = contact_sheet(folders)
-    write_png(out, sheet)
+    write_png(out, sheet, text=SHEET_TEXT)
     return layout
+
+
+def is_sheet(path: Path) -> bool:
+    """Whether ``path`` is a contact sheet this module wrote (its ``tEXt`` chunk), which a rerun may replace."""
+    return png_text(path).get("Software") == SHEET_TEXT["Software"]
 
 
 __all__ = [
     "COLUMNS",
+    "SHEET_TEXT",
     "SheetLayout",
     "colorize_disparity",
     "colorize_ids",
     "contact_sheet",
+    "is_sheet",
     "pick_samples",
     "write_preview",
 ]

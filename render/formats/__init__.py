@@ -13,7 +13,7 @@ below are re-exported so that ``from render.formats import load_sample, read_pfm
 
 from phantom.common.files import atomic_path
 from render.formats.calib import Calib, read_calib, write_calib
-from render.formats.images import FormatError, image_to_float, read_pfm, read_png, write_pfm, write_png
+from render.formats.images import FormatError, image_to_float, png_text, read_pfm, read_png, write_pfm, write_png
 from render.formats.manifest import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -58,6 +58,7 @@ __all__ = [
     "first_bad",
     "image_to_float",
     "load_sample",
+    "png_text",
     "read_calib",
     "read_manifest",
     "read_pfm",

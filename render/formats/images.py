@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 import struct
 import zlib
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -80,8 +81,13 @@ def read_pfm(path: str | Path) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------- PNG
-def write_png(path: str | Path, image: np.ndarray) -> Path:
-    """Write a uint8 or uint16 image as PNG atomically (grey (H, W) or colour (H, W, 3) in RGB order)."""
+def write_png(path: str | Path, image: np.ndarray, text: Mapping[str, str] | None = None) -> Path:
+    """Write a uint8 or uint16 image as PNG atomically (grey (H, W) or colour (H, W, 3) in RGB order).
+
+    ``text``: Latin-1 keyword/value pairs stored as ``tEXt`` chunks right after ``IHDR`` (PNG specification,
+    section 11.3.4.3), e.g. ``{"Software": ...}`` so that a command can tell its own earlier output
+    (:func:`png_text`); without it the bytes are OpenCV's encoding, unchanged.
+    """
     import cv2
 
     data = np.asarray(image)
@@ -92,7 +98,40 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
     ok, encoded = cv2.imencode(".png", data)
     if not ok:
         raise FormatError(f"{path}: OpenCV could not encode the image")
-    return atomic_write_bytes(path, encoded.tobytes())
+    raw = encoded.tobytes()
+    if text:
+        after_ihdr = len(PNG_SIGNATURE) + 12 + 13  # IHDR: length, type, 13 data bytes, CRC
+        chunks = b"".join(
+            _chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")) for key, value in text.items()
+        )
+        raw = raw[:after_ihdr] + chunks + raw[after_ihdr:]
+    return atomic_write_bytes(path, raw)
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    """One PNG chunk: length, type, data, CRC-32 over type and data."""
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def png_text(path: str | Path) -> dict[str, str]:
+    """The ``tEXt`` keyword/value pairs of a PNG file; empty for a file that is not a whole PNG or cannot be read."""
+    try:
+        raw = Path(path).read_bytes()
+    except OSError:
+        return {}
+    if not raw.startswith(PNG_SIGNATURE):
+        return {}
+    found, offset = {}, len(PNG_SIGNATURE)
+    while offset + 12 <= len(raw):
+        length, kind = struct.unpack(">I4s", raw[offset : offset + 8])
+        data = raw[offset + 8 : offset + 8 + length]
+        if kind == b"tEXt" and b"\0" in data:
+            key, value = data.split(b"\0", 1)
+            found[key.decode("latin-1")] = value.decode("latin-1")
+        if kind == b"IEND":
+            break
+        offset += 12 + length
+    return found
 
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -9,7 +9,7 @@ from dataset_fakes import fake_sample, make, write_scene
 
 from render.dataset.factory import generate
 from render.dataset.preview import COLUMNS, MIN_TILE_WIDTH, write_preview
-from render.formats import read_pfm, read_png
+from render.formats import read_pfm, read_png, write_png
 
 
 def turbo(values: np.ndarray) -> np.ndarray:
@@ -76,3 +76,23 @@ def test_preview_command_writes_the_sheet(tmp_path, scene, capsys) -> None:
         assert main(["validate", str(tmp_path / folder)]) == 2
         assert capsys.readouterr().err.strip().splitlines() == err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_preview_replaces_its_own_sheet_and_no_other_png(tmp_path, scene, capsys) -> None:
+    from render.cli import main
+
+    root = tmp_path / "ds"
+    generate(make(scene, n=2, split=(2, 0, 0)), root, sample_fn=fake_sample, progress=False)
+    sheet = tmp_path / "sheet.png"
+    assert main(["preview", str(root), "--out", str(sheet), "--count", "1"]) == 0
+    one = read_png(sheet)
+    assert main(["preview", str(root), "--out", str(sheet), "--count", "2"]) == 0  # an earlier sheet: replaced
+    assert read_png(sheet).shape[0] > one.shape[0]
+    photo = tmp_path / "photo.png"
+    write_png(photo, np.zeros((4, 4), np.uint8))
+    before = photo.read_bytes()
+    capsys.readouterr()
+    assert main(["preview", str(root), "--out", str(photo)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--out {photo}: exists and is not an earlier output of this command" in err[0]
+    assert photo.read_bytes() == before

@@ -13,6 +13,7 @@ import pytest
 from render.formats import (
     Calib,
     FormatError,
+    png_text,
     read_calib,
     read_pfm,
     read_png,
@@ -53,6 +54,25 @@ def test_png_round_trip_16bit(tmp_path) -> None:
     np.testing.assert_array_equal(read_png(path), image)
     with pytest.raises(FormatError, match="uint8 or uint16"):
         write_png(tmp_path / "x.png", image.astype(np.float32))
+
+
+def test_png_text_chunks_are_read_by_pillow_and_leave_the_pixels(tmp_path) -> None:
+    """The tEXt chunks written after IHDR are what Pillow (an independent PNG reader) finds, pixels unchanged."""
+    from PIL import Image
+
+    image = np.random.default_rng(1).integers(0, 256, (5, 7, 3), dtype=np.uint8)
+    text = {"Software": "vein-factory preview", "Comment": "d = 20 px"}
+    plain = write_png(tmp_path / "plain.png", image).read_bytes()
+    marked = write_png(tmp_path / "marked.png", image, text=text).read_bytes()
+    assert len(marked) == len(plain) + sum(12 + len(k) + 1 + len(v) for k, v in text.items())
+    with Image.open(tmp_path / "marked.png") as pil:
+        assert pil.text == text
+        np.testing.assert_array_equal(np.asarray(pil), image)
+    np.testing.assert_array_equal(read_png(tmp_path / "marked.png"), image)
+    assert png_text(tmp_path / "marked.png") == text
+    assert png_text(tmp_path / "plain.png") == {}
+    (tmp_path / "note.txt").write_text("not a PNG")
+    assert png_text(tmp_path / "note.txt") == {} and png_text(tmp_path / "missing.png") == {}
 
 
 def test_a_png_cut_short_or_corrupted_is_one_line_and_libpng_prints_nothing(tmp_path, capfd) -> None:
