@@ -135,17 +135,35 @@ def check_psmnet_max_disp(max_disp: int, preset: str, shape: tuple[int, int] | N
     PSMNet searches disparities ``[0, D)`` in steps of 4 px (its quarter-resolution volume), so D is a multiple of
     4 (else the worker failed with a traceback); and a disparity wider than the image matches nothing, while the
     volume grows with D: ``--psmnet-max-disp 100000`` on 64 px wide images took 15 GB and minutes before any figure.
-    0 (the rig's own ``ndisp``, :func:`sdmnet.bench.steps.reference_max_disp`) is always allowed.
+    0 (the rig's own ``ndisp``, :func:`sdmnet.bench.steps.reference_max_disp`) is always allowed, as its volume is
+    bounded; where it or SDMNet's window reaches past the images' width (a small ``--shape`` beside the ``paper``
+    rig's 160 px), a warning says that the rows time a search wider than the images.
 
     Raises:
         ConfigError: one line naming the option, the value, the images' width and what is allowed.
     """
     from phantom.common.config import ConfigError
+    from sdmnet.bench.steps import reference_max_disp
+    from sdmnet.config import load_run_config
 
-    if max_disp == 0:
-        return
     width = (shape or preset_shape(preset))[1]
     source = f"--shape {shape[0]}x{shape[1]}" if shape else f"the training crop of preset '{preset}'"
+    if max_disp == 0:
+        model = load_run_config(preset).model
+        top = max(reference_max_disp(model.rig, model.margin_px), model.margin_px)
+        if top > width:
+            log.warning(
+                "bench: preset '%s' searches up to %d px (SDMNet's window [%d, %d], PSMNet's [0, %d)), wider than "
+                "the %d px images (%s): the rows time the cost of that search, not a match",
+                preset,
+                top,
+                model.min_disp,
+                model.margin_px,
+                reference_max_disp(model.rig, model.margin_px),
+                width,
+                source,
+            )
+        return
     if max_disp % 4 or max_disp > width:
         raise ConfigError(
             f"--psmnet-max-disp {max_disp}: PSMNet searches [0, D) in steps of 4 px over images {width} px wide "

@@ -202,3 +202,17 @@ def test_each_preset_is_timed_at_its_own_training_crop() -> None:
 
     for name, shape in {"paper": (256, 512), "cpu": (64, 256), "cpu_paper": (128, 256)}.items():
         assert preset_shape(name) == shape
+
+
+def test_a_search_wider_than_the_images_is_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+    """The paper rig's 160 px and the window [116, 168] over 64 px wide images: warned; the cpu crop: not."""
+    from sdmnet.bench.run import check_psmnet_max_disp
+
+    with caplog.at_level("WARNING"):
+        check_psmnet_max_disp(0, "paper", (32, 64))
+        check_psmnet_max_disp(0, "cpu", None)  # [8, 44] and [0, 48) over the 256 px crop
+        check_psmnet_max_disp(0, "paper", None)  # the 512 px crop
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warned) == 1
+    assert "up to 168 px (SDMNet's window [116, 168], PSMNet's [0, 160))" in warned[0]
+    assert "the 64 px images (--shape 32x64)" in warned[0]
