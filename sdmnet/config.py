@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import ConfigError, from_table, load_toml, param, resolve_preset, to_dict, validate
+from phantom.common.files import given_path
 from sdmnet.window import resolve_model_table
 
 PERCEPTUAL_CHOICES = ("imagenet", "random", "off")
@@ -270,7 +271,7 @@ def load_run_config(preset: str | Path) -> RunConfig:
     Raises:
         ConfigError: an unknown preset, an unknown key or a value out of range, in one line.
     """
-    text = str(preset)
+    text = str(given_path(preset, "preset", "'paper', 'cpu', 'cpu_paper' or a TOML file"))
     path = Path(text)
     if not path.exists() and not path.suffix:
         try:

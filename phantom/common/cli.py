@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from phantom.common.config import UserError
-from phantom.common.files import OUT_KINDS, OutputPathError, check_output_path
+from phantom.common.files import OUT_KINDS, EmptyPathError, OutputPathError, check_output_path, empty_path_text
 from phantom.common.replace_out import finish, recover, restore, set_aside
 
 log = logging.getLogger("veinstereo")
@@ -126,15 +126,6 @@ def _range_text(low: float | None, high: float | None, *, low_open: bool = False
 
 SUBCOMMANDS = "subcommands"  # the default of a parser with subcommands: what run_main names when none is given
 PATH_ARGUMENTS = "path_arguments"  # the default of a command that lists its path arguments (dest: (shown, allowed))
-
-
-class EmptyPathError(UserError, ValueError):
-    """An empty string given for a path the command reads: it would name the working folder, or a bare file in it."""
-
-
-def empty_path_text(option: str, allowed: str) -> str:
-    """The one line of an empty path given for ``option`` (``--out ''``, ``--preset ''``, ``CMP ''``)."""
-    return f"{option} '': an empty path names the working folder; allowed: {allowed}"
 
 
 def path_arguments(parser: argparse.ArgumentParser, **allowed: str) -> None:

@@ -81,6 +81,26 @@ class OutputPathError(UserError, OSError):
     """An output path that cannot be created (a regular file on the way, an unwritable folder), as one line."""
 
 
+class EmptyPathError(UserError, ValueError):
+    """An empty string given for a path: it would name the working folder, or a bare file in it."""
+
+
+def empty_path_text(option: str, allowed: str) -> str:
+    """The one line of an empty path given for ``option`` (``--out ''``, ``--preset ''``, ``CMP ''``)."""
+    return f"{option} '': an empty path names the working folder; allowed: {allowed}"
+
+
+def given_path(path: str | Path, what: str, allowed: str) -> Path:
+    """``path`` as a Path, refusing the empty string (:class:`EmptyPathError`), which ``Path`` reads as ``.``.
+
+    The commands refuse an empty path before they run (``phantom.common.cli.path_arguments``); this is the same
+    line for a caller of the Python API, where ``what`` names the argument (``root``, ``preset``).
+    """
+    if isinstance(path, str) and not path:
+        raise EmptyPathError(empty_path_text(what, allowed))
+    return Path(path)
+
+
 # What a command's ``--out`` names: a folder it writes into, a single file, or a dataset the factory makes or resumes.
 OUT_KINDS = ("folder", "file", "dataset")
 # The files that mark a folder as a dataset's root or one of its samples (render.formats.manifest writes them under
@@ -146,7 +166,7 @@ def check_output_path(
     Raises:
         OutputPathError: one line naming the path, the obstacle and what is allowed.
     """
-    path = Path(path)
+    path = given_path(path, what, "a file path" if kind == "file" else "a folder path")
     if path.exists():
         _check_existing_output(path, what, kind)
     for parent in path.resolve().parents:  # a sample folder holds its own files only (a link to one included)

@@ -61,8 +61,7 @@ def check_cache_dir(path: str) -> None:
     Raises:
         OutputPathError: one line naming ``--cache-dir``, the path and what is allowed.
     """
-    from phantom.common.cli import empty_path_text
-    from phantom.common.files import OutputPathError, check_output_path
+    from phantom.common.files import OutputPathError, check_output_path, empty_path_text
 
     if path == "":
         raise OutputPathError(empty_path_text("--cache-dir", "a folder path, or --no-cache"))

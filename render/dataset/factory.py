@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import DatasetError, is_count
-from phantom.common.files import atomic_write_json
+from phantom.common.files import atomic_write_json, given_path
 from phantom.common.versions import software_versions
 from render.dataset import parallel
 from render.dataset.job import SampleFn, SampleJob, run_job
@@ -142,7 +142,7 @@ def generate(
         OSError: an unwritable or full output folder (finished samples stay recorded).
     """
     start = time.perf_counter()
-    root = Path(out).absolute()
+    root = given_path(out, "out", "a dataset folder path").absolute()
     if not isinstance(spec, DatasetSpec):
         raise DatasetError(f"spec = {spec!r}: allowed: a render.dataset.spec.DatasetSpec")
     _check_counts(workers, threads, shard)

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from phantom.common.config import DatasetError
-from phantom.common.files import MANIFEST_FILE
+from phantom.common.files import MANIFEST_FILE, given_path
 from render.formats import FormatError
 from render.formats.manifest import read_manifest
 from sdmnet.data.headers import IMAGE_SUFFIXES, image_header
@@ -67,10 +67,11 @@ class Discovery:
 
 
 def as_path(value: object, name: str) -> Path:
-    """``value`` as a :class:`~pathlib.Path` if it is a str or a path, else one :class:`ReaderError` line."""
+    """``value`` as a :class:`~pathlib.Path` if it is a str or a path, else one :class:`ReaderError` line (the
+    empty string, which names the working folder, too: :func:`phantom.common.files.given_path`)."""
     if not isinstance(value, str | Path):
         raise ReaderError(f"{name} = {value!r}: allowed: a path (str or pathlib.Path)")
-    return Path(value)
+    return given_path(value, name, "a folder path")
 
 
 def check_folder(root: Path) -> None:
@@ -208,7 +209,7 @@ def find_pairs(
     read = ""  # the split folder read; "" = the folder read whole
     if left is not None:
         left, right = as_path(left, "left"), as_path(right, "right")
-        base = Path(root) if root is not None else left.parent
+        base = as_path(root, "root") if root is not None else left.parent
         folder, fmt = base, "folders"
         refs = Folders().list_dirs(base, left, right, problems)
     else:

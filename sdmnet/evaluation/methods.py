@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.config import UserError
+from phantom.common.files import given_path
 from render.formats import Calib
 from sdmnet.provenance import PairRecord
 
@@ -68,8 +69,9 @@ class CheckpointMethod:
 
 
 def checkpoint_file(path: str | Path) -> Path:
-    """A checkpoint file, or ``RUN/ckpt.pt`` for a run folder; one line if neither exists."""
-    path = Path(path)
+    """A checkpoint file, or ``RUN/ckpt.pt`` for a run folder; one line if neither exists (or if ``path`` is the
+    empty string, which would name the working folder's ``ckpt.pt``)."""
+    path = given_path(path, "checkpoint", "a checkpoint file or run folder")
     if path.is_dir():
         path = path / "ckpt.pt"
     if not path.is_file():

@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from phantom.common.config import ConfigError, UserError
-from phantom.common.files import atomic_path
+from phantom.common.files import atomic_path, given_path
 from sdmnet.config import RunConfig, run_config_from_dict
 from sdmnet.provenance import PairRecord
 
@@ -34,7 +34,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """Load an SDMNet checkpoint on the CPU; one-line :class:`CheckpointError` for anything else: not ours, without
     its ``config`` or ``model``, or with weights that are not finite (a run that diverged predicts NaN maps, which
     would be scored as a method's output)."""
-    path = Path(path)
+    path = given_path(path, "checkpoint", "a checkpoint file")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:

@@ -490,3 +490,30 @@ def test_a_rerun_puts_back_or_removes_what_a_killed_run_left_aside(tmp_path, cap
     err = capsys.readouterr().err
     assert f"is in {tmp_path / '.scores.previous-2c2c2c'} (if {out} is only what that run began, remove it" in err
     assert _tree(out) == {"summary.md": "half"}
+
+
+def test_an_empty_path_from_the_python_api_is_refused_too(tmp_path, monkeypatch) -> None:
+    """``Path('')`` is ``.``: the working folder's ckpt.pt was loaded, its pairs read, a dataset rendered there."""
+    from phantom.common.files import EmptyPathError, check_output_path
+    from render.dataset.factory import generate
+    from sdmnet.config import load_run_config
+    from sdmnet.data.pairs import find_pairs
+    from sdmnet.evaluation.methods import checkpoint_file
+    from sdmnet.nn.checkpoint import read_checkpoint
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ckpt.pt").write_bytes(b"a checkpoint of another run")
+    calls = {
+        "root": lambda: find_pairs("", "test"),
+        "left": lambda: find_pairs(left="", right="r"),
+        "preset": lambda: load_run_config(""),
+        "--out": lambda: check_output_path(""),
+        "checkpoint": lambda: checkpoint_file(""),
+        "out": lambda: generate(None, ""),  # refused before the spec is read
+    }
+    for name, call in calls.items():
+        with pytest.raises(EmptyPathError, match=rf"^{name} '': an empty path names the working folder; allowed: "):
+            call()
+    with pytest.raises(EmptyPathError, match=r"^checkpoint '': an empty path"):
+        read_checkpoint("")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt"]
