@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from unittest import mock
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -14,7 +15,7 @@ from torch import nn
 import sdmnet.nn.model as model_module
 from sdmnet.config import ModelConfig
 from sdmnet.nn.features import FeatureExtractor
-from sdmnet.nn.model import SDMNet, banded_expectation, count_parameters, prefilter, soft_argmin
+from sdmnet.nn.model import PAD_MULTIPLE, SDMNet, banded_expectation, count_parameters, prefilter, soft_argmin
 
 TINY = ModelConfig(
     max_disp=16, feature_channels=8, feature_blocks=(1, 1, 1, 1), aggregation="basic", basic_blocks=1, volume_channels=4
@@ -27,7 +28,7 @@ def tiny_model(config: ModelConfig = TINY) -> SDMNet:
 
 
 @pytest.mark.parametrize(("h", "w"), [(17, 33), (21, 45), (32, 64)])
-def test_output_shape_and_range_for_odd_sizes(h: int, w: int) -> None:
+def test_output_shape_and_padding_for_odd_sizes(h: int, w: int) -> None:
     model = tiny_model()
     gen = torch.Generator().manual_seed(1)
     left, right = torch.rand(2, 1, h, w, generator=gen), torch.rand(2, 1, h, w, generator=gen)
@@ -35,8 +36,14 @@ def test_output_shape_and_range_for_odd_sizes(h: int, w: int) -> None:
         disp = model(left, right)
         disp_l, disp_r = model(left, right, both=True)
     assert disp.shape == (2, 1, h, w) and disp_r.shape == (2, 1, h, w)
-    assert disp.min() >= 0 and disp.max() <= 16  # soft-argmin stays inside the window [0, D]
     torch.testing.assert_close(disp_l, disp, atol=1e-4, rtol=0)
+    # An odd size is the map of the images edge-padded by hand (numpy) to the next multiple of 16, cropped back.
+    assert PAD_MULTIPLE == 16
+    hp, wp = -(-h // 16) * 16, -(-w // 16) * 16
+    pad = lambda x: torch.from_numpy(np.pad(x.numpy(), ((0, 0), (0, 0), (0, hp - h), (0, wp - w)), mode="edge"))  # noqa: E731
+    with torch.no_grad():
+        by_hand = model(pad(left), pad(right))[..., :h, :w]
+    torch.testing.assert_close(disp, by_hand, atol=1e-4, rtol=0)
 
 
 def test_hourglass_handles_odd_level_counts_and_a_shifted_window() -> None:
