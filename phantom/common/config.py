@@ -27,6 +27,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from phantom.common.config_types import field_types, type_name, type_problem
+
 T = TypeVar("T")
 
 _META = "veinstereo"
@@ -114,16 +116,23 @@ def _in_range(value: Any, rule: Mapping[str, Any]) -> bool:
 
 
 def validate(instance: Any, prefix: str = "") -> None:
-    """Check every field of a config dataclass against its declared range; raise :class:`ConfigError`.
+    """Check every field of a config dataclass against its annotated type and declared range; raise
+    :class:`ConfigError`.
 
-    Call it from ``__post_init__``; nested dataclasses validate themselves when they are constructed.
+    Call it from ``__post_init__``; nested dataclasses validate themselves when they are constructed. A config
+    read from TOML has its types checked as it is converted (:func:`from_table`); the type check here is for one
+    built in Python, where ``iterations="5"`` or ``region="no"`` (a true value) would otherwise pass.
     """
+    hints = field_types(type(instance))
     for field in dataclasses.fields(instance):
+        value = getattr(instance, field.name)
+        problem = type_problem(hints[field.name], value)
+        if problem is not None:
+            raise ConfigError(f"key '{prefix}{field.name}' = {value!r} {problem}")
         rule = field.metadata.get(_META)
         if not rule:
             continue
-        value = getattr(instance, field.name)
-        values = value if isinstance(value, tuple) and rule.get("choices") is None else (value,)
+        values = value if isinstance(value, tuple | list) and rule.get("choices") is None else (value,)
         for item in values:
             if item is not None and not _in_range(item, rule):
                 raise ConfigError(
@@ -177,10 +186,6 @@ def check_extents(instance: Any, *names: str) -> None:
             )
 
 
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
 def _coerce(tp: Any, value: Any, key: str, source: str) -> Any:
     """Convert a TOML value to the annotated type ``tp`` or raise a one-line :class:`ConfigError`."""
     origin = typing.get_origin(tp)
@@ -204,7 +209,7 @@ def _coerce(tp: Any, value: Any, key: str, source: str) -> Any:
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list | tuple):
-            raise ConfigError(f"{source}: key '{key}' = {value!r} must be a list ({_type_name(tp)})")
+            raise ConfigError(f"{source}: key '{key}' = {value!r} must be a list ({type_name(tp)})")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(args[0], v, key, source) for v in value)
         if len(value) != len(args):

@@ -95,6 +95,34 @@ def test_direct_construction_is_validated() -> None:
         from_table(Outer, [{"count": 2}], source="a.toml", section="outer")  # [[outer]]: a list of tables
 
 
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"count": "5"}, "key 'count' = '5' must be an integer"),
+        ({"count": 5.7}, "key 'count' = 5.7 must be an integer"),
+        ({"count": True}, "key 'count' = True must be an integer"),
+        ({"flag": "no"}, "key 'flag' = 'no' must be true or false"),  # a true value: it would switch the flag on
+        ({"span_mm": (0.0,)}, r"key 'span_mm' = \(0.0,\) must have 2 elements"),
+        ({"span_mm": (0.0, "1")}, r"key 'span_mm' = \(0.0, '1'\) must be a number"),
+        ({"span_mm": 1.0}, r"key 'span_mm' = 1.0 must be a list \(tuple\[float, float\]\)"),
+        ({"inner": {"radius_mm": 2.0}}, r"key 'inner' = \{'radius_mm': 2.0\} must be of type Inner"),
+    ],
+)
+def test_a_config_built_in_python_has_its_types_checked(kwargs: dict, message: str) -> None:
+    """What from_table refuses in a TOML file is refused where the dataclass is built in Python too."""
+    with pytest.raises(ConfigError, match=f"^{message}$"):
+        Outer(**kwargs)
+
+
+def test_numpy_scalars_and_lists_count_as_their_python_kind() -> None:
+    import numpy as np
+
+    built = Outer(count=np.int64(4), span_mm=[np.float32(0.5), 2], flag=np.bool_(True))
+    assert built.count == 4 and built.flag
+    with pytest.raises(ConfigError, match=r"'span_mm' = \[0.0, 200.0\] is out of range"):
+        Outer(span_mm=[0.0, 200.0])  # a list's elements are range-checked as a tuple's
+
+
 def test_scene_tables_and_extents(tmp_path) -> None:
     from phantom.generate import load_phantom_config
     from phantom.scene_config import SlabConfig

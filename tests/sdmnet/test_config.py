@@ -63,3 +63,17 @@ def test_cpu_preset_is_our_recipe() -> None:
     assert (cfg.model.batch_norm, cfg.model.mirror, cfg.model.border_fill) == ("batch", "features", "row")
     assert (cfg.loss.proxy_fill, cfg.loss.ssim_window) == ("surface", 3)
     assert (cfg.train.iterations, cfg.train.lr_drop_at) == (1200, 975)
+
+
+def test_a_run_config_built_in_python_refuses_wrong_types() -> None:
+    """``region="no"`` is a true value: it switched the region strategy on; ``iterations="5"`` passed as a string."""
+    from dataclasses import replace
+
+    from sdmnet.config import TrainConfig
+
+    with pytest.raises(ConfigError, match=r"^key 'region' = 'no' must be true or false$"):
+        LossConfig(region="no")
+    with pytest.raises(ConfigError, match=r"^key 'iterations' = '5' must be an integer$"):
+        replace(load_run_config("cpu").train, iterations="5")
+    with pytest.raises(ConfigError, match=r"^key 'lr' = '1e-3' must be a number$"):
+        TrainConfig(lr="1e-3")
