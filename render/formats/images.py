@@ -193,10 +193,27 @@ def check_bit_depths(first: np.ndarray, second: np.ndarray, where: object, names
         )
 
 
-def image_to_float(image: np.ndarray) -> np.ndarray:
-    """An 8- or 16-bit image as float32 in [0, 1]."""
+def image_to_float(image: np.ndarray, where: str | Path = "image") -> np.ndarray:
+    """An 8- or 16-bit image as float32 in [0, 1]; a float image (a float TIFF) must lie in [0, 1] already.
+
+    A float image of 0..255 (what some NIR cameras write) or of raw counts was passed on unscaled, and a matcher
+    or loss given it returned numbers that mean nothing (SGBM erred 26 px instead of 3); an integer image of
+    another depth (int32) the same. Both are one :class:`FormatError` line naming ``where`` (the file).
+    """
     if image.dtype == np.uint8:
         return image.astype(np.float32) / 255.0
     if image.dtype == np.uint16:
         return image.astype(np.float32) / 65535.0
-    return image.astype(np.float32)
+    allowed = "allowed: 8- or 16-bit unsigned integers, or floats in [0, 1]"
+    if not np.issubdtype(image.dtype, np.floating):
+        raise FormatError(f"{where}: {image.dtype} pixels; {allowed}")
+    values = image.astype(np.float32)
+    finite = np.isfinite(values)
+    if not finite.all():
+        raise FormatError(f"{where}: {int((~finite).sum())} pixels are not finite (NaN or inf); {allowed}")
+    if values.size and (values.min() < 0.0 or values.max() > 1.0):
+        raise FormatError(
+            f"{where}: float pixels from {values.min():g} to {values.max():g}; {allowed} (divide by the sensor's "
+            "full scale first)"
+        )
+    return values

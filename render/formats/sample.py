@@ -91,7 +91,7 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
     if raw0.shape != raw1.shape:
         raise FormatError(f"{path}: im0.png {raw0.shape} and im1.png {raw1.shape} differ in size")
     check_bit_depths(raw0, raw1, path, ("im0.png", "im1.png"))
-    im0, im1 = image_to_float(raw0), image_to_float(raw1)
+    im0, im1 = image_to_float(raw0, path / "im0.png"), image_to_float(raw1, path / "im1.png")
     sample = Sample(path=path, im0=im0, im1=im1, calib=read_calib(path / "calib.txt"))
     if labels:
         for name in (*SAMPLE_LABELS, "disp0_vessel.pfm"):

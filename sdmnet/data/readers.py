@@ -84,18 +84,19 @@ class EvalSample:
 
 
 # ------------------------------------------------------------------------------------------- images
-def _grey(image: np.ndarray) -> np.ndarray:
-    """A decoded 8/16-bit grey or colour image as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
+def _grey(image: np.ndarray, where: Path | str) -> np.ndarray:
+    """A decoded 8/16-bit grey or colour image (or a float one in [0, 1]) as (H, W) float32 grey in [0, 1] (colour
+    by OpenCV's luma weights); another kind is one line naming ``where`` (:func:`image_to_float`)."""
     import cv2
 
     if image.ndim == 3:
         image = cv2.cvtColor(image[..., :3], cv2.COLOR_RGB2GRAY)
-    return image_to_float(image)
+    return image_to_float(image, where)
 
 
 def read_grey(path: Path) -> np.ndarray:
     """An 8/16-bit grey or colour PNG as (H, W) float32 grey in [0, 1] (colour by OpenCV's luma weights)."""
-    return _grey(read_png(path))
+    return _grey(read_png(path), path)
 
 
 def check_pair(left: np.ndarray, right: np.ndarray, where: Path | str) -> None:
@@ -112,7 +113,7 @@ def read_views(left: Path, right: Path, where: Path | str) -> tuple[np.ndarray, 
         FormatError: a view that cannot be read, views of two sizes or two bit depths (one line naming ``where``).
     """
     raw = read_png(left), read_png(right)
-    views = _grey(raw[0]), _grey(raw[1])
+    views = _grey(raw[0], left), _grey(raw[1], right)
     check_pair(*views, where)
     check_bit_depths(*raw, where, ("left image", f"right image {Path(right).name}"))
     return views

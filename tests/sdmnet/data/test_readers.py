@@ -119,3 +119,26 @@ def test_our_kitti_export_by_format(tmp_path: Path) -> None:
     assert detect_format(tmp_path) == "veinstereo"
     refs = list_samples(tmp_path, "test", "kitti2015")
     assert [r.name for r in refs] == ["000000_10"] and refs[0].load().fmt == "kitti2015"
+
+
+def test_float_views_must_lie_in_0_1_and_other_depths_are_refused(tmp_path: Path) -> None:
+    """A float TIFF of 0..255 (some NIR cameras) or an int32 one was passed on unscaled; a float one in [0, 1] reads."""
+    import cv2
+
+    left, _, _ = textured_pair(24, 40, 4.0, seed=3)  # float in [0, 1]
+    cases = {
+        "unit": (left.astype(np.float32), None),
+        "counts": ((255.0 * left).astype(np.float32), r"float pixels from [\d.]+ to [\d.]+; allowed: 8- or 16-bit"),
+        "wide": ((40000 * left).astype(np.int32), r"int32 pixels; allowed: 8- or 16-bit unsigned integers"),
+    }
+    for name, (view, message) in cases.items():
+        root = tmp_path / name
+        for side, image in (("left", view), ("right", view)):
+            (root / side).mkdir(parents=True)
+            assert cv2.imwrite(str(root / side / "a.tif"), image)
+        if message is None:
+            (sample,) = [ref.load() for ref in find_pairs(left=root / "left", right=root / "right").pairs]
+            np.testing.assert_allclose(sample.left, view, atol=0)
+            continue
+        with pytest.raises(FormatError, match=rf"^{root / 'left' / 'a.tif'}: {message}"):
+            find_pairs(left=root / "left", right=root / "right").pairs[0].load()
