@@ -57,7 +57,7 @@ from sdmnet.evaluation.method_specs import (
     method_from_spec,
     parse_spec,
 )
-from sdmnet.evaluation.methods import EvalError, predict_views
+from sdmnet.evaluation.methods import EvalError, check_span, naming_pair, predict_views
 from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.run import evaluate as evaluate_method
 from sdmnet.evaluation.uncertainty import check_spread
@@ -129,16 +129,18 @@ class CallableMethod:
             if len(out) != 2:
                 allowed = "disparity or (disparity, uncertainty)"
                 raise EvalError(f"{self.name} returned {len(out)} values; allowed: {allowed}")
-            disp, spread = self._as_map(out[0], "disparity"), self._as_map(out[1], "uncertainty")
+            disp, spread = self._as_map(out[0], "disparity", left.shape), self._as_map(out[1], "uncertainty")
             if spread.shape == disp.shape:  # a map of another shape is refused, by name, where the maps are read
                 check_spread(spread, disp, f"{self.name} (its returned uncertainty)", EvalError)
             return disp, {"uncertainty": spread}
-        return self._as_map(out, "disparity"), {}
+        return self._as_map(out, "disparity", left.shape), {}
 
-    def _as_map(self, value: Any, what: str) -> np.ndarray:
-        """``value`` as float32, or one line where it is not a map of real numbers (text, objects, complex, bool).
+    def _as_map(self, value: Any, what: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
+        """``value`` as float32, or one line where it is not a map of real numbers (text, objects, complex, bool),
+        or, for a disparity of the images' ``shape``, where it reaches their width (:func:`check_span`).
 
-        Complex values would lose their imaginary part and booleans read as 0 / 1 px without a word.
+        Complex values would lose their imaginary part and booleans read as 0 / 1 px without a word; an integer map
+        is taken (integer disparities are disparities), but OpenCV's int16 x 16 output fails the width check.
         """
         try:
             array = np.asarray(value)
@@ -148,13 +150,18 @@ class CallableMethod:
             raise EvalError(
                 f"{self.name} returned a {what} of dtype {array.dtype}; allowed: real numbers (float or integer)"
             )
-        return array.astype(np.float32)
+        disp = array.astype(np.float32)
+        if shape is not None and disp.shape == tuple(shape):  # another shape is refused where the maps are read
+            check_span(disp, f"{what} of {self.name} ({array.dtype})")
+        return disp
 
     def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, np.ndarray | None, float, dict]:
         """Both views' disparities (the right one None with ``right_view=False``), the seconds they took and the
         left view's uncertainty map, if the callable gave one."""
         start = time.perf_counter()
-        d_left, d_right, maps = predict_views(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
+        with naming_pair(sample.path):
+            views = predict_views(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
+        d_left, d_right, maps = views
         return d_left, d_right, time.perf_counter() - start, maps
 
 

@@ -28,7 +28,7 @@ from sdmnet.data.masks import label_masks
 from sdmnet.data.pairs import find_pairs
 from sdmnet.data.readers import ReaderError
 from sdmnet.evaluation.confidence import calibration_residuals, fit_calibration
-from sdmnet.evaluation.methods import EvalError, predict_views
+from sdmnet.evaluation.methods import EvalError, naming_pair, predict_views
 from sdmnet.evaluation.scoring import scored_records
 from sdmnet.evaluation.uncertainty import interval_measures
 from sdmnet.provenance import PairRecord
@@ -84,7 +84,8 @@ def calibrate(
         sample = ref.load()
         if sample.disp is None:
             continue
-        d_left, _, maps = predict_views(method, sample.left, sample.right, sample.calib, right_view=False)
+        with naming_pair(sample.path):
+            d_left, _, maps = predict_views(method, sample.left, sample.right, sample.calib, right_view=False)
         gt = np.where(np.isfinite(sample.disp), sample.disp, np.inf)
         for mask, where in (sample.masks or label_masks(gt)).items():
             label = np.where(where, gt, np.inf)

@@ -7,7 +7,8 @@ The right view's disparity, needed for the right view's reconstruction score, co
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -16,12 +17,49 @@ import numpy as np
 
 from phantom.common.config import UserError
 from phantom.common.files import given_path
-from render.formats import Calib
+from render.formats import Calib, first_bad
 from sdmnet.provenance import PairRecord
+
+FIXED_POINT_HINT = (
+    "a map in px was expected: is it fixed point? OpenCV's StereoBM/StereoSGBM compute() gives int16 disparity "
+    "x 16 (divide by 16.0; its -16 = no match), a KITTI PNG disparity x 256"
+)
 
 
 class EvalError(UserError, ValueError):
     """Bad input to an evaluation, worded as one line."""
+
+
+class SpanError(EvalError):
+    """A predicted disparity of the image's width or more (:func:`check_span`); the scorer, which knows the pair,
+    adds its name (:func:`naming_pair`)."""
+
+
+def check_span(disp: np.ndarray, where: str) -> np.ndarray:
+    """An (H, W) predicted disparity unchanged, or one :class:`SpanError` line where a finite value is W px or more
+    either way (the labels' rule, :func:`render.formats.check_disparity_span`).
+
+    Such a match lies outside the other image, so the map cannot be a disparity of these images in px: OpenCV's raw
+    x 16 output scored an MAE of 317 px at a density of 100 % without a word.
+    """
+    width = disp.shape[1]
+    bad = first_bad(np.isfinite(disp) & (np.abs(disp) >= width))
+    if bad:
+        count, row, col = bad
+        raise SpanError(
+            f"{where}: {count} pixels with |disparity| >= {width} px, the image width (first at row {row}, col {col}: "
+            f"{float(disp[row, col]):g}); allowed: |d| < {width} px, inf or nan for no prediction; {FIXED_POINT_HINT}"
+        )
+    return disp
+
+
+@contextmanager
+def naming_pair(path: Path | str) -> Iterator[None]:
+    """Run a method on one pair: a :class:`SpanError` of what it returned is raised again naming the pair."""
+    try:
+        yield
+    except SpanError as exc:
+        raise SpanError(f"{path}: {exc}") from None
 
 
 @dataclass

@@ -27,7 +27,8 @@ The folder holds only left-view disparities, so the reconstruction scores (SSIM,
 the left view only (``ssim_left``/``l1_left``; ``right_view`` is False in the method's config).
 
 Every problem is one line naming the file: a missing prediction, an extra one (a name that is not a sample of the
-split), two forms for one sample, an unreadable file, a wrong size, a bad timing file.
+split), two forms for one sample, an unreadable file, a wrong size, a disparity of the image's width or more
+(a map in x 16 or x 256 fixed point, not px), a bad timing file.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ import numpy as np
 from render.formats import FormatError, read_pfm
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.data.readers import EvalSample
-from sdmnet.evaluation.methods import EvalError
+from sdmnet.evaluation.methods import EvalError, check_span
 from sdmnet.evaluation.uncertainty import check_spread
 
 SUFFIXES = (".pfm", ".png", ".npy")
@@ -90,8 +91,11 @@ def prediction_files(folder: Path) -> dict[str, Path]:
     return found
 
 
-def read_prediction(path: Path) -> np.ndarray:
-    """One prediction file as (H, W) float32 px, non-finite where there is none; one line if it is unreadable."""
+def read_prediction(path: str | Path, *, disparity: bool = True) -> np.ndarray:
+    """One prediction file as (H, W) float32 px, non-finite where there is none; one line if it is unreadable, or,
+    for a ``disparity`` (not an uncertainty map), if it reaches the map's width (:func:`check_span`: a map in x 16
+    or x 256 fixed point scored an MAE of thousands of px without a word)."""
+    path = Path(path)
     suffix = path.suffix.lower()
     try:
         if suffix == ".pfm":
@@ -106,7 +110,8 @@ def read_prediction(path: Path) -> np.ndarray:
         raise EvalError(f"{path}: unreadable prediction ({str(exc).splitlines()[0]})") from None
     if disp.ndim != 2 or not np.issubdtype(disp.dtype, np.number):
         raise EvalError(f"{path}: a prediction must be an (H, W) disparity map, got {disp.dtype} {disp.shape}")
-    return np.asarray(disp, dtype=np.float32)
+    disp = np.asarray(disp, dtype=np.float32)
+    return check_span(disp, str(path)) if disparity else disp
 
 
 def _seconds(value: object, where: str) -> float:
@@ -256,7 +261,7 @@ class PredictionFolder:
         unc_path = self._spread_file(path)
         maps = {}
         if unc_path is not None:
-            spread = self._sized(read_prediction(unc_path), unc_path, sample, "uncertainty map")
+            spread = self._sized(read_prediction(unc_path, disparity=False), unc_path, sample, "uncertainty map")
             maps["uncertainty"] = check_spread(spread, disp, unc_path, EvalError)
         return disp, None, self.timings.get(sample.name), maps
 

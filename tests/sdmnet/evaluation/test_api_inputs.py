@@ -1,0 +1,89 @@
+"""What :mod:`sdmnet.api` refuses or protects before scoring: predictions in fixed point instead of px, callables
+that change their input arrays, methods given in a form that names something else."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from stereo_fixtures import write_ours_dataset
+
+from render.formats import read_pfm, write_pfm
+from sdmnet.api import evaluate
+from sdmnet.evaluation.methods import EvalError
+from sdmnet.evaluation.prediction_folder import read_prediction
+
+SHAPE = (48, 96)  # the fixtures' images, H x W
+
+
+def truth(shape: tuple[int, int] = SHAPE) -> np.ndarray:
+    """The fixtures' true disparity ``6 + 0.05 y`` (write_ours_dataset)."""
+    return (6.0 + 0.05 * np.mgrid[0 : shape[0], 0 : shape[1]][0]).astype(np.float32)
+
+
+@pytest.fixture
+def data(tmp_path: Path) -> Path:
+    write_ours_dataset(tmp_path / "data", (0, 1, 2))  # val 00000, test 00001 and 00002
+    return tmp_path / "data"
+
+
+def test_a_callable_in_opencv_fixed_point_is_refused_naming_the_pair_and_pixel(data: Path, tmp_path: Path) -> None:
+    """OpenCV's int16 x 16 output read as px scored MAE 317 px at 100 % density; the width check refuses it on the
+    first pair run (val's, where the intervals are calibrated), at its first pixel of d >= 96."""
+
+    def x16(left: np.ndarray, right: np.ndarray, calib: object) -> np.ndarray:
+        return np.rint(truth(left.shape) * 16).astype(np.int16)  # row 0: 96, the width
+
+    with pytest.raises(EvalError) as caught:
+        evaluate(data, x16, tmp_path / "out")
+    message = str(caught.value)
+    assert message.startswith(f"{data / 'val' / '00000'}: disparity of x16 (int16): 4608 pixels with |disparity| >= ")
+    assert "96 px, the image width (first at row 0, col 0: 96); allowed: |d| < 96 px" in message
+    assert "x 16 (divide by 16.0" in message and "\n" not in message
+    assert not (tmp_path / "out").exists()
+
+    def opencv(left: np.ndarray, right: np.ndarray, calib: object) -> np.ndarray:
+        matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=16, blockSize=5)
+        return matcher.compute(np.uint8(left * 255), np.uint8(right * 255))
+
+    with pytest.raises(EvalError, match=r"val/00000: disparity of opencv \(int16\): \d+ pixels with \|disparity\|"):
+        evaluate(data, opencv, tmp_path / "out")
+
+
+def test_integer_disparities_in_px_are_scored(data: Path, tmp_path: Path) -> None:
+    """An integer map within the width is a disparity like any other: only the range is checked, not the dtype."""
+    doc = evaluate(data, lambda left, right, calib: np.rint(truth(left.shape)).astype(np.int64), tmp_path / "out")
+    labels = [read_pfm(data / "test" / name / "disp0.pfm") for name in ("00001", "00002")]
+    by_hand = np.mean([np.abs(np.rint(truth()) - label)[np.isfinite(label)].mean() for label in labels])
+    assert doc["mean"]["masks"]["all"]["mae_px"] == pytest.approx(by_hand, rel=1e-6)
+
+
+def test_a_prediction_folder_in_other_units_is_refused_naming_the_file(data: Path, tmp_path: Path) -> None:
+    """A 6400-px PFM (scored MAE 6373.8 px before) is one line naming the file, its count and first pixel."""
+    preds = tmp_path / "preds"
+    preds.mkdir()
+    write_pfm(preds / "00001.pfm", truth())
+    wide = truth()
+    wide[3, 5] = 6400.0
+    wide[7, 1] = -96.0  # |d| >= W either way
+    write_pfm(preds / "00002.pfm", wide)
+    expected = (
+        f"{preds / '00002.pfm'}: 2 pixels with |disparity| >= 96 px, the image width (first at row 3, col 5: 6400); "
+        "allowed: |d| < 96 px, inf or nan for no prediction"
+    )
+    with pytest.raises(EvalError, match=re.escape(expected)):
+        evaluate(data, preds, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    wide[wide.shape[0] - 1, 0] = np.inf  # no prediction: not a value
+    wide[3, 5], wide[7, 1] = 95.5, -95.5
+    np.testing.assert_array_equal(read_prediction(_written(preds / "00002.pfm", wide)), wide)
+    unc = np.full(SHAPE, 500.0, np.float32)  # an uncertainty map is a spread, not a disparity: no width check
+    np.testing.assert_array_equal(read_prediction(_written(preds / "unc.pfm", unc), disparity=False), unc)
+
+
+def _written(path: Path, values: np.ndarray) -> Path:
+    write_pfm(path, values)
+    return path
