@@ -33,6 +33,7 @@ your own may take part in that check: give it a ``training_pairs`` attribute, a 
 
 from __future__ import annotations
 
+import copy
 import inspect
 import math
 import shutil
@@ -123,8 +124,12 @@ class CallableMethod:
     def predict_uncertain(
         self, left: np.ndarray, right: np.ndarray, calib: Any = None
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The callable's disparity and, when it returned ``(disparity, uncertainty)``, ``{"uncertainty": map}``."""
-        out = self.predict(left, right, calib)
+        """The callable's disparity and, when it returned ``(disparity, uncertainty)``, ``{"uncertainty": map}``.
+
+        The callable gets copies of the images and the calibration: one that normalises its inputs in place would
+        otherwise change the images the reconstruction score (SSIM, L1) and the figures read afterwards.
+        """
+        out = self.predict(np.array(left, copy=True), np.array(right, copy=True), copy.deepcopy(calib))
         if isinstance(out, tuple):
             if len(out) != 2:
                 allowed = "disparity or (disparity, uncertainty)"

@@ -87,3 +87,26 @@ def test_a_prediction_folder_in_other_units_is_refused_naming_the_file(data: Pat
 def _written(path: Path, values: np.ndarray) -> Path:
     write_pfm(path, values)
     return path
+
+
+def test_a_callable_that_changes_its_inputs_in_place_scores_as_a_clean_one(data: Path, tmp_path: Path) -> None:
+    """The scorer reads the pair's images (SSIM, L1) and calibration (depth) after the call: the callable works on
+    copies, so normalising them in place changes no figure."""
+
+    def clean(left: np.ndarray, right: np.ndarray, calib: object) -> np.ndarray:
+        return truth(left.shape) + 0.25
+
+    def in_place(left: np.ndarray, right: np.ndarray, calib: object) -> np.ndarray:
+        for image in (left, right):
+            image -= image.mean()
+            image /= image.std()
+        calib.cam0[0, 0] *= 2.0  # a frozen Calib still holds writable matrices
+        return truth(left.shape) + 0.25
+
+    want = evaluate(data, clean, tmp_path / "clean")["mean"]
+    got = evaluate(data, in_place, tmp_path / "in_place")["mean"]
+    for key in ("ssim", "l1", "ssim_left", "ssim_right", "l1_left", "l1_right"):
+        assert got["reconstruction"][key] == want["reconstruction"][key], key
+    assert got["masks"]["all"]["depth_mae_mm"] == want["masks"]["all"]["depth_mae_mm"]
+    assert want["masks"]["all"]["mae_px"] == pytest.approx(0.25, abs=1e-5)
+    assert 0.5 < want["reconstruction"]["ssim"] <= 1.0
