@@ -16,8 +16,58 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from phantom.common.config import ConfigError, param, to_dict, validate
-from render.formats import Calib
+from phantom.common.config import ConfigError, UserError, param, to_dict, validate
+from render.formats import Calib, first_bad
+
+# How far a float image may stray outside [0, 1] (resampling and float32 rounding) before it is refused.
+IMAGE_TOLERANCE = 1e-6
+
+
+class MatchError(UserError, ValueError):
+    """Input that a matcher cannot match (images not float in [0, 1], of two sizes, a calibration of another type),
+    worded as one line."""
+
+
+def _described(image: np.ndarray) -> str:
+    """``dtype lo..hi`` of a non-empty array: what a refusal says was given."""
+    lo, hi = image.min(), image.max()
+    return f"{image.dtype} {lo:g}..{hi:g}" if image.dtype.kind == "f" else f"{image.dtype} {lo}..{hi}"
+
+
+def check_images(left: object, right: object, calib: object = None) -> None:
+    """Refuse, in one :class:`MatchError` line, what SGBM would turn into a meaningless map without a word.
+
+    SGBM matches 8-bit copies made by scaling [0, 1] to 0..255, so a uint16 or 0..255 image saturates (an int64
+    one matched as all zero), a NaN becomes an arbitrary grey and a bool image two levels; two sizes, colour and
+    empty images, a list or a calibration of another type otherwise fail deep in numpy or OpenCV.
+
+    Args:
+        left, right: what was given as the two views: allowed (H, W) float arrays of one size, finite, within
+            [0, 1] (to :data:`IMAGE_TOLERANCE`).
+        calib: a :class:`render.formats.Calib` or None.
+    """
+    for name, image in (("left", left), ("right", right)):
+        if not isinstance(image, np.ndarray):
+            raise MatchError(f"{name} image = {type(image).__name__}: allowed: an (H, W) numpy array, float in [0, 1]")
+        if image.ndim != 2 or image.size == 0:
+            raise MatchError(
+                f"{name} image of shape {image.shape}: allowed: a non-empty (H, W) grey image (convert colour to grey)"
+            )
+        if image.dtype.kind != "f":
+            raise MatchError(f"images must be float in [0, 1]; got {name} {_described(image)}")
+        bad = first_bad(~np.isfinite(image))
+        if bad:
+            count, row, col = bad
+            raise MatchError(
+                f"images must be finite, float in [0, 1]; got {name} with {count} NaN or inf pixels (first at row "
+                f"{row}, col {col})"
+            )
+        if image.min() < -IMAGE_TOLERANCE or image.max() > 1.0 + IMAGE_TOLERANCE:
+            raise MatchError(f"images must be float in [0, 1]; got {name} {_described(image)}")
+    if left.shape != right.shape:
+        raise MatchError(f"images of two sizes: left {left.shape}, right {right.shape}; allowed: one (H, W) size")
+    if calib is not None and not isinstance(calib, Calib):
+        raise MatchError(f"calib = {type(calib).__name__}: allowed: a render.formats.Calib or None")
 
 
 def fill_invalid(disparity: np.ndarray) -> np.ndarray:
@@ -32,7 +82,13 @@ def fill_invalid(disparity: np.ndarray) -> np.ndarray:
     Returns:
         (H, W) float64, finite everywhere.
     """
-    disp = np.asarray(disparity, dtype=np.float64).copy()
+    try:
+        disp = np.array(disparity, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MatchError(f"fill_invalid: the disparity must be an (H, W) map of numbers ({exc})") from None
+    if disparity is None or disp.ndim != 2:
+        shown = "None" if disparity is None else f"shape {disp.shape}"
+        raise MatchError(f"fill_invalid: the disparity must be an (H, W) map, got {shown}")
     valid = np.isfinite(disp)
     if valid.all():
         return disp
@@ -114,11 +170,13 @@ class SGBMMatcher:
 
         Returns:
             (H, W) float32 disparity of the left view in px (filled, or inf where invalid if ``fill`` is off).
+
+        Raises:
+            MatchError: images or calib of another kind (:func:`check_images`).
         """
         import cv2
 
-        if left.shape != right.shape or left.ndim != 2:
-            raise ValueError(f"SGBM needs two (H, W) images of one size, got {left.shape} and {right.shape}")
+        check_images(left, right, calib)
         p = self.params
         d_min, num = search_window(p, calib)
         pad = max(num + max(d_min, 0), 0)
