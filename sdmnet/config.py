@@ -15,6 +15,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -294,11 +295,39 @@ def run_config_from_dict(data: dict[str, Any], source: str = "<checkpoint>") -> 
     return from_table(RunConfig, data, source=source)
 
 
-def with_overrides(config: RunConfig, **sections: dict[str, Any]) -> RunConfig:
-    """A copy of ``config`` with some fields of ``model``, ``loss`` or ``train`` replaced (and re-validated)."""
+RUN_SECTIONS = tuple(f.name for f in dataclasses.fields(RunConfig))
+
+
+def with_overrides(config: RunConfig, **sections: Mapping[str, Any] | None) -> RunConfig:
+    """A copy of ``config`` with some fields of ``model``, ``loss``, ``train`` or ``augment`` replaced.
+
+    Each section is rebuilt as a preset's table is read (:func:`phantom.common.config.from_table`), so an override
+    from Python is checked as a preset's key is: its name, its type and its range. An empty or None section
+    changes nothing.
+
+    Raises:
+        ConfigError: ``config`` not a :class:`RunConfig`, an unknown section or key, a section that is not a
+            mapping, a value of another type or out of range; one line naming the section, the key and what is
+            allowed.
+    """
+    if not isinstance(config, RunConfig):
+        raise ConfigError(f"with_overrides: config = {config!r}: allowed: a RunConfig (load_run_config)")
     parts = {}
     for name, changes in sections.items():
-        parts[name] = dataclasses.replace(getattr(config, name), **changes) if changes else getattr(config, name)
+        if name not in RUN_SECTIONS:
+            raise ConfigError(f"with_overrides: unknown section '{name}'; allowed: {', '.join(RUN_SECTIONS)}")
+        if changes is not None and not isinstance(changes, Mapping):
+            raise ConfigError(
+                f"with_overrides: {name} = {changes!r}: allowed: a mapping {{key: value}} of [{name}] keys, or None"
+            )
+        named = [key for key in changes or {} if not isinstance(key, str)]
+        if named:
+            raise ConfigError(f"with_overrides: key {named[0]!r} of [{name}] is no key name; allowed: str keys")
+        if changes:
+            current = getattr(config, name)
+            table = {f.name: getattr(current, f.name) for f in dataclasses.fields(current) if f.init}
+            table.update(changes)  # unknown keys are refused by name, with the allowed ones
+            parts[name] = from_table(type(current), table, source="with_overrides", section=name)
     return dataclasses.replace(config, **parts)
 
 
@@ -311,6 +340,7 @@ __all__ = [
     "PROXY_FILLS",
     "RECOMPUTE_CHOICES",
     "REGION_MODES",
+    "RUN_SECTIONS",
     "TRAIN_PRECISION_HELP",
     "AugmentConfig",
     "LossConfig",

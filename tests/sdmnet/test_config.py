@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 
 from phantom.common.config import ConfigError
-from sdmnet.config import LossConfig, ModelConfig, load_run_config
+from sdmnet.config import LossConfig, ModelConfig, load_run_config, with_overrides
 
 
 def test_paper_preset_has_the_values_of_section_5_1() -> None:
@@ -63,3 +64,25 @@ def test_cpu_preset_is_our_recipe() -> None:
     assert (cfg.model.batch_norm, cfg.model.mirror, cfg.model.border_fill) == ("batch", "features", "row")
     assert (cfg.loss.proxy_fill, cfg.loss.ssim_window) == ("surface", 3)
     assert (cfg.train.iterations, cfg.train.lr_drop_at) == (1200, 975)
+
+
+def test_overrides_from_python_are_checked_as_a_presets_keys_are() -> None:
+    """``with_overrides`` names the section, the key and the allowed ones instead of TypeError or AttributeError,
+    and checks the type too: ``iterations='abc'`` was taken without a word and failed later in training."""
+    cfg = load_run_config("cpu")
+    cases = [
+        ({"train": {"iters": 5}}, "with_overrides: unknown key 'train.iters'; allowed keys in [train]: batch_size, "),
+        ({"trian": {"iterations": 5}}, "with_overrides: unknown section 'trian'; allowed: model, loss, train, augment"),
+        ({"train": 5}, "with_overrides: train = 5: allowed: a mapping {key: value} of [train] keys, or None"),
+        ({"train": {1: 5}}, "with_overrides: key 1 of [train] is no key name; allowed: str keys"),
+        ({"train": {"iterations": "abc"}}, "with_overrides: key 'train.iterations' = 'abc' must be an integer"),
+        ({"train": {"flip_rows": 1.5}}, "with_overrides: key 'train.flip_rows' = 1.5 is out of range; allowed: >= 0"),
+    ]
+    for sections, message in cases:
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            with_overrides(cfg, **sections)
+    with pytest.raises(ConfigError, match=re.escape("with_overrides: config = None: allowed: a RunConfig")):
+        with_overrides(None, train={"iterations": 5})
+    changed = with_overrides(cfg, train={"iterations": 7}, model={"recompute": "all"}, loss=None, augment={})
+    assert (changed.train.iterations, changed.model.recompute) == (7, "all")
+    assert changed.loss == cfg.loss and changed.augment == cfg.augment and changed.train.seed == cfg.train.seed
