@@ -77,21 +77,26 @@ def fill_invalid(disparity: np.ndarray) -> np.ndarray:
     end takes its one neighbour; a row with no valid pixel takes the image's smallest valid value (0 if none).
 
     Args:
-        disparity: (H, W) predicted disparity in px, non-finite where the method gave none.
+        disparity: (H, W) predicted disparity in px, non-finite where the method gave none (an array of another
+            shape only where it is finite everywhere, returned as it is).
 
     Returns:
         (H, W) float64, finite everywhere.
+
+    Raises:
+        MatchError: None, values that are no numbers, or non-finite values in an array that is not (H, W).
     """
     try:
         disp = np.array(disparity, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise MatchError(f"fill_invalid: the disparity must be an (H, W) map of numbers ({exc})") from None
-    if disparity is None or disp.ndim != 2:
-        shown = "None" if disparity is None else f"shape {disp.shape}"
-        raise MatchError(f"fill_invalid: the disparity must be an (H, W) map, got {shown}")
+    if disparity is None:
+        raise MatchError("fill_invalid: the disparity must be an (H, W) map, got None")
     valid = np.isfinite(disp)
-    if valid.all():
+    if valid.all():  # nothing to fill: flat arrays of finite figures pass too (the metrics take them)
         return disp
+    if disp.ndim != 2:
+        raise MatchError(f"fill_invalid: the disparity must be an (H, W) map to fill its rows, got shape {disp.shape}")
     fallback = float(disp[valid].min()) if valid.any() else 0.0
     width = disp.shape[1]
     cols = np.arange(width)

@@ -67,11 +67,13 @@ def test_images_within_the_tolerance_match_as_clipped_ones() -> None:
 
 
 def test_fill_invalid_takes_maps_only() -> None:
-    for given, shown in ((None, "None"), (np.arange(5.0), "shape (5,)"), (np.zeros((2, 3, 4)), "shape (2, 3, 4)")):
-        with pytest.raises(
-            MatchError, match=re.escape(f"fill_invalid: the disparity must be an (H, W) map, got {shown}")
-        ):
+    with pytest.raises(MatchError, match=re.escape("fill_invalid: the disparity must be an (H, W) map, got None")):
+        fill_invalid(None)
+    for given in (np.array([1.0, np.nan]), np.full((2, 3, 4), np.inf)):
+        message = f"fill_invalid: the disparity must be an (H, W) map to fill its rows, got shape {given.shape}"
+        with pytest.raises(MatchError, match=re.escape(message)):
             fill_invalid(given)
+    np.testing.assert_array_equal(fill_invalid(np.arange(5.0)), np.arange(5.0))  # nothing to fill
     with pytest.raises(MatchError, match=r"fill_invalid: the disparity must be an \(H, W\) map of numbers"):
         fill_invalid([["a", "b"]])
     row = np.array([[np.inf, 4.0, np.nan, np.nan, 2.0, np.inf]])
