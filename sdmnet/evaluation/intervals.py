@@ -13,11 +13,14 @@ seed and number of resamples give the same interval on any machine.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from phantom.common.config import ConfigError, check_seed, is_count
 
 INTERVAL_KEYS = ("mae_px", "bad_1_pct")
 # A paired interval is "real" only if it clears 0 by more than this (float32 predictions carry ~1e-7 px noise).
@@ -48,10 +51,16 @@ class Bootstrap:
     level: float = 0.95
 
     def __post_init__(self) -> None:
-        if self.resamples < 1:
-            raise ValueError(f"bootstrap resamples {self.resamples} must be >= 1")
-        if not 0.0 < self.level < 1.0:
-            raise ValueError(f"confidence level {self.level} must lie in (0, 1)")
+        """One :class:`ConfigError` line for settings numpy would fail on deep in the draw (a float count, a
+        negative seed) or that mean another interval than meant (``level=95`` for 95 %)."""
+        if not is_count(self.resamples):
+            raise ConfigError(f"bootstrap resamples = {self.resamples!r}: allowed: an integer >= 1")
+        check_seed(self.seed, "bootstrap seed")
+        level = self.level
+        if isinstance(level, bool) or not isinstance(level, numbers.Real) or not 0.0 < level < 1.0:
+            raise ConfigError(
+                f"bootstrap level = {level!r}: allowed: a fraction in (0, 1), e.g. 0.95 for a 95 % interval"
+            )
 
     def describe(self) -> dict[str, Any]:
         """The settings as written into a JSON document."""

@@ -10,11 +10,14 @@ lie at integer coordinates.
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from sdmnet.data.masks import label_masks
+from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.oracles import REFERENCE_DEFINITIONS, reference_maps
 from sdmnet.matching import fill_invalid
 
@@ -64,6 +67,20 @@ DEFINITIONS = {
 
 
 # -------------------------------------------------------------------------------------- disparity
+def check_depth_terms(focal_baseline: float | None, doffs: float) -> None:
+    """Refuse, in one :class:`EvalError` line, a ``focal_baseline`` that is not a finite number > 0 (None: no depth
+    figures) or a ``doffs`` that is not finite: ``Z = f b / (d + doffs)`` of a negative or NaN product gives depth
+    figures (or a depth_valid_pct of 0) that read as real."""
+    real = lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+    if focal_baseline is not None and not (real(focal_baseline) and focal_baseline > 0):
+        raise EvalError(
+            f"focal_baseline = {focal_baseline!r}: allowed: focal_px * baseline_mm, a finite number > 0, or None "
+            "(no depth figures)"
+        )
+    if not real(doffs):
+        raise EvalError(f"doffs = {doffs!r}: allowed: a finite number of px (cx_right - cx_left)")
+
+
 def disparity_metrics(
     disp_pred: np.ndarray,
     disp_gt: np.ndarray,
@@ -88,9 +105,17 @@ def disparity_metrics(
     disp_gt = np.asarray(disp_gt, dtype=np.float64)
     mask = np.asarray(mask, dtype=bool)
     if disp_pred.shape != disp_gt.shape or mask.shape != disp_gt.shape:
-        raise ValueError(f"shapes differ: prediction {disp_pred.shape}, label {disp_gt.shape}, mask {mask.shape}")
-    if np.any(mask & ~np.isfinite(disp_gt)):
-        raise ValueError("the mask holds pixels without a finite label")
+        raise EvalError(
+            f"shapes differ: prediction {disp_pred.shape}, label {disp_gt.shape}, mask {mask.shape}; allowed: one shape"
+        )
+    unlabelled = mask & ~np.isfinite(disp_gt)
+    if unlabelled.any():
+        first = tuple(int(v) for v in np.argwhere(unlabelled)[0])
+        raise EvalError(
+            f"the mask holds {int(unlabelled.sum())} pixels without a finite label (first at {first}: "
+            f"{disp_gt[first]}); allowed: a mask inside the finite labels (label_masks gives such masks)"
+        )
+    check_depth_terms(focal_baseline, doffs)
     bad = [f"bad_{t:g}_pct" for t in BAD_THRESHOLDS_PX]
     keys = ["pixels", "density_pct", "mae_px", "rmse_px", "bias_px", *bad, "d1_pct"]
     n = int(mask.sum())
@@ -121,7 +146,9 @@ def disparity_metrics(
 
 
 def depth_metrics(pred: np.ndarray, gt: np.ndarray, focal_baseline: float, doffs: float) -> dict[str, float | None]:
-    """Depth errors in mm of flat arrays of predicted and true disparities (px), through ``Z = f b / (d + doffs)``."""
+    """Depth errors in mm of flat arrays of predicted and true disparities (px), through ``Z = f b / (d + doffs)``
+    (``focal_baseline`` and ``doffs`` checked by :func:`check_depth_terms`)."""
+    check_depth_terms(focal_baseline, doffs)
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     ok = (pred + doffs > 0) & (gt + doffs > 0)
@@ -138,6 +165,17 @@ def depth_metrics(pred: np.ndarray, gt: np.ndarray, focal_baseline: float, doffs
 
 
 # --------------------------------------------------------------------------------- reconstruction
+def check_views(left: np.ndarray, right: np.ndarray, disp_left: np.ndarray, disp_right: np.ndarray | None) -> None:
+    """One :class:`EvalError` line unless both images are (H, W) grey and both disparities (H, W) of that size:
+    a colour image or a prediction of another size failed deep in the warp (a ValueError, an IndexError)."""
+    shapes = {"left": np.shape(left), "right": np.shape(right), "disparity": np.shape(disp_left)}
+    if disp_right is not None:
+        shapes["right disparity"] = np.shape(disp_right)
+    if len(shapes["left"]) != 2 or len(set(shapes.values())) > 1:
+        given = ", ".join(f"{name} {shape}" for name, shape in shapes.items())
+        raise EvalError(f"reconstruction scores: {given}; allowed: (H, W) grey images and disparities of one size")
+
+
 def warp_x(image: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sample ``image`` at ``(x + shift(x, y), y)`` with linear interpolation along x.
 
@@ -148,9 +186,11 @@ def warp_x(image: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray
     Returns:
         The warped (H, W) float64 image and an (H, W) bool mask of pixels that sampled inside the image.
     """
-    image = np.asarray(image, dtype=np.float64)
+    image, shift = np.asarray(image, dtype=np.float64), np.asarray(shift, dtype=np.float64)
+    if image.ndim != 2 or shift.shape != image.shape:
+        raise EvalError(f"warp_x: image {image.shape} and shift {shift.shape}; allowed: one (H, W) shape, grey image")
     height, width = image.shape
-    x = np.arange(width, dtype=np.float64)[None, :] + np.asarray(shift, dtype=np.float64)
+    x = np.arange(width, dtype=np.float64)[None, :] + shift
     inside = np.isfinite(x) & (x >= 0.0) & (x <= width - 1)
     xc = np.clip(np.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0), 0.0, width - 1)
     x0 = np.minimum(np.floor(xc).astype(np.int64), width - 2) if width > 1 else np.zeros_like(xc, dtype=np.int64)
@@ -186,6 +226,7 @@ def reconstruction_scores(
     """
     from scipy.ndimage import binary_erosion
 
+    check_views(left, right, disp_left, disp_right)
     left255 = np.asarray(left, dtype=np.float64) * 255.0
     right255 = np.asarray(right, dtype=np.float64) * 255.0
     out: dict[str, float | None] = {}
@@ -242,6 +283,12 @@ def score_sample(
         disp_gt = np.where(np.isfinite(disp_gt), disp_gt, np.inf)
         if masks is None:
             masks = label_masks(disp_gt)
+        if not isinstance(masks, Mapping) or "all" not in masks:
+            given = sorted(masks) if isinstance(masks, Mapping) else type(masks).__name__
+            raise EvalError(
+                f"masks = {given}: no 'all' mask (every labelled pixel), on which KITTI 2012 Out-All is scored; "
+                "allowed: a mapping {name: (H, W) bool} holding 'all' (sdmnet.data.masks.label_masks gives it)"
+            )
         for name, mask in masks.items():
             result["masks"][name] = disparity_metrics(
                 disp_pred, disp_gt, mask, focal_baseline=focal_baseline, doffs=doffs
@@ -286,6 +333,8 @@ def mean_scores(samples: Sequence[Mapping]) -> dict:
 __all__ = [
     "BAD_THRESHOLDS_PX",
     "DEFINITIONS",
+    "check_depth_terms",
+    "check_views",
     "depth_metrics",
     "disparity_metrics",
     "fill_invalid",

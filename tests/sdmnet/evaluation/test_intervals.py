@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
+from phantom.common.config import ConfigError
 from sdmnet.evaluation.intervals import (
     Bootstrap,
     bootstrap_interval,
@@ -107,3 +110,22 @@ def test_flat_map_check_flags_a_method_the_flat_map_matches() -> None:
     assert pooled["mae_minus_flat_px"]["mean"] == pytest.approx(-0.75) and pooled["near_flat"]
     # Data without a vessel mask (KITTI, Middlebury): no check.
     assert flat_map_check([vessel_scores([1.0, 1.0], [None, None])], boot) is None
+
+
+def test_bootstrap_settings_are_checked_before_any_draw() -> None:
+    """``level=95`` meant 95 %, ``resamples=2.5`` and ``seed=-1`` failed inside numpy: one ConfigError line each."""
+    cases = [
+        ({"level": 95}, "bootstrap level = 95: allowed: a fraction in (0, 1), e.g. 0.95 for a 95 % interval"),
+        ({"level": float("nan")}, "bootstrap level = nan: allowed: a fraction in (0, 1)"),
+        ({"resamples": 2.5}, "bootstrap resamples = 2.5: allowed: an integer >= 1"),
+        ({"resamples": 0}, "bootstrap resamples = 0: allowed: an integer >= 1"),
+        ({"seed": -1}, "bootstrap seed = -1: allowed: an integer >= 0"),
+        ({"seed": 1.5}, "bootstrap seed = 1.5: allowed: an integer >= 0"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            Bootstrap(**kwargs)
+    wide = bootstrap_interval(np.arange(20.0), Bootstrap(resamples=400, seed=0, level=0.99))
+    narrow = bootstrap_interval(np.arange(20.0), Bootstrap(resamples=400, seed=0, level=0.5))
+    assert wide["mean"] == narrow["mean"] == pytest.approx(9.5)
+    assert wide["lo"] < narrow["lo"] < 9.5 < narrow["hi"] < wide["hi"]

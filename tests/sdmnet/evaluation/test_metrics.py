@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 
 from sdmnet.data.masks import label_masks
+from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.metrics import (
     DEFINITIONS,
     depth_metrics,
@@ -179,3 +181,34 @@ def test_bad_input_and_definitions() -> None:
         disparity_metrics(PRED, GT, np.ones(GT.shape, bool))
     m = disparity_metrics(PRED, GT, np.isfinite(GT), focal_baseline=1.0)
     assert set(m) <= set(DEFINITIONS)
+
+
+def test_inputs_the_figures_cannot_mean_anything_for_are_one_eval_error_line() -> None:
+    """Shapes, unlabelled mask pixels, a mask set without ``all``, images of another size or colour, and a depth
+    product that is negative or NaN: each one line naming what was given, never a figure that reads as real."""
+    with pytest.raises(EvalError, match=re.escape("shapes differ: prediction (2, 2), label (2, 3), mask (2, 3)")):
+        disparity_metrics(np.zeros((2, 2)), np.zeros((2, 3)), np.ones((2, 3), bool))
+    holed = GT.copy()
+    holed[1, 1] = np.nan
+    with pytest.raises(
+        EvalError, match=re.escape("the mask holds 2 pixels without a finite label (first at (0, 2): inf)")
+    ):
+        disparity_metrics(PRED, holed, np.ones(GT.shape, bool))
+    for value in (-300.0, float("nan"), 0.0, True):
+        with pytest.raises(EvalError, match=re.escape(f"focal_baseline = {value!r}: allowed: focal_px * baseline_mm")):
+            disparity_metrics(PRED, GT, np.isfinite(GT), focal_baseline=value)
+    with pytest.raises(EvalError, match=re.escape("doffs = nan: allowed: a finite number of px")):
+        depth_metrics(np.ones(3), np.ones(3), 100.0, float("nan"))
+    with pytest.raises(EvalError, match=re.escape("masks = ['vessel']: no 'all' mask (every labelled pixel)")):
+        score_sample(PRED, GT, {"vessel": label_masks(GT, vessel=VESSEL)["vessel"]})
+    vessel_too = score_sample(PRED, GT, {"all": np.isfinite(GT), "vessel": label_masks(GT, vessel=VESSEL)["vessel"]})
+    assert vessel_too["masks"]["vessel"]["mae_px"] == pytest.approx(4.5 / 2)  # pixels (0, 1) and (1, 1)
+    image = np.linspace(0.0, 1.0, 24).reshape(4, 6)
+    message = "reconstruction scores: left (4, 6), right (4, 6), disparity (4, 5); allowed: (H, W) grey images"
+    with pytest.raises(EvalError, match=re.escape(message)):
+        score_sample(np.ones((4, 5)), None, left=image, right=image)
+    colour = np.repeat(image[..., None], 3, axis=2)
+    with pytest.raises(EvalError, match=re.escape("reconstruction scores: left (4, 6, 3), right (4, 6, 3)")):
+        reconstruction_scores(colour, colour, np.ones((4, 6)))
+    with pytest.raises(EvalError, match=re.escape("warp_x: image (4, 6) and shift (4, 5)")):
+        warp_x(image, np.zeros((4, 5)))
