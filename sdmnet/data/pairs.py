@@ -100,10 +100,30 @@ def detect_format(root: str | Path) -> str:
     )
 
 
+def check_split(split: object) -> str:
+    """``split`` if it is a str, else one :class:`ReaderError` line: a number failed inside the path joins, and
+    None was looked for as a folder named 'None'."""
+    if not isinstance(split, str):
+        raise ReaderError(
+            f"split = {split!r}: allowed: a split name such as 'test' (a str: train, val, test or a folder name), "
+            "or '' for the whole folder"
+        )
+    return split
+
+
+def check_switches(**switches: object) -> None:
+    """Refuse a switch of :func:`find_pairs` that is not a bool (one :class:`ReaderError` line): ``whole="no"`` is
+    truthy and would read the splits of a folder together."""
+    for key, value in switches.items():
+        if not isinstance(value, bool):
+            raise ReaderError(f"{key} = {value!r}: allowed: True or False")
+
+
 def split_dir(root: str | Path, split: str) -> Path:
     """The folder of ``split`` under ``root`` (``test`` also finds KITTI's ``testing``); ``root`` if none (a folder
     without splits is read whole, :func:`find_pairs`)."""
     root = as_path(root, "root")
+    check_split(split)
     for name in SPLIT_ALIASES.get(split, (split,)):
         if name and (root / name).is_dir():
             return root / name
@@ -203,6 +223,8 @@ def find_pairs(
         ReaderError: no folder, an unknown layout, or no pair found (one line naming the folder).
         FormatError: without ``skip_bad``, the first bad pair (one line naming the file).
     """
+    check_split(split)
+    check_switches(skip_bad=skip_bad, labels=labels, whole=whole, skip_hint=skip_hint)
     if (left is None) != (right is None):
         raise ReaderError("give both --left and --right (two folders of images matched by file name)")
     problems: list[str] = []

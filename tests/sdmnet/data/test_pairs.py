@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -311,3 +312,18 @@ def test_an_unfinished_dataset_says_so(tmp_path: Path, caplog) -> None:
     assert "the dataset is unfinished: 2 of the 3 planned 'train' samples are there" in caplog.text
     with pytest.raises(ReaderError, match="no 'test' sample yet, of 1 planned: the dataset is unfinished"):
         find_pairs(tmp_path / "d", "test")
+
+
+def test_a_split_that_is_no_name_or_a_switch_that_is_no_bool_is_one_line(tmp_path: Path) -> None:
+    """``find_pairs(data, 1)`` was a TypeError in the path join and ``split=None`` looked for a folder 'None';
+    ``whole="no"`` is truthy and would have read the splits together."""
+    write_ours_dataset(tmp_path / "d")
+    for split in (1, None, Path("test")):
+        message = f"split = {split!r}: allowed: a split name such as 'test' (a str: train, val, test or a folder"
+        for call in (find_pairs, split_dir):
+            with pytest.raises(ReaderError, match=re.escape(message)):
+                call(tmp_path / "d", split)
+    for key in ("skip_bad", "labels", "whole", "skip_hint"):
+        with pytest.raises(ReaderError, match=re.escape(f"{key} = 'no': allowed: True or False")):
+            find_pairs(tmp_path / "d", "test", **{key: "no"})
+    assert [ref.name for ref in find_pairs(tmp_path / "d", "test", skip_bad=True).pairs] == ["00002", "00003"]
