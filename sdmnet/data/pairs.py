@@ -119,6 +119,26 @@ def check_switches(**switches: object) -> None:
             raise ReaderError(f"{key} = {value!r}: allowed: True or False")
 
 
+def warn_forced_layout(root: Path, fmt: str) -> None:
+    """Log a warning where a layout was named (``--format``, ``fmt``) and ``root`` is detected as another: ours read
+    as Middlebury reads no vessel masks, so the vessel figure went missing without a word. Once per folder and
+    layout in a process (a command lists one folder several times)."""
+    if (root, fmt) in _WARNED_LAYOUTS:
+        return
+    try:
+        detected = detect_format(root)
+    except ReaderError:
+        return
+    if detected == fmt:
+        return
+    _WARNED_LAYOUTS.add((root, fmt))
+    lost = " (its vessel masks are not read, so no vessel figure is scored)" if detected == "veinstereo" else ""
+    log.warning("%s is laid out as %s but is read as %s, as asked%s", root, detected, fmt, lost)
+
+
+_WARNED_LAYOUTS: set[tuple[Path, str]] = set()
+
+
 def split_dir(root: str | Path, split: str) -> Path:
     """The folder of ``split`` under ``root`` (``test`` also finds KITTI's ``testing``); ``root`` if none (a folder
     without splits is read whole, :func:`find_pairs`)."""
@@ -202,7 +222,8 @@ def find_pairs(
         root: the dataset folder (any layout of :mod:`sdmnet.data.layouts`); may be None with ``left`` and ``right``.
         split: ``train``, ``val``, ``test`` (or a folder name under ``root``); a folder without that split is
             read whole.
-        fmt: one of :data:`FORMATS` (the layouts), or None to detect it.
+        fmt: one of :data:`FORMATS` (the layouts), or None to detect it; one that is not the layout detected is
+            read as asked, with a warning naming the folder's own (:func:`warn_forced_layout`).
         left, right: two image folders matched by file name (the ``folders`` layout); ``root`` then only
             supplies ``calib.txt`` and ``disp/`` if given.
         skip_bad: leave out (and log) pairs with a problem instead of stopping at the first; every pair is then
@@ -239,9 +260,11 @@ def find_pairs(
             raise ReaderError("give a dataset folder (--data) or --left and --right")
         root = as_path(root, "root")
         check_folder(root)
+        if fmt and fmt not in LAYOUTS:
+            raise ReaderError(f"{root}: unknown format {fmt!r}; allowed: {', '.join(LAYOUTS)}")
+        if fmt:
+            warn_forced_layout(root, fmt)
         fmt = fmt or detect_format(root)
-        if fmt not in LAYOUTS:
-            raise ReaderError(f"{root}: unknown format '{fmt}'; allowed: {', '.join(LAYOUTS)}")
         layout = LAYOUTS[fmt]
         root = layout.dataset_root(root)
         folder = split_dir(root, split)

@@ -327,3 +327,20 @@ def test_a_split_that_is_no_name_or_a_switch_that_is_no_bool_is_one_line(tmp_pat
         with pytest.raises(ReaderError, match=re.escape(f"{key} = 'no': allowed: True or False")):
             find_pairs(tmp_path / "d", "test", **{key: "no"})
     assert [ref.name for ref in find_pairs(tmp_path / "d", "test", skip_bad=True).pairs] == ["00002", "00003"]
+
+
+def test_a_layout_named_against_the_folders_own_says_what_is_not_read(tmp_path: Path, caplog) -> None:
+    """Our dataset read as Middlebury has no vessel masks, so the vessel figure went missing without a word."""
+    write_ours_dataset(tmp_path / "d")
+    forced = find_pairs(tmp_path / "d", "test", "middlebury2014")
+    assert forced.fmt == "middlebury2014" and "vessel" not in forced.pairs[0].load().masks
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert warned == [
+        f"{tmp_path / 'd'} is laid out as veinstereo but is read as middlebury2014, as asked (its vessel masks are "
+        "not read, so no vessel figure is scored)"
+    ]
+    caplog.clear()
+    find_pairs(tmp_path / "d", "val", "middlebury2014")  # once per folder and layout
+    assert not caplog.records
+    own = find_pairs(tmp_path / "d", "test", "veinstereo")
+    assert "vessel" in own.pairs[0].load().masks and not caplog.records
