@@ -190,7 +190,7 @@ def as_method(
         try:
             parse_spec(method)
         except EvalError:
-            if Path(method).is_dir():  # a plain folder name: a prediction folder
+            if Path(method).exists():  # a plain path: a prediction folder (a file or run folder says what to give)
                 return PredictionFolder(method, name)
             raise
         return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name, inference=inference)

@@ -47,6 +47,7 @@ from sdmnet.evaluation.methods import EvalError, check_span
 from sdmnet.evaluation.uncertainty import check_spread
 
 SUFFIXES = (".pfm", ".png", ".npy")
+SUFFIX_FORMS = ".pfm (px), .png (KITTI uint16, disparity x 256) or .npy (an (H, W) float array in px)"
 FORMS = "NAME/disp0.pfm, NAME.pfm, NAME.png (KITTI uint16 / 256) or NAME.npy"
 TIMINGS_FILE = "timings.json"
 UNCERTAINTY_FILE = "unc0.pfm"
@@ -97,6 +98,8 @@ def read_prediction(path: str | Path, *, disparity: bool = True) -> np.ndarray:
     or x 256 fixed point scored an MAE of thousands of px without a word)."""
     path = Path(path)
     suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:  # np.load took any other file, and said a text file "contains pickled data"
+        raise EvalError(f"{path}: {suffix or 'no suffix'!r} is not a prediction format; allowed: {SUFFIX_FORMS}")
     try:
         if suffix == ".pfm":
             disp = read_pfm(path)
@@ -112,6 +115,20 @@ def read_prediction(path: str | Path, *, disparity: bool = True) -> np.ndarray:
         raise EvalError(f"{path}: a prediction must be an (H, W) disparity map, got {disp.dtype} {disp.shape}")
     disp = np.asarray(disp, dtype=np.float32)
     return check_span(disp, str(path)) if disparity else disp
+
+
+def check_not_a_run(folder: Path) -> None:
+    """One line where a path given as a prediction folder is a file or a training run's folder (``ckpt.pt``): a
+    checkpoint was said to be "not found", and a run folder's ``loss_curve.png`` an extra prediction."""
+    spec = f"'ckpt:{folder}'"
+    if folder.is_file():
+        hint = f"; to score the checkpoint give {spec}" if folder.suffix == ".pt" else ""
+        raise EvalError(f"{folder}: is a file, not a prediction folder{hint}; allowed: a folder of {FORMS}")
+    if (folder / "ckpt.pt").is_file():
+        raise EvalError(
+            f"{folder}: holds ckpt.pt, a training run's folder, not a prediction folder; to score its checkpoint "
+            f"give {spec}"
+        )
 
 
 def _seconds(value: object, where: str) -> float:
@@ -170,6 +187,7 @@ class PredictionFolder:
                 ``DIR/NAME/time*.txt`` where present.
         """
         self.folder = Path(folder)
+        check_not_a_run(self.folder)
         if not self.folder.is_dir():
             raise EvalError(f"{self.folder}: prediction folder not found")
         self.name = name or self.folder.resolve().name
@@ -282,4 +300,13 @@ class PredictionFolder:
         return image
 
 
-__all__ = ["FORMS", "PredictionFolder", "prediction_files", "read_prediction", "read_time_txt", "read_timings_json"]
+__all__ = [
+    "FORMS",
+    "SUFFIX_FORMS",
+    "PredictionFolder",
+    "check_not_a_run",
+    "prediction_files",
+    "read_prediction",
+    "read_time_txt",
+    "read_timings_json",
+]

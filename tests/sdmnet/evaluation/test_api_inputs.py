@@ -110,3 +110,30 @@ def test_a_callable_that_changes_its_inputs_in_place_scores_as_a_clean_one(data:
     assert got["masks"]["all"]["depth_mae_mm"] == want["masks"]["all"]["depth_mae_mm"]
     assert want["masks"]["all"]["mae_px"] == pytest.approx(0.25, abs=1e-5)
     assert 0.5 < want["reconstruction"]["ssim"] <= 1.0
+
+
+def test_a_checkpoint_or_run_folder_given_as_predictions_says_to_give_ckpt(data: Path, tmp_path: Path) -> None:
+    """A Path is read as a prediction folder: an existing ckpt.pt was "not found", a run folder's loss curve an
+    "extra prediction"; both now say to give ``ckpt:RUN``. A file of another suffix says which ones are read."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "ckpt.pt").write_bytes(b"not read")
+    (run / "loss_curve.png").write_bytes(b"not read")
+    checkpoint = f"{run / 'ckpt.pt'}: is a file, not a prediction folder; to score the checkpoint give "
+    cases = [
+        (run / "ckpt.pt", checkpoint + f"'ckpt:{run / 'ckpt.pt'}'; allowed: a folder of NAME/disp0.pfm"),
+        (str(run / "ckpt.pt"), checkpoint + f"'ckpt:{run / 'ckpt.pt'}'"),
+        (run, f"{run}: holds ckpt.pt, a training run's folder, not a prediction folder; to score its checkpoint "),
+        (str(run), f"give 'ckpt:{run}'"),
+        (f"predictions:{run}", f"give 'ckpt:{run}'"),
+    ]
+    for method, message in cases:
+        with pytest.raises(EvalError, match=re.escape(message)):
+            evaluate(data, method, tmp_path / "out")
+        assert not (tmp_path / "out").exists()
+    (tmp_path / "x.txt").write_text("1 2 3\n")
+    message = f"{tmp_path / 'x.txt'}: '.txt' is not a prediction format; allowed: .pfm (px), .png (KITTI uint16, "
+    with pytest.raises(EvalError, match=re.escape(message)):
+        read_prediction(tmp_path / "x.txt")
+    with pytest.raises(EvalError, match=re.escape("'no suffix' is not a prediction format")):
+        read_prediction(tmp_path / "x")
