@@ -36,6 +36,7 @@ from __future__ import annotations
 import copy
 import inspect
 import math
+import re
 import shutil
 import tempfile
 import time
@@ -48,6 +49,7 @@ import numpy as np
 from phantom.common.config import is_count
 from phantom.common.files import check_output_path
 from phantom.common.replace_out import replaced
+from sdmnet.config import INFERENCE_PRECISIONS, INFERENCE_SETTINGS
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
 from sdmnet.evaluation.method_specs import (
@@ -231,7 +233,8 @@ def evaluate(
         error_max: top of the error colour scale in px.
         limit: score only the first ``limit`` samples.
         right_view: run a callable on the mirrored pair too (the right view's reconstruction score).
-        device: torch device of a checkpoint spec.
+        device: torch device of a checkpoint spec. It and the three options below change only checkpoints, but
+            are checked for every method (:func:`check_switches`).
         precision: its inference precision: ``checkpoint`` (the one it was trained at), ``float32``,
             ``bfloat16`` or ``auto`` (``sdmnet.evaluation.inference.load_predictor``).
         border_fill: its border fill: ``checkpoint`` (the run's ``model.border_fill``), ``off`` or ``row``.
@@ -245,10 +248,10 @@ def evaluate(
         SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
-    check_switches(right_view=right_view, allow_seen=allow_seen, device=device)
+    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
+    check_switches(right_view=right_view, allow_seen=allow_seen, device=device, **inference)
     if name is not None:
         check_method_name(str(name), "name")
-    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "device": device, "right_view": right_view}
     scoring = {"fmt": fmt, "error_max": error_max, "limit": limit, "allow_seen": allow_seen}
     if out is not None:  # checked with the other arguments; filled afresh as the command fills its --out
@@ -295,7 +298,8 @@ def compare(
         ``{method name: its metrics.json document}``.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
-    check_switches(right_view=right_view, allow_seen=allow_seen, device=device)
+    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
+    check_switches(right_view=right_view, allow_seen=allow_seen, device=device, **inference)
     if out is None:
         raise EvalError("out: compare needs an output folder")
     if methods is None or isinstance(methods, str | Path) or not isinstance(methods, Mapping | Sequence):
@@ -309,7 +313,6 @@ def compare(
             raise EvalError(f"methods: key {name!r} is not a name; allowed: str keys, each naming one method")
         if name is not None:
             check_method_name(name)
-    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out, "device": device, "right_view": right_view}
     makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, inference=inference, **options)) for n, m in items]
     with replaced(out, "sdmnet compare"):  # as the command fills its --out (SGBM's tuned parameters included)
@@ -348,12 +351,21 @@ def check_flags(**flags: Any) -> None:
             raise EvalError(f"{key} = {value!r}: allowed: True or False")
 
 
-def check_switches(*, right_view: Any, allow_seen: Any, device: Any) -> None:
-    """The switches of :func:`evaluate` and :func:`compare`: two bools (:func:`check_flags`) and the device's name,
-    a str (checked in full where a checkpoint is loaded)."""
+def check_switches(*, right_view: Any, allow_seen: Any, device: Any, **inference: Any) -> None:
+    """The switches of :func:`evaluate` and :func:`compare`: two bools (:func:`check_flags`), the device's name and
+    the checkpoint inference options (``precision``, ``border_fill``, ``view_fusion``), one :class:`EvalError` line.
+
+    The device and options are checked for every method, before any is made: they only change a checkpoint, but a
+    comparison may hold one beside a callable, and ``device='gpu'`` or ``precision='fp16'`` given with a callable
+    alone was taken without a word. Whether CUDA is there is checked where a checkpoint loads.
+    """
     check_flags(right_view=right_view, allow_seen=allow_seen)
-    if not isinstance(device, str):
+    if not isinstance(device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", device):
         raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
+    allowed = {"precision": INFERENCE_PRECISIONS, **{k: ("checkpoint", *v) for k, v in INFERENCE_SETTINGS.items()}}
+    for key, value in inference.items():
+        if not isinstance(value, str) or value not in allowed[key]:
+            raise EvalError(f"{key} = {value!r}: allowed: {', '.join(allowed[key])}")
 
 
 def _tunes(method: Any) -> bool:

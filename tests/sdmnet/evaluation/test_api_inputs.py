@@ -12,7 +12,7 @@ import pytest
 from stereo_fixtures import write_ours_dataset
 
 from render.formats import read_pfm, write_pfm
-from sdmnet.api import evaluate
+from sdmnet.api import compare, evaluate
 from sdmnet.evaluation.methods import EvalError
 from sdmnet.evaluation.prediction_folder import read_prediction
 
@@ -137,3 +137,33 @@ def test_a_checkpoint_or_run_folder_given_as_predictions_says_to_give_ckpt(data:
         read_prediction(tmp_path / "x.txt")
     with pytest.raises(EvalError, match=re.escape("'no suffix' is not a prediction format")):
         read_prediction(tmp_path / "x")
+
+
+def test_inference_options_are_checked_for_every_method(data: Path, tmp_path: Path) -> None:
+    """``precision='fp16'``, ``border_fill='yes'`` and ``device='gpu'`` were checked only where a checkpoint loads,
+    so a callable alone took them without a word; they are refused for any method, before anything is written."""
+
+    def flat(left: np.ndarray, right: np.ndarray, calib: object) -> np.ndarray:
+        return np.full(left.shape, 7.0, np.float32)
+
+    cases = [
+        ({"precision": "fp16"}, "precision = 'fp16': allowed: checkpoint, float32, bfloat16, auto"),
+        ({"border_fill": "yes"}, "border_fill = 'yes': allowed: checkpoint, off, row"),
+        ({"view_fusion": True}, "view_fusion = True: allowed: checkpoint, off, mean"),
+        ({"device": "gpu"}, "device = 'gpu': allowed: cpu, cuda, cuda:N (a str)"),
+        ({"device": "cuda:x"}, "device = 'cuda:x': allowed: cpu, cuda, cuda:N (a str)"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(EvalError, match=re.escape(message)):
+            evaluate(data, flat, tmp_path / "out", **kwargs)
+        with pytest.raises(EvalError, match=re.escape(message)):
+            compare(data, {"flat": flat}, tmp_path / "out", **kwargs)
+        assert not (tmp_path / "out").exists()
+    doc = evaluate(data, flat, tmp_path / "out", precision="float32", border_fill="row", view_fusion="off")
+    assert doc["mean"]["masks"]["all"]["bias_px"] == pytest.approx(7.0 - float(np.mean(_test_labels(data))), rel=1e-6)
+
+
+def _test_labels(data: Path) -> np.ndarray:
+    """Every finite label of the test split, one flat array (the split's two samples are of one size)."""
+    labels = [read_pfm(data / "test" / name / "disp0.pfm") for name in ("00001", "00002")]
+    return np.concatenate([label[np.isfinite(label)] for label in labels])
