@@ -27,6 +27,7 @@ Every calibration read here is checked the way ``sdmnet predict`` checks it: val
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -81,6 +82,22 @@ class EvalSample:
     vessel: np.ndarray | None = None
     path: Path = Path(".")
     fmt: str = "veinstereo"
+
+
+def eval_samples(samples: object, where: str) -> list[EvalSample]:
+    """``samples`` as a list of :class:`EvalSample`, or one :class:`ReaderError` line naming the first that is not
+    one (a ``render.formats.Sample``, whose views are ``im0``/``im1``, failed with AttributeError 'disp')."""
+    if samples is None or isinstance(samples, str | Path | EvalSample) or not isinstance(samples, Iterable):
+        raise ReaderError(f"{where}: samples = {samples!r}: allowed: a sequence of EvalSample")
+    listed = list(samples)
+    for i, sample in enumerate(listed):
+        if not isinstance(sample, EvalSample):
+            kind = f"{type(sample).__module__}.{type(sample).__qualname__}"
+            raise ReaderError(
+                f"{where}: samples[{i}] is a {kind}; allowed: sdmnet.data.readers.EvalSample, as "
+                "find_pairs(data, 'val').pairs[k].load() or sdmnet.data.readers.read_ours(folder) give it"
+            )
+    return listed
 
 
 # ------------------------------------------------------------------------------------------- images
@@ -311,6 +328,7 @@ __all__ = [
     "ReaderError",
     "check_calib_size",
     "check_pair",
+    "eval_samples",
     "read_any_calib",
     "read_grey",
     "read_kitti",

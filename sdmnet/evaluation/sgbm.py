@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from phantom.common.config import ConfigError, from_table, to_dict
 from phantom.common.files import atomic_write_json
+from sdmnet.data.readers import EvalSample, eval_samples
 from sdmnet.evaluation.metrics import disparity_metrics
 from sdmnet.evaluation.stereo_confidence import ConfidentSGBM
 from sdmnet.matching import SGBMMatcher, SGBMParams, search_window
@@ -44,16 +45,20 @@ TUNE_CRITERION = "mean over the validation samples of MAE (px) on all labelled p
 
 
 # -------------------------------------------------------------------------------------------- tuning
-def tune_sgbm(samples: Sequence, grid: Mapping[str, Sequence] | None = None) -> tuple[SGBMParams, list[dict]]:
+def tune_sgbm(
+    samples: Sequence[EvalSample], grid: Mapping[str, Sequence] | None = None
+) -> tuple[SGBMParams, list[dict]]:
     """Pick the grid point with the lowest mean MAE on the samples' ``all`` masks.
 
     Args:
-        samples: :class:`sdmnet.data.readers.EvalSample` objects with labels (the validation split).
+        samples: :class:`sdmnet.data.readers.EvalSample` objects with labels (the validation split; anything else
+            is one line, :func:`sdmnet.data.readers.eval_samples`).
         grid: ``{SGBMParams field: values}``; default :data:`DEFAULT_GRID`.
 
     Returns:
         The best parameters and one row per grid point (the parameters and their mean MAE in px).
     """
+    samples = eval_samples(samples, "sgbm tuning")
     grid = dict(grid or DEFAULT_GRID)
     names = {f.name for f in fields(SGBMParams)}
     for key in grid:

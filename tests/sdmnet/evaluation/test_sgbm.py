@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -11,8 +12,10 @@ import pytest
 from stereo_fixtures import calib_for, textured_pair, write_middlebury, write_ours_dataset
 
 from phantom.common.config import ConfigError
+from render.formats import load_sample
 from sdmnet.cli import main
 from sdmnet.data.pairs import find_pairs
+from sdmnet.data.readers import ReaderError, read_ours
 from sdmnet.evaluation import sgbm
 from sdmnet.evaluation.sgbm import SGBMMatcher, SGBMParams, search_window, tune_sgbm
 
@@ -206,3 +209,21 @@ def test_eval_and_compare_tune_on_val_only_and_store_in_out(tmp_path, tuner_log)
     assert len(tuner_log) == 2
     doc = json.loads((cmp_out / "comparison.json").read_text())
     assert doc["methods"]["sgbm"]["config"]["tuning"]["samples"] == [p.name for p in val]
+
+
+def test_tuning_on_anything_but_eval_samples_is_one_line(tmp_path: Path) -> None:
+    """A ``render.formats.Sample`` (views ``im0``/``im1``, label ``disp0``) failed with AttributeError 'disp'."""
+    write_ours_dataset(tmp_path, (0, 2, 1))
+    folder = find_pairs(tmp_path, "val").pairs[1].folder
+    loaded = [find_pairs(tmp_path, "val").pairs[0].load(), load_sample(folder)]
+    message = (
+        "sgbm tuning: samples[1] is a render.formats.sample.Sample; allowed: sdmnet.data.readers.EvalSample, as "
+        "find_pairs(data, 'val').pairs[k].load() or sdmnet.data.readers.read_ours(folder) give it"
+    )
+    with pytest.raises(ReaderError, match=re.escape(message)):
+        tune_sgbm(loaded, {"block_size": (3,)})
+    for given in (None, "val", loaded[0]):
+        with pytest.raises(ReaderError, match=re.escape(f"sgbm tuning: samples = {given!r}: allowed: a sequence")):
+            tune_sgbm(given, {"block_size": (3,)})
+    best, rows = tune_sgbm((s for s in [loaded[0], read_ours(folder)]), {"block_size": (3,)})
+    assert best.block_size == 3 and len(rows) == 1 and 0 < rows[0]["mae_px"] < 2.0
