@@ -15,19 +15,15 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.config import UserError
 from phantom.common.files import given_path
 from render.formats import Calib, first_bad
+from sdmnet.evaluation.errors import EvalError
 from sdmnet.provenance import PairRecord
 
 FIXED_POINT_HINT = (
     "a map in px was expected: is it fixed point? OpenCV's StereoBM/StereoSGBM compute() gives int16 disparity "
     "x 16 (divide by 16.0; its -16 = no match), a KITTI PNG disparity x 256"
 )
-
-
-class EvalError(UserError, ValueError):
-    """Bad input to an evaluation, worded as one line."""
 
 
 class SpanError(EvalError):

@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from sdmnet.data.masks import label_masks
-from sdmnet.evaluation.methods import EvalError
+from sdmnet.evaluation.errors import EvalError
 from sdmnet.evaluation.oracles import REFERENCE_DEFINITIONS, reference_maps
 from sdmnet.matching import fill_invalid
 
