@@ -20,6 +20,9 @@ inference options, ``sgbm``, ``sgbm:PARAMS.json``, ``predictions:DIR``, each opt
 (:class:`~sdmnet.evaluation.prediction_folder.PredictionFolder`, :class:`~sdmnet.evaluation.sgbm.SGBMMatcher`, a
 checkpoint method).
 
+A callable works on copies of the images and calibration. A disparity it returns of the image's width or more
+is refused, naming the pair and pixel: a map in fixed point (OpenCV's int16 x 16), not px.
+
 A plain callable runs twice per pair, on the pair and on the mirrored pair, for the right view's reconstruction
 score (like our methods); ``right_view=False`` runs it once and scores the left view's reconstruction only,
 which is what a prediction folder gets. It is timed in the process, its first pair's call being the warm-up (not

@@ -44,6 +44,9 @@ def test_a_callable_in_opencv_fixed_point_is_refused_naming_the_pair_and_pixel(d
     assert "96 px, the image width (first at row 0, col 0: 96); allowed: |d| < 96 px" in message
     assert "x 16 (divide by 16.0" in message and "\n" not in message
     assert not (tmp_path / "out").exists()
+    write_ours_dataset(tmp_path / "no_val", (0, 0, 2))  # no intervals to calibrate: the scored pair is named
+    with pytest.raises(EvalError, match=re.escape(f"{tmp_path / 'no_val' / 'test' / '00000'}: disparity of x16")):
+        evaluate(tmp_path / "no_val", x16, tmp_path / "out", right_view=False)
 
     def opencv(left: np.ndarray, right: np.ndarray, calib: object) -> np.ndarray:
         matcher = cv2.StereoSGBM_create(minDisparity=0, numDisparities=16, blockSize=5)
