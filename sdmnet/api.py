@@ -20,6 +20,9 @@ inference options, ``sgbm``, ``sgbm:PARAMS.json``, ``predictions:DIR``, each opt
 (:class:`~sdmnet.evaluation.prediction_folder.PredictionFolder`, :class:`~sdmnet.evaluation.sgbm.SGBMMatcher`, a
 checkpoint method).
 
+A callable works on copies of the images and calibration. A disparity it returns of the image's width or more
+is refused, naming the pair and pixel: a map in fixed point (OpenCV's int16 x 16), not px.
+
 A plain callable runs twice per pair, on the pair and on the mirrored pair, for the right view's reconstruction
 score (like our methods); ``right_view=False`` runs it once and scores the left view's reconstruction only,
 which is what a prediction folder gets. It is timed in the process, its first pair's call being the warm-up (not
@@ -33,8 +36,10 @@ your own may take part in that check: give it a ``training_pairs`` attribute, a 
 
 from __future__ import annotations
 
+import copy
 import inspect
 import math
+import re
 import shutil
 import tempfile
 import time
@@ -47,6 +52,7 @@ import numpy as np
 from phantom.common.config import is_count
 from phantom.common.files import check_output_path
 from phantom.common.replace_out import replaced
+from sdmnet.config import INFERENCE_PRECISIONS, INFERENCE_SETTINGS
 from sdmnet.data.readers import EvalSample
 from sdmnet.evaluation.compare import compare as compare_methods
 from sdmnet.evaluation.method_specs import (
@@ -57,7 +63,7 @@ from sdmnet.evaluation.method_specs import (
     method_from_spec,
     parse_spec,
 )
-from sdmnet.evaluation.methods import EvalError, predict_views
+from sdmnet.evaluation.methods import EvalError, check_span, naming_pair, predict_views
 from sdmnet.evaluation.prediction_folder import PredictionFolder
 from sdmnet.evaluation.run import evaluate as evaluate_method
 from sdmnet.evaluation.uncertainty import check_spread
@@ -123,22 +129,28 @@ class CallableMethod:
     def predict_uncertain(
         self, left: np.ndarray, right: np.ndarray, calib: Any = None
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The callable's disparity and, when it returned ``(disparity, uncertainty)``, ``{"uncertainty": map}``."""
-        out = self.predict(left, right, calib)
+        """The callable's disparity and, when it returned ``(disparity, uncertainty)``, ``{"uncertainty": map}``.
+
+        The callable gets copies of the images and the calibration: one that normalises its inputs in place would
+        otherwise change the images the reconstruction score (SSIM, L1) and the figures read afterwards.
+        """
+        out = self.predict(np.array(left, copy=True), np.array(right, copy=True), copy.deepcopy(calib))
         if isinstance(out, tuple):
             if len(out) != 2:
                 allowed = "disparity or (disparity, uncertainty)"
                 raise EvalError(f"{self.name} returned {len(out)} values; allowed: {allowed}")
-            disp, spread = self._as_map(out[0], "disparity"), self._as_map(out[1], "uncertainty")
+            disp, spread = self._as_map(out[0], "disparity", left.shape), self._as_map(out[1], "uncertainty")
             if spread.shape == disp.shape:  # a map of another shape is refused, by name, where the maps are read
                 check_spread(spread, disp, f"{self.name} (its returned uncertainty)", EvalError)
             return disp, {"uncertainty": spread}
-        return self._as_map(out, "disparity"), {}
+        return self._as_map(out, "disparity", left.shape), {}
 
-    def _as_map(self, value: Any, what: str) -> np.ndarray:
-        """``value`` as float32, or one line where it is not a map of real numbers (text, objects, complex, bool).
+    def _as_map(self, value: Any, what: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
+        """``value`` as float32, or one line where it is not a map of real numbers (text, objects, complex, bool),
+        or, for a disparity of the images' ``shape``, where it reaches their width (:func:`check_span`).
 
-        Complex values would lose their imaginary part and booleans read as 0 / 1 px without a word.
+        Complex values would lose their imaginary part and booleans read as 0 / 1 px without a word; an integer map
+        is taken (integer disparities are disparities), but OpenCV's int16 x 16 output fails the width check.
         """
         try:
             array = np.asarray(value)
@@ -148,13 +160,18 @@ class CallableMethod:
             raise EvalError(
                 f"{self.name} returned a {what} of dtype {array.dtype}; allowed: real numbers (float or integer)"
             )
-        return array.astype(np.float32)
+        disp = array.astype(np.float32)
+        if shape is not None and disp.shape == tuple(shape):  # another shape is refused where the maps are read
+            check_span(disp, f"{what} of {self.name} ({array.dtype})")
+        return disp
 
     def predict_sample(self, sample: EvalSample) -> tuple[np.ndarray, np.ndarray | None, float, dict]:
         """Both views' disparities (the right one None with ``right_view=False``), the seconds they took and the
         left view's uncertainty map, if the callable gave one."""
         start = time.perf_counter()
-        d_left, d_right, maps = predict_views(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
+        with naming_pair(sample.path):
+            views = predict_views(self, sample.left, sample.right, sample.calib, right_view=self.right_view)
+        d_left, d_right, maps = views
         return d_left, d_right, time.perf_counter() - start, maps
 
 
@@ -178,7 +195,7 @@ def as_method(
         try:
             parse_spec(method)
         except EvalError:
-            if Path(method).is_dir():  # a plain folder name: a prediction folder
+            if Path(method).exists():  # a plain path: a prediction folder (a file or run folder says what to give)
                 return PredictionFolder(method, name)
             raise
         return method_from_spec(method, data=data, fmt=fmt, out=out, device=device, name=name, inference=inference)
@@ -219,7 +236,8 @@ def evaluate(
         error_max: top of the error colour scale in px.
         limit: score only the first ``limit`` samples.
         right_view: run a callable on the mirrored pair too (the right view's reconstruction score).
-        device: torch device of a checkpoint spec.
+        device: torch device of a checkpoint spec. It and the three options below change only checkpoints, but
+            are checked for every method (:func:`check_switches`).
         precision: its inference precision: ``checkpoint`` (the one it was trained at), ``float32``,
             ``bfloat16`` or ``auto`` (``sdmnet.evaluation.inference.load_predictor``).
         border_fill: its border fill: ``checkpoint`` (the run's ``model.border_fill``), ``off`` or ``row``.
@@ -233,10 +251,10 @@ def evaluate(
         SeenError: without ``allow_seen``, a checkpoint trained on a scored pair or scores a folder read whole.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
-    check_switches(right_view=right_view, allow_seen=allow_seen, device=device)
+    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
+    check_switches(right_view=right_view, allow_seen=allow_seen, device=device, **inference)
     if name is not None:
         check_method_name(str(name), "name")
-    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "device": device, "right_view": right_view}
     scoring = {"fmt": fmt, "error_max": error_max, "limit": limit, "allow_seen": allow_seen}
     if out is not None:  # checked with the other arguments; filled afresh as the command fills its --out
@@ -283,7 +301,8 @@ def compare(
         ``{method name: its metrics.json document}``.
     """
     check_arguments(dataset, out, split=split, limit=limit, error_max=error_max)
-    check_switches(right_view=right_view, allow_seen=allow_seen, device=device)
+    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
+    check_switches(right_view=right_view, allow_seen=allow_seen, device=device, **inference)
     if out is None:
         raise EvalError("out: compare needs an output folder")
     if methods is None or isinstance(methods, str | Path) or not isinstance(methods, Mapping | Sequence):
@@ -297,7 +316,6 @@ def compare(
             raise EvalError(f"methods: key {name!r} is not a name; allowed: str keys, each naming one method")
         if name is not None:
             check_method_name(name)
-    inference = {"precision": precision, "border_fill": border_fill, "view_fusion": view_fusion}
     options = {"data": dataset, "fmt": fmt, "out": out, "device": device, "right_view": right_view}
     makers = [(_tunes(m), lambda m=m, n=n: as_method(m, n, inference=inference, **options)) for n, m in items]
     with replaced(out, "sdmnet compare"):  # as the command fills its --out (SGBM's tuned parameters included)
@@ -336,12 +354,21 @@ def check_flags(**flags: Any) -> None:
             raise EvalError(f"{key} = {value!r}: allowed: True or False")
 
 
-def check_switches(*, right_view: Any, allow_seen: Any, device: Any) -> None:
-    """The switches of :func:`evaluate` and :func:`compare`: two bools (:func:`check_flags`) and the device's name,
-    a str (checked in full where a checkpoint is loaded)."""
+def check_switches(*, right_view: Any, allow_seen: Any, device: Any, **inference: Any) -> None:
+    """The switches of :func:`evaluate` and :func:`compare`: two bools (:func:`check_flags`), the device's name and
+    the checkpoint inference options (``precision``, ``border_fill``, ``view_fusion``), one :class:`EvalError` line.
+
+    The device and options are checked for every method, before any is made: they only change a checkpoint, but a
+    comparison may hold one beside a callable, and ``device='gpu'`` or ``precision='fp16'`` given with a callable
+    alone was taken without a word. Whether CUDA is there is checked where a checkpoint loads.
+    """
     check_flags(right_view=right_view, allow_seen=allow_seen)
-    if not isinstance(device, str):
+    if not isinstance(device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", device):
         raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
+    allowed = {"precision": INFERENCE_PRECISIONS, **{k: ("checkpoint", *v) for k, v in INFERENCE_SETTINGS.items()}}
+    for key, value in inference.items():
+        if not isinstance(value, str) or value not in allowed[key]:
+            raise EvalError(f"{key} = {value!r}: allowed: {', '.join(allowed[key])}")
 
 
 def _tunes(method: Any) -> bool:

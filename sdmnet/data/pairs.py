@@ -100,10 +100,50 @@ def detect_format(root: str | Path) -> str:
     )
 
 
+def check_split(split: object) -> str:
+    """``split`` if it is a str, else one :class:`ReaderError` line: a number failed inside the path joins, and
+    None was looked for as a folder named 'None'."""
+    if not isinstance(split, str):
+        raise ReaderError(
+            f"split = {split!r}: allowed: a split name such as 'test' (a str: train, val, test or a folder name), "
+            "or '' for the whole folder"
+        )
+    return split
+
+
+def check_switches(**switches: object) -> None:
+    """Refuse a switch of :func:`find_pairs` that is not a bool (one :class:`ReaderError` line): ``whole="no"`` is
+    truthy and would read the splits of a folder together."""
+    for key, value in switches.items():
+        if not isinstance(value, bool):
+            raise ReaderError(f"{key} = {value!r}: allowed: True or False")
+
+
+def warn_forced_layout(root: Path, fmt: str) -> None:
+    """Log a warning where a layout was named (``--format``, ``fmt``) and ``root`` is detected as another: ours read
+    as Middlebury reads no vessel masks, so the vessel figure went missing without a word. Once per folder and
+    layout in a process (a command lists one folder several times)."""
+    if (root, fmt) in _WARNED_LAYOUTS:
+        return
+    try:
+        detected = detect_format(root)
+    except ReaderError:
+        return
+    if detected == fmt:
+        return
+    _WARNED_LAYOUTS.add((root, fmt))
+    lost = " (its vessel masks are not read, so no vessel figure is scored)" if detected == "veinstereo" else ""
+    log.warning("%s is laid out as %s but is read as %s, as asked%s", root, detected, fmt, lost)
+
+
+_WARNED_LAYOUTS: set[tuple[Path, str]] = set()
+
+
 def split_dir(root: str | Path, split: str) -> Path:
     """The folder of ``split`` under ``root`` (``test`` also finds KITTI's ``testing``); ``root`` if none (a folder
     without splits is read whole, :func:`find_pairs`)."""
     root = as_path(root, "root")
+    check_split(split)
     for name in SPLIT_ALIASES.get(split, (split,)):
         if name and (root / name).is_dir():
             return root / name
@@ -182,7 +222,8 @@ def find_pairs(
         root: the dataset folder (any layout of :mod:`sdmnet.data.layouts`); may be None with ``left`` and ``right``.
         split: ``train``, ``val``, ``test`` (or a folder name under ``root``); a folder without that split is
             read whole.
-        fmt: one of :data:`FORMATS` (the layouts), or None to detect it.
+        fmt: one of :data:`FORMATS` (the layouts), or None to detect it; one that is not the layout detected is
+            read as asked, with a warning naming the folder's own (:func:`warn_forced_layout`).
         left, right: two image folders matched by file name (the ``folders`` layout); ``root`` then only
             supplies ``calib.txt`` and ``disp/`` if given.
         skip_bad: leave out (and log) pairs with a problem instead of stopping at the first; every pair is then
@@ -203,6 +244,8 @@ def find_pairs(
         ReaderError: no folder, an unknown layout, or no pair found (one line naming the folder).
         FormatError: without ``skip_bad``, the first bad pair (one line naming the file).
     """
+    check_split(split)
+    check_switches(skip_bad=skip_bad, labels=labels, whole=whole, skip_hint=skip_hint)
     if (left is None) != (right is None):
         raise ReaderError("give both --left and --right (two folders of images matched by file name)")
     problems: list[str] = []
@@ -217,9 +260,11 @@ def find_pairs(
             raise ReaderError("give a dataset folder (--data) or --left and --right")
         root = as_path(root, "root")
         check_folder(root)
+        if fmt and fmt not in LAYOUTS:
+            raise ReaderError(f"{root}: unknown format {fmt!r}; allowed: {', '.join(LAYOUTS)}")
+        if fmt:
+            warn_forced_layout(root, fmt)
         fmt = fmt or detect_format(root)
-        if fmt not in LAYOUTS:
-            raise ReaderError(f"{root}: unknown format '{fmt}'; allowed: {', '.join(LAYOUTS)}")
         layout = LAYOUTS[fmt]
         root = layout.dataset_root(root)
         folder = split_dir(root, split)

@@ -27,7 +27,8 @@ The folder holds only left-view disparities, so the reconstruction scores (SSIM,
 the left view only (``ssim_left``/``l1_left``; ``right_view`` is False in the method's config).
 
 Every problem is one line naming the file: a missing prediction, an extra one (a name that is not a sample of the
-split), two forms for one sample, an unreadable file, a wrong size, a bad timing file.
+split), two forms for one sample, an unreadable file, a wrong size, a disparity of the image's width or more
+(a map in x 16 or x 256 fixed point, not px), a bad timing file.
 """
 
 from __future__ import annotations
@@ -42,10 +43,11 @@ import numpy as np
 from render.formats import FormatError, read_pfm
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.data.readers import EvalSample
-from sdmnet.evaluation.methods import EvalError
+from sdmnet.evaluation.methods import EvalError, check_span
 from sdmnet.evaluation.uncertainty import check_spread
 
 SUFFIXES = (".pfm", ".png", ".npy")
+SUFFIX_FORMS = ".pfm (px), .png (KITTI uint16, disparity x 256) or .npy (an (H, W) float array in px)"
 FORMS = "NAME/disp0.pfm, NAME.pfm, NAME.png (KITTI uint16 / 256) or NAME.npy"
 TIMINGS_FILE = "timings.json"
 UNCERTAINTY_FILE = "unc0.pfm"
@@ -90,9 +92,14 @@ def prediction_files(folder: Path) -> dict[str, Path]:
     return found
 
 
-def read_prediction(path: Path) -> np.ndarray:
-    """One prediction file as (H, W) float32 px, non-finite where there is none; one line if it is unreadable."""
+def read_prediction(path: str | Path, *, disparity: bool = True) -> np.ndarray:
+    """One prediction file as (H, W) float32 px, non-finite where there is none; one line if it is unreadable, or,
+    for a ``disparity`` (not an uncertainty map), if it reaches the map's width (:func:`check_span`: a map in x 16
+    or x 256 fixed point scored an MAE of thousands of px without a word)."""
+    path = Path(path)
     suffix = path.suffix.lower()
+    if suffix not in SUFFIXES:  # np.load took any other file, and said a text file "contains pickled data"
+        raise EvalError(f"{path}: {suffix or 'no suffix'!r} is not a prediction format; allowed: {SUFFIX_FORMS}")
     try:
         if suffix == ".pfm":
             disp = read_pfm(path)
@@ -106,7 +113,22 @@ def read_prediction(path: Path) -> np.ndarray:
         raise EvalError(f"{path}: unreadable prediction ({str(exc).splitlines()[0]})") from None
     if disp.ndim != 2 or not np.issubdtype(disp.dtype, np.number):
         raise EvalError(f"{path}: a prediction must be an (H, W) disparity map, got {disp.dtype} {disp.shape}")
-    return np.asarray(disp, dtype=np.float32)
+    disp = np.asarray(disp, dtype=np.float32)
+    return check_span(disp, str(path)) if disparity else disp
+
+
+def check_not_a_run(folder: Path) -> None:
+    """One line where a path given as a prediction folder is a file or a training run's folder (``ckpt.pt``): a
+    checkpoint was said to be "not found", and a run folder's ``loss_curve.png`` an extra prediction."""
+    spec = f"'ckpt:{folder}'"
+    if folder.is_file():
+        hint = f"; to score the checkpoint give {spec}" if folder.suffix == ".pt" else ""
+        raise EvalError(f"{folder}: is a file, not a prediction folder{hint}; allowed: a folder of {FORMS}")
+    if (folder / "ckpt.pt").is_file():
+        raise EvalError(
+            f"{folder}: holds ckpt.pt, a training run's folder, not a prediction folder; to score its checkpoint "
+            f"give {spec}"
+        )
 
 
 def _seconds(value: object, where: str) -> float:
@@ -165,6 +187,7 @@ class PredictionFolder:
                 ``DIR/NAME/time*.txt`` where present.
         """
         self.folder = Path(folder)
+        check_not_a_run(self.folder)
         if not self.folder.is_dir():
             raise EvalError(f"{self.folder}: prediction folder not found")
         self.name = name or self.folder.resolve().name
@@ -256,7 +279,7 @@ class PredictionFolder:
         unc_path = self._spread_file(path)
         maps = {}
         if unc_path is not None:
-            spread = self._sized(read_prediction(unc_path), unc_path, sample, "uncertainty map")
+            spread = self._sized(read_prediction(unc_path, disparity=False), unc_path, sample, "uncertainty map")
             maps["uncertainty"] = check_spread(spread, disp, unc_path, EvalError)
         return disp, None, self.timings.get(sample.name), maps
 
@@ -277,4 +300,13 @@ class PredictionFolder:
         return image
 
 
-__all__ = ["FORMS", "PredictionFolder", "prediction_files", "read_prediction", "read_time_txt", "read_timings_json"]
+__all__ = [
+    "FORMS",
+    "SUFFIX_FORMS",
+    "PredictionFolder",
+    "check_not_a_run",
+    "prediction_files",
+    "read_prediction",
+    "read_time_txt",
+    "read_timings_json",
+]
