@@ -85,20 +85,28 @@ class EmptyPathError(UserError, ValueError):
     """An empty string given for a path: it would name the working folder, or a bare file in it."""
 
 
+class PathTypeError(UserError, TypeError):
+    """A path argument that is neither a str nor an ``os.PathLike`` (None, a number), as one line."""
+
+
 def empty_path_text(option: str, allowed: str) -> str:
     """The one line of an empty path given for ``option`` (``--out ''``, ``--preset ''``, ``CMP ''``)."""
     return f"{option} '': an empty path names the working folder; allowed: {allowed}"
 
 
-def given_path(path: str | Path, what: str, allowed: str) -> Path:
-    """``path`` as a Path, refusing the empty string (:class:`EmptyPathError`), which ``Path`` reads as ``.``.
+def given_path(path: str | os.PathLike[str], what: str, allowed: str) -> Path:
+    """``path`` as a Path, refusing a value that is not a path and the empty string, which ``Path`` reads as ``.``.
 
     The commands refuse an empty path before they run (``phantom.common.cli.path_arguments``); this is the same
-    line for a caller of the Python API, where ``what`` names the argument (``root``, ``preset``).
+    line for a caller of the Python API, where ``what`` names the argument (``root``, ``preset``). None or a
+    number is :class:`PathTypeError` rather than ``Path``'s TypeError, the empty string :class:`EmptyPathError`.
     """
-    if isinstance(path, str) and not path:
+    text = os.fspath(path) if isinstance(path, str | os.PathLike) else None
+    if not isinstance(text, str):  # bytes paths included: every path of the project is text
+        raise PathTypeError(f"{what} = {path!r}: allowed: {allowed} (a str or os.PathLike)")
+    if not text:
         raise EmptyPathError(empty_path_text(what, allowed))
-    return Path(path)
+    return Path(text)
 
 
 # What a command's ``--out`` names: a folder it writes into, a single file, or a dataset the factory makes or resumes.

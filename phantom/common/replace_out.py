@@ -29,7 +29,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from phantom.common.files import OutputPathError, atomic_write_json
+from phantom.common.files import OutputPathError, atomic_write_json, given_path
 
 log = logging.getLogger("veinstereo")
 
@@ -223,8 +223,9 @@ def finish(aside: Aside, command: str) -> None:
 @contextmanager
 def replaced(out: str | Path, command: str, what: str = "out") -> Iterator[Path]:
     """``with replaced(out, "sdmnet eval"):`` the Python calls' form of what the command line does around a
-    command (:func:`set_aside`, then :func:`finish`, or :func:`restore` on any exception)."""
-    out = Path(out)
+    command (:func:`set_aside`, then :func:`finish`, or :func:`restore` on any exception); ``out`` must be a
+    non-empty path (:func:`given_path`), so that None or ``""`` is one line rather than a TypeError or ``.``."""
+    out = given_path(out, what, "a folder path")
     recover(out, command)
     aside = set_aside(out, command, what=what)
     try:

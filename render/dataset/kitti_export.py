@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.common.files import atomic_write_text
+from phantom.common.files import atomic_write_text, given_path
 from render.formats import read_calib, read_manifest, read_pfm, read_png, write_png
 from render.formats.kitti import DISP_SCALE, disparity_from_kitti, disparity_to_kitti
 
@@ -52,7 +52,8 @@ def export_sample(sample_dir: str | Path, root: str | Path, number: int, *, grey
     Returns:
         the files written.
     """
-    sample_dir, root = Path(sample_dir), Path(root)
+    sample_dir = given_path(sample_dir, "sample_dir", "a sample folder's path")
+    root = given_path(root, "root", "a KITTI split folder's path")
     name = f"{number:06d}_10.png"
     im0, im1 = read_png(sample_dir / "im0.png"), read_png(sample_dir / "im1.png")
     disp0 = read_pfm(sample_dir / "disp0.pfm")
@@ -85,7 +86,7 @@ def export_sample(sample_dir: str | Path, root: str | Path, number: int, *, grey
 
 def export_dataset(dataset_dir: str | Path, *, grey: bool = False) -> list[Path]:
     """Export every finished sample of a dataset folder into ``DIR/kitti/{train,val,test}/``."""
-    dataset_dir = Path(dataset_dir)
+    dataset_dir = given_path(dataset_dir, "dataset_dir", "a dataset folder's path")
     manifest = read_manifest(dataset_dir / "manifest.json")
     written: list[Path] = []
     for entry in manifest["samples"]:

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.config import DatasetError
+from phantom.common.files import given_path
 from render.formats import image_to_float, load_sample, png_text, read_manifest, write_png
 from render.formats.colour import colorize_disparity
 from render.formats.manifest import check_dataset_folder, sample_folder
@@ -127,6 +128,7 @@ def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
 def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLayout:
     """Write the contact sheet of up to ``count`` samples of the dataset ``root`` as a PNG at ``out``."""
     root = check_dataset_folder(root)
+    out = given_path(out, "out", "a .png file path")
     folders = pick_samples(root, count)
     if not folders:
         raise DatasetError(f"{root}: no finished sample to preview")

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from phantom.common.config import DatasetError
-from phantom.common.files import DATASET_FORMAT, SAMPLE_CHECKSUMS_FILE
+from phantom.common.files import DATASET_FORMAT, SAMPLE_CHECKSUMS_FILE, given_path
 
 FORMAT_NAME = DATASET_FORMAT
 FORMAT_VERSION = 1
@@ -51,14 +51,14 @@ def check_dataset_folder(root: str | Path) -> Path:
     """Refuse, in one line, a ``root`` that is not a dataset's root folder; return it as a Path.
 
     What ``validate``, ``preview`` and ``stats`` say when they are pointed at the wrong path, before any other
-    reading: an empty argument (which would name the working folder), a path that is missing or a file, a split
-    folder (``DATA/val``) or a sample folder (``DATA/val/00012``) of a dataset, whose root is what they read, and a
-    folder that holds neither a manifest nor a sample folder.
+    reading: a value that is not a path (None), an empty argument (which would name the working folder), a path
+    that is missing or a file, a split folder (``DATA/val``) or a sample folder (``DATA/val/00012``) of a dataset,
+    whose root is what they read, and a folder that holds neither a manifest nor a sample folder.
     """
     allowed = "allowed: a folder made by vein-factory dataset"
-    if str(root) == "":
+    if isinstance(root, str) and not root:
         raise DatasetError(f"dataset folder '': an empty path; {allowed} (give its path)")
-    root = Path(root)
+    root = given_path(root, "dataset folder", "a folder made by vein-factory dataset")
     if root.is_file():
         raise DatasetError(f"{root}: is a file, not a dataset folder; {allowed}")
     if not root.is_dir():

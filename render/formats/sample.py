@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from phantom.common.files import given_path
 from render.formats.calib import Calib, read_calib, write_calib
 from render.formats.images import (
     FormatError,
@@ -82,8 +83,9 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
 
     Raises:
         FormatError: a missing image or calib file, or a corrupt file, named in one line.
+        PathTypeError: ``path`` is not a path (None, a number); EmptyPathError: it is ``""``.
     """
-    path = Path(path)
+    path = given_path(path, "sample folder", "a sample folder's path")
     if not path.is_dir():
         raise FormatError(f"{path}: not a sample folder")
     raw0 = check_plane(read_png(path / "im0.png"), path / "im0.png")

@@ -517,3 +517,30 @@ def test_an_empty_path_from_the_python_api_is_refused_too(tmp_path, monkeypatch)
     with pytest.raises(EmptyPathError, match=r"^checkpoint '': an empty path"):
         read_checkpoint("")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt"]
+
+
+@pytest.mark.parametrize("value", [None, 5, 2.5, b"data", ["data"]])
+def test_a_path_of_the_wrong_type_from_the_python_api_is_one_line(tmp_path, monkeypatch, value) -> None:
+    """None or a number gave ``Path``'s TypeError from deep inside each call; a bytes path too (every path is text)."""
+    from phantom.common.files import PathTypeError, check_output_path, given_path
+    from phantom.common.replace_out import replaced
+    from render.dataset.factory import generate
+    from sdmnet.config import load_run_config
+
+    monkeypatch.chdir(tmp_path)
+    calls = {
+        "what": lambda: given_path(value, "what", "a folder path"),
+        "preset": lambda: load_run_config(value),
+        "--out": lambda: check_output_path(value),
+        "out": lambda: generate(None, value),  # refused before the spec is read
+    }
+    for name, call in calls.items():
+        with pytest.raises(PathTypeError) as caught:
+            call()
+        assert str(caught.value).startswith(f"{name} = {value!r}: allowed: ")
+        assert str(caught.value).endswith("(a str or os.PathLike)") and "\n" not in str(caught.value)
+    refused = pytest.raises(PathTypeError, match=rf"^out = {re.escape(repr(value))}: allowed: a folder path")
+    with refused, replaced(value, "sdmnet eval"):
+        pass
+    assert list(tmp_path.iterdir()) == []
+    assert given_path(tmp_path, "what", "a folder") == tmp_path and given_path("a/b", "what", "") == Path("a/b")

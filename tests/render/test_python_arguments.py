@@ -110,3 +110,32 @@ def test_an_output_folder_that_cannot_be_one_is_refused_before_the_phantom_or_th
             render_sample("acrylic", "tiny", "test", 1, out)
     assert taken.read_text() == "mine\n"
     assert sorted(p.name for p in sample.iterdir()) == ["checksums.json"]
+
+
+@pytest.mark.parametrize("value", [None, 7])
+def test_a_path_of_the_wrong_type_is_one_line_naming_the_argument(tmp_path, value) -> None:
+    """None or a number gave ``Path``'s TypeError (``load_sample(None)``, ``write_preview(d, None)``, ...)."""
+    from render.dataset.kitti_export import export_dataset, export_sample
+    from render.dataset.preview import write_preview
+    from render.dataset.stats import dataset_stats
+    from render.dataset.validate import validate_dataset
+    from render.formats import load_sample
+
+    data = tmp_path / "ds"
+    generate(make(write_scene(tmp_path), n=1, split=(1, 0, 0)), data, sample_fn=fake_sample, progress=False)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    calls = [
+        ("sample folder", lambda: load_sample(value)),
+        ("dataset folder", lambda: validate_dataset(value)),
+        ("dataset folder", lambda: dataset_stats(value)),
+        ("out", lambda: write_preview(data, value)),
+        ("sample_dir", lambda: export_sample(value, tmp_path / "kitti", 0)),
+        ("root", lambda: export_sample(data / "train" / "00000", value, 0)),
+        ("dataset_dir", lambda: export_dataset(value)),
+    ]
+    for name, call in calls:
+        with pytest.raises(UserError) as caught:
+            call()
+        assert str(caught.value).startswith(f"{name} = {value!r}: allowed: "), caught.value
+        assert str(caught.value).endswith("(a str or os.PathLike)"), caught.value
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
