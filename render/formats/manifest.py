@@ -32,17 +32,25 @@ class ManifestUnreadableError(DatasetError):
     """A manifest that cannot be parsed at all (truncated, garbage, not a manifest): recoverable from samples."""
 
 
-def sha256_file(path: Path) -> str:
+def sha256_file(path: str | Path) -> str:
     """Hex sha256 of a file's bytes."""
     digest = hashlib.sha256()
-    with path.open("rb") as handle:
+    with given_path(path, "path", "a file path").open("rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
 
 
-def checksum_tree(folder: Path) -> dict[str, str]:
-    """sha256 of every file below ``folder``, keyed by its relative POSIX path, sorted."""
+def checksum_tree(folder: str | Path) -> dict[str, str]:
+    """sha256 of every file below ``folder``, keyed by its relative POSIX path, sorted.
+
+    A missing folder, or a file, is a one-line :class:`DatasetError`: it has no files, and an empty record of it
+    would read as a folder that holds nothing.
+    """
+    folder = given_path(folder, "folder", "a folder path")
+    if not folder.is_dir():
+        what = "is a file, not a folder" if folder.exists() else "folder not found"
+        raise DatasetError(f"{folder}: {what}; allowed: an existing folder to checksum")
     files = sorted(p for p in folder.rglob("*") if p.is_file())
     return {p.relative_to(folder).as_posix(): sha256_file(p) for p in files}
 
@@ -112,8 +120,9 @@ def sample_folder(root: Path, entry: dict[str, Any]) -> Path:
     return folder
 
 
-def read_manifest(path: Path) -> dict[str, Any]:
+def read_manifest(path: str | Path) -> dict[str, Any]:
     """Read a manifest (or shard manifest); an unreadable one is a one-line :class:`DatasetError`."""
+    path = given_path(path, "path", "a manifest.json path")
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
@@ -132,7 +141,9 @@ def config_digest(identity: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(identity, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def write_sample_checksums(folder: Path, entry: dict[str, Any], files: dict[str, str], config_sha256: str) -> Path:
+def write_sample_checksums(
+    folder: str | Path, entry: dict[str, Any], files: dict[str, str], config_sha256: str
+) -> Path:
     """Write a sample folder's own record (:data:`SAMPLE_CHECKSUMS`) atomically; call it after every other file.
 
     Args:
@@ -150,11 +161,12 @@ def write_sample_checksums(folder: Path, entry: dict[str, Any], files: dict[str,
         "config_sha256": config_sha256,
         "files": files,
     }
-    return atomic_write_json(folder / SAMPLE_CHECKSUMS, record)
+    return atomic_write_json(given_path(folder, "folder", "a sample folder") / SAMPLE_CHECKSUMS, record)
 
 
-def read_sample_checksums(folder: Path) -> dict[str, Any] | None:
+def read_sample_checksums(folder: str | Path) -> dict[str, Any] | None:
     """A sample folder's own record, or None where it is missing or unreadable (the sample cannot be verified)."""
+    folder = given_path(folder, "folder", "a sample folder")
     try:
         record = json.loads((folder / SAMPLE_CHECKSUMS).read_text())
     except (OSError, ValueError):
@@ -166,8 +178,9 @@ def read_sample_checksums(folder: Path) -> dict[str, Any] | None:
     return record
 
 
-def verify_files(base: Path, files: dict[str, str]) -> str | None:
+def verify_files(base: str | Path, files: dict[str, str]) -> str | None:
     """``None`` if every file (path relative to ``base``: sha256) is there with its checksum, else why not."""
+    base = given_path(base, "base", "a folder path")
     for name, digest in files.items():
         file = base / name
         if not file.is_file():
@@ -177,8 +190,9 @@ def verify_files(base: Path, files: dict[str, str]) -> str | None:
     return None
 
 
-def verify_entry(root: Path, entry: dict[str, Any]) -> str | None:
+def verify_entry(root: str | Path, entry: dict[str, Any]) -> str | None:
     """``None`` if every file a done entry lists is there with its checksum, else why not (one line)."""
+    root = given_path(root, "root", "a dataset folder")
     listed = {f"{entry['path']}/{name}": digest for name, digest in entry.get("files", {}).items()}
     listed.update(entry.get("kitti", {}))  # KITTI copies are listed relative to the dataset root
     return verify_files(root, listed)
