@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.files import atomic_write_text
-from render.formats.images import FormatError
+from render.formats.images import FormatError, read_file_bytes
 
 # -------------------------------------------------------------------------------------------- ranges
 MAX_SIZE_PX = 16384
@@ -197,13 +197,25 @@ def read_calib(path: str | Path) -> Calib:
     A missing required field, a value that is not a number and a value outside :data:`CALIB_LIMITS` (inf and
     nan included) are each a one-line :class:`FormatError` naming the file, the field, the value and the
     allowed range: a calib that reads is one whose depth, search range and JSON records can be computed.
-    ``ndisp`` may be left out (0: no search range given, as for KITTI), but a given one must be >= 1.
+    ``ndisp`` may be left out (0: no search range given, as for KITTI), but a given one must be >= 1. A value
+    that is not a path, a missing file, a folder and a file that is not UTF-8 text (an image, a Latin-1 file) are
+    one line too.
     """
+    raw = read_file_bytes(path)
     path = Path(path)
-    if not path.exists():
-        raise FormatError(f"{path}: file not found")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FormatError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8); allowed: a Middlebury calib.txt"
+        ) from None
+    return parse_calib(text, path)
+
+
+def parse_calib(text: str, path: str | Path) -> Calib:
+    """The :class:`Calib` of the text of a ``calib.txt`` (``path`` names it in messages); see :func:`read_calib`."""
     values: dict[str, str] = {}
-    for line in path.read_text().splitlines():
+    for line in text.splitlines():
         if "=" in line:
             key, value = line.split("=", 1)
             values[key.strip()] = value.strip()

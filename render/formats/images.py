@@ -21,7 +21,7 @@ class FormatError(UserError, ValueError):
     """A file that does not follow the dataset format, worded as one line naming the file."""
 
 
-def _read_bytes(path: object) -> bytes:
+def read_file_bytes(path: object) -> bytes:
     """The bytes of an image or label file; a missing or unreadable one, a folder or a non-path is one line."""
     if not isinstance(path, str | Path):
         raise FormatError(f"{path!r}: allowed: a file path (str or pathlib.Path)")
@@ -59,7 +59,7 @@ def write_pfm(path: str | Path, image: np.ndarray) -> Path:
 
 def read_pfm(path: str | Path) -> np.ndarray:
     """Read a PFM file (either byte order) as float32, rows from top to bottom."""
-    raw = _read_bytes(path)
+    raw = read_file_bytes(path)
     match = re.match(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", raw)
     if match is None:
         raise FormatError(f"{path}: not a PFM file (bad header)")
@@ -171,7 +171,7 @@ def read_png(path: str | Path) -> np.ndarray:
     """Read a PNG unchanged (uint8 or uint16; colour comes back in RGB order)."""
     import cv2
 
-    raw = _read_bytes(path)
+    raw = read_file_bytes(path)
     if raw.startswith(PNG_SIGNATURE):
         check_png_chunks(raw, path)
     data = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)

@@ -122,3 +122,23 @@ def test_limits_hold_the_rigs_and_middlebury_sizes() -> None:
     assert max(load_rig(name).width for name in rig_names()) <= MAX_SIZE_PX
     assert CALIB_LIMITS["ndisp"].allowed() == "a whole number >= 1 and <= 16384 px"
     assert CALIB_LIMITS["baseline"].allowed() == "> 0 and <= 10000 mm"
+
+
+def test_a_calib_that_is_no_text_file_is_one_line(tmp_path) -> None:
+    """None and 5 gave TypeError, a folder IsADirectoryError, an image or a Latin-1 file UnicodeDecodeError."""
+    for value in (None, 5):
+        with pytest.raises(FormatError, match=rf"^{value!r}: allowed: a file path \(str or pathlib.Path\)$"):
+            read_calib(value)
+    with pytest.raises(FormatError, match=rf"^{tmp_path}: is a folder, not a file$"):
+        read_calib(tmp_path)
+    with pytest.raises(FormatError, match=rf"^{tmp_path / 'nosuch.txt'}: file not found$"):
+        read_calib(tmp_path / "nosuch.txt")
+    png = tmp_path / "im0.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR")
+    latin1 = write(tmp_path)
+    latin1.write_bytes(latin1.read_bytes() + "note=caméra\n".encode("latin-1"))
+    offset = latin1.read_bytes().index(b"\xe9")
+    for path, byte in ((png, 0), (latin1, offset)):
+        message = one_line_error(path)
+        assert message == f"{path}: not a text file (byte {byte} is not UTF-8); allowed: a Middlebury calib.txt"
+    assert read_calib(write(tmp_path, note="caméra")).extra == {"note": "caméra"}  # UTF-8 text reads
