@@ -10,12 +10,13 @@ ones with room to spare: Middlebury 2014 (full size up to ~3000 px wide, focal ~
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from phantom.common.files import atomic_write_text
+from phantom.common.files import atomic_write_text, given_path
 from render.formats.images import FormatError, read_file_bytes
 
 # -------------------------------------------------------------------------------------------- ranges
@@ -144,8 +145,79 @@ def _matrix_text(matrix: np.ndarray) -> str:
     return "[" + "; ".join(rows) + "]"
 
 
+CALIB_FIELDS = (
+    "cam0",
+    "cam1",
+    "doffs",
+    "baseline",
+    "width",
+    "height",
+    "ndisp",
+    "isint",
+    "vmin",
+    "vmax",
+    "dyavg",
+    "dymax",
+)
+"""The Middlebury 2014 fields, in the order :func:`write_calib` writes them; any other key is ``Calib.extra``."""
+
+
 def write_calib(path: str | Path, calib: Calib) -> Path:
-    """Write ``calib.txt`` with every Middlebury 2014 field (plus any ``extra`` key=value lines)."""
+    """Write ``calib.txt`` with every Middlebury 2014 field (plus any ``extra`` key=value lines), atomically.
+
+    Nothing is written for a calib that :func:`read_calib` would refuse or read back otherwise; each is one
+    :class:`FormatError` line naming the file, the field and the allowed range. The values are checked against
+    :data:`CALIB_LIMITS`, and the text is read back with the reader's own checks (a baseline of 1e-9 mm is written
+    as 0.000000). An ``extra`` key must be a str that is no field's name (it would replace that field on
+    reading), holds no ``=`` and no line break, and its str value no line break (either would add lines of its
+    own) and no spaces at its ends (the reader strips them).
+    """
+    given_path(path, "path", "a calib.txt path")
+    where = f"{path} (not written)"
+    text = _calib_text(calib, where)
+    back = parse_calib(text, where)
+    changed = [key for key in calib.extra if back.extra.get(key) != calib.extra[key]]
+    if changed:  # every way found to change an extra line is refused above; this guards against the rest
+        raise FormatError(f"{where}: extra key {changed[0]!r} would read back as {back.extra.get(changed[0])!r}")
+    return atomic_write_text(path, text)
+
+
+def _calib_text(calib: Calib, where: str) -> str:
+    """The text of ``calib.txt``, once every value is one the reader takes (see :func:`write_calib`)."""
+    if not isinstance(calib, Calib):
+        raise FormatError(f"{where}: calib = {calib!r}: allowed: a render.formats.Calib")
+    for key in ("cam0", "cam1"):
+        value = getattr(calib, key)
+        try:
+            matrix = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            matrix = None
+        if matrix is None or matrix.shape != (3, 3):
+            got = f"{type(value).__name__}" if matrix is None else f"shape {matrix.shape}"
+            raise FormatError(f"{where}: field '{key}' is not a 3x3 matrix ({got}); allowed: a 3x3 of numbers")
+        check_intrinsics(where, key, matrix)
+    scalars = {
+        "doffs": calib.doffs,
+        "baseline": calib.baseline_mm,
+        "width": calib.width,
+        "height": calib.height,
+        "ndisp": calib.ndisp,
+        "isint": calib.isint,
+        "vmin": calib.vmin,
+        "vmax": calib.vmax,
+        "dyavg": calib.dyavg,
+        "dymax": calib.dymax,
+    }
+    for key, value in scalars.items():
+        limit = CALIB_LIMITS[key]
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise FormatError(f"{where}: field '{key}' = {value!r} is not a number; allowed: {limit.allowed()}")
+        limit.check(where, f"field '{key}'", float(value))
+    if calib.vmin > calib.vmax:
+        raise FormatError(
+            f"{where}: field 'vmin' = {calib.vmin:g} is above field 'vmax' = {calib.vmax:g}; allowed: vmin <= vmax"
+        )
+    _check_extra(calib.extra, where)
     lines = [
         f"cam0={_matrix_text(calib.cam0)}",
         f"cam1={_matrix_text(calib.cam1)}",
@@ -161,7 +233,29 @@ def write_calib(path: str | Path, calib: Calib) -> Path:
         f"dymax={calib.dymax:.6f}",
     ]
     lines += [f"{key}={value}" for key, value in calib.extra.items()]
-    return atomic_write_text(path, "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def _check_extra(extra: object, where: str) -> None:
+    """Refuse an ``extra`` line that would not read back as itself (see :func:`write_calib`)."""
+    if not isinstance(extra, dict):
+        raise FormatError(f"{where}: extra = {extra!r}: allowed: a dict of str keys and str values")
+    for key, value in extra.items():
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise FormatError(f"{where}: extra {key!r}: {value!r}: allowed: a str key and a str value")
+        if key in CALIB_FIELDS:
+            raise FormatError(
+                f"{where}: extra key {key!r} is a Middlebury field (it would replace the field when read); allowed: "
+                f"a key other than {', '.join(CALIB_FIELDS)}"
+            )
+        if not key or "=" in key or key.splitlines() != [key] or key != key.strip():
+            raise FormatError(
+                f"{where}: extra key {key!r}: allowed: a non-empty key without '=', line breaks or spaces at its ends"
+            )
+        if value.splitlines() not in ([value], []) or value != value.strip():
+            raise FormatError(
+                f"{where}: extra key {key!r} = {value!r}: allowed: a value without line breaks or spaces at its ends"
+            )
 
 
 def check_intrinsics(where: str | Path, key: str, matrix: np.ndarray, shown: str | None = None) -> np.ndarray:
@@ -252,7 +346,6 @@ def parse_calib(text: str, path: str | Path) -> Calib:
         raise FormatError(
             f"{path}: field 'vmin' = {values['vmin']} is above field 'vmax' = {values['vmax']}; allowed: vmin <= vmax"
         )
-    known = {*required, "ndisp", "vmin", "vmax", "isint", "dyavg", "dymax"}
     return Calib(
         cam0=cam0,
         cam1=cam1,
@@ -266,5 +359,5 @@ def parse_calib(text: str, path: str | Path) -> Calib:
         isint=int(number("isint", 0)),
         dyavg=number("dyavg"),
         dymax=number("dymax"),
-        extra={k: v for k, v in values.items() if k not in known},
+        extra={k: v for k, v in values.items() if k not in CALIB_FIELDS},
     )

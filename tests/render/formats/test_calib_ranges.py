@@ -5,6 +5,8 @@ Every calib the project writes (each rig of ``scenes/rigs.toml``) and a real Mid
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -142,3 +144,53 @@ def test_a_calib_that_is_no_text_file_is_one_line(tmp_path) -> None:
         message = one_line_error(path)
         assert message == f"{path}: not a text file (byte {byte} is not UTF-8); allowed: a Middlebury calib.txt"
     assert read_calib(write(tmp_path, note="caméra")).extra == {"note": "caméra"}  # UTF-8 text reads
+
+
+def tiny_calib(**changes):
+    """The tiny rig's calib with some attributes changed."""
+    return dataclasses.replace(load_rig("tiny").calib(vmin=7.0, vmax=8.0), **changes)
+
+
+@pytest.mark.parametrize(
+    ("changes", "facts"),
+    [
+        ({"baseline_mm": -50.0}, ("field 'baseline' = -50 is out of range", "allowed: > 0 and <= 10000 mm")),
+        ({"baseline_mm": 1e-9}, ("field 'baseline' = 0.000000 is out of range",)),  # what 1e-9 would be written as
+        ({"ndisp": 48.7}, ("field 'ndisp' = 48.7 is not a whole number", "a whole number >= 1 and <= 16384")),
+        ({"ndisp": 0}, ("field 'ndisp' = 0 is out of range", ">= 1")),
+        ({"width": "64"}, ("field 'width' = '64' is not a number", "a whole number >= 1")),
+        ({"isint": True}, ("field 'isint' = True is not a number",)),
+        ({"doffs": float("nan")}, ("field 'doffs' = nan is not a finite number",)),
+        ({"vmin": 9.0, "vmax": 3.0}, ("field 'vmin' = 9 is above field 'vmax' = 3", "allowed: vmin <= vmax")),
+        ({"cam0": np.eye(2)}, ("field 'cam0' is not a 3x3 matrix (shape (2, 2))",)),
+        ({"cam0": None}, ("field 'cam0' is not a 3x3 matrix (shape ())",)),
+        ({"cam1": np.diag([0.0, 142.2, 1.0])}, ("field 'cam1' fx = 0 is out of range", "allowed: > 0")),
+        ({"extra": {"baseline": "500"}}, ("extra key 'baseline' is a Middlebury field", "replace the field")),
+        ({"extra": {"note": "a\nbaseline=500"}}, ("extra key 'note' = 'a\\nbaseline=500'", "without line breaks")),
+        ({"extra": {"a=b": "1"}}, ("extra key 'a=b'", "without '='")),
+        ({"extra": {" note": "x"}}, ("extra key ' note'", "spaces at its ends")),
+        ({"extra": {"note": "x "}}, ("extra key 'note' = 'x '", "spaces at its ends")),
+        ({"extra": {"threads": 4}}, ("extra 'threads': 4: allowed: a str key and a str value",)),
+    ],
+)
+def test_write_calib_refuses_what_read_calib_would_refuse_and_writes_nothing(tmp_path, changes, facts) -> None:
+    """A standard field in ``extra`` replaced it on reading, a line break added lines, and values the reader then
+    refused (baseline -50, ndisp 48.7) were written."""
+    path = tmp_path / "calib.txt"
+    with pytest.raises(FormatError) as err:
+        write_calib(path, tiny_calib(**changes))
+    message = str(err.value)
+    assert message.startswith(f"{path} (not written): ") and "\n" not in message, message
+    for fact in facts:
+        assert fact in message, message
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_calib_keeps_extra_lines_that_read_back_as_themselves(tmp_path) -> None:
+    extra = {"note": "made by a test", "empty": "", "ratio": "a=b"}
+    back = read_calib(write_calib(tmp_path / "calib.txt", tiny_calib(extra=extra)))
+    assert back.extra == extra and back.baseline_mm == 50.0
+    with pytest.raises(FormatError) as err:
+        write_calib(tmp_path / "other.txt", 3)
+    assert str(err.value) == f"{tmp_path / 'other.txt'} (not written): calib = 3: allowed: a render.formats.Calib"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["calib.txt"]
