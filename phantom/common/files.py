@@ -24,9 +24,19 @@ os.umask(_UMASK)
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; on success it is fsynced and renamed onto ``path``.
 
-    On any exception the temporary file is removed and ``path`` is left as it was.
+    On any exception the temporary file is removed and ``path`` is left as it was. A ``path`` that is not a path
+    (:func:`given_path`), an existing folder, or one under a regular file is one :class:`OutputPathError` line
+    before anything is made (the rename onto a folder was ``IsADirectoryError`` after the file was written).
     """
-    path = Path(path)
+    path = given_path(path, "path", "a file path")
+    if path.is_dir():
+        raise OutputPathError(f"{path}: is a folder; allowed: a file path (a new file, or a file to replace)")
+    blocked = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocked is not None:
+        raise OutputPathError(
+            f"{path}: {blocked} is a regular file, so nothing can be created under it; allowed: a path whose "
+            "existing part is a folder"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(fd)

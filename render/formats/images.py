@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from phantom.common.config import UserError
-from phantom.common.files import atomic_write_bytes
+from phantom.common.files import atomic_write_bytes, given_path
 
 
 class FormatError(UserError, ValueError):
@@ -41,10 +41,16 @@ def write_pfm(path: str | Path, image: np.ndarray) -> Path:
     """Write a float image as PFM the way Middlebury does: little-endian, rows from bottom to top.
 
     Args:
-        path: output file (written atomically).
-        image: (H, W) grey or (H, W, 3) colour; converted to float32. inf marks pixels with no label.
+        path: output file (written atomically; a folder there, or a value that is not a path, is one line).
+        image: (H, W) grey or (H, W, 3) colour of real numbers (float or integer); converted to float32. inf marks
+            pixels with no label. Text or complex data is refused: float32 would fail on the one and silently drop
+            the imaginary part of the other.
     """
-    data = np.asarray(image, dtype=np.float32)
+    given_path(path, "path", "a .pfm file path")
+    data = np.asarray(image)
+    if data.dtype.kind not in "fiu":
+        raise FormatError(f"{path}: PFM holds real numbers, got {data.dtype} data; allowed: a float or integer array")
+    data = data.astype(np.float32)
     if data.ndim == 2:
         kind = "Pf"
     elif data.ndim == 3 and data.shape[2] == 3:
@@ -63,12 +69,8 @@ def read_pfm(path: str | Path) -> np.ndarray:
     match = re.match(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eE]+)\s", raw)
     if match is None:
         raise FormatError(f"{path}: not a PFM file (bad header)")
-    kind, width, height, scale = (
-        match.group(1),
-        int(match.group(2)),
-        int(match.group(3)),
-        float(match.group(4)),
-    )
+    kind, width, height = match.group(1), int(match.group(2)), int(match.group(3))
+    scale = _pfm_scale(match.group(4).decode("ascii"), path)
     channels = 3 if kind == b"PF" else 1
     count = width * height * channels
     body = raw[match.end() :]
@@ -80,32 +82,79 @@ def read_pfm(path: str | Path) -> np.ndarray:
     return np.flipud(data.reshape(shape)).copy()
 
 
+def _pfm_scale(token: str, path: object) -> float:
+    """The scale of a PFM header: its sign is the byte order (negative little-, positive big-endian), so a token
+    that is not a number, or 0, which has no sign, is one line."""
+    allowed = "allowed: a non-zero number (negative: little-endian, positive: big-endian)"
+    try:
+        scale = float(token)
+    except ValueError:
+        raise FormatError(f"{path}: PFM scale {token!r} is not a number; {allowed}") from None
+    if scale == 0:
+        raise FormatError(f"{path}: PFM scale {token!r} is 0, which gives no byte order; {allowed}")
+    return scale
+
+
 # ----------------------------------------------------------------------------------------------- PNG
 def write_png(path: str | Path, image: np.ndarray, text: Mapping[str, str] | None = None) -> Path:
     """Write a uint8 or uint16 image as PNG atomically (grey (H, W) or colour (H, W, 3) in RGB order).
 
+    Only a non-empty (H, W) or (H, W, 3) array is written: OpenCV would write (H, W, 1) as three channels, drop the
+    alpha of (H, W, 4), write a 1-D array as one row and fail on (H, W, 2) or an empty one.
+
     ``text``: Latin-1 keyword/value pairs stored as ``tEXt`` chunks right after ``IHDR`` (PNG specification,
     section 11.3.4.3), e.g. ``{"Software": ...}`` so that a command can tell its own earlier output
-    (:func:`png_text`); without it the bytes are OpenCV's encoding, unchanged.
+    (:func:`png_text`); without it the bytes are OpenCV's encoding, unchanged. Keywords and values must be str
+    and Latin-1 without NUL (the separator), keywords 1-79 printable characters without leading, trailing or
+    double spaces, as the specification asks; anything else is one line.
     """
     import cv2
 
+    given_path(path, "path", "a .png file path")
     data = np.asarray(image)
     if data.dtype not in (np.uint8, np.uint16):
         raise FormatError(f"{path}: PNG needs uint8 or uint16 data, got {data.dtype}")
+    if not (data.ndim == 2 or (data.ndim == 3 and data.shape[2] == 3)) or data.size == 0:
+        raise FormatError(
+            f"{path}: PNG image of shape {data.shape}; allowed: a non-empty (H, W) grey or (H, W, 3) RGB array"
+        )
+    chunks = _text_chunks(text, path)
     if data.ndim == 3:
         data = cv2.cvtColor(data, cv2.COLOR_RGB2BGR)
     ok, encoded = cv2.imencode(".png", data)
     if not ok:
         raise FormatError(f"{path}: OpenCV could not encode the image")
     raw = encoded.tobytes()
-    if text:
+    if chunks:
         after_ihdr = len(PNG_SIGNATURE) + 12 + 13  # IHDR: length, type, 13 data bytes, CRC
-        chunks = b"".join(
-            _chunk(b"tEXt", key.encode("latin-1") + b"\0" + value.encode("latin-1")) for key, value in text.items()
-        )
         raw = raw[:after_ihdr] + chunks + raw[after_ihdr:]
     return atomic_write_bytes(path, raw)
+
+
+def _text_chunks(text: Mapping[str, str] | None, path: object) -> bytes:
+    """The ``tEXt`` chunks of ``text`` (see :func:`write_png`), or one line on what the PNG specification forbids."""
+    if text is None:
+        return b""
+    if not isinstance(text, Mapping):
+        raise FormatError(f"{path}: text = {text!r}: allowed: a mapping of str keywords to str values")
+    chunks = []
+    for key, value in text.items():
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise FormatError(f"{path}: text {key!r}: {value!r}: allowed: a str keyword and a str value")
+        try:
+            data = key.encode("latin-1") + b"\0" + value.encode("latin-1")
+        except UnicodeEncodeError:
+            raise FormatError(f"{path}: text {key!r}: {value!r} is not Latin-1; allowed: Latin-1 text") from None
+        if "\0" in key or "\0" in value:
+            raise FormatError(f"{path}: text {key!r}: {value!r} holds a NUL character; allowed: text without NUL")
+        printable = all(32 <= ord(c) <= 126 or 161 <= ord(c) <= 255 for c in key)
+        if not 1 <= len(key) <= 79 or not printable or key != key.strip(" ") or "  " in key:
+            raise FormatError(
+                f"{path}: text keyword {key!r} ({len(key)} characters): allowed: 1-79 printable Latin-1 characters, "
+                "without leading, trailing or double spaces (PNG tEXt)"
+            )
+        chunks.append(_chunk(b"tEXt", data))
+    return b"".join(chunks)
 
 
 def _chunk(kind: bytes, data: bytes) -> bytes:
@@ -172,9 +221,14 @@ def read_png(path: str | Path) -> np.ndarray:
     import cv2
 
     raw = read_file_bytes(path)
+    if not raw:  # OpenCV's imdecode raises its own multi-line cv2.error on an empty buffer
+        raise FormatError(f"{path}: empty file (0 bytes); allowed: a PNG image")
     if raw.startswith(PNG_SIGNATURE):
         check_png_chunks(raw, path)
-    data = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        data = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        data = None
     if data is None:
         raise FormatError(f"{path}: not a readable image")
     if data.ndim == 3:

@@ -1,0 +1,140 @@
+"""PFM and PNG files from the Python API: what cannot be written or read as the format says is one line, and
+nothing is written (the ``tmp_path`` folder is compared with what was there before)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from phantom.common.config import UserError
+from phantom.common.files import OutputPathError, PathTypeError, atomic_write_json, atomic_write_text
+from render.formats import FormatError, png_text, read_pfm, read_png, write_calib, write_pfm, write_png
+from render.rig import load_rig
+
+
+def one_line(error: pytest.ExceptionInfo) -> str:
+    message = str(error.value)
+    assert "\n" not in message, message
+    return message
+
+
+@pytest.mark.parametrize(
+    ("shape", "channels"),
+    [((4, 5, 1), "(4, 5, 1)"), ((4, 5, 4), "(4, 5, 4)"), ((7,), "(7,)"), ((4, 5, 2), "(4, 5, 2)"), ((0, 5), "(0, 5)")],
+)
+def test_write_png_takes_only_grey_or_rgb(tmp_path, shape, channels) -> None:
+    """(H, W, 1) became three channels, RGBA lost its alpha, 1-D one row, (H, W, 2) and empty ones a cv2.error."""
+    path = tmp_path / "x.png"
+    with pytest.raises(FormatError) as err:
+        write_png(path, np.zeros(shape, np.uint8))
+    assert one_line(err) == (
+        f"{path}: PNG image of shape {channels}; allowed: a non-empty (H, W) grey or (H, W, 3) RGB array"
+    )
+    assert list(tmp_path.iterdir()) == []
+    grey, rgb = np.full((4, 5), 7, np.uint16), np.arange(60, dtype=np.uint8).reshape(4, 5, 3)
+    np.testing.assert_array_equal(read_png(write_png(tmp_path / "g.png", grey)), grey)
+    np.testing.assert_array_equal(read_png(write_png(tmp_path / "c.png", rgb)), rgb)
+
+
+@pytest.mark.parametrize(
+    ("text", "fact"),
+    [
+        ({1: "a"}, "text 1: 'a': allowed: a str keyword and a str value"),
+        ({"Software": 3}, "text 'Software': 3: allowed: a str keyword and a str value"),
+        ({"Title": "π"}, "text 'Title': 'π' is not Latin-1"),
+        ({"Ti\0tle": "x"}, "holds a NUL character"),
+        ({"Title": "a\0b"}, "holds a NUL character"),
+        ({"": "x"}, "text keyword '' (0 characters): allowed: 1-79 printable Latin-1 characters"),
+        ({"k" * 80: "x"}, "(80 characters): allowed: 1-79"),
+        ({" Title": "x"}, "without leading, trailing or double spaces"),
+        ({"Ti\ttle": "x"}, "printable"),
+        ("Software", "text = 'Software': allowed: a mapping of str keywords to str values"),
+    ],
+)
+def test_write_png_text_follows_the_tEXt_rules(tmp_path, text, fact) -> None:
+    path = tmp_path / "x.png"
+    with pytest.raises(FormatError) as err:
+        write_png(path, np.zeros((2, 3), np.uint8), text=text)
+    message = one_line(err)
+    assert message.startswith(f"{path}: ") and fact in message, message
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_write_png_text_at_the_limits_reads_back(tmp_path) -> None:
+    text = {"k" * 79: "é\nsecond line", "Software": ""}  # a value may hold line breaks and any Latin-1
+    assert png_text(write_png(tmp_path / "x.png", np.zeros((2, 3), np.uint8), text=text)) == text
+
+
+def test_read_png_of_an_empty_file_is_one_line(tmp_path) -> None:
+    """cv2.imdecode raised cv2.error (!buf.empty()) on the empty buffer."""
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(FormatError) as err:
+        read_png(tmp_path / "empty.png")
+    assert one_line(err) == f"{tmp_path / 'empty.png'}: empty file (0 bytes); allowed: a PNG image"
+    (tmp_path / "text.png").write_bytes(b"not an image")
+    with pytest.raises(FormatError, match=r"text.png: not a readable image$"):
+        read_png(tmp_path / "text.png")
+
+
+@pytest.mark.parametrize(
+    ("scale", "fact"),
+    [
+        (b"e", "PFM scale 'e' is not a number"),
+        (b"1.0.0", "PFM scale '1.0.0' is not a number"),
+        (b"0", "PFM scale '0' is 0, which gives no byte order"),
+        (b"-0.0", "PFM scale '-0.0' is 0, which gives no byte order"),
+    ],
+)
+def test_a_pfm_scale_without_a_sign_is_one_line(tmp_path, scale, fact) -> None:
+    """'e' gave float's ValueError; 0 was read as big-endian without a word (the sign gives the byte order)."""
+    path = tmp_path / "d.pfm"
+    path.write_bytes(b"Pf\n3 2\n" + scale + b"\n" + np.zeros(6, "<f4").tobytes())
+    with pytest.raises(FormatError) as err:
+        read_pfm(path)
+    message = one_line(err)
+    assert message == f"{path}: {fact}; allowed: a non-zero number (negative: little-endian, positive: big-endian)"
+
+
+def test_write_pfm_refuses_a_non_path_text_and_complex_data(tmp_path) -> None:
+    """None or 5 gave TypeError; complex lost its imaginary part without a word, text failed inside numpy."""
+    data = np.ones((2, 3), np.float32)
+    for path in (None, 5):
+        with pytest.raises(PathTypeError) as err:
+            write_pfm(path, data)
+        assert one_line(err) == f"path = {path!r}: allowed: a .pfm file path (a str or os.PathLike)"
+    for bad, dtype in ((data + 1j, "complex64"), (np.array([["a", "b"]]), "<U1"), (np.array([[None]]), "object")):
+        with pytest.raises(FormatError) as err:
+            write_pfm(tmp_path / "d.pfm", bad)
+        assert one_line(err) == (
+            f"{tmp_path / 'd.pfm'}: PFM holds real numbers, got {dtype} data; allowed: a float or integer array"
+        )
+    assert list(tmp_path.iterdir()) == []
+    ints = np.arange(6).reshape(2, 3)  # integers are real numbers: written as float32
+    np.testing.assert_array_equal(read_pfm(write_pfm(tmp_path / "i.pfm", ints)), ints.astype(np.float32))
+
+
+def test_any_file_output_onto_a_folder_or_under_a_file_is_one_line(tmp_path) -> None:
+    """The rename onto a folder raised IsADirectoryError from the atomic write, after the data was written."""
+    folder = tmp_path / "taken"
+    folder.mkdir()
+    (folder / "mine.txt").write_text("kept\n")
+    calib = load_rig("tiny").calib()
+    writers = [
+        lambda p: write_pfm(p, np.ones((2, 2), np.float32)),
+        lambda p: write_png(p, np.ones((2, 2), np.uint8)),
+        lambda p: write_calib(p, calib),
+        lambda p: atomic_write_json(p, {"a": 1}),
+        lambda p: atomic_write_text(p, "x"),
+    ]
+    for write in writers:
+        with pytest.raises(OutputPathError) as err:
+            write(folder)
+        assert one_line(err) == f"{folder}: is a folder; allowed: a file path (a new file, or a file to replace)"
+        with pytest.raises(UserError) as err:
+            write(folder / "mine.txt" / "x.png")
+        assert one_line(err).endswith(
+            f"{folder / 'mine.txt'} is a regular file, so nothing can be created under it; "
+            "allowed: a path whose existing part is a folder"
+        )
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == ["taken", "taken/mine.txt"]
+    assert (folder / "mine.txt").read_text() == "kept\n"
