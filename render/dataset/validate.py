@@ -33,9 +33,9 @@ from render.formats import (
     sha256_file,
 )
 from render.formats.manifest import check_dataset_folder, verify_files
+from render.formats.sample import MASK_VALUES
 
 REQUIRED_FILES = (*SAMPLE_IMAGES, *SAMPLE_LABELS, "calib.txt", "meta.json", "phantom.json")
-MASK_VALUES = (0, 128, 255)
 
 
 @dataclass

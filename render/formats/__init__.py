@@ -12,7 +12,7 @@ below are re-exported so that ``from render.formats import load_sample, read_pfm
 """
 
 from phantom.common.files import atomic_path
-from render.formats.calib import Calib, read_calib, write_calib
+from render.formats.calib import Calib, check_calib_size, read_calib, write_calib
 from render.formats.images import FormatError, image_to_float, png_text, read_pfm, read_png, write_pfm, write_png
 from render.formats.manifest import (
     FORMAT_NAME,
@@ -28,11 +28,14 @@ from render.formats.manifest import (
     write_sample_checksums,
 )
 from render.formats.sample import (
+    MASK_VALUES,
     SAMPLE_IMAGES,
     SAMPLE_LABELS,
     Sample,
+    check_depth,
     check_disparity_span,
     check_label,
+    check_mask,
     check_plane,
     first_bad,
     load_sample,
@@ -42,6 +45,7 @@ from render.formats.sample import (
 __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "MASK_VALUES",
     "SAMPLE_CHECKSUMS",
     "SAMPLE_IMAGES",
     "SAMPLE_LABELS",
@@ -50,8 +54,11 @@ __all__ = [
     "ManifestUnreadableError",
     "Sample",
     "atomic_path",
+    "check_calib_size",
+    "check_depth",
     "check_disparity_span",
     "check_label",
+    "check_mask",
     "check_plane",
     "checksum_tree",
     "config_digest",

@@ -258,6 +258,24 @@ def _check_extra(extra: object, where: str) -> None:
             )
 
 
+def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | Path | None) -> None:
+    """Refuse in one line a calib whose width x height is not the images' (H, W), or whose ``ndisp`` is wider than
+    the images (no disparity of the width or more has a partner pixel); None (no calib) passes.
+
+    A calib of another size has another focal length and principal point in px, so depth and points from it
+    would be wrong without any sign; :func:`render.formats.load_sample` and the ``sdmnet`` readers refuse it.
+    """
+    if calib is not None and (calib.width, calib.height) != (shape[1], shape[0]):
+        raise FormatError(
+            f"{where}: width x height = {calib.width} x {calib.height} but the images are "
+            f"{shape[1]} x {shape[0]} (rescaled images need a rescaled calib)"
+        )
+    if calib is not None and calib.ndisp > shape[1]:  # a matcher would search (and pad) that far
+        raise FormatError(
+            f"{where}: ndisp = {calib.ndisp} exceeds the images' width {shape[1]} px; allowed: at most the width"
+        )
+
+
 def check_intrinsics(where: str | Path, key: str, matrix: np.ndarray, shown: str | None = None) -> np.ndarray:
     """Return a 3x3 intrinsic matrix whose entries are finite with focal lengths and principal point in range.
 

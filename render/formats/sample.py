@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.files import given_path
-from render.formats.calib import Calib, read_calib, write_calib
+from render.formats.calib import Calib, check_calib_size, read_calib, write_calib
 from render.formats.images import (
     FormatError,
     check_bit_depths,
@@ -81,8 +81,13 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
         path: the sample folder.
         labels: also read the label files that exist (disparity, depth, vessel and occlusion masks).
 
+    Every file read is checked (one channel, the images' size) and so are the values the format defines: the
+    calib's width x height and ``ndisp`` against the images (:func:`check_calib_size`), labels without NaN or
+    -inf, disparities narrower than the image, depths > 0 mm where finite (:func:`check_depth`), masks of 0, 128
+    and 255 only (:func:`check_mask`): a mask of 0/1 scored ``nocc`` on no pixel without a word.
+
     Raises:
-        FormatError: a missing image or calib file, or a corrupt file, named in one line.
+        FormatError: a missing image or calib file, a corrupt file or one of the values above, in one line.
         PathTypeError: ``path`` is not a path (None, a number); EmptyPathError: it is ``""``.
     """
     path = given_path(path, "sample folder", "a sample folder's path")
@@ -95,6 +100,7 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
     check_bit_depths(raw0, raw1, path, ("im0.png", "im1.png"))
     im0, im1 = image_to_float(raw0), image_to_float(raw1)
     sample = Sample(path=path, im0=im0, im1=im1, calib=read_calib(path / "calib.txt"))
+    check_calib_size(sample.calib, im0.shape, path / "calib.txt")
     if labels:
         for name in (*SAMPLE_LABELS, "disp0_vessel.pfm"):
             file = path / name
@@ -103,8 +109,10 @@ def load_sample(path: str | Path, *, labels: bool = True) -> Sample:
                 check_plane(value, file, im0.shape)
                 if name.startswith("disp"):
                     check_disparity_span(value, file)
-                if name.startswith("mask") and value.dtype != np.uint8:
-                    raise FormatError(f"{file}: {value.dtype} pixels; allowed: 8-bit (255 visible, 128 occluded, 0)")
+                if name.startswith("depth"):
+                    check_depth(value, file)
+                if name.startswith("mask"):
+                    check_mask(value, file)
                 setattr(sample, name.split(".")[0], value)
     meta = path / "meta.json"
     if meta.exists():
@@ -163,6 +171,37 @@ def check_label(values: np.ndarray, path: str | Path) -> np.ndarray:
             "allowed: finite values, or +inf for no label"
         )
     return values
+
+
+MASK_VALUES = (0, 128, 255)
+"""The values of ``mask0nocc.png`` / ``mask1nocc.png``: no label or out of frame, occluded in the other view,
+visible in both views."""
+
+
+def check_mask(mask: np.ndarray, path: str | Path) -> np.ndarray:
+    """Return an occlusion mask unchanged, or refuse in one line one that is not 8-bit or holds values other than
+    :data:`MASK_VALUES` (naming them): ``nocc`` is ``mask == 255``, so a 0/1 or 16-bit mask selects no pixel."""
+    allowed = "allowed: 8-bit values 255 (visible in both views), 128 (occluded in the other view), 0 (no label)"
+    if mask.dtype != np.uint8:
+        raise FormatError(f"{path}: {mask.dtype} pixels; {allowed}")
+    odd = np.setdiff1d(np.unique(mask), MASK_VALUES)
+    if odd.size:
+        shown = ", ".join(str(v) for v in odd[:8].tolist()) + (", ..." if odd.size > 8 else "")
+        raise FormatError(f"{path}: values {shown} found in {int(np.isin(mask, odd).sum())} pixels; {allowed}")
+    return mask
+
+
+def check_depth(depth: np.ndarray, path: str | Path) -> np.ndarray:
+    """Return a depth label unchanged, or refuse in one line a finite depth <= 0 mm: Z is a distance in front of
+    the camera, and +inf marks a pixel where nothing was hit (NaN and -inf are :func:`check_label`'s)."""
+    bad = first_bad(np.isfinite(depth) & (depth <= 0))
+    if bad:
+        count, row, col = bad
+        raise FormatError(
+            f"{path}: {count} pixels with depth <= 0 mm (first at row {row}, col {col}: {float(depth[row, col]):g}); "
+            "allowed: depth > 0 mm, or +inf where nothing was hit"
+        )
+    return depth
 
 
 def check_disparity_span(disp: np.ndarray, path: str | Path) -> np.ndarray:

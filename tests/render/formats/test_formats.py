@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import struct
 import zlib
@@ -151,10 +152,19 @@ def _sample(folder, h: int = 8, w: int = 12):
         ("im1.png", np.ones((8, 12, 3), np.uint8), "im1.png: 3 channels; allowed: one channel"),
         ("disp0.pfm", np.full((8, 10), 3.0, np.float32), "disp0.pfm: 10 x 8 px but im0.png is 12 x 8"),
         ("mask0nocc.png", np.full((8, 12), 65535, np.uint16), "mask0nocc.png: uint16 pixels; allowed: 8-bit"),
+        ("mask0nocc.png", np.eye(8, 12, dtype=np.uint8), "mask0nocc.png: values 1 found in 8 pixels; allowed: 8-bit"),
+        (
+            "mask1nocc.png",
+            np.arange(96, dtype=np.uint8).reshape(8, 12),
+            "mask1nocc.png: values 1, 2, 3, 4, 5, 6, 7, 8, ... found",
+        ),
+        ("depth0.pfm", 400 - 401 * np.eye(8, 12, dtype=np.float32), "depth0.pfm: 8 pixels with depth <= 0 mm (first"),
+        ("depth1.pfm", np.zeros((8, 12), np.float32), "depth1.pfm: 96 pixels with depth <= 0 mm"),
     ],
 )
 def test_a_sample_file_of_other_channels_size_or_depth_is_one_line(tmp_path, name, value, message) -> None:
-    """A 3-channel label used to fail at the masks' broadcast, and a 16-bit mask scored nocc on 0 pixels."""
+    """A 3-channel label used to fail at the masks' broadcast, a 16-bit or a 0/1 mask scored nocc on 0 pixels, and a
+    depth of 0 or below (Z is in front of the camera) was read."""
     from render.formats import load_sample
 
     folder = _sample(tmp_path / "s")
@@ -180,3 +190,34 @@ def test_a_disparity_label_beyond_the_image_width_is_one_line(tmp_path) -> None:
         FormatError, match=re.escape("1 pixels with |disparity| >= 12 px, the image width (first at row 4, col 7: 12)")
     ):
         load_sample(folder)
+
+
+def test_a_sample_mask_or_depth_of_the_format_s_values_reads(tmp_path) -> None:
+    """Every mask value the format defines, and depth > 0 or +inf (nothing hit), read unchanged."""
+    from render.formats import load_sample
+
+    folder = _sample(tmp_path / "s")
+    mask = np.tile(np.array([0, 128, 255], np.uint8), (8, 4))
+    depth = np.full((8, 12), 400.0, np.float32)
+    depth[0, 0] = np.inf
+    write_png(folder / "mask0nocc.png", mask)
+    write_pfm(folder / "depth0.pfm", depth)
+    sample = load_sample(folder)
+    np.testing.assert_array_equal(sample.mask0nocc, mask)
+    np.testing.assert_array_equal(sample.depth0, depth)
+
+
+def test_a_sample_calib_of_another_size_than_the_images_is_one_line(tmp_path) -> None:
+    """load_sample took it, although the sdmnet readers refuse it: its focal length and centre are another size's."""
+    from render.formats import load_sample
+
+    folder = _sample(tmp_path / "s")
+    calib = read_calib(folder / "calib.txt")
+    for changes, message in (
+        ({"width": 24, "height": 16}, "width x height = 24 x 16 but the images are 12 x 8"),
+        ({"ndisp": 13}, "ndisp = 13 exceeds the images' width 12 px; allowed: at most the width"),
+    ):
+        write_calib(folder / "calib.txt", dataclasses.replace(calib, **changes))
+        with pytest.raises(FormatError) as err:
+            load_sample(folder)
+        assert str(err.value).startswith(f"{folder / 'calib.txt'}: {message}"), err.value
