@@ -121,7 +121,13 @@ def sample_folder(root: Path, entry: dict[str, Any]) -> Path:
 
 
 def read_manifest(path: str | Path) -> dict[str, Any]:
-    """Read a manifest (or shard manifest); an unreadable one is a one-line :class:`DatasetError`."""
+    """Read a manifest (or shard manifest); an unreadable one is a one-line :class:`DatasetError`.
+
+    Besides its format and version, every entry of ``samples`` is checked for what the readers of a manifest take
+    from it (:func:`check_entry`), so that a damaged entry is one line naming it rather than a traceback deep in
+    ``validate``, ``preview``, ``stats`` or the factory; such a manifest is unreadable, as one cut short is (the
+    factory rebuilds it from the sample folders).
+    """
     path = given_path(path, "path", "a manifest.json path")
     try:
         data = json.loads(path.read_text())
@@ -133,7 +139,59 @@ def read_manifest(path: str | Path) -> dict[str, Any]:
         raise DatasetError(
             f"{path}: format_version {data.get('format_version')!r} is not supported; allowed: {FORMAT_VERSION}"
         )
+    for number, entry in enumerate(data["samples"]):
+        check_entry(entry, f"{path}: samples[{number}]")
     return data
+
+
+ENTRY_KEYS = {"index": "an integer >= 0", "split": "a split name (str)", "status": "a str ('pending', 'done')"}
+"""What every sample entry of a manifest holds (the plan of the factory: every planned sample has one)."""
+DONE_KEYS = {
+    "path": "the sample folder relative to the dataset (a str)",
+    "split_index": "an integer >= 0",
+    "seed": "an integer >= 0",
+    "files": "an object of file name: sha256 (str: str)",
+}
+"""What an entry whose ``status`` is ``done`` holds besides :data:`ENTRY_KEYS` (and optionally ``kitti``, an
+object of path: sha256 of its KITTI copies)."""
+
+
+def check_entry(entry: object, where: str) -> None:
+    """Refuse in one :class:`ManifestUnreadableError` line a manifest entry without the keys and types of
+    :data:`ENTRY_KEYS` (and of :data:`DONE_KEYS` once done); ``where`` names it (``FILE: samples[3]``)."""
+    if not isinstance(entry, dict):
+        raise ManifestUnreadableError(
+            f"{where} = {_shown(entry)} is not an object; allowed: an object with {', '.join(ENTRY_KEYS)} (and "
+            f"{', '.join(DONE_KEYS)} once done)"
+        )
+    keys = {**ENTRY_KEYS, **(DONE_KEYS if entry.get("status") == "done" else {})}
+    if "kitti" in entry:
+        keys["kitti"] = "an object of path: sha256 (str: str)"
+    if isinstance(entry.get("path"), str):
+        where = f"{where} ({entry['path']})"
+    for key, allowed in keys.items():
+        if key not in entry:
+            raise ManifestUnreadableError(f"{where}: key '{key}' is missing; allowed: {allowed}")
+        if not _entry_value_ok(key, entry[key]):
+            raise ManifestUnreadableError(f"{where}: key '{key}' = {_shown(entry[key])}; allowed: {allowed}")
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)``, cut to 60 characters for a one-line message."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _entry_value_ok(key: str, value: Any) -> bool:
+    if key in ("index", "split_index", "seed"):
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    if key in ("files", "kitti"):
+        return isinstance(value, dict) and all(isinstance(k, str) and isinstance(v, str) for k, v in value.items())
+    if key == "path":
+        return (
+            isinstance(value, str) and bool(value) and not Path(value).is_absolute() and ".." not in Path(value).parts
+        )
+    return isinstance(value, str)
 
 
 def config_digest(identity: dict[str, Any]) -> str:

@@ -47,6 +47,11 @@ def world(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     manifest = json.loads((paths["factory"] / "manifest.json").read_text())
     manifest["samples"] = [{**e, "status": "pending"} for e in manifest["samples"]]
     (paths["factory_pending"] / "manifest.json").write_text(json.dumps(manifest))
+    paths["factory_badentry"] = root / "factory_badentry"  # a manifest whose second sample entry is a number
+    shutil.copytree(paths["factory"], paths["factory_badentry"])
+    manifest = json.loads((paths["factory"] / "manifest.json").read_text())
+    manifest["samples"][1] = 7
+    (paths["factory_badentry"] / "manifest.json").write_text(json.dumps(manifest))
     return {name: str(path) for name, path in paths.items()}
 
 
@@ -100,6 +105,8 @@ CASES: list[tuple[str, tuple[str, ...]]] = [
     ("stats {factory_pending}", ("{factory_pending}: no finished sample", "of 4 planned")),
     ("stats {factory_noval}", ("{factory_noval}: sample val/00002 is missing", "unfinished", "vein-factory dataset")),
     ("preview {factory_noval} --out {out}/sheet.png", ("{factory_noval}: sample val/00002 is missing",)),
+    ("stats {factory_badentry}", ("{factory_badentry}/manifest.json: samples[1] = 7 is not an object", "index")),
+    ("preview {factory_badentry} --out {out}/sheet.png", ("{factory_badentry}/manifest.json: samples[1] = 7",)),
     # vein-factory bench
     ("bench render --scene nosuch --rig tiny", ("nosuch", "not found")),
     ("bench render --scene acrylic --rig tiny --quality test --spp 0", ("--spp", "0", ">= 2")),
@@ -151,3 +158,17 @@ def test_full_disk_during_a_dataset_is_one_line_and_keeps_finished_samples(tmp_p
     manifest = json.loads((out / "manifest.json").read_text())
     assert [e["status"] for e in manifest["samples"]] == ["done", "done", "pending", "pending"]
     assert not any((out / ".work").iterdir())
+
+
+def test_validate_names_a_damaged_manifest_entry_and_the_samples_that_verify(world, capsys) -> None:
+    """It stopped with a traceback (AttributeError: 'int' object has no attribute 'get') on an entry that was 7."""
+    root = world["factory_badentry"]
+    code = main(["validate", root])
+    out, err = capsys.readouterr()
+    problems = [line for line in out.splitlines() if line.startswith("problem: ")]
+    assert code == 1 and "Traceback" not in out + err, out + err
+    assert problems[0] == (
+        f"problem: {root}/manifest.json: samples[1] = 7 is not an object; allowed: an object with index, split, "
+        "status (and path, split_index, seed, files once done)"
+    )
+    assert problems[1].startswith(f"problem: {root}: 4 sample folders verify against their own checksums.json")

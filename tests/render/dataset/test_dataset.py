@@ -300,7 +300,7 @@ def _sample_files(root: Path) -> dict[str, tuple[int, str]]:
     }
 
 
-@pytest.mark.parametrize("damage", ["truncated", "garbage", "missing"])
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "missing", "entry"])
 def test_unreadable_manifest_is_rebuilt_from_the_sample_folders(tmp_path, scene, damage, capsys) -> None:
     from render.cli import main as factory_main
 
@@ -314,6 +314,8 @@ def test_unreadable_manifest_is_rebuilt_from_the_sample_folders(tmp_path, scene,
         manifest.write_bytes(text[: len(text) // 2])  # a copy cut short
     elif damage == "garbage":
         manifest.write_bytes(b"\x00\xff not json at all")
+    elif damage == "entry":  # whole JSON, but an entry that is no sample's (it stopped validate with a traceback)
+        manifest.write_text(json.dumps({**json.loads(text), "samples": [7]}))
     else:
         manifest.unlink()
     damaged_bytes = manifest.read_bytes() if manifest.exists() else b""
