@@ -147,6 +147,14 @@ def check_seed(seed: Any, name: str = "seed") -> int:
     return int(seed)
 
 
+def check_flags(flags: Mapping[str, Any], error: type[UserError] = ConfigError) -> None:
+    """Refuse, in one ``error`` line naming it, a switch of a Python call that is not a bool: ``overwrite="no"`` is
+    truthy, and would remove what it was meant to keep (``sdmnet.api`` checks ``allow_seen`` the same way)."""
+    for key, value in flags.items():
+        if not isinstance(value, bool):
+            raise error(f"{key} = {value!r}: allowed: True or False")
+
+
 def check_types(instance: Any, source: str) -> None:
     """Raise :class:`ConfigError` for a field of a config dataclass whose value is not of its annotated type.
 

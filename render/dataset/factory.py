@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from phantom.common.config import DatasetError, is_count
+from phantom.common.config import DatasetError, check_flags, is_count
 from phantom.common.files import atomic_write_json, given_path
 from phantom.common.versions import software_versions
 from render.dataset import parallel
@@ -128,8 +128,9 @@ def generate(
         threads: renderer threads per sample; default ``cores // workers`` locally, 1 per Ray task.
         backend: ``"local"`` or ``"ray"`` (an existing cluster; ``address`` to join it).
         shard: ``(i, N)`` renders only the samples whose index is ``i`` modulo ``N``.
-        overwrite: replace an existing dataset made with another configuration.
-        progress: show a tqdm bar (samples done, rate, time left).
+        overwrite: replace an existing dataset made with another configuration (True or False only: a truthy
+            ``"no"`` would remove the dataset).
+        progress: show a tqdm bar (samples done, rate, time left); True or False.
         sample_fn: the per-sample renderer, ``render.sample_worker.render_sample`` unless given (tests inject cheap
             ones); it must be an importable module-level function so worker processes can load it.
 
@@ -145,6 +146,7 @@ def generate(
     root = given_path(out, "out", "a dataset folder path").absolute()
     if not isinstance(spec, DatasetSpec):
         raise DatasetError(f"spec = {spec!r}: allowed: a render.dataset.spec.DatasetSpec")
+    check_flags({"overwrite": overwrite, "progress": progress}, DatasetError)  # overwrite="no" removed the dataset
     _check_counts(workers, threads, shard)
     if shard is not None and shard[0] >= spec.n:  # a job array wider than the dataset: its last jobs are idle
         log.warning("--shard %d/%d holds no sample of the dataset's %d: nothing to render", shard[0], shard[1], spec.n)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from dataset_fakes import fake_sample, make, write_scene
 
@@ -51,12 +52,16 @@ def test_a_dataset_spec_takes_paths_and_lists_as_the_cli_gives_text_and_tuples()
         ({"shard": (2, 2)}, "shard = (2, 2): allowed: None or (i, n) with integers 0 <= i < n"),
         ({"shard": (0, 0)}, "shard = (0, 0)"),
         ({"shard": "0/2"}, "shard = '0/2'"),
+        ({"progress": 1}, "progress = 1: allowed: True or False"),
+        ({"overwrite": None}, "overwrite = None: allowed: True or False"),
     ],
 )
-def test_generate_refuses_counts_the_cli_would_refuse_before_the_folder_is_made(tmp_path, options, message) -> None:
+def test_generate_refuses_counts_and_flags_the_cli_would_refuse_before_the_folder_is_made(
+    tmp_path, options, message
+) -> None:
     out = tmp_path / "ds"
     with pytest.raises(UserError, match=re.escape(message)):
-        generate(make(write_scene(tmp_path)), out, sample_fn=fake_sample, progress=False, **options)
+        generate(make(write_scene(tmp_path)), out, sample_fn=fake_sample, **{"progress": False, **options})
     with pytest.raises(UserError, match="spec = {'n': 3}: allowed: a render.dataset.spec.DatasetSpec"):
         generate({"n": 3}, out)
     assert not out.exists()
@@ -139,3 +144,18 @@ def test_a_path_of_the_wrong_type_is_one_line_naming_the_argument(tmp_path, valu
         assert str(caught.value).startswith(f"{name} = {value!r}: allowed: "), caught.value
         assert str(caught.value).endswith("(a str or os.PathLike)"), caught.value
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def test_overwrite_no_keeps_the_dataset_it_was_meant_to_keep(tmp_path) -> None:
+    """``overwrite="no"`` is truthy: it removed an existing dataset of another configuration."""
+    from phantom.common.config import check_flags
+
+    scene = write_scene(tmp_path)
+    out = tmp_path / "ds"
+    generate(make(scene, n=1, split=(1, 0, 0)), out, sample_fn=fake_sample, progress=False)
+    before = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    for value in ("no", 0, np.bool_(True)):
+        with pytest.raises(UserError, match=rf"^overwrite = {re.escape(repr(value))}: allowed: True or False$"):
+            generate(make(scene, n=2, split=(2, 0, 0)), out, sample_fn=fake_sample, progress=False, overwrite=value)
+    assert {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
+    check_flags({"a": True, "b": False})  # the shared check passes bools
