@@ -147,6 +147,8 @@ def generate(
     if not isinstance(spec, DatasetSpec):
         raise DatasetError(f"spec = {spec!r}: allowed: a render.dataset.spec.DatasetSpec")
     check_flags({"overwrite": overwrite, "progress": progress}, DatasetError)  # overwrite="no" removed the dataset
+    if sample_fn is not None and not callable(sample_fn):  # it failed in the first job, after the folder was made
+        raise DatasetError(f"sample_fn = {sample_fn!r}: allowed: None (render_sample) or a module-level function")
     _check_counts(workers, threads, shard)
     if shard is not None and shard[0] >= spec.n:  # a job array wider than the dataset: its last jobs are idle
         log.warning("--shard %d/%d holds no sample of the dataset's %d: nothing to render", shard[0], shard[1], spec.n)

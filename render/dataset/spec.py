@@ -13,7 +13,16 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.config import DatasetError, check_types, load_toml, param, resolve_preset, to_dict, validate
+from phantom.common.config import (
+    DatasetError,
+    check_seed,
+    check_types,
+    load_toml,
+    param,
+    resolve_preset,
+    to_dict,
+    validate,
+)
 
 SPLITS = ("train", "val", "test")
 FORMATS = ("middlebury", "kitti")
@@ -43,6 +52,7 @@ class DatasetSpec:
             object.__setattr__(self, "split", tuple(self.split))
         check_types(self, "DatasetSpec")
         validate(self)
+        check_seed(self.seed)  # SeedSequence takes more, but the records and the CLI's --seed stop at 2**63 - 1
         if sum(self.split) != self.n:
             raise DatasetError(
                 f"--split {'/'.join(map(str, self.split))} adds up to {sum(self.split)}, but --n is {self.n}"
@@ -50,12 +60,20 @@ class DatasetSpec:
         for name in self.formats:
             if name not in FORMATS:
                 raise DatasetError(f"--format {name!r} is not known; allowed: {', '.join(FORMATS)}")
+        if not self.formats or len(set(self.formats)) != len(self.formats):  # the manifest records them as given
+            raise DatasetError(
+                f"formats = {self.formats!r}: allowed: one or more of {', '.join(FORMATS)}, each at most once"
+            )
         if self.kitti_grey and "kitti" not in self.formats:
             raise DatasetError("--kitti-grey shapes the KITTI export, which only --format kitti writes; add it")
 
 
 def parse_split(text: str) -> tuple[int, int, int]:
-    """``"40/4/4"`` as ``(40, 4, 4)``; anything else is a one-line :class:`DatasetError`."""
+    """``"40/4/4"`` as ``(40, 4, 4)``; anything else (a tuple, None included) is a one-line :class:`DatasetError`."""
+    if not isinstance(text, str):
+        raise DatasetError(
+            f"--split {text!r}: allowed: the text TRAIN/VAL/TEST, e.g. '40/4/4' (DatasetSpec takes the counts)"
+        )
     parts = text.split("/")
     try:
         values = tuple(int(p) for p in parts)
@@ -70,6 +88,8 @@ def parse_shard(text: str | None) -> tuple[int, int] | None:
     """``"i/N"`` (0 <= i < N) as ``(i, N)``: this job renders the samples whose index is ``i`` modulo ``N``."""
     if text is None:
         return None
+    if not isinstance(text, str):
+        raise DatasetError(f"--shard {text!r}: allowed: None or the text I/N with 0 <= I < N, e.g. '0/4'")
     try:
         i, n = (int(p) for p in text.split("/"))
     except ValueError:

@@ -16,7 +16,7 @@ from dataset_fakes import fake_sample, make, write_scene
 from phantom.common.config import UserError, check_seed, load_toml
 from phantom.generate import load_phantom_config, make_phantom, write_phantom
 from render.dataset.factory import generate
-from render.dataset.spec import DatasetSpec
+from render.dataset.spec import DatasetSpec, parse_shard, parse_split
 from render.rig import load_rig
 from render.sample_worker import render_sample
 from render.scene.quality import load_quality
@@ -32,6 +32,9 @@ SPEC = {"scene": "acrylic", "rig": "tiny", "quality": "test", "n": 3, "split": (
         ({"split": (1, 1)}, "DatasetSpec: key 'split' = (1, 1) must have 3 elements"),
         ({"seed": 1.5}, "DatasetSpec: key 'seed' = 1.5 must be an integer"),
         ({"rig": None}, "DatasetSpec: key 'rig' = None must be a string"),
+        ({"seed": 2**64}, f"seed = {2**64}: allowed: an integer >= 0 and <= {2**63 - 1}"),
+        ({"formats": ()}, "formats = (): allowed: one or more of middlebury, kitti, each at most once"),
+        ({"formats": ("middlebury", "middlebury")}, "formats = ('middlebury', 'middlebury'): allowed: one or more"),
     ],
 )
 def test_a_dataset_spec_of_the_wrong_types_is_one_line(change, message) -> None:
@@ -54,6 +57,7 @@ def test_a_dataset_spec_takes_paths_and_lists_as_the_cli_gives_text_and_tuples()
         ({"shard": "0/2"}, "shard = '0/2'"),
         ({"progress": 1}, "progress = 1: allowed: True or False"),
         ({"overwrite": None}, "overwrite = None: allowed: True or False"),
+        ({"sample_fn": 5}, "sample_fn = 5: allowed: None (render_sample) or a module-level function"),
     ],
 )
 def test_generate_refuses_counts_and_flags_the_cli_would_refuse_before_the_folder_is_made(
@@ -61,7 +65,7 @@ def test_generate_refuses_counts_and_flags_the_cli_would_refuse_before_the_folde
 ) -> None:
     out = tmp_path / "ds"
     with pytest.raises(UserError, match=re.escape(message)):
-        generate(make(write_scene(tmp_path)), out, sample_fn=fake_sample, **{"progress": False, **options})
+        generate(make(write_scene(tmp_path)), out, **{"sample_fn": fake_sample, "progress": False, **options})
     with pytest.raises(UserError, match="spec = {'n': 3}: allowed: a render.dataset.spec.DatasetSpec"):
         generate({"n": 3}, out)
     assert not out.exists()
@@ -159,3 +163,20 @@ def test_overwrite_no_keeps_the_dataset_it_was_meant_to_keep(tmp_path) -> None:
             generate(make(scene, n=2, split=(2, 0, 0)), out, sample_fn=fake_sample, progress=False, overwrite=value)
     assert {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
     check_flags({"a": True, "b": False})  # the shared check passes bools
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: parse_split(None), "--split None: allowed: the text TRAIN/VAL/TEST, e.g. '40/4/4'"),
+        (lambda: parse_split((1, 0, 1)), "--split (1, 0, 1): allowed: the text TRAIN/VAL/TEST"),
+        (lambda: parse_shard(5), "--shard 5: allowed: None or the text I/N with 0 <= I < N, e.g. '0/4'"),
+        (lambda: parse_shard((0, 4)), "--shard (0, 4): allowed: None or the text I/N"),
+    ],
+)
+def test_split_and_shard_text_of_the_wrong_type_is_one_line(call, message) -> None:
+    """Each gave AttributeError ('NoneType' / 'tuple' / 'int' object has no attribute 'split')."""
+    with pytest.raises(UserError) as caught:
+        call()
+    assert str(caught.value).startswith(message) and "\n" not in str(caught.value), caught.value
+    assert (parse_split("1/0/1"), parse_shard("0/4"), parse_shard(None)) == ((1, 0, 1), (0, 4), None)
