@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import argparse
 import logging
-from pathlib import Path
 
 from phantom.common.cli import SEED, add_command, float_range, int_range, path_arguments
-from phantom.common.config import UserError
 from phantom.common.files import check_output_path
 from render.cli.options import add_quality, add_rig, add_scene, add_threads
 
@@ -68,10 +66,9 @@ def dataset_command(args: argparse.Namespace) -> int:
 
 def preview_command(args: argparse.Namespace) -> int:
     """Write the contact sheet of a dataset."""
-    from render.dataset.preview import is_sheet, write_preview
+    from render.dataset.preview import check_sheet_path, is_sheet, write_preview
 
-    if Path(args.out).suffix.lower() != ".png":
-        raise UserError(f"--out {args.out}: the contact sheet is a PNG image; allowed: a path ending in .png")
+    check_sheet_path(args.out, "--out")
     check_output_path(args.out, "--out", kind="file", earlier=is_sheet)
     layout = write_preview(args.dir, args.out, count=args.count)
     lo, hi = layout.disparity_range

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from phantom.common.config import DatasetError, is_count
 from phantom.common.files import atomic_write_text, given_path
 from render.formats import read_calib, read_manifest, read_pfm, read_png, write_png
 from render.formats.kitti import DISP_SCALE, disparity_from_kitti, disparity_to_kitti
@@ -51,7 +52,12 @@ def export_sample(sample_dir: str | Path, root: str | Path, number: int, *, grey
 
     Returns:
         the files written.
+
+    Raises:
+        DatasetError: ``number`` is not an integer >= 0, before anything is written.
     """
+    if not is_count(number, 0):  # -1 was written as -00001_10.png
+        raise DatasetError(f"number = {number!r}: allowed: an integer >= 0 (the sample's number inside its split)")
     sample_dir = given_path(sample_dir, "sample_dir", "a sample folder's path")
     root = given_path(root, "root", "a KITTI split folder's path")
     name = f"{number:06d}_10.png"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.common.config import DatasetError
+from phantom.common.config import DatasetError, is_count
 from phantom.common.files import given_path
 from render.formats import image_to_float, load_sample, png_text, read_manifest, write_png
 from render.formats.colour import colorize_disparity
@@ -78,9 +78,14 @@ def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
 
     Returns:
         the sheet as (H, W, 3) RGB uint8, and its :class:`SheetLayout`.
+
+    Raises:
+        DatasetError: no folder given (a sheet of no row has no size).
     """
     import cv2
 
+    if not folders:
+        raise DatasetError("contact_sheet: no sample folder given; allowed: one or more sample folders")
     samples = [load_sample(f) for f in folders]
     height, width = samples[0].im0.shape
     scale = max(1, -(-MIN_TILE_WIDTH // width))
@@ -125,10 +130,25 @@ def contact_sheet(folders: list[Path]) -> tuple[np.ndarray, SheetLayout]:
     return sheet, layout
 
 
+def check_sheet_path(out: str | Path, what: str = "out") -> Path:
+    """``out`` as a Path if it can name a contact sheet, else one line: a value that is not a path, the empty string,
+    or a suffix other than ``.png`` (the sheet's bytes are PNG, which a ``.jpg`` name would misstate)."""
+    path = given_path(out, what, "a path ending in .png")
+    if path.suffix.lower() != ".png":
+        raise DatasetError(f"{what} {out}: the contact sheet is a PNG image; allowed: a path ending in .png")
+    return path
+
+
 def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLayout:
-    """Write the contact sheet of up to ``count`` samples of the dataset ``root`` as a PNG at ``out``."""
+    """Write the contact sheet of up to ``count`` samples of the dataset ``root`` as a PNG at ``out``.
+
+    ``count`` must be an integer >= 1 and ``out`` a ``.png`` path (:func:`check_sheet_path`), checked before any
+    sample is read: ``count=-1`` or ``2.5`` failed inside numpy.
+    """
     root = check_dataset_folder(root)
-    out = given_path(out, "out", "a .png file path")
+    if not is_count(count, 1):
+        raise DatasetError(f"count = {count!r}: allowed: an integer >= 1 (the samples on the sheet)")
+    out = check_sheet_path(out)
     folders = pick_samples(root, count)
     if not folders:
         raise DatasetError(f"{root}: no finished sample to preview")
@@ -146,6 +166,7 @@ __all__ = [
     "COLUMNS",
     "SHEET_TEXT",
     "SheetLayout",
+    "check_sheet_path",
     "colorize_disparity",
     "colorize_ids",
     "contact_sheet",

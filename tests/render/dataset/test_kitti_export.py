@@ -103,3 +103,20 @@ def test_a_rebuilt_manifest_lists_the_same_kitti_files(tmp_path, scene) -> None:
     after = json.loads((root / "manifest.json").read_text())
     assert [e.get("kitti") for e in after["samples"]] == [e.get("kitti") for e in before["samples"]]
     assert all(e["kitti"] for e in after["samples"])  # each sample has its KITTI copies, with equal checksums
+
+
+@pytest.mark.parametrize("number", [-1, 2.0, "3", None, True])
+def test_a_kitti_number_that_is_no_index_is_one_line_and_writes_nothing(tmp_path, scene, number) -> None:
+    """-1 was written as -00001_10.png beside the real frames."""
+    from phantom.common.config import UserError
+    from render.dataset.kitti_export import export_sample
+
+    root = tmp_path / "ds"
+    generate(make(scene, n=1, split=(1, 0, 0)), root, sample_fn=fake_sample, progress=False)
+    with pytest.raises(UserError) as caught:
+        export_sample(root / "train" / "00000", tmp_path / "kitti", number)
+    message = f"number = {number!r}: allowed: an integer >= 0 (the sample's number inside its split)"
+    assert str(caught.value) == message
+    assert not (tmp_path / "kitti").exists()
+    written = export_sample(root / "train" / "00000", tmp_path / "kitti", 0)
+    assert sorted(p.name for p in written) == ["000000.txt", *["000000_10.png"] * 4]

@@ -96,3 +96,25 @@ def test_preview_replaces_its_own_sheet_and_no_other_png(tmp_path, scene, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--out {photo}: exists and is not an earlier output of this command" in err[0]
     assert photo.read_bytes() == before
+
+
+def test_preview_arguments_the_cli_would_refuse_are_one_line_and_write_nothing(tmp_path, scene) -> None:
+    """count=-1 and 2.5 failed inside numpy, contact_sheet([]) with IndexError, and a .jpg got PNG bytes."""
+    from phantom.common.config import UserError
+    from render.dataset.preview import contact_sheet
+
+    root = tmp_path / "ds"
+    generate(make(scene, n=2, split=(2, 0, 0)), root, sample_fn=fake_sample, progress=False)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    for count in (-1, 0, 2.5, "2", True):
+        with pytest.raises(UserError) as caught:
+            write_preview(root, tmp_path / "sheet.png", count=count)
+        assert str(caught.value) == f"count = {count!r}: allowed: an integer >= 1 (the samples on the sheet)"
+    for out in (tmp_path / "sheet.jpg", tmp_path / "sheet"):
+        with pytest.raises(UserError) as caught:
+            write_preview(root, out)
+        assert str(caught.value) == f"out {out}: the contact sheet is a PNG image; allowed: a path ending in .png"
+    with pytest.raises(UserError, match=r"^contact_sheet: no sample folder given; allowed: one or more sample"):
+        contact_sheet([])
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    assert write_preview(root, tmp_path / "SHEET.PNG", count=1).samples == [str(root / "train" / "00000")]
