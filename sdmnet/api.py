@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from phantom.common.config import is_count
+from phantom.common.config import check_flags, is_count
 from phantom.common.files import check_output_path
 from phantom.common.replace_out import replaced
 from sdmnet.config import INFERENCE_PRECISIONS, INFERENCE_SETTINGS
@@ -112,7 +112,7 @@ class CallableMethod:
                 f"predict{signature} cannot be called as predict(left, right, calib); "
                 "allowed: a callable taking the two images and the calibration (calib may be ignored)"
             )
-        check_flags(right_view=right_view)
+        check_flags({"right_view": right_view}, EvalError)
         self.predict = predict
         own = getattr(predict, "name", None) or getattr(predict, "__name__", None) or ""
         self.name = name or (own if own and not own.startswith("<") else "callable")  # "<lambda>" is no name
@@ -346,14 +346,6 @@ def check_arguments(dataset: Any, out: Any, *, split: Any, limit: Any, error_max
         check_output_path(out, "out")
 
 
-def check_flags(**flags: Any) -> None:
-    """Refuse a switch that is not a bool (one :class:`EvalError` line): ``allow_seen="no"`` is truthy, and would
-    score a checkpoint on the pairs it trained on."""
-    for key, value in flags.items():
-        if not isinstance(value, bool):
-            raise EvalError(f"{key} = {value!r}: allowed: True or False")
-
-
 def check_switches(*, right_view: Any, allow_seen: Any, device: Any, **inference: Any) -> None:
     """The switches of :func:`evaluate` and :func:`compare`: two bools (:func:`check_flags`), the device's name and
     the checkpoint inference options (``precision``, ``border_fill``, ``view_fusion``), one :class:`EvalError` line.
@@ -362,7 +354,7 @@ def check_switches(*, right_view: Any, allow_seen: Any, device: Any, **inference
     comparison may hold one beside a callable, and ``device='gpu'`` or ``precision='fp16'`` given with a callable
     alone was taken without a word. Whether CUDA is there is checked where a checkpoint loads.
     """
-    check_flags(right_view=right_view, allow_seen=allow_seen)
+    check_flags({"right_view": right_view, "allow_seen": allow_seen}, EvalError)
     if not isinstance(device, str) or not re.fullmatch(r"cpu|cuda(:\d+)?", device):
         raise EvalError(f"device = {device!r}: allowed: cpu, cuda, cuda:N (a str)")
     allowed = {"precision": INFERENCE_PRECISIONS, **{k: ("checkpoint", *v) for k, v in INFERENCE_SETTINGS.items()}}

@@ -46,7 +46,7 @@ from render.formats import (
     read_pfm,
     read_png,
 )
-from render.formats.calib import CALIB_LIMITS, check_intrinsics
+from render.formats.calib import CALIB_LIMITS, check_calib_size, check_intrinsics
 from render.formats.images import check_bit_depths
 from render.formats.kitti import read_kitti_disparity
 from sdmnet.data.masks import label_masks
@@ -189,24 +189,6 @@ def read_kitti_calib(path: Path, width: int, height: int) -> Calib:
         height=height,
         ndisp=0,
     )
-
-
-def check_calib_size(calib: Calib | None, shape: tuple[int, int], where: str | Path | None) -> None:
-    """A one-line :class:`FormatError` when the calib's width x height is not the images' (H, W), or its search
-    range ``ndisp`` is wider than the images (no disparity of the width or more has a partner pixel).
-
-    A calib of another size has another focal length and principal point in px, so depth and points from it
-    would be wrong without any sign; ``sdmnet predict`` and every reader of this module refuse it.
-    """
-    if calib is not None and (calib.width, calib.height) != (shape[1], shape[0]):
-        raise FormatError(
-            f"{where}: width x height = {calib.width} x {calib.height} but the images are "
-            f"{shape[1]} x {shape[0]} (rescaled images need a rescaled calib)"
-        )
-    if calib is not None and calib.ndisp > shape[1]:  # SGBM would search (and pad) that far: minutes, GB
-        raise FormatError(
-            f"{where}: ndisp = {calib.ndisp} exceeds the images' width {shape[1]} px; allowed: at most the width"
-        )
 
 
 def read_ours(folder: str | Path) -> EvalSample:
