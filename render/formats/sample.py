@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from phantom.common.config import UserError
 from phantom.common.files import given_path
 from render.formats.calib import Calib, check_calib_size, read_calib, write_calib
 from render.formats.images import (
@@ -204,10 +205,20 @@ def check_depth(depth: np.ndarray, path: str | Path) -> np.ndarray:
     return depth
 
 
-def check_disparity_span(disp: np.ndarray, path: str | Path) -> np.ndarray:
+def check_disparity_span(
+    disp: np.ndarray,
+    path: str | Path,
+    *,
+    unset: str = "or +inf for no label",
+    error: type[UserError] = FormatError,
+    hint: str = "",
+) -> np.ndarray:
     """Return an (H, W) disparity label unchanged, or refuse in one line a finite value of W px or more either way:
     its match would lie outside the other image, so the file cannot be a disparity of these images (a label
     scaled wrongly, or written in another unit, scores an MAE of that size without a word).
+
+    The same rule holds for a method's predictions (``sdmnet.evaluation.methods.check_span``), which name what
+    marks no value (``unset``), raise their own ``error`` and add a ``hint``.
 
     Raises:
         FormatError: the count of such pixels, the first one and its value, and the allowed span.
@@ -216,9 +227,9 @@ def check_disparity_span(disp: np.ndarray, path: str | Path) -> np.ndarray:
     bad = first_bad(np.isfinite(disp) & (np.abs(disp) >= width))
     if bad:
         count, row, col = bad
-        raise FormatError(
+        raise error(
             f"{path}: {count} pixels with |disparity| >= {width} px, the image width (first at row {row}, "
-            f"col {col}: {float(disp[row, col]):g}); allowed: |d| < {width} px, or +inf for no label"
+            f"col {col}: {float(disp[row, col]):g}); allowed: |d| < {width} px, {unset}{'; ' + hint if hint else ''}"
         )
     return disp
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.files import given_path
-from render.formats import Calib, first_bad
+from render.formats import Calib, check_disparity_span
 from sdmnet.evaluation.errors import EvalError
 from sdmnet.provenance import PairRecord
 
@@ -38,15 +38,9 @@ def check_span(disp: np.ndarray, where: str) -> np.ndarray:
     Such a match lies outside the other image, so the map cannot be a disparity of these images in px: OpenCV's raw
     x 16 output scored an MAE of 317 px at a density of 100 % without a word.
     """
-    width = disp.shape[1]
-    bad = first_bad(np.isfinite(disp) & (np.abs(disp) >= width))
-    if bad:
-        count, row, col = bad
-        raise SpanError(
-            f"{where}: {count} pixels with |disparity| >= {width} px, the image width (first at row {row}, col {col}: "
-            f"{float(disp[row, col]):g}); allowed: |d| < {width} px, inf or nan for no prediction; {FIXED_POINT_HINT}"
-        )
-    return disp
+    return check_disparity_span(
+        disp, where, unset="inf or nan for no prediction", error=SpanError, hint=FIXED_POINT_HINT
+    )
 
 
 @contextmanager
