@@ -17,12 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from sdmnet.evaluation.confidence import (
-    RELIABILITY_LEVELS,
-    mean_curves,
-    reliability_figure,
-    sparsification_figure,
-)
+from sdmnet.evaluation.confidence import RELIABILITY_LEVELS, mean_curves
+from sdmnet.evaluation.confidence_figures import reliability_figure, sparsification_figure
 from sdmnet.evaluation.figures import write_rgb
 from sdmnet.evaluation.intervals import (
     Bootstrap,

@@ -12,7 +12,6 @@ import pytest
 from render.formats import read_png
 from sdmnet.evaluation.confidence import (
     CONFIDENCE_DEFINITIONS,
-    PALETTE,
     RELIABILITY_LEVELS,
     SPARSIFICATION_STEPS,
     calibration_residuals,
@@ -22,11 +21,11 @@ from sdmnet.evaluation.confidence import (
     gaussian_z,
     mean_curves,
     oracle_curve,
-    reliability_figure,
     sparsification_curve,
-    sparsification_figure,
     sparsification_scores,
 )
+from sdmnet.evaluation.confidence_figures import PALETTE, reliability_figure, sparsification_figure
+from sdmnet.evaluation.errors import EvalError
 from sdmnet.evaluation.figures import write_rgb
 from sdmnet.evaluation.metrics import disparity_metrics
 
@@ -105,11 +104,11 @@ def test_empty_input_and_bad_input() -> None:
         ("auc_px", "ause_px", "aurg_px", "random_auc_px", "oracle_auc_px")
     )
     assert s["curve"] == [] and s["oracle_curve"] == []
-    with pytest.raises(ValueError, match="at least one pixel"):
+    with pytest.raises(EvalError, match="at least one pixel"):
         sparsification_curve(np.zeros(0), np.zeros(0))
-    with pytest.raises(ValueError, match="differ in length"):
+    with pytest.raises(EvalError, match="differ in length"):
         sparsification_curve(ERR, UNC[:3])
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(EvalError, match="finite"):
         sparsification_curve([1.0, np.nan], [1.0, 2.0])
 
 
@@ -126,7 +125,7 @@ def test_mean_curves_skip_empty_samples() -> None:
     samples.append({"curve": [3.0, 4.0], "oracle_curve": [2.0, 1.0]})
     assert mean_curves(samples) == ([2.0, 3.0], [1.0, 1.0])
     assert mean_curves([{"curve": [], "oracle_curve": []}]) == ([], [])
-    with pytest.raises(ValueError, match="differ in length"):
+    with pytest.raises(EvalError, match="differ in length"):
         mean_curves([samples[0], {"curve": [1.0], "oracle_curve": [1.0]}])
 
 
@@ -134,7 +133,7 @@ def test_mean_curves_skip_empty_samples() -> None:
 def test_gaussian_z() -> None:
     assert gaussian_z(0.95) == pytest.approx(1.959964, abs=1e-6)
     assert gaussian_z(0.68) == pytest.approx(0.994458, abs=1e-6)
-    with pytest.raises(ValueError):
+    with pytest.raises(EvalError):
         gaussian_z(1.0)
 
 
@@ -145,7 +144,7 @@ def test_conformal_rank_rule_by_hand() -> None:
     scales = fit_calibration(errs, uncs, levels=(0.1, 0.5, 0.9, 0.95))
     assert scales == {"0.1": 1.0, "0.5": 5.0, "0.9": 9.0, "0.95": math.inf}
     assert set(fit_calibration(errs, uncs)) == {f"{p:g}" for p in RELIABILITY_LEVELS}
-    with pytest.raises(ValueError, match="no calibration pixel"):
+    with pytest.raises(EvalError, match="no calibration pixel"):
         fit_calibration([np.array([1.0])], [np.array([0.0])])
 
 
@@ -218,12 +217,12 @@ def test_confidence_scores_calibrated_interval_covers_its_level() -> None:
 def test_confidence_scores_validate_their_inputs() -> None:
     pred, gt, u = _pair(np.random.default_rng(6), 1.0, shape=(4, 5))
     masks = {"all": np.isfinite(gt)}
-    with pytest.raises(ValueError, match=r"map sigma \(4, 4\)"):
+    with pytest.raises(EvalError, match=r"map sigma \(4, 4\)"):
         confidence_scores(pred, gt, masks, {"sigma": u[:, :4]})
-    with pytest.raises(ValueError, match="without an uncertainty map"):
+    with pytest.raises(EvalError, match="without an uncertainty map"):
         confidence_scores(pred, gt, masks, {"sigma": u}, intervals=("std",))
     gt[0, 0] = np.inf
-    with pytest.raises(ValueError, match="without a finite label"):
+    with pytest.raises(EvalError, match="without a finite label"):
         confidence_scores(pred, gt, {"all": np.ones(gt.shape, bool)}, {"sigma": u})
 
 
