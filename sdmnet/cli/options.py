@@ -15,7 +15,7 @@ from phantom.common.cli import SEED, float_range, int_range, path_arguments
 from phantom.common.config import UserError
 from sdmnet.config import BORDER_FILLS, INFERENCE_OPTIONS, INFERENCE_PRECISIONS, VIEW_FUSIONS
 from sdmnet.data.pairs import FORMATS
-from sdmnet.evaluation.intervals import Bootstrap
+from sdmnet.evaluation.intervals import MAX_RESAMPLES, Bootstrap
 
 # What an empty path argument is refused with (phantom.common.cli.path_arguments): what the option takes.
 CHECKPOINT = "a checkpoint file or run folder"
@@ -131,10 +131,6 @@ def add_vgg_argument(parser: argparse.ArgumentParser, help: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------- intervals
-# The most bootstrap resamples a command takes: 50 times the default; the draws of 100 samples then take 80 MB.
-MAX_RESAMPLES = 100_000
-
-
 def add_bootstrap_arguments(parser: argparse.ArgumentParser) -> None:
     """``--bootstrap N`` (resamples) and ``--bootstrap-seed S`` of the confidence intervals."""
     parser.add_argument(

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from phantom.common.config import ConfigError, check_seed, is_count
+from sdmnet.evaluation.errors import EvalError
 
 INTERVAL_KEYS = ("mae_px", "bad_1_pct")
 # A paired interval is "real" only if it clears 0 by more than this (float32 predictions carry ~1e-7 px noise).
@@ -42,6 +43,10 @@ INTERVAL_DEFINITIONS = {
 }
 
 
+# The most resamples: 50 times the default; the draws of 100 samples then take 80 MB.
+MAX_RESAMPLES = 100_000
+
+
 @dataclass(frozen=True)
 class Bootstrap:
     """How to bootstrap: the number of resamples, the seed and the confidence level."""
@@ -53,8 +58,10 @@ class Bootstrap:
     def __post_init__(self) -> None:
         """One :class:`ConfigError` line for settings numpy would fail on deep in the draw (a float count, a
         negative seed) or that mean another interval than meant (``level=95`` for 95 %)."""
-        if not is_count(self.resamples):
-            raise ConfigError(f"bootstrap resamples = {self.resamples!r}: allowed: an integer >= 1")
+        if not is_count(self.resamples) or self.resamples > MAX_RESAMPLES:
+            raise ConfigError(
+                f"bootstrap resamples = {self.resamples!r}: allowed: an integer >= 1 and <= {MAX_RESAMPLES}"
+            )
         check_seed(self.seed, "bootstrap seed")
         level = self.level
         if isinstance(level, bool) or not isinstance(level, numbers.Real) or not 0.0 < level < 1.0:
@@ -82,7 +89,7 @@ def bootstrap_interval(values: Any, boot: Bootstrap = Bootstrap()) -> dict[str, 
     if array.ndim == 1:
         array = array[None, :]
     if array.ndim != 2:
-        raise ValueError(f"bootstrap needs (N,) or (S, N) figures, got shape {array.shape}")
+        raise EvalError(f"bootstrap needs (N,) or (S, N) figures, got shape {array.shape}")
     array = array[:, np.all(np.isfinite(array), axis=0)]
     seeds, n = array.shape
     if n == 0 or seeds == 0:
@@ -110,7 +117,7 @@ def paired_interval(a: Any, b: Any, boot: Bootstrap = Bootstrap()) -> dict[str, 
     """
     a, b = np.array(a, dtype=np.float64), np.array(b, dtype=np.float64)
     if a.shape != b.shape:
-        raise ValueError(f"paired figures differ in shape: {a.shape} and {b.shape}")
+        raise EvalError(f"paired figures differ in shape: {a.shape} and {b.shape}")
     out = bootstrap_interval(a - b, boot)
     if out is not None:
         out["real"] = bool(out["lo"] > REAL_TOLERANCE or out["hi"] < -REAL_TOLERANCE)

@@ -119,6 +119,7 @@ def test_bootstrap_settings_are_checked_before_any_draw() -> None:
         ({"level": float("nan")}, "bootstrap level = nan: allowed: a fraction in (0, 1)"),
         ({"resamples": 2.5}, "bootstrap resamples = 2.5: allowed: an integer >= 1"),
         ({"resamples": 0}, "bootstrap resamples = 0: allowed: an integer >= 1"),
+        ({"resamples": 10**6}, "bootstrap resamples = 1000000: allowed: an integer >= 1 and <= 100000"),  # 800 MB
         ({"seed": -1}, "bootstrap seed = -1: allowed: an integer >= 0"),
         ({"seed": 1.5}, "bootstrap seed = 1.5: allowed: an integer >= 0"),
     ]
