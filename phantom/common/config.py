@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import os
 import tomllib
 import types
 import typing
@@ -160,7 +161,7 @@ def check_flags(flags: Mapping[str, Any], error: type[UserError] = ConfigError) 
     """Refuse, in one ``error`` line naming it, a switch of a Python call that is not a bool: ``overwrite="no"`` is
     truthy, and would remove what it was meant to keep (``sdmnet.api`` checks ``allow_seen`` the same way)."""
     for key, value in flags.items():
-        if not isinstance(value, bool):
+        if type_problem(bool, value) is not None:  # a NumPy bool passes, as in a config's bool field
             raise error(f"{key} = {value!r}: allowed: True or False")
 
 
@@ -223,21 +224,16 @@ def _coerce(tp: Any, value: Any, key: str, source: str) -> Any:
         if len(value) != len(args):
             raise ConfigError(f"{source}: key '{key}' = {value!r} must have {len(args)} elements")
         return tuple(_coerce(a, v, key, source) for a, v in zip(args, value, strict=True))
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{source}: key '{key}' = {value!r} must be a number")
-        if not math.isfinite(value):  # TOML has inf and nan literals; no setting of ours means either
+    if tp in (float, int, bool):  # NumPy scalars (a config built in Python) count as their kind, and become it
+        problem = type_problem(tp, value)
+        if problem is not None:
+            raise ConfigError(f"{source}: key '{key}' = {value!r} {problem}")
+        if tp is float and not math.isfinite(value):  # TOML has inf and nan literals; no setting of ours means either
             raise ConfigError(f"{source}: key '{key}' = {value!r} must be a finite number")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{source}: key '{key}' = {value!r} must be an integer")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{source}: key '{key}' = {value!r} must be true or false")
-        return value
+        return tp(value)
     if tp is str:
+        if isinstance(value, os.PathLike) and isinstance(os.fspath(value), str):  # a Path given from Python
+            return os.fspath(value)
         if not isinstance(value, str):
             raise ConfigError(f"{source}: key '{key}' = {value!r} must be a string")
         return value

@@ -121,6 +121,35 @@ def test_numpy_scalars_and_lists_count_as_their_python_kind() -> None:
     assert built.count == 4 and built.flag
     with pytest.raises(ConfigError, match=r"'span_mm' = \[0.0, 200.0\] is out of range"):
         Outer(span_mm=[0.0, 200.0])  # a list's elements are range-checked as a tuple's
+    # from_table (what with_overrides builds through) takes them too, and stores plain Python values
+    table = {"count": np.int64(4), "span_mm": [np.float32(0.5), 2], "flag": np.bool_(True)}
+    read = from_table(Outer, table, source="python")
+    assert (read.count, read.span_mm, read.flag) == (4, (0.5, 2.0), True)
+    assert (type(read.count), type(read.span_mm[0]), type(read.flag)) == (int, float, bool)
+    with pytest.raises(ConfigError, match=r"^python: key 'count' = np.float64\(4.0\) must be an integer$"):
+        from_table(Outer, {"count": np.float64(4.0)}, source="python")
+
+
+def test_a_path_is_taken_for_a_string_key_from_python() -> None:
+    from pathlib import Path
+
+    @dataclass(frozen=True)
+    class Named:
+        path: str = ""
+
+    assert from_table(Named, {"path": Path("/x/vgg.pth")}).path == "/x/vgg.pth"
+    with pytest.raises(ConfigError, match="key 'path' = 3 must be a string"):
+        from_table(Named, {"path": 3})
+
+
+def test_check_flags_takes_bools_only() -> None:
+    import numpy as np
+
+    from phantom.common.config import check_flags
+
+    check_flags({"overwrite": False, "progress": np.bool_(True)})
+    with pytest.raises(ConfigError, match=r"^overwrite = 'no': allowed: True or False$"):
+        check_flags({"overwrite": "no"})
 
 
 def test_scene_tables_and_extents(tmp_path) -> None:
