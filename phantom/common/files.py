@@ -20,17 +20,23 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+NOT_REGULAR = "is not a regular file (a device, a pipe or a socket), which a written file would replace"
+
+
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; on success it is fsynced and renamed onto ``path``.
 
     On any exception the temporary file is removed and ``path`` is left as it was. A ``path`` that is not a path
-    (:func:`given_path`), an existing folder, or one under a regular file is one :class:`OutputPathError` line
-    before anything is made (the rename onto a folder was ``IsADirectoryError`` after the file was written).
+    (:func:`given_path`), an existing folder or other non-regular file, or one under a regular file is one
+    :class:`OutputPathError` line before anything is made (the rename onto a folder was ``IsADirectoryError`` after
+    the file was written; the rename onto ``/dev/null``, as root, replaced the device with a regular file).
     """
     path = given_path(path, "path", "a file path")
     if path.is_dir():
         raise OutputPathError(f"{path}: is a folder; allowed: a file path (a new file, or a file to replace)")
+    if path.exists() and not path.is_file():
+        raise OutputPathError(f"{path}: {NOT_REGULAR}; allowed: a file path (a new file, or a file to replace)")
     blocked = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
     if blocked is not None:
         raise OutputPathError(
@@ -224,6 +230,8 @@ def _check_existing_output(path: Path, what: str, kind: str) -> None:
     if kind == "file":
         if path.is_dir():
             raise OutputPathError(f"{what} {path}: is a folder; allowed: a file name (new, or a file to replace)")
+        if not path.is_file():
+            raise OutputPathError(f"{what} {path}: {NOT_REGULAR}; allowed: a file name (new, or a file to replace)")
         return
     if not path.is_dir():
         raise OutputPathError(f"{what} {path}: exists and is not a folder; allowed: a folder, or a new path")

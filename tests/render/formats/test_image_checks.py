@@ -3,11 +3,20 @@ nothing is written (the ``tmp_path`` folder is compared with what was there befo
 
 from __future__ import annotations
 
+import os
+import stat
+
 import numpy as np
 import pytest
 
 from phantom.common.config import UserError
-from phantom.common.files import OutputPathError, PathTypeError, atomic_write_json, atomic_write_text
+from phantom.common.files import (
+    OutputPathError,
+    PathTypeError,
+    atomic_write_json,
+    atomic_write_text,
+    check_output_path,
+)
 from render.formats import FormatError, png_text, read_pfm, read_png, write_calib, write_pfm, write_png
 from render.rig import load_rig
 
@@ -136,5 +145,15 @@ def test_any_file_output_onto_a_folder_or_under_a_file_is_one_line(tmp_path) -> 
             f"{folder / 'mine.txt'} is a regular file, so nothing can be created under it; "
             "allowed: a path whose existing part is a folder"
         )
+    fifo = tmp_path / "pipe"  # a device such as /dev/null, written as root, became a regular file
+    os.mkfifo(fifo)
+    for write in writers:
+        with pytest.raises(OutputPathError) as err:
+            write(fifo)
+        assert one_line(err).startswith(f"{fifo}: is not a regular file (a device, a pipe or a socket)")
+    with pytest.raises(OutputPathError, match=r"^--json .*pipe: is not a regular file"):
+        check_output_path(fifo, "--json", kind="file")
+    assert stat.S_ISFIFO(fifo.stat().st_mode)
+    fifo.unlink()
     assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == ["taken", "taken/mine.txt"]
     assert (folder / "mine.txt").read_text() == "kept\n"
