@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from phantom.common.config import DatasetError, is_count
+from phantom.common.config import DatasetError, UserError, is_count
 from phantom.common.files import given_path
-from render.formats import image_to_float, load_sample, png_text, read_manifest, write_png
+from render.formats import image_to_float, load_sample, png_text, read_manifest, read_png, write_png
 from render.formats.colour import colorize_disparity
 from render.formats.manifest import check_dataset_folder, sample_folder
 
@@ -158,8 +158,32 @@ def write_preview(root: str | Path, out: str | Path, count: int = 4) -> SheetLay
 
 
 def is_sheet(path: Path) -> bool:
-    """Whether ``path`` is a contact sheet this module wrote (its ``tEXt`` chunk), which a rerun may replace."""
-    return png_text(path).get("Software") == SHEET_TEXT["Software"]
+    """Whether ``path`` is a contact sheet this module wrote, which a rerun may replace: one with its ``tEXt``
+    chunk, or one written before the sheet carried it (:func:`is_untagged_sheet`), so that a rerun of the main job
+    in an older output folder goes on."""
+    return png_text(path).get("Software") == SHEET_TEXT["Software"] or is_untagged_sheet(path)
+
+
+def is_untagged_sheet(path: Path) -> bool:
+    """Whether ``path`` is an RGB PNG laid out as a sheet: ``LABEL_PX + 5 (w + GAP_PX)`` px wide for a tile width
+    ``w >= MIN_TILE_WIDTH``, and black in every gap column between the tiles, below the titles and above the bar
+    (what no photograph or figure of another program is)."""
+    try:
+        image = read_png(path)
+    except UserError:
+        return False
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[0] <= HEADER_PX + BAR_PX:
+        return False
+    span, columns = image.shape[1] - LABEL_PX, len(COLUMNS)
+    tile = span // columns - GAP_PX
+    if span % columns or tile < MIN_TILE_WIDTH:
+        return False
+    body = image[HEADER_PX:-BAR_PX]
+    gaps = [
+        body[:, LABEL_PX + c * (tile + GAP_PX) + tile : LABEL_PX + (c + 1) * (tile + GAP_PX)]
+        for c in range(columns - 1)
+    ]
+    return not any(gap.any() for gap in gaps)
 
 
 __all__ = [
@@ -171,6 +195,7 @@ __all__ = [
     "colorize_ids",
     "contact_sheet",
     "is_sheet",
+    "is_untagged_sheet",
     "pick_samples",
     "write_preview",
 ]

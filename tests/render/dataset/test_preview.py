@@ -8,7 +8,17 @@ import pytest
 from dataset_fakes import fake_sample, make, write_scene
 
 from render.dataset.factory import generate
-from render.dataset.preview import COLUMNS, MIN_TILE_WIDTH, write_preview
+from render.dataset.preview import (
+    BAR_PX,
+    COLUMNS,
+    HEADER_PX,
+    LABEL_PX,
+    MIN_TILE_WIDTH,
+    contact_sheet,
+    is_untagged_sheet,
+    pick_samples,
+    write_preview,
+)
 from render.formats import read_pfm, read_png, write_png
 
 
@@ -88,14 +98,27 @@ def test_preview_replaces_its_own_sheet_and_no_other_png(tmp_path, scene, capsys
     one = read_png(sheet)
     assert main(["preview", str(root), "--out", str(sheet), "--count", "2"]) == 0  # an earlier sheet: replaced
     assert read_png(sheet).shape[0] > one.shape[0]
-    photo = tmp_path / "photo.png"
-    write_png(photo, np.zeros((4, 4), np.uint8))
-    before = photo.read_bytes()
+    untagged, layout = contact_sheet(pick_samples(root, 1))  # as written before the sheet carried its tEXt chunk
+    write_png(sheet, untagged)
+    assert is_untagged_sheet(sheet)
+    assert main(["preview", str(root), "--out", str(sheet), "--count", "2"]) == 0  # replaced: a rerun goes on
+    look_alike = untagged.copy()
+    look_alike[HEADER_PX:-BAR_PX, LABEL_PX + layout.tile_width + 1] = 7  # one gap column not black
+    others = {
+        "photo.png": np.zeros((4, 4), np.uint8),
+        "noise.png": np.random.default_rng(0).integers(0, 256, untagged.shape, dtype=np.uint8),  # the sheet's size
+        "look_alike.png": look_alike,
+    }
     capsys.readouterr()
-    assert main(["preview", str(root), "--out", str(photo)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and f"--out {photo}: exists and is not an earlier output of this command" in err[0]
-    assert photo.read_bytes() == before
+    for name, pixels in others.items():
+        photo = tmp_path / name
+        write_png(photo, pixels)
+        before = photo.read_bytes()
+        assert not is_untagged_sheet(photo)
+        assert main(["preview", str(root), "--out", str(photo)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--out {photo}: exists and is not an earlier output of this command" in err[0]
+        assert photo.read_bytes() == before
 
 
 def test_preview_arguments_the_cli_would_refuse_are_one_line_and_write_nothing(tmp_path, scene) -> None:
