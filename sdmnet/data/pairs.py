@@ -122,8 +122,9 @@ def check_switches(**switches: object) -> None:
 def warn_forced_layout(root: Path, fmt: str) -> None:
     """Log a warning where a layout was named (``--format``, ``fmt``) and ``root`` is detected as another: ours read
     as Middlebury reads no vessel masks, so the vessel figure went missing without a word. Once per folder and
-    layout in a process (a command lists one folder several times)."""
-    if (root, fmt) in _WARNED_LAYOUTS:
+    layout in a process (a command lists one folder several times). A layout that finds its own folder inside
+    ``root`` (our factory's ``kitti/`` export, read with ``--format kitti2015``) is what was meant: no warning."""
+    if (root, fmt) in _WARNED_LAYOUTS or (fmt in LAYOUTS and LAYOUTS[fmt].dataset_root(root) != root):
         return
     try:
         detected = detect_format(root)

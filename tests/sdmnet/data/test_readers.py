@@ -113,12 +113,13 @@ def test_bad_folders(tmp_path: Path) -> None:
         list_samples(tmp_path / "missing", "test")
 
 
-def test_our_kitti_export_by_format(tmp_path: Path) -> None:
+def test_our_kitti_export_by_format(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     write_ours_dataset(tmp_path, (0, 1, 1))
     write_kitti(tmp_path / "kitti" / "test", 2015, frames=1)
     assert detect_format(tmp_path) == "veinstereo"
     refs = list_samples(tmp_path, "test", "kitti2015")
     assert [r.name for r in refs] == ["000000_10"] and refs[0].load().fmt == "kitti2015"
+    assert not [r for r in caplog.records if r.levelname == "WARNING"]  # the export is what --format named
 
 
 def test_float_views_must_lie_in_0_1_and_other_depths_are_refused(tmp_path: Path) -> None:
