@@ -120,7 +120,7 @@ def read_prediction(path: str | Path, *, disparity: bool = True) -> np.ndarray:
 def check_not_a_run(folder: Path) -> None:
     """One line where a path given as a prediction folder is a file or a training run's folder (``ckpt.pt``): a
     checkpoint was said to be "not found", and a run folder's ``loss_curve.png`` an extra prediction."""
-    spec = f"'ckpt:{folder}'"
+    spec = f"'ckpt:{folder}' (a method of sdmnet compare or of the Python API; sdmnet eval --checkpoint {folder})"
     if folder.is_file():
         hint = f"; to score the checkpoint give {spec}" if folder.suffix == ".pt" else ""
         raise EvalError(f"{folder}: is a file, not a prediction folder{hint}; allowed: a folder of {FORMS}")

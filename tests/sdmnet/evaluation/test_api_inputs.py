@@ -124,7 +124,11 @@ def test_a_checkpoint_or_run_folder_given_as_predictions_says_to_give_ckpt(data:
     (run / "loss_curve.png").write_bytes(b"not read")
     checkpoint = f"{run / 'ckpt.pt'}: is a file, not a prediction folder; to score the checkpoint give "
     cases = [
-        (run / "ckpt.pt", checkpoint + f"'ckpt:{run / 'ckpt.pt'}'; allowed: a folder of NAME/disp0.pfm"),
+        (
+            run / "ckpt.pt",
+            checkpoint + f"'ckpt:{run / 'ckpt.pt'}' (a method of sdmnet compare or of the Python API; "
+            f"sdmnet eval --checkpoint {run / 'ckpt.pt'}); allowed: a folder of NAME/disp0.pfm",
+        ),
         (str(run / "ckpt.pt"), checkpoint + f"'ckpt:{run / 'ckpt.pt'}'"),
         (run, f"{run}: holds ckpt.pt, a training run's folder, not a prediction folder; to score its checkpoint "),
         (str(run), f"give 'ckpt:{run}'"),
