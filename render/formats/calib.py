@@ -170,7 +170,8 @@ def write_calib(path: str | Path, calib: Calib) -> Path:
     :data:`CALIB_LIMITS`, and the text is read back with the reader's own checks (a baseline of 1e-9 mm is written
     as 0.000000). An ``extra`` key must be a str that is no field's name (it would replace that field on
     reading), holds no ``=`` and no line break, and its str value no line break (either would add lines of its
-    own) and no spaces at its ends (the reader strips them).
+    own) and no spaces at its ends (the reader strips them). ``ndisp = 0`` (no search range given, what
+    :func:`read_calib` returns for a file without the line, e.g. one made from KITTI's) writes no ``ndisp`` line.
     """
     given_path(path, "path", "a calib.txt path")
     where = f"{path} (not written)"
@@ -208,6 +209,8 @@ def _calib_text(calib: Calib, where: str) -> str:
         "dyavg": calib.dyavg,
         "dymax": calib.dymax,
     }
+    if calib.ndisp == 0 and not isinstance(calib.ndisp, bool):  # no search range (a KITTI calib): no line
+        del scalars["ndisp"]
     for key, value in scalars.items():
         limit = CALIB_LIMITS[key]
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -225,7 +228,7 @@ def _calib_text(calib: Calib, where: str) -> str:
         f"baseline={calib.baseline_mm:.6f}",
         f"width={calib.width}",
         f"height={calib.height}",
-        f"ndisp={calib.ndisp}",
+        *([f"ndisp={calib.ndisp}"] if "ndisp" in scalars else []),
         f"isint={calib.isint}",
         f"vmin={calib.vmin:.6f}",
         f"vmax={calib.vmax:.6f}",

@@ -103,6 +103,17 @@ def test_good_calib_and_ndisp_left_out_read(tmp_path) -> None:
     assert read_calib(write(tmp_path, width="64.0")).width == 64
 
 
+def test_a_calib_without_a_search_range_writes_back_without_one(tmp_path) -> None:
+    """read_calib gives ndisp = 0 for a file without the line; write_calib refused that calib (0 is below 1)."""
+    calib = read_calib(write(tmp_path, ndisp=None))
+    assert calib.ndisp == 0
+    out = write_calib(tmp_path / "again" / "calib.txt", calib)
+    assert "ndisp" not in out.read_text()
+    back = read_calib(out)
+    assert (back.ndisp, back.width, back.height, back.baseline_mm) == (0, calib.width, calib.height, calib.baseline_mm)
+    np.testing.assert_array_equal(back.cam1, calib.cam1)
+
+
 def test_real_middlebury_2014_calib_reads(tmp_path) -> None:
     path = tmp_path / "calib.txt"
     path.write_text(MIDDLEBURY)
@@ -157,7 +168,7 @@ def tiny_calib(**changes):
         ({"baseline_mm": -50.0}, ("field 'baseline' = -50 is out of range", "allowed: > 0 and <= 10000 mm")),
         ({"baseline_mm": 1e-9}, ("field 'baseline' = 0.000000 is out of range",)),  # what 1e-9 would be written as
         ({"ndisp": 48.7}, ("field 'ndisp' = 48.7 is not a whole number", "a whole number >= 1 and <= 16384")),
-        ({"ndisp": 0}, ("field 'ndisp' = 0 is out of range", ">= 1")),
+        ({"ndisp": -16}, ("field 'ndisp' = -16 is out of range", ">= 1")),  # 0: no search range, no line
         ({"width": "64"}, ("field 'width' = '64' is not a number", "a whole number >= 1")),
         ({"isint": True}, ("field 'isint' = True is not a number",)),
         ({"doffs": float("nan")}, ("field 'doffs' = nan is not a finite number",)),
