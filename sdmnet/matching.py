@@ -18,9 +18,7 @@ import numpy as np
 
 from phantom.common.config import ConfigError, UserError, param, to_dict, validate
 from render.formats import Calib, first_bad
-
-# How far a float image may stray outside [0, 1] (resampling and float32 rounding) before it is refused.
-IMAGE_TOLERANCE = 1e-6
+from render.formats.images import IMAGE_TOLERANCE
 
 
 class MatchError(UserError, ValueError):

@@ -183,6 +183,10 @@ def png_text(path: str | Path) -> dict[str, str]:
     return found
 
 
+# How far a float image may stray outside [0, 1] (resampling and float32 rounding) before it is refused; within
+# it, readers clip the image into [0, 1] and matchers take it as it is.
+IMAGE_TOLERANCE = 1e-6
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _DECODED_CHUNKS = (b"IHDR", b"PLTE", b"IDAT")  # a bad CRC elsewhere (text, IEND) is only a warning to libpng
 
@@ -252,7 +256,8 @@ def image_to_float(image: np.ndarray, where: str | Path = "image") -> np.ndarray
 
     A float image of 0..255 (what some NIR cameras write) or of raw counts was passed on unscaled, and a matcher
     or loss given it returned numbers that mean nothing (SGBM erred 26 px instead of 3); an integer image of
-    another depth (int32) the same. Both are one :class:`FormatError` line naming ``where`` (the file).
+    another depth (int32) the same. Both are one :class:`FormatError` line naming ``where`` (the file). A float
+    image within :data:`IMAGE_TOLERANCE` of [0, 1] (rounding) is clipped into it.
     """
     if image.dtype == np.uint8:
         return image.astype(np.float32) / 255.0
@@ -265,9 +270,9 @@ def image_to_float(image: np.ndarray, where: str | Path = "image") -> np.ndarray
     finite = np.isfinite(values)
     if not finite.all():
         raise FormatError(f"{where}: {int((~finite).sum())} pixels are not finite (NaN or inf); {allowed}")
-    if values.size and (values.min() < 0.0 or values.max() > 1.0):
+    if values.size and (values.min() < -IMAGE_TOLERANCE or values.max() > 1.0 + IMAGE_TOLERANCE):
         raise FormatError(
-            f"{where}: float pixels from {values.min():g} to {values.max():g}; {allowed} (divide by the sensor's "
-            "full scale first)"
+            f"{where}: float pixels from {values.min():.7g} to {values.max():.7g}; {allowed} (divide by the "
+            "sensor's full scale first)"
         )
-    return values
+    return np.clip(values, 0.0, 1.0)

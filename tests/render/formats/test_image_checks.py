@@ -17,7 +17,7 @@ from phantom.common.files import (
     atomic_write_text,
     check_output_path,
 )
-from render.formats import FormatError, png_text, read_pfm, read_png, write_calib, write_pfm, write_png
+from render.formats import FormatError, image_to_float, png_text, read_pfm, read_png, write_calib, write_pfm, write_png
 from render.rig import load_rig
 
 
@@ -157,3 +157,14 @@ def test_any_file_output_onto_a_folder_or_under_a_file_is_one_line(tmp_path) -> 
     fifo.unlink()
     assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == ["taken", "taken/mine.txt"]
     assert (folder / "mine.txt").read_text() == "kept\n"
+
+
+def test_a_float_image_within_rounding_of_0_1_is_clipped_and_one_beyond_it_refused() -> None:
+    """The matcher takes 1e-6 beyond [0, 1]; the reader refused one pixel at nextafter(1, 2), naming it '1'."""
+    image = np.full((2, 3), 0.5, np.float32)
+    image[0, 0], image[1, 2] = np.nextafter(np.float32(1), np.float32(2)), -4e-7
+    read = image_to_float(image, "a.tif")
+    assert read.dtype == np.float32 and (read[0, 0], read[1, 2], read[0, 1]) == (1.0, 0.0, 0.5)
+    image[0, 0] = 1.0001
+    with pytest.raises(FormatError, match=r"^b.tif: float pixels from -4e-07 to 1.0001; allowed: 8- or 16-bit"):
+        image_to_float(image, "b.tif")
