@@ -25,6 +25,8 @@ def read_file_bytes(path: object) -> bytes:
     """The bytes of an image or label file; a missing or unreadable one, a folder or a non-path is one line."""
     if not isinstance(path, str | Path):
         raise FormatError(f"{path!r}: allowed: a file path (str or pathlib.Path)")
+    if not str(path):  # Path('') is the working folder, which would be named as '.: is a folder'
+        raise FormatError("'': an empty path names the working folder; allowed: a file path")
     path = Path(path)
     try:
         return path.read_bytes()
