@@ -168,3 +168,13 @@ def test_a_float_image_within_rounding_of_0_1_is_clipped_and_one_beyond_it_refus
     image[0, 0] = 1.0001
     with pytest.raises(FormatError, match=r"^b.tif: float pixels from -4e-07 to 1.0001; allowed: 8- or 16-bit"):
         image_to_float(image, "b.tif")
+
+
+def test_an_empty_path_to_a_file_reader_is_named_as_itself(tmp_path, monkeypatch) -> None:
+    """Path('') is the working folder: read_calib('') said '.: is a folder, not a file'."""
+    from render.formats import read_calib
+
+    monkeypatch.chdir(tmp_path)
+    for read in (read_calib, read_png, read_pfm):
+        with pytest.raises(FormatError, match=r"^'': an empty path names the working folder; allowed: a file path$"):
+            read("")
