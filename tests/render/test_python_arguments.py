@@ -9,7 +9,6 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import numpy as np
 import pytest
 from dataset_fakes import fake_sample, make, write_scene
 
@@ -158,7 +157,7 @@ def test_overwrite_no_keeps_the_dataset_it_was_meant_to_keep(tmp_path) -> None:
     out = tmp_path / "ds"
     generate(make(scene, n=1, split=(1, 0, 0)), out, sample_fn=fake_sample, progress=False)
     before = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
-    for value in ("no", 0, np.bool_(True)):
+    for value in ("no", 0, None):  # a NumPy bool is a bool (check_flags takes it, as a config's bool field does)
         with pytest.raises(UserError, match=rf"^overwrite = {re.escape(repr(value))}: allowed: True or False$"):
             generate(make(scene, n=2, split=(2, 0, 0)), out, sample_fn=fake_sample, progress=False, overwrite=value)
     assert {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
