@@ -185,10 +185,6 @@ def png_text(path: str | Path) -> dict[str, str]:
     return found
 
 
-# How far a float image may stray outside [0, 1] (resampling and float32 rounding) before it is refused; within
-# it, readers clip the image into [0, 1] and matchers take it as it is.
-IMAGE_TOLERANCE = 1e-6
-
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _DECODED_CHUNKS = (b"IHDR", b"PLTE", b"IDAT")  # a bad CRC elsewhere (text, IEND) is only a warning to libpng
 
@@ -251,6 +247,11 @@ def check_bit_depths(first: np.ndarray, second: np.ndarray, where: object, names
         raise FormatError(
             f"{where}: {names[0]} is {bits[0]}-bit and {names[1]} {bits[1]}-bit; allowed: both views of one bit depth"
         )
+
+
+# How far a float image may stray outside [0, 1] (resampling and float32 rounding) before it is refused; within
+# it, readers clip the image into [0, 1] and matchers take it as it is.
+IMAGE_TOLERANCE = 1e-6
 
 
 def image_to_float(image: np.ndarray, where: str | Path = "image") -> np.ndarray:

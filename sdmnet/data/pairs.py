@@ -24,7 +24,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from phantom.common.config import DatasetError
+from phantom.common.config import DatasetError, check_flags
 from phantom.common.files import MANIFEST_FILE, given_path
 from render.formats import FormatError
 from render.formats.manifest import read_manifest
@@ -109,14 +109,6 @@ def check_split(split: object) -> str:
             "or '' for the whole folder"
         )
     return split
-
-
-def check_switches(**switches: object) -> None:
-    """Refuse a switch of :func:`find_pairs` that is not a bool (one :class:`ReaderError` line): ``whole="no"`` is
-    truthy and would read the splits of a folder together."""
-    for key, value in switches.items():
-        if not isinstance(value, bool):
-            raise ReaderError(f"{key} = {value!r}: allowed: True or False")
 
 
 def warn_forced_layout(root: Path, fmt: str) -> None:
@@ -246,7 +238,8 @@ def find_pairs(
         FormatError: without ``skip_bad``, the first bad pair (one line naming the file).
     """
     check_split(split)
-    check_switches(skip_bad=skip_bad, labels=labels, whole=whole, skip_hint=skip_hint)
+    # bools only: whole="no" is truthy and would read the splits of a folder together
+    check_flags({"skip_bad": skip_bad, "labels": labels, "whole": whole, "skip_hint": skip_hint}, ReaderError)
     if (left is None) != (right is None):
         raise ReaderError("give both --left and --right (two folders of images matched by file name)")
     problems: list[str] = []
